@@ -1,0 +1,320 @@
+//! The GPU context: one wgpu device, its pipelines built once, and buffers reused from call to call.
+//!
+//! The instance honours `WGPU_BACKEND` (e.g. `vulkan`) and the adapter `WGPU_ADAPTER_NAME` (a
+//! case-insensitive substring of the adapter's name, e.g. `llvmpipe`). Validation and out-of-memory
+//! errors are caught with error scopes and come back as [`Error::Gpu`]; a lost device comes back as
+//! [`Error::DeviceLost`] on the next call.
+
+pub mod shaders;
+
+use crate::error::{Error, Result};
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex, OnceLock};
+
+/// A wgpu device and queue with a pipeline cache and a pool of reusable buffers.
+pub struct GpuContext {
+    /// The device.
+    pub device: wgpu::Device,
+    /// Its queue.
+    pub queue: wgpu::Queue,
+    info: wgpu::AdapterInfo,
+    limits: wgpu::Limits,
+    lost: Arc<Mutex<Option<String>>>,
+    uncaptured: Arc<Mutex<Vec<String>>>,
+    pipelines: Mutex<HashMap<String, Arc<wgpu::ComputePipeline>>>,
+    buffers: Mutex<HashMap<String, wgpu::Buffer>>,
+}
+
+/// Environment variable that turns "no adapter" from a SKIP into a test failure (CI sets it).
+pub const REQUIRE_GPU_ENV: &str = "CITRUS_REQUIRE_GPU";
+
+impl GpuContext {
+    /// Opens the adapter chosen by the environment (see the module docs).
+    pub fn new() -> Result<Self> {
+        pollster::block_on(Self::new_async())
+    }
+
+    async fn new_async() -> Result<Self> {
+        let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
+        let adapters = instance.enumerate_adapters(wgpu::Backends::all()).await;
+        let adapter = match std::env::var("WGPU_ADAPTER_NAME") {
+            Ok(want) if !want.is_empty() => {
+                let want = want.to_lowercase();
+                let names: Vec<String> = adapters.iter().map(|a| a.get_info().name).collect();
+                adapters
+                    .into_iter()
+                    .find(|a| a.get_info().name.to_lowercase().contains(&want))
+                    .ok_or_else(|| {
+                        Error::NoAdapter(format!(
+                            "WGPU_ADAPTER_NAME={want} matches none of the adapters {names:?}"
+                        ))
+                    })?
+            }
+            _ => instance
+                .request_adapter(&wgpu::RequestAdapterOptions {
+                    power_preference: wgpu::PowerPreference::from_env().unwrap_or(wgpu::PowerPreference::HighPerformance),
+                    force_fallback_adapter: false,
+                    compatible_surface: None,
+                })
+                .await
+                .map_err(|e| Error::NoAdapter(format!("{e} (install a Vulkan driver, e.g. mesa-vulkan-drivers)")))?,
+        };
+        let info = adapter.get_info();
+        let alimits = adapter.limits();
+        // Ask for the largest storage buffers the adapter allows: crops of whole frames are large.
+        let mut limits = wgpu::Limits::default();
+        limits.max_storage_buffer_binding_size = alimits.max_storage_buffer_binding_size;
+        limits.max_buffer_size = alimits.max_buffer_size;
+        limits.max_storage_buffers_per_shader_stage = alimits.max_storage_buffers_per_shader_stage.min(16);
+        limits.max_compute_workgroups_per_dimension = alimits.max_compute_workgroups_per_dimension;
+        let (device, queue) = adapter
+            .request_device(&wgpu::DeviceDescriptor {
+                label: Some("citrus-loc"),
+                required_features: wgpu::Features::empty(),
+                required_limits: limits.clone(),
+                ..Default::default()
+            })
+            .await
+            .map_err(|e| Error::Gpu(format!("request_device on {}: {e}", info.name)))?;
+        let lost = Arc::new(Mutex::new(None));
+        let lost2 = lost.clone();
+        device.set_device_lost_callback(move |reason, msg| {
+            if let Ok(mut l) = lost2.lock() {
+                *l = Some(format!("{reason:?}: {msg}"));
+            }
+        });
+        let uncaptured = Arc::new(Mutex::new(Vec::new()));
+        let unc2 = uncaptured.clone();
+        device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| {
+            if let Ok(mut u) = unc2.lock() {
+                u.push(e.to_string());
+            }
+        }));
+        log::info!("GPU adapter: {} ({:?}, {})", info.name, info.backend, info.driver);
+        Ok(GpuContext {
+            device,
+            queue,
+            info,
+            limits,
+            lost,
+            uncaptured,
+            pipelines: Mutex::new(HashMap::new()),
+            buffers: Mutex::new(HashMap::new()),
+        })
+    }
+
+    /// A process-wide shared context, opened on first use (the robot-loop case: one device, reused).
+    pub fn shared() -> Result<&'static GpuContext> {
+        static CTX: OnceLock<std::result::Result<GpuContext, String>> = OnceLock::new();
+        match CTX.get_or_init(|| GpuContext::new().map_err(|e| e.to_string())) {
+            Ok(c) => Ok(c),
+            Err(e) => Err(Error::NoAdapter(e.clone())),
+        }
+    }
+
+    /// The adapter's description.
+    pub fn adapter_info(&self) -> &wgpu::AdapterInfo {
+        &self.info
+    }
+
+    /// `name (backend, driver)` of the adapter, for logs and outputs.
+    pub fn adapter_name(&self) -> String {
+        format!("{} ({:?}, {})", self.info.name, self.info.backend, self.info.driver)
+    }
+
+    /// The device limits in force.
+    pub fn limits(&self) -> &wgpu::Limits {
+        &self.limits
+    }
+
+    /// Largest storage buffer binding in bytes.
+    pub fn max_binding_bytes(&self) -> u64 {
+        (self.limits.max_storage_buffer_binding_size as u64).min(self.limits.max_buffer_size)
+    }
+
+    /// Errors out when the device was lost.
+    pub fn check_alive(&self) -> Result<()> {
+        if let Some(msg) = self.lost.lock().ok().and_then(|l| l.clone()) {
+            return Err(Error::DeviceLost(msg));
+        }
+        Ok(())
+    }
+
+    /// The compute pipeline of `entry` in shader `shader` (a file name in `shaders/` without `.wgsl`),
+    /// built once and cached. `constants` set the shader's `override` constants.
+    pub fn pipeline(&self, shader: &str, entry: &str, constants: &[(&str, f64)]) -> Result<Arc<wgpu::ComputePipeline>> {
+        let key = format!("{shader}:{entry}:{constants:?}");
+        if let Some(p) = self.pipelines.lock().map_err(poisoned)?.get(&key) {
+            return Ok(p.clone());
+        }
+        let source = shaders::source(shader).ok_or_else(|| Error::Gpu(format!("unknown shader {shader}")))?;
+        let pipeline = self.scoped(|| {
+            let module = self.device.create_shader_module(wgpu::ShaderModuleDescriptor {
+                label: Some(shader),
+                source: wgpu::ShaderSource::Wgsl(source.into()),
+            });
+            self.device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                label: Some(&key),
+                layout: None,
+                module: &module,
+                entry_point: Some(entry),
+                compilation_options: wgpu::PipelineCompilationOptions { constants, ..Default::default() },
+                cache: None,
+            })
+        })?;
+        let pipeline = Arc::new(pipeline);
+        self.pipelines.lock().map_err(poisoned)?.insert(key, pipeline.clone());
+        Ok(pipeline)
+    }
+
+    /// A buffer named `key` of at least `size` bytes, reused while it is big enough; grown (to the next
+    /// power of two) when not. Contents are unspecified.
+    pub fn buffer(&self, key: &str, size: u64, usage: wgpu::BufferUsages) -> Result<wgpu::Buffer> {
+        let size = size.max(16).next_multiple_of(16);
+        let mut pool = self.buffers.lock().map_err(poisoned)?;
+        if let Some(b) = pool.get(key)
+            && b.size() >= size
+            && b.usage().contains(usage)
+        {
+            return Ok(b.clone());
+        }
+        let cap = size.next_power_of_two().min(self.limits.max_buffer_size.max(size));
+        let buf = self.scoped(|| {
+            self.device.create_buffer(&wgpu::BufferDescriptor { label: Some(key), size: cap, usage, mapped_at_creation: false })
+        })?;
+        pool.insert(key.to_string(), buf.clone());
+        Ok(buf)
+    }
+
+    /// A storage buffer (`STORAGE | COPY_SRC | COPY_DST`) from the pool, filled with `data`.
+    pub fn storage_with<T: bytemuck::Pod>(&self, key: &str, data: &[T]) -> Result<wgpu::Buffer> {
+        let bytes: &[u8] = bytemuck::cast_slice(data);
+        let buf = self.storage(key, bytes.len() as u64)?;
+        if !bytes.is_empty() {
+            let n = bytes.len() & !3;
+            self.queue.write_buffer(&buf, 0, &bytes[..n]);
+            if n < bytes.len() {
+                let mut tail = [0u8; 4];
+                tail[..bytes.len() - n].copy_from_slice(&bytes[n..]);
+                self.queue.write_buffer(&buf, n as u64, &tail);
+            }
+        }
+        Ok(buf)
+    }
+
+    /// A storage buffer (`STORAGE | COPY_SRC | COPY_DST`) from the pool.
+    pub fn storage(&self, key: &str, size: u64) -> Result<wgpu::Buffer> {
+        self.buffer(key, size, wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC | wgpu::BufferUsages::COPY_DST)
+    }
+
+    /// Runs `f` inside validation and out-of-memory error scopes; an error caught there, an
+    /// uncaptured error or a lost device becomes an [`Error`].
+    pub fn scoped<T>(&self, f: impl FnOnce() -> T) -> Result<T> {
+        self.check_alive()?;
+        let oom = self.device.push_error_scope(wgpu::ErrorFilter::OutOfMemory);
+        let val = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let out = f();
+        let verr = pollster::block_on(val.pop());
+        let oerr = pollster::block_on(oom.pop());
+        if let Some(e) = verr.or(oerr) {
+            return Err(Error::Gpu(e.to_string()));
+        }
+        if let Some(e) = self.uncaptured.lock().ok().and_then(|mut u| u.pop()) {
+            return Err(Error::Gpu(e));
+        }
+        self.check_alive()?;
+        Ok(out)
+    }
+
+    /// Bind group for `pipeline`'s group 0 with `buffers` bound at bindings 0, 1, 2, ...
+    pub fn bind(&self, pipeline: &wgpu::ComputePipeline, buffers: &[&wgpu::Buffer]) -> wgpu::BindGroup {
+        let layout = pipeline.get_bind_group_layout(0);
+        let entries: Vec<wgpu::BindGroupEntry> = buffers
+            .iter()
+            .enumerate()
+            .map(|(i, b)| wgpu::BindGroupEntry { binding: i as u32, resource: b.as_entire_binding() })
+            .collect();
+        self.device.create_bind_group(&wgpu::BindGroupDescriptor { label: None, layout: &layout, entries: &entries })
+    }
+
+    /// Records a dispatch of `groups` workgroups (split over y when over the per-dimension limit).
+    pub fn dispatch(&self, enc: &mut wgpu::CommandEncoder, pipeline: &wgpu::ComputePipeline, bind: &wgpu::BindGroup, groups: u32) {
+        if groups == 0 {
+            return;
+        }
+        let (x, y) = split_groups(groups, self.limits.max_compute_workgroups_per_dimension);
+        let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: None, timestamp_writes: None });
+        pass.set_pipeline(pipeline);
+        pass.set_bind_group(0, bind, &[]);
+        pass.dispatch_workgroups(x, y, 1);
+    }
+
+    /// Submits `enc`, copies the first `size` bytes of `src` into a mapped staging buffer and returns
+    /// them. Waits for the GPU.
+    pub fn submit_and_read(&self, mut enc: wgpu::CommandEncoder, reads: &[(&wgpu::Buffer, u64)]) -> Result<Vec<Vec<u8>>> {
+        let mut staging = Vec::new();
+        for (i, (src, size)) in reads.iter().enumerate() {
+            let size = size.next_multiple_of(4).max(4);
+            let st = self.buffer(
+                &format!("staging{i}"),
+                size,
+                wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            )?;
+            enc.copy_buffer_to_buffer(src, 0, &st, 0, size);
+            staging.push((st, size));
+        }
+        self.scoped(|| self.queue.submit(Some(enc.finish())))?;
+        let mut out = Vec::new();
+        for ((st, size), (_, want)) in staging.iter().zip(reads) {
+            let (tx, rx) = std::sync::mpsc::channel();
+            st.slice(..*size).map_async(wgpu::MapMode::Read, move |r| {
+                let _ = tx.send(r);
+            });
+            self.device
+                .poll(wgpu::PollType::wait_indefinitely())
+                .map_err(|e| Error::Gpu(format!("poll: {e}")))?;
+            rx.recv()
+                .map_err(|e| Error::Gpu(format!("map_async: {e}")))?
+                .map_err(|e| Error::Gpu(format!("map_async: {e}")))?;
+            {
+                let view = st.get_mapped_range(..*size).map_err(|e| Error::Gpu(format!("get_mapped_range: {e}")))?;
+                out.push(view[..*want as usize].to_vec());
+            }
+            st.unmap();
+        }
+        self.check_alive()?;
+        Ok(out)
+    }
+
+    /// A new command encoder.
+    pub fn encoder(&self) -> wgpu::CommandEncoder {
+        self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: None })
+    }
+}
+
+/// Workgroup grid (x, y) covering `groups` groups with x at most `max`.
+pub fn split_groups(groups: u32, max: u32) -> (u32, u32) {
+    if groups <= max { (groups, 1) } else { (max, groups.div_ceil(max)) }
+}
+
+fn poisoned<T>(_: T) -> Error {
+    Error::Gpu("a GPU context lock was poisoned by a panic".into())
+}
+
+/// Opens the GPU for a test: `Some(ctx)` and prints the adapter, or prints SKIP and returns `None`;
+/// panics instead of skipping when `CITRUS_REQUIRE_GPU` is set (CI).
+pub fn test_context(test: &str) -> Option<&'static GpuContext> {
+    match GpuContext::shared() {
+        Ok(c) => {
+            println!("{test}: GPU adapter {}", c.adapter_name());
+            Some(c)
+        }
+        Err(e) => {
+            if std::env::var_os(REQUIRE_GPU_ENV).is_some() {
+                panic!("{test}: {REQUIRE_GPU_ENV} is set but no GPU: {e}");
+            }
+            println!("SKIP {test}: no GPU adapter ({e})");
+            None
+        }
+    }
+}

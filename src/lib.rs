@@ -1,0 +1,18 @@
+//! citrus-loc: finds ripe citrus in orchard RGB-D frames and tells a harvesting robot where each fruit
+//! is in 3D and how big it is (Hou et al. 2022, Front. Plant Sci. 13:972445).
+//!
+//! The chain: [`detect`] gives 2D boxes; [`segment`] extracts the fruit region of each box (Cr-Cb map,
+//! Otsu, morphology, hole fill, main region, convex hull); [`restore`] fills the depth the stereo
+//! camera lost inside it by kriging; [`locate`] turns it into diameters, centre, distance and a 3D box.
+//! Every stage between the boxes and the restored depth runs as a WGSL compute shader ([`gpu`]) and
+//! has a CPU mirror in Rust of the same name.
+
+pub mod backend;
+pub mod cli;
+pub mod error;
+pub mod gpu;
+pub mod image_io;
+pub mod segment;
+
+pub use backend::{Backend, BackendUsed};
+pub use error::{Error, Result};

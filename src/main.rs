@@ -1,0 +1,64 @@
+//! The `citrus-loc` command-line tool.
+
+use citrus_loc::cli::{detect, restore, run, segment};
+use clap::{Parser, Subcommand};
+
+/// Finds ripe citrus in orchard RGB-D frames: detection, segmentation, depth restoration, 3D localization.
+#[derive(Parser)]
+#[command(name = "citrus-loc", version, about)]
+struct Cli {
+    /// Print the result as JSON on stdout.
+    #[arg(long, global = true)]
+    json: bool,
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Generate a synthetic orchard scene with ground truth, run the whole chain, report the errors.
+    Demo(run::DemoArgs),
+    /// Run the whole chain on RGB-D frames (one pair or folders).
+    Run(run::RunArgs),
+    /// Detect fruit boxes with an ONNX model or the colour proposals.
+    Detect(detect::DetectArgs),
+    /// Extract the fruit region (I_O, I_C) inside given boxes.
+    Segment(segment::SegmentArgs),
+    /// Restore missing depth inside a region by kriging or a baseline.
+    Restore(restore::RestoreArgs),
+    /// Fit the d_z regression from measured diameters.
+    FitDz(run::FitDzArgs),
+    /// Evaluation experiments.
+    #[command(subcommand)]
+    Eval(Eval),
+}
+
+#[derive(Subcommand)]
+enum Eval {
+    /// The paper's depth-restoration experiment on one depth map.
+    Restore(restore::EvalRestoreArgs),
+    /// Detection P/R/F1 against YOLO labels.
+    Detect(detect::EvalDetectArgs),
+    /// Localization errors against measured values.
+    Locate(run::EvalLocateArgs),
+}
+
+fn main() {
+    let cli = Cli::parse();
+    let json = cli.json;
+    let r = match &cli.cmd {
+        Cmd::Demo(a) => run::demo(a, json),
+        Cmd::Run(a) => run::run(a, json),
+        Cmd::Detect(a) => detect::detect(a, json),
+        Cmd::Segment(a) => segment::segment(a, json),
+        Cmd::Restore(a) => restore::restore(a, json),
+        Cmd::FitDz(a) => run::fit_dz(a, json),
+        Cmd::Eval(Eval::Restore(a)) => restore::eval_restore(a, json),
+        Cmd::Eval(Eval::Detect(a)) => detect::eval_detect(a, json),
+        Cmd::Eval(Eval::Locate(a)) => run::eval_locate(a, json),
+    };
+    if let Err(e) = r {
+        eprintln!("citrus-loc: {e}");
+        std::process::exit(1);
+    }
+}

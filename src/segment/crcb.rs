@@ -1,0 +1,73 @@
+//! Cr-Cb chromatic map, the CPU mirror of `shaders/crcb.wgsl`.
+//!
+//! RGB to YCrCb exactly as OpenCV's `COLOR_RGB2YCrCb` for 8-bit input (BT.601, 14-bit fixed point,
+//! offset 128, rounding by adding `1 << 13` before the shift), then `M = clamp(Cr - Cb, 0, 255)`.
+
+use image::{GrayImage, RgbImage};
+
+/// Fixed-point weight of R in Y (OpenCV `R2Y`).
+pub const R2Y: i32 = 4899;
+/// Fixed-point weight of G in Y (OpenCV `G2Y`).
+pub const G2Y: i32 = 9617;
+/// Fixed-point weight of B in Y (OpenCV `B2Y`).
+pub const B2Y: i32 = 1868;
+/// Fixed-point weight of (R - Y) in Cr (OpenCV `YCRI`).
+pub const CR_W: i32 = 11682;
+/// Fixed-point weight of (B - Y) in Cb (OpenCV `YCBI`).
+pub const CB_W: i32 = 9241;
+/// Fixed-point shift.
+pub const SHIFT: i32 = 14;
+
+#[inline]
+fn descale(x: i32) -> i32 {
+    (x + (1 << (SHIFT - 1))) >> SHIFT
+}
+
+/// (Y, Cr, Cb) of one 8-bit RGB pixel, bit-identical to `cv2.cvtColor(.., COLOR_RGB2YCrCb)`.
+#[inline]
+pub fn ycrcb_from_rgb(r: u8, g: u8, b: u8) -> (u8, u8, u8) {
+    let (r, g, b) = (r as i32, g as i32, b as i32);
+    let y = descale(r * R2Y + g * G2Y + b * B2Y);
+    let delta = 128 << SHIFT;
+    let cr = descale((r - y) * CR_W + delta);
+    let cb = descale((b - y) * CB_W + delta);
+    (y.clamp(0, 255) as u8, cr.clamp(0, 255) as u8, cb.clamp(0, 255) as u8)
+}
+
+/// `M = clamp(Cr - Cb, 0, 255)` of one pixel.
+#[inline]
+pub fn crcb_pixel(r: u8, g: u8, b: u8) -> u8 {
+    let (_, cr, cb) = ycrcb_from_rgb(r, g, b);
+    (cr as i32 - cb as i32).clamp(0, 255) as u8
+}
+
+/// The Cr-Cb map of a whole RGB image.
+pub fn crcb_from_rgb(rgb: &RgbImage) -> GrayImage {
+    let mut out = GrayImage::new(rgb.width(), rgb.height());
+    crcb_from_rgb_mut(rgb, &mut out);
+    out
+}
+
+/// In-place form of [`crcb_from_rgb`]: `out` must have the size of `rgb`.
+pub fn crcb_from_rgb_mut(rgb: &RgbImage, out: &mut GrayImage) {
+    assert_eq!(rgb.dimensions(), out.dimensions(), "crcb_from_rgb_mut: size mismatch");
+    for (o, p) in out.as_mut().iter_mut().zip(rgb.as_raw().chunks_exact(3)) {
+        *o = crcb_pixel(p[0], p[1], p[2]);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn known_pixels() {
+        // Values checked against cv2.cvtColor(np.uint8([[[r,g,b]]]), cv2.COLOR_RGB2YCrCb).
+        assert_eq!(ycrcb_from_rgb(0, 0, 0), (0, 128, 128));
+        assert_eq!(ycrcb_from_rgb(255, 255, 255), (255, 128, 128));
+        assert_eq!(ycrcb_from_rgb(255, 0, 0), (76, 255, 85));
+        assert_eq!(ycrcb_from_rgb(0, 0, 255), (29, 107, 255));
+        assert_eq!(crcb_pixel(255, 128, 0), 159);
+        assert_eq!(crcb_pixel(0, 255, 0), 0);
+    }
+}
