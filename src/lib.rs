@@ -13,6 +13,7 @@ pub mod error;
 pub mod gpu;
 pub mod image_io;
 pub mod segment;
+pub mod testdata;
 
 pub use backend::{Backend, BackendUsed};
 pub use error::{Error, Result};

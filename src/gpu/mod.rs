@@ -21,7 +21,7 @@ pub struct GpuContext {
     limits: wgpu::Limits,
     lost: Arc<Mutex<Option<String>>>,
     uncaptured: Arc<Mutex<Vec<String>>>,
-    pipelines: Mutex<HashMap<String, Arc<wgpu::ComputePipeline>>>,
+    pipelines: Mutex<HashMap<String, Arc<Kernel>>>,
     buffers: Mutex<HashMap<String, wgpu::Buffer>>,
 }
 
@@ -140,31 +140,56 @@ impl GpuContext {
         Ok(())
     }
 
-    /// The compute pipeline of `entry` in shader `shader` (a file name in `shaders/` without `.wgsl`),
-    /// built once and cached. `constants` set the shader's `override` constants.
-    pub fn pipeline(&self, shader: &str, entry: &str, constants: &[(&str, f64)]) -> Result<Arc<wgpu::ComputePipeline>> {
-        let key = format!("{shader}:{entry}:{constants:?}");
+    /// The kernel `entry` of shader `shader` (a file name in `shaders/` without `.wgsl`), built once
+    /// and cached. `layout[i]` is the kind of `@binding(i)` of `@group(0)`; `constants` set the
+    /// shader's `override` constants.
+    pub fn kernel(&self, shader: &str, entry: &str, layout: &[BindKind], constants: &[(&str, f64)]) -> Result<Arc<Kernel>> {
+        let key = format!("{shader}:{entry}:{layout:?}:{constants:?}");
         if let Some(p) = self.pipelines.lock().map_err(poisoned)?.get(&key) {
             return Ok(p.clone());
         }
         let source = shaders::source(shader).ok_or_else(|| Error::Gpu(format!("unknown shader {shader}")))?;
-        let pipeline = self.scoped(|| {
+        let kernel = self.scoped(|| {
             let module = self.device.create_shader_module(wgpu::ShaderModuleDescriptor {
                 label: Some(shader),
                 source: wgpu::ShaderSource::Wgsl(source.into()),
             });
-            self.device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+            let entries: Vec<wgpu::BindGroupLayoutEntry> = layout
+                .iter()
+                .enumerate()
+                .map(|(i, k)| wgpu::BindGroupLayoutEntry {
+                    binding: i as u32,
+                    visibility: wgpu::ShaderStages::COMPUTE,
+                    ty: wgpu::BindingType::Buffer {
+                        ty: match k {
+                            BindKind::Uniform => wgpu::BufferBindingType::Uniform,
+                            BindKind::Storage => wgpu::BufferBindingType::Storage { read_only: false },
+                        },
+                        has_dynamic_offset: false,
+                        min_binding_size: None,
+                    },
+                    count: None,
+                })
+                .collect();
+            let bgl = self.device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor { label: Some(&key), entries: &entries });
+            let pl = self.device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
                 label: Some(&key),
-                layout: None,
+                bind_group_layouts: &[Some(&bgl)],
+                immediate_size: 0,
+            });
+            let pipeline = self.device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                label: Some(&key),
+                layout: Some(&pl),
                 module: &module,
                 entry_point: Some(entry),
                 compilation_options: wgpu::PipelineCompilationOptions { constants, ..Default::default() },
                 cache: None,
-            })
+            });
+            Kernel { pipeline, layout: bgl }
         })?;
-        let pipeline = Arc::new(pipeline);
-        self.pipelines.lock().map_err(poisoned)?.insert(key, pipeline.clone());
-        Ok(pipeline)
+        let kernel = Arc::new(kernel);
+        self.pipelines.lock().map_err(poisoned)?.insert(key, kernel.clone());
+        Ok(kernel)
     }
 
     /// A buffer named `key` of at least `size` bytes, reused while it is big enough; grown (to the next
@@ -226,25 +251,24 @@ impl GpuContext {
         Ok(out)
     }
 
-    /// Bind group for `pipeline`'s group 0 with `buffers` bound at bindings 0, 1, 2, ...
-    pub fn bind(&self, pipeline: &wgpu::ComputePipeline, buffers: &[&wgpu::Buffer]) -> wgpu::BindGroup {
-        let layout = pipeline.get_bind_group_layout(0);
-        let entries: Vec<wgpu::BindGroupEntry> = buffers
+    /// Bind group for `kernel` with `resources[i]` at `@binding(i)` (whole buffers or ranges).
+    pub fn bind(&self, kernel: &Kernel, resources: &[wgpu::BindingResource]) -> wgpu::BindGroup {
+        let entries: Vec<wgpu::BindGroupEntry> = resources
             .iter()
             .enumerate()
-            .map(|(i, b)| wgpu::BindGroupEntry { binding: i as u32, resource: b.as_entire_binding() })
+            .map(|(i, r)| wgpu::BindGroupEntry { binding: i as u32, resource: r.clone() })
             .collect();
-        self.device.create_bind_group(&wgpu::BindGroupDescriptor { label: None, layout: &layout, entries: &entries })
+        self.device.create_bind_group(&wgpu::BindGroupDescriptor { label: None, layout: &kernel.layout, entries: &entries })
     }
 
     /// Records a dispatch of `groups` workgroups (split over y when over the per-dimension limit).
-    pub fn dispatch(&self, enc: &mut wgpu::CommandEncoder, pipeline: &wgpu::ComputePipeline, bind: &wgpu::BindGroup, groups: u32) {
+    pub fn dispatch(&self, enc: &mut wgpu::CommandEncoder, kernel: &Kernel, bind: &wgpu::BindGroup, groups: u32) {
         if groups == 0 {
             return;
         }
         let (x, y) = split_groups(groups, self.limits.max_compute_workgroups_per_dimension);
         let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: None, timestamp_writes: None });
-        pass.set_pipeline(pipeline);
+        pass.set_pipeline(&kernel.pipeline);
         pass.set_bind_group(0, bind, &[]);
         pass.dispatch_workgroups(x, y, 1);
     }
@@ -290,6 +314,24 @@ impl GpuContext {
     pub fn encoder(&self) -> wgpu::CommandEncoder {
         self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: None })
     }
+}
+
+/// The kind of one `@group(0)` binding of a kernel. Storage buffers are declared `read_write` in the
+/// shaders, so that one layout kind fits every use.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum BindKind {
+    /// `var<uniform>`.
+    Uniform,
+    /// `var<storage, read_write>`.
+    Storage,
+}
+
+/// A compute pipeline with its explicit bind group layout.
+pub struct Kernel {
+    /// The pipeline.
+    pub pipeline: wgpu::ComputePipeline,
+    /// Its group-0 layout.
+    pub layout: wgpu::BindGroupLayout,
 }
 
 /// Workgroup grid (x, y) covering `groups` groups with x at most `max`.
