@@ -1,0 +1,244 @@
+//! Binary morphology (erode, dilate, open, close), the CPU mirror of `shaders/morphology.wgsl`.
+//!
+//! Structuring elements are shaped exactly as `cv2.getStructuringElement` and stored as one span
+//! `[j1, j2)` of columns per row, which describes RECT, CROSS and ELLIPSE alike. The border never
+//! changes the result (OpenCV's default): pixels outside the crop count as foreground for erosion and
+//! as background for dilation. Each elementary pass has two kernels: `runs` (per row, the length of
+//! the run of pixels that do not block the pass starting at each column) and `apply` (per pixel, one
+//! run look-up per element row), so a pass costs O(width x height x element height).
+
+use crate::error::{Error, Result};
+use image::GrayImage;
+use serde::{Deserialize, Serialize};
+
+/// Shape of a structuring element (OpenCV `MORPH_RECT`, `MORPH_CROSS`, `MORPH_ELLIPSE`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum ElementShape {
+    /// All ones.
+    Rect,
+    /// The anchor row and column.
+    Cross,
+    /// The ellipse inscribed in the rectangle.
+    Ellipse,
+}
+
+/// A morphological operation (OpenCV `MORPH_ERODE`, `MORPH_DILATE`, `MORPH_OPEN`, `MORPH_CLOSE`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum MorphOp {
+    /// Minimum over the element.
+    Erode,
+    /// Maximum over the element.
+    Dilate,
+    /// Erode then dilate (each `iterations` times).
+    Open,
+    /// Dilate then erode (each `iterations` times).
+    Close,
+}
+
+/// A structuring element of odd width and height, anchored at its centre.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Element {
+    /// Width in pixels (odd).
+    pub width: u32,
+    /// Height in pixels (odd).
+    pub height: u32,
+    /// Per row, the columns `[j1, j2)` that are set, relative to the element's left edge.
+    pub rows: Vec<(i32, i32)>,
+}
+
+impl Element {
+    /// The element of `cv2.getStructuringElement(shape, (width, height))`; sizes must be odd.
+    pub fn new(shape: ElementShape, width: u32, height: u32) -> Result<Self> {
+        if width == 0 || height == 0 || width % 2 == 0 || height % 2 == 0 || width > 4095 || height > 4095 {
+            return Err(Error::invalid(format!(
+                "structuring element {width}x{height}: sizes must be odd and in 1..=4095"
+            )));
+        }
+        let (w, h) = (width as i32, height as i32);
+        let (r, c) = (h / 2, w / 2);
+        let inv_r2 = if r > 0 { 1.0 / (r as f64 * r as f64) } else { 0.0 };
+        let rows = (0..h)
+            .map(|i| match shape {
+                ElementShape::Rect => (0, w),
+                ElementShape::Cross => {
+                    if i == r {
+                        (0, w)
+                    } else {
+                        (c, c + 1)
+                    }
+                }
+                ElementShape::Ellipse => {
+                    let dy = i - r;
+                    if dy.abs() <= r {
+                        // OpenCV: dx = saturate_cast<int>(c * sqrt((r*r - dy*dy) * inv_r2)), round half even.
+                        let dx = (c as f64 * (((r * r - dy * dy) as f64) * inv_r2).sqrt()).round_ties_even() as i32;
+                        ((c - dx).max(0), (c + dx + 1).min(w))
+                    } else {
+                        (0, 0)
+                    }
+                }
+            })
+            .collect();
+        Ok(Element { width, height, rows })
+    }
+
+    /// The element as a 0/1 matrix (row-major), for display and tests.
+    pub fn to_matrix(&self) -> Vec<u8> {
+        let mut m = vec![0u8; (self.width * self.height) as usize];
+        for (i, &(a, b)) in self.rows.iter().enumerate() {
+            for j in a..b {
+                m[i * self.width as usize + j as usize] = 1;
+            }
+        }
+        m
+    }
+}
+
+/// One elementary pass: erosion (`dilate = false`) or dilation of a 0/255 mask.
+pub fn morph_pass(src: &GrayImage, el: &Element, dilate: bool) -> GrayImage {
+    let mut dst = GrayImage::new(src.width(), src.height());
+    let mut runs = vec![0u32; (src.width() * src.height()) as usize];
+    morph_pass_mut(src, &mut dst, &mut runs, el, dilate);
+    dst
+}
+
+/// In-place form of [`morph_pass`]: `dst` has the size of `src`, `runs` holds width x height values.
+pub fn morph_pass_mut(src: &GrayImage, dst: &mut GrayImage, runs: &mut [u32], el: &Element, dilate: bool) {
+    let (w, h) = (src.width() as usize, src.height() as usize);
+    let s = src.as_raw();
+    // The value that blocks the pass: a background pixel blocks erosion, a foreground one dilation.
+    let blocker: u8 = if dilate { 255 } else { 0 };
+    morph_runs(s, runs, w, h, blocker);
+    let d = dst.as_mut();
+    let (r, c) = ((el.height / 2) as i32, (el.width / 2) as i32);
+    for y in 0..h as i32 {
+        for x in 0..w as i32 {
+            let free = morph_free(runs, w as i32, h as i32, el, r, c, x, y);
+            // Erosion keeps foreground where no span holds background; dilation is the dual.
+            d[y as usize * w + x as usize] = if free != dilate { 255 } else { 0 };
+        }
+    }
+}
+
+/// Kernel `runs`: per row, the number of consecutive non-blocking pixels starting at each column.
+fn morph_runs(s: &[u8], runs: &mut [u32], w: usize, h: usize, blocker: u8) {
+    for y in 0..h {
+        let row = &s[y * w..(y + 1) * w];
+        let out = &mut runs[y * w..(y + 1) * w];
+        let mut run = 0u32;
+        for x in (0..w).rev() {
+            run = if row[x] == blocker { 0 } else { run + 1 };
+            out[x] = run;
+        }
+    }
+}
+
+/// Kernel `apply`: true when no span of the element placed at (x, y) holds a blocking pixel.
+#[allow(clippy::too_many_arguments)]
+#[inline]
+fn morph_free(runs: &[u32], w: i32, h: i32, el: &Element, r: i32, c: i32, x: i32, y: i32) -> bool {
+    for (i, &(j1, j2)) in el.rows.iter().enumerate() {
+        let yy = y + i as i32 - r;
+        if yy < 0 || yy >= h || j1 >= j2 {
+            continue;
+        }
+        let a = (x + j1 - c).max(0);
+        let b = (x + j2 - c).min(w);
+        if a >= b {
+            continue;
+        }
+        if (runs[(yy * w + a) as usize] as i32) < b - a {
+            return false;
+        }
+    }
+    true
+}
+
+/// `cv2.morphologyEx(mask, op, element, iterations=iterations)` on a 0/255 mask.
+pub fn morphology_ex(src: &GrayImage, op: MorphOp, el: &Element, iterations: u32) -> GrayImage {
+    let passes: Vec<bool> = morph_passes(op, iterations);
+    let mut cur = src.clone();
+    let mut tmp = GrayImage::new(src.width(), src.height());
+    let mut runs = vec![0u32; (src.width() * src.height()) as usize];
+    for dilate in passes {
+        morph_pass_mut(&cur, &mut tmp, &mut runs, el, dilate);
+        std::mem::swap(&mut cur, &mut tmp);
+    }
+    cur
+}
+
+/// The elementary passes of `op` (true = dilation), shared by the CPU and GPU paths.
+pub fn morph_passes(op: MorphOp, iterations: u32) -> Vec<bool> {
+    let n = iterations as usize;
+    match op {
+        MorphOp::Erode => vec![false; n],
+        MorphOp::Dilate => vec![true; n],
+        MorphOp::Open => [vec![false; n], vec![true; n]].concat(),
+        MorphOp::Close => [vec![true; n], vec![false; n]].concat(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Slow, obviously correct erosion/dilation with the element as a matrix.
+    fn reference(src: &GrayImage, el: &Element, dilate: bool) -> GrayImage {
+        let m = el.to_matrix();
+        let (r, c) = ((el.height / 2) as i32, (el.width / 2) as i32);
+        let mut out = GrayImage::new(src.width(), src.height());
+        for y in 0..src.height() as i32 {
+            for x in 0..src.width() as i32 {
+                let mut v = if dilate { 0u8 } else { 255u8 };
+                for i in 0..el.height as i32 {
+                    for j in 0..el.width as i32 {
+                        if m[(i * el.width as i32 + j) as usize] == 0 {
+                            continue;
+                        }
+                        let (xx, yy) = (x + j - c, y + i - r);
+                        if xx < 0 || yy < 0 || xx >= src.width() as i32 || yy >= src.height() as i32 {
+                            continue;
+                        }
+                        let p = src.get_pixel(xx as u32, yy as u32)[0];
+                        v = if dilate { v.max(p) } else { v.min(p) };
+                    }
+                }
+                out.put_pixel(x as u32, y as u32, image::Luma([v]));
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn passes_match_reference() {
+        let mut seed = 12345u64;
+        for &(w, h) in &[(1u32, 1u32), (2, 3), (37, 23), (64, 5)] {
+            let mut img = GrayImage::new(w, h);
+            for p in img.iter_mut() {
+                seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                *p = if (seed >> 33) % 3 == 0 { 0 } else { 255 };
+            }
+            for shape in [ElementShape::Rect, ElementShape::Cross, ElementShape::Ellipse] {
+                for &(kw, kh) in &[(1u32, 1u32), (3, 3), (5, 3), (7, 9), (11, 11)] {
+                    let el = Element::new(shape, kw, kh).unwrap();
+                    for dilate in [false, true] {
+                        assert_eq!(morph_pass(&img, &el, dilate), reference(&img, &el, dilate), "{w}x{h} {shape:?} {kw}x{kh} {dilate}");
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn ellipse_5_matches_opencv() {
+        // cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))
+        let e = Element::new(ElementShape::Ellipse, 5, 5).unwrap();
+        assert_eq!(
+            e.to_matrix(),
+            vec![0, 0, 1, 0, 0, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 0, 0, 1, 0, 0]
+        );
+        assert!(Element::new(ElementShape::Rect, 4, 3).is_err());
+    }
+}
