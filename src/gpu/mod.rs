@@ -55,6 +55,7 @@ impl GpuContext {
                     power_preference: wgpu::PowerPreference::from_env().unwrap_or(wgpu::PowerPreference::HighPerformance),
                     force_fallback_adapter: false,
                     compatible_surface: None,
+                    ..Default::default()
                 })
                 .await
                 .map_err(|e| Error::NoAdapter(format!("{e} (install a Vulkan driver, e.g. mesa-vulkan-drivers)")))?,

@@ -1,5 +1,303 @@
 //! Fruit-region extraction inside each detector box: the Cr-Cb map, Otsu, morphology, hole fill, main
-//! region (I_O) and convex hull (I_C). Each stage has a WGSL shader and a CPU mirror of the same name.
+//! region (I_O) and convex hull (I_C). Each stage has a WGSL shader and a CPU mirror of the same name;
+//! [`Segmenter`] runs a whole batch (any number of boxes over any number of frames) on either path.
 
+pub mod components;
+pub mod convex_hull;
 pub mod crcb;
+pub mod gpu;
+pub mod hole_fill;
+pub mod morphology;
 pub mod otsu;
+
+use crate::backend::{Backend, BackendUsed};
+use crate::error::{Error, Result};
+use crate::gpu::GpuContext;
+use image::{GrayImage, RgbImage};
+use morphology::{Element, ElementShape, MorphOp};
+use serde::{Deserialize, Serialize};
+
+/// A detector box in frame pixels: top-left corner and size (may reach outside the frame).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PixelBox {
+    /// Left edge, px.
+    pub x: f32,
+    /// Top edge, px.
+    pub y: f32,
+    /// Width, px.
+    pub w: f32,
+    /// Height, px.
+    pub h: f32,
+}
+
+/// A rectangle of whole pixels inside a frame: columns `x..x + w`, rows `y..y + h`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct CropRect {
+    /// First column, px.
+    pub x: u32,
+    /// First row, px.
+    pub y: u32,
+    /// Width, px.
+    pub w: u32,
+    /// Height, px.
+    pub h: u32,
+}
+
+/// One morphological step of the chain.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct MorphStep {
+    /// The operation.
+    pub op: MorphOp,
+    /// The element's shape.
+    pub shape: ElementShape,
+    /// The element's size in px (odd); `None` scales it with the box (see [`default_element_size`]).
+    pub size: Option<u32>,
+    /// Iterations (OpenCV's `iterations`).
+    pub iterations: u32,
+}
+
+/// Parameters of the segmentation chain.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SegmentParams {
+    /// Margin added on each side of the box, as a fraction of its width/height (default 0.10).
+    pub margin: f32,
+    /// Morphology applied to `M > t`, in order (default: open then close, ellipse, size scaled).
+    pub morphology: Vec<MorphStep>,
+    /// Fill holes (default true).
+    pub fill_holes: bool,
+    /// Keep every component instead of the largest (default false).
+    pub keep_all: bool,
+}
+
+impl Default for SegmentParams {
+    fn default() -> Self {
+        let step = |op| MorphStep { op, shape: ElementShape::Ellipse, size: None, iterations: 1 };
+        SegmentParams { margin: 0.10, morphology: vec![step(MorphOp::Open), step(MorphOp::Close)], fill_holes: true, keep_all: false }
+    }
+}
+
+/// The default element size for a box of `w` x `h` px: `min(w, h) / 20` rounded to the nearest odd
+/// number, clamped to 3..=21 (a 160 px fruit gets 9 px: it removes speckle and leaf stalks thinner
+/// than about 5% of the fruit without eating into its outline).
+pub fn default_element_size(w: u32, h: u32) -> u32 {
+    let s = (w.min(h) as f32 / 20.0).round() as u32;
+    let odd = if s % 2 == 0 { s + 1 } else { s };
+    odd.clamp(3, 21)
+}
+
+/// One box of a batch: which frame it is in, and the detector box.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BoxItem {
+    /// Index into the batch's frames.
+    pub frame: usize,
+    /// The detector box.
+    pub bbox: PixelBox,
+}
+
+/// The segmentation of one box.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BoxSegmentation {
+    /// Index of the frame.
+    pub frame: usize,
+    /// The detector box, as given.
+    pub bbox: PixelBox,
+    /// The crop (box plus margin, clipped to the frame) that every map and mask below covers.
+    pub crop: CropRect,
+    /// The Otsu threshold; foreground is `M > t`.
+    pub t: u8,
+    /// The Cr-Cb map M of the crop.
+    pub crcb: GrayImage,
+    /// The main region I_O (0/255) of the crop.
+    pub region: GrayImage,
+    /// The hull mask I_C (0/255) of the crop.
+    pub hull_mask: GrayImage,
+    /// Hull vertices in crop pixels (add `crop.x`, `crop.y` for frame pixels).
+    pub hull: Vec<(i32, i32)>,
+    /// Pixels in I_O.
+    pub region_area: u32,
+    /// Pixels in I_C.
+    pub hull_area: u32,
+}
+
+/// The result of a batch.
+#[derive(Debug, Clone)]
+pub struct SegmentOutput {
+    /// One entry per input box, in input order.
+    pub boxes: Vec<BoxSegmentation>,
+    /// Which backend ran.
+    pub backend: BackendUsed,
+}
+
+/// The crop of `b` grown by `margin` on each side and clipped to a `fw` x `fh` frame. Boxes wholly
+/// outside the frame, of zero or non-finite size, or frames of zero size are errors naming the box.
+pub fn crop_rect(b: &PixelBox, margin: f32, fw: u32, fh: u32, index: usize) -> Result<CropRect> {
+    if fw == 0 || fh == 0 {
+        return Err(Error::invalid(format!("box {index}: the frame has zero size")));
+    }
+    if ![b.x, b.y, b.w, b.h, margin].iter().all(|v| v.is_finite()) || b.w <= 0.0 || b.h <= 0.0 || margin < 0.0 {
+        return Err(Error::invalid(format!(
+            "box {index} (x {}, y {}, w {}, h {}): size must be positive and finite, margin {margin} non-negative",
+            b.x, b.y, b.w, b.h
+        )));
+    }
+    let (mx, my) = (b.w * margin, b.h * margin);
+    let x0 = (b.x - mx).floor().max(0.0);
+    let y0 = (b.y - my).floor().max(0.0);
+    let x1 = (b.x + b.w + mx).ceil().min(fw as f32);
+    let y1 = (b.y + b.h + my).ceil().min(fh as f32);
+    if x1 <= x0 || y1 <= y0 || b.x >= fw as f32 || b.y >= fh as f32 || b.x + b.w <= 0.0 || b.y + b.h <= 0.0 {
+        return Err(Error::invalid(format!(
+            "box {index} (x {}, y {}, w {}, h {}) lies wholly outside the {fw}x{fh} frame",
+            b.x, b.y, b.w, b.h
+        )));
+    }
+    Ok(CropRect { x: x0 as u32, y: y0 as u32, w: (x1 - x0) as u32, h: (y1 - y0) as u32 })
+}
+
+/// Copies the crop out of a frame.
+pub fn crop_rgb(frame: &RgbImage, c: &CropRect) -> RgbImage {
+    image::imageops::crop_imm(frame, c.x, c.y, c.w, c.h).to_image()
+}
+
+/// The structuring elements of every step for one box (crop size `w` x `h`, box size `bw` x `bh`).
+pub fn elements_for(params: &SegmentParams, bw: u32, bh: u32) -> Result<Vec<Element>> {
+    params
+        .morphology
+        .iter()
+        .map(|s| {
+            let k = s.size.unwrap_or_else(|| default_element_size(bw, bh));
+            Element::new(s.shape, k, k)
+        })
+        .collect()
+}
+
+/// Runs the chain on every box, on the CPU or the GPU. Holds the GPU context so that a robot loop
+/// reuses pipelines and buffers from frame to frame.
+pub struct Segmenter {
+    gpu: Option<&'static GpuContext>,
+}
+
+impl Segmenter {
+    /// Opens the backend: `Auto` takes the GPU when an adapter exists, `Gpu` errors without one.
+    pub fn new(backend: Backend) -> Result<Self> {
+        let gpu = match backend {
+            Backend::Cpu => None,
+            Backend::Gpu => Some(GpuContext::shared()?),
+            Backend::Auto => GpuContext::shared().ok(),
+        };
+        Ok(Segmenter { gpu })
+    }
+
+    /// The backend this segmenter runs.
+    pub fn backend(&self) -> BackendUsed {
+        match self.gpu {
+            Some(g) => BackendUsed { backend: "gpu".into(), adapter: g.adapter_name() },
+            None => BackendUsed::cpu(),
+        }
+    }
+
+    /// Segments every box of the batch. An empty batch gives an empty result.
+    pub fn run(&self, frames: &[&RgbImage], boxes: &[BoxItem], params: &SegmentParams) -> Result<SegmentOutput> {
+        let plan = plan_batch(frames, boxes, params)?;
+        let out = match self.gpu {
+            Some(g) => gpu::segment_gpu(g, frames, &plan, params)?,
+            None => plan.iter().map(|p| segment_box_cpu(frames[p.frame], p, params)).collect(),
+        };
+        Ok(SegmentOutput { boxes: out, backend: self.backend() })
+    }
+}
+
+/// One box with its crop and elements, validated.
+#[derive(Debug, Clone)]
+pub struct PlannedBox {
+    /// Frame index.
+    pub frame: usize,
+    /// The detector box.
+    pub bbox: PixelBox,
+    /// The crop.
+    pub crop: CropRect,
+    /// One element per morphology step.
+    pub elements: Vec<Element>,
+}
+
+/// Validates the batch and computes crops and elements.
+pub fn plan_batch(frames: &[&RgbImage], boxes: &[BoxItem], params: &SegmentParams) -> Result<Vec<PlannedBox>> {
+    if !params.margin.is_finite() || params.margin < 0.0 || params.margin > 10.0 {
+        return Err(Error::invalid(format!("margin {} must be in 0..=10", params.margin)));
+    }
+    for s in &params.morphology {
+        if s.iterations > 64 {
+            return Err(Error::invalid(format!("morphology iterations {} must be at most 64", s.iterations)));
+        }
+    }
+    boxes
+        .iter()
+        .enumerate()
+        .map(|(i, b)| {
+            let f = frames
+                .get(b.frame)
+                .ok_or_else(|| Error::invalid(format!("box {i}: frame {} not in the batch of {}", b.frame, frames.len())))?;
+            let crop = crop_rect(&b.bbox, params.margin, f.width(), f.height(), i)?;
+            let (bw, bh) = (b.bbox.w.round().max(1.0) as u32, b.bbox.h.round().max(1.0) as u32);
+            Ok(PlannedBox { frame: b.frame, bbox: b.bbox, crop, elements: elements_for(params, bw, bh)? })
+        })
+        .collect()
+}
+
+/// The whole chain on one box, on the CPU.
+pub fn segment_box_cpu(frame: &RgbImage, p: &PlannedBox, params: &SegmentParams) -> BoxSegmentation {
+    let rgb = crop_rgb(frame, &p.crop);
+    let m = crcb::crcb_from_rgb(&rgb);
+    let t = otsu::otsu_threshold(&otsu::histogram(&m, None));
+    let mut mask = otsu::threshold(&m, t);
+    for (s, el) in params.morphology.iter().zip(&p.elements) {
+        mask = morphology::morphology_ex(&mask, s.op, el, s.iterations);
+    }
+    if params.fill_holes {
+        mask = hole_fill::hole_fill(&mask);
+    }
+    let region = components::main_region(&mask, params.keep_all);
+    let hull = convex_hull::hull_chain(&convex_hull::row_extremes(&region));
+    let hull_mask = convex_hull::hull_mask(&hull, p.crop.w, p.crop.h);
+    finish(p, t, m, region, hull_mask, hull)
+}
+
+/// Assembles a [`BoxSegmentation`], counting the areas.
+pub fn finish(p: &PlannedBox, t: u8, m: GrayImage, region: GrayImage, hull_mask: GrayImage, hull: Vec<(i32, i32)>) -> BoxSegmentation {
+    let count = |g: &GrayImage| g.as_raw().iter().filter(|&&v| v != 0).count() as u32;
+    BoxSegmentation {
+        frame: p.frame,
+        bbox: p.bbox,
+        crop: p.crop,
+        t,
+        region_area: count(&region),
+        hull_area: count(&hull_mask),
+        crcb: m,
+        region,
+        hull_mask,
+        hull,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn crops_clip_and_reject() {
+        let b = PixelBox { x: -5.0, y: 10.0, w: 20.0, h: 10.0 };
+        assert_eq!(crop_rect(&b, 0.1, 100, 50, 0).unwrap(), CropRect { x: 0, y: 9, w: 18, h: 12 });
+        let out = PixelBox { x: 200.0, y: 10.0, w: 20.0, h: 10.0 };
+        assert!(crop_rect(&out, 0.1, 100, 50, 3).unwrap_err().to_string().contains("box 3"));
+        let zero = PixelBox { x: 2.0, y: 2.0, w: 0.0, h: 10.0 };
+        assert!(crop_rect(&zero, 0.1, 100, 50, 1).is_err());
+        assert!(crop_rect(&b, 0.1, 0, 0, 0).is_err());
+    }
+
+    #[test]
+    fn default_sizes() {
+        assert_eq!(default_element_size(160, 160), 9);
+        assert_eq!(default_element_size(10, 400), 3);
+        assert_eq!(default_element_size(2000, 2000), 21);
+    }
+}

@@ -1,0 +1,33 @@
+// Cr-Cb chromatic map M = clamp(Cr - Cb, 0, 255), OpenCV's 8-bit RGB2YCrCb fixed point.
+// CPU mirror: src/segment/crcb.rs. One thread per pixel of every crop of the batch.
+
+struct Pass { n_pixels: u32, n_tiles: u32, step: u32, mode: u32, n_steps: u32, value: u32, n_boxes: u32, keep_all: u32 }
+
+@group(0) @binding(0) var<uniform> P: Pass;
+@group(0) @binding(1) var<storage, read_write> rgb: array<u32>;   // r | g << 8 | b << 16
+@group(0) @binding(2) var<storage, read_write> m: array<u32>;
+
+const R2Y: i32 = 4899;
+const G2Y: i32 = 9617;
+const B2Y: i32 = 1868;
+const CR_W: i32 = 11682;
+const CB_W: i32 = 9241;
+const SHIFT: u32 = 14u;
+const HALF: i32 = 8192;
+
+@compute @workgroup_size(256)
+fn crcb(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let i = gid.x + gid.y * nwg.x * 256u;
+    if (i >= P.n_pixels) {
+        return;
+    }
+    let p = rgb[i];
+    let r = i32(p & 255u);
+    let g = i32((p >> 8u) & 255u);
+    let b = i32((p >> 16u) & 255u);
+    let y = (r * R2Y + g * G2Y + b * B2Y + HALF) >> SHIFT;
+    let delta = 128 << SHIFT;
+    let cr = clamp(((r - y) * CR_W + delta + HALF) >> SHIFT, 0, 255);
+    let cb = clamp(((b - y) * CB_W + delta + HALF) >> SHIFT, 0, 255);
+    m[i] = u32(clamp(cr - cb, 0, 255));
+}

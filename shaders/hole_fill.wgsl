@@ -1,0 +1,62 @@
+// Hole filling: background components (4-connected, labelled by components.wgsl with P.value = 0)
+// that touch the crop border stay background; the others become foreground.
+// CPU mirror: src/segment/hole_fill.rs.
+
+struct Pass { n_pixels: u32, n_tiles: u32, step: u32, mode: u32, n_steps: u32, value: u32, n_boxes: u32, keep_all: u32 }
+struct BoxInfo {
+    offset: u32, width: u32, height: u32, tile_start: u32,
+    row_start: u32, row_tile_start: u32, hull_offset: u32, t: u32,
+    hx0: u32, hy0: u32, hx1: u32, hy1: u32,
+    pad0: u32, pad1: u32, pad2: u32, pad3: u32,
+}
+
+const NO_LABEL: u32 = 0xffffffffu;
+
+@group(0) @binding(0) var<uniform> P: Pass;
+@group(0) @binding(1) var<storage, read_write> boxes: array<BoxInfo>;
+@group(0) @binding(2) var<storage, read_write> tile_box: array<u32>;
+@group(0) @binding(3) var<storage, read_write> src: array<u32>;
+@group(0) @binding(4) var<storage, read_write> dst: array<u32>;
+@group(0) @binding(5) var<storage, read_write> labels: array<u32>;
+@group(0) @binding(6) var<storage, read_write> border: array<atomic<u32>>;   // per label, zeroed
+
+@compute @workgroup_size(256)
+fn mark_border(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+               @builtin(local_invocation_index) li: u32) {
+    let tile = wid.x + wid.y * nwg.x;
+    if (tile >= P.n_tiles) {
+        return;
+    }
+    let b = boxes[tile_box[tile]];
+    let local = (tile - b.tile_start) * 256u + li;
+    if (local >= b.width * b.height) {
+        return;
+    }
+    let x = local % b.width;
+    let y = local / b.width;
+    let l = labels[b.offset + local];
+    if (l != NO_LABEL && (x == 0u || y == 0u || x + 1u == b.width || y + 1u == b.height)) {
+        atomicStore(&border[l], 1u);
+    }
+}
+
+@compute @workgroup_size(256)
+fn fill(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+        @builtin(local_invocation_index) li: u32) {
+    let tile = wid.x + wid.y * nwg.x;
+    if (tile >= P.n_tiles) {
+        return;
+    }
+    let b = boxes[tile_box[tile]];
+    let local = (tile - b.tile_start) * 256u + li;
+    if (local >= b.width * b.height) {
+        return;
+    }
+    let i = b.offset + local;
+    let l = labels[i];
+    var v = src[i];
+    if (l != NO_LABEL && atomicLoad(&border[l]) == 0u) {
+        v = 255u;
+    }
+    dst[i] = v;
+}
