@@ -27,7 +27,10 @@ pub struct BackendUsed {
 impl BackendUsed {
     /// The CPU path.
     pub fn cpu() -> Self {
-        BackendUsed { backend: "cpu".into(), adapter: "cpu".into() }
+        BackendUsed {
+            backend: "cpu".into(),
+            adapter: "cpu".into(),
+        }
     }
 }
 

@@ -9,7 +9,10 @@ pub const REQUIRE_DATA_ENV: &str = "CITRUS_REQUIRE_DATA";
 pub fn data_root() -> PathBuf {
     match std::env::var_os("CITRUS_DATA") {
         Some(p) => PathBuf::from(p),
-        None => PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..").join("shared").join("data"),
+        None => PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+            .join("..")
+            .join("shared")
+            .join("data"),
     }
 }
 
@@ -21,7 +24,10 @@ pub fn shared_data(test: &str, rel: &str) -> Option<PathBuf> {
         return Some(p);
     }
     if std::env::var_os(REQUIRE_DATA_ENV).is_some() {
-        panic!("{test}: {REQUIRE_DATA_ENV} is set but {} is missing", p.display());
+        panic!(
+            "{test}: {REQUIRE_DATA_ENV} is set but {} is missing",
+            p.display()
+        );
     }
     println!("SKIP {test}: {} is absent", p.display());
     None

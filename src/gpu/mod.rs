@@ -23,6 +23,7 @@ pub struct GpuContext {
     uncaptured: Arc<Mutex<Vec<String>>>,
     pipelines: Mutex<HashMap<String, Arc<Kernel>>>,
     buffers: Mutex<HashMap<String, wgpu::Buffer>>,
+    busy: Mutex<()>,
 }
 
 /// Environment variable that turns "no adapter" from a SKIP into a test failure (CI sets it).
@@ -35,7 +36,12 @@ impl GpuContext {
     }
 
     async fn new_async() -> Result<Self> {
-        let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
+        // Vulkan, Metal or DX12 unless WGPU_BACKEND says otherwise (GL needs a display).
+        let desc = wgpu::InstanceDescriptor {
+            backends: wgpu::Backends::PRIMARY,
+            ..wgpu::InstanceDescriptor::new_without_display_handle()
+        };
+        let instance = wgpu::Instance::new(desc.with_env());
         let adapters = instance.enumerate_adapters(wgpu::Backends::all()).await;
         let adapter = match std::env::var("WGPU_ADAPTER_NAME") {
             Ok(want) if !want.is_empty() => {
@@ -52,13 +58,18 @@ impl GpuContext {
             }
             _ => instance
                 .request_adapter(&wgpu::RequestAdapterOptions {
-                    power_preference: wgpu::PowerPreference::from_env().unwrap_or(wgpu::PowerPreference::HighPerformance),
+                    power_preference: wgpu::PowerPreference::from_env()
+                        .unwrap_or(wgpu::PowerPreference::HighPerformance),
                     force_fallback_adapter: false,
                     compatible_surface: None,
                     ..Default::default()
                 })
                 .await
-                .map_err(|e| Error::NoAdapter(format!("{e} (install a Vulkan driver, e.g. mesa-vulkan-drivers)")))?,
+                .map_err(|e| {
+                    Error::NoAdapter(format!(
+                        "{e} (install a Vulkan driver, e.g. mesa-vulkan-drivers)"
+                    ))
+                })?,
         };
         let info = adapter.get_info();
         let alimits = adapter.limits();
@@ -66,7 +77,8 @@ impl GpuContext {
         let mut limits = wgpu::Limits::default();
         limits.max_storage_buffer_binding_size = alimits.max_storage_buffer_binding_size;
         limits.max_buffer_size = alimits.max_buffer_size;
-        limits.max_storage_buffers_per_shader_stage = alimits.max_storage_buffers_per_shader_stage.min(16);
+        limits.max_storage_buffers_per_shader_stage =
+            alimits.max_storage_buffers_per_shader_stage.min(16);
         limits.max_compute_workgroups_per_dimension = alimits.max_compute_workgroups_per_dimension;
         let (device, queue) = adapter
             .request_device(&wgpu::DeviceDescriptor {
@@ -91,7 +103,12 @@ impl GpuContext {
                 u.push(e.to_string());
             }
         }));
-        log::info!("GPU adapter: {} ({:?}, {})", info.name, info.backend, info.driver);
+        log::info!(
+            "GPU adapter: {} ({:?}, {})",
+            info.name,
+            info.backend,
+            info.driver
+        );
         Ok(GpuContext {
             device,
             queue,
@@ -101,6 +118,7 @@ impl GpuContext {
             uncaptured,
             pipelines: Mutex::new(HashMap::new()),
             buffers: Mutex::new(HashMap::new()),
+            busy: Mutex::new(()),
         })
     }
 
@@ -113,6 +131,12 @@ impl GpuContext {
         }
     }
 
+    /// Exclusive use of the context's pooled buffers for one batch: hold the guard while a batch's
+    /// buffers are written, dispatched and read back, so that threads sharing the context queue up.
+    pub fn exclusive(&self) -> std::sync::MutexGuard<'_, ()> {
+        self.busy.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
     /// The adapter's description.
     pub fn adapter_info(&self) -> &wgpu::AdapterInfo {
         &self.info
@@ -120,7 +144,10 @@ impl GpuContext {
 
     /// `name (backend, driver)` of the adapter, for logs and outputs.
     pub fn adapter_name(&self) -> String {
-        format!("{} ({:?}, {})", self.info.name, self.info.backend, self.info.driver)
+        format!(
+            "{} ({:?}, {})",
+            self.info.name, self.info.backend, self.info.driver
+        )
     }
 
     /// The device limits in force.
@@ -144,17 +171,26 @@ impl GpuContext {
     /// The kernel `entry` of shader `shader` (a file name in `shaders/` without `.wgsl`), built once
     /// and cached. `layout[i]` is the kind of `@binding(i)` of `@group(0)`; `constants` set the
     /// shader's `override` constants.
-    pub fn kernel(&self, shader: &str, entry: &str, layout: &[BindKind], constants: &[(&str, f64)]) -> Result<Arc<Kernel>> {
+    pub fn kernel(
+        &self,
+        shader: &str,
+        entry: &str,
+        layout: &[BindKind],
+        constants: &[(&str, f64)],
+    ) -> Result<Arc<Kernel>> {
         let key = format!("{shader}:{entry}:{layout:?}:{constants:?}");
         if let Some(p) = self.pipelines.lock().map_err(poisoned)?.get(&key) {
             return Ok(p.clone());
         }
-        let source = shaders::source(shader).ok_or_else(|| Error::Gpu(format!("unknown shader {shader}")))?;
+        let source = shaders::source(shader)
+            .ok_or_else(|| Error::Gpu(format!("unknown shader {shader}")))?;
         let kernel = self.scoped(|| {
-            let module = self.device.create_shader_module(wgpu::ShaderModuleDescriptor {
-                label: Some(shader),
-                source: wgpu::ShaderSource::Wgsl(source.into()),
-            });
+            let module = self
+                .device
+                .create_shader_module(wgpu::ShaderModuleDescriptor {
+                    label: Some(shader),
+                    source: wgpu::ShaderSource::Wgsl(source.into()),
+                });
             let entries: Vec<wgpu::BindGroupLayoutEntry> = layout
                 .iter()
                 .enumerate()
@@ -164,7 +200,9 @@ impl GpuContext {
                     ty: wgpu::BindingType::Buffer {
                         ty: match k {
                             BindKind::Uniform => wgpu::BufferBindingType::Uniform,
-                            BindKind::Storage => wgpu::BufferBindingType::Storage { read_only: false },
+                            BindKind::Storage => {
+                                wgpu::BufferBindingType::Storage { read_only: false }
+                            }
                         },
                         has_dynamic_offset: false,
                         min_binding_size: None,
@@ -172,24 +210,42 @@ impl GpuContext {
                     count: None,
                 })
                 .collect();
-            let bgl = self.device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor { label: Some(&key), entries: &entries });
-            let pl = self.device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-                label: Some(&key),
-                bind_group_layouts: &[Some(&bgl)],
-                immediate_size: 0,
-            });
-            let pipeline = self.device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-                label: Some(&key),
-                layout: Some(&pl),
-                module: &module,
-                entry_point: Some(entry),
-                compilation_options: wgpu::PipelineCompilationOptions { constants, ..Default::default() },
-                cache: None,
-            });
-            Kernel { pipeline, layout: bgl }
+            let bgl = self
+                .device
+                .create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+                    label: Some(&key),
+                    entries: &entries,
+                });
+            let pl = self
+                .device
+                .create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+                    label: Some(&key),
+                    bind_group_layouts: &[Some(&bgl)],
+                    immediate_size: 0,
+                });
+            let pipeline = self
+                .device
+                .create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                    label: Some(&key),
+                    layout: Some(&pl),
+                    module: &module,
+                    entry_point: Some(entry),
+                    compilation_options: wgpu::PipelineCompilationOptions {
+                        constants,
+                        ..Default::default()
+                    },
+                    cache: None,
+                });
+            Kernel {
+                pipeline,
+                layout: bgl,
+            }
         })?;
         let kernel = Arc::new(kernel);
-        self.pipelines.lock().map_err(poisoned)?.insert(key, kernel.clone());
+        self.pipelines
+            .lock()
+            .map_err(poisoned)?
+            .insert(key, kernel.clone());
         Ok(kernel)
     }
 
@@ -204,9 +260,16 @@ impl GpuContext {
         {
             return Ok(b.clone());
         }
-        let cap = size.next_power_of_two().min(self.limits.max_buffer_size.max(size));
+        let cap = size
+            .next_power_of_two()
+            .min(self.limits.max_buffer_size.max(size));
         let buf = self.scoped(|| {
-            self.device.create_buffer(&wgpu::BufferDescriptor { label: Some(key), size: cap, usage, mapped_at_creation: false })
+            self.device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some(key),
+                size: cap,
+                usage,
+                mapped_at_creation: false,
+            })
         })?;
         pool.insert(key.to_string(), buf.clone());
         Ok(buf)
@@ -230,7 +293,13 @@ impl GpuContext {
 
     /// A storage buffer (`STORAGE | COPY_SRC | COPY_DST`) from the pool.
     pub fn storage(&self, key: &str, size: u64) -> Result<wgpu::Buffer> {
-        self.buffer(key, size, wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC | wgpu::BufferUsages::COPY_DST)
+        self.buffer(
+            key,
+            size,
+            wgpu::BufferUsages::STORAGE
+                | wgpu::BufferUsages::COPY_SRC
+                | wgpu::BufferUsages::COPY_DST,
+        )
     }
 
     /// Runs `f` inside validation and out-of-memory error scopes; an error caught there, an
@@ -257,18 +326,34 @@ impl GpuContext {
         let entries: Vec<wgpu::BindGroupEntry> = resources
             .iter()
             .enumerate()
-            .map(|(i, r)| wgpu::BindGroupEntry { binding: i as u32, resource: r.clone() })
+            .map(|(i, r)| wgpu::BindGroupEntry {
+                binding: i as u32,
+                resource: r.clone(),
+            })
             .collect();
-        self.device.create_bind_group(&wgpu::BindGroupDescriptor { label: None, layout: &kernel.layout, entries: &entries })
+        self.device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: None,
+            layout: &kernel.layout,
+            entries: &entries,
+        })
     }
 
     /// Records a dispatch of `groups` workgroups (split over y when over the per-dimension limit).
-    pub fn dispatch(&self, enc: &mut wgpu::CommandEncoder, kernel: &Kernel, bind: &wgpu::BindGroup, groups: u32) {
+    pub fn dispatch(
+        &self,
+        enc: &mut wgpu::CommandEncoder,
+        kernel: &Kernel,
+        bind: &wgpu::BindGroup,
+        groups: u32,
+    ) {
         if groups == 0 {
             return;
         }
         let (x, y) = split_groups(groups, self.limits.max_compute_workgroups_per_dimension);
-        let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: None, timestamp_writes: None });
+        let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
+            label: None,
+            timestamp_writes: None,
+        });
         pass.set_pipeline(&kernel.pipeline);
         pass.set_bind_group(0, bind, &[]);
         pass.dispatch_workgroups(x, y, 1);
@@ -276,7 +361,11 @@ impl GpuContext {
 
     /// Submits `enc`, copies the first `size` bytes of `src` into a mapped staging buffer and returns
     /// them. Waits for the GPU.
-    pub fn submit_and_read(&self, mut enc: wgpu::CommandEncoder, reads: &[(&wgpu::Buffer, u64)]) -> Result<Vec<Vec<u8>>> {
+    pub fn submit_and_read(
+        &self,
+        mut enc: wgpu::CommandEncoder,
+        reads: &[(&wgpu::Buffer, u64)],
+    ) -> Result<Vec<Vec<u8>>> {
         let mut staging = Vec::new();
         for (i, (src, size)) in reads.iter().enumerate() {
             let size = size.next_multiple_of(4).max(4);
@@ -302,7 +391,9 @@ impl GpuContext {
                 .map_err(|e| Error::Gpu(format!("map_async: {e}")))?
                 .map_err(|e| Error::Gpu(format!("map_async: {e}")))?;
             {
-                let view = st.get_mapped_range(..*size).map_err(|e| Error::Gpu(format!("get_mapped_range: {e}")))?;
+                let view = st
+                    .get_mapped_range(..*size)
+                    .map_err(|e| Error::Gpu(format!("get_mapped_range: {e}")))?;
                 out.push(view[..*want as usize].to_vec());
             }
             st.unmap();
@@ -313,7 +404,8 @@ impl GpuContext {
 
     /// A new command encoder.
     pub fn encoder(&self) -> wgpu::CommandEncoder {
-        self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: None })
+        self.device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: None })
     }
 }
 
@@ -337,7 +429,11 @@ pub struct Kernel {
 
 /// Workgroup grid (x, y) covering `groups` groups with x at most `max`.
 pub fn split_groups(groups: u32, max: u32) -> (u32, u32) {
-    if groups <= max { (groups, 1) } else { (max, groups.div_ceil(max)) }
+    if groups <= max {
+        (groups, 1)
+    } else {
+        (max, groups.div_ceil(max))
+    }
 }
 
 fn poisoned<T>(_: T) -> Error {

@@ -41,7 +41,9 @@ pub fn label_components(mask: &GrayImage, value: u8, conn: Connectivity) -> Vec<
     let (w, h) = (mask.width() as usize, mask.height() as usize);
     let m = mask.as_raw();
     // uf_init
-    let mut parent: Vec<u32> = (0..w * h).map(|i| if m[i] == value { i as u32 } else { NO_LABEL }).collect();
+    let mut parent: Vec<u32> = (0..w * h)
+        .map(|i| if m[i] == value { i as u32 } else { NO_LABEL })
+        .collect();
     // uf_merge: every pixel unites with its already-visited neighbours.
     for y in 0..h {
         for x in 0..w {

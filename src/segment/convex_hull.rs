@@ -68,8 +68,10 @@ pub fn inside_hull(v: &[(i32, i32)], p: (i32, i32)) -> bool {
         2 => {
             let (a, b) = (v[0], v[1]);
             cross(a, b, p) == 0
-                && (p.0 - a.0) as i64 * (b.0 - a.0) as i64 + (p.1 - a.1) as i64 * (b.1 - a.1) as i64 >= 0
-                && (p.0 - b.0) as i64 * (a.0 - b.0) as i64 + (p.1 - b.1) as i64 * (a.1 - b.1) as i64 >= 0
+                && (p.0 - a.0) as i64 * (b.0 - a.0) as i64 + (p.1 - a.1) as i64 * (b.1 - a.1) as i64
+                    >= 0
+                && (p.0 - b.0) as i64 * (a.0 - b.0) as i64 + (p.1 - b.1) as i64 * (a.1 - b.1) as i64
+                    >= 0
         }
         n => (0..n).all(|i| cross(v[i], v[(i + 1) % n], p) >= 0),
     }
@@ -77,7 +79,11 @@ pub fn inside_hull(v: &[(i32, i32)], p: (i32, i32)) -> bool {
 
 fn div_floor(a: i64, b: i64) -> i64 {
     let q = a / b;
-    if (a % b != 0) && ((a < 0) != (b < 0)) { q - 1 } else { q }
+    if (a % b != 0) && ((a < 0) != (b < 0)) {
+        q - 1
+    } else {
+        q
+    }
 }
 
 fn div_ceil(a: i64, b: i64) -> i64 {
@@ -133,7 +139,9 @@ mod tests {
     use super::*;
 
     fn lcg(seed: &mut u64) -> u32 {
-        *seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        *seed = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
         (*seed >> 33) as u32
     }
 
@@ -144,14 +152,22 @@ mod tests {
             for density in [0u32, 1, 5, 50] {
                 let mut m = GrayImage::new(w, h);
                 for p in m.iter_mut() {
-                    *p = if lcg(&mut seed) % 100 < density { 255 } else { 0 };
+                    *p = if lcg(&mut seed) % 100 < density {
+                        255
+                    } else {
+                        0
+                    };
                 }
                 let v = hull_chain(&row_extremes(&m));
                 let hm = hull_mask(&v, w, h);
                 for y in 0..h {
                     for x in 0..w {
                         let inside = inside_hull(&v, (x as i32, y as i32));
-                        assert_eq!(hm.get_pixel(x, y)[0] != 0, inside, "{w}x{h} d{density} ({x},{y}) hull {v:?}");
+                        assert_eq!(
+                            hm.get_pixel(x, y)[0] != 0,
+                            inside,
+                            "{w}x{h} d{density} ({x},{y}) hull {v:?}"
+                        );
                         if m.get_pixel(x, y)[0] != 0 {
                             assert!(inside, "region pixel outside its hull");
                         }

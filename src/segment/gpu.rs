@@ -72,7 +72,9 @@ fn layout(plan: &[PlannedBox], params: &SegmentParams) -> Result<Layout> {
     for (bi, p) in plan.iter().enumerate() {
         let (w, h) = (p.crop.w, p.crop.h);
         if w >= 16384 || h >= 16384 {
-            return Err(Error::invalid(format!("box {bi}: crop {w}x{h} exceeds the GPU path's 16383 px per side")));
+            return Err(Error::invalid(format!(
+                "box {bi}: crop {w}x{h} exceeds the GPU path's 16383 px per side"
+            )));
         }
         let tiles = (w * h).div_ceil(PIXEL_TILE);
         let row_tiles = h.div_ceil(ROW_TILE);
@@ -92,8 +94,10 @@ fn layout(plan: &[PlannedBox], params: &SegmentParams) -> Result<Layout> {
             hy1: h,
             pad: [0; 4],
         });
-        l.tile_box.extend(std::iter::repeat_n(bi as u32, tiles as usize));
-        l.row_tile_box.extend(std::iter::repeat_n(bi as u32, row_tiles as usize));
+        l.tile_box
+            .extend(std::iter::repeat_n(bi as u32, tiles as usize));
+        l.row_tile_box
+            .extend(std::iter::repeat_n(bi as u32, row_tiles as usize));
         l.n_pixels = l
             .n_pixels
             .checked_add(w * h)
@@ -103,7 +107,8 @@ fn layout(plan: &[PlannedBox], params: &SegmentParams) -> Result<Layout> {
         for s in 0..n_steps {
             match p.elements.get(s) {
                 Some(el) => {
-                    l.elem_index.push([l.elems.len() as u32, el.height, el.width, 0]);
+                    l.elem_index
+                        .push([l.elems.len() as u32, el.height, el.width, 0]);
                     l.elems.extend(el.rows.iter().map(|&(a, b)| [a, b]));
                 }
                 None => l.elem_index.push([0, 0, 0, 0]),
@@ -117,7 +122,13 @@ fn layout(plan: &[PlannedBox], params: &SegmentParams) -> Result<Layout> {
 }
 
 /// Runs the chain on the GPU, splitting the batch where it would exceed the device's buffer limits.
-pub fn segment_gpu(ctx: &GpuContext, frames: &[&RgbImage], plan: &[PlannedBox], params: &SegmentParams) -> Result<Vec<BoxSegmentation>> {
+pub fn segment_gpu(
+    ctx: &GpuContext,
+    frames: &[&RgbImage],
+    plan: &[PlannedBox],
+    params: &SegmentParams,
+) -> Result<Vec<BoxSegmentation>> {
+    let _guard = ctx.exclusive();
     let max_px = (ctx.max_binding_bytes() / 4).min(u32::MAX as u64 / 2);
     let mut out = Vec::with_capacity(plan.len());
     let mut start = 0;
@@ -158,7 +169,11 @@ fn encode(ctx: &GpuContext, key: &str, list: &[Dispatch]) -> Result<wgpu::Comman
         let o = k * UNIFORM_STRIDE as usize;
         uniforms[o..o + std::mem::size_of::<Pass>()].copy_from_slice(bytemuck::bytes_of(&d.pass));
     }
-    let ubuf = ctx.buffer(key, uniforms.len() as u64, wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST)?;
+    let ubuf = ctx.buffer(
+        key,
+        uniforms.len() as u64,
+        wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+    )?;
     ctx.queue.write_buffer(&ubuf, 0, &uniforms);
     let mut enc = ctx.encoder();
     ctx.scoped(|| {
@@ -185,7 +200,12 @@ fn kernel(ctx: &GpuContext, shader: &str, entry: &str, n_storage: usize) -> Resu
     ctx.kernel(shader, entry, &layout, &[])
 }
 
-fn segment_chunk(ctx: &GpuContext, frames: &[&RgbImage], plan: &[PlannedBox], params: &SegmentParams) -> Result<Vec<BoxSegmentation>> {
+fn segment_chunk(
+    ctx: &GpuContext,
+    frames: &[&RgbImage],
+    plan: &[PlannedBox],
+    params: &SegmentParams,
+) -> Result<Vec<BoxSegmentation>> {
     if plan.is_empty() {
         return Ok(Vec::new());
     }
@@ -203,8 +223,12 @@ fn segment_chunk(ctx: &GpuContext, frames: &[&RgbImage], plan: &[PlannedBox], pa
         let raw = f.as_raw();
         let fw = f.width() as usize;
         for y in p.crop.y..p.crop.y + p.crop.h {
-            let row = &raw[(y as usize * fw + p.crop.x as usize) * 3..(y as usize * fw + (p.crop.x + p.crop.w) as usize) * 3];
-            rgb.extend(row.chunks_exact(3).map(|c| c[0] as u32 | (c[1] as u32) << 8 | (c[2] as u32) << 16));
+            let row = &raw[(y as usize * fw + p.crop.x as usize) * 3
+                ..(y as usize * fw + (p.crop.x + p.crop.w) as usize) * 3];
+            rgb.extend(
+                row.chunks_exact(3)
+                    .map(|c| c[0] as u32 | (c[1] as u32) << 8 | (c[2] as u32) << 16),
+            );
         }
     }
 
@@ -215,18 +239,44 @@ fn segment_chunk(ctx: &GpuContext, frames: &[&RgbImage], plan: &[PlannedBox], pa
     let b_rtiles = ctx.storage_with("seg.row_tile_box", &l.row_tile_box)?;
     let b_m = ctx.storage("seg.m", px_bytes)?;
     let b_hist = ctx.storage("seg.hist", nb as u64 * 256 * 4)?;
-    let base = Pass { n_pixels: l.n_pixels, n_tiles, n_steps, n_boxes: nb, keep_all: params.keep_all as u32, ..Default::default() };
+    let base = Pass {
+        n_pixels: l.n_pixels,
+        n_tiles,
+        n_steps,
+        n_boxes: nb,
+        keep_all: params.keep_all as u32,
+        ..Default::default()
+    };
     let pixel_groups = n_tiles;
 
     // Submission 1: Cr-Cb map and histograms.
     let k_crcb = kernel(ctx, "crcb", "crcb", 2)?;
     let k_hist = kernel(ctx, "histogram", "histogram", 4)?;
     let list = vec![
-        Dispatch { kernel: k_crcb, buffers: vec![b_rgb.clone(), b_m.clone()], pass: base, groups: l.n_pixels.div_ceil(256), clear_before: vec![] },
-        Dispatch { kernel: k_hist, buffers: vec![b_boxes.clone(), b_tiles.clone(), b_m.clone(), b_hist.clone()], pass: base, groups: pixel_groups, clear_before: vec![(b_hist.clone(), nb as u64 * 256 * 4)] },
+        Dispatch {
+            kernel: k_crcb,
+            buffers: vec![b_rgb.clone(), b_m.clone()],
+            pass: base,
+            groups: l.n_pixels.div_ceil(256),
+            clear_before: vec![],
+        },
+        Dispatch {
+            kernel: k_hist,
+            buffers: vec![
+                b_boxes.clone(),
+                b_tiles.clone(),
+                b_m.clone(),
+                b_hist.clone(),
+            ],
+            pass: base,
+            groups: pixel_groups,
+            clear_before: vec![(b_hist.clone(), nb as u64 * 256 * 4)],
+        },
     ];
     let enc = encode(ctx, "seg.uniform1", &list)?;
-    let hist_bytes = ctx.submit_and_read(enc, &[(&b_hist, nb as u64 * 256 * 4)])?.remove(0);
+    let hist_bytes = ctx
+        .submit_and_read(enc, &[(&b_hist, nb as u64 * 256 * 4)])?
+        .remove(0);
     let hists: &[u32] = bytemuck::cast_slice(&hist_bytes);
     let mut ts = Vec::with_capacity(plan.len());
     for (bi, info) in l.infos.iter_mut().enumerate() {
@@ -251,7 +301,8 @@ fn segment_chunk(ctx: &GpuContext, frames: &[&RgbImage], plan: &[PlannedBox], pa
     let b_hull = ctx.storage("seg.hull", l.hull_slots as u64 * 8)?;
     let b_hcount = ctx.storage("seg.hull_count", nb as u64 * 4)?;
     let best_init: Vec<u32> = (0..nb).flat_map(|_| [0u32, u32::MAX]).collect();
-    ctx.queue.write_buffer(&b_best, 0, bytemuck::cast_slice(&best_init));
+    ctx.queue
+        .write_buffer(&b_best, 0, bytemuck::cast_slice(&best_init));
 
     let k_thr = kernel(ctx, "threshold", "threshold", 4)?;
     let k_runs = kernel(ctx, "morphology", "runs_pass", 7)?;
@@ -271,22 +322,70 @@ fn segment_chunk(ctx: &GpuContext, frames: &[&RgbImage], plan: &[PlannedBox], pa
 
     let mut list = Vec::new();
     let (mut cur, mut other) = (b_a.clone(), b_b.clone());
-    list.push(Dispatch { kernel: k_thr, buffers: vec![b_boxes.clone(), b_tiles.clone(), b_m.clone(), cur.clone()], pass: base, groups: pixel_groups, clear_before: vec![] });
+    list.push(Dispatch {
+        kernel: k_thr,
+        buffers: vec![b_boxes.clone(), b_tiles.clone(), b_m.clone(), cur.clone()],
+        pass: base,
+        groups: pixel_groups,
+        clear_before: vec![],
+    });
     for (s, step) in params.morphology.iter().enumerate() {
         for dilate in super::morphology::morph_passes(step.op, step.iterations) {
-            let pass = Pass { step: s as u32, mode: dilate as u32, ..base };
-            let bufs = |tiles: &wgpu::Buffer| {
-                vec![b_boxes.clone(), tiles.clone(), cur.clone(), other.clone(), b_runs.clone(), b_elems.clone(), b_eidx.clone()]
+            let pass = Pass {
+                step: s as u32,
+                mode: dilate as u32,
+                ..base
             };
-            list.push(Dispatch { kernel: k_runs.clone(), buffers: bufs(&b_rtiles), pass: Pass { n_tiles: n_row_tiles, ..pass }, groups: n_row_tiles, clear_before: vec![] });
-            list.push(Dispatch { kernel: k_apply.clone(), buffers: bufs(&b_tiles), pass, groups: pixel_groups, clear_before: vec![] });
+            let bufs = |tiles: &wgpu::Buffer| {
+                vec![
+                    b_boxes.clone(),
+                    tiles.clone(),
+                    cur.clone(),
+                    other.clone(),
+                    b_runs.clone(),
+                    b_elems.clone(),
+                    b_eidx.clone(),
+                ]
+            };
+            list.push(Dispatch {
+                kernel: k_runs.clone(),
+                buffers: bufs(&b_rtiles),
+                pass: Pass {
+                    n_tiles: n_row_tiles,
+                    ..pass
+                },
+                groups: n_row_tiles,
+                clear_before: vec![],
+            });
+            list.push(Dispatch {
+                kernel: k_apply.clone(),
+                buffers: bufs(&b_tiles),
+                pass,
+                groups: pixel_groups,
+                clear_before: vec![],
+            });
             std::mem::swap(&mut cur, &mut other);
         }
     }
     let uf = |list: &mut Vec<Dispatch>, src: &wgpu::Buffer, value: u32, conn: u32| {
-        let pass = Pass { value, mode: conn, ..base };
+        let pass = Pass {
+            value,
+            mode: conn,
+            ..base
+        };
         for k in [&k_init, &k_merge, &k_comp] {
-            list.push(Dispatch { kernel: k.clone(), buffers: vec![b_boxes.clone(), b_tiles.clone(), src.clone(), b_parent.clone()], pass, groups: pixel_groups, clear_before: vec![] });
+            list.push(Dispatch {
+                kernel: k.clone(),
+                buffers: vec![
+                    b_boxes.clone(),
+                    b_tiles.clone(),
+                    src.clone(),
+                    b_parent.clone(),
+                ],
+                pass,
+                groups: pixel_groups,
+                clear_before: vec![],
+            });
         }
     };
     if params.fill_holes {
@@ -295,10 +394,21 @@ fn segment_chunk(ctx: &GpuContext, frames: &[&RgbImage], plan: &[PlannedBox], pa
             let first = Arc::ptr_eq(k, &k_mark);
             list.push(Dispatch {
                 kernel: k.clone(),
-                buffers: vec![b_boxes.clone(), b_tiles.clone(), cur.clone(), other.clone(), b_parent.clone(), b_flag.clone()],
+                buffers: vec![
+                    b_boxes.clone(),
+                    b_tiles.clone(),
+                    cur.clone(),
+                    other.clone(),
+                    b_parent.clone(),
+                    b_flag.clone(),
+                ],
                 pass: base,
                 groups: pixel_groups,
-                clear_before: if first { vec![(b_flag.clone(), px_bytes)] } else { vec![] },
+                clear_before: if first {
+                    vec![(b_flag.clone(), px_bytes)]
+                } else {
+                    vec![]
+                },
             });
         }
         std::mem::swap(&mut cur, &mut other);
@@ -309,23 +419,71 @@ fn segment_chunk(ctx: &GpuContext, frames: &[&RgbImage], plan: &[PlannedBox], pa
         let first = Arc::ptr_eq(k, &k_area);
         list.push(Dispatch {
             kernel: k.clone(),
-            buffers: vec![b_boxes.clone(), b_tiles.clone(), cur.clone(), other.clone(), b_parent.clone(), b_runs.clone(), b_best.clone()],
+            buffers: vec![
+                b_boxes.clone(),
+                b_tiles.clone(),
+                cur.clone(),
+                other.clone(),
+                b_parent.clone(),
+                b_runs.clone(),
+                b_best.clone(),
+            ],
             pass: base,
             groups: pixel_groups,
-            clear_before: if first { vec![(b_runs.clone(), px_bytes)] } else { vec![] },
+            clear_before: if first {
+                vec![(b_runs.clone(), px_bytes)]
+            } else {
+                vec![]
+            },
         });
     }
     std::mem::swap(&mut cur, &mut other);
     let region_buf = cur.clone();
     let hull_bufs = |tiles: &wgpu::Buffer| {
-        vec![b_boxes.clone(), tiles.clone(), region_buf.clone(), b_ext.clone(), b_hull.clone(), b_hcount.clone(), b_m.clone()]
+        vec![
+            b_boxes.clone(),
+            tiles.clone(),
+            region_buf.clone(),
+            b_ext.clone(),
+            b_hull.clone(),
+            b_hcount.clone(),
+            b_m.clone(),
+        ]
     };
-    list.push(Dispatch { kernel: k_ext, buffers: hull_bufs(&b_rtiles), pass: Pass { n_tiles: n_row_tiles, ..base }, groups: n_row_tiles, clear_before: vec![] });
-    list.push(Dispatch { kernel: k_chain, buffers: hull_bufs(&b_tiles), pass: base, groups: nb.div_ceil(64), clear_before: vec![] });
-    list.push(Dispatch { kernel: k_hmask, buffers: hull_bufs(&b_tiles), pass: base, groups: pixel_groups, clear_before: vec![] });
+    list.push(Dispatch {
+        kernel: k_ext,
+        buffers: hull_bufs(&b_rtiles),
+        pass: Pass {
+            n_tiles: n_row_tiles,
+            ..base
+        },
+        groups: n_row_tiles,
+        clear_before: vec![],
+    });
+    list.push(Dispatch {
+        kernel: k_chain,
+        buffers: hull_bufs(&b_tiles),
+        pass: base,
+        groups: nb.div_ceil(64),
+        clear_before: vec![],
+    });
+    list.push(Dispatch {
+        kernel: k_hmask,
+        buffers: hull_bufs(&b_tiles),
+        pass: base,
+        groups: pixel_groups,
+        clear_before: vec![],
+    });
 
     let enc = encode(ctx, "seg.uniform2", &list)?;
-    let reads = ctx.submit_and_read(enc, &[(&b_m, px_bytes), (&b_hull, l.hull_slots as u64 * 8), (&b_hcount, nb as u64 * 4)])?;
+    let reads = ctx.submit_and_read(
+        enc,
+        &[
+            (&b_m, px_bytes),
+            (&b_hull, l.hull_slots as u64 * 8),
+            (&b_hcount, nb as u64 * 4),
+        ],
+    )?;
     let packed: &[u32] = bytemuck::cast_slice(&reads[0]);
     let hull: &[[i32; 2]] = bytemuck::cast_slice(&reads[1]);
     let counts: &[u32] = bytemuck::cast_slice(&reads[2]);
@@ -334,16 +492,34 @@ fn segment_chunk(ctx: &GpuContext, frames: &[&RgbImage], plan: &[PlannedBox], pa
     for (bi, p) in plan.iter().enumerate() {
         let info = &l.infos[bi];
         let px = &packed[info.offset as usize..(info.offset + info.width * info.height) as usize];
-        let m = GrayImage::from_raw(info.width, info.height, px.iter().map(|&v| (v & 255) as u8).collect());
-        let region = GrayImage::from_raw(info.width, info.height, px.iter().map(|&v| if v & 256 != 0 { 255 } else { 0 }).collect());
-        let hm = GrayImage::from_raw(info.width, info.height, px.iter().map(|&v| if v & 512 != 0 { 255 } else { 0 }).collect());
+        let m = GrayImage::from_raw(
+            info.width,
+            info.height,
+            px.iter().map(|&v| (v & 255) as u8).collect(),
+        );
+        let region = GrayImage::from_raw(
+            info.width,
+            info.height,
+            px.iter()
+                .map(|&v| if v & 256 != 0 { 255 } else { 0 })
+                .collect(),
+        );
+        let hm = GrayImage::from_raw(
+            info.width,
+            info.height,
+            px.iter()
+                .map(|&v| if v & 512 != 0 { 255 } else { 0 })
+                .collect(),
+        );
         let (Some(m), Some(region), Some(hm)) = (m, region, hm) else {
             return Err(Error::Gpu("read-back size mismatch".into()));
         };
         let n = counts[bi] as usize;
         let cap = (4 * info.height + 4) as usize;
         if n > cap {
-            return Err(Error::Gpu(format!("box {bi}: hull count {n} over its capacity {cap}")));
+            return Err(Error::Gpu(format!(
+                "box {bi}: hull count {n} over its capacity {cap}"
+            )));
         }
         let o = info.hull_offset as usize;
         let verts: Vec<(i32, i32)> = hull[o..o + n].iter().map(|v| (v[0], v[1])).collect();

@@ -71,8 +71,18 @@ pub struct SegmentParams {
 
 impl Default for SegmentParams {
     fn default() -> Self {
-        let step = |op| MorphStep { op, shape: ElementShape::Ellipse, size: None, iterations: 1 };
-        SegmentParams { margin: 0.10, morphology: vec![step(MorphOp::Open), step(MorphOp::Close)], fill_holes: true, keep_all: false }
+        let step = |op| MorphStep {
+            op,
+            shape: ElementShape::Ellipse,
+            size: None,
+            iterations: 1,
+        };
+        SegmentParams {
+            margin: 0.10,
+            morphology: vec![step(MorphOp::Open), step(MorphOp::Close)],
+            fill_holes: true,
+            keep_all: false,
+        }
     }
 }
 
@@ -132,9 +142,15 @@ pub struct SegmentOutput {
 /// outside the frame, of zero or non-finite size, or frames of zero size are errors naming the box.
 pub fn crop_rect(b: &PixelBox, margin: f32, fw: u32, fh: u32, index: usize) -> Result<CropRect> {
     if fw == 0 || fh == 0 {
-        return Err(Error::invalid(format!("box {index}: the frame has zero size")));
+        return Err(Error::invalid(format!(
+            "box {index}: the frame has zero size"
+        )));
     }
-    if ![b.x, b.y, b.w, b.h, margin].iter().all(|v| v.is_finite()) || b.w <= 0.0 || b.h <= 0.0 || margin < 0.0 {
+    if ![b.x, b.y, b.w, b.h, margin].iter().all(|v| v.is_finite())
+        || b.w <= 0.0
+        || b.h <= 0.0
+        || margin < 0.0
+    {
         return Err(Error::invalid(format!(
             "box {index} (x {}, y {}, w {}, h {}): size must be positive and finite, margin {margin} non-negative",
             b.x, b.y, b.w, b.h
@@ -145,13 +161,24 @@ pub fn crop_rect(b: &PixelBox, margin: f32, fw: u32, fh: u32, index: usize) -> R
     let y0 = (b.y - my).floor().max(0.0);
     let x1 = (b.x + b.w + mx).ceil().min(fw as f32);
     let y1 = (b.y + b.h + my).ceil().min(fh as f32);
-    if x1 <= x0 || y1 <= y0 || b.x >= fw as f32 || b.y >= fh as f32 || b.x + b.w <= 0.0 || b.y + b.h <= 0.0 {
+    if x1 <= x0
+        || y1 <= y0
+        || b.x >= fw as f32
+        || b.y >= fh as f32
+        || b.x + b.w <= 0.0
+        || b.y + b.h <= 0.0
+    {
         return Err(Error::invalid(format!(
             "box {index} (x {}, y {}, w {}, h {}) lies wholly outside the {fw}x{fh} frame",
             b.x, b.y, b.w, b.h
         )));
     }
-    Ok(CropRect { x: x0 as u32, y: y0 as u32, w: (x1 - x0) as u32, h: (y1 - y0) as u32 })
+    Ok(CropRect {
+        x: x0 as u32,
+        y: y0 as u32,
+        w: (x1 - x0) as u32,
+        h: (y1 - y0) as u32,
+    })
 }
 
 /// Copies the crop out of a frame.
@@ -191,19 +218,33 @@ impl Segmenter {
     /// The backend this segmenter runs.
     pub fn backend(&self) -> BackendUsed {
         match self.gpu {
-            Some(g) => BackendUsed { backend: "gpu".into(), adapter: g.adapter_name() },
+            Some(g) => BackendUsed {
+                backend: "gpu".into(),
+                adapter: g.adapter_name(),
+            },
             None => BackendUsed::cpu(),
         }
     }
 
     /// Segments every box of the batch. An empty batch gives an empty result.
-    pub fn run(&self, frames: &[&RgbImage], boxes: &[BoxItem], params: &SegmentParams) -> Result<SegmentOutput> {
+    pub fn run(
+        &self,
+        frames: &[&RgbImage],
+        boxes: &[BoxItem],
+        params: &SegmentParams,
+    ) -> Result<SegmentOutput> {
         let plan = plan_batch(frames, boxes, params)?;
         let out = match self.gpu {
             Some(g) => gpu::segment_gpu(g, frames, &plan, params)?,
-            None => plan.iter().map(|p| segment_box_cpu(frames[p.frame], p, params)).collect(),
+            None => plan
+                .iter()
+                .map(|p| segment_box_cpu(frames[p.frame], p, params))
+                .collect(),
         };
-        Ok(SegmentOutput { boxes: out, backend: self.backend() })
+        Ok(SegmentOutput {
+            boxes: out,
+            backend: self.backend(),
+        })
     }
 }
 
@@ -221,31 +262,57 @@ pub struct PlannedBox {
 }
 
 /// Validates the batch and computes crops and elements.
-pub fn plan_batch(frames: &[&RgbImage], boxes: &[BoxItem], params: &SegmentParams) -> Result<Vec<PlannedBox>> {
+pub fn plan_batch(
+    frames: &[&RgbImage],
+    boxes: &[BoxItem],
+    params: &SegmentParams,
+) -> Result<Vec<PlannedBox>> {
     if !params.margin.is_finite() || params.margin < 0.0 || params.margin > 10.0 {
-        return Err(Error::invalid(format!("margin {} must be in 0..=10", params.margin)));
+        return Err(Error::invalid(format!(
+            "margin {} must be in 0..=10",
+            params.margin
+        )));
     }
     for s in &params.morphology {
         if s.iterations > 64 {
-            return Err(Error::invalid(format!("morphology iterations {} must be at most 64", s.iterations)));
+            return Err(Error::invalid(format!(
+                "morphology iterations {} must be at most 64",
+                s.iterations
+            )));
         }
     }
     boxes
         .iter()
         .enumerate()
         .map(|(i, b)| {
-            let f = frames
-                .get(b.frame)
-                .ok_or_else(|| Error::invalid(format!("box {i}: frame {} not in the batch of {}", b.frame, frames.len())))?;
+            let f = frames.get(b.frame).ok_or_else(|| {
+                Error::invalid(format!(
+                    "box {i}: frame {} not in the batch of {}",
+                    b.frame,
+                    frames.len()
+                ))
+            })?;
             let crop = crop_rect(&b.bbox, params.margin, f.width(), f.height(), i)?;
-            let (bw, bh) = (b.bbox.w.round().max(1.0) as u32, b.bbox.h.round().max(1.0) as u32);
-            Ok(PlannedBox { frame: b.frame, bbox: b.bbox, crop, elements: elements_for(params, bw, bh)? })
+            let (bw, bh) = (
+                b.bbox.w.round().max(1.0) as u32,
+                b.bbox.h.round().max(1.0) as u32,
+            );
+            Ok(PlannedBox {
+                frame: b.frame,
+                bbox: b.bbox,
+                crop,
+                elements: elements_for(params, bw, bh)?,
+            })
         })
         .collect()
 }
 
 /// The whole chain on one box, on the CPU.
-pub fn segment_box_cpu(frame: &RgbImage, p: &PlannedBox, params: &SegmentParams) -> BoxSegmentation {
+pub fn segment_box_cpu(
+    frame: &RgbImage,
+    p: &PlannedBox,
+    params: &SegmentParams,
+) -> BoxSegmentation {
     let rgb = crop_rgb(frame, &p.crop);
     let m = crcb::crcb_from_rgb(&rgb);
     let t = otsu::otsu_threshold(&otsu::histogram(&m, None));
@@ -263,7 +330,14 @@ pub fn segment_box_cpu(frame: &RgbImage, p: &PlannedBox, params: &SegmentParams)
 }
 
 /// Assembles a [`BoxSegmentation`], counting the areas.
-pub fn finish(p: &PlannedBox, t: u8, m: GrayImage, region: GrayImage, hull_mask: GrayImage, hull: Vec<(i32, i32)>) -> BoxSegmentation {
+pub fn finish(
+    p: &PlannedBox,
+    t: u8,
+    m: GrayImage,
+    region: GrayImage,
+    hull_mask: GrayImage,
+    hull: Vec<(i32, i32)>,
+) -> BoxSegmentation {
     let count = |g: &GrayImage| g.as_raw().iter().filter(|&&v| v != 0).count() as u32;
     BoxSegmentation {
         frame: p.frame,
@@ -285,11 +359,39 @@ mod tests {
 
     #[test]
     fn crops_clip_and_reject() {
-        let b = PixelBox { x: -5.0, y: 10.0, w: 20.0, h: 10.0 };
-        assert_eq!(crop_rect(&b, 0.1, 100, 50, 0).unwrap(), CropRect { x: 0, y: 9, w: 18, h: 12 });
-        let out = PixelBox { x: 200.0, y: 10.0, w: 20.0, h: 10.0 };
-        assert!(crop_rect(&out, 0.1, 100, 50, 3).unwrap_err().to_string().contains("box 3"));
-        let zero = PixelBox { x: 2.0, y: 2.0, w: 0.0, h: 10.0 };
+        let b = PixelBox {
+            x: -5.0,
+            y: 10.0,
+            w: 20.0,
+            h: 10.0,
+        };
+        assert_eq!(
+            crop_rect(&b, 0.1, 100, 50, 0).unwrap(),
+            CropRect {
+                x: 0,
+                y: 9,
+                w: 17,
+                h: 12
+            }
+        );
+        let out = PixelBox {
+            x: 200.0,
+            y: 10.0,
+            w: 20.0,
+            h: 10.0,
+        };
+        assert!(
+            crop_rect(&out, 0.1, 100, 50, 3)
+                .unwrap_err()
+                .to_string()
+                .contains("box 3")
+        );
+        let zero = PixelBox {
+            x: 2.0,
+            y: 2.0,
+            w: 0.0,
+            h: 10.0,
+        };
         assert!(crop_rect(&zero, 0.1, 100, 50, 1).is_err());
         assert!(crop_rect(&b, 0.1, 0, 0, 0).is_err());
     }

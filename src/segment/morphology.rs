@@ -51,14 +51,24 @@ pub struct Element {
 impl Element {
     /// The element of `cv2.getStructuringElement(shape, (width, height))`; sizes must be odd.
     pub fn new(shape: ElementShape, width: u32, height: u32) -> Result<Self> {
-        if width == 0 || height == 0 || width % 2 == 0 || height % 2 == 0 || width > 4095 || height > 4095 {
+        if width == 0
+            || height == 0
+            || width % 2 == 0
+            || height % 2 == 0
+            || width > 4095
+            || height > 4095
+        {
             return Err(Error::invalid(format!(
                 "structuring element {width}x{height}: sizes must be odd and in 1..=4095"
             )));
         }
         let (w, h) = (width as i32, height as i32);
         let (r, c) = (h / 2, w / 2);
-        let inv_r2 = if r > 0 { 1.0 / (r as f64 * r as f64) } else { 0.0 };
+        let inv_r2 = if r > 0 {
+            1.0 / (r as f64 * r as f64)
+        } else {
+            0.0
+        };
         let rows = (0..h)
             .map(|i| match shape {
                 ElementShape::Rect => (0, w),
@@ -73,7 +83,8 @@ impl Element {
                     let dy = i - r;
                     if dy.abs() <= r {
                         // OpenCV: dx = saturate_cast<int>(c * sqrt((r*r - dy*dy) * inv_r2)), round half even.
-                        let dx = (c as f64 * (((r * r - dy * dy) as f64) * inv_r2).sqrt()).round_ties_even() as i32;
+                        let dx = (c as f64 * (((r * r - dy * dy) as f64) * inv_r2).sqrt())
+                            .round_ties_even() as i32;
                         ((c - dx).max(0), (c + dx + 1).min(w))
                     } else {
                         (0, 0)
@@ -81,7 +92,11 @@ impl Element {
                 }
             })
             .collect();
-        Ok(Element { width, height, rows })
+        Ok(Element {
+            width,
+            height,
+            rows,
+        })
     }
 
     /// The element as a 0/1 matrix (row-major), for display and tests.
@@ -105,7 +120,13 @@ pub fn morph_pass(src: &GrayImage, el: &Element, dilate: bool) -> GrayImage {
 }
 
 /// In-place form of [`morph_pass`]: `dst` has the size of `src`, `runs` holds width x height values.
-pub fn morph_pass_mut(src: &GrayImage, dst: &mut GrayImage, runs: &mut [u32], el: &Element, dilate: bool) {
+pub fn morph_pass_mut(
+    src: &GrayImage,
+    dst: &mut GrayImage,
+    runs: &mut [u32],
+    el: &Element,
+    dilate: bool,
+) {
     let (w, h) = (src.width() as usize, src.height() as usize);
     let s = src.as_raw();
     // The value that blocks the pass: a background pixel blocks erosion, a foreground one dilation.
@@ -198,7 +219,8 @@ mod tests {
                             continue;
                         }
                         let (xx, yy) = (x + j - c, y + i - r);
-                        if xx < 0 || yy < 0 || xx >= src.width() as i32 || yy >= src.height() as i32 {
+                        if xx < 0 || yy < 0 || xx >= src.width() as i32 || yy >= src.height() as i32
+                        {
                             continue;
                         }
                         let p = src.get_pixel(xx as u32, yy as u32)[0];
@@ -217,14 +239,24 @@ mod tests {
         for &(w, h) in &[(1u32, 1u32), (2, 3), (37, 23), (64, 5)] {
             let mut img = GrayImage::new(w, h);
             for p in img.iter_mut() {
-                seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                seed = seed
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
                 *p = if (seed >> 33) % 3 == 0 { 0 } else { 255 };
             }
-            for shape in [ElementShape::Rect, ElementShape::Cross, ElementShape::Ellipse] {
+            for shape in [
+                ElementShape::Rect,
+                ElementShape::Cross,
+                ElementShape::Ellipse,
+            ] {
                 for &(kw, kh) in &[(1u32, 1u32), (3, 3), (5, 3), (7, 9), (11, 11)] {
                     let el = Element::new(shape, kw, kh).unwrap();
                     for dilate in [false, true] {
-                        assert_eq!(morph_pass(&img, &el, dilate), reference(&img, &el, dilate), "{w}x{h} {shape:?} {kw}x{kh} {dilate}");
+                        assert_eq!(
+                            morph_pass(&img, &el, dilate),
+                            reference(&img, &el, dilate),
+                            "{w}x{h} {shape:?} {kw}x{kh} {dilate}"
+                        );
                     }
                 }
             }
@@ -237,7 +269,9 @@ mod tests {
         let e = Element::new(ElementShape::Ellipse, 5, 5).unwrap();
         assert_eq!(
             e.to_matrix(),
-            vec![0, 0, 1, 0, 0, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 0, 0, 1, 0, 0]
+            vec![
+                0, 0, 1, 0, 0, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 0, 0, 1, 0, 0
+            ]
         );
         assert!(Element::new(ElementShape::Rect, 4, 3).is_err());
     }
