@@ -12,6 +12,7 @@ pub mod cli;
 pub mod error;
 pub mod gpu;
 pub mod image_io;
+pub mod restore;
 pub mod segment;
 pub mod testdata;
 

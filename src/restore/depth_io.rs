@@ -1,0 +1,659 @@
+//! Depth maps in and out: 16-bit PNG in millimetres, 32-bit float TIFF and NumPy `.npy` (f32, f64 or
+//! u16), with explicit units and scale, and the validity rule of DESIGN.md ("Depth validity").
+//!
+//! Internally depth is `f32` millimetres, row-major, with `NaN` for every missing pixel. A raw value
+//! `r` becomes `r * scale * unit` mm (`unit` = 1 for mm, 1000 for m). Missing: raw 0, NaN, ±inf, raw
+//! 65535 for u16 input, and any value outside the [`ValidRange`].
+
+use crate::error::{Error, Result};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// Units of the raw values of a depth file.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum DepthUnits {
+    /// Millimetres (the default, and what 16-bit PNGs of RealSense and ZED hold).
+    #[default]
+    Mm,
+    /// Metres.
+    M,
+}
+
+impl DepthUnits {
+    /// Millimetres per raw unit.
+    pub fn mm_per_unit(self) -> f64 {
+        match self {
+            DepthUnits::Mm => 1.0,
+            DepthUnits::M => 1000.0,
+        }
+    }
+}
+
+/// The depth that counts as valid, in millimetres: `min_mm < d < max_mm` (both exclusive, so 0 is
+/// always missing).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ValidRange {
+    /// Smallest valid depth, exclusive (mm). Default 0.
+    pub min_mm: f32,
+    /// Largest valid depth, exclusive (mm). Default +inf.
+    pub max_mm: f32,
+}
+
+impl Default for ValidRange {
+    fn default() -> Self {
+        ValidRange {
+            min_mm: 0.0,
+            max_mm: f32::INFINITY,
+        }
+    }
+}
+
+impl ValidRange {
+    /// Checks that the range is a non-empty interval of non-NaN numbers.
+    pub fn check(&self) -> Result<()> {
+        if self.min_mm.is_nan() || self.max_mm.is_nan() || self.min_mm >= self.max_mm {
+            return Err(Error::invalid(format!(
+                "valid depth range must satisfy min < max, got {}..{} mm",
+                self.min_mm, self.max_mm
+            )));
+        }
+        Ok(())
+    }
+
+    /// Whether `d_mm` is valid depth: finite, non-zero and inside the range.
+    #[inline]
+    pub fn is_valid(&self, d_mm: f32) -> bool {
+        d_mm.is_finite() && d_mm != 0.0 && d_mm > self.min_mm && d_mm < self.max_mm
+    }
+}
+
+/// Sets every invalid value of `depth_mm` to `NaN` (in place); returns how many pixels are missing.
+pub fn sanitize_depth_mm(depth_mm: &mut [f32], range: &ValidRange) -> usize {
+    let mut missing = 0;
+    for d in depth_mm.iter_mut() {
+        if !range.is_valid(*d) {
+            *d = f32::NAN;
+            missing += 1;
+        }
+    }
+    missing
+}
+
+/// The format a depth map was read from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DepthFormat {
+    /// 16-bit grayscale PNG.
+    PngU16,
+    /// 32-bit float TIFF.
+    TiffF32,
+    /// NumPy array of f32.
+    NpyF32,
+    /// NumPy array of f64.
+    NpyF64,
+    /// NumPy array of u16.
+    NpyU16,
+}
+
+/// How to interpret a depth file.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct DepthReadOptions {
+    /// Units of the raw values (default mm).
+    pub units: DepthUnits,
+    /// Factor applied to raw values before the unit conversion (default 1; e.g. 0.1 for a sensor
+    /// writing tenths of millimetres as u16).
+    pub scale: f64,
+    /// Valid range, applied after conversion to mm.
+    pub valid_range: ValidRange,
+}
+
+impl Default for DepthReadOptions {
+    fn default() -> Self {
+        DepthReadOptions {
+            units: DepthUnits::Mm,
+            scale: 1.0,
+            valid_range: ValidRange::default(),
+        }
+    }
+}
+
+/// A depth map in f32 millimetres, row-major, `NaN` where missing.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DepthMap {
+    /// Width in pixels.
+    pub width: u32,
+    /// Height in pixels.
+    pub height: u32,
+    /// `width * height` depths in mm, `NaN` = missing.
+    pub depth_mm: Vec<f32>,
+    /// The format it was read from.
+    pub format: DepthFormat,
+    /// Number of missing pixels.
+    pub missing: usize,
+}
+
+impl DepthMap {
+    /// Depth at pixel (x, y) in mm (`NaN` when missing). Panics out of bounds.
+    pub fn at(&self, x: u32, y: u32) -> f32 {
+        self.depth_mm[(y * self.width + x) as usize]
+    }
+}
+
+/// Reads a depth map; the format is chosen by the extension (`.png`, `.tif`/`.tiff`, `.npy`).
+pub fn read_depth(path: &Path, opts: &DepthReadOptions) -> Result<DepthMap> {
+    opts.valid_range.check()?;
+    if !(opts.scale.is_finite() && opts.scale > 0.0) {
+        return Err(Error::invalid(format!(
+            "depth scale must be a positive number, got {}",
+            opts.scale
+        )));
+    }
+    let ext = path
+        .extension()
+        .map(|e| e.to_string_lossy().to_lowercase())
+        .unwrap_or_default();
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let k = opts.scale * opts.units.mm_per_unit();
+    let (width, height, format, mut depth_mm) = match ext.as_str() {
+        "png" => {
+            let (w, h, raw) = decode_png_u16(path, &bytes)?;
+            (w, h, DepthFormat::PngU16, u16_to_mm(&raw, k))
+        }
+        "tif" | "tiff" => {
+            let (w, h, raw) = decode_tiff_f32(path, &bytes)?;
+            (
+                w,
+                h,
+                DepthFormat::TiffF32,
+                raw.iter().map(|&r| (r as f64 * k) as f32).collect(),
+            )
+        }
+        "npy" => {
+            let arr = decode_npy(&bytes).map_err(|m| Error::file(path, m))?;
+            let (h, w) = arr.shape_hw().map_err(|m| Error::file(path, m))?;
+            match arr.data {
+                NpyData::F32(v) => (
+                    w,
+                    h,
+                    DepthFormat::NpyF32,
+                    v.iter().map(|&r| (r as f64 * k) as f32).collect(),
+                ),
+                NpyData::F64(v) => (
+                    w,
+                    h,
+                    DepthFormat::NpyF64,
+                    v.iter().map(|&r| (r * k) as f32).collect(),
+                ),
+                NpyData::U16(v) => (w, h, DepthFormat::NpyU16, u16_to_mm(&v, k)),
+            }
+        }
+        _ => {
+            return Err(Error::file(
+                path,
+                format!(
+                    "unknown depth format '.{ext}' (expected .png (u16 mm), .tif/.tiff (f32) or .npy)"
+                ),
+            ));
+        }
+    };
+    if width == 0 || height == 0 {
+        return Err(Error::file(path, "depth map has zero size"));
+    }
+    let missing = sanitize_depth_mm(&mut depth_mm, &opts.valid_range);
+    Ok(DepthMap {
+        width,
+        height,
+        depth_mm,
+        format,
+        missing,
+    })
+}
+
+fn u16_to_mm(raw: &[u16], k: f64) -> Vec<f32> {
+    raw.iter()
+        .map(|&r| {
+            if r == 0 || r == u16::MAX {
+                f32::NAN
+            } else {
+                (r as f64 * k) as f32
+            }
+        })
+        .collect()
+}
+
+fn decode_png_u16(path: &Path, bytes: &[u8]) -> Result<(u32, u32, Vec<u16>)> {
+    let img = image::load_from_memory_with_format(bytes, image::ImageFormat::Png)
+        .map_err(|e| Error::file(path, format!("not a readable PNG: {e}")))?;
+    match img {
+        image::DynamicImage::ImageLuma16(g) => {
+            let (w, h) = g.dimensions();
+            Ok((w, h, g.into_raw()))
+        }
+        other => Err(Error::file(
+            path,
+            format!(
+                "depth PNG must be 16-bit single-channel (millimetres), got {:?}",
+                other.color()
+            ),
+        )),
+    }
+}
+
+fn decode_tiff_f32(path: &Path, bytes: &[u8]) -> Result<(u32, u32, Vec<f32>)> {
+    use tiff::decoder::{Decoder, DecodingResult};
+    let err = |e: tiff::TiffError| Error::file(path, format!("not a readable TIFF: {e}"));
+    let mut dec = Decoder::new(std::io::Cursor::new(bytes)).map_err(err)?;
+    let (w, h) = dec.dimensions().map_err(err)?;
+    let ct = dec.colortype().map_err(err)?;
+    if !matches!(
+        ct,
+        tiff::ColorType::Gray(32) | tiff::ColorType::Gray(64) | tiff::ColorType::Gray(16)
+    ) {
+        return Err(Error::file(
+            path,
+            format!("depth TIFF must be single-channel float, got {ct:?}"),
+        ));
+    }
+    let data: Vec<f32> = match dec.read_image().map_err(err)? {
+        DecodingResult::F32(v) => v,
+        DecodingResult::F64(v) => v.into_iter().map(|x| x as f32).collect(),
+        DecodingResult::U16(v) => v
+            .into_iter()
+            .map(|x| if x == u16::MAX { f32::NAN } else { x as f32 })
+            .collect(),
+        _ => {
+            return Err(Error::file(
+                path,
+                "depth TIFF must hold f32, f64 or u16 samples",
+            ));
+        }
+    };
+    if data.len() != (w as usize) * (h as usize) {
+        return Err(Error::file(
+            path,
+            format!("TIFF holds {} samples for {w}x{h}", data.len()),
+        ));
+    }
+    Ok((w, h, data))
+}
+
+/// Writes a single-channel f32 TIFF (e.g. depth in mm, `NaN` for missing).
+pub fn write_tiff_f32(path: &Path, width: u32, height: u32, data: &[f32]) -> Result<()> {
+    check_len(data.len(), width, height)?;
+    let mut buf = std::io::Cursor::new(Vec::new());
+    let mut enc = tiff::encoder::TiffEncoder::new(&mut buf)
+        .map_err(|e| Error::file(path, format!("TIFF: {e}")))?;
+    enc.write_image::<tiff::encoder::colortype::Gray32Float>(width, height, data)
+        .map_err(|e| Error::file(path, format!("TIFF: {e}")))?;
+    crate::cli::write_atomic(path, buf.get_ref())
+}
+
+/// Writes depth in mm as a 16-bit PNG in millimetres: rounded, clamped to 1..65534, missing
+/// (`NaN`, non-positive) written as 0.
+pub fn write_depth_png_u16(path: &Path, width: u32, height: u32, depth_mm: &[f32]) -> Result<()> {
+    check_len(depth_mm.len(), width, height)?;
+    let raw: Vec<u16> = depth_mm
+        .iter()
+        .map(|&d| {
+            if d.is_finite() && d > 0.0 {
+                d.round().clamp(1.0, 65534.0) as u16
+            } else {
+                0
+            }
+        })
+        .collect();
+    let img = image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_raw(width, height, raw)
+        .ok_or_else(|| Error::invalid("depth PNG buffer size"))?;
+    let mut out = Vec::new();
+    image::DynamicImage::ImageLuma16(img)
+        .write_to(&mut std::io::Cursor::new(&mut out), image::ImageFormat::Png)
+        .map_err(|e| Error::file(path, format!("PNG encoding: {e}")))?;
+    crate::cli::write_atomic(path, &out)
+}
+
+fn check_len(len: usize, width: u32, height: u32) -> Result<()> {
+    if len != width as usize * height as usize {
+        return Err(Error::invalid(format!(
+            "{len} values for a {width}x{height} image"
+        )));
+    }
+    Ok(())
+}
+
+/// Checks that a depth map and an RGB frame have the same size (DESIGN.md: depth is aligned to colour).
+pub fn check_same_size(depth_wh: (u32, u32), rgb_wh: (u32, u32)) -> Result<()> {
+    if depth_wh != rgb_wh {
+        return Err(Error::invalid(format!(
+            "depth map is {}x{} but the RGB frame is {}x{}: depth must be aligned to colour pixel for pixel",
+            depth_wh.0, depth_wh.1, rgb_wh.0, rgb_wh.1
+        )));
+    }
+    Ok(())
+}
+
+/// Element data of a NumPy array.
+#[derive(Debug, Clone, PartialEq)]
+pub enum NpyData {
+    /// `<f4`.
+    F32(Vec<f32>),
+    /// `<f8`.
+    F64(Vec<f64>),
+    /// `<u2`.
+    U16(Vec<u16>),
+}
+
+/// A NumPy array (C order after decoding).
+#[derive(Debug, Clone, PartialEq)]
+pub struct NpyArray {
+    /// Its shape.
+    pub shape: Vec<usize>,
+    /// Its elements, row-major.
+    pub data: NpyData,
+}
+
+impl NpyArray {
+    /// (height, width) of a 2-D array, or of a 3-D array with one channel.
+    pub fn shape_hw(&self) -> std::result::Result<(u32, u32), String> {
+        let (h, w) = match self.shape.as_slice() {
+            [h, w] => (*h, *w),
+            [h, w, 1] => (*h, *w),
+            s => {
+                return Err(format!(
+                    "depth array must be 2-D (height, width), got shape {s:?}"
+                ));
+            }
+        };
+        let h = u32::try_from(h).map_err(|_| "array too large".to_string())?;
+        let w = u32::try_from(w).map_err(|_| "array too large".to_string())?;
+        Ok((h, w))
+    }
+}
+
+/// Decodes a `.npy` file (format versions 1–3; `<f4`, `<f8`, `<u2` and their big-endian forms;
+/// Fortran order is transposed to C order).
+pub fn decode_npy(bytes: &[u8]) -> std::result::Result<NpyArray, String> {
+    if bytes.len() < 10 || &bytes[..6] != b"\x93NUMPY" {
+        return Err("not a .npy file (bad magic)".into());
+    }
+    let major = bytes[6];
+    let (hlen, start): (usize, usize) = match major {
+        1 => (u16::from_le_bytes([bytes[8], bytes[9]]) as usize, 10),
+        2 | 3 => {
+            if bytes.len() < 12 {
+                return Err("truncated .npy header".into());
+            }
+            (
+                u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]) as usize,
+                12,
+            )
+        }
+        v => return Err(format!("unsupported .npy version {v}")),
+    };
+    let end = start
+        .checked_add(hlen)
+        .filter(|&e| e <= bytes.len())
+        .ok_or("truncated .npy header")?;
+    let header = std::str::from_utf8(&bytes[start..end]).map_err(|_| "non-UTF-8 .npy header")?;
+    let descr = dict_value(header, "descr").ok_or("no 'descr' in .npy header")?;
+    let descr = descr.trim_matches(|c| c == '\'' || c == '"');
+    let fortran = dict_value(header, "fortran_order").ok_or("no 'fortran_order' in .npy header")?;
+    let fortran = match fortran.trim() {
+        "True" => true,
+        "False" => false,
+        o => return Err(format!("bad fortran_order {o}")),
+    };
+    let shape_s = dict_value(header, "shape").ok_or("no 'shape' in .npy header")?;
+    let shape: Vec<usize> = shape_s
+        .trim_matches(|c| c == '(' || c == ')')
+        .split(',')
+        .map(str::trim)
+        .filter(|s| !s.is_empty())
+        .map(|s| {
+            s.parse::<usize>()
+                .map_err(|_| format!("bad shape {shape_s}"))
+        })
+        .collect::<std::result::Result<_, _>>()?;
+    let count = shape
+        .iter()
+        .try_fold(1usize, |a, &d| a.checked_mul(d))
+        .ok_or("shape overflows")?;
+    let body = &bytes[end..];
+    let (big, kind) = match descr.as_bytes().first() {
+        Some(b'<') | Some(b'|') | Some(b'=') => (false, &descr[1..]),
+        Some(b'>') => (true, &descr[1..]),
+        _ => (false, descr),
+    };
+    let size = match kind {
+        "f4" => 4,
+        "f8" => 8,
+        "u2" => 2,
+        k => {
+            return Err(format!(
+                "unsupported .npy dtype '{k}' (expected f4, f8 or u2)"
+            ));
+        }
+    };
+    let need = count.checked_mul(size).ok_or("shape overflows")?;
+    if body.len() < need {
+        return Err(format!(
+            "truncated .npy data: {} bytes for {count} elements of {size} bytes",
+            body.len()
+        ));
+    }
+    let body = &body[..need];
+    let mut data = match kind {
+        "f4" => NpyData::F32(
+            body.chunks_exact(4)
+                .map(|c| {
+                    let a = [c[0], c[1], c[2], c[3]];
+                    if big {
+                        f32::from_be_bytes(a)
+                    } else {
+                        f32::from_le_bytes(a)
+                    }
+                })
+                .collect(),
+        ),
+        "f8" => NpyData::F64(
+            body.chunks_exact(8)
+                .map(|c| {
+                    let mut a = [0u8; 8];
+                    a.copy_from_slice(c);
+                    if big {
+                        f64::from_be_bytes(a)
+                    } else {
+                        f64::from_le_bytes(a)
+                    }
+                })
+                .collect(),
+        ),
+        _ => NpyData::U16(
+            body.chunks_exact(2)
+                .map(|c| {
+                    if big {
+                        u16::from_be_bytes([c[0], c[1]])
+                    } else {
+                        u16::from_le_bytes([c[0], c[1]])
+                    }
+                })
+                .collect(),
+        ),
+    };
+    if fortran && shape.len() >= 2 {
+        // Reverse-order strides: element (i0, i1, ...) sits at i0 + d0 * (i1 + d1 * ...).
+        let idx = fortran_to_c_index(&shape);
+        data = match data {
+            NpyData::F32(v) => NpyData::F32(idx.iter().map(|&i| v[i]).collect()),
+            NpyData::F64(v) => NpyData::F64(idx.iter().map(|&i| v[i]).collect()),
+            NpyData::U16(v) => NpyData::U16(idx.iter().map(|&i| v[i]).collect()),
+        };
+    }
+    Ok(NpyArray { shape, data })
+}
+
+fn fortran_to_c_index(shape: &[usize]) -> Vec<usize> {
+    let n: usize = shape.iter().product();
+    let mut out = Vec::with_capacity(n);
+    let mut coord = vec![0usize; shape.len()];
+    for _ in 0..n {
+        let mut off = 0;
+        let mut stride = 1;
+        for (c, d) in coord.iter().zip(shape) {
+            off += c * stride;
+            stride *= d;
+        }
+        out.push(off);
+        for ax in (0..shape.len()).rev() {
+            coord[ax] += 1;
+            if coord[ax] < shape[ax] {
+                break;
+            }
+            coord[ax] = 0;
+        }
+    }
+    out
+}
+
+/// The text of `key`'s value in a Python dict literal such as the .npy header.
+fn dict_value<'a>(header: &'a str, key: &str) -> Option<&'a str> {
+    let pos = header
+        .find(&format!("'{key}'"))
+        .or_else(|| header.find(&format!("\"{key}\"")))?;
+    let rest = &header[pos + key.len() + 2..];
+    let rest = rest.trim_start().strip_prefix(':')?.trim_start();
+    if rest.starts_with('(') {
+        let close = rest.find(')')?;
+        return Some(&rest[..=close]);
+    }
+    let end = rest.find([',', '}']).unwrap_or(rest.len());
+    Some(rest[..end].trim())
+}
+
+/// Encodes a C-order f32 array as `.npy` (version 1.0, little-endian `<f4`).
+pub fn encode_npy_f32(shape: &[usize], data: &[f32]) -> Vec<u8> {
+    let bytes: Vec<u8> = data.iter().flat_map(|v| v.to_le_bytes()).collect();
+    encode_npy_raw("<f4", shape, &bytes)
+}
+
+/// Encodes a C-order f64 array as `.npy` (version 1.0, little-endian `<f8`).
+pub fn encode_npy_f64(shape: &[usize], data: &[f64]) -> Vec<u8> {
+    let bytes: Vec<u8> = data.iter().flat_map(|v| v.to_le_bytes()).collect();
+    encode_npy_raw("<f8", shape, &bytes)
+}
+
+fn encode_npy_raw(descr: &str, shape: &[usize], body: &[u8]) -> Vec<u8> {
+    let shape_s = match shape {
+        [n] => format!("({n},)"),
+        s => format!(
+            "({})",
+            s.iter()
+                .map(|d| d.to_string())
+                .collect::<Vec<_>>()
+                .join(", ")
+        ),
+    };
+    let mut header =
+        format!("{{'descr': '{descr}', 'fortran_order': False, 'shape': {shape_s}, }}");
+    // Pad so that magic (6) + version (2) + length (2) + header ends on a 64-byte boundary.
+    let total = 10 + header.len() + 1;
+    header.push_str(&" ".repeat(total.next_multiple_of(64) - total));
+    header.push('\n');
+    let mut out = Vec::with_capacity(10 + header.len() + body.len());
+    out.extend_from_slice(b"\x93NUMPY\x01\x00");
+    out.extend_from_slice(&(header.len() as u16).to_le_bytes());
+    out.extend_from_slice(header.as_bytes());
+    out.extend_from_slice(body);
+    out
+}
+
+/// Writes a `height x width` f32 image as `.npy`, atomically.
+pub fn write_npy_f32(path: &Path, width: u32, height: u32, data: &[f32]) -> Result<()> {
+    check_len(data.len(), width, height)?;
+    crate::cli::write_atomic(
+        path,
+        &encode_npy_f32(&[height as usize, width as usize], data),
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn npy_roundtrip_f32_f64() {
+        let d = [1.0f32, f32::NAN, 3.5, -2.0, 0.0, 1e6];
+        let a = decode_npy(&encode_npy_f32(&[2, 3], &d)).unwrap();
+        assert_eq!(a.shape, vec![2, 3]);
+        let NpyData::F32(v) = a.data else {
+            panic!("dtype")
+        };
+        assert_eq!(v.len(), 6);
+        assert!(v[1].is_nan());
+        assert_eq!(v[5], 1e6);
+        let e = [0.5f64, 2.25];
+        let b = decode_npy(&encode_npy_f64(&[1, 2], &e)).unwrap();
+        assert_eq!(b.data, NpyData::F64(e.to_vec()));
+        // The data starts on a 64-byte boundary.
+        assert_eq!((encode_npy_f32(&[2, 3], &d).len() - 24) % 64, 0);
+    }
+
+    #[test]
+    fn npy_fortran_order_is_transposed() {
+        // A 2x3 array [[1,2,3],[4,5,6]] stored column-major: 1 4 2 5 3 6.
+        let body: Vec<u8> = [1.0f64, 4.0, 2.0, 5.0, 3.0, 6.0]
+            .iter()
+            .flat_map(|v| v.to_le_bytes())
+            .collect();
+        let mut bytes = encode_npy_raw("<f8", &[2, 3], &body);
+        let from = b"'fortran_order': False";
+        let at = bytes.windows(from.len()).position(|w| w == from).unwrap();
+        bytes[at..at + from.len()].copy_from_slice(b"'fortran_order': True ");
+        let a = decode_npy(&bytes).unwrap();
+        assert_eq!(a.data, NpyData::F64(vec![1.0, 2.0, 3.0, 4.0, 5.0, 6.0]));
+    }
+
+    #[test]
+    fn npy_rejects_garbage() {
+        assert!(decode_npy(b"hello").is_err());
+        assert!(decode_npy(&encode_npy_raw("<i8", &[1], &[0; 8])).is_err());
+        let mut t = encode_npy_f32(&[4, 4], &[1.0; 16]);
+        t.truncate(t.len() - 3);
+        assert!(decode_npy(&t).is_err());
+    }
+
+    #[test]
+    fn validity_rules() {
+        let r = ValidRange {
+            min_mm: 100.0,
+            max_mm: 2000.0,
+        };
+        for (d, ok) in [
+            (0.0, false),
+            (f32::NAN, false),
+            (f32::INFINITY, false),
+            (-5.0, false),
+            (100.0, false),
+            (150.0, true),
+            (2500.0, false),
+        ] {
+            assert_eq!(r.is_valid(d), ok, "{d}");
+        }
+        assert!(
+            ValidRange {
+                min_mm: 5.0,
+                max_mm: 1.0
+            }
+            .check()
+            .is_err()
+        );
+        assert_eq!(u16_to_mm(&[0, 65535, 1000], 1.0)[2], 1000.0);
+        assert!(u16_to_mm(&[0, 65535, 1000], 1.0)[1].is_nan());
+    }
+
+    #[test]
+    fn size_check() {
+        assert!(check_same_size((640, 480), (640, 480)).is_ok());
+        assert!(check_same_size((640, 480), (1280, 720)).is_err());
+    }
+}

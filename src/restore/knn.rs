@@ -1,0 +1,289 @@
+//! k-nearest-neighbour search over a uniform grid of buckets: O(n) memory, and a query visits rings
+//! of cells outward from its own until no unvisited cell can hold a closer point.
+//!
+//! Ties are broken deterministically: neighbours are ordered by (squared distance, point index), so
+//! on a pixel grid (many equal distances) the result never depends on the visiting order.
+
+/// The largest supported number of neighbours.
+pub const MAX_K: usize = 64;
+
+/// Points (px) bucketed into square cells.
+#[derive(Debug, Clone)]
+pub struct PointGrid {
+    xs: Vec<f64>,
+    ys: Vec<f64>,
+    x0: f64,
+    y0: f64,
+    cell: f64,
+    nx: i64,
+    ny: i64,
+    /// Start of each cell's run in `items` (len nx*ny + 1).
+    start: Vec<u32>,
+    /// Point indices, grouped by cell, increasing within a cell.
+    items: Vec<u32>,
+}
+
+/// The neighbours of one query, nearest first (ties by increasing point index).
+#[derive(Debug, Clone)]
+pub struct Neighbours {
+    /// Point indices.
+    pub idx: [u32; MAX_K],
+    /// Squared distances (px²).
+    pub d2: [f64; MAX_K],
+    /// How many were found (≤ k).
+    pub len: usize,
+}
+
+impl Default for Neighbours {
+    fn default() -> Self {
+        Neighbours {
+            idx: [0; MAX_K],
+            d2: [0.0; MAX_K],
+            len: 0,
+        }
+    }
+}
+
+impl Neighbours {
+    #[inline]
+    fn push(&mut self, k: usize, d2: f64, i: u32) {
+        // Keep the k smallest by (d2, i), sorted.
+        if self.len == k {
+            let (ld, li) = (self.d2[k - 1], self.idx[k - 1]);
+            if d2 > ld || (d2 == ld && i > li) {
+                return;
+            }
+        } else {
+            self.len += 1;
+        }
+        let mut p = self.len - 1;
+        while p > 0 && (self.d2[p - 1] > d2 || (self.d2[p - 1] == d2 && self.idx[p - 1] > i)) {
+            self.d2[p] = self.d2[p - 1];
+            self.idx[p] = self.idx[p - 1];
+            p -= 1;
+        }
+        self.d2[p] = d2;
+        self.idx[p] = i;
+    }
+}
+
+impl PointGrid {
+    /// Buckets the points (x, y in px). Cells hold about 4 points on average.
+    pub fn new(xs: Vec<f64>, ys: Vec<f64>) -> Self {
+        let n = xs.len().min(ys.len());
+        let (mut x0, mut x1, mut y0, mut y1) = (0.0f64, 1.0f64, 0.0f64, 1.0f64);
+        if n > 0 {
+            (x0, x1, y0, y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+            for i in 0..n {
+                x0 = x0.min(xs[i]);
+                x1 = x1.max(xs[i]);
+                y0 = y0.min(ys[i]);
+                y1 = y1.max(ys[i]);
+            }
+        }
+        let area = ((x1 - x0).max(1.0)) * ((y1 - y0).max(1.0));
+        let cell = (area * 4.0 / n.max(1) as f64).sqrt().max(1.0);
+        let nx = (((x1 - x0) / cell).floor() as i64 + 1).max(1);
+        let ny = (((y1 - y0) / cell).floor() as i64 + 1).max(1);
+        let ncell = (nx * ny) as usize;
+        let cell_of = |x: f64, y: f64| -> usize {
+            let cx = (((x - x0) / cell).floor() as i64).clamp(0, nx - 1);
+            let cy = (((y - y0) / cell).floor() as i64).clamp(0, ny - 1);
+            (cy * nx + cx) as usize
+        };
+        let mut start = vec![0u32; ncell + 1];
+        for i in 0..n {
+            start[cell_of(xs[i], ys[i]) + 1] += 1;
+        }
+        for c in 0..ncell {
+            start[c + 1] += start[c];
+        }
+        let mut fill = start.clone();
+        let mut items = vec![0u32; n];
+        for i in 0..n {
+            let c = cell_of(xs[i], ys[i]);
+            items[fill[c] as usize] = i as u32;
+            fill[c] += 1;
+        }
+        PointGrid {
+            xs,
+            ys,
+            x0,
+            y0,
+            cell,
+            nx,
+            ny,
+            start,
+            items,
+        }
+    }
+
+    /// Number of points.
+    pub fn len(&self) -> usize {
+        self.items.len()
+    }
+
+    /// Whether there are no points.
+    pub fn is_empty(&self) -> bool {
+        self.items.is_empty()
+    }
+
+    /// x of point `i` (px).
+    #[inline]
+    pub fn x(&self, i: u32) -> f64 {
+        self.xs[i as usize]
+    }
+
+    /// y of point `i` (px).
+    #[inline]
+    pub fn y(&self, i: u32) -> f64 {
+        self.ys[i as usize]
+    }
+
+    /// The `k` (1..=[`MAX_K`]) nearest points of (qx, qy), within `radius_px` if given (inclusive).
+    pub fn knn(&self, qx: f64, qy: f64, k: usize, radius_px: Option<f64>, out: &mut Neighbours) {
+        out.len = 0;
+        let k = k.clamp(1, MAX_K);
+        if self.items.is_empty() {
+            return;
+        }
+        let r2max = radius_px.map(|r| r * r).unwrap_or(f64::INFINITY);
+        let fx = (qx - self.x0) / self.cell;
+        let fy = (qy - self.y0) / self.cell;
+        let cx = fx.floor() as i64;
+        let cy = fy.floor() as i64;
+        // Rings needed to cover the whole grid from (cx, cy).
+        let rmax = [cx, self.nx - 1 - cx, cy, self.ny - 1 - cy]
+            .iter()
+            .map(|v| v.abs())
+            .max()
+            .unwrap_or(0);
+        for r in 0..=rmax {
+            let ylo = (cy - r).max(0);
+            let yhi = (cy + r).min(self.ny - 1);
+            for y in ylo..=yhi {
+                let edge_row = y == cy - r || y == cy + r;
+                if edge_row {
+                    let xlo = (cx - r).max(0);
+                    let xhi = (cx + r).min(self.nx - 1);
+                    for x in xlo..=xhi {
+                        self.scan_cell(x, y, qx, qy, k, r2max, out);
+                    }
+                } else {
+                    for x in [cx - r, cx + r] {
+                        if x >= 0 && x < self.nx {
+                            self.scan_cell(x, y, qx, qy, k, r2max, out);
+                        }
+                    }
+                }
+            }
+            // Every point outside rings 0..=r is at least this far from the query.
+            let lb = (fx - (cx - r) as f64)
+                .min((cx + r + 1) as f64 - fx)
+                .min(fy - (cy - r) as f64)
+                .min((cy + r + 1) as f64 - fy)
+                .max(0.0)
+                * self.cell;
+            let lb2 = lb * lb;
+            if lb2 > r2max || (out.len == k && lb2 > out.d2[k - 1]) {
+                break;
+            }
+        }
+    }
+
+    #[inline]
+    #[allow(clippy::too_many_arguments)]
+    fn scan_cell(
+        &self,
+        x: i64,
+        y: i64,
+        qx: f64,
+        qy: f64,
+        k: usize,
+        r2max: f64,
+        out: &mut Neighbours,
+    ) {
+        let c = (y * self.nx + x) as usize;
+        for &i in &self.items[self.start[c] as usize..self.start[c + 1] as usize] {
+            let dx = self.xs[i as usize] - qx;
+            let dy = self.ys[i as usize] - qy;
+            let d2 = dx * dx + dy * dy;
+            if d2 <= r2max {
+                out.push(k, d2, i);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::restore::variogram::SplitMix64;
+
+    fn brute(
+        xs: &[f64],
+        ys: &[f64],
+        qx: f64,
+        qy: f64,
+        k: usize,
+        r: Option<f64>,
+    ) -> Vec<(f64, u32)> {
+        let mut v: Vec<(f64, u32)> = (0..xs.len())
+            .map(|i| ((xs[i] - qx).powi(2) + (ys[i] - qy).powi(2), i as u32))
+            .filter(|(d, _)| r.is_none_or(|r| *d <= r * r))
+            .collect();
+        v.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        v.truncate(k);
+        v
+    }
+
+    #[test]
+    fn matches_brute_force_on_pixels_and_random_points() {
+        let mut rng = SplitMix64(7);
+        // Pixels with holes (many ties), and continuous points.
+        let mut px = (Vec::new(), Vec::new());
+        for y in 0..37 {
+            for x in 0..23 {
+                if rng.next_f64() < 0.4 || (x > 5 && x < 15) {
+                    continue;
+                }
+                px.0.push(x as f64);
+                px.1.push(y as f64);
+            }
+        }
+        let rnd: (Vec<f64>, Vec<f64>) = (
+            (0..300).map(|_| rng.next_f64() * 100.0).collect(),
+            (0..300).map(|_| rng.next_f64() * 30.0).collect(),
+        );
+        for (xs, ys) in [px, rnd] {
+            let g = PointGrid::new(xs.clone(), ys.clone());
+            let mut nb = Neighbours::default();
+            for q in 0..200 {
+                let qx = rng.next_f64() * 140.0 - 20.0;
+                let qy = rng.next_f64() * 60.0 - 10.0;
+                let (qx, qy) = if q % 2 == 0 {
+                    (qx.round(), qy.round())
+                } else {
+                    (qx, qy)
+                };
+                for (k, r) in [(1, None), (16, None), (64, None), (16, Some(6.0))] {
+                    g.knn(qx, qy, k, r, &mut nb);
+                    let want = brute(&xs, &ys, qx, qy, k, r);
+                    let got: Vec<(f64, u32)> = (0..nb.len).map(|j| (nb.d2[j], nb.idx[j])).collect();
+                    assert_eq!(got, want, "query ({qx}, {qy}) k {k} r {r:?}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn empty_and_single() {
+        let mut nb = Neighbours::default();
+        PointGrid::new(vec![], vec![]).knn(1.0, 1.0, 16, None, &mut nb);
+        assert_eq!(nb.len, 0);
+        PointGrid::new(vec![3.0], vec![4.0]).knn(0.0, 0.0, 16, None, &mut nb);
+        assert_eq!((nb.len, nb.d2[0]), (1, 25.0));
+        PointGrid::new(vec![3.0], vec![4.0]).knn(0.0, 0.0, 16, Some(4.9), &mut nb);
+        assert_eq!(nb.len, 0);
+    }
+}

@@ -1,0 +1,222 @@
+//! The GPU path of kriging: `shaders/krige.wgsl` solves every system of every box of a batch in one
+//! dispatch (f32, depth centred on each box's mean, γ normalised). The CPU prepares each box (I_V,
+//! I_in, outliers, variogram fit) and finds the k nearest neighbours of every target with the same
+//! grid-bucket search as the CPU path (so both paths solve the same systems); the GPU builds and
+//! solves them.
+
+use super::kriging::{ESTIMATED, NO_NEIGHBOURS};
+use super::{BoxDepth, Method, RestoreOptions, RestoredBox, box_variogram, finish, prepare};
+use crate::error::{Error, Result};
+use crate::gpu::{BindKind, GpuContext};
+use bytemuck::{Pod, Zeroable};
+
+/// Largest k the GPU kernel supports.
+pub const GPU_MAX_K: usize = 32;
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct Params {
+    n_targets: u32,
+    k: u32,
+    _pad: [u32; 2],
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct BoxVariogram {
+    model: u32,
+    _pad: [u32; 3],
+    p: [f32; 4],
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct Target {
+    x: f32,
+    y: f32,
+    box_id: u32,
+    n: u32,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct Estimate {
+    value: f32,
+    variance: f32,
+    flags: u32,
+    n: u32,
+}
+
+/// Kriges a batch of boxes on the GPU (one dispatch for all their targets). `opts.method` must be
+/// kriging and `opts.k` at most [`GPU_MAX_K`].
+pub fn restore_batch_gpu(
+    ctx: &GpuContext,
+    boxes: &[BoxDepth],
+    opts: &RestoreOptions,
+) -> Result<Vec<RestoredBox>> {
+    if opts.method != Method::Kriging {
+        return Err(Error::invalid("the GPU path runs kriging only"));
+    }
+    if opts.k == 0 || opts.k > GPU_MAX_K {
+        return Err(Error::invalid(format!(
+            "the GPU kernel supports k in 1..={GPU_MAX_K}, got {}",
+            opts.k
+        )));
+    }
+    let k = opts.k;
+    let mut prepared = Vec::with_capacity(boxes.len());
+    let mut vgs = Vec::with_capacity(boxes.len());
+    let mut points: Vec<[f32; 4]> = Vec::new();
+    let mut targets: Vec<Target> = Vec::new();
+    let mut nbrs: Vec<u32> = Vec::new();
+    let mut centres = Vec::with_capacity(boxes.len());
+    let mut nb = super::knn::Neighbours::default();
+    for (bi, b) in boxes.iter().enumerate() {
+        let p = prepare(b, opts);
+        let fit = box_variogram(&p, opts);
+        let v = fit.variogram;
+        let params = v.params();
+        let mut pp = [0.0f32; 4];
+        for (d, s) in pp.iter_mut().zip(&params) {
+            *d = *s as f32;
+        }
+        pp[3] = v.normaliser() as f32;
+        vgs.push(BoxVariogram {
+            model: v.kind().gpu_id(),
+            _pad: [0; 3],
+            p: pp,
+        });
+        let c = p.centre();
+        centres.push(c);
+        let base = points.len() as u32;
+        for (i, z) in p.data_z.iter().enumerate() {
+            points.push([
+                p.grid.x(i as u32) as f32,
+                p.grid.y(i as u32) as f32,
+                (z - c) as f32,
+                0.0,
+            ]);
+        }
+        let w = p.width as usize;
+        for &t in &p.targets {
+            let (qx, qy) = ((t as usize % w) as f64, (t as usize / w) as f64);
+            p.grid.knn(qx, qy, k, opts.radius_px, &mut nb);
+            targets.push(Target {
+                x: qx as f32,
+                y: qy as f32,
+                box_id: bi as u32,
+                n: nb.len as u32,
+            });
+            for j in 0..k {
+                nbrs.push(if j < nb.len { base + nb.idx[j] } else { 0 });
+            }
+        }
+        prepared.push((p, fit));
+    }
+    let est = solve_on_gpu(ctx, k, &vgs, &points, &targets, &nbrs)?;
+    let mut out = Vec::with_capacity(boxes.len());
+    let mut off = 0usize;
+    for (((p, fit), b), c) in prepared.into_iter().zip(boxes).zip(centres) {
+        let n = p.targets.len();
+        let e: Vec<(f64, f64, u8)> = est[off..off + n]
+            .iter()
+            .map(|e| {
+                if e.flags & NO_NEIGHBOURS as u32 != 0 {
+                    (f64::NAN, f64::NAN, NO_NEIGHBOURS)
+                } else {
+                    (
+                        e.value as f64 + c,
+                        e.variance as f64,
+                        (e.flags as u8) | ESTIMATED,
+                    )
+                }
+            })
+            .collect();
+        off += n;
+        out.push(finish(p, b, Method::Kriging, Some(fit), &e));
+    }
+    Ok(out)
+}
+
+fn solve_on_gpu(
+    ctx: &GpuContext,
+    k: usize,
+    vgs: &[BoxVariogram],
+    points: &[[f32; 4]],
+    targets: &[Target],
+    nbrs: &[u32],
+) -> Result<Vec<Estimate>> {
+    let n = targets.len();
+    if n == 0 {
+        return Ok(Vec::new());
+    }
+    let bytes_nbr = (nbrs.len() * 4) as u64;
+    if bytes_nbr > ctx.max_binding_bytes() || (points.len() * 16) as u64 > ctx.max_binding_bytes() {
+        return Err(Error::Gpu(format!(
+            "batch too large for one binding: {n} targets x {k} neighbours, {} points",
+            points.len()
+        )));
+    }
+    let _guard = ctx.exclusive();
+    let kernel = ctx.kernel(
+        "krige",
+        "krige",
+        &[
+            BindKind::Uniform,
+            BindKind::Storage,
+            BindKind::Storage,
+            BindKind::Storage,
+            BindKind::Storage,
+            BindKind::Storage,
+        ],
+        &[],
+    )?;
+    let params = Params {
+        n_targets: n as u32,
+        k: k as u32,
+        _pad: [0; 2],
+    };
+    let ubuf = ctx.buffer(
+        "krige.params",
+        16,
+        wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+    )?;
+    ctx.queue
+        .write_buffer(&ubuf, 0, bytemuck::bytes_of(&params));
+    let bbox = ctx.storage_with("krige.boxes", vgs)?;
+    // A batch whose boxes have no data at all still needs a non-empty points buffer.
+    let pts_fallback = [[0.0f32; 4]];
+    let bpts = ctx.storage_with(
+        "krige.points",
+        if points.is_empty() {
+            &pts_fallback[..]
+        } else {
+            points
+        },
+    )?;
+    let btg = ctx.storage_with("krige.targets", targets)?;
+    let bnb = ctx.storage_with("krige.neighbours", nbrs)?;
+    let out_bytes = (n * std::mem::size_of::<Estimate>()) as u64;
+    let bout = ctx.storage("krige.out", out_bytes)?;
+    let bind = ctx.scoped(|| {
+        ctx.bind(
+            &kernel,
+            &[
+                ubuf.as_entire_binding(),
+                bbox.as_entire_binding(),
+                bpts.as_entire_binding(),
+                btg.as_entire_binding(),
+                bnb.as_entire_binding(),
+                bout.as_entire_binding(),
+            ],
+        )
+    })?;
+    let mut enc = ctx.encoder();
+    ctx.dispatch(&mut enc, &kernel, &bind, (n as u32).div_ceil(64));
+    let read = ctx.submit_and_read(enc, &[(&bout, out_bytes)])?;
+    let raw = read
+        .into_iter()
+        .next()
+        .ok_or_else(|| Error::Gpu("no read-back".into()))?;
+    Ok(bytemuck::pod_collect_to_vec(&raw))
+}

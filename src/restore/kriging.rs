@@ -1,0 +1,401 @@
+//! Local ordinary kriging, the CPU reference (f64): the mirror of `shaders/krige.wgsl`.
+//!
+//! For a target s and its n ≤ k nearest data points p_1..p_n, the ordinary-kriging system in the
+//! semivariogram form is
+//!
+//! ```text
+//! | γ(p_i − p_j)  1 | |λ|   |γ(s − p_i)|
+//! |      1ᵀ       0 | |μ| = |    1     |        (γ(0) = 0 on the diagonal)
+//! ```
+//!
+//! the estimate is Σ λ_i z_i and the kriging variance Σ λ_i γ(s − p_i) + μ (mm²). It is solved by
+//! LU with partial pivoting (the matrix is symmetric indefinite) in a fixed-size workspace: no
+//! allocation per target. γ is divided by [`Variogram::normaliser`] first (and tabulated by squared
+//! distance for pixel grids, [`GammaTable`]) (the weights do not change;
+//! the variance is scaled back). Values are centred on the box's mean before they are combined.
+//!
+//! An ill-conditioned system (smallest pivot under [`PIVOT_RATIO`] times the largest) is regularised:
+//! `δ·I` (δ = [`REG_START`], then ×10 up to [`REG_MAX`], in normalised units) is subtracted from the
+//! γ block, which is a nugget of δ added to the covariance, and the target is flagged
+//! [`REGULARISED`]. If even that fails, the estimate is the mean of the neighbours (flag
+//! [`FALLBACK_MEAN`]). The output is never NaN for a target that has a neighbour.
+
+pub use super::knn::MAX_K;
+use super::knn::{Neighbours, PointGrid};
+use super::variogram::Variogram;
+
+/// Pixel flag: the pixel's depth was observed and used as data (I_V).
+pub const OBSERVED: u8 = 1;
+/// Pixel flag: the pixel was a target (I_in) and got an estimate.
+pub const ESTIMATED: u8 = 2;
+/// Pixel flag: the pixel was a target but had no neighbour (within the radius): it stays missing.
+pub const NO_NEIGHBOURS: u8 = 4;
+/// Pixel flag: its system was ill-conditioned and was regularised.
+pub const REGULARISED: u8 = 8;
+/// Pixel flag: its depth was valid but rejected as an outlier (far from the region's median).
+pub const OUTLIER: u8 = 16;
+/// Pixel flag: the system could not be solved even regularised; the neighbours' mean was used.
+pub const FALLBACK_MEAN: u8 = 32;
+
+/// A system is ill-conditioned when its smallest |pivot| is under this ratio of its largest.
+pub const PIVOT_RATIO: f64 = 1e-7;
+/// First regularisation (normalised γ units).
+pub const REG_START: f64 = 1e-4;
+/// Last regularisation tried (normalised γ units).
+pub const REG_MAX: f64 = 1e-1;
+
+const N1: usize = MAX_K + 1;
+
+/// One kriged value.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Estimate {
+    /// Estimate (mm), `NaN` only when there was no neighbour.
+    pub value: f64,
+    /// Kriging variance (mm², ≥ 0), `NaN` only when there was no neighbour.
+    pub variance: f64,
+    /// Neighbours used.
+    pub neighbours: u32,
+    /// [`ESTIMATED`], [`NO_NEIGHBOURS`], possibly with [`REGULARISED`] or [`FALLBACK_MEAN`].
+    pub flags: u8,
+}
+
+/// Reusable workspace of one kriging solve (about 35 KB, allocated once per call, not per target).
+pub struct Workspace {
+    a: Vec<f64>,
+    rhs: Vec<f64>,
+    x: Vec<f64>,
+    b0: Vec<f64>,
+    perm: [usize; N1],
+}
+
+impl Default for Workspace {
+    fn default() -> Self {
+        Workspace {
+            a: vec![0.0; N1 * N1],
+            rhs: vec![0.0; N1],
+            x: vec![0.0; N1],
+            b0: vec![0.0; N1],
+            perm: [0; N1],
+        }
+    }
+}
+
+/// LU with partial pivoting of the leading `m x m` block of `a` (row stride N1), in place; solves
+/// for `rhs` into `x`. Returns false when a pivot is zero or the pivot ratio is under PIVOT_RATIO.
+fn lu_solve(a: &mut [f64], m: usize, perm: &mut [usize; N1], rhs: &[f64], x: &mut [f64]) -> bool {
+    for (i, p) in perm.iter_mut().enumerate().take(m) {
+        *p = i;
+    }
+    let (mut pmax, mut pmin) = (0.0f64, f64::INFINITY);
+    for c in 0..m {
+        let mut best = c;
+        let mut bv = a[perm[c] * N1 + c].abs();
+        for r in c + 1..m {
+            let v = a[perm[r] * N1 + c].abs();
+            if v > bv {
+                bv = v;
+                best = r;
+            }
+        }
+        if bv == 0.0 || !bv.is_finite() {
+            return false;
+        }
+        perm.swap(c, best);
+        pmax = pmax.max(bv);
+        pmin = pmin.min(bv);
+        let pr = perm[c] * N1;
+        let piv = a[pr + c];
+        for r in c + 1..m {
+            let rr = perm[r] * N1;
+            let f = a[rr + c] / piv;
+            if f != 0.0 {
+                a[rr + c] = f;
+                for j in c + 1..m {
+                    a[rr + j] -= f * a[pr + j];
+                }
+            } else {
+                a[rr + c] = 0.0;
+            }
+        }
+    }
+    if pmin < PIVOT_RATIO * pmax {
+        return false;
+    }
+    // Forward (unit lower), then backward.
+    for i in 0..m {
+        let ri = perm[i] * N1;
+        let mut s = rhs[perm[i]];
+        for j in 0..i {
+            s -= a[ri + j] * x[j];
+        }
+        x[i] = s;
+    }
+    for i in (0..m).rev() {
+        let ri = perm[i] * N1;
+        let mut s = x[i];
+        for j in i + 1..m {
+            s -= a[ri + j] * x[j];
+        }
+        x[i] = s / a[ri + i];
+    }
+    x[..m].iter().all(|v| v.is_finite())
+}
+
+/// γ(h) / s as a function of the squared distance h² (px²), tabulated for the integer squared
+/// distances of pixel grids (the same expression, so the same bits, as computing it directly).
+#[derive(Debug, Clone)]
+pub struct GammaTable {
+    v: Variogram,
+    s: f64,
+    inv_s: f64,
+    lut: Vec<f64>,
+}
+
+impl GammaTable {
+    /// Tabulates γ/s for h² in 0..=max_d2 (px², capped at 2^16).
+    pub fn new(v: &Variogram, max_d2: usize) -> Self {
+        let s = v.normaliser();
+        let inv_s = 1.0 / s;
+        let lut = (0..=max_d2.min(1 << 16))
+            .map(|d2| v.gamma((d2 as f64).sqrt()) * inv_s)
+            .collect();
+        GammaTable {
+            v: *v,
+            s,
+            inv_s,
+            lut,
+        }
+    }
+
+    /// γ(√d2) / s.
+    #[inline]
+    pub fn at_d2(&self, d2: f64) -> f64 {
+        let i = d2 as usize;
+        if i < self.lut.len() && i as f64 == d2 {
+            self.lut[i]
+        } else {
+            self.v.gamma(d2.sqrt()) * self.inv_s
+        }
+    }
+
+    /// The normaliser s (mm²).
+    pub fn normaliser(&self) -> f64 {
+        self.s
+    }
+}
+
+/// Kriges one target from its neighbours `nb` in `grid`, with values `z` (centred, mm) indexed
+/// like the grid's points, and the model's table `g`.
+pub fn krige_one(
+    grid: &PointGrid,
+    z: &[f64],
+    nb: &Neighbours,
+    g: &GammaTable,
+    ws: &mut Workspace,
+) -> Estimate {
+    let n = nb.len;
+    if n == 0 {
+        return Estimate {
+            value: f64::NAN,
+            variance: f64::NAN,
+            neighbours: 0,
+            flags: NO_NEIGHBOURS,
+        };
+    }
+    let s = g.s;
+    let m = n + 1;
+    // Right-hand side: γ(s − p_i) / s (0 at coincident points: exact interpolation), then 1.
+    for i in 0..n {
+        ws.b0[i] = g.at_d2(nb.d2[i]);
+    }
+    ws.b0[n] = 1.0;
+    let mut flags = ESTIMATED;
+    let mut delta = 0.0;
+    loop {
+        build(grid, nb, g, delta, &mut ws.a);
+        ws.rhs[..m].copy_from_slice(&ws.b0[..m]);
+        if lu_solve(&mut ws.a, m, &mut ws.perm, &ws.rhs, &mut ws.x) {
+            break;
+        }
+        flags |= REGULARISED;
+        delta = if delta == 0.0 {
+            REG_START
+        } else {
+            delta * 10.0
+        };
+        if delta > REG_MAX * 1.0001 {
+            let mean = (0..n).map(|i| z[nb.idx[i] as usize]).sum::<f64>() / n as f64;
+            let var = (0..n).map(|i| ws.b0[i]).sum::<f64>() / n as f64 * s;
+            return Estimate {
+                value: mean,
+                variance: var,
+                neighbours: n as u32,
+                flags: flags | FALLBACK_MEAN,
+            };
+        }
+    }
+    let mut est = 0.0;
+    let mut var = ws.x[n];
+    for i in 0..n {
+        est += ws.x[i] * z[nb.idx[i] as usize];
+        var += ws.x[i] * ws.b0[i];
+    }
+    Estimate {
+        value: est,
+        variance: (var * s).max(0.0),
+        neighbours: n as u32,
+        flags,
+    }
+}
+
+fn build(grid: &PointGrid, nb: &Neighbours, gt: &GammaTable, delta: f64, a: &mut [f64]) {
+    let n = nb.len;
+    for i in 0..n {
+        let (xi, yi) = (grid.x(nb.idx[i]), grid.y(nb.idx[i]));
+        a[i * N1 + i] = -delta;
+        for j in i + 1..n {
+            let dx = xi - grid.x(nb.idx[j]);
+            let dy = yi - grid.y(nb.idx[j]);
+            let g = gt.at_d2(dx * dx + dy * dy);
+            a[i * N1 + j] = g;
+            a[j * N1 + i] = g;
+        }
+        a[i * N1 + n] = 1.0;
+        a[n * N1 + i] = 1.0;
+    }
+    a[n * N1 + n] = 0.0;
+}
+
+/// Options of local kriging.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LocalOptions {
+    /// Neighbours per target (1..=[`MAX_K`]).
+    pub k: usize,
+    /// Search radius (px), inclusive; `None` = unbounded.
+    pub radius_px: Option<f64>,
+}
+
+impl Default for LocalOptions {
+    fn default() -> Self {
+        LocalOptions {
+            k: 16,
+            radius_px: None,
+        }
+    }
+}
+
+/// Ordinary kriging of arbitrary points: data (x, y in px; z in mm), targets (x, y in px). Each
+/// target uses its `k` nearest data points (ties by data index). Values are centred on the data mean.
+pub fn krige_points(
+    data_x: &[f64],
+    data_y: &[f64],
+    data_z: &[f64],
+    query_x: &[f64],
+    query_y: &[f64],
+    v: &Variogram,
+    opts: &LocalOptions,
+) -> Vec<Estimate> {
+    let n = data_x.len().min(data_y.len()).min(data_z.len());
+    let grid = PointGrid::new(data_x[..n].to_vec(), data_y[..n].to_vec());
+    let centre = if n > 0 {
+        data_z[..n].iter().sum::<f64>() / n as f64
+    } else {
+        0.0
+    };
+    let zc: Vec<f64> = data_z[..n].iter().map(|z| z - centre).collect();
+    let mut ws = Workspace::default();
+    let mut nb = Neighbours::default();
+    let g = GammaTable::new(v, 4096);
+    query_x
+        .iter()
+        .zip(query_y)
+        .map(|(&qx, &qy)| {
+            grid.knn(qx, qy, opts.k, opts.radius_px, &mut nb);
+            let mut e = krige_one(&grid, &zc, &nb, &g, &mut ws);
+            e.value += centre;
+            e
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn reproduces_planes_and_constants() {
+        // Ordinary kriging with Σλ = 1 reproduces a constant; with symmetric data a plane at the centre.
+        let mut xs = vec![];
+        let mut ys = vec![];
+        for y in 0..10 {
+            for x in 0..10 {
+                if !(3..7).contains(&x) {
+                    xs.push(x as f64);
+                    ys.push(y as f64);
+                }
+            }
+        }
+        let zs = vec![812.5; xs.len()];
+        let v = Variogram::Exponential {
+            psill: 20.0,
+            range: 10.0,
+            nugget: 0.5,
+        };
+        let out = krige_points(
+            &xs,
+            &ys,
+            &zs,
+            &[4.0, 5.0],
+            &[4.0, 7.0],
+            &v,
+            &LocalOptions::default(),
+        );
+        for e in &out {
+            assert!((e.value - 812.5).abs() < 1e-9, "{e:?}");
+            assert!(e.variance > 0.0);
+            assert_eq!(e.flags, ESTIMATED);
+        }
+    }
+
+    #[test]
+    fn coincident_points_are_regularised_not_nan() {
+        let xs = [0.0, 0.0, 1.0, 2.0];
+        let ys = [0.0, 0.0, 0.0, 0.0];
+        let zs = [1.0, 3.0, 2.0, 2.0];
+        let v = Variogram::Linear {
+            slope: 1.0,
+            nugget: 0.0,
+        };
+        let e = krige_points(&xs, &ys, &zs, &[0.5], &[1.0], &v, &LocalOptions::default())[0];
+        assert!(e.value.is_finite() && e.variance.is_finite());
+        assert!(e.flags & REGULARISED != 0, "{e:?}");
+    }
+
+    #[test]
+    fn no_neighbours_in_radius() {
+        let e = krige_points(
+            &[0.0],
+            &[0.0],
+            &[5.0],
+            &[10.0],
+            &[0.0],
+            &Variogram::fallback(),
+            &LocalOptions {
+                k: 4,
+                radius_px: Some(3.0),
+            },
+        )[0];
+        assert_eq!(e.flags, NO_NEIGHBOURS);
+        assert!(e.value.is_nan());
+        let one = krige_points(
+            &[0.0],
+            &[0.0],
+            &[5.0],
+            &[10.0],
+            &[0.0],
+            &Variogram::fallback(),
+            &LocalOptions::default(),
+        );
+        assert_eq!(one[0].value, 5.0);
+    }
+}

@@ -1,0 +1,605 @@
+//! Depth restoration inside each fruit region: the stereo depth lost on the fruit is restored by local
+//! ordinary kriging (DESIGN.md, "Kriging"), or by one of the baselines.
+//!
+//! Per box: I_V = pixels of I_O (observed region) with valid depth within `outlier_mm` of the
+//! region's median; I_in = pixels of I_C (region) that are not in I_V. Every pixel of I_in gets an
+//! estimate from its k nearest pixels of I_V (coordinates in px, depth in mm); pixels of I_V keep
+//! their depth; pixels outside I_C and I_V are `NaN`. [`restore_batch`] runs every box of a batch on
+//! the backend chosen, the GPU solving all the systems of all boxes in one dispatch.
+//!
+//! ```no_run
+//! use citrus_loc::restore::{BoxDepth, RestoreOptions, restore_batch};
+//! # fn f(depth: &[f32], io: &image::GrayImage, ic: &image::GrayImage) -> citrus_loc::Result<()> {
+//! let boxes = [BoxDepth { width: io.width(), height: io.height(), depth_mm: depth, observed: io, region: ic }];
+//! let (restored, backend) = restore_batch(&boxes, &RestoreOptions::default())?;
+//! println!("{} px restored on {backend}", restored[0].counts.restored_px);
+//! # Ok(()) }
+//! ```
+
+pub mod baselines;
+pub mod depth_io;
+pub mod experiment;
+pub mod knn;
+pub mod krige_gpu;
+pub mod kriging;
+pub mod variogram;
+
+use crate::backend::{Backend, BackendUsed};
+use crate::error::{Error, Result};
+use depth_io::ValidRange;
+use image::GrayImage;
+use knn::{Neighbours, PointGrid};
+use kriging::{ESTIMATED, LocalOptions, NO_NEIGHBOURS, OBSERVED, OUTLIER, REGULARISED, Workspace};
+use serde::{Deserialize, Serialize};
+use variogram::{EmpiricalOptions, ModelKind, Variogram, VariogramFit};
+
+pub use knn::MAX_K;
+
+/// The restoration method.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum Method {
+    /// Local ordinary kriging (the paper's method).
+    #[default]
+    Kriging,
+    /// Inverse-distance weighting of the k nearest valid pixels.
+    Idw,
+    /// The nearest valid pixel.
+    Nearest,
+    /// RealSense hole filling, mode 0: the left neighbour's value, propagated along the row.
+    FillFromLeft,
+    /// RealSense hole filling, mode 1: the farthest of the upper, upper-left, left, lower-left and
+    /// lower neighbours.
+    FarestFromAround,
+    /// RealSense hole filling, mode 2: the nearest of those neighbours (as librealsense, only when
+    /// the upper neighbour is valid).
+    NearestFromAround,
+}
+
+impl Method {
+    /// Every method, kriging first.
+    pub const ALL: [Method; 6] = [
+        Method::Kriging,
+        Method::Idw,
+        Method::Nearest,
+        Method::FillFromLeft,
+        Method::FarestFromAround,
+        Method::NearestFromAround,
+    ];
+
+    /// Its name on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Method::Kriging => "kriging",
+            Method::Idw => "idw",
+            Method::Nearest => "nearest",
+            Method::FillFromLeft => "fill_from_left",
+            Method::FarestFromAround => "farest_from_around",
+            Method::NearestFromAround => "nearest_from_around",
+        }
+    }
+}
+
+/// How the variogram of each box is obtained.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum VariogramChoice {
+    /// Fit each of these families to the box's empirical semivariogram, keep the best R².
+    Best(Vec<ModelKind>),
+    /// Fit this family.
+    Fit(ModelKind),
+    /// Use this model for every box.
+    Fixed(Variogram),
+}
+
+impl Default for VariogramChoice {
+    /// Fit the spherical model (see docs/restore.md for why).
+    fn default() -> Self {
+        VariogramChoice::Fit(ModelKind::Spherical)
+    }
+}
+
+/// Options of the restoration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RestoreOptions {
+    /// The method (default kriging).
+    pub method: Method,
+    /// Neighbours per target for kriging and IDW (default 16, at most [`MAX_K`]).
+    pub k: usize,
+    /// Optional search radius (px): targets with no valid pixel that near stay missing.
+    pub radius_px: Option<f64>,
+    /// Valid depth farther than this from the median of the region's valid depth is a leaf, a branch
+    /// or background and is treated as missing (mm; default 60; `None` = keep all).
+    pub outlier_mm: Option<f32>,
+    /// Depth outside this range is missing.
+    pub valid_range: ValidRange,
+    /// The variogram (default: fit spherical).
+    pub variogram: VariogramChoice,
+    /// Empirical-semivariogram options.
+    pub empirical: EmpiricalOptions,
+    /// Power of inverse-distance weighting (default 2).
+    pub idw_power: f64,
+    /// Backend of kriging (baselines run on the CPU).
+    pub backend: Backend,
+}
+
+impl Default for RestoreOptions {
+    fn default() -> Self {
+        RestoreOptions {
+            method: Method::Kriging,
+            k: 16,
+            radius_px: None,
+            outlier_mm: Some(60.0),
+            valid_range: ValidRange::default(),
+            variogram: VariogramChoice::default(),
+            empirical: EmpiricalOptions::default(),
+            idw_power: 2.0,
+            backend: Backend::Auto,
+        }
+    }
+}
+
+impl RestoreOptions {
+    /// Checks the options' domains.
+    pub fn check(&self) -> Result<()> {
+        if self.k == 0 || self.k > MAX_K {
+            return Err(Error::invalid(format!(
+                "k must be in 1..={MAX_K}, got {}",
+                self.k
+            )));
+        }
+        if let Some(r) = self.radius_px
+            && !(r.is_finite() && r > 0.0)
+        {
+            return Err(Error::invalid(format!(
+                "search radius must be > 0 px, got {r}"
+            )));
+        }
+        if let Some(o) = self.outlier_mm
+            && !(o.is_finite() && o > 0.0)
+        {
+            return Err(Error::invalid(format!(
+                "outlier distance must be > 0 mm, got {o}"
+            )));
+        }
+        if !(self.idw_power.is_finite() && self.idw_power > 0.0) {
+            return Err(Error::invalid(format!(
+                "IDW power must be > 0, got {}",
+                self.idw_power
+            )));
+        }
+        if let VariogramChoice::Fixed(v) = &self.variogram {
+            Variogram::from_params(v.kind(), &v.params())?;
+        }
+        if let VariogramChoice::Best(k) = &self.variogram
+            && k.is_empty()
+        {
+            return Err(Error::invalid("no variogram model to choose from"));
+        }
+        if self.empirical.n_lags < 3 {
+            return Err(Error::invalid(
+                "at least 3 lag bins are needed to fit a variogram",
+            ));
+        }
+        self.valid_range.check()
+    }
+}
+
+/// One box's input: its crop of the depth map and its masks, all `width x height`, row-major.
+#[derive(Debug, Clone, Copy)]
+pub struct BoxDepth<'a> {
+    /// Crop width (px).
+    pub width: u32,
+    /// Crop height (px).
+    pub height: u32,
+    /// Depth in mm (`NaN`, 0, ±inf or outside the valid range = missing).
+    pub depth_mm: &'a [f32],
+    /// I_O: the fruit region whose depth may be used (non-zero = in).
+    pub observed: &'a GrayImage,
+    /// I_C: the region to fill, the convex hull of I_O (non-zero = in).
+    pub region: &'a GrayImage,
+}
+
+/// Pixel counts of one box.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub struct RestoreCounts {
+    /// Pixels of I_C.
+    pub region_px: usize,
+    /// Pixels of I_O.
+    pub observed_px: usize,
+    /// Pixels of I_V (data).
+    pub valid_px: usize,
+    /// Valid pixels of I_O rejected as outliers.
+    pub outlier_px: usize,
+    /// Pixels of I_in (targets).
+    pub target_px: usize,
+    /// Targets that got a value.
+    pub restored_px: usize,
+    /// Targets left missing (no neighbour).
+    pub no_neighbour_px: usize,
+    /// Targets whose system was regularised.
+    pub regularised_px: usize,
+    /// Targets that fell back to the neighbours' mean.
+    pub fallback_px: usize,
+}
+
+/// One restored box.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RestoredBox {
+    /// Crop width (px).
+    pub width: u32,
+    /// Crop height (px).
+    pub height: u32,
+    /// Depth (mm): I_V as observed, I_in restored, `NaN` elsewhere and where no neighbour existed.
+    pub depth_mm: Vec<f32>,
+    /// Kriging variance (mm²): 0 on I_V, the variance on I_in, `NaN` elsewhere; `None` for baselines.
+    pub variance_mm2: Option<Vec<f32>>,
+    /// Per-pixel flags ([`kriging::OBSERVED`], `ESTIMATED`, `NO_NEIGHBOURS`, `REGULARISED`,
+    /// `OUTLIER`, `FALLBACK_MEAN`).
+    pub flags: Vec<u8>,
+    /// The variogram (kriging only).
+    pub variogram: Option<VariogramFit>,
+    /// Median of the region's valid depth (mm), `NaN` when it has none.
+    pub median_mm: f32,
+    /// No valid depth in the region: nothing could be restored.
+    pub no_depth: bool,
+    /// Counts.
+    pub counts: RestoreCounts,
+    /// The method used.
+    pub method: Method,
+}
+
+/// A box reduced to its data and targets (shared by the CPU and GPU paths and the baselines).
+pub(crate) struct Prepared {
+    pub width: u32,
+    pub height: u32,
+    /// Row-major pixel indices of I_V and their depth (mm).
+    pub data_px: Vec<u32>,
+    pub data_z: Vec<f64>,
+    /// Row-major pixel indices of I_in.
+    pub targets: Vec<u32>,
+    pub flags: Vec<u8>,
+    pub counts: RestoreCounts,
+    pub median_mm: f32,
+    pub grid: PointGrid,
+}
+
+impl Prepared {
+    pub fn centre(&self) -> f64 {
+        if self.data_z.is_empty() {
+            0.0
+        } else {
+            self.data_z.iter().sum::<f64>() / self.data_z.len() as f64
+        }
+    }
+}
+
+fn check_box(b: &BoxDepth, i: usize) -> Result<()> {
+    let n = b.width as usize * b.height as usize;
+    if b.width == 0 || b.height == 0 {
+        return Err(Error::invalid(format!(
+            "box {i}: empty crop {}x{}",
+            b.width, b.height
+        )));
+    }
+    if b.depth_mm.len() != n {
+        return Err(Error::invalid(format!(
+            "box {i}: {} depth values for a {}x{} crop",
+            b.depth_mm.len(),
+            b.width,
+            b.height
+        )));
+    }
+    for (name, m) in [("observed (I_O)", b.observed), ("region (I_C)", b.region)] {
+        if m.dimensions() != (b.width, b.height) {
+            return Err(Error::invalid(format!(
+                "box {i}: {name} mask is {}x{} but the crop is {}x{}",
+                m.width(),
+                m.height(),
+                b.width,
+                b.height
+            )));
+        }
+    }
+    Ok(())
+}
+
+pub(crate) fn prepare(b: &BoxDepth, opts: &RestoreOptions) -> Prepared {
+    let n = b.width as usize * b.height as usize;
+    let w = b.width as usize;
+    let obs = b.observed.as_raw();
+    let reg = b.region.as_raw();
+    let mut flags = vec![0u8; n];
+    let mut counts = RestoreCounts::default();
+    let mut valid: Vec<f32> = Vec::new();
+    for i in 0..n {
+        counts.region_px += (reg[i] != 0) as usize;
+        if obs[i] != 0 {
+            counts.observed_px += 1;
+            if opts.valid_range.is_valid(b.depth_mm[i]) {
+                valid.push(b.depth_mm[i]);
+            }
+        }
+    }
+    let median_mm = median(&mut valid);
+    let mut data_px = Vec::new();
+    let mut data_z = Vec::new();
+    let mut targets = Vec::new();
+    for i in 0..n {
+        let d = b.depth_mm[i];
+        let mut is_data = false;
+        if obs[i] != 0 && opts.valid_range.is_valid(d) {
+            if opts.outlier_mm.is_some_and(|o| (d - median_mm).abs() > o) {
+                flags[i] |= OUTLIER;
+                counts.outlier_px += 1;
+            } else {
+                is_data = true;
+            }
+        }
+        if is_data {
+            flags[i] |= OBSERVED;
+            data_px.push(i as u32);
+            data_z.push(d as f64);
+        } else if reg[i] != 0 {
+            targets.push(i as u32);
+        }
+    }
+    counts.valid_px = data_px.len();
+    counts.target_px = targets.len();
+    let xs = data_px.iter().map(|&p| (p as usize % w) as f64).collect();
+    let ys = data_px.iter().map(|&p| (p as usize / w) as f64).collect();
+    Prepared {
+        width: b.width,
+        height: b.height,
+        data_px,
+        data_z,
+        targets,
+        flags,
+        counts,
+        median_mm,
+        grid: PointGrid::new(xs, ys),
+    }
+}
+
+/// Median of `v` (reordered), `NaN` when empty; the lower middle for even lengths averaged with the
+/// upper one.
+fn median(v: &mut [f32]) -> f32 {
+    if v.is_empty() {
+        return f32::NAN;
+    }
+    let m = v.len() / 2;
+    let (_, hi, _) = v.select_nth_unstable_by(m, f32::total_cmp);
+    let hi = *hi;
+    if v.len() % 2 == 1 {
+        return hi;
+    }
+    let lo = v[..m].iter().cloned().fold(f32::MIN, f32::max);
+    0.5 * (lo + hi)
+}
+
+/// The variogram of a prepared box according to `choice`.
+pub(crate) fn box_variogram(p: &Prepared, opts: &RestoreOptions) -> VariogramFit {
+    if let VariogramChoice::Fixed(v) = &opts.variogram {
+        return VariogramFit {
+            variogram: *v,
+            r2: None,
+            fallback: None,
+            empirical: Default::default(),
+        };
+    }
+    let xs: Vec<f64> = (0..p.grid.len() as u32).map(|i| p.grid.x(i)).collect();
+    let ys: Vec<f64> = (0..p.grid.len() as u32).map(|i| p.grid.y(i)).collect();
+    let e = variogram::empirical(&xs, &ys, &p.data_z, &opts.empirical);
+    match &opts.variogram {
+        VariogramChoice::Best(kinds) => variogram::fit_best(&e, kinds),
+        VariogramChoice::Fit(k) => variogram::fit_best(&e, &[*k]),
+        VariogramChoice::Fixed(_) => unreachable!("handled above"),
+    }
+}
+
+/// Builds the output of a box from its estimates (value mm, variance mm², flags) per target.
+pub(crate) fn finish(
+    p: Prepared,
+    b: &BoxDepth,
+    method: Method,
+    fit: Option<VariogramFit>,
+    est: &[(f64, f64, u8)],
+) -> RestoredBox {
+    let n = p.width as usize * p.height as usize;
+    let mut depth = vec![f32::NAN; n];
+    let mut var = fit.as_ref().map(|_| vec![f32::NAN; n]);
+    let mut flags = p.flags;
+    let mut counts = p.counts;
+    for &i in &p.data_px {
+        depth[i as usize] = b.depth_mm[i as usize];
+        if let Some(v) = var.as_mut() {
+            v[i as usize] = 0.0;
+        }
+    }
+    for (&t, &(value, variance, f)) in p.targets.iter().zip(est) {
+        let t = t as usize;
+        flags[t] |= f;
+        if f & NO_NEIGHBOURS != 0 || !value.is_finite() {
+            flags[t] |= NO_NEIGHBOURS;
+            flags[t] &= !ESTIMATED;
+            counts.no_neighbour_px += 1;
+            continue;
+        }
+        counts.restored_px += 1;
+        counts.regularised_px += (f & REGULARISED != 0) as usize;
+        counts.fallback_px += (f & kriging::FALLBACK_MEAN != 0) as usize;
+        depth[t] = value as f32;
+        if let Some(v) = var.as_mut() {
+            v[t] = if variance.is_finite() {
+                variance as f32
+            } else {
+                0.0
+            };
+        }
+    }
+    RestoredBox {
+        width: p.width,
+        height: p.height,
+        depth_mm: depth,
+        variance_mm2: var,
+        flags,
+        variogram: fit,
+        median_mm: p.median_mm,
+        no_depth: p.data_px.is_empty(),
+        counts,
+        method,
+    }
+}
+
+/// Kriges the targets of a prepared box on the CPU (f64), centred values.
+pub(crate) fn krige_prepared_cpu(
+    p: &Prepared,
+    v: &Variogram,
+    local: &LocalOptions,
+) -> Vec<(f64, f64, u8)> {
+    let w = p.width as usize;
+    let c = p.centre();
+    let zc: Vec<f64> = p.data_z.iter().map(|z| z - c).collect();
+    let mut ws = Workspace::default();
+    let mut nb = Neighbours::default();
+    let (w2, h2) = (p.width as usize, p.height as usize);
+    let g = kriging::GammaTable::new(v, (w2 * w2 + h2 * h2).min(4096));
+    p.targets
+        .iter()
+        .map(|&t| {
+            let (qx, qy) = ((t as usize % w) as f64, (t as usize / w) as f64);
+            p.grid.knn(qx, qy, local.k, local.radius_px, &mut nb);
+            let e = kriging::krige_one(&p.grid, &zc, &nb, &g, &mut ws);
+            (e.value + c, e.variance, e.flags)
+        })
+        .collect()
+}
+
+/// Restores one box on the CPU with `opts.method` (the reference path; `opts.backend` is ignored).
+pub fn restore_box_cpu(b: &BoxDepth, opts: &RestoreOptions) -> Result<RestoredBox> {
+    opts.check()?;
+    check_box(b, 0)?;
+    Ok(restore_checked_cpu(b, opts))
+}
+
+fn restore_checked_cpu(b: &BoxDepth, opts: &RestoreOptions) -> RestoredBox {
+    let p = prepare(b, opts);
+    let local = LocalOptions {
+        k: opts.k,
+        radius_px: opts.radius_px,
+    };
+    match opts.method {
+        Method::Kriging => {
+            let fit = box_variogram(&p, opts);
+            let est = krige_prepared_cpu(&p, &fit.variogram, &local);
+            finish(p, b, Method::Kriging, Some(fit), &est)
+        }
+        m => {
+            let est = baselines::run(&p, m, &local, opts.idw_power);
+            finish(p, b, m, None, &est)
+        }
+    }
+}
+
+/// Restores every box of a batch. Kriging runs on `opts.backend` (`Auto`: the GPU when an adapter
+/// exists, else the CPU); the GPU path solves every system of every box in one dispatch. Baselines
+/// run on the CPU. Returns the boxes in order and the backend that ran.
+pub fn restore_batch(
+    boxes: &[BoxDepth],
+    opts: &RestoreOptions,
+) -> Result<(Vec<RestoredBox>, BackendUsed)> {
+    opts.check()?;
+    for (i, b) in boxes.iter().enumerate() {
+        check_box(b, i)?;
+    }
+    let use_gpu = opts.method == Method::Kriging
+        && match opts.backend {
+            Backend::Cpu => false,
+            Backend::Gpu => true,
+            Backend::Auto => {
+                opts.k <= krige_gpu::GPU_MAX_K && crate::gpu::GpuContext::shared().is_ok()
+            }
+        };
+    if use_gpu {
+        let ctx = crate::gpu::GpuContext::shared()?;
+        let out = krige_gpu::restore_batch_gpu(ctx, boxes, opts)?;
+        return Ok((
+            out,
+            BackendUsed {
+                backend: "gpu".into(),
+                adapter: ctx.adapter_name(),
+            },
+        ));
+    }
+    Ok((
+        boxes.iter().map(|b| restore_checked_cpu(b, opts)).collect(),
+        BackendUsed::cpu(),
+    ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn full(w: u32, h: u32) -> GrayImage {
+        GrayImage::from_pixel(w, h, image::Luma([255]))
+    }
+
+    #[test]
+    fn median_rules() {
+        assert!(median(&mut []).is_nan());
+        assert_eq!(median(&mut [3.0, 1.0, 2.0]), 2.0);
+        assert_eq!(median(&mut [4.0, 1.0, 2.0, 3.0]), 2.5);
+    }
+
+    #[test]
+    fn bad_sizes_are_errors() {
+        let m = full(4, 4);
+        let d = vec![500.0f32; 15];
+        let b = BoxDepth {
+            width: 4,
+            height: 4,
+            depth_mm: &d,
+            observed: &m,
+            region: &m,
+        };
+        assert!(restore_box_cpu(&b, &RestoreOptions::default()).is_err());
+        let d = vec![500.0f32; 16];
+        let small = full(3, 4);
+        let b = BoxDepth {
+            width: 4,
+            height: 4,
+            depth_mm: &d,
+            observed: &small,
+            region: &m,
+        };
+        assert!(restore_box_cpu(&b, &RestoreOptions::default()).is_err());
+        let b = BoxDepth {
+            width: 4,
+            height: 4,
+            depth_mm: &d,
+            observed: &m,
+            region: &m,
+        };
+        assert!(
+            restore_box_cpu(
+                &b,
+                &RestoreOptions {
+                    k: 0,
+                    ..Default::default()
+                }
+            )
+            .is_err()
+        );
+        assert!(
+            restore_box_cpu(
+                &b,
+                &RestoreOptions {
+                    k: 65,
+                    ..Default::default()
+                }
+            )
+            .is_err()
+        );
+    }
+}
