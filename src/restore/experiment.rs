@@ -264,8 +264,8 @@ pub struct ExperimentRow {
     pub method: Method,
     /// The scheme; `None` for the mean over the four.
     pub scheme: Option<HideScheme>,
-    /// Mean absolute error over the hidden pixels that got a value (mm); for `scheme: None`, the mean
-    /// of the four schemes' values (as the paper reports it).
+    /// Mean absolute error over the hidden pixels that got a value (mm; `NaN` when none did); for
+    /// `scheme: None`, the mean of the four schemes' values (as the paper reports it).
     pub mae_mm: f64,
     /// Mean relative error |estimate − truth| / truth (fraction; same averaging).
     pub mre: f64,
@@ -310,6 +310,8 @@ impl ExperimentTable {
             s.push_str(&format!("| {} |", m.name()));
             for sc in HideScheme::ALL.map(Some).into_iter().chain([None]) {
                 match self.row(m, sc) {
+                    Some(r) if r.covered_px == 0 => s.push_str(" nothing filled |"),
+                    Some(r) if r.mae_mm.is_nan() => s.push_str(" - |"),
                     Some(r) => {
                         let cov = if r.covered_px < r.hidden_px {
                             format!(
