@@ -7,6 +7,7 @@
 //! (`KRIGE_BENCH_NO_PEER=1` skips the peer).
 
 use citrus_loc::restore::experiment::{HideScheme, hide_mask};
+use citrus_loc::restore::krige_gpu::restore_batch_gpu;
 use citrus_loc::restore::variogram::Variogram;
 use citrus_loc::restore::{BoxDepth, RestoreOptions, VariogramChoice, restore_box_cpu};
 use criterion::{BenchmarkId, Criterion};
@@ -26,8 +27,9 @@ struct Crop {
 }
 
 /// A fruit of radius r px (cap of relief 40 mm at 800 mm, noise 1.5 mm) in a square crop, the
-/// central vertical band (half of the fruit) hidden.
-fn crop(r: f64) -> Crop {
+/// central vertical band (half of the fruit) hidden, or, with `random_holes`, half of its pixels at
+/// random (the same hole structure at every size, for the scaling runs).
+fn crop(r: f64, random_holes: bool) -> Crop {
     let size = (2.0 * r + 8.0).ceil() as u32;
     let c = size as f64 / 2.0;
     let mut rng = citrus_loc::restore::variogram::SplitMix64(160);
@@ -45,7 +47,12 @@ fn crop(r: f64) -> Crop {
         .map(|i| {
             let (x, y) = ((i % size) as f64 - c, (i / size) as f64 - c);
             let u = (x * x + y * y) / (r * r);
-            if u > 1.0 || hidden.as_raw()[i as usize] != 0 {
+            let hide = if random_holes {
+                rng.next_f64() < 0.5
+            } else {
+                hidden.as_raw()[i as usize] != 0
+            };
+            if u > 1.0 || hide {
                 f32::NAN
             } else {
                 (800.0 - 40.0 * (1.0 - u).sqrt() + 1.5 * rng.normal()) as f32
@@ -59,9 +66,10 @@ fn crop(r: f64) -> Crop {
     }
 }
 
-fn opts(k: usize) -> RestoreOptions {
+fn opts(k: usize, threads: usize) -> RestoreOptions {
     RestoreOptions {
         k,
+        threads,
         variogram: VariogramChoice::Fixed(VARIOGRAM),
         outlier_mm: None,
         ..Default::default()
@@ -80,7 +88,7 @@ fn boxed(c: &Crop) -> BoxDepth<'_> {
 
 /// Writes the 160-px case and our CPU estimates for the peer script.
 fn write_peer_case(c: &Crop, path: &std::path::Path) {
-    let r = restore_box_cpu(&boxed(c), &opts(16)).expect("restore");
+    let r = restore_box_cpu(&boxed(c), &opts(16, 1)).expect("restore");
     let w = c.size as usize;
     let (mut dx, mut dy, mut dz, mut qx, mut qy, mut qz) =
         (vec![], vec![], vec![], vec![], vec![], vec![]);
@@ -108,56 +116,57 @@ fn write_peer_case(c: &Crop, path: &std::path::Path) {
 
 fn main() {
     let mut c = Criterion::default().configure_from_args();
-    let base = crop(76.0);
-    let targets = restore_box_cpu(&boxed(&base), &opts(16))
+    let base = crop(76.0, false);
+    let targets = restore_box_cpu(&boxed(&base), &opts(16, 1))
         .unwrap()
         .counts
         .target_px;
-    println!("160x160 crop: {targets} targets");
+    let cores = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1);
+    println!("160x160 crop: {targets} targets; {cores} cores");
     let mut g = c.benchmark_group("krige_160x160");
-    g.bench_function(
-        BenchmarkId::new("cpu", format!("{targets}_targets_k16")),
-        |b| b.iter(|| black_box(restore_box_cpu(&boxed(&base), &opts(16)).unwrap())),
-    );
+    for (name, threads) in [("cpu_1_thread", 1), ("cpu_all_cores", 0)] {
+        let o = opts(16, threads);
+        g.bench_function(
+            BenchmarkId::new(name, format!("{targets}_targets_k16")),
+            |b| b.iter(|| black_box(restore_box_cpu(&boxed(&base), &o).unwrap())),
+        );
+    }
     match citrus_loc::gpu::GpuContext::shared() {
         Ok(ctx) => {
             println!("GPU adapter: {}", ctx.adapter_name());
-            let o = opts(16);
+            let o = opts(16, 0);
             g.bench_function(
                 BenchmarkId::new("gpu", format!("{targets}_targets_k16")),
-                |b| {
-                    b.iter(|| {
-                        black_box(
-                            citrus_loc::restore::krige_gpu::restore_batch_gpu(
-                                ctx,
-                                &[boxed(&base)],
-                                &o,
-                            )
-                            .unwrap(),
-                        )
-                    })
-                },
+                |b| b.iter(|| black_box(restore_batch_gpu(ctx, &[boxed(&base)], &o).unwrap())),
+            );
+            // Eight such boxes in one batch (one dispatch).
+            let batch: Vec<BoxDepth> = (0..8).map(|_| boxed(&base)).collect();
+            g.bench_function(
+                BenchmarkId::new("gpu_batch8", format!("{}_targets_k16", 8 * targets)),
+                |b| b.iter(|| black_box(restore_batch_gpu(ctx, &batch, &o).unwrap())),
             );
         }
         Err(e) => println!("SKIP GPU bench: {e}"),
     }
     g.finish();
-    let mut g = c.benchmark_group("krige_cpu_vs_missing");
+    let mut g = c.benchmark_group("krige_cpu_1_thread_vs_missing");
     for r in [25.0, 80.0, 252.0] {
-        let cr = crop(r);
-        let n = restore_box_cpu(&boxed(&cr), &opts(16))
+        let cr = crop(r, true);
+        let n = restore_box_cpu(&boxed(&cr), &opts(16, 1))
             .unwrap()
             .counts
             .target_px;
         g.bench_function(BenchmarkId::from_parameter(format!("{n}_targets")), |b| {
-            b.iter(|| black_box(restore_box_cpu(&boxed(&cr), &opts(16)).unwrap()))
+            b.iter(|| black_box(restore_box_cpu(&boxed(&cr), &opts(16, 1)).unwrap()))
         });
     }
     g.finish();
-    let mut g = c.benchmark_group("krige_cpu_vs_k");
+    let mut g = c.benchmark_group("krige_cpu_1_thread_vs_k");
     for k in [8, 16, 32] {
         g.bench_function(BenchmarkId::from_parameter(format!("k{k}")), |b| {
-            b.iter(|| black_box(restore_box_cpu(&boxed(&base), &opts(k)).unwrap()))
+            b.iter(|| black_box(restore_box_cpu(&boxed(&base), &opts(k, 1)).unwrap()))
         });
     }
     g.finish();

@@ -65,7 +65,6 @@ pub struct Workspace {
     rhs: Vec<f64>,
     x: Vec<f64>,
     b0: Vec<f64>,
-    perm: [usize; N1],
 }
 
 impl Default for Workspace {
@@ -75,23 +74,22 @@ impl Default for Workspace {
             rhs: vec![0.0; N1],
             x: vec![0.0; N1],
             b0: vec![0.0; N1],
-            perm: [0; N1],
         }
     }
 }
 
-/// LU with partial pivoting of the leading `m x m` block of `a` (row stride N1), in place; solves
-/// for `rhs` into `x`. Returns false when a pivot is zero or the pivot ratio is under PIVOT_RATIO.
-fn lu_solve(a: &mut [f64], m: usize, perm: &mut [usize; N1], rhs: &[f64], x: &mut [f64]) -> bool {
-    for (i, p) in perm.iter_mut().enumerate().take(m) {
-        *p = i;
-    }
+/// LU with partial pivoting of the `m x m` matrix `a` (row-major, row stride `m`), in place, with
+/// physical row swaps (the same pivot sequence as the kernel's permutation vector); solves for
+/// `rhs` (permuted in place) into `x`. Returns false when a pivot is zero or the pivot ratio is
+/// under PIVOT_RATIO.
+fn lu_solve(a: &mut [f64], m: usize, rhs: &mut [f64], x: &mut [f64]) -> bool {
+    let a = &mut a[..m * m];
     let (mut pmax, mut pmin) = (0.0f64, f64::INFINITY);
     for c in 0..m {
         let mut best = c;
-        let mut bv = a[perm[c] * N1 + c].abs();
+        let mut bv = a[c * m + c].abs();
         for r in c + 1..m {
-            let v = a[perm[r] * N1 + c].abs();
+            let v = a[r * m + c].abs();
             if v > bv {
                 bv = v;
                 best = r;
@@ -100,21 +98,24 @@ fn lu_solve(a: &mut [f64], m: usize, perm: &mut [usize; N1], rhs: &[f64], x: &mu
         if bv == 0.0 || !bv.is_finite() {
             return false;
         }
-        perm.swap(c, best);
+        if best != c {
+            for j in 0..m {
+                a.swap(c * m + j, best * m + j);
+            }
+            rhs.swap(c, best);
+        }
         pmax = pmax.max(bv);
         pmin = pmin.min(bv);
-        let pr = perm[c] * N1;
-        let piv = a[pr + c];
-        for r in c + 1..m {
-            let rr = perm[r] * N1;
-            let f = a[rr + c] / piv;
+        let (upper, lower) = a.split_at_mut((c + 1) * m);
+        let prow = &upper[c * m..c * m + m];
+        let piv = prow[c];
+        for row in lower.chunks_exact_mut(m) {
+            let f = row[c] / piv;
+            row[c] = f;
             if f != 0.0 {
-                a[rr + c] = f;
-                for j in c + 1..m {
-                    a[rr + j] -= f * a[pr + j];
+                for (rj, pj) in row[c + 1..].iter_mut().zip(&prow[c + 1..]) {
+                    *rj -= f * pj;
                 }
-            } else {
-                a[rr + c] = 0.0;
             }
         }
     }
@@ -123,20 +124,20 @@ fn lu_solve(a: &mut [f64], m: usize, perm: &mut [usize; N1], rhs: &[f64], x: &mu
     }
     // Forward (unit lower), then backward.
     for i in 0..m {
-        let ri = perm[i] * N1;
-        let mut s = rhs[perm[i]];
-        for j in 0..i {
-            s -= a[ri + j] * x[j];
-        }
+        let row = &a[i * m..i * m + i];
+        let s: f64 = row
+            .iter()
+            .zip(&x[..i])
+            .fold(rhs[i], |s, (l, xj)| s - l * xj);
         x[i] = s;
     }
     for i in (0..m).rev() {
-        let ri = perm[i] * N1;
+        let row = &a[i * m..(i + 1) * m];
         let mut s = x[i];
         for j in i + 1..m {
-            s -= a[ri + j] * x[j];
+            s -= row[j] * x[j];
         }
-        x[i] = s / a[ri + i];
+        x[i] = s / row[i];
     }
     x[..m].iter().all(|v| v.is_finite())
 }
@@ -214,7 +215,7 @@ pub fn krige_one(
     loop {
         build(grid, nb, g, delta, &mut ws.a);
         ws.rhs[..m].copy_from_slice(&ws.b0[..m]);
-        if lu_solve(&mut ws.a, m, &mut ws.perm, &ws.rhs, &mut ws.x) {
+        if lu_solve(&mut ws.a, m, &mut ws.rhs, &mut ws.x) {
             break;
         }
         flags |= REGULARISED;
@@ -249,21 +250,23 @@ pub fn krige_one(
 }
 
 fn build(grid: &PointGrid, nb: &Neighbours, gt: &GammaTable, delta: f64, a: &mut [f64]) {
+    // Row stride m = n + 1.
     let n = nb.len;
+    let m = n + 1;
     for i in 0..n {
         let (xi, yi) = (grid.x(nb.idx[i]), grid.y(nb.idx[i]));
-        a[i * N1 + i] = -delta;
+        a[i * m + i] = -delta;
         for j in i + 1..n {
             let dx = xi - grid.x(nb.idx[j]);
             let dy = yi - grid.y(nb.idx[j]);
             let g = gt.at_d2(dx * dx + dy * dy);
-            a[i * N1 + j] = g;
-            a[j * N1 + i] = g;
+            a[i * m + j] = g;
+            a[j * m + i] = g;
         }
-        a[i * N1 + n] = 1.0;
-        a[n * N1 + i] = 1.0;
+        a[i * m + n] = 1.0;
+        a[n * m + i] = 1.0;
     }
-    a[n * N1 + n] = 0.0;
+    a[n * m + n] = 0.0;
 }
 
 /// Options of local kriging.

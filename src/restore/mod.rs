@@ -121,6 +121,9 @@ pub struct RestoreOptions {
     pub idw_power: f64,
     /// Backend of kriging (baselines run on the CPU).
     pub backend: Backend,
+    /// CPU threads for kriging (0 = all cores, the default; 1 = single-threaded). The result does
+    /// not depend on it.
+    pub threads: usize,
 }
 
 impl Default for RestoreOptions {
@@ -135,6 +138,7 @@ impl Default for RestoreOptions {
             empirical: EmpiricalOptions::default(),
             idw_power: 2.0,
             backend: Backend::Auto,
+            threads: 0,
         }
     }
 }
@@ -456,23 +460,48 @@ pub(crate) fn krige_prepared_cpu(
     p: &Prepared,
     v: &Variogram,
     local: &LocalOptions,
+    threads: usize,
 ) -> Vec<(f64, f64, u8)> {
     let w = p.width as usize;
     let c = p.centre();
     let zc: Vec<f64> = p.data_z.iter().map(|z| z - c).collect();
-    let mut ws = Workspace::default();
-    let mut nb = Neighbours::default();
     let (w2, h2) = (p.width as usize, p.height as usize);
     let g = kriging::GammaTable::new(v, (w2 * w2 + h2 * h2).min(4096));
-    p.targets
-        .iter()
-        .map(|&t| {
+    let run = |targets: &[u32], out: &mut [(f64, f64, u8)]| {
+        let mut ws = Workspace::default();
+        let mut nb = Neighbours::default();
+        for (&t, o) in targets.iter().zip(out.iter_mut()) {
             let (qx, qy) = ((t as usize % w) as f64, (t as usize / w) as f64);
             p.grid.knn(qx, qy, local.k, local.radius_px, &mut nb);
             let e = kriging::krige_one(&p.grid, &zc, &nb, &g, &mut ws);
-            (e.value + c, e.variance, e.flags)
-        })
-        .collect()
+            *o = (e.value + c, e.variance, e.flags);
+        }
+    };
+    let mut out = vec![(0.0, 0.0, 0u8); p.targets.len()];
+    let threads = resolve_threads(threads).min(p.targets.len() / 512).max(1);
+    if threads == 1 {
+        run(&p.targets, &mut out);
+    } else {
+        // Each target is independent: the result does not depend on the split.
+        let chunk = p.targets.len().div_ceil(threads);
+        std::thread::scope(|s| {
+            for (tg, o) in p.targets.chunks(chunk).zip(out.chunks_mut(chunk)) {
+                s.spawn(move || run(tg, o));
+            }
+        });
+    }
+    out
+}
+
+/// `0` = all available cores.
+fn resolve_threads(threads: usize) -> usize {
+    if threads > 0 {
+        threads
+    } else {
+        std::thread::available_parallelism()
+            .map(|n| n.get())
+            .unwrap_or(1)
+    }
 }
 
 /// Restores one box on the CPU with `opts.method` (the reference path; `opts.backend` is ignored).
@@ -491,7 +520,7 @@ fn restore_checked_cpu(b: &BoxDepth, opts: &RestoreOptions) -> RestoredBox {
     match opts.method {
         Method::Kriging => {
             let fit = box_variogram(&p, opts);
-            let est = krige_prepared_cpu(&p, &fit.variogram, &local);
+            let est = krige_prepared_cpu(&p, &fit.variogram, &local, opts.threads);
             finish(p, b, Method::Kriging, Some(fit), &est)
         }
         m => {
