@@ -66,6 +66,7 @@ fn semantics_of_observed_targets_and_outliers() {
         truth[i_leaf]
     );
     assert_eq!(r.counts.outlier_px, 1);
+    #[allow(clippy::needless_range_loop)] // several parallel arrays
     for i in 0..(w * h) as usize {
         let inside = region.as_raw()[i] != 0;
         if !inside {

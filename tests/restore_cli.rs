@@ -180,8 +180,8 @@ fn cli_restore_writes_depth_variance_and_summary() {
     let citrus_loc::restore::depth_io::NpyData::F32(v) = restored.data else {
         panic!("dtype")
     };
-    for i in 0..(w * h) as usize {
-        assert_eq!(v[i].is_finite(), region.as_raw()[i] != 0, "pixel {i}");
+    for (i, (d, m)) in v.iter().zip(region.as_raw()).enumerate() {
+        assert_eq!(d.is_finite(), *m != 0, "pixel {i}");
     }
     assert!(out.join("variance_mm2.npy").exists() && out.join("restored_depth_mm.png").exists());
     let s: serde_json::Value =

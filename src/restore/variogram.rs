@@ -622,9 +622,9 @@ pub fn r_squared(e: &Empirical, v: &Variogram) -> f64 {
     }
     let mean = w.iter().zip(&e.gamma_mm2).map(|(w, g)| w * g).sum::<f64>() / sw;
     let (mut ss_res, mut ss_tot) = (0.0, 0.0);
-    for i in 0..w.len() {
-        ss_res += w[i] * (e.gamma_mm2[i] - v.gamma_model(e.lag_px[i])).powi(2);
-        ss_tot += w[i] * (e.gamma_mm2[i] - mean).powi(2);
+    for ((wi, g), h) in w.iter().zip(&e.gamma_mm2).zip(&e.lag_px) {
+        ss_res += wi * (g - v.gamma_model(*h)).powi(2);
+        ss_tot += wi * (g - mean).powi(2);
     }
     if ss_tot <= 0.0 {
         return if ss_res <= 1e-12 * sw * mean.max(1.0).powi(2) {
