@@ -138,6 +138,27 @@ impl DepthMap {
     pub fn at(&self, x: u32, y: u32) -> f32 {
         self.depth_mm[(y * self.width + x) as usize]
     }
+
+    /// The `width x height` crop whose top-left pixel is (x, y), row-major (mm, `NaN` = missing):
+    /// the `depth_mm` of a [`crate::restore::BoxDepth`]. An error when it leaves the map.
+    pub fn crop(&self, x: u32, y: u32, width: u32, height: u32) -> Result<Vec<f32>> {
+        if width == 0
+            || height == 0
+            || x.checked_add(width).is_none_or(|e| e > self.width)
+            || y.checked_add(height).is_none_or(|e| e > self.height)
+        {
+            return Err(Error::invalid(format!(
+                "crop {width}x{height} at ({x}, {y}) leaves the {}x{} depth map",
+                self.width, self.height
+            )));
+        }
+        let mut out = Vec::with_capacity(width as usize * height as usize);
+        for row in y..y + height {
+            let s = (row * self.width + x) as usize;
+            out.extend_from_slice(&self.depth_mm[s..s + width as usize]);
+        }
+        Ok(out)
+    }
 }
 
 /// Reads a depth map; the format is chosen by the extension (`.png`, `.tif`/`.tiff`, `.npy`).
@@ -649,6 +670,22 @@ mod tests {
         );
         assert_eq!(u16_to_mm(&[0, 65535, 1000], 1.0)[2], 1000.0);
         assert!(u16_to_mm(&[0, 65535, 1000], 1.0)[1].is_nan());
+    }
+
+    #[test]
+    fn crops() {
+        let m = DepthMap {
+            width: 4,
+            height: 3,
+            depth_mm: (0..12).map(|v| v as f32).collect(),
+            format: DepthFormat::NpyF32,
+            missing: 0,
+        };
+        assert_eq!(m.crop(1, 1, 2, 2).unwrap(), vec![5.0, 6.0, 9.0, 10.0]);
+        assert_eq!(m.crop(0, 0, 4, 3).unwrap(), m.depth_mm);
+        assert!(m.crop(3, 0, 2, 1).is_err());
+        assert!(m.crop(0, 0, 0, 1).is_err());
+        assert!(m.crop(u32::MAX, 0, 2, 1).is_err());
     }
 
     #[test]
