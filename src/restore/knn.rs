@@ -21,6 +21,8 @@ pub struct PointGrid {
     start: Vec<u32>,
     /// Point indices, grouped by cell, increasing within a cell.
     items: Vec<u32>,
+    /// Their coordinates in the same order (contiguous scans).
+    cell_xy: Vec<[f64; 2]>,
 }
 
 /// The neighbours of one query, nearest first (ties by increasing point index).
@@ -105,6 +107,10 @@ impl PointGrid {
             items[fill[c] as usize] = i as u32;
             fill[c] += 1;
         }
+        let cell_xy = items
+            .iter()
+            .map(|&i| [xs[i as usize], ys[i as usize]])
+            .collect();
         PointGrid {
             xs,
             ys,
@@ -114,6 +120,7 @@ impl PointGrid {
             nx,
             ny,
             start,
+            cell_xy,
             items,
         }
     }
@@ -204,9 +211,10 @@ impl PointGrid {
         out: &mut Neighbours,
     ) {
         let c = (y * self.nx + x) as usize;
-        for &i in &self.items[self.start[c] as usize..self.start[c + 1] as usize] {
-            let dx = self.xs[i as usize] - qx;
-            let dy = self.ys[i as usize] - qy;
+        let (a, b) = (self.start[c] as usize, self.start[c + 1] as usize);
+        for (&i, p) in self.items[a..b].iter().zip(&self.cell_xy[a..b]) {
+            let dx = p[0] - qx;
+            let dy = p[1] - qy;
             let d2 = dx * dx + dy * dy;
             if d2 <= r2max {
                 out.push(k, d2, i);
