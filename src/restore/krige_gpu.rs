@@ -70,7 +70,6 @@ pub fn restore_batch_gpu(
     let mut targets: Vec<Target> = Vec::new();
     let mut nbrs: Vec<u32> = Vec::new();
     let mut centres = Vec::with_capacity(boxes.len());
-    let mut nb = super::knn::Neighbours::default();
     for (bi, b) in boxes.iter().enumerate() {
         let p = prepare(b, opts);
         let fit = box_variogram(&p, opts);
@@ -97,20 +96,26 @@ pub fn restore_batch_gpu(
                 0.0,
             ]);
         }
-        let w = p.width as usize;
-        for &t in &p.targets {
-            let (qx, qy) = ((t as usize % w) as f64, (t as usize / w) as f64);
-            p.grid.knn(qx, qy, k, opts.radius_px, &mut nb);
-            targets.push(Target {
-                x: qx as f32,
-                y: qy as f32,
+        let t0 = targets.len();
+        targets.resize(
+            t0 + p.targets.len(),
+            Target {
+                x: 0.0,
+                y: 0.0,
                 box_id: bi as u32,
-                n: nb.len as u32,
-            });
-            for j in 0..k {
-                nbrs.push(if j < nb.len { base + nb.idx[j] } else { 0 });
-            }
-        }
+                n: 0,
+            },
+        );
+        nbrs.resize((t0 + p.targets.len()) * k, 0);
+        neighbour_lists(
+            &p,
+            k,
+            opts.radius_px,
+            base,
+            opts.threads,
+            &mut targets[t0..],
+            &mut nbrs[t0 * k..],
+        );
         prepared.push((p, fit));
     }
     let est = solve_on_gpu(ctx, k, &vgs, &points, &targets, &nbrs)?;
@@ -136,6 +141,51 @@ pub fn restore_batch_gpu(
         out.push(finish(p, b, Method::Kriging, Some(fit), &e));
     }
     Ok(out)
+}
+
+/// Fills each target's position, neighbour count and neighbour list (global point indices, `base`
+/// + index in the box), on `threads` threads (0 = all cores).
+fn neighbour_lists(
+    p: &super::Prepared,
+    k: usize,
+    radius_px: Option<f64>,
+    base: u32,
+    threads: usize,
+    targets: &mut [Target],
+    nbrs: &mut [u32],
+) {
+    let w = p.width as usize;
+    let run = |ts: &[u32], tg: &mut [Target], nl: &mut [u32]| {
+        let mut nb = super::knn::Neighbours::default();
+        for ((&t, tgt), list) in ts.iter().zip(tg.iter_mut()).zip(nl.chunks_exact_mut(k)) {
+            let (qx, qy) = ((t as usize % w) as f64, (t as usize / w) as f64);
+            p.grid.knn(qx, qy, k, radius_px, &mut nb);
+            tgt.x = qx as f32;
+            tgt.y = qy as f32;
+            tgt.n = nb.len as u32;
+            for (j, slot) in list.iter_mut().enumerate() {
+                *slot = if j < nb.len { base + nb.idx[j] } else { 0 };
+            }
+        }
+    };
+    let threads = super::resolve_threads(threads)
+        .min(p.targets.len() / 512)
+        .max(1);
+    if threads == 1 {
+        run(&p.targets, targets, nbrs);
+        return;
+    }
+    let chunk = p.targets.len().div_ceil(threads);
+    std::thread::scope(|s| {
+        for ((ts, tg), nl) in p
+            .targets
+            .chunks(chunk)
+            .zip(targets.chunks_mut(chunk))
+            .zip(nbrs.chunks_mut(chunk * k))
+        {
+            s.spawn(move || run(ts, tg, nl));
+        }
+    });
 }
 
 fn solve_on_gpu(

@@ -494,7 +494,7 @@ pub(crate) fn krige_prepared_cpu(
 }
 
 /// `0` = all available cores.
-fn resolve_threads(threads: usize) -> usize {
+pub(crate) fn resolve_threads(threads: usize) -> usize {
     if threads > 0 {
         threads
     } else {
