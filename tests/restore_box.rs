@@ -292,3 +292,62 @@ fn a_million_pixel_region_in_linear_memory() {
         .fold(0.0f32, f32::max);
     assert!(worst < 0.5, "a gentle plane is followed: worst {worst} mm");
 }
+
+#[test]
+fn real_realsense_holes_are_filled_or_flagged() {
+    use citrus_loc::restore::depth_io::{DepthReadOptions, read_depth};
+    use citrus_loc::restore::kriging::REGULARISED;
+    let test = "real_realsense_holes_are_filled_or_flagged";
+    let Some(p) = citrus_loc::testdata::shared_data(test, "depth/kiwi_canopy_depth_mm.png") else {
+        return;
+    };
+    let map = read_depth(&p, &DepthReadOptions::default()).unwrap();
+    // A 240x200 elliptic region in the middle of the frame, over real sensor holes.
+    let (x0, y0, w, h) = (520u32, 260u32, 240u32, 200u32);
+    let depth = map.crop(x0, y0, w, h).unwrap();
+    let region = GrayImage::from_fn(w, h, |x, y| {
+        let (u, v) = ((x as f64 - 120.0) / 118.0, (y as f64 - 100.0) / 98.0);
+        Luma([if u * u + v * v <= 1.0 { 255 } else { 0 }])
+    });
+    let missing = (0..(w * h) as usize)
+        .filter(|&i| region.as_raw()[i] != 0 && !depth[i].is_finite())
+        .count();
+    let b = BoxDepth {
+        width: w,
+        height: h,
+        depth_mm: &depth,
+        observed: &region,
+        region: &region,
+    };
+    let r = restore_box_cpu(&b, &RestoreOptions::default()).unwrap();
+    let c = r.counts;
+    println!(
+        "{test}: {} region px, {missing} with no depth, {} outliers, {} restored, {} regularised, median {} mm, {:?}",
+        c.region_px,
+        c.outlier_px,
+        c.restored_px,
+        c.regularised_px,
+        r.median_mm,
+        r.variogram.as_ref().map(|f| (f.variogram, f.r2))
+    );
+    assert!(missing > 1000, "the region should cover real holes");
+    assert_eq!(c.target_px, missing + c.outlier_px);
+    assert_eq!(c.restored_px, c.target_px);
+    let med = r.median_mm;
+    for i in 0..(w * h) as usize {
+        if region.as_raw()[i] != 0 {
+            let d = r.depth_mm[i];
+            assert!(d.is_finite(), "pixel {i}");
+            if r.flags[i] & ESTIMATED != 0 {
+                // Estimates are convex combinations of I_V up to kriging's small negative weights.
+                assert!(
+                    (d - med).abs() < 60.0 + 30.0,
+                    "pixel {i}: {d} vs median {med}"
+                );
+            }
+        } else {
+            assert!(r.depth_mm[i].is_nan());
+        }
+    }
+    assert!(r.flags.iter().filter(|&&f| f & REGULARISED != 0).count() == c.regularised_px);
+}
