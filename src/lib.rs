@@ -9,6 +9,7 @@
 
 pub mod backend;
 pub mod cli;
+pub mod detect;
 pub mod error;
 pub mod gpu;
 pub mod image_io;

@@ -1,0 +1,181 @@
+//! The model-free detector: the Cr-Cb map and Otsu over the whole frame, 8-connected components, size and shape filters, one box per component. A baseline, and a way to
+//! run the chain without a model.
+
+use super::Detection;
+use crate::error::Result;
+use crate::segment::crcb::crcb_from_rgb;
+use crate::segment::otsu::{histogram, otsu_threshold, threshold};
+use image::{GrayImage, RgbImage};
+
+/// Filters of the colour proposals; areas are fractions of the frame so that they hold at any size.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ColourOptions {
+    /// The frame is first shrunk so that its longer side is at most this many pixels (speed).
+    pub max_side_px: u32,
+    /// Smallest component, fraction of the frame area.
+    pub min_area_frac: f32,
+    /// Largest component, fraction of the frame area.
+    pub max_area_frac: f32,
+    /// Largest ratio of the longer to the shorter box side.
+    pub max_aspect: f32,
+    /// Smallest share of the box covered by the component (a disc covers pi/4 = 0.785).
+    pub min_fill: f32,
+}
+
+impl Default for ColourOptions {
+    fn default() -> Self {
+        ColourOptions { max_side_px: 1024, min_area_frac: 2e-4, max_area_frac: 0.25, max_aspect: 2.5, min_fill: 0.45 }
+    }
+}
+
+/// The colour-proposal detector.
+#[derive(Debug, Clone, Default)]
+pub struct ColourProposals {
+    /// Its filters.
+    pub opts: ColourOptions,
+}
+
+impl ColourProposals {
+    /// A detector with `opts`.
+    pub fn new(opts: ColourOptions) -> Self {
+        ColourProposals { opts }
+    }
+
+    /// Boxes of fruit-coloured blobs in pixels of `img`, by descending score (the fill ratio);
+    /// class 0, named `citrus`.
+    pub fn detect(&self, img: &RgbImage) -> Result<Vec<Detection>> {
+        let o = &self.opts;
+        let (w0, h0) = img.dimensions();
+        let k = (o.max_side_px.max(1) as f32 / w0.max(h0) as f32).min(1.0);
+        let small;
+        let work = if k < 1.0 {
+            let (w, h) = (((w0 as f32 * k).round() as u32).max(1), ((h0 as f32 * k).round() as u32).max(1));
+            small = image::imageops::resize(img, w, h, image::imageops::FilterType::Triangle);
+            &small
+        } else {
+            img
+        };
+        let (w, h) = work.dimensions();
+        let m = crcb_from_rgb(work);
+        let t = otsu_threshold(&histogram(&m, None));
+        let mask = threshold(&m, t);
+        let stats = component_boxes(&mask);
+        let frame = (w * h) as f32;
+        let (sx, sy) = (w0 as f32 / w as f32, h0 as f32 / h as f32);
+        let mut out: Vec<Detection> = stats
+            .into_iter()
+            .filter_map(|[x1, y1, x2, y2, area]| {
+                let (bw, bh) = ((x2 - x1 + 1) as f32, (y2 - y1 + 1) as f32);
+                let a = area as f32;
+                let fill = a / (bw * bh);
+                let aspect = bw.max(bh) / bw.min(bh);
+                let ok = a >= o.min_area_frac * frame && a <= o.max_area_frac * frame && aspect <= o.max_aspect && fill >= o.min_fill;
+                ok.then(|| Detection {
+                    x: x1 as f32 * sx,
+                    y: y1 as f32 * sy,
+                    w: bw * sx,
+                    h: bh * sy,
+                    score: fill.min(1.0),
+                    class_id: 0,
+                    class_name: Some("citrus".into()),
+                })
+            })
+            .collect();
+        out.sort_by(|a, b| b.score.total_cmp(&a.score));
+        Ok(out)
+    }
+}
+
+/// Bounding box `[x1, y1, x2, y2]` (inclusive) and pixel count of each 8-connected component of the
+/// non-zero pixels, in raster order of their first pixel.
+fn component_boxes(mask: &GrayImage) -> Vec<[u32; 5]> {
+    let (w, h) = (mask.width() as usize, mask.height() as usize);
+    let m = mask.as_raw();
+    let mut seen = vec![false; w * h];
+    let mut out = Vec::new();
+    let mut stack = Vec::new();
+    for start in 0..w * h {
+        if m[start] == 0 || seen[start] {
+            continue;
+        }
+        seen[start] = true;
+        stack.push(start);
+        let (sx, sy) = ((start % w) as u32, (start / w) as u32);
+        let mut s = [sx, sy, sx, sy, 0];
+        while let Some(i) = stack.pop() {
+            let (x, y) = (i % w, i / w);
+            s[0] = s[0].min(x as u32);
+            s[1] = s[1].min(y as u32);
+            s[2] = s[2].max(x as u32);
+            s[3] = s[3].max(y as u32);
+            s[4] += 1;
+            for ny in y.saturating_sub(1)..=(y + 1).min(h - 1) {
+                for nx in x.saturating_sub(1)..=(x + 1).min(w - 1) {
+                    let j = ny * w + nx;
+                    if m[j] != 0 && !seen[j] {
+                        seen[j] = true;
+                        stack.push(j);
+                    }
+                }
+            }
+        }
+        out.push(s);
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn scene() -> RgbImage {
+        // Green leaves, an orange disc of radius 20 at (60, 50), an orange 1-px line (too thin).
+        let mut img = RgbImage::from_pixel(160, 120, image::Rgb([40, 120, 40]));
+        for y in 0..120 {
+            for x in 0..160 {
+                let (dx, dy) = (x as f32 - 60.0, y as f32 - 50.0);
+                if dx * dx + dy * dy <= 400.0 {
+                    img.put_pixel(x, y, image::Rgb([240, 140, 20]));
+                }
+            }
+        }
+        for x in 100..150 {
+            img.put_pixel(x, 100, image::Rgb([240, 140, 20]));
+        }
+        img
+    }
+
+    #[test]
+    fn finds_the_disc_and_drops_the_line() {
+        let d = ColourProposals::default().detect(&scene()).unwrap();
+        assert_eq!(d.len(), 1, "{d:?}");
+        let b = &d[0];
+        assert!((b.x - 40.0).abs() <= 1.0 && (b.y - 30.0).abs() <= 1.0, "{b:?}");
+        assert!((b.w - 41.0).abs() <= 2.0 && (b.h - 41.0).abs() <= 2.0, "{b:?}");
+        assert!(b.score > 0.7 && b.score < 0.85);
+    }
+
+    #[test]
+    fn scales_boxes_back_from_the_shrunk_frame() {
+        let img = image::imageops::resize(&scene(), 640, 480, image::imageops::FilterType::Nearest);
+        let opts = ColourOptions { max_side_px: 160, ..Default::default() };
+        let d = ColourProposals::new(opts).detect(&img).unwrap();
+        assert_eq!(d.len(), 1);
+        assert!((d[0].x - 160.0).abs() <= 8.0 && (d[0].w - 164.0).abs() <= 10.0, "{:?}", d[0]);
+    }
+
+    #[test]
+    fn components_are_eight_connected() {
+        let mut m = GrayImage::new(6, 4);
+        for &(x, y) in &[(0, 0), (1, 1), (2, 2), (5, 0), (4, 3), (5, 3)] {
+            m.put_pixel(x, y, image::Luma([255]));
+        }
+        assert_eq!(component_boxes(&m), vec![[0, 0, 2, 2, 3], [5, 0, 5, 0, 1], [4, 3, 5, 3, 2]]);
+    }
+
+    #[test]
+    fn a_leaf_only_frame_gives_no_fruit_sized_box() {
+        let img = RgbImage::from_pixel(64, 48, image::Rgb([40, 120, 40]));
+        assert!(ColourProposals::default().detect(&img).unwrap().is_empty());
+    }
+}

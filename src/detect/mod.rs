@@ -1,0 +1,66 @@
+//! Detection: fruit boxes from a YOLO-family ONNX model ([`Detector`], on tract or ONNX Runtime)
+//! or from colour alone ([`ColourProposals`]); tiling for large photos; YOLO labels and the P/R/F1
+//! evaluation of the paper's Table 2.
+
+pub mod colour;
+pub mod decode;
+pub mod detector;
+pub mod eval;
+pub mod letterbox;
+pub mod names;
+pub mod nms;
+pub mod runtime;
+pub mod tile;
+
+pub use colour::{ColourOptions, ColourProposals};
+pub use decode::Format;
+pub use detector::{Detector, DetectorOptions, ModelInfo};
+pub use eval::{Counts, LabelBox, evaluate_image, read_yolo_labels};
+pub use letterbox::{ChannelOrder, Letterbox, LetterboxAlign, PixelScale};
+pub use names::{ClassFilter, read_names};
+pub use runtime::{ExecutionProvider, Runtime};
+pub use tile::{TileOptions, detect_tiled};
+
+/// One detected box in pixels of the original image.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Detection {
+    /// Left edge, pixels.
+    pub x: f32,
+    /// Top edge, pixels.
+    pub y: f32,
+    /// Width, pixels.
+    pub w: f32,
+    /// Height, pixels.
+    pub h: f32,
+    /// Confidence, 0..1.
+    pub score: f32,
+    /// Class index of the model (0 for the colour proposals).
+    pub class_id: usize,
+    /// Class name, when a names file was given.
+    pub class_name: Option<String>,
+}
+
+impl Detection {
+    /// The box as corners for NMS and IoU.
+    pub fn scored_box(&self) -> nms::ScoredBox {
+        nms::ScoredBox { x1: self.x, y1: self.y, x2: self.x + self.w, y2: self.y + self.h, score: self.score, class_id: self.class_id }
+    }
+}
+
+/// Wall-clock time of one detection call, milliseconds.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct Timings {
+    /// Letterbox and tensor filling.
+    pub pre_ms: f64,
+    /// The model run.
+    pub infer_ms: f64,
+    /// Decoding, NMS and mapping back.
+    pub post_ms: f64,
+}
+
+impl Timings {
+    /// The sum of the three parts.
+    pub fn total_ms(&self) -> f64 {
+        self.pre_ms + self.infer_ms + self.post_ms
+    }
+}
