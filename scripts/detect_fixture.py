@@ -116,6 +116,7 @@ def main():
     # Centred letterbox of 128x96 into 64: scale 0.5, 64x48, pad_y 8.
     expected["yolov5"] = postprocess(cands, pad_y=8.0)
     expected["yolov5_class1"] = postprocess(cands, pad_y=8.0, classes=[1])
+    expected["yolov5_bottom_right"] = postprocess(cands, pad_y=0.0)  # YOLOX-style padding
 
     # yolov8: [1, 4+NC, G], class score = the row's obj * cls so the same boxes come out.
     v8 = np.zeros((1, 4 + NC, G), np.float32)

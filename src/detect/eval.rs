@@ -116,3 +116,66 @@ pub fn evaluate_image(dets: &[Detection], labels: &[LabelBox], iou_threshold: f3
     c.fn_ = taken.iter().filter(|t| !**t).count();
     c
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn det(x: f32, y: f32, w: f32, h: f32, score: f32) -> Detection {
+        Detection { x, y, w, h, score, class_id: 0, class_name: None }
+    }
+    fn lab(x: f32, y: f32, w: f32, h: f32) -> LabelBox {
+        LabelBox { class_id: 0, x, y, w, h }
+    }
+
+    #[test]
+    fn known_counts() {
+        let labels = [lab(0.0, 0.0, 10.0, 10.0), lab(100.0, 100.0, 10.0, 10.0), lab(50.0, 50.0, 10.0, 10.0)];
+        let dets = [
+            det(1.0, 0.0, 10.0, 10.0, 0.9),     // TP (IoU 0.82)
+            det(0.0, 1.0, 10.0, 10.0, 0.8),     // same label taken: FP
+            det(100.0, 100.0, 10.0, 10.0, 0.7), // TP
+            det(200.0, 0.0, 10.0, 10.0, 0.6),   // FP
+        ];
+        let c = evaluate_image(&dets, &labels, 0.5);
+        assert_eq!(c, Counts { tp: 2, fp: 2, fn_: 1 });
+        assert!((c.precision() - 0.5).abs() < 1e-12 && (c.recall() - 2.0 / 3.0).abs() < 1e-12);
+        assert!((c.f1() - 4.0 / 7.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn higher_score_matches_first_and_iou_half_counts() {
+        // IoU exactly 0.5: a 10x10 box inside a 20x10 label.
+        let labels = [lab(0.0, 0.0, 20.0, 10.0)];
+        let dets = [det(0.0, 0.0, 10.0, 10.0, 0.3), det(0.0, 0.0, 20.0, 10.0, 0.9)];
+        assert_eq!(evaluate_image(&dets, &labels, 0.5), Counts { tp: 1, fp: 1, fn_: 0 });
+        assert_eq!(evaluate_image(&dets[..1], &labels, 0.5), Counts { tp: 1, fp: 0, fn_: 0 });
+        assert_eq!(evaluate_image(&dets[..1], &labels, 0.51), Counts { tp: 0, fp: 1, fn_: 1 });
+    }
+
+    #[test]
+    fn empty_sides() {
+        assert_eq!(evaluate_image(&[], &[], 0.5), Counts::default());
+        assert_eq!(evaluate_image(&[], &[lab(0.0, 0.0, 1.0, 1.0)], 0.5).fn_, 1);
+        let c = evaluate_image(&[det(0.0, 0.0, 1.0, 1.0, 0.5)], &[], 0.5);
+        assert_eq!((c.fp, c.precision(), c.recall(), c.f1()), (1, 0.0, 0.0, 0.0));
+    }
+
+    #[test]
+    fn labels_parse_and_reject() {
+        let dir = std::env::temp_dir().join(format!("citrus-detect-labels-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join("a.txt");
+        std::fs::write(&p, "2 0.5 0.5 0.25 0.5\n\n0 0.1 0.2 0.1 0.1\n").unwrap();
+        let l = read_yolo_labels(&p, 200, 100).unwrap();
+        assert_eq!(l.len(), 2);
+        assert_eq!(l[0], LabelBox { class_id: 2, x: 75.0, y: 25.0, w: 50.0, h: 50.0 });
+        for bad in ["2 0.5 0.5 0.25\n", "x 0.5 0.5 0.1 0.1\n", "0 0.5 0.5 1.5 0.1\n", "0 0.5 nan 0.1 0.1\n"] {
+            std::fs::write(&p, bad).unwrap();
+            let e = read_yolo_labels(&p, 200, 100).unwrap_err().to_string();
+            assert!(e.contains("a.txt") && e.contains("line 1"), "{e}");
+        }
+        assert!(read_yolo_labels(&dir.join("missing.txt"), 1, 1).unwrap_err().to_string().contains("missing.txt"));
+        std::fs::remove_dir_all(&dir).ok();
+    }
+}
