@@ -5,7 +5,9 @@ use citrus_loc::detect::{ClassFilter, Detection, Detector, DetectorOptions, Form
 use std::path::PathBuf;
 
 fn fixture(name: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/detect").join(name)
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures/detect")
+        .join(name)
 }
 
 fn expected(key: &str) -> Vec<Detection> {
@@ -37,7 +39,12 @@ fn check(got: &[Detection], want: &[Detection], what: &str) {
     for (g, w) in got.iter().zip(want) {
         let close = |a: f32, b: f32| (a - b).abs() <= 1e-3;
         assert!(
-            close(g.x, w.x) && close(g.y, w.y) && close(g.w, w.w) && close(g.h, w.h) && (g.score - w.score).abs() <= 1e-5 && g.class_id == w.class_id,
+            close(g.x, w.x)
+                && close(g.y, w.y)
+                && close(g.w, w.w)
+                && close(g.h, w.h)
+                && (g.score - w.score).abs() <= 1e-5
+                && g.class_id == w.class_id,
             "{what}: {g:?} vs {w:?}"
         );
     }
@@ -51,12 +58,23 @@ fn each_format_decodes_exactly_and_is_detected_from_its_shape() {
         ("tiny_yolox.onnx", "yolox", Format::Yolox),
     ] {
         let mut d = Detector::new(&fixture(file), DetectorOptions::default()).unwrap();
-        assert_eq!((d.info().format, d.info().format_detected, d.info().num_classes), (format, true, 2), "{file}");
+        assert_eq!(
+            (d.info().format, d.info().format_detected, d.info().num_classes),
+            (format, true, 2),
+            "{file}"
+        );
         let want = expected(key);
         assert!(!want.is_empty());
         check(&d.detect(&image()).unwrap(), &want, key);
         // Forcing the same format gives the same result.
-        let mut d = Detector::new(&fixture(file), DetectorOptions { format: Some(format), ..Default::default() }).unwrap();
+        let mut d = Detector::new(
+            &fixture(file),
+            DetectorOptions {
+                format: Some(format),
+                ..Default::default()
+            },
+        )
+        .unwrap();
         assert!(!d.info().format_detected);
         check(&d.detect(&image()).unwrap(), &want, key);
     }
@@ -65,17 +83,45 @@ fn each_format_decodes_exactly_and_is_detected_from_its_shape() {
 #[test]
 fn class_filter_and_thresholds_apply() {
     let f = fixture("tiny_yolov5.onnx");
-    let mut d = Detector::new(&f, DetectorOptions { classes: ClassFilter::Ids(vec![1]), ..Default::default() }).unwrap();
+    let mut d = Detector::new(
+        &f,
+        DetectorOptions {
+            classes: ClassFilter::Ids(vec![1]),
+            ..Default::default()
+        },
+    )
+    .unwrap();
     check(&d.detect(&image()).unwrap(), &expected("yolov5_class1"), "class 1");
     // A higher confidence keeps the prefix of the expected list above it.
     let want: Vec<_> = expected("yolov5").into_iter().filter(|e| e.score >= 0.5).collect();
     assert!(want.len() >= 2);
-    let mut d = Detector::new(&f, DetectorOptions { conf: 0.5, ..Default::default() }).unwrap();
+    let mut d = Detector::new(
+        &f,
+        DetectorOptions {
+            conf: 0.5,
+            ..Default::default()
+        },
+    )
+    .unwrap();
     check(&d.detect(&image()).unwrap(), &want, "conf 0.5");
-    let mut d = Detector::new(&f, DetectorOptions { max_det: 1, ..Default::default() }).unwrap();
+    let mut d = Detector::new(
+        &f,
+        DetectorOptions {
+            max_det: 1,
+            ..Default::default()
+        },
+    )
+    .unwrap();
     check(&d.detect(&image()).unwrap(), &expected("yolov5")[..1], "max 1");
     // Class-agnostic NMS drops the class-1 box lying on the class-0 box.
-    let mut d = Detector::new(&f, DetectorOptions { class_agnostic: true, ..Default::default() }).unwrap();
+    let mut d = Detector::new(
+        &f,
+        DetectorOptions {
+            class_agnostic: true,
+            ..Default::default()
+        },
+    )
+    .unwrap();
     assert_eq!(d.detect(&image()).unwrap().len(), expected("yolov5").len() - 1);
 }
 
@@ -83,7 +129,10 @@ fn class_filter_and_thresholds_apply() {
 fn letterbox_override_moves_the_boxes() {
     // Without the 8 top rows of padding, the box the centred letterbox puts in the padding lands
     // in the image, and every other box moves down.
-    let o = DetectorOptions { letterbox: Some(LetterboxAlign::BottomRight), ..Default::default() };
+    let o = DetectorOptions {
+        letterbox: Some(LetterboxAlign::BottomRight),
+        ..Default::default()
+    };
     let mut d = Detector::new(&fixture("tiny_yolov5.onnx"), o).unwrap();
     let want = expected("yolov5_bottom_right");
     assert_eq!(want.len(), expected("yolov5").len() + 1);

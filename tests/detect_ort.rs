@@ -8,20 +8,30 @@ use std::process::Command;
 
 /// `ORT_DYLIB_PATH`, else the library of python3's `onnxruntime` package; `None` (SKIP) outside CI.
 fn ort_lib(test: &str) -> Option<PathBuf> {
-    let found = std::env::var_os("ORT_DYLIB_PATH").map(PathBuf::from).filter(|p| p.exists()).or_else(|| {
-        let out = Command::new("python3")
-            .args(["-c", "import onnxruntime, os; print(os.path.join(os.path.dirname(onnxruntime.__file__), 'capi'))"])
-            .output()
-            .ok()?;
-        let dir = PathBuf::from(String::from_utf8(out.stdout).ok()?.trim());
-        let mut libs: Vec<PathBuf> = std::fs::read_dir(&dir)
-            .ok()?
-            .filter_map(|e| e.ok().map(|e| e.path()))
-            .filter(|p| p.file_name().and_then(|n| n.to_str()).is_some_and(|n| n.starts_with("libonnxruntime.so.")))
-            .collect();
-        libs.sort();
-        libs.pop()
-    });
+    let found = std::env::var_os("ORT_DYLIB_PATH")
+        .map(PathBuf::from)
+        .filter(|p| p.exists())
+        .or_else(|| {
+            let out = Command::new("python3")
+                .args([
+                    "-c",
+                    "import onnxruntime, os; print(os.path.join(os.path.dirname(onnxruntime.__file__), 'capi'))",
+                ])
+                .output()
+                .ok()?;
+            let dir = PathBuf::from(String::from_utf8(out.stdout).ok()?.trim());
+            let mut libs: Vec<PathBuf> = std::fs::read_dir(&dir)
+                .ok()?
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|p| {
+                    p.file_name()
+                        .and_then(|n| n.to_str())
+                        .is_some_and(|n| n.starts_with("libonnxruntime.so."))
+                })
+                .collect();
+            libs.sort();
+            libs.pop()
+        });
     if found.is_none() {
         if std::env::var_os("CITRUS_REQUIRE_DATA").is_some() || std::env::var_os("CI").is_some() {
             panic!("{test}: no ONNX Runtime library (set ORT_DYLIB_PATH or pip install onnxruntime)");
@@ -32,22 +42,38 @@ fn ort_lib(test: &str) -> Option<PathBuf> {
 }
 
 fn ort_opts(lib: &std::path::Path) -> DetectorOptions {
-    DetectorOptions { runtime: Runtime::OnnxRuntime, ort_lib: Some(lib.to_path_buf()), ..Default::default() }
+    DetectorOptions {
+        runtime: Runtime::OnnxRuntime,
+        ort_lib: Some(lib.to_path_buf()),
+        ..Default::default()
+    }
 }
 
 fn fixture(name: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/detect").join(name)
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures/detect")
+        .join(name)
 }
 
 #[test]
 fn tract_and_onnxruntime_give_the_same_boxes() {
     let t = "tract_and_onnxruntime_give_the_same_boxes";
     let Some(lib) = ort_lib(t) else { return };
-    let (Some(model), Some(img_path)) = (shared_data(t, "models/yolox_nano.onnx"), shared_data(t, "citrus/paper_fig_2dbbox.png")) else {
+    let (Some(model), Some(img_path)) = (
+        shared_data(t, "models/yolox_nano.onnx"),
+        shared_data(t, "citrus/paper_fig_2dbbox.png"),
+    ) else {
         return;
     };
     let img = citrus_loc::image_io::load_rgb(&img_path).unwrap();
-    let mut det = Detector::new(&model, DetectorOptions { conf: 0.1, ..ort_opts(&lib) }).unwrap();
+    let mut det = Detector::new(
+        &model,
+        DetectorOptions {
+            conf: 0.1,
+            ..ort_opts(&lib)
+        },
+    )
+    .unwrap();
     assert_eq!(det.info().runtime, Runtime::OnnxRuntime);
     let ours = det.detect(&img).unwrap();
     assert!(!ours.is_empty());
@@ -67,7 +93,14 @@ fn tract_and_onnxruntime_give_the_same_boxes() {
     let mut worst = (0.0f32, 0.0f32);
     for (a, b) in ours.iter().zip(&tract) {
         assert_eq!(a.class_id, b.class_id);
-        let dpx = [(a.x - b.x).abs(), (a.y - b.y).abs(), (a.w - b.w).abs(), (a.h - b.h).abs()].into_iter().fold(0.0, f32::max);
+        let dpx = [
+            (a.x - b.x).abs(),
+            (a.y - b.y).abs(),
+            (a.w - b.w).abs(),
+            (a.h - b.h).abs(),
+        ]
+        .into_iter()
+        .fold(0.0, f32::max);
         worst = (worst.0.max(dpx), worst.1.max((a.score - b.score).abs()));
     }
     println!("{} boxes; worst {:.4} px, score {:.2e}", ours.len(), worst.0, worst.1);
@@ -76,26 +109,37 @@ fn tract_and_onnxruntime_give_the_same_boxes() {
 
 #[test]
 fn fixtures_decode_the_same_on_onnxruntime() {
-    let Some(lib) = ort_lib("fixtures_decode_the_same_on_onnxruntime") else { return };
-    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(fixture("expected.json")).unwrap()).unwrap();
+    let Some(lib) = ort_lib("fixtures_decode_the_same_on_onnxruntime") else {
+        return;
+    };
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(fixture("expected.json")).unwrap()).unwrap();
     let img = image::RgbImage::from_pixel(128, 96, image::Rgb([1, 2, 3]));
-    for (file, key, format) in
-        [("tiny_yolov5.onnx", "yolov5", Format::Yolov5), ("tiny_yolov8.onnx", "yolov8", Format::Yolov8), ("tiny_yolox.onnx", "yolox", Format::Yolox)]
-    {
+    for (file, key, format) in [
+        ("tiny_yolov5.onnx", "yolov5", Format::Yolov5),
+        ("tiny_yolov8.onnx", "yolov8", Format::Yolov8),
+        ("tiny_yolox.onnx", "yolox", Format::Yolox),
+    ] {
         let mut d = Detector::new(&fixture(file), ort_opts(&lib)).unwrap();
         assert_eq!(d.info().format, format);
         let got = d.detect(&img).unwrap();
         let want = v["expected"][key].as_array().unwrap();
         assert_eq!(got.len(), want.len(), "{key}");
         for (g, w) in got.iter().zip(want) {
-            assert!((g.x - w["x"].as_f64().unwrap() as f32).abs() < 1e-3 && (g.score - w["score"].as_f64().unwrap() as f32).abs() < 1e-5, "{key}: {g:?} {w}");
+            assert!(
+                (g.x - w["x"].as_f64().unwrap() as f32).abs() < 1e-3
+                    && (g.score - w["score"].as_f64().unwrap() as f32).abs() < 1e-5,
+                "{key}: {g:?} {w}"
+            );
         }
     }
 }
 
 #[test]
 fn unavailable_providers_and_mixed_runtimes_are_errors() {
-    let Some(lib) = ort_lib("unavailable_providers_and_mixed_runtimes_are_errors") else { return };
+    let Some(lib) = ort_lib("unavailable_providers_and_mixed_runtimes_are_errors") else {
+        return;
+    };
     let model = fixture("tiny_yolox.onnx");
     // Make ONNX Runtime this process's runtime first.
     Detector::new(&model, ort_opts(&lib)).unwrap();
@@ -105,15 +149,27 @@ fn unavailable_providers_and_mixed_runtimes_are_errors() {
             Err(e) => {
                 let e = e.to_string();
                 println!("{ep:?}: {e}");
-                assert!(e.contains("could not be registered") && e.contains("tiny_yolox.onnx"), "{e}");
+                assert!(
+                    e.contains("could not be registered") && e.contains("tiny_yolox.onnx"),
+                    "{e}"
+                );
             }
         }
     }
-    let e = Detector::new(&model, DetectorOptions::default()).err().unwrap().to_string();
-    assert!(e.contains("already runs models on onnxruntime"), "{e}");
-    let e = Detector::new(&model, DetectorOptions { ort_lib: Some("/nonexistent/libonnxruntime.so".into()), ..ort_opts(&lib) })
+    let e = Detector::new(&model, DetectorOptions::default())
         .err()
         .unwrap()
         .to_string();
+    assert!(e.contains("already runs models on onnxruntime"), "{e}");
+    let e = Detector::new(
+        &model,
+        DetectorOptions {
+            ort_lib: Some("/nonexistent/libonnxruntime.so".into()),
+            ..ort_opts(&lib)
+        },
+    )
+    .err()
+    .unwrap()
+    .to_string();
     assert!(e.contains("/nonexistent/libonnxruntime.so"), "{e}");
 }

@@ -23,7 +23,14 @@ pub struct LabelBox {
 
 impl LabelBox {
     fn scored_box(&self) -> ScoredBox {
-        ScoredBox { x1: self.x, y1: self.y, x2: self.x + self.w, y2: self.y + self.h, score: 1.0, class_id: self.class_id }
+        ScoredBox {
+            x1: self.x,
+            y1: self.y,
+            x2: self.x + self.w,
+            y2: self.y + self.h,
+            score: 1.0,
+            class_id: self.class_id,
+        }
     }
 }
 
@@ -44,12 +51,22 @@ pub fn read_yolo_labels(path: &Path, img_w: u32, img_h: u32) -> Result<Vec<Label
             return Err(bad("expected `class cx cy w h`"));
         }
         let class_id: usize = f[0].parse().map_err(|_| bad("class is not a non-negative integer"))?;
-        let v: Vec<f32> = f[1..].iter().map(|s| s.parse::<f32>()).collect::<std::result::Result<_, _>>().map_err(|_| bad("not a number"))?;
+        let v: Vec<f32> = f[1..]
+            .iter()
+            .map(|s| s.parse::<f32>())
+            .collect::<std::result::Result<_, _>>()
+            .map_err(|_| bad("not a number"))?;
         if v.iter().any(|x| !x.is_finite() || *x < 0.0 || *x > 1.0 + 1e-6) || v[2] <= 0.0 || v[3] <= 0.0 {
             return Err(bad("values must be normalised to 0..1 with w, h > 0"));
         }
         let (w, h) = (v[2] * iw, v[3] * ih);
-        out.push(LabelBox { class_id, x: v[0] * iw - w / 2.0, y: v[1] * ih - h / 2.0, w, h });
+        out.push(LabelBox {
+            class_id,
+            x: v[0] * iw - w / 2.0,
+            y: v[1] * ih - h / 2.0,
+            w,
+            h,
+        });
     }
     Ok(out)
 }
@@ -104,7 +121,10 @@ pub fn evaluate_image(dets: &[Detection], labels: &[LabelBox], iou_threshold: f3
     let mut c = Counts::default();
     for i in order {
         let d = dets[i].scored_box();
-        let best = (0..lb.len()).filter(|&j| !taken[j]).map(|j| (j, iou(&d, &lb[j]))).max_by(|a, b| a.1.total_cmp(&b.1));
+        let best = (0..lb.len())
+            .filter(|&j| !taken[j])
+            .map(|j| (j, iou(&d, &lb[j])))
+            .max_by(|a, b| a.1.total_cmp(&b.1));
         match best {
             Some((j, v)) if v >= iou_threshold => {
                 taken[j] = true;
@@ -122,15 +142,33 @@ mod tests {
     use super::*;
 
     fn det(x: f32, y: f32, w: f32, h: f32, score: f32) -> Detection {
-        Detection { x, y, w, h, score, class_id: 0, class_name: None }
+        Detection {
+            x,
+            y,
+            w,
+            h,
+            score,
+            class_id: 0,
+            class_name: None,
+        }
     }
     fn lab(x: f32, y: f32, w: f32, h: f32) -> LabelBox {
-        LabelBox { class_id: 0, x, y, w, h }
+        LabelBox {
+            class_id: 0,
+            x,
+            y,
+            w,
+            h,
+        }
     }
 
     #[test]
     fn known_counts() {
-        let labels = [lab(0.0, 0.0, 10.0, 10.0), lab(100.0, 100.0, 10.0, 10.0), lab(50.0, 50.0, 10.0, 10.0)];
+        let labels = [
+            lab(0.0, 0.0, 10.0, 10.0),
+            lab(100.0, 100.0, 10.0, 10.0),
+            lab(50.0, 50.0, 10.0, 10.0),
+        ];
         let dets = [
             det(1.0, 0.0, 10.0, 10.0, 0.9),     // TP (IoU 0.82)
             det(0.0, 1.0, 10.0, 10.0, 0.8),     // same label taken: FP
@@ -149,8 +187,14 @@ mod tests {
         let labels = [lab(0.0, 0.0, 20.0, 10.0)];
         let dets = [det(0.0, 0.0, 10.0, 10.0, 0.3), det(0.0, 0.0, 20.0, 10.0, 0.9)];
         assert_eq!(evaluate_image(&dets, &labels, 0.5), Counts { tp: 1, fp: 1, fn_: 0 });
-        assert_eq!(evaluate_image(&dets[..1], &labels, 0.5), Counts { tp: 1, fp: 0, fn_: 0 });
-        assert_eq!(evaluate_image(&dets[..1], &labels, 0.51), Counts { tp: 0, fp: 1, fn_: 1 });
+        assert_eq!(
+            evaluate_image(&dets[..1], &labels, 0.5),
+            Counts { tp: 1, fp: 0, fn_: 0 }
+        );
+        assert_eq!(
+            evaluate_image(&dets[..1], &labels, 0.51),
+            Counts { tp: 0, fp: 1, fn_: 1 }
+        );
     }
 
     #[test]
@@ -169,13 +213,32 @@ mod tests {
         std::fs::write(&p, "2 0.5 0.5 0.25 0.5\n\n0 0.1 0.2 0.1 0.1\n").unwrap();
         let l = read_yolo_labels(&p, 200, 100).unwrap();
         assert_eq!(l.len(), 2);
-        assert_eq!(l[0], LabelBox { class_id: 2, x: 75.0, y: 25.0, w: 50.0, h: 50.0 });
-        for bad in ["2 0.5 0.5 0.25\n", "x 0.5 0.5 0.1 0.1\n", "0 0.5 0.5 1.5 0.1\n", "0 0.5 nan 0.1 0.1\n"] {
+        assert_eq!(
+            l[0],
+            LabelBox {
+                class_id: 2,
+                x: 75.0,
+                y: 25.0,
+                w: 50.0,
+                h: 50.0
+            }
+        );
+        for bad in [
+            "2 0.5 0.5 0.25\n",
+            "x 0.5 0.5 0.1 0.1\n",
+            "0 0.5 0.5 1.5 0.1\n",
+            "0 0.5 nan 0.1 0.1\n",
+        ] {
             std::fs::write(&p, bad).unwrap();
             let e = read_yolo_labels(&p, 200, 100).unwrap_err().to_string();
             assert!(e.contains("a.txt") && e.contains("line 1"), "{e}");
         }
-        assert!(read_yolo_labels(&dir.join("missing.txt"), 1, 1).unwrap_err().to_string().contains("missing.txt"));
+        assert!(
+            read_yolo_labels(&dir.join("missing.txt"), 1, 1)
+                .unwrap_err()
+                .to_string()
+                .contains("missing.txt")
+        );
         std::fs::remove_dir_all(&dir).ok();
     }
 }

@@ -73,7 +73,17 @@ impl Letterbox {
             LetterboxAlign::Centre => ((dst_w - new_w) / 2, (dst_h - new_h) / 2),
             LetterboxAlign::BottomRight => (0, 0),
         };
-        Letterbox { src_w, src_h, dst_w, dst_h, new_w, new_h, pad_x, pad_y, scale: r as f32 }
+        Letterbox {
+            src_w,
+            src_h,
+            dst_w,
+            dst_h,
+            new_w,
+            new_h,
+            pad_x,
+            pad_y,
+            scale: r as f32,
+        }
     }
 
     /// Maps a point of the original image (pixels) to the model input (pixels).
@@ -83,7 +93,10 @@ impl Letterbox {
 
     /// Maps a point of the model input (pixels) back to the original image (pixels), unclipped.
     pub fn to_image(&self, x: f32, y: f32) -> (f32, f32) {
-        ((x - self.pad_x as f32) / self.scale, (y - self.pad_y as f32) / self.scale)
+        (
+            (x - self.pad_x as f32) / self.scale,
+            (y - self.pad_y as f32) / self.scale,
+        )
     }
 
     /// Writes the letterboxed `img` into `out` (3 planes of `dst_h * dst_w`, NCHW for one image),
@@ -92,7 +105,10 @@ impl Letterbox {
         let (dw, dh) = (self.dst_w as usize, self.dst_h as usize);
         let plane = dw * dh;
         assert_eq!(out.len(), 3 * plane, "letterbox output must hold 3 planes");
-        assert!(img.width() == self.src_w && img.height() == self.src_h, "image size differs from the letterbox");
+        assert!(
+            img.width() == self.src_w && img.height() == self.src_h,
+            "image size differs from the letterbox"
+        );
         let k = match scale {
             PixelScale::Unit => 1.0 / 255.0,
             PixelScale::Byte => 1.0,
@@ -173,7 +189,10 @@ mod tests {
                     let (mx, my) = lb.to_model(x, y);
                     assert!((0.0..=416.0 + 1e-3).contains(&mx) && (0.0..=320.0 + 1e-3).contains(&my));
                     let (bx, by) = lb.to_image(mx, my);
-                    assert!((bx - x).abs() < 1e-3 * w as f32 && (by - y).abs() < 1e-3 * h as f32, "{align:?} {w}x{h}");
+                    assert!(
+                        (bx - x).abs() < 1e-3 * w as f32 && (by - y).abs() < 1e-3 * h as f32,
+                        "{align:?} {w}x{h}"
+                    );
                 }
                 // The image corners land on the edges of the resized area (within its rounding).
                 let tol = if align == LetterboxAlign::Centre { 0.5 } else { 1.0 } + 1e-3;
@@ -196,7 +215,10 @@ mod tests {
         lb.fill(&img, ChannelOrder::Bgr, PixelScale::Byte, &mut out);
         assert_eq!(out[0], 114.0); // row 0 is padding
         let at = |out: &[f32], c: usize, x: usize, y: usize| out[c * 64 + y * 8 + x];
-        assert_eq!((at(&out, 0, 3, 3), at(&out, 1, 3, 3), at(&out, 2, 3, 3)), (30.0, 20.0, 10.0));
+        assert_eq!(
+            (at(&out, 0, 3, 3), at(&out, 1, 3, 3), at(&out, 2, 3, 3)),
+            (30.0, 20.0, 10.0)
+        );
         assert_eq!(at(&out, 0, 0, 6), 114.0);
         lb.fill(&img, ChannelOrder::Rgb, PixelScale::Unit, &mut out);
         assert!((at(&out, 0, 3, 3) - 10.0 / 255.0).abs() < 1e-7 && (at(&out, 0, 0, 0) - 114.0 / 255.0).abs() < 1e-7);

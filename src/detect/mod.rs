@@ -43,7 +43,14 @@ pub struct Detection {
 impl Detection {
     /// The box as corners for NMS and IoU.
     pub fn scored_box(&self) -> nms::ScoredBox {
-        nms::ScoredBox { x1: self.x, y1: self.y, x2: self.x + self.w, y2: self.y + self.h, score: self.score, class_id: self.class_id }
+        nms::ScoredBox {
+            x1: self.x,
+            y1: self.y,
+            x2: self.x + self.w,
+            y2: self.y + self.h,
+            score: self.score,
+            class_id: self.class_id,
+        }
     }
 }
 

@@ -35,7 +35,11 @@ impl ClassFilter {
         if values.is_empty() {
             return ClassFilter::All;
         }
-        if let Ok(ids) = values.iter().map(|v| v.parse::<usize>()).collect::<std::result::Result<Vec<_>, _>>() {
+        if let Ok(ids) = values
+            .iter()
+            .map(|v| v.parse::<usize>())
+            .collect::<std::result::Result<Vec<_>, _>>()
+        {
             return ClassFilter::Ids(ids);
         }
         ClassFilter::Names(values.to_vec())
@@ -47,13 +51,18 @@ impl ClassFilter {
             ClassFilter::All => Ok(None),
             ClassFilter::Ids(ids) => {
                 if let Some(&bad) = ids.iter().find(|&&i| i >= nc) {
-                    return Err(Error::invalid(format!("class index {bad} is out of range: the model has {nc} classes")));
+                    return Err(Error::invalid(format!(
+                        "class index {bad} is out of range: the model has {nc} classes"
+                    )));
                 }
                 Ok(Some(ids.clone()))
             }
             ClassFilter::Names(want) => {
                 let Some((path, names)) = names else {
-                    return Err(Error::invalid(format!("class {:?} given by name needs a names file (--names)", want)));
+                    return Err(Error::invalid(format!(
+                        "class {:?} given by name needs a names file (--names)",
+                        want
+                    )));
                 };
                 want.iter()
                     .map(|w| {

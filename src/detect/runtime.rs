@@ -60,7 +60,11 @@ pub fn ort_library(lib: Option<&Path>) -> PathBuf {
         Some(p) => p.to_path_buf(),
         None => match std::env::var_os(ORT_DYLIB_ENV) {
             Some(p) if !p.is_empty() => PathBuf::from(p),
-            _ => PathBuf::from(format!("{}onnxruntime{}", std::env::consts::DLL_PREFIX, std::env::consts::DLL_SUFFIX)),
+            _ => PathBuf::from(format!(
+                "{}onnxruntime{}",
+                std::env::consts::DLL_PREFIX,
+                std::env::consts::DLL_SUFFIX
+            )),
         },
     }
 }
@@ -73,7 +77,9 @@ pub fn active_runtime() -> Option<Runtime> {
 /// The environment of `runtime`, set up on first use; an error when the process already uses the
 /// other runtime or another ONNX Runtime library.
 pub(crate) fn environment(runtime: Runtime, lib: Option<&Path>) -> Result<ort::environment::Environment> {
-    let mut guard = ACTIVE.lock().map_err(|_| Error::invalid("runtime lock poisoned by an earlier panic"))?;
+    let mut guard = ACTIVE
+        .lock()
+        .map_err(|_| Error::invalid("runtime lock poisoned by an earlier panic"))?;
     let want_lib = (runtime == Runtime::OnnxRuntime).then(|| ort_library(lib));
     if let Some(a) = guard.as_ref() {
         if a.runtime != runtime {
@@ -95,21 +101,36 @@ pub(crate) fn environment(runtime: Runtime, lib: Option<&Path>) -> Result<ort::e
     let env = match runtime {
         Runtime::Tract => {
             if !ort::set_api(ort_tract::api()) {
-                return Err(Error::invalid("ort's API was already set by other code in this process"));
+                return Err(Error::invalid(
+                    "ort's API was already set by other code in this process",
+                ));
             }
-            ort::init().with_name("citrus-loc").build().map_err(|e| Error::invalid(format!("tract environment: {e}")))?
+            ort::init()
+                .with_name("citrus-loc")
+                .build()
+                .map_err(|e| Error::invalid(format!("tract environment: {e}")))?
         }
         Runtime::OnnxRuntime => {
             let path = want_lib.clone().unwrap_or_default();
             if path.is_absolute() && !path.exists() {
-                return Err(Error::file(&path, "ONNX Runtime library not found (give --ort-lib or ORT_DYLIB_PATH, e.g. site-packages/onnxruntime/capi/libonnxruntime.so.1.*)"));
+                return Err(Error::file(
+                    &path,
+                    "ONNX Runtime library not found (give --ort-lib or ORT_DYLIB_PATH, e.g. site-packages/onnxruntime/capi/libonnxruntime.so.1.*)",
+                ));
             }
-            let builder = ort::init_from(&path)
-                .map_err(|e| Error::file(&path, format!("cannot load ONNX Runtime: {e}")))?;
-            builder.with_name("citrus-loc").build().map_err(|e| Error::file(&path, format!("ONNX Runtime environment: {e}")))?
+            let builder =
+                ort::init_from(&path).map_err(|e| Error::file(&path, format!("cannot load ONNX Runtime: {e}")))?;
+            builder
+                .with_name("citrus-loc")
+                .build()
+                .map_err(|e| Error::file(&path, format!("ONNX Runtime environment: {e}")))?
         }
     };
-    *guard = Some(Active { runtime, lib: want_lib, env: env.clone() });
+    *guard = Some(Active {
+        runtime,
+        lib: want_lib,
+        env: env.clone(),
+    });
     Ok(env)
 }
 
