@@ -1,0 +1,91 @@
+//! Detection timings on YOLOX-Nano (416): whole frame (pre-processing, inference, decoding + NMS) at
+//! batch 1 and 4 for tract and ONNX Runtime, and pre-processing + decoding alone.
+//!
+//! ort's API is process-global, so without `CITRUS_BENCH_RUNTIME` this binary runs itself once per
+//! runtime. ONNX Runtime comes from `ORT_DYLIB_PATH` or python3's `onnxruntime` package.
+
+use citrus_loc::detect::{Detector, DetectorOptions, Runtime};
+use citrus_loc::image_io::load_rgb;
+use citrus_loc::testdata::data_root;
+use criterion::{Criterion, Throughput};
+use std::path::PathBuf;
+use std::process::Command;
+
+fn ort_lib() -> Option<PathBuf> {
+    if let Some(p) = std::env::var_os("ORT_DYLIB_PATH") {
+        return Some(PathBuf::from(p));
+    }
+    let py = "import glob, os, onnxruntime; print(sorted(glob.glob(os.path.join(os.path.dirname(onnxruntime.__file__), 'capi', 'libonnxruntime.so.*')))[-1])";
+    let out = Command::new("python3").args(["-c", py]).output().ok()?;
+    let p = PathBuf::from(String::from_utf8(out.stdout).ok()?.trim());
+    p.exists().then_some(p)
+}
+
+fn bench(runtime: Runtime) {
+    let root = data_root();
+    let model = root.join("models/yolox_nano.onnx");
+    let frames = ["citrus/paper_fig_2dbbox.png", "citrus/paper_fig_3dbbox.png"];
+    if !model.exists() || frames.iter().any(|f| !root.join(f).exists()) {
+        println!("SKIP detect bench: {} is absent", root.display());
+        return;
+    }
+    let mut opts = DetectorOptions {
+        runtime,
+        ..Default::default()
+    };
+    if runtime == Runtime::OnnxRuntime {
+        let Some(lib) = ort_lib() else {
+            println!("SKIP detect bench on onnxruntime: no library (ORT_DYLIB_PATH or pip install onnxruntime)");
+            return;
+        };
+        opts.ort_lib = Some(lib);
+    }
+    let imgs: Vec<_> = frames.iter().map(|f| load_rgb(&root.join(f)).expect("frame")).collect();
+    let mut det = Detector::new(&model, opts).expect("model");
+    let rt = runtime.name();
+    let mut c = Criterion::default().configure_from_args();
+    let one = [&imgs[0]];
+    let four = [&imgs[0], &imgs[1], &imgs[0], &imgs[1]];
+    for (n, batch) in [(1usize, &one[..]), (4, &four[..])] {
+        let mut g = c.benchmark_group(format!("detect_{rt}"));
+        g.throughput(Throughput::Elements(n as u64));
+        g.bench_function(format!("frame_batch{n}"), |b| {
+            b.iter(|| det.detect_batch(batch).expect("detect"))
+        });
+        g.finish();
+    }
+    // Pre-processing and decoding alone, on a real output of the model (runtime-independent work).
+    if runtime == Runtime::Tract {
+        let mut input = Vec::new();
+        let lbs = det.preprocess(&one, 1, &mut input);
+        let (shape, raw) = det.run(&input, 1).expect("run");
+        let mut g = c.benchmark_group("detect_cpu");
+        g.bench_function("preprocess_1280x720", |b| {
+            b.iter(|| det.preprocess(&one, 1, &mut input))
+        });
+        g.bench_function("decode_nms", |b| {
+            b.iter(|| det.postprocess(&shape, &raw, &lbs).expect("post"))
+        });
+        g.finish();
+    }
+    c.final_summary();
+}
+
+fn main() {
+    match std::env::var("CITRUS_BENCH_RUNTIME").as_deref() {
+        Ok("tract") => bench(Runtime::Tract),
+        Ok("onnxruntime") => bench(Runtime::OnnxRuntime),
+        Ok(other) => panic!("CITRUS_BENCH_RUNTIME={other}: expected tract or onnxruntime"),
+        Err(_) => {
+            let exe = std::env::current_exe().expect("own path");
+            for rt in ["tract", "onnxruntime"] {
+                let st = Command::new(&exe)
+                    .args(std::env::args_os().skip(1))
+                    .env("CITRUS_BENCH_RUNTIME", rt)
+                    .status()
+                    .expect("run the bench for one runtime");
+                assert!(st.success(), "bench on {rt} failed");
+            }
+        }
+    }
+}
