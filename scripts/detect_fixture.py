@@ -24,10 +24,13 @@ NC = 2
 IMG_W, IMG_H = 128, 96  # test image: letterbox scale 0.5
 
 
-def model(name, out_name, head):
-    """A model whose output is `head` (float32, shape [1, a, b]) + 0 * mean(input)."""
-    inp = helper.make_tensor_value_info("images", TensorProto.FLOAT, [1, 3, S, S])
-    out = helper.make_tensor_value_info(out_name, TensorProto.FLOAT, list(head.shape))
+def model(name, out_name, head, dynamic=False):
+    """A model whose output is `head` (float32, shape [1, a, b]) + 0 * mean(input); `dynamic` makes
+    the batch and the input size symbolic (the output then has one copy of `head` per image)."""
+    in_shape = ["batch", 3, "height", "width"] if dynamic else [1, 3, S, S]
+    out_shape = ["batch"] + list(head.shape[1:]) if dynamic else list(head.shape)
+    inp = helper.make_tensor_value_info("images", TensorProto.FLOAT, in_shape)
+    out = helper.make_tensor_value_info(out_name, TensorProto.FLOAT, out_shape)
     nodes = [
         helper.make_node("ReduceMean", ["images"], ["m"], axes=[1, 2, 3], keepdims=1),
         helper.make_node("Mul", ["m", "zero"], ["z"]),
@@ -37,7 +40,7 @@ def model(name, out_name, head):
     inits = [
         numpy_helper.from_array(head.astype(np.float32), "head"),
         numpy_helper.from_array(np.zeros((1,), np.float32), "zero"),
-        numpy_helper.from_array(np.array([1, 1, 1], np.int64), "shape3"),
+        numpy_helper.from_array(np.array([-1, 1, 1], np.int64), "shape3"),
     ]
     g = helper.make_graph(nodes, name, [inp], [out], inits)
     m = helper.make_model(g, opset_imports=[helper.make_opsetid("", 13)], producer_name="citrus-loc detect_fixture.py")
@@ -127,6 +130,8 @@ def main():
         v8[0, 0:4, i] = r[0:4]
         v8[0, 4:, i] = [r[4] * r[5], r[4] * r[6]]
     onnx.save(model("v8", "output0", v8), os.path.join(out_dir, "tiny_yolov8.onnx"))
+    # The same head with a dynamic batch and input size (run at imgsz 64).
+    onnx.save(model("v8dyn", "output0", v8, dynamic=True), os.path.join(out_dir, "tiny_yolov8_dynamic.onnx"))
     cands = [(xyxy(*v8[0, :4, i].tolist()), 1.0, v8[0, 4:, i].tolist()) for i in range(G)]
     expected["yolov8"] = postprocess(cands, pad_y=8.0)
 

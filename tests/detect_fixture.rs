@@ -138,3 +138,42 @@ fn letterbox_override_moves_the_boxes() {
     assert_eq!(want.len(), expected("yolov5").len() + 1);
     check(&d.detect(&image()).unwrap(), &want, "bottom-right");
 }
+
+#[test]
+fn dynamic_batch_and_input_size() {
+    let f = fixture("tiny_yolov8_dynamic.onnx");
+    // At the default 640 the 84-point output fits no format: a clear error asking for the format.
+    let e = Detector::new(&f, DetectorOptions::default())
+        .err()
+        .expect("must fail")
+        .to_string();
+    assert!(e.contains("fits no format") && e.contains("640x640"), "{e}");
+    let mut d = Detector::new(
+        &f,
+        DetectorOptions {
+            imgsz: Some((64, 64)),
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    assert_eq!(
+        (d.info().batch, d.info().input_w, d.info().format),
+        (None, 64, Format::Yolov8)
+    );
+    let img = image();
+    let other = image::RgbImage::from_pixel(128, 96, image::Rgb([0, 0, 0]));
+    // Three images in one run of batch 3: each gets the full expected list.
+    let got = d.detect_batch(&[&img, &other, &img]).unwrap();
+    assert_eq!(got.len(), 3);
+    for g in &got {
+        check(g, &expected("yolov8"), "dynamic");
+    }
+    // max_batch 2 splits the same call into two runs with the same result.
+    let o = DetectorOptions {
+        imgsz: Some((64, 64)),
+        max_batch: 2,
+        ..Default::default()
+    };
+    let mut d = Detector::new(&f, o).unwrap();
+    assert_eq!(d.detect_batch(&[&img, &other, &img]).unwrap(), got);
+}

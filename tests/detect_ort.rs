@@ -123,6 +123,19 @@ fn fixtures_decode_the_same_on_onnxruntime() {
         let mut d = Detector::new(&fixture(file), ort_opts(&lib)).unwrap();
         assert_eq!(d.info().format, format);
         let got = d.detect(&img).unwrap();
+        if format == Format::Yolov8 {
+            // The dynamic-batch twin, three images in one run.
+            let o = DetectorOptions {
+                imgsz: Some((64, 64)),
+                ..ort_opts(&lib)
+            };
+            let mut dy = Detector::new(&fixture("tiny_yolov8_dynamic.onnx"), o).unwrap();
+            assert_eq!(dy.info().batch, None);
+            assert_eq!(
+                dy.detect_batch(&[&img, &img, &img]).unwrap(),
+                vec![got.clone(), got.clone(), got.clone()]
+            );
+        }
         let want = v["expected"][key].as_array().unwrap();
         assert_eq!(got.len(), want.len(), "{key}");
         for (g, w) in got.iter().zip(want) {
