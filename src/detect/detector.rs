@@ -179,6 +179,13 @@ impl Detector {
             .commit_from_file(model)
             .map_err(|e| merr("not a loadable ONNX model", &e))?;
 
+        if session.inputs().len() != 1 {
+            let names: Vec<&str> = session.inputs().iter().map(|i| i.name()).collect();
+            return Err(merr(
+                "model",
+                &format!("has inputs {names:?}; expected one image input"),
+            ));
+        }
         let (Some(inp), Some(out)) = (session.inputs().first(), session.outputs().first()) else {
             return Err(merr("model", &"has no input or no output"));
         };
@@ -353,6 +360,9 @@ impl Detector {
     /// Detects in several images, in runs of the model's batch size (dynamic batch: up to
     /// `max_batch` images a run); one result per image.
     pub fn detect_batch(&mut self, imgs: &[&RgbImage]) -> Result<Vec<Vec<Detection>>> {
+        if let Some(i) = imgs.iter().position(|im| im.width() == 0 || im.height() == 0) {
+            return Err(Error::invalid(format!("image {i} of the batch has zero size")));
+        }
         let chunk = self.info.batch.unwrap_or(self.opts.max_batch).max(1);
         let mut all = Vec::with_capacity(imgs.len());
         let mut t = Timings::default();
@@ -466,8 +476,8 @@ impl Detector {
             x2.clamp(0.0, sw),
             y2.clamp(0.0, sh),
         );
-        // A box wholly in the padding clips to nothing.
-        if x2 <= x1 || y2 <= y1 {
+        // A box wholly in the padding clips to nothing; a non-finite one is a broken output row.
+        if !(x2 > x1 && y2 > y1) || !b.score.is_finite() {
             return None;
         }
         Some(Detection {

@@ -133,21 +133,26 @@ impl Letterbox {
         let xs = taps(sw, self.new_w as usize);
         let ys = taps(sh, self.new_h as usize);
         let raw = img.as_raw();
-        let (px, py) = (self.pad_x as usize, self.pad_y as usize);
+        let (px, py, nw) = (self.pad_x as usize, self.pad_y as usize, self.new_w as usize);
+        let (pa, rest) = out.split_at_mut(plane);
+        let (pb, pc) = rest.split_at_mut(plane);
+        // Slices per pixel and per plane row keep bounds checks out of the inner loop.
         for (oy, &(y0, y1, fy)) in ys.iter().enumerate() {
             let r0 = &raw[y0 * sw * 3..(y0 + 1) * sw * 3];
             let r1 = &raw[y1 * sw * 3..(y1 + 1) * sw * 3];
             let row = (oy + py) * dw + px;
-            for (ox, &(x0, x1, fx)) in xs.iter().enumerate() {
-                for (c, &src_c) in chan.iter().enumerate() {
-                    let a = r0[x0 * 3 + src_c] as f32;
-                    let b = r0[x1 * 3 + src_c] as f32;
-                    let cc = r1[x0 * 3 + src_c] as f32;
-                    let d = r1[x1 * 3 + src_c] as f32;
-                    let top = a + (b - a) * fx;
-                    let bot = cc + (d - cc) * fx;
-                    out[c * plane + row + ox] = (top + (bot - top) * fy) * k;
-                }
+            let (da, db, dc) = (&mut pa[row..row + nw], &mut pb[row..row + nw], &mut pc[row..row + nw]);
+            for (i, &(x0, x1, fx)) in xs.iter().enumerate() {
+                let (a, b) = (&r0[x0 * 3..x0 * 3 + 3], &r0[x1 * 3..x1 * 3 + 3]);
+                let (c, d) = (&r1[x0 * 3..x0 * 3 + 3], &r1[x1 * 3..x1 * 3 + 3]);
+                let v = |ch: usize| {
+                    let top = a[ch] as f32 + (b[ch] as f32 - a[ch] as f32) * fx;
+                    let bot = c[ch] as f32 + (d[ch] as f32 - c[ch] as f32) * fx;
+                    (top + (bot - top) * fy) * k
+                };
+                da[i] = v(chan[0]);
+                db[i] = v(chan[1]);
+                dc[i] = v(chan[2]);
             }
         }
     }
