@@ -41,19 +41,42 @@ fn bench(runtime: Runtime) {
         opts.ort_lib = Some(lib);
     }
     let imgs: Vec<_> = frames.iter().map(|f| load_rgb(&root.join(f)).expect("frame")).collect();
-    let mut det = Detector::new(&model, opts).expect("model");
-    let rt = runtime.name();
     let mut c = Criterion::default().configure_from_args();
     let one = [&imgs[0]];
     let four = [&imgs[0], &imgs[1], &imgs[0], &imgs[1]];
-    for (n, batch) in [(1usize, &one[..]), (4, &four[..])] {
-        let mut g = c.benchmark_group(format!("detect_{rt}"));
-        g.throughput(Throughput::Elements(n as u64));
-        g.bench_function(format!("frame_batch{n}"), |b| {
-            b.iter(|| det.detect_batch(batch).expect("detect"))
-        });
-        g.finish();
+    // ONNX Runtime also with one intra-op thread: on a loaded machine its spinning threads compete.
+    let variants: &[(Option<usize>, &str)] = if runtime == Runtime::OnnxRuntime {
+        &[(None, ""), (Some(1), "_1thread")]
+    } else {
+        &[(None, "")]
+    };
+    let mut det = None;
+    for &(threads, suffix) in variants {
+        let mut d = Detector::new(
+            &model,
+            DetectorOptions {
+                threads,
+                ..opts.clone()
+            },
+        )
+        .expect("model");
+        let name = format!("detect_{}{suffix}", runtime.name());
+        for (n, batch) in [(1usize, &one[..]), (4, &four[..])] {
+            let mut g = c.benchmark_group(&name);
+            g.throughput(Throughput::Elements(n as u64));
+            g.bench_function(format!("frame_batch{n}"), |b| {
+                b.iter(|| d.detect_batch(batch).expect("detect"))
+            });
+            g.finish();
+        }
+        // The model run alone, to set pre-processing and decoding against it.
+        let mut input = Vec::new();
+        d.preprocess(&one, 1, &mut input);
+        c.benchmark_group(&name)
+            .bench_function("infer_only_batch1", |b| b.iter(|| d.run(&input, 1).expect("run")));
+        det.get_or_insert(d);
     }
+    let mut det = det.expect("one detector");
     // Pre-processing and decoding alone, on a real output of the model (runtime-independent work).
     if runtime == Runtime::Tract {
         let mut input = Vec::new();
