@@ -414,7 +414,14 @@ impl Detector {
             path: path.clone(),
             message: format!("inference failed: {e}"),
         };
-        let tensor = TensorRef::from_array_view(([batch, 3, h, w], &input[..batch * 3 * h * w])).map_err(merr)?;
+        let need = batch * 3 * h * w;
+        if batch == 0 || input.len() < need {
+            return Err(Error::invalid(format!(
+                "input holds {} values; batch {batch} needs {need}",
+                input.len()
+            )));
+        }
+        let tensor = TensorRef::from_array_view(([batch, 3, h, w], &input[..need])).map_err(merr)?;
         let outputs = self
             .session
             .run(ort::inputs![self.info.input_name.as_str() => tensor])

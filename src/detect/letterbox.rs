@@ -117,7 +117,6 @@ impl Letterbox {
             ChannelOrder::Rgb => [0, 1, 2],
             ChannelOrder::Bgr => [2, 1, 0],
         };
-        out.fill(PAD_VALUE as f32 * k);
         let (sw, sh) = (self.src_w as usize, self.src_h as usize);
         let taps = |src: usize, dst: usize| -> Vec<(usize, usize, f32)> {
             let r = src as f32 / dst as f32;
@@ -133,26 +132,59 @@ impl Letterbox {
         let xs = taps(sw, self.new_w as usize);
         let ys = taps(sh, self.new_h as usize);
         let raw = img.as_raw();
-        let (px, py, nw) = (self.pad_x as usize, self.pad_y as usize, self.new_w as usize);
-        let (pa, rest) = out.split_at_mut(plane);
-        let (pb, pc) = rest.split_at_mut(plane);
-        // Slices per pixel and per plane row keep bounds checks out of the inner loop.
-        for (oy, &(y0, y1, fy)) in ys.iter().enumerate() {
-            let r0 = &raw[y0 * sw * 3..(y0 + 1) * sw * 3];
-            let r1 = &raw[y1 * sw * 3..(y1 + 1) * sw * 3];
-            let row = (oy + py) * dw + px;
-            let (da, db, dc) = (&mut pa[row..row + nw], &mut pb[row..row + nw], &mut pc[row..row + nw]);
+        let (px, py, nw, nh) = (
+            self.pad_x as usize,
+            self.pad_y as usize,
+            self.new_w as usize,
+            self.new_h as usize,
+        );
+        let pad = PAD_VALUE as f32 * k;
+        // Padding only where the image is not: the tensor is 3-4x the resized image.
+        for p in out.chunks_exact_mut(plane) {
+            p[..py * dw].fill(pad);
+            p[(py + nh) * dw..].fill(pad);
+            for r in py..py + nh {
+                p[r * dw..r * dw + px].fill(pad);
+                p[r * dw + px + nw..(r + 1) * dw].fill(pad);
+            }
+        }
+        // Separable: each source row is interpolated along x once into planar row buffers, then
+        // two such rows are blended along y into the planes (a contiguous, vectorisable loop).
+        let hpass = |y: usize, dst: &mut [f32]| {
+            let row = &raw[y * sw * 3..(y + 1) * sw * 3];
+            let (d0, rest) = dst.split_at_mut(nw);
+            let (d1, d2) = rest.split_at_mut(nw);
             for (i, &(x0, x1, fx)) in xs.iter().enumerate() {
-                let (a, b) = (&r0[x0 * 3..x0 * 3 + 3], &r0[x1 * 3..x1 * 3 + 3]);
-                let (c, d) = (&r1[x0 * 3..x0 * 3 + 3], &r1[x1 * 3..x1 * 3 + 3]);
-                let v = |ch: usize| {
-                    let top = a[ch] as f32 + (b[ch] as f32 - a[ch] as f32) * fx;
-                    let bot = c[ch] as f32 + (d[ch] as f32 - c[ch] as f32) * fx;
-                    (top + (bot - top) * fy) * k
-                };
-                da[i] = v(chan[0]);
-                db[i] = v(chan[1]);
-                dc[i] = v(chan[2]);
+                let (a, b) = (&row[x0 * 3..x0 * 3 + 3], &row[x1 * 3..x1 * 3 + 3]);
+                let lerp = |c: usize| a[c] as f32 + (b[c] as f32 - a[c] as f32) * fx;
+                d0[i] = lerp(0);
+                d1[i] = lerp(1);
+                d2[i] = lerp(2);
+            }
+        };
+        let mut rows = [vec![0.0f32; nw * 3], vec![0.0f32; nw * 3]];
+        let mut held = [usize::MAX; 2];
+        for (oy, &(y0, y1, fy)) in ys.iter().enumerate() {
+            if held[0] != y0 {
+                if held[1] == y0 {
+                    rows.swap(0, 1);
+                    held.swap(0, 1);
+                } else {
+                    hpass(y0, &mut rows[0]);
+                    held[0] = y0;
+                }
+            }
+            if held[1] != y1 {
+                hpass(y1, &mut rows[1]);
+                held[1] = y1;
+            }
+            let start = (oy + py) * dw + px;
+            for (p, &c) in out.chunks_exact_mut(plane).zip(&chan) {
+                let dst = &mut p[start..start + nw];
+                let (a, b) = (&rows[0][c * nw..(c + 1) * nw], &rows[1][c * nw..(c + 1) * nw]);
+                for ((o, &a), &b) in dst.iter_mut().zip(a).zip(b) {
+                    *o = (a + (b - a) * fy) * k;
+                }
             }
         }
     }
