@@ -271,4 +271,51 @@ mod tests {
         lb.fill(&img, ChannelOrder::Rgb, PixelScale::Byte, &mut out);
         assert_eq!(&out[0..4], &[0.0, 25.0, 75.0, 100.0]);
     }
+
+    /// The slow, obvious letterbox: every output pixel on its own.
+    fn reference(img: &RgbImage, lb: &Letterbox, order: ChannelOrder, k: f32) -> Vec<f32> {
+        let (dw, dh) = (lb.dst_w as usize, lb.dst_h as usize);
+        let mut out = vec![PAD_VALUE as f32 * k; 3 * dw * dh];
+        let tap = |d: usize, src: u32, dst: u32| {
+            let s = ((d as f32 + 0.5) * (src as f32 / dst as f32) - 0.5).max(0.0);
+            let i0 = (s.floor() as u32).min(src - 1);
+            (i0, (i0 + 1).min(src - 1), s - i0 as f32)
+        };
+        for oy in 0..lb.new_h as usize {
+            let (y0, y1, fy) = tap(oy, lb.src_h, lb.new_h);
+            for ox in 0..lb.new_w as usize {
+                let (x0, x1, fx) = tap(ox, lb.src_w, lb.new_w);
+                for p in 0..3 {
+                    let c = if order == ChannelOrder::Bgr { 2 - p } else { p };
+                    let v = |x: u32, y: u32| img.get_pixel(x, y)[c] as f32;
+                    let top = v(x0, y0) + (v(x1, y0) - v(x0, y0)) * fx;
+                    let bot = v(x0, y1) + (v(x1, y1) - v(x0, y1)) * fx;
+                    let (x, y) = (ox + lb.pad_x as usize, oy + lb.pad_y as usize);
+                    out[p * dw * dh + y * dw + x] = (top + (bot - top) * fy) * k;
+                }
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn fill_equals_the_per_pixel_reference_on_odd_sizes() {
+        let img = RgbImage::from_fn(37, 23, |x, y| {
+            image::Rgb([(x * 7) as u8, (y * 11) as u8, ((x * y) % 251) as u8])
+        });
+        for &(dw, dh) in &[(64u32, 48u32), (20, 20), (37, 23), (9, 30), (1, 1)] {
+            for align in [LetterboxAlign::Centre, LetterboxAlign::BottomRight] {
+                for order in [ChannelOrder::Rgb, ChannelOrder::Bgr] {
+                    let lb = Letterbox::new(37, 23, dw, dh, align);
+                    let mut out = vec![-1.0; 3 * (dw * dh) as usize];
+                    lb.fill(&img, order, PixelScale::Unit, &mut out);
+                    assert_eq!(
+                        out,
+                        reference(&img, &lb, order, 1.0 / 255.0),
+                        "{dw}x{dh} {align:?} {order:?}"
+                    );
+                }
+            }
+        }
+    }
 }
