@@ -484,7 +484,8 @@ impl Detector {
             y2.clamp(0.0, sh),
         );
         // A box wholly in the padding clips to nothing; a non-finite one is a broken output row.
-        if !(x2 > x1 && y2 > y1) || !b.score.is_finite() {
+        let ok = x2 > x1 && y2 > y1 && b.score.is_finite(); // false for NaN too
+        if !ok {
             return None;
         }
         Some(Detection {
