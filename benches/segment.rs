@@ -17,7 +17,15 @@ fn frame() -> RgbImage {
         s ^= s << 17;
         s
     };
-    let discs: Vec<(f32, f32, f32)> = (0..70).map(|_| ((rnd() % 1920) as f32, (rnd() % 1080) as f32, 40.0 + (rnd() % 50) as f32)).collect();
+    let discs: Vec<(f32, f32, f32)> = (0..70)
+        .map(|_| {
+            (
+                (rnd() % 1920) as f32,
+                (rnd() % 1080) as f32,
+                40.0 + (rnd() % 50) as f32,
+            )
+        })
+        .collect();
     RgbImage::from_fn(1920, 1080, |x, y| {
         let n = (rnd() % 25) as u8;
         for &(cx, cy, r) in &discs {
@@ -35,13 +43,26 @@ fn cases() -> Vec<(&'static str, Vec<PixelBox>)> {
             .map(|i| {
                 let (cols, _) = (((n as f32).sqrt().ceil()) as usize, 0);
                 let (gx, gy) = ((i % cols) as f32, (i / cols) as f32);
-                PixelBox { x: 20.0 + gx * (1880.0 - size) / cols as f32, y: 20.0 + gy * (1040.0 - size) / cols as f32, w: size, h: size }
+                PixelBox {
+                    x: 20.0 + gx * (1880.0 - size) / cols as f32,
+                    y: 20.0 + gy * (1040.0 - size) / cols as f32,
+                    w: size,
+                    h: size,
+                }
             })
             .collect()
     };
     vec![
         ("a_8x160", grid(8, 160.0)),
-        ("b_full_frame", vec![PixelBox { x: 0.0, y: 0.0, w: 1920.0, h: 1080.0 }]),
+        (
+            "b_full_frame",
+            vec![PixelBox {
+                x: 0.0,
+                y: 0.0,
+                w: 1920.0,
+                h: 1080.0,
+            }],
+        ),
         ("c_64x160", grid(64, 160.0)),
     ]
 }
@@ -73,27 +94,43 @@ fn bench(c: &mut Criterion) {
     let mut g = c.benchmark_group("segment");
     g.sample_size(10);
     for (name, boxes) in cases() {
-        let items: Vec<BoxItem> = boxes.iter().map(|&bbox| BoxItem { frame: 0, bbox }).collect();
+        let items: Vec<BoxItem> = boxes
+            .iter()
+            .map(|&bbox| BoxItem { frame: 0, bbox })
+            .collect();
         for (bname, seg) in &backends {
-            g.bench_function(format!("{name}/{bname}"), |b| b.iter(|| seg.run(&[&frame], &items, &params).expect("run")));
+            g.bench_function(format!("{name}/{bname}"), |b| {
+                b.iter(|| seg.run(&[&frame], &items, &params).expect("run"))
+            });
         }
     }
     g.finish();
 
     // One run, three implementations, same inputs: the table of medians and ratios.
-    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("target").join("bench_inputs");
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("target")
+        .join("bench_inputs");
     std::fs::create_dir_all(&dir).expect("bench dir");
     let png = dir.join("segment_frame.png");
     frame.save(&png).expect("save frame");
     println!("\n| case | CPU median ms | GPU median ms | OpenCV median ms | OpenCV / CPU |");
     println!("|---|---|---|---|---|");
     for (name, boxes) in cases() {
-        let items: Vec<BoxItem> = boxes.iter().map(|&bbox| BoxItem { frame: 0, bbox }).collect();
+        let items: Vec<BoxItem> = boxes
+            .iter()
+            .map(|&bbox| BoxItem { frame: 0, bbox })
+            .collect();
         let json = dir.join(format!("segment_{name}.json"));
         std::fs::write(&json, serde_json::to_string(&boxes).expect("json")).expect("write boxes");
-        let ours: Vec<f64> = backends.iter().map(|(_, s)| median_ms(|| drop(s.run(&[&frame], &items, &params).expect("run")), 15)).collect();
+        let ours: Vec<f64> = backends
+            .iter()
+            .map(|(_, s)| median_ms(|| drop(s.run(&[&frame], &items, &params).expect("run")), 15))
+            .collect();
         let peer = std::process::Command::new("python3")
-            .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/benches/peer_opencv_segment.py"))
+            .arg(concat!(
+                env!("CARGO_MANIFEST_DIR"),
+                "/benches/peer_opencv_segment.py"
+            ))
             .arg(&png)
             .arg(&json)
             .arg("15")
@@ -105,14 +142,32 @@ fn bench(c: &mut Criterion) {
             }
             _ => (None, serde_json::Value::Null),
         };
-        let ts: Vec<u8> = backends[0].1.run(&[&frame], &items, &params).expect("run").boxes.iter().map(|b| b.t).collect();
+        let ts: Vec<u8> = backends[0]
+            .1
+            .run(&[&frame], &items, &params)
+            .expect("run")
+            .boxes
+            .iter()
+            .map(|b| b.t)
+            .collect();
         if peer_t != serde_json::Value::Null {
-            assert_eq!(serde_json::json!(ts), peer_t, "{name}: OpenCV's t differ: not the same work");
+            assert_eq!(
+                serde_json::json!(ts),
+                peer_t,
+                "{name}: OpenCV's t differ: not the same work"
+            );
         }
         let gpu = ours.get(1).map(|v| format!("{v:.2}")).unwrap_or("-".into());
         match peer_ms {
-            Some(p) => println!("| {name} | {:.2} | {gpu} | {p:.2} | {:.2}x |", ours[0], p / ours[0]),
-            None => println!("| {name} | {:.2} | {gpu} | (python3 + cv2 absent) | - |", ours[0]),
+            Some(p) => println!(
+                "| {name} | {:.2} | {gpu} | {p:.2} | {:.2}x |",
+                ours[0],
+                p / ours[0]
+            ),
+            None => println!(
+                "| {name} | {:.2} | {gpu} | (python3 + cv2 absent) | - |",
+                ours[0]
+            ),
         }
     }
 }
@@ -121,5 +176,7 @@ criterion_group!(benches, bench);
 
 fn main() {
     benches();
-    criterion::Criterion::default().configure_from_args().final_summary();
+    criterion::Criterion::default()
+        .configure_from_args()
+        .final_summary();
 }

@@ -37,46 +37,63 @@ fn union(parent: &mut [u32], a: u32, b: u32) {
 
 /// Labels the pixels whose value equals `value` (0 or 255): each gets the raster index of the first
 /// pixel of its component; other pixels get [`NO_LABEL`]. Kernels `uf_init`, `uf_merge`, `uf_compress`.
+///
+/// The shader unites pixels; this mirror unites runs of equal pixels (one union-find node per run,
+/// in raster order), which gives the same roots and labels at a fraction of the cost.
 pub fn label_components(mask: &GrayImage, value: u8, conn: Connectivity) -> Vec<u32> {
     let (w, h) = (mask.width() as usize, mask.height() as usize);
     let m = mask.as_raw();
-    // uf_init
-    let mut parent: Vec<u32> = (0..w * h)
-        .map(|i| if m[i] == value { i as u32 } else { NO_LABEL })
-        .collect();
-    // uf_merge: every pixel unites with its already-visited neighbours.
+    // uf_init: runs [x0, x1) of row y, in raster order.
+    let mut runs: Vec<(u32, u32, u32)> = Vec::new();
+    let mut row_start = Vec::with_capacity(h + 1);
     for y in 0..h {
-        for x in 0..w {
-            let i = y * w + x;
-            if m[i] != value {
+        row_start.push(runs.len());
+        let row = &m[y * w..(y + 1) * w];
+        let mut x = 0;
+        while x < w {
+            if row[x] != value {
+                x += 1;
                 continue;
             }
-            if x > 0 && m[i - 1] == value {
-                union(&mut parent, i as u32, (i - 1) as u32);
+            let x0 = x;
+            while x < w && row[x] == value {
+                x += 1;
             }
-            if y > 0 {
-                let up = i - w;
-                if m[up] == value {
-                    union(&mut parent, i as u32, up as u32);
-                }
-                if conn == Connectivity::Eight {
-                    if x > 0 && m[up - 1] == value {
-                        union(&mut parent, i as u32, (up - 1) as u32);
-                    }
-                    if x + 1 < w && m[up + 1] == value {
-                        union(&mut parent, i as u32, (up + 1) as u32);
-                    }
-                }
+            runs.push((y as u32, x0 as u32, x as u32));
+        }
+    }
+    row_start.push(runs.len());
+    let mut parent: Vec<u32> = (0..runs.len() as u32).collect();
+    // uf_merge: runs that touch a run of the row above (diagonally too for 8-connectivity).
+    let reach = if conn == Connectivity::Eight { 1 } else { 0 };
+    for y in 1..h {
+        let (above, here) = (
+            row_start[y - 1]..row_start[y],
+            row_start[y]..row_start[y + 1],
+        );
+        let mut j = above.start;
+        for i in here {
+            let (_, a0, a1) = runs[i];
+            while j < above.end && runs[j].2 + reach <= a0 {
+                j += 1;
+            }
+            let mut k = j;
+            while k < above.end && runs[k].1 < a1 + reach {
+                union(&mut parent, i as u32, k as u32);
+                k += 1;
             }
         }
     }
-    // uf_compress
-    for i in 0..w * h {
-        if parent[i] != NO_LABEL {
-            parent[i] = find(&mut parent, i as u32);
-        }
+    // uf_compress: every pixel gets its root run's first pixel.
+    let mut labels = vec![NO_LABEL; w * h];
+    for i in 0..runs.len() {
+        let root = find(&mut parent, i as u32) as usize;
+        let (ry, rx0, _) = runs[root];
+        let label = ry * w as u32 + rx0;
+        let (y, x0, x1) = runs[i];
+        labels[y as usize * w + x0 as usize..y as usize * w + x1 as usize].fill(label);
     }
-    parent
+    labels
 }
 
 /// The main region I_O: the largest 8-connected foreground component (ties: first in raster order),
@@ -117,6 +134,73 @@ mod tests {
         assert_eq!(l8[4], 0);
         let l4 = label_components(&m, 255, Connectivity::Four);
         assert_eq!(l4[4], 4);
+    }
+
+    /// Pixel-level union-find, as the shader does it: the slow, obviously correct reference.
+    fn reference(mask: &GrayImage, value: u8, conn: Connectivity) -> Vec<u32> {
+        let (w, h) = (mask.width() as usize, mask.height() as usize);
+        let m = mask.as_raw();
+        let mut parent: Vec<u32> = (0..(w * h) as u32).collect();
+        for y in 0..h {
+            for x in 0..w {
+                let i = y * w + x;
+                if m[i] != value {
+                    continue;
+                }
+                let mut nb = vec![];
+                if x > 0 {
+                    nb.push(i - 1);
+                }
+                if y > 0 {
+                    nb.push(i - w);
+                    if conn == Connectivity::Eight && x > 0 {
+                        nb.push(i - w - 1);
+                    }
+                    if conn == Connectivity::Eight && x + 1 < w {
+                        nb.push(i - w + 1);
+                    }
+                }
+                for q in nb {
+                    if m[q] == value {
+                        union(&mut parent, i as u32, q as u32);
+                    }
+                }
+            }
+        }
+        (0..w * h)
+            .map(|i| {
+                if m[i] == value {
+                    find(&mut parent, i as u32)
+                } else {
+                    NO_LABEL
+                }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn runs_equal_pixel_union_find() {
+        let mut seed = 99u64;
+        for &(w, h) in &[(1u32, 1u32), (2, 3), (37, 23), (64, 64)] {
+            for density in [10u64, 50, 70, 95] {
+                let mut m = GrayImage::new(w, h);
+                for p in m.iter_mut() {
+                    seed = seed
+                        .wrapping_mul(6364136223846793005)
+                        .wrapping_add(1442695040888963407);
+                    *p = if (seed >> 33) % 100 < density { 255 } else { 0 };
+                }
+                for value in [0u8, 255] {
+                    for conn in [Connectivity::Four, Connectivity::Eight] {
+                        assert_eq!(
+                            label_components(&m, value, conn),
+                            reference(&m, value, conn),
+                            "{w}x{h} {density} {value} {conn:?}"
+                        );
+                    }
+                }
+            }
+        }
     }
 
     #[test]

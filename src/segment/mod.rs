@@ -183,7 +183,14 @@ pub fn crop_rect(b: &PixelBox, margin: f32, fw: u32, fh: u32, index: usize) -> R
 
 /// Copies the crop out of a frame.
 pub fn crop_rgb(frame: &RgbImage, c: &CropRect) -> RgbImage {
-    image::imageops::crop_imm(frame, c.x, c.y, c.w, c.h).to_image()
+    let (fw, raw) = (frame.width() as usize, frame.as_raw());
+    let mut out = Vec::with_capacity(c.w as usize * c.h as usize * 3);
+    for y in c.y as usize..(c.y + c.h) as usize {
+        out.extend_from_slice(
+            &raw[(y * fw + c.x as usize) * 3..(y * fw + (c.x + c.w) as usize) * 3],
+        );
+    }
+    RgbImage::from_raw(c.w, c.h, out).unwrap_or_default()
 }
 
 /// The structuring elements of every step for one box (crop size `w` x `h`, box size `bw` x `bh`).

@@ -5,7 +5,8 @@
 //! changes the result (OpenCV's default): pixels outside the crop count as foreground for erosion and
 //! as background for dilation. Each elementary pass has two kernels: `runs` (per row, the length of
 //! the run of pixels that do not block the pass starting at each column) and `apply` (per pixel, one
-//! run look-up per element row), so a pass costs O(width x height x element height).
+//! run look-up per element row), so a pass costs O(width x height x element height); the CPU runs
+//! both on 64 columns at a time.
 
 use crate::error::{Error, Result};
 use image::GrayImage;
@@ -114,67 +115,145 @@ impl Element {
 /// One elementary pass: erosion (`dilate = false`) or dilation of a 0/255 mask.
 pub fn morph_pass(src: &GrayImage, el: &Element, dilate: bool) -> GrayImage {
     let mut dst = GrayImage::new(src.width(), src.height());
-    let mut runs = vec![0u32; (src.width() * src.height()) as usize];
-    morph_pass_mut(src, &mut dst, &mut runs, el, dilate);
+    morph_pass_mut(src, &mut dst, el, dilate);
     dst
 }
 
-/// In-place form of [`morph_pass`]: `dst` has the size of `src`, `runs` holds width x height values.
-pub fn morph_pass_mut(
-    src: &GrayImage,
-    dst: &mut GrayImage,
-    runs: &mut [u32],
-    el: &Element,
-    dilate: bool,
-) {
+/// Bit rows padded on both sides with non-blocking bits: bit `x` of a row is stored at `x + 64 * pad`.
+struct BitRows {
+    words: usize,
+    pad: usize,
+    bits: Vec<u64>,
+}
+
+impl BitRows {
+    fn row(&self, y: usize) -> &[u64] {
+        &self.bits[y * self.words..(y + 1) * self.words]
+    }
+}
+
+/// 64 bits of `src` starting at bit `p` (bits outside `src` read as 1: they never block).
+#[inline]
+fn bits_at(src: &[u64], p: i64) -> u64 {
+    let (q, r) = (p.div_euclid(64), p.rem_euclid(64) as u32);
+    let word = |i: i64| {
+        if i >= 0 && (i as usize) < src.len() {
+            src[i as usize]
+        } else {
+            u64::MAX
+        }
+    };
+    if r == 0 {
+        word(q)
+    } else {
+        (word(q) >> r) | (word(q + 1) << (64 - r))
+    }
+}
+
+/// `acc[k] &= src` shifted so that bit x of the result is bit `x + s` of `src`.
+#[inline]
+fn and_shifted(acc: &mut [u64], src: &[u64], s: i64) {
+    if s == 0 {
+        for (a, b) in acc.iter_mut().zip(src) {
+            *a &= b;
+        }
+        return;
+    }
+    for (k, a) in acc.iter_mut().enumerate() {
+        *a &= bits_at(src, k as i64 * 64 + s);
+    }
+}
+
+/// In-place form of [`morph_pass`]: `dst` has the size of `src`.
+///
+/// The same two kernels as the shader, bit-parallel: `runs` gives, per element span length L, the
+/// positions where L non-blocking pixels start (run length >= L), 64 columns per word; `apply` ANDs
+/// one shifted run row per element row.
+pub fn morph_pass_mut(src: &GrayImage, dst: &mut GrayImage, el: &Element, dilate: bool) {
     let (w, h) = (src.width() as usize, src.height() as usize);
-    let s = src.as_raw();
+    if w == 0 || h == 0 {
+        return;
+    }
+    let (r, c) = ((el.height / 2) as i64, (el.width / 2) as i64);
+    let pad = (c as usize).div_ceil(64) + 1;
+    let words = w.div_ceil(64) + 2 * pad;
     // The value that blocks the pass: a background pixel blocks erosion, a foreground one dilation.
     let blocker: u8 = if dilate { 255 } else { 0 };
-    morph_runs(s, runs, w, h, blocker);
-    let d = dst.as_mut();
-    let (r, c) = ((el.height / 2) as i32, (el.width / 2) as i32);
-    for y in 0..h as i32 {
-        for x in 0..w as i32 {
-            let free = morph_free(runs, w as i32, h as i32, el, r, c, x, y);
-            // Erosion keeps foreground where no span holds background; dilation is the dual.
-            d[y as usize * w + x as usize] = if free != dilate { 255 } else { 0 };
-        }
-    }
-}
-
-/// Kernel `runs`: per row, the number of consecutive non-blocking pixels starting at each column.
-fn morph_runs(s: &[u8], runs: &mut [u32], w: usize, h: usize, blocker: u8) {
+    let s = src.as_raw();
+    let mut free = BitRows {
+        words,
+        pad,
+        bits: vec![u64::MAX; words * h],
+    };
     for y in 0..h {
-        let row = &s[y * w..(y + 1) * w];
-        let out = &mut runs[y * w..(y + 1) * w];
-        let mut run = 0u32;
-        for x in (0..w).rev() {
-            run = if row[x] == blocker { 0 } else { run + 1 };
-            out[x] = run;
+        let row = &mut free.bits[y * words..(y + 1) * words];
+        for (x, &v) in s[y * w..(y + 1) * w].iter().enumerate() {
+            if v == blocker {
+                let b = x + 64 * pad;
+                row[b / 64] &= !(1u64 << (b % 64));
+            }
+        }
+    }
+    // runs: one bit row per distinct span length.
+    let mut lengths: Vec<usize> = el
+        .rows
+        .iter()
+        .filter(|(a, b)| b > a)
+        .map(|(a, b)| (b - a) as usize)
+        .collect();
+    lengths.sort_unstable();
+    lengths.dedup();
+    let runs: Vec<BitRows> = lengths.iter().map(|&l| morph_runs(&free, h, l)).collect();
+    // apply
+    let d = dst.as_mut();
+    let mut acc = vec![0u64; words];
+    for y in 0..h as i64 {
+        acc.fill(u64::MAX);
+        for (i, &(j1, j2)) in el.rows.iter().enumerate() {
+            let yy = y + i as i64 - r;
+            if yy < 0 || yy >= h as i64 || j1 >= j2 {
+                continue;
+            }
+            let li = lengths.binary_search(&((j2 - j1) as usize)).unwrap_or(0);
+            and_shifted(&mut acc, runs[li].row(yy as usize), j1 as i64 - c);
+        }
+        let out = &mut d[y as usize * w..(y as usize + 1) * w];
+        for (x, o) in out.iter_mut().enumerate() {
+            let b = x + 64 * pad;
+            let is_free = acc[b / 64] >> (b % 64) & 1 == 1;
+            // Erosion keeps foreground where no span holds background; dilation is the dual.
+            *o = if is_free != dilate { 255 } else { 0 };
         }
     }
 }
 
-/// Kernel `apply`: true when no span of the element placed at (x, y) holds a blocking pixel.
-#[allow(clippy::too_many_arguments)]
-#[inline]
-fn morph_free(runs: &[u32], w: i32, h: i32, el: &Element, r: i32, c: i32, x: i32, y: i32) -> bool {
-    for (i, &(j1, j2)) in el.rows.iter().enumerate() {
-        let yy = y + i as i32 - r;
-        if yy < 0 || yy >= h || j1 >= j2 {
-            continue;
+/// Kernel `runs`: bit x set where the `len` pixels from x on are all non-blocking (run length >= len).
+fn morph_runs(free: &BitRows, h: usize, len: usize) -> BitRows {
+    let words = free.words;
+    let mut out = BitRows {
+        words,
+        pad: free.pad,
+        bits: free.bits.clone(),
+    };
+    let mut p = 1usize;
+    let mut tmp = vec![0u64; words];
+    // Doubling: R_2p = R_p & (R_p >> p), then R_len = R_p & (R_p >> (len - p)) for the largest p <= len.
+    while p * 2 <= len {
+        for y in 0..h {
+            let row = &mut out.bits[y * words..(y + 1) * words];
+            tmp.copy_from_slice(row);
+            and_shifted(row, &tmp, p as i64);
         }
-        let a = (x + j1 - c).max(0);
-        let b = (x + j2 - c).min(w);
-        if a >= b {
-            continue;
-        }
-        if (runs[(yy * w + a) as usize] as i32) < b - a {
-            return false;
+        p *= 2;
+    }
+    if len > p {
+        for y in 0..h {
+            let row = &mut out.bits[y * words..(y + 1) * words];
+            tmp.copy_from_slice(row);
+            and_shifted(row, &tmp, (len - p) as i64);
         }
     }
-    true
+    out
 }
 
 /// `cv2.morphologyEx(mask, op, element, iterations=iterations)` on a 0/255 mask.
@@ -182,9 +261,8 @@ pub fn morphology_ex(src: &GrayImage, op: MorphOp, el: &Element, iterations: u32
     let passes: Vec<bool> = morph_passes(op, iterations);
     let mut cur = src.clone();
     let mut tmp = GrayImage::new(src.width(), src.height());
-    let mut runs = vec![0u32; (src.width() * src.height()) as usize];
     for dilate in passes {
-        morph_pass_mut(&cur, &mut tmp, &mut runs, el, dilate);
+        morph_pass_mut(&cur, &mut tmp, el, dilate);
         std::mem::swap(&mut cur, &mut tmp);
     }
     cur
