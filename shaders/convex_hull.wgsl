@@ -1,7 +1,8 @@
 // Convex hull of I_O's pixel centres and the hull mask I_C, in exact integer arithmetic.
 // CPU mirror: src/segment/convex_hull.rs. `row_extremes`: one thread per row; `hull_chain`: one
 // thread per box (Andrew's monotone chain over the row extremes in (y, x) order, collinear points
-// dropped); `hull_mask`: one thread per pixel, which also packs the outputs M | I_O << 8 | I_C << 9.
+// dropped); `hull_rows`: one thread per row, the exact interval of the row inside the hull;
+// `hull_mask`: one thread per pixel, which also packs the outputs M | I_O << 8 | I_C << 9.
 
 struct Pass { n_pixels: u32, n_tiles: u32, step: u32, mode: u32, n_steps: u32, value: u32, n_boxes: u32, keep_all: u32 }
 struct BoxInfo {
@@ -124,25 +125,86 @@ fn hull_chain(@builtin(global_invocation_id) gid: vec3<u32>) {
     hull_count[bi] = n - 1u;
 }
 
-fn inside(base: u32, n: u32, p: vec2<i32>) -> bool {
+fn floor_div(a: i32, b: i32) -> i32 {
+    let q = a / b;
+    if ((a % b != 0) && ((a < 0) != (b < 0))) {
+        return q - 1;
+    }
+    return q;
+}
+
+// Per row, the exact interval [lo, hi] of pixel centres inside or on the hull (lo > hi: none).
+// Overwrites `extremes`, which `hull_chain` no longer needs.
+@compute @workgroup_size(64)
+fn hull_rows(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+             @builtin(local_invocation_index) li: u32) {
+    let tile = wid.x + wid.y * nwg.x;
+    if (tile >= P.n_tiles) {
+        return;
+    }
+    let bi = tile_box[tile];
+    let b = boxes[bi];
+    let yu = (tile - b.row_tile_start) * 64u + li;
+    if (yu >= b.height) {
+        return;
+    }
+    let y = i32(yu);
+    let n = hull_count[bi];
+    let base = b.hull_offset;
+    var lo = 0;
+    var hi = i32(b.width) - 1;
     if (n == 0u) {
-        return false;
-    }
-    if (n == 1u) {
-        return all(p == hull[base]);
-    }
-    if (n == 2u) {
+        hi = -1;
+    } else if (n == 1u) {
+        let v = hull[base];
+        if (v.y == y) {
+            lo = v.x;
+            hi = v.x;
+        } else {
+            hi = -1;
+        }
+    } else if (n == 2u) {
         let a = hull[base];
-        let b = hull[base + 1u];
-        return cross(a, b, p) == 0 && dot(p - a, b - a) >= 0 && dot(p - b, a - b) >= 0;
-    }
-    for (var i = 0u; i < n; i = i + 1u) {
-        let j = select(i + 1u, 0u, i + 1u == n);
-        if (cross(hull[base + i], hull[base + j], p) < 0) {
-            return false;
+        let c = hull[base + 1u];
+        if (a.y == c.y) {
+            if (y == a.y) {
+                lo = min(a.x, c.x);
+                hi = max(a.x, c.x);
+            } else {
+                hi = -1;
+            }
+        } else if (y < min(a.y, c.y) || y > max(a.y, c.y)) {
+            hi = -1;
+        } else {
+            // The lattice point of the segment on row y, if any.
+            let num = (c.x - a.x) * (y - a.y);
+            let den = c.y - a.y;
+            if (num % den == 0) {
+                lo = a.x + num / den;
+                hi = lo;
+            } else {
+                hi = -1;
+            }
+        }
+    } else {
+        for (var i = 0u; i < n; i = i + 1u) {
+            let a = hull[base + i];
+            let c = hull[base + select(i + 1u, 0u, i + 1u == n)];
+            // cross(a, c, (x, y)) = ca * x + cc >= 0
+            let ca = -(c.y - a.y);
+            let cc = (c.x - a.x) * (y - a.y) + (c.y - a.y) * a.x;
+            if (ca == 0) {
+                if (cc < 0) {
+                    hi = -1;
+                }
+            } else if (ca > 0) {
+                lo = max(lo, -floor_div(cc, ca));
+            } else {
+                hi = min(hi, floor_div(cc, -ca));
+            }
         }
     }
-    return true;
+    extremes[b.row_start + yu] = vec2<i32>(lo, hi);
 }
 
 @compute @workgroup_size(256)
@@ -159,7 +221,8 @@ fn hull_mask(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg
         return;
     }
     let i = b.offset + local;
-    let p = vec2<i32>(i32(local % b.width), i32(local / b.width));
-    let in_hull = inside(b.hull_offset, hull_count[bi], p);
+    let x = i32(local % b.width);
+    let span = extremes[b.row_start + local / b.width];
+    let in_hull = x >= span.x && x <= span.y;
     packed[i] = (packed[i] & 255u) | select(0u, 256u, region[i] != 0u) | select(0u, 512u, in_hull);
 }

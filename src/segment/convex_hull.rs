@@ -3,7 +3,7 @@
 //!
 //! Kernels: `row_extremes` (per row, the leftmost and rightmost region pixel), `hull_chain` (per box,
 //! Andrew's monotone chain over those points in (y, x) order; collinear points are dropped) and
-//! `hull_mask` (per pixel: inside or on the hull).
+//! `hull_rows` (per row, the exact interval inside or on the hull) and `hull_mask` (per pixel).
 
 use image::GrayImage;
 
@@ -90,45 +90,74 @@ fn div_ceil(a: i64, b: i64) -> i64 {
     -div_floor(-a, b)
 }
 
-/// The hull mask I_C (0/255) of a `width` x `height` crop: a pixel is set when its centre is inside
-/// or on the hull. Per row, the exact interval that every edge allows, so the cost is
-/// O(height x vertices + pixels); the result equals [`inside_hull`] on every pixel.
-pub fn hull_mask(v: &[(i32, i32)], width: u32, height: u32) -> GrayImage {
-    let mut out = GrayImage::new(width, height);
-    let (w, h) = (width as i64, height as i64);
-    if v.len() < 3 {
-        for y in 0..h {
-            for x in 0..w {
-                if inside_hull(v, (x as i32, y as i32)) {
-                    out.put_pixel(x as u32, y as u32, image::Luma([255]));
-                }
-            }
+/// Kernel `hull_rows`: the exact interval `[lo, hi]` of pixel centres of row `y` inside or on the
+/// hull, for a crop `width` px wide (`lo > hi`: none). Equals [`inside_hull`] on every pixel.
+pub fn hull_row(v: &[(i32, i32)], y: i32, width: u32) -> (i32, i32) {
+    let (mut lo, mut hi) = (0i64, width as i64 - 1);
+    let y = y as i64;
+    match v.len() {
+        0 => return (0, -1),
+        1 => {
+            return if v[0].1 as i64 == y {
+                (v[0].0, v[0].0)
+            } else {
+                (0, -1)
+            };
         }
-        return out;
+        2 => {
+            let (a, c) = (v[0], v[1]);
+            if a.1 == c.1 {
+                return if y == a.1 as i64 {
+                    (a.0.min(c.0), a.0.max(c.0))
+                } else {
+                    (0, -1)
+                };
+            }
+            if y < a.1.min(c.1) as i64 || y > a.1.max(c.1) as i64 {
+                return (0, -1);
+            }
+            // The lattice point of the segment on row y, if any.
+            let num = (c.0 - a.0) as i64 * (y - a.1 as i64);
+            let den = (c.1 - a.1) as i64;
+            return if num % den == 0 {
+                let x = (a.0 as i64 + num / den) as i32;
+                (x, x)
+            } else {
+                (0, -1)
+            };
+        }
+        _ => {}
     }
     let n = v.len();
-    let ymin = v.iter().map(|p| p.1).min().unwrap_or(0).max(0) as i64;
-    let ymax = (v.iter().map(|p| p.1).max().unwrap_or(-1) as i64).min(h - 1);
-    let buf = out.as_mut();
-    for y in ymin..=ymax {
-        let (mut lo, mut hi) = (0i64, w - 1);
-        for i in 0..n {
-            let (a, b) = (v[i], v[(i + 1) % n]);
-            // cross(a, b, (x, y)) = ca * x + cc >= 0
-            let ca = -((b.1 - a.1) as i64);
-            let cc = (b.0 - a.0) as i64 * (y - a.1 as i64) + (b.1 - a.1) as i64 * a.0 as i64;
-            if ca == 0 {
-                if cc < 0 {
-                    hi = -1;
-                }
-            } else if ca > 0 {
-                lo = lo.max(div_ceil(-cc, ca));
-            } else {
-                hi = hi.min(div_floor(cc, -ca));
+    for i in 0..n {
+        let (a, b) = (v[i], v[(i + 1) % n]);
+        // cross(a, b, (x, y)) = ca * x + cc >= 0
+        let ca = -((b.1 - a.1) as i64);
+        let cc = (b.0 - a.0) as i64 * (y - a.1 as i64) + (b.1 - a.1) as i64 * a.0 as i64;
+        if ca == 0 {
+            if cc < 0 {
+                hi = -1;
             }
+        } else if ca > 0 {
+            lo = lo.max(div_ceil(-cc, ca));
+        } else {
+            hi = hi.min(div_floor(cc, -ca));
         }
-        for x in lo..=hi {
-            buf[(y * w + x) as usize] = 255;
+    }
+    (lo as i32, hi as i32)
+}
+
+/// The hull mask I_C (0/255) of a `width` x `height` crop: a pixel is set when its centre is inside
+/// or on the hull. Kernels `hull_rows` then `hull_mask`: O(height x vertices + pixels).
+pub fn hull_mask(v: &[(i32, i32)], width: u32, height: u32) -> GrayImage {
+    let mut out = GrayImage::new(width, height);
+    let w = width as usize;
+    let buf = out.as_mut();
+    for y in 0..height as usize {
+        let (lo, hi) = hull_row(v, y as i32, width);
+        let (lo, hi) = (lo.max(0), hi.min(width as i32 - 1));
+        if lo <= hi {
+            buf[y * w + lo as usize..=y * w + hi as usize].fill(255);
         }
     }
     out

@@ -318,6 +318,7 @@ fn segment_chunk(
     let k_sel = kernel(ctx, "region", "select_region", 7)?;
     let k_ext = kernel(ctx, "convex_hull", "row_extremes", 7)?;
     let k_chain = kernel(ctx, "convex_hull", "hull_chain", 7)?;
+    let k_hrows = kernel(ctx, "convex_hull", "hull_rows", 7)?;
     let k_hmask = kernel(ctx, "convex_hull", "hull_mask", 7)?;
 
     let mut list = Vec::new();
@@ -414,30 +415,32 @@ fn segment_chunk(
         std::mem::swap(&mut cur, &mut other);
     }
     // The area counters reuse `runs` (free after morphology), zeroed first.
-    uf(&mut list, &cur, 255, 8);
-    for k in [&k_area, &k_max, &k_best, &k_sel] {
-        let first = Arc::ptr_eq(k, &k_area);
-        list.push(Dispatch {
-            kernel: k.clone(),
-            buffers: vec![
-                b_boxes.clone(),
-                b_tiles.clone(),
-                cur.clone(),
-                other.clone(),
-                b_parent.clone(),
-                b_runs.clone(),
-                b_best.clone(),
-            ],
-            pass: base,
-            groups: pixel_groups,
-            clear_before: if first {
-                vec![(b_runs.clone(), px_bytes)]
-            } else {
-                vec![]
-            },
-        });
+    if !params.keep_all {
+        uf(&mut list, &cur, 255, 8);
+        for k in [&k_area, &k_max, &k_best, &k_sel] {
+            let first = Arc::ptr_eq(k, &k_area);
+            list.push(Dispatch {
+                kernel: k.clone(),
+                buffers: vec![
+                    b_boxes.clone(),
+                    b_tiles.clone(),
+                    cur.clone(),
+                    other.clone(),
+                    b_parent.clone(),
+                    b_runs.clone(),
+                    b_best.clone(),
+                ],
+                pass: base,
+                groups: pixel_groups,
+                clear_before: if first {
+                    vec![(b_runs.clone(), px_bytes)]
+                } else {
+                    vec![]
+                },
+            });
+        }
+        std::mem::swap(&mut cur, &mut other);
     }
-    std::mem::swap(&mut cur, &mut other);
     let region_buf = cur.clone();
     let hull_bufs = |tiles: &wgpu::Buffer| {
         vec![
@@ -465,6 +468,16 @@ fn segment_chunk(
         buffers: hull_bufs(&b_tiles),
         pass: base,
         groups: nb.div_ceil(64),
+        clear_before: vec![],
+    });
+    list.push(Dispatch {
+        kernel: k_hrows,
+        buffers: hull_bufs(&b_rtiles),
+        pass: Pass {
+            n_tiles: n_row_tiles,
+            ..base
+        },
+        groups: n_row_tiles,
         clear_before: vec![],
     });
     list.push(Dispatch {
