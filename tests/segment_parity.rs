@@ -316,3 +316,41 @@ fn empty_batch_and_bad_boxes() {
             .contains("zero size")
     );
 }
+
+#[test]
+fn batches_over_the_buffer_limit_are_split_not_refused() {
+    let Some(_) =
+        citrus_loc::gpu::test_context("batches_over_the_buffer_limit_are_split_not_refused")
+    else {
+        return;
+    };
+    let gpu = Segmenter::new(Backend::Gpu).expect("gpu");
+    let mut rng = ChaCha8Rng::seed_from_u64(seed());
+    let f = random_frame(&mut rng, 200, 150);
+    let boxes: Vec<BoxItem> = (0..12)
+        .map(|i| BoxItem {
+            frame: 0,
+            bbox: PixelBox {
+                x: (i * 15) as f32,
+                y: (i * 10) as f32,
+                w: 40.0,
+                h: 30.0,
+            },
+        })
+        .collect();
+    let whole = gpu
+        .run(&[&f], &boxes, &SegmentParams::default())
+        .expect("one submission");
+    // At most ~3 crops per submission: the batch goes in several pieces with the same result.
+    let split = gpu
+        .run(
+            &[&f],
+            &boxes,
+            &SegmentParams {
+                gpu_max_pixels: Some(5000),
+                ..Default::default()
+            },
+        )
+        .expect("split");
+    assert_eq!(whole.boxes, split.boxes);
+}

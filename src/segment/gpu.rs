@@ -129,7 +129,10 @@ pub fn segment_gpu(
     params: &SegmentParams,
 ) -> Result<Vec<BoxSegmentation>> {
     let _guard = ctx.exclusive();
-    let max_px = (ctx.max_binding_bytes() / 4).min(u32::MAX as u64 / 2);
+    let device_px = (ctx.max_binding_bytes() / 4).min(u32::MAX as u64 / 2);
+    let max_px = params
+        .gpu_max_pixels
+        .map_or(device_px, |p| p.clamp(1, device_px));
     let mut out = Vec::with_capacity(plan.len());
     let mut start = 0;
     while start < plan.len() {

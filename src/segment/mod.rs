@@ -67,6 +67,9 @@ pub struct SegmentParams {
     pub fill_holes: bool,
     /// Keep every component instead of the largest (default false).
     pub keep_all: bool,
+    /// GPU only: the most crop pixels one submission may hold (default: what the device's buffer
+    /// limits allow). Larger batches are split into several submissions.
+    pub gpu_max_pixels: Option<u64>,
 }
 
 impl Default for SegmentParams {
@@ -82,6 +85,7 @@ impl Default for SegmentParams {
             morphology: vec![step(MorphOp::Open), step(MorphOp::Close)],
             fill_holes: true,
             keep_all: false,
+            gpu_max_pixels: None,
         }
     }
 }
