@@ -13,20 +13,15 @@ fn main() {
         })
         .unwrap_or_default();
     names.sort();
-    let mut src = String::from(
-        "/// `(name, source)` of every shader in `shaders/`.\npub const SHADERS: &[(&str, &str)] = &[\n",
-    );
+    let mut src =
+        String::from("/// `(name, source)` of every shader in `shaders/`.\npub const SHADERS: &[(&str, &str)] = &[\n");
     for n in &names {
         let stem = n.trim_end_matches(".wgsl");
         let path = std::path::Path::new(&std::env::var("CARGO_MANIFEST_DIR").unwrap_or_default())
             .join("shaders")
             .join(n);
         println!("cargo:rerun-if-changed={}", path.display());
-        let _ = writeln!(
-            src,
-            "    ({stem:?}, include_str!({:?})),",
-            path.display().to_string()
-        );
+        let _ = writeln!(src, "    ({stem:?}, include_str!({:?})),", path.display().to_string());
     }
     src.push_str("];\n");
     let out = std::path::Path::new(&std::env::var("OUT_DIR").expect("OUT_DIR")).join("shaders.rs");

@@ -18,13 +18,7 @@ fn frame() -> RgbImage {
         s
     };
     let discs: Vec<(f32, f32, f32)> = (0..70)
-        .map(|_| {
-            (
-                (rnd() % 1920) as f32,
-                (rnd() % 1080) as f32,
-                40.0 + (rnd() % 50) as f32,
-            )
-        })
+        .map(|_| ((rnd() % 1920) as f32, (rnd() % 1080) as f32, 40.0 + (rnd() % 50) as f32))
         .collect();
     RgbImage::from_fn(1920, 1080, |x, y| {
         let n = (rnd() % 25) as u8;
@@ -94,10 +88,7 @@ fn bench(c: &mut Criterion) {
     let mut g = c.benchmark_group("segment");
     g.sample_size(10);
     for (name, boxes) in cases() {
-        let items: Vec<BoxItem> = boxes
-            .iter()
-            .map(|&bbox| BoxItem { frame: 0, bbox })
-            .collect();
+        let items: Vec<BoxItem> = boxes.iter().map(|&bbox| BoxItem { frame: 0, bbox }).collect();
         for (bname, seg) in &backends {
             g.bench_function(format!("{name}/{bname}"), |b| {
                 b.iter(|| seg.run(&[&frame], &items, &params).expect("run"))
@@ -116,10 +107,7 @@ fn bench(c: &mut Criterion) {
     println!("\n| case | CPU median ms | GPU median ms | OpenCV median ms | OpenCV / CPU |");
     println!("|---|---|---|---|---|");
     for (name, boxes) in cases() {
-        let items: Vec<BoxItem> = boxes
-            .iter()
-            .map(|&bbox| BoxItem { frame: 0, bbox })
-            .collect();
+        let items: Vec<BoxItem> = boxes.iter().map(|&bbox| BoxItem { frame: 0, bbox }).collect();
         let json = dir.join(format!("segment_{name}.json"));
         std::fs::write(&json, serde_json::to_string(&boxes).expect("json")).expect("write boxes");
         let ours: Vec<f64> = backends
@@ -127,10 +115,7 @@ fn bench(c: &mut Criterion) {
             .map(|(_, s)| median_ms(|| drop(s.run(&[&frame], &items, &params).expect("run")), 15))
             .collect();
         let peer = std::process::Command::new("python3")
-            .arg(concat!(
-                env!("CARGO_MANIFEST_DIR"),
-                "/benches/peer_opencv_segment.py"
-            ))
+            .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/benches/peer_opencv_segment.py"))
             .arg(&png)
             .arg(&json)
             .arg("15")
@@ -159,15 +144,8 @@ fn bench(c: &mut Criterion) {
         }
         let gpu = ours.get(1).map(|v| format!("{v:.2}")).unwrap_or("-".into());
         match peer_ms {
-            Some(p) => println!(
-                "| {name} | {:.2} | {gpu} | {p:.2} | {:.2}x |",
-                ours[0],
-                p / ours[0]
-            ),
-            None => println!(
-                "| {name} | {:.2} | {gpu} | (python3 + cv2 absent) | - |",
-                ours[0]
-            ),
+            Some(p) => println!("| {name} | {:.2} | {gpu} | {p:.2} | {:.2}x |", ours[0], p / ours[0]),
+            None => println!("| {name} | {:.2} | {gpu} | (python3 + cv2 absent) | - |", ours[0]),
         }
     }
 }
@@ -176,7 +154,5 @@ criterion_group!(benches, bench);
 
 fn main() {
     benches();
-    criterion::Criterion::default()
-        .configure_from_args()
-        .final_summary();
+    criterion::Criterion::default().configure_from_args().final_summary();
 }

@@ -7,8 +7,7 @@ use std::path::Path;
 /// Reads an 8-bit RGB image (PNG, JPEG, TIFF); other colour types are converted.
 pub fn load_rgb(path: &Path) -> Result<RgbImage> {
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    let img = image::load_from_memory(&bytes)
-        .map_err(|e| Error::file(path, format!("not a readable image: {e}")))?;
+    let img = image::load_from_memory(&bytes).map_err(|e| Error::file(path, format!("not a readable image: {e}")))?;
     if img.width() == 0 || img.height() == 0 {
         return Err(Error::file(path, "image has zero size"));
     }
@@ -18,8 +17,7 @@ pub fn load_rgb(path: &Path) -> Result<RgbImage> {
 /// Reads an 8-bit single-channel mask (non-zero = in).
 pub fn load_mask(path: &Path) -> Result<GrayImage> {
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    let img = image::load_from_memory(&bytes)
-        .map_err(|e| Error::file(path, format!("not a readable image: {e}")))?;
+    let img = image::load_from_memory(&bytes).map_err(|e| Error::file(path, format!("not a readable image: {e}")))?;
     Ok(img.to_luma8())
 }
 

@@ -24,10 +24,7 @@ pub fn shared_data(test: &str, rel: &str) -> Option<PathBuf> {
         return Some(p);
     }
     if std::env::var_os(REQUIRE_DATA_ENV).is_some() {
-        panic!(
-            "{test}: {REQUIRE_DATA_ENV} is set but {} is missing",
-            p.display()
-        );
+        panic!("{test}: {REQUIRE_DATA_ENV} is set but {} is missing", p.display());
     }
     println!("SKIP {test}: {} is absent", p.display());
     None

@@ -21,8 +21,7 @@ fn gray(name: &Value) -> GrayImage {
 
 fn cases(kind: &str) -> Vec<Value> {
     let p = dir().join("cases.json");
-    let v: Value =
-        serde_json::from_str(&std::fs::read_to_string(&p).expect("cases.json")).expect("json");
+    let v: Value = serde_json::from_str(&std::fs::read_to_string(&p).expect("cases.json")).expect("json");
     let out: Vec<Value> = v["cases"]
         .as_array()
         .expect("cases")
@@ -50,11 +49,7 @@ fn crcb_and_otsu_equal_opencv() {
         let p = dir().join(c["rgb"].as_str().expect("rgb"));
         let rgb = image::open(&p).expect("rgb png").to_rgb8();
         let m = crcb::crcb_from_rgb(&rgb);
-        assert!(
-            m == gray(&c["m"]),
-            "{}: M differs from cv2.cvtColor",
-            p.display()
-        );
+        assert!(m == gray(&c["m"]), "{}: M differs from cv2.cvtColor", p.display());
         assert_eq!(
             otsu::otsu_threshold(&otsu::histogram(&m, None)) as i64,
             c["t"].as_i64().expect("t"),
@@ -103,12 +98,7 @@ fn morphology_equals_morphology_ex() {
         };
         let k = c["size"].as_u64().expect("size") as u32;
         let el = Element::new(shape(&c["shape"]), k, k).expect("element");
-        let out = morphology_ex(
-            &gray(&c["in"]),
-            op,
-            &el,
-            c["iterations"].as_u64().expect("it") as u32,
-        );
+        let out = morphology_ex(&gray(&c["in"]), op, &el, c["iterations"].as_u64().expect("it") as u32);
         assert!(out == gray(&c["out"]), "{}", c["out"]);
     }
 }
@@ -116,11 +106,7 @@ fn morphology_equals_morphology_ex() {
 #[test]
 fn hole_fill_equals_flood_fill() {
     for c in cases("fill") {
-        assert!(
-            hole_fill::hole_fill(&gray(&c["in"])) == gray(&c["out"]),
-            "{}",
-            c["out"]
-        );
+        assert!(hole_fill::hole_fill(&gray(&c["in"])) == gray(&c["out"]), "{}", c["out"]);
     }
 }
 
@@ -139,20 +125,11 @@ fn region_and_hull_equal_opencv() {
             .as_array()
             .expect("hull")
             .iter()
-            .map(|p| {
-                (
-                    p[0].as_i64().expect("x") as i32,
-                    p[1].as_i64().expect("y") as i32,
-                )
-            })
+            .map(|p| (p[0].as_i64().expect("x") as i32, p[1].as_i64().expect("y") as i32))
             .collect();
         ours.sort();
         theirs.sort();
-        assert_eq!(
-            ours, theirs,
-            "{}: hull vertices vs cv2.convexHull",
-            c["hull"]
-        );
+        assert_eq!(ours, theirs, "{}: hull vertices vs cv2.convexHull", c["hull"]);
         // I_C may differ from fillConvexPoly only on pixels whose centre is within 1 px of the hull's edges.
         let mask = convex_hull::hull_mask(&hull, want_region.width(), want_region.height());
         let poly = gray(&c["fill"]);
@@ -170,10 +147,7 @@ fn region_and_hull_equal_opencv() {
                 );
             }
         }
-        println!(
-            "{}: {differ} boundary pixels differ from fillConvexPoly",
-            c["fill"]
-        );
+        println!("{}: {differ} boundary pixels differ from fillConvexPoly", c["fill"]);
     }
 }
 

@@ -26,11 +26,7 @@ fn seed() -> u64 {
 /// An orchard-like frame: noisy green background, orange discs, speckle.
 fn random_frame(rng: &mut ChaCha8Rng, w: u32, h: u32) -> RgbImage {
     let mut img = RgbImage::from_fn(w, h, |_, _| {
-        image::Rgb([
-            rng.gen_range(20..90),
-            rng.gen_range(60..160),
-            rng.gen_range(10..80),
-        ])
+        image::Rgb([rng.gen_range(20..90), rng.gen_range(60..160), rng.gen_range(10..80)])
     });
     let n = rng.gen_range(1..8);
     for _ in 0..n {
@@ -42,11 +38,7 @@ fn random_frame(rng: &mut ChaCha8Rng, w: u32, h: u32) -> RgbImage {
                     img.put_pixel(
                         x as u32,
                         y as u32,
-                        image::Rgb([
-                            rng.gen_range(200..=255),
-                            rng.gen_range(90..170),
-                            rng.gen_range(0..60),
-                        ]),
+                        image::Rgb([rng.gen_range(200..=255), rng.gen_range(90..170), rng.gen_range(0..60)]),
                     );
                 }
             }
@@ -146,8 +138,7 @@ fn compare(gpu: &Segmenter, cpu: &Segmenter, frames: &[&RgbImage], boxes: &[BoxI
 
 #[test]
 fn gpu_equals_cpu_on_odd_sizes_and_mixed_batches() {
-    let Some(_) = citrus_loc::gpu::test_context("gpu_equals_cpu_on_odd_sizes_and_mixed_batches")
-    else {
+    let Some(_) = citrus_loc::gpu::test_context("gpu_equals_cpu_on_odd_sizes_and_mixed_batches") else {
         return;
     };
     let gpu = Segmenter::new(Backend::Gpu).expect("gpu");
@@ -174,10 +165,7 @@ fn gpu_equals_cpu_on_odd_sizes_and_mixed_batches() {
             assert_eq!((g.boxes[0].crop.w, g.boxes[0].crop.h), (w, h));
             assert_eq!(g.boxes[0].t, c.boxes[0].t, "{w}x{h} {name}: t");
             assert!(g.boxes[0].crcb == c.boxes[0].crcb, "{w}x{h} {name}: M");
-            assert!(
-                g.boxes[0].region == c.boxes[0].region,
-                "{w}x{h} {name}: region"
-            );
+            assert!(g.boxes[0].region == c.boxes[0].region, "{w}x{h} {name}: region");
             assert_eq!(g.boxes[0].hull, c.boxes[0].hull, "{w}x{h} {name}: hull");
             assert!(
                 g.boxes[0].hull_mask == c.boxes[0].hull_mask,
@@ -194,10 +182,7 @@ fn gpu_equals_cpu_on_odd_sizes_and_mixed_batches() {
             .map(|_| {
                 let (w, h) = (rng.gen_range(1.0..120.0f32), rng.gen_range(1.0..120.0f32));
                 // Some boxes reach outside the frame; each keeps at least part of it.
-                let (x, y) = (
-                    rng.gen_range(-w / 2.0..319.0),
-                    rng.gen_range(-h / 2.0..239.0),
-                );
+                let (x, y) = (rng.gen_range(-w / 2.0..319.0), rng.gen_range(-h / 2.0..239.0));
                 BoxItem {
                     frame: rng.gen_range(0..3),
                     bbox: PixelBox { x, y, w, h },
@@ -241,9 +226,7 @@ fn gpu_equals_cpu_on_uniform_crops() {
         })
         .collect();
     compare(&gpu, &cpu, &refs, &boxes, "uniform crops");
-    let out = cpu
-        .run(&refs, &boxes, &SegmentParams::default())
-        .expect("cpu");
+    let out = cpu.run(&refs, &boxes, &SegmentParams::default()).expect("cpu");
     // A uniform crop has no threshold to find: t = 0 and M = const; nothing or everything is fruit.
     assert_eq!(out.boxes[0].t, 0);
     // The orange half (columns < 32) is the region, whole.
@@ -256,9 +239,7 @@ fn gpu_equals_cpu_on_uniform_crops() {
 fn empty_batch_and_bad_boxes() {
     let cpu = Segmenter::new(Backend::Cpu).expect("cpu");
     let f = RgbImage::new(10, 10);
-    let out = cpu
-        .run(&[&f], &[], &SegmentParams::default())
-        .expect("empty batch");
+    let out = cpu.run(&[&f], &[], &SegmentParams::default()).expect("empty batch");
     assert!(out.boxes.is_empty());
     let outside = BoxItem {
         frame: 0,
@@ -319,9 +300,7 @@ fn empty_batch_and_bad_boxes() {
 
 #[test]
 fn batches_over_the_buffer_limit_are_split_not_refused() {
-    let Some(_) =
-        citrus_loc::gpu::test_context("batches_over_the_buffer_limit_are_split_not_refused")
-    else {
+    let Some(_) = citrus_loc::gpu::test_context("batches_over_the_buffer_limit_are_split_not_refused") else {
         return;
     };
     let gpu = Segmenter::new(Backend::Gpu).expect("gpu");

@@ -7,7 +7,8 @@ use citrus_loc::segment::{BoxItem, PixelBox, SegmentParams, Segmenter, crop_rgb}
 use std::process::Command;
 
 /// (box inside a drawn rectangle, a pixel at the middle of the visible fruit), frame pixels.
-const FRUIT: [((f32, f32, f32, f32), (u32, u32)); 4] = [
+type BoxAndPoint = ((f32, f32, f32, f32), (u32, u32));
+const FRUIT: [BoxAndPoint; 4] = [
     ((988.0, 382.0, 64.0, 66.0), (1036, 411)),
     ((868.0, 392.0, 74.0, 68.0), (905, 425)),
     ((782.0, 428.0, 68.0, 74.0), (810, 465)),
@@ -48,11 +49,7 @@ fn real_citrus_gpu_equals_cpu_and_covers_fruit() {
         );
         let ratio = b.hull_area as f32 / (b.bbox.w * b.bbox.h);
         // The first fruit is half hidden by a leaf, so the floor is low; the ceiling stops a hull that leaks.
-        assert!(
-            (0.2..1.3).contains(&ratio),
-            "I_C covers {ratio:.2} of box {:?}",
-            b.bbox
-        );
+        assert!((0.2..1.3).contains(&ratio), "I_C covers {ratio:.2} of box {:?}", b.bbox);
         assert!(b.region_area <= b.hull_area && b.region_area > 0);
         println!(
             "box {:?}: t {} I_O {} px, I_C {} px ({:.0}% of the box), {} hull vertices",
@@ -64,7 +61,7 @@ fn real_citrus_gpu_equals_cpu_and_covers_fruit() {
             b.hull.len()
         );
     }
-    if let Some(_) = citrus_loc::gpu::test_context("real_citrus_gpu_equals_cpu") {
+    if citrus_loc::gpu::test_context("real_citrus_gpu_equals_cpu").is_some() {
         let gpu = Segmenter::new(Backend::Gpu)
             .expect("gpu")
             .run(&[&frame], &boxes(), &params)
@@ -83,12 +80,7 @@ fn real_citrus_gpu_equals_cpu_and_covers_fruit() {
         files.push(f.display().to_string());
     }
     let script = "import sys, cv2, numpy as np\nfor f in sys.argv[1:]:\n    rgb = cv2.cvtColor(cv2.imread(f), cv2.COLOR_BGR2RGB)\n    y = cv2.cvtColor(rgb, cv2.COLOR_RGB2YCrCb).astype(np.int32)\n    m = np.clip(y[..., 1] - y[..., 2], 0, 255).astype(np.uint8)\n    print(int(cv2.threshold(m, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)[0]))\n";
-    match Command::new("python3")
-        .arg("-c")
-        .arg(script)
-        .args(&files)
-        .output()
-    {
+    match Command::new("python3").arg("-c").arg(script).args(&files).output() {
         Ok(o) if o.status.success() => {
             let ts: Vec<u8> = String::from_utf8_lossy(&o.stdout)
                 .lines()

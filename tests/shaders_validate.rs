@@ -13,12 +13,9 @@ fn every_shader_parses_and_validates() {
         let src = std::fs::read_to_string(&path).expect("readable shader");
         let module = naga::front::wgsl::parse_str(&src)
             .unwrap_or_else(|e| panic!("{}: {}", path.display(), e.emit_to_string(&src)));
-        naga::valid::Validator::new(
-            naga::valid::ValidationFlags::all(),
-            naga::valid::Capabilities::empty(),
-        )
-        .validate(&module)
-        .unwrap_or_else(|e| panic!("{}: {}", path.display(), e.emit_to_string(&src)));
+        naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::empty())
+            .validate(&module)
+            .unwrap_or_else(|e| panic!("{}: {}", path.display(), e.emit_to_string(&src)));
         assert!(
             module
                 .entry_points
@@ -28,14 +25,8 @@ fn every_shader_parses_and_validates() {
             path.display()
         );
         // The shader is embedded in the library under its file stem.
-        let stem = path
-            .file_stem()
-            .and_then(|s| s.to_str())
-            .expect("utf-8 name");
-        assert!(
-            citrus_loc::gpu::shaders::source(stem).is_some(),
-            "{stem} not embedded"
-        );
+        let stem = path.file_stem().and_then(|s| s.to_str()).expect("utf-8 name");
+        assert!(citrus_loc::gpu::shaders::source(stem).is_some(), "{stem} not embedded");
         n += 1;
     }
     assert!(n >= 7, "expected the segmentation shaders, found {n}");

@@ -10,8 +10,7 @@ use std::path::Path;
 
 /// Prints `value` as pretty JSON on stdout.
 pub fn print_json<T: serde::Serialize>(value: &T) -> Result<()> {
-    let s =
-        serde_json::to_string_pretty(value).map_err(|e| Error::invalid(format!("JSON: {e}")))?;
+    let s = serde_json::to_string_pretty(value).map_err(|e| Error::invalid(format!("JSON: {e}")))?;
     println!("{s}");
     Ok(())
 }
@@ -34,7 +33,6 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
 
 /// Writes `value` as pretty JSON to `path` atomically.
 pub fn write_json<T: serde::Serialize>(path: &Path, value: &T) -> Result<()> {
-    let s =
-        serde_json::to_vec_pretty(value).map_err(|e| Error::file(path, format!("JSON: {e}")))?;
+    let s = serde_json::to_vec_pretty(value).map_err(|e| Error::file(path, format!("JSON: {e}")))?;
     write_atomic(path, &s)
 }

@@ -151,10 +151,7 @@ pub fn segment(a: &SegmentArgs, json: bool) -> Result<()> {
         ..Default::default()
     };
     let seg = Segmenter::new(a.backend)?;
-    let items: Vec<BoxItem> = boxes
-        .iter()
-        .map(|&bbox| BoxItem { frame: 0, bbox })
-        .collect();
+    let items: Vec<BoxItem> = boxes.iter().map(|&bbox| BoxItem { frame: 0, bbox }).collect();
     let t0 = std::time::Instant::now();
     let out = seg.run(&[&frame], &items, &params)?;
     let time_ms = t0.elapsed().as_secs_f64() * 1e3;

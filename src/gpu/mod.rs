@@ -65,21 +65,18 @@ impl GpuContext {
                     ..Default::default()
                 })
                 .await
-                .map_err(|e| {
-                    Error::NoAdapter(format!(
-                        "{e} (install a Vulkan driver, e.g. mesa-vulkan-drivers)"
-                    ))
-                })?,
+                .map_err(|e| Error::NoAdapter(format!("{e} (install a Vulkan driver, e.g. mesa-vulkan-drivers)")))?,
         };
         let info = adapter.get_info();
         let alimits = adapter.limits();
         // Ask for the largest storage buffers the adapter allows: crops of whole frames are large.
-        let mut limits = wgpu::Limits::default();
-        limits.max_storage_buffer_binding_size = alimits.max_storage_buffer_binding_size;
-        limits.max_buffer_size = alimits.max_buffer_size;
-        limits.max_storage_buffers_per_shader_stage =
-            alimits.max_storage_buffers_per_shader_stage.min(16);
-        limits.max_compute_workgroups_per_dimension = alimits.max_compute_workgroups_per_dimension;
+        let limits = wgpu::Limits {
+            max_storage_buffer_binding_size: alimits.max_storage_buffer_binding_size,
+            max_buffer_size: alimits.max_buffer_size,
+            max_storage_buffers_per_shader_stage: alimits.max_storage_buffers_per_shader_stage.min(16),
+            max_compute_workgroups_per_dimension: alimits.max_compute_workgroups_per_dimension,
+            ..Default::default()
+        };
         let (device, queue) = adapter
             .request_device(&wgpu::DeviceDescriptor {
                 label: Some("citrus-loc"),
@@ -103,12 +100,7 @@ impl GpuContext {
                 u.push(e.to_string());
             }
         }));
-        log::info!(
-            "GPU adapter: {} ({:?}, {})",
-            info.name,
-            info.backend,
-            info.driver
-        );
+        log::info!("GPU adapter: {} ({:?}, {})", info.name, info.backend, info.driver);
         Ok(GpuContext {
             device,
             queue,
@@ -144,10 +136,7 @@ impl GpuContext {
 
     /// `name (backend, driver)` of the adapter, for logs and outputs.
     pub fn adapter_name(&self) -> String {
-        format!(
-            "{} ({:?}, {})",
-            self.info.name, self.info.backend, self.info.driver
-        )
+        format!("{} ({:?}, {})", self.info.name, self.info.backend, self.info.driver)
     }
 
     /// The device limits in force.
@@ -157,7 +146,9 @@ impl GpuContext {
 
     /// Largest storage buffer binding in bytes.
     pub fn max_binding_bytes(&self) -> u64 {
-        (self.limits.max_storage_buffer_binding_size as u64).min(self.limits.max_buffer_size)
+        self.limits
+            .max_storage_buffer_binding_size
+            .min(self.limits.max_buffer_size)
     }
 
     /// Errors out when the device was lost.
@@ -182,15 +173,12 @@ impl GpuContext {
         if let Some(p) = self.pipelines.lock().map_err(poisoned)?.get(&key) {
             return Ok(p.clone());
         }
-        let source = shaders::source(shader)
-            .ok_or_else(|| Error::Gpu(format!("unknown shader {shader}")))?;
+        let source = shaders::source(shader).ok_or_else(|| Error::Gpu(format!("unknown shader {shader}")))?;
         let kernel = self.scoped(|| {
-            let module = self
-                .device
-                .create_shader_module(wgpu::ShaderModuleDescriptor {
-                    label: Some(shader),
-                    source: wgpu::ShaderSource::Wgsl(source.into()),
-                });
+            let module = self.device.create_shader_module(wgpu::ShaderModuleDescriptor {
+                label: Some(shader),
+                source: wgpu::ShaderSource::Wgsl(source.into()),
+            });
             let entries: Vec<wgpu::BindGroupLayoutEntry> = layout
                 .iter()
                 .enumerate()
@@ -200,9 +188,7 @@ impl GpuContext {
                     ty: wgpu::BindingType::Buffer {
                         ty: match k {
                             BindKind::Uniform => wgpu::BufferBindingType::Uniform,
-                            BindKind::Storage => {
-                                wgpu::BufferBindingType::Storage { read_only: false }
-                            }
+                            BindKind::Storage => wgpu::BufferBindingType::Storage { read_only: false },
                         },
                         has_dynamic_offset: false,
                         min_binding_size: None,
@@ -210,42 +196,30 @@ impl GpuContext {
                     count: None,
                 })
                 .collect();
-            let bgl = self
-                .device
-                .create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
-                    label: Some(&key),
-                    entries: &entries,
-                });
-            let pl = self
-                .device
-                .create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-                    label: Some(&key),
-                    bind_group_layouts: &[Some(&bgl)],
-                    immediate_size: 0,
-                });
-            let pipeline = self
-                .device
-                .create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-                    label: Some(&key),
-                    layout: Some(&pl),
-                    module: &module,
-                    entry_point: Some(entry),
-                    compilation_options: wgpu::PipelineCompilationOptions {
-                        constants,
-                        ..Default::default()
-                    },
-                    cache: None,
-                });
-            Kernel {
-                pipeline,
-                layout: bgl,
-            }
+            let bgl = self.device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+                label: Some(&key),
+                entries: &entries,
+            });
+            let pl = self.device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+                label: Some(&key),
+                bind_group_layouts: &[Some(&bgl)],
+                immediate_size: 0,
+            });
+            let pipeline = self.device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                label: Some(&key),
+                layout: Some(&pl),
+                module: &module,
+                entry_point: Some(entry),
+                compilation_options: wgpu::PipelineCompilationOptions {
+                    constants,
+                    ..Default::default()
+                },
+                cache: None,
+            });
+            Kernel { pipeline, layout: bgl }
         })?;
         let kernel = Arc::new(kernel);
-        self.pipelines
-            .lock()
-            .map_err(poisoned)?
-            .insert(key, kernel.clone());
+        self.pipelines.lock().map_err(poisoned)?.insert(key, kernel.clone());
         Ok(kernel)
     }
 
@@ -260,9 +234,7 @@ impl GpuContext {
         {
             return Ok(b.clone());
         }
-        let cap = size
-            .next_power_of_two()
-            .min(self.limits.max_buffer_size.max(size));
+        let cap = size.next_power_of_two().min(self.limits.max_buffer_size.max(size));
         let buf = self.scoped(|| {
             self.device.create_buffer(&wgpu::BufferDescriptor {
                 label: Some(key),
@@ -296,9 +268,7 @@ impl GpuContext {
         self.buffer(
             key,
             size,
-            wgpu::BufferUsages::STORAGE
-                | wgpu::BufferUsages::COPY_SRC
-                | wgpu::BufferUsages::COPY_DST,
+            wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC | wgpu::BufferUsages::COPY_DST,
         )
     }
 
@@ -339,13 +309,7 @@ impl GpuContext {
     }
 
     /// Records a dispatch of `groups` workgroups (split over y when over the per-dimension limit).
-    pub fn dispatch(
-        &self,
-        enc: &mut wgpu::CommandEncoder,
-        kernel: &Kernel,
-        bind: &wgpu::BindGroup,
-        groups: u32,
-    ) {
+    pub fn dispatch(&self, enc: &mut wgpu::CommandEncoder, kernel: &Kernel, bind: &wgpu::BindGroup, groups: u32) {
         if groups == 0 {
             return;
         }

@@ -67,10 +67,7 @@ pub fn label_components(mask: &GrayImage, value: u8, conn: Connectivity) -> Vec<
     // uf_merge: runs that touch a run of the row above (diagonally too for 8-connectivity).
     let reach = if conn == Connectivity::Eight { 1 } else { 0 };
     for y in 1..h {
-        let (above, here) = (
-            row_start[y - 1]..row_start[y],
-            row_start[y]..row_start[y + 1],
-        );
+        let (above, here) = (row_start[y - 1]..row_start[y], row_start[y]..row_start[y + 1]);
         let mut j = above.start;
         for i in here {
             let (_, a0, a1) = runs[i];
@@ -185,9 +182,7 @@ mod tests {
             for density in [10u64, 50, 70, 95] {
                 let mut m = GrayImage::new(w, h);
                 for p in m.iter_mut() {
-                    seed = seed
-                        .wrapping_mul(6364136223846793005)
-                        .wrapping_add(1442695040888963407);
+                    seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
                     *p = if (seed >> 33) % 100 < density { 255 } else { 0 };
                 }
                 for value in [0u8, 255] {

@@ -68,10 +68,8 @@ pub fn inside_hull(v: &[(i32, i32)], p: (i32, i32)) -> bool {
         2 => {
             let (a, b) = (v[0], v[1]);
             cross(a, b, p) == 0
-                && (p.0 - a.0) as i64 * (b.0 - a.0) as i64 + (p.1 - a.1) as i64 * (b.1 - a.1) as i64
-                    >= 0
-                && (p.0 - b.0) as i64 * (a.0 - b.0) as i64 + (p.1 - b.1) as i64 * (a.1 - b.1) as i64
-                    >= 0
+                && (p.0 - a.0) as i64 * (b.0 - a.0) as i64 + (p.1 - a.1) as i64 * (b.1 - a.1) as i64 >= 0
+                && (p.0 - b.0) as i64 * (a.0 - b.0) as i64 + (p.1 - b.1) as i64 * (a.1 - b.1) as i64 >= 0
         }
         n => (0..n).all(|i| cross(v[i], v[(i + 1) % n], p) >= 0),
     }
@@ -79,11 +77,7 @@ pub fn inside_hull(v: &[(i32, i32)], p: (i32, i32)) -> bool {
 
 fn div_floor(a: i64, b: i64) -> i64 {
     let q = a / b;
-    if (a % b != 0) && ((a < 0) != (b < 0)) {
-        q - 1
-    } else {
-        q
-    }
+    if (a % b != 0) && ((a < 0) != (b < 0)) { q - 1 } else { q }
 }
 
 fn div_ceil(a: i64, b: i64) -> i64 {
@@ -98,11 +92,7 @@ pub fn hull_row(v: &[(i32, i32)], y: i32, width: u32) -> (i32, i32) {
     match v.len() {
         0 => return (0, -1),
         1 => {
-            return if v[0].1 as i64 == y {
-                (v[0].0, v[0].0)
-            } else {
-                (0, -1)
-            };
+            return if v[0].1 as i64 == y { (v[0].0, v[0].0) } else { (0, -1) };
         }
         2 => {
             let (a, c) = (v[0], v[1]);
@@ -168,9 +158,7 @@ mod tests {
     use super::*;
 
     fn lcg(seed: &mut u64) -> u32 {
-        *seed = seed
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
+        *seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
         (*seed >> 33) as u32
     }
 
@@ -181,11 +169,7 @@ mod tests {
             for density in [0u32, 1, 5, 50] {
                 let mut m = GrayImage::new(w, h);
                 for p in m.iter_mut() {
-                    *p = if lcg(&mut seed) % 100 < density {
-                        255
-                    } else {
-                        0
-                    };
+                    *p = if lcg(&mut seed) % 100 < density { 255 } else { 0 };
                 }
                 let v = hull_chain(&row_extremes(&m));
                 let hm = hull_mask(&v, w, h);

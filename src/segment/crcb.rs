@@ -31,11 +31,7 @@ pub fn ycrcb_from_rgb(r: u8, g: u8, b: u8) -> (u8, u8, u8) {
     let delta = 128 << SHIFT;
     let cr = descale((r - y) * CR_W + delta);
     let cb = descale((b - y) * CB_W + delta);
-    (
-        y.clamp(0, 255) as u8,
-        cr.clamp(0, 255) as u8,
-        cb.clamp(0, 255) as u8,
-    )
+    (y.clamp(0, 255) as u8, cr.clamp(0, 255) as u8, cb.clamp(0, 255) as u8)
 }
 
 /// `M = clamp(Cr - Cb, 0, 255)` of one pixel.
@@ -54,11 +50,7 @@ pub fn crcb_from_rgb(rgb: &RgbImage) -> GrayImage {
 
 /// In-place form of [`crcb_from_rgb`]: `out` must have the size of `rgb`.
 pub fn crcb_from_rgb_mut(rgb: &RgbImage, out: &mut GrayImage) {
-    assert_eq!(
-        rgb.dimensions(),
-        out.dimensions(),
-        "crcb_from_rgb_mut: size mismatch"
-    );
+    assert_eq!(rgb.dimensions(), out.dimensions(), "crcb_from_rgb_mut: size mismatch");
     for (o, p) in out.as_mut().iter_mut().zip(rgb.as_raw().chunks_exact(3)) {
         *o = crcb_pixel(p[0], p[1], p[2]);
     }

@@ -94,8 +94,7 @@ fn layout(plan: &[PlannedBox], params: &SegmentParams) -> Result<Layout> {
             hy1: h,
             pad: [0; 4],
         });
-        l.tile_box
-            .extend(std::iter::repeat_n(bi as u32, tiles as usize));
+        l.tile_box.extend(std::iter::repeat_n(bi as u32, tiles as usize));
         l.row_tile_box
             .extend(std::iter::repeat_n(bi as u32, row_tiles as usize));
         l.n_pixels = l
@@ -107,8 +106,7 @@ fn layout(plan: &[PlannedBox], params: &SegmentParams) -> Result<Layout> {
         for s in 0..n_steps {
             match p.elements.get(s) {
                 Some(el) => {
-                    l.elem_index
-                        .push([l.elems.len() as u32, el.height, el.width, 0]);
+                    l.elem_index.push([l.elems.len() as u32, el.height, el.width, 0]);
                     l.elems.extend(el.rows.iter().map(|&(a, b)| [a, b]));
                 }
                 None => l.elem_index.push([0, 0, 0, 0]),
@@ -130,9 +128,7 @@ pub fn segment_gpu(
 ) -> Result<Vec<BoxSegmentation>> {
     let _guard = ctx.exclusive();
     let device_px = (ctx.max_binding_bytes() / 4).min(u32::MAX as u64 / 2);
-    let max_px = params
-        .gpu_max_pixels
-        .map_or(device_px, |p| p.clamp(1, device_px));
+    let max_px = params.gpu_max_pixels.map_or(device_px, |p| p.clamp(1, device_px));
     let mut out = Vec::with_capacity(plan.len());
     let mut start = 0;
     while start < plan.len() {
@@ -226,8 +222,8 @@ fn segment_chunk(
         let raw = f.as_raw();
         let fw = f.width() as usize;
         for y in p.crop.y..p.crop.y + p.crop.h {
-            let row = &raw[(y as usize * fw + p.crop.x as usize) * 3
-                ..(y as usize * fw + (p.crop.x + p.crop.w) as usize) * 3];
+            let row =
+                &raw[(y as usize * fw + p.crop.x as usize) * 3..(y as usize * fw + (p.crop.x + p.crop.w) as usize) * 3];
             rgb.extend(
                 row.chunks_exact(3)
                     .map(|c| c[0] as u32 | (c[1] as u32) << 8 | (c[2] as u32) << 16),
@@ -265,21 +261,14 @@ fn segment_chunk(
         },
         Dispatch {
             kernel: k_hist,
-            buffers: vec![
-                b_boxes.clone(),
-                b_tiles.clone(),
-                b_m.clone(),
-                b_hist.clone(),
-            ],
+            buffers: vec![b_boxes.clone(), b_tiles.clone(), b_m.clone(), b_hist.clone()],
             pass: base,
             groups: pixel_groups,
             clear_before: vec![(b_hist.clone(), nb as u64 * 256 * 4)],
         },
     ];
     let enc = encode(ctx, "seg.uniform1", &list)?;
-    let hist_bytes = ctx
-        .submit_and_read(enc, &[(&b_hist, nb as u64 * 256 * 4)])?
-        .remove(0);
+    let hist_bytes = ctx.submit_and_read(enc, &[(&b_hist, nb as u64 * 256 * 4)])?.remove(0);
     let hists: &[u32] = bytemuck::cast_slice(&hist_bytes);
     let mut ts = Vec::with_capacity(plan.len());
     for (bi, info) in l.infos.iter_mut().enumerate() {
@@ -304,8 +293,7 @@ fn segment_chunk(
     let b_hull = ctx.storage("seg.hull", l.hull_slots as u64 * 8)?;
     let b_hcount = ctx.storage("seg.hull_count", nb as u64 * 4)?;
     let best_init: Vec<u32> = (0..nb).flat_map(|_| [0u32, u32::MAX]).collect();
-    ctx.queue
-        .write_buffer(&b_best, 0, bytemuck::cast_slice(&best_init));
+    ctx.queue.write_buffer(&b_best, 0, bytemuck::cast_slice(&best_init));
 
     let k_thr = kernel(ctx, "threshold", "threshold", 4)?;
     let k_runs = kernel(ctx, "morphology", "runs_pass", 7)?;
@@ -380,12 +368,7 @@ fn segment_chunk(
         for k in [&k_init, &k_merge, &k_comp] {
             list.push(Dispatch {
                 kernel: k.clone(),
-                buffers: vec![
-                    b_boxes.clone(),
-                    b_tiles.clone(),
-                    src.clone(),
-                    b_parent.clone(),
-                ],
+                buffers: vec![b_boxes.clone(), b_tiles.clone(), src.clone(), b_parent.clone()],
                 pass,
                 groups: pixel_groups,
                 clear_before: vec![],
@@ -508,24 +491,16 @@ fn segment_chunk(
     for (bi, p) in plan.iter().enumerate() {
         let info = &l.infos[bi];
         let px = &packed[info.offset as usize..(info.offset + info.width * info.height) as usize];
-        let m = GrayImage::from_raw(
-            info.width,
-            info.height,
-            px.iter().map(|&v| (v & 255) as u8).collect(),
-        );
+        let m = GrayImage::from_raw(info.width, info.height, px.iter().map(|&v| (v & 255) as u8).collect());
         let region = GrayImage::from_raw(
             info.width,
             info.height,
-            px.iter()
-                .map(|&v| if v & 256 != 0 { 255 } else { 0 })
-                .collect(),
+            px.iter().map(|&v| if v & 256 != 0 { 255 } else { 0 }).collect(),
         );
         let hm = GrayImage::from_raw(
             info.width,
             info.height,
-            px.iter()
-                .map(|&v| if v & 512 != 0 { 255 } else { 0 })
-                .collect(),
+            px.iter().map(|&v| if v & 512 != 0 { 255 } else { 0 }).collect(),
         );
         let (Some(m), Some(region), Some(hm)) = (m, region, hm) else {
             return Err(Error::Gpu("read-back size mismatch".into()));
@@ -533,9 +508,7 @@ fn segment_chunk(
         let n = counts[bi] as usize;
         let cap = (4 * info.height + 4) as usize;
         if n > cap {
-            return Err(Error::Gpu(format!(
-                "box {bi}: hull count {n} over its capacity {cap}"
-            )));
+            return Err(Error::Gpu(format!("box {bi}: hull count {n} over its capacity {cap}")));
         }
         let o = info.hull_offset as usize;
         let verts: Vec<(i32, i32)> = hull[o..o + n].iter().map(|v| (v[0], v[1])).collect();

@@ -41,11 +41,7 @@ mod tests {
         let mut m = GrayImage::new(5, 5);
         for (y, r) in rows.iter().enumerate() {
             for (x, c) in r.chars().enumerate() {
-                m.put_pixel(
-                    x as u32,
-                    y as u32,
-                    image::Luma([if c == '1' { 255 } else { 0 }]),
-                );
+                m.put_pixel(x as u32, y as u32, image::Luma([if c == '1' { 255 } else { 0 }]));
             }
         }
         let f = hole_fill(&m);

@@ -95,7 +95,7 @@ impl Default for SegmentParams {
 /// than about 5% of the fruit without eating into its outline).
 pub fn default_element_size(w: u32, h: u32) -> u32 {
     let s = (w.min(h) as f32 / 20.0).round() as u32;
-    let odd = if s % 2 == 0 { s + 1 } else { s };
+    let odd = if s.is_multiple_of(2) { s + 1 } else { s };
     odd.clamp(3, 21)
 }
 
@@ -146,15 +146,9 @@ pub struct SegmentOutput {
 /// outside the frame, of zero or non-finite size, or frames of zero size are errors naming the box.
 pub fn crop_rect(b: &PixelBox, margin: f32, fw: u32, fh: u32, index: usize) -> Result<CropRect> {
     if fw == 0 || fh == 0 {
-        return Err(Error::invalid(format!(
-            "box {index}: the frame has zero size"
-        )));
+        return Err(Error::invalid(format!("box {index}: the frame has zero size")));
     }
-    if ![b.x, b.y, b.w, b.h, margin].iter().all(|v| v.is_finite())
-        || b.w <= 0.0
-        || b.h <= 0.0
-        || margin < 0.0
-    {
+    if ![b.x, b.y, b.w, b.h, margin].iter().all(|v| v.is_finite()) || b.w <= 0.0 || b.h <= 0.0 || margin < 0.0 {
         return Err(Error::invalid(format!(
             "box {index} (x {}, y {}, w {}, h {}): size must be positive and finite, margin {margin} non-negative",
             b.x, b.y, b.w, b.h
@@ -165,13 +159,7 @@ pub fn crop_rect(b: &PixelBox, margin: f32, fw: u32, fh: u32, index: usize) -> R
     let y0 = (b.y - my).floor().max(0.0);
     let x1 = (b.x + b.w + mx).ceil().min(fw as f32);
     let y1 = (b.y + b.h + my).ceil().min(fh as f32);
-    if x1 <= x0
-        || y1 <= y0
-        || b.x >= fw as f32
-        || b.y >= fh as f32
-        || b.x + b.w <= 0.0
-        || b.y + b.h <= 0.0
-    {
+    if x1 <= x0 || y1 <= y0 || b.x >= fw as f32 || b.y >= fh as f32 || b.x + b.w <= 0.0 || b.y + b.h <= 0.0 {
         return Err(Error::invalid(format!(
             "box {index} (x {}, y {}, w {}, h {}) lies wholly outside the {fw}x{fh} frame",
             b.x, b.y, b.w, b.h
@@ -190,9 +178,7 @@ pub fn crop_rgb(frame: &RgbImage, c: &CropRect) -> RgbImage {
     let (fw, raw) = (frame.width() as usize, frame.as_raw());
     let mut out = Vec::with_capacity(c.w as usize * c.h as usize * 3);
     for y in c.y as usize..(c.y + c.h) as usize {
-        out.extend_from_slice(
-            &raw[(y * fw + c.x as usize) * 3..(y * fw + (c.x + c.w) as usize) * 3],
-        );
+        out.extend_from_slice(&raw[(y * fw + c.x as usize) * 3..(y * fw + (c.x + c.w) as usize) * 3]);
     }
     RgbImage::from_raw(c.w, c.h, out).unwrap_or_default()
 }
@@ -238,12 +224,7 @@ impl Segmenter {
     }
 
     /// Segments every box of the batch. An empty batch gives an empty result.
-    pub fn run(
-        &self,
-        frames: &[&RgbImage],
-        boxes: &[BoxItem],
-        params: &SegmentParams,
-    ) -> Result<SegmentOutput> {
+    pub fn run(&self, frames: &[&RgbImage], boxes: &[BoxItem], params: &SegmentParams) -> Result<SegmentOutput> {
         let plan = plan_batch(frames, boxes, params)?;
         let out = match self.gpu {
             Some(g) => gpu::segment_gpu(g, frames, &plan, params)?,
@@ -273,16 +254,9 @@ pub struct PlannedBox {
 }
 
 /// Validates the batch and computes crops and elements.
-pub fn plan_batch(
-    frames: &[&RgbImage],
-    boxes: &[BoxItem],
-    params: &SegmentParams,
-) -> Result<Vec<PlannedBox>> {
+pub fn plan_batch(frames: &[&RgbImage], boxes: &[BoxItem], params: &SegmentParams) -> Result<Vec<PlannedBox>> {
     if !params.margin.is_finite() || params.margin < 0.0 || params.margin > 10.0 {
-        return Err(Error::invalid(format!(
-            "margin {} must be in 0..=10",
-            params.margin
-        )));
+        return Err(Error::invalid(format!("margin {} must be in 0..=10", params.margin)));
     }
     for s in &params.morphology {
         if s.iterations > 64 {
@@ -304,10 +278,7 @@ pub fn plan_batch(
                 ))
             })?;
             let crop = crop_rect(&b.bbox, params.margin, f.width(), f.height(), i)?;
-            let (bw, bh) = (
-                b.bbox.w.round().max(1.0) as u32,
-                b.bbox.h.round().max(1.0) as u32,
-            );
+            let (bw, bh) = (b.bbox.w.round().max(1.0) as u32, b.bbox.h.round().max(1.0) as u32);
             Ok(PlannedBox {
                 frame: b.frame,
                 bbox: b.bbox,
@@ -319,18 +290,22 @@ pub fn plan_batch(
 }
 
 /// The whole chain on one box, on the CPU.
-pub fn segment_box_cpu(
-    frame: &RgbImage,
-    p: &PlannedBox,
-    params: &SegmentParams,
-) -> BoxSegmentation {
+pub fn segment_box_cpu(frame: &RgbImage, p: &PlannedBox, params: &SegmentParams) -> BoxSegmentation {
     let rgb = crop_rgb(frame, &p.crop);
     let m = crcb::crcb_from_rgb(&rgb);
     let t = otsu::otsu_threshold(&otsu::histogram(&m, None));
-    let mut mask = otsu::threshold(&m, t);
-    for (s, el) in params.morphology.iter().zip(&p.elements) {
-        mask = morphology::morphology_ex(&mask, s.op, el, s.iterations);
-    }
+    let mask = otsu::threshold(&m, t);
+    let passes: Vec<(&Element, bool)> = params
+        .morphology
+        .iter()
+        .zip(&p.elements)
+        .flat_map(|(s, el)| {
+            morphology::morph_passes(s.op, s.iterations)
+                .into_iter()
+                .map(move |d| (el, d))
+        })
+        .collect();
+    let mut mask = morphology::morph_sequence(&mask, &passes);
     if params.fill_holes {
         mask = hole_fill::hole_fill(&mask);
     }

@@ -54,8 +54,8 @@ impl Element {
     pub fn new(shape: ElementShape, width: u32, height: u32) -> Result<Self> {
         if width == 0
             || height == 0
-            || width % 2 == 0
-            || height % 2 == 0
+            || width.is_multiple_of(2)
+            || height.is_multiple_of(2)
             || width > 4095
             || height > 4095
         {
@@ -65,11 +65,7 @@ impl Element {
         }
         let (w, h) = (width as i32, height as i32);
         let (r, c) = (h / 2, w / 2);
-        let inv_r2 = if r > 0 {
-            1.0 / (r as f64 * r as f64)
-        } else {
-            0.0
-        };
+        let inv_r2 = if r > 0 { 1.0 / (r as f64 * r as f64) } else { 0.0 };
         let rows = (0..h)
             .map(|i| match shape {
                 ElementShape::Rect => (0, w),
@@ -84,8 +80,7 @@ impl Element {
                     let dy = i - r;
                     if dy.abs() <= r {
                         // OpenCV: dx = saturate_cast<int>(c * sqrt((r*r - dy*dy) * inv_r2)), round half even.
-                        let dx = (c as f64 * (((r * r - dy * dy) as f64) * inv_r2).sqrt())
-                            .round_ties_even() as i32;
+                        let dx = (c as f64 * (((r * r - dy * dy) as f64) * inv_r2).sqrt()).round_ties_even() as i32;
                         ((c - dx).max(0), (c + dx + 1).min(w))
                     } else {
                         (0, 0)
@@ -93,11 +88,7 @@ impl Element {
                 }
             })
             .collect();
-        Ok(Element {
-            width,
-            height,
-            rows,
-        })
+        Ok(Element { width, height, rows })
     }
 
     /// The element as a 0/1 matrix (row-major), for display and tests.
@@ -114,15 +105,12 @@ impl Element {
 
 /// One elementary pass: erosion (`dilate = false`) or dilation of a 0/255 mask.
 pub fn morph_pass(src: &GrayImage, el: &Element, dilate: bool) -> GrayImage {
-    let mut dst = GrayImage::new(src.width(), src.height());
-    morph_pass_mut(src, &mut dst, el, dilate);
-    dst
+    morph_sequence(src, &[(el, dilate)])
 }
 
 /// Bit rows padded on both sides with non-blocking bits: bit `x` of a row is stored at `x + 64 * pad`.
 struct BitRows {
     words: usize,
-    pad: usize,
     bits: Vec<u64>,
 }
 
@@ -164,37 +152,92 @@ fn and_shifted(acc: &mut [u64], src: &[u64], s: i64) {
     }
 }
 
-/// In-place form of [`morph_pass`]: `dst` has the size of `src`.
+/// Elementary passes in sequence (`true` = dilation) on a 0/255 mask.
 ///
-/// The same two kernels as the shader, bit-parallel: `runs` gives, per element span length L, the
-/// positions where L non-blocking pixels start (run length >= L), 64 columns per word; `apply` ANDs
-/// one shifted run row per element row.
-pub fn morph_pass_mut(src: &GrayImage, dst: &mut GrayImage, el: &Element, dilate: bool) {
+/// The same two kernels as the shader, bit-parallel (64 columns a word): `runs` gives, per element
+/// span length L, the positions where L non-blocking pixels start (run length >= L); `apply` ANDs one
+/// shifted run row per element row. Between passes the mask stays in bits: the next pass's
+/// non-blocking pixels are the result or its complement.
+pub fn morph_sequence(src: &GrayImage, passes: &[(&Element, bool)]) -> GrayImage {
     let (w, h) = (src.width() as usize, src.height() as usize);
-    if w == 0 || h == 0 {
-        return;
+    if w == 0 || h == 0 || passes.is_empty() {
+        return src.clone();
     }
-    let (r, c) = ((el.height / 2) as i64, (el.width / 2) as i64);
-    let pad = (c as usize).div_ceil(64) + 1;
+    let cmax = passes.iter().map(|(e, _)| (e.width / 2) as usize).max().unwrap_or(0);
+    let pad = cmax.div_ceil(64) + 1;
     let words = w.div_ceil(64) + 2 * pad;
-    // The value that blocks the pass: a background pixel blocks erosion, a foreground one dilation.
-    let blocker: u8 = if dilate { 255 } else { 0 };
+    let pad_mask = |row: &mut [u64]| {
+        // Columns outside the crop never block.
+        for v in &mut row[..pad] {
+            *v = u64::MAX;
+        }
+        let (first, last) = (pad * 64 + w, words * 64);
+        for b in first..last.min((pad + w.div_ceil(64)) * 64) {
+            row[b / 64] |= 1u64 << (b % 64);
+        }
+        for v in &mut row[pad + w.div_ceil(64)..] {
+            *v = u64::MAX;
+        }
+    };
+    // The first pass's non-blocking pixels: foreground for erosion, background for dilation.
     let s = src.as_raw();
     let mut free = BitRows {
         words,
-        pad,
-        bits: vec![u64::MAX; words * h],
+        bits: vec![0u64; words * h],
     };
+    let first_dilate = passes[0].1;
     for y in 0..h {
         let row = &mut free.bits[y * words..(y + 1) * words];
-        for (x, &v) in s[y * w..(y + 1) * w].iter().enumerate() {
-            if v == blocker {
-                let b = x + 64 * pad;
-                row[b / 64] &= !(1u64 << (b % 64));
+        for (k, chunk) in s[y * w..(y + 1) * w].chunks(64).enumerate() {
+            let mut word = 0u64;
+            for (i, &v) in chunk.iter().enumerate() {
+                word |= (((v != 0) != first_dilate) as u64) << i;
+            }
+            row[pad + k] = word;
+        }
+        pad_mask(row);
+    }
+    let mut acc = BitRows {
+        words,
+        bits: vec![0u64; words * h],
+    };
+    for (pi, &(el, dilate)) in passes.iter().enumerate() {
+        morph_apply(&free, &mut acc, h, el);
+        // Next pass: same kind keeps `acc` as its non-blocking set, the other kind its complement.
+        let flip = passes.get(pi + 1).map(|&(_, d)| d != dilate);
+        if let Some(flip) = flip {
+            std::mem::swap(&mut free, &mut acc);
+            for y in 0..h {
+                let row = &mut free.bits[y * words..(y + 1) * words];
+                if flip {
+                    for v in row.iter_mut() {
+                        *v = !*v;
+                    }
+                }
+                pad_mask(row);
             }
         }
     }
-    // runs: one bit row per distinct span length.
+    // After an erosion the free set is the foreground; after a dilation, the background.
+    let last_dilate = passes[passes.len() - 1].1;
+    let mut out = GrayImage::new(w as u32, h as u32);
+    let d = out.as_mut();
+    for y in 0..h {
+        let row = acc.row(y);
+        for (k, chunk) in d[y * w..(y + 1) * w].chunks_mut(64).enumerate() {
+            let word = row[pad + k];
+            for (i, o) in chunk.iter_mut().enumerate() {
+                *o = if ((word >> i) & 1 == 1) != last_dilate { 255 } else { 0 };
+            }
+        }
+    }
+    out
+}
+
+/// Kernels `runs` then `apply` for one pass: `acc` gets, per pixel, whether every element span
+/// placed there holds only non-blocking pixels.
+fn morph_apply(free: &BitRows, acc: &mut BitRows, h: usize, el: &Element) {
+    let (r, c) = ((el.height / 2) as i64, (el.width / 2) as i64);
     let mut lengths: Vec<usize> = el
         .rows
         .iter()
@@ -203,26 +246,18 @@ pub fn morph_pass_mut(src: &GrayImage, dst: &mut GrayImage, el: &Element, dilate
         .collect();
     lengths.sort_unstable();
     lengths.dedup();
-    let runs: Vec<BitRows> = lengths.iter().map(|&l| morph_runs(&free, h, l)).collect();
-    // apply
-    let d = dst.as_mut();
-    let mut acc = vec![0u64; words];
+    let runs: Vec<BitRows> = lengths.iter().map(|&l| morph_runs(free, h, l)).collect();
+    let words = free.words;
     for y in 0..h as i64 {
-        acc.fill(u64::MAX);
+        let out = &mut acc.bits[y as usize * words..(y as usize + 1) * words];
+        out.fill(u64::MAX);
         for (i, &(j1, j2)) in el.rows.iter().enumerate() {
             let yy = y + i as i64 - r;
             if yy < 0 || yy >= h as i64 || j1 >= j2 {
                 continue;
             }
             let li = lengths.binary_search(&((j2 - j1) as usize)).unwrap_or(0);
-            and_shifted(&mut acc, runs[li].row(yy as usize), j1 as i64 - c);
-        }
-        let out = &mut d[y as usize * w..(y as usize + 1) * w];
-        for (x, o) in out.iter_mut().enumerate() {
-            let b = x + 64 * pad;
-            let is_free = acc[b / 64] >> (b % 64) & 1 == 1;
-            // Erosion keeps foreground where no span holds background; dilation is the dual.
-            *o = if is_free != dilate { 255 } else { 0 };
+            and_shifted(out, runs[li].row(yy as usize), j1 as i64 - c);
         }
     }
 }
@@ -232,25 +267,24 @@ fn morph_runs(free: &BitRows, h: usize, len: usize) -> BitRows {
     let words = free.words;
     let mut out = BitRows {
         words,
-        pad: free.pad,
         bits: free.bits.clone(),
     };
-    let mut p = 1usize;
     let mut tmp = vec![0u64; words];
     // Doubling: R_2p = R_p & (R_p >> p), then R_len = R_p & (R_p >> (len - p)) for the largest p <= len.
+    let mut p = 1usize;
+    let mut shifts = Vec::new();
     while p * 2 <= len {
-        for y in 0..h {
-            let row = &mut out.bits[y * words..(y + 1) * words];
-            tmp.copy_from_slice(row);
-            and_shifted(row, &tmp, p as i64);
-        }
+        shifts.push(p);
         p *= 2;
     }
     if len > p {
-        for y in 0..h {
-            let row = &mut out.bits[y * words..(y + 1) * words];
+        shifts.push(len - p);
+    }
+    for y in 0..h {
+        let row = &mut out.bits[y * words..(y + 1) * words];
+        for &sh in &shifts {
             tmp.copy_from_slice(row);
-            and_shifted(row, &tmp, (len - p) as i64);
+            and_shifted(row, &tmp, sh as i64);
         }
     }
     out
@@ -258,14 +292,8 @@ fn morph_runs(free: &BitRows, h: usize, len: usize) -> BitRows {
 
 /// `cv2.morphologyEx(mask, op, element, iterations=iterations)` on a 0/255 mask.
 pub fn morphology_ex(src: &GrayImage, op: MorphOp, el: &Element, iterations: u32) -> GrayImage {
-    let passes: Vec<bool> = morph_passes(op, iterations);
-    let mut cur = src.clone();
-    let mut tmp = GrayImage::new(src.width(), src.height());
-    for dilate in passes {
-        morph_pass_mut(&cur, &mut tmp, el, dilate);
-        std::mem::swap(&mut cur, &mut tmp);
-    }
-    cur
+    let passes: Vec<(&Element, bool)> = morph_passes(op, iterations).into_iter().map(|d| (el, d)).collect();
+    morph_sequence(src, &passes)
 }
 
 /// The elementary passes of `op` (true = dilation), shared by the CPU and GPU paths.
@@ -297,8 +325,7 @@ mod tests {
                             continue;
                         }
                         let (xx, yy) = (x + j - c, y + i - r);
-                        if xx < 0 || yy < 0 || xx >= src.width() as i32 || yy >= src.height() as i32
-                        {
+                        if xx < 0 || yy < 0 || xx >= src.width() as i32 || yy >= src.height() as i32 {
                             continue;
                         }
                         let p = src.get_pixel(xx as u32, yy as u32)[0];
@@ -317,16 +344,10 @@ mod tests {
         for &(w, h) in &[(1u32, 1u32), (2, 3), (37, 23), (64, 5)] {
             let mut img = GrayImage::new(w, h);
             for p in img.iter_mut() {
-                seed = seed
-                    .wrapping_mul(6364136223846793005)
-                    .wrapping_add(1442695040888963407);
-                *p = if (seed >> 33) % 3 == 0 { 0 } else { 255 };
+                seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                *p = if (seed >> 33).is_multiple_of(3) { 0 } else { 255 };
             }
-            for shape in [
-                ElementShape::Rect,
-                ElementShape::Cross,
-                ElementShape::Ellipse,
-            ] {
+            for shape in [ElementShape::Rect, ElementShape::Cross, ElementShape::Ellipse] {
                 for &(kw, kh) in &[(1u32, 1u32), (3, 3), (5, 3), (7, 9), (11, 11)] {
                     let el = Element::new(shape, kw, kh).unwrap();
                     for dilate in [false, true] {
