@@ -8,11 +8,15 @@
 //! has a CPU mirror in Rust of the same name.
 
 pub mod backend;
+pub mod camera;
 pub mod cli;
 pub mod error;
 pub mod gpu;
 pub mod image_io;
+pub mod locate;
+pub mod overlay;
 pub mod segment;
+pub mod synth;
 pub mod testdata;
 
 pub use backend::{Backend, BackendUsed};

@@ -1,0 +1,393 @@
+//! Pinhole camera intrinsics of the depth-aligned colour image: focal lengths and principal point in
+//! pixels, and the image size they belong to.
+//!
+//! Three file formats are read:
+//! - JSON: `{"fx_px", "fy_px", "cx_px", "cy_px", "width", "height"}` (the format this crate writes), or
+//!   the short keys `fx, fy, cx, cy` (as in RealSense dumps such as `trunk_camera.json`);
+//! - ROS `CameraInfo` YAML: `K`/`k` (row-major 3x3, `[fx 0 cx 0 fy cy 0 0 1]`) with `width`/`height`, or
+//!   the calibration-file form `camera_matrix: {data: [...]}` with `image_width`/`image_height`;
+//! - ZED calibration `SN*.conf` (INI): the `[LEFT_CAM_<RES>]` section chosen by the image resolution.
+//!
+//! Every loaded camera is checked: finite values, `0 < fx, fy <= 100000` px, the principal point inside
+//! the image, and (where the caller knows it) the image size equal to the frame's.
+
+use crate::error::{Error, Result};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// Largest focal length accepted, in pixels; anything above is taken for a unit mistake.
+pub const MAX_FOCAL_PX: f64 = 100_000.0;
+
+/// Pinhole intrinsics in pixels, for images of `width` x `height` pixels.
+///
+/// Projection: `u = fx_px * X / Z + cx_px`, `v = fy_px * Y / Z + cy_px` (X right, Y down, Z forward).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct CameraIntrinsics {
+    /// Focal length along u, in pixels.
+    #[serde(alias = "fx")]
+    pub fx_px: f64,
+    /// Focal length along v, in pixels.
+    #[serde(alias = "fy")]
+    pub fy_px: f64,
+    /// Principal point u0, in pixels (pixel centres at integer coordinates).
+    #[serde(alias = "cx", alias = "u0")]
+    pub cx_px: f64,
+    /// Principal point v0, in pixels.
+    #[serde(alias = "cy", alias = "v0")]
+    pub cy_px: f64,
+    /// Image width in pixels.
+    #[serde(alias = "image_width")]
+    pub width: u32,
+    /// Image height in pixels.
+    #[serde(alias = "image_height")]
+    pub height: u32,
+}
+
+/// Nominal ZED 2 left-camera intrinsics at 1080p (1920x1080, `LEFT_CAM_FHD`), used for the synthetic
+/// scenes: typical factory values of the model, not the calibration of a particular unit.
+pub const ZED2_FHD: CameraIntrinsics =
+    CameraIntrinsics { fx_px: 1060.0, fy_px: 1060.0, cx_px: 960.0, cy_px: 540.0, width: 1920, height: 1080 };
+
+/// The camera file formats [`CameraIntrinsics::load`] understands.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum CameraFormat {
+    /// JSON object with the intrinsics.
+    Json,
+    /// ROS `CameraInfo` YAML.
+    RosYaml,
+    /// ZED calibration INI (`SN*.conf`).
+    ZedConf,
+}
+
+/// ZED resolutions and the section suffix of each: `[LEFT_CAM_<suffix>]`.
+pub const ZED_RESOLUTIONS: &[(u32, u32, &str)] = &[
+    (2208, 1242, "2K"),
+    (1920, 1080, "FHD"),
+    (1920, 1200, "FHD1200"),
+    (1280, 720, "HD"),
+    (960, 600, "SVGA"),
+    (672, 376, "VGA"),
+];
+
+impl CameraIntrinsics {
+    /// Projects a camera-frame point (mm, Z > 0) to pixel coordinates `(u, v)`.
+    pub fn project(&self, p_mm: [f64; 3]) -> [f64; 2] {
+        [self.fx_px * p_mm[0] / p_mm[2] + self.cx_px, self.fy_px * p_mm[1] / p_mm[2] + self.cy_px]
+    }
+
+    /// Back-projects pixel `(u, v)` at depth `z_mm` to a camera-frame point in mm.
+    pub fn back_project(&self, u_px: f64, v_px: f64, z_mm: f64) -> [f64; 3] {
+        [(u_px - self.cx_px) * z_mm / self.fx_px, (v_px - self.cy_px) * z_mm / self.fy_px, z_mm]
+    }
+
+    /// Checks that the values are plausible: finite, `0 < fx, fy <= MAX_FOCAL_PX`, a non-empty image and
+    /// the principal point inside it. The message says which value is wrong.
+    pub fn check(&self) -> std::result::Result<(), String> {
+        let vals = [("fx", self.fx_px), ("fy", self.fy_px), ("cx", self.cx_px), ("cy", self.cy_px)];
+        for (name, v) in vals {
+            if !v.is_finite() {
+                return Err(format!("{name} = {v} is not a finite number"));
+            }
+        }
+        for (name, v) in [("fx", self.fx_px), ("fy", self.fy_px)] {
+            if v <= 0.0 || v > MAX_FOCAL_PX {
+                return Err(format!("{name} = {v} px is outside (0, {MAX_FOCAL_PX}]"));
+            }
+        }
+        if self.width == 0 || self.height == 0 {
+            return Err(format!("image size {}x{} is empty", self.width, self.height));
+        }
+        if self.cx_px < 0.0 || self.cx_px > self.width as f64 {
+            return Err(format!("cx = {} px is outside the image width {}", self.cx_px, self.width));
+        }
+        if self.cy_px < 0.0 || self.cy_px > self.height as f64 {
+            return Err(format!("cy = {} px is outside the image height {}", self.cy_px, self.height));
+        }
+        Ok(())
+    }
+
+    /// [`check`](Self::check) as an [`Error::InvalidInput`].
+    pub fn validate(&self) -> Result<()> {
+        self.check().map_err(|m| Error::invalid(format!("camera: {m}")))
+    }
+
+    /// An error unless the camera is for `width` x `height` images.
+    pub fn check_size(&self, width: u32, height: u32) -> std::result::Result<(), String> {
+        if self.width != width || self.height != height {
+            return Err(format!(
+                "camera is for {}x{} images but the frame is {width}x{height}",
+                self.width, self.height
+            ));
+        }
+        Ok(())
+    }
+
+    /// Loads and validates a camera file, the format chosen by [`CameraFormat::guess`]. `frame_size`
+    /// (`(width, height)` px) is required for ZED files (it picks the section) and, when given, must equal
+    /// the camera's image size. Errors name the file.
+    pub fn load(path: &Path, frame_size: Option<(u32, u32)>) -> Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        let format = CameraFormat::guess(path, &text);
+        let cam = match format {
+            CameraFormat::Json => Self::parse_json(&text),
+            CameraFormat::RosYaml => Self::parse_ros_yaml(&text),
+            CameraFormat::ZedConf => match frame_size {
+                Some((w, h)) => Self::parse_zed_conf(&text, w, h),
+                None => Err("a ZED calibration file needs the image size to choose its section".into()),
+            },
+        }
+        .map_err(|m| Error::file(path, m))?;
+        cam.check().map_err(|m| Error::file(path, m))?;
+        if let Some((w, h)) = frame_size {
+            cam.check_size(w, h).map_err(|m| Error::file(path, m))?;
+        }
+        Ok(cam)
+    }
+
+    /// Writes the camera as JSON in this crate's format, atomically.
+    pub fn save_json(&self, path: &Path) -> Result<()> {
+        crate::cli::write_json(path, self)
+    }
+
+    /// Parses the JSON form (long or short keys); no validation.
+    pub fn parse_json(text: &str) -> std::result::Result<Self, String> {
+        serde_json::from_str(text).map_err(|e| format!("not a camera JSON ({e})"))
+    }
+
+    /// Parses the subset of ROS `CameraInfo` YAML that carries the intrinsics; no validation.
+    pub fn parse_ros_yaml(text: &str) -> std::result::Result<Self, String> {
+        let doc = mini_yaml(text)?;
+        let get = |keys: &[&str]| keys.iter().find_map(|k| doc.iter().find(|(p, _)| p == k).map(|(_, v)| v));
+        let k = get(&["K", "k", "camera_matrix.data", "camera_matrix"])
+            .ok_or("no camera matrix (K, k or camera_matrix.data)")?;
+        let k = parse_list(k).map_err(|e| format!("camera matrix: {e}"))?;
+        if k.len() != 9 {
+            return Err(format!("camera matrix has {} values, expected 9", k.len()));
+        }
+        if k[1] != 0.0 || k[3] != 0.0 || k[6] != 0.0 || k[7] != 0.0 || k[8] != 1.0 {
+            return Err(format!("camera matrix {k:?} is not of the form [fx 0 cx 0 fy cy 0 0 1]"));
+        }
+        let dim = |keys: &[&str], what: &str| -> std::result::Result<u32, String> {
+            let v = get(keys).ok_or(format!("no {what} ({})", keys.join(" or ")))?;
+            v.trim().parse::<u32>().map_err(|_| format!("{what} '{v}' is not a whole number"))
+        };
+        Ok(CameraIntrinsics {
+            fx_px: k[0],
+            fy_px: k[4],
+            cx_px: k[2],
+            cy_px: k[5],
+            width: dim(&["width", "image_width"], "width")?,
+            height: dim(&["height", "image_height"], "height")?,
+        })
+    }
+
+    /// Parses a ZED calibration file, section `[LEFT_CAM_<RES>]` for a `width` x `height` image; no
+    /// validation beyond the presence of the four keys.
+    pub fn parse_zed_conf(text: &str, width: u32, height: u32) -> std::result::Result<Self, String> {
+        let (_, _, res) = ZED_RESOLUTIONS.iter().find(|(w, h, _)| *w == width && *h == height).ok_or_else(|| {
+            let known: Vec<String> = ZED_RESOLUTIONS.iter().map(|(w, h, n)| format!("{n} {w}x{h}")).collect();
+            format!("{width}x{height} is not a ZED resolution ({})", known.join(", "))
+        })?;
+        let section = format!("LEFT_CAM_{res}");
+        let mut current = String::new();
+        let mut found = false;
+        let (mut fx, mut fy, mut cx, mut cy) = (None, None, None, None);
+        for (no, raw) in text.lines().enumerate() {
+            let line = raw.split(['#', ';']).next().unwrap_or("").trim();
+            if line.is_empty() {
+                continue;
+            }
+            if let Some(name) = line.strip_prefix('[').and_then(|l| l.strip_suffix(']')) {
+                current = name.trim().to_ascii_uppercase();
+                found |= current == section;
+                continue;
+            }
+            if current != section {
+                continue;
+            }
+            let Some((key, value)) = line.split_once('=') else {
+                return Err(format!("line {}: '{line}' is not key=value", no + 1));
+            };
+            let v: f64 = value.trim().parse().map_err(|_| format!("line {}: '{}' is not a number", no + 1, value.trim()))?;
+            match key.trim().to_ascii_lowercase().as_str() {
+                "fx" => fx = Some(v),
+                "fy" => fy = Some(v),
+                "cx" => cx = Some(v),
+                "cy" => cy = Some(v),
+                _ => {}
+            }
+        }
+        if !found {
+            return Err(format!("no section [{section}] for {width}x{height}"));
+        }
+        let need = |v: Option<f64>, k: &str| v.ok_or(format!("section [{section}] has no {k}"));
+        Ok(CameraIntrinsics {
+            fx_px: need(fx, "fx")?,
+            fy_px: need(fy, "fy")?,
+            cx_px: need(cx, "cx")?,
+            cy_px: need(cy, "cy")?,
+            width,
+            height,
+        })
+    }
+}
+
+impl CameraFormat {
+    /// The format of a camera file: by extension (`.json`, `.yaml`/`.yml`, `.conf`/`.ini`), else by
+    /// content (`{` = JSON, a `[LEFT_CAM_` section = ZED, otherwise YAML).
+    pub fn guess(path: &Path, text: &str) -> Self {
+        let ext = path.extension().map(|e| e.to_string_lossy().to_ascii_lowercase()).unwrap_or_default();
+        match ext.as_str() {
+            "json" => CameraFormat::Json,
+            "yaml" | "yml" => CameraFormat::RosYaml,
+            "conf" | "ini" => CameraFormat::ZedConf,
+            _ if text.trim_start().starts_with('{') => CameraFormat::Json,
+            _ if text.to_ascii_uppercase().contains("[LEFT_CAM_") => CameraFormat::ZedConf,
+            _ => CameraFormat::RosYaml,
+        }
+    }
+}
+
+/// A flat view of a small YAML document: `(dotted.key.path, raw value)` for every key with a value;
+/// block lists (`- x` items) and flow lists spanning lines are joined into one `[a, b, ...]` string.
+/// Enough for ROS camera files; anchors, multi-document streams and quoted keys are not supported.
+fn mini_yaml(text: &str) -> std::result::Result<Vec<(String, String)>, String> {
+    let mut out: Vec<(String, String)> = Vec::new();
+    let mut stack: Vec<(usize, String)> = Vec::new(); // (indent, key) of open mappings
+    let mut open_flow: Option<(String, String)> = None; // a flow list still waiting for its ']'
+    let mut block_list: Option<(usize, String, Vec<String>)> = None;
+    for (no, raw) in text.lines().enumerate() {
+        let line = strip_comment(raw);
+        if line.trim().is_empty() || line.trim() == "---" {
+            continue;
+        }
+        if let Some((key, mut acc)) = open_flow.take() {
+            acc.push(' ');
+            acc.push_str(line.trim());
+            if acc.contains(']') {
+                out.push((key, acc));
+            } else {
+                open_flow = Some((key, acc));
+            }
+            continue;
+        }
+        let indent = line.len() - line.trim_start().len();
+        let body = line.trim();
+        if let Some(item) = body.strip_prefix('-') {
+            match &mut block_list {
+                Some((_, _, items)) => {
+                    items.push(item.trim().to_string());
+                    continue;
+                }
+                None => return Err(format!("line {}: list item without a key", no + 1)),
+            }
+        }
+        if let Some((_, key, items)) = block_list.take() {
+            if !items.is_empty() {
+                out.push((key, format!("[{}]", items.join(", "))));
+            }
+        }
+        let Some((key, value)) = body.split_once(':') else {
+            return Err(format!("line {}: '{body}' is not 'key: value'", no + 1));
+        };
+        while stack.last().is_some_and(|(i, _)| *i >= indent) {
+            stack.pop();
+        }
+        let key = key.trim().trim_matches(['"', '\'']).to_string();
+        let path = stack.iter().map(|(_, k)| k.as_str()).chain([key.as_str()]).collect::<Vec<_>>().join(".");
+        let value = value.trim().trim_matches(['"', '\'']).to_string();
+        if value.is_empty() {
+            stack.push((indent, key));
+            block_list = Some((indent, path, Vec::new()));
+        } else if value.starts_with('[') && !value.contains(']') {
+            open_flow = Some((path, value));
+        } else {
+            out.push((path, value));
+        }
+    }
+    if let Some((key, acc)) = open_flow {
+        return Err(format!("'{key}': list '{acc}' has no closing ']'"));
+    }
+    if let Some((_, key, items)) = block_list.take() {
+        if !items.is_empty() {
+            out.push((key, format!("[{}]", items.join(", "))));
+        }
+    }
+    Ok(out)
+}
+
+fn strip_comment(line: &str) -> &str {
+    match line.find('#') {
+        Some(i) => &line[..i],
+        None => line,
+    }
+}
+
+/// Parses `[a, b, c]` (or `a, b, c`) into numbers.
+fn parse_list(s: &str) -> std::result::Result<Vec<f64>, String> {
+    let inner = s.trim().trim_start_matches('[').trim_end_matches(']');
+    inner
+        .split(',')
+        .map(str::trim)
+        .filter(|t| !t.is_empty())
+        .map(|t| t.parse::<f64>().map_err(|_| format!("'{t}' is not a number")))
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn project_inverts_back_project() {
+        let c = ZED2_FHD;
+        let p = c.back_project(1234.5, 87.25, 731.0);
+        let uv = c.project(p);
+        assert!((uv[0] - 1234.5).abs() < 1e-9 && (uv[1] - 87.25).abs() < 1e-9);
+        // X = (u - u0) Z / fx by hand.
+        assert!((p[0] - (1234.5 - 960.0) * 731.0 / 1060.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn zed2_default_is_valid() {
+        ZED2_FHD.check().unwrap();
+    }
+
+    #[test]
+    fn check_rejects_absurd_values() {
+        let mut c = ZED2_FHD;
+        c.fx_px = f64::NAN;
+        assert!(c.check().unwrap_err().contains("fx"));
+        c = ZED2_FHD;
+        c.fy_px = 0.0;
+        assert!(c.check().unwrap_err().contains("fy"));
+        c = ZED2_FHD;
+        c.fx_px = 2.0e5;
+        assert!(c.check().is_err());
+        c = ZED2_FHD;
+        c.cx_px = 1921.0;
+        assert!(c.check().unwrap_err().contains("cx"));
+        c = ZED2_FHD;
+        c.cy_px = -1.0;
+        assert!(c.check().unwrap_err().contains("cy"));
+        c = ZED2_FHD;
+        c.width = 0;
+        assert!(c.check().is_err());
+    }
+
+    #[test]
+    fn mini_yaml_block_and_flow_lists() {
+        let y = "a:\n  rows: 3\n  data: [1, 2,\n    3]\nb:\n- 4\n- 5\nc: 6 # note\n";
+        let d = mini_yaml(y).unwrap();
+        assert_eq!(
+            d,
+            vec![
+                ("a.rows".to_string(), "3".to_string()),
+                ("a.data".to_string(), "[1, 2, 3]".to_string()),
+                ("b".to_string(), "[4, 5]".to_string()),
+                ("c".to_string(), "6".to_string()),
+            ]
+        );
+    }
+}

@@ -1,0 +1,651 @@
+//! 3D localization of one fruit, Algorithm 1 of Hou et al. (2022) as `DESIGN.md` specifies it.
+//!
+//! Input: the convex-hull mask I_C of a crop, the crop's rectangle in the frame, the restored depth of the
+//! crop (mm, missing = NaN, 0 or negative), the detector's box and the camera. Output: the extreme pixels
+//! A, B, C, D (leftmost, topmost, rightmost, bottom-most of I_C), the diameters d_x, d_y (from the
+//! back-projected extremes) and d_z (from the regression [`DzModel`]), the box-centre point Q0 and its
+//! distance d, the fruit centre, the eight corners P1..P8 of the 3D box and their projections p1..p8.
+//!
+//! Conventions: frame pixel (u, v) = (column, row); camera axes X right, Y down, Z forward, in mm;
+//! back-projection `X = (u - u0) Z / fx`, `Y = (v - v0) Z / fy` with pixel centres at integer (u, v).
+//!
+//! Corner order (Y grows downwards, so `Yq + d_y/2` is the bottom edge):
+//!
+//! | corner | X | Y | Z | |
+//! |---|---|---|---|---|
+//! | P1 | Xq - d_x/2 | Yq + d_y/2 | Zq + d_z | back face, bottom left |
+//! | P2 | Xq + d_x/2 | Yq + d_y/2 | Zq + d_z | back face, bottom right |
+//! | P3 | Xq + d_x/2 | Yq - d_y/2 | Zq + d_z | back face, top right |
+//! | P4 | Xq - d_x/2 | Yq - d_y/2 | Zq + d_z | back face, top left |
+//! | P5..P8 | as P1..P4 | | Zq | front face (the visible surface) |
+//!
+//! Edges of the box: P1-P2-P3-P4-P1 (back), P5-P6-P7-P8-P5 (front), Pi-P(i+4) (connecting).
+//!
+//! Whatever needs a depth that is missing is reported as `None` with a [`LocateFlag`]: no value is ever
+//! made up.
+
+use crate::camera::CameraIntrinsics;
+use crate::error::{Error, Result};
+use image::GrayImage;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// A rectangle of the frame, in pixels: columns `x..x + width`, rows `y..y + height`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct CropRect {
+    /// First column, px.
+    pub x: u32,
+    /// First row, px.
+    pub y: u32,
+    /// Width, px.
+    pub width: u32,
+    /// Height, px.
+    pub height: u32,
+}
+
+/// A detector box in frame pixel-edge coordinates (pixel column i spans `[i, i + 1)`), as detectors output.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct BoxPx {
+    /// Left edge, px.
+    pub x0: f64,
+    /// Top edge, px.
+    pub y0: f64,
+    /// Right edge, px.
+    pub x1: f64,
+    /// Bottom edge, px.
+    pub y1: f64,
+}
+
+impl BoxPx {
+    /// The pixel (column, row) that contains the box centre, unclamped.
+    pub fn centre_pixel(&self) -> (i64, i64) {
+        (((self.x0 + self.x1) * 0.5).floor() as i64, ((self.y0 + self.y1) * 0.5).floor() as i64)
+    }
+}
+
+/// How d_x and d_y are measured between the extreme pixels.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum WidthMode {
+    /// Between the outer edges of A and C (u ± 0.5) and of B and D (v ± 0.5): a region n pixels wide spans
+    /// n pixels.
+    #[default]
+    OuterEdges,
+    /// Between the centres of A and C (B and D), as the paper writes it: n pixels span n - 1.
+    PixelCentres,
+}
+
+/// The d_z regression `d_z = β0 + β1 d_x² + β2 d_y² + β3 d_x + β4 d_y` (all in mm), with its fit quality.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DzModel {
+    /// `[β0 (mm), β1 (1/mm), β2 (1/mm), β3, β4]`.
+    pub beta: [f64; 5],
+    /// Root-mean-square residual of the fit, mm (None when unknown).
+    pub rmse_mm: Option<f64>,
+    /// Coefficient of determination of the fit (None when unknown).
+    pub r2: Option<f64>,
+    /// Number of fruit the fit used (None when unknown).
+    pub n: Option<usize>,
+}
+
+/// The paper's coefficients (fit on 137 fruit: RMSE 4.51 mm, R² 0.940).
+pub const PAPER_BETA: [f64; 5] = [16.0728, 0.0028, 0.0018, 0.0264, 0.4133];
+
+impl Default for DzModel {
+    fn default() -> Self {
+        DzModel { beta: PAPER_BETA, rmse_mm: Some(4.51), r2: Some(0.940), n: Some(137) }
+    }
+}
+
+impl DzModel {
+    /// d_z in mm from d_x and d_y in mm.
+    pub fn dz_mm(&self, dx_mm: f64, dy_mm: f64) -> f64 {
+        let b = &self.beta;
+        b[0] + b[1] * dx_mm * dx_mm + b[2] * dy_mm * dy_mm + b[3] * dx_mm + b[4] * dy_mm
+    }
+
+    /// Reads a model written by [`save`](Self::save) (or `citrus-loc fit-dz`).
+    pub fn load(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        let m: DzModel =
+            serde_json::from_str(&text).map_err(|e| Error::file(path, format!("not a d_z model JSON ({e})")))?;
+        if m.beta.iter().any(|b| !b.is_finite()) {
+            return Err(Error::file(path, format!("beta {:?} has a non-finite value", m.beta)));
+        }
+        Ok(m)
+    }
+
+    /// Writes the model as JSON, atomically.
+    pub fn save(&self, path: &Path) -> Result<()> {
+        crate::cli::write_json(path, self)
+    }
+}
+
+/// Fits the d_z regression by least squares to measured `(d_x, d_y, d_z)` triples in mm, and reports
+/// the RMSE and R² of the fit on the same samples. Errors on fewer than 5 samples, non-finite values or
+/// a degenerate design (e.g. every fruit the same size).
+pub fn fit_dz(samples: &[(f64, f64, f64)]) -> Result<DzModel> {
+    let n = samples.len();
+    if n < 5 {
+        return Err(Error::invalid(format!("fit d_z: {n} samples, at least 5 are needed for 5 coefficients")));
+    }
+    if let Some((i, s)) = samples.iter().enumerate().find(|(_, s)| !(s.0.is_finite() && s.1.is_finite() && s.2.is_finite())) {
+        return Err(Error::invalid(format!("fit d_z: sample {} {s:?} has a non-finite value", i + 1)));
+    }
+    // Columns are scaled to unit maximum so that d_x² (~10^4) and 1 do not differ by orders of magnitude.
+    let row = |s: &(f64, f64, f64)| [1.0, s.0 * s.0, s.1 * s.1, s.0, s.1];
+    let mut scale = [0.0f64; 5];
+    for s in samples {
+        for (k, v) in row(s).iter().enumerate() {
+            scale[k] = scale[k].max(v.abs());
+        }
+    }
+    if let Some(k) = scale.iter().position(|&v| v == 0.0) {
+        return Err(Error::invalid(format!("fit d_z: column {k} of the design is all zero (degenerate data)")));
+    }
+    let a = nalgebra::DMatrix::from_fn(n, 5, |i, k| row(&samples[i])[k] / scale[k]);
+    let b = nalgebra::DVector::from_fn(n, |i, _| samples[i].2);
+    let svd = a.svd(true, true);
+    let smax = svd.singular_values.max();
+    let tol = smax * 1e-10;
+    if svd.rank(tol) < 5 {
+        return Err(Error::invalid(format!(
+            "fit d_z: the {n} samples do not determine 5 coefficients (degenerate: too few distinct sizes)"
+        )));
+    }
+    let x = svd.solve(&b, tol).map_err(|e| Error::invalid(format!("fit d_z: {e}")))?;
+    let beta: [f64; 5] = std::array::from_fn(|k| x[k] / scale[k]);
+    let mut model = DzModel { beta, rmse_mm: None, r2: None, n: Some(n) };
+    let mean = samples.iter().map(|s| s.2).sum::<f64>() / n as f64;
+    let (mut ss_res, mut ss_tot) = (0.0, 0.0);
+    for s in samples {
+        let r = s.2 - model.dz_mm(s.0, s.1);
+        ss_res += r * r;
+        ss_tot += (s.2 - mean) * (s.2 - mean);
+    }
+    model.rmse_mm = Some((ss_res / n as f64).sqrt());
+    model.r2 = if ss_tot > 0.0 { Some(1.0 - ss_res / ss_tot) } else { None };
+    Ok(model)
+}
+
+/// Options of [`locate`].
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct LocateOptions {
+    /// How d_x and d_y are measured.
+    pub width_mode: WidthMode,
+    /// The d_z regression.
+    pub dz_model: DzModel,
+}
+
+/// The inputs of [`locate`] for one fruit.
+#[derive(Debug, Clone, Copy)]
+pub struct LocateInput<'a> {
+    /// I_C: the convex-hull mask of the crop (non-zero = in), `crop.width` x `crop.height`.
+    pub hull: &'a GrayImage,
+    /// Where the crop lies in the frame.
+    pub crop: CropRect,
+    /// The restored depth of the crop, row-major, `crop.width * crop.height` values in mm; NaN, ±inf, 0
+    /// and negative values are missing.
+    pub depth_mm: &'a [f32],
+    /// The detector's box in the frame.
+    pub box_px: BoxPx,
+}
+
+/// Why part of a [`Location`] is missing or deserves caution.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LocateFlag {
+    /// I_C has no pixel: nothing can be located.
+    EmptyHull,
+    /// The depth at A is missing: no d_x.
+    MissingDepthA,
+    /// The depth at B is missing: no d_y.
+    MissingDepthB,
+    /// The depth at C is missing: no d_x.
+    MissingDepthC,
+    /// The depth at D is missing: no d_y.
+    MissingDepthD,
+    /// The box centre lies outside I_C; Q0 is the nearest pixel of I_C.
+    Q0OutsideHull,
+    /// The depth at Q0 is missing: no Q0, d, centre or 3D box.
+    MissingDepthQ0,
+}
+
+/// One extreme pixel of I_C and its 3D point.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ExtremePoint {
+    /// Frame column, px.
+    pub u_px: u32,
+    /// Frame row, px.
+    pub v_px: u32,
+    /// Restored depth at the pixel, mm (None when missing).
+    pub depth_mm: Option<f64>,
+    /// Back-projection of the pixel centre, mm (None when the depth is missing).
+    pub point_mm: Option<[f64; 3]>,
+}
+
+/// The result of Algorithm 1 for one fruit. Lengths in mm, pixel coordinates in frame pixels.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Location {
+    /// Leftmost pixel of I_C (None for an empty hull).
+    pub a: Option<ExtremePoint>,
+    /// Topmost pixel of I_C.
+    pub b: Option<ExtremePoint>,
+    /// Rightmost pixel of I_C.
+    pub c: Option<ExtremePoint>,
+    /// Bottom-most pixel of I_C.
+    pub d: Option<ExtremePoint>,
+    /// Horizontal diameter d_x = X_C - X_A, mm.
+    pub dx_mm: Option<f64>,
+    /// Vertical diameter d_y = Y_D - Y_B, mm.
+    pub dy_mm: Option<f64>,
+    /// Depth extent d_z from the regression, mm.
+    pub dz_mm: Option<f64>,
+    /// The pixel used for Q0: the box centre, or the nearest pixel of I_C (see the flags).
+    pub q0_px: Option<[u32; 2]>,
+    /// Q0 = (Xq, Yq, Zq), the visible surface point at the box centre, mm.
+    pub q0_mm: Option<[f64; 3]>,
+    /// d = |Q0|, the distance from the camera's optical centre, mm.
+    pub distance_mm: Option<f64>,
+    /// The fruit centre (Xq, Yq, Zq + d_z/2), mm.
+    pub centre_mm: Option<[f64; 3]>,
+    /// P1..P8 (order in the module documentation), mm.
+    pub corners_mm: Option<[[f64; 3]; 8]>,
+    /// p1..p8, the projections (u, v) of P1..P8, frame px.
+    pub corners_px: Option<[[f64; 2]; 8]>,
+    /// What is missing or approximate, and why.
+    pub flags: Vec<LocateFlag>,
+}
+
+impl Location {
+    /// True when every output is present.
+    pub fn is_complete(&self) -> bool {
+        self.corners_px.is_some() && self.distance_mm.is_some()
+    }
+}
+
+fn valid_depth(z: f32) -> Option<f64> {
+    (z.is_finite() && z > 0.0).then_some(z as f64)
+}
+
+/// The middle of a sorted, non-empty list of coordinates: the middle pixel of the extreme run (for an
+/// even count, the first of the two middle pixels).
+fn middle(list: &[u32]) -> u32 {
+    list[(list.len() - 1) / 2]
+}
+
+/// The extreme pixels (A, B, C, D) of a mask in crop coordinates, or None when it is empty.
+pub fn extremes(hull: &GrayImage) -> Option<[(u32, u32); 4]> {
+    let (w, h) = hull.dimensions();
+    let raw = hull.as_raw();
+    let inside = |x: u32, y: u32| raw[(y * w + x) as usize] != 0;
+    let (mut xmin, mut xmax, mut ymin, mut ymax) = (u32::MAX, 0, u32::MAX, 0);
+    for y in 0..h {
+        for x in 0..w {
+            if inside(x, y) {
+                xmin = xmin.min(x);
+                xmax = xmax.max(x);
+                ymin = ymin.min(y);
+                ymax = ymax.max(y);
+            }
+        }
+    }
+    if xmin == u32::MAX {
+        return None;
+    }
+    let col = |x: u32| (0..h).filter(|&y| inside(x, y)).collect::<Vec<_>>();
+    let row = |y: u32| (0..w).filter(|&x| inside(x, y)).collect::<Vec<_>>();
+    Some([(xmin, middle(&col(xmin))), (middle(&row(ymin)), ymin), (xmax, middle(&col(xmax))), (middle(&row(ymax)), ymax)])
+}
+
+/// Algorithm 1 for one fruit. Errors only on inconsistent input (sizes that disagree, a crop outside the
+/// camera's image); missing depth gives a [`Location`] with flags instead.
+pub fn locate(input: &LocateInput<'_>, camera: &CameraIntrinsics, options: &LocateOptions) -> Result<Location> {
+    let crop = input.crop;
+    let (w, h) = input.hull.dimensions();
+    if (w, h) != (crop.width, crop.height) {
+        return Err(Error::invalid(format!(
+            "locate: hull mask is {w}x{h} but the crop is {}x{}",
+            crop.width, crop.height
+        )));
+    }
+    if input.depth_mm.len() != (w as usize) * (h as usize) {
+        return Err(Error::invalid(format!(
+            "locate: {} depth values for a {w}x{h} crop (expected {})",
+            input.depth_mm.len(),
+            w as u64 * h as u64
+        )));
+    }
+    if crop.x as u64 + w as u64 > camera.width as u64 || crop.y as u64 + h as u64 > camera.height as u64 {
+        return Err(Error::invalid(format!(
+            "locate: crop {}x{} at ({}, {}) exceeds the camera image {}x{}",
+            w, h, crop.x, crop.y, camera.width, camera.height
+        )));
+    }
+    let b = input.box_px;
+    if ![b.x0, b.y0, b.x1, b.y1].iter().all(|v| v.is_finite()) || b.x1 < b.x0 || b.y1 < b.y0 {
+        return Err(Error::invalid(format!("locate: box {b:?} is not a finite, ordered rectangle")));
+    }
+    let mut loc = Location {
+        a: None,
+        b: None,
+        c: None,
+        d: None,
+        dx_mm: None,
+        dy_mm: None,
+        dz_mm: None,
+        q0_px: None,
+        q0_mm: None,
+        distance_mm: None,
+        centre_mm: None,
+        corners_mm: None,
+        corners_px: None,
+        flags: Vec::new(),
+    };
+    let Some(ext) = extremes(input.hull) else {
+        loc.flags.push(LocateFlag::EmptyHull);
+        return Ok(loc);
+    };
+    let depth_at = |x: u32, y: u32| valid_depth(input.depth_mm[(y * w + x) as usize]);
+    let point = |(x, y): (u32, u32)| {
+        let (u, v) = (crop.x + x, crop.y + y);
+        let z = depth_at(x, y);
+        ExtremePoint { u_px: u, v_px: v, depth_mm: z, point_mm: z.map(|z| camera.back_project(u as f64, v as f64, z)) }
+    };
+    let [pa, pb, pc, pd] = ext.map(point);
+    let flags = [LocateFlag::MissingDepthA, LocateFlag::MissingDepthB, LocateFlag::MissingDepthC, LocateFlag::MissingDepthD];
+    for (p, f) in [pa, pb, pc, pd].iter().zip(flags) {
+        if p.depth_mm.is_none() {
+            loc.flags.push(f);
+        }
+    }
+    let half = match options.width_mode {
+        WidthMode::OuterEdges => 0.5,
+        WidthMode::PixelCentres => 0.0,
+    };
+    if let (Some(za), Some(zc)) = (pa.depth_mm, pc.depth_mm) {
+        let xa = (pa.u_px as f64 - half - camera.cx_px) * za / camera.fx_px;
+        let xc = (pc.u_px as f64 + half - camera.cx_px) * zc / camera.fx_px;
+        loc.dx_mm = Some(xc - xa);
+    }
+    if let (Some(zb), Some(zd)) = (pb.depth_mm, pd.depth_mm) {
+        let yb = (pb.v_px as f64 - half - camera.cy_px) * zb / camera.fy_px;
+        let yd = (pd.v_px as f64 + half - camera.cy_px) * zd / camera.fy_px;
+        loc.dy_mm = Some(yd - yb);
+    }
+    if let (Some(dx), Some(dy)) = (loc.dx_mm, loc.dy_mm) {
+        loc.dz_mm = Some(options.dz_model.dz_mm(dx, dy));
+    }
+    (loc.a, loc.b, loc.c, loc.d) = (Some(pa), Some(pb), Some(pc), Some(pd));
+
+    // Q0: the box-centre pixel if it is in I_C, else the nearest pixel of I_C (first in row order on ties).
+    let (cu, cv) = b.centre_pixel();
+    let (lx, ly) = (cu - crop.x as i64, cv - crop.y as i64);
+    let in_crop = lx >= 0 && ly >= 0 && lx < w as i64 && ly < h as i64;
+    let (qx, qy) = if in_crop && input.hull.get_pixel(lx as u32, ly as u32)[0] != 0 {
+        (lx as u32, ly as u32)
+    } else {
+        loc.flags.push(LocateFlag::Q0OutsideHull);
+        nearest_in_mask(input.hull, lx, ly).unwrap_or((ext[0].0, ext[0].1))
+    };
+    let (qu, qv) = (crop.x + qx, crop.y + qy);
+    loc.q0_px = Some([qu, qv]);
+    let Some(zq) = depth_at(qx, qy) else {
+        loc.flags.push(LocateFlag::MissingDepthQ0);
+        return Ok(loc);
+    };
+    let q0 = camera.back_project(qu as f64, qv as f64, zq);
+    loc.q0_mm = Some(q0);
+    loc.distance_mm = Some((q0[0] * q0[0] + q0[1] * q0[1] + q0[2] * q0[2]).sqrt());
+    let (Some(dx), Some(dy), Some(dz)) = (loc.dx_mm, loc.dy_mm, loc.dz_mm) else {
+        return Ok(loc);
+    };
+    loc.centre_mm = Some([q0[0], q0[1], q0[2] + dz * 0.5]);
+    let corners = box_corners(q0, dx, dy, dz);
+    loc.corners_mm = Some(corners);
+    // Z > 0 for every corner: Zq > 0 is valid depth, and d_z only moves the back face away... unless the
+    // regression gives a negative d_z, in which case the back face may reach Z <= 0 and cannot project.
+    if corners.iter().all(|p| p[2] > 0.0) {
+        loc.corners_px = Some(corners.map(|p| camera.project(p)));
+    }
+    Ok(loc)
+}
+
+/// P1..P8 from Q0 = (Xq, Yq, Zq) and the three extents, all in mm (order in the module documentation).
+pub fn box_corners(q0_mm: [f64; 3], dx_mm: f64, dy_mm: f64, dz_mm: f64) -> [[f64; 3]; 8] {
+    let [xq, yq, zq] = q0_mm;
+    let (hx, hy) = (dx_mm * 0.5, dy_mm * 0.5);
+    let face = |z: f64| [[xq - hx, yq + hy, z], [xq + hx, yq + hy, z], [xq + hx, yq - hy, z], [xq - hx, yq - hy, z]];
+    let (back, front) = (face(zq + dz_mm), face(zq));
+    [back[0], back[1], back[2], back[3], front[0], front[1], front[2], front[3]]
+}
+
+/// The pixel of `mask` nearest (Euclidean) to crop coordinates `(x, y)`, first in row order on ties.
+fn nearest_in_mask(mask: &GrayImage, x: i64, y: i64) -> Option<(u32, u32)> {
+    let mut best: Option<(i64, (u32, u32))> = None;
+    for (px, py, p) in mask.enumerate_pixels() {
+        if p[0] == 0 {
+            continue;
+        }
+        let d = (px as i64 - x).pow(2) + (py as i64 - y).pow(2);
+        if best.is_none_or(|(bd, _)| d < bd) {
+            best = Some((d, (px, py)));
+        }
+    }
+    best.map(|(_, p)| p)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cam() -> CameraIntrinsics {
+        CameraIntrinsics { fx_px: 1000.0, fy_px: 800.0, cx_px: 100.0, cy_px: 50.0, width: 200, height: 120 }
+    }
+
+    /// A crop with I_C = the axis-aligned rectangle [x0, x1] x [y0, y1] (inclusive) and constant depth.
+    fn rect_input(x0: u32, x1: u32, y0: u32, y1: u32, z: f32) -> (GrayImage, Vec<f32>) {
+        let (w, h) = (20, 16);
+        let mut m = GrayImage::new(w, h);
+        for y in y0..=y1 {
+            for x in x0..=x1 {
+                m.put_pixel(x, y, image::Luma([255]));
+            }
+        }
+        (m, vec![z; (w * h) as usize])
+    }
+
+    #[test]
+    fn rectangle_by_hand() {
+        // Crop at (90, 40); I_C = columns 3..=12 (10 px), rows 2..=9 (8 px), Z = 500 mm everywhere.
+        let (m, depth) = rect_input(3, 12, 2, 9, 500.0);
+        let crop = CropRect { x: 90, y: 40, width: 20, height: 16 };
+        let box_px = BoxPx { x0: 93.0, y0: 42.0, x1: 103.0, y1: 50.0 }; // centre (98, 46) -> pixel (98, 46)
+        let input = LocateInput { hull: &m, crop, depth_mm: &depth, box_px };
+        let loc = locate(&input, &cam(), &LocateOptions::default()).unwrap();
+        assert!(loc.flags.is_empty(), "{:?}", loc.flags);
+        // A: column 93, rows 42..=49 (8 px) -> middle = 4th = row 45. B: row 42, columns 93..=102 -> 97.
+        let (a, b, c, d) = (loc.a.unwrap(), loc.b.unwrap(), loc.c.unwrap(), loc.d.unwrap());
+        assert_eq!((a.u_px, a.v_px), (93, 45));
+        assert_eq!((b.u_px, b.v_px), (97, 42));
+        assert_eq!((c.u_px, c.v_px), (102, 45));
+        assert_eq!((d.u_px, d.v_px), (97, 49));
+        // d_x = 10 px * 500 / 1000 = 5 mm; d_y = 8 px * 500 / 800 = 5 mm.
+        let (dx, dy) = (loc.dx_mm.unwrap(), loc.dy_mm.unwrap());
+        assert!((dx - 5.0).abs() < 1e-12 && (dy - 5.0).abs() < 1e-12, "{dx} {dy}");
+        // d_z = 16.0728 + 0.0028*25 + 0.0018*25 + 0.0264*5 + 0.4133*5 = 18.3863.
+        assert!((loc.dz_mm.unwrap() - 18.3863).abs() < 1e-9);
+        // Q0 at pixel (98, 46): X = (98-100)*500/1000 = -1, Y = (46-50)*500/800 = -2.5, Z = 500.
+        assert_eq!(loc.q0_px, Some([98, 46]));
+        let q = loc.q0_mm.unwrap();
+        assert!((q[0] + 1.0).abs() < 1e-12 && (q[1] + 2.5).abs() < 1e-12 && q[2] == 500.0);
+        let dist = (1.0f64 + 6.25 + 250000.0).sqrt();
+        assert!((loc.distance_mm.unwrap() - dist).abs() < 1e-9);
+        assert!((loc.centre_mm.unwrap()[2] - (500.0 + 18.3863 / 2.0)).abs() < 1e-9);
+        let p = loc.corners_mm.unwrap();
+        // P1 = (Xq - dx/2, Yq + dy/2, Zq + dz); P7 = (Xq + dx/2, Yq - dy/2, Zq).
+        assert!((p[0][0] + 3.5).abs() < 1e-12 && p[0][1] == 0.0 && (p[0][2] - 518.3863).abs() < 1e-9);
+        assert!((p[6][0] - 1.5).abs() < 1e-12 && (p[6][1] + 5.0).abs() < 1e-12 && p[6][2] == 500.0);
+        // p7 = (1000*1.5/500 + 100, 800*(-5)/500 + 50) = (103, 42): the front face is 10 px wide, centred
+        // on Q0's pixel (98), not on the region's centre (97.5).
+        let uv = loc.corners_px.unwrap();
+        assert!((uv[6][0] - 103.0).abs() < 1e-9 && (uv[6][1] - 42.0).abs() < 1e-9);
+        assert!(loc.is_complete());
+    }
+
+    #[test]
+    fn centre_to_centre_width_is_one_pixel_less() {
+        let (m, depth) = rect_input(3, 12, 2, 9, 500.0);
+        let crop = CropRect { x: 90, y: 40, width: 20, height: 16 };
+        let input = LocateInput { hull: &m, crop, depth_mm: &depth, box_px: BoxPx { x0: 93.0, y0: 42.0, x1: 103.0, y1: 50.0 } };
+        let opt = LocateOptions { width_mode: WidthMode::PixelCentres, ..Default::default() };
+        let loc = locate(&input, &cam(), &opt).unwrap();
+        assert!((loc.dx_mm.unwrap() - 4.5).abs() < 1e-12); // 9 px * 0.5 mm
+        assert!((loc.dy_mm.unwrap() - 4.375).abs() < 1e-12); // 7 px * 500/800
+    }
+
+    #[test]
+    fn different_depths_at_the_extremes() {
+        // A at Z = 400, C at Z = 600: X_A = (93 - 0.5 - 100) * 400 / 1000 = -3, X_C = (102.5 - 100) * 0.6 = 1.5.
+        let (m, mut depth) = rect_input(3, 12, 2, 9, 500.0);
+        depth[(5 * 20 + 3) as usize] = 400.0; // A = (3, 5) in the crop
+        depth[(5 * 20 + 12) as usize] = 600.0; // C = (12, 5)
+        let crop = CropRect { x: 90, y: 40, width: 20, height: 16 };
+        let input = LocateInput { hull: &m, crop, depth_mm: &depth, box_px: BoxPx { x0: 93.0, y0: 42.0, x1: 103.0, y1: 50.0 } };
+        let loc = locate(&input, &cam(), &LocateOptions::default()).unwrap();
+        assert!((loc.dx_mm.unwrap() - 4.5).abs() < 1e-12, "{:?}", loc.dx_mm);
+    }
+
+    #[test]
+    fn missing_depth_is_flagged_not_invented() {
+        let (m, mut depth) = rect_input(3, 12, 2, 9, 500.0);
+        depth[(5 * 20 + 3) as usize] = f32::NAN; // A
+        depth[(6 * 20 + 8) as usize] = 0.0; // Q0 = box centre (98, 46) -> crop (8, 6)
+        let crop = CropRect { x: 90, y: 40, width: 20, height: 16 };
+        let input = LocateInput { hull: &m, crop, depth_mm: &depth, box_px: BoxPx { x0: 93.0, y0: 42.0, x1: 103.0, y1: 50.0 } };
+        let loc = locate(&input, &cam(), &LocateOptions::default()).unwrap();
+        assert_eq!(loc.flags, vec![LocateFlag::MissingDepthA, LocateFlag::MissingDepthQ0]);
+        assert_eq!(loc.dx_mm, None);
+        assert!(loc.dy_mm.is_some());
+        assert_eq!(loc.dz_mm, None);
+        assert_eq!(loc.distance_mm, None);
+        assert_eq!(loc.corners_px, None);
+        assert!(!loc.is_complete());
+    }
+
+    #[test]
+    fn all_depth_missing_and_empty_hull() {
+        let (m, _) = rect_input(3, 12, 2, 9, 500.0);
+        let depth = vec![f32::NAN; 320];
+        let crop = CropRect { x: 0, y: 0, width: 20, height: 16 };
+        let bx = BoxPx { x0: 3.0, y0: 2.0, x1: 13.0, y1: 10.0 };
+        let loc = locate(&LocateInput { hull: &m, crop, depth_mm: &depth, box_px: bx }, &cam(), &Default::default()).unwrap();
+        assert!(loc.flags.contains(&LocateFlag::MissingDepthQ0) && loc.flags.contains(&LocateFlag::MissingDepthD));
+        assert_eq!((loc.dx_mm, loc.dy_mm, loc.distance_mm), (None, None, None));
+        let empty = GrayImage::new(20, 16);
+        let loc = locate(&LocateInput { hull: &empty, crop, depth_mm: &depth, box_px: bx }, &cam(), &Default::default()).unwrap();
+        assert_eq!(loc.flags, vec![LocateFlag::EmptyHull]);
+        assert_eq!(loc.a, None);
+    }
+
+    #[test]
+    fn q0_outside_hull_takes_nearest_pixel() {
+        let (m, depth) = rect_input(3, 12, 2, 9, 500.0);
+        let crop = CropRect { x: 90, y: 40, width: 20, height: 16 };
+        // Centre (107.5, 46.5) -> pixel (107, 46) -> crop (17, 6); nearest I_C pixel is (12, 6).
+        let bx = BoxPx { x0: 105.0, y0: 42.0, x1: 110.0, y1: 51.0 };
+        let loc = locate(&LocateInput { hull: &m, crop, depth_mm: &depth, box_px: bx }, &cam(), &Default::default()).unwrap();
+        assert_eq!(loc.flags, vec![LocateFlag::Q0OutsideHull]);
+        assert_eq!(loc.q0_px, Some([102, 46]));
+        assert!(loc.is_complete());
+    }
+
+    #[test]
+    fn tie_rule_takes_the_middle_of_the_extreme_run() {
+        // Leftmost column 1 has rows 3..=7 (odd run: row 5); rightmost column 6 has rows 2..=5 (even run:
+        // the first of the two middle pixels, row 3); top row 1 has columns 2..=5 (column 3); bottom row 8
+        // has columns 4..=4.
+        let mut m = GrayImage::new(9, 11);
+        let set = |m: &mut GrayImage, x: u32, y: u32| m.put_pixel(x, y, image::Luma([255]));
+        for y in 3..=7 {
+            set(&mut m, 1, y);
+        }
+        for y in 2..=5 {
+            set(&mut m, 6, y);
+        }
+        for x in 2..=5 {
+            set(&mut m, x, 1);
+        }
+        set(&mut m, 4, 8);
+        set(&mut m, 3, 4);
+        let e = extremes(&m).unwrap();
+        assert_eq!(e, [(1, 5), (3, 1), (6, 3), (4, 8)]);
+    }
+
+    #[test]
+    fn size_mismatch_is_an_error() {
+        let (m, depth) = rect_input(3, 12, 2, 9, 500.0);
+        let bx = BoxPx { x0: 3.0, y0: 2.0, x1: 13.0, y1: 10.0 };
+        let crop = CropRect { x: 0, y: 0, width: 21, height: 16 };
+        assert!(locate(&LocateInput { hull: &m, crop, depth_mm: &depth, box_px: bx }, &cam(), &Default::default()).is_err());
+        let crop = CropRect { x: 0, y: 0, width: 20, height: 16 };
+        assert!(locate(&LocateInput { hull: &m, crop, depth_mm: &depth[1..], box_px: bx }, &cam(), &Default::default()).is_err());
+        let crop = CropRect { x: 190, y: 0, width: 20, height: 16 };
+        assert!(locate(&LocateInput { hull: &m, crop, depth_mm: &depth, box_px: bx }, &cam(), &Default::default()).is_err());
+    }
+
+    #[test]
+    fn fit_dz_recovers_exact_coefficients() {
+        let truth = [10.0, 0.003, 0.002, 0.05, 0.3];
+        let m = DzModel { beta: truth, rmse_mm: None, r2: None, n: None };
+        let mut s = Vec::new();
+        for i in 0..7 {
+            for j in 0..5 {
+                let (dx, dy) = (40.0 + 9.0 * i as f64, 45.0 + 7.5 * j as f64 + (i % 3) as f64);
+                s.push((dx, dy, m.dz_mm(dx, dy)));
+            }
+        }
+        let fit = fit_dz(&s).unwrap();
+        for k in 0..5 {
+            assert!((fit.beta[k] - truth[k]).abs() < 1e-8 * (1.0 + truth[k].abs()), "{:?}", fit.beta);
+        }
+        assert!(fit.rmse_mm.unwrap() < 1e-9);
+        assert!((fit.r2.unwrap() - 1.0).abs() < 1e-12);
+        assert_eq!(fit.n, Some(35));
+    }
+
+    #[test]
+    fn fit_dz_reports_rmse_and_r2_by_hand() {
+        // With dz = c + e where e = ±1 alternating and designs rich enough that e is not fitted exactly, the
+        // RMSE and R² must follow their definitions from the residuals of the returned coefficients.
+        let mut s = Vec::new();
+        for i in 0..12 {
+            let dx = 50.0 + 5.0 * i as f64;
+            let dy = 55.0 + 3.0 * ((i * 7) % 12) as f64;
+            let e = if i % 2 == 0 { 1.0 } else { -1.0 };
+            s.push((dx, dy, 0.5 * dx + 0.3 * dy + e));
+        }
+        let fit = fit_dz(&s).unwrap();
+        let res: Vec<f64> = s.iter().map(|t| t.2 - fit.dz_mm(t.0, t.1)).collect();
+        let rmse = (res.iter().map(|r| r * r).sum::<f64>() / 12.0).sqrt();
+        assert!((fit.rmse_mm.unwrap() - rmse).abs() < 1e-12);
+        assert!(rmse > 0.1 && rmse < 1.0, "{rmse}");
+        let mean = s.iter().map(|t| t.2).sum::<f64>() / 12.0;
+        let tot: f64 = s.iter().map(|t| (t.2 - mean).powi(2)).sum();
+        assert!((fit.r2.unwrap() - (1.0 - rmse * rmse * 12.0 / tot)).abs() < 1e-12);
+        // Least squares: residuals orthogonal to every column.
+        for k in 0..5 {
+            let dot: f64 = s.iter().zip(&res).map(|(t, r)| [1.0, t.0 * t.0, t.1 * t.1, t.0, t.1][k] * r).sum();
+            assert!(dot.abs() < 1e-6 * (1.0 + s.iter().map(|t| t.0 * t.0).sum::<f64>()), "{k}: {dot}");
+        }
+    }
+
+    #[test]
+    fn fit_dz_rejects_bad_data() {
+        assert!(fit_dz(&[(1.0, 2.0, 3.0); 4]).is_err());
+        assert!(fit_dz(&[(60.0, 60.0, 50.0); 10]).is_err()); // one size only: degenerate
+        let mut s: Vec<_> = (0..10).map(|i| (50.0 + i as f64, 60.0 - i as f64 * 0.7, 40.0)).collect();
+        s[3].2 = f64::NAN;
+        assert!(fit_dz(&s).unwrap_err().to_string().contains("sample 4"));
+    }
+}

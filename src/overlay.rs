@@ -1,0 +1,290 @@
+//! Drawing results on RGB images: 2D boxes with scores, the 3D boxes of the paper's Fig. 12 (front face
+//! blue, back face red, connecting edges yellow), tinted masks, and depth maps as a turbo colour map with
+//! missing pixels black. Everything clips to the image: no coordinate can panic.
+
+use crate::error::{Error, Result};
+use crate::locate::{BoxPx, CropRect};
+use image::{GrayImage, Rgb, RgbImage};
+
+/// Colour of the front face (Z = Zq, P5..P8).
+pub const FRONT: Rgb<u8> = Rgb([0, 80, 255]);
+/// Colour of the back face (Z = Zq + d_z, P1..P4).
+pub const BACK: Rgb<u8> = Rgb([255, 0, 0]);
+/// Colour of the edges joining the faces.
+pub const CONNECT: Rgb<u8> = Rgb([255, 230, 0]);
+/// Colour of 2D boxes.
+pub const BOX_2D: Rgb<u8> = Rgb([0, 255, 0]);
+
+/// 3x5 bitmaps of `0-9 . -`, one row per 3 bits (MSB left).
+const FONT: [(char, [u8; 5]); 12] = [
+    ('0', [7, 5, 5, 5, 7]),
+    ('1', [2, 6, 2, 2, 7]),
+    ('2', [7, 1, 7, 4, 7]),
+    ('3', [7, 1, 7, 1, 7]),
+    ('4', [5, 5, 7, 1, 1]),
+    ('5', [7, 4, 7, 1, 7]),
+    ('6', [7, 4, 7, 5, 7]),
+    ('7', [7, 1, 1, 1, 1]),
+    ('8', [7, 5, 7, 5, 7]),
+    ('9', [7, 5, 7, 1, 7]),
+    ('.', [0, 0, 0, 0, 2]),
+    ('-', [0, 0, 7, 0, 0]),
+];
+
+fn put(img: &mut RgbImage, x: i64, y: i64, c: Rgb<u8>) {
+    if x >= 0 && y >= 0 && (x as u64) < img.width() as u64 && (y as u64) < img.height() as u64 {
+        img.put_pixel(x as u32, y as u32, c);
+    }
+}
+
+/// Fills the rectangle `[x0, x1) x [y0, y1)` (clipped).
+pub fn fill_rect(img: &mut RgbImage, x0: i64, y0: i64, x1: i64, y1: i64, c: Rgb<u8>) {
+    let (w, h) = (img.width() as i64, img.height() as i64);
+    for y in y0.max(0)..y1.min(h) {
+        for x in x0.max(0)..x1.min(w) {
+            img.put_pixel(x as u32, y as u32, c);
+        }
+    }
+}
+
+/// Clips the segment to `[lo, hi]²`-style bounds (Liang-Barsky); None when nothing is inside.
+fn clip_segment(p: [f64; 2], q: [f64; 2], w: f64, h: f64) -> Option<([f64; 2], [f64; 2])> {
+    if !(p.iter().chain(q.iter()).all(|v| v.is_finite())) {
+        return None;
+    }
+    let (dx, dy) = (q[0] - p[0], q[1] - p[1]);
+    let (mut t0, mut t1) = (0.0f64, 1.0f64);
+    for (pk, qk) in [(-dx, p[0] + 1.0), (dx, w - p[0]), (-dy, p[1] + 1.0), (dy, h - p[1])] {
+        if pk == 0.0 {
+            if qk < 0.0 {
+                return None;
+            }
+        } else {
+            let r = qk / pk;
+            if pk < 0.0 {
+                t0 = t0.max(r);
+            } else {
+                t1 = t1.min(r);
+            }
+        }
+    }
+    (t0 <= t1).then(|| ([p[0] + t0 * dx, p[1] + t0 * dy], [p[0] + t1 * dx, p[1] + t1 * dy]))
+}
+
+/// Draws a line between two points (pixel coordinates, pixel centres at integers), `thickness` px wide.
+pub fn draw_line(img: &mut RgbImage, p: [f64; 2], q: [f64; 2], thickness: u32, c: Rgb<u8>) {
+    let Some((p, q)) = clip_segment(p, q, img.width() as f64, img.height() as f64) else { return };
+    let steps = (q[0] - p[0]).abs().max((q[1] - p[1]).abs()).ceil().max(1.0) as i64;
+    let r = thickness.max(1) as i64;
+    let (lo, hi) = (-(r - 1) / 2, r / 2);
+    for s in 0..=steps {
+        let t = s as f64 / steps as f64;
+        let (x, y) = ((p[0] + t * (q[0] - p[0])).round() as i64, (p[1] + t * (q[1] - p[1])).round() as i64);
+        for oy in lo..=hi {
+            for ox in lo..=hi {
+                put(img, x + ox, y + oy, c);
+            }
+        }
+    }
+}
+
+/// Draws the outline of a 2D box (pixel-edge coordinates), `thickness` px inside the box.
+pub fn draw_box_2d(img: &mut RgbImage, b: &BoxPx, thickness: u32, c: Rgb<u8>) {
+    if ![b.x0, b.y0, b.x1, b.y1].iter().all(|v| v.is_finite()) {
+        return;
+    }
+    let clamp = |v: f64| v.clamp(-1e6, 1e6).round() as i64;
+    let (x0, y0, x1, y1) = (clamp(b.x0), clamp(b.y0), clamp(b.x1), clamp(b.y1));
+    let t = thickness.max(1) as i64;
+    fill_rect(img, x0, y0, x1, y0 + t, c);
+    fill_rect(img, x0, y1 - t, x1, y1, c);
+    fill_rect(img, x0, y0, x0 + t, y1, c);
+    fill_rect(img, x1 - t, y0, x1, y1, c);
+}
+
+/// Writes `text` (digits, `.` and `-`; other characters leave a gap) with its top-left corner at
+/// (x, y), each font pixel `scale` px, on a black backing for legibility.
+pub fn draw_text(img: &mut RgbImage, x: i64, y: i64, text: &str, scale: u32, c: Rgb<u8>) {
+    let s = scale.max(1) as i64;
+    let n = text.chars().count() as i64;
+    fill_rect(img, x - s, y - s, x + n * 4 * s, y + 6 * s, Rgb([0, 0, 0]));
+    for (k, ch) in text.chars().enumerate() {
+        let Some((_, rows)) = FONT.iter().find(|(f, _)| *f == ch) else { continue };
+        let ox = x + k as i64 * 4 * s;
+        for (ry, bits) in rows.iter().enumerate() {
+            for bx in 0..3 {
+                if bits & (4 >> bx) != 0 {
+                    let px = ox + bx as i64 * s;
+                    let py = y + ry as i64 * s;
+                    fill_rect(img, px, py, px + s, py + s, c);
+                }
+            }
+        }
+    }
+}
+
+/// Draws a detection: its box and the score with two decimals above it (inside the image).
+pub fn draw_detection(img: &mut RgbImage, b: &BoxPx, score: f32, c: Rgb<u8>) {
+    let thick = (img.width() / 640).clamp(1, 4);
+    draw_box_2d(img, b, thick, c);
+    let scale = (img.width() / 480).clamp(1, 5);
+    let text = format!("{:.2}", score.clamp(-9.99, 9.99));
+    let text_h = 6 * scale as i64;
+    let top = b.y0.clamp(-1e6, 1e6) as i64;
+    let y = if top - text_h - 1 >= 0 { top - text_h } else { top + 2 * scale as i64 };
+    draw_text(img, b.x0.clamp(0.0, 1e6) as i64 + scale as i64, y.max(scale as i64), &text, scale, c);
+}
+
+/// Draws a 3D box from its projected corners p1..p8 (order as in [`crate::locate`]): back face
+/// (p1..p4) red, connecting edges yellow, front face (p5..p8) blue on top.
+pub fn draw_box_3d(img: &mut RgbImage, p: &[[f64; 2]; 8], thickness: u32) {
+    for i in 0..4 {
+        draw_line(img, p[i], p[(i + 1) % 4], thickness, BACK);
+    }
+    for i in 0..4 {
+        draw_line(img, p[i], p[i + 4], thickness, CONNECT);
+    }
+    for i in 0..4 {
+        draw_line(img, p[4 + i], p[4 + (i + 1) % 4], thickness, FRONT);
+    }
+}
+
+/// Blends `colour` into the pixels of `img` where `mask` (the crop's size, non-zero = in) is set;
+/// `alpha` in 0..1 is the colour's weight. Errors when the mask does not match the crop.
+pub fn tint_mask(img: &mut RgbImage, crop: &CropRect, mask: &GrayImage, colour: Rgb<u8>, alpha: f32) -> Result<()> {
+    if mask.dimensions() != (crop.width, crop.height) {
+        return Err(Error::invalid(format!(
+            "overlay: mask {}x{} does not match crop {}x{}",
+            mask.width(),
+            mask.height(),
+            crop.width,
+            crop.height
+        )));
+    }
+    let a = alpha.clamp(0.0, 1.0);
+    for (x, y, m) in mask.enumerate_pixels() {
+        let (u, v) = (crop.x as u64 + x as u64, crop.y as u64 + y as u64);
+        if m[0] == 0 || u >= img.width() as u64 || v >= img.height() as u64 {
+            continue;
+        }
+        let p = img.get_pixel_mut(u as u32, v as u32);
+        for k in 0..3 {
+            p[k] = (p[k] as f32 * (1.0 - a) + colour[k] as f32 * a).round() as u8;
+        }
+    }
+    Ok(())
+}
+
+/// The turbo colour map (Google's polynomial fit) at `t` in 0..1.
+pub fn turbo(t: f64) -> Rgb<u8> {
+    let x = t.clamp(0.0, 1.0);
+    let r = 0.13572138 + x * (4.61539260 + x * (-42.66032258 + x * (132.13108234 + x * (-152.94239396 + x * 59.28637943))));
+    let g = 0.09140261 + x * (2.19418839 + x * (4.84296658 + x * (-14.18503333 + x * (4.27729857 + x * 2.82956604))));
+    let b = 0.10667330 + x * (12.64194608 + x * (-60.58204836 + x * (110.36276771 + x * (-89.90310912 + x * 27.34824973))));
+    let q = |v: f64| (v.clamp(0.0, 1.0) * 255.0).round() as u8;
+    Rgb([q(r), q(g), q(b)])
+}
+
+/// Renders depth (row-major, mm; NaN, ±inf, 0 and negatives are missing) as turbo colours, near = blue,
+/// far = red, over `range_mm` (default: the 2nd to 98th percentile of the valid depth); missing is black.
+pub fn depth_colour_map(depth_mm: &[f32], width: u32, height: u32, range_mm: Option<(f32, f32)>) -> Result<RgbImage> {
+    if depth_mm.len() != width as usize * height as usize {
+        return Err(Error::invalid(format!(
+            "overlay: {} depth values for a {width}x{height} image",
+            depth_mm.len()
+        )));
+    }
+    let valid = |z: f32| z.is_finite() && z > 0.0;
+    let (lo, hi) = match range_mm {
+        Some(r) => r,
+        None => {
+            let mut v: Vec<f32> = depth_mm.iter().copied().filter(|&z| valid(z)).collect();
+            if v.is_empty() {
+                (0.0, 1.0)
+            } else {
+                v.sort_unstable_by(f32::total_cmp);
+                let at = |q: f64| v[((v.len() - 1) as f64 * q).round() as usize];
+                (at(0.02), at(0.98))
+            }
+        }
+    };
+    let span = (hi - lo).max(1e-6) as f64;
+    let mut img = RgbImage::new(width, height);
+    for (p, &z) in img.pixels_mut().zip(depth_mm) {
+        if valid(z) {
+            *p = turbo((z - lo) as f64 / span);
+        }
+    }
+    Ok(img)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn box_3d_uses_the_three_colours_and_clips() {
+        let mut img = RgbImage::new(100, 80);
+        // Back face small (farther), front face larger, one corner far outside the image.
+        let p = [
+            [40.0, 50.0],
+            [60.0, 50.0],
+            [60.0, 30.0],
+            [40.0, 30.0],
+            [30.0, 60.0],
+            [70.0, 60.0],
+            [70.0, 20.0],
+            [30.0, 20.0],
+        ];
+        draw_box_3d(&mut img, &p, 1);
+        assert_eq!(*img.get_pixel(50, 60), FRONT); // front bottom edge
+        assert_eq!(*img.get_pixel(50, 30), BACK); // back top edge
+        assert_eq!(*img.get_pixel(35, 55), CONNECT); // p1-p5 diagonal midpoint
+        assert_eq!(*img.get_pixel(50, 40), Rgb([0, 0, 0])); // inside stays untouched
+        let mut q = p;
+        q[5] = [1e9, -1e9];
+        q[6] = [f64::NAN, 3.0];
+        draw_box_3d(&mut img, &q, 3); // must not panic or hang
+    }
+
+    #[test]
+    fn text_and_boxes() {
+        let mut img = RgbImage::new(64, 32);
+        draw_text(&mut img, 2, 2, "10", 1, Rgb([255, 255, 255]));
+        // '1' column 1 rows 0..5 set; '0' at x 6..8, hollow centre at (7, 3).
+        assert_eq!(*img.get_pixel(3, 2), Rgb([255, 255, 255]));
+        assert_eq!(*img.get_pixel(7, 4), Rgb([0, 0, 0]));
+        assert_eq!(*img.get_pixel(6, 4), Rgb([255, 255, 255]));
+        draw_box_2d(&mut img, &BoxPx { x0: 20.0, y0: 10.0, x1: 30.0, y1: 20.0 }, 1, BOX_2D);
+        assert_eq!(*img.get_pixel(20, 15), BOX_2D);
+        assert_eq!(*img.get_pixel(29, 15), BOX_2D);
+        assert_eq!(*img.get_pixel(25, 15), Rgb([0, 0, 0]));
+        draw_detection(&mut img, &BoxPx { x0: -5.0, y0: -5.0, x1: 1e7, y1: 1e7 }, 0.87, BOX_2D);
+    }
+
+    #[test]
+    fn turbo_ends_and_depth_map() {
+        assert_eq!(turbo(0.0), Rgb([35, 23, 27]));
+        let far = turbo(1.0);
+        assert!(far[0] > 100 && far[2] < 30, "{far:?}");
+        let d = [f32::NAN, 0.0, 500.0, 1000.0];
+        let m = depth_colour_map(&d, 2, 2, Some((500.0, 1000.0))).unwrap();
+        assert_eq!(*m.get_pixel(0, 0), Rgb([0, 0, 0]));
+        assert_eq!(*m.get_pixel(1, 0), Rgb([0, 0, 0]));
+        assert_eq!(*m.get_pixel(0, 1), turbo(0.0));
+        assert_eq!(*m.get_pixel(1, 1), turbo(1.0));
+        assert!(depth_colour_map(&d, 3, 2, None).is_err());
+    }
+
+    #[test]
+    fn tint_blends_inside_the_mask() {
+        let mut img = RgbImage::from_pixel(10, 10, Rgb([100, 100, 100]));
+        let mut m = GrayImage::new(4, 4);
+        m.put_pixel(1, 1, image::Luma([255]));
+        let crop = CropRect { x: 8, y: 8, width: 4, height: 4 }; // partly outside: clipped
+        tint_mask(&mut img, &crop, &m, Rgb([200, 0, 0]), 0.5).unwrap();
+        assert_eq!(*img.get_pixel(9, 9), Rgb([150, 50, 50]));
+        assert_eq!(*img.get_pixel(8, 8), Rgb([100, 100, 100]));
+        assert!(tint_mask(&mut img, &CropRect { x: 0, y: 0, width: 3, height: 4 }, &m, BACK, 0.5).is_err());
+    }
+}
