@@ -59,7 +59,10 @@ pub struct BoxPx {
 impl BoxPx {
     /// The pixel (column, row) that contains the box centre, unclamped.
     pub fn centre_pixel(&self) -> (i64, i64) {
-        (((self.x0 + self.x1) * 0.5).floor() as i64, ((self.y0 + self.y1) * 0.5).floor() as i64)
+        (
+            ((self.x0 + self.x1) * 0.5).floor() as i64,
+            ((self.y0 + self.y1) * 0.5).floor() as i64,
+        )
     }
 }
 
@@ -73,6 +76,20 @@ pub enum WidthMode {
     OuterEdges,
     /// Between the centres of A and C (B and D), as the paper writes it: n pixels span n - 1.
     PixelCentres,
+}
+
+/// Which length of the back-projected extremes is a diameter.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum DiameterMode {
+    /// The paper's `d_x = X_C - X_A`, `d_y = Y_D - Y_B`. Off the optical axis the limb of a round fruit
+    /// faces the camera, not the Z axis, so this shrinks with the viewing angle θ (about
+    /// `d (1 - cos θ)`: 3.5 mm for a 60 mm fruit at 20°, 13 mm for 70 mm at 36°).
+    #[default]
+    AxisDifference,
+    /// An option beyond the paper: the 3D distance `|C - A|`, `|D - B|` between the same points, which
+    /// does not shrink off axis but takes the depth difference of the extremes at face value.
+    Chord,
 }
 
 /// The d_z regression `d_z = β0 + β1 d_x² + β2 d_y² + β3 d_x + β4 d_y` (all in mm), with its fit quality.
@@ -93,7 +110,12 @@ pub const PAPER_BETA: [f64; 5] = [16.0728, 0.0028, 0.0018, 0.0264, 0.4133];
 
 impl Default for DzModel {
     fn default() -> Self {
-        DzModel { beta: PAPER_BETA, rmse_mm: Some(4.51), r2: Some(0.940), n: Some(137) }
+        DzModel {
+            beta: PAPER_BETA,
+            rmse_mm: Some(4.51),
+            r2: Some(0.940),
+            n: Some(137),
+        }
     }
 }
 
@@ -127,10 +149,19 @@ impl DzModel {
 pub fn fit_dz(samples: &[(f64, f64, f64)]) -> Result<DzModel> {
     let n = samples.len();
     if n < 5 {
-        return Err(Error::invalid(format!("fit d_z: {n} samples, at least 5 are needed for 5 coefficients")));
+        return Err(Error::invalid(format!(
+            "fit d_z: {n} samples, at least 5 are needed for 5 coefficients"
+        )));
     }
-    if let Some((i, s)) = samples.iter().enumerate().find(|(_, s)| !(s.0.is_finite() && s.1.is_finite() && s.2.is_finite())) {
-        return Err(Error::invalid(format!("fit d_z: sample {} {s:?} has a non-finite value", i + 1)));
+    if let Some((i, s)) = samples
+        .iter()
+        .enumerate()
+        .find(|(_, s)| !(s.0.is_finite() && s.1.is_finite() && s.2.is_finite()))
+    {
+        return Err(Error::invalid(format!(
+            "fit d_z: sample {} {s:?} has a non-finite value",
+            i + 1
+        )));
     }
     // Columns are scaled to unit maximum so that d_x² (~10^4) and 1 do not differ by orders of magnitude.
     let row = |s: &(f64, f64, f64)| [1.0, s.0 * s.0, s.1 * s.1, s.0, s.1];
@@ -141,7 +172,9 @@ pub fn fit_dz(samples: &[(f64, f64, f64)]) -> Result<DzModel> {
         }
     }
     if let Some(k) = scale.iter().position(|&v| v == 0.0) {
-        return Err(Error::invalid(format!("fit d_z: column {k} of the design is all zero (degenerate data)")));
+        return Err(Error::invalid(format!(
+            "fit d_z: column {k} of the design is all zero (degenerate data)"
+        )));
     }
     let a = nalgebra::DMatrix::from_fn(n, 5, |i, k| row(&samples[i])[k] / scale[k]);
     let b = nalgebra::DVector::from_fn(n, |i, _| samples[i].2);
@@ -153,9 +186,16 @@ pub fn fit_dz(samples: &[(f64, f64, f64)]) -> Result<DzModel> {
             "fit d_z: the {n} samples do not determine 5 coefficients (degenerate: too few distinct sizes)"
         )));
     }
-    let x = svd.solve(&b, tol).map_err(|e| Error::invalid(format!("fit d_z: {e}")))?;
+    let x = svd
+        .solve(&b, tol)
+        .map_err(|e| Error::invalid(format!("fit d_z: {e}")))?;
     let beta: [f64; 5] = std::array::from_fn(|k| x[k] / scale[k]);
-    let mut model = DzModel { beta, rmse_mm: None, r2: None, n: Some(n) };
+    let mut model = DzModel {
+        beta,
+        rmse_mm: None,
+        r2: None,
+        n: Some(n),
+    };
     let mean = samples.iter().map(|s| s.2).sum::<f64>() / n as f64;
     let (mut ss_res, mut ss_tot) = (0.0, 0.0);
     for s in samples {
@@ -164,15 +204,21 @@ pub fn fit_dz(samples: &[(f64, f64, f64)]) -> Result<DzModel> {
         ss_tot += (s.2 - mean) * (s.2 - mean);
     }
     model.rmse_mm = Some((ss_res / n as f64).sqrt());
-    model.r2 = if ss_tot > 0.0 { Some(1.0 - ss_res / ss_tot) } else { None };
+    model.r2 = if ss_tot > 0.0 {
+        Some(1.0 - ss_res / ss_tot)
+    } else {
+        None
+    };
     Ok(model)
 }
 
 /// Options of [`locate`].
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 pub struct LocateOptions {
-    /// How d_x and d_y are measured.
+    /// How d_x and d_y are measured between the extreme pixels.
     pub width_mode: WidthMode,
+    /// Which length of the back-projected extremes is d_x (d_y).
+    pub diameter_mode: DiameterMode,
     /// The d_z regression.
     pub dz_model: DzModel,
 }
@@ -249,6 +295,9 @@ pub struct Location {
     pub distance_mm: Option<f64>,
     /// The fruit centre (Xq, Yq, Zq + d_z/2), mm.
     pub centre_mm: Option<[f64; 3]>,
+    /// Beyond the paper: the centre d_z/2 behind Q0 along the viewing ray, `Q0 (1 + d_z / 2d)`, mm. Off
+    /// the optical axis the paper's centre keeps Q0's X and Y, which lie on the ray, not above the centre.
+    pub centre_on_ray_mm: Option<[f64; 3]>,
     /// P1..P8 (order in the module documentation), mm.
     pub corners_mm: Option<[[f64; 3]; 8]>,
     /// p1..p8, the projections (u, v) of P1..P8, frame px.
@@ -262,6 +311,10 @@ impl Location {
     pub fn is_complete(&self) -> bool {
         self.corners_px.is_some() && self.distance_mm.is_some()
     }
+}
+
+fn dist(a: [f64; 3], b: [f64; 3]) -> f64 {
+    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
 }
 
 fn valid_depth(z: f32) -> Option<f64> {
@@ -295,7 +348,12 @@ pub fn extremes(hull: &GrayImage) -> Option<[(u32, u32); 4]> {
     }
     let col = |x: u32| (0..h).filter(|&y| inside(x, y)).collect::<Vec<_>>();
     let row = |y: u32| (0..w).filter(|&x| inside(x, y)).collect::<Vec<_>>();
-    Some([(xmin, middle(&col(xmin))), (middle(&row(ymin)), ymin), (xmax, middle(&col(xmax))), (middle(&row(ymax)), ymax)])
+    Some([
+        (xmin, middle(&col(xmin))),
+        (middle(&row(ymin)), ymin),
+        (xmax, middle(&col(xmax))),
+        (middle(&row(ymax)), ymax),
+    ])
 }
 
 /// Algorithm 1 for one fruit. Errors only on inconsistent input (sizes that disagree, a crop outside the
@@ -324,7 +382,9 @@ pub fn locate(input: &LocateInput<'_>, camera: &CameraIntrinsics, options: &Loca
     }
     let b = input.box_px;
     if ![b.x0, b.y0, b.x1, b.y1].iter().all(|v| v.is_finite()) || b.x1 < b.x0 || b.y1 < b.y0 {
-        return Err(Error::invalid(format!("locate: box {b:?} is not a finite, ordered rectangle")));
+        return Err(Error::invalid(format!(
+            "locate: box {b:?} is not a finite, ordered rectangle"
+        )));
     }
     let mut loc = Location {
         a: None,
@@ -338,6 +398,7 @@ pub fn locate(input: &LocateInput<'_>, camera: &CameraIntrinsics, options: &Loca
         q0_mm: None,
         distance_mm: None,
         centre_mm: None,
+        centre_on_ray_mm: None,
         corners_mm: None,
         corners_px: None,
         flags: Vec::new(),
@@ -350,10 +411,20 @@ pub fn locate(input: &LocateInput<'_>, camera: &CameraIntrinsics, options: &Loca
     let point = |(x, y): (u32, u32)| {
         let (u, v) = (crop.x + x, crop.y + y);
         let z = depth_at(x, y);
-        ExtremePoint { u_px: u, v_px: v, depth_mm: z, point_mm: z.map(|z| camera.back_project(u as f64, v as f64, z)) }
+        ExtremePoint {
+            u_px: u,
+            v_px: v,
+            depth_mm: z,
+            point_mm: z.map(|z| camera.back_project(u as f64, v as f64, z)),
+        }
     };
     let [pa, pb, pc, pd] = ext.map(point);
-    let flags = [LocateFlag::MissingDepthA, LocateFlag::MissingDepthB, LocateFlag::MissingDepthC, LocateFlag::MissingDepthD];
+    let flags = [
+        LocateFlag::MissingDepthA,
+        LocateFlag::MissingDepthB,
+        LocateFlag::MissingDepthC,
+        LocateFlag::MissingDepthD,
+    ];
     for (p, f) in [pa, pb, pc, pd].iter().zip(flags) {
         if p.depth_mm.is_none() {
             loc.flags.push(f);
@@ -363,15 +434,16 @@ pub fn locate(input: &LocateInput<'_>, camera: &CameraIntrinsics, options: &Loca
         WidthMode::OuterEdges => 0.5,
         WidthMode::PixelCentres => 0.0,
     };
+    let chord = options.diameter_mode == DiameterMode::Chord;
     if let (Some(za), Some(zc)) = (pa.depth_mm, pc.depth_mm) {
-        let xa = (pa.u_px as f64 - half - camera.cx_px) * za / camera.fx_px;
-        let xc = (pc.u_px as f64 + half - camera.cx_px) * zc / camera.fx_px;
-        loc.dx_mm = Some(xc - xa);
+        let a3 = camera.back_project(pa.u_px as f64 - half, pa.v_px as f64, za);
+        let c3 = camera.back_project(pc.u_px as f64 + half, pc.v_px as f64, zc);
+        loc.dx_mm = Some(if chord { dist(a3, c3) } else { c3[0] - a3[0] });
     }
     if let (Some(zb), Some(zd)) = (pb.depth_mm, pd.depth_mm) {
-        let yb = (pb.v_px as f64 - half - camera.cy_px) * zb / camera.fy_px;
-        let yd = (pd.v_px as f64 + half - camera.cy_px) * zd / camera.fy_px;
-        loc.dy_mm = Some(yd - yb);
+        let b3 = camera.back_project(pb.u_px as f64, pb.v_px as f64 - half, zb);
+        let d3 = camera.back_project(pd.u_px as f64, pd.v_px as f64 + half, zd);
+        loc.dy_mm = Some(if chord { dist(b3, d3) } else { d3[1] - b3[1] });
     }
     if let (Some(dx), Some(dy)) = (loc.dx_mm, loc.dy_mm) {
         loc.dz_mm = Some(options.dz_model.dz_mm(dx, dy));
@@ -401,6 +473,8 @@ pub fn locate(input: &LocateInput<'_>, camera: &CameraIntrinsics, options: &Loca
         return Ok(loc);
     };
     loc.centre_mm = Some([q0[0], q0[1], q0[2] + dz * 0.5]);
+    let d = loc.distance_mm.unwrap_or(q0[2]);
+    loc.centre_on_ray_mm = Some(q0.map(|c| c * (1.0 + 0.5 * dz / d)));
     let corners = box_corners(q0, dx, dy, dz);
     loc.corners_mm = Some(corners);
     // Z > 0 for every corner: Zq > 0 is valid depth, and d_z only moves the back face away... unless the
@@ -415,9 +489,18 @@ pub fn locate(input: &LocateInput<'_>, camera: &CameraIntrinsics, options: &Loca
 pub fn box_corners(q0_mm: [f64; 3], dx_mm: f64, dy_mm: f64, dz_mm: f64) -> [[f64; 3]; 8] {
     let [xq, yq, zq] = q0_mm;
     let (hx, hy) = (dx_mm * 0.5, dy_mm * 0.5);
-    let face = |z: f64| [[xq - hx, yq + hy, z], [xq + hx, yq + hy, z], [xq + hx, yq - hy, z], [xq - hx, yq - hy, z]];
+    let face = |z: f64| {
+        [
+            [xq - hx, yq + hy, z],
+            [xq + hx, yq + hy, z],
+            [xq + hx, yq - hy, z],
+            [xq - hx, yq - hy, z],
+        ]
+    };
     let (back, front) = (face(zq + dz_mm), face(zq));
-    [back[0], back[1], back[2], back[3], front[0], front[1], front[2], front[3]]
+    [
+        back[0], back[1], back[2], back[3], front[0], front[1], front[2], front[3],
+    ]
 }
 
 /// The pixel of `mask` nearest (Euclidean) to crop coordinates `(x, y)`, first in row order on ties.
@@ -440,7 +523,14 @@ mod tests {
     use super::*;
 
     fn cam() -> CameraIntrinsics {
-        CameraIntrinsics { fx_px: 1000.0, fy_px: 800.0, cx_px: 100.0, cy_px: 50.0, width: 200, height: 120 }
+        CameraIntrinsics {
+            fx_px: 1000.0,
+            fy_px: 800.0,
+            cx_px: 100.0,
+            cy_px: 50.0,
+            width: 200,
+            height: 120,
+        }
     }
 
     /// A crop with I_C = the axis-aligned rectangle [x0, x1] x [y0, y1] (inclusive) and constant depth.
@@ -459,9 +549,24 @@ mod tests {
     fn rectangle_by_hand() {
         // Crop at (90, 40); I_C = columns 3..=12 (10 px), rows 2..=9 (8 px), Z = 500 mm everywhere.
         let (m, depth) = rect_input(3, 12, 2, 9, 500.0);
-        let crop = CropRect { x: 90, y: 40, width: 20, height: 16 };
-        let box_px = BoxPx { x0: 93.0, y0: 42.0, x1: 103.0, y1: 50.0 }; // centre (98, 46) -> pixel (98, 46)
-        let input = LocateInput { hull: &m, crop, depth_mm: &depth, box_px };
+        let crop = CropRect {
+            x: 90,
+            y: 40,
+            width: 20,
+            height: 16,
+        };
+        let box_px = BoxPx {
+            x0: 93.0,
+            y0: 42.0,
+            x1: 103.0,
+            y1: 50.0,
+        }; // centre (98, 46) -> pixel (98, 46)
+        let input = LocateInput {
+            hull: &m,
+            crop,
+            depth_mm: &depth,
+            box_px,
+        };
         let loc = locate(&input, &cam(), &LocateOptions::default()).unwrap();
         assert!(loc.flags.is_empty(), "{:?}", loc.flags);
         // A: column 93, rows 42..=49 (8 px) -> middle = 4th = row 45. B: row 42, columns 93..=102 -> 97.
@@ -482,6 +587,9 @@ mod tests {
         let dist = (1.0f64 + 6.25 + 250000.0).sqrt();
         assert!((loc.distance_mm.unwrap() - dist).abs() < 1e-9);
         assert!((loc.centre_mm.unwrap()[2] - (500.0 + 18.3863 / 2.0)).abs() < 1e-9);
+        let k = 1.0 + 18.3863 / 2.0 / dist;
+        let r = loc.centre_on_ray_mm.unwrap();
+        assert!((r[0] + k).abs() < 1e-9 && (r[1] + 2.5 * k).abs() < 1e-9 && (r[2] - 500.0 * k).abs() < 1e-9);
         let p = loc.corners_mm.unwrap();
         // P1 = (Xq - dx/2, Yq + dy/2, Zq + dz); P7 = (Xq + dx/2, Yq - dy/2, Zq).
         assert!((p[0][0] + 3.5).abs() < 1e-12 && p[0][1] == 0.0 && (p[0][2] - 518.3863).abs() < 1e-9);
@@ -496,9 +604,27 @@ mod tests {
     #[test]
     fn centre_to_centre_width_is_one_pixel_less() {
         let (m, depth) = rect_input(3, 12, 2, 9, 500.0);
-        let crop = CropRect { x: 90, y: 40, width: 20, height: 16 };
-        let input = LocateInput { hull: &m, crop, depth_mm: &depth, box_px: BoxPx { x0: 93.0, y0: 42.0, x1: 103.0, y1: 50.0 } };
-        let opt = LocateOptions { width_mode: WidthMode::PixelCentres, ..Default::default() };
+        let crop = CropRect {
+            x: 90,
+            y: 40,
+            width: 20,
+            height: 16,
+        };
+        let input = LocateInput {
+            hull: &m,
+            crop,
+            depth_mm: &depth,
+            box_px: BoxPx {
+                x0: 93.0,
+                y0: 42.0,
+                x1: 103.0,
+                y1: 50.0,
+            },
+        };
+        let opt = LocateOptions {
+            width_mode: WidthMode::PixelCentres,
+            ..Default::default()
+        };
         let loc = locate(&input, &cam(), &opt).unwrap();
         assert!((loc.dx_mm.unwrap() - 4.5).abs() < 1e-12); // 9 px * 0.5 mm
         assert!((loc.dy_mm.unwrap() - 4.375).abs() < 1e-12); // 7 px * 500/800
@@ -510,8 +636,23 @@ mod tests {
         let (m, mut depth) = rect_input(3, 12, 2, 9, 500.0);
         depth[(5 * 20 + 3) as usize] = 400.0; // A = (3, 5) in the crop
         depth[(5 * 20 + 12) as usize] = 600.0; // C = (12, 5)
-        let crop = CropRect { x: 90, y: 40, width: 20, height: 16 };
-        let input = LocateInput { hull: &m, crop, depth_mm: &depth, box_px: BoxPx { x0: 93.0, y0: 42.0, x1: 103.0, y1: 50.0 } };
+        let crop = CropRect {
+            x: 90,
+            y: 40,
+            width: 20,
+            height: 16,
+        };
+        let input = LocateInput {
+            hull: &m,
+            crop,
+            depth_mm: &depth,
+            box_px: BoxPx {
+                x0: 93.0,
+                y0: 42.0,
+                x1: 103.0,
+                y1: 50.0,
+            },
+        };
         let loc = locate(&input, &cam(), &LocateOptions::default()).unwrap();
         assert!((loc.dx_mm.unwrap() - 4.5).abs() < 1e-12, "{:?}", loc.dx_mm);
     }
@@ -521,8 +662,23 @@ mod tests {
         let (m, mut depth) = rect_input(3, 12, 2, 9, 500.0);
         depth[(5 * 20 + 3) as usize] = f32::NAN; // A
         depth[(6 * 20 + 8) as usize] = 0.0; // Q0 = box centre (98, 46) -> crop (8, 6)
-        let crop = CropRect { x: 90, y: 40, width: 20, height: 16 };
-        let input = LocateInput { hull: &m, crop, depth_mm: &depth, box_px: BoxPx { x0: 93.0, y0: 42.0, x1: 103.0, y1: 50.0 } };
+        let crop = CropRect {
+            x: 90,
+            y: 40,
+            width: 20,
+            height: 16,
+        };
+        let input = LocateInput {
+            hull: &m,
+            crop,
+            depth_mm: &depth,
+            box_px: BoxPx {
+                x0: 93.0,
+                y0: 42.0,
+                x1: 103.0,
+                y1: 50.0,
+            },
+        };
         let loc = locate(&input, &cam(), &LocateOptions::default()).unwrap();
         assert_eq!(loc.flags, vec![LocateFlag::MissingDepthA, LocateFlag::MissingDepthQ0]);
         assert_eq!(loc.dx_mm, None);
@@ -537,13 +693,43 @@ mod tests {
     fn all_depth_missing_and_empty_hull() {
         let (m, _) = rect_input(3, 12, 2, 9, 500.0);
         let depth = vec![f32::NAN; 320];
-        let crop = CropRect { x: 0, y: 0, width: 20, height: 16 };
-        let bx = BoxPx { x0: 3.0, y0: 2.0, x1: 13.0, y1: 10.0 };
-        let loc = locate(&LocateInput { hull: &m, crop, depth_mm: &depth, box_px: bx }, &cam(), &Default::default()).unwrap();
+        let crop = CropRect {
+            x: 0,
+            y: 0,
+            width: 20,
+            height: 16,
+        };
+        let bx = BoxPx {
+            x0: 3.0,
+            y0: 2.0,
+            x1: 13.0,
+            y1: 10.0,
+        };
+        let loc = locate(
+            &LocateInput {
+                hull: &m,
+                crop,
+                depth_mm: &depth,
+                box_px: bx,
+            },
+            &cam(),
+            &Default::default(),
+        )
+        .unwrap();
         assert!(loc.flags.contains(&LocateFlag::MissingDepthQ0) && loc.flags.contains(&LocateFlag::MissingDepthD));
         assert_eq!((loc.dx_mm, loc.dy_mm, loc.distance_mm), (None, None, None));
         let empty = GrayImage::new(20, 16);
-        let loc = locate(&LocateInput { hull: &empty, crop, depth_mm: &depth, box_px: bx }, &cam(), &Default::default()).unwrap();
+        let loc = locate(
+            &LocateInput {
+                hull: &empty,
+                crop,
+                depth_mm: &depth,
+                box_px: bx,
+            },
+            &cam(),
+            &Default::default(),
+        )
+        .unwrap();
         assert_eq!(loc.flags, vec![LocateFlag::EmptyHull]);
         assert_eq!(loc.a, None);
     }
@@ -551,10 +737,30 @@ mod tests {
     #[test]
     fn q0_outside_hull_takes_nearest_pixel() {
         let (m, depth) = rect_input(3, 12, 2, 9, 500.0);
-        let crop = CropRect { x: 90, y: 40, width: 20, height: 16 };
+        let crop = CropRect {
+            x: 90,
+            y: 40,
+            width: 20,
+            height: 16,
+        };
         // Centre (107.5, 46.5) -> pixel (107, 46) -> crop (17, 6); nearest I_C pixel is (12, 6).
-        let bx = BoxPx { x0: 105.0, y0: 42.0, x1: 110.0, y1: 51.0 };
-        let loc = locate(&LocateInput { hull: &m, crop, depth_mm: &depth, box_px: bx }, &cam(), &Default::default()).unwrap();
+        let bx = BoxPx {
+            x0: 105.0,
+            y0: 42.0,
+            x1: 110.0,
+            y1: 51.0,
+        };
+        let loc = locate(
+            &LocateInput {
+                hull: &m,
+                crop,
+                depth_mm: &depth,
+                box_px: bx,
+            },
+            &cam(),
+            &Default::default(),
+        )
+        .unwrap();
         assert_eq!(loc.flags, vec![LocateFlag::Q0OutsideHull]);
         assert_eq!(loc.q0_px, Some([102, 46]));
         assert!(loc.is_complete());
@@ -585,19 +791,80 @@ mod tests {
     #[test]
     fn size_mismatch_is_an_error() {
         let (m, depth) = rect_input(3, 12, 2, 9, 500.0);
-        let bx = BoxPx { x0: 3.0, y0: 2.0, x1: 13.0, y1: 10.0 };
-        let crop = CropRect { x: 0, y: 0, width: 21, height: 16 };
-        assert!(locate(&LocateInput { hull: &m, crop, depth_mm: &depth, box_px: bx }, &cam(), &Default::default()).is_err());
-        let crop = CropRect { x: 0, y: 0, width: 20, height: 16 };
-        assert!(locate(&LocateInput { hull: &m, crop, depth_mm: &depth[1..], box_px: bx }, &cam(), &Default::default()).is_err());
-        let crop = CropRect { x: 190, y: 0, width: 20, height: 16 };
-        assert!(locate(&LocateInput { hull: &m, crop, depth_mm: &depth, box_px: bx }, &cam(), &Default::default()).is_err());
+        let bx = BoxPx {
+            x0: 3.0,
+            y0: 2.0,
+            x1: 13.0,
+            y1: 10.0,
+        };
+        let crop = CropRect {
+            x: 0,
+            y: 0,
+            width: 21,
+            height: 16,
+        };
+        assert!(
+            locate(
+                &LocateInput {
+                    hull: &m,
+                    crop,
+                    depth_mm: &depth,
+                    box_px: bx
+                },
+                &cam(),
+                &Default::default()
+            )
+            .is_err()
+        );
+        let crop = CropRect {
+            x: 0,
+            y: 0,
+            width: 20,
+            height: 16,
+        };
+        assert!(
+            locate(
+                &LocateInput {
+                    hull: &m,
+                    crop,
+                    depth_mm: &depth[1..],
+                    box_px: bx
+                },
+                &cam(),
+                &Default::default()
+            )
+            .is_err()
+        );
+        let crop = CropRect {
+            x: 190,
+            y: 0,
+            width: 20,
+            height: 16,
+        };
+        assert!(
+            locate(
+                &LocateInput {
+                    hull: &m,
+                    crop,
+                    depth_mm: &depth,
+                    box_px: bx
+                },
+                &cam(),
+                &Default::default()
+            )
+            .is_err()
+        );
     }
 
     #[test]
     fn fit_dz_recovers_exact_coefficients() {
         let truth = [10.0, 0.003, 0.002, 0.05, 0.3];
-        let m = DzModel { beta: truth, rmse_mm: None, r2: None, n: None };
+        let m = DzModel {
+            beta: truth,
+            rmse_mm: None,
+            r2: None,
+            n: None,
+        };
         let mut s = Vec::new();
         for i in 0..7 {
             for j in 0..5 {
@@ -606,8 +873,8 @@ mod tests {
             }
         }
         let fit = fit_dz(&s).unwrap();
-        for k in 0..5 {
-            assert!((fit.beta[k] - truth[k]).abs() < 1e-8 * (1.0 + truth[k].abs()), "{:?}", fit.beta);
+        for (b, t) in fit.beta.iter().zip(truth) {
+            assert!((b - t).abs() < 1e-8 * (1.0 + t.abs()), "{:?}", fit.beta);
         }
         assert!(fit.rmse_mm.unwrap() < 1e-9);
         assert!((fit.r2.unwrap() - 1.0).abs() < 1e-12);
@@ -635,8 +902,15 @@ mod tests {
         assert!((fit.r2.unwrap() - (1.0 - rmse * rmse * 12.0 / tot)).abs() < 1e-12);
         // Least squares: residuals orthogonal to every column.
         for k in 0..5 {
-            let dot: f64 = s.iter().zip(&res).map(|(t, r)| [1.0, t.0 * t.0, t.1 * t.1, t.0, t.1][k] * r).sum();
-            assert!(dot.abs() < 1e-6 * (1.0 + s.iter().map(|t| t.0 * t.0).sum::<f64>()), "{k}: {dot}");
+            let dot: f64 = s
+                .iter()
+                .zip(&res)
+                .map(|(t, r)| [1.0, t.0 * t.0, t.1 * t.1, t.0, t.1][k] * r)
+                .sum();
+            assert!(
+                dot.abs() < 1e-6 * (1.0 + s.iter().map(|t| t.0 * t.0).sum::<f64>()),
+                "{k}: {dot}"
+            );
         }
     }
 
@@ -644,7 +918,9 @@ mod tests {
     fn fit_dz_rejects_bad_data() {
         assert!(fit_dz(&[(1.0, 2.0, 3.0); 4]).is_err());
         assert!(fit_dz(&[(60.0, 60.0, 50.0); 10]).is_err()); // one size only: degenerate
-        let mut s: Vec<_> = (0..10).map(|i| (50.0 + i as f64, 60.0 - i as f64 * 0.7, 40.0)).collect();
+        let mut s: Vec<_> = (0..10)
+            .map(|i| (50.0 + i as f64, 60.0 - i as f64 * 0.7, 40.0))
+            .collect();
         s[3].2 = f64::NAN;
         assert!(fit_dz(&s).unwrap_err().to_string().contains("sample 4"));
     }

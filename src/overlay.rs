@@ -73,13 +73,18 @@ fn clip_segment(p: [f64; 2], q: [f64; 2], w: f64, h: f64) -> Option<([f64; 2], [
 
 /// Draws a line between two points (pixel coordinates, pixel centres at integers), `thickness` px wide.
 pub fn draw_line(img: &mut RgbImage, p: [f64; 2], q: [f64; 2], thickness: u32, c: Rgb<u8>) {
-    let Some((p, q)) = clip_segment(p, q, img.width() as f64, img.height() as f64) else { return };
+    let Some((p, q)) = clip_segment(p, q, img.width() as f64, img.height() as f64) else {
+        return;
+    };
     let steps = (q[0] - p[0]).abs().max((q[1] - p[1]).abs()).ceil().max(1.0) as i64;
     let r = thickness.max(1) as i64;
     let (lo, hi) = (-(r - 1) / 2, r / 2);
     for s in 0..=steps {
         let t = s as f64 / steps as f64;
-        let (x, y) = ((p[0] + t * (q[0] - p[0])).round() as i64, (p[1] + t * (q[1] - p[1])).round() as i64);
+        let (x, y) = (
+            (p[0] + t * (q[0] - p[0])).round() as i64,
+            (p[1] + t * (q[1] - p[1])).round() as i64,
+        );
         for oy in lo..=hi {
             for ox in lo..=hi {
                 put(img, x + ox, y + oy, c);
@@ -109,7 +114,9 @@ pub fn draw_text(img: &mut RgbImage, x: i64, y: i64, text: &str, scale: u32, c: 
     let n = text.chars().count() as i64;
     fill_rect(img, x - s, y - s, x + n * 4 * s, y + 6 * s, Rgb([0, 0, 0]));
     for (k, ch) in text.chars().enumerate() {
-        let Some((_, rows)) = FONT.iter().find(|(f, _)| *f == ch) else { continue };
+        let Some((_, rows)) = FONT.iter().find(|(f, _)| *f == ch) else {
+            continue;
+        };
         let ox = x + k as i64 * 4 * s;
         for (ry, bits) in rows.iter().enumerate() {
             for bx in 0..3 {
@@ -131,8 +138,19 @@ pub fn draw_detection(img: &mut RgbImage, b: &BoxPx, score: f32, c: Rgb<u8>) {
     let text = format!("{:.2}", score.clamp(-9.99, 9.99));
     let text_h = 6 * scale as i64;
     let top = b.y0.clamp(-1e6, 1e6) as i64;
-    let y = if top - text_h - 1 >= 0 { top - text_h } else { top + 2 * scale as i64 };
-    draw_text(img, b.x0.clamp(0.0, 1e6) as i64 + scale as i64, y.max(scale as i64), &text, scale, c);
+    let y = if top - text_h > 0 {
+        top - text_h
+    } else {
+        top + 2 * scale as i64
+    };
+    draw_text(
+        img,
+        b.x0.clamp(0.0, 1e6) as i64 + scale as i64,
+        y.max(scale as i64),
+        &text,
+        scale,
+        c,
+    );
 }
 
 /// Draws a 3D box from its projected corners p1..p8 (order as in [`crate::locate`]): back face
@@ -178,15 +196,19 @@ pub fn tint_mask(img: &mut RgbImage, crop: &CropRect, mask: &GrayImage, colour: 
 /// The turbo colour map (Google's polynomial fit) at `t` in 0..1.
 pub fn turbo(t: f64) -> Rgb<u8> {
     let x = t.clamp(0.0, 1.0);
-    let r = 0.13572138 + x * (4.61539260 + x * (-42.66032258 + x * (132.13108234 + x * (-152.94239396 + x * 59.28637943))));
+    let r =
+        0.13572138 + x * (4.61539260 + x * (-42.66032258 + x * (132.13108234 + x * (-152.94239396 + x * 59.28637943))));
     let g = 0.09140261 + x * (2.19418839 + x * (4.84296658 + x * (-14.18503333 + x * (4.27729857 + x * 2.82956604))));
-    let b = 0.10667330 + x * (12.64194608 + x * (-60.58204836 + x * (110.36276771 + x * (-89.90310912 + x * 27.34824973))));
+    let b =
+        0.10667330 + x * (12.64194608 + x * (-60.58204836 + x * (110.36276771 + x * (-89.90310912 + x * 27.34824973))));
     let q = |v: f64| (v.clamp(0.0, 1.0) * 255.0).round() as u8;
     Rgb([q(r), q(g), q(b)])
 }
 
-/// Renders depth (row-major, mm; NaN, ±inf, 0 and negatives are missing) as turbo colours, near = blue,
-/// far = red, over `range_mm` (default: the 2nd to 98th percentile of the valid depth); missing is black.
+/// Renders depth (row-major, mm; NaN, ±inf, 0 and negatives are missing) in turbo colours, near = red,
+/// far = blue, over `range_mm` = (near, far) (default: the 1st and 99th percentiles of the valid depth);
+/// missing pixels are black. Colours follow inverse depth, as disparity does, so that near fruit get
+/// most of the scale, and stay within turbo's bright middle (0.1..0.95) so that no depth looks missing.
 pub fn depth_colour_map(depth_mm: &[f32], width: u32, height: u32, range_mm: Option<(f32, f32)>) -> Result<RgbImage> {
     if depth_mm.len() != width as usize * height as usize {
         return Err(Error::invalid(format!(
@@ -195,24 +217,31 @@ pub fn depth_colour_map(depth_mm: &[f32], width: u32, height: u32, range_mm: Opt
         )));
     }
     let valid = |z: f32| z.is_finite() && z > 0.0;
-    let (lo, hi) = match range_mm {
-        Some(r) => r,
+    let (near, far) = match range_mm {
+        Some((a, b)) if valid(a) && valid(b) => (a.min(b) as f64, a.max(b) as f64),
+        Some(r) => {
+            return Err(Error::invalid(format!(
+                "overlay: depth range {r:?} is not two positive numbers"
+            )));
+        }
         None => {
             let mut v: Vec<f32> = depth_mm.iter().copied().filter(|&z| valid(z)).collect();
             if v.is_empty() {
-                (0.0, 1.0)
+                (1.0, 2.0)
             } else {
                 v.sort_unstable_by(f32::total_cmp);
-                let at = |q: f64| v[((v.len() - 1) as f64 * q).round() as usize];
-                (at(0.02), at(0.98))
+                let at = |q: f64| v[((v.len() - 1) as f64 * q).round() as usize] as f64;
+                (at(0.01), at(0.99))
             }
         }
     };
-    let span = (hi - lo).max(1e-6) as f64;
+    let (inv_near, inv_far) = (1.0 / near, 1.0 / far);
+    let span = (inv_near - inv_far).max(1e-12);
     let mut img = RgbImage::new(width, height);
     for (p, &z) in img.pixels_mut().zip(depth_mm) {
         if valid(z) {
-            *p = turbo((z - lo) as f64 / span);
+            let t = ((1.0 / z as f64 - inv_far) / span).clamp(0.0, 1.0);
+            *p = turbo(0.1 + 0.85 * t);
         }
     }
     Ok(img)
@@ -255,11 +284,31 @@ mod tests {
         assert_eq!(*img.get_pixel(3, 2), Rgb([255, 255, 255]));
         assert_eq!(*img.get_pixel(7, 4), Rgb([0, 0, 0]));
         assert_eq!(*img.get_pixel(6, 4), Rgb([255, 255, 255]));
-        draw_box_2d(&mut img, &BoxPx { x0: 20.0, y0: 10.0, x1: 30.0, y1: 20.0 }, 1, BOX_2D);
+        draw_box_2d(
+            &mut img,
+            &BoxPx {
+                x0: 20.0,
+                y0: 10.0,
+                x1: 30.0,
+                y1: 20.0,
+            },
+            1,
+            BOX_2D,
+        );
         assert_eq!(*img.get_pixel(20, 15), BOX_2D);
         assert_eq!(*img.get_pixel(29, 15), BOX_2D);
         assert_eq!(*img.get_pixel(25, 15), Rgb([0, 0, 0]));
-        draw_detection(&mut img, &BoxPx { x0: -5.0, y0: -5.0, x1: 1e7, y1: 1e7 }, 0.87, BOX_2D);
+        draw_detection(
+            &mut img,
+            &BoxPx {
+                x0: -5.0,
+                y0: -5.0,
+                x1: 1e7,
+                y1: 1e7,
+            },
+            0.87,
+            BOX_2D,
+        );
     }
 
     #[test]
@@ -267,13 +316,21 @@ mod tests {
         assert_eq!(turbo(0.0), Rgb([35, 23, 27]));
         let far = turbo(1.0);
         assert!(far[0] > 100 && far[2] < 30, "{far:?}");
-        let d = [f32::NAN, 0.0, 500.0, 1000.0];
-        let m = depth_colour_map(&d, 2, 2, Some((500.0, 1000.0))).unwrap();
+        let d = [f32::NAN, 0.0, 500.0, 1000.0, 2000.0, 4000.0];
+        let m = depth_colour_map(&d, 3, 2, Some((500.0, 2000.0))).unwrap();
         assert_eq!(*m.get_pixel(0, 0), Rgb([0, 0, 0]));
         assert_eq!(*m.get_pixel(1, 0), Rgb([0, 0, 0]));
-        assert_eq!(*m.get_pixel(0, 1), turbo(0.0));
-        assert_eq!(*m.get_pixel(1, 1), turbo(1.0));
-        assert!(depth_colour_map(&d, 3, 2, None).is_err());
+        assert_eq!(*m.get_pixel(2, 0), turbo(0.95)); // near
+        // 1000 mm: inverse depth 1/3 of the way from 1/2000 to 1/500.
+        assert_eq!(*m.get_pixel(0, 1), turbo(0.1 + 0.85 / 3.0));
+        assert_eq!(*m.get_pixel(1, 1), turbo(0.1)); // far
+        assert_eq!(*m.get_pixel(2, 1), turbo(0.1)); // beyond far: clamped
+        assert!(depth_colour_map(&d, 4, 2, None).is_err());
+        assert!(depth_colour_map(&d, 3, 2, Some((0.0, 1.0))).is_err());
+        // Default range: percentiles of the valid values; nothing valid is still an image.
+        let m = depth_colour_map(&d, 3, 2, None).unwrap();
+        assert_eq!(*m.get_pixel(2, 0), turbo(0.95));
+        assert!(depth_colour_map(&[f32::NAN; 4], 2, 2, None).is_ok());
     }
 
     #[test]
@@ -281,10 +338,29 @@ mod tests {
         let mut img = RgbImage::from_pixel(10, 10, Rgb([100, 100, 100]));
         let mut m = GrayImage::new(4, 4);
         m.put_pixel(1, 1, image::Luma([255]));
-        let crop = CropRect { x: 8, y: 8, width: 4, height: 4 }; // partly outside: clipped
+        let crop = CropRect {
+            x: 8,
+            y: 8,
+            width: 4,
+            height: 4,
+        }; // partly outside: clipped
         tint_mask(&mut img, &crop, &m, Rgb([200, 0, 0]), 0.5).unwrap();
         assert_eq!(*img.get_pixel(9, 9), Rgb([150, 50, 50]));
         assert_eq!(*img.get_pixel(8, 8), Rgb([100, 100, 100]));
-        assert!(tint_mask(&mut img, &CropRect { x: 0, y: 0, width: 3, height: 4 }, &m, BACK, 0.5).is_err());
+        assert!(
+            tint_mask(
+                &mut img,
+                &CropRect {
+                    x: 0,
+                    y: 0,
+                    width: 3,
+                    height: 4
+                },
+                &m,
+                BACK,
+                0.5
+            )
+            .is_err()
+        );
     }
 }

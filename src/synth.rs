@@ -104,6 +104,10 @@ pub struct SceneConfig {
     pub n_leaves: usize,
     /// Disparity noise σ_d, px (0 = exact depth where valid).
     pub disparity_noise_px: f64,
+    /// Largest angle between the optical axis and the ray to a fruit centre, horizontally and vertically,
+    /// degrees (None = anywhere in the frame). The paper's d_x = X_C - X_A shrinks off axis
+    /// ([`crate::locate::DiameterMode`]), so experiments on it may want fruit near the axis.
+    pub max_off_axis_deg: Option<f64>,
     /// The camera; the frame has its size.
     pub camera: CameraIntrinsics,
 }
@@ -121,6 +125,7 @@ impl Default for SceneConfig {
             occluded_share: 0.5,
             n_leaves: 70,
             disparity_noise_px: 0.05,
+            max_off_axis_deg: None,
             camera: ZED2_FHD,
         }
     }
@@ -174,11 +179,11 @@ impl Fruit {
     fn hit(&self, cam: &CameraIntrinsics, u: f64, v: f64) -> Option<f64> {
         let d = [(u - cam.cx_px) / cam.fx_px, (v - cam.cy_px) / cam.fy_px, 1.0];
         let (mut a, mut b, mut c) = (0.0, 0.0, -1.0);
-        for i in 0..3 {
-            let inv = 1.0 / (self.r[i] * self.r[i]);
-            a += d[i] * d[i] * inv;
-            b += -2.0 * d[i] * self.c[i] * inv;
-            c += self.c[i] * self.c[i] * inv;
+        for ((di, ci), ri) in d.iter().zip(&self.c).zip(&self.r) {
+            let inv = 1.0 / (ri * ri);
+            a += di * di * inv;
+            b += -2.0 * di * ci * inv;
+            c += ci * ci * inv;
         }
         let disc = b * b - 4.0 * a * c;
         if disc < 0.0 {
@@ -240,7 +245,18 @@ impl SceneConfig {
         if !(0.0..=1.0).contains(&self.missing_fraction) || !(0.0..=1.0).contains(&self.occluded_share) {
             return bad("missing_fraction and occluded_share must lie in 0..1".into());
         }
-        if !(0.0..0.5).contains(&self.aspect_spread) || !(self.dz_spread_mm >= 0.0) || !(self.disparity_noise_px >= 0.0) {
+        if self.max_off_axis_deg.is_some_and(|d| !(d > 0.0 && d < 90.0)) {
+            return bad(format!(
+                "max_off_axis_deg {:?} must lie in (0, 90)",
+                self.max_off_axis_deg
+            ));
+        }
+        if !(0.0..0.5).contains(&self.aspect_spread)
+            || self.dz_spread_mm.is_nan()
+            || self.dz_spread_mm < 0.0
+            || self.disparity_noise_px.is_nan()
+            || self.disparity_noise_px < 0.0
+        {
             return bad("aspect_spread must be in 0..0.5, dz_spread_mm and disparity_noise_px non-negative".into());
         }
         let side = self.diameter_px.1 + 40.0;
@@ -280,15 +296,32 @@ pub fn generate(cfg: &SceneConfig) -> Result<Scene> {
         let dz = dz_model.dz_mm(dx, dy) + rng.range(-cfg.dz_spread_mm, cfg.dz_spread_mm);
         let rad = 0.5 * d_px * dy.max(dx) / dx;
         let margin = rad + 12.0;
-        let uc = rng.range(margin, w as f64 - margin);
-        let vc = rng.range(margin, h as f64 - margin);
-        if discs.iter().any(|&(u, v, r)| ((u - uc).powi(2) + (v - vc).powi(2)).sqrt() < r + rad + 16.0) {
+        let (mut u_lo, mut u_hi, mut v_lo, mut v_hi) = (margin, w as f64 - margin, margin, h as f64 - margin);
+        if let Some(deg) = cfg.max_off_axis_deg {
+            let t = deg.to_radians().tan();
+            (u_lo, u_hi) = (u_lo.max(cam.cx_px - t * cam.fx_px), u_hi.min(cam.cx_px + t * cam.fx_px));
+            (v_lo, v_hi) = (v_lo.max(cam.cy_px - t * cam.fy_px), v_hi.min(cam.cy_px + t * cam.fy_px));
+        }
+        if u_lo > u_hi || v_lo > v_hi {
+            continue;
+        }
+        let uc = rng.range(u_lo, u_hi);
+        let vc = rng.range(v_lo, v_hi);
+        if discs
+            .iter()
+            .any(|&(u, v, r)| ((u - uc).powi(2) + (v - vc).powi(2)).sqrt() < r + rad + 16.0)
+        {
             continue;
         }
         let z = cam.fx_px * dx / d_px;
         let c = [(uc - cam.cx_px) * z / cam.fx_px, (vc - cam.cy_px) * z / cam.fy_px, z];
         let colour = [rng.range(225.0, 250.0), rng.range(105.0, 150.0), rng.range(5.0, 35.0)];
-        fruits.push(Fruit { c, r: [dx / 2.0, dy / 2.0, dz / 2.0], colour, tex_seed: rng.next_u64() });
+        fruits.push(Fruit {
+            c,
+            r: [dx / 2.0, dy / 2.0, dz / 2.0],
+            colour,
+            tex_seed: rng.next_u64(),
+        });
         discs.push((uc, vc, rad));
     }
     let z_far = fruits.iter().map(|f| f.c[2] + f.r[2]).fold(600.0, f64::max);
@@ -300,7 +333,11 @@ pub fn generate(cfg: &SceneConfig) -> Result<Scene> {
         let half_wid = half_len * rng.range(0.28, 0.42);
         let g = 0.15 * z0 / cam.fx_px; // gentle tilt: up to ~0.15 mm of depth per mm across
         let shade = rng.range(0.6, 1.1);
-        let colour = [rng.range(35.0, 80.0) * shade, rng.range(100.0, 165.0) * shade, rng.range(25.0, 65.0) * shade];
+        let colour = [
+            rng.range(35.0, 80.0) * shade,
+            rng.range(100.0, 165.0) * shade,
+            rng.range(25.0, 65.0) * shade,
+        ];
         Leaf {
             uc,
             vc,
@@ -359,7 +396,9 @@ pub fn generate(cfg: &SceneConfig) -> Result<Scene> {
         let (x0, y0, x1, y1) = l.bbox(w, h);
         for y in y0..y1 {
             for x in x0..x1 {
-                let Some((z, t)) = l.hit(x as f64, y as f64) else { continue };
+                let Some((z, t)) = l.hit(x as f64, y as f64) else {
+                    continue;
+                };
                 let i = (y * w + x) as usize;
                 if z <= 0.0 || z >= zbuf[i] {
                     continue;
@@ -409,7 +448,12 @@ pub fn generate(cfg: &SceneConfig) -> Result<Scene> {
     let mut truths = Vec::with_capacity(fruits.len());
     for (fi, f) in fruits.iter().enumerate() {
         let (sx0, sy0, sx1, sy1, count) = silhouettes[fi];
-        let box_px = BoxPx { x0: sx0 as f64, y0: sy0 as f64, x1: sx1 as f64 + 1.0, y1: sy1 as f64 + 1.0 };
+        let box_px = BoxPx {
+            x0: sx0 as f64,
+            y0: sy0 as f64,
+            x1: sx1 as f64 + 1.0,
+            y1: sy1 as f64 + 1.0,
+        };
         let (cu, cv) = box_px.centre_pixel();
         let z = f.hit(&cam, cu as f64, cv as f64).unwrap_or(f.c[2] - f.r[2]);
         let surface = cam.back_project(cu as f64, cv as f64, z);
@@ -480,7 +524,14 @@ pub fn generate(cfg: &SceneConfig) -> Result<Scene> {
             }
         })
         .collect();
-    Ok(Scene { rgb, depth_mm, depth_true_mm, label, camera: cam, fruits: truths })
+    Ok(Scene {
+        rgb,
+        depth_mm,
+        depth_true_mm,
+        label,
+        camera: cam,
+        fruits: truths,
+    })
 }
 
 fn punch_disc(missing: &mut [bool], w: u32, h: u32, u: f64, v: f64, r: f64) {
@@ -525,7 +576,13 @@ impl Scene {
     pub fn depth_u16(&self) -> Vec<u16> {
         self.depth_mm
             .iter()
-            .map(|&z| if z.is_finite() && z > 0.0 { z.round().clamp(1.0, 65534.0) as u16 } else { 0 })
+            .map(|&z| {
+                if z.is_finite() && z > 0.0 {
+                    z.round().clamp(1.0, 65534.0) as u16
+                } else {
+                    0
+                }
+            })
             .collect()
     }
 
@@ -583,8 +640,12 @@ impl Scene {
 
 /// Writes u16 depth (mm) as a 16-bit gray PNG, atomically.
 pub fn save_depth_u16_png(path: &Path, width: u32, height: u32, depth: Vec<u16>) -> Result<()> {
-    let img: ImageBuffer<Luma<u16>, Vec<u16>> = ImageBuffer::from_raw(width, height, depth)
-        .ok_or_else(|| Error::invalid(format!("{}: depth buffer does not match {width}x{height}", path.display())))?;
+    let img: ImageBuffer<Luma<u16>, Vec<u16>> = ImageBuffer::from_raw(width, height, depth).ok_or_else(|| {
+        Error::invalid(format!(
+            "{}: depth buffer does not match {width}x{height}",
+            path.display()
+        ))
+    })?;
     let mut buf = Vec::new();
     img.write_to(&mut std::io::Cursor::new(&mut buf), image::ImageFormat::Png)
         .map_err(|e| Error::file(path, format!("PNG encoding: {e}")))?;
@@ -596,8 +657,21 @@ mod tests {
     use super::*;
 
     fn small() -> SceneConfig {
-        let camera = CameraIntrinsics { fx_px: 530.0, fy_px: 530.0, cx_px: 320.0, cy_px: 240.0, width: 640, height: 480 };
-        SceneConfig { n_fruit: 3, diameter_px: (60.0, 90.0), n_leaves: 10, camera, ..Default::default() }
+        let camera = CameraIntrinsics {
+            fx_px: 530.0,
+            fy_px: 530.0,
+            cx_px: 320.0,
+            cy_px: 240.0,
+            width: 640,
+            height: 480,
+        };
+        SceneConfig {
+            n_fruit: 3,
+            diameter_px: (60.0, 90.0),
+            n_leaves: 10,
+            camera,
+            ..Default::default()
+        }
     }
 
     #[test]
@@ -616,7 +690,12 @@ mod tests {
         let a = generate(&small()).unwrap();
         let b = generate(&small()).unwrap();
         assert_eq!(a.rgb, b.rgb);
-        assert!(a.depth_mm.iter().zip(&b.depth_mm).all(|(x, y)| x.to_bits() == y.to_bits()));
+        assert!(
+            a.depth_mm
+                .iter()
+                .zip(&b.depth_mm)
+                .all(|(x, y)| x.to_bits() == y.to_bits())
+        );
         let c = generate(&SceneConfig { seed: 2, ..small() }).unwrap();
         assert_ne!(a.rgb, c.rgb);
     }
@@ -631,11 +710,18 @@ mod tests {
             assert!(wpx > 55.0 && wpx < 100.0, "fruit {i}: {wpx} px");
             // The projected width of the ellipsoid at its centre depth is about its pixel width.
             let expect = cfg.camera.fx_px * f.diameters_mm[0] / f.centre_mm[2];
-            assert!((wpx - expect).abs() < 0.08 * expect + 2.0, "fruit {i}: {wpx} vs {expect}");
+            assert!(
+                (wpx - expect).abs() < 0.08 * expect + 2.0,
+                "fruit {i}: {wpx} vs {expect}"
+            );
             // The surface point lies in front of the centre by at most the Z radius.
             let dz = f.centre_mm[2] - f.surface_mm[2];
             assert!(dz > 0.0 && dz <= f.diameters_mm[2] / 2.0 + 1e-6, "fruit {i}: {dz}");
-            assert!(f.depth_missing_fraction >= cfg.missing_fraction - 1e-9, "{}", f.depth_missing_fraction);
+            assert!(
+                f.depth_missing_fraction >= cfg.missing_fraction - 1e-9,
+                "{}",
+                f.depth_missing_fraction
+            );
             assert!(f.visible_fraction > 0.3 && f.visible_fraction <= 1.0);
             // The true depth at a visible fruit pixel is the ellipsoid's.
             let idx = s.label.iter().position(|&l| l == i as i16).unwrap();
@@ -650,9 +736,15 @@ mod tests {
 
     #[test]
     fn impossible_layout_is_an_error() {
-        let cfg = SceneConfig { n_fruit: 200, ..small() };
+        let cfg = SceneConfig {
+            n_fruit: 200,
+            ..small()
+        };
         assert!(generate(&cfg).unwrap_err().to_string().contains("cannot place"));
-        let cfg = SceneConfig { missing_fraction: 1.5, ..small() };
+        let cfg = SceneConfig {
+            missing_fraction: 1.5,
+            ..small()
+        };
         assert!(generate(&cfg).is_err());
     }
 }

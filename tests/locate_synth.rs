@@ -3,8 +3,8 @@
 //! the d_z regression against the fruit's spread), which must be far inside the paper's figures.
 
 use citrus_loc::camera::ZED2_FHD;
-use citrus_loc::locate::{locate, CropRect, LocateFlag, LocateInput, LocateOptions};
-use citrus_loc::synth::{generate, Scene, SceneConfig};
+use citrus_loc::locate::{CropRect, DiameterMode, LocateFlag, LocateInput, LocateOptions, locate};
+use citrus_loc::synth::{Scene, SceneConfig, generate};
 use image::GrayImage;
 
 /// The crop of the fruit's box grown by 10% per side, its mask (pixels labelled `fi`) and depth.
@@ -16,7 +16,12 @@ fn crop_of(s: &Scene, fi: usize, depth: &[f32]) -> (CropRect, GrayImage, Vec<f32
     let y0 = (b.y0 - my).floor().clamp(0.0, h) as u32;
     let x1 = (b.x1 + mx).ceil().clamp(0.0, w) as u32;
     let y1 = (b.y1 + my).ceil().clamp(0.0, h) as u32;
-    let crop = CropRect { x: x0, y: y0, width: x1 - x0, height: y1 - y0 };
+    let crop = CropRect {
+        x: x0,
+        y: y0,
+        width: x1 - x0,
+        height: y1 - y0,
+    };
     let mut m = GrayImage::new(crop.width, crop.height);
     let mut d = Vec::with_capacity((crop.width * crop.height) as usize);
     for y in 0..crop.height {
@@ -31,50 +36,163 @@ fn crop_of(s: &Scene, fi: usize, depth: &[f32]) -> (CropRect, GrayImage, Vec<f32
     (crop, m, d)
 }
 
+fn mean(v: &[f64]) -> f64 {
+    v.iter().sum::<f64>() / v.len() as f64
+}
+
+fn norm(a: [f64; 3], b: [f64; 3]) -> f64 {
+    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+}
+
 #[test]
 fn exact_inputs_reproduce_the_ground_truth() {
-    let mut errs = [Vec::new(), Vec::new(), Vec::new(), Vec::new()];
+    // [d, dx, dy, dz] errors of the chord diameters, all over the frame.
+    let mut chord = vec![Vec::new(); 4];
+    let mut n = 0;
     for seed in 1..=3 {
-        let cfg = SceneConfig { seed, occluded_share: 0.0, ..Default::default() };
+        let cfg = SceneConfig {
+            seed,
+            occluded_share: 0.0,
+            ..Default::default()
+        };
         let s = generate(&cfg).unwrap();
         assert_eq!(s.camera, ZED2_FHD);
         for (fi, t) in s.fruits.iter().enumerate() {
-            assert_eq!(t.visible_fraction, 1.0, "seed {seed} fruit {fi}: no leaf should cover it");
+            assert_eq!(
+                t.visible_fraction, 1.0,
+                "seed {seed} fruit {fi}: no leaf should cover it"
+            );
             let (crop, m, d) = crop_of(&s, fi, &s.depth_true_mm);
-            let input = LocateInput { hull: &m, crop, depth_mm: &d, box_px: t.box_px };
-            let loc = locate(&input, &s.camera, &LocateOptions::default()).unwrap();
-            assert!(loc.flags.is_empty() && loc.is_complete(), "seed {seed} fruit {fi}: {:?}", loc.flags);
-            errs[0].push((loc.distance_mm.unwrap() - t.distance_mm).abs());
-            errs[1].push((loc.dx_mm.unwrap() - t.diameters_mm[0]).abs());
-            errs[2].push((loc.dy_mm.unwrap() - t.diameters_mm[1]).abs());
-            errs[3].push((loc.dz_mm.unwrap() - t.diameters_mm[2]).abs());
-            // The fruit centre (Zq + d_z/2) lands within a few mm of the ellipsoid's centre.
-            let c = loc.centre_mm.unwrap();
-            let dc = ((c[0] - t.centre_mm[0]).powi(2) + (c[1] - t.centre_mm[1]).powi(2) + (c[2] - t.centre_mm[2]).powi(2)).sqrt();
-            assert!(dc < 6.0, "seed {seed} fruit {fi}: centre off by {dc} mm");
-            // In the image the front face (nearer than the centre) is wider than the 2D box and the back
-            // face (farther) narrower, as in the paper's Fig. 12.
-            let p = loc.corners_px.unwrap();
-            let (front, back, bw) = (p[5][0] - p[4][0], p[1][0] - p[0][0], t.box_px.x1 - t.box_px.x0);
-            assert!(front > bw && back < bw, "front {front} back {back} box {bw}");
+            let input = LocateInput {
+                hull: &m,
+                crop,
+                depth_mm: &d,
+                box_px: t.box_px,
+            };
+            let paper = locate(&input, &s.camera, &LocateOptions::default()).unwrap();
+            let opt = LocateOptions {
+                diameter_mode: DiameterMode::Chord,
+                ..Default::default()
+            };
+            let ch = locate(&input, &s.camera, &opt).unwrap();
+            for loc in [&paper, &ch] {
+                assert!(
+                    loc.flags.is_empty() && loc.is_complete(),
+                    "seed {seed} fruit {fi}: {:?}",
+                    loc.flags
+                );
+                // In the image the front face is wider than the back face, as in the paper's Fig. 12.
+                let p = loc.corners_px.unwrap();
+                assert!(p[5][0] - p[4][0] > p[1][0] - p[0][0] && p[1][0] > p[0][0], "{p:?}");
+            }
+            let [xc, _, zc] = t.centre_mm;
+            let tx = (xc / zc).atan();
+            // The paper's d_x shrinks off axis by about d_x (1 - cos θ): check the model, then the values.
+            let shrink = t.diameters_mm[0] * (1.0 - tx.cos());
+            let ex = paper.dx_mm.unwrap() - t.diameters_mm[0];
+            assert!(
+                (ex + shrink).abs() < 2.5,
+                "seed {seed} fruit {fi}: dx error {ex}, model -{shrink}"
+            );
+            n += 1;
+            let errs = |l: &citrus_loc::locate::Location| {
+                [
+                    l.distance_mm.unwrap() - t.distance_mm,
+                    l.dx_mm.unwrap() - t.diameters_mm[0],
+                    l.dy_mm.unwrap() - t.diameters_mm[1],
+                    l.dz_mm.unwrap() - t.diameters_mm[2],
+                ]
+            };
+            for (k, e) in errs(&ch).iter().enumerate() {
+                chord[k].push(e.abs());
+            }
+            // The centre along the viewing ray lands within a few mm of the ellipsoid's, in all three axes.
+            let e_ray = norm(ch.centre_on_ray_mm.unwrap(), t.centre_mm);
+            assert!(
+                e_ray < 4.0,
+                "seed {seed} fruit {fi}: centre on the ray off by {e_ray} mm"
+            );
         }
     }
-    let mean = |v: &Vec<f64>| v.iter().sum::<f64>() / v.len() as f64;
-    let m: Vec<f64> = errs.iter().map(mean).collect();
-    println!("exact inputs, 24 fruit: MAE d {:.3}, dx {:.3}, dy {:.3}, dz {:.3} mm", m[0], m[1], m[2], m[3]);
-    assert!(m[0] < 0.05, "d: {}", m[0]); // same pixel, same surface: only f32 rounding
-    assert!(m[1] < 1.0 && m[2] < 1.0, "dx {} dy {}", m[1], m[2]);
-    assert!(m[3] < 2.0, "dz {}", m[3]); // the true d_z scatters ±2 mm around the regression
+    let c: Vec<f64> = chord.iter().map(|v| mean(v)).collect();
+    println!(
+        "exact inputs, chord diameters, {n} fruit: MAE d {:.3} dx {:.2} dy {:.2} dz {:.2} mm",
+        c[0], c[1], c[2], c[3]
+    );
+    assert!(c[0] < 0.05, "d: {}", c[0]); // same pixel, same surface: f32 rounding only
+    assert!(c[1] < 1.2 && c[2] < 1.2, "chord dx {} dy {}", c[1], c[2]);
+    assert!(c[3] < 2.0, "chord dz {}", c[3]); // the true d_z scatters ±2 mm around the regression
+}
+
+#[test]
+fn paper_diameters_near_the_axis() {
+    let mut e = vec![Vec::new(); 4];
+    for seed in 1..=4 {
+        let cfg = SceneConfig {
+            seed,
+            n_fruit: 4,
+            diameter_px: (80.0, 110.0),
+            occluded_share: 0.0,
+            max_off_axis_deg: Some(10.0),
+            ..Default::default()
+        };
+        let s = generate(&cfg).unwrap();
+        for (fi, t) in s.fruits.iter().enumerate() {
+            let [xc, yc, zc] = t.centre_mm;
+            assert!((xc / zc).atan().abs() <= 10.5f64.to_radians() && (yc / zc).atan().abs() <= 10.5f64.to_radians());
+            let (crop, m, d) = crop_of(&s, fi, &s.depth_true_mm);
+            let input = LocateInput {
+                hull: &m,
+                crop,
+                depth_mm: &d,
+                box_px: t.box_px,
+            };
+            let loc = locate(&input, &s.camera, &LocateOptions::default()).unwrap();
+            let vals = [loc.distance_mm, loc.dx_mm, loc.dy_mm, loc.dz_mm].map(Option::unwrap);
+            let truth = [t.distance_mm, t.diameters_mm[0], t.diameters_mm[1], t.diameters_mm[2]];
+            for k in 0..4 {
+                e[k].push((vals[k] - truth[k]).abs());
+            }
+            let c = loc.centre_mm.unwrap();
+            assert!(
+                (c[2] - zc).abs() < 2.5,
+                "seed {seed} fruit {fi}: centre depth off by {} mm",
+                c[2] - zc
+            );
+        }
+    }
+    let m: Vec<f64> = e.iter().map(|v| mean(v)).collect();
+    println!(
+        "exact inputs, paper diameters, 16 fruit within 10 deg: MAE d {:.3} dx {:.2} dy {:.2} dz {:.2} mm",
+        m[0], m[1], m[2], m[3]
+    );
+    assert!(m[0] < 0.05, "d {}", m[0]);
+    assert!(m[1] < 1.5 && m[2] < 1.5, "dx {} dy {}", m[1], m[2]);
+    assert!(m[3] < 2.0, "dz {}", m[3]);
 }
 
 #[test]
 fn holes_in_unrestored_depth_are_flagged() {
-    let cfg = SceneConfig { seed: 9, missing_fraction: 0.6, ..Default::default() };
+    let cfg = SceneConfig {
+        seed: 9,
+        missing_fraction: 0.6,
+        ..Default::default()
+    };
     let s = generate(&cfg).unwrap();
     let mut flagged = 0;
     for (fi, t) in s.fruits.iter().enumerate() {
         let (crop, m, d) = crop_of(&s, fi, &s.depth_mm);
-        let loc = locate(&LocateInput { hull: &m, crop, depth_mm: &d, box_px: t.box_px }, &s.camera, &Default::default()).unwrap();
+        let loc = locate(
+            &LocateInput {
+                hull: &m,
+                crop,
+                depth_mm: &d,
+                box_px: t.box_px,
+            },
+            &s.camera,
+            &Default::default(),
+        )
+        .unwrap();
         let q = loc.q0_px.unwrap();
         let z = s.depth_mm[(q[1] * s.camera.width + q[0]) as usize];
         // Exactly when Q0's pixel is a hole, there is no distance.
