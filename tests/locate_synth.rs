@@ -205,3 +205,37 @@ fn holes_in_unrestored_depth_are_flagged() {
     // Edges lose their depth in bands: most fruit miss at least one extreme.
     assert!(flagged >= s.fruits.len() / 2, "{flagged} of {} flagged", s.fruits.len());
 }
+
+#[test]
+fn scene_files_round_trip() {
+    let s = generate(&SceneConfig {
+        seed: 11,
+        n_fruit: 3,
+        ..Default::default()
+    })
+    .unwrap();
+    let dir = std::env::temp_dir().join(format!("citrus-loc-scene-{}", std::process::id()));
+    let p = s.write_to_dir(&dir, "f7").unwrap();
+    let rgb = citrus_loc::image_io::load_rgb(&p.rgb).unwrap();
+    assert_eq!(rgb, s.rgb);
+    let depth = image::open(&p.depth).unwrap().into_luma16();
+    assert_eq!(depth.dimensions(), (1920, 1080));
+    for (i, (&d, &z)) in depth.as_raw().iter().zip(&s.depth_mm).enumerate() {
+        if z.is_finite() {
+            assert!((d as f32 - z).abs() <= 0.5, "pixel {i}: {d} vs {z}");
+        } else {
+            assert_eq!(d, 0, "pixel {i}: a hole must be 0");
+        }
+    }
+    let cam = citrus_loc::camera::CameraIntrinsics::load(&p.camera, Some((1920, 1080))).unwrap();
+    assert_eq!(cam, s.camera);
+    let rows = citrus_loc::cli::run::read_measures(&p.truth).unwrap();
+    assert_eq!(rows.len(), 3);
+    for (r, t) in rows.iter().zip(&s.fruits) {
+        assert_eq!(r.frame, "f7");
+        assert!((r.values_mm[0].unwrap() - t.distance_mm).abs() < 1e-3);
+        assert!((r.values_mm[3].unwrap() - t.diameters_mm[2]).abs() < 1e-3);
+        assert!((r.box_px.x0 - t.box_px.x0).abs() < 1e-3);
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}

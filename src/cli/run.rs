@@ -160,7 +160,7 @@ pub fn fit_dz(a: &FitDzArgs, json: bool) -> Result<()> {
     }
     let b = model.beta;
     println!(
-        "fit d_z on {} fruit: d_z = {:.4} + {:.6} dx^2 + {:.6} dy^2 + {:.4} dx + {:.4} dy (mm)",
+        "fit d_z on {} fruit: d_z = {:.4} {:+.6} dx^2 {:+.6} dy^2 {:+.4} dx {:+.4} dy (mm)",
         samples.len(),
         b[0],
         b[1],
