@@ -30,18 +30,7 @@ use image::GrayImage;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
-/// A rectangle of the frame, in pixels: columns `x..x + width`, rows `y..y + height`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-pub struct CropRect {
-    /// First column, px.
-    pub x: u32,
-    /// First row, px.
-    pub y: u32,
-    /// Width, px.
-    pub width: u32,
-    /// Height, px.
-    pub height: u32,
-}
+pub use crate::segment::CropRect;
 
 /// A detector box in frame pixel-edge coordinates (pixel column i spans `[i, i + 1)`), as detectors output.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -226,11 +215,11 @@ pub struct LocateOptions {
 /// The inputs of [`locate`] for one fruit.
 #[derive(Debug, Clone, Copy)]
 pub struct LocateInput<'a> {
-    /// I_C: the convex-hull mask of the crop (non-zero = in), `crop.width` x `crop.height`.
+    /// I_C: the convex-hull mask of the crop (non-zero = in), `crop.w` x `crop.h`.
     pub hull: &'a GrayImage,
     /// Where the crop lies in the frame.
     pub crop: CropRect,
-    /// The restored depth of the crop, row-major, `crop.width * crop.height` values in mm; NaN, ±inf, 0
+    /// The restored depth of the crop, row-major, `crop.w * crop.h` values in mm; NaN, ±inf, 0
     /// and negative values are missing.
     pub depth_mm: &'a [f32],
     /// The detector's box in the frame.
@@ -361,10 +350,10 @@ pub fn extremes(hull: &GrayImage) -> Option<[(u32, u32); 4]> {
 pub fn locate(input: &LocateInput<'_>, camera: &CameraIntrinsics, options: &LocateOptions) -> Result<Location> {
     let crop = input.crop;
     let (w, h) = input.hull.dimensions();
-    if (w, h) != (crop.width, crop.height) {
+    if (w, h) != (crop.w, crop.h) {
         return Err(Error::invalid(format!(
             "locate: hull mask is {w}x{h} but the crop is {}x{}",
-            crop.width, crop.height
+            crop.w, crop.h
         )));
     }
     if input.depth_mm.len() != (w as usize) * (h as usize) {
@@ -552,8 +541,8 @@ mod tests {
         let crop = CropRect {
             x: 90,
             y: 40,
-            width: 20,
-            height: 16,
+            w: 20,
+            h: 16,
         };
         let box_px = BoxPx {
             x0: 93.0,
@@ -607,8 +596,8 @@ mod tests {
         let crop = CropRect {
             x: 90,
             y: 40,
-            width: 20,
-            height: 16,
+            w: 20,
+            h: 16,
         };
         let input = LocateInput {
             hull: &m,
@@ -639,8 +628,8 @@ mod tests {
         let crop = CropRect {
             x: 90,
             y: 40,
-            width: 20,
-            height: 16,
+            w: 20,
+            h: 16,
         };
         let input = LocateInput {
             hull: &m,
@@ -665,8 +654,8 @@ mod tests {
         let crop = CropRect {
             x: 90,
             y: 40,
-            width: 20,
-            height: 16,
+            w: 20,
+            h: 16,
         };
         let input = LocateInput {
             hull: &m,
@@ -696,8 +685,8 @@ mod tests {
         let crop = CropRect {
             x: 0,
             y: 0,
-            width: 20,
-            height: 16,
+            w: 20,
+            h: 16,
         };
         let bx = BoxPx {
             x0: 3.0,
@@ -740,8 +729,8 @@ mod tests {
         let crop = CropRect {
             x: 90,
             y: 40,
-            width: 20,
-            height: 16,
+            w: 20,
+            h: 16,
         };
         // Centre (107.5, 46.5) -> pixel (107, 46) -> crop (17, 6); nearest I_C pixel is (12, 6).
         let bx = BoxPx {
@@ -800,8 +789,8 @@ mod tests {
         let crop = CropRect {
             x: 0,
             y: 0,
-            width: 21,
-            height: 16,
+            w: 21,
+            h: 16,
         };
         assert!(
             locate(
@@ -819,8 +808,8 @@ mod tests {
         let crop = CropRect {
             x: 0,
             y: 0,
-            width: 20,
-            height: 16,
+            w: 20,
+            h: 16,
         };
         assert!(
             locate(
@@ -838,8 +827,8 @@ mod tests {
         let crop = CropRect {
             x: 190,
             y: 0,
-            width: 20,
-            height: 16,
+            w: 20,
+            h: 16,
         };
         assert!(
             locate(

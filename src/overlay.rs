@@ -170,13 +170,13 @@ pub fn draw_box_3d(img: &mut RgbImage, p: &[[f64; 2]; 8], thickness: u32) {
 /// Blends `colour` into the pixels of `img` where `mask` (the crop's size, non-zero = in) is set;
 /// `alpha` in 0..1 is the colour's weight. Errors when the mask does not match the crop.
 pub fn tint_mask(img: &mut RgbImage, crop: &CropRect, mask: &GrayImage, colour: Rgb<u8>, alpha: f32) -> Result<()> {
-    if mask.dimensions() != (crop.width, crop.height) {
+    if mask.dimensions() != (crop.w, crop.h) {
         return Err(Error::invalid(format!(
             "overlay: mask {}x{} does not match crop {}x{}",
             mask.width(),
             mask.height(),
-            crop.width,
-            crop.height
+            crop.w,
+            crop.h
         )));
     }
     let a = alpha.clamp(0.0, 1.0);
@@ -338,29 +338,10 @@ mod tests {
         let mut img = RgbImage::from_pixel(10, 10, Rgb([100, 100, 100]));
         let mut m = GrayImage::new(4, 4);
         m.put_pixel(1, 1, image::Luma([255]));
-        let crop = CropRect {
-            x: 8,
-            y: 8,
-            width: 4,
-            height: 4,
-        }; // partly outside: clipped
+        let crop = CropRect { x: 8, y: 8, w: 4, h: 4 }; // partly outside: clipped
         tint_mask(&mut img, &crop, &m, Rgb([200, 0, 0]), 0.5).unwrap();
         assert_eq!(*img.get_pixel(9, 9), Rgb([150, 50, 50]));
         assert_eq!(*img.get_pixel(8, 8), Rgb([100, 100, 100]));
-        assert!(
-            tint_mask(
-                &mut img,
-                &CropRect {
-                    x: 0,
-                    y: 0,
-                    width: 3,
-                    height: 4
-                },
-                &m,
-                BACK,
-                0.5
-            )
-            .is_err()
-        );
+        assert!(tint_mask(&mut img, &CropRect { x: 0, y: 0, w: 3, h: 4 }, &m, BACK, 0.5).is_err());
     }
 }

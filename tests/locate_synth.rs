@@ -19,13 +19,13 @@ fn crop_of(s: &Scene, fi: usize, depth: &[f32]) -> (CropRect, GrayImage, Vec<f32
     let crop = CropRect {
         x: x0,
         y: y0,
-        width: x1 - x0,
-        height: y1 - y0,
+        w: x1 - x0,
+        h: y1 - y0,
     };
-    let mut m = GrayImage::new(crop.width, crop.height);
-    let mut d = Vec::with_capacity((crop.width * crop.height) as usize);
-    for y in 0..crop.height {
-        for x in 0..crop.width {
+    let mut m = GrayImage::new(crop.w, crop.h);
+    let mut d = Vec::with_capacity((crop.w * crop.h) as usize);
+    for y in 0..crop.h {
+        for x in 0..crop.w {
             let i = ((y0 + y) * s.camera.width + x0 + x) as usize;
             if s.label[i] == fi as i16 {
                 m.put_pixel(x, y, image::Luma([255]));
