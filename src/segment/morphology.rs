@@ -5,7 +5,8 @@
 //! changes the result (OpenCV's default): pixels outside the crop count as foreground for erosion and
 //! as background for dilation. Each elementary pass has two kernels: `runs` (per row, the length of
 //! the run of pixels that do not block the pass starting at each column) and `apply` (per pixel, one
-//! run look-up per element row), so a pass costs O(width x height x element height).
+//! run look-up per element row), so a pass costs O(width x height x element height); the CPU runs
+//! both on 64 columns at a time.
 
 use crate::error::{Error, Result};
 use image::GrayImage;
@@ -51,7 +52,13 @@ pub struct Element {
 impl Element {
     /// The element of `cv2.getStructuringElement(shape, (width, height))`; sizes must be odd.
     pub fn new(shape: ElementShape, width: u32, height: u32) -> Result<Self> {
-        if width == 0 || height == 0 || width % 2 == 0 || height % 2 == 0 || width > 4095 || height > 4095 {
+        if width == 0
+            || height == 0
+            || width.is_multiple_of(2)
+            || height.is_multiple_of(2)
+            || width > 4095
+            || height > 4095
+        {
             return Err(Error::invalid(format!(
                 "structuring element {width}x{height}: sizes must be odd and in 1..=4095"
             )));
@@ -98,75 +105,195 @@ impl Element {
 
 /// One elementary pass: erosion (`dilate = false`) or dilation of a 0/255 mask.
 pub fn morph_pass(src: &GrayImage, el: &Element, dilate: bool) -> GrayImage {
-    let mut dst = GrayImage::new(src.width(), src.height());
-    let mut runs = vec![0u32; (src.width() * src.height()) as usize];
-    morph_pass_mut(src, &mut dst, &mut runs, el, dilate);
-    dst
+    morph_sequence(src, &[(el, dilate)])
 }
 
-/// In-place form of [`morph_pass`]: `dst` has the size of `src`, `runs` holds width x height values.
-pub fn morph_pass_mut(src: &GrayImage, dst: &mut GrayImage, runs: &mut [u32], el: &Element, dilate: bool) {
-    let (w, h) = (src.width() as usize, src.height() as usize);
-    let s = src.as_raw();
-    // The value that blocks the pass: a background pixel blocks erosion, a foreground one dilation.
-    let blocker: u8 = if dilate { 255 } else { 0 };
-    morph_runs(s, runs, w, h, blocker);
-    let d = dst.as_mut();
-    let (r, c) = ((el.height / 2) as i32, (el.width / 2) as i32);
-    for y in 0..h as i32 {
-        for x in 0..w as i32 {
-            let free = morph_free(runs, w as i32, h as i32, el, r, c, x, y);
-            // Erosion keeps foreground where no span holds background; dilation is the dual.
-            d[y as usize * w + x as usize] = if free != dilate { 255 } else { 0 };
-        }
+/// Bit rows padded on both sides with non-blocking bits: bit `x` of a row is stored at `x + 64 * pad`.
+struct BitRows {
+    words: usize,
+    bits: Vec<u64>,
+}
+
+impl BitRows {
+    fn row(&self, y: usize) -> &[u64] {
+        &self.bits[y * self.words..(y + 1) * self.words]
     }
 }
 
-/// Kernel `runs`: per row, the number of consecutive non-blocking pixels starting at each column.
-fn morph_runs(s: &[u8], runs: &mut [u32], w: usize, h: usize, blocker: u8) {
-    for y in 0..h {
-        let row = &s[y * w..(y + 1) * w];
-        let out = &mut runs[y * w..(y + 1) * w];
-        let mut run = 0u32;
-        for x in (0..w).rev() {
-            run = if row[x] == blocker { 0 } else { run + 1 };
-            out[x] = run;
-        }
-    }
-}
-
-/// Kernel `apply`: true when no span of the element placed at (x, y) holds a blocking pixel.
-#[allow(clippy::too_many_arguments)]
+/// 64 bits of `src` starting at bit `p` (bits outside `src` read as 1: they never block).
 #[inline]
-fn morph_free(runs: &[u32], w: i32, h: i32, el: &Element, r: i32, c: i32, x: i32, y: i32) -> bool {
-    for (i, &(j1, j2)) in el.rows.iter().enumerate() {
-        let yy = y + i as i32 - r;
-        if yy < 0 || yy >= h || j1 >= j2 {
-            continue;
+fn bits_at(src: &[u64], p: i64) -> u64 {
+    let (q, r) = (p.div_euclid(64), p.rem_euclid(64) as u32);
+    let word = |i: i64| {
+        if i >= 0 && (i as usize) < src.len() {
+            src[i as usize]
+        } else {
+            u64::MAX
         }
-        let a = (x + j1 - c).max(0);
-        let b = (x + j2 - c).min(w);
-        if a >= b {
-            continue;
+    };
+    if r == 0 {
+        word(q)
+    } else {
+        (word(q) >> r) | (word(q + 1) << (64 - r))
+    }
+}
+
+/// `acc[k] &= src` shifted so that bit x of the result is bit `x + s` of `src`.
+#[inline]
+fn and_shifted(acc: &mut [u64], src: &[u64], s: i64) {
+    if s == 0 {
+        for (a, b) in acc.iter_mut().zip(src) {
+            *a &= b;
         }
-        if (runs[(yy * w + a) as usize] as i32) < b - a {
-            return false;
+        return;
+    }
+    for (k, a) in acc.iter_mut().enumerate() {
+        *a &= bits_at(src, k as i64 * 64 + s);
+    }
+}
+
+/// Elementary passes in sequence (`true` = dilation) on a 0/255 mask.
+///
+/// The same two kernels as the shader, bit-parallel (64 columns a word): `runs` gives, per element
+/// span length L, the positions where L non-blocking pixels start (run length >= L); `apply` ANDs one
+/// shifted run row per element row. Between passes the mask stays in bits: the next pass's
+/// non-blocking pixels are the result or its complement.
+pub fn morph_sequence(src: &GrayImage, passes: &[(&Element, bool)]) -> GrayImage {
+    let (w, h) = (src.width() as usize, src.height() as usize);
+    if w == 0 || h == 0 || passes.is_empty() {
+        return src.clone();
+    }
+    let cmax = passes.iter().map(|(e, _)| (e.width / 2) as usize).max().unwrap_or(0);
+    let pad = cmax.div_ceil(64) + 1;
+    let words = w.div_ceil(64) + 2 * pad;
+    let pad_mask = |row: &mut [u64]| {
+        // Columns outside the crop never block.
+        for v in &mut row[..pad] {
+            *v = u64::MAX;
+        }
+        let (first, last) = (pad * 64 + w, words * 64);
+        for b in first..last.min((pad + w.div_ceil(64)) * 64) {
+            row[b / 64] |= 1u64 << (b % 64);
+        }
+        for v in &mut row[pad + w.div_ceil(64)..] {
+            *v = u64::MAX;
+        }
+    };
+    // The first pass's non-blocking pixels: foreground for erosion, background for dilation.
+    let s = src.as_raw();
+    let mut free = BitRows {
+        words,
+        bits: vec![0u64; words * h],
+    };
+    let first_dilate = passes[0].1;
+    for y in 0..h {
+        let row = &mut free.bits[y * words..(y + 1) * words];
+        for (k, chunk) in s[y * w..(y + 1) * w].chunks(64).enumerate() {
+            let mut word = 0u64;
+            for (i, &v) in chunk.iter().enumerate() {
+                word |= (((v != 0) != first_dilate) as u64) << i;
+            }
+            row[pad + k] = word;
+        }
+        pad_mask(row);
+    }
+    let mut acc = BitRows {
+        words,
+        bits: vec![0u64; words * h],
+    };
+    for (pi, &(el, dilate)) in passes.iter().enumerate() {
+        morph_apply(&free, &mut acc, h, el);
+        // Next pass: same kind keeps `acc` as its non-blocking set, the other kind its complement.
+        let flip = passes.get(pi + 1).map(|&(_, d)| d != dilate);
+        if let Some(flip) = flip {
+            std::mem::swap(&mut free, &mut acc);
+            for y in 0..h {
+                let row = &mut free.bits[y * words..(y + 1) * words];
+                if flip {
+                    for v in row.iter_mut() {
+                        *v = !*v;
+                    }
+                }
+                pad_mask(row);
+            }
         }
     }
-    true
+    // After an erosion the free set is the foreground; after a dilation, the background.
+    let last_dilate = passes[passes.len() - 1].1;
+    let mut out = GrayImage::new(w as u32, h as u32);
+    let d = out.as_mut();
+    for y in 0..h {
+        let row = acc.row(y);
+        for (k, chunk) in d[y * w..(y + 1) * w].chunks_mut(64).enumerate() {
+            let word = row[pad + k];
+            for (i, o) in chunk.iter_mut().enumerate() {
+                *o = if ((word >> i) & 1 == 1) != last_dilate { 255 } else { 0 };
+            }
+        }
+    }
+    out
+}
+
+/// Kernels `runs` then `apply` for one pass: `acc` gets, per pixel, whether every element span
+/// placed there holds only non-blocking pixels.
+fn morph_apply(free: &BitRows, acc: &mut BitRows, h: usize, el: &Element) {
+    let (r, c) = ((el.height / 2) as i64, (el.width / 2) as i64);
+    let mut lengths: Vec<usize> = el
+        .rows
+        .iter()
+        .filter(|(a, b)| b > a)
+        .map(|(a, b)| (b - a) as usize)
+        .collect();
+    lengths.sort_unstable();
+    lengths.dedup();
+    let runs: Vec<BitRows> = lengths.iter().map(|&l| morph_runs(free, h, l)).collect();
+    let words = free.words;
+    for y in 0..h as i64 {
+        let out = &mut acc.bits[y as usize * words..(y as usize + 1) * words];
+        out.fill(u64::MAX);
+        for (i, &(j1, j2)) in el.rows.iter().enumerate() {
+            let yy = y + i as i64 - r;
+            if yy < 0 || yy >= h as i64 || j1 >= j2 {
+                continue;
+            }
+            let li = lengths.binary_search(&((j2 - j1) as usize)).unwrap_or(0);
+            and_shifted(out, runs[li].row(yy as usize), j1 as i64 - c);
+        }
+    }
+}
+
+/// Kernel `runs`: bit x set where the `len` pixels from x on are all non-blocking (run length >= len).
+fn morph_runs(free: &BitRows, h: usize, len: usize) -> BitRows {
+    let words = free.words;
+    let mut out = BitRows {
+        words,
+        bits: free.bits.clone(),
+    };
+    let mut tmp = vec![0u64; words];
+    // Doubling: R_2p = R_p & (R_p >> p), then R_len = R_p & (R_p >> (len - p)) for the largest p <= len.
+    let mut p = 1usize;
+    let mut shifts = Vec::new();
+    while p * 2 <= len {
+        shifts.push(p);
+        p *= 2;
+    }
+    if len > p {
+        shifts.push(len - p);
+    }
+    for y in 0..h {
+        let row = &mut out.bits[y * words..(y + 1) * words];
+        for &sh in &shifts {
+            tmp.copy_from_slice(row);
+            and_shifted(row, &tmp, sh as i64);
+        }
+    }
+    out
 }
 
 /// `cv2.morphologyEx(mask, op, element, iterations=iterations)` on a 0/255 mask.
 pub fn morphology_ex(src: &GrayImage, op: MorphOp, el: &Element, iterations: u32) -> GrayImage {
-    let passes: Vec<bool> = morph_passes(op, iterations);
-    let mut cur = src.clone();
-    let mut tmp = GrayImage::new(src.width(), src.height());
-    let mut runs = vec![0u32; (src.width() * src.height()) as usize];
-    for dilate in passes {
-        morph_pass_mut(&cur, &mut tmp, &mut runs, el, dilate);
-        std::mem::swap(&mut cur, &mut tmp);
-    }
-    cur
+    let passes: Vec<(&Element, bool)> = morph_passes(op, iterations).into_iter().map(|d| (el, d)).collect();
+    morph_sequence(src, &passes)
 }
 
 /// The elementary passes of `op` (true = dilation), shared by the CPU and GPU paths.
@@ -218,13 +345,17 @@ mod tests {
             let mut img = GrayImage::new(w, h);
             for p in img.iter_mut() {
                 seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-                *p = if (seed >> 33) % 3 == 0 { 0 } else { 255 };
+                *p = if (seed >> 33).is_multiple_of(3) { 0 } else { 255 };
             }
             for shape in [ElementShape::Rect, ElementShape::Cross, ElementShape::Ellipse] {
                 for &(kw, kh) in &[(1u32, 1u32), (3, 3), (5, 3), (7, 9), (11, 11)] {
                     let el = Element::new(shape, kw, kh).unwrap();
                     for dilate in [false, true] {
-                        assert_eq!(morph_pass(&img, &el, dilate), reference(&img, &el, dilate), "{w}x{h} {shape:?} {kw}x{kh} {dilate}");
+                        assert_eq!(
+                            morph_pass(&img, &el, dilate),
+                            reference(&img, &el, dilate),
+                            "{w}x{h} {shape:?} {kw}x{kh} {dilate}"
+                        );
                     }
                 }
             }
@@ -237,7 +368,9 @@ mod tests {
         let e = Element::new(ElementShape::Ellipse, 5, 5).unwrap();
         assert_eq!(
             e.to_matrix(),
-            vec![0, 0, 1, 0, 0, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 0, 0, 1, 0, 0]
+            vec![
+                0, 0, 1, 0, 0, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 0, 0, 1, 0, 0
+            ]
         );
         assert!(Element::new(ElementShape::Rect, 4, 3).is_err());
     }
