@@ -177,3 +177,15 @@ fn dynamic_batch_and_input_size() {
     let mut d = Detector::new(&f, o).unwrap();
     assert_eq!(d.detect_batch(&[&img, &other, &img]).unwrap(), got);
 }
+
+#[test]
+fn model_and_colour_detectors_share_one_interface() {
+    use citrus_loc::detect::{ColourProposals, FruitDetector};
+    let mut model = Detector::new(&fixture("tiny_yolov5.onnx"), DetectorOptions::default()).unwrap();
+    let mut colour = ColourProposals::default();
+    let img = image();
+    let dets: Vec<&mut dyn FruitDetector> = vec![&mut model, &mut colour];
+    let counts: Vec<usize> = dets.into_iter().map(|d| d.detect_boxes(&img).unwrap().len()).collect();
+    // The gradient frame has no fruit colour; the model's constant head gives its boxes.
+    assert_eq!(counts, vec![expected("yolov5").len(), 0]);
+}

@@ -64,7 +64,7 @@ pub struct ModelArgs {
     /// Tile overlap, fraction of the tile size.
     #[arg(long, default_value_t = 0.2)]
     pub tile_overlap: f32,
-    /// ONNX Runtime intra-op threads.
+    /// ONNX Runtime intra-op threads (default: ONNX Runtime's; tract ignores it).
     #[arg(long)]
     pub threads: Option<usize>,
 }

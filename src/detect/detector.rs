@@ -48,7 +48,7 @@ pub struct DetectorOptions {
     pub class_agnostic: bool,
     /// Largest batch sent in one run to a model with a dynamic batch.
     pub max_batch: usize,
-    /// Intra-op threads of ONNX Runtime (`None` = its default).
+    /// Intra-op threads of ONNX Runtime (`None` = its default); tract ignores it.
     pub threads: Option<usize>,
 }
 

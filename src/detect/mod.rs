@@ -21,6 +21,25 @@ pub use names::{ClassFilter, read_names};
 pub use runtime::{ExecutionProvider, Runtime};
 pub use tile::{TileOptions, detect_tiled};
 
+/// What the model-backed [`Detector`] and the model-free [`ColourProposals`] have in common, so that
+/// the pipeline can take either.
+pub trait FruitDetector {
+    /// Boxes in pixels of `img`, by descending score; no fruit = empty.
+    fn detect_boxes(&mut self, img: &image::RgbImage) -> crate::error::Result<Vec<Detection>>;
+}
+
+impl FruitDetector for Detector {
+    fn detect_boxes(&mut self, img: &image::RgbImage) -> crate::error::Result<Vec<Detection>> {
+        self.detect(img)
+    }
+}
+
+impl FruitDetector for ColourProposals {
+    fn detect_boxes(&mut self, img: &image::RgbImage) -> crate::error::Result<Vec<Detection>> {
+        self.detect(img)
+    }
+}
+
 /// One detected box in pixels of the original image.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Detection {
