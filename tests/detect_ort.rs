@@ -186,3 +186,42 @@ fn unavailable_providers_and_mixed_runtimes_are_errors() {
     .to_string();
     assert!(e.contains("/nonexistent/libonnxruntime.so"), "{e}");
 }
+
+#[test]
+fn the_cli_finds_onnxruntime_through_the_environment() {
+    let Some(lib) = ort_lib("the_cli_finds_onnxruntime_through_the_environment") else {
+        return;
+    };
+    let dir = std::env::temp_dir().join(format!("citrus-detect-ortenv-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let img = dir.join("f.png");
+    image::RgbImage::from_pixel(128, 96, image::Rgb([5, 5, 5]))
+        .save(&img)
+        .unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_citrus-loc"))
+        .args(["--json", "detect", "--runtime", "onnxruntime", "--images"])
+        .arg(&img)
+        .arg("--model")
+        .arg(fixture("tiny_yolox.onnx"))
+        .env("ORT_DYLIB_PATH", &lib)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["images"][0]["runtime"], "onnxruntime");
+    assert_eq!(v["images"][0]["detector"]["model"]["format"], "yolox");
+    assert!(!v["images"][0]["detections"].as_array().unwrap().is_empty());
+    // A wrong ORT_DYLIB_PATH is an error that names it.
+    let out = Command::new(env!("CARGO_BIN_EXE_citrus-loc"))
+        .args(["detect", "--runtime", "onnxruntime", "--images"])
+        .arg(&img)
+        .arg("--model")
+        .arg(fixture("tiny_yolox.onnx"))
+        .env("ORT_DYLIB_PATH", dir.join("libnothing.so"))
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert!(e.contains("libnothing.so"), "{e}");
+    std::fs::remove_dir_all(&dir).ok();
+}
