@@ -89,6 +89,7 @@ pub struct DetectArgs {
     /// An image, or a folder searched recursively for .jpg/.jpeg/.png/.tif/.tiff/.bmp.
     #[arg(long)]
     pub images: PathBuf,
+    /// Model and detection options.
     #[command(flatten)]
     pub model: ModelArgs,
     /// Folder for one JSON per image (same relative path, extension .json).
@@ -112,6 +113,7 @@ pub struct EvalDetectArgs {
     /// IoU for a match.
     #[arg(long, default_value_t = 0.5)]
     pub match_iou: f32,
+    /// Model and detection options.
     #[command(flatten)]
     pub model: ModelArgs,
 }
