@@ -292,3 +292,20 @@ fn bad_models_and_names_are_clear_errors() {
     assert!(e.contains("[1, 3549, 85]") && e.contains("yolov8"), "{e}");
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn colour_proposals_find_some_oranges_without_a_model() {
+    let t = "colour_proposals_find_some_oranges_without_a_model";
+    let (Some(img), Some(lab)) = (
+        shared_data(t, "orange/orchard_113749.jpg"),
+        shared_data(t, "orange/orchard_113749.txt"),
+    ) else {
+        return;
+    };
+    let img = load_rgb(&img).unwrap();
+    let labels = read_yolo_labels(&lab, img.width(), img.height()).unwrap();
+    let d = citrus_loc::detect::ColourProposals::default().detect(&img).unwrap();
+    let c = evaluate_image(&d, &labels, 0.5);
+    println!("colour proposals: {c:?} P {:.3} R {:.3}", c.precision(), c.recall());
+    assert!(c.tp >= 3 && c.precision() > 0.15, "{c:?}");
+}
