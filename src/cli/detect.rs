@@ -118,14 +118,17 @@ pub struct EvalDetectArgs {
     pub model: ModelArgs,
 }
 
-/// A detector of either kind.
-enum AnyDetector {
+/// A detector of either kind: the model given by `--model`, or the colour proposals without one.
+pub enum AnyDetector {
+    /// An ONNX model, with its tiling.
     Model(Box<Detector>, TileOptions),
+    /// The model-free colour proposals.
     Colour(ColourProposals),
 }
 
 impl AnyDetector {
-    fn new(a: &ModelArgs) -> Result<Self> {
+    /// Builds the detector the arguments ask for.
+    pub fn new(a: &ModelArgs) -> Result<Self> {
         let Some(model) = &a.model else {
             if a.format.is_some() || !a.classes.is_empty() || a.tile > 1 || a.runtime != Runtime::Tract {
                 return Err(Error::invalid("--format, --class, --tile and --runtime need --model"));
@@ -158,7 +161,8 @@ impl AnyDetector {
         Ok(AnyDetector::Model(Box::new(Detector::new(model, opts)?), tiles))
     }
 
-    fn detect(&mut self, img: &RgbImage, a: &ModelArgs) -> Result<(Vec<Detection>, Timings)> {
+    /// Boxes of one image, with the detector's timings.
+    pub fn detect(&mut self, img: &RgbImage, a: &ModelArgs) -> Result<(Vec<Detection>, Timings)> {
         match self {
             AnyDetector::Model(d, t) if t.tiles > 1 => detect_tiled(d, img, t, a.iou, a.max_det),
             AnyDetector::Model(d, _) => {
@@ -179,7 +183,8 @@ impl AnyDetector {
         }
     }
 
-    fn describe(&self) -> serde_json::Value {
+    /// What the detector is, as JSON.
+    pub fn describe(&self) -> serde_json::Value {
         match self {
             AnyDetector::Model(d, t) => serde_json::json!({
                 "kind": "model", "model": d.info(), "tiles": t.tiles,
@@ -188,7 +193,8 @@ impl AnyDetector {
         }
     }
 
-    fn runtime(&self) -> &'static str {
+    /// The runtime's name (`none` for the colour proposals).
+    pub fn runtime(&self) -> &'static str {
         match self {
             AnyDetector::Model(d, _) => d.info().runtime.name(),
             AnyDetector::Colour(_) => "none",
