@@ -34,13 +34,11 @@ fn crop(r: f64, random_holes: bool) -> Crop {
     let c = size as f64 / 2.0;
     let mut rng = citrus_loc::restore::variogram::SplitMix64(160);
     let region = GrayImage::from_fn(size, size, |x, y| {
-        Luma([
-            if (x as f64 - c).powi(2) + (y as f64 - c).powi(2) <= r * r {
-                255
-            } else {
-                0
-            },
-        ])
+        Luma([if (x as f64 - c).powi(2) + (y as f64 - c).powi(2) <= r * r {
+            255
+        } else {
+            0
+        }])
     });
     let hidden = hide_mask(&region, HideScheme::VerticalBand);
     let depth = (0..size * size)
@@ -59,11 +57,7 @@ fn crop(r: f64, random_holes: bool) -> Crop {
             }
         })
         .collect();
-    Crop {
-        size,
-        depth,
-        region,
-    }
+    Crop { size, depth, region }
 }
 
 fn opts(k: usize, threads: usize) -> RestoreOptions {
@@ -90,8 +84,7 @@ fn boxed(c: &Crop) -> BoxDepth<'_> {
 fn write_peer_case(c: &Crop, path: &std::path::Path) {
     let r = restore_box_cpu(&boxed(c), &opts(16, 1)).expect("restore");
     let w = c.size as usize;
-    let (mut dx, mut dy, mut dz, mut qx, mut qy, mut qz) =
-        (vec![], vec![], vec![], vec![], vec![], vec![]);
+    let (mut dx, mut dy, mut dz, mut qx, mut qy, mut qz) = (vec![], vec![], vec![], vec![], vec![], vec![]);
     for i in 0..w * w {
         if c.region.as_raw()[i] == 0 {
             continue;
@@ -117,30 +110,23 @@ fn write_peer_case(c: &Crop, path: &std::path::Path) {
 fn main() {
     let mut c = Criterion::default().configure_from_args();
     let base = crop(76.0, false);
-    let targets = restore_box_cpu(&boxed(&base), &opts(16, 1))
-        .unwrap()
-        .counts
-        .target_px;
-    let cores = std::thread::available_parallelism()
-        .map(|n| n.get())
-        .unwrap_or(1);
+    let targets = restore_box_cpu(&boxed(&base), &opts(16, 1)).unwrap().counts.target_px;
+    let cores = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
     println!("160x160 crop: {targets} targets; {cores} cores");
     let mut g = c.benchmark_group("krige_160x160");
     for (name, threads) in [("cpu_1_thread", 1), ("cpu_all_cores", 0)] {
         let o = opts(16, threads);
-        g.bench_function(
-            BenchmarkId::new(name, format!("{targets}_targets_k16")),
-            |b| b.iter(|| black_box(restore_box_cpu(&boxed(&base), &o).unwrap())),
-        );
+        g.bench_function(BenchmarkId::new(name, format!("{targets}_targets_k16")), |b| {
+            b.iter(|| black_box(restore_box_cpu(&boxed(&base), &o).unwrap()))
+        });
     }
     match citrus_loc::gpu::GpuContext::shared() {
         Ok(ctx) => {
             println!("GPU adapter: {}", ctx.adapter_name());
             let o = opts(16, 0);
-            g.bench_function(
-                BenchmarkId::new("gpu", format!("{targets}_targets_k16")),
-                |b| b.iter(|| black_box(restore_batch_gpu(ctx, &[boxed(&base)], &o).unwrap())),
-            );
+            g.bench_function(BenchmarkId::new("gpu", format!("{targets}_targets_k16")), |b| {
+                b.iter(|| black_box(restore_batch_gpu(ctx, &[boxed(&base)], &o).unwrap()))
+            });
             // Eight such boxes in one batch (one dispatch).
             let batch: Vec<BoxDepth> = (0..8).map(|_| boxed(&base)).collect();
             g.bench_function(
@@ -154,10 +140,7 @@ fn main() {
     let mut g = c.benchmark_group("krige_cpu_1_thread_vs_missing");
     for r in [25.0, 80.0, 252.0] {
         let cr = crop(r, true);
-        let n = restore_box_cpu(&boxed(&cr), &opts(16, 1))
-            .unwrap()
-            .counts
-            .target_px;
+        let n = restore_box_cpu(&boxed(&cr), &opts(16, 1)).unwrap().counts.target_px;
         g.bench_function(BenchmarkId::from_parameter(format!("{n}_targets")), |b| {
             b.iter(|| black_box(restore_box_cpu(&boxed(&cr), &opts(16, 1)).unwrap()))
         });

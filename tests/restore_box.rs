@@ -9,13 +9,11 @@ use image::{GrayImage, Luma};
 fn disc(w: u32, h: u32, r: f64) -> GrayImage {
     let (cx, cy) = (w as f64 / 2.0, h as f64 / 2.0);
     GrayImage::from_fn(w, h, |x, y| {
-        Luma([
-            if (x as f64 - cx).powi(2) + (y as f64 - cy).powi(2) <= r * r {
-                255
-            } else {
-                0
-            },
-        ])
+        Luma([if (x as f64 - cx).powi(2) + (y as f64 - cy).powi(2) <= r * r {
+            255
+        } else {
+            0
+        }])
     })
 }
 
@@ -73,10 +71,7 @@ fn semantics_of_observed_targets_and_outliers() {
             assert!(r.depth_mm[i].is_nan());
             assert_eq!(r.flags[i], 0);
         } else {
-            assert!(
-                r.depth_mm[i].is_finite(),
-                "pixel {i} of the region still missing"
-            );
+            assert!(r.depth_mm[i].is_finite(), "pixel {i} of the region still missing");
             let v = r.variance_mm2.as_ref().unwrap()[i];
             if r.flags[i] & OBSERVED != 0 {
                 assert_eq!(r.depth_mm[i], depth[i]);
@@ -88,9 +83,7 @@ fn semantics_of_observed_targets_and_outliers() {
     }
     assert_eq!(r.counts.restored_px + r.counts.valid_px, r.counts.region_px);
     // Estimates follow the smooth surface (away from the rim, where the cap's slope is unbounded).
-    let est: Vec<usize> = (0..(w * h) as usize)
-        .filter(|&i| r.flags[i] & ESTIMATED != 0)
-        .collect();
+    let est: Vec<usize> = (0..(w * h) as usize).filter(|&i| r.flags[i] & ESTIMATED != 0).collect();
     let rim = |i: usize| {
         let (x, y) = ((i as u32 % w) as f32 - 20.0, (i as u32 / w) as f32 - 18.0);
         (x * x + y * y) / 225.0 > 0.7
@@ -100,11 +93,7 @@ fn semantics_of_observed_targets_and_outliers() {
         .filter(|&&i| !rim(i))
         .map(|&i| (r.depth_mm[i] - truth[i]).abs())
         .fold(0.0f32, f32::max);
-    let mean = est
-        .iter()
-        .map(|&i| (r.depth_mm[i] - truth[i]).abs())
-        .sum::<f32>()
-        / est.len() as f32;
+    let mean = est.iter().map(|&i| (r.depth_mm[i] - truth[i]).abs()).sum::<f32>() / est.len() as f32;
     assert!(
         worst < 3.0 && mean < 1.5,
         "worst interior error {worst} mm, mean {mean} mm"
@@ -137,10 +126,7 @@ fn no_valid_depth_is_flagged_not_a_panic() {
             assert_eq!(r.counts.valid_px, 0);
             assert_eq!(r.counts.no_neighbour_px, r.counts.region_px);
             assert!(r.depth_mm.iter().all(|d| d.is_nan()));
-            assert!(
-                (0..(w * h) as usize)
-                    .all(|i| region.as_raw()[i] == 0 || r.flags[i] == NO_NEIGHBOURS)
-            );
+            assert!((0..(w * h) as usize).all(|i| region.as_raw()[i] == 0 || r.flags[i] == NO_NEIGHBOURS));
         }
     }
 }
@@ -160,10 +146,7 @@ fn single_valid_pixel_and_constant_depth() {
     };
     let r = restore_box_cpu(&b, &RestoreOptions::default()).unwrap();
     assert!(!r.no_depth);
-    assert_eq!(
-        r.variogram.as_ref().unwrap().variogram,
-        Variogram::fallback()
-    );
+    assert_eq!(r.variogram.as_ref().unwrap().variogram, Variogram::fallback());
     for i in 0..(w * h) as usize {
         if region.as_raw()[i] != 0 {
             assert_eq!(r.depth_mm[i], 812.0);
@@ -210,13 +193,7 @@ fn radius_leaves_far_targets_missing() {
     let (w, h) = (60, 10);
     let region = GrayImage::from_pixel(w, h, Luma([255]));
     let depth: Vec<f32> = (0..w * h)
-        .map(|i| {
-            if i % w < 10 {
-                900.0 + (i % w) as f32
-            } else {
-                f32::NAN
-            }
-        })
+        .map(|i| if i % w < 10 { 900.0 + (i % w) as f32 } else { f32::NAN })
         .collect();
     let b = BoxDepth {
         width: w,
@@ -285,10 +262,7 @@ fn a_million_pixel_region_in_linear_memory() {
     assert_eq!(r.counts.restored_px, r.counts.target_px);
     assert!(r.variogram.as_ref().unwrap().empirical.sampled);
     let worst = (0..(w * h) as usize)
-        .map(|i| {
-            (r.depth_mm[i] - (1000.0 + 0.01 * (i as u32 % w) as f32 + 0.02 * (i as u32 / w) as f32))
-                .abs()
-        })
+        .map(|i| (r.depth_mm[i] - (1000.0 + 0.01 * (i as u32 % w) as f32 + 0.02 * (i as u32 / w) as f32)).abs())
         .fold(0.0f32, f32::max);
     assert!(worst < 0.5, "a gentle plane is followed: worst {worst} mm");
 }
@@ -340,10 +314,7 @@ fn real_realsense_holes_are_filled_or_flagged() {
             assert!(d.is_finite(), "pixel {i}");
             if r.flags[i] & ESTIMATED != 0 {
                 // Estimates are convex combinations of I_V up to kriging's small negative weights.
-                assert!(
-                    (d - med).abs() < 60.0 + 30.0,
-                    "pixel {i}: {d} vs median {med}"
-                );
+                assert!((d - med).abs() < 60.0 + 30.0, "pixel {i}: {d} vs median {med}");
             }
         } else {
             assert!(r.depth_mm[i].is_nan());

@@ -3,8 +3,8 @@
 //! absent).
 
 use citrus_loc::restore::depth_io::{
-    DepthFormat, DepthReadOptions, DepthUnits, ValidRange, decode_npy, encode_npy_f64, read_depth,
-    write_depth_png_u16, write_npy_f32, write_tiff_f32,
+    DepthFormat, DepthReadOptions, DepthUnits, ValidRange, decode_npy, encode_npy_f64, read_depth, write_depth_png_u16,
+    write_npy_f32, write_tiff_f32,
 };
 use image::{GrayImage, Luma};
 use std::path::PathBuf;
@@ -26,11 +26,7 @@ fn scene() -> (u32, u32, Vec<f32>, GrayImage) {
     let (w, h) = (50u32, 40u32);
     let region = GrayImage::from_fn(w, h, |x, y| {
         let (dx, dy) = (x as f32 - 25.0, y as f32 - 20.0);
-        Luma([if dx * dx + dy * dy <= 15.0 * 15.0 {
-            255
-        } else {
-            0
-        }])
+        Luma([if dx * dx + dy * dy <= 15.0 * 15.0 { 255 } else { 0 }])
     });
     let depth = (0..w * h)
         .map(|i| {
@@ -74,18 +70,13 @@ fn depth_readers_agree_across_formats_and_units() {
     };
     let b = read_depth(&tif, &o).unwrap();
     assert_eq!(b.format, DepthFormat::TiffF32);
-    let mm: Vec<f32> = depth
-        .iter()
-        .map(|v| if *v > 0.0 { *v } else { f32::NAN })
-        .collect();
+    let mm: Vec<f32> = depth.iter().map(|v| if *v > 0.0 { *v } else { f32::NAN }).collect();
     assert!(same(&b.depth_mm, &mm, 1e-3));
     // npy f32 (mm) and f64 (m), with a scale.
     let npy = d.join("d.npy");
     write_npy_f32(&npy, w, h, &depth).unwrap();
     assert!(same(
-        &read_depth(&npy, &DepthReadOptions::default())
-            .unwrap()
-            .depth_mm,
+        &read_depth(&npy, &DepthReadOptions::default()).unwrap().depth_mm,
         &mm,
         0.0
     ));
@@ -133,10 +124,9 @@ fn depth_readers_agree_across_formats_and_units() {
 
 #[test]
 fn real_realsense_depth_reads_with_its_holes() {
-    let Some(p) = citrus_loc::testdata::shared_data(
-        "real_realsense_depth_reads_with_its_holes",
-        "depth/trunk_depth_mm.png",
-    ) else {
+    let Some(p) =
+        citrus_loc::testdata::shared_data("real_realsense_depth_reads_with_its_holes", "depth/trunk_depth_mm.png")
+    else {
         return;
     };
     let m = read_depth(&p, &DepthReadOptions::default()).unwrap();
@@ -147,11 +137,7 @@ fn real_realsense_depth_reads_with_its_holes() {
         (0.5..0.7).contains(&frac),
         "README: 60% invalid + 1% no data, got {frac}"
     );
-    assert!(
-        m.depth_mm
-            .iter()
-            .all(|v| v.is_nan() || (*v > 0.0 && *v < 65535.0))
-    );
+    assert!(m.depth_mm.iter().all(|v| v.is_nan() || (*v > 0.0 && *v < 65535.0)));
 }
 
 #[test]
@@ -170,11 +156,7 @@ fn cli_restore_writes_depth_variance_and_summary() {
         .arg(&out)
         .output()
         .unwrap();
-    assert!(
-        st.status.success(),
-        "{}",
-        String::from_utf8_lossy(&st.stderr)
-    );
+    assert!(st.status.success(), "{}", String::from_utf8_lossy(&st.stderr));
     let restored = decode_npy(&std::fs::read(out.join("restored_depth_mm.npy")).unwrap()).unwrap();
     assert_eq!(restored.shape, vec![h as usize, w as usize]);
     let citrus_loc::restore::depth_io::NpyData::F32(v) = restored.data else {
@@ -200,11 +182,7 @@ fn cli_restore_writes_depth_variance_and_summary() {
         .arg(d.join("idw"))
         .output()
         .unwrap();
-    assert!(
-        st.status.success(),
-        "{}",
-        String::from_utf8_lossy(&st.stderr)
-    );
+    assert!(st.status.success(), "{}", String::from_utf8_lossy(&st.stderr));
     assert!(!d.join("idw").join("variance_mm2.npy").exists());
     let st = bin()
         .args(["--json", "restore", "--depth"])
@@ -223,23 +201,14 @@ fn cli_restore_writes_depth_variance_and_summary() {
         .arg(d.join("fixed"))
         .output()
         .unwrap();
-    assert!(
-        st.status.success(),
-        "{}",
-        String::from_utf8_lossy(&st.stderr)
-    );
+    assert!(st.status.success(), "{}", String::from_utf8_lossy(&st.stderr));
     let s: serde_json::Value = serde_json::from_slice(&st.stdout).unwrap();
     assert_eq!(s["variogram"]["variogram"]["range"], 20.0);
     // Errors: a mask of the wrong size, bad parameters.
     GrayImage::new(10, 10).save(d.join("small.png")).unwrap();
     for extra in [
         vec!["--region", d.join("small.png").to_str().unwrap()],
-        vec![
-            "--region",
-            d.join("region.png").to_str().unwrap(),
-            "--k",
-            "0",
-        ],
+        vec!["--region", d.join("region.png").to_str().unwrap(), "--k", "0"],
         vec![
             "--region",
             d.join("region.png").to_str().unwrap(),
@@ -280,16 +249,9 @@ fn cli_eval_restore_synthetic_table() {
         .arg(&d)
         .output()
         .unwrap();
-    assert!(
-        st.status.success(),
-        "{}",
-        String::from_utf8_lossy(&st.stderr)
-    );
+    assert!(st.status.success(), "{}", String::from_utf8_lossy(&st.stderr));
     let text = String::from_utf8_lossy(&st.stdout);
-    assert!(
-        text.contains("| kriging |") && text.contains("| nearest |"),
-        "{text}"
-    );
+    assert!(text.contains("| kriging |") && text.contains("| nearest |"), "{text}");
     let j: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(d.join("experiment.json")).unwrap()).unwrap();
     assert_eq!(j["table"]["rows"].as_array().unwrap().len(), 10);

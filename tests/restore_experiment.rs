@@ -21,10 +21,7 @@ fn kriging_is_the_most_accurate_on_every_synthetic_scheme() {
     assert!(mean < 4.5, "mean MAE {mean} mm");
     for s in HideScheme::ALL {
         let kr = t.row(Method::Kriging, Some(s)).unwrap();
-        assert_eq!(
-            kr.covered_px, kr.hidden_px,
-            "kriging fills every hidden pixel"
-        );
+        assert_eq!(kr.covered_px, kr.hidden_px, "kriging fills every hidden pixel");
         for m in &Method::ALL[1..] {
             let r = t.row(*m, Some(s)).unwrap();
             // A baseline that restores nothing on a scheme (RealSense modes whose source
@@ -47,12 +44,8 @@ fn kriging_is_the_most_accurate_on_every_synthetic_scheme() {
 
 #[test]
 fn experiment_on_real_realsense_depth() {
-    for (name, window) in [
-        ("depth/trunk_depth_mm.png", 32),
-        ("depth/kiwi_canopy_depth_mm.png", 48),
-    ] {
-        let Some(p) = citrus_loc::testdata::shared_data("experiment_on_real_realsense_depth", name)
-        else {
+    for (name, window) in [("depth/trunk_depth_mm.png", 32), ("depth/kiwi_canopy_depth_mm.png", 48)] {
+        let Some(p) = citrus_loc::testdata::shared_data("experiment_on_real_realsense_depth", name) else {
             continue;
         };
         let map = read_depth(&p, &DepthReadOptions::default()).unwrap();
@@ -63,17 +56,9 @@ fn experiment_on_real_realsense_depth() {
             ..Default::default()
         };
         let t = run_experiment(&cases, &Method::ALL, &opts).unwrap();
-        println!(
-            "{name} ({} windows of {window} px):\n{}",
-            t.cases,
-            t.to_markdown()
-        );
+        println!("{name} ({} windows of {window} px):\n{}", t.cases, t.to_markdown());
         let kr = t.row(Method::Kriging, None).unwrap();
         assert_eq!(kr.covered_px, kr.hidden_px);
-        assert!(
-            kr.mae_mm.is_finite() && kr.mae_mm < 50.0,
-            "{name}: {}",
-            kr.mae_mm
-        );
+        assert!(kr.mae_mm.is_finite() && kr.mae_mm < 50.0, "{name}: {}", kr.mae_mm);
     }
 }

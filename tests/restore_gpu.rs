@@ -96,10 +96,7 @@ fn compare(test: &str, opts: &RestoreOptions, n_boxes: usize, seed: u64) {
         assert_eq!(c.counts, g.counts, "{test}: box {bi}");
         assert_eq!(c.no_depth, g.no_depth);
         targets += c.counts.target_px;
-        let (cv, gv) = (
-            c.variance_mm2.as_ref().unwrap(),
-            g.variance_mm2.as_ref().unwrap(),
-        );
+        let (cv, gv) = (c.variance_mm2.as_ref().unwrap(), g.variance_mm2.as_ref().unwrap());
         for i in 0..c.depth_mm.len() {
             let (a, b2) = (c.depth_mm[i], g.depth_mm[i]);
             assert_eq!(a.is_nan(), b2.is_nan(), "{test}: box {bi} pixel {i}");
@@ -114,20 +111,12 @@ fn compare(test: &str, opts: &RestoreOptions, n_boxes: usize, seed: u64) {
         boxes.len()
     );
     assert!(worst <= 0.05, "{test}: max abs difference {worst} mm");
-    assert!(
-        worst_var <= 1e-2,
-        "{test}: variance relative difference {worst_var}"
-    );
+    assert!(worst_var <= 1e-2, "{test}: variance relative difference {worst_var}");
 }
 
 #[test]
 fn gpu_matches_cpu_fitted_spherical() {
-    compare(
-        "gpu_matches_cpu_fitted_spherical",
-        &RestoreOptions::default(),
-        12,
-        1,
-    );
+    compare("gpu_matches_cpu_fitted_spherical", &RestoreOptions::default(), 12, 1);
 }
 
 #[test]

@@ -22,11 +22,8 @@ fn floats(v: &serde_json::Value) -> Vec<f64> {
 
 #[test]
 fn cpu_kriging_matches_pykrige() {
-    let text = std::fs::read_to_string(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/tests/data/pykrige_golden.json"
-    ))
-    .expect("golden file");
+    let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/pykrige_golden.json"))
+        .expect("golden file");
     let doc: serde_json::Value = serde_json::from_str(&text).expect("json");
     let mut checked = 0;
     for set in doc["sets"].as_array().expect("sets") {
@@ -37,22 +34,10 @@ fn cpu_kriging_matches_pykrige() {
             let k = case["k"].as_u64().expect("k") as usize;
             let (qx, qy) = (floats(&case["qx"]), floats(&case["qy"]));
             let (wz, ws) = (floats(&case["z"]), floats(&case["sigmasq"]));
-            let got = krige_points(
-                &x,
-                &y,
-                &z,
-                &qx,
-                &qy,
-                &v,
-                &LocalOptions { k, radius_px: None },
-            );
+            let got = krige_points(&x, &y, &z, &qx, &qy, &v, &LocalOptions { k, radius_px: None });
             let mut worst = (0.0f64, 0.0f64);
             for (i, e) in got.iter().enumerate() {
-                assert_eq!(
-                    e.flags, ESTIMATED,
-                    "{} {model} k={k} query {i}",
-                    set["name"]
-                );
+                assert_eq!(e.flags, ESTIMATED, "{} {model} k={k} query {i}", set["name"]);
                 let rz = (e.value - wz[i]).abs() / wz[i].abs();
                 let rs = (e.variance - ws[i]).abs() / ws[i].abs().max(1e-12);
                 worst = (worst.0.max(rz), worst.1.max(rs));

@@ -6,9 +6,7 @@ use crate::error::{Error, Result};
 use crate::restore::depth_io::{
     DepthReadOptions, DepthUnits, ValidRange, read_depth, write_depth_png_u16, write_npy_f32,
 };
-use crate::restore::experiment::{
-    SyntheticOptions, find_valid_windows, run_experiment, synthetic_fruits,
-};
+use crate::restore::experiment::{SyntheticOptions, find_valid_windows, run_experiment, synthetic_fruits};
 use crate::restore::variogram::{ModelKind, Variogram};
 use crate::restore::{BoxDepth, Method, RestoreOptions, VariogramChoice, restore_batch};
 use serde::Serialize;
@@ -180,10 +178,7 @@ pub fn restore(a: &RestoreArgs, json: bool) -> Result<()> {
     let opts = a.kriging.options(a.method, ro.valid_range)?;
     if let Some(rgb) = &a.rgb {
         let img = crate::image_io::load_rgb(rgb)?;
-        crate::restore::depth_io::check_same_size(
-            (map.width, map.height),
-            (img.width(), img.height()),
-        )?;
+        crate::restore::depth_io::check_same_size((map.width, map.height), (img.width(), img.height()))?;
     }
     let region = crate::image_io::load_mask(&a.region)?;
     let observed = match &a.observed {
@@ -229,8 +224,8 @@ pub fn restore(a: &RestoreArgs, json: bool) -> Result<()> {
         write_npy_f32(&p, r.width, r.height, v)?;
         outputs.push(p.display().to_string());
     }
-    let flags = image::GrayImage::from_raw(r.width, r.height, r.flags.clone())
-        .ok_or_else(|| Error::invalid("flags size"))?;
+    let flags =
+        image::GrayImage::from_raw(r.width, r.height, r.flags.clone()).ok_or_else(|| Error::invalid("flags size"))?;
     let p = a.out.join("flags.png");
     crate::image_io::save_gray_png(&p, &flags)?;
     outputs.push(p.display().to_string());
@@ -272,12 +267,8 @@ pub fn restore(a: &RestoreArgs, json: bool) -> Result<()> {
             println!(
                 "variogram {:?} R² {}{}",
                 f.variogram,
-                f.r2.map(|v| format!("{v:.3}"))
-                    .unwrap_or_else(|| "-".into()),
-                f.fallback
-                    .as_ref()
-                    .map(|s| format!(" ({s})"))
-                    .unwrap_or_default()
+                f.r2.map(|v| format!("{v:.3}")).unwrap_or_else(|| "-".into()),
+                f.fallback.as_ref().map(|s| format!(" ({s})")).unwrap_or_default()
             );
         }
         println!("wrote {}", a.out.display());

@@ -18,16 +18,9 @@ use super::kriging::{ESTIMATED, LocalOptions, NO_NEIGHBOURS};
 use super::{Method, Prepared};
 
 /// Estimates (value mm, variance = NaN, flags) of every target of `p` by `method` (not kriging).
-pub(crate) fn run(
-    p: &Prepared,
-    method: Method,
-    local: &LocalOptions,
-    idw_power: f64,
-) -> Vec<(f64, f64, u8)> {
+pub(crate) fn run(p: &Prepared, method: Method, local: &LocalOptions, idw_power: f64) -> Vec<(f64, f64, u8)> {
     match method {
-        Method::Nearest => knn_based(p, &LocalOptions { k: 1, ..*local }, |nb, z| {
-            z[nb.idx[0] as usize]
-        }),
+        Method::Nearest => knn_based(p, &LocalOptions { k: 1, ..*local }, |nb, z| z[nb.idx[0] as usize]),
         Method::Idw => knn_based(p, local, |nb, z| idw(nb, z, idw_power)),
         Method::FillFromLeft | Method::FarestFromAround | Method::NearestFromAround => {
             let (w, h) = (p.width as usize, p.height as usize);
@@ -56,11 +49,7 @@ pub(crate) fn run(
     }
 }
 
-fn knn_based(
-    p: &Prepared,
-    local: &LocalOptions,
-    f: impl Fn(&Neighbours, &[f64]) -> f64,
-) -> Vec<(f64, f64, u8)> {
+fn knn_based(p: &Prepared, local: &LocalOptions, f: impl Fn(&Neighbours, &[f64]) -> f64) -> Vec<(f64, f64, u8)> {
     let w = p.width as usize;
     let mut nb = Neighbours::default();
     p.targets

@@ -159,6 +159,11 @@ impl DepthMap {
         }
         Ok(out)
     }
+
+    /// [`DepthMap::crop`] of a segmentation crop rectangle.
+    pub fn crop_rect(&self, c: &crate::segment::CropRect) -> Result<Vec<f32>> {
+        self.crop(c.x, c.y, c.w, c.h)
+    }
 }
 
 /// Reads a depth map; the format is chosen by the extension (`.png`, `.tif`/`.tiff`, `.npy`).
@@ -200,21 +205,14 @@ pub fn read_depth(path: &Path, opts: &DepthReadOptions) -> Result<DepthMap> {
                     DepthFormat::NpyF32,
                     v.iter().map(|&r| (r as f64 * k) as f32).collect(),
                 ),
-                NpyData::F64(v) => (
-                    w,
-                    h,
-                    DepthFormat::NpyF64,
-                    v.iter().map(|&r| (r * k) as f32).collect(),
-                ),
+                NpyData::F64(v) => (w, h, DepthFormat::NpyF64, v.iter().map(|&r| (r * k) as f32).collect()),
                 NpyData::U16(v) => (w, h, DepthFormat::NpyU16, u16_to_mm(&v, k)),
             }
         }
         _ => {
             return Err(Error::file(
                 path,
-                format!(
-                    "unknown depth format '.{ext}' (expected .png (u16 mm), .tif/.tiff (f32) or .npy)"
-                ),
+                format!("unknown depth format '.{ext}' (expected .png (u16 mm), .tif/.tiff (f32) or .npy)"),
             ));
         }
     };
@@ -284,10 +282,7 @@ fn decode_tiff_f32(path: &Path, bytes: &[u8]) -> Result<(u32, u32, Vec<f32>)> {
             .map(|x| if x == u16::MAX { f32::NAN } else { x as f32 })
             .collect(),
         _ => {
-            return Err(Error::file(
-                path,
-                "depth TIFF must hold f32, f64 or u16 samples",
-            ));
+            return Err(Error::file(path, "depth TIFF must hold f32, f64 or u16 samples"));
         }
     };
     if data.len() != (w as usize) * (h as usize) {
@@ -303,8 +298,7 @@ fn decode_tiff_f32(path: &Path, bytes: &[u8]) -> Result<(u32, u32, Vec<f32>)> {
 pub fn write_tiff_f32(path: &Path, width: u32, height: u32, data: &[f32]) -> Result<()> {
     check_len(data.len(), width, height)?;
     let mut buf = std::io::Cursor::new(Vec::new());
-    let mut enc = tiff::encoder::TiffEncoder::new(&mut buf)
-        .map_err(|e| Error::file(path, format!("TIFF: {e}")))?;
+    let mut enc = tiff::encoder::TiffEncoder::new(&mut buf).map_err(|e| Error::file(path, format!("TIFF: {e}")))?;
     enc.write_image::<tiff::encoder::colortype::Gray32Float>(width, height, data)
         .map_err(|e| Error::file(path, format!("TIFF: {e}")))?;
     crate::cli::write_atomic(path, buf.get_ref())
@@ -335,9 +329,7 @@ pub fn write_depth_png_u16(path: &Path, width: u32, height: u32, depth_mm: &[f32
 
 fn check_len(len: usize, width: u32, height: u32) -> Result<()> {
     if len != width as usize * height as usize {
-        return Err(Error::invalid(format!(
-            "{len} values for a {width}x{height} image"
-        )));
+        return Err(Error::invalid(format!("{len} values for a {width}x{height} image")));
     }
     Ok(())
 }
@@ -380,9 +372,7 @@ impl NpyArray {
             [h, w] => (*h, *w),
             [h, w, 1] => (*h, *w),
             s => {
-                return Err(format!(
-                    "depth array must be 2-D (height, width), got shape {s:?}"
-                ));
+                return Err(format!("depth array must be 2-D (height, width), got shape {s:?}"));
             }
         };
         let h = u32::try_from(h).map_err(|_| "array too large".to_string())?;
@@ -430,10 +420,7 @@ pub fn decode_npy(bytes: &[u8]) -> std::result::Result<NpyArray, String> {
         .split(',')
         .map(str::trim)
         .filter(|s| !s.is_empty())
-        .map(|s| {
-            s.parse::<usize>()
-                .map_err(|_| format!("bad shape {shape_s}"))
-        })
+        .map(|s| s.parse::<usize>().map_err(|_| format!("bad shape {shape_s}")))
         .collect::<std::result::Result<_, _>>()?;
     let count = shape
         .iter()
@@ -450,9 +437,7 @@ pub fn decode_npy(bytes: &[u8]) -> std::result::Result<NpyArray, String> {
         "f8" => 8,
         "u2" => 2,
         k => {
-            return Err(format!(
-                "unsupported .npy dtype '{k}' (expected f4, f8 or u2)"
-            ));
+            return Err(format!("unsupported .npy dtype '{k}' (expected f4, f8 or u2)"));
         }
     };
     let need = count.checked_mul(size).ok_or("shape overflows")?;
@@ -566,16 +551,9 @@ pub fn encode_npy_f64(shape: &[usize], data: &[f64]) -> Vec<u8> {
 fn encode_npy_raw(descr: &str, shape: &[usize], body: &[u8]) -> Vec<u8> {
     let shape_s = match shape {
         [n] => format!("({n},)"),
-        s => format!(
-            "({})",
-            s.iter()
-                .map(|d| d.to_string())
-                .collect::<Vec<_>>()
-                .join(", ")
-        ),
+        s => format!("({})", s.iter().map(|d| d.to_string()).collect::<Vec<_>>().join(", ")),
     };
-    let mut header =
-        format!("{{'descr': '{descr}', 'fortran_order': False, 'shape': {shape_s}, }}");
+    let mut header = format!("{{'descr': '{descr}', 'fortran_order': False, 'shape': {shape_s}, }}");
     // Pad so that magic (6) + version (2) + length (2) + header ends on a 64-byte boundary.
     let total = 10 + header.len() + 1;
     header.push_str(&" ".repeat(total.next_multiple_of(64) - total));
@@ -591,10 +569,7 @@ fn encode_npy_raw(descr: &str, shape: &[usize], body: &[u8]) -> Vec<u8> {
 /// Writes a `height x width` f32 image as `.npy`, atomically.
 pub fn write_npy_f32(path: &Path, width: u32, height: u32, data: &[f32]) -> Result<()> {
     check_len(data.len(), width, height)?;
-    crate::cli::write_atomic(
-        path,
-        &encode_npy_f32(&[height as usize, width as usize], data),
-    )
+    crate::cli::write_atomic(path, &encode_npy_f32(&[height as usize, width as usize], data))
 }
 
 #[cfg(test)]
@@ -606,9 +581,7 @@ mod tests {
         let d = [1.0f32, f32::NAN, 3.5, -2.0, 0.0, 1e6];
         let a = decode_npy(&encode_npy_f32(&[2, 3], &d)).unwrap();
         assert_eq!(a.shape, vec![2, 3]);
-        let NpyData::F32(v) = a.data else {
-            panic!("dtype")
-        };
+        let NpyData::F32(v) = a.data else { panic!("dtype") };
         assert_eq!(v.len(), 6);
         assert!(v[1].is_nan());
         assert_eq!(v[5], 1e6);

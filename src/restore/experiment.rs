@@ -183,13 +183,7 @@ pub fn synthetic_fruits(o: &SyntheticOptions) -> Vec<Case> {
 /// Up to `max_count` non-overlapping `window x window` windows of `map` whose depth is all valid and
 /// spans at most `max_spread_mm` (max − min), scanned in raster order with a step of window/4. Each
 /// case's region is the disc inscribed in its window (fruit-like).
-pub fn find_valid_windows(
-    map: &DepthMap,
-    name: &str,
-    window: u32,
-    max_count: usize,
-    max_spread_mm: f32,
-) -> Vec<Case> {
+pub fn find_valid_windows(map: &DepthMap, name: &str, window: u32, max_count: usize, max_spread_mm: f32) -> Vec<Case> {
     let (w, h) = (map.width as usize, map.height as usize);
     let n = window as usize;
     if n < 4 || n > w || n > h {
@@ -205,9 +199,7 @@ pub fn find_valid_windows(
         }
     }
     let missing = |x: usize, y: usize| {
-        ii[(y + n) * (w + 1) + x + n] + ii[y * (w + 1) + x]
-            - ii[y * (w + 1) + x + n]
-            - ii[(y + n) * (w + 1) + x]
+        ii[(y + n) * (w + 1) + x + n] + ii[y * (w + 1) + x] - ii[y * (w + 1) + x + n] - ii[(y + n) * (w + 1) + x]
     };
     let step = (n / 4).max(1);
     let mut taken: Vec<(usize, usize)> = Vec::new();
@@ -289,9 +281,7 @@ pub struct ExperimentTable {
 impl ExperimentTable {
     /// The row of `method` on `scheme` (`None` = the mean).
     pub fn row(&self, method: Method, scheme: Option<HideScheme>) -> Option<&ExperimentRow> {
-        self.rows
-            .iter()
-            .find(|r| r.method == method && r.scheme == scheme)
+        self.rows.iter().find(|r| r.method == method && r.scheme == scheme)
     }
 
     /// A Markdown table: MAE mm (relative %) per method and scheme, coverage where under 100%.
@@ -334,18 +324,13 @@ impl ExperimentTable {
 
 /// Runs the experiment on `cases` for `methods` (kriging on `opts.backend`): for each scheme, every
 /// case is restored in one batch. Errors are measured on the hidden pixels only.
-pub fn run_experiment(
-    cases: &[Case],
-    methods: &[Method],
-    opts: &RestoreOptions,
-) -> Result<ExperimentTable> {
+pub fn run_experiment(cases: &[Case], methods: &[Method], opts: &RestoreOptions) -> Result<ExperimentTable> {
     let mut rows = Vec::new();
     let mut backend = String::from("cpu");
     for &m in methods {
         let mut per_scheme = Vec::new();
         for scheme in HideScheme::ALL {
-            let hidden: Vec<GrayImage> =
-                cases.iter().map(|c| hide_mask(&c.region, scheme)).collect();
+            let hidden: Vec<GrayImage> = cases.iter().map(|c| hide_mask(&c.region, scheme)).collect();
             let inputs: Vec<Vec<f32>> = cases
                 .iter()
                 .zip(&hidden)

@@ -107,10 +107,7 @@ impl PointGrid {
             items[fill[c] as usize] = i as u32;
             fill[c] += 1;
         }
-        let cell_xy = items
-            .iter()
-            .map(|&i| [xs[i as usize], ys[i as usize]])
-            .collect();
+        let cell_xy = items.iter().map(|&i| [xs[i as usize], ys[i as usize]]).collect();
         PointGrid {
             xs,
             ys,
@@ -200,16 +197,7 @@ impl PointGrid {
 
     #[inline]
     #[allow(clippy::too_many_arguments)]
-    fn scan_cell(
-        &self,
-        x: i64,
-        y: i64,
-        qx: f64,
-        qy: f64,
-        k: usize,
-        r2max: f64,
-        out: &mut Neighbours,
-    ) {
+    fn scan_cell(&self, x: i64, y: i64, qx: f64, qy: f64, k: usize, r2max: f64, out: &mut Neighbours) {
         let c = (y * self.nx + x) as usize;
         let (a, b) = (self.start[c] as usize, self.start[c + 1] as usize);
         for (&i, p) in self.items[a..b].iter().zip(&self.cell_xy[a..b]) {
@@ -228,14 +216,7 @@ mod tests {
     use super::*;
     use crate::restore::variogram::SplitMix64;
 
-    fn brute(
-        xs: &[f64],
-        ys: &[f64],
-        qx: f64,
-        qy: f64,
-        k: usize,
-        r: Option<f64>,
-    ) -> Vec<(f64, u32)> {
+    fn brute(xs: &[f64], ys: &[f64], qx: f64, qy: f64, k: usize, r: Option<f64>) -> Vec<(f64, u32)> {
         let mut v: Vec<(f64, u32)> = (0..xs.len())
             .map(|i| ((xs[i] - qx).powi(2) + (ys[i] - qy).powi(2), i as u32))
             .filter(|(d, _)| r.is_none_or(|r| *d <= r * r))
@@ -269,11 +250,7 @@ mod tests {
             for q in 0..200 {
                 let qx = rng.next_f64() * 140.0 - 20.0;
                 let qy = rng.next_f64() * 60.0 - 10.0;
-                let (qx, qy) = if q % 2 == 0 {
-                    (qx.round(), qy.round())
-                } else {
-                    (qx, qy)
-                };
+                let (qx, qy) = if q % 2 == 0 { (qx.round(), qy.round()) } else { (qx, qy) };
                 for (k, r) in [(1, None), (16, None), (64, None), (16, Some(6.0))] {
                     g.knn(qx, qy, k, r, &mut nb);
                     let want = brute(&xs, &ys, qx, qy, k, r);

@@ -49,11 +49,7 @@ struct Estimate {
 
 /// Kriges a batch of boxes on the GPU (one dispatch for all their targets). `opts.method` must be
 /// kriging and `opts.k` at most [`GPU_MAX_K`].
-pub fn restore_batch_gpu(
-    ctx: &GpuContext,
-    boxes: &[BoxDepth],
-    opts: &RestoreOptions,
-) -> Result<Vec<RestoredBox>> {
+pub fn restore_batch_gpu(ctx: &GpuContext, boxes: &[BoxDepth], opts: &RestoreOptions) -> Result<Vec<RestoredBox>> {
     if opts.method != Method::Kriging {
         return Err(Error::invalid("the GPU path runs kriging only"));
     }
@@ -129,11 +125,7 @@ pub fn restore_batch_gpu(
                 if e.flags & NO_NEIGHBOURS as u32 != 0 {
                     (f64::NAN, f64::NAN, NO_NEIGHBOURS)
                 } else {
-                    (
-                        e.value as f64 + c,
-                        e.variance as f64,
-                        (e.flags as u8) | ESTIMATED,
-                    )
+                    (e.value as f64 + c, e.variance as f64, (e.flags as u8) | ESTIMATED)
                 }
             })
             .collect();
@@ -168,9 +160,7 @@ fn neighbour_lists(
             }
         }
     };
-    let threads = super::resolve_threads(threads)
-        .min(p.targets.len() / 512)
-        .max(1);
+    let threads = super::resolve_threads(threads).min(p.targets.len() / 512).max(1);
     if threads == 1 {
         run(&p.targets, targets, nbrs);
         return;
@@ -231,18 +221,13 @@ fn solve_on_gpu(
         16,
         wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
     )?;
-    ctx.queue
-        .write_buffer(&ubuf, 0, bytemuck::bytes_of(&params));
+    ctx.queue.write_buffer(&ubuf, 0, bytemuck::bytes_of(&params));
     let bbox = ctx.storage_with("krige.boxes", vgs)?;
     // A batch whose boxes have no data at all still needs a non-empty points buffer.
     let pts_fallback = [[0.0f32; 4]];
     let bpts = ctx.storage_with(
         "krige.points",
-        if points.is_empty() {
-            &pts_fallback[..]
-        } else {
-            points
-        },
+        if points.is_empty() { &pts_fallback[..] } else { points },
     )?;
     let btg = ctx.storage_with("krige.targets", targets)?;
     let bnb = ctx.storage_with("krige.neighbours", nbrs)?;

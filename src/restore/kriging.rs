@@ -125,10 +125,7 @@ fn lu_solve(a: &mut [f64], m: usize, rhs: &mut [f64], x: &mut [f64]) -> bool {
     // Forward (unit lower), then backward.
     for i in 0..m {
         let row = &a[i * m..i * m + i];
-        let s: f64 = row
-            .iter()
-            .zip(&x[..i])
-            .fold(rhs[i], |s, (l, xj)| s - l * xj);
+        let s: f64 = row.iter().zip(&x[..i]).fold(rhs[i], |s, (l, xj)| s - l * xj);
         x[i] = s;
     }
     for i in (0..m).rev() {
@@ -160,12 +157,7 @@ impl GammaTable {
         let lut = (0..=max_d2.min(1 << 16))
             .map(|d2| v.gamma((d2 as f64).sqrt()) * inv_s)
             .collect();
-        GammaTable {
-            v: *v,
-            s,
-            inv_s,
-            lut,
-        }
+        GammaTable { v: *v, s, inv_s, lut }
     }
 
     /// γ(√d2) / s.
@@ -187,13 +179,7 @@ impl GammaTable {
 
 /// Kriges one target from its neighbours `nb` in `grid`, with values `z` (centred, mm) indexed
 /// like the grid's points, and the model's table `g`.
-pub fn krige_one(
-    grid: &PointGrid,
-    z: &[f64],
-    nb: &Neighbours,
-    g: &GammaTable,
-    ws: &mut Workspace,
-) -> Estimate {
+pub fn krige_one(grid: &PointGrid, z: &[f64], nb: &Neighbours, g: &GammaTable, ws: &mut Workspace) -> Estimate {
     let n = nb.len;
     if n == 0 {
         return Estimate {
@@ -219,11 +205,7 @@ pub fn krige_one(
             break;
         }
         flags |= REGULARISED;
-        delta = if delta == 0.0 {
-            REG_START
-        } else {
-            delta * 10.0
-        };
+        delta = if delta == 0.0 { REG_START } else { delta * 10.0 };
         if delta > REG_MAX * 1.0001 {
             let mean = (0..n).map(|i| z[nb.idx[i] as usize]).sum::<f64>() / n as f64;
             let var = (0..n).map(|i| ws.b0[i]).sum::<f64>() / n as f64 * s;
@@ -280,10 +262,7 @@ pub struct LocalOptions {
 
 impl Default for LocalOptions {
     fn default() -> Self {
-        LocalOptions {
-            k: 16,
-            radius_px: None,
-        }
+        LocalOptions { k: 16, radius_px: None }
     }
 }
 
@@ -344,15 +323,7 @@ mod tests {
             range: 10.0,
             nugget: 0.5,
         };
-        let out = krige_points(
-            &xs,
-            &ys,
-            &zs,
-            &[4.0, 5.0],
-            &[4.0, 7.0],
-            &v,
-            &LocalOptions::default(),
-        );
+        let out = krige_points(&xs, &ys, &zs, &[4.0, 5.0], &[4.0, 7.0], &v, &LocalOptions::default());
         for e in &out {
             assert!((e.value - 812.5).abs() < 1e-9, "{e:?}");
             assert!(e.variance > 0.0);

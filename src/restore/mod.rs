@@ -147,30 +147,20 @@ impl RestoreOptions {
     /// Checks the options' domains.
     pub fn check(&self) -> Result<()> {
         if self.k == 0 || self.k > MAX_K {
-            return Err(Error::invalid(format!(
-                "k must be in 1..={MAX_K}, got {}",
-                self.k
-            )));
+            return Err(Error::invalid(format!("k must be in 1..={MAX_K}, got {}", self.k)));
         }
         if let Some(r) = self.radius_px
             && !(r.is_finite() && r > 0.0)
         {
-            return Err(Error::invalid(format!(
-                "search radius must be > 0 px, got {r}"
-            )));
+            return Err(Error::invalid(format!("search radius must be > 0 px, got {r}")));
         }
         if let Some(o) = self.outlier_mm
             && !(o.is_finite() && o > 0.0)
         {
-            return Err(Error::invalid(format!(
-                "outlier distance must be > 0 mm, got {o}"
-            )));
+            return Err(Error::invalid(format!("outlier distance must be > 0 mm, got {o}")));
         }
         if !(self.idw_power.is_finite() && self.idw_power > 0.0) {
-            return Err(Error::invalid(format!(
-                "IDW power must be > 0, got {}",
-                self.idw_power
-            )));
+            return Err(Error::invalid(format!("IDW power must be > 0, got {}", self.idw_power)));
         }
         if let VariogramChoice::Fixed(v) = &self.variogram {
             Variogram::from_params(v.kind(), &v.params())?;
@@ -181,9 +171,7 @@ impl RestoreOptions {
             return Err(Error::invalid("no variogram model to choose from"));
         }
         if self.empirical.n_lags < 3 {
-            return Err(Error::invalid(
-                "at least 3 lag bins are needed to fit a variogram",
-            ));
+            return Err(Error::invalid("at least 3 lag bins are needed to fit a variogram"));
         }
         self.valid_range.check()
     }
@@ -202,6 +190,21 @@ pub struct BoxDepth<'a> {
     pub observed: &'a GrayImage,
     /// I_C: the region to fill, the convex hull of I_O (non-zero = in).
     pub region: &'a GrayImage,
+}
+
+impl<'a> BoxDepth<'a> {
+    /// The box of a segmentation result: its crop `seg.crop`, I_O = `seg.region`, I_C =
+    /// `seg.hull_mask`, and `depth_crop_mm`, the depth of that crop (see
+    /// [`depth_io::DepthMap::crop_rect`]).
+    pub fn from_segmentation(seg: &'a crate::segment::BoxSegmentation, depth_crop_mm: &'a [f32]) -> Self {
+        BoxDepth {
+            width: seg.crop.w,
+            height: seg.crop.h,
+            depth_mm: depth_crop_mm,
+            observed: &seg.region,
+            region: &seg.hull_mask,
+        }
+    }
 }
 
 /// Pixel counts of one box.
@@ -281,10 +284,7 @@ impl Prepared {
 fn check_box(b: &BoxDepth, i: usize) -> Result<()> {
     let n = b.width as usize * b.height as usize;
     if b.width == 0 || b.height == 0 {
-        return Err(Error::invalid(format!(
-            "box {i}: empty crop {}x{}",
-            b.width, b.height
-        )));
+        return Err(Error::invalid(format!("box {i}: empty crop {}x{}", b.width, b.height)));
     }
     if b.depth_mm.len() != n {
         return Err(Error::invalid(format!(
@@ -434,11 +434,7 @@ pub(crate) fn finish(
         counts.fallback_px += (f & kriging::FALLBACK_MEAN != 0) as usize;
         depth[t] = value as f32;
         if let Some(v) = var.as_mut() {
-            v[t] = if variance.is_finite() {
-                variance as f32
-            } else {
-                0.0
-            };
+            v[t] = if variance.is_finite() { variance as f32 } else { 0.0 };
         }
     }
     RestoredBox {
@@ -498,9 +494,7 @@ pub(crate) fn resolve_threads(threads: usize) -> usize {
     if threads > 0 {
         threads
     } else {
-        std::thread::available_parallelism()
-            .map(|n| n.get())
-            .unwrap_or(1)
+        std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)
     }
 }
 
@@ -533,10 +527,7 @@ fn restore_checked_cpu(b: &BoxDepth, opts: &RestoreOptions) -> RestoredBox {
 /// Restores every box of a batch. Kriging runs on `opts.backend` (`Auto`: the GPU when an adapter
 /// exists, else the CPU); the GPU path solves every system of every box in one dispatch. Baselines
 /// run on the CPU. Returns the boxes in order and the backend that ran.
-pub fn restore_batch(
-    boxes: &[BoxDepth],
-    opts: &RestoreOptions,
-) -> Result<(Vec<RestoredBox>, BackendUsed)> {
+pub fn restore_batch(boxes: &[BoxDepth], opts: &RestoreOptions) -> Result<(Vec<RestoredBox>, BackendUsed)> {
     opts.check()?;
     for (i, b) in boxes.iter().enumerate() {
         check_box(b, i)?;
@@ -545,9 +536,7 @@ pub fn restore_batch(
         && match opts.backend {
             Backend::Cpu => false,
             Backend::Gpu => true,
-            Backend::Auto => {
-                opts.k <= krige_gpu::GPU_MAX_K && crate::gpu::GpuContext::shared().is_ok()
-            }
+            Backend::Auto => opts.k <= krige_gpu::GPU_MAX_K && crate::gpu::GpuContext::shared().is_ok(),
         };
     if use_gpu {
         let ctx = crate::gpu::GpuContext::shared()?;

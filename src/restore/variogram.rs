@@ -171,21 +171,9 @@ impl Variogram {
     #[inline]
     pub fn gamma_model(&self, h: f64) -> f64 {
         match *self {
-            Variogram::Spherical {
-                psill,
-                range,
-                nugget,
-            } => spherical(h, psill, range, nugget),
-            Variogram::Exponential {
-                psill,
-                range,
-                nugget,
-            } => exponential(h, psill, range, nugget),
-            Variogram::Gaussian {
-                psill,
-                range,
-                nugget,
-            } => gaussian(h, psill, range, nugget),
+            Variogram::Spherical { psill, range, nugget } => spherical(h, psill, range, nugget),
+            Variogram::Exponential { psill, range, nugget } => exponential(h, psill, range, nugget),
+            Variogram::Gaussian { psill, range, nugget } => gaussian(h, psill, range, nugget),
             Variogram::Linear { slope, nugget } => linear(h, slope, nugget),
             Variogram::Power {
                 scale,
@@ -210,21 +198,9 @@ impl Variogram {
     /// `[scale, exponent, nugget]`).
     pub fn params(&self) -> Vec<f64> {
         match *self {
-            Variogram::Spherical {
-                psill,
-                range,
-                nugget,
-            }
-            | Variogram::Exponential {
-                psill,
-                range,
-                nugget,
-            }
-            | Variogram::Gaussian {
-                psill,
-                range,
-                nugget,
-            } => vec![psill, range, nugget],
+            Variogram::Spherical { psill, range, nugget }
+            | Variogram::Exponential { psill, range, nugget }
+            | Variogram::Gaussian { psill, range, nugget } => vec![psill, range, nugget],
             Variogram::Linear { slope, nugget } => vec![slope, nugget],
             Variogram::Power {
                 scale,
@@ -285,9 +261,7 @@ impl Variogram {
                 return Err(crate::Error::invalid("variogram range must be > 0"));
             }
             Variogram::Power { exponent, .. } if !(exponent > 0.0 && exponent < 2.0) => {
-                return Err(crate::Error::invalid(
-                    "power variogram exponent must be in (0, 2)",
-                ));
+                return Err(crate::Error::invalid("power variogram exponent must be in (0, 2)"));
             }
             _ => {}
         }
@@ -505,11 +479,7 @@ fn ls_two(f: &[f64], g: &[f64], w: &[f64]) -> (f64, f64, f64) {
     if sw > 0.0 {
         cands.push((0.0, (sg / sw).max(0.0)));
     }
-    let sse = |a: f64, c: f64| {
-        (0..f.len())
-            .map(|i| w[i] * (g[i] - a * f[i] - c).powi(2))
-            .sum::<f64>()
-    };
+    let sse = |a: f64, c: f64| (0..f.len()).map(|i| w[i] * (g[i] - a * f[i] - c).powi(2)).sum::<f64>();
     cands
         .into_iter()
         .map(|(a, c)| (a, c, sse(a, c)))
@@ -597,10 +567,7 @@ pub fn fit(e: &Empirical, kind: ModelKind) -> Option<(Variogram, f64)> {
             range: t,
             nugget: c,
         },
-        ModelKind::Linear => Variogram::Linear {
-            slope: a,
-            nugget: c,
-        },
+        ModelKind::Linear => Variogram::Linear { slope: a, nugget: c },
         ModelKind::Power => Variogram::Power {
             scale: a,
             exponent: t,
@@ -659,10 +626,7 @@ pub fn fit_best(e: &Empirical, kinds: &[ModelKind]) -> VariogramFit {
             variogram: Variogram::fallback(),
             r2: None,
             fallback: Some(if e.lag_px.len() < 3 {
-                format!(
-                    "only {} non-empty lag bins (need 3): linear fallback",
-                    e.lag_px.len()
-                )
+                format!("only {} non-empty lag bins (need 3): linear fallback", e.lag_px.len())
             } else {
                 "constant depth (zero semivariance): linear fallback".into()
             }),
@@ -690,10 +654,7 @@ mod tests {
         };
         assert_eq!(v.gamma(0.0), 0.0);
         assert_eq!(v.gamma_model(0.0), 0.5);
-        assert_eq!(
-            Variogram::from_params(ModelKind::Spherical, &v.params()).unwrap(),
-            v
-        );
+        assert_eq!(Variogram::from_params(ModelKind::Spherical, &v.params()).unwrap(), v);
         assert!(Variogram::from_params(ModelKind::Linear, &[1.0]).is_err());
         assert!(Variogram::from_params(ModelKind::Power, &[1.0, 2.5, 0.0]).is_err());
         assert!(Variogram::from_params(ModelKind::Gaussian, &[1.0, 0.0, 0.0]).is_err());
@@ -775,10 +736,7 @@ mod tests {
         let e = empirical(&xs, &ys, &zs, &opts);
         assert_eq!(e.pairs.iter().sum::<u64>(), 40 * 39 / 2);
         assert!(!e.sampled);
-        let s = EmpiricalOptions {
-            max_pairs: 300,
-            ..opts
-        };
+        let s = EmpiricalOptions { max_pairs: 300, ..opts };
         let a = empirical(&xs, &ys, &zs, &s);
         let b = empirical(&xs, &ys, &zs, &s);
         assert!(a.sampled);
