@@ -7,6 +7,11 @@
 // per data point (x, y in px, z in mm centred on its box's mean); per target (x, y, box, n) and
 // its n ≤ K neighbours' global point indices (found on the CPU by the grid-bucket search, nearest
 // first). Output per target: centred estimate (mm), kriging variance (mm²), flags.
+//
+// f32 cannot decide ill-conditioning exactly as the f64 reference does: a target whose
+// unregularised pivot ratio is under F64_CHECK_RATIO (1e-4, i.e. a condition number over ~1e4) is
+// flagged F64_CHECK and re-solved by the host in f64, so that both paths regularise the same
+// targets and agree to 0.05 mm; well-conditioned systems (nearly all) stay on the GPU.
 
 const MAXN: u32 = 33u;          // k ≤ 32, plus the Lagrange row
 const ESTIMATED: u32 = 2u;
@@ -16,6 +21,8 @@ const FALLBACK_MEAN: u32 = 32u;
 const PIVOT_RATIO: f32 = 1e-7;
 const REG_START: f32 = 1e-4;
 const REG_STEPS: u32 = 4u;      // 1e-4, 1e-3, 1e-2, 1e-1
+const F64_CHECK: u32 = 64u;     // pivot ratio under F64_CHECK_RATIO: the host re-solves in f64
+const F64_CHECK_RATIO: f32 = 1e-4;
 
 struct Params {
     n_targets: u32,
@@ -97,6 +104,7 @@ var<private> a: array<f32, 1089>;   // MAXN * MAXN, row stride MAXN
 var<private> b0: array<f32, 33>;
 var<private> x: array<f32, 33>;
 var<private> perm: array<u32, 33>;
+var<private> pivot_ratio: f32;   // smallest / largest |pivot| of the last factorisation
 var<private> nb: array<u32, 32>;
 
 fn build(v: BoxVariogram, n: u32, inv_s: f32, delta: f32) {
@@ -124,6 +132,7 @@ fn lu_solve(m: u32) -> bool {
     }
     var pmax = 0.0;
     var pmin = 3.4e38;
+    pivot_ratio = 0.0;
     for (var c = 0u; c < m; c++) {
         var best = c;
         var bv = abs(a[perm[c] * MAXN + c]);
@@ -155,6 +164,7 @@ fn lu_solve(m: u32) -> bool {
             }
         }
     }
+    pivot_ratio = pmin / pmax;
     if (pmin < PIVOT_RATIO * pmax) {
         return false;
     }
@@ -212,7 +222,13 @@ fn krige(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: ve
     var solved = false;
     for (var attempt = 0u; attempt <= REG_STEPS; attempt++) {
         build(v, n, inv_s, delta);
-        if (lu_solve(m)) {
+        let ok = lu_solve(m);
+        if (attempt == 0u && pivot_ratio < F64_CHECK_RATIO) {
+            // Too ill-conditioned for f32 to decide like the f64 reference (or to be within
+            // 0.05 mm of it): the host re-solves this target in f64.
+            flags |= F64_CHECK;
+        }
+        if (ok) {
             solved = true;
             break;
         }

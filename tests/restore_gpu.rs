@@ -1,7 +1,7 @@
 //! GPU kriging (`shaders/krige.wgsl`, one dispatch for the whole batch) against the CPU reference:
 //! max abs difference ≤ 0.05 mm for depth in 300..1500 mm, and the same flagged pixels.
 
-use citrus_loc::restore::krige_gpu::restore_batch_gpu;
+use citrus_loc::restore::krige_gpu::{count_f64_checks, restore_batch_gpu};
 use citrus_loc::restore::variogram::{ModelKind, SplitMix64, Variogram};
 use citrus_loc::restore::{BoxDepth, RestoreOptions, VariogramChoice, restore_box_cpu};
 use image::{GrayImage, Luma};
@@ -60,9 +60,10 @@ fn fruit(rng: &mut SplitMix64) -> Fruit {
     }
 }
 
-fn compare(test: &str, opts: &RestoreOptions, n_boxes: usize, seed: u64) {
+/// Compares the paths; returns (targets, targets the kernel handed back for an f64 solve).
+fn compare(test: &str, opts: &RestoreOptions, n_boxes: usize, seed: u64) -> (usize, usize) {
     let Some(ctx) = citrus_loc::gpu::test_context(test) else {
-        return;
+        return (0, 0);
     };
     let mut rng = SplitMix64(seed);
     let fruits: Vec<Fruit> = (0..n_boxes).map(|_| fruit(&mut rng)).collect();
@@ -106,17 +107,24 @@ fn compare(test: &str, opts: &RestoreOptions, n_boxes: usize, seed: u64) {
             }
         }
     }
+    let checks = count_f64_checks(ctx, &boxes, opts).expect("kernel");
     println!(
-        "{test}: {} boxes, {targets} targets, max |GPU - CPU| = {worst:.5} mm, variance rel {worst_var:.2e}",
+        "{test}: {} boxes, {targets} targets ({checks} re-solved in f64), max |GPU - CPU| = {worst:.5} mm, variance rel {worst_var:.2e}",
         boxes.len()
     );
     assert!(worst <= 0.05, "{test}: max abs difference {worst} mm");
     assert!(worst_var <= 1e-2, "{test}: variance relative difference {worst_var}");
+    (targets, checks)
 }
 
 #[test]
 fn gpu_matches_cpu_fitted_spherical() {
-    compare("gpu_matches_cpu_fitted_spherical", &RestoreOptions::default(), 12, 1);
+    let (targets, checks) = compare("gpu_matches_cpu_fitted_spherical", &RestoreOptions::default(), 12, 1);
+    // The default configuration is solved on the GPU, not handed back.
+    assert!(
+        checks * 100 <= targets,
+        "{checks} of {targets} targets re-solved in f64"
+    );
 }
 
 #[test]
@@ -161,4 +169,24 @@ fn gpu_matches_cpu_every_model_and_k() {
         ..Default::default()
     };
     compare("gpu_matches_cpu_best_with_radius", &opts, 4, 99);
+}
+
+#[test]
+fn gpu_matches_cpu_when_systems_are_regularised() {
+    // A gaussian model without nugget and a long range: the systems are ill-conditioned, both
+    // paths must regularise the same targets.
+    let v = Variogram::Gaussian {
+        psill: 200.0,
+        range: 80.0,
+        nugget: 0.0,
+    };
+    let opts = RestoreOptions {
+        variogram: VariogramChoice::Fixed(v),
+        ..Default::default()
+    };
+    let (targets, checks) = compare("gpu_matches_cpu_when_systems_are_regularised", &opts, 4, 5);
+    assert!(
+        checks > 0 || targets == 0,
+        "an ill-conditioned model must be handed back"
+    );
 }

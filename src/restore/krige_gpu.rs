@@ -4,7 +4,7 @@
 //! grid-bucket search as the CPU path (so both paths solve the same systems); the GPU builds and
 //! solves them.
 
-use super::kriging::{ESTIMATED, NO_NEIGHBOURS};
+use super::kriging::{self, ESTIMATED, NO_NEIGHBOURS};
 use super::{BoxDepth, Method, RestoreOptions, RestoredBox, box_variogram, finish, prepare};
 use crate::error::{Error, Result};
 use crate::gpu::{BindKind, GpuContext};
@@ -50,6 +50,31 @@ struct Estimate {
 /// Kriges a batch of boxes on the GPU (one dispatch for all their targets). `opts.method` must be
 /// kriging and `opts.k` at most [`GPU_MAX_K`].
 pub fn restore_batch_gpu(ctx: &GpuContext, boxes: &[BoxDepth], opts: &RestoreOptions) -> Result<Vec<RestoredBox>> {
+    let GpuBatch {
+        k,
+        prepared,
+        centres,
+        vgs,
+        points,
+        targets,
+        nbrs,
+    } = gpu_inputs(boxes, opts)?;
+    let est = solve_on_gpu(ctx, k, &vgs, &points, &targets, &nbrs)?;
+    finish_batch(boxes, opts, k, prepared, centres, &est)
+}
+
+/// Everything a batch uploads, and the prepared boxes.
+struct GpuBatch {
+    k: usize,
+    prepared: Vec<(super::Prepared, super::variogram::VariogramFit)>,
+    centres: Vec<f64>,
+    vgs: Vec<BoxVariogram>,
+    points: Vec<[f32; 4]>,
+    targets: Vec<Target>,
+    nbrs: Vec<u32>,
+}
+
+fn gpu_inputs(boxes: &[BoxDepth], opts: &RestoreOptions) -> Result<GpuBatch> {
     if opts.method != Method::Kriging {
         return Err(Error::invalid("the GPU path runs kriging only"));
     }
@@ -114,25 +139,88 @@ pub fn restore_batch_gpu(ctx: &GpuContext, boxes: &[BoxDepth], opts: &RestoreOpt
         );
         prepared.push((p, fit));
     }
-    let est = solve_on_gpu(ctx, k, &vgs, &points, &targets, &nbrs)?;
+    Ok(GpuBatch {
+        k,
+        prepared,
+        centres,
+        vgs,
+        points,
+        targets,
+        nbrs,
+    })
+}
+
+fn finish_batch(
+    boxes: &[BoxDepth],
+    opts: &RestoreOptions,
+    k: usize,
+    prepared: Vec<(super::Prepared, super::variogram::VariogramFit)>,
+    centres: Vec<f64>,
+    est: &[Estimate],
+) -> Result<Vec<RestoredBox>> {
     let mut out = Vec::with_capacity(boxes.len());
     let mut off = 0usize;
+    let mut rechecked = 0usize;
     for (((p, fit), b), c) in prepared.into_iter().zip(boxes).zip(centres) {
         let n = p.targets.len();
-        let e: Vec<(f64, f64, u8)> = est[off..off + n]
+        let mut e: Vec<(f64, f64, u8)> = est[off..off + n]
             .iter()
             .map(|e| {
                 if e.flags & NO_NEIGHBOURS as u32 != 0 {
                     (f64::NAN, f64::NAN, NO_NEIGHBOURS)
                 } else {
-                    (e.value as f64 + c, e.variance as f64, (e.flags as u8) | ESTIMATED)
+                    (
+                        e.value as f64 + c,
+                        e.variance as f64,
+                        (e.flags & 0x3f) as u8 | ESTIMATED,
+                    )
                 }
             })
             .collect();
+        // Targets too ill-conditioned for f32 are re-solved in f64, as the CPU path solves them.
+        let redo: Vec<usize> = (0..n).filter(|&i| est[off + i].flags & F64_CHECK != 0).collect();
+        if !redo.is_empty() {
+            rechecked += redo.len();
+            let zc: Vec<f64> = p.data_z.iter().map(|z| z - c).collect();
+            let (w2, h2) = (p.width as usize, p.height as usize);
+            let g = kriging::GammaTable::new(&fit.variogram, (w2 * w2 + h2 * h2).min(4096));
+            let mut ws = kriging::Workspace::default();
+            let mut nb = super::knn::Neighbours::default();
+            for i in redo {
+                let t = p.targets[i] as usize;
+                p.grid.knn((t % w2) as f64, (t / w2) as f64, k, opts.radius_px, &mut nb);
+                let r = kriging::krige_one(&p.grid, &zc, &nb, &g, &mut ws);
+                e[i] = (r.value + c, r.variance, r.flags);
+            }
+        }
         off += n;
         out.push(finish(p, b, Method::Kriging, Some(fit), &e));
     }
+    if rechecked > 0 {
+        log::debug!("krige_gpu: {rechecked} of {} targets re-solved in f64", est.len());
+    }
     Ok(out)
+}
+
+/// Flag set by the kernel on a target whose unregularised pivot ratio is under 1e-4: the host
+/// re-solves it in f64 (see `shaders/krige.wgsl`).
+pub const F64_CHECK: u32 = 64;
+
+/// How many targets of a GPU batch the kernel handed back for an f64 solve (diagnostics and tests):
+/// runs [`restore_batch_gpu`]'s kernel alone and counts [`F64_CHECK`] flags.
+pub fn count_f64_checks(ctx: &GpuContext, boxes: &[BoxDepth], opts: &RestoreOptions) -> Result<usize> {
+    let GpuBatch {
+        k,
+        vgs,
+        points,
+        targets,
+        nbrs,
+        ..
+    } = gpu_inputs(boxes, opts)?;
+    Ok(solve_on_gpu(ctx, k, &vgs, &points, &targets, &nbrs)?
+        .iter()
+        .filter(|e| e.flags & F64_CHECK != 0)
+        .count())
 }
 
 /// Fills each target's position, neighbour count and neighbour list (global point indices, `base`
