@@ -47,7 +47,7 @@ impl Default for Neighbours {
 }
 
 impl Neighbours {
-    #[inline]
+    #[inline(always)]
     fn push(&mut self, k: usize, d2: f64, i: u32) {
         // Keep the k smallest by (d2, i), sorted.
         if self.len == k {
@@ -146,6 +146,18 @@ impl PointGrid {
 
     /// The `k` (1..=[`MAX_K`]) nearest points of (qx, qy), within `radius_px` if given (inclusive).
     pub fn knn(&self, qx: f64, qy: f64, k: usize, radius_px: Option<f64>, out: &mut Neighbours) {
+        // Common k get a copy with k known at compile time (same result, faster insertion).
+        match k {
+            1 => self.knn_impl(qx, qy, 1, radius_px, out),
+            8 => self.knn_impl(qx, qy, 8, radius_px, out),
+            16 => self.knn_impl(qx, qy, 16, radius_px, out),
+            32 => self.knn_impl(qx, qy, 32, radius_px, out),
+            _ => self.knn_impl(qx, qy, k, radius_px, out),
+        }
+    }
+
+    #[inline(always)]
+    fn knn_impl(&self, qx: f64, qy: f64, k: usize, radius_px: Option<f64>, out: &mut Neighbours) {
         out.len = 0;
         let k = k.clamp(1, MAX_K);
         if self.items.is_empty() {
@@ -195,7 +207,7 @@ impl PointGrid {
         }
     }
 
-    #[inline]
+    #[inline(always)]
     #[allow(clippy::too_many_arguments)]
     fn scan_cell(&self, x: i64, y: i64, qx: f64, qy: f64, k: usize, r2max: f64, out: &mut Neighbours) {
         let c = (y * self.nx + x) as usize;

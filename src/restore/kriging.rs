@@ -83,6 +83,25 @@ impl Default for Workspace {
 /// `rhs` (permuted in place) into `x`. Returns false when a pivot is zero or the pivot ratio is
 /// under PIVOT_RATIO.
 fn lu_solve(a: &mut [f64], m: usize, rhs: &mut [f64], x: &mut [f64]) -> bool {
+    // The common sizes (k = 8, 12, 16, 24, 32) get a copy of this function with the size known at
+    // compile time: the same operations in the same order (so the same bits), unrolled.
+    match m {
+        9 => lu_solve_n::<9>(a, rhs, x),
+        13 => lu_solve_n::<13>(a, rhs, x),
+        17 => lu_solve_n::<17>(a, rhs, x),
+        25 => lu_solve_n::<25>(a, rhs, x),
+        33 => lu_solve_n::<33>(a, rhs, x),
+        _ => lu_solve_any(a, m, rhs, x),
+    }
+}
+
+#[inline(always)]
+fn lu_solve_n<const M: usize>(a: &mut [f64], rhs: &mut [f64], x: &mut [f64]) -> bool {
+    lu_solve_any(a, M, rhs, x)
+}
+
+#[inline(always)]
+fn lu_solve_any(a: &mut [f64], m: usize, rhs: &mut [f64], x: &mut [f64]) -> bool {
     let a = &mut a[..m * m];
     let (mut pmax, mut pmin) = (0.0f64, f64::INFINITY);
     for c in 0..m {
@@ -232,8 +251,8 @@ pub fn krige_one(grid: &PointGrid, z: &[f64], nb: &Neighbours, g: &GammaTable, w
 }
 
 fn build(grid: &PointGrid, nb: &Neighbours, gt: &GammaTable, delta: f64, a: &mut [f64]) {
-    // Row stride m = n + 1.
     let n = nb.len;
+    // Row stride m = n + 1.
     let m = n + 1;
     for i in 0..n {
         let (xi, yi) = (grid.x(nb.idx[i]), grid.y(nb.idx[i]));
