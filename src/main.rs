@@ -1,6 +1,6 @@
 //! The `citrus-loc` command-line tool.
 
-use citrus_loc::cli::{detect, restore, run, segment};
+use citrus_loc::cli::{detect, pipeline, restore, run, segment};
 use clap::{Parser, Subcommand};
 
 /// Finds ripe citrus in orchard RGB-D frames: detection, segmentation, depth restoration, 3D localization.
@@ -17,9 +17,9 @@ struct Cli {
 #[derive(Subcommand)]
 enum Cmd {
     /// Generate a synthetic orchard scene with ground truth, run the whole chain, report the errors.
-    Demo(run::DemoArgs),
+    Demo(pipeline::DemoArgs),
     /// Run the whole chain on RGB-D frames (one pair or folders).
-    Run(run::RunArgs),
+    Run(pipeline::RunArgs),
     /// Detect fruit boxes with an ONNX model or the colour proposals.
     Detect(detect::DetectArgs),
     /// Extract the fruit region (I_O, I_C) inside given boxes.
@@ -47,8 +47,8 @@ fn main() {
     let cli = Cli::parse();
     let json = cli.json;
     let r = match &cli.cmd {
-        Cmd::Demo(a) => run::demo(a, json),
-        Cmd::Run(a) => run::run(a, json),
+        Cmd::Demo(a) => pipeline::demo(a, json),
+        Cmd::Run(a) => pipeline::run(a, json),
         Cmd::Detect(a) => detect::detect(a, json),
         Cmd::Segment(a) => segment::segment(a, json),
         Cmd::Restore(a) => restore::restore(a, json),

@@ -437,7 +437,8 @@ pub fn generate(cfg: &SceneConfig) -> Result<Scene> {
                 let spec = 0.22 * dot(nrm, half).max(0.0).powi(40);
                 // Peel texture fixed to the surface: noise of the surface point, a few mm across.
                 let tex = 0.93 + 0.14 * value_noise(p[0] - f.c[0] + 500.0, p[1] - f.c[1] + 500.0, 1.6, f.tex_seed);
-                let k = (0.38 + 0.62 * lam) * tex;
+                // Orchard light is mostly diffuse sky: a strong ambient term, a weaker sun.
+                let k = (0.62 + 0.38 * lam) * tex;
                 let px = f.colour.map(|c| (c * k + 255.0 * spec).clamp(0.0, 255.0) as u8);
                 rgb.put_pixel(x, y, Rgb(px));
             }

@@ -1,16 +1,9 @@
-//! `citrus-loc run`, `demo` (placeholders until the pipeline lands), `fit-dz` and `eval locate`.
+//! `citrus-loc fit-dz` and `eval locate` (`run` and `demo` are in [`super::pipeline`]).
 
 use crate::error::{Error, Result};
 use crate::locate::{BoxPx, DzModel, fit_dz as fit_dz_model};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
-
-/// `citrus-loc run` arguments.
-#[derive(Debug, clap::Args)]
-pub struct RunArgs {}
-/// `citrus-loc demo` arguments.
-#[derive(Debug, clap::Args)]
-pub struct DemoArgs {}
 
 /// `citrus-loc fit-dz` arguments.
 #[derive(Debug, clap::Args)]
@@ -37,15 +30,6 @@ pub struct EvalLocateArgs {
     /// Least intersection over union of a result's box with a measured box to pair them.
     #[arg(long, default_value_t = 0.5)]
     pub min_iou: f64,
-}
-
-/// Runs `run`.
-pub fn run(_a: &RunArgs, _json: bool) -> Result<()> {
-    Err(Error::invalid("run: not implemented yet"))
-}
-/// Runs `demo`.
-pub fn demo(_a: &DemoArgs, _json: bool) -> Result<()> {
-    Err(Error::invalid("demo: not implemented yet"))
 }
 
 /// A small CSV table: header names (trimmed, lower case) and rows of cells. No quoting beyond

@@ -1,0 +1,446 @@
+//! `citrus-loc run` (the whole chain on RGB-D frames, one pair or folders) and `citrus-loc demo`.
+
+use crate::backend::Backend;
+use crate::camera::CameraIntrinsics;
+use crate::cli::detect::{AnyDetector, ModelArgs};
+use crate::cli::{print_json, write_atomic};
+use crate::error::{Error, Result};
+use crate::image_io::load_rgb;
+use crate::output::{frame_paths, write_frame};
+use crate::pipeline::{FrameInput, FrameOutput, Pipeline, PipelineOptions};
+use crate::restore::depth_io::{DepthReadOptions, DepthUnits, read_depth};
+use crate::synth::{SceneConfig, generate};
+use serde::Serialize;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// `citrus-loc run` arguments.
+#[derive(Debug, clap::Args)]
+pub struct RunArgs {
+    /// RGB image, or a folder of them (PNG, JPEG, TIFF).
+    #[arg(long)]
+    pub rgb: PathBuf,
+    /// Depth map aligned to the RGB (u16 PNG, f32 TIFF, .npy), or a folder: pairs match by file stem.
+    #[arg(long)]
+    pub depth: PathBuf,
+    /// Camera intrinsics: JSON, ROS CameraInfo YAML or ZED SN*.conf.
+    #[arg(long)]
+    pub camera: PathBuf,
+    /// Units of the depth files.
+    #[arg(long, value_enum, default_value_t = DepthUnits::Mm)]
+    pub depth_units: DepthUnits,
+    /// Output folder: per frame `<stem>.json`, `<stem>.csv` and overlays, and `summary.json`.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Backend of the GPU stages.
+    #[arg(long, value_enum, default_value_t = Backend::Auto)]
+    pub backend: Backend,
+    /// Process frames whose output already exists (default: skip them, so a rerun resumes).
+    #[arg(long)]
+    pub force: bool,
+    /// Detector options (without `--model`, the colour proposals are used).
+    #[command(flatten)]
+    pub model: ModelArgs,
+}
+
+/// `citrus-loc demo` arguments.
+#[derive(Debug, clap::Args)]
+pub struct DemoArgs {
+    /// Output folder.
+    #[arg(long, default_value = "citrus-demo")]
+    pub out: PathBuf,
+    /// Seed of the generated scene.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Number of fruit.
+    #[arg(long, default_value_t = 8)]
+    pub fruit: usize,
+    /// Backend of the GPU stages.
+    #[arg(long, value_enum, default_value_t = Backend::Auto)]
+    pub backend: Backend,
+    /// Detector options (without `--model`, the colour proposals are used).
+    #[command(flatten)]
+    pub model: ModelArgs,
+}
+
+fn detector_name(d: &AnyDetector) -> String {
+    match d {
+        AnyDetector::Model(..) => format!("model ({})", d.runtime()),
+        AnyDetector::Colour(_) => "colour proposals".into(),
+    }
+}
+
+const IMAGE_EXT: [&str; 5] = ["png", "jpg", "jpeg", "tif", "tiff"];
+const DEPTH_EXT: [&str; 4] = ["png", "tif", "tiff", "npy"];
+
+fn stem(p: &Path) -> String {
+    p.file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default()
+}
+
+fn list(dir: &Path, exts: &[&str]) -> Result<Vec<PathBuf>> {
+    let mut v: Vec<PathBuf> = std::fs::read_dir(dir)
+        .map_err(|e| Error::io(dir, e))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.is_file())
+        .filter(|p| {
+            p.extension()
+                .is_some_and(|e| exts.contains(&e.to_string_lossy().to_lowercase().as_str()))
+        })
+        .collect();
+    v.sort();
+    Ok(v)
+}
+
+/// The (rgb, depth) pairs: one pair, or folders matched by file stem.
+pub fn pairs(rgb: &Path, depth: &Path) -> Result<Vec<(PathBuf, PathBuf)>> {
+    if !rgb.is_dir() {
+        if depth.is_dir() {
+            return Err(Error::invalid(format!(
+                "{} is a file but {} is a folder",
+                rgb.display(),
+                depth.display()
+            )));
+        }
+        return Ok(vec![(rgb.to_path_buf(), depth.to_path_buf())]);
+    }
+    if !depth.is_dir() {
+        return Err(Error::invalid(format!(
+            "{} is a folder but {} is not",
+            rgb.display(),
+            depth.display()
+        )));
+    }
+    let depths = list(depth, &DEPTH_EXT)?;
+    let mut out = Vec::new();
+    for r in list(rgb, &IMAGE_EXT)? {
+        let s = stem(&r);
+        // The depth folder may hold the RGB too (same stem): pick a depth file that is not the RGB.
+        let d = depths
+            .iter()
+            .find(|d| stem(d) == s && **d != r)
+            .or_else(|| depths.iter().find(|d| stem(d).starts_with(&s) && **d != r));
+        match d {
+            Some(d) => out.push((r, d.clone())),
+            None => eprintln!(
+                "citrus-loc: {}: no depth file with stem {s} in {}: skipped",
+                r.display(),
+                depth.display()
+            ),
+        }
+    }
+    if out.is_empty() {
+        return Err(Error::invalid(format!(
+            "no RGB/depth pairs in {} and {}",
+            rgb.display(),
+            depth.display()
+        )));
+    }
+    Ok(out)
+}
+
+/// `summary.json` of a run.
+#[derive(Debug, Serialize)]
+pub struct RunSummary {
+    /// Frames found.
+    pub frames: usize,
+    /// Frames processed now.
+    pub processed: usize,
+    /// Frames skipped because their output existed.
+    pub skipped: usize,
+    /// Frames that failed, with the reason.
+    pub failed: Vec<(String, String)>,
+    /// Fruit found in the processed frames.
+    pub fruit: usize,
+    /// Backend of the GPU stages.
+    pub backend: String,
+    /// Detector.
+    pub detector: String,
+    /// Mean time per processed frame after detection, ms.
+    pub mean_ms_after_detection: f64,
+}
+
+fn process(pipe: &Pipeline, det: &mut AnyDetector, a: &RunArgs, rgb_p: &Path, depth_p: &Path) -> Result<FrameOutput> {
+    let rgb = load_rgb(rgb_p)?;
+    let depth = read_depth(
+        depth_p,
+        &DepthReadOptions {
+            units: a.depth_units,
+            ..Default::default()
+        },
+    )?;
+    if (depth.width, depth.height) != rgb.dimensions() {
+        return Err(Error::file(
+            depth_p,
+            format!(
+                "depth is {}x{} but the RGB {} is {}x{}",
+                depth.width,
+                depth.height,
+                rgb_p.display(),
+                rgb.width(),
+                rgb.height()
+            ),
+        ));
+    }
+    let cam = CameraIntrinsics::load(&a.camera, Some(rgb.dimensions()))?;
+    let (dets, _) = det.detect(&rgb, &a.model)?;
+    let input = FrameInput {
+        rgb: &rgb,
+        depth_mm: &depth.depth_mm,
+        camera: &cam,
+        detections: &dets,
+    };
+    let o = pipe.run_frame(&input)?;
+    write_frame(&a.out, &stem(rgb_p), &input, &o)?;
+    Ok(o)
+}
+
+/// Runs `run`.
+pub fn run(a: &RunArgs, json: bool) -> Result<()> {
+    let pairs = pairs(&a.rgb, &a.depth)?;
+    std::fs::create_dir_all(&a.out).map_err(|e| Error::io(&a.out, e))?;
+    let probe = a.out.join(".write-test");
+    std::fs::write(&probe, b"").map_err(|e| Error::io(&a.out, e))?;
+    let _ = std::fs::remove_file(&probe);
+    let pipe = Pipeline::new(PipelineOptions {
+        backend: a.backend,
+        ..Default::default()
+    })?;
+    let mut det = AnyDetector::new(&a.model)?;
+    let mut s = RunSummary {
+        frames: pairs.len(),
+        processed: 0,
+        skipped: 0,
+        failed: Vec::new(),
+        fruit: 0,
+        backend: pipe.backend().to_string(),
+        detector: detector_name(&det),
+        mean_ms_after_detection: 0.0,
+    };
+    let t0 = Instant::now();
+    let mut ms = 0.0;
+    for (i, (r, d)) in pairs.iter().enumerate() {
+        let name = stem(r);
+        let done = frame_paths(&a.out, &name)[0].exists();
+        let status = if done && !a.force {
+            s.skipped += 1;
+            "skipped (output exists)".to_string()
+        } else {
+            match process(&pipe, &mut det, a, r, d) {
+                Ok(o) => {
+                    s.processed += 1;
+                    s.fruit += o.record.fruits.len();
+                    ms += o.record.times.total_ms;
+                    format!("{} fruit", o.record.fruits.len())
+                }
+                Err(e) => {
+                    s.failed.push((name.clone(), e.to_string()));
+                    format!("FAILED: {e}")
+                }
+            }
+        };
+        let el = t0.elapsed().as_secs_f64();
+        let eta = el / (i + 1) as f64 * (pairs.len() - i - 1) as f64;
+        let bar = "#".repeat((i + 1) * 20 / pairs.len()) + &".".repeat(20 - (i + 1) * 20 / pairs.len());
+        eprintln!("[{bar}] {}/{} {name}: {status}  (ETA {eta:.0} s)", i + 1, pairs.len());
+    }
+    s.mean_ms_after_detection = if s.processed > 0 { ms / s.processed as f64 } else { 0.0 };
+    let bytes = serde_json::to_vec_pretty(&s).map_err(|e| Error::invalid(e.to_string()))?;
+    write_atomic(&a.out.join("summary.json"), &bytes)?;
+    if json {
+        print_json(&s)?;
+    } else {
+        println!(
+            "run: {} frames, {} processed, {} skipped, {} failed, {} fruit; {} on {}; {:.1} ms/frame after detection",
+            s.frames,
+            s.processed,
+            s.skipped,
+            s.failed.len(),
+            s.fruit,
+            s.detector,
+            s.backend,
+            s.mean_ms_after_detection
+        );
+    }
+    if !s.failed.is_empty() {
+        let list: Vec<String> = s.failed.iter().map(|(n, e)| format!("{n}: {e}")).collect();
+        return Err(Error::invalid(format!(
+            "{} frame(s) failed:\n  {}",
+            s.failed.len(),
+            list.join("\n  ")
+        )));
+    }
+    Ok(())
+}
+
+/// One fruit of the demo, matched to its ground truth.
+#[derive(Debug, Serialize)]
+pub struct DemoFruit {
+    /// Truth index.
+    pub truth: usize,
+    /// Detection index.
+    pub detection: usize,
+    /// IoU of the boxes.
+    pub iou: f64,
+    /// |d - d_true|, mm (None where the distance was not found).
+    pub distance_err_mm: Option<f64>,
+    /// |d_x - d_x true|, mm.
+    pub dx_err_mm: Option<f64>,
+    /// |d_y - d_y true|, mm.
+    pub dy_err_mm: Option<f64>,
+    /// |d_z - d_z true|, mm.
+    pub dz_err_mm: Option<f64>,
+}
+
+/// The demo's report.
+#[derive(Debug, Serialize)]
+pub struct DemoReport {
+    /// Backend of the GPU stages.
+    pub backend: String,
+    /// Detector.
+    pub detector: String,
+    /// Fruit in the scene.
+    pub truth_fruit: usize,
+    /// Boxes detected.
+    pub detections: usize,
+    /// Matched pairs.
+    pub matched: Vec<DemoFruit>,
+    /// Mean absolute errors (d, d_x, d_y, d_z), mm.
+    pub mae_mm: [Option<f64>; 4],
+    /// Time after detection, ms.
+    pub ms_after_detection: f64,
+    /// Output folder.
+    pub out: String,
+}
+
+fn iou(a: [f64; 4], b: [f64; 4]) -> f64 {
+    let ix = (a[2].min(b[2]) - a[0].max(b[0])).max(0.0);
+    let iy = (a[3].min(b[3]) - a[1].max(b[1])).max(0.0);
+    let i = ix * iy;
+    let u = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - i;
+    if u > 0.0 { i / u } else { 0.0 }
+}
+
+fn mean(v: impl Iterator<Item = Option<f64>>) -> Option<f64> {
+    let v: Vec<f64> = v.flatten().collect();
+    (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+}
+
+/// Runs `demo`.
+pub fn demo(a: &DemoArgs, json: bool) -> Result<()> {
+    let scene = generate(&SceneConfig {
+        seed: a.seed,
+        n_fruit: a.fruit,
+        ..Default::default()
+    })?;
+    std::fs::create_dir_all(&a.out).map_err(|e| Error::io(&a.out, e))?;
+    scene.write_to_dir(&a.out, "scene")?;
+    let pipe = Pipeline::new(PipelineOptions {
+        backend: a.backend,
+        ..Default::default()
+    })?;
+    let mut det = AnyDetector::new(&a.model)?;
+    let (dets, _) = det.detect(&scene.rgb, &a.model)?;
+    let input = FrameInput {
+        rgb: &scene.rgb,
+        depth_mm: &scene.depth_mm,
+        camera: &scene.camera,
+        detections: &dets,
+    };
+    let o = pipe.run_frame(&input)?;
+    write_frame(&a.out, "scene", &input, &o)?;
+    // Greedy matching of detections to the truth by IoU.
+    let mut pairs: Vec<(f64, usize, usize)> = Vec::new();
+    for (ti, t) in scene.fruits.iter().enumerate() {
+        for (di, f) in o.record.fruits.iter().enumerate() {
+            let b = f.bbox;
+            let v = iou(
+                [t.box_px.x0, t.box_px.y0, t.box_px.x1, t.box_px.y1],
+                [b.x as f64, b.y as f64, (b.x + b.w) as f64, (b.y + b.h) as f64],
+            );
+            if v >= 0.3 {
+                pairs.push((v, ti, di));
+            }
+        }
+    }
+    pairs.sort_by(|x, y| y.0.total_cmp(&x.0));
+    let (mut used_t, mut used_d) = (vec![false; scene.fruits.len()], vec![false; o.record.fruits.len()]);
+    let mut matched = Vec::new();
+    for (v, ti, di) in pairs {
+        if used_t[ti] || used_d[di] {
+            continue;
+        }
+        used_t[ti] = true;
+        used_d[di] = true;
+        let (t, l) = (&scene.fruits[ti], &o.record.fruits[di].location);
+        matched.push(DemoFruit {
+            truth: ti,
+            detection: di,
+            iou: v,
+            distance_err_mm: l.distance_mm.map(|d| (d - t.distance_mm).abs()),
+            dx_err_mm: l.dx_mm.map(|d| (d - t.diameters_mm[0]).abs()),
+            dy_err_mm: l.dy_mm.map(|d| (d - t.diameters_mm[1]).abs()),
+            dz_err_mm: l.dz_mm.map(|d| (d - t.diameters_mm[2]).abs()),
+        });
+    }
+    matched.sort_by_key(|m| m.truth);
+    let report = DemoReport {
+        backend: o.record.segment_backend.to_string(),
+        detector: detector_name(&det),
+        truth_fruit: scene.fruits.len(),
+        detections: dets.len(),
+        mae_mm: [
+            mean(matched.iter().map(|m| m.distance_err_mm)),
+            mean(matched.iter().map(|m| m.dx_err_mm)),
+            mean(matched.iter().map(|m| m.dy_err_mm)),
+            mean(matched.iter().map(|m| m.dz_err_mm)),
+        ],
+        matched,
+        ms_after_detection: o.record.times.total_ms,
+        out: a.out.display().to_string(),
+    };
+    let bytes = serde_json::to_vec_pretty(&report).map_err(|e| Error::invalid(e.to_string()))?;
+    write_atomic(&a.out.join("demo.json"), &bytes)?;
+    if json {
+        return print_json(&report);
+    }
+    let f = |v: Option<f64>| v.map(|x| format!("{x:6.2}")).unwrap_or("     -".into());
+    println!(
+        "citrus-loc demo: synthetic 1920x1080 orchard frame (seed {}), {} fruit",
+        a.seed, report.truth_fruit
+    );
+    println!(
+        "backend: {} (restoration: {}); detector: {}",
+        report.backend, o.record.restore_backend, report.detector
+    );
+    println!(
+        "{} boxes, {} matched to the truth",
+        report.detections,
+        report.matched.len()
+    );
+    println!("fruit  IoU   |d err| |dx err| |dy err| |dz err|  (mm)");
+    for m in &report.matched {
+        println!(
+            "{:5}  {:.2}  {}  {}  {}  {}",
+            m.truth,
+            m.iou,
+            f(m.distance_err_mm),
+            f(m.dx_err_mm),
+            f(m.dy_err_mm),
+            f(m.dz_err_mm)
+        );
+    }
+    println!(
+        "mean   ----  {}  {}  {}  {}   (the paper: 3.98, 2.75, 2.52, 2.11 mm)",
+        f(report.mae_mm[0]),
+        f(report.mae_mm[1]),
+        f(report.mae_mm[2]),
+        f(report.mae_mm[3])
+    );
+    println!(
+        "{:.1} ms after detection; outputs in {}",
+        report.ms_after_detection, report.out
+    );
+    Ok(())
+}

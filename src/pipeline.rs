@@ -1,0 +1,376 @@
+//! The whole chain on RGB-D frames: detector boxes, then segmentation (I_O, I_C), depth restoration by
+//! kriging, and Algorithm 1, batched over every fruit of every frame given together.
+//!
+//! [`Pipeline`] keeps the GPU context, pipelines and buffers from call to call: a robot feeds frame
+//! after frame to [`Pipeline::run_frame`]; an offline job hands several frames to
+//! [`Pipeline::run_batch`], which makes one segmentation batch and one restoration batch of them.
+
+use crate::backend::{Backend, BackendUsed};
+use crate::camera::CameraIntrinsics;
+use crate::detect::Detection;
+use crate::error::{Error, Result};
+use crate::locate::{BoxPx, LocateInput, LocateOptions, Location, locate};
+use crate::restore::variogram::VariogramFit;
+use crate::restore::{BoxDepth, RestoreOptions, RestoredBox, restore_batch};
+use crate::segment::{BoxItem, BoxSegmentation, CropRect, PixelBox, SegmentParams, Segmenter};
+use image::RgbImage;
+use serde::Serialize;
+use std::time::Instant;
+
+/// Version of the per-frame JSON schema ([`FrameRecord`]).
+pub const SCHEMA: &str = "citrus-loc.frame/1";
+
+/// Options of the whole chain.
+#[derive(Debug, Clone, Default)]
+pub struct PipelineOptions {
+    /// Backend of the GPU stages (segmentation and kriging).
+    pub backend: Backend,
+    /// Segmentation parameters.
+    pub segment: SegmentParams,
+    /// Restoration options (its `backend` is overridden by [`PipelineOptions::backend`]).
+    pub restore: RestoreOptions,
+    /// Algorithm 1 options (width mode, d_z regression).
+    pub locate: LocateOptions,
+}
+
+/// One frame's inputs.
+#[derive(Debug, Clone, Copy)]
+pub struct FrameInput<'a> {
+    /// The colour frame.
+    pub rgb: &'a RgbImage,
+    /// Depth aligned to `rgb`, row-major, mm (missing: NaN, 0, ±inf or outside the valid range).
+    pub depth_mm: &'a [f32],
+    /// The camera of `rgb`.
+    pub camera: &'a CameraIntrinsics,
+    /// The detector's boxes.
+    pub detections: &'a [Detection],
+}
+
+/// Summary of the restoration of one fruit.
+#[derive(Debug, Clone, Serialize)]
+pub struct RestoreSummary {
+    /// Share of I_C with valid depth before restoration (0..1).
+    pub valid_share_before: f64,
+    /// Pixels of I_C.
+    pub region_px: usize,
+    /// Pixels restored.
+    pub restored_px: usize,
+    /// Pixels left missing (no neighbour).
+    pub missing_px: usize,
+    /// No valid depth at all in the fruit: nothing restored, no distance.
+    pub no_depth: bool,
+    /// Median of the fruit's valid depth, mm (None without depth).
+    pub median_mm: Option<f64>,
+    /// Mean kriging variance over the restored pixels, mm² (None for baselines or nothing restored).
+    pub variance_mean_mm2: Option<f64>,
+    /// Largest kriging variance over the restored pixels, mm².
+    pub variance_max_mm2: Option<f64>,
+    /// The variogram used (kriging).
+    pub variogram: Option<VariogramSummary>,
+}
+
+/// The variogram of one fruit.
+#[derive(Debug, Clone, Serialize)]
+pub struct VariogramSummary {
+    /// Model and parameters.
+    pub model: crate::restore::variogram::Variogram,
+    /// R² of the automatic fit (None when given or a fallback).
+    pub r2: Option<f64>,
+    /// Why a fallback was used.
+    pub fallback: Option<String>,
+}
+
+impl VariogramSummary {
+    fn from_fit(f: &VariogramFit) -> Self {
+        VariogramSummary {
+            model: f.variogram,
+            r2: f.r2,
+            fallback: f.fallback.clone(),
+        }
+    }
+}
+
+/// One fruit of a frame.
+#[derive(Debug, Clone, Serialize)]
+pub struct FruitRecord {
+    /// Index in the frame's detections.
+    pub index: usize,
+    /// The detector's box, px (top-left, size).
+    pub bbox: PixelBox,
+    /// Detector score (0..1).
+    pub score: f32,
+    /// Class name, when known.
+    pub class_name: Option<String>,
+    /// The crop every mask of this fruit covers, frame px.
+    pub crop: CropRect,
+    /// Otsu threshold on the Cr-Cb map.
+    pub otsu_t: u8,
+    /// Pixels of I_O.
+    pub region_area_px: u32,
+    /// Pixels of I_C.
+    pub hull_area_px: u32,
+    /// Hull vertices, frame px.
+    pub hull_px: Vec<[i32; 2]>,
+    /// The depth restoration.
+    pub restore: RestoreSummary,
+    /// Algorithm 1: A, B, C, D, d_x, d_y, d_z, Q0, d, centre, P1..P8, p1..p8, flags (mm, px).
+    pub location: Location,
+}
+
+/// Wall-clock times of one frame (a batch's times are shared by its frames), ms.
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct StageTimes {
+    /// Segmentation.
+    pub segment_ms: f64,
+    /// Restoration.
+    pub restore_ms: f64,
+    /// Algorithm 1.
+    pub locate_ms: f64,
+    /// Everything after detection.
+    pub total_ms: f64,
+}
+
+/// The result of one frame, as written to `<stem>.json` (schema [`SCHEMA`]).
+#[derive(Debug, Clone, Serialize)]
+pub struct FrameRecord {
+    /// Schema name and version.
+    pub schema: String,
+    /// Frame width, px.
+    pub width: u32,
+    /// Frame height, px.
+    pub height: u32,
+    /// The camera used.
+    pub camera: CameraIntrinsics,
+    /// Backend of the segmentation.
+    pub segment_backend: BackendUsed,
+    /// Backend of the restoration.
+    pub restore_backend: BackendUsed,
+    /// Times.
+    pub times: StageTimes,
+    /// One record per detection.
+    pub fruits: Vec<FruitRecord>,
+}
+
+/// A frame's result with its per-fruit maps (masks, restored depth) for overlays and files.
+#[derive(Debug, Clone)]
+pub struct FrameOutput {
+    /// The serialisable record.
+    pub record: FrameRecord,
+    /// Per fruit: the segmentation (M, I_O, I_C of the crop).
+    pub segments: Vec<BoxSegmentation>,
+    /// Per fruit: the restored depth and variance of the crop.
+    pub restored: Vec<RestoredBox>,
+}
+
+/// The chain, holding its backends.
+pub struct Pipeline {
+    segmenter: Segmenter,
+    options: PipelineOptions,
+}
+
+impl Pipeline {
+    /// Opens the backends (see [`Backend`]).
+    pub fn new(options: PipelineOptions) -> Result<Self> {
+        Ok(Pipeline {
+            segmenter: Segmenter::new(options.backend)?,
+            options,
+        })
+    }
+
+    /// The options.
+    pub fn options(&self) -> &PipelineOptions {
+        &self.options
+    }
+
+    /// The segmentation backend that runs.
+    pub fn backend(&self) -> BackendUsed {
+        self.segmenter.backend()
+    }
+
+    /// One frame.
+    pub fn run_frame(&self, frame: &FrameInput) -> Result<FrameOutput> {
+        self.run_batch(std::slice::from_ref(frame)).map(|mut v| v.remove(0))
+    }
+
+    /// Several frames in one segmentation batch and one restoration batch.
+    pub fn run_batch(&self, frames: &[FrameInput]) -> Result<Vec<FrameOutput>> {
+        let t0 = Instant::now();
+        for (fi, f) in frames.iter().enumerate() {
+            check_frame(f).map_err(|e| Error::invalid(format!("frame {fi}: {e}")))?;
+        }
+        let rgbs: Vec<&RgbImage> = frames.iter().map(|f| f.rgb).collect();
+        let mut items = Vec::new();
+        for (fi, f) in frames.iter().enumerate() {
+            for d in f.detections {
+                items.push(BoxItem {
+                    frame: fi,
+                    bbox: PixelBox {
+                        x: d.x,
+                        y: d.y,
+                        w: d.w,
+                        h: d.h,
+                    },
+                });
+            }
+        }
+        let seg = self.segmenter.run(&rgbs, &items, &self.options.segment)?;
+        let t_seg = t0.elapsed().as_secs_f64() * 1e3;
+
+        // Depth crops of every fruit, restored in one batch.
+        let crops: Vec<Vec<f32>> = seg
+            .boxes
+            .iter()
+            .map(|b| crop_depth(&frames[b.frame], &b.crop))
+            .collect();
+        let inputs: Vec<BoxDepth> = seg
+            .boxes
+            .iter()
+            .zip(&crops)
+            .map(|(b, d)| BoxDepth {
+                width: b.crop.w,
+                height: b.crop.h,
+                depth_mm: d,
+                observed: &b.region,
+                region: &b.hull_mask,
+            })
+            .collect();
+        let ropts = RestoreOptions {
+            backend: self.options.backend,
+            ..self.options.restore.clone()
+        };
+        let (restored, restore_backend) = restore_batch(&inputs, &ropts)?;
+        let t_restore = t0.elapsed().as_secs_f64() * 1e3 - t_seg;
+
+        let mut outs: Vec<FrameOutput> = frames
+            .iter()
+            .map(|f| FrameOutput {
+                record: FrameRecord {
+                    schema: SCHEMA.into(),
+                    width: f.rgb.width(),
+                    height: f.rgb.height(),
+                    camera: *f.camera,
+                    segment_backend: seg.backend.clone(),
+                    restore_backend: restore_backend.clone(),
+                    times: StageTimes::default(),
+                    fruits: Vec::new(),
+                },
+                segments: Vec::new(),
+                restored: Vec::new(),
+            })
+            .collect();
+        let mut next = vec![0usize; frames.len()];
+        for ((b, r), crop_d) in seg.boxes.into_iter().zip(restored).zip(&crops) {
+            let f = &frames[b.frame];
+            let idx = next[b.frame];
+            next[b.frame] += 1;
+            let det = &f.detections[idx];
+            let loc = locate(
+                &LocateInput {
+                    hull: &b.hull_mask,
+                    crop: b.crop,
+                    depth_mm: &r.depth_mm,
+                    box_px: BoxPx {
+                        x0: det.x as f64,
+                        y0: det.y as f64,
+                        x1: (det.x + det.w) as f64,
+                        y1: (det.y + det.h) as f64,
+                    },
+                },
+                f.camera,
+                &self.options.locate,
+            )?;
+            let summary = summarise(&b, &r, crop_d, &ropts);
+            let out = &mut outs[b.frame];
+            out.record.fruits.push(FruitRecord {
+                index: idx,
+                bbox: b.bbox,
+                score: det.score,
+                class_name: det.class_name.clone(),
+                crop: b.crop,
+                otsu_t: b.t,
+                region_area_px: b.region_area,
+                hull_area_px: b.hull_area,
+                hull_px: b
+                    .hull
+                    .iter()
+                    .map(|&(x, y)| [x + b.crop.x as i32, y + b.crop.y as i32])
+                    .collect(),
+                restore: summary,
+                location: loc,
+            });
+            out.segments.push(b);
+            out.restored.push(r);
+        }
+        let total = t0.elapsed().as_secs_f64() * 1e3;
+        for o in &mut outs {
+            o.record.times = StageTimes {
+                segment_ms: t_seg,
+                restore_ms: t_restore,
+                locate_ms: total - t_seg - t_restore,
+                total_ms: total,
+            };
+        }
+        Ok(outs)
+    }
+}
+
+fn check_frame(f: &FrameInput) -> std::result::Result<(), String> {
+    let (w, h) = f.rgb.dimensions();
+    if w == 0 || h == 0 {
+        return Err("the RGB frame has zero size".into());
+    }
+    if f.depth_mm.len() != w as usize * h as usize {
+        return Err(format!(
+            "depth has {} values but the RGB frame is {w}x{h} ({} pixels): depth and RGB must have the same size",
+            f.depth_mm.len(),
+            w as u64 * h as u64
+        ));
+    }
+    f.camera.check()?;
+    f.camera.check_size(w, h)
+}
+
+/// The depth of a crop, row-major.
+pub fn crop_depth(f: &FrameInput, c: &CropRect) -> Vec<f32> {
+    let w = f.rgb.width() as usize;
+    let mut out = Vec::with_capacity(c.w as usize * c.h as usize);
+    for y in c.y as usize..(c.y + c.h) as usize {
+        out.extend_from_slice(&f.depth_mm[y * w + c.x as usize..y * w + (c.x + c.w) as usize]);
+    }
+    out
+}
+
+fn summarise(b: &BoxSegmentation, r: &RestoredBox, depth: &[f32], opts: &RestoreOptions) -> RestoreSummary {
+    let hull = b.hull_mask.as_raw();
+    let region_px = hull.iter().filter(|&&v| v != 0).count();
+    let valid = hull
+        .iter()
+        .zip(depth)
+        .filter(|&(&m, &d)| m != 0 && opts.valid_range.is_valid(d))
+        .count();
+    let (mut sum, mut max, mut n) = (0.0f64, 0.0f64, 0usize);
+    if let Some(var) = &r.variance_mm2 {
+        for (&v, &fl) in var.iter().zip(&r.flags) {
+            if fl & crate::restore::kriging::ESTIMATED != 0 && v.is_finite() {
+                sum += v as f64;
+                max = max.max(v as f64);
+                n += 1;
+            }
+        }
+    }
+    RestoreSummary {
+        valid_share_before: if region_px == 0 {
+            0.0
+        } else {
+            valid as f64 / region_px as f64
+        },
+        region_px,
+        restored_px: r.counts.restored_px,
+        missing_px: r.counts.no_neighbour_px,
+        no_depth: r.no_depth,
+        median_mm: r.median_mm.is_finite().then_some(r.median_mm as f64),
+        variance_mean_mm2: (n > 0).then(|| sum / n as f64),
+        variance_max_mm2: (n > 0).then_some(max),
+        variogram: r.variogram.as_ref().map(VariogramSummary::from_fit),
+    }
+}

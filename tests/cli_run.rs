@@ -1,0 +1,109 @@
+//! `citrus-loc run` end to end on a generated folder: a corrupt frame in the middle is reported and
+//! skipped (exit status non-zero, a summary of the failures), the good frames are written; a rerun
+//! resumes (skips finished frames, redoes an interrupted one); `--force` redoes everything.
+
+use citrus_loc::camera::CameraIntrinsics;
+use citrus_loc::synth::{SceneConfig, generate, save_depth_u16_png};
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("citrus_run_{name}_{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).expect("temp dir");
+    d
+}
+
+fn run(rgb: &Path, depth: &Path, cam: &Path, out: &Path, extra: &[&str]) -> (bool, String, String) {
+    let o = Command::new(env!("CARGO_BIN_EXE_citrus-loc"))
+        .args(["run", "--backend", "cpu", "--rgb"])
+        .arg(rgb)
+        .arg("--depth")
+        .arg(depth)
+        .arg("--camera")
+        .arg(cam)
+        .arg("--out")
+        .arg(out)
+        .args(extra)
+        .output()
+        .expect("run");
+    (
+        o.status.success(),
+        String::from_utf8_lossy(&o.stdout).into_owned(),
+        String::from_utf8_lossy(&o.stderr).into_owned(),
+    )
+}
+
+#[test]
+fn folder_run_skips_a_bad_frame_and_resumes() {
+    let dir = tmp("folder");
+    let (rgb_dir, depth_dir, out) = (dir.join("rgb"), dir.join("depth"), dir.join("out"));
+    std::fs::create_dir_all(&rgb_dir).expect("mkdir");
+    std::fs::create_dir_all(&depth_dir).expect("mkdir");
+    let cam = CameraIntrinsics {
+        fx_px: 530.0,
+        fy_px: 530.0,
+        cx_px: 480.0,
+        cy_px: 270.0,
+        width: 960,
+        height: 540,
+    };
+    for i in 0..3u64 {
+        let s = generate(&SceneConfig {
+            seed: 40 + i,
+            n_fruit: 3,
+            diameter_px: (50.0, 80.0),
+            camera: cam,
+            ..Default::default()
+        })
+        .expect("scene");
+        s.rgb.save(rgb_dir.join(format!("f{i}.png"))).expect("rgb");
+        save_depth_u16_png(
+            &depth_dir.join(format!("f{i}.png")),
+            s.rgb.width(),
+            s.rgb.height(),
+            s.depth_u16(),
+        )
+        .expect("depth");
+    }
+    // A corrupt frame in the middle of the order.
+    std::fs::write(rgb_dir.join("f1b.png"), b"\x89PNG\r\n\x1a\ntruncated").expect("corrupt");
+    std::fs::copy(depth_dir.join("f1.png"), depth_dir.join("f1b.png")).expect("depth copy");
+    let cam_file = dir.join("camera.json");
+    cam.save_json(&cam_file).expect("camera");
+
+    let (ok, _, err) = run(&rgb_dir, &depth_dir, &cam_file, &out, &[]);
+    assert!(!ok, "a failed frame must make the exit status non-zero");
+    assert!(err.contains("f1b") && err.contains("1 frame(s) failed"), "{err}");
+    for i in 0..3 {
+        let j: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(out.join(format!("f{i}.json"))).expect("json"))
+                .expect("parse");
+        assert_eq!(j["schema"], citrus_loc::pipeline::SCHEMA);
+        assert!(out.join(format!("f{i}.csv")).exists() && out.join(format!("f{i}_3d.png")).exists());
+    }
+    assert!(!out.join("f1b.json").exists());
+
+    // Interrupted run: f2's JSON (written last) is missing, so only f2 is redone.
+    std::fs::remove_file(out.join("f2.json")).expect("rm");
+    let (_, _, err) = run(&rgb_dir, &depth_dir, &cam_file, &out, &["--json"]);
+    assert!(
+        err.contains("f0: skipped") && err.contains("f2: ") && !err.contains("f2: skipped"),
+        "{err}"
+    );
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).expect("summary")).expect("json");
+    assert_eq!(
+        (summary["processed"].as_u64(), summary["skipped"].as_u64()),
+        (Some(1), Some(2))
+    );
+
+    let (_, _, err) = run(&rgb_dir, &depth_dir, &cam_file, &out, &["--force"]);
+    assert!(!err.contains("skipped"), "{err}");
+
+    // An output folder that cannot be written.
+    let blocker = dir.join("file");
+    std::fs::write(&blocker, b"").expect("file");
+    let (ok, _, err) = run(&rgb_dir, &depth_dir, &cam_file, &blocker.join("sub"), &[]);
+    assert!(!ok && err.contains("file"), "{err}");
+}

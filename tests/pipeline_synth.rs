@@ -1,0 +1,190 @@
+//! The whole chain after detection on synthetic scenes with ground truth: mean absolute distance
+//! error at most 4 mm and diameter errors at most 3 mm, on the CPU and the GPU paths alike; and the
+//! inputs a robot can get wrong come back as errors or flags.
+
+use citrus_loc::Backend;
+use citrus_loc::detect::Detection;
+use citrus_loc::locate::{DiameterMode, LocateOptions};
+use citrus_loc::pipeline::{FrameInput, Pipeline, PipelineOptions};
+use citrus_loc::synth::{Scene, SceneConfig, generate};
+
+fn truth_boxes(s: &Scene) -> Vec<Detection> {
+    s.fruits
+        .iter()
+        .map(|f| Detection {
+            x: f.box_px.x0 as f32,
+            y: f.box_px.y0 as f32,
+            w: (f.box_px.x1 - f.box_px.x0) as f32,
+            h: (f.box_px.y1 - f.box_px.y0) as f32,
+            score: 1.0,
+            class_id: 0,
+            class_name: None,
+        })
+        .collect()
+}
+
+/// Mean absolute errors of d (every fruit) and of d_x, d_y (fruit no leaf hides: Algorithm 1 measures
+/// the visible outline, so a hidden part is missing from it by construction). The paper's d_x = X_C - X_A
+/// measures the outline facing the camera, which shrinks off axis by about d (1 - cos θ)
+/// (docs/locate.md): with the paper's rule the fruit stay within 15° of the axis; the chord rule holds
+/// anywhere in the field of view.
+fn errors(backend: Backend, diameter_mode: DiameterMode) -> ([f64; 3], usize, usize) {
+    let locate = LocateOptions {
+        diameter_mode,
+        ..Default::default()
+    };
+    let pipe = Pipeline::new(PipelineOptions {
+        backend,
+        locate,
+        ..Default::default()
+    })
+    .expect("pipeline");
+    let off_axis = match diameter_mode {
+        DiameterMode::Chord => None,
+        _ => Some(15.0),
+    };
+    let (mut sum, mut nd, mut n) = ([0.0f64; 3], 0usize, 0usize);
+    for seed in 1..=5 {
+        let cfg = SceneConfig {
+            seed,
+            max_off_axis_deg: off_axis,
+            ..Default::default()
+        };
+        let cfg = if off_axis.is_some() {
+            SceneConfig {
+                n_fruit: 4,
+                diameter_px: (80.0, 110.0),
+                ..cfg
+            }
+        } else {
+            cfg
+        };
+        let s = generate(&cfg).expect("scene");
+        let dets = truth_boxes(&s);
+        let out = pipe
+            .run_frame(&FrameInput {
+                rgb: &s.rgb,
+                depth_mm: &s.depth_mm,
+                camera: &s.camera,
+                detections: &dets,
+            })
+            .expect("run");
+        for (f, t) in out.record.fruits.iter().zip(&s.fruits) {
+            let l = &f.location;
+            let Some(d) = l.distance_mm else {
+                panic!(
+                    "seed {seed} fruit {}: no distance {:?} (visible {:.2})",
+                    f.index, l.flags, t.visible_fraction
+                );
+            };
+            sum[0] += (d - t.distance_mm).abs();
+            nd += 1;
+            if t.visible_fraction < 0.97 {
+                continue;
+            }
+            let (Some(dx), Some(dy)) = (l.dx_mm, l.dy_mm) else {
+                panic!("seed {seed} fruit {}: no diameters {:?}", f.index, l.flags)
+            };
+            sum[1] += (dx - t.diameters_mm[0]).abs();
+            sum[2] += (dy - t.diameters_mm[1]).abs();
+            n += 1;
+        }
+    }
+    ([sum[0] / nd as f64, sum[1] / n as f64, sum[2] / n as f64], nd, n)
+}
+
+fn check(backend: Backend, name: &str) {
+    for mode in [DiameterMode::default(), DiameterMode::Chord] {
+        let (mae, nd, n) = errors(backend, mode);
+        println!(
+            "{name} {mode:?}: MAE d {:.2} mm over {nd} fruit; d_x {:.2} mm, d_y {:.2} mm over {n} unoccluded fruit",
+            mae[0], mae[1], mae[2]
+        );
+        assert!(n >= 6, "{name}: only {n} unoccluded fruit");
+        assert!(mae[0] <= 4.0, "{name} {mode:?}: distance MAE {:.2} mm > 4 mm", mae[0]);
+        assert!(
+            mae[1] <= 3.0 && mae[2] <= 3.0,
+            "{name} {mode:?}: diameter MAE {:.2} / {:.2} mm > 3 mm",
+            mae[1],
+            mae[2]
+        );
+    }
+}
+
+#[test]
+fn synthetic_scenes_cpu_within_the_papers_errors() {
+    check(Backend::Cpu, "cpu");
+}
+
+#[test]
+fn synthetic_scenes_gpu_within_the_papers_errors() {
+    if citrus_loc::gpu::test_context("synthetic_scenes_gpu_within_the_papers_errors").is_none() {
+        return;
+    }
+    check(Backend::Gpu, "gpu");
+}
+
+#[test]
+fn bad_frames_are_errors_and_missing_depth_is_flagged() {
+    let s = generate(&SceneConfig {
+        seed: 9,
+        n_fruit: 2,
+        ..Default::default()
+    })
+    .expect("scene");
+    let dets = truth_boxes(&s);
+    let pipe = Pipeline::new(PipelineOptions {
+        backend: Backend::Cpu,
+        ..Default::default()
+    })
+    .expect("pipeline");
+    // Depth of another size.
+    let short = &s.depth_mm[..s.depth_mm.len() - 1];
+    let e = pipe
+        .run_frame(&FrameInput {
+            rgb: &s.rgb,
+            depth_mm: short,
+            camera: &s.camera,
+            detections: &dets,
+        })
+        .unwrap_err();
+    assert!(e.to_string().contains("same size"), "{e}");
+    // A camera for another resolution.
+    let mut cam = s.camera;
+    cam.width = 1280;
+    cam.height = 720;
+    assert!(
+        pipe.run_frame(&FrameInput {
+            rgb: &s.rgb,
+            depth_mm: &s.depth_mm,
+            camera: &cam,
+            detections: &dets
+        })
+        .is_err()
+    );
+    // No fruit: an empty, valid result.
+    let out = pipe
+        .run_frame(&FrameInput {
+            rgb: &s.rgb,
+            depth_mm: &s.depth_mm,
+            camera: &s.camera,
+            detections: &[],
+        })
+        .expect("empty");
+    assert!(out.record.fruits.is_empty());
+    // Every depth missing: the fruit are reported, flagged, with no made-up distance.
+    let none = vec![f32::NAN; s.depth_mm.len()];
+    let out = pipe
+        .run_frame(&FrameInput {
+            rgb: &s.rgb,
+            depth_mm: &none,
+            camera: &s.camera,
+            detections: &dets,
+        })
+        .expect("no depth");
+    assert_eq!(out.record.fruits.len(), dets.len());
+    for f in &out.record.fruits {
+        assert!(f.restore.no_depth);
+        assert!(f.location.distance_mm.is_none() && !f.location.flags.is_empty());
+    }
+}
