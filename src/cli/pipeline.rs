@@ -6,13 +6,58 @@ use crate::cli::detect::{AnyDetector, ModelArgs};
 use crate::cli::{print_json, write_atomic};
 use crate::error::{Error, Result};
 use crate::image_io::load_rgb;
+use crate::locate::{DiameterMode, DzModel, LocateOptions, WidthMode};
 use crate::output::{frame_paths, write_frame};
 use crate::pipeline::{FrameInput, FrameOutput, Pipeline, PipelineOptions};
+use crate::restore::RestoreOptions;
 use crate::restore::depth_io::{DepthReadOptions, DepthUnits, read_depth};
 use crate::synth::{SceneConfig, generate};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
+
+/// Options of the chain shared by `run` and `demo`.
+#[derive(Debug, clap::Args)]
+pub struct ChainArgs {
+    /// Backend of the GPU stages.
+    #[arg(long, value_enum, default_value_t = Backend::Auto)]
+    pub backend: Backend,
+    /// d_z regression written by `citrus-loc fit-dz` (default: the paper's coefficients).
+    #[arg(long)]
+    pub dz_model: Option<PathBuf>,
+    /// How d_x, d_y are measured: between the extreme pixels' outer edges (default) or centres.
+    #[arg(long, value_enum, default_value_t = WidthMode::default())]
+    pub width_mode: WidthMode,
+    /// The paper's axis difference X_C - X_A (default), or the 3D chord |C - A|, exact off axis.
+    #[arg(long, value_enum, default_value_t = DiameterMode::default())]
+    pub diameter_mode: DiameterMode,
+    /// Kriging neighbours per restored pixel.
+    #[arg(long, default_value_t = 16)]
+    pub k: usize,
+}
+
+impl ChainArgs {
+    /// The pipeline options these arguments ask for.
+    pub fn options(&self) -> Result<PipelineOptions> {
+        let dz_model = match &self.dz_model {
+            Some(p) => DzModel::load(p)?,
+            None => DzModel::default(),
+        };
+        Ok(PipelineOptions {
+            backend: self.backend,
+            restore: RestoreOptions {
+                k: self.k,
+                ..Default::default()
+            },
+            locate: LocateOptions {
+                width_mode: self.width_mode,
+                diameter_mode: self.diameter_mode,
+                dz_model,
+            },
+            ..Default::default()
+        })
+    }
+}
 
 /// `citrus-loc run` arguments.
 #[derive(Debug, clap::Args)]
@@ -32,9 +77,9 @@ pub struct RunArgs {
     /// Output folder: per frame `<stem>.json`, `<stem>.csv` and overlays, and `summary.json`.
     #[arg(long)]
     pub out: PathBuf,
-    /// Backend of the GPU stages.
-    #[arg(long, value_enum, default_value_t = Backend::Auto)]
-    pub backend: Backend,
+    /// Options of the chain.
+    #[command(flatten)]
+    pub chain: ChainArgs,
     /// Process frames whose output already exists (default: skip them, so a rerun resumes).
     #[arg(long)]
     pub force: bool,
@@ -55,9 +100,9 @@ pub struct DemoArgs {
     /// Number of fruit.
     #[arg(long, default_value_t = 8)]
     pub fruit: usize,
-    /// Backend of the GPU stages.
-    #[arg(long, value_enum, default_value_t = Backend::Auto)]
-    pub backend: Backend,
+    /// Options of the chain.
+    #[command(flatten)]
+    pub chain: ChainArgs,
     /// Detector options (without `--model`, the colour proposals are used).
     #[command(flatten)]
     pub model: ModelArgs,
@@ -203,10 +248,7 @@ pub fn run(a: &RunArgs, json: bool) -> Result<()> {
     let probe = a.out.join(".write-test");
     std::fs::write(&probe, b"").map_err(|e| Error::io(&a.out, e))?;
     let _ = std::fs::remove_file(&probe);
-    let pipe = Pipeline::new(PipelineOptions {
-        backend: a.backend,
-        ..Default::default()
-    })?;
+    let pipe = Pipeline::new(a.chain.options()?)?;
     let mut det = AnyDetector::new(&a.model)?;
     let mut s = RunSummary {
         frames: pairs.len(),
@@ -336,10 +378,7 @@ pub fn demo(a: &DemoArgs, json: bool) -> Result<()> {
     })?;
     std::fs::create_dir_all(&a.out).map_err(|e| Error::io(&a.out, e))?;
     scene.write_to_dir(&a.out, "scene")?;
-    let pipe = Pipeline::new(PipelineOptions {
-        backend: a.backend,
-        ..Default::default()
-    })?;
+    let pipe = Pipeline::new(a.chain.options()?)?;
     let mut det = AnyDetector::new(&a.model)?;
     let (dets, _) = det.detect(&scene.rgb, &a.model)?;
     let input = FrameInput {
