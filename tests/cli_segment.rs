@@ -1,7 +1,7 @@
 //! The `citrus-loc segment` command end to end: the built-in frame, a real file with boxes, `--json`,
 //! and bad input that must be named in the error.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::Command;
 
 fn bin() -> Command {
@@ -59,57 +59,25 @@ fn boxes_file_and_bad_input_are_named() {
         r#"[{"x": 5, "y": 5, "w": 20, "h": 20}, {"x": 100, "y": 100, "w": 5, "h": 5}]"#,
     )
     .expect("boxes");
-    let o = bin()
-        .args(["segment", "--backend", "cpu", "--rgb"])
-        .arg(&rgb)
-        .arg("--boxes")
-        .arg(&boxes)
-        .arg("--out")
-        .arg(dir.join("o"))
-        .output()
-        .expect("run");
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert!(
-        !o.status.success() && err.contains("box 1") && err.contains("outside"),
-        "{err}"
-    );
-
+    // Each bad input fails, and the message names what is wrong.
+    let fails_naming = |rgb: &Path, boxes: &Path, needles: &[&str]| {
+        let o = bin()
+            .args(["segment", "--backend", "cpu", "--rgb"])
+            .arg(rgb)
+            .arg("--boxes")
+            .arg(boxes)
+            .arg("--out")
+            .arg(dir.join("o"))
+            .output()
+            .expect("run");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success() && needles.iter().all(|n| err.contains(n)), "{err}");
+    };
+    fails_naming(&rgb, &boxes, &["box 1", "outside"]);
     let corrupt = dir.join("corrupt.png");
     std::fs::write(&corrupt, b"\x89PNG\r\n\x1a\nnot really").expect("write");
-    let o = bin()
-        .args(["segment", "--backend", "cpu", "--rgb"])
-        .arg(&corrupt)
-        .arg("--boxes")
-        .arg(&boxes)
-        .arg("--out")
-        .arg(dir.join("o"))
-        .output()
-        .expect("run");
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert!(!o.status.success() && err.contains("corrupt.png"), "{err}");
-
+    fails_naming(&corrupt, &boxes, &["corrupt.png"]);
+    fails_naming(&dir.join("missing.png"), &boxes, &["missing.png"]);
     std::fs::write(&boxes, "{\"x\": 1}").expect("write");
-    let o = bin()
-        .args(["segment", "--backend", "cpu", "--rgb"])
-        .arg(&rgb)
-        .arg("--boxes")
-        .arg(&boxes)
-        .arg("--out")
-        .arg(dir.join("o"))
-        .output()
-        .expect("run");
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert!(!o.status.success() && err.contains("boxes.json"), "{err}");
-
-    let o = bin()
-        .args(["segment", "--backend", "cpu", "--rgb"])
-        .arg(dir.join("missing.png"))
-        .arg("--boxes")
-        .arg(&boxes)
-        .arg("--out")
-        .arg(dir.join("o"))
-        .output()
-        .expect("run");
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert!(!o.status.success() && err.contains("missing.png"), "{err}");
+    fails_naming(&rgb, &boxes, &["boxes.json"]);
 }
