@@ -6,10 +6,11 @@ use serde::{Deserialize, Serialize};
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum Backend {
-    /// The GPU when an adapter exists, else the CPU path; the result says which ran.
+    /// The GPU when a hardware adapter exists, else the CPU path (a software adapter such as lavapipe
+    /// is slower than the CPU path); the result says which ran.
     #[default]
     Auto,
-    /// The GPU; an error when no adapter exists.
+    /// The GPU, any adapter (software Vulkan included); an error when none exists.
     Gpu,
     /// The CPU reference path.
     Cpu,

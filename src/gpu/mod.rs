@@ -129,6 +129,15 @@ impl GpuContext {
         self.busy.lock().unwrap_or_else(|p| p.into_inner())
     }
 
+    /// The process-wide context when a hardware adapter exists: what `Backend::Auto` runs on. A
+    /// software adapter (lavapipe, WARP, SwiftShader) is slower than the CPU path on the same cores,
+    /// so `Auto` leaves it to `Backend::Gpu`, which takes any adapter.
+    pub fn shared_hardware() -> Option<&'static GpuContext> {
+        GpuContext::shared()
+            .ok()
+            .filter(|c| c.info.device_type != wgpu::DeviceType::Cpu)
+    }
+
     /// The adapter's description.
     pub fn adapter_info(&self) -> &wgpu::AdapterInfo {
         &self.info

@@ -536,7 +536,7 @@ pub fn restore_batch(boxes: &[BoxDepth], opts: &RestoreOptions) -> Result<(Vec<R
         && match opts.backend {
             Backend::Cpu => false,
             Backend::Gpu => true,
-            Backend::Auto => opts.k <= krige_gpu::GPU_MAX_K && crate::gpu::GpuContext::shared().is_ok(),
+            Backend::Auto => opts.k <= krige_gpu::GPU_MAX_K && crate::gpu::GpuContext::shared_hardware().is_some(),
         };
     if use_gpu {
         let ctx = crate::gpu::GpuContext::shared()?;

@@ -202,12 +202,13 @@ pub struct Segmenter {
 }
 
 impl Segmenter {
-    /// Opens the backend: `Auto` takes the GPU when an adapter exists, `Gpu` errors without one.
+    /// Opens the backend: `Auto` takes the GPU when a hardware adapter exists, `Gpu` takes any adapter
+    /// (software Vulkan included) and errors without one.
     pub fn new(backend: Backend) -> Result<Self> {
         let gpu = match backend {
             Backend::Cpu => None,
             Backend::Gpu => Some(GpuContext::shared()?),
-            Backend::Auto => GpuContext::shared().ok(),
+            Backend::Auto => GpuContext::shared_hardware(),
         };
         Ok(Segmenter { gpu })
     }
