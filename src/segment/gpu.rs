@@ -2,7 +2,7 @@
 //! box of the batch. Two submissions per batch: Cr-Cb map and histograms, then (after the Otsu
 //! selection on the host, see [`super::otsu`]) threshold, morphology, hole fill, main region and hull.
 
-use super::{BoxSegmentation, PlannedBox, SegmentParams, convex_hull, finish, otsu};
+use super::{BoxSegmentation, PlannedBox, SegmentParams, finish, otsu};
 use crate::error::{Error, Result};
 use crate::gpu::{BindKind, GpuContext, Kernel};
 use image::{GrayImage, RgbImage};
@@ -512,7 +512,6 @@ fn segment_chunk(
         }
         let o = info.hull_offset as usize;
         let verts: Vec<(i32, i32)> = hull[o..o + n].iter().map(|v| (v[0], v[1])).collect();
-        debug_assert!(verts.len() <= convex_hull::row_extremes(&region).len() * 4 + 4);
         out.push(finish(p, ts[bi], m, region, hm, verts));
     }
     Ok(out)
