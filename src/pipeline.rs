@@ -147,8 +147,19 @@ pub struct FrameRecord {
     pub restore_backend: BackendUsed,
     /// Times.
     pub times: StageTimes,
-    /// One record per detection.
+    /// One record per detection that covers part of the frame.
     pub fruits: Vec<FruitRecord>,
+    /// Detections left out (zero or non-finite size, wholly outside the frame), with the reason.
+    pub skipped: Vec<SkippedDetection>,
+}
+
+/// A detection the chain could not use.
+#[derive(Debug, Clone, Serialize)]
+pub struct SkippedDetection {
+    /// Index in the frame's detections.
+    pub index: usize,
+    /// Why.
+    pub reason: String,
 }
 
 /// A frame's result with its per-fruit maps (masks, restored depth) for overlays and files.
@@ -199,18 +210,30 @@ impl Pipeline {
             check_frame(f).map_err(|e| Error::invalid(format!("frame {fi}: {e}")))?;
         }
         let rgbs: Vec<&RgbImage> = frames.iter().map(|f| f.rgb).collect();
+        // Detections that cover no pixel of the frame (zero or non-finite size, wholly outside) are
+        // left out rather than failing the frame; `FruitRecord::index` keeps the detector's numbering.
         let mut items = Vec::new();
+        let mut det_index = Vec::new();
+        let mut skipped: Vec<Vec<SkippedDetection>> = vec![Vec::new(); frames.len()];
         for (fi, f) in frames.iter().enumerate() {
-            for d in f.detections {
-                items.push(BoxItem {
-                    frame: fi,
-                    bbox: PixelBox {
-                        x: d.x,
-                        y: d.y,
-                        w: d.w,
-                        h: d.h,
-                    },
-                });
+            for (di, d) in f.detections.iter().enumerate() {
+                let bbox = PixelBox {
+                    x: d.x,
+                    y: d.y,
+                    w: d.w,
+                    h: d.h,
+                };
+                let (fw, fh) = f.rgb.dimensions();
+                match crate::segment::crop_rect(&bbox, self.options.segment.margin, fw, fh, di) {
+                    Ok(_) => {
+                        items.push(BoxItem { frame: fi, bbox });
+                        det_index.push(di);
+                    }
+                    Err(e) => skipped[fi].push(SkippedDetection {
+                        index: di,
+                        reason: e.to_string(),
+                    }),
+                }
             }
         }
         let seg = self.segmenter.run(&rgbs, &items, &self.options.segment)?;
@@ -253,16 +276,14 @@ impl Pipeline {
                     restore_backend: restore_backend.clone(),
                     times: StageTimes::default(),
                     fruits: Vec::new(),
+                    skipped: Vec::new(),
                 },
                 segments: Vec::new(),
                 restored: Vec::new(),
             })
             .collect();
-        let mut next = vec![0usize; frames.len()];
-        for ((b, r), crop_d) in seg.boxes.into_iter().zip(restored).zip(&crops) {
+        for (((b, r), crop_d), &idx) in seg.boxes.into_iter().zip(restored).zip(&crops).zip(&det_index) {
             let f = &frames[b.frame];
-            let idx = next[b.frame];
-            next[b.frame] += 1;
             let det = &f.detections[idx];
             let loc = locate(
                 &LocateInput {
@@ -302,7 +323,8 @@ impl Pipeline {
             out.restored.push(r);
         }
         let total = t0.elapsed().as_secs_f64() * 1e3;
-        for o in &mut outs {
+        for (o, sk) in outs.iter_mut().zip(skipped) {
+            o.record.skipped = sk;
             o.record.times = StageTimes {
                 segment_ms: t_seg,
                 restore_ms: t_restore,

@@ -162,6 +162,36 @@ fn bad_frames_are_errors_and_missing_depth_is_flagged() {
         })
         .is_err()
     );
+    // A degenerate detection (zero width, or wholly outside the frame) is left out, not fatal.
+    let mut odd = dets.clone();
+    odd.insert(
+        0,
+        Detection {
+            x: 5000.0,
+            y: 10.0,
+            w: 20.0,
+            h: 20.0,
+            score: 0.5,
+            class_id: 0,
+            class_name: None,
+        },
+    );
+    odd.push(Detection {
+        w: 0.0,
+        ..dets[0].clone()
+    });
+    let out = pipe
+        .run_frame(&FrameInput {
+            rgb: &s.rgb,
+            depth_mm: &s.depth_mm,
+            camera: &s.camera,
+            detections: &odd,
+        })
+        .expect("odd boxes");
+    assert_eq!(
+        out.record.fruits.iter().map(|f| f.index).collect::<Vec<_>>(),
+        (1..=dets.len()).collect::<Vec<_>>()
+    );
     // No fruit: an empty, valid result.
     let out = pipe
         .run_frame(&FrameInput {
