@@ -17,9 +17,8 @@ fn main() {
         String::from("/// `(name, source)` of every shader in `shaders/`.\npub const SHADERS: &[(&str, &str)] = &[\n");
     for n in &names {
         let stem = n.trim_end_matches(".wgsl");
-        let path = std::path::Path::new(&std::env::var("CARGO_MANIFEST_DIR").unwrap_or_default())
-            .join("shaders")
-            .join(n);
+        let path =
+            std::path::Path::new(&std::env::var("CARGO_MANIFEST_DIR").unwrap_or_default()).join("shaders").join(n);
         println!("cargo:rerun-if-changed={}", path.display());
         let _ = writeln!(src, "    ({stem:?}, include_str!({:?})),", path.display().to_string());
     }

@@ -29,10 +29,7 @@ fn bench(runtime: Runtime) {
         println!("SKIP detect bench: {} is absent", root.display());
         return;
     }
-    let mut opts = DetectorOptions {
-        runtime,
-        ..Default::default()
-    };
+    let mut opts = DetectorOptions { runtime, ..Default::default() };
     if runtime == Runtime::OnnxRuntime {
         let Some(lib) = ort_lib() else {
             println!("SKIP detect bench on onnxruntime: no library (ORT_DYLIB_PATH or pip install onnxruntime)");
@@ -45,35 +42,22 @@ fn bench(runtime: Runtime) {
     let one = [&imgs[0]];
     let four = [&imgs[0], &imgs[1], &imgs[0], &imgs[1]];
     // ONNX Runtime also with one intra-op thread: on a loaded machine its spinning threads compete.
-    let variants: &[(Option<usize>, &str)] = if runtime == Runtime::OnnxRuntime {
-        &[(None, ""), (Some(1), "_1thread")]
-    } else {
-        &[(None, "")]
-    };
+    let variants: &[(Option<usize>, &str)] =
+        if runtime == Runtime::OnnxRuntime { &[(None, ""), (Some(1), "_1thread")] } else { &[(None, "")] };
     let mut det = None;
     for &(threads, suffix) in variants {
-        let mut d = Detector::new(
-            &model,
-            DetectorOptions {
-                threads,
-                ..opts.clone()
-            },
-        )
-        .expect("model");
+        let mut d = Detector::new(&model, DetectorOptions { threads, ..opts.clone() }).expect("model");
         let name = format!("detect_{}{suffix}", runtime.name());
         for (n, batch) in [(1usize, &one[..]), (4, &four[..])] {
             let mut g = c.benchmark_group(&name);
             g.throughput(Throughput::Elements(n as u64));
-            g.bench_function(format!("frame_batch{n}"), |b| {
-                b.iter(|| d.detect_batch(batch).expect("detect"))
-            });
+            g.bench_function(format!("frame_batch{n}"), |b| b.iter(|| d.detect_batch(batch).expect("detect")));
             g.finish();
         }
         // The model run alone, to set pre-processing and decoding against it.
         let mut input = Vec::new();
         d.preprocess(&one, 1, &mut input);
-        c.benchmark_group(&name)
-            .bench_function("infer_only_batch1", |b| b.iter(|| d.run(&input, 1).expect("run")));
+        c.benchmark_group(&name).bench_function("infer_only_batch1", |b| b.iter(|| d.run(&input, 1).expect("run")));
         det.get_or_insert(d);
     }
     let mut det = det.expect("one detector");
@@ -83,12 +67,8 @@ fn bench(runtime: Runtime) {
         let lbs = det.preprocess(&one, 1, &mut input);
         let (shape, raw) = det.run(&input, 1).expect("run");
         let mut g = c.benchmark_group("detect_cpu");
-        g.bench_function("preprocess_1280x720", |b| {
-            b.iter(|| det.preprocess(&one, 1, &mut input))
-        });
-        g.bench_function("decode_nms", |b| {
-            b.iter(|| det.postprocess(&shape, &raw, &lbs).expect("post"))
-        });
+        g.bench_function("preprocess_1280x720", |b| b.iter(|| det.preprocess(&one, 1, &mut input)));
+        g.bench_function("decode_nms", |b| b.iter(|| det.postprocess(&shape, &raw, &lbs).expect("post")));
         g.finish();
     }
     c.final_summary();

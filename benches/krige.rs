@@ -14,11 +14,7 @@ use criterion::{BenchmarkId, Criterion};
 use image::{GrayImage, Luma};
 use std::hint::black_box;
 
-const VARIOGRAM: Variogram = Variogram::Spherical {
-    psill: 180.0,
-    range: 60.0,
-    nugget: 2.0,
-};
+const VARIOGRAM: Variogram = Variogram::Spherical { psill: 180.0, range: 60.0, nugget: 2.0 };
 
 struct Crop {
     size: u32,
@@ -34,50 +30,26 @@ fn crop(r: f64, random_holes: bool) -> Crop {
     let c = size as f64 / 2.0;
     let mut rng = citrus_loc::restore::variogram::SplitMix64(160);
     let region = GrayImage::from_fn(size, size, |x, y| {
-        Luma([if (x as f64 - c).powi(2) + (y as f64 - c).powi(2) <= r * r {
-            255
-        } else {
-            0
-        }])
+        Luma([if (x as f64 - c).powi(2) + (y as f64 - c).powi(2) <= r * r { 255 } else { 0 }])
     });
     let hidden = hide_mask(&region, HideScheme::VerticalBand);
     let depth = (0..size * size)
         .map(|i| {
             let (x, y) = ((i % size) as f64 - c, (i / size) as f64 - c);
             let u = (x * x + y * y) / (r * r);
-            let hide = if random_holes {
-                rng.next_f64() < 0.5
-            } else {
-                hidden.as_raw()[i as usize] != 0
-            };
-            if u > 1.0 || hide {
-                f32::NAN
-            } else {
-                (800.0 - 40.0 * (1.0 - u).sqrt() + 1.5 * rng.normal()) as f32
-            }
+            let hide = if random_holes { rng.next_f64() < 0.5 } else { hidden.as_raw()[i as usize] != 0 };
+            if u > 1.0 || hide { f32::NAN } else { (800.0 - 40.0 * (1.0 - u).sqrt() + 1.5 * rng.normal()) as f32 }
         })
         .collect();
     Crop { size, depth, region }
 }
 
 fn opts(k: usize, threads: usize) -> RestoreOptions {
-    RestoreOptions {
-        k,
-        threads,
-        variogram: VariogramChoice::Fixed(VARIOGRAM),
-        outlier_mm: None,
-        ..Default::default()
-    }
+    RestoreOptions { k, threads, variogram: VariogramChoice::Fixed(VARIOGRAM), outlier_mm: None, ..Default::default() }
 }
 
 fn boxed(c: &Crop) -> BoxDepth<'_> {
-    BoxDepth {
-        width: c.size,
-        height: c.size,
-        depth_mm: &c.depth,
-        observed: &c.region,
-        region: &c.region,
-    }
+    BoxDepth { width: c.size, height: c.size, depth_mm: &c.depth, observed: &c.region, region: &c.region }
 }
 
 /// Writes the 160-px case and our CPU estimates for the peer script.
@@ -129,10 +101,9 @@ fn main() {
             });
             // Eight such boxes in one batch (one dispatch).
             let batch: Vec<BoxDepth> = (0..8).map(|_| boxed(&base)).collect();
-            g.bench_function(
-                BenchmarkId::new("gpu_batch8", format!("{}_targets_k16", 8 * targets)),
-                |b| b.iter(|| black_box(restore_batch_gpu(ctx, &batch, &o).unwrap())),
-            );
+            g.bench_function(BenchmarkId::new("gpu_batch8", format!("{}_targets_k16", 8 * targets)), |b| {
+                b.iter(|| black_box(restore_batch_gpu(ctx, &batch, &o).unwrap()))
+            });
         }
         Err(e) => println!("SKIP GPU bench: {e}"),
     }
@@ -161,10 +132,8 @@ fn main() {
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
     let case = root.join("target").join("krige_bench").join("case160.json");
     write_peer_case(&base, &case);
-    let status = std::process::Command::new("python3")
-        .arg(root.join("scripts").join("bench_pykrige.py"))
-        .arg(&case)
-        .status();
+    let status =
+        std::process::Command::new("python3").arg(root.join("scripts").join("bench_pykrige.py")).arg(&case).status();
     match status {
         Ok(s) if s.success() => {}
         Ok(s) => println!("SKIP PyKrige peer: exited with {s}"),

@@ -9,66 +9,34 @@ use citrus_loc::synth::{SceneConfig, generate};
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 
 fn bench(c: &mut Criterion) {
-    let scenes: Vec<_> = (0..4)
-        .map(|i| {
-            generate(&SceneConfig {
-                seed: 1 + i,
-                ..Default::default()
-            })
-            .expect("scene")
-        })
-        .collect();
+    let scenes: Vec<_> =
+        (0..4).map(|i| generate(&SceneConfig { seed: 1 + i, ..Default::default() }).expect("scene")).collect();
     let det = ColourProposals::default();
     let dets: Vec<_> = scenes.iter().map(|s| det.detect(&s.rgb).expect("detect")).collect();
     let inputs: Vec<FrameInput> = scenes
         .iter()
         .zip(&dets)
-        .map(|(s, d)| FrameInput {
-            rgb: &s.rgb,
-            depth_mm: &s.depth_mm,
-            camera: &s.camera,
-            detections: d,
-        })
+        .map(|(s, d)| FrameInput { rgb: &s.rgb, depth_mm: &s.depth_mm, camera: &s.camera, detections: d })
         .collect();
-    println!(
-        "boxes per frame: {:?}",
-        dets.iter().map(|d| d.len()).collect::<Vec<_>>()
-    );
-    let mut backends = vec![(
-        "cpu",
-        Pipeline::new(PipelineOptions {
-            backend: Backend::Cpu,
-            ..Default::default()
-        })
-        .expect("cpu"),
-    )];
-    if let Ok(p) = Pipeline::new(PipelineOptions {
-        backend: Backend::Gpu,
-        ..Default::default()
-    }) {
+    println!("boxes per frame: {:?}", dets.iter().map(|d| d.len()).collect::<Vec<_>>());
+    let mut backends =
+        vec![("cpu", Pipeline::new(PipelineOptions { backend: Backend::Cpu, ..Default::default() }).expect("cpu"))];
+    if let Ok(p) = Pipeline::new(PipelineOptions { backend: Backend::Gpu, ..Default::default() }) {
         println!("GPU: {}", p.backend());
         backends.push(("gpu", p));
     }
     let mut g = c.benchmark_group("pipeline");
     g.sample_size(10);
     for (name, p) in &backends {
-        g.bench_function(format!("after_detection/{name}"), |b| {
-            b.iter(|| p.run_frame(&inputs[0]).expect("run"))
-        });
+        g.bench_function(format!("after_detection/{name}"), |b| b.iter(|| p.run_frame(&inputs[0]).expect("run")));
         g.bench_function(format!("with_colour_proposals/{name}"), |b| {
             b.iter(|| {
                 let d = det.detect(&scenes[0].rgb).expect("detect");
-                p.run_frame(&FrameInput {
-                    detections: &d,
-                    ..inputs[0]
-                })
-                .expect("run")
+                p.run_frame(&FrameInput { detections: &d, ..inputs[0] }).expect("run")
             })
         });
         g.throughput(Throughput::Elements(inputs.len() as u64));
-        g.bench_function(format!("batch_of_4_frames/{name}"), |b| {
-            b.iter(|| p.run_batch(&inputs).expect("batch"))
-        });
+        g.bench_function(format!("batch_of_4_frames/{name}"), |b| b.iter(|| p.run_batch(&inputs).expect("batch")));
     }
     g.finish();
 }

@@ -17,9 +17,8 @@ fn frame() -> RgbImage {
         s ^= s << 17;
         s
     };
-    let discs: Vec<(f32, f32, f32)> = (0..70)
-        .map(|_| ((rnd() % 1920) as f32, (rnd() % 1080) as f32, 40.0 + (rnd() % 50) as f32))
-        .collect();
+    let discs: Vec<(f32, f32, f32)> =
+        (0..70).map(|_| ((rnd() % 1920) as f32, (rnd() % 1080) as f32, 40.0 + (rnd() % 50) as f32)).collect();
     RgbImage::from_fn(1920, 1080, |x, y| {
         let n = (rnd() % 25) as u8;
         for &(cx, cy, r) in &discs {
@@ -48,15 +47,7 @@ fn cases() -> Vec<(&'static str, Vec<PixelBox>)> {
     };
     vec![
         ("a_8x160", grid(8, 160.0)),
-        (
-            "b_full_frame",
-            vec![PixelBox {
-                x: 0.0,
-                y: 0.0,
-                w: 1920.0,
-                h: 1080.0,
-            }],
-        ),
+        ("b_full_frame", vec![PixelBox { x: 0.0, y: 0.0, w: 1920.0, h: 1080.0 }]),
         ("c_64x160", grid(64, 160.0)),
     ]
 }
@@ -98,9 +89,7 @@ fn bench(c: &mut Criterion) {
     g.finish();
 
     // One run, three implementations, same inputs: the table of medians and ratios.
-    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("target")
-        .join("bench_inputs");
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("target").join("bench_inputs");
     std::fs::create_dir_all(&dir).expect("bench dir");
     let png = dir.join("segment_frame.png");
     frame.save(&png).expect("save frame");
@@ -127,20 +116,10 @@ fn bench(c: &mut Criterion) {
             }
             _ => (None, serde_json::Value::Null),
         };
-        let ts: Vec<u8> = backends[0]
-            .1
-            .run(&[&frame], &items, &params)
-            .expect("run")
-            .boxes
-            .iter()
-            .map(|b| b.t)
-            .collect();
+        let ts: Vec<u8> =
+            backends[0].1.run(&[&frame], &items, &params).expect("run").boxes.iter().map(|b| b.t).collect();
         if peer_t != serde_json::Value::Null {
-            assert_eq!(
-                serde_json::json!(ts),
-                peer_t,
-                "{name}: OpenCV's t differ: not the same work"
-            );
+            assert_eq!(serde_json::json!(ts), peer_t, "{name}: OpenCV's t differ: not the same work");
         }
         let gpu = ours.get(1).map(|v| format!("{v:.2}")).unwrap_or("-".into());
         match peer_ms {

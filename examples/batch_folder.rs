@@ -14,27 +14,14 @@ fn main() -> citrus_loc::Result<()> {
     let out = PathBuf::from(std::env::args().nth(1).unwrap_or_else(|| "citrus-batch".into()));
     std::fs::create_dir_all(&out).map_err(|e| citrus_loc::Error::io(&out, e))?;
     let scenes = (0..4)
-        .map(|i| {
-            generate(&SceneConfig {
-                seed: 7 + i,
-                ..Default::default()
-            })
-        })
+        .map(|i| generate(&SceneConfig { seed: 7 + i, ..Default::default() }))
         .collect::<citrus_loc::Result<Vec<_>>>()?;
     let detector = ColourProposals::default();
-    let dets = scenes
-        .iter()
-        .map(|s| detector.detect(&s.rgb))
-        .collect::<citrus_loc::Result<Vec<_>>>()?;
+    let dets = scenes.iter().map(|s| detector.detect(&s.rgb)).collect::<citrus_loc::Result<Vec<_>>>()?;
     let inputs: Vec<FrameInput> = scenes
         .iter()
         .zip(&dets)
-        .map(|(s, d)| FrameInput {
-            rgb: &s.rgb,
-            depth_mm: &s.depth_mm,
-            camera: &s.camera,
-            detections: d,
-        })
+        .map(|(s, d)| FrameInput { rgb: &s.rgb, depth_mm: &s.depth_mm, camera: &s.camera, detections: d })
         .collect();
     let pipeline = Pipeline::new(PipelineOptions::default())?;
     let outs = pipeline.run_batch(&inputs)?;

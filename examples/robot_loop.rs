@@ -16,10 +16,7 @@ fn main() -> citrus_loc::Result<()> {
     let mut lat = Vec::new();
     for i in 0..n {
         // Stands in for the camera: a new scene each frame.
-        let s = generate(&SceneConfig {
-            seed: 100 + i,
-            ..Default::default()
-        })?;
+        let s = generate(&SceneConfig { seed: 100 + i, ..Default::default() })?;
         let t0 = Instant::now();
         let dets = detector.detect(&s.rgb)?;
         let t_det = t0.elapsed();
@@ -31,12 +28,7 @@ fn main() -> citrus_loc::Result<()> {
         })?;
         let t = t0.elapsed();
         lat.push(t.as_secs_f64() * 1e3);
-        let nearest = out
-            .record
-            .fruits
-            .iter()
-            .filter_map(|f| f.location.distance_mm)
-            .fold(f64::INFINITY, f64::min);
+        let nearest = out.record.fruits.iter().filter_map(|f| f.location.distance_mm).fold(f64::INFINITY, f64::min);
         println!(
             "frame {i}: {} fruit, nearest {:.0} mm; detection {:.1} ms, after detection {:.1} ms, total {:.1} ms",
             out.record.fruits.len(),

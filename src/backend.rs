@@ -28,19 +28,12 @@ pub struct BackendUsed {
 impl BackendUsed {
     /// The CPU path.
     pub fn cpu() -> Self {
-        BackendUsed {
-            backend: "cpu".into(),
-            adapter: "cpu".into(),
-        }
+        BackendUsed { backend: "cpu".into(), adapter: "cpu".into() }
     }
 }
 
 impl std::fmt::Display for BackendUsed {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        if self.backend == "cpu" {
-            write!(f, "cpu")
-        } else {
-            write!(f, "gpu ({})", self.adapter)
-        }
+        if self.backend == "cpu" { write!(f, "cpu") } else { write!(f, "gpu ({})", self.adapter) }
     }
 }

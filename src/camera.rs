@@ -45,14 +45,8 @@ pub struct CameraIntrinsics {
 
 /// Nominal ZED 2 left-camera intrinsics at 1080p (1920x1080, `LEFT_CAM_FHD`), used for the synthetic
 /// scenes: typical factory values of the model, not the calibration of a particular unit.
-pub const ZED2_FHD: CameraIntrinsics = CameraIntrinsics {
-    fx_px: 1060.0,
-    fy_px: 1060.0,
-    cx_px: 960.0,
-    cy_px: 540.0,
-    width: 1920,
-    height: 1080,
-};
+pub const ZED2_FHD: CameraIntrinsics =
+    CameraIntrinsics { fx_px: 1060.0, fy_px: 1060.0, cx_px: 960.0, cy_px: 540.0, width: 1920, height: 1080 };
 
 /// The camera file formats [`CameraIntrinsics::load`] understands.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -79,30 +73,18 @@ pub const ZED_RESOLUTIONS: &[(u32, u32, &str)] = &[
 impl CameraIntrinsics {
     /// Projects a camera-frame point (mm, Z > 0) to pixel coordinates `(u, v)`.
     pub fn project(&self, p_mm: [f64; 3]) -> [f64; 2] {
-        [
-            self.fx_px * p_mm[0] / p_mm[2] + self.cx_px,
-            self.fy_px * p_mm[1] / p_mm[2] + self.cy_px,
-        ]
+        [self.fx_px * p_mm[0] / p_mm[2] + self.cx_px, self.fy_px * p_mm[1] / p_mm[2] + self.cy_px]
     }
 
     /// Back-projects pixel `(u, v)` at depth `z_mm` to a camera-frame point in mm.
     pub fn back_project(&self, u_px: f64, v_px: f64, z_mm: f64) -> [f64; 3] {
-        [
-            (u_px - self.cx_px) * z_mm / self.fx_px,
-            (v_px - self.cy_px) * z_mm / self.fy_px,
-            z_mm,
-        ]
+        [(u_px - self.cx_px) * z_mm / self.fx_px, (v_px - self.cy_px) * z_mm / self.fy_px, z_mm]
     }
 
     /// Checks that the values are plausible: finite, `0 < fx, fy <= MAX_FOCAL_PX`, a non-empty image and
     /// the principal point inside it. The message says which value is wrong.
     pub fn check(&self) -> std::result::Result<(), String> {
-        let vals = [
-            ("fx", self.fx_px),
-            ("fy", self.fy_px),
-            ("cx", self.cx_px),
-            ("cy", self.cy_px),
-        ];
+        let vals = [("fx", self.fx_px), ("fy", self.fy_px), ("cx", self.cx_px), ("cy", self.cy_px)];
         for (name, v) in vals {
             if !v.is_finite() {
                 return Err(format!("{name} = {v} is not a finite number"));
@@ -117,16 +99,10 @@ impl CameraIntrinsics {
             return Err(format!("image size {}x{} is empty", self.width, self.height));
         }
         if self.cx_px < 0.0 || self.cx_px > self.width as f64 {
-            return Err(format!(
-                "cx = {} px is outside the image width {}",
-                self.cx_px, self.width
-            ));
+            return Err(format!("cx = {} px is outside the image width {}", self.cx_px, self.width));
         }
         if self.cy_px < 0.0 || self.cy_px > self.height as f64 {
-            return Err(format!(
-                "cy = {} px is outside the image height {}",
-                self.cy_px, self.height
-            ));
+            return Err(format!("cy = {} px is outside the image height {}", self.cy_px, self.height));
         }
         Ok(())
     }
@@ -182,10 +158,7 @@ impl CameraIntrinsics {
     /// Parses the subset of ROS `CameraInfo` YAML that carries the intrinsics; no validation.
     pub fn parse_ros_yaml(text: &str) -> std::result::Result<Self, String> {
         let doc = mini_yaml(text)?;
-        let get = |keys: &[&str]| {
-            keys.iter()
-                .find_map(|k| doc.iter().find(|(p, _)| p == k).map(|(_, v)| v))
-        };
+        let get = |keys: &[&str]| keys.iter().find_map(|k| doc.iter().find(|(p, _)| p == k).map(|(_, v)| v));
         let k = get(&["K", "k", "camera_matrix.data", "camera_matrix"])
             .ok_or("no camera matrix (K, k or camera_matrix.data)")?;
         let k = parse_list(k).map_err(|e| format!("camera matrix: {e}"))?;
@@ -193,15 +166,11 @@ impl CameraIntrinsics {
             return Err(format!("camera matrix has {} values, expected 9", k.len()));
         }
         if k[1] != 0.0 || k[3] != 0.0 || k[6] != 0.0 || k[7] != 0.0 || k[8] != 1.0 {
-            return Err(format!(
-                "camera matrix {k:?} is not of the form [fx 0 cx 0 fy cy 0 0 1]"
-            ));
+            return Err(format!("camera matrix {k:?} is not of the form [fx 0 cx 0 fy cy 0 0 1]"));
         }
         let dim = |keys: &[&str], what: &str| -> std::result::Result<u32, String> {
             let v = get(keys).ok_or(format!("no {what} ({})", keys.join(" or ")))?;
-            v.trim()
-                .parse::<u32>()
-                .map_err(|_| format!("{what} '{v}' is not a whole number"))
+            v.trim().parse::<u32>().map_err(|_| format!("{what} '{v}' is not a whole number"))
         };
         Ok(CameraIntrinsics {
             fx_px: k[0],
@@ -216,13 +185,10 @@ impl CameraIntrinsics {
     /// Parses a ZED calibration file, section `[LEFT_CAM_<RES>]` for a `width` x `height` image; no
     /// validation beyond the presence of the four keys.
     pub fn parse_zed_conf(text: &str, width: u32, height: u32) -> std::result::Result<Self, String> {
-        let (_, _, res) = ZED_RESOLUTIONS
-            .iter()
-            .find(|(w, h, _)| *w == width && *h == height)
-            .ok_or_else(|| {
-                let known: Vec<String> = ZED_RESOLUTIONS.iter().map(|(w, h, n)| format!("{n} {w}x{h}")).collect();
-                format!("{width}x{height} is not a ZED resolution ({})", known.join(", "))
-            })?;
+        let (_, _, res) = ZED_RESOLUTIONS.iter().find(|(w, h, _)| *w == width && *h == height).ok_or_else(|| {
+            let known: Vec<String> = ZED_RESOLUTIONS.iter().map(|(w, h, n)| format!("{n} {w}x{h}")).collect();
+            format!("{width}x{height} is not a ZED resolution ({})", known.join(", "))
+        })?;
         let section = format!("LEFT_CAM_{res}");
         let mut current = String::new();
         let mut found = false;
@@ -243,10 +209,8 @@ impl CameraIntrinsics {
             let Some((key, value)) = line.split_once('=') else {
                 return Err(format!("line {}: '{line}' is not key=value", no + 1));
             };
-            let v: f64 = value
-                .trim()
-                .parse()
-                .map_err(|_| format!("line {}: '{}' is not a number", no + 1, value.trim()))?;
+            let v: f64 =
+                value.trim().parse().map_err(|_| format!("line {}: '{}' is not a number", no + 1, value.trim()))?;
             match key.trim().to_ascii_lowercase().as_str() {
                 "fx" => fx = Some(v),
                 "fy" => fy = Some(v),
@@ -274,10 +238,7 @@ impl CameraFormat {
     /// The format of a camera file: by extension (`.json`, `.yaml`/`.yml`, `.conf`/`.ini`), else by
     /// content (`{` = JSON, a `[LEFT_CAM_` section = ZED, otherwise YAML).
     pub fn guess(path: &Path, text: &str) -> Self {
-        let ext = path
-            .extension()
-            .map(|e| e.to_string_lossy().to_ascii_lowercase())
-            .unwrap_or_default();
+        let ext = path.extension().map(|e| e.to_string_lossy().to_ascii_lowercase()).unwrap_or_default();
         match ext.as_str() {
             "json" => CameraFormat::Json,
             "yaml" | "yml" => CameraFormat::RosYaml,
@@ -335,12 +296,7 @@ fn mini_yaml(text: &str) -> std::result::Result<Vec<(String, String)>, String> {
             stack.pop();
         }
         let key = key.trim().trim_matches(['"', '\'']).to_string();
-        let path = stack
-            .iter()
-            .map(|(_, k)| k.as_str())
-            .chain([key.as_str()])
-            .collect::<Vec<_>>()
-            .join(".");
+        let path = stack.iter().map(|(_, k)| k.as_str()).chain([key.as_str()]).collect::<Vec<_>>().join(".");
         let value = value.trim().trim_matches(['"', '\'']).to_string();
         if value.is_empty() {
             stack.push((indent, key));

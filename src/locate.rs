@@ -48,10 +48,7 @@ pub struct BoxPx {
 impl BoxPx {
     /// The pixel (column, row) that contains the box centre, unclamped.
     pub fn centre_pixel(&self) -> (i64, i64) {
-        (
-            ((self.x0 + self.x1) * 0.5).floor() as i64,
-            ((self.y0 + self.y1) * 0.5).floor() as i64,
-        )
+        (((self.x0 + self.x1) * 0.5).floor() as i64, ((self.y0 + self.y1) * 0.5).floor() as i64)
     }
 }
 
@@ -99,12 +96,7 @@ pub const PAPER_BETA: [f64; 5] = [16.0728, 0.0028, 0.0018, 0.0264, 0.4133];
 
 impl Default for DzModel {
     fn default() -> Self {
-        DzModel {
-            beta: PAPER_BETA,
-            rmse_mm: Some(4.51),
-            r2: Some(0.940),
-            n: Some(137),
-        }
+        DzModel { beta: PAPER_BETA, rmse_mm: Some(4.51), r2: Some(0.940), n: Some(137) }
     }
 }
 
@@ -138,19 +130,12 @@ impl DzModel {
 pub fn fit_dz(samples: &[(f64, f64, f64)]) -> Result<DzModel> {
     let n = samples.len();
     if n < 5 {
-        return Err(Error::invalid(format!(
-            "fit d_z: {n} samples, at least 5 are needed for 5 coefficients"
-        )));
+        return Err(Error::invalid(format!("fit d_z: {n} samples, at least 5 are needed for 5 coefficients")));
     }
-    if let Some((i, s)) = samples
-        .iter()
-        .enumerate()
-        .find(|(_, s)| !(s.0.is_finite() && s.1.is_finite() && s.2.is_finite()))
+    if let Some((i, s)) =
+        samples.iter().enumerate().find(|(_, s)| !(s.0.is_finite() && s.1.is_finite() && s.2.is_finite()))
     {
-        return Err(Error::invalid(format!(
-            "fit d_z: sample {} {s:?} has a non-finite value",
-            i + 1
-        )));
+        return Err(Error::invalid(format!("fit d_z: sample {} {s:?} has a non-finite value", i + 1)));
     }
     // Columns are scaled to unit maximum so that d_x² (~10^4) and 1 do not differ by orders of magnitude.
     let row = |s: &(f64, f64, f64)| [1.0, s.0 * s.0, s.1 * s.1, s.0, s.1];
@@ -161,9 +146,7 @@ pub fn fit_dz(samples: &[(f64, f64, f64)]) -> Result<DzModel> {
         }
     }
     if let Some(k) = scale.iter().position(|&v| v == 0.0) {
-        return Err(Error::invalid(format!(
-            "fit d_z: column {k} of the design is all zero (degenerate data)"
-        )));
+        return Err(Error::invalid(format!("fit d_z: column {k} of the design is all zero (degenerate data)")));
     }
     let a = nalgebra::DMatrix::from_fn(n, 5, |i, k| row(&samples[i])[k] / scale[k]);
     let b = nalgebra::DVector::from_fn(n, |i, _| samples[i].2);
@@ -175,16 +158,9 @@ pub fn fit_dz(samples: &[(f64, f64, f64)]) -> Result<DzModel> {
             "fit d_z: the {n} samples do not determine 5 coefficients (degenerate: too few distinct sizes)"
         )));
     }
-    let x = svd
-        .solve(&b, tol)
-        .map_err(|e| Error::invalid(format!("fit d_z: {e}")))?;
+    let x = svd.solve(&b, tol).map_err(|e| Error::invalid(format!("fit d_z: {e}")))?;
     let beta: [f64; 5] = std::array::from_fn(|k| x[k] / scale[k]);
-    let mut model = DzModel {
-        beta,
-        rmse_mm: None,
-        r2: None,
-        n: Some(n),
-    };
+    let mut model = DzModel { beta, rmse_mm: None, r2: None, n: Some(n) };
     let mean = samples.iter().map(|s| s.2).sum::<f64>() / n as f64;
     let (mut ss_res, mut ss_tot) = (0.0, 0.0);
     for s in samples {
@@ -193,11 +169,7 @@ pub fn fit_dz(samples: &[(f64, f64, f64)]) -> Result<DzModel> {
         ss_tot += (s.2 - mean) * (s.2 - mean);
     }
     model.rmse_mm = Some((ss_res / n as f64).sqrt());
-    model.r2 = if ss_tot > 0.0 {
-        Some(1.0 - ss_res / ss_tot)
-    } else {
-        None
-    };
+    model.r2 = if ss_tot > 0.0 { Some(1.0 - ss_res / ss_tot) } else { None };
     Ok(model)
 }
 
@@ -351,10 +323,7 @@ pub fn locate(input: &LocateInput<'_>, camera: &CameraIntrinsics, options: &Loca
     let crop = input.crop;
     let (w, h) = input.hull.dimensions();
     if (w, h) != (crop.w, crop.h) {
-        return Err(Error::invalid(format!(
-            "locate: hull mask is {w}x{h} but the crop is {}x{}",
-            crop.w, crop.h
-        )));
+        return Err(Error::invalid(format!("locate: hull mask is {w}x{h} but the crop is {}x{}", crop.w, crop.h)));
     }
     if input.depth_mm.len() != (w as usize) * (h as usize) {
         return Err(Error::invalid(format!(
@@ -371,9 +340,7 @@ pub fn locate(input: &LocateInput<'_>, camera: &CameraIntrinsics, options: &Loca
     }
     let b = input.box_px;
     if ![b.x0, b.y0, b.x1, b.y1].iter().all(|v| v.is_finite()) || b.x1 < b.x0 || b.y1 < b.y0 {
-        return Err(Error::invalid(format!(
-            "locate: box {b:?} is not a finite, ordered rectangle"
-        )));
+        return Err(Error::invalid(format!("locate: box {b:?} is not a finite, ordered rectangle")));
     }
     let mut loc = Location {
         a: None,
@@ -400,20 +367,11 @@ pub fn locate(input: &LocateInput<'_>, camera: &CameraIntrinsics, options: &Loca
     let point = |(x, y): (u32, u32)| {
         let (u, v) = (crop.x + x, crop.y + y);
         let z = depth_at(x, y);
-        ExtremePoint {
-            u_px: u,
-            v_px: v,
-            depth_mm: z,
-            point_mm: z.map(|z| camera.back_project(u as f64, v as f64, z)),
-        }
+        ExtremePoint { u_px: u, v_px: v, depth_mm: z, point_mm: z.map(|z| camera.back_project(u as f64, v as f64, z)) }
     };
     let [pa, pb, pc, pd] = ext.map(point);
-    let flags = [
-        LocateFlag::MissingDepthA,
-        LocateFlag::MissingDepthB,
-        LocateFlag::MissingDepthC,
-        LocateFlag::MissingDepthD,
-    ];
+    let flags =
+        [LocateFlag::MissingDepthA, LocateFlag::MissingDepthB, LocateFlag::MissingDepthC, LocateFlag::MissingDepthD];
     for (p, f) in [pa, pb, pc, pd].iter().zip(flags) {
         if p.depth_mm.is_none() {
             loc.flags.push(f);
@@ -478,18 +436,9 @@ pub fn locate(input: &LocateInput<'_>, camera: &CameraIntrinsics, options: &Loca
 pub fn box_corners(q0_mm: [f64; 3], dx_mm: f64, dy_mm: f64, dz_mm: f64) -> [[f64; 3]; 8] {
     let [xq, yq, zq] = q0_mm;
     let (hx, hy) = (dx_mm * 0.5, dy_mm * 0.5);
-    let face = |z: f64| {
-        [
-            [xq - hx, yq + hy, z],
-            [xq + hx, yq + hy, z],
-            [xq + hx, yq - hy, z],
-            [xq - hx, yq - hy, z],
-        ]
-    };
+    let face = |z: f64| [[xq - hx, yq + hy, z], [xq + hx, yq + hy, z], [xq + hx, yq - hy, z], [xq - hx, yq - hy, z]];
     let (back, front) = (face(zq + dz_mm), face(zq));
-    [
-        back[0], back[1], back[2], back[3], front[0], front[1], front[2], front[3],
-    ]
+    [back[0], back[1], back[2], back[3], front[0], front[1], front[2], front[3]]
 }
 
 /// The pixel of `mask` nearest (Euclidean) to crop coordinates `(x, y)`, first in row order on ties.
@@ -512,14 +461,7 @@ mod tests {
     use super::*;
 
     fn cam() -> CameraIntrinsics {
-        CameraIntrinsics {
-            fx_px: 1000.0,
-            fy_px: 800.0,
-            cx_px: 100.0,
-            cy_px: 50.0,
-            width: 200,
-            height: 120,
-        }
+        CameraIntrinsics { fx_px: 1000.0, fy_px: 800.0, cx_px: 100.0, cy_px: 50.0, width: 200, height: 120 }
     }
 
     /// A crop with I_C = the axis-aligned rectangle [x0, x1] x [y0, y1] (inclusive) and constant depth.
@@ -538,24 +480,9 @@ mod tests {
     fn rectangle_by_hand() {
         // Crop at (90, 40); I_C = columns 3..=12 (10 px), rows 2..=9 (8 px), Z = 500 mm everywhere.
         let (m, depth) = rect_input(3, 12, 2, 9, 500.0);
-        let crop = CropRect {
-            x: 90,
-            y: 40,
-            w: 20,
-            h: 16,
-        };
-        let box_px = BoxPx {
-            x0: 93.0,
-            y0: 42.0,
-            x1: 103.0,
-            y1: 50.0,
-        }; // centre (98, 46) -> pixel (98, 46)
-        let input = LocateInput {
-            hull: &m,
-            crop,
-            depth_mm: &depth,
-            box_px,
-        };
+        let crop = CropRect { x: 90, y: 40, w: 20, h: 16 };
+        let box_px = BoxPx { x0: 93.0, y0: 42.0, x1: 103.0, y1: 50.0 }; // centre (98, 46) -> pixel (98, 46)
+        let input = LocateInput { hull: &m, crop, depth_mm: &depth, box_px };
         let loc = locate(&input, &cam(), &LocateOptions::default()).unwrap();
         assert!(loc.flags.is_empty(), "{:?}", loc.flags);
         // A: column 93, rows 42..=49 (8 px) -> middle = 4th = row 45. B: row 42, columns 93..=102 -> 97.
@@ -593,27 +520,10 @@ mod tests {
     #[test]
     fn centre_to_centre_width_is_one_pixel_less() {
         let (m, depth) = rect_input(3, 12, 2, 9, 500.0);
-        let crop = CropRect {
-            x: 90,
-            y: 40,
-            w: 20,
-            h: 16,
-        };
-        let input = LocateInput {
-            hull: &m,
-            crop,
-            depth_mm: &depth,
-            box_px: BoxPx {
-                x0: 93.0,
-                y0: 42.0,
-                x1: 103.0,
-                y1: 50.0,
-            },
-        };
-        let opt = LocateOptions {
-            width_mode: WidthMode::PixelCentres,
-            ..Default::default()
-        };
+        let crop = CropRect { x: 90, y: 40, w: 20, h: 16 };
+        let input =
+            LocateInput { hull: &m, crop, depth_mm: &depth, box_px: BoxPx { x0: 93.0, y0: 42.0, x1: 103.0, y1: 50.0 } };
+        let opt = LocateOptions { width_mode: WidthMode::PixelCentres, ..Default::default() };
         let loc = locate(&input, &cam(), &opt).unwrap();
         assert!((loc.dx_mm.unwrap() - 4.5).abs() < 1e-12); // 9 px * 0.5 mm
         assert!((loc.dy_mm.unwrap() - 4.375).abs() < 1e-12); // 7 px * 500/800
@@ -625,23 +535,9 @@ mod tests {
         let (m, mut depth) = rect_input(3, 12, 2, 9, 500.0);
         depth[(5 * 20 + 3) as usize] = 400.0; // A = (3, 5) in the crop
         depth[(5 * 20 + 12) as usize] = 600.0; // C = (12, 5)
-        let crop = CropRect {
-            x: 90,
-            y: 40,
-            w: 20,
-            h: 16,
-        };
-        let input = LocateInput {
-            hull: &m,
-            crop,
-            depth_mm: &depth,
-            box_px: BoxPx {
-                x0: 93.0,
-                y0: 42.0,
-                x1: 103.0,
-                y1: 50.0,
-            },
-        };
+        let crop = CropRect { x: 90, y: 40, w: 20, h: 16 };
+        let input =
+            LocateInput { hull: &m, crop, depth_mm: &depth, box_px: BoxPx { x0: 93.0, y0: 42.0, x1: 103.0, y1: 50.0 } };
         let loc = locate(&input, &cam(), &LocateOptions::default()).unwrap();
         assert!((loc.dx_mm.unwrap() - 4.5).abs() < 1e-12, "{:?}", loc.dx_mm);
     }
@@ -651,23 +547,9 @@ mod tests {
         let (m, mut depth) = rect_input(3, 12, 2, 9, 500.0);
         depth[(5 * 20 + 3) as usize] = f32::NAN; // A
         depth[(6 * 20 + 8) as usize] = 0.0; // Q0 = box centre (98, 46) -> crop (8, 6)
-        let crop = CropRect {
-            x: 90,
-            y: 40,
-            w: 20,
-            h: 16,
-        };
-        let input = LocateInput {
-            hull: &m,
-            crop,
-            depth_mm: &depth,
-            box_px: BoxPx {
-                x0: 93.0,
-                y0: 42.0,
-                x1: 103.0,
-                y1: 50.0,
-            },
-        };
+        let crop = CropRect { x: 90, y: 40, w: 20, h: 16 };
+        let input =
+            LocateInput { hull: &m, crop, depth_mm: &depth, box_px: BoxPx { x0: 93.0, y0: 42.0, x1: 103.0, y1: 50.0 } };
         let loc = locate(&input, &cam(), &LocateOptions::default()).unwrap();
         assert_eq!(loc.flags, vec![LocateFlag::MissingDepthA, LocateFlag::MissingDepthQ0]);
         assert_eq!(loc.dx_mm, None);
@@ -682,43 +564,16 @@ mod tests {
     fn all_depth_missing_and_empty_hull() {
         let (m, _) = rect_input(3, 12, 2, 9, 500.0);
         let depth = vec![f32::NAN; 320];
-        let crop = CropRect {
-            x: 0,
-            y: 0,
-            w: 20,
-            h: 16,
-        };
-        let bx = BoxPx {
-            x0: 3.0,
-            y0: 2.0,
-            x1: 13.0,
-            y1: 10.0,
-        };
-        let loc = locate(
-            &LocateInput {
-                hull: &m,
-                crop,
-                depth_mm: &depth,
-                box_px: bx,
-            },
-            &cam(),
-            &Default::default(),
-        )
-        .unwrap();
+        let crop = CropRect { x: 0, y: 0, w: 20, h: 16 };
+        let bx = BoxPx { x0: 3.0, y0: 2.0, x1: 13.0, y1: 10.0 };
+        let loc =
+            locate(&LocateInput { hull: &m, crop, depth_mm: &depth, box_px: bx }, &cam(), &Default::default()).unwrap();
         assert!(loc.flags.contains(&LocateFlag::MissingDepthQ0) && loc.flags.contains(&LocateFlag::MissingDepthD));
         assert_eq!((loc.dx_mm, loc.dy_mm, loc.distance_mm), (None, None, None));
         let empty = GrayImage::new(20, 16);
-        let loc = locate(
-            &LocateInput {
-                hull: &empty,
-                crop,
-                depth_mm: &depth,
-                box_px: bx,
-            },
-            &cam(),
-            &Default::default(),
-        )
-        .unwrap();
+        let loc =
+            locate(&LocateInput { hull: &empty, crop, depth_mm: &depth, box_px: bx }, &cam(), &Default::default())
+                .unwrap();
         assert_eq!(loc.flags, vec![LocateFlag::EmptyHull]);
         assert_eq!(loc.a, None);
     }
@@ -726,30 +581,11 @@ mod tests {
     #[test]
     fn q0_outside_hull_takes_nearest_pixel() {
         let (m, depth) = rect_input(3, 12, 2, 9, 500.0);
-        let crop = CropRect {
-            x: 90,
-            y: 40,
-            w: 20,
-            h: 16,
-        };
+        let crop = CropRect { x: 90, y: 40, w: 20, h: 16 };
         // Centre (107.5, 46.5) -> pixel (107, 46) -> crop (17, 6); nearest I_C pixel is (12, 6).
-        let bx = BoxPx {
-            x0: 105.0,
-            y0: 42.0,
-            x1: 110.0,
-            y1: 51.0,
-        };
-        let loc = locate(
-            &LocateInput {
-                hull: &m,
-                crop,
-                depth_mm: &depth,
-                box_px: bx,
-            },
-            &cam(),
-            &Default::default(),
-        )
-        .unwrap();
+        let bx = BoxPx { x0: 105.0, y0: 42.0, x1: 110.0, y1: 51.0 };
+        let loc =
+            locate(&LocateInput { hull: &m, crop, depth_mm: &depth, box_px: bx }, &cam(), &Default::default()).unwrap();
         assert_eq!(loc.flags, vec![LocateFlag::Q0OutsideHull]);
         assert_eq!(loc.q0_px, Some([102, 46]));
         assert!(loc.is_complete());
@@ -780,80 +616,26 @@ mod tests {
     #[test]
     fn size_mismatch_is_an_error() {
         let (m, depth) = rect_input(3, 12, 2, 9, 500.0);
-        let bx = BoxPx {
-            x0: 3.0,
-            y0: 2.0,
-            x1: 13.0,
-            y1: 10.0,
-        };
-        let crop = CropRect {
-            x: 0,
-            y: 0,
-            w: 21,
-            h: 16,
-        };
+        let bx = BoxPx { x0: 3.0, y0: 2.0, x1: 13.0, y1: 10.0 };
+        let crop = CropRect { x: 0, y: 0, w: 21, h: 16 };
         assert!(
-            locate(
-                &LocateInput {
-                    hull: &m,
-                    crop,
-                    depth_mm: &depth,
-                    box_px: bx
-                },
-                &cam(),
-                &Default::default()
-            )
-            .is_err()
+            locate(&LocateInput { hull: &m, crop, depth_mm: &depth, box_px: bx }, &cam(), &Default::default()).is_err()
         );
-        let crop = CropRect {
-            x: 0,
-            y: 0,
-            w: 20,
-            h: 16,
-        };
+        let crop = CropRect { x: 0, y: 0, w: 20, h: 16 };
         assert!(
-            locate(
-                &LocateInput {
-                    hull: &m,
-                    crop,
-                    depth_mm: &depth[1..],
-                    box_px: bx
-                },
-                &cam(),
-                &Default::default()
-            )
-            .is_err()
+            locate(&LocateInput { hull: &m, crop, depth_mm: &depth[1..], box_px: bx }, &cam(), &Default::default())
+                .is_err()
         );
-        let crop = CropRect {
-            x: 190,
-            y: 0,
-            w: 20,
-            h: 16,
-        };
+        let crop = CropRect { x: 190, y: 0, w: 20, h: 16 };
         assert!(
-            locate(
-                &LocateInput {
-                    hull: &m,
-                    crop,
-                    depth_mm: &depth,
-                    box_px: bx
-                },
-                &cam(),
-                &Default::default()
-            )
-            .is_err()
+            locate(&LocateInput { hull: &m, crop, depth_mm: &depth, box_px: bx }, &cam(), &Default::default()).is_err()
         );
     }
 
     #[test]
     fn fit_dz_recovers_exact_coefficients() {
         let truth = [10.0, 0.003, 0.002, 0.05, 0.3];
-        let m = DzModel {
-            beta: truth,
-            rmse_mm: None,
-            r2: None,
-            n: None,
-        };
+        let m = DzModel { beta: truth, rmse_mm: None, r2: None, n: None };
         let mut s = Vec::new();
         for i in 0..7 {
             for j in 0..5 {
@@ -891,15 +673,8 @@ mod tests {
         assert!((fit.r2.unwrap() - (1.0 - rmse * rmse * 12.0 / tot)).abs() < 1e-12);
         // Least squares: residuals orthogonal to every column.
         for k in 0..5 {
-            let dot: f64 = s
-                .iter()
-                .zip(&res)
-                .map(|(t, r)| [1.0, t.0 * t.0, t.1 * t.1, t.0, t.1][k] * r)
-                .sum();
-            assert!(
-                dot.abs() < 1e-6 * (1.0 + s.iter().map(|t| t.0 * t.0).sum::<f64>()),
-                "{k}: {dot}"
-            );
+            let dot: f64 = s.iter().zip(&res).map(|(t, r)| [1.0, t.0 * t.0, t.1 * t.1, t.0, t.1][k] * r).sum();
+            assert!(dot.abs() < 1e-6 * (1.0 + s.iter().map(|t| t.0 * t.0).sum::<f64>()), "{k}: {dot}");
         }
     }
 
@@ -907,9 +682,7 @@ mod tests {
     fn fit_dz_rejects_bad_data() {
         assert!(fit_dz(&[(1.0, 2.0, 3.0); 4]).is_err());
         assert!(fit_dz(&[(60.0, 60.0, 50.0); 10]).is_err()); // one size only: degenerate
-        let mut s: Vec<_> = (0..10)
-            .map(|i| (50.0 + i as f64, 60.0 - i as f64 * 0.7, 40.0))
-            .collect();
+        let mut s: Vec<_> = (0..10).map(|i| (50.0 + i as f64, 60.0 - i as f64 * 0.7, 40.0)).collect();
         s[3].2 = f64::NAN;
         assert!(fit_dz(&s).unwrap_err().to_string().contains("sample 4"));
     }

@@ -28,11 +28,7 @@ pub fn csv_row(frame: &str, f: &FruitRecord) -> String {
     let flags: Vec<String> = l.flags.iter().map(|fl| format!("{fl:?}")).collect();
     let mut flags = flags.join(";");
     if f.restore.no_depth {
-        flags = if flags.is_empty() {
-            "NoDepth".into()
-        } else {
-            format!("NoDepth;{flags}")
-        };
+        flags = if flags.is_empty() { "NoDepth".into() } else { format!("NoDepth;{flags}") };
     }
     format!(
         "{frame},{},{:.4},{:.1},{:.1},{:.1},{:.1},{},{},{},{:.4},{},{},{},{},{},{},{},{},{},{},{}",

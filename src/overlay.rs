@@ -81,10 +81,7 @@ pub fn draw_line(img: &mut RgbImage, p: [f64; 2], q: [f64; 2], thickness: u32, c
     let (lo, hi) = (-(r - 1) / 2, r / 2);
     for s in 0..=steps {
         let t = s as f64 / steps as f64;
-        let (x, y) = (
-            (p[0] + t * (q[0] - p[0])).round() as i64,
-            (p[1] + t * (q[1] - p[1])).round() as i64,
-        );
+        let (x, y) = ((p[0] + t * (q[0] - p[0])).round() as i64, (p[1] + t * (q[1] - p[1])).round() as i64);
         for oy in lo..=hi {
             for ox in lo..=hi {
                 put(img, x + ox, y + oy, c);
@@ -138,19 +135,8 @@ pub fn draw_detection(img: &mut RgbImage, b: &BoxPx, score: f32, c: Rgb<u8>) {
     let text = format!("{:.2}", score.clamp(-9.99, 9.99));
     let text_h = 6 * scale as i64;
     let top = b.y0.clamp(-1e6, 1e6) as i64;
-    let y = if top - text_h > 0 {
-        top - text_h
-    } else {
-        top + 2 * scale as i64
-    };
-    draw_text(
-        img,
-        b.x0.clamp(0.0, 1e6) as i64 + scale as i64,
-        y.max(scale as i64),
-        &text,
-        scale,
-        c,
-    );
+    let y = if top - text_h > 0 { top - text_h } else { top + 2 * scale as i64 };
+    draw_text(img, b.x0.clamp(0.0, 1e6) as i64 + scale as i64, y.max(scale as i64), &text, scale, c);
 }
 
 /// Draws a 3D box from its projected corners p1..p8 (order as in [`crate::locate`]): back face
@@ -211,18 +197,13 @@ pub fn turbo(t: f64) -> Rgb<u8> {
 /// most of the scale, and stay within turbo's bright middle (0.1..0.95) so that no depth looks missing.
 pub fn depth_colour_map(depth_mm: &[f32], width: u32, height: u32, range_mm: Option<(f32, f32)>) -> Result<RgbImage> {
     if depth_mm.len() != width as usize * height as usize {
-        return Err(Error::invalid(format!(
-            "overlay: {} depth values for a {width}x{height} image",
-            depth_mm.len()
-        )));
+        return Err(Error::invalid(format!("overlay: {} depth values for a {width}x{height} image", depth_mm.len())));
     }
     let valid = |z: f32| z.is_finite() && z > 0.0;
     let (near, far) = match range_mm {
         Some((a, b)) if valid(a) && valid(b) => (a.min(b) as f64, a.max(b) as f64),
         Some(r) => {
-            return Err(Error::invalid(format!(
-                "overlay: depth range {r:?} is not two positive numbers"
-            )));
+            return Err(Error::invalid(format!("overlay: depth range {r:?} is not two positive numbers")));
         }
         None => {
             let mut v: Vec<f32> = depth_mm.iter().copied().filter(|&z| valid(z)).collect();
@@ -284,31 +265,11 @@ mod tests {
         assert_eq!(*img.get_pixel(3, 2), Rgb([255, 255, 255]));
         assert_eq!(*img.get_pixel(7, 4), Rgb([0, 0, 0]));
         assert_eq!(*img.get_pixel(6, 4), Rgb([255, 255, 255]));
-        draw_box_2d(
-            &mut img,
-            &BoxPx {
-                x0: 20.0,
-                y0: 10.0,
-                x1: 30.0,
-                y1: 20.0,
-            },
-            1,
-            BOX_2D,
-        );
+        draw_box_2d(&mut img, &BoxPx { x0: 20.0, y0: 10.0, x1: 30.0, y1: 20.0 }, 1, BOX_2D);
         assert_eq!(*img.get_pixel(20, 15), BOX_2D);
         assert_eq!(*img.get_pixel(29, 15), BOX_2D);
         assert_eq!(*img.get_pixel(25, 15), Rgb([0, 0, 0]));
-        draw_detection(
-            &mut img,
-            &BoxPx {
-                x0: -5.0,
-                y0: -5.0,
-                x1: 1e7,
-                y1: 1e7,
-            },
-            0.87,
-            BOX_2D,
-        );
+        draw_detection(&mut img, &BoxPx { x0: -5.0, y0: -5.0, x1: 1e7, y1: 1e7 }, 0.87, BOX_2D);
     }
 
     #[test]

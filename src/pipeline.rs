@@ -82,11 +82,7 @@ pub struct VariogramSummary {
 
 impl VariogramSummary {
     fn from_fit(f: &VariogramFit) -> Self {
-        VariogramSummary {
-            model: f.variogram,
-            r2: f.r2,
-            fallback: f.fallback.clone(),
-        }
+        VariogramSummary { model: f.variogram, r2: f.r2, fallback: f.fallback.clone() }
     }
 }
 
@@ -182,10 +178,7 @@ pub struct Pipeline {
 impl Pipeline {
     /// Opens the backends (see [`Backend`]).
     pub fn new(options: PipelineOptions) -> Result<Self> {
-        Ok(Pipeline {
-            segmenter: Segmenter::new(options.backend)?,
-            options,
-        })
+        Ok(Pipeline { segmenter: Segmenter::new(options.backend)?, options })
     }
 
     /// The options.
@@ -217,22 +210,14 @@ impl Pipeline {
         let mut skipped: Vec<Vec<SkippedDetection>> = vec![Vec::new(); frames.len()];
         for (fi, f) in frames.iter().enumerate() {
             for (di, d) in f.detections.iter().enumerate() {
-                let bbox = PixelBox {
-                    x: d.x,
-                    y: d.y,
-                    w: d.w,
-                    h: d.h,
-                };
+                let bbox = PixelBox { x: d.x, y: d.y, w: d.w, h: d.h };
                 let (fw, fh) = f.rgb.dimensions();
                 match crate::segment::crop_rect(&bbox, self.options.segment.margin, fw, fh, di) {
                     Ok(_) => {
                         items.push(BoxItem { frame: fi, bbox });
                         det_index.push(di);
                     }
-                    Err(e) => skipped[fi].push(SkippedDetection {
-                        index: di,
-                        reason: e.to_string(),
-                    }),
+                    Err(e) => skipped[fi].push(SkippedDetection { index: di, reason: e.to_string() }),
                 }
             }
         }
@@ -240,11 +225,7 @@ impl Pipeline {
         let t_seg = t0.elapsed().as_secs_f64() * 1e3;
 
         // Depth crops of every fruit, restored in one batch.
-        let crops: Vec<Vec<f32>> = seg
-            .boxes
-            .iter()
-            .map(|b| crop_depth(&frames[b.frame], &b.crop))
-            .collect();
+        let crops: Vec<Vec<f32>> = seg.boxes.iter().map(|b| crop_depth(&frames[b.frame], &b.crop)).collect();
         let inputs: Vec<BoxDepth> = seg
             .boxes
             .iter()
@@ -257,10 +238,7 @@ impl Pipeline {
                 region: &b.hull_mask,
             })
             .collect();
-        let ropts = RestoreOptions {
-            backend: self.options.backend,
-            ..self.options.restore.clone()
-        };
+        let ropts = RestoreOptions { backend: self.options.backend, ..self.options.restore.clone() };
         let (restored, restore_backend) = restore_batch(&inputs, &ropts)?;
         let t_restore = t0.elapsed().as_secs_f64() * 1e3 - t_seg;
 
@@ -311,11 +289,7 @@ impl Pipeline {
                 otsu_t: b.t,
                 region_area_px: b.region_area,
                 hull_area_px: b.hull_area,
-                hull_px: b
-                    .hull
-                    .iter()
-                    .map(|&(x, y)| [x + b.crop.x as i32, y + b.crop.y as i32])
-                    .collect(),
+                hull_px: b.hull.iter().map(|&(x, y)| [x + b.crop.x as i32, y + b.crop.y as i32]).collect(),
                 restore: summary,
                 location: loc,
             });
@@ -365,11 +339,7 @@ pub fn crop_depth(f: &FrameInput, c: &CropRect) -> Vec<f32> {
 fn summarise(b: &BoxSegmentation, r: &RestoredBox, depth: &[f32], opts: &RestoreOptions) -> RestoreSummary {
     let hull = b.hull_mask.as_raw();
     let region_px = hull.iter().filter(|&&v| v != 0).count();
-    let valid = hull
-        .iter()
-        .zip(depth)
-        .filter(|&(&m, &d)| m != 0 && opts.valid_range.is_valid(d))
-        .count();
+    let valid = hull.iter().zip(depth).filter(|&(&m, &d)| m != 0 && opts.valid_range.is_valid(d)).count();
     let (mut sum, mut max, mut n) = (0.0f64, 0.0f64, 0usize);
     if let Some(var) = &r.variance_mm2 {
         for (&v, &fl) in var.iter().zip(&r.flags) {
@@ -381,11 +351,7 @@ fn summarise(b: &BoxSegmentation, r: &RestoredBox, depth: &[f32], opts: &Restore
         }
     }
     RestoreSummary {
-        valid_share_before: if region_px == 0 {
-            0.0
-        } else {
-            valid as f64 / region_px as f64
-        },
+        valid_share_before: if region_px == 0 { 0.0 } else { valid as f64 / region_px as f64 },
         region_px,
         restored_px: r.counts.restored_px,
         missing_px: r.counts.no_neighbour_px,

@@ -246,10 +246,7 @@ impl SceneConfig {
             return bad("missing_fraction and occluded_share must lie in 0..1".into());
         }
         if self.max_off_axis_deg.is_some_and(|d| !(d > 0.0 && d < 90.0)) {
-            return bad(format!(
-                "max_off_axis_deg {:?} must lie in (0, 90)",
-                self.max_off_axis_deg
-            ));
+            return bad(format!("max_off_axis_deg {:?} must lie in (0, 90)", self.max_off_axis_deg));
         }
         if !(0.0..0.5).contains(&self.aspect_spread)
             || self.dz_spread_mm.is_nan()
@@ -307,21 +304,13 @@ pub fn generate(cfg: &SceneConfig) -> Result<Scene> {
         }
         let uc = rng.range(u_lo, u_hi);
         let vc = rng.range(v_lo, v_hi);
-        if discs
-            .iter()
-            .any(|&(u, v, r)| ((u - uc).powi(2) + (v - vc).powi(2)).sqrt() < r + rad + 16.0)
-        {
+        if discs.iter().any(|&(u, v, r)| ((u - uc).powi(2) + (v - vc).powi(2)).sqrt() < r + rad + 16.0) {
             continue;
         }
         let z = cam.fx_px * dx / d_px;
         let c = [(uc - cam.cx_px) * z / cam.fx_px, (vc - cam.cy_px) * z / cam.fy_px, z];
         let colour = [rng.range(225.0, 250.0), rng.range(105.0, 150.0), rng.range(5.0, 35.0)];
-        fruits.push(Fruit {
-            c,
-            r: [dx / 2.0, dy / 2.0, dz / 2.0],
-            colour,
-            tex_seed: rng.next_u64(),
-        });
+        fruits.push(Fruit { c, r: [dx / 2.0, dy / 2.0, dz / 2.0], colour, tex_seed: rng.next_u64() });
         discs.push((uc, vc, rad));
     }
     let z_far = fruits.iter().map(|f| f.c[2] + f.r[2]).fold(600.0, f64::max);
@@ -333,11 +322,7 @@ pub fn generate(cfg: &SceneConfig) -> Result<Scene> {
         let half_wid = half_len * rng.range(0.28, 0.42);
         let g = 0.15 * z0 / cam.fx_px; // gentle tilt: up to ~0.15 mm of depth per mm across
         let shade = rng.range(0.6, 1.1);
-        let colour = [
-            rng.range(35.0, 80.0) * shade,
-            rng.range(100.0, 165.0) * shade,
-            rng.range(25.0, 65.0) * shade,
-        ];
+        let colour = [rng.range(35.0, 80.0) * shade, rng.range(100.0, 165.0) * shade, rng.range(25.0, 65.0) * shade];
         Leaf {
             uc,
             vc,
@@ -449,12 +434,7 @@ pub fn generate(cfg: &SceneConfig) -> Result<Scene> {
     let mut truths = Vec::with_capacity(fruits.len());
     for (fi, f) in fruits.iter().enumerate() {
         let (sx0, sy0, sx1, sy1, count) = silhouettes[fi];
-        let box_px = BoxPx {
-            x0: sx0 as f64,
-            y0: sy0 as f64,
-            x1: sx1 as f64 + 1.0,
-            y1: sy1 as f64 + 1.0,
-        };
+        let box_px = BoxPx { x0: sx0 as f64, y0: sy0 as f64, x1: sx1 as f64 + 1.0, y1: sy1 as f64 + 1.0 };
         let (cu, cv) = box_px.centre_pixel();
         let z = f.hit(&cam, cu as f64, cv as f64).unwrap_or(f.c[2] - f.r[2]);
         let surface = cam.back_project(cu as f64, cv as f64, z);
@@ -525,14 +505,7 @@ pub fn generate(cfg: &SceneConfig) -> Result<Scene> {
             }
         })
         .collect();
-    Ok(Scene {
-        rgb,
-        depth_mm,
-        depth_true_mm,
-        label,
-        camera: cam,
-        fruits: truths,
-    })
+    Ok(Scene { rgb, depth_mm, depth_true_mm, label, camera: cam, fruits: truths })
 }
 
 fn punch_disc(missing: &mut [bool], w: u32, h: u32, u: f64, v: f64, r: f64) {
@@ -577,13 +550,7 @@ impl Scene {
     pub fn depth_u16(&self) -> Vec<u16> {
         self.depth_mm
             .iter()
-            .map(|&z| {
-                if z.is_finite() && z > 0.0 {
-                    z.round().clamp(1.0, 65534.0) as u16
-                } else {
-                    0
-                }
-            })
+            .map(|&z| if z.is_finite() && z > 0.0 { z.round().clamp(1.0, 65534.0) as u16 } else { 0 })
             .collect()
     }
 
@@ -641,12 +608,8 @@ impl Scene {
 
 /// Writes u16 depth (mm) as a 16-bit gray PNG, atomically.
 pub fn save_depth_u16_png(path: &Path, width: u32, height: u32, depth: Vec<u16>) -> Result<()> {
-    let img: ImageBuffer<Luma<u16>, Vec<u16>> = ImageBuffer::from_raw(width, height, depth).ok_or_else(|| {
-        Error::invalid(format!(
-            "{}: depth buffer does not match {width}x{height}",
-            path.display()
-        ))
-    })?;
+    let img: ImageBuffer<Luma<u16>, Vec<u16>> = ImageBuffer::from_raw(width, height, depth)
+        .ok_or_else(|| Error::invalid(format!("{}: depth buffer does not match {width}x{height}", path.display())))?;
     let mut buf = Vec::new();
     img.write_to(&mut std::io::Cursor::new(&mut buf), image::ImageFormat::Png)
         .map_err(|e| Error::file(path, format!("PNG encoding: {e}")))?;
@@ -658,21 +621,9 @@ mod tests {
     use super::*;
 
     fn small() -> SceneConfig {
-        let camera = CameraIntrinsics {
-            fx_px: 530.0,
-            fy_px: 530.0,
-            cx_px: 320.0,
-            cy_px: 240.0,
-            width: 640,
-            height: 480,
-        };
-        SceneConfig {
-            n_fruit: 3,
-            diameter_px: (60.0, 90.0),
-            n_leaves: 10,
-            camera,
-            ..Default::default()
-        }
+        let camera =
+            CameraIntrinsics { fx_px: 530.0, fy_px: 530.0, cx_px: 320.0, cy_px: 240.0, width: 640, height: 480 };
+        SceneConfig { n_fruit: 3, diameter_px: (60.0, 90.0), n_leaves: 10, camera, ..Default::default() }
     }
 
     #[test]
@@ -691,12 +642,7 @@ mod tests {
         let a = generate(&small()).unwrap();
         let b = generate(&small()).unwrap();
         assert_eq!(a.rgb, b.rgb);
-        assert!(
-            a.depth_mm
-                .iter()
-                .zip(&b.depth_mm)
-                .all(|(x, y)| x.to_bits() == y.to_bits())
-        );
+        assert!(a.depth_mm.iter().zip(&b.depth_mm).all(|(x, y)| x.to_bits() == y.to_bits()));
         let c = generate(&SceneConfig { seed: 2, ..small() }).unwrap();
         assert_ne!(a.rgb, c.rgb);
     }
@@ -711,18 +657,11 @@ mod tests {
             assert!(wpx > 55.0 && wpx < 100.0, "fruit {i}: {wpx} px");
             // The projected width of the ellipsoid at its centre depth is about its pixel width.
             let expect = cfg.camera.fx_px * f.diameters_mm[0] / f.centre_mm[2];
-            assert!(
-                (wpx - expect).abs() < 0.08 * expect + 2.0,
-                "fruit {i}: {wpx} vs {expect}"
-            );
+            assert!((wpx - expect).abs() < 0.08 * expect + 2.0, "fruit {i}: {wpx} vs {expect}");
             // The surface point lies in front of the centre by at most the Z radius.
             let dz = f.centre_mm[2] - f.surface_mm[2];
             assert!(dz > 0.0 && dz <= f.diameters_mm[2] / 2.0 + 1e-6, "fruit {i}: {dz}");
-            assert!(
-                f.depth_missing_fraction >= cfg.missing_fraction - 1e-9,
-                "{}",
-                f.depth_missing_fraction
-            );
+            assert!(f.depth_missing_fraction >= cfg.missing_fraction - 1e-9, "{}", f.depth_missing_fraction);
             assert!(f.visible_fraction > 0.3 && f.visible_fraction <= 1.0);
             // The true depth at a visible fruit pixel is the ellipsoid's.
             let idx = s.label.iter().position(|&l| l == i as i16).unwrap();
@@ -737,15 +676,9 @@ mod tests {
 
     #[test]
     fn impossible_layout_is_an_error() {
-        let cfg = SceneConfig {
-            n_fruit: 200,
-            ..small()
-        };
+        let cfg = SceneConfig { n_fruit: 200, ..small() };
         assert!(generate(&cfg).unwrap_err().to_string().contains("cannot place"));
-        let cfg = SceneConfig {
-            missing_fraction: 1.5,
-            ..small()
-        };
+        let cfg = SceneConfig { missing_fraction: 1.5, ..small() };
         assert!(generate(&cfg).is_err());
     }
 }

@@ -9,10 +9,7 @@ pub const REQUIRE_DATA_ENV: &str = "CITRUS_REQUIRE_DATA";
 pub fn data_root() -> PathBuf {
     match std::env::var_os("CITRUS_DATA") {
         Some(p) => PathBuf::from(p),
-        None => PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-            .join("..")
-            .join("shared")
-            .join("data"),
+        None => PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..").join("shared").join("data"),
     }
 }
 

@@ -52,15 +52,9 @@ fn json_long_and_short_keys() {
     let c = ZED2_FHD;
     let p = tmp("ours.json", &serde_json::to_string(&c).unwrap());
     assert_eq!(CameraIntrinsics::load(&p, Some((1920, 1080))).unwrap(), c);
-    let p = tmp(
-        "short.json",
-        r#"{"width": 640, "height": 480, "fx": 625.5, "fy": 625.25, "cx": 329.0, "cy": 238.75}"#,
-    );
+    let p = tmp("short.json", r#"{"width": 640, "height": 480, "fx": 625.5, "fy": 625.25, "cx": 329.0, "cy": 238.75}"#);
     let c = CameraIntrinsics::load(&p, None).unwrap();
-    assert_eq!(
-        (c.fx_px, c.fy_px, c.cx_px, c.cy_px, c.width, c.height),
-        (625.5, 625.25, 329.0, 238.75, 640, 480)
-    );
+    assert_eq!((c.fx_px, c.fy_px, c.cx_px, c.cy_px, c.width, c.height), (625.5, 625.25, 329.0, 238.75, 640, 480));
 }
 
 #[test]
@@ -101,20 +95,14 @@ binning_x: 0
 ";
     let p = tmp("left.yaml", y);
     let c = CameraIntrinsics::load(&p, Some((1280, 720))).unwrap();
-    assert_eq!(
-        (c.fx_px, c.fy_px, c.cx_px, c.cy_px),
-        (529.73, 529.325, 653.415, 364.8125)
-    );
+    assert_eq!((c.fx_px, c.fy_px, c.cx_px, c.cy_px), (529.73, 529.325, 653.415, 364.8125));
 }
 
 #[test]
 fn ros2_lowercase_and_calibration_file_forms() {
     let y = "height: 480\nwidth: 640\nk:\n- 600.0\n- 0.0\n- 320.0\n- 0.0\n- 601.0\n- 240.0\n- 0.0\n- 0.0\n- 1.0\n";
     let c = CameraIntrinsics::load(&tmp("ros2.yml", y), None).unwrap();
-    assert_eq!(
-        (c.fx_px, c.fy_px, c.cx_px, c.cy_px, c.width),
-        (600.0, 601.0, 320.0, 240.0, 640)
-    );
+    assert_eq!((c.fx_px, c.fy_px, c.cx_px, c.cy_px, c.width), (600.0, 601.0, 320.0, 240.0, 640));
     let y = "\
 image_width: 1920
 image_height: 1080
@@ -132,10 +120,7 @@ distortion_coefficients:
   data: [0, 0, 0, 0, 0]
 ";
     let c = CameraIntrinsics::load(&tmp("calib.yaml", y), Some((1920, 1080))).unwrap();
-    assert_eq!(
-        (c.fx_px, c.fy_px, c.cx_px, c.cy_px),
-        (1059.46, 1058.65, 993.83, 548.625)
-    );
+    assert_eq!((c.fx_px, c.fy_px, c.cx_px, c.cy_px), (1059.46, 1058.65, 993.83, 548.625));
 }
 
 #[test]
@@ -152,12 +137,7 @@ fn zed_conf_section_by_resolution() {
     // Not a ZED resolution, and no image size at all: errors naming the file.
     let e = CameraIntrinsics::load(&p, Some((640, 480))).unwrap_err().to_string();
     assert!(e.contains("SN12345.conf") && e.contains("640x480"), "{e}");
-    assert!(
-        CameraIntrinsics::load(&p, None)
-            .unwrap_err()
-            .to_string()
-            .contains("image size")
-    );
+    assert!(CameraIntrinsics::load(&p, None).unwrap_err().to_string().contains("image size"));
     // A file without the needed section.
     let q = tmp("SN1.conf", "[LEFT_CAM_HD]\nfx=529\nfy=529\ncx=640\ncy=360\n");
     let e = CameraIntrinsics::load(&q, Some((1920, 1080))).unwrap_err().to_string();
@@ -176,41 +156,13 @@ fn format_guess_by_extension_and_content() {
 #[test]
 fn absurd_and_broken_files_are_errors_naming_the_file() {
     let cases = [
-        (
-            "nan.json",
-            r#"{"width": 640, "height": 480, "fx": NaN, "fy": 1, "cx": 1, "cy": 1}"#,
-            "nan.json",
-        ),
-        (
-            "neg.json",
-            r#"{"width": 640, "height": 480, "fx": -5, "fy": 600, "cx": 320, "cy": 240}"#,
-            "fx",
-        ),
-        (
-            "huge.json",
-            r#"{"width": 640, "height": 480, "fx": 600, "fy": 1e6, "cx": 320, "cy": 240}"#,
-            "fy",
-        ),
-        (
-            "pp.json",
-            r#"{"width": 640, "height": 480, "fx": 600, "fy": 600, "cx": 700, "cy": 240}"#,
-            "cx",
-        ),
-        (
-            "zero.json",
-            r#"{"width": 0, "height": 480, "fx": 600, "fy": 600, "cx": 0, "cy": 240}"#,
-            "empty",
-        ),
-        (
-            "missing.json",
-            r#"{"width": 640, "fx": 600, "fy": 600, "cx": 320, "cy": 240}"#,
-            "height",
-        ),
-        (
-            "skew.yaml",
-            "width: 640\nheight: 480\nK: [600, 1, 320, 0, 600, 240, 0, 0, 1]\n",
-            "not of the form",
-        ),
+        ("nan.json", r#"{"width": 640, "height": 480, "fx": NaN, "fy": 1, "cx": 1, "cy": 1}"#, "nan.json"),
+        ("neg.json", r#"{"width": 640, "height": 480, "fx": -5, "fy": 600, "cx": 320, "cy": 240}"#, "fx"),
+        ("huge.json", r#"{"width": 640, "height": 480, "fx": 600, "fy": 1e6, "cx": 320, "cy": 240}"#, "fy"),
+        ("pp.json", r#"{"width": 640, "height": 480, "fx": 600, "fy": 600, "cx": 700, "cy": 240}"#, "cx"),
+        ("zero.json", r#"{"width": 0, "height": 480, "fx": 600, "fy": 600, "cx": 0, "cy": 240}"#, "empty"),
+        ("missing.json", r#"{"width": 640, "fx": 600, "fy": 600, "cx": 320, "cy": 240}"#, "height"),
+        ("skew.yaml", "width: 640\nheight: 480\nK: [600, 1, 320, 0, 600, 240, 0, 0, 1]\n", "not of the form"),
         ("short.yaml", "width: 640\nheight: 480\nK: [600, 0, 320]\n", "3 values"),
         ("nok.yaml", "width: 640\nheight: 480\n", "no camera matrix"),
         ("open.yaml", "width: 640\nK: [600, 0,\n", "closing"),
@@ -219,16 +171,10 @@ fn absurd_and_broken_files_are_errors_naming_the_file() {
     ];
     for (name, text, needle) in cases {
         let p = tmp(name, text);
-        let size = if name.ends_with(".conf") {
-            Some((1280, 720))
-        } else {
-            None
-        };
+        let size = if name.ends_with(".conf") { Some((1280, 720)) } else { None };
         let e = CameraIntrinsics::load(&p, size).unwrap_err().to_string();
         assert!(e.contains(name) && e.contains(needle), "{name}: {e}");
     }
-    let e = CameraIntrinsics::load(&PathBuf::from("/nonexistent/cam.json"), None)
-        .unwrap_err()
-        .to_string();
+    let e = CameraIntrinsics::load(&PathBuf::from("/nonexistent/cam.json"), None).unwrap_err().to_string();
     assert!(e.contains("/nonexistent/cam.json"), "{e}");
 }

@@ -40,14 +40,7 @@ fn folder_run_skips_a_bad_frame_and_resumes() {
     let (rgb_dir, depth_dir, out) = (dir.join("rgb"), dir.join("depth"), dir.join("out"));
     std::fs::create_dir_all(&rgb_dir).expect("mkdir");
     std::fs::create_dir_all(&depth_dir).expect("mkdir");
-    let cam = CameraIntrinsics {
-        fx_px: 530.0,
-        fy_px: 530.0,
-        cx_px: 480.0,
-        cy_px: 270.0,
-        width: 960,
-        height: 540,
-    };
+    let cam = CameraIntrinsics { fx_px: 530.0, fy_px: 530.0, cx_px: 480.0, cy_px: 270.0, width: 960, height: 540 };
     for i in 0..3u64 {
         let s = generate(&SceneConfig {
             seed: 40 + i,
@@ -58,13 +51,8 @@ fn folder_run_skips_a_bad_frame_and_resumes() {
         })
         .expect("scene");
         s.rgb.save(rgb_dir.join(format!("f{i}.png"))).expect("rgb");
-        save_depth_u16_png(
-            &depth_dir.join(format!("f{i}.png")),
-            s.rgb.width(),
-            s.rgb.height(),
-            s.depth_u16(),
-        )
-        .expect("depth");
+        save_depth_u16_png(&depth_dir.join(format!("f{i}.png")), s.rgb.width(), s.rgb.height(), s.depth_u16())
+            .expect("depth");
     }
     // A corrupt frame in the middle of the order.
     std::fs::write(rgb_dir.join("f1b.png"), b"\x89PNG\r\n\x1a\ntruncated").expect("corrupt");
@@ -87,16 +75,10 @@ fn folder_run_skips_a_bad_frame_and_resumes() {
     // Interrupted run: f2's JSON (written last) is missing, so only f2 is redone.
     std::fs::remove_file(out.join("f2.json")).expect("rm");
     let (_, _, err) = run(&rgb_dir, &depth_dir, &cam_file, &out, &["--json"]);
-    assert!(
-        err.contains("f0: skipped") && err.contains("f2: ") && !err.contains("f2: skipped"),
-        "{err}"
-    );
+    assert!(err.contains("f0: skipped") && err.contains("f2: ") && !err.contains("f2: skipped"), "{err}");
     let summary: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).expect("summary")).expect("json");
-    assert_eq!(
-        (summary["processed"].as_u64(), summary["skipped"].as_u64()),
-        (Some(1), Some(2))
-    );
+    assert_eq!((summary["processed"].as_u64(), summary["skipped"].as_u64()), (Some(1), Some(2)));
 
     let (_, _, err) = run(&rgb_dir, &depth_dir, &cam_file, &out, &["--force"]);
     assert!(!err.contains("skipped"), "{err}");

@@ -18,11 +18,7 @@ fn tmp(name: &str) -> PathBuf {
 #[test]
 fn builtin_frame_writes_json_and_masks() {
     let out = tmp("builtin");
-    let o = bin()
-        .args(["segment", "--backend", "cpu", "--json", "--out"])
-        .arg(&out)
-        .output()
-        .expect("run");
+    let o = bin().args(["segment", "--backend", "cpu", "--json", "--out"]).arg(&out).output().expect("run");
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("--json prints JSON");
     assert_eq!(v["backend"], "cpu");
@@ -33,10 +29,7 @@ fn builtin_frame_writes_json_and_masks() {
         let (w, h) = (b["bbox"]["w"].as_f64().expect("w"), b["bbox"]["h"].as_f64().expect("h"));
         let disc = std::f64::consts::PI * w * h / 4.0;
         let area = b["hull_area"].as_f64().expect("hull_area");
-        assert!(
-            (0.9 * disc..1.1 * disc).contains(&area),
-            "hull {area} px vs disc {disc:.0} px"
-        );
+        assert!((0.9 * disc..1.1 * disc).contains(&area), "hull {area} px vs disc {disc:.0} px");
         for k in ["crcb_png", "region_png", "hull_png"] {
             let f = out.join(b[k].as_str().expect("file"));
             let img = image::open(&f).expect("PNG written").to_luma8();
@@ -50,15 +43,10 @@ fn builtin_frame_writes_json_and_masks() {
 fn boxes_file_and_bad_input_are_named() {
     let dir = tmp("bad");
     let rgb = dir.join("frame.png");
-    image::RgbImage::from_pixel(50, 40, image::Rgb([230, 120, 20]))
-        .save(&rgb)
-        .expect("png");
+    image::RgbImage::from_pixel(50, 40, image::Rgb([230, 120, 20])).save(&rgb).expect("png");
     let boxes = dir.join("boxes.json");
-    std::fs::write(
-        &boxes,
-        r#"[{"x": 5, "y": 5, "w": 20, "h": 20}, {"x": 100, "y": 100, "w": 5, "h": 5}]"#,
-    )
-    .expect("boxes");
+    std::fs::write(&boxes, r#"[{"x": 5, "y": 5, "w": 20, "h": 20}, {"x": 100, "y": 100, "w": 5, "h": 5}]"#)
+        .expect("boxes");
     // Each bad input fails, and the message names what is wrong.
     let fails_naming = |rgb: &Path, boxes: &Path, needles: &[&str]| {
         let o = bin()

@@ -8,9 +8,7 @@ fn bin() -> Command {
 }
 
 fn fixture(name: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/fixtures/detect")
-        .join(name)
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/detect").join(name)
 }
 
 fn tmp(name: &str) -> PathBuf {
@@ -30,12 +28,7 @@ fn frame() -> image::RgbImage {
 }
 
 fn json(out: &Output) -> serde_json::Value {
-    assert!(
-        out.status.success(),
-        "exit {:?}: {}",
-        out.status,
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert!(out.status.success(), "exit {:?}: {}", out.status, String::from_utf8_lossy(&out.stderr));
     serde_json::from_slice(&out.stdout).unwrap()
 }
 
@@ -84,28 +77,13 @@ fn eval_detect_counts_hand_made_labels() {
     let e = expected_yolov5();
     assert_eq!(e.len(), 4);
     let line = |b: &serde_json::Value, class: u32| {
-        let (x, y, w, h) = (
-            b["x"].as_f64().unwrap(),
-            b["y"].as_f64().unwrap(),
-            b["w"].as_f64().unwrap(),
-            b["h"].as_f64().unwrap(),
-        );
-        format!(
-            "{class} {} {} {} {}\n",
-            (x + w / 2.0) / 128.0,
-            (y + h / 2.0) / 96.0,
-            w / 128.0,
-            h / 96.0
-        )
+        let (x, y, w, h) =
+            (b["x"].as_f64().unwrap(), b["y"].as_f64().unwrap(), b["w"].as_f64().unwrap(), b["h"].as_f64().unwrap());
+        format!("{class} {} {} {} {}\n", (x + w / 2.0) / 128.0, (y + h / 2.0) / 96.0, w / 128.0, h / 96.0)
     };
     std::fs::create_dir_all(d.join("lab/g1")).unwrap();
     std::fs::create_dir_all(d.join("lab/g2")).unwrap();
-    let a = format!(
-        "{}{}0 0.9 0.1 0.05 0.05\n{}",
-        line(&e[0], 0),
-        line(&e[2], 0),
-        line(&e[1], 5)
-    );
+    let a = format!("{}{}0 0.9 0.1 0.05 0.05\n{}", line(&e[0], 0), line(&e[2], 0), line(&e[1], 5));
     std::fs::write(d.join("lab/g1/a.txt"), a).unwrap();
     std::fs::write(d.join("lab/g2/c.txt"), e.iter().map(|b| line(b, 0)).collect::<String>()).unwrap();
     let out = bin()
@@ -147,10 +125,7 @@ fn eval_detect_counts_hand_made_labels() {
         .output()
         .unwrap();
     let text = String::from_utf8(out.stdout).unwrap();
-    assert!(
-        text.contains("g1") && text.contains("g2") && text.contains("total"),
-        "{text}"
-    );
+    assert!(text.contains("g1") && text.contains("g2") && text.contains("total"), "{text}");
     std::fs::remove_dir_all(&d).ok();
 }
 
@@ -166,13 +141,7 @@ fn colour_proposals_run_without_a_model() {
         }
     }
     save(&d.join("f.png"), &img);
-    let v = json(
-        &bin()
-            .args(["--json", "detect", "--images"])
-            .arg(d.join("f.png"))
-            .output()
-            .unwrap(),
-    );
+    let v = json(&bin().args(["--json", "detect", "--images"]).arg(d.join("f.png")).output().unwrap());
     let dets = v["images"][0]["detections"].as_array().unwrap();
     assert_eq!(dets.len(), 1, "{dets:?}");
     assert!(
@@ -194,23 +163,11 @@ fn bad_input_fails_with_the_file_and_the_problem() {
     let os = |s: &str| std::ffi::OsString::from(s);
     let img = d.join("broken.png");
     let model = fixture("tiny_yolov5.onnx");
-    let e = fail(&[
-        &os("detect"),
-        &os("--images"),
-        img.as_os_str(),
-        &os("--model"),
-        model.as_os_str(),
-    ]);
+    let e = fail(&[&os("detect"), &os("--images"), img.as_os_str(), &os("--model"), model.as_os_str()]);
     assert!(e.contains("broken.png") && e.contains("not a readable image"), "{e}");
     save(&d.join("ok.png"), &frame());
     let ok = d.join("ok.png");
-    let e = fail(&[
-        &os("detect"),
-        &os("--images"),
-        ok.as_os_str(),
-        &os("--model"),
-        d.join("missing.onnx").as_os_str(),
-    ]);
+    let e = fail(&[&os("detect"), &os("--images"), ok.as_os_str(), &os("--model"), d.join("missing.onnx").as_os_str()]);
     assert!(e.contains("missing.onnx"), "{e}");
     let e = fail(&[
         &os("detect"),
@@ -231,10 +188,7 @@ fn bad_input_fails_with_the_file_and_the_problem() {
         &os("--ort-lib"),
         &os("/nonexistent/libonnxruntime.so.1"),
     ]);
-    assert!(
-        e.contains("/nonexistent/libonnxruntime.so.1") && e.contains("not found"),
-        "{e}"
-    );
+    assert!(e.contains("/nonexistent/libonnxruntime.so.1") && e.contains("not found"), "{e}");
     let names = d.join("two.names");
     std::fs::write(&names, "orange\nlemon\n").unwrap();
     let e = fail(&[
@@ -254,13 +208,7 @@ fn bad_input_fails_with_the_file_and_the_problem() {
     // A frame with nothing in it is an empty result, not an error.
     let grey = d.join("grey.png");
     save(&grey, &image::RgbImage::from_pixel(64, 64, image::Rgb([128, 128, 128])));
-    let v = json(
-        &bin()
-            .args(["--json", "detect", "--images"])
-            .arg(&grey)
-            .output()
-            .unwrap(),
-    );
+    let v = json(&bin().args(["--json", "detect", "--images"]).arg(&grey).output().unwrap());
     assert_eq!(v["images"][0]["detections"].as_array().unwrap().len(), 0);
     std::fs::remove_dir_all(&d).ok();
 }

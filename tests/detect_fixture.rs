@@ -5,9 +5,7 @@ use citrus_loc::detect::{ClassFilter, Detection, Detector, DetectorOptions, Form
 use std::path::PathBuf;
 
 fn fixture(name: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/fixtures/detect")
-        .join(name)
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/detect").join(name)
 }
 
 fn expected(key: &str) -> Vec<Detection> {
@@ -58,23 +56,13 @@ fn each_format_decodes_exactly_and_is_detected_from_its_shape() {
         ("tiny_yolox.onnx", "yolox", Format::Yolox),
     ] {
         let mut d = Detector::new(&fixture(file), DetectorOptions::default()).unwrap();
-        assert_eq!(
-            (d.info().format, d.info().format_detected, d.info().num_classes),
-            (format, true, 2),
-            "{file}"
-        );
+        assert_eq!((d.info().format, d.info().format_detected, d.info().num_classes), (format, true, 2), "{file}");
         let want = expected(key);
         assert!(!want.is_empty());
         check(&d.detect(&image()).unwrap(), &want, key);
         // Forcing the same format gives the same result.
-        let mut d = Detector::new(
-            &fixture(file),
-            DetectorOptions {
-                format: Some(format),
-                ..Default::default()
-            },
-        )
-        .unwrap();
+        let mut d =
+            Detector::new(&fixture(file), DetectorOptions { format: Some(format), ..Default::default() }).unwrap();
         assert!(!d.info().format_detected);
         check(&d.detect(&image()).unwrap(), &want, key);
     }
@@ -83,45 +71,18 @@ fn each_format_decodes_exactly_and_is_detected_from_its_shape() {
 #[test]
 fn class_filter_and_thresholds_apply() {
     let f = fixture("tiny_yolov5.onnx");
-    let mut d = Detector::new(
-        &f,
-        DetectorOptions {
-            classes: ClassFilter::Ids(vec![1]),
-            ..Default::default()
-        },
-    )
-    .unwrap();
+    let mut d =
+        Detector::new(&f, DetectorOptions { classes: ClassFilter::Ids(vec![1]), ..Default::default() }).unwrap();
     check(&d.detect(&image()).unwrap(), &expected("yolov5_class1"), "class 1");
     // A higher confidence keeps the prefix of the expected list above it.
     let want: Vec<_> = expected("yolov5").into_iter().filter(|e| e.score >= 0.5).collect();
     assert!(want.len() >= 2);
-    let mut d = Detector::new(
-        &f,
-        DetectorOptions {
-            conf: 0.5,
-            ..Default::default()
-        },
-    )
-    .unwrap();
+    let mut d = Detector::new(&f, DetectorOptions { conf: 0.5, ..Default::default() }).unwrap();
     check(&d.detect(&image()).unwrap(), &want, "conf 0.5");
-    let mut d = Detector::new(
-        &f,
-        DetectorOptions {
-            max_det: 1,
-            ..Default::default()
-        },
-    )
-    .unwrap();
+    let mut d = Detector::new(&f, DetectorOptions { max_det: 1, ..Default::default() }).unwrap();
     check(&d.detect(&image()).unwrap(), &expected("yolov5")[..1], "max 1");
     // Class-agnostic NMS drops the class-1 box lying on the class-0 box.
-    let mut d = Detector::new(
-        &f,
-        DetectorOptions {
-            class_agnostic: true,
-            ..Default::default()
-        },
-    )
-    .unwrap();
+    let mut d = Detector::new(&f, DetectorOptions { class_agnostic: true, ..Default::default() }).unwrap();
     assert_eq!(d.detect(&image()).unwrap().len(), expected("yolov5").len() - 1);
 }
 
@@ -129,10 +90,7 @@ fn class_filter_and_thresholds_apply() {
 fn letterbox_override_moves_the_boxes() {
     // Without the 8 top rows of padding, the box the centred letterbox puts in the padding lands
     // in the image, and every other box moves down.
-    let o = DetectorOptions {
-        letterbox: Some(LetterboxAlign::BottomRight),
-        ..Default::default()
-    };
+    let o = DetectorOptions { letterbox: Some(LetterboxAlign::BottomRight), ..Default::default() };
     let mut d = Detector::new(&fixture("tiny_yolov5.onnx"), o).unwrap();
     let want = expected("yolov5_bottom_right");
     assert_eq!(want.len(), expected("yolov5").len() + 1);
@@ -143,23 +101,10 @@ fn letterbox_override_moves_the_boxes() {
 fn dynamic_batch_and_input_size() {
     let f = fixture("tiny_yolov8_dynamic.onnx");
     // At the default 640 the 84-point output fits no format: a clear error asking for the format.
-    let e = Detector::new(&f, DetectorOptions::default())
-        .err()
-        .expect("must fail")
-        .to_string();
+    let e = Detector::new(&f, DetectorOptions::default()).err().expect("must fail").to_string();
     assert!(e.contains("fits no format") && e.contains("640x640"), "{e}");
-    let mut d = Detector::new(
-        &f,
-        DetectorOptions {
-            imgsz: Some((64, 64)),
-            ..Default::default()
-        },
-    )
-    .unwrap();
-    assert_eq!(
-        (d.info().batch, d.info().input_w, d.info().format),
-        (None, 64, Format::Yolov8)
-    );
+    let mut d = Detector::new(&f, DetectorOptions { imgsz: Some((64, 64)), ..Default::default() }).unwrap();
+    assert_eq!((d.info().batch, d.info().input_w, d.info().format), (None, 64, Format::Yolov8));
     let img = image();
     let other = image::RgbImage::from_pixel(128, 96, image::Rgb([0, 0, 0]));
     // Three images in one run of batch 3: each gets the full expected list.
@@ -169,11 +114,7 @@ fn dynamic_batch_and_input_size() {
         check(g, &expected("yolov8"), "dynamic");
     }
     // max_batch 2 splits the same call into two runs with the same result.
-    let o = DetectorOptions {
-        imgsz: Some((64, 64)),
-        max_batch: 2,
-        ..Default::default()
-    };
+    let o = DetectorOptions { imgsz: Some((64, 64)), max_batch: 2, ..Default::default() };
     let mut d = Detector::new(&f, o).unwrap();
     assert_eq!(d.detect_batch(&[&img, &other, &img]).unwrap(), got);
 }

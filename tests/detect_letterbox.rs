@@ -6,10 +6,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 fn have_cv2(test: &str) -> bool {
-    let ok = Command::new("python3")
-        .args(["-c", "import cv2, numpy"])
-        .output()
-        .is_ok_and(|o| o.status.success());
+    let ok = Command::new("python3").args(["-c", "import cv2, numpy"]).output().is_ok_and(|o| o.status.success());
     if !ok {
         if std::env::var_os("CITRUS_REQUIRE_DATA").is_some() || std::env::var_os("CI").is_some() {
             panic!("{test}: python3 with cv2 and numpy is required here");
@@ -24,11 +21,7 @@ fn compare(img_path: &Path, w: u32, h: u32, align: LetterboxAlign) -> (f32, f32)
     let img = citrus_loc::image_io::load_rgb(img_path).unwrap();
     let out = std::env::temp_dir().join(format!("citrus-lb-{}-{w}x{h}-{align:?}.f32", std::process::id()));
     let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("scripts/detect_letterbox_cv2.py");
-    let a = if align == LetterboxAlign::Centre {
-        "centre"
-    } else {
-        "bottom-right"
-    };
+    let a = if align == LetterboxAlign::Centre { "centre" } else { "bottom-right" };
     let st = Command::new("python3")
         .arg(&script)
         .arg(img_path)
@@ -39,10 +32,7 @@ fn compare(img_path: &Path, w: u32, h: u32, align: LetterboxAlign) -> (f32, f32)
     assert!(st.success());
     let bytes = std::fs::read(&out).unwrap();
     std::fs::remove_file(&out).ok();
-    let cv: Vec<f32> = bytes
-        .chunks_exact(4)
-        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-        .collect();
+    let cv: Vec<f32> = bytes.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
     let lb = Letterbox::new(img.width(), img.height(), w, h, align);
     let mut ours = vec![0.0; (3 * w * h) as usize];
     lb.fill(&img, ChannelOrder::Rgb, PixelScale::Byte, &mut ours);
@@ -65,11 +55,9 @@ fn letterbox_matches_upstream_yolo_preprocessing() {
     let dir = std::env::temp_dir().join(format!("citrus-lb-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let odd = dir.join("odd.png");
-    image::RgbImage::from_fn(37, 23, |x, y| {
-        image::Rgb([(x * 7) as u8, (y * 11) as u8, ((x * y) % 251) as u8])
-    })
-    .save(&odd)
-    .unwrap();
+    image::RgbImage::from_fn(37, 23, |x, y| image::Rgb([(x * 7) as u8, (y * 11) as u8, ((x * y) % 251) as u8]))
+        .save(&odd)
+        .unwrap();
     let mut cases: Vec<(PathBuf, u32, u32)> = vec![(odd.clone(), 64, 64), (odd.clone(), 416, 320), (odd, 30, 30)];
     if let Some(real) = citrus_loc::testdata::shared_data(
         "letterbox_matches_upstream_yolo_preprocessing",
@@ -82,11 +70,7 @@ fn letterbox_matches_upstream_yolo_preprocessing() {
             let (max, mean) = compare(p, *w, *h, align);
             println!("{} -> {w}x{h} {align:?}: max {max:.3}, mean {mean:.4}", p.display());
             // A geometry error (a row or column off) would show as a difference of tens of levels.
-            assert!(
-                max <= 1.0 && mean < 0.3,
-                "{} {w}x{h} {align:?}: max {max}, mean {mean}",
-                p.display()
-            );
+            assert!(max <= 1.0 && mean < 0.3, "{} {w}x{h} {align:?}: max {max}, mean {mean}", p.display());
         }
     }
     std::fs::remove_dir_all(&dir).ok();

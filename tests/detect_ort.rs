@@ -8,30 +8,20 @@ use std::process::Command;
 
 /// `ORT_DYLIB_PATH`, else the library of python3's `onnxruntime` package; `None` (SKIP) outside CI.
 fn ort_lib(test: &str) -> Option<PathBuf> {
-    let found = std::env::var_os("ORT_DYLIB_PATH")
-        .map(PathBuf::from)
-        .filter(|p| p.exists())
-        .or_else(|| {
-            let out = Command::new("python3")
-                .args([
-                    "-c",
-                    "import onnxruntime, os; print(os.path.join(os.path.dirname(onnxruntime.__file__), 'capi'))",
-                ])
-                .output()
-                .ok()?;
-            let dir = PathBuf::from(String::from_utf8(out.stdout).ok()?.trim());
-            let mut libs: Vec<PathBuf> = std::fs::read_dir(&dir)
-                .ok()?
-                .filter_map(|e| e.ok().map(|e| e.path()))
-                .filter(|p| {
-                    p.file_name()
-                        .and_then(|n| n.to_str())
-                        .is_some_and(|n| n.starts_with("libonnxruntime.so."))
-                })
-                .collect();
-            libs.sort();
-            libs.pop()
-        });
+    let found = std::env::var_os("ORT_DYLIB_PATH").map(PathBuf::from).filter(|p| p.exists()).or_else(|| {
+        let out = Command::new("python3")
+            .args(["-c", "import onnxruntime, os; print(os.path.join(os.path.dirname(onnxruntime.__file__), 'capi'))"])
+            .output()
+            .ok()?;
+        let dir = PathBuf::from(String::from_utf8(out.stdout).ok()?.trim());
+        let mut libs: Vec<PathBuf> = std::fs::read_dir(&dir)
+            .ok()?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.file_name().and_then(|n| n.to_str()).is_some_and(|n| n.starts_with("libonnxruntime.so.")))
+            .collect();
+        libs.sort();
+        libs.pop()
+    });
     if found.is_none() {
         if std::env::var_os("CITRUS_REQUIRE_DATA").is_some() || std::env::var_os("CI").is_some() {
             panic!("{test}: no ONNX Runtime library (set ORT_DYLIB_PATH or pip install onnxruntime)");
@@ -42,38 +32,24 @@ fn ort_lib(test: &str) -> Option<PathBuf> {
 }
 
 fn ort_opts(lib: &std::path::Path) -> DetectorOptions {
-    DetectorOptions {
-        runtime: Runtime::OnnxRuntime,
-        ort_lib: Some(lib.to_path_buf()),
-        ..Default::default()
-    }
+    DetectorOptions { runtime: Runtime::OnnxRuntime, ort_lib: Some(lib.to_path_buf()), ..Default::default() }
 }
 
 fn fixture(name: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/fixtures/detect")
-        .join(name)
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/detect").join(name)
 }
 
 #[test]
 fn tract_and_onnxruntime_give_the_same_boxes() {
     let t = "tract_and_onnxruntime_give_the_same_boxes";
     let Some(lib) = ort_lib(t) else { return };
-    let (Some(model), Some(img_path)) = (
-        shared_data(t, "models/yolox_nano.onnx"),
-        shared_data(t, "citrus/paper_fig_2dbbox.png"),
-    ) else {
+    let (Some(model), Some(img_path)) =
+        (shared_data(t, "models/yolox_nano.onnx"), shared_data(t, "citrus/paper_fig_2dbbox.png"))
+    else {
         return;
     };
     let img = citrus_loc::image_io::load_rgb(&img_path).unwrap();
-    let mut det = Detector::new(
-        &model,
-        DetectorOptions {
-            conf: 0.1,
-            ..ort_opts(&lib)
-        },
-    )
-    .unwrap();
+    let mut det = Detector::new(&model, DetectorOptions { conf: 0.1, ..ort_opts(&lib) }).unwrap();
     assert_eq!(det.info().runtime, Runtime::OnnxRuntime);
     let ours = det.detect(&img).unwrap();
     assert!(!ours.is_empty());
@@ -93,14 +69,9 @@ fn tract_and_onnxruntime_give_the_same_boxes() {
     let mut worst = (0.0f32, 0.0f32);
     for (a, b) in ours.iter().zip(&tract) {
         assert_eq!(a.class_id, b.class_id);
-        let dpx = [
-            (a.x - b.x).abs(),
-            (a.y - b.y).abs(),
-            (a.w - b.w).abs(),
-            (a.h - b.h).abs(),
-        ]
-        .into_iter()
-        .fold(0.0, f32::max);
+        let dpx = [(a.x - b.x).abs(), (a.y - b.y).abs(), (a.w - b.w).abs(), (a.h - b.h).abs()]
+            .into_iter()
+            .fold(0.0, f32::max);
         worst = (worst.0.max(dpx), worst.1.max((a.score - b.score).abs()));
     }
     println!("{} boxes; worst {:.4} px, score {:.2e}", ours.len(), worst.0, worst.1);
@@ -125,16 +96,10 @@ fn fixtures_decode_the_same_on_onnxruntime() {
         let got = d.detect(&img).unwrap();
         if format == Format::Yolov8 {
             // The dynamic-batch twin, three images in one run.
-            let o = DetectorOptions {
-                imgsz: Some((64, 64)),
-                ..ort_opts(&lib)
-            };
+            let o = DetectorOptions { imgsz: Some((64, 64)), ..ort_opts(&lib) };
             let mut dy = Detector::new(&fixture("tiny_yolov8_dynamic.onnx"), o).unwrap();
             assert_eq!(dy.info().batch, None);
-            assert_eq!(
-                dy.detect_batch(&[&img, &img, &img]).unwrap(),
-                vec![got.clone(), got.clone(), got.clone()]
-            );
+            assert_eq!(dy.detect_batch(&[&img, &img, &img]).unwrap(), vec![got.clone(), got.clone(), got.clone()]);
         }
         let want = v["expected"][key].as_array().unwrap();
         assert_eq!(got.len(), want.len(), "{key}");
@@ -162,24 +127,15 @@ fn unavailable_providers_and_mixed_runtimes_are_errors() {
             Err(e) => {
                 let e = e.to_string();
                 println!("{ep:?}: {e}");
-                assert!(
-                    e.contains("could not be registered") && e.contains("tiny_yolox.onnx"),
-                    "{e}"
-                );
+                assert!(e.contains("could not be registered") && e.contains("tiny_yolox.onnx"), "{e}");
             }
         }
     }
-    let e = Detector::new(&model, DetectorOptions::default())
-        .err()
-        .unwrap()
-        .to_string();
+    let e = Detector::new(&model, DetectorOptions::default()).err().unwrap().to_string();
     assert!(e.contains("already runs models on onnxruntime"), "{e}");
     let e = Detector::new(
         &model,
-        DetectorOptions {
-            ort_lib: Some("/nonexistent/libonnxruntime.so".into()),
-            ..ort_opts(&lib)
-        },
+        DetectorOptions { ort_lib: Some("/nonexistent/libonnxruntime.so".into()), ..ort_opts(&lib) },
     )
     .err()
     .unwrap()
@@ -195,9 +151,7 @@ fn the_cli_finds_onnxruntime_through_the_environment() {
     let dir = std::env::temp_dir().join(format!("citrus-detect-ortenv-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let img = dir.join("f.png");
-    image::RgbImage::from_pixel(128, 96, image::Rgb([5, 5, 5]))
-        .save(&img)
-        .unwrap();
+    image::RgbImage::from_pixel(128, 96, image::Rgb([5, 5, 5])).save(&img).unwrap();
     let out = Command::new(env!("CARGO_BIN_EXE_citrus-loc"))
         .args(["--json", "detect", "--runtime", "onnxruntime", "--images"])
         .arg(&img)

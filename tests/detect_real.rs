@@ -26,27 +26,13 @@ fn assert_same(a: &[Detection], b: &[Detection], px: f32, score: f32, what: &str
                 dp.total_cmp(&dq)
             })
             .unwrap_or_else(|| panic!("{what}: no box of class {} in the other list", d.class_id));
-        let dpx = [
-            (e.x - d.x).abs(),
-            (e.y - d.y).abs(),
-            (e.w - d.w).abs(),
-            (e.h - d.h).abs(),
-        ]
-        .into_iter()
-        .fold(0.0, f32::max);
+        let dpx = [(e.x - d.x).abs(), (e.y - d.y).abs(), (e.w - d.w).abs(), (e.h - d.h).abs()]
+            .into_iter()
+            .fold(0.0, f32::max);
         worst = (worst.0.max(dpx), worst.1.max((e.score - d.score).abs()));
     }
-    println!(
-        "{what}: {} boxes, worst {:.4} px, score {:.2e}",
-        a.len(),
-        worst.0,
-        worst.1
-    );
-    assert!(
-        worst.0 <= px && worst.1 <= score,
-        "{what}: worst {:?} over {px} px / {score}",
-        worst
-    );
+    println!("{what}: {} boxes, worst {:.4} px, score {:.2e}", a.len(), worst.0, worst.1);
+    assert!(worst.0 <= px && worst.1 <= score, "{what}: worst {:?} over {px} px / {score}", worst);
 }
 
 #[test]
@@ -54,43 +40,21 @@ fn yolox_raw_and_v5_format_give_the_same_boxes() {
     let Some(x) = shared_data("yolox_raw_and_v5_format_give_the_same_boxes", "models/yolox_nano.onnx") else {
         return;
     };
-    let Some(v5) = shared_data(
-        "yolox_raw_and_v5_format_give_the_same_boxes",
-        "models/yolox_nano_v5fmt.onnx",
-    ) else {
+    let Some(v5) = shared_data("yolox_raw_and_v5_format_give_the_same_boxes", "models/yolox_nano_v5fmt.onnx") else {
         return;
     };
-    let Some(citrus) = shared_data(
-        "yolox_raw_and_v5_format_give_the_same_boxes",
-        "citrus/paper_fig_2dbbox.png",
-    ) else {
+    let Some(citrus) = shared_data("yolox_raw_and_v5_format_give_the_same_boxes", "citrus/paper_fig_2dbbox.png") else {
         return;
     };
-    let Some(orange) = shared_data(
-        "yolox_raw_and_v5_format_give_the_same_boxes",
-        "orange/orchard_113749.jpg",
-    ) else {
+    let Some(orange) = shared_data("yolox_raw_and_v5_format_give_the_same_boxes", "orange/orchard_113749.jpg") else {
         return;
     };
     let imgs = [load_rgb(&citrus).unwrap(), load_rgb(&orange).unwrap()];
     for align in [LetterboxAlign::BottomRight, LetterboxAlign::Centre] {
-        let mut dx = Detector::new(
-            &x,
-            DetectorOptions {
-                conf: 0.1,
-                letterbox: Some(align),
-                ..opts()
-            },
-        )
-        .unwrap();
+        let mut dx = Detector::new(&x, DetectorOptions { conf: 0.1, letterbox: Some(align), ..opts() }).unwrap();
         assert_eq!(dx.info().format, Format::Yolox);
         assert!(dx.info().format_detected);
-        let o5 = DetectorOptions {
-            conf: 0.1,
-            format: Some(Format::Yolov5),
-            letterbox: Some(align),
-            ..opts()
-        };
+        let o5 = DetectorOptions { conf: 0.1, format: Some(Format::Yolov5), letterbox: Some(align), ..opts() };
         let mut d5 = Detector::new(&v5, o5).unwrap();
         for (i, img) in imgs.iter().enumerate() {
             let a = dx.detect(img).unwrap();
@@ -113,42 +77,17 @@ fn oranges_are_found_on_the_orchard_photo() {
         return;
     };
     let img = load_rgb(&img).unwrap();
-    let labels: Vec<_> = read_yolo_labels(&lab, img.width(), img.height())
-        .unwrap()
-        .into_iter()
-        .filter(|l| l.class_id == 2)
-        .collect();
+    let labels: Vec<_> =
+        read_yolo_labels(&lab, img.width(), img.height()).unwrap().into_iter().filter(|l| l.class_id == 2).collect();
     assert_eq!(labels.len(), 18);
-    let o = DetectorOptions {
-        names: Some(names),
-        classes: ClassFilter::Names(vec!["orange".into()]),
-        ..opts()
-    };
+    let o = DetectorOptions { names: Some(names), classes: ClassFilter::Names(vec!["orange".into()]), ..opts() };
     let mut det = Detector::new(&model, o.clone()).unwrap();
     // Fruit are ~16 px at 416: tiles 3 x 3 bring them to ~45 px.
-    let (d, _) = detect_tiled(
-        &mut det,
-        &img,
-        &TileOptions {
-            tiles: 3,
-            overlap: 0.2,
-            include_full: true,
-        },
-        0.45,
-        300,
-    )
-    .unwrap();
-    assert!(
-        d.iter()
-            .all(|d| d.class_name.as_deref() == Some("orange") && d.class_id == 49)
-    );
+    let (d, _) =
+        detect_tiled(&mut det, &img, &TileOptions { tiles: 3, overlap: 0.2, include_full: true }, 0.45, 300).unwrap();
+    assert!(d.iter().all(|d| d.class_name.as_deref() == Some("orange") && d.class_id == 49));
     let c = evaluate_image(&d, &labels, 0.5);
-    println!(
-        "tiles 3: {c:?} P {:.3} R {:.3} F1 {:.3}",
-        c.precision(),
-        c.recall(),
-        c.f1()
-    );
+    println!("tiles 3: {c:?} P {:.3} R {:.3} F1 {:.3}", c.precision(), c.recall(), c.f1());
     assert!(c.tp >= 5 && c.precision() >= 0.7, "{c:?}");
     // Whole frame at conf 0.1: fewer, but still some.
     let mut det = Detector::new(&model, DetectorOptions { conf: 0.1, ..o }).unwrap();
@@ -162,10 +101,7 @@ fn batch_equals_single_and_grey_gives_nothing() {
     let Some(model) = shared_data("batch_equals_single_and_grey_gives_nothing", "models/yolox_nano.onnx") else {
         return;
     };
-    let Some(citrus) = shared_data(
-        "batch_equals_single_and_grey_gives_nothing",
-        "citrus/paper_fig_3dbbox.png",
-    ) else {
+    let Some(citrus) = shared_data("batch_equals_single_and_grey_gives_nothing", "citrus/paper_fig_3dbbox.png") else {
         return;
     };
     let mut det = Detector::new(&model, opts()).unwrap();
@@ -177,16 +113,9 @@ fn batch_equals_single_and_grey_gives_nothing() {
     assert_eq!(batch.len(), 3);
     assert_eq!(batch[0], single);
     assert_eq!(batch[2], single);
-    assert!(
-        batch[1].is_empty(),
-        "a uniform grey frame has no object: {:?}",
-        batch[1]
-    );
+    assert!(batch[1].is_empty(), "a uniform grey frame has no object: {:?}", batch[1]);
     for d in &single {
-        assert!(
-            d.x >= 0.0 && d.y >= 0.0 && d.x + d.w <= 1280.0 && d.y + d.h <= 720.0 && d.w > 0.0,
-            "{d:?}"
-        );
+        assert!(d.x >= 0.0 && d.y >= 0.0 && d.x + d.w <= 1280.0 && d.y + d.h <= 720.0 && d.w > 0.0, "{d:?}");
         assert!(d.score >= 0.25 && d.score <= 1.0);
     }
     let t = det.last_timings();
@@ -196,10 +125,8 @@ fn batch_equals_single_and_grey_gives_nothing() {
 #[test]
 fn bad_models_and_names_are_clear_errors() {
     let t = "bad_models_and_names_are_clear_errors";
-    let (Some(model), Some(names)) = (
-        shared_data(t, "models/yolox_nano.onnx"),
-        shared_data(t, "models/coco.names"),
-    ) else {
+    let (Some(model), Some(names)) = (shared_data(t, "models/yolox_nano.onnx"), shared_data(t, "models/coco.names"))
+    else {
         return;
     };
     let dir = std::env::temp_dir().join(format!("citrus-detect-bad-{}", std::process::id()));
@@ -208,87 +135,35 @@ fn bad_models_and_names_are_clear_errors() {
 
     let missing = dir.join("nope.onnx");
     let e = err(&missing, opts());
-    assert!(
-        e.contains("nope.onnx") && e.to_lowercase().contains("no such file"),
-        "{e}"
-    );
+    assert!(e.contains("nope.onnx") && e.to_lowercase().contains("no such file"), "{e}");
 
     let corrupt = dir.join("corrupt.onnx");
     std::fs::write(&corrupt, b"this is not a protobuf model at all \x00\x01\x02").unwrap();
     let e = err(&corrupt, opts());
-    assert!(
-        e.contains("corrupt.onnx") && e.contains("not a loadable ONNX model"),
-        "{e}"
-    );
+    assert!(e.contains("corrupt.onnx") && e.contains("not a loadable ONNX model"), "{e}");
 
     let bad_shape = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/detect/tiny_badshape.onnx");
     let e = err(&bad_shape, opts());
-    assert!(
-        e.contains("[1, 10, 3]") && e.contains("expected") && e.contains("yolov8 [B, 4+nc, 84]"),
-        "{e}"
-    );
+    assert!(e.contains("[1, 10, 3]") && e.contains("expected") && e.contains("yolov8 [B, 4+nc, 84]"), "{e}");
 
     let e = err(
         &model,
-        DetectorOptions {
-            names: Some(names.clone()),
-            classes: ClassFilter::Names(vec!["lemon".into()]),
-            ..opts()
-        },
+        DetectorOptions { names: Some(names.clone()), classes: ClassFilter::Names(vec!["lemon".into()]), ..opts() },
     );
     assert!(e.contains("coco.names") && e.contains("\"lemon\""), "{e}");
-    let e = err(
-        &model,
-        DetectorOptions {
-            classes: ClassFilter::Names(vec!["orange".into()]),
-            ..opts()
-        },
-    );
+    let e = err(&model, DetectorOptions { classes: ClassFilter::Names(vec!["orange".into()]), ..opts() });
     assert!(e.contains("--names"), "{e}");
-    let e = err(
-        &model,
-        DetectorOptions {
-            classes: ClassFilter::Ids(vec![80]),
-            ..opts()
-        },
-    );
+    let e = err(&model, DetectorOptions { classes: ClassFilter::Ids(vec![80]), ..opts() });
     assert!(e.contains("80 classes"), "{e}");
     let short = dir.join("short.names");
     std::fs::write(&short, "orange\napple\n").unwrap();
-    let e = err(
-        &model,
-        DetectorOptions {
-            names: Some(short),
-            ..opts()
-        },
-    );
-    assert!(
-        e.contains("short.names") && e.contains("2 names") && e.contains("80 classes"),
-        "{e}"
-    );
-    let e = err(
-        &model,
-        DetectorOptions {
-            imgsz: Some((640, 640)),
-            ..opts()
-        },
-    );
+    let e = err(&model, DetectorOptions { names: Some(short), ..opts() });
+    assert!(e.contains("short.names") && e.contains("2 names") && e.contains("80 classes"), "{e}");
+    let e = err(&model, DetectorOptions { imgsz: Some((640, 640)), ..opts() });
     assert!(e.contains("fixed at 416x416"), "{e}");
-    let e = err(
-        &model,
-        DetectorOptions {
-            ep: ExecutionProvider::Cuda,
-            ..opts()
-        },
-    );
+    let e = err(&model, DetectorOptions { ep: ExecutionProvider::Cuda, ..opts() });
     assert!(e.contains("onnxruntime"), "{e}");
-    let e = err(
-        &model,
-        DetectorOptions {
-            format: Some(Format::Yolov8),
-            ..opts()
-        },
-    );
+    let e = err(&model, DetectorOptions { format: Some(Format::Yolov8), ..opts() });
     assert!(e.contains("[1, 3549, 85]") && e.contains("yolov8"), "{e}");
     std::fs::remove_dir_all(&dir).ok();
 }
@@ -296,10 +171,9 @@ fn bad_models_and_names_are_clear_errors() {
 #[test]
 fn colour_proposals_find_some_oranges_without_a_model() {
     let t = "colour_proposals_find_some_oranges_without_a_model";
-    let (Some(img), Some(lab)) = (
-        shared_data(t, "orange/orchard_113749.jpg"),
-        shared_data(t, "orange/orchard_113749.txt"),
-    ) else {
+    let (Some(img), Some(lab)) =
+        (shared_data(t, "orange/orchard_113749.jpg"), shared_data(t, "orange/orchard_113749.txt"))
+    else {
         return;
     };
     let img = load_rgb(&img).unwrap();

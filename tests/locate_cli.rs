@@ -34,13 +34,7 @@ fn fit_dz_recovers_the_paper_model_from_noisy_measurements() {
     let csv_path = dir.join("m.csv");
     std::fs::write(&csv_path, csv).unwrap();
     let out = dir.join("dz.json");
-    let o = bin()
-        .args(["fit-dz", "--csv"])
-        .arg(&csv_path)
-        .arg("--out")
-        .arg(&out)
-        .output()
-        .unwrap();
+    let o = bin().args(["fit-dz", "--csv"]).arg(&csv_path).arg("--out").arg(&out).output().unwrap();
     let text = String::from_utf8_lossy(&o.stdout);
     assert!(o.status.success(), "{text} {}", String::from_utf8_lossy(&o.stderr));
     assert!(text.contains("RMSE") && text.contains("R^2"), "{text}");
@@ -48,21 +42,14 @@ fn fit_dz_recovers_the_paper_model_from_noisy_measurements() {
     assert_eq!(m.n, Some(137));
     // The least-squares RMSE is at most the noise's own RMS (the true β is one candidate).
     let noise_rms = (noise2 / 137.0f64).sqrt();
-    assert!(
-        m.rmse_mm.unwrap() <= noise_rms + 1e-9 && m.rmse_mm.unwrap() > 0.5 * noise_rms,
-        "{m:?} {noise_rms}"
-    );
+    assert!(m.rmse_mm.unwrap() <= noise_rms + 1e-9 && m.rmse_mm.unwrap() > 0.5 * noise_rms, "{m:?} {noise_rms}");
     assert!(m.r2.unwrap() > 0.8 && m.r2.unwrap() < 1.0, "{m:?}");
     // The fitted model predicts like the paper's over the measured range.
     for (dx, dy) in [(55.0, 56.0), (70.0, 68.0), (85.0, 88.0)] {
         assert!((m.dz_mm(dx, dy) - truth.dz_mm(dx, dy)).abs() < 2.0, "{dx} {dy}: {m:?}");
     }
     // --json prints the same model.
-    let o = bin()
-        .args(["--json", "fit-dz", "--csv"])
-        .arg(&csv_path)
-        .output()
-        .unwrap();
+    let o = bin().args(["--json", "fit-dz", "--csv"]).arg(&csv_path).output().unwrap();
     let j: DzModel = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(j, m);
 }
@@ -92,22 +79,13 @@ fn fit_dz_bad_input_names_the_file_and_line() {
 #[test]
 fn eval_locate_against_synthetic_truth() {
     let dir = tmp("eval");
-    let s = generate(&SceneConfig {
-        seed: 4,
-        n_fruit: 5,
-        ..Default::default()
-    })
-    .unwrap();
+    let s = generate(&SceneConfig { seed: 4, n_fruit: 5, ..Default::default() }).unwrap();
     let paths = s.write_to_dir(&dir.join("scene"), "frame0").unwrap();
     // Results: every fruit found with its box shifted by 2 px, d +3 mm, dx -1, dy +2; dz missing for one.
     let mut res = String::from("frame,x0,y0,x1,y1,distance_mm,dx_mm,dy_mm,dz_mm\n");
     for (i, f) in s.fruits.iter().enumerate() {
         let b = f.box_px;
-        let dz = if i == 0 {
-            String::new()
-        } else {
-            format!("{}", f.diameters_mm[2] - 4.0)
-        };
+        let dz = if i == 0 { String::new() } else { format!("{}", f.diameters_mm[2] - 4.0) };
         res.push_str(&format!(
             "frame0,{},{},{},{},{},{},{},{dz}\n",
             b.x0 + 2.0,
@@ -135,12 +113,7 @@ fn eval_locate_against_synthetic_truth() {
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(v["n_truth"], 5);
     assert_eq!(v["n_matched"], 5);
-    let mae: Vec<f64> = v["mae_mm"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|x| x.as_f64().unwrap())
-        .collect();
+    let mae: Vec<f64> = v["mae_mm"].as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect();
     for (got, want) in mae.iter().zip([3.0, 1.0, 2.0, 4.0]) {
         assert!((got - want).abs() < 1e-3, "{mae:?}");
     }
@@ -155,19 +128,10 @@ fn eval_locate_against_synthetic_truth() {
         .output()
         .unwrap();
     let t = String::from_utf8_lossy(&o.stdout);
-    assert!(
-        o.status.success() && t.contains("3.98") && t.contains("5 paired"),
-        "{t}"
-    );
+    assert!(o.status.success() && t.contains("3.98") && t.contains("5 paired"), "{t}");
     // A results folder without CSV is an error naming it.
     let empty = dir.join("none");
     std::fs::create_dir_all(&empty).unwrap();
-    let o = bin()
-        .args(["eval", "locate", "--results"])
-        .arg(&empty)
-        .arg("--truth")
-        .arg(&paths.truth)
-        .output()
-        .unwrap();
+    let o = bin().args(["eval", "locate", "--results"]).arg(&empty).arg("--truth").arg(&paths.truth).output().unwrap();
     assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("no .csv"));
 }

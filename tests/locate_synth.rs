@@ -16,12 +16,7 @@ fn crop_of(s: &Scene, fi: usize, depth: &[f32]) -> (CropRect, GrayImage, Vec<f32
     let y0 = (b.y0 - my).floor().clamp(0.0, h) as u32;
     let x1 = (b.x1 + mx).ceil().clamp(0.0, w) as u32;
     let y1 = (b.y1 + my).ceil().clamp(0.0, h) as u32;
-    let crop = CropRect {
-        x: x0,
-        y: y0,
-        w: x1 - x0,
-        h: y1 - y0,
-    };
+    let crop = CropRect { x: x0, y: y0, w: x1 - x0, h: y1 - y0 };
     let mut m = GrayImage::new(crop.w, crop.h);
     let mut d = Vec::with_capacity((crop.w * crop.h) as usize);
     for y in 0..crop.h {
@@ -50,37 +45,18 @@ fn exact_inputs_reproduce_the_ground_truth() {
     let mut chord = vec![Vec::new(); 4];
     let mut n = 0;
     for seed in 1..=3 {
-        let cfg = SceneConfig {
-            seed,
-            occluded_share: 0.0,
-            ..Default::default()
-        };
+        let cfg = SceneConfig { seed, occluded_share: 0.0, ..Default::default() };
         let s = generate(&cfg).unwrap();
         assert_eq!(s.camera, ZED2_FHD);
         for (fi, t) in s.fruits.iter().enumerate() {
-            assert_eq!(
-                t.visible_fraction, 1.0,
-                "seed {seed} fruit {fi}: no leaf should cover it"
-            );
+            assert_eq!(t.visible_fraction, 1.0, "seed {seed} fruit {fi}: no leaf should cover it");
             let (crop, m, d) = crop_of(&s, fi, &s.depth_true_mm);
-            let input = LocateInput {
-                hull: &m,
-                crop,
-                depth_mm: &d,
-                box_px: t.box_px,
-            };
+            let input = LocateInput { hull: &m, crop, depth_mm: &d, box_px: t.box_px };
             let paper = locate(&input, &s.camera, &LocateOptions::default()).unwrap();
-            let opt = LocateOptions {
-                diameter_mode: DiameterMode::Chord,
-                ..Default::default()
-            };
+            let opt = LocateOptions { diameter_mode: DiameterMode::Chord, ..Default::default() };
             let ch = locate(&input, &s.camera, &opt).unwrap();
             for loc in [&paper, &ch] {
-                assert!(
-                    loc.flags.is_empty() && loc.is_complete(),
-                    "seed {seed} fruit {fi}: {:?}",
-                    loc.flags
-                );
+                assert!(loc.flags.is_empty() && loc.is_complete(), "seed {seed} fruit {fi}: {:?}", loc.flags);
                 // In the image the front face is wider than the back face, as in the paper's Fig. 12.
                 let p = loc.corners_px.unwrap();
                 assert!(p[5][0] - p[4][0] > p[1][0] - p[0][0] && p[1][0] > p[0][0], "{p:?}");
@@ -90,10 +66,7 @@ fn exact_inputs_reproduce_the_ground_truth() {
             // The paper's d_x shrinks off axis by about d_x (1 - cos θ): check the model, then the values.
             let shrink = t.diameters_mm[0] * (1.0 - tx.cos());
             let ex = paper.dx_mm.unwrap() - t.diameters_mm[0];
-            assert!(
-                (ex + shrink).abs() < 2.5,
-                "seed {seed} fruit {fi}: dx error {ex}, model -{shrink}"
-            );
+            assert!((ex + shrink).abs() < 2.5, "seed {seed} fruit {fi}: dx error {ex}, model -{shrink}");
             n += 1;
             let errs = |l: &citrus_loc::locate::Location| {
                 [
@@ -108,10 +81,7 @@ fn exact_inputs_reproduce_the_ground_truth() {
             }
             // The centre along the viewing ray lands within a few mm of the ellipsoid's, in all three axes.
             let e_ray = norm(ch.centre_on_ray_mm.unwrap(), t.centre_mm);
-            assert!(
-                e_ray < 4.0,
-                "seed {seed} fruit {fi}: centre on the ray off by {e_ray} mm"
-            );
+            assert!(e_ray < 4.0, "seed {seed} fruit {fi}: centre on the ray off by {e_ray} mm");
         }
     }
     let c: Vec<f64> = chord.iter().map(|v| mean(v)).collect();
@@ -141,12 +111,7 @@ fn paper_diameters_near_the_axis() {
             let [xc, yc, zc] = t.centre_mm;
             assert!((xc / zc).atan().abs() <= 10.5f64.to_radians() && (yc / zc).atan().abs() <= 10.5f64.to_radians());
             let (crop, m, d) = crop_of(&s, fi, &s.depth_true_mm);
-            let input = LocateInput {
-                hull: &m,
-                crop,
-                depth_mm: &d,
-                box_px: t.box_px,
-            };
+            let input = LocateInput { hull: &m, crop, depth_mm: &d, box_px: t.box_px };
             let loc = locate(&input, &s.camera, &LocateOptions::default()).unwrap();
             let vals = [loc.distance_mm, loc.dx_mm, loc.dy_mm, loc.dz_mm].map(Option::unwrap);
             let truth = [t.distance_mm, t.diameters_mm[0], t.diameters_mm[1], t.diameters_mm[2]];
@@ -154,11 +119,7 @@ fn paper_diameters_near_the_axis() {
                 e[k].push((vals[k] - truth[k]).abs());
             }
             let c = loc.centre_mm.unwrap();
-            assert!(
-                (c[2] - zc).abs() < 2.5,
-                "seed {seed} fruit {fi}: centre depth off by {} mm",
-                c[2] - zc
-            );
+            assert!((c[2] - zc).abs() < 2.5, "seed {seed} fruit {fi}: centre depth off by {} mm", c[2] - zc);
         }
     }
     let m: Vec<f64> = e.iter().map(|v| mean(v)).collect();
@@ -173,26 +134,14 @@ fn paper_diameters_near_the_axis() {
 
 #[test]
 fn holes_in_unrestored_depth_are_flagged() {
-    let cfg = SceneConfig {
-        seed: 9,
-        missing_fraction: 0.6,
-        ..Default::default()
-    };
+    let cfg = SceneConfig { seed: 9, missing_fraction: 0.6, ..Default::default() };
     let s = generate(&cfg).unwrap();
     let mut flagged = 0;
     for (fi, t) in s.fruits.iter().enumerate() {
         let (crop, m, d) = crop_of(&s, fi, &s.depth_mm);
-        let loc = locate(
-            &LocateInput {
-                hull: &m,
-                crop,
-                depth_mm: &d,
-                box_px: t.box_px,
-            },
-            &s.camera,
-            &Default::default(),
-        )
-        .unwrap();
+        let loc =
+            locate(&LocateInput { hull: &m, crop, depth_mm: &d, box_px: t.box_px }, &s.camera, &Default::default())
+                .unwrap();
         let q = loc.q0_px.unwrap();
         let z = s.depth_mm[(q[1] * s.camera.width + q[0]) as usize];
         // Exactly when Q0's pixel is a hole, there is no distance.
@@ -208,12 +157,7 @@ fn holes_in_unrestored_depth_are_flagged() {
 
 #[test]
 fn scene_files_round_trip() {
-    let s = generate(&SceneConfig {
-        seed: 11,
-        n_fruit: 3,
-        ..Default::default()
-    })
-    .unwrap();
+    let s = generate(&SceneConfig { seed: 11, n_fruit: 3, ..Default::default() }).unwrap();
     let dir = std::env::temp_dir().join(format!("citrus-loc-scene-{}", std::process::id()));
     let p = s.write_to_dir(&dir, "f7").unwrap();
     let rgb = citrus_loc::image_io::load_rgb(&p.rgb).unwrap();

@@ -29,53 +29,25 @@ fn truth_boxes(s: &Scene) -> Vec<Detection> {
 /// (docs/locate.md): with the paper's rule the fruit stay within 15° of the axis; the chord rule holds
 /// anywhere in the field of view.
 fn errors(backend: Backend, diameter_mode: DiameterMode) -> ([f64; 3], usize, usize) {
-    let locate = LocateOptions {
-        diameter_mode,
-        ..Default::default()
-    };
-    let pipe = Pipeline::new(PipelineOptions {
-        backend,
-        locate,
-        ..Default::default()
-    })
-    .expect("pipeline");
+    let locate = LocateOptions { diameter_mode, ..Default::default() };
+    let pipe = Pipeline::new(PipelineOptions { backend, locate, ..Default::default() }).expect("pipeline");
     let off_axis = match diameter_mode {
         DiameterMode::Chord => None,
         _ => Some(15.0),
     };
     let (mut sum, mut nd, mut n) = ([0.0f64; 3], 0usize, 0usize);
     for seed in 1..=5 {
-        let cfg = SceneConfig {
-            seed,
-            max_off_axis_deg: off_axis,
-            ..Default::default()
-        };
-        let cfg = if off_axis.is_some() {
-            SceneConfig {
-                n_fruit: 4,
-                diameter_px: (80.0, 110.0),
-                ..cfg
-            }
-        } else {
-            cfg
-        };
+        let cfg = SceneConfig { seed, max_off_axis_deg: off_axis, ..Default::default() };
+        let cfg = if off_axis.is_some() { SceneConfig { n_fruit: 4, diameter_px: (80.0, 110.0), ..cfg } } else { cfg };
         let s = generate(&cfg).expect("scene");
         let dets = truth_boxes(&s);
         let out = pipe
-            .run_frame(&FrameInput {
-                rgb: &s.rgb,
-                depth_mm: &s.depth_mm,
-                camera: &s.camera,
-                detections: &dets,
-            })
+            .run_frame(&FrameInput { rgb: &s.rgb, depth_mm: &s.depth_mm, camera: &s.camera, detections: &dets })
             .expect("run");
         for (f, t) in out.record.fruits.iter().zip(&s.fruits) {
             let l = &f.location;
             let Some(d) = l.distance_mm else {
-                panic!(
-                    "seed {seed} fruit {}: no distance {:?} (visible {:.2})",
-                    f.index, l.flags, t.visible_fraction
-                );
+                panic!("seed {seed} fruit {}: no distance {:?} (visible {:.2})", f.index, l.flags, t.visible_fraction);
             };
             sum[0] += (d - t.distance_mm).abs();
             nd += 1;
@@ -126,91 +98,38 @@ fn synthetic_scenes_gpu_within_the_papers_errors() {
 
 #[test]
 fn bad_frames_are_errors_and_missing_depth_is_flagged() {
-    let s = generate(&SceneConfig {
-        seed: 9,
-        n_fruit: 2,
-        ..Default::default()
-    })
-    .expect("scene");
+    let s = generate(&SceneConfig { seed: 9, n_fruit: 2, ..Default::default() }).expect("scene");
     let dets = truth_boxes(&s);
-    let pipe = Pipeline::new(PipelineOptions {
-        backend: Backend::Cpu,
-        ..Default::default()
-    })
-    .expect("pipeline");
+    let pipe = Pipeline::new(PipelineOptions { backend: Backend::Cpu, ..Default::default() }).expect("pipeline");
     // Depth of another size.
     let short = &s.depth_mm[..s.depth_mm.len() - 1];
-    let e = pipe
-        .run_frame(&FrameInput {
-            rgb: &s.rgb,
-            depth_mm: short,
-            camera: &s.camera,
-            detections: &dets,
-        })
-        .unwrap_err();
+    let e =
+        pipe.run_frame(&FrameInput { rgb: &s.rgb, depth_mm: short, camera: &s.camera, detections: &dets }).unwrap_err();
     assert!(e.to_string().contains("same size"), "{e}");
     // A camera for another resolution.
     let mut cam = s.camera;
     cam.width = 1280;
     cam.height = 720;
     assert!(
-        pipe.run_frame(&FrameInput {
-            rgb: &s.rgb,
-            depth_mm: &s.depth_mm,
-            camera: &cam,
-            detections: &dets
-        })
-        .is_err()
+        pipe.run_frame(&FrameInput { rgb: &s.rgb, depth_mm: &s.depth_mm, camera: &cam, detections: &dets }).is_err()
     );
     // A degenerate detection (zero width, or wholly outside the frame) is left out, not fatal.
     let mut odd = dets.clone();
-    odd.insert(
-        0,
-        Detection {
-            x: 5000.0,
-            y: 10.0,
-            w: 20.0,
-            h: 20.0,
-            score: 0.5,
-            class_id: 0,
-            class_name: None,
-        },
-    );
-    odd.push(Detection {
-        w: 0.0,
-        ..dets[0].clone()
-    });
+    odd.insert(0, Detection { x: 5000.0, y: 10.0, w: 20.0, h: 20.0, score: 0.5, class_id: 0, class_name: None });
+    odd.push(Detection { w: 0.0, ..dets[0].clone() });
     let out = pipe
-        .run_frame(&FrameInput {
-            rgb: &s.rgb,
-            depth_mm: &s.depth_mm,
-            camera: &s.camera,
-            detections: &odd,
-        })
+        .run_frame(&FrameInput { rgb: &s.rgb, depth_mm: &s.depth_mm, camera: &s.camera, detections: &odd })
         .expect("odd boxes");
-    assert_eq!(
-        out.record.fruits.iter().map(|f| f.index).collect::<Vec<_>>(),
-        (1..=dets.len()).collect::<Vec<_>>()
-    );
+    assert_eq!(out.record.fruits.iter().map(|f| f.index).collect::<Vec<_>>(), (1..=dets.len()).collect::<Vec<_>>());
     // No fruit: an empty, valid result.
     let out = pipe
-        .run_frame(&FrameInput {
-            rgb: &s.rgb,
-            depth_mm: &s.depth_mm,
-            camera: &s.camera,
-            detections: &[],
-        })
+        .run_frame(&FrameInput { rgb: &s.rgb, depth_mm: &s.depth_mm, camera: &s.camera, detections: &[] })
         .expect("empty");
     assert!(out.record.fruits.is_empty());
     // Every depth missing: the fruit are reported, flagged, with no made-up distance.
     let none = vec![f32::NAN; s.depth_mm.len()];
     let out = pipe
-        .run_frame(&FrameInput {
-            rgb: &s.rgb,
-            depth_mm: &none,
-            camera: &s.camera,
-            detections: &dets,
-        })
+        .run_frame(&FrameInput { rgb: &s.rgb, depth_mm: &none, camera: &s.camera, detections: &dets })
         .expect("no depth");
     assert_eq!(out.record.fruits.len(), dets.len());
     for f in &out.record.fruits {

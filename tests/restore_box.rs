@@ -9,11 +9,7 @@ use image::{GrayImage, Luma};
 fn disc(w: u32, h: u32, r: f64) -> GrayImage {
     let (cx, cy) = (w as f64 / 2.0, h as f64 / 2.0);
     GrayImage::from_fn(w, h, |x, y| {
-        Luma([if (x as f64 - cx).powi(2) + (y as f64 - cy).powi(2) <= r * r {
-            255
-        } else {
-            0
-        }])
+        Luma([if (x as f64 - cx).powi(2) + (y as f64 - cy).powi(2) <= r * r { 255 } else { 0 }])
     })
 }
 
@@ -41,28 +37,13 @@ fn semantics_of_observed_targets_and_outliers() {
     }
     depth[(18 * w + 10) as usize] = 500.0; // 200 mm in front: a leaf
     depth[(18 * w + 26) as usize] = f32::NAN;
-    let b = BoxDepth {
-        width: w,
-        height: h,
-        depth_mm: &depth,
-        observed: &region,
-        region: &region,
-    };
+    let b = BoxDepth { width: w, height: h, depth_mm: &depth, observed: &region, region: &region };
     let r = restore_box_cpu(&b, &RestoreOptions::default()).unwrap();
     let i_leaf = (18 * w + 10) as usize;
     assert_eq!(r.flags[i_leaf] & OUTLIER, OUTLIER);
-    assert_eq!(
-        r.flags[i_leaf] & ESTIMATED,
-        ESTIMATED,
-        "an outlier inside I_C is restored"
-    );
+    assert_eq!(r.flags[i_leaf] & ESTIMATED, ESTIMATED, "an outlier inside I_C is restored");
     let truth = cap(w, h, 700.0, 30.0, 15.0);
-    assert!(
-        (r.depth_mm[i_leaf] - truth[i_leaf]).abs() < 2.0,
-        "{} vs {}",
-        r.depth_mm[i_leaf],
-        truth[i_leaf]
-    );
+    assert!((r.depth_mm[i_leaf] - truth[i_leaf]).abs() < 2.0, "{} vs {}", r.depth_mm[i_leaf], truth[i_leaf]);
     assert_eq!(r.counts.outlier_px, 1);
     #[allow(clippy::needless_range_loop)] // several parallel arrays
     for i in 0..(w * h) as usize {
@@ -88,16 +69,9 @@ fn semantics_of_observed_targets_and_outliers() {
         let (x, y) = ((i as u32 % w) as f32 - 20.0, (i as u32 / w) as f32 - 18.0);
         (x * x + y * y) / 225.0 > 0.7
     };
-    let worst = est
-        .iter()
-        .filter(|&&i| !rim(i))
-        .map(|&i| (r.depth_mm[i] - truth[i]).abs())
-        .fold(0.0f32, f32::max);
+    let worst = est.iter().filter(|&&i| !rim(i)).map(|&i| (r.depth_mm[i] - truth[i]).abs()).fold(0.0f32, f32::max);
     let mean = est.iter().map(|&i| (r.depth_mm[i] - truth[i]).abs()).sum::<f32>() / est.len() as f32;
-    assert!(
-        worst < 3.0 && mean < 1.5,
-        "worst interior error {worst} mm, mean {mean} mm"
-    );
+    assert!(worst < 3.0 && mean < 1.5, "worst interior error {worst} mm, mean {mean} mm");
 }
 
 #[test]
@@ -106,22 +80,9 @@ fn no_valid_depth_is_flagged_not_a_panic() {
     let region = disc(w, h, 8.0);
     for fill in [f32::NAN, 0.0, f32::INFINITY, -3.0] {
         let depth = vec![fill; (w * h) as usize];
-        let b = BoxDepth {
-            width: w,
-            height: h,
-            depth_mm: &depth,
-            observed: &region,
-            region: &region,
-        };
+        let b = BoxDepth { width: w, height: h, depth_mm: &depth, observed: &region, region: &region };
         for m in Method::ALL {
-            let r = restore_box_cpu(
-                &b,
-                &RestoreOptions {
-                    method: m,
-                    ..Default::default()
-                },
-            )
-            .unwrap();
+            let r = restore_box_cpu(&b, &RestoreOptions { method: m, ..Default::default() }).unwrap();
             assert!(r.no_depth);
             assert_eq!(r.counts.valid_px, 0);
             assert_eq!(r.counts.no_neighbour_px, r.counts.region_px);
@@ -137,13 +98,7 @@ fn single_valid_pixel_and_constant_depth() {
     let region = disc(w, h, 10.0);
     let mut depth = vec![f32::NAN; (w * h) as usize];
     depth[(12 * w + 12) as usize] = 812.0;
-    let b = BoxDepth {
-        width: w,
-        height: h,
-        depth_mm: &depth,
-        observed: &region,
-        region: &region,
-    };
+    let b = BoxDepth { width: w, height: h, depth_mm: &depth, observed: &region, region: &region };
     let r = restore_box_cpu(&b, &RestoreOptions::default()).unwrap();
     assert!(!r.no_depth);
     assert_eq!(r.variogram.as_ref().unwrap().variogram, Variogram::fallback());
@@ -159,25 +114,9 @@ fn single_valid_pixel_and_constant_depth() {
             depth[(y * w + x) as usize] = 0.0;
         }
     }
-    let b = BoxDepth {
-        width: w,
-        height: h,
-        depth_mm: &depth,
-        observed: &region,
-        region: &region,
-    };
-    for choice in [
-        VariogramChoice::Fit(ModelKind::Gaussian),
-        VariogramChoice::Best(ModelKind::ALL.to_vec()),
-    ] {
-        let r = restore_box_cpu(
-            &b,
-            &RestoreOptions {
-                variogram: choice,
-                ..Default::default()
-            },
-        )
-        .unwrap();
+    let b = BoxDepth { width: w, height: h, depth_mm: &depth, observed: &region, region: &region };
+    for choice in [VariogramChoice::Fit(ModelKind::Gaussian), VariogramChoice::Best(ModelKind::ALL.to_vec())] {
+        let r = restore_box_cpu(&b, &RestoreOptions { variogram: choice, ..Default::default() }).unwrap();
         let fit = r.variogram.as_ref().unwrap();
         assert!(fit.fallback.is_some(), "{fit:?}");
         for i in 0..(w * h) as usize {
@@ -192,24 +131,9 @@ fn single_valid_pixel_and_constant_depth() {
 fn radius_leaves_far_targets_missing() {
     let (w, h) = (60, 10);
     let region = GrayImage::from_pixel(w, h, Luma([255]));
-    let depth: Vec<f32> = (0..w * h)
-        .map(|i| if i % w < 10 { 900.0 + (i % w) as f32 } else { f32::NAN })
-        .collect();
-    let b = BoxDepth {
-        width: w,
-        height: h,
-        depth_mm: &depth,
-        observed: &region,
-        region: &region,
-    };
-    let r = restore_box_cpu(
-        &b,
-        &RestoreOptions {
-            radius_px: Some(5.0),
-            ..Default::default()
-        },
-    )
-    .unwrap();
+    let depth: Vec<f32> = (0..w * h).map(|i| if i % w < 10 { 900.0 + (i % w) as f32 } else { f32::NAN }).collect();
+    let b = BoxDepth { width: w, height: h, depth_mm: &depth, observed: &region, region: &region };
+    let r = restore_box_cpu(&b, &RestoreOptions { radius_px: Some(5.0), ..Default::default() }).unwrap();
     for y in 0..h {
         for x in 10..w {
             let i = (y * w + x) as usize;
@@ -233,31 +157,14 @@ fn a_million_pixel_region_in_linear_memory() {
     let depth: Vec<f32> = (0..w * h)
         .map(|i| {
             let (x, y) = (i % w, i / w);
-            if x % 10 == 0 && y % 5 == 0 {
-                1000.0 + 0.01 * x as f32 + 0.02 * y as f32
-            } else {
-                f32::NAN
-            }
+            if x % 10 == 0 && y % 5 == 0 { 1000.0 + 0.01 * x as f32 + 0.02 * y as f32 } else { f32::NAN }
         })
         .collect();
-    let b = BoxDepth {
-        width: w,
-        height: h,
-        depth_mm: &depth,
-        observed: &region,
-        region: &region,
-    };
-    let opts = RestoreOptions {
-        k: 8,
-        ..Default::default()
-    };
+    let b = BoxDepth { width: w, height: h, depth_mm: &depth, observed: &region, region: &region };
+    let opts = RestoreOptions { k: 8, ..Default::default() };
     let t = std::time::Instant::now();
     let r = restore_box_cpu(&b, &opts).unwrap();
-    println!(
-        "1e6-pixel region: {} targets in {:.2?}",
-        r.counts.target_px,
-        t.elapsed()
-    );
+    println!("1e6-pixel region: {} targets in {:.2?}", r.counts.target_px, t.elapsed());
     assert_eq!(r.counts.region_px, 1_000_000);
     assert_eq!(r.counts.restored_px, r.counts.target_px);
     assert!(r.variogram.as_ref().unwrap().empirical.sampled);
@@ -283,16 +190,8 @@ fn real_realsense_holes_are_filled_or_flagged() {
         let (u, v) = ((x as f64 - 120.0) / 118.0, (y as f64 - 100.0) / 98.0);
         Luma([if u * u + v * v <= 1.0 { 255 } else { 0 }])
     });
-    let missing = (0..(w * h) as usize)
-        .filter(|&i| region.as_raw()[i] != 0 && !depth[i].is_finite())
-        .count();
-    let b = BoxDepth {
-        width: w,
-        height: h,
-        depth_mm: &depth,
-        observed: &region,
-        region: &region,
-    };
+    let missing = (0..(w * h) as usize).filter(|&i| region.as_raw()[i] != 0 && !depth[i].is_finite()).count();
+    let b = BoxDepth { width: w, height: h, depth_mm: &depth, observed: &region, region: &region };
     let r = restore_box_cpu(&b, &RestoreOptions::default()).unwrap();
     let c = r.counts;
     println!(

@@ -49,14 +49,9 @@ fn depth_readers_agree_across_formats_and_units() {
     write_depth_png_u16(&png, w, h, &depth).unwrap();
     let a = read_depth(&png, &DepthReadOptions::default()).unwrap();
     assert_eq!((a.width, a.height, a.format), (w, h, DepthFormat::PngU16));
-    let rounded: Vec<f32> = depth
-        .iter()
-        .map(|v| if *v > 0.0 { v.round() } else { f32::NAN })
-        .collect();
+    let rounded: Vec<f32> = depth.iter().map(|v| if *v > 0.0 { v.round() } else { f32::NAN }).collect();
     let same = |x: &[f32], y: &[f32], tol: f32| {
-        x.iter()
-            .zip(y)
-            .all(|(p, q)| (p.is_nan() && q.is_nan()) || (p - q).abs() <= tol)
+        x.iter().zip(y).all(|(p, q)| (p.is_nan() && q.is_nan()) || (p - q).abs() <= tol)
     };
     assert!(same(&a.depth_mm, &rounded, 0.0));
     assert_eq!(a.missing, depth.iter().filter(|v| **v == 0.0).count());
@@ -64,10 +59,7 @@ fn depth_readers_agree_across_formats_and_units() {
     let tif = d.join("d.tif");
     let metres: Vec<f32> = depth.iter().map(|v| v / 1000.0).collect();
     write_tiff_f32(&tif, w, h, &metres).unwrap();
-    let o = DepthReadOptions {
-        units: DepthUnits::M,
-        ..Default::default()
-    };
+    let o = DepthReadOptions { units: DepthUnits::M, ..Default::default() };
     let b = read_depth(&tif, &o).unwrap();
     assert_eq!(b.format, DepthFormat::TiffF32);
     let mm: Vec<f32> = depth.iter().map(|v| if *v > 0.0 { *v } else { f32::NAN }).collect();
@@ -75,50 +67,28 @@ fn depth_readers_agree_across_formats_and_units() {
     // npy f32 (mm) and f64 (m), with a scale.
     let npy = d.join("d.npy");
     write_npy_f32(&npy, w, h, &depth).unwrap();
-    assert!(same(
-        &read_depth(&npy, &DepthReadOptions::default()).unwrap().depth_mm,
-        &mm,
-        0.0
-    ));
+    assert!(same(&read_depth(&npy, &DepthReadOptions::default()).unwrap().depth_mm, &mm, 0.0));
     let npy64 = d.join("d64.npy");
     let cm: Vec<f64> = depth.iter().map(|v| *v as f64 / 10.0).collect();
     std::fs::write(&npy64, encode_npy_f64(&[h as usize, w as usize], &cm)).unwrap();
-    let c = read_depth(
-        &npy64,
-        &DepthReadOptions {
-            scale: 10.0,
-            ..Default::default()
-        },
-    )
-    .unwrap();
+    let c = read_depth(&npy64, &DepthReadOptions { scale: 10.0, ..Default::default() }).unwrap();
     assert_eq!(c.format, DepthFormat::NpyF64);
     assert!(same(&c.depth_mm, &mm, 1e-3));
     // Valid range: everything under 880 mm becomes missing.
     let r = read_depth(
         &npy,
-        &DepthReadOptions {
-            valid_range: ValidRange {
-                min_mm: 880.0,
-                max_mm: 1e4,
-            },
-            ..Default::default()
-        },
+        &DepthReadOptions { valid_range: ValidRange { min_mm: 880.0, max_mm: 1e4 }, ..Default::default() },
     )
     .unwrap();
     assert!(r.depth_mm.iter().all(|v| v.is_nan() || *v > 880.0));
     assert!(r.missing > a.missing);
     // Bad files are errors naming the file.
     std::fs::write(d.join("bad.npy"), b"not numpy").unwrap();
-    let e = read_depth(&d.join("bad.npy"), &DepthReadOptions::default())
-        .unwrap_err()
-        .to_string();
+    let e = read_depth(&d.join("bad.npy"), &DepthReadOptions::default()).unwrap_err().to_string();
     assert!(e.contains("bad.npy"), "{e}");
     let rgb = d.join("rgb.png");
     image::RgbImage::new(4, 4).save(&rgb).unwrap();
-    assert!(
-        read_depth(&rgb, &DepthReadOptions::default()).is_err(),
-        "8-bit RGB is not depth"
-    );
+    assert!(read_depth(&rgb, &DepthReadOptions::default()).is_err(), "8-bit RGB is not depth");
     assert!(read_depth(&d.join("d.jpg"), &DepthReadOptions::default()).is_err());
 }
 
@@ -133,10 +103,7 @@ fn real_realsense_depth_reads_with_its_holes() {
     assert_eq!((m.width, m.height), (640, 480));
     let frac = m.missing as f64 / (640.0 * 480.0);
     println!("trunk depth: {:.1}% missing (0 and 65535)", 100.0 * frac);
-    assert!(
-        (0.5..0.7).contains(&frac),
-        "README: 60% invalid + 1% no data, got {frac}"
-    );
+    assert!((0.5..0.7).contains(&frac), "README: 60% invalid + 1% no data, got {frac}");
     assert!(m.depth_mm.iter().all(|v| v.is_nan() || (*v > 0.0 && *v < 65535.0)));
 }
 
@@ -159,9 +126,7 @@ fn cli_restore_writes_depth_variance_and_summary() {
     assert!(st.status.success(), "{}", String::from_utf8_lossy(&st.stderr));
     let restored = decode_npy(&std::fs::read(out.join("restored_depth_mm.npy")).unwrap()).unwrap();
     assert_eq!(restored.shape, vec![h as usize, w as usize]);
-    let citrus_loc::restore::depth_io::NpyData::F32(v) = restored.data else {
-        panic!("dtype")
-    };
+    let citrus_loc::restore::depth_io::NpyData::F32(v) = restored.data else { panic!("dtype") };
     for (i, (d, m)) in v.iter().zip(region.as_raw()).enumerate() {
         assert_eq!(d.is_finite(), *m != 0, "pixel {i}");
     }
@@ -189,15 +154,7 @@ fn cli_restore_writes_depth_variance_and_summary() {
         .arg(d.join("depth.npy"))
         .arg("--region")
         .arg(d.join("region.png"))
-        .args([
-            "--variogram",
-            "exponential",
-            "--variogram-params",
-            "30,20,1",
-            "--backend",
-            "cpu",
-            "--out",
-        ])
+        .args(["--variogram", "exponential", "--variogram-params", "30,20,1", "--backend", "cpu", "--out"])
         .arg(d.join("fixed"))
         .output()
         .unwrap();

@@ -11,10 +11,7 @@ use citrus_loc::restore::{Method, RestoreOptions};
 #[test]
 fn kriging_is_the_most_accurate_on_every_synthetic_scheme() {
     let cases = synthetic_fruits(&SyntheticOptions::default());
-    let opts = RestoreOptions {
-        backend: Backend::Cpu,
-        ..Default::default()
-    };
+    let opts = RestoreOptions { backend: Backend::Cpu, ..Default::default() };
     let t = run_experiment(&cases, &Method::ALL, &opts).unwrap();
     println!("synthetic ({} fruit):\n{}", t.cases, t.to_markdown());
     let mean = t.row(Method::Kriging, None).unwrap().mae_mm;
@@ -51,10 +48,7 @@ fn experiment_on_real_realsense_depth() {
         let map = read_depth(&p, &DepthReadOptions::default()).unwrap();
         let cases = find_valid_windows(&map, name, window, 16, 120.0);
         assert!(!cases.is_empty(), "{name}: no fully valid window");
-        let opts = RestoreOptions {
-            backend: Backend::Cpu,
-            ..Default::default()
-        };
+        let opts = RestoreOptions { backend: Backend::Cpu, ..Default::default() };
         let t = run_experiment(&cases, &Method::ALL, &opts).unwrap();
         println!("{name} ({} windows of {window} px):\n{}", t.cases, t.to_markdown());
         let kr = t.row(Method::Kriging, None).unwrap();

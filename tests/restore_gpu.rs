@@ -20,10 +20,7 @@ fn fruit(rng: &mut SplitMix64) -> Fruit {
     let w = 24 + rng.below(60) as u32;
     let h = 24 + rng.below(60) as u32;
     let (cx, cy) = (w as f64 / 2.0, h as f64 / 2.0);
-    let (a, b) = (
-        w as f64 * (0.35 + 0.1 * rng.next_f64()),
-        h as f64 * (0.35 + 0.1 * rng.next_f64()),
-    );
+    let (a, b) = (w as f64 * (0.35 + 0.1 * rng.next_f64()), h as f64 * (0.35 + 0.1 * rng.next_f64()));
     let z0 = 350.0 + 1150.0 * rng.next_f64(); // surface within 300..1500 mm
     let relief = 20.0 + 25.0 * rng.next_f64();
     let band = (rng.below(w as usize) as u32, 2 + rng.below(10) as u32);
@@ -43,21 +40,11 @@ fn fruit(rng: &mut SplitMix64) -> Fruit {
             let missing = (x >= band.0 && x < band.0 + band.1) || rng.next_f64() < 0.15;
             if !missing {
                 let z = z0 - relief * (1.0 - u.min(1.0)).sqrt() + 1.5 * rng.normal();
-                depth[i] = if rng.next_f64() < 0.02 {
-                    (z - 150.0) as f32
-                } else {
-                    z as f32
-                };
+                depth[i] = if rng.next_f64() < 0.02 { (z - 150.0) as f32 } else { z as f32 };
             }
         }
     }
-    Fruit {
-        w,
-        h,
-        depth,
-        observed,
-        region,
-    }
+    Fruit { w, h, depth, observed, region }
 }
 
 /// Compares the paths; returns (targets, targets the kernel handed back for an f64 solve).
@@ -72,13 +59,7 @@ fn compare(test: &str, opts: &RestoreOptions, n_boxes: usize, seed: u64) -> (usi
     let empty_depth = vec![f32::NAN; 63];
     let mut boxes: Vec<BoxDepth> = fruits
         .iter()
-        .map(|f| BoxDepth {
-            width: f.w,
-            height: f.h,
-            depth_mm: &f.depth,
-            observed: &f.observed,
-            region: &f.region,
-        })
+        .map(|f| BoxDepth { width: f.w, height: f.h, depth_mm: &f.depth, observed: &f.observed, region: &f.region })
         .collect();
     boxes.push(BoxDepth {
         width: 9,
@@ -121,47 +102,20 @@ fn compare(test: &str, opts: &RestoreOptions, n_boxes: usize, seed: u64) -> (usi
 fn gpu_matches_cpu_fitted_spherical() {
     let (targets, checks) = compare("gpu_matches_cpu_fitted_spherical", &RestoreOptions::default(), 12, 1);
     // The default configuration is solved on the GPU, not handed back.
-    assert!(
-        checks * 100 <= targets,
-        "{checks} of {targets} targets re-solved in f64"
-    );
+    assert!(checks * 100 <= targets, "{checks} of {targets} targets re-solved in f64");
 }
 
 #[test]
 fn gpu_matches_cpu_every_model_and_k() {
     let models = [
-        Variogram::Exponential {
-            psill: 40.0,
-            range: 30.0,
-            nugget: 1.0,
-        },
-        Variogram::Gaussian {
-            psill: 80.0,
-            range: 25.0,
-            nugget: 2.0,
-        },
-        Variogram::Linear {
-            slope: 2.0,
-            nugget: 0.5,
-        },
-        Variogram::Power {
-            scale: 1.2,
-            exponent: 1.5,
-            nugget: 0.3,
-        },
+        Variogram::Exponential { psill: 40.0, range: 30.0, nugget: 1.0 },
+        Variogram::Gaussian { psill: 80.0, range: 25.0, nugget: 2.0 },
+        Variogram::Linear { slope: 2.0, nugget: 0.5 },
+        Variogram::Power { scale: 1.2, exponent: 1.5, nugget: 0.3 },
     ];
     for (i, v) in models.into_iter().enumerate() {
-        let opts = RestoreOptions {
-            variogram: VariogramChoice::Fixed(v),
-            k: [8, 16, 32, 12][i],
-            ..Default::default()
-        };
-        compare(
-            &format!("gpu_matches_cpu_{:?}", v.kind()).to_lowercase(),
-            &opts,
-            4,
-            10 + i as u64,
-        );
+        let opts = RestoreOptions { variogram: VariogramChoice::Fixed(v), k: [8, 16, 32, 12][i], ..Default::default() };
+        compare(&format!("gpu_matches_cpu_{:?}", v.kind()).to_lowercase(), &opts, 4, 10 + i as u64);
     }
     let opts = RestoreOptions {
         variogram: VariogramChoice::Best(ModelKind::ALL.to_vec()),
@@ -175,18 +129,8 @@ fn gpu_matches_cpu_every_model_and_k() {
 fn gpu_matches_cpu_when_systems_are_regularised() {
     // A gaussian model without nugget and a long range: the systems are ill-conditioned, both
     // paths must regularise the same targets.
-    let v = Variogram::Gaussian {
-        psill: 200.0,
-        range: 80.0,
-        nugget: 0.0,
-    };
-    let opts = RestoreOptions {
-        variogram: VariogramChoice::Fixed(v),
-        ..Default::default()
-    };
+    let v = Variogram::Gaussian { psill: 200.0, range: 80.0, nugget: 0.0 };
+    let opts = RestoreOptions { variogram: VariogramChoice::Fixed(v), ..Default::default() };
     let (targets, checks) = compare("gpu_matches_cpu_when_systems_are_regularised", &opts, 4, 5);
-    assert!(
-        checks > 0 || targets == 0,
-        "an ill-conditioned model must be handed back"
-    );
+    assert!(checks > 0 || targets == 0, "an ill-conditioned model must be handed back");
 }

@@ -12,20 +12,10 @@ use citrus_loc::synth::{SceneConfig, generate};
 
 #[test]
 fn segmented_fruit_depth_is_restored_close_to_the_truth() {
-    let scene = generate(&SceneConfig {
-        seed: 7,
-        n_fruit: 6,
-        ..Default::default()
-    })
-    .unwrap();
+    let scene = generate(&SceneConfig { seed: 7, n_fruit: 6, ..Default::default() }).unwrap();
     let (w, h) = (scene.rgb.width(), scene.rgb.height());
-    let map = DepthMap {
-        width: w,
-        height: h,
-        depth_mm: scene.depth_mm.clone(),
-        format: DepthFormat::NpyF32,
-        missing: 0,
-    };
+    let map =
+        DepthMap { width: w, height: h, depth_mm: scene.depth_mm.clone(), format: DepthFormat::NpyF32, missing: 0 };
     let boxes: Vec<BoxItem> = scene
         .fruits
         .iter()
@@ -39,24 +29,12 @@ fn segmented_fruit_depth_is_restored_close_to_the_truth() {
             },
         })
         .collect();
-    let seg = Segmenter::new(Backend::Cpu)
-        .unwrap()
-        .run(&[&scene.rgb], &boxes, &SegmentParams::default())
-        .unwrap();
+    let seg = Segmenter::new(Backend::Cpu).unwrap().run(&[&scene.rgb], &boxes, &SegmentParams::default()).unwrap();
     let crops: Vec<Vec<f32>> = seg.boxes.iter().map(|s| map.crop_rect(&s.crop).unwrap()).collect();
-    let inputs: Vec<BoxDepth> = seg
-        .boxes
-        .iter()
-        .zip(&crops)
-        .map(|(s, d)| BoxDepth::from_segmentation(s, d))
-        .collect();
+    let inputs: Vec<BoxDepth> = seg.boxes.iter().zip(&crops).map(|(s, d)| BoxDepth::from_segmentation(s, d)).collect();
     let mut report = Vec::new();
     for m in [Method::Kriging, Method::Idw, Method::Nearest] {
-        let opts = RestoreOptions {
-            method: m,
-            backend: Backend::Cpu,
-            ..Default::default()
-        };
+        let opts = RestoreOptions { method: m, backend: Backend::Cpu, ..Default::default() };
         let (out, _) = restore_batch(&inputs, &opts).unwrap();
         let (mut sum, mut n) = (0.0f64, 0usize);
         for (fi, (s, r)) in seg.boxes.iter().zip(&out).enumerate() {
@@ -74,10 +52,7 @@ fn segmented_fruit_depth_is_restored_close_to_the_truth() {
             }
         }
         let mae = sum / n.max(1) as f64;
-        println!(
-            "{}: {n} lost fruit pixels restored, MAE {mae:.2} mm against the exact depth",
-            m.name()
-        );
+        println!("{}: {n} lost fruit pixels restored, MAE {mae:.2} mm against the exact depth", m.name());
         assert!(n > 5000, "{n}");
         report.push((m, mae));
     }

@@ -6,18 +6,11 @@ use citrus_loc::restore::kriging::{ESTIMATED, LocalOptions, krige_points};
 use citrus_loc::restore::variogram::{ModelKind, Variogram};
 
 fn kind(name: &str) -> ModelKind {
-    ModelKind::ALL
-        .into_iter()
-        .find(|k| k.name() == name)
-        .expect("model name")
+    ModelKind::ALL.into_iter().find(|k| k.name() == name).expect("model name")
 }
 
 fn floats(v: &serde_json::Value) -> Vec<f64> {
-    v.as_array()
-        .expect("array")
-        .iter()
-        .map(|x| x.as_f64().expect("number"))
-        .collect()
+    v.as_array().expect("array").iter().map(|x| x.as_f64().expect("number")).collect()
 }
 
 #[test]
@@ -41,20 +34,8 @@ fn cpu_kriging_matches_pykrige() {
                 let rz = (e.value - wz[i]).abs() / wz[i].abs();
                 let rs = (e.variance - ws[i]).abs() / ws[i].abs().max(1e-12);
                 worst = (worst.0.max(rz), worst.1.max(rs));
-                assert!(
-                    rz <= 1e-6,
-                    "{} {model} k={k} query {i}: z {} vs PyKrige {}",
-                    set["name"],
-                    e.value,
-                    wz[i]
-                );
-                assert!(
-                    rs <= 1e-6,
-                    "{} {model} k={k} query {i}: var {} vs PyKrige {}",
-                    set["name"],
-                    e.variance,
-                    ws[i]
-                );
+                assert!(rz <= 1e-6, "{} {model} k={k} query {i}: z {} vs PyKrige {}", set["name"], e.value, wz[i]);
+                assert!(rs <= 1e-6, "{} {model} k={k} query {i}: var {} vs PyKrige {}", set["name"], e.variance, ws[i]);
                 checked += 1;
             }
             println!(

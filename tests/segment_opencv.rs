@@ -14,21 +14,13 @@ fn dir() -> PathBuf {
 
 fn gray(name: &Value) -> GrayImage {
     let p = dir().join(name.as_str().expect("file name"));
-    image::open(&p)
-        .unwrap_or_else(|e| panic!("{}: {e}", p.display()))
-        .to_luma8()
+    image::open(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display())).to_luma8()
 }
 
 fn cases(kind: &str) -> Vec<Value> {
     let p = dir().join("cases.json");
     let v: Value = serde_json::from_str(&std::fs::read_to_string(&p).expect("cases.json")).expect("json");
-    let out: Vec<Value> = v["cases"]
-        .as_array()
-        .expect("cases")
-        .iter()
-        .filter(|c| c["kind"] == kind)
-        .cloned()
-        .collect();
+    let out: Vec<Value> = v["cases"].as_array().expect("cases").iter().filter(|c| c["kind"] == kind).cloned().collect();
     assert!(!out.is_empty(), "no {kind} cases");
     println!("{} {kind} cases from OpenCV {}", out.len(), v["opencv"]);
     out
@@ -59,29 +51,17 @@ fn crcb_and_otsu_equal_opencv() {
     }
     for c in cases("otsu") {
         let m = gray(&c["m"]);
-        assert_eq!(
-            otsu::otsu_threshold(&otsu::histogram(&m, None)) as i64,
-            c["t"].as_i64().expect("t"),
-            "{}",
-            c["m"]
-        );
+        assert_eq!(otsu::otsu_threshold(&otsu::histogram(&m, None)) as i64, c["t"].as_i64().expect("t"), "{}", c["m"]);
     }
 }
 
 #[test]
 fn elements_equal_get_structuring_element() {
     for c in cases("element") {
-        let (w, h) = (
-            c["width"].as_u64().expect("w") as u32,
-            c["height"].as_u64().expect("h") as u32,
-        );
+        let (w, h) = (c["width"].as_u64().expect("w") as u32, c["height"].as_u64().expect("h") as u32);
         let e = Element::new(shape(&c["shape"]), w, h).expect("element");
-        let want: Vec<u8> = c["matrix"]
-            .as_array()
-            .expect("matrix")
-            .iter()
-            .map(|v| v.as_u64().expect("0/1") as u8)
-            .collect();
+        let want: Vec<u8> =
+            c["matrix"].as_array().expect("matrix").iter().map(|v| v.as_u64().expect("0/1") as u8).collect();
         assert_eq!(e.to_matrix(), want, "{} {w}x{h}", c["shape"]);
     }
 }
@@ -140,11 +120,7 @@ fn region_and_hull_equal_opencv() {
                 let d = (0..hull.len())
                     .map(|i| seg_dist((x as f64, y as f64), hull[i], hull[(i + 1) % hull.len()]))
                     .fold(f64::INFINITY, f64::min);
-                assert!(
-                    d <= 1.0,
-                    "{}: ({x},{y}) differs {d:.2} px from the hull boundary",
-                    c["fill"]
-                );
+                assert!(d <= 1.0, "{}: ({x},{y}) differs {d:.2} px from the hull boundary", c["fill"]);
             }
         }
         println!("{}: {differ} boundary pixels differ from fillConvexPoly", c["fill"]);
@@ -155,10 +131,6 @@ fn seg_dist(p: (f64, f64), a: (i32, i32), b: (i32, i32)) -> f64 {
     let (ax, ay, bx, by) = (a.0 as f64, a.1 as f64, b.0 as f64, b.1 as f64);
     let (dx, dy) = (bx - ax, by - ay);
     let l2 = dx * dx + dy * dy;
-    let t = if l2 == 0.0 {
-        0.0
-    } else {
-        (((p.0 - ax) * dx + (p.1 - ay) * dy) / l2).clamp(0.0, 1.0)
-    };
+    let t = if l2 == 0.0 { 0.0 } else { (((p.0 - ax) * dx + (p.1 - ay) * dy) / l2).clamp(0.0, 1.0) };
     ((p.0 - ax - t * dx).powi(2) + (p.1 - ay - t * dy).powi(2)).sqrt()
 }

@@ -10,15 +10,9 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 fn seed() -> u64 {
-    let s = std::env::var("CITRUS_SEED")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or_else(|| {
-            std::time::SystemTime::now()
-                .duration_since(std::time::UNIX_EPOCH)
-                .map(|d| d.as_nanos() as u64)
-                .unwrap_or(1)
-        });
+    let s = std::env::var("CITRUS_SEED").ok().and_then(|s| s.parse().ok()).unwrap_or_else(|| {
+        std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_nanos() as u64).unwrap_or(1)
+    });
     println!("seed {s} (CITRUS_SEED={s} replays it)");
     s
 }
@@ -54,62 +48,28 @@ fn random_frame(rng: &mut ChaCha8Rng, w: u32, h: u32) -> RgbImage {
 
 fn stage_params() -> Vec<(&'static str, SegmentParams)> {
     let full = SegmentParams::default();
-    let none = SegmentParams {
-        morphology: vec![],
-        fill_holes: false,
-        keep_all: true,
-        ..full.clone()
-    };
-    let step = |op, shape, size, iterations| MorphStep {
-        op,
-        shape,
-        size: Some(size),
-        iterations,
-    };
+    let none = SegmentParams { morphology: vec![], fill_holes: false, keep_all: true, ..full.clone() };
+    let step = |op, shape, size, iterations| MorphStep { op, shape, size: Some(size), iterations };
     vec![
         ("threshold", none.clone()),
         (
             "erode rect 3",
-            SegmentParams {
-                morphology: vec![step(MorphOp::Erode, ElementShape::Rect, 3, 1)],
-                ..none.clone()
-            },
+            SegmentParams { morphology: vec![step(MorphOp::Erode, ElementShape::Rect, 3, 1)], ..none.clone() },
         ),
         (
             "dilate cross 5 x2",
-            SegmentParams {
-                morphology: vec![step(MorphOp::Dilate, ElementShape::Cross, 5, 2)],
-                ..none.clone()
-            },
+            SegmentParams { morphology: vec![step(MorphOp::Dilate, ElementShape::Cross, 5, 2)], ..none.clone() },
         ),
         (
             "open ellipse 7",
-            SegmentParams {
-                morphology: vec![step(MorphOp::Open, ElementShape::Ellipse, 7, 1)],
-                ..none.clone()
-            },
+            SegmentParams { morphology: vec![step(MorphOp::Open, ElementShape::Ellipse, 7, 1)], ..none.clone() },
         ),
         (
             "close ellipse 9 x3",
-            SegmentParams {
-                morphology: vec![step(MorphOp::Close, ElementShape::Ellipse, 9, 3)],
-                ..none.clone()
-            },
+            SegmentParams { morphology: vec![step(MorphOp::Close, ElementShape::Ellipse, 9, 3)], ..none.clone() },
         ),
-        (
-            "hole fill",
-            SegmentParams {
-                fill_holes: true,
-                ..none.clone()
-            },
-        ),
-        (
-            "main region",
-            SegmentParams {
-                keep_all: false,
-                ..none.clone()
-            },
-        ),
+        ("hole fill", SegmentParams { fill_holes: true, ..none.clone() }),
+        ("main region", SegmentParams { keep_all: false, ..none.clone() }),
         ("full chain (defaults)", full),
     ]
 }
@@ -127,11 +87,7 @@ fn compare(gpu: &Segmenter, cpu: &Segmenter, frames: &[&RgbImage], boxes: &[BoxI
             assert!(a.region == b.region, "{ctx}: region differs");
             assert_eq!(a.hull, b.hull, "{ctx}: hull vertices");
             assert!(a.hull_mask == b.hull_mask, "{ctx}: hull mask differs");
-            assert_eq!(
-                (a.region_area, a.hull_area),
-                (b.region_area, b.hull_area),
-                "{ctx}: areas"
-            );
+            assert_eq!((a.region_area, a.hull_area), (b.region_area, b.hull_area), "{ctx}: areas");
         }
     }
 }
@@ -148,15 +104,7 @@ fn gpu_equals_cpu_on_odd_sizes_and_mixed_batches() {
     // Exact crop sizes (no margin): 1x1, 2x3, 37x23, 640x480, each alone.
     for &(w, h) in &[(1u32, 1u32), (2, 3), (37, 23), (640, 480)] {
         let f = random_frame(&mut rng, w + 20, h + 20);
-        let bx = BoxItem {
-            frame: 0,
-            bbox: PixelBox {
-                x: 10.0,
-                y: 10.0,
-                w: w as f32,
-                h: h as f32,
-            },
-        };
+        let bx = BoxItem { frame: 0, bbox: PixelBox { x: 10.0, y: 10.0, w: w as f32, h: h as f32 } };
         let none_margin = |p: SegmentParams| SegmentParams { margin: 0.0, ..p };
         for (name, params) in stage_params() {
             let params = none_margin(params);
@@ -167,10 +115,7 @@ fn gpu_equals_cpu_on_odd_sizes_and_mixed_batches() {
             assert!(g.boxes[0].crcb == c.boxes[0].crcb, "{w}x{h} {name}: M");
             assert!(g.boxes[0].region == c.boxes[0].region, "{w}x{h} {name}: region");
             assert_eq!(g.boxes[0].hull, c.boxes[0].hull, "{w}x{h} {name}: hull");
-            assert!(
-                g.boxes[0].hull_mask == c.boxes[0].hull_mask,
-                "{w}x{h} {name}: hull mask"
-            );
+            assert!(g.boxes[0].hull_mask == c.boxes[0].hull_mask, "{w}x{h} {name}: hull mask");
         }
     }
 
@@ -183,10 +128,7 @@ fn gpu_equals_cpu_on_odd_sizes_and_mixed_batches() {
                 let (w, h) = (rng.gen_range(1.0..120.0f32), rng.gen_range(1.0..120.0f32));
                 // Some boxes reach outside the frame; each keeps at least part of it.
                 let (x, y) = (rng.gen_range(-w / 2.0..319.0), rng.gen_range(-h / 2.0..239.0));
-                BoxItem {
-                    frame: rng.gen_range(0..3),
-                    bbox: PixelBox { x, y, w, h },
-                }
+                BoxItem { frame: rng.gen_range(0..3), bbox: PixelBox { x, y, w, h } }
             })
             .collect();
         compare(&gpu, &cpu, &refs, &boxes, &format!("batch of {n}"));
@@ -205,26 +147,11 @@ fn gpu_equals_cpu_on_uniform_crops() {
         RgbImage::from_pixel(64, 48, image::Rgb([120, 120, 120])),
         RgbImage::from_pixel(64, 48, image::Rgb([30, 140, 40])),
         RgbImage::from_pixel(64, 48, image::Rgb([250, 130, 20])),
-        RgbImage::from_fn(64, 48, |x, _| {
-            if x < 32 {
-                image::Rgb([250, 130, 20])
-            } else {
-                image::Rgb([30, 140, 40])
-            }
-        }),
+        RgbImage::from_fn(64, 48, |x, _| if x < 32 { image::Rgb([250, 130, 20]) } else { image::Rgb([30, 140, 40]) }),
     ];
     let refs: Vec<&RgbImage> = frames.iter().collect();
-    let boxes: Vec<BoxItem> = (0..4)
-        .map(|f| BoxItem {
-            frame: f,
-            bbox: PixelBox {
-                x: 8.0,
-                y: 6.0,
-                w: 48.0,
-                h: 36.0,
-            },
-        })
-        .collect();
+    let boxes: Vec<BoxItem> =
+        (0..4).map(|f| BoxItem { frame: f, bbox: PixelBox { x: 8.0, y: 6.0, w: 48.0, h: 36.0 } }).collect();
     compare(&gpu, &cpu, &refs, &boxes, "uniform crops");
     let out = cpu.run(&refs, &boxes, &SegmentParams::default()).expect("cpu");
     // A uniform crop has no threshold to find: t = 0 and M = const; nothing or everything is fruit.
@@ -241,61 +168,16 @@ fn empty_batch_and_bad_boxes() {
     let f = RgbImage::new(10, 10);
     let out = cpu.run(&[&f], &[], &SegmentParams::default()).expect("empty batch");
     assert!(out.boxes.is_empty());
-    let outside = BoxItem {
-        frame: 0,
-        bbox: PixelBox {
-            x: 50.0,
-            y: 50.0,
-            w: 5.0,
-            h: 5.0,
-        },
-    };
-    let e = cpu
-        .run(&[&f], &[outside], &SegmentParams::default())
-        .unwrap_err()
-        .to_string();
+    let outside = BoxItem { frame: 0, bbox: PixelBox { x: 50.0, y: 50.0, w: 5.0, h: 5.0 } };
+    let e = cpu.run(&[&f], &[outside], &SegmentParams::default()).unwrap_err().to_string();
     assert!(e.contains("box 0") && e.contains("outside"), "{e}");
-    let nan = BoxItem {
-        frame: 0,
-        bbox: PixelBox {
-            x: f32::NAN,
-            y: 0.0,
-            w: 5.0,
-            h: 5.0,
-        },
-    };
+    let nan = BoxItem { frame: 0, bbox: PixelBox { x: f32::NAN, y: 0.0, w: 5.0, h: 5.0 } };
     assert!(cpu.run(&[&f], &[nan], &SegmentParams::default()).is_err());
-    let wrong_frame = BoxItem {
-        frame: 3,
-        bbox: PixelBox {
-            x: 0.0,
-            y: 0.0,
-            w: 5.0,
-            h: 5.0,
-        },
-    };
-    assert!(
-        cpu.run(&[&f], &[wrong_frame], &SegmentParams::default())
-            .unwrap_err()
-            .to_string()
-            .contains("frame 3")
-    );
+    let wrong_frame = BoxItem { frame: 3, bbox: PixelBox { x: 0.0, y: 0.0, w: 5.0, h: 5.0 } };
+    assert!(cpu.run(&[&f], &[wrong_frame], &SegmentParams::default()).unwrap_err().to_string().contains("frame 3"));
     let zero = RgbImage::new(0, 0);
-    let bx = BoxItem {
-        frame: 0,
-        bbox: PixelBox {
-            x: 0.0,
-            y: 0.0,
-            w: 5.0,
-            h: 5.0,
-        },
-    };
-    assert!(
-        cpu.run(&[&zero], &[bx], &SegmentParams::default())
-            .unwrap_err()
-            .to_string()
-            .contains("zero size")
-    );
+    let bx = BoxItem { frame: 0, bbox: PixelBox { x: 0.0, y: 0.0, w: 5.0, h: 5.0 } };
+    assert!(cpu.run(&[&zero], &[bx], &SegmentParams::default()).unwrap_err().to_string().contains("zero size"));
 }
 
 #[test]
@@ -307,29 +189,11 @@ fn batches_over_the_buffer_limit_are_split_not_refused() {
     let mut rng = ChaCha8Rng::seed_from_u64(seed());
     let f = random_frame(&mut rng, 200, 150);
     let boxes: Vec<BoxItem> = (0..12)
-        .map(|i| BoxItem {
-            frame: 0,
-            bbox: PixelBox {
-                x: (i * 15) as f32,
-                y: (i * 10) as f32,
-                w: 40.0,
-                h: 30.0,
-            },
-        })
+        .map(|i| BoxItem { frame: 0, bbox: PixelBox { x: (i * 15) as f32, y: (i * 10) as f32, w: 40.0, h: 30.0 } })
         .collect();
-    let whole = gpu
-        .run(&[&f], &boxes, &SegmentParams::default())
-        .expect("one submission");
+    let whole = gpu.run(&[&f], &boxes, &SegmentParams::default()).expect("one submission");
     // At most ~3 crops per submission: the batch goes in several pieces with the same result.
-    let split = gpu
-        .run(
-            &[&f],
-            &boxes,
-            &SegmentParams {
-                gpu_max_pixels: Some(5000),
-                ..Default::default()
-            },
-        )
-        .expect("split");
+    let split =
+        gpu.run(&[&f], &boxes, &SegmentParams { gpu_max_pixels: Some(5000), ..Default::default() }).expect("split");
     assert_eq!(whole.boxes, split.boxes);
 }

@@ -16,37 +16,22 @@ const FRUIT: [BoxAndPoint; 4] = [
 ];
 
 fn boxes() -> Vec<BoxItem> {
-    FRUIT
-        .iter()
-        .map(|&((x, y, w, h), _)| BoxItem {
-            frame: 0,
-            bbox: PixelBox { x, y, w, h },
-        })
-        .collect()
+    FRUIT.iter().map(|&((x, y, w, h), _)| BoxItem { frame: 0, bbox: PixelBox { x, y, w, h } }).collect()
 }
 
 #[test]
 fn real_citrus_gpu_equals_cpu_and_covers_fruit() {
-    let Some(path) = citrus_loc::testdata::shared_data(
-        "real_citrus_gpu_equals_cpu_and_covers_fruit",
-        "citrus/paper_fig_2dbbox.png",
-    ) else {
+    let Some(path) =
+        citrus_loc::testdata::shared_data("real_citrus_gpu_equals_cpu_and_covers_fruit", "citrus/paper_fig_2dbbox.png")
+    else {
         return;
     };
     let frame = citrus_loc::image_io::load_rgb(&path).expect("citrus frame");
     let params = SegmentParams::default();
-    let cpu = Segmenter::new(Backend::Cpu)
-        .expect("cpu")
-        .run(&[&frame], &boxes(), &params)
-        .expect("cpu run");
+    let cpu = Segmenter::new(Backend::Cpu).expect("cpu").run(&[&frame], &boxes(), &params).expect("cpu run");
     for (b, &(_, (fx, fy))) in cpu.boxes.iter().zip(FRUIT.iter()) {
         let (lx, ly) = (fx - b.crop.x, fy - b.crop.y);
-        assert_eq!(
-            b.hull_mask.get_pixel(lx, ly)[0],
-            255,
-            "fruit centre ({fx},{fy}) outside I_C of box {:?}",
-            b.bbox
-        );
+        assert_eq!(b.hull_mask.get_pixel(lx, ly)[0], 255, "fruit centre ({fx},{fy}) outside I_C of box {:?}", b.bbox);
         let ratio = b.hull_area as f32 / (b.bbox.w * b.bbox.h);
         // The first fruit is half hidden by a leaf, so the floor is low; the ceiling stops a hull that leaks.
         assert!((0.2..1.3).contains(&ratio), "I_C covers {ratio:.2} of box {:?}", b.bbox);
@@ -62,10 +47,7 @@ fn real_citrus_gpu_equals_cpu_and_covers_fruit() {
         );
     }
     if citrus_loc::gpu::test_context("real_citrus_gpu_equals_cpu").is_some() {
-        let gpu = Segmenter::new(Backend::Gpu)
-            .expect("gpu")
-            .run(&[&frame], &boxes(), &params)
-            .expect("gpu run");
+        let gpu = Segmenter::new(Backend::Gpu).expect("gpu").run(&[&frame], &boxes(), &params).expect("gpu run");
         for (g, c) in gpu.boxes.iter().zip(&cpu.boxes) {
             assert_eq!(g, c, "GPU differs from CPU on box {:?}", c.bbox);
         }
@@ -82,10 +64,8 @@ fn real_citrus_gpu_equals_cpu_and_covers_fruit() {
     let script = "import sys, cv2, numpy as np\nfor f in sys.argv[1:]:\n    rgb = cv2.cvtColor(cv2.imread(f), cv2.COLOR_BGR2RGB)\n    y = cv2.cvtColor(rgb, cv2.COLOR_RGB2YCrCb).astype(np.int32)\n    m = np.clip(y[..., 1] - y[..., 2], 0, 255).astype(np.uint8)\n    print(int(cv2.threshold(m, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)[0]))\n";
     match Command::new("python3").arg("-c").arg(script).args(&files).output() {
         Ok(o) if o.status.success() => {
-            let ts: Vec<u8> = String::from_utf8_lossy(&o.stdout)
-                .lines()
-                .map(|l| l.trim().parse().expect("t"))
-                .collect();
+            let ts: Vec<u8> =
+                String::from_utf8_lossy(&o.stdout).lines().map(|l| l.trim().parse().expect("t")).collect();
             let ours: Vec<u8> = cpu.boxes.iter().map(|b| b.t).collect();
             assert_eq!(ours, ts, "Otsu t against OpenCV on the same crops");
             println!("t equals OpenCV's: {ts:?}");

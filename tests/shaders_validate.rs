@@ -17,10 +17,7 @@ fn every_shader_parses_and_validates() {
             .validate(&module)
             .unwrap_or_else(|e| panic!("{}: {}", path.display(), e.emit_to_string(&src)));
         assert!(
-            module
-                .entry_points
-                .iter()
-                .all(|e| e.stage == naga::ShaderStage::Compute),
+            module.entry_points.iter().all(|e| e.stage == naga::ShaderStage::Compute),
             "{}: only compute entry points",
             path.display()
         );

@@ -70,13 +70,7 @@ pub struct ModelArgs {
 }
 
 fn parse_imgsz(s: &str) -> std::result::Result<(u32, u32), String> {
-    let p = |v: &str| {
-        v.trim()
-            .parse::<u32>()
-            .ok()
-            .filter(|&n| n > 0)
-            .ok_or_else(|| format!("bad image size {s:?}"))
-    };
+    let p = |v: &str| v.trim().parse::<u32>().ok().filter(|&n| n > 0).ok_or_else(|| format!("bad image size {s:?}"));
     match s.split_once(['x', 'X']) {
         Some((w, h)) => Ok((p(w)?, p(h)?)),
         None => p(s).map(|n| (n, n)),
@@ -153,11 +147,7 @@ impl AnyDetector {
             threads: a.threads,
             ..Default::default()
         };
-        let tiles = TileOptions {
-            tiles: a.tile.max(1),
-            overlap: a.tile_overlap,
-            include_full: true,
-        };
+        let tiles = TileOptions { tiles: a.tile.max(1), overlap: a.tile_overlap, include_full: true };
         Ok(AnyDetector::Model(Box::new(Detector::new(model, opts)?), tiles))
     }
 
@@ -172,13 +162,7 @@ impl AnyDetector {
             AnyDetector::Colour(c) => {
                 let t0 = Instant::now();
                 let r = c.detect(img)?;
-                Ok((
-                    r,
-                    Timings {
-                        post_ms: t0.elapsed().as_secs_f64() * 1e3,
-                        ..Default::default()
-                    },
-                ))
+                Ok((r, Timings { post_ms: t0.elapsed().as_secs_f64() * 1e3, ..Default::default() }))
             }
         }
     }
@@ -274,13 +258,7 @@ pub fn detect(a: &DetectArgs, json: bool) -> Result<()> {
             crate::cli::write_json(&out.join(rel).with_extension("json"), &r)?;
         }
         if !json {
-            println!(
-                "{}: {} boxes, {:.1} ms ({})",
-                path.display(),
-                r.detections.len(),
-                r.total_ms,
-                r.runtime
-            );
+            println!("{}: {} boxes, {:.1} ms ({})", path.display(), r.detections.len(), r.total_ms, r.runtime);
         }
         summary.push(serde_json::to_value(&r).map_err(|e| Error::invalid(format!("JSON: {e}")))?);
     }
@@ -307,11 +285,7 @@ impl GroupReport {
         self.precision = self.counts.precision();
         self.recall = self.counts.recall();
         self.f1 = self.counts.f1();
-        self.mean_ms = if self.images > 0 {
-            total_ms / self.images as f64
-        } else {
-            0.0
-        };
+        self.mean_ms = if self.images > 0 { total_ms / self.images as f64 } else { 0.0 };
         self
     }
 }
@@ -322,29 +296,17 @@ pub fn eval_detect(a: &EvalDetectArgs, json: bool) -> Result<()> {
         return Err(Error::invalid(format!("--match-iou {} must lie in 0..1", a.match_iou)));
     }
     let images = list_images(&a.images)?;
-    let img_root = if a.images.is_file() {
-        a.images.parent().unwrap_or(Path::new(".")).to_path_buf()
-    } else {
-        a.images.clone()
-    };
+    let img_root =
+        if a.images.is_file() { a.images.parent().unwrap_or(Path::new(".")).to_path_buf() } else { a.images.clone() };
     let label_root = a.labels.clone().unwrap_or(img_root);
     let mut det = AnyDetector::new(&a.model)?;
     let mut groups: std::collections::BTreeMap<String, (GroupReport, f64)> = Default::default();
-    let mut total = (
-        GroupReport {
-            group: "total".into(),
-            ..Default::default()
-        },
-        0.0,
-    );
+    let mut total = (GroupReport { group: "total".into(), ..Default::default() }, 0.0);
     for (path, rel) in &images {
         let img = load_rgb(path)?;
         let label_path = label_root.join(rel).with_extension("txt");
-        let mut labels = if label_path.exists() {
-            read_yolo_labels(&label_path, img.width(), img.height())?
-        } else {
-            Vec::new()
-        };
+        let mut labels =
+            if label_path.exists() { read_yolo_labels(&label_path, img.width(), img.height())? } else { Vec::new() };
         if !a.label_classes.is_empty() {
             labels.retain(|l| a.label_classes.contains(&l.class_id));
         }
@@ -355,15 +317,7 @@ pub fn eval_detect(a: &EvalDetectArgs, json: bool) -> Result<()> {
             .map(|p| p.to_string_lossy().into_owned())
             .filter(|s| !s.is_empty())
             .unwrap_or_else(|| ".".into());
-        let g = groups.entry(group.clone()).or_insert_with(|| {
-            (
-                GroupReport {
-                    group,
-                    ..Default::default()
-                },
-                0.0,
-            )
-        });
+        let g = groups.entry(group.clone()).or_insert_with(|| (GroupReport { group, ..Default::default() }, 0.0));
         for (r, ms) in [&mut *g, &mut total] {
             r.images += 1;
             r.counts += c;

@@ -45,15 +45,8 @@ impl ChainArgs {
         };
         Ok(PipelineOptions {
             backend: self.backend,
-            restore: RestoreOptions {
-                k: self.k,
-                ..Default::default()
-            },
-            locate: LocateOptions {
-                width_mode: self.width_mode,
-                diameter_mode: self.diameter_mode,
-                dz_model,
-            },
+            restore: RestoreOptions { k: self.k, ..Default::default() },
+            locate: LocateOptions { width_mode: self.width_mode, diameter_mode: self.diameter_mode, dz_model },
             ..Default::default()
         })
     }
@@ -119,9 +112,7 @@ const IMAGE_EXT: [&str; 5] = ["png", "jpg", "jpeg", "tif", "tiff"];
 const DEPTH_EXT: [&str; 4] = ["png", "tif", "tiff", "npy"];
 
 fn stem(p: &Path) -> String {
-    p.file_stem()
-        .map(|s| s.to_string_lossy().into_owned())
-        .unwrap_or_default()
+    p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default()
 }
 
 fn list(dir: &Path, exts: &[&str]) -> Result<Vec<PathBuf>> {
@@ -129,10 +120,7 @@ fn list(dir: &Path, exts: &[&str]) -> Result<Vec<PathBuf>> {
         .map_err(|e| Error::io(dir, e))?
         .filter_map(|e| e.ok().map(|e| e.path()))
         .filter(|p| p.is_file())
-        .filter(|p| {
-            p.extension()
-                .is_some_and(|e| exts.contains(&e.to_string_lossy().to_lowercase().as_str()))
-        })
+        .filter(|p| p.extension().is_some_and(|e| exts.contains(&e.to_string_lossy().to_lowercase().as_str())))
         .collect();
     v.sort();
     Ok(v)
@@ -142,20 +130,12 @@ fn list(dir: &Path, exts: &[&str]) -> Result<Vec<PathBuf>> {
 pub fn pairs(rgb: &Path, depth: &Path) -> Result<Vec<(PathBuf, PathBuf)>> {
     if !rgb.is_dir() {
         if depth.is_dir() {
-            return Err(Error::invalid(format!(
-                "{} is a file but {} is a folder",
-                rgb.display(),
-                depth.display()
-            )));
+            return Err(Error::invalid(format!("{} is a file but {} is a folder", rgb.display(), depth.display())));
         }
         return Ok(vec![(rgb.to_path_buf(), depth.to_path_buf())]);
     }
     if !depth.is_dir() {
-        return Err(Error::invalid(format!(
-            "{} is a folder but {} is not",
-            rgb.display(),
-            depth.display()
-        )));
+        return Err(Error::invalid(format!("{} is a folder but {} is not", rgb.display(), depth.display())));
     }
     let depths = list(depth, &DEPTH_EXT)?;
     let mut out = Vec::new();
@@ -168,19 +148,13 @@ pub fn pairs(rgb: &Path, depth: &Path) -> Result<Vec<(PathBuf, PathBuf)>> {
             .or_else(|| depths.iter().find(|d| stem(d).starts_with(&s) && **d != r));
         match d {
             Some(d) => out.push((r, d.clone())),
-            None => eprintln!(
-                "citrus-loc: {}: no depth file with stem {s} in {}: skipped",
-                r.display(),
-                depth.display()
-            ),
+            None => {
+                eprintln!("citrus-loc: {}: no depth file with stem {s} in {}: skipped", r.display(), depth.display())
+            }
         }
     }
     if out.is_empty() {
-        return Err(Error::invalid(format!(
-            "no RGB/depth pairs in {} and {}",
-            rgb.display(),
-            depth.display()
-        )));
+        return Err(Error::invalid(format!("no RGB/depth pairs in {} and {}", rgb.display(), depth.display())));
     }
     Ok(out)
 }
@@ -208,13 +182,7 @@ pub struct RunSummary {
 
 fn process(pipe: &Pipeline, det: &mut AnyDetector, a: &RunArgs, rgb_p: &Path, depth_p: &Path) -> Result<FrameOutput> {
     let rgb = load_rgb(rgb_p)?;
-    let depth = read_depth(
-        depth_p,
-        &DepthReadOptions {
-            units: a.depth_units,
-            ..Default::default()
-        },
-    )?;
+    let depth = read_depth(depth_p, &DepthReadOptions { units: a.depth_units, ..Default::default() })?;
     if (depth.width, depth.height) != rgb.dimensions() {
         return Err(Error::file(
             depth_p,
@@ -230,12 +198,7 @@ fn process(pipe: &Pipeline, det: &mut AnyDetector, a: &RunArgs, rgb_p: &Path, de
     }
     let cam = CameraIntrinsics::load(&a.camera, Some(rgb.dimensions()))?;
     let (dets, _) = det.detect(&rgb, &a.model)?;
-    let input = FrameInput {
-        rgb: &rgb,
-        depth_mm: &depth.depth_mm,
-        camera: &cam,
-        detections: &dets,
-    };
+    let input = FrameInput { rgb: &rgb, depth_mm: &depth.depth_mm, camera: &cam, detections: &dets };
     let o = pipe.run_frame(&input)?;
     write_frame(&a.out, &stem(rgb_p), &input, &o)?;
     Ok(o)
@@ -307,11 +270,7 @@ pub fn run(a: &RunArgs, json: bool) -> Result<()> {
     }
     if !s.failed.is_empty() {
         let list: Vec<String> = s.failed.iter().map(|(n, e)| format!("{n}: {e}")).collect();
-        return Err(Error::invalid(format!(
-            "{} frame(s) failed:\n  {}",
-            s.failed.len(),
-            list.join("\n  ")
-        )));
+        return Err(Error::invalid(format!("{} frame(s) failed:\n  {}", s.failed.len(), list.join("\n  "))));
     }
     Ok(())
 }
@@ -371,22 +330,13 @@ fn mean(v: impl Iterator<Item = Option<f64>>) -> Option<f64> {
 
 /// Runs `demo`.
 pub fn demo(a: &DemoArgs, json: bool) -> Result<()> {
-    let scene = generate(&SceneConfig {
-        seed: a.seed,
-        n_fruit: a.fruit,
-        ..Default::default()
-    })?;
+    let scene = generate(&SceneConfig { seed: a.seed, n_fruit: a.fruit, ..Default::default() })?;
     std::fs::create_dir_all(&a.out).map_err(|e| Error::io(&a.out, e))?;
     scene.write_to_dir(&a.out, "scene")?;
     let pipe = Pipeline::new(a.chain.options()?)?;
     let mut det = AnyDetector::new(&a.model)?;
     let (dets, _) = det.detect(&scene.rgb, &a.model)?;
-    let input = FrameInput {
-        rgb: &scene.rgb,
-        depth_mm: &scene.depth_mm,
-        camera: &scene.camera,
-        detections: &dets,
-    };
+    let input = FrameInput { rgb: &scene.rgb, depth_mm: &scene.depth_mm, camera: &scene.camera, detections: &dets };
     let o = pipe.run_frame(&input)?;
     write_frame(&a.out, "scene", &input, &o)?;
     // Greedy matching of detections to the truth by IoU.
@@ -445,19 +395,9 @@ pub fn demo(a: &DemoArgs, json: bool) -> Result<()> {
         return print_json(&report);
     }
     let f = |v: Option<f64>| v.map(|x| format!("{x:6.2}")).unwrap_or("     -".into());
-    println!(
-        "citrus-loc demo: synthetic 1920x1080 orchard frame (seed {}), {} fruit",
-        a.seed, report.truth_fruit
-    );
-    println!(
-        "backend: {} (restoration: {}); detector: {}",
-        report.backend, o.record.restore_backend, report.detector
-    );
-    println!(
-        "{} boxes, {} matched to the truth",
-        report.detections,
-        report.matched.len()
-    );
+    println!("citrus-loc demo: synthetic 1920x1080 orchard frame (seed {}), {} fruit", a.seed, report.truth_fruit);
+    println!("backend: {} (restoration: {}); detector: {}", report.backend, o.record.restore_backend, report.detector);
+    println!("{} boxes, {} matched to the truth", report.detections, report.matched.len());
     println!("fruit  IoU   |d err| |dx err| |dy err| |dz err|  (mm)");
     for m in &report.matched {
         println!(
@@ -477,9 +417,6 @@ pub fn demo(a: &DemoArgs, json: bool) -> Result<()> {
         f(report.mae_mm[2]),
         f(report.mae_mm[3])
     );
-    println!(
-        "{:.1} ms after detection; outputs in {}",
-        report.ms_after_detection, report.out
-    );
+    println!("{:.1} ms after detection; outputs in {}", report.ms_after_detection, report.out);
     Ok(())
 }

@@ -78,10 +78,7 @@ impl DepthArgs {
         DepthReadOptions {
             units: self.depth_units,
             scale: self.depth_scale,
-            valid_range: ValidRange {
-                min_mm: self.min_depth_mm,
-                max_mm: self.max_depth_mm,
-            },
+            valid_range: ValidRange { min_mm: self.min_depth_mm, max_mm: self.max_depth_mm },
         }
     }
 }
@@ -90,9 +87,7 @@ impl KrigingArgs {
     fn options(&self, method: Method, valid_range: ValidRange) -> Result<RestoreOptions> {
         let variogram = match (&self.variogram_params, self.variogram) {
             (Some(_), VariogramArg::Best) => {
-                return Err(Error::invalid(
-                    "--variogram-params needs a model family (--variogram spherical|...)",
-                ));
+                return Err(Error::invalid("--variogram-params needs a model family (--variogram spherical|...)"));
             }
             (Some(p), v) => VariogramChoice::Fixed(Variogram::from_params(kind_of(v), p)?),
             (None, VariogramArg::Best) => VariogramChoice::Best(ModelKind::ALL.to_vec()),
@@ -102,11 +97,7 @@ impl KrigingArgs {
             method,
             k: self.k,
             radius_px: self.radius_px,
-            outlier_mm: if self.no_outlier_rejection {
-                None
-            } else {
-                Some(self.outlier_mm)
-            },
+            outlier_mm: if self.no_outlier_rejection { None } else { Some(self.outlier_mm) },
             valid_range,
             variogram,
             backend: self.backend,
@@ -185,20 +176,11 @@ pub fn restore(a: &RestoreArgs, json: bool) -> Result<()> {
         Some(p) => crate::image_io::load_mask(p)?,
         None => region.clone(),
     };
-    for (p, m) in [
-        (&a.region, &region),
-        (a.observed.as_ref().unwrap_or(&a.region), &observed),
-    ] {
+    for (p, m) in [(&a.region, &region), (a.observed.as_ref().unwrap_or(&a.region), &observed)] {
         if m.dimensions() != (map.width, map.height) {
             return Err(Error::file(
                 p,
-                format!(
-                    "mask is {}x{} but the depth map is {}x{}",
-                    m.width(),
-                    m.height(),
-                    map.width,
-                    map.height
-                ),
+                format!("mask is {}x{} but the depth map is {}x{}", m.width(), m.height(), map.width, map.height),
             ));
         }
     }
@@ -257,11 +239,7 @@ pub fn restore(a: &RestoreArgs, json: bool) -> Result<()> {
             used,
             c.no_neighbour_px,
             c.regularised_px,
-            if r.no_depth {
-                "; NO valid depth in the region"
-            } else {
-                ""
-            }
+            if r.no_depth { "; NO valid depth in the region" } else { "" }
         );
         if let Some(f) = &r.variogram {
             println!(
@@ -318,21 +296,11 @@ pub fn eval_restore(a: &EvalRestoreArgs, json: bool) -> Result<()> {
     let (source, cases) = match &a.depth {
         Some(p) => {
             let map = read_depth(p, &ro)?;
-            let name = p
-                .file_name()
-                .map(|n| n.to_string_lossy().into_owned())
-                .unwrap_or_default();
-            (
-                p.display().to_string(),
-                find_valid_windows(&map, &name, a.window, a.max_windows, a.max_spread_mm),
-            )
+            let name = p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+            (p.display().to_string(), find_valid_windows(&map, &name, a.window, a.max_windows, a.max_spread_mm))
         }
         None => {
-            let so = SyntheticOptions {
-                count: a.synthetic_count,
-                noise_mm: a.noise_mm,
-                ..Default::default()
-            };
+            let so = SyntheticOptions { count: a.synthetic_count, noise_mm: a.noise_mm, ..Default::default() };
             ("synthetic".to_string(), synthetic_fruits(&so))
         }
     };
@@ -353,12 +321,8 @@ pub fn eval_restore(a: &EvalRestoreArgs, json: bool) -> Result<()> {
         k: usize,
         table: &'a crate::restore::experiment::ExperimentTable,
     }
-    let doc = Doc {
-        source: &source,
-        regions: cases.iter().map(|c| c.name.as_str()).collect(),
-        k: opts.k,
-        table: &table,
-    };
+    let doc =
+        Doc { source: &source, regions: cases.iter().map(|c| c.name.as_str()).collect(), k: opts.k, table: &table };
     crate::cli::write_json(&a.out.join("experiment.json"), &doc)?;
     let md = format!(
         "Restoration experiment on {source}: {} regions, k = {}, kriging on {}; MAE in mm (mean relative error)\n\n{}",

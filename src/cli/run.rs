@@ -48,16 +48,10 @@ impl CsvTable {
     /// Reads a CSV file.
     pub fn read(path: &Path) -> Result<Self> {
         let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
-        let mut lines = text
-            .lines()
-            .enumerate()
-            .filter(|(_, l)| !l.trim().is_empty() && !l.trim_start().starts_with('#'));
+        let mut lines =
+            text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty() && !l.trim_start().starts_with('#'));
         let (_, head) = lines.next().ok_or_else(|| Error::file(path, "empty CSV (no header)"))?;
-        let split = |l: &str| {
-            l.split(',')
-                .map(|c| c.trim().trim_matches('"').to_string())
-                .collect::<Vec<_>>()
-        };
+        let split = |l: &str| l.split(',').map(|c| c.trim().trim_matches('"').to_string()).collect::<Vec<_>>();
         let header: Vec<String> = split(head).into_iter().map(|h| h.to_ascii_lowercase()).collect();
         let mut rows = Vec::new();
         for (no, l) in lines {
@@ -65,21 +59,12 @@ impl CsvTable {
             if cells.len() != header.len() {
                 return Err(Error::file(
                     path,
-                    format!(
-                        "line {}: {} cells, the header has {}",
-                        no + 1,
-                        cells.len(),
-                        header.len()
-                    ),
+                    format!("line {}: {} cells, the header has {}", no + 1, cells.len(), header.len()),
                 ));
             }
             rows.push((no + 1, cells));
         }
-        Ok(CsvTable {
-            path: path.to_path_buf(),
-            header,
-            rows,
-        })
+        Ok(CsvTable { path: path.to_path_buf(), header, rows })
     }
 
     /// The index of the first column named like one of `names`.
@@ -90,10 +75,7 @@ impl CsvTable {
     /// Like [`column`](Self::column), an error naming the file when absent.
     pub fn require(&self, names: &[&str]) -> Result<usize> {
         self.column(names).ok_or_else(|| {
-            Error::file(
-                &self.path,
-                format!("no column {} (header: {})", names.join(" or "), self.header.join(",")),
-            )
+            Error::file(&self.path, format!("no column {} (header: {})", names.join(" or "), self.header.join(",")))
         })
     }
 
@@ -106,10 +88,7 @@ impl CsvTable {
             return Ok(None);
         }
         s.parse::<f64>().map(Some).map_err(|_| {
-            Error::file(
-                &self.path,
-                format!("line {line}, column {}: '{s}' is not a number", self.header[c]),
-            )
+            Error::file(&self.path, format!("line {line}, column {}: '{s}' is not a number", self.header[c]))
         })
     }
 }
@@ -155,9 +134,7 @@ pub fn fit_dz(a: &FitDzArgs, json: bool) -> Result<()> {
     println!(
         "RMSE {:.2} mm, R^2 {}",
         model.rmse_mm.unwrap_or(f64::NAN),
-        model
-            .r2
-            .map_or("undefined (all d_z equal)".into(), |r| format!("{r:.3}"))
+        model.r2.map_or("undefined (all d_z equal)".into(), |r| format!("{r:.3}"))
     );
     let paper = DzModel::default();
     println!(
@@ -204,9 +181,8 @@ pub fn read_measures(path: &Path) -> Result<Vec<FruitMeasure>> {
         let line = t.rows[r].0;
         let mut bx = [0.0; 4];
         for k in 0..4 {
-            bx[k] = t
-                .number(r, b[k])?
-                .ok_or_else(|| Error::file(path, format!("line {line}: the box is incomplete")))?;
+            bx[k] =
+                t.number(r, b[k])?.ok_or_else(|| Error::file(path, format!("line {line}: the box is incomplete")))?;
         }
         let mut vals = [None; 4];
         for k in 0..4 {
@@ -214,12 +190,7 @@ pub fn read_measures(path: &Path) -> Result<Vec<FruitMeasure>> {
         }
         out.push(FruitMeasure {
             frame: frame.map(|c| t.rows[r].1[c].clone()).unwrap_or_default(),
-            box_px: BoxPx {
-                x0: bx[0],
-                y0: bx[1],
-                x1: bx[2],
-                y1: bx[3],
-            },
+            box_px: BoxPx { x0: bx[0], y0: bx[1], x1: bx[2], y1: bx[3] },
             values_mm: vals,
         });
     }
@@ -298,13 +269,7 @@ pub fn locate_errors(results: &[FruitMeasure], truth: &[FruitMeasure], min_iou: 
         }
     }
     let mean = |s: [f64; 4]| std::array::from_fn(|k| (n[k] > 0).then(|| s[k] / n[k] as f64));
-    LocateErrors {
-        n_truth: truth.len(),
-        n_matched: matched,
-        mae_mm: mean(sum_abs),
-        bias_mm: mean(sum),
-        n_values: n,
-    }
+    LocateErrors { n_truth: truth.len(), n_matched: matched, mae_mm: mean(sum_abs), bias_mm: mean(sum), n_values: n }
 }
 
 /// Runs `eval locate`.
@@ -329,10 +294,7 @@ pub fn eval_locate(a: &EvalLocateArgs, json: bool) -> Result<()> {
     if json {
         return crate::cli::print_json(&e);
     }
-    println!(
-        "{} measured fruit, {} paired with a result (IoU >= {})",
-        e.n_truth, e.n_matched, a.min_iou
-    );
+    println!("{} measured fruit, {} paired with a result (IoU >= {})", e.n_truth, e.n_matched, a.min_iou);
     let names = ["d", "d_x", "d_y", "d_z"];
     let paper = [3.98, 2.75, 2.52, 2.11];
     for k in 0..4 {
@@ -354,12 +316,7 @@ mod tests {
     fn m(frame: &str, x0: f64, d: f64) -> FruitMeasure {
         FruitMeasure {
             frame: frame.into(),
-            box_px: BoxPx {
-                x0,
-                y0: 0.0,
-                x1: x0 + 10.0,
-                y1: 10.0,
-            },
+            box_px: BoxPx { x0, y0: 0.0, x1: x0 + 10.0, y1: 10.0 },
             values_mm: [Some(d), Some(60.0), Some(61.0), None],
         }
     }

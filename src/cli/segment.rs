@@ -78,21 +78,13 @@ pub struct SegmentReport {
 /// Reads a boxes file: a JSON list of `{"x","y","w","h"}` in pixels.
 pub fn load_boxes(path: &Path) -> Result<Vec<PixelBox>> {
     let s = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
-    serde_json::from_str(&s).map_err(|e| {
-        Error::file(
-            path,
-            format!("expected [{{\"x\":..,\"y\":..,\"w\":..,\"h\":..}}, ...]: {e}"),
-        )
-    })
+    serde_json::from_str(&s)
+        .map_err(|e| Error::file(path, format!("expected [{{\"x\":..,\"y\":..,\"w\":..,\"h\":..}}, ...]: {e}")))
 }
 
 /// The built-in frame: 640x480, leaves and three orange fruit, with boxes around the fruit.
 pub fn builtin_frame() -> (RgbImage, Vec<PixelBox>) {
-    let fruit = [
-        (160.0f32, 200.0f32, 60.0f32),
-        (400.0, 150.0, 45.0),
-        (470.0, 340.0, 70.0),
-    ];
+    let fruit = [(160.0f32, 200.0f32, 60.0f32), (400.0, 150.0, 45.0), (470.0, 340.0, 70.0)];
     let mut s = 0x9E37_79B9_7F4A_7C15u64;
     let mut rnd = move || {
         s ^= s << 13;
@@ -107,11 +99,7 @@ pub fn builtin_frame() -> (RgbImage, Vec<PixelBox>) {
             if d2 <= r * r {
                 let shade = 1.0 - 0.35 * (d2 / (r * r));
                 let n = (rnd() % 20) as f32;
-                return image::Rgb([
-                    (235.0 * shade + n).min(255.0) as u8,
-                    (140.0 * shade + n) as u8,
-                    (20.0 + n) as u8,
-                ]);
+                return image::Rgb([(235.0 * shade + n).min(255.0) as u8, (140.0 * shade + n) as u8, (20.0 + n) as u8]);
             }
         }
         let leaf = ((xf * 0.05).sin() * (yf * 0.07).cos() * 40.0) as i32;
@@ -122,15 +110,7 @@ pub fn builtin_frame() -> (RgbImage, Vec<PixelBox>) {
             (35 + n).clamp(0, 255) as u8,
         ])
     });
-    let boxes = fruit
-        .iter()
-        .map(|&(cx, cy, r)| PixelBox {
-            x: cx - r,
-            y: cy - r,
-            w: 2.0 * r,
-            h: 2.0 * r,
-        })
-        .collect();
+    let boxes = fruit.iter().map(|&(cx, cy, r)| PixelBox { x: cx - r, y: cy - r, w: 2.0 * r, h: 2.0 * r }).collect();
     (img, boxes)
 }
 
@@ -144,12 +124,8 @@ pub fn segment(a: &SegmentArgs, json: bool) -> Result<()> {
             (f, b, "built-in".to_string())
         }
     };
-    let params = SegmentParams {
-        margin: a.margin,
-        keep_all: a.keep_all,
-        fill_holes: !a.no_fill_holes,
-        ..Default::default()
-    };
+    let params =
+        SegmentParams { margin: a.margin, keep_all: a.keep_all, fill_holes: !a.no_fill_holes, ..Default::default() };
     let seg = Segmenter::new(a.backend)?;
     let items: Vec<BoxItem> = boxes.iter().map(|&bbox| BoxItem { frame: 0, bbox }).collect();
     let t0 = std::time::Instant::now();
@@ -158,11 +134,7 @@ pub fn segment(a: &SegmentArgs, json: bool) -> Result<()> {
     std::fs::create_dir_all(&a.out).map_err(|e| Error::io(&a.out, e))?;
     let mut reports = Vec::new();
     for (i, b) in out.boxes.iter().enumerate() {
-        let names = [
-            format!("box{i:03}_crcb.png"),
-            format!("box{i:03}_region.png"),
-            format!("box{i:03}_hull.png"),
-        ];
+        let names = [format!("box{i:03}_crcb.png"), format!("box{i:03}_region.png"), format!("box{i:03}_hull.png")];
         save_gray_png(&a.out.join(&names[0]), &b.crcb)?;
         save_gray_png(&a.out.join(&names[1]), &b.region)?;
         save_gray_png(&a.out.join(&names[2]), &b.hull_mask)?;
@@ -174,11 +146,7 @@ pub fn segment(a: &SegmentArgs, json: bool) -> Result<()> {
             t: b.t,
             region_area: b.region_area,
             hull_area: b.hull_area,
-            hull: b
-                .hull
-                .iter()
-                .map(|&(x, y)| [x + b.crop.x as i32, y + b.crop.y as i32])
-                .collect(),
+            hull: b.hull.iter().map(|&(x, y)| [x + b.crop.x as i32, y + b.crop.y as i32]).collect(),
             crcb_png,
             region_png,
             hull_png,
@@ -195,13 +163,7 @@ pub fn segment(a: &SegmentArgs, json: bool) -> Result<()> {
     if json {
         print_json(&report)?;
     } else {
-        println!(
-            "segment: {} boxes of {} on {} in {:.1} ms",
-            report.boxes.len(),
-            report.rgb,
-            out.backend,
-            time_ms
-        );
+        println!("segment: {} boxes of {} on {} in {:.1} ms", report.boxes.len(), report.rgb, out.backend, time_ms);
         for b in &report.boxes {
             println!(
                 "  box {}: t {:3}  I_O {:6} px  I_C {:6} px  {} hull vertices",

@@ -24,13 +24,7 @@ pub struct ColourOptions {
 
 impl Default for ColourOptions {
     fn default() -> Self {
-        ColourOptions {
-            max_side_px: 1024,
-            min_area_frac: 2e-4,
-            max_area_frac: 0.25,
-            max_aspect: 2.5,
-            min_fill: 0.45,
-        }
+        ColourOptions { max_side_px: 1024, min_area_frac: 2e-4, max_area_frac: 0.25, max_aspect: 2.5, min_fill: 0.45 }
     }
 }
 
@@ -55,10 +49,7 @@ impl ColourProposals {
         let k = (o.max_side_px.max(1) as f32 / w0.max(h0) as f32).min(1.0);
         let small;
         let work = if k < 1.0 {
-            let (w, h) = (
-                ((w0 as f32 * k).round() as u32).max(1),
-                ((h0 as f32 * k).round() as u32).max(1),
-            );
+            let (w, h) = (((w0 as f32 * k).round() as u32).max(1), ((h0 as f32 * k).round() as u32).max(1));
             small = image::imageops::resize(img, w, h, image::imageops::FilterType::Triangle);
             &small
         } else {
@@ -170,17 +161,10 @@ mod tests {
     #[test]
     fn scales_boxes_back_from_the_shrunk_frame() {
         let img = image::imageops::resize(&scene(), 640, 480, image::imageops::FilterType::Nearest);
-        let opts = ColourOptions {
-            max_side_px: 160,
-            ..Default::default()
-        };
+        let opts = ColourOptions { max_side_px: 160, ..Default::default() };
         let d = ColourProposals::new(opts).detect(&img).unwrap();
         assert_eq!(d.len(), 1);
-        assert!(
-            (d[0].x - 160.0).abs() <= 8.0 && (d[0].w - 164.0).abs() <= 10.0,
-            "{:?}",
-            d[0]
-        );
+        assert!((d[0].x - 160.0).abs() <= 8.0 && (d[0].w - 164.0).abs() <= 10.0, "{:?}", d[0]);
     }
 
     #[test]
@@ -189,10 +173,7 @@ mod tests {
         for &(x, y) in &[(0, 0), (1, 1), (2, 2), (5, 0), (4, 3), (5, 3)] {
             m.put_pixel(x, y, image::Luma([255]));
         }
-        assert_eq!(
-            component_boxes(&m),
-            vec![[0, 0, 2, 2, 3], [5, 0, 5, 0, 1], [4, 3, 5, 3, 2]]
-        );
+        assert_eq!(component_boxes(&m), vec![[0, 0, 2, 2, 3], [5, 0, 5, 0, 1], [4, 3, 5, 3, 2]]);
     }
 
     #[test]

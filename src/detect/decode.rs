@@ -46,10 +46,7 @@ pub fn expected_shapes(w: u32, h: u32) -> String {
             "yolov5 [B, N, 5+nc], yolov8 [B, 4+nc, N], yolox [B, N, 5+nc] (input {w}x{h} is not a multiple of 32)"
         );
     }
-    format!(
-        "yolov5 [B, {}, 5+nc], yolov8 [B, 4+nc, {g}] or yolox [B, {g}, 5+nc] at input {w}x{h}",
-        3 * g
-    )
+    format!("yolov5 [B, {}, 5+nc], yolov8 [B, 4+nc, {g}] or yolox [B, {g}, 5+nc] at input {w}x{h}", 3 * g)
 }
 
 /// Picks the format where the output shape `[B, d1, d2]` leaves no doubt: `d1 = 3G` anchors is
@@ -113,14 +110,7 @@ fn best_class(cls: impl Fn(usize) -> f32, nc: usize, obj: f32, p: &DecodeParams)
 }
 
 fn from_centre(cx: f32, cy: f32, w: f32, h: f32, score: f32, class_id: usize) -> ScoredBox {
-    ScoredBox {
-        x1: cx - w / 2.0,
-        y1: cy - h / 2.0,
-        x2: cx + w / 2.0,
-        y2: cy + h / 2.0,
-        score,
-        class_id,
-    }
+    ScoredBox { x1: cx - w / 2.0, y1: cy - h / 2.0, x2: cx + w / 2.0, y2: cy + h / 2.0, score, class_id }
 }
 
 /// Decodes the output of one image, `data` = `d1 * d2` values of layout `format` for an input of
@@ -153,14 +143,7 @@ pub fn decode(
             let (nc, n) = (d1 - 4, d2);
             for i in 0..n {
                 if let Some((c, s)) = best_class(|c| data[(4 + c) * n + i], nc, 1.0, p) {
-                    out.push(from_centre(
-                        data[i],
-                        data[n + i],
-                        data[2 * n + i],
-                        data[3 * n + i],
-                        s,
-                        c,
-                    ));
+                    out.push(from_centre(data[i], data[n + i], data[2 * n + i], data[3 * n + i], s, c));
                 }
             }
         }
@@ -194,10 +177,7 @@ pub fn decode(
 mod tests {
     use super::*;
 
-    const ALL: DecodeParams = DecodeParams {
-        conf: 0.25,
-        classes: None,
-    };
+    const ALL: DecodeParams = DecodeParams { conf: 0.25, classes: None };
 
     #[test]
     fn grid_and_format_detection() {
@@ -225,15 +205,9 @@ mod tests {
         ];
         let b = decode(Format::Yolov5, &d, 3, 7, 32, 32, &ALL);
         assert_eq!(b.len(), 1);
-        assert_eq!(
-            (b[0].x1, b[0].y1, b[0].x2, b[0].y2, b[0].class_id),
-            (90.0, 45.0, 110.0, 55.0, 1)
-        );
+        assert_eq!((b[0].x1, b[0].y1, b[0].x2, b[0].y2, b[0].class_id), (90.0, 45.0, 110.0, 55.0, 1));
         assert!((b[0].score - 0.72).abs() < 1e-6);
-        let only0 = DecodeParams {
-            conf: 0.05,
-            classes: Some(&[0]),
-        };
+        let only0 = DecodeParams { conf: 0.05, classes: Some(&[0]) };
         let b = decode(Format::Yolov5, &d, 3, 7, 32, 32, &only0);
         assert_eq!(b.iter().map(|b| b.class_id).collect::<Vec<_>>(), vec![0, 0, 0]);
     }

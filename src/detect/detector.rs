@@ -124,9 +124,7 @@ pub struct Detector {
 }
 
 fn dims(v: &ort::value::ValueType) -> Vec<i64> {
-    v.tensor_shape()
-        .map(|s| s.iter().copied().collect())
-        .unwrap_or_default()
+    v.tensor_shape().map(|s| s.iter().copied().collect()).unwrap_or_default()
 }
 
 impl Detector {
@@ -134,10 +132,7 @@ impl Detector {
     /// that is not `[B,3,H,W]` f32, an output shape that fits no format, a class not in the names).
     pub fn new(model: &Path, opts: DetectorOptions) -> Result<Self> {
         if !(0.0..=1.0).contains(&opts.conf) || !(0.0..=1.0).contains(&opts.iou) {
-            return Err(Error::invalid(format!(
-                "conf {} and iou {} must lie in 0..1",
-                opts.conf, opts.iou
-            )));
+            return Err(Error::invalid(format!("conf {} and iou {} must lie in 0..1", opts.conf, opts.iou)));
         }
         if opts.max_batch == 0 {
             return Err(Error::invalid("max_batch must be at least 1"));
@@ -158,33 +153,20 @@ impl Detector {
             message: format!("{what}: {e}"),
         };
         let mut b = Session::builder(&env).map_err(|e| merr("session options", &e))?;
-        b = b
-            .with_optimization_level(GraphOptimizationLevel::Level3)
-            .map_err(|e| merr("optimization level", &e))?;
+        b = b.with_optimization_level(GraphOptimizationLevel::Level3).map_err(|e| merr("optimization level", &e))?;
         if let (Runtime::OnnxRuntime, Some(n)) = (opts.runtime, opts.threads) {
             b = b.with_intra_threads(n).map_err(|e| merr("threads", &e))?;
         }
         if let Some(ep) = runtime::ep_dispatch(opts.ep) {
             b = b.with_execution_providers([ep]).map_err(|e| {
-                merr(
-                    &format!(
-                        "execution provider {:?} could not be registered (no fall back to the CPU)",
-                        opts.ep
-                    ),
-                    &e,
-                )
+                merr(&format!("execution provider {:?} could not be registered (no fall back to the CPU)", opts.ep), &e)
             })?;
         }
-        let session = b
-            .commit_from_file(model)
-            .map_err(|e| merr("not a loadable ONNX model", &e))?;
+        let session = b.commit_from_file(model).map_err(|e| merr("not a loadable ONNX model", &e))?;
 
         if session.inputs().len() != 1 {
             let names: Vec<&str> = session.inputs().iter().map(|i| i.name()).collect();
-            return Err(merr(
-                "model",
-                &format!("has inputs {names:?}; expected one image input"),
-            ));
+            return Err(merr("model", &format!("has inputs {names:?}; expected one image input")));
         }
         let (Some(inp), Some(out)) = (session.inputs().first(), session.outputs().first()) else {
             return Err(merr("model", &"has no input or no output"));
@@ -194,16 +176,10 @@ impl Detector {
         let input_shape = dims(inp.dtype());
         let output_shape = dims(out.dtype());
         if inp.dtype().tensor_type() != Some(ort::value::TensorElementType::Float32) {
-            return Err(merr(
-                "input",
-                &format!("{input_name} is {:?}, expected an f32 tensor", inp.dtype()),
-            ));
+            return Err(merr("input", &format!("{input_name} is {:?}, expected an f32 tensor", inp.dtype())));
         }
         if input_shape.len() != 4 || !(input_shape[1] == 3 || input_shape[1] < 0) {
-            return Err(merr(
-                "input",
-                &format!("{input_name} has shape {input_shape:?}, expected [B, 3, H, W]"),
-            ));
+            return Err(merr("input", &format!("{input_name} has shape {input_shape:?}, expected [B, 3, H, W]")));
         }
         let batch = (input_shape[0] > 0).then_some(input_shape[0] as usize);
         let (input_w, input_h) = match (input_shape[3], input_shape[2]) {
@@ -211,10 +187,7 @@ impl Detector {
                 if let Some((iw, ih)) = opts.imgsz
                     && (iw, ih) != (w as u32, h as u32)
                 {
-                    return Err(merr(
-                        "input",
-                        &format!("size is fixed at {w}x{h}; imgsz {iw}x{ih} does not apply"),
-                    ));
+                    return Err(merr("input", &format!("size is fixed at {w}x{h}; imgsz {iw}x{ih} does not apply")));
                 }
                 (w as u32, h as u32)
             }
@@ -264,23 +237,10 @@ impl Detector {
         let (c1, c2) = if format == Format::Yolov8 {
             (d1 as usize, if d2 > 0 { d2 as usize } else { usize::MAX })
         } else {
-            (
-                if d1 > 0 {
-                    d1 as usize
-                } else {
-                    decode::grid_points(input_w, input_h)
-                },
-                d2 as usize,
-            )
+            (if d1 > 0 { d1 as usize } else { decode::grid_points(input_w, input_h) }, d2 as usize)
         };
         let num_classes = decode::class_count(format, c1, c2, input_w, input_h).map_err(|m| {
-            merr(
-                "output",
-                &format!(
-                    "{output_name} has shape {output_shape:?}, expected for {}: {m}",
-                    format.name()
-                ),
-            )
+            merr("output", &format!("{output_name} has shape {output_shape:?}, expected for {}: {m}", format.name()))
         })?;
 
         let names = match &opts.names {
@@ -296,9 +256,7 @@ impl Detector {
             }
             None => None,
         };
-        let classes = opts
-            .classes
-            .resolve(num_classes, opts.names.as_deref().zip(names.as_deref()))?;
+        let classes = opts.classes.resolve(num_classes, opts.names.as_deref().zip(names.as_deref()))?;
         let yolox = format == Format::Yolox;
         let info = ModelInfo {
             path: model.to_path_buf(),
@@ -312,12 +270,8 @@ impl Detector {
             format,
             format_detected,
             num_classes,
-            channel_order: opts
-                .channel_order
-                .unwrap_or(if yolox { ChannelOrder::Bgr } else { ChannelOrder::Rgb }),
-            pixel_scale: opts
-                .pixel_scale
-                .unwrap_or(if yolox { PixelScale::Byte } else { PixelScale::Unit }),
+            channel_order: opts.channel_order.unwrap_or(if yolox { ChannelOrder::Bgr } else { ChannelOrder::Rgb }),
+            pixel_scale: opts.pixel_scale.unwrap_or(if yolox { PixelScale::Byte } else { PixelScale::Unit }),
             letterbox: opts.letterbox.unwrap_or(if yolox {
                 LetterboxAlign::BottomRight
             } else {
@@ -326,15 +280,7 @@ impl Detector {
             runtime: opts.runtime,
             ep: opts.ep,
         };
-        Ok(Detector {
-            session,
-            info,
-            names,
-            classes,
-            opts,
-            input: Vec::new(),
-            timings: Timings::default(),
-        })
+        Ok(Detector { session, info, names, classes, opts, input: Vec::new(), timings: Timings::default() })
     }
 
     /// What was read from the model.
@@ -410,22 +356,13 @@ impl Detector {
     pub fn run(&mut self, input: &[f32], batch: usize) -> Result<(Vec<usize>, Vec<f32>)> {
         let (w, h) = (self.info.input_w as usize, self.info.input_h as usize);
         let path = self.info.path.clone();
-        let merr = |e: ort::Error| Error::Model {
-            path: path.clone(),
-            message: format!("inference failed: {e}"),
-        };
+        let merr = |e: ort::Error| Error::Model { path: path.clone(), message: format!("inference failed: {e}") };
         let need = batch * 3 * h * w;
         if batch == 0 || input.len() < need {
-            return Err(Error::invalid(format!(
-                "input holds {} values; batch {batch} needs {need}",
-                input.len()
-            )));
+            return Err(Error::invalid(format!("input holds {} values; batch {batch} needs {need}", input.len())));
         }
         let tensor = TensorRef::from_array_view(([batch, 3, h, w], &input[..need])).map_err(merr)?;
-        let outputs = self
-            .session
-            .run(ort::inputs![self.info.input_name.as_str() => tensor])
-            .map_err(merr)?;
+        let outputs = self.session.run(ort::inputs![self.info.input_name.as_str() => tensor]).map_err(merr)?;
         let (shape, data) = outputs[0].try_extract_tensor::<f32>().map_err(merr)?;
         Ok((shape.iter().map(|&d| d as usize).collect(), data.to_vec()))
     }
@@ -433,34 +370,18 @@ impl Detector {
     /// Decodes a raw output of shape `[B, d1, d2]` for the images of `lbs` (the first `lbs.len()`
     /// batch slots): threshold, class filter, NMS, boxes mapped back to each image and clipped.
     pub fn postprocess(&self, shape: &[usize], data: &[f32], lbs: &[Letterbox]) -> Result<Vec<Vec<Detection>>> {
-        let bad = |m: String| Error::Model {
-            path: self.info.path.clone(),
-            message: m,
-        };
+        let bad = |m: String| Error::Model { path: self.info.path.clone(), message: m };
         if shape.len() != 3 || shape[0] < lbs.len() || data.len() != shape.iter().product::<usize>() {
-            return Err(bad(format!(
-                "output has shape {shape:?}; expected [{}, N, C]",
-                lbs.len()
-            )));
+            return Err(bad(format!("output has shape {shape:?}; expected [{}, N, C]", lbs.len())));
         }
         let (d1, d2) = (shape[1], shape[2]);
         let (w, h) = (self.info.input_w, self.info.input_h);
-        let nc = decode::class_count(self.info.format, d1, d2, w, h).map_err(|m| {
-            bad(format!(
-                "output has shape {shape:?}, expected for {}: {m}",
-                self.info.format.name()
-            ))
-        })?;
+        let nc = decode::class_count(self.info.format, d1, d2, w, h)
+            .map_err(|m| bad(format!("output has shape {shape:?}, expected for {}: {m}", self.info.format.name())))?;
         if nc != self.info.num_classes {
-            return Err(bad(format!(
-                "output has {nc} classes, the model declared {}",
-                self.info.num_classes
-            )));
+            return Err(bad(format!("output has {nc} classes, the model declared {}", self.info.num_classes)));
         }
-        let p = DecodeParams {
-            conf: self.opts.conf,
-            classes: self.classes.as_deref(),
-        };
+        let p = DecodeParams { conf: self.opts.conf, classes: self.classes.as_deref() };
         let per = d1 * d2;
         Ok(lbs
             .iter()
@@ -477,12 +398,7 @@ impl Detector {
         let (x1, y1) = lb.to_image(b.x1, b.y1);
         let (x2, y2) = lb.to_image(b.x2, b.y2);
         let (sw, sh) = (lb.src_w as f32, lb.src_h as f32);
-        let (x1, y1, x2, y2) = (
-            x1.clamp(0.0, sw),
-            y1.clamp(0.0, sh),
-            x2.clamp(0.0, sw),
-            y2.clamp(0.0, sh),
-        );
+        let (x1, y1, x2, y2) = (x1.clamp(0.0, sw), y1.clamp(0.0, sh), x2.clamp(0.0, sw), y2.clamp(0.0, sh));
         // A box wholly in the padding clips to nothing; a non-finite one is a broken output row.
         let ok = x2 > x1 && y2 > y1 && b.score.is_finite(); // false for NaN too
         if !ok {

@@ -60,13 +60,7 @@ pub fn read_yolo_labels(path: &Path, img_w: u32, img_h: u32) -> Result<Vec<Label
             return Err(bad("values must be normalised to 0..1 with w, h > 0"));
         }
         let (w, h) = (v[2] * iw, v[3] * ih);
-        out.push(LabelBox {
-            class_id,
-            x: v[0] * iw - w / 2.0,
-            y: v[1] * ih - h / 2.0,
-            w,
-            h,
-        });
+        out.push(LabelBox { class_id, x: v[0] * iw - w / 2.0, y: v[1] * ih - h / 2.0, w, h });
     }
     Ok(out)
 }
@@ -121,10 +115,8 @@ pub fn evaluate_image(dets: &[Detection], labels: &[LabelBox], iou_threshold: f3
     let mut c = Counts::default();
     for i in order {
         let d = dets[i].scored_box();
-        let best = (0..lb.len())
-            .filter(|&j| !taken[j])
-            .map(|j| (j, iou(&d, &lb[j])))
-            .max_by(|a, b| a.1.total_cmp(&b.1));
+        let best =
+            (0..lb.len()).filter(|&j| !taken[j]).map(|j| (j, iou(&d, &lb[j]))).max_by(|a, b| a.1.total_cmp(&b.1));
         match best {
             Some((j, v)) if v >= iou_threshold => {
                 taken[j] = true;
@@ -142,33 +134,15 @@ mod tests {
     use super::*;
 
     fn det(x: f32, y: f32, w: f32, h: f32, score: f32) -> Detection {
-        Detection {
-            x,
-            y,
-            w,
-            h,
-            score,
-            class_id: 0,
-            class_name: None,
-        }
+        Detection { x, y, w, h, score, class_id: 0, class_name: None }
     }
     fn lab(x: f32, y: f32, w: f32, h: f32) -> LabelBox {
-        LabelBox {
-            class_id: 0,
-            x,
-            y,
-            w,
-            h,
-        }
+        LabelBox { class_id: 0, x, y, w, h }
     }
 
     #[test]
     fn known_counts() {
-        let labels = [
-            lab(0.0, 0.0, 10.0, 10.0),
-            lab(100.0, 100.0, 10.0, 10.0),
-            lab(50.0, 50.0, 10.0, 10.0),
-        ];
+        let labels = [lab(0.0, 0.0, 10.0, 10.0), lab(100.0, 100.0, 10.0, 10.0), lab(50.0, 50.0, 10.0, 10.0)];
         let dets = [
             det(1.0, 0.0, 10.0, 10.0, 0.9),     // TP (IoU 0.82)
             det(0.0, 1.0, 10.0, 10.0, 0.8),     // same label taken: FP
@@ -187,14 +161,8 @@ mod tests {
         let labels = [lab(0.0, 0.0, 20.0, 10.0)];
         let dets = [det(0.0, 0.0, 10.0, 10.0, 0.3), det(0.0, 0.0, 20.0, 10.0, 0.9)];
         assert_eq!(evaluate_image(&dets, &labels, 0.5), Counts { tp: 1, fp: 1, fn_: 0 });
-        assert_eq!(
-            evaluate_image(&dets[..1], &labels, 0.5),
-            Counts { tp: 1, fp: 0, fn_: 0 }
-        );
-        assert_eq!(
-            evaluate_image(&dets[..1], &labels, 0.51),
-            Counts { tp: 0, fp: 1, fn_: 1 }
-        );
+        assert_eq!(evaluate_image(&dets[..1], &labels, 0.5), Counts { tp: 1, fp: 0, fn_: 0 });
+        assert_eq!(evaluate_image(&dets[..1], &labels, 0.51), Counts { tp: 0, fp: 1, fn_: 1 });
     }
 
     #[test]
@@ -213,32 +181,13 @@ mod tests {
         std::fs::write(&p, "2 0.5 0.5 0.25 0.5\n\n0 0.1 0.2 0.1 0.1\n").unwrap();
         let l = read_yolo_labels(&p, 200, 100).unwrap();
         assert_eq!(l.len(), 2);
-        assert_eq!(
-            l[0],
-            LabelBox {
-                class_id: 2,
-                x: 75.0,
-                y: 25.0,
-                w: 50.0,
-                h: 50.0
-            }
-        );
-        for bad in [
-            "2 0.5 0.5 0.25\n",
-            "x 0.5 0.5 0.1 0.1\n",
-            "0 0.5 0.5 1.5 0.1\n",
-            "0 0.5 nan 0.1 0.1\n",
-        ] {
+        assert_eq!(l[0], LabelBox { class_id: 2, x: 75.0, y: 25.0, w: 50.0, h: 50.0 });
+        for bad in ["2 0.5 0.5 0.25\n", "x 0.5 0.5 0.1 0.1\n", "0 0.5 0.5 1.5 0.1\n", "0 0.5 nan 0.1 0.1\n"] {
             std::fs::write(&p, bad).unwrap();
             let e = read_yolo_labels(&p, 200, 100).unwrap_err().to_string();
             assert!(e.contains("a.txt") && e.contains("line 1"), "{e}");
         }
-        assert!(
-            read_yolo_labels(&dir.join("missing.txt"), 1, 1)
-                .unwrap_err()
-                .to_string()
-                .contains("missing.txt")
-        );
+        assert!(read_yolo_labels(&dir.join("missing.txt"), 1, 1).unwrap_err().to_string().contains("missing.txt"));
         std::fs::remove_dir_all(&dir).ok();
     }
 }

@@ -73,17 +73,7 @@ impl Letterbox {
             LetterboxAlign::Centre => ((dst_w - new_w) / 2, (dst_h - new_h) / 2),
             LetterboxAlign::BottomRight => (0, 0),
         };
-        Letterbox {
-            src_w,
-            src_h,
-            dst_w,
-            dst_h,
-            new_w,
-            new_h,
-            pad_x,
-            pad_y,
-            scale: r as f32,
-        }
+        Letterbox { src_w, src_h, dst_w, dst_h, new_w, new_h, pad_x, pad_y, scale: r as f32 }
     }
 
     /// Maps a point of the original image (pixels) to the model input (pixels).
@@ -93,10 +83,7 @@ impl Letterbox {
 
     /// Maps a point of the model input (pixels) back to the original image (pixels), unclipped.
     pub fn to_image(&self, x: f32, y: f32) -> (f32, f32) {
-        (
-            (x - self.pad_x as f32) / self.scale,
-            (y - self.pad_y as f32) / self.scale,
-        )
+        ((x - self.pad_x as f32) / self.scale, (y - self.pad_y as f32) / self.scale)
     }
 
     /// Writes the letterboxed `img` into `out` (3 planes of `dst_h * dst_w`, NCHW for one image),
@@ -105,10 +92,7 @@ impl Letterbox {
         let (dw, dh) = (self.dst_w as usize, self.dst_h as usize);
         let plane = dw * dh;
         assert_eq!(out.len(), 3 * plane, "letterbox output must hold 3 planes");
-        assert!(
-            img.width() == self.src_w && img.height() == self.src_h,
-            "image size differs from the letterbox"
-        );
+        assert!(img.width() == self.src_w && img.height() == self.src_h, "image size differs from the letterbox");
         let k = match scale {
             PixelScale::Unit => 1.0 / 255.0,
             PixelScale::Byte => 1.0,
@@ -132,12 +116,7 @@ impl Letterbox {
         let xs = taps(sw, self.new_w as usize);
         let ys = taps(sh, self.new_h as usize);
         let raw = img.as_raw();
-        let (px, py, nw, nh) = (
-            self.pad_x as usize,
-            self.pad_y as usize,
-            self.new_w as usize,
-            self.new_h as usize,
-        );
+        let (px, py, nw, nh) = (self.pad_x as usize, self.pad_y as usize, self.new_w as usize, self.new_h as usize);
         let pad = PAD_VALUE as f32 * k;
         // Padding only where the image is not: the tensor is 3-4x the resized image.
         for p in out.chunks_exact_mut(plane) {
@@ -226,10 +205,7 @@ mod tests {
                     let (mx, my) = lb.to_model(x, y);
                     assert!((0.0..=416.0 + 1e-3).contains(&mx) && (0.0..=320.0 + 1e-3).contains(&my));
                     let (bx, by) = lb.to_image(mx, my);
-                    assert!(
-                        (bx - x).abs() < 1e-3 * w as f32 && (by - y).abs() < 1e-3 * h as f32,
-                        "{align:?} {w}x{h}"
-                    );
+                    assert!((bx - x).abs() < 1e-3 * w as f32 && (by - y).abs() < 1e-3 * h as f32, "{align:?} {w}x{h}");
                 }
                 // The image corners land on the edges of the resized area (within its rounding).
                 let tol = if align == LetterboxAlign::Centre { 0.5 } else { 1.0 } + 1e-3;
@@ -252,10 +228,7 @@ mod tests {
         lb.fill(&img, ChannelOrder::Bgr, PixelScale::Byte, &mut out);
         assert_eq!(out[0], 114.0); // row 0 is padding
         let at = |out: &[f32], c: usize, x: usize, y: usize| out[c * 64 + y * 8 + x];
-        assert_eq!(
-            (at(&out, 0, 3, 3), at(&out, 1, 3, 3), at(&out, 2, 3, 3)),
-            (30.0, 20.0, 10.0)
-        );
+        assert_eq!((at(&out, 0, 3, 3), at(&out, 1, 3, 3), at(&out, 2, 3, 3)), (30.0, 20.0, 10.0));
         assert_eq!(at(&out, 0, 0, 6), 114.0);
         lb.fill(&img, ChannelOrder::Rgb, PixelScale::Unit, &mut out);
         assert!((at(&out, 0, 3, 3) - 10.0 / 255.0).abs() < 1e-7 && (at(&out, 0, 0, 0) - 114.0 / 255.0).abs() < 1e-7);
@@ -300,20 +273,14 @@ mod tests {
 
     #[test]
     fn fill_equals_the_per_pixel_reference_on_odd_sizes() {
-        let img = RgbImage::from_fn(37, 23, |x, y| {
-            image::Rgb([(x * 7) as u8, (y * 11) as u8, ((x * y) % 251) as u8])
-        });
+        let img = RgbImage::from_fn(37, 23, |x, y| image::Rgb([(x * 7) as u8, (y * 11) as u8, ((x * y) % 251) as u8]));
         for &(dw, dh) in &[(64u32, 48u32), (20, 20), (37, 23), (9, 30), (1, 1)] {
             for align in [LetterboxAlign::Centre, LetterboxAlign::BottomRight] {
                 for order in [ChannelOrder::Rgb, ChannelOrder::Bgr] {
                     let lb = Letterbox::new(37, 23, dw, dh, align);
                     let mut out = vec![-1.0; 3 * (dw * dh) as usize];
                     lb.fill(&img, order, PixelScale::Unit, &mut out);
-                    assert_eq!(
-                        out,
-                        reference(&img, &lb, order, 1.0 / 255.0),
-                        "{dw}x{dh} {align:?} {order:?}"
-                    );
+                    assert_eq!(out, reference(&img, &lb, order, 1.0 / 255.0), "{dw}x{dh} {align:?} {order:?}");
                 }
             }
         }

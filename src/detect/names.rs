@@ -35,11 +35,7 @@ impl ClassFilter {
         if values.is_empty() {
             return ClassFilter::All;
         }
-        if let Ok(ids) = values
-            .iter()
-            .map(|v| v.parse::<usize>())
-            .collect::<std::result::Result<Vec<_>, _>>()
-        {
+        if let Ok(ids) = values.iter().map(|v| v.parse::<usize>()).collect::<std::result::Result<Vec<_>, _>>() {
             return ClassFilter::Ids(ids);
         }
         ClassFilter::Names(values.to_vec())
@@ -59,10 +55,7 @@ impl ClassFilter {
             }
             ClassFilter::Names(want) => {
                 let Some((path, names)) = names else {
-                    return Err(Error::invalid(format!(
-                        "class {:?} given by name needs a names file (--names)",
-                        want
-                    )));
+                    return Err(Error::invalid(format!("class {:?} given by name needs a names file (--names)", want)));
                 };
                 want.iter()
                     .map(|w| {

@@ -62,14 +62,7 @@ mod tests {
     use super::*;
 
     fn b(x1: f32, y1: f32, x2: f32, y2: f32, score: f32, class_id: usize) -> ScoredBox {
-        ScoredBox {
-            x1,
-            y1,
-            x2,
-            y2,
-            score,
-            class_id,
-        }
+        ScoredBox { x1, y1, x2, y2, score, class_id }
     }
 
     #[test]
@@ -89,11 +82,7 @@ mod tests {
 
     #[test]
     fn ties_keep_input_order() {
-        let v = vec![
-            b(0.0, 0.0, 10.0, 10.0, 0.7, 0),
-            b(1.0, 0.0, 11.0, 10.0, 0.7, 0),
-            b(0.0, 0.0, 10.0, 10.0, 0.7, 0),
-        ];
+        let v = vec![b(0.0, 0.0, 10.0, 10.0, 0.7, 0), b(1.0, 0.0, 11.0, 10.0, 0.7, 0), b(0.0, 0.0, 10.0, 10.0, 0.7, 0)];
         assert_eq!(nms(&v, 0.45, 300, true), vec![0]);
     }
 
@@ -118,11 +107,7 @@ mod tests {
     #[test]
     fn suppression_is_not_transitive() {
         // C overlaps B (suppressed by A) but not A: C survives.
-        let v = vec![
-            b(0.0, 0.0, 10.0, 10.0, 0.9, 0),
-            b(4.0, 0.0, 14.0, 10.0, 0.8, 0),
-            b(8.0, 0.0, 18.0, 10.0, 0.7, 0),
-        ];
+        let v = vec![b(0.0, 0.0, 10.0, 10.0, 0.9, 0), b(4.0, 0.0, 14.0, 10.0, 0.8, 0), b(8.0, 0.0, 18.0, 10.0, 0.7, 0)];
         assert_eq!(nms(&v, 0.4, 300, true), vec![0, 2]);
     }
 }

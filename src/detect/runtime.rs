@@ -60,11 +60,7 @@ pub fn ort_library(lib: Option<&Path>) -> PathBuf {
         Some(p) => p.to_path_buf(),
         None => match std::env::var_os(ORT_DYLIB_ENV) {
             Some(p) if !p.is_empty() => PathBuf::from(p),
-            _ => PathBuf::from(format!(
-                "{}onnxruntime{}",
-                std::env::consts::DLL_PREFIX,
-                std::env::consts::DLL_SUFFIX
-            )),
+            _ => PathBuf::from(format!("{}onnxruntime{}", std::env::consts::DLL_PREFIX, std::env::consts::DLL_SUFFIX)),
         },
     }
 }
@@ -77,9 +73,7 @@ pub fn active_runtime() -> Option<Runtime> {
 /// The environment of `runtime`, set up on first use; an error when the process already uses the
 /// other runtime or another ONNX Runtime library.
 pub(crate) fn environment(runtime: Runtime, lib: Option<&Path>) -> Result<ort::environment::Environment> {
-    let mut guard = ACTIVE
-        .lock()
-        .map_err(|_| Error::invalid("runtime lock poisoned by an earlier panic"))?;
+    let mut guard = ACTIVE.lock().map_err(|_| Error::invalid("runtime lock poisoned by an earlier panic"))?;
     let want_lib = (runtime == Runtime::OnnxRuntime).then(|| ort_library(lib));
     if let Some(a) = guard.as_ref() {
         if a.runtime != runtime {
@@ -101,9 +95,7 @@ pub(crate) fn environment(runtime: Runtime, lib: Option<&Path>) -> Result<ort::e
     let env = match runtime {
         Runtime::Tract => {
             if !ort::set_api(ort_tract::api()) {
-                return Err(Error::invalid(
-                    "ort's API was already set by other code in this process",
-                ));
+                return Err(Error::invalid("ort's API was already set by other code in this process"));
             }
             ort::init()
                 .with_name("citrus-loc")
@@ -126,11 +118,7 @@ pub(crate) fn environment(runtime: Runtime, lib: Option<&Path>) -> Result<ort::e
                 .map_err(|e| Error::file(&path, format!("ONNX Runtime environment: {e}")))?
         }
     };
-    *guard = Some(Active {
-        runtime,
-        lib: want_lib,
-        env: env.clone(),
-    });
+    *guard = Some(Active { runtime, lib: want_lib, env: env.clone() });
     Ok(env)
 }
 

@@ -19,11 +19,7 @@ pub struct TileOptions {
 
 impl Default for TileOptions {
     fn default() -> Self {
-        TileOptions {
-            tiles: 2,
-            overlap: 0.2,
-            include_full: true,
-        }
+        TileOptions { tiles: 2, overlap: 0.2, include_full: true }
     }
 }
 
@@ -35,13 +31,9 @@ pub fn tile_rects(w: u32, h: u32, opts: &TileOptions) -> Vec<(u32, u32, u32, u32
             return vec![(0, len)];
         }
         // Tile size t with n tiles overlapping by `overlap * t`: len = t * (n - (n-1) * overlap).
-        let t = (len as f32 / (n as f32 - (n - 1) as f32 * opts.overlap))
-            .ceil()
-            .min(len as f32) as u32;
+        let t = (len as f32 / (n as f32 - (n - 1) as f32 * opts.overlap)).ceil().min(len as f32) as u32;
         let t = t.max(1);
-        (0..n)
-            .map(|i| (((len - t) as u64 * i as u64 / (n - 1) as u64) as u32, t))
-            .collect()
+        (0..n).map(|i| (((len - t) as u64 * i as u64 / (n - 1) as u64) as u32, t)).collect()
     };
     let (xs, ys) = (span(w), span(h));
     let mut v = Vec::with_capacity(xs.len() * ys.len());
@@ -63,19 +55,14 @@ pub fn detect_tiled(
     max_det: usize,
 ) -> Result<(Vec<Detection>, Timings)> {
     if !(0.0..0.5).contains(&opts.overlap) {
-        return Err(Error::invalid(format!(
-            "tile overlap {} must lie in 0..0.5",
-            opts.overlap
-        )));
+        return Err(Error::invalid(format!("tile overlap {} must lie in 0..0.5", opts.overlap)));
     }
     let mut rects = tile_rects(img.width(), img.height(), opts);
     if opts.include_full && rects.len() > 1 {
         rects.push((0, 0, img.width(), img.height()));
     }
-    let crops: Vec<RgbImage> = rects
-        .iter()
-        .map(|&(x, y, w, h)| image::imageops::crop_imm(img, x, y, w, h).to_image())
-        .collect();
+    let crops: Vec<RgbImage> =
+        rects.iter().map(|&(x, y, w, h)| image::imageops::crop_imm(img, x, y, w, h).to_image()).collect();
     let refs: Vec<&RgbImage> = crops.iter().collect();
     let per_tile = det.detect_batch(&refs)?;
     let mut all: Vec<Detection> = Vec::new();
@@ -98,11 +85,7 @@ mod tests {
     #[test]
     fn tiles_cover_the_frame_with_overlap() {
         for &(w, h, n) in &[(4032u32, 3024u32, 3u32), (37, 23, 2), (1, 1, 4), (1000, 500, 1)] {
-            let o = TileOptions {
-                tiles: n,
-                overlap: 0.2,
-                include_full: false,
-            };
+            let o = TileOptions { tiles: n, overlap: 0.2, include_full: false };
             let r = tile_rects(w, h, &o);
             assert_eq!(r.len(), (n * n) as usize);
             let mut cover = vec![false; (w * h) as usize];

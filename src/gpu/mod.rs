@@ -47,14 +47,9 @@ impl GpuContext {
             Ok(want) if !want.is_empty() => {
                 let want = want.to_lowercase();
                 let names: Vec<String> = adapters.iter().map(|a| a.get_info().name).collect();
-                adapters
-                    .into_iter()
-                    .find(|a| a.get_info().name.to_lowercase().contains(&want))
-                    .ok_or_else(|| {
-                        Error::NoAdapter(format!(
-                            "WGPU_ADAPTER_NAME={want} matches none of the adapters {names:?}"
-                        ))
-                    })?
+                adapters.into_iter().find(|a| a.get_info().name.to_lowercase().contains(&want)).ok_or_else(|| {
+                    Error::NoAdapter(format!("WGPU_ADAPTER_NAME={want} matches none of the adapters {names:?}"))
+                })?
             }
             _ => instance
                 .request_adapter(&wgpu::RequestAdapterOptions {
@@ -133,9 +128,7 @@ impl GpuContext {
     /// software adapter (lavapipe, WARP, SwiftShader) is slower than the CPU path on the same cores,
     /// so `Auto` leaves it to `Backend::Gpu`, which takes any adapter.
     pub fn shared_hardware() -> Option<&'static GpuContext> {
-        GpuContext::shared()
-            .ok()
-            .filter(|c| c.info.device_type != wgpu::DeviceType::Cpu)
+        GpuContext::shared().ok().filter(|c| c.info.device_type != wgpu::DeviceType::Cpu)
     }
 
     /// The adapter's description.
@@ -155,9 +148,7 @@ impl GpuContext {
 
     /// Largest storage buffer binding in bytes.
     pub fn max_binding_bytes(&self) -> u64 {
-        self.limits
-            .max_storage_buffer_binding_size
-            .min(self.limits.max_buffer_size)
+        self.limits.max_storage_buffer_binding_size.min(self.limits.max_buffer_size)
     }
 
     /// Errors out when the device was lost.
@@ -205,10 +196,9 @@ impl GpuContext {
                     count: None,
                 })
                 .collect();
-            let bgl = self.device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
-                label: Some(&key),
-                entries: &entries,
-            });
+            let bgl = self
+                .device
+                .create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor { label: Some(&key), entries: &entries });
             let pl = self.device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
                 label: Some(&key),
                 bind_group_layouts: &[Some(&bgl)],
@@ -219,10 +209,7 @@ impl GpuContext {
                 layout: Some(&pl),
                 module: &module,
                 entry_point: Some(entry),
-                compilation_options: wgpu::PipelineCompilationOptions {
-                    constants,
-                    ..Default::default()
-                },
+                compilation_options: wgpu::PipelineCompilationOptions { constants, ..Default::default() },
                 cache: None,
             });
             Kernel { pipeline, layout: bgl }
@@ -305,10 +292,7 @@ impl GpuContext {
         let entries: Vec<wgpu::BindGroupEntry> = resources
             .iter()
             .enumerate()
-            .map(|(i, r)| wgpu::BindGroupEntry {
-                binding: i as u32,
-                resource: r.clone(),
-            })
+            .map(|(i, r)| wgpu::BindGroupEntry { binding: i as u32, resource: r.clone() })
             .collect();
         self.device.create_bind_group(&wgpu::BindGroupDescriptor {
             label: None,
@@ -323,10 +307,7 @@ impl GpuContext {
             return;
         }
         let (x, y) = split_groups(groups, self.limits.max_compute_workgroups_per_dimension);
-        let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
-            label: None,
-            timestamp_writes: None,
-        });
+        let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: None, timestamp_writes: None });
         pass.set_pipeline(&kernel.pipeline);
         pass.set_bind_group(0, bind, &[]);
         pass.dispatch_workgroups(x, y, 1);
@@ -342,11 +323,8 @@ impl GpuContext {
         let mut staging = Vec::new();
         for (i, (src, size)) in reads.iter().enumerate() {
             let size = size.next_multiple_of(4).max(4);
-            let st = self.buffer(
-                &format!("staging{i}"),
-                size,
-                wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
-            )?;
+            let st =
+                self.buffer(&format!("staging{i}"), size, wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST)?;
             enc.copy_buffer_to_buffer(src, 0, &st, 0, size);
             staging.push((st, size));
         }
@@ -357,16 +335,12 @@ impl GpuContext {
             st.slice(..*size).map_async(wgpu::MapMode::Read, move |r| {
                 let _ = tx.send(r);
             });
-            self.device
-                .poll(wgpu::PollType::wait_indefinitely())
-                .map_err(|e| Error::Gpu(format!("poll: {e}")))?;
+            self.device.poll(wgpu::PollType::wait_indefinitely()).map_err(|e| Error::Gpu(format!("poll: {e}")))?;
             rx.recv()
                 .map_err(|e| Error::Gpu(format!("map_async: {e}")))?
                 .map_err(|e| Error::Gpu(format!("map_async: {e}")))?;
             {
-                let view = st
-                    .get_mapped_range(..*size)
-                    .map_err(|e| Error::Gpu(format!("get_mapped_range: {e}")))?;
+                let view = st.get_mapped_range(..*size).map_err(|e| Error::Gpu(format!("get_mapped_range: {e}")))?;
                 out.push(view[..*want as usize].to_vec());
             }
             st.unmap();
@@ -377,8 +351,7 @@ impl GpuContext {
 
     /// A new command encoder.
     pub fn encoder(&self) -> wgpu::CommandEncoder {
-        self.device
-            .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: None })
+        self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: None })
     }
 }
 
@@ -402,11 +375,7 @@ pub struct Kernel {
 
 /// Workgroup grid (x, y) covering `groups` groups with x at most `max`.
 pub fn split_groups(groups: u32, max: u32) -> (u32, u32) {
-    if groups <= max {
-        (groups, 1)
-    } else {
-        (max, groups.div_ceil(max))
-    }
+    if groups <= max { (groups, 1) } else { (max, groups.div_ceil(max)) }
 }
 
 fn poisoned<T>(_: T) -> Error {

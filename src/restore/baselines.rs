@@ -37,11 +37,7 @@ pub(crate) fn run(p: &Prepared, method: Method, local: &LocalOptions, idw_power:
                 .iter()
                 .map(|&t| {
                     let v = img[t as usize];
-                    if v != 0.0 {
-                        (v, f64::NAN, ESTIMATED)
-                    } else {
-                        (f64::NAN, f64::NAN, NO_NEIGHBOURS)
-                    }
+                    if v != 0.0 { (v, f64::NAN, ESTIMATED) } else { (f64::NAN, f64::NAN, NO_NEIGHBOURS) }
                 })
                 .collect()
         }
@@ -57,11 +53,7 @@ fn knn_based(p: &Prepared, local: &LocalOptions, f: impl Fn(&Neighbours, &[f64])
         .map(|&t| {
             let (qx, qy) = ((t as usize % w) as f64, (t as usize / w) as f64);
             p.grid.knn(qx, qy, local.k, local.radius_px, &mut nb);
-            if nb.len == 0 {
-                (f64::NAN, f64::NAN, NO_NEIGHBOURS)
-            } else {
-                (f(&nb, &p.data_z), f64::NAN, ESTIMATED)
-            }
+            if nb.len == 0 { (f64::NAN, f64::NAN, NO_NEIGHBOURS) } else { (f(&nb, &p.data_z), f64::NAN, ESTIMATED) }
         })
         .collect()
 }

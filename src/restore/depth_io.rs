@@ -42,10 +42,7 @@ pub struct ValidRange {
 
 impl Default for ValidRange {
     fn default() -> Self {
-        ValidRange {
-            min_mm: 0.0,
-            max_mm: f32::INFINITY,
-        }
+        ValidRange { min_mm: 0.0, max_mm: f32::INFINITY }
     }
 }
 
@@ -110,11 +107,7 @@ pub struct DepthReadOptions {
 
 impl Default for DepthReadOptions {
     fn default() -> Self {
-        DepthReadOptions {
-            units: DepthUnits::Mm,
-            scale: 1.0,
-            valid_range: ValidRange::default(),
-        }
+        DepthReadOptions { units: DepthUnits::Mm, scale: 1.0, valid_range: ValidRange::default() }
     }
 }
 
@@ -170,15 +163,9 @@ impl DepthMap {
 pub fn read_depth(path: &Path, opts: &DepthReadOptions) -> Result<DepthMap> {
     opts.valid_range.check()?;
     if !(opts.scale.is_finite() && opts.scale > 0.0) {
-        return Err(Error::invalid(format!(
-            "depth scale must be a positive number, got {}",
-            opts.scale
-        )));
+        return Err(Error::invalid(format!("depth scale must be a positive number, got {}", opts.scale)));
     }
-    let ext = path
-        .extension()
-        .map(|e| e.to_string_lossy().to_lowercase())
-        .unwrap_or_default();
+    let ext = path.extension().map(|e| e.to_string_lossy().to_lowercase()).unwrap_or_default();
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
     let k = opts.scale * opts.units.mm_per_unit();
     let (width, height, format, mut depth_mm) = match ext.as_str() {
@@ -188,23 +175,13 @@ pub fn read_depth(path: &Path, opts: &DepthReadOptions) -> Result<DepthMap> {
         }
         "tif" | "tiff" => {
             let (w, h, raw) = decode_tiff_f32(path, &bytes)?;
-            (
-                w,
-                h,
-                DepthFormat::TiffF32,
-                raw.iter().map(|&r| (r as f64 * k) as f32).collect(),
-            )
+            (w, h, DepthFormat::TiffF32, raw.iter().map(|&r| (r as f64 * k) as f32).collect())
         }
         "npy" => {
             let arr = decode_npy(&bytes).map_err(|m| Error::file(path, m))?;
             let (h, w) = arr.shape_hw().map_err(|m| Error::file(path, m))?;
             match arr.data {
-                NpyData::F32(v) => (
-                    w,
-                    h,
-                    DepthFormat::NpyF32,
-                    v.iter().map(|&r| (r as f64 * k) as f32).collect(),
-                ),
+                NpyData::F32(v) => (w, h, DepthFormat::NpyF32, v.iter().map(|&r| (r as f64 * k) as f32).collect()),
                 NpyData::F64(v) => (w, h, DepthFormat::NpyF64, v.iter().map(|&r| (r * k) as f32).collect()),
                 NpyData::U16(v) => (w, h, DepthFormat::NpyU16, u16_to_mm(&v, k)),
             }
@@ -220,25 +197,11 @@ pub fn read_depth(path: &Path, opts: &DepthReadOptions) -> Result<DepthMap> {
         return Err(Error::file(path, "depth map has zero size"));
     }
     let missing = sanitize_depth_mm(&mut depth_mm, &opts.valid_range);
-    Ok(DepthMap {
-        width,
-        height,
-        depth_mm,
-        format,
-        missing,
-    })
+    Ok(DepthMap { width, height, depth_mm, format, missing })
 }
 
 fn u16_to_mm(raw: &[u16], k: f64) -> Vec<f32> {
-    raw.iter()
-        .map(|&r| {
-            if r == 0 || r == u16::MAX {
-                f32::NAN
-            } else {
-                (r as f64 * k) as f32
-            }
-        })
-        .collect()
+    raw.iter().map(|&r| if r == 0 || r == u16::MAX { f32::NAN } else { (r as f64 * k) as f32 }).collect()
 }
 
 fn decode_png_u16(path: &Path, bytes: &[u8]) -> Result<(u32, u32, Vec<u16>)> {
@@ -251,10 +214,7 @@ fn decode_png_u16(path: &Path, bytes: &[u8]) -> Result<(u32, u32, Vec<u16>)> {
         }
         other => Err(Error::file(
             path,
-            format!(
-                "depth PNG must be 16-bit single-channel (millimetres), got {:?}",
-                other.color()
-            ),
+            format!("depth PNG must be 16-bit single-channel (millimetres), got {:?}", other.color()),
         )),
     }
 }
@@ -265,31 +225,19 @@ fn decode_tiff_f32(path: &Path, bytes: &[u8]) -> Result<(u32, u32, Vec<f32>)> {
     let mut dec = Decoder::new(std::io::Cursor::new(bytes)).map_err(err)?;
     let (w, h) = dec.dimensions().map_err(err)?;
     let ct = dec.colortype().map_err(err)?;
-    if !matches!(
-        ct,
-        tiff::ColorType::Gray(32) | tiff::ColorType::Gray(64) | tiff::ColorType::Gray(16)
-    ) {
-        return Err(Error::file(
-            path,
-            format!("depth TIFF must be single-channel float, got {ct:?}"),
-        ));
+    if !matches!(ct, tiff::ColorType::Gray(32) | tiff::ColorType::Gray(64) | tiff::ColorType::Gray(16)) {
+        return Err(Error::file(path, format!("depth TIFF must be single-channel float, got {ct:?}")));
     }
     let data: Vec<f32> = match dec.read_image().map_err(err)? {
         DecodingResult::F32(v) => v,
         DecodingResult::F64(v) => v.into_iter().map(|x| x as f32).collect(),
-        DecodingResult::U16(v) => v
-            .into_iter()
-            .map(|x| if x == u16::MAX { f32::NAN } else { x as f32 })
-            .collect(),
+        DecodingResult::U16(v) => v.into_iter().map(|x| if x == u16::MAX { f32::NAN } else { x as f32 }).collect(),
         _ => {
             return Err(Error::file(path, "depth TIFF must hold f32, f64 or u16 samples"));
         }
     };
     if data.len() != (w as usize) * (h as usize) {
-        return Err(Error::file(
-            path,
-            format!("TIFF holds {} samples for {w}x{h}", data.len()),
-        ));
+        return Err(Error::file(path, format!("TIFF holds {} samples for {w}x{h}", data.len())));
     }
     Ok((w, h, data))
 }
@@ -310,13 +258,7 @@ pub fn write_depth_png_u16(path: &Path, width: u32, height: u32, depth_mm: &[f32
     check_len(depth_mm.len(), width, height)?;
     let raw: Vec<u16> = depth_mm
         .iter()
-        .map(|&d| {
-            if d.is_finite() && d > 0.0 {
-                d.round().clamp(1.0, 65534.0) as u16
-            } else {
-                0
-            }
-        })
+        .map(|&d| if d.is_finite() && d > 0.0 { d.round().clamp(1.0, 65534.0) as u16 } else { 0 })
         .collect();
     let img = image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_raw(width, height, raw)
         .ok_or_else(|| Error::invalid("depth PNG buffer size"))?;
@@ -394,17 +336,11 @@ pub fn decode_npy(bytes: &[u8]) -> std::result::Result<NpyArray, String> {
             if bytes.len() < 12 {
                 return Err("truncated .npy header".into());
             }
-            (
-                u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]) as usize,
-                12,
-            )
+            (u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]) as usize, 12)
         }
         v => return Err(format!("unsupported .npy version {v}")),
     };
-    let end = start
-        .checked_add(hlen)
-        .filter(|&e| e <= bytes.len())
-        .ok_or("truncated .npy header")?;
+    let end = start.checked_add(hlen).filter(|&e| e <= bytes.len()).ok_or("truncated .npy header")?;
     let header = std::str::from_utf8(&bytes[start..end]).map_err(|_| "non-UTF-8 .npy header")?;
     let descr = dict_value(header, "descr").ok_or("no 'descr' in .npy header")?;
     let descr = descr.trim_matches(|c| c == '\'' || c == '"');
@@ -422,10 +358,7 @@ pub fn decode_npy(bytes: &[u8]) -> std::result::Result<NpyArray, String> {
         .filter(|s| !s.is_empty())
         .map(|s| s.parse::<usize>().map_err(|_| format!("bad shape {shape_s}")))
         .collect::<std::result::Result<_, _>>()?;
-    let count = shape
-        .iter()
-        .try_fold(1usize, |a, &d| a.checked_mul(d))
-        .ok_or("shape overflows")?;
+    let count = shape.iter().try_fold(1usize, |a, &d| a.checked_mul(d)).ok_or("shape overflows")?;
     let body = &bytes[end..];
     let (big, kind) = match descr.as_bytes().first() {
         Some(b'<') | Some(b'|') | Some(b'=') => (false, &descr[1..]),
@@ -442,10 +375,7 @@ pub fn decode_npy(bytes: &[u8]) -> std::result::Result<NpyArray, String> {
     };
     let need = count.checked_mul(size).ok_or("shape overflows")?;
     if body.len() < need {
-        return Err(format!(
-            "truncated .npy data: {} bytes for {count} elements of {size} bytes",
-            body.len()
-        ));
+        return Err(format!("truncated .npy data: {} bytes for {count} elements of {size} bytes", body.len()));
     }
     let body = &body[..need];
     let mut data = match kind {
@@ -453,11 +383,7 @@ pub fn decode_npy(bytes: &[u8]) -> std::result::Result<NpyArray, String> {
             body.chunks_exact(4)
                 .map(|c| {
                     let a = [c[0], c[1], c[2], c[3]];
-                    if big {
-                        f32::from_be_bytes(a)
-                    } else {
-                        f32::from_le_bytes(a)
-                    }
+                    if big { f32::from_be_bytes(a) } else { f32::from_le_bytes(a) }
                 })
                 .collect(),
         ),
@@ -466,23 +392,13 @@ pub fn decode_npy(bytes: &[u8]) -> std::result::Result<NpyArray, String> {
                 .map(|c| {
                     let mut a = [0u8; 8];
                     a.copy_from_slice(c);
-                    if big {
-                        f64::from_be_bytes(a)
-                    } else {
-                        f64::from_le_bytes(a)
-                    }
+                    if big { f64::from_be_bytes(a) } else { f64::from_le_bytes(a) }
                 })
                 .collect(),
         ),
         _ => NpyData::U16(
             body.chunks_exact(2)
-                .map(|c| {
-                    if big {
-                        u16::from_be_bytes([c[0], c[1]])
-                    } else {
-                        u16::from_le_bytes([c[0], c[1]])
-                    }
-                })
+                .map(|c| if big { u16::from_be_bytes([c[0], c[1]]) } else { u16::from_le_bytes([c[0], c[1]]) })
                 .collect(),
         ),
     };
@@ -523,9 +439,7 @@ fn fortran_to_c_index(shape: &[usize]) -> Vec<usize> {
 
 /// The text of `key`'s value in a Python dict literal such as the .npy header.
 fn dict_value<'a>(header: &'a str, key: &str) -> Option<&'a str> {
-    let pos = header
-        .find(&format!("'{key}'"))
-        .or_else(|| header.find(&format!("\"{key}\"")))?;
+    let pos = header.find(&format!("'{key}'")).or_else(|| header.find(&format!("\"{key}\"")))?;
     let rest = &header[pos + key.len() + 2..];
     let rest = rest.trim_start().strip_prefix(':')?.trim_start();
     if rest.starts_with('(') {
@@ -595,10 +509,7 @@ mod tests {
     #[test]
     fn npy_fortran_order_is_transposed() {
         // A 2x3 array [[1,2,3],[4,5,6]] stored column-major: 1 4 2 5 3 6.
-        let body: Vec<u8> = [1.0f64, 4.0, 2.0, 5.0, 3.0, 6.0]
-            .iter()
-            .flat_map(|v| v.to_le_bytes())
-            .collect();
+        let body: Vec<u8> = [1.0f64, 4.0, 2.0, 5.0, 3.0, 6.0].iter().flat_map(|v| v.to_le_bytes()).collect();
         let mut bytes = encode_npy_raw("<f8", &[2, 3], &body);
         let from = b"'fortran_order': False";
         let at = bytes.windows(from.len()).position(|w| w == from).unwrap();
@@ -618,10 +529,7 @@ mod tests {
 
     #[test]
     fn validity_rules() {
-        let r = ValidRange {
-            min_mm: 100.0,
-            max_mm: 2000.0,
-        };
+        let r = ValidRange { min_mm: 100.0, max_mm: 2000.0 };
         for (d, ok) in [
             (0.0, false),
             (f32::NAN, false),
@@ -633,14 +541,7 @@ mod tests {
         ] {
             assert_eq!(r.is_valid(d), ok, "{d}");
         }
-        assert!(
-            ValidRange {
-                min_mm: 5.0,
-                max_mm: 1.0
-            }
-            .check()
-            .is_err()
-        );
+        assert!(ValidRange { min_mm: 5.0, max_mm: 1.0 }.check().is_err());
         assert_eq!(u16_to_mm(&[0, 65535, 1000], 1.0)[2], 1000.0);
         assert!(u16_to_mm(&[0, 65535, 1000], 1.0)[1].is_nan());
     }

@@ -29,12 +29,8 @@ pub enum HideScheme {
 
 impl HideScheme {
     /// The four schemes in the paper's order.
-    pub const ALL: [HideScheme; 4] = [
-        HideScheme::VerticalBand,
-        HideScheme::RightPart,
-        HideScheme::Interleaved,
-        HideScheme::HorizontalBand,
-    ];
+    pub const ALL: [HideScheme; 4] =
+        [HideScheme::VerticalBand, HideScheme::RightPart, HideScheme::Interleaved, HideScheme::HorizontalBand];
 
     /// Short name.
     pub fn name(self) -> &'static str {
@@ -52,19 +48,14 @@ impl HideScheme {
 /// column: each hides about half of the region.
 pub fn hide_mask(region: &GrayImage, scheme: HideScheme) -> GrayImage {
     let (w, h) = region.dimensions();
-    let px: Vec<(u32, u32)> = (0..h)
-        .flat_map(|y| (0..w).map(move |x| (x, y)))
-        .filter(|&(x, y)| region.get_pixel(x, y)[0] != 0)
-        .collect();
+    let px: Vec<(u32, u32)> =
+        (0..h).flat_map(|y| (0..w).map(move |x| (x, y))).filter(|&(x, y)| region.get_pixel(x, y)[0] != 0).collect();
     let mut out = GrayImage::new(w, h);
     if px.is_empty() {
         return out;
     }
     let n = px.len() as f64;
-    let (mx, my) = (
-        px.iter().map(|p| p.0 as f64).sum::<f64>() / n,
-        px.iter().map(|p| p.1 as f64).sum::<f64>() / n,
-    );
+    let (mx, my) = (px.iter().map(|p| p.0 as f64).sum::<f64>() / n, px.iter().map(|p| p.1 as f64).sum::<f64>() / n);
     let median_of = |mut v: Vec<f64>| {
         v.sort_by(f64::total_cmp);
         v[v.len() / 2]
@@ -124,13 +115,7 @@ pub struct SyntheticOptions {
 
 impl Default for SyntheticOptions {
     fn default() -> Self {
-        SyntheticOptions {
-            count: 8,
-            crop_px: 96,
-            focal_px: 910.0,
-            noise_mm: 1.5,
-            seed: 2022,
-        }
+        SyntheticOptions { count: 8, crop_px: 96, focal_px: 910.0, noise_mm: 1.5, seed: 2022 }
     }
 }
 
@@ -148,10 +133,7 @@ pub fn synthetic_fruits(o: &SyntheticOptions) -> Vec<Case> {
             // Silhouette semi-axes in px, limited so that the fruit fits the crop with a margin.
             let scale = (o.focal_px * r_mm / z0).min(0.42 * s as f64);
             let (a, b) = (scale, scale * aspect);
-            let (cx, cy) = (
-                s as f64 / 2.0 + rng.next_f64() - 0.5,
-                s as f64 / 2.0 + rng.next_f64() - 0.5,
-            );
+            let (cx, cy) = (s as f64 / 2.0 + rng.next_f64() - 0.5, s as f64 / 2.0 + rng.next_f64() - 0.5);
             let (tx, ty) = (0.1 * (rng.next_f64() - 0.5), 0.1 * (rng.next_f64() - 0.5));
             let relief = r_mm;
             let mut region = GrayImage::new(s, s);
@@ -169,13 +151,7 @@ pub fn synthetic_fruits(o: &SyntheticOptions) -> Vec<Case> {
                     }
                 }
             }
-            Case {
-                name: format!("synthetic_{i}"),
-                width: s,
-                height: s,
-                depth_mm: depth,
-                region,
-            }
+            Case { name: format!("synthetic_{i}"), width: s, height: s, depth_mm: depth, region }
         })
         .collect()
 }
@@ -208,9 +184,7 @@ pub fn find_valid_windows(map: &DepthMap, name: &str, window: u32, max_count: us
     while y + n <= h && out.len() < max_count {
         let mut x = 0;
         while x + n <= w && out.len() < max_count {
-            let free = taken
-                .iter()
-                .all(|&(tx, ty)| x + n <= tx || tx + n <= x || y + n <= ty || ty + n <= y);
+            let free = taken.iter().all(|&(tx, ty)| x + n <= tx || tx + n <= x || y + n <= ty || ty + n <= y);
             if free && missing(x, y) == 0 {
                 let (mut lo, mut hi) = (f32::MAX, f32::MIN);
                 for yy in y..y + n {
@@ -304,10 +278,7 @@ impl ExperimentTable {
                     Some(r) if r.mae_mm.is_nan() => s.push_str(" - |"),
                     Some(r) => {
                         let cov = if r.covered_px < r.hidden_px {
-                            format!(
-                                " [{:.0}% filled]",
-                                100.0 * r.covered_px as f64 / r.hidden_px.max(1) as f64
-                            )
+                            format!(" [{:.0}% filled]", 100.0 * r.covered_px as f64 / r.hidden_px.max(1) as f64)
                         } else {
                             String::new()
                         };
@@ -335,11 +306,7 @@ pub fn run_experiment(cases: &[Case], methods: &[Method], opts: &RestoreOptions)
                 .iter()
                 .zip(&hidden)
                 .map(|(c, hm)| {
-                    c.depth_mm
-                        .iter()
-                        .zip(hm.as_raw())
-                        .map(|(&d, &hv)| if hv != 0 { f32::NAN } else { d })
-                        .collect()
+                    c.depth_mm.iter().zip(hm.as_raw()).map(|(&d, &hv)| if hv != 0 { f32::NAN } else { d }).collect()
                 })
                 .collect();
             let boxes: Vec<BoxDepth> = cases
@@ -353,10 +320,7 @@ pub fn run_experiment(cases: &[Case], methods: &[Method], opts: &RestoreOptions)
                     region: &c.region,
                 })
                 .collect();
-            let o = RestoreOptions {
-                method: m,
-                ..opts.clone()
-            };
+            let o = RestoreOptions { method: m, ..opts.clone() };
             let (out, used) = restore_batch(&boxes, &o)?;
             if m == Method::Kriging {
                 backend = used.to_string();
@@ -398,11 +362,7 @@ pub fn run_experiment(cases: &[Case], methods: &[Method], opts: &RestoreOptions)
         rows.extend(per_scheme);
         rows.push(mean);
     }
-    Ok(ExperimentTable {
-        cases: cases.len(),
-        rows,
-        backend,
-    })
+    Ok(ExperimentTable { cases: cases.len(), rows, backend })
 }
 
 #[cfg(test)]
@@ -411,10 +371,7 @@ mod tests {
 
     #[test]
     fn schemes_hide_about_half() {
-        let cases = synthetic_fruits(&SyntheticOptions {
-            count: 3,
-            ..Default::default()
-        });
+        let cases = synthetic_fruits(&SyntheticOptions { count: 3, ..Default::default() });
         for c in &cases {
             let n = c.region.as_raw().iter().filter(|&&v| v != 0).count();
             assert!(n > 1000, "{n}");
@@ -424,12 +381,7 @@ mod tests {
                 let f = k as f64 / n as f64;
                 assert!((0.4..0.6).contains(&f), "{} {}: {f}", c.name, s.name());
                 // Only region pixels are hidden.
-                assert!(
-                    m.as_raw()
-                        .iter()
-                        .zip(c.region.as_raw())
-                        .all(|(&h, &r)| h == 0 || r != 0)
-                );
+                assert!(m.as_raw().iter().zip(c.region.as_raw()).all(|(&h, &r)| h == 0 || r != 0));
             }
         }
     }

@@ -38,11 +38,7 @@ pub struct Neighbours {
 
 impl Default for Neighbours {
     fn default() -> Self {
-        Neighbours {
-            idx: [0; MAX_K],
-            d2: [0.0; MAX_K],
-            len: 0,
-        }
+        Neighbours { idx: [0; MAX_K], d2: [0.0; MAX_K], len: 0 }
     }
 }
 
@@ -108,18 +104,7 @@ impl PointGrid {
             fill[c] += 1;
         }
         let cell_xy = items.iter().map(|&i| [xs[i as usize], ys[i as usize]]).collect();
-        PointGrid {
-            xs,
-            ys,
-            x0,
-            y0,
-            cell,
-            nx,
-            ny,
-            start,
-            cell_xy,
-            items,
-        }
+        PointGrid { xs, ys, x0, y0, cell, nx, ny, start, cell_xy, items }
     }
 
     /// Number of points.
@@ -169,11 +154,7 @@ impl PointGrid {
         let cx = fx.floor() as i64;
         let cy = fy.floor() as i64;
         // Rings needed to cover the whole grid from (cx, cy).
-        let rmax = [cx, self.nx - 1 - cx, cy, self.ny - 1 - cy]
-            .iter()
-            .map(|v| v.abs())
-            .max()
-            .unwrap_or(0);
+        let rmax = [cx, self.nx - 1 - cx, cy, self.ny - 1 - cy].iter().map(|v| v.abs()).max().unwrap_or(0);
         for r in 0..=rmax {
             let ylo = (cy - r).max(0);
             let yhi = (cy + r).min(self.ny - 1);
@@ -252,10 +233,8 @@ mod tests {
                 px.1.push(y as f64);
             }
         }
-        let rnd: (Vec<f64>, Vec<f64>) = (
-            (0..300).map(|_| rng.next_f64() * 100.0).collect(),
-            (0..300).map(|_| rng.next_f64() * 30.0).collect(),
-        );
+        let rnd: (Vec<f64>, Vec<f64>) =
+            ((0..300).map(|_| rng.next_f64() * 100.0).collect(), (0..300).map(|_| rng.next_f64() * 30.0).collect());
         for (xs, ys) in [px, rnd] {
             let g = PointGrid::new(xs.clone(), ys.clone());
             let mut nb = Neighbours::default();

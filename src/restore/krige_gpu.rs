@@ -50,15 +50,7 @@ struct Estimate {
 /// Kriges a batch of boxes on the GPU (one dispatch for all their targets). `opts.method` must be
 /// kriging and `opts.k` at most [`GPU_MAX_K`].
 pub fn restore_batch_gpu(ctx: &GpuContext, boxes: &[BoxDepth], opts: &RestoreOptions) -> Result<Vec<RestoredBox>> {
-    let GpuBatch {
-        k,
-        prepared,
-        centres,
-        vgs,
-        points,
-        targets,
-        nbrs,
-    } = gpu_inputs(boxes, opts)?;
+    let GpuBatch { k, prepared, centres, vgs, points, targets, nbrs } = gpu_inputs(boxes, opts)?;
     let est = solve_on_gpu(ctx, k, &vgs, &points, &targets, &nbrs)?;
     finish_batch(boxes, opts, k, prepared, centres, &est)
 }
@@ -79,10 +71,7 @@ fn gpu_inputs(boxes: &[BoxDepth], opts: &RestoreOptions) -> Result<GpuBatch> {
         return Err(Error::invalid("the GPU path runs kriging only"));
     }
     if opts.k == 0 || opts.k > GPU_MAX_K {
-        return Err(Error::invalid(format!(
-            "the GPU kernel supports k in 1..={GPU_MAX_K}, got {}",
-            opts.k
-        )));
+        return Err(Error::invalid(format!("the GPU kernel supports k in 1..={GPU_MAX_K}, got {}", opts.k)));
     }
     let k = opts.k;
     let mut prepared = Vec::with_capacity(boxes.len());
@@ -101,53 +90,20 @@ fn gpu_inputs(boxes: &[BoxDepth], opts: &RestoreOptions) -> Result<GpuBatch> {
             *d = *s as f32;
         }
         pp[3] = v.normaliser() as f32;
-        vgs.push(BoxVariogram {
-            model: v.kind().gpu_id(),
-            _pad: [0; 3],
-            p: pp,
-        });
+        vgs.push(BoxVariogram { model: v.kind().gpu_id(), _pad: [0; 3], p: pp });
         let c = p.centre();
         centres.push(c);
         let base = points.len() as u32;
         for (i, z) in p.data_z.iter().enumerate() {
-            points.push([
-                p.grid.x(i as u32) as f32,
-                p.grid.y(i as u32) as f32,
-                (z - c) as f32,
-                0.0,
-            ]);
+            points.push([p.grid.x(i as u32) as f32, p.grid.y(i as u32) as f32, (z - c) as f32, 0.0]);
         }
         let t0 = targets.len();
-        targets.resize(
-            t0 + p.targets.len(),
-            Target {
-                x: 0.0,
-                y: 0.0,
-                box_id: bi as u32,
-                n: 0,
-            },
-        );
+        targets.resize(t0 + p.targets.len(), Target { x: 0.0, y: 0.0, box_id: bi as u32, n: 0 });
         nbrs.resize((t0 + p.targets.len()) * k, 0);
-        neighbour_lists(
-            &p,
-            k,
-            opts.radius_px,
-            base,
-            opts.threads,
-            &mut targets[t0..],
-            &mut nbrs[t0 * k..],
-        );
+        neighbour_lists(&p, k, opts.radius_px, base, opts.threads, &mut targets[t0..], &mut nbrs[t0 * k..]);
         prepared.push((p, fit));
     }
-    Ok(GpuBatch {
-        k,
-        prepared,
-        centres,
-        vgs,
-        points,
-        targets,
-        nbrs,
-    })
+    Ok(GpuBatch { k, prepared, centres, vgs, points, targets, nbrs })
 }
 
 fn finish_batch(
@@ -169,11 +125,7 @@ fn finish_batch(
                 if e.flags & NO_NEIGHBOURS as u32 != 0 {
                     (f64::NAN, f64::NAN, NO_NEIGHBOURS)
                 } else {
-                    (
-                        e.value as f64 + c,
-                        e.variance as f64,
-                        (e.flags & 0x3f) as u8 | ESTIMATED,
-                    )
+                    (e.value as f64 + c, e.variance as f64, (e.flags & 0x3f) as u8 | ESTIMATED)
                 }
             })
             .collect();
@@ -209,18 +161,8 @@ pub const F64_CHECK: u32 = 64;
 /// How many targets of a GPU batch the kernel handed back for an f64 solve (diagnostics and tests):
 /// runs [`restore_batch_gpu`]'s kernel alone and counts [`F64_CHECK`] flags.
 pub fn count_f64_checks(ctx: &GpuContext, boxes: &[BoxDepth], opts: &RestoreOptions) -> Result<usize> {
-    let GpuBatch {
-        k,
-        vgs,
-        points,
-        targets,
-        nbrs,
-        ..
-    } = gpu_inputs(boxes, opts)?;
-    Ok(solve_on_gpu(ctx, k, &vgs, &points, &targets, &nbrs)?
-        .iter()
-        .filter(|e| e.flags & F64_CHECK != 0)
-        .count())
+    let GpuBatch { k, vgs, points, targets, nbrs, .. } = gpu_inputs(boxes, opts)?;
+    Ok(solve_on_gpu(ctx, k, &vgs, &points, &targets, &nbrs)?.iter().filter(|e| e.flags & F64_CHECK != 0).count())
 }
 
 /// Fills each target's position, neighbour count and neighbour list (global point indices, `base`
@@ -255,12 +197,7 @@ fn neighbour_lists(
     }
     let chunk = p.targets.len().div_ceil(threads);
     std::thread::scope(|s| {
-        for ((ts, tg), nl) in p
-            .targets
-            .chunks(chunk)
-            .zip(targets.chunks_mut(chunk))
-            .zip(nbrs.chunks_mut(chunk * k))
-        {
+        for ((ts, tg), nl) in p.targets.chunks(chunk).zip(targets.chunks_mut(chunk)).zip(nbrs.chunks_mut(chunk * k)) {
             s.spawn(move || run(ts, tg, nl));
         }
     });
@@ -299,24 +236,13 @@ fn solve_on_gpu(
         ],
         &[],
     )?;
-    let params = Params {
-        n_targets: n as u32,
-        k: k as u32,
-        _pad: [0; 2],
-    };
-    let ubuf = ctx.buffer(
-        "krige.params",
-        16,
-        wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
-    )?;
+    let params = Params { n_targets: n as u32, k: k as u32, _pad: [0; 2] };
+    let ubuf = ctx.buffer("krige.params", 16, wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST)?;
     ctx.queue.write_buffer(&ubuf, 0, bytemuck::bytes_of(&params));
     let bbox = ctx.storage_with("krige.boxes", vgs)?;
     // A batch whose boxes have no data at all still needs a non-empty points buffer.
     let pts_fallback = [[0.0f32; 4]];
-    let bpts = ctx.storage_with(
-        "krige.points",
-        if points.is_empty() { &pts_fallback[..] } else { points },
-    )?;
+    let bpts = ctx.storage_with("krige.points", if points.is_empty() { &pts_fallback[..] } else { points })?;
     let btg = ctx.storage_with("krige.targets", targets)?;
     let bnb = ctx.storage_with("krige.neighbours", nbrs)?;
     let out_bytes = (n * std::mem::size_of::<Estimate>()) as u64;
@@ -337,9 +263,6 @@ fn solve_on_gpu(
     let mut enc = ctx.encoder();
     ctx.dispatch(&mut enc, &kernel, &bind, (n as u32).div_ceil(64));
     let read = ctx.submit_and_read(enc, &[(&bout, out_bytes)])?;
-    let raw = read
-        .into_iter()
-        .next()
-        .ok_or_else(|| Error::Gpu("no read-back".into()))?;
+    let raw = read.into_iter().next().ok_or_else(|| Error::Gpu("no read-back".into()))?;
     Ok(bytemuck::pod_collect_to_vec(&raw))
 }

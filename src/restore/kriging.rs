@@ -69,12 +69,7 @@ pub struct Workspace {
 
 impl Default for Workspace {
     fn default() -> Self {
-        Workspace {
-            a: vec![0.0; N1 * N1],
-            rhs: vec![0.0; N1],
-            x: vec![0.0; N1],
-            b0: vec![0.0; N1],
-        }
+        Workspace { a: vec![0.0; N1 * N1], rhs: vec![0.0; N1], x: vec![0.0; N1], b0: vec![0.0; N1] }
     }
 }
 
@@ -173,9 +168,7 @@ impl GammaTable {
     pub fn new(v: &Variogram, max_d2: usize) -> Self {
         let s = v.normaliser();
         let inv_s = 1.0 / s;
-        let lut = (0..=max_d2.min(1 << 16))
-            .map(|d2| v.gamma((d2 as f64).sqrt()) * inv_s)
-            .collect();
+        let lut = (0..=max_d2.min(1 << 16)).map(|d2| v.gamma((d2 as f64).sqrt()) * inv_s).collect();
         GammaTable { v: *v, s, inv_s, lut }
     }
 
@@ -183,11 +176,7 @@ impl GammaTable {
     #[inline]
     pub fn at_d2(&self, d2: f64) -> f64 {
         let i = d2 as usize;
-        if i < self.lut.len() && i as f64 == d2 {
-            self.lut[i]
-        } else {
-            self.v.gamma(d2.sqrt()) * self.inv_s
-        }
+        if i < self.lut.len() && i as f64 == d2 { self.lut[i] } else { self.v.gamma(d2.sqrt()) * self.inv_s }
     }
 
     /// The normaliser s (mm²).
@@ -201,12 +190,7 @@ impl GammaTable {
 pub fn krige_one(grid: &PointGrid, z: &[f64], nb: &Neighbours, g: &GammaTable, ws: &mut Workspace) -> Estimate {
     let n = nb.len;
     if n == 0 {
-        return Estimate {
-            value: f64::NAN,
-            variance: f64::NAN,
-            neighbours: 0,
-            flags: NO_NEIGHBOURS,
-        };
+        return Estimate { value: f64::NAN, variance: f64::NAN, neighbours: 0, flags: NO_NEIGHBOURS };
     }
     let s = g.s;
     let m = n + 1;
@@ -228,12 +212,7 @@ pub fn krige_one(grid: &PointGrid, z: &[f64], nb: &Neighbours, g: &GammaTable, w
         if delta > REG_MAX * 1.0001 {
             let mean = (0..n).map(|i| z[nb.idx[i] as usize]).sum::<f64>() / n as f64;
             let var = (0..n).map(|i| ws.b0[i]).sum::<f64>() / n as f64 * s;
-            return Estimate {
-                value: mean,
-                variance: var,
-                neighbours: n as u32,
-                flags: flags | FALLBACK_MEAN,
-            };
+            return Estimate { value: mean, variance: var, neighbours: n as u32, flags: flags | FALLBACK_MEAN };
         }
     }
     let mut est = 0.0;
@@ -242,12 +221,7 @@ pub fn krige_one(grid: &PointGrid, z: &[f64], nb: &Neighbours, g: &GammaTable, w
         est += ws.x[i] * z[nb.idx[i] as usize];
         var += ws.x[i] * ws.b0[i];
     }
-    Estimate {
-        value: est,
-        variance: (var * s).max(0.0),
-        neighbours: n as u32,
-        flags,
-    }
+    Estimate { value: est, variance: (var * s).max(0.0), neighbours: n as u32, flags }
 }
 
 fn build(grid: &PointGrid, nb: &Neighbours, gt: &GammaTable, delta: f64, a: &mut [f64]) {
@@ -298,11 +272,7 @@ pub fn krige_points(
 ) -> Vec<Estimate> {
     let n = data_x.len().min(data_y.len()).min(data_z.len());
     let grid = PointGrid::new(data_x[..n].to_vec(), data_y[..n].to_vec());
-    let centre = if n > 0 {
-        data_z[..n].iter().sum::<f64>() / n as f64
-    } else {
-        0.0
-    };
+    let centre = if n > 0 { data_z[..n].iter().sum::<f64>() / n as f64 } else { 0.0 };
     let zc: Vec<f64> = data_z[..n].iter().map(|z| z - centre).collect();
     let mut ws = Workspace::default();
     let mut nb = Neighbours::default();
@@ -337,11 +307,7 @@ mod tests {
             }
         }
         let zs = vec![812.5; xs.len()];
-        let v = Variogram::Exponential {
-            psill: 20.0,
-            range: 10.0,
-            nugget: 0.5,
-        };
+        let v = Variogram::Exponential { psill: 20.0, range: 10.0, nugget: 0.5 };
         let out = krige_points(&xs, &ys, &zs, &[4.0, 5.0], &[4.0, 7.0], &v, &LocalOptions::default());
         for e in &out {
             assert!((e.value - 812.5).abs() < 1e-9, "{e:?}");
@@ -355,10 +321,7 @@ mod tests {
         let xs = [0.0, 0.0, 1.0, 2.0];
         let ys = [0.0, 0.0, 0.0, 0.0];
         let zs = [1.0, 3.0, 2.0, 2.0];
-        let v = Variogram::Linear {
-            slope: 1.0,
-            nugget: 0.0,
-        };
+        let v = Variogram::Linear { slope: 1.0, nugget: 0.0 };
         let e = krige_points(&xs, &ys, &zs, &[0.5], &[1.0], &v, &LocalOptions::default())[0];
         assert!(e.value.is_finite() && e.variance.is_finite());
         assert!(e.flags & REGULARISED != 0, "{e:?}");
@@ -373,22 +336,12 @@ mod tests {
             &[10.0],
             &[0.0],
             &Variogram::fallback(),
-            &LocalOptions {
-                k: 4,
-                radius_px: Some(3.0),
-            },
+            &LocalOptions { k: 4, radius_px: Some(3.0) },
         )[0];
         assert_eq!(e.flags, NO_NEIGHBOURS);
         assert!(e.value.is_nan());
-        let one = krige_points(
-            &[0.0],
-            &[0.0],
-            &[5.0],
-            &[10.0],
-            &[0.0],
-            &Variogram::fallback(),
-            &LocalOptions::default(),
-        );
+        let one =
+            krige_points(&[0.0], &[0.0], &[5.0], &[10.0], &[0.0], &Variogram::fallback(), &LocalOptions::default());
         assert_eq!(one[0].value, 5.0);
     }
 }

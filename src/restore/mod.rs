@@ -273,11 +273,7 @@ pub(crate) struct Prepared {
 
 impl Prepared {
     pub fn centre(&self) -> f64 {
-        if self.data_z.is_empty() {
-            0.0
-        } else {
-            self.data_z.iter().sum::<f64>() / self.data_z.len() as f64
-        }
+        if self.data_z.is_empty() { 0.0 } else { self.data_z.iter().sum::<f64>() / self.data_z.len() as f64 }
     }
 }
 
@@ -384,12 +380,7 @@ fn median(v: &mut [f32]) -> f32 {
 /// The variogram of a prepared box according to `choice`.
 pub(crate) fn box_variogram(p: &Prepared, opts: &RestoreOptions) -> VariogramFit {
     if let VariogramChoice::Fixed(v) = &opts.variogram {
-        return VariogramFit {
-            variogram: *v,
-            r2: None,
-            fallback: None,
-            empirical: Default::default(),
-        };
+        return VariogramFit { variogram: *v, r2: None, fallback: None, empirical: Default::default() };
     }
     let xs: Vec<f64> = (0..p.grid.len() as u32).map(|i| p.grid.x(i)).collect();
     let ys: Vec<f64> = (0..p.grid.len() as u32).map(|i| p.grid.y(i)).collect();
@@ -491,11 +482,7 @@ pub(crate) fn krige_prepared_cpu(
 
 /// `0` = all available cores.
 pub(crate) fn resolve_threads(threads: usize) -> usize {
-    if threads > 0 {
-        threads
-    } else {
-        std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)
-    }
+    if threads > 0 { threads } else { std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1) }
 }
 
 /// Restores one box on the CPU with `opts.method` (the reference path; `opts.backend` is ignored).
@@ -507,10 +494,7 @@ pub fn restore_box_cpu(b: &BoxDepth, opts: &RestoreOptions) -> Result<RestoredBo
 
 fn restore_checked_cpu(b: &BoxDepth, opts: &RestoreOptions) -> RestoredBox {
     let p = prepare(b, opts);
-    let local = LocalOptions {
-        k: opts.k,
-        radius_px: opts.radius_px,
-    };
+    let local = LocalOptions { k: opts.k, radius_px: opts.radius_px };
     match opts.method {
         Method::Kriging => {
             let fit = box_variogram(&p, opts);
@@ -541,18 +525,9 @@ pub fn restore_batch(boxes: &[BoxDepth], opts: &RestoreOptions) -> Result<(Vec<R
     if use_gpu {
         let ctx = crate::gpu::GpuContext::shared()?;
         let out = krige_gpu::restore_batch_gpu(ctx, boxes, opts)?;
-        return Ok((
-            out,
-            BackendUsed {
-                backend: "gpu".into(),
-                adapter: ctx.adapter_name(),
-            },
-        ));
+        return Ok((out, BackendUsed { backend: "gpu".into(), adapter: ctx.adapter_name() }));
     }
-    Ok((
-        boxes.iter().map(|b| restore_checked_cpu(b, opts)).collect(),
-        BackendUsed::cpu(),
-    ))
+    Ok((boxes.iter().map(|b| restore_checked_cpu(b, opts)).collect(), BackendUsed::cpu()))
 }
 
 #[cfg(test)]
@@ -574,50 +549,14 @@ mod tests {
     fn bad_sizes_are_errors() {
         let m = full(4, 4);
         let d = vec![500.0f32; 15];
-        let b = BoxDepth {
-            width: 4,
-            height: 4,
-            depth_mm: &d,
-            observed: &m,
-            region: &m,
-        };
+        let b = BoxDepth { width: 4, height: 4, depth_mm: &d, observed: &m, region: &m };
         assert!(restore_box_cpu(&b, &RestoreOptions::default()).is_err());
         let d = vec![500.0f32; 16];
         let small = full(3, 4);
-        let b = BoxDepth {
-            width: 4,
-            height: 4,
-            depth_mm: &d,
-            observed: &small,
-            region: &m,
-        };
+        let b = BoxDepth { width: 4, height: 4, depth_mm: &d, observed: &small, region: &m };
         assert!(restore_box_cpu(&b, &RestoreOptions::default()).is_err());
-        let b = BoxDepth {
-            width: 4,
-            height: 4,
-            depth_mm: &d,
-            observed: &m,
-            region: &m,
-        };
-        assert!(
-            restore_box_cpu(
-                &b,
-                &RestoreOptions {
-                    k: 0,
-                    ..Default::default()
-                }
-            )
-            .is_err()
-        );
-        assert!(
-            restore_box_cpu(
-                &b,
-                &RestoreOptions {
-                    k: 65,
-                    ..Default::default()
-                }
-            )
-            .is_err()
-        );
+        let b = BoxDepth { width: 4, height: 4, depth_mm: &d, observed: &m, region: &m };
+        assert!(restore_box_cpu(&b, &RestoreOptions { k: 0, ..Default::default() }).is_err());
+        assert!(restore_box_cpu(&b, &RestoreOptions { k: 65, ..Default::default() }).is_err());
     }
 }

@@ -69,13 +69,8 @@ pub enum ModelKind {
 
 impl ModelKind {
     /// All five families.
-    pub const ALL: [ModelKind; 5] = [
-        ModelKind::Spherical,
-        ModelKind::Exponential,
-        ModelKind::Gaussian,
-        ModelKind::Linear,
-        ModelKind::Power,
-    ];
+    pub const ALL: [ModelKind; 5] =
+        [ModelKind::Spherical, ModelKind::Exponential, ModelKind::Gaussian, ModelKind::Linear, ModelKind::Power];
 
     /// PyKrige's name of the model.
     pub fn name(self) -> &'static str {
@@ -175,11 +170,7 @@ impl Variogram {
             Variogram::Exponential { psill, range, nugget } => exponential(h, psill, range, nugget),
             Variogram::Gaussian { psill, range, nugget } => gaussian(h, psill, range, nugget),
             Variogram::Linear { slope, nugget } => linear(h, slope, nugget),
-            Variogram::Power {
-                scale,
-                exponent,
-                nugget,
-            } => power(h, scale, exponent, nugget),
+            Variogram::Power { scale, exponent, nugget } => power(h, scale, exponent, nugget),
         }
     }
 
@@ -202,11 +193,7 @@ impl Variogram {
             | Variogram::Exponential { psill, range, nugget }
             | Variogram::Gaussian { psill, range, nugget } => vec![psill, range, nugget],
             Variogram::Linear { slope, nugget } => vec![slope, nugget],
-            Variogram::Power {
-                scale,
-                exponent,
-                nugget,
-            } => vec![scale, exponent, nugget],
+            Variogram::Power { scale, exponent, nugget } => vec![scale, exponent, nugget],
         }
     }
 
@@ -222,35 +209,14 @@ impl Variogram {
             )));
         }
         if p.iter().any(|v| !v.is_finite() || *v < 0.0) {
-            return Err(crate::Error::invalid(format!(
-                "variogram parameters must be finite and >= 0, got {p:?}"
-            )));
+            return Err(crate::Error::invalid(format!("variogram parameters must be finite and >= 0, got {p:?}")));
         }
         let v = match kind {
-            ModelKind::Spherical => Variogram::Spherical {
-                psill: p[0],
-                range: p[1],
-                nugget: p[2],
-            },
-            ModelKind::Exponential => Variogram::Exponential {
-                psill: p[0],
-                range: p[1],
-                nugget: p[2],
-            },
-            ModelKind::Gaussian => Variogram::Gaussian {
-                psill: p[0],
-                range: p[1],
-                nugget: p[2],
-            },
-            ModelKind::Linear => Variogram::Linear {
-                slope: p[0],
-                nugget: p[1],
-            },
-            ModelKind::Power => Variogram::Power {
-                scale: p[0],
-                exponent: p[1],
-                nugget: p[2],
-            },
+            ModelKind::Spherical => Variogram::Spherical { psill: p[0], range: p[1], nugget: p[2] },
+            ModelKind::Exponential => Variogram::Exponential { psill: p[0], range: p[1], nugget: p[2] },
+            ModelKind::Gaussian => Variogram::Gaussian { psill: p[0], range: p[1], nugget: p[2] },
+            ModelKind::Linear => Variogram::Linear { slope: p[0], nugget: p[1] },
+            ModelKind::Power => Variogram::Power { scale: p[0], exponent: p[1], nugget: p[2] },
         };
         match v {
             Variogram::Spherical { range, .. }
@@ -282,10 +248,7 @@ impl Variogram {
     /// fewer than three usable lag bins): linear, slope 1 mm²/px, no nugget. With it, kriging weights
     /// are those of an unbiased distance-based interpolator and constant depth is reproduced exactly.
     pub fn fallback() -> Self {
-        Variogram::Linear {
-            slope: 1.0,
-            nugget: 0.0,
-        }
+        Variogram::Linear { slope: 1.0, nugget: 0.0 }
     }
 }
 
@@ -304,12 +267,7 @@ pub struct EmpiricalOptions {
 
 impl Default for EmpiricalOptions {
     fn default() -> Self {
-        EmpiricalOptions {
-            n_lags: 12,
-            max_lag_px: None,
-            max_pairs: 200_000,
-            seed: 0x5eed_c17c,
-        }
+        EmpiricalOptions { n_lags: 12, max_lag_px: None, max_pairs: 200_000, seed: 0x5eed_c17c }
     }
 }
 
@@ -374,10 +332,7 @@ pub fn empirical(xs: &[f64], ys: &[f64], zs: &[f64], opts: &EmpiricalOptions) ->
         y1 = y1.max(ys[i]);
     }
     let diag = ((x1 - x0).powi(2) + (y1 - y0).powi(2)).sqrt();
-    let max_lag = opts
-        .max_lag_px
-        .filter(|m| m.is_finite() && *m > 0.0)
-        .unwrap_or(diag / 2.0);
+    let max_lag = opts.max_lag_px.filter(|m| m.is_finite() && *m > 0.0).unwrap_or(diag / 2.0);
     if max_lag <= 0.0 {
         return Empirical::default();
     }
@@ -415,11 +370,7 @@ pub fn empirical(xs: &[f64], ys: &[f64], zs: &[f64], opts: &EmpiricalOptions) ->
             }
         }
     }
-    let mut e = Empirical {
-        max_lag_px: max_lag,
-        sampled,
-        ..Default::default()
-    };
+    let mut e = Empirical { max_lag_px: max_lag, sampled, ..Default::default() };
     for b in 0..n_lags {
         if cnt[b] > 0 {
             e.lag_px.push(sum_h[b] / cnt[b] as f64);
@@ -447,11 +398,7 @@ pub struct VariogramFit {
 /// Weights of the least-squares fit: pairs in the bin divided by its mean lag (short lags, which
 /// local kriging depends on, weigh most).
 fn weights(e: &Empirical) -> Vec<f64> {
-    e.lag_px
-        .iter()
-        .zip(&e.pairs)
-        .map(|(h, n)| *n as f64 / h.max(1e-9))
-        .collect()
+    e.lag_px.iter().zip(&e.pairs).map(|(h, n)| *n as f64 / h.max(1e-9)).collect()
 }
 
 /// Weighted LS of γ ≈ a·f + c with a ≥ 0, c ≥ 0; returns (a, c, sse).
@@ -480,11 +427,11 @@ fn ls_two(f: &[f64], g: &[f64], w: &[f64]) -> (f64, f64, f64) {
         cands.push((0.0, (sg / sw).max(0.0)));
     }
     let sse = |a: f64, c: f64| (0..f.len()).map(|i| w[i] * (g[i] - a * f[i] - c).powi(2)).sum::<f64>();
-    cands
-        .into_iter()
-        .map(|(a, c)| (a, c, sse(a, c)))
-        .min_by(|p, q| p.2.total_cmp(&q.2))
-        .unwrap_or((0.0, 0.0, f64::INFINITY))
+    cands.into_iter().map(|(a, c)| (a, c, sse(a, c))).min_by(|p, q| p.2.total_cmp(&q.2)).unwrap_or((
+        0.0,
+        0.0,
+        f64::INFINITY,
+    ))
 }
 
 /// Fits one model family to an empirical semivariogram by weighted least squares (weights: pairs /
@@ -552,27 +499,11 @@ pub fn fit(e: &Empirical, kind: ModelKind) -> Option<(Variogram, f64)> {
         (t, a, c)
     };
     let v = match kind {
-        ModelKind::Spherical => Variogram::Spherical {
-            psill: a,
-            range: t,
-            nugget: c,
-        },
-        ModelKind::Exponential => Variogram::Exponential {
-            psill: a,
-            range: t,
-            nugget: c,
-        },
-        ModelKind::Gaussian => Variogram::Gaussian {
-            psill: a,
-            range: t,
-            nugget: c,
-        },
+        ModelKind::Spherical => Variogram::Spherical { psill: a, range: t, nugget: c },
+        ModelKind::Exponential => Variogram::Exponential { psill: a, range: t, nugget: c },
+        ModelKind::Gaussian => Variogram::Gaussian { psill: a, range: t, nugget: c },
         ModelKind::Linear => Variogram::Linear { slope: a, nugget: c },
-        ModelKind::Power => Variogram::Power {
-            scale: a,
-            exponent: t,
-            nugget: c,
-        },
+        ModelKind::Power => Variogram::Power { scale: a, exponent: t, nugget: c },
     };
     if v.gamma(hmax) <= 0.0 {
         return None;
@@ -594,11 +525,7 @@ pub fn r_squared(e: &Empirical, v: &Variogram) -> f64 {
         ss_tot += wi * (g - mean).powi(2);
     }
     if ss_tot <= 0.0 {
-        return if ss_res <= 1e-12 * sw * mean.max(1.0).powi(2) {
-            1.0
-        } else {
-            0.0
-        };
+        return if ss_res <= 1e-12 * sw * mean.max(1.0).powi(2) { 1.0 } else { 0.0 };
     }
     1.0 - ss_res / ss_tot
 }
@@ -616,12 +543,7 @@ pub fn fit_best(e: &Empirical, kinds: &[ModelKind]) -> VariogramFit {
         }
     }
     match best {
-        Some((v, r2)) => VariogramFit {
-            variogram: v,
-            r2: Some(r2),
-            fallback: None,
-            empirical: e.clone(),
-        },
+        Some((v, r2)) => VariogramFit { variogram: v, r2: Some(r2), fallback: None, empirical: e.clone() },
         None => VariogramFit {
             variogram: Variogram::fallback(),
             r2: None,
@@ -647,11 +569,7 @@ mod tests {
         assert!((gaussian(4.0, 1.0, 7.0, 0.0) - (1.0 - (-1.0f64).exp())).abs() < 1e-12);
         assert_eq!(linear(3.0, 2.0, 1.0), 7.0);
         assert_eq!(power(4.0, 2.0, 0.5, 1.0), 5.0);
-        let v = Variogram::Spherical {
-            psill: 2.0,
-            range: 10.0,
-            nugget: 0.5,
-        };
+        let v = Variogram::Spherical { psill: 2.0, range: 10.0, nugget: 0.5 };
         assert_eq!(v.gamma(0.0), 0.0);
         assert_eq!(v.gamma_model(0.0), 0.5);
         assert_eq!(Variogram::from_params(ModelKind::Spherical, &v.params()).unwrap(), v);
@@ -676,30 +594,11 @@ mod tests {
     #[test]
     fn fit_recovers_exact_models() {
         for v in [
-            Variogram::Spherical {
-                psill: 30.0,
-                range: 15.0,
-                nugget: 2.0,
-            },
-            Variogram::Exponential {
-                psill: 10.0,
-                range: 12.0,
-                nugget: 1.0,
-            },
-            Variogram::Gaussian {
-                psill: 50.0,
-                range: 20.0,
-                nugget: 0.5,
-            },
-            Variogram::Linear {
-                slope: 3.0,
-                nugget: 1.0,
-            },
-            Variogram::Power {
-                scale: 0.7,
-                exponent: 1.5,
-                nugget: 0.2,
-            },
+            Variogram::Spherical { psill: 30.0, range: 15.0, nugget: 2.0 },
+            Variogram::Exponential { psill: 10.0, range: 12.0, nugget: 1.0 },
+            Variogram::Gaussian { psill: 50.0, range: 20.0, nugget: 0.5 },
+            Variogram::Linear { slope: 3.0, nugget: 1.0 },
+            Variogram::Power { scale: 0.7, exponent: 1.5, nugget: 0.2 },
         ] {
             let (f, r2) = fit(&emp_of(&v), v.kind()).unwrap();
             assert!(r2 > 0.999_999, "{v:?} -> {f:?} r2 {r2}");
@@ -711,12 +610,7 @@ mod tests {
 
     #[test]
     fn degenerate_gives_fallback() {
-        let e = empirical(
-            &[1.0, 2.0, 3.0, 4.0],
-            &[0.0; 4],
-            &[5.0; 4],
-            &EmpiricalOptions::default(),
-        );
+        let e = empirical(&[1.0, 2.0, 3.0, 4.0], &[0.0; 4], &[5.0; 4], &EmpiricalOptions::default());
         let f = fit_best(&e, &ModelKind::ALL);
         assert_eq!(f.variogram, Variogram::fallback());
         assert!(f.fallback.is_some());
@@ -729,10 +623,7 @@ mod tests {
         let xs: Vec<f64> = (0..40).map(|i| (i % 8) as f64).collect();
         let ys: Vec<f64> = (0..40).map(|i| (i / 8) as f64).collect();
         let zs: Vec<f64> = xs.iter().map(|x| 2.0 * x).collect();
-        let opts = EmpiricalOptions {
-            max_lag_px: Some(100.0),
-            ..Default::default()
-        };
+        let opts = EmpiricalOptions { max_lag_px: Some(100.0), ..Default::default() };
         let e = empirical(&xs, &ys, &zs, &opts);
         assert_eq!(e.pairs.iter().sum::<u64>(), 40 * 39 / 2);
         assert!(!e.sampled);

@@ -164,15 +164,7 @@ mod tests {
                 }
             }
         }
-        (0..w * h)
-            .map(|i| {
-                if m[i] == value {
-                    find(&mut parent, i as u32)
-                } else {
-                    NO_LABEL
-                }
-            })
-            .collect()
+        (0..w * h).map(|i| if m[i] == value { find(&mut parent, i as u32) } else { NO_LABEL }).collect()
     }
 
     #[test]

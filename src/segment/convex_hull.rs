@@ -97,11 +97,7 @@ pub fn hull_row(v: &[(i32, i32)], y: i32, width: u32) -> (i32, i32) {
         2 => {
             let (a, c) = (v[0], v[1]);
             if a.1 == c.1 {
-                return if y == a.1 as i64 {
-                    (a.0.min(c.0), a.0.max(c.0))
-                } else {
-                    (0, -1)
-                };
+                return if y == a.1 as i64 { (a.0.min(c.0), a.0.max(c.0)) } else { (0, -1) };
             }
             if y < a.1.min(c.1) as i64 || y > a.1.max(c.1) as i64 {
                 return (0, -1);
@@ -176,11 +172,7 @@ mod tests {
                 for y in 0..h {
                     for x in 0..w {
                         let inside = inside_hull(&v, (x as i32, y as i32));
-                        assert_eq!(
-                            hm.get_pixel(x, y)[0] != 0,
-                            inside,
-                            "{w}x{h} d{density} ({x},{y}) hull {v:?}"
-                        );
+                        assert_eq!(hm.get_pixel(x, y)[0] != 0, inside, "{w}x{h} d{density} ({x},{y}) hull {v:?}");
                         if m.get_pixel(x, y)[0] != 0 {
                             assert!(inside, "region pixel outside its hull");
                         }

@@ -72,9 +72,7 @@ fn layout(plan: &[PlannedBox], params: &SegmentParams) -> Result<Layout> {
     for (bi, p) in plan.iter().enumerate() {
         let (w, h) = (p.crop.w, p.crop.h);
         if w >= 16384 || h >= 16384 {
-            return Err(Error::invalid(format!(
-                "box {bi}: crop {w}x{h} exceeds the GPU path's 16383 px per side"
-            )));
+            return Err(Error::invalid(format!("box {bi}: crop {w}x{h} exceeds the GPU path's 16383 px per side")));
         }
         let tiles = (w * h).div_ceil(PIXEL_TILE);
         let row_tiles = h.div_ceil(ROW_TILE);
@@ -95,12 +93,9 @@ fn layout(plan: &[PlannedBox], params: &SegmentParams) -> Result<Layout> {
             pad: [0; 4],
         });
         l.tile_box.extend(std::iter::repeat_n(bi as u32, tiles as usize));
-        l.row_tile_box
-            .extend(std::iter::repeat_n(bi as u32, row_tiles as usize));
-        l.n_pixels = l
-            .n_pixels
-            .checked_add(w * h)
-            .ok_or_else(|| Error::invalid("batch too large for 32-bit pixel indices"))?;
+        l.row_tile_box.extend(std::iter::repeat_n(bi as u32, row_tiles as usize));
+        l.n_pixels =
+            l.n_pixels.checked_add(w * h).ok_or_else(|| Error::invalid("batch too large for 32-bit pixel indices"))?;
         l.n_rows += h;
         l.hull_slots += 4 * h + 4;
         for s in 0..n_steps {
@@ -168,11 +163,7 @@ fn encode(ctx: &GpuContext, key: &str, list: &[Dispatch]) -> Result<wgpu::Comman
         let o = k * UNIFORM_STRIDE as usize;
         uniforms[o..o + std::mem::size_of::<Pass>()].copy_from_slice(bytemuck::bytes_of(&d.pass));
     }
-    let ubuf = ctx.buffer(
-        key,
-        uniforms.len() as u64,
-        wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
-    )?;
+    let ubuf = ctx.buffer(key, uniforms.len() as u64, wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST)?;
     ctx.queue.write_buffer(&ubuf, 0, &uniforms);
     let mut enc = ctx.encoder();
     ctx.scoped(|| {
@@ -224,10 +215,7 @@ fn segment_chunk(
         for y in p.crop.y..p.crop.y + p.crop.h {
             let row =
                 &raw[(y as usize * fw + p.crop.x as usize) * 3..(y as usize * fw + (p.crop.x + p.crop.w) as usize) * 3];
-            rgb.extend(
-                row.chunks_exact(3)
-                    .map(|c| c[0] as u32 | (c[1] as u32) << 8 | (c[2] as u32) << 16),
-            );
+            rgb.extend(row.chunks_exact(3).map(|c| c[0] as u32 | (c[1] as u32) << 8 | (c[2] as u32) << 16));
         }
     }
 
@@ -323,11 +311,7 @@ fn segment_chunk(
     });
     for (s, step) in params.morphology.iter().enumerate() {
         for dilate in super::morphology::morph_passes(step.op, step.iterations) {
-            let pass = Pass {
-                step: s as u32,
-                mode: dilate as u32,
-                ..base
-            };
+            let pass = Pass { step: s as u32, mode: dilate as u32, ..base };
             let bufs = |tiles: &wgpu::Buffer| {
                 vec![
                     b_boxes.clone(),
@@ -342,10 +326,7 @@ fn segment_chunk(
             list.push(Dispatch {
                 kernel: k_runs.clone(),
                 buffers: bufs(&b_rtiles),
-                pass: Pass {
-                    n_tiles: n_row_tiles,
-                    ..pass
-                },
+                pass: Pass { n_tiles: n_row_tiles, ..pass },
                 groups: n_row_tiles,
                 clear_before: vec![],
             });
@@ -360,11 +341,7 @@ fn segment_chunk(
         }
     }
     let uf = |list: &mut Vec<Dispatch>, src: &wgpu::Buffer, value: u32, conn: u32| {
-        let pass = Pass {
-            value,
-            mode: conn,
-            ..base
-        };
+        let pass = Pass { value, mode: conn, ..base };
         for k in [&k_init, &k_merge, &k_comp] {
             list.push(Dispatch {
                 kernel: k.clone(),
@@ -391,11 +368,7 @@ fn segment_chunk(
                 ],
                 pass: base,
                 groups: pixel_groups,
-                clear_before: if first {
-                    vec![(b_flag.clone(), px_bytes)]
-                } else {
-                    vec![]
-                },
+                clear_before: if first { vec![(b_flag.clone(), px_bytes)] } else { vec![] },
             });
         }
         std::mem::swap(&mut cur, &mut other);
@@ -418,11 +391,7 @@ fn segment_chunk(
                 ],
                 pass: base,
                 groups: pixel_groups,
-                clear_before: if first {
-                    vec![(b_runs.clone(), px_bytes)]
-                } else {
-                    vec![]
-                },
+                clear_before: if first { vec![(b_runs.clone(), px_bytes)] } else { vec![] },
             });
         }
         std::mem::swap(&mut cur, &mut other);
@@ -442,10 +411,7 @@ fn segment_chunk(
     list.push(Dispatch {
         kernel: k_ext,
         buffers: hull_bufs(&b_rtiles),
-        pass: Pass {
-            n_tiles: n_row_tiles,
-            ..base
-        },
+        pass: Pass { n_tiles: n_row_tiles, ..base },
         groups: n_row_tiles,
         clear_before: vec![],
     });
@@ -459,10 +425,7 @@ fn segment_chunk(
     list.push(Dispatch {
         kernel: k_hrows,
         buffers: hull_bufs(&b_rtiles),
-        pass: Pass {
-            n_tiles: n_row_tiles,
-            ..base
-        },
+        pass: Pass { n_tiles: n_row_tiles, ..base },
         groups: n_row_tiles,
         clear_before: vec![],
     });
@@ -475,14 +438,8 @@ fn segment_chunk(
     });
 
     let enc = encode(ctx, "seg.uniform2", &list)?;
-    let reads = ctx.submit_and_read(
-        enc,
-        &[
-            (&b_m, px_bytes),
-            (&b_hull, l.hull_slots as u64 * 8),
-            (&b_hcount, nb as u64 * 4),
-        ],
-    )?;
+    let reads =
+        ctx.submit_and_read(enc, &[(&b_m, px_bytes), (&b_hull, l.hull_slots as u64 * 8), (&b_hcount, nb as u64 * 4)])?;
     let packed: &[u32] = bytemuck::cast_slice(&reads[0]);
     let hull: &[[i32; 2]] = bytemuck::cast_slice(&reads[1]);
     let counts: &[u32] = bytemuck::cast_slice(&reads[2]);

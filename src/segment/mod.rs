@@ -74,12 +74,7 @@ pub struct SegmentParams {
 
 impl Default for SegmentParams {
     fn default() -> Self {
-        let step = |op| MorphStep {
-            op,
-            shape: ElementShape::Ellipse,
-            size: None,
-            iterations: 1,
-        };
+        let step = |op| MorphStep { op, shape: ElementShape::Ellipse, size: None, iterations: 1 };
         SegmentParams {
             margin: 0.10,
             morphology: vec![step(MorphOp::Open), step(MorphOp::Close)],
@@ -165,12 +160,7 @@ pub fn crop_rect(b: &PixelBox, margin: f32, fw: u32, fh: u32, index: usize) -> R
             b.x, b.y, b.w, b.h
         )));
     }
-    Ok(CropRect {
-        x: x0 as u32,
-        y: y0 as u32,
-        w: (x1 - x0) as u32,
-        h: (y1 - y0) as u32,
-    })
+    Ok(CropRect { x: x0 as u32, y: y0 as u32, w: (x1 - x0) as u32, h: (y1 - y0) as u32 })
 }
 
 /// Copies the crop out of a frame.
@@ -216,10 +206,7 @@ impl Segmenter {
     /// The backend this segmenter runs.
     pub fn backend(&self) -> BackendUsed {
         match self.gpu {
-            Some(g) => BackendUsed {
-                backend: "gpu".into(),
-                adapter: g.adapter_name(),
-            },
+            Some(g) => BackendUsed { backend: "gpu".into(), adapter: g.adapter_name() },
             None => BackendUsed::cpu(),
         }
     }
@@ -229,15 +216,9 @@ impl Segmenter {
         let plan = plan_batch(frames, boxes, params)?;
         let out = match self.gpu {
             Some(g) => gpu::segment_gpu(g, frames, &plan, params)?,
-            None => plan
-                .iter()
-                .map(|p| segment_box_cpu(frames[p.frame], p, params))
-                .collect(),
+            None => plan.iter().map(|p| segment_box_cpu(frames[p.frame], p, params)).collect(),
         };
-        Ok(SegmentOutput {
-            boxes: out,
-            backend: self.backend(),
-        })
+        Ok(SegmentOutput { boxes: out, backend: self.backend() })
     }
 }
 
@@ -261,10 +242,7 @@ pub fn plan_batch(frames: &[&RgbImage], boxes: &[BoxItem], params: &SegmentParam
     }
     for s in &params.morphology {
         if s.iterations > 64 {
-            return Err(Error::invalid(format!(
-                "morphology iterations {} must be at most 64",
-                s.iterations
-            )));
+            return Err(Error::invalid(format!("morphology iterations {} must be at most 64", s.iterations)));
         }
     }
     boxes
@@ -272,20 +250,11 @@ pub fn plan_batch(frames: &[&RgbImage], boxes: &[BoxItem], params: &SegmentParam
         .enumerate()
         .map(|(i, b)| {
             let f = frames.get(b.frame).ok_or_else(|| {
-                Error::invalid(format!(
-                    "box {i}: frame {} not in the batch of {}",
-                    b.frame,
-                    frames.len()
-                ))
+                Error::invalid(format!("box {i}: frame {} not in the batch of {}", b.frame, frames.len()))
             })?;
             let crop = crop_rect(&b.bbox, params.margin, f.width(), f.height(), i)?;
             let (bw, bh) = (b.bbox.w.round().max(1.0) as u32, b.bbox.h.round().max(1.0) as u32);
-            Ok(PlannedBox {
-                frame: b.frame,
-                bbox: b.bbox,
-                crop,
-                elements: elements_for(params, bw, bh)?,
-            })
+            Ok(PlannedBox { frame: b.frame, bbox: b.bbox, crop, elements: elements_for(params, bw, bh)? })
         })
         .collect()
 }
@@ -300,11 +269,7 @@ pub fn segment_box_cpu(frame: &RgbImage, p: &PlannedBox, params: &SegmentParams)
         .morphology
         .iter()
         .zip(&p.elements)
-        .flat_map(|(s, el)| {
-            morphology::morph_passes(s.op, s.iterations)
-                .into_iter()
-                .map(move |d| (el, d))
-        })
+        .flat_map(|(s, el)| morphology::morph_passes(s.op, s.iterations).into_iter().map(move |d| (el, d)))
         .collect();
     let mut mask = morphology::morph_sequence(&mask, &passes);
     if params.fill_holes {
@@ -346,39 +311,11 @@ mod tests {
 
     #[test]
     fn crops_clip_and_reject() {
-        let b = PixelBox {
-            x: -5.0,
-            y: 10.0,
-            w: 20.0,
-            h: 10.0,
-        };
-        assert_eq!(
-            crop_rect(&b, 0.1, 100, 50, 0).unwrap(),
-            CropRect {
-                x: 0,
-                y: 9,
-                w: 17,
-                h: 12
-            }
-        );
-        let out = PixelBox {
-            x: 200.0,
-            y: 10.0,
-            w: 20.0,
-            h: 10.0,
-        };
-        assert!(
-            crop_rect(&out, 0.1, 100, 50, 3)
-                .unwrap_err()
-                .to_string()
-                .contains("box 3")
-        );
-        let zero = PixelBox {
-            x: 2.0,
-            y: 2.0,
-            w: 0.0,
-            h: 10.0,
-        };
+        let b = PixelBox { x: -5.0, y: 10.0, w: 20.0, h: 10.0 };
+        assert_eq!(crop_rect(&b, 0.1, 100, 50, 0).unwrap(), CropRect { x: 0, y: 9, w: 17, h: 12 });
+        let out = PixelBox { x: 200.0, y: 10.0, w: 20.0, h: 10.0 };
+        assert!(crop_rect(&out, 0.1, 100, 50, 3).unwrap_err().to_string().contains("box 3"));
+        let zero = PixelBox { x: 2.0, y: 2.0, w: 0.0, h: 10.0 };
         assert!(crop_rect(&zero, 0.1, 100, 50, 1).is_err());
         assert!(crop_rect(&b, 0.1, 0, 0, 0).is_err());
     }

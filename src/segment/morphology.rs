@@ -125,17 +125,9 @@ impl BitRows {
 fn bits_at(src: &[u64], p: i64) -> u64 {
     let (q, r) = (p.div_euclid(64), p.rem_euclid(64) as u32);
     let word = |i: i64| {
-        if i >= 0 && (i as usize) < src.len() {
-            src[i as usize]
-        } else {
-            u64::MAX
-        }
+        if i >= 0 && (i as usize) < src.len() { src[i as usize] } else { u64::MAX }
     };
-    if r == 0 {
-        word(q)
-    } else {
-        (word(q) >> r) | (word(q + 1) << (64 - r))
-    }
+    if r == 0 { word(q) } else { (word(q) >> r) | (word(q + 1) << (64 - r)) }
 }
 
 /// `acc[k] &= src` shifted so that bit x of the result is bit `x + s` of `src`.
@@ -181,10 +173,7 @@ pub fn morph_sequence(src: &GrayImage, passes: &[(&Element, bool)]) -> GrayImage
     };
     // The first pass's non-blocking pixels: foreground for erosion, background for dilation.
     let s = src.as_raw();
-    let mut free = BitRows {
-        words,
-        bits: vec![0u64; words * h],
-    };
+    let mut free = BitRows { words, bits: vec![0u64; words * h] };
     let first_dilate = passes[0].1;
     for y in 0..h {
         let row = &mut free.bits[y * words..(y + 1) * words];
@@ -197,10 +186,7 @@ pub fn morph_sequence(src: &GrayImage, passes: &[(&Element, bool)]) -> GrayImage
         }
         pad_mask(row);
     }
-    let mut acc = BitRows {
-        words,
-        bits: vec![0u64; words * h],
-    };
+    let mut acc = BitRows { words, bits: vec![0u64; words * h] };
     for (pi, &(el, dilate)) in passes.iter().enumerate() {
         morph_apply(&free, &mut acc, h, el);
         // Next pass: same kind keeps `acc` as its non-blocking set, the other kind its complement.
@@ -238,12 +224,7 @@ pub fn morph_sequence(src: &GrayImage, passes: &[(&Element, bool)]) -> GrayImage
 /// placed there holds only non-blocking pixels.
 fn morph_apply(free: &BitRows, acc: &mut BitRows, h: usize, el: &Element) {
     let (r, c) = ((el.height / 2) as i64, (el.width / 2) as i64);
-    let mut lengths: Vec<usize> = el
-        .rows
-        .iter()
-        .filter(|(a, b)| b > a)
-        .map(|(a, b)| (b - a) as usize)
-        .collect();
+    let mut lengths: Vec<usize> = el.rows.iter().filter(|(a, b)| b > a).map(|(a, b)| (b - a) as usize).collect();
     lengths.sort_unstable();
     lengths.dedup();
     let runs: Vec<BitRows> = lengths.iter().map(|&l| morph_runs(free, h, l)).collect();
@@ -265,10 +246,7 @@ fn morph_apply(free: &BitRows, acc: &mut BitRows, h: usize, el: &Element) {
 /// Kernel `runs`: bit x set where the `len` pixels from x on are all non-blocking (run length >= len).
 fn morph_runs(free: &BitRows, h: usize, len: usize) -> BitRows {
     let words = free.words;
-    let mut out = BitRows {
-        words,
-        bits: free.bits.clone(),
-    };
+    let mut out = BitRows { words, bits: free.bits.clone() };
     let mut tmp = vec![0u64; words];
     // Doubling: R_2p = R_p & (R_p >> p), then R_len = R_p & (R_p >> (len - p)) for the largest p <= len.
     let mut p = 1usize;
@@ -366,12 +344,7 @@ mod tests {
     fn ellipse_5_matches_opencv() {
         // cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))
         let e = Element::new(ElementShape::Ellipse, 5, 5).unwrap();
-        assert_eq!(
-            e.to_matrix(),
-            vec![
-                0, 0, 1, 0, 0, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 0, 0, 1, 0, 0
-            ]
-        );
+        assert_eq!(e.to_matrix(), vec![0, 0, 1, 0, 0, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 0, 0, 1, 0, 0]);
         assert!(Element::new(ElementShape::Rect, 4, 3).is_err());
     }
 }
