@@ -10,6 +10,7 @@ use crate::camera::CameraIntrinsics;
 use crate::detect::Detection;
 use crate::error::{Error, Result};
 use crate::locate::{BoxPx, LocateInput, LocateOptions, Location, locate};
+use crate::restore::depth_io::crop_plane;
 use crate::restore::variogram::VariogramFit;
 use crate::restore::{BoxDepth, RestoreOptions, RestoredBox, restore_batch};
 use crate::segment::{BoxItem, BoxSegmentation, CropRect, PixelBox, SegmentParams, Segmenter};
@@ -225,19 +226,13 @@ impl Pipeline {
         let t_seg = t0.elapsed().as_secs_f64() * 1e3;
 
         // Depth crops of every fruit, restored in one batch.
-        let crops: Vec<Vec<f32>> = seg.boxes.iter().map(|b| crop_depth(&frames[b.frame], &b.crop)).collect();
-        let inputs: Vec<BoxDepth> = seg
+        let crops: Vec<Vec<f32>> = seg
             .boxes
             .iter()
-            .zip(&crops)
-            .map(|(b, d)| BoxDepth {
-                width: b.crop.w,
-                height: b.crop.h,
-                depth_mm: d,
-                observed: &b.region,
-                region: &b.hull_mask,
-            })
+            .map(|b| crop_plane(frames[b.frame].depth_mm, frames[b.frame].rgb.width(), &b.crop))
             .collect();
+        let inputs: Vec<BoxDepth> =
+            seg.boxes.iter().zip(&crops).map(|(b, d)| BoxDepth::from_segmentation(b, d)).collect();
         let ropts = RestoreOptions { backend: self.options.backend, ..self.options.restore.clone() };
         let (restored, restore_backend) = restore_batch(&inputs, &ropts)?;
         let t_restore = t0.elapsed().as_secs_f64() * 1e3 - t_seg;
@@ -324,16 +319,6 @@ fn check_frame(f: &FrameInput) -> std::result::Result<(), String> {
     }
     f.camera.check()?;
     f.camera.check_size(w, h)
-}
-
-/// The depth of a crop, row-major.
-pub fn crop_depth(f: &FrameInput, c: &CropRect) -> Vec<f32> {
-    let w = f.rgb.width() as usize;
-    let mut out = Vec::with_capacity(c.w as usize * c.h as usize);
-    for y in c.y as usize..(c.y + c.h) as usize {
-        out.extend_from_slice(&f.depth_mm[y * w + c.x as usize..y * w + (c.x + c.w) as usize]);
-    }
-    out
 }
 
 fn summarise(b: &BoxSegmentation, r: &RestoredBox, depth: &[f32], opts: &RestoreOptions) -> RestoreSummary {

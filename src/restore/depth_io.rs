@@ -145,18 +145,23 @@ impl DepthMap {
                 self.width, self.height
             )));
         }
-        let mut out = Vec::with_capacity(width as usize * height as usize);
-        for row in y..y + height {
-            let s = (row * self.width + x) as usize;
-            out.extend_from_slice(&self.depth_mm[s..s + width as usize]);
-        }
-        Ok(out)
+        Ok(crop_plane(&self.depth_mm, self.width, &crate::segment::CropRect { x, y, w: width, h: height }))
     }
 
     /// [`DepthMap::crop`] of a segmentation crop rectangle.
     pub fn crop_rect(&self, c: &crate::segment::CropRect) -> Result<Vec<f32>> {
         self.crop(c.x, c.y, c.w, c.h)
     }
+}
+
+/// The rectangle `c` of a row-major plane `width` values wide (the caller keeps `c` inside it).
+pub fn crop_plane(plane: &[f32], width: u32, c: &crate::segment::CropRect) -> Vec<f32> {
+    let mut out = Vec::with_capacity(c.w as usize * c.h as usize);
+    for row in c.y..c.y + c.h {
+        let s = row as usize * width as usize + c.x as usize;
+        out.extend_from_slice(&plane[s..s + c.w as usize]);
+    }
+    out
 }
 
 /// Reads a depth map; the format is chosen by the extension (`.png`, `.tif`/`.tiff`, `.npy`).
