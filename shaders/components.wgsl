@@ -54,35 +54,41 @@ fn unite(a0: u32, b0: u32) {
     }
 }
 
+// The pixel of this invocation: its box, its index in the box's crop and in the batch.
+struct Px { valid: bool, bi: u32, local: u32, i: u32 }
+
+fn pixel(wid: vec3<u32>, nwg: vec3<u32>, li: u32) -> Px {
+    let tile = wid.x + wid.y * nwg.x;
+    if (tile >= P.n_tiles) {
+        return Px(false, 0u, 0u, 0u);
+    }
+    let bi = tile_box[tile];
+    let b = boxes[bi];
+    let local = (tile - b.tile_start) * 256u + li;
+    return Px(local < b.width * b.height, bi, local, b.offset + local);
+}
+
 @compute @workgroup_size(256)
 fn uf_init(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
            @builtin(local_invocation_index) li: u32) {
-    let tile = wid.x + wid.y * nwg.x;
-    if (tile >= P.n_tiles) {
+    let p = pixel(wid, nwg, li);
+    if (!p.valid) {
         return;
     }
-    let b = boxes[tile_box[tile]];
-    let local = (tile - b.tile_start) * 256u + li;
-    if (local >= b.width * b.height) {
-        return;
-    }
-    let i = b.offset + local;
+    let i = p.i;
     atomicStore(&parent[i], select(NO_LABEL, i, src[i] == P.value));
 }
 
 @compute @workgroup_size(256)
 fn uf_merge(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
             @builtin(local_invocation_index) li: u32) {
-    let tile = wid.x + wid.y * nwg.x;
-    if (tile >= P.n_tiles) {
+    let p = pixel(wid, nwg, li);
+    if (!p.valid) {
         return;
     }
-    let b = boxes[tile_box[tile]];
-    let local = (tile - b.tile_start) * 256u + li;
-    if (local >= b.width * b.height) {
-        return;
-    }
-    let i = b.offset + local;
+    let b = boxes[p.bi];
+    let local = p.local;
+    let i = p.i;
     if (src[i] != P.value) {
         return;
     }
@@ -110,16 +116,11 @@ fn uf_merge(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg:
 @compute @workgroup_size(256)
 fn uf_compress(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
                @builtin(local_invocation_index) li: u32) {
-    let tile = wid.x + wid.y * nwg.x;
-    if (tile >= P.n_tiles) {
+    let p = pixel(wid, nwg, li);
+    if (!p.valid) {
         return;
     }
-    let b = boxes[tile_box[tile]];
-    let local = (tile - b.tile_start) * 256u + li;
-    if (local >= b.width * b.height) {
-        return;
-    }
-    let i = b.offset + local;
+    let i = p.i;
     if (atomicLoad(&parent[i]) != NO_LABEL) {
         atomicStore(&parent[i], find(i));
     }

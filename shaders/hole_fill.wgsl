@@ -20,21 +20,32 @@ const NO_LABEL: u32 = 0xffffffffu;
 @group(0) @binding(5) var<storage, read_write> labels: array<u32>;
 @group(0) @binding(6) var<storage, read_write> border: array<atomic<u32>>;   // per label, zeroed
 
+// The pixel of this invocation: its box, its index in the box's crop and in the batch.
+struct Px { valid: bool, bi: u32, local: u32, i: u32 }
+
+fn pixel(wid: vec3<u32>, nwg: vec3<u32>, li: u32) -> Px {
+    let tile = wid.x + wid.y * nwg.x;
+    if (tile >= P.n_tiles) {
+        return Px(false, 0u, 0u, 0u);
+    }
+    let bi = tile_box[tile];
+    let b = boxes[bi];
+    let local = (tile - b.tile_start) * 256u + li;
+    return Px(local < b.width * b.height, bi, local, b.offset + local);
+}
+
 @compute @workgroup_size(256)
 fn mark_border(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
                @builtin(local_invocation_index) li: u32) {
-    let tile = wid.x + wid.y * nwg.x;
-    if (tile >= P.n_tiles) {
+    let p = pixel(wid, nwg, li);
+    if (!p.valid) {
         return;
     }
-    let b = boxes[tile_box[tile]];
-    let local = (tile - b.tile_start) * 256u + li;
-    if (local >= b.width * b.height) {
-        return;
-    }
+    let b = boxes[p.bi];
+    let local = p.local;
     let x = local % b.width;
     let y = local / b.width;
-    let l = labels[b.offset + local];
+    let l = labels[p.i];
     if (l != NO_LABEL && (x == 0u || y == 0u || x + 1u == b.width || y + 1u == b.height)) {
         atomicStore(&border[l], 1u);
     }
@@ -43,16 +54,11 @@ fn mark_border(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) n
 @compute @workgroup_size(256)
 fn fill(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
         @builtin(local_invocation_index) li: u32) {
-    let tile = wid.x + wid.y * nwg.x;
-    if (tile >= P.n_tiles) {
+    let p = pixel(wid, nwg, li);
+    if (!p.valid) {
         return;
     }
-    let b = boxes[tile_box[tile]];
-    let local = (tile - b.tile_start) * 256u + li;
-    if (local >= b.width * b.height) {
-        return;
-    }
-    let i = b.offset + local;
+    let i = p.i;
     let l = labels[i];
     var v = src[i];
     if (l != NO_LABEL && atomicLoad(&border[l]) == 0u) {

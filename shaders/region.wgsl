@@ -22,17 +22,18 @@ const NO_LABEL: u32 = 0xffffffffu;
 @group(0) @binding(6) var<storage, read_write> area: array<atomic<u32>>;    // per label, zeroed
 @group(0) @binding(7) var<storage, read_write> best: array<atomic<u32>>;    // per box: max area (0), best root (MAX)
 
-struct Px { valid: bool, bi: u32, i: u32 }
+// The pixel of this invocation: its box, its index in the box's crop and in the batch.
+struct Px { valid: bool, bi: u32, local: u32, i: u32 }
 
 fn pixel(wid: vec3<u32>, nwg: vec3<u32>, li: u32) -> Px {
     let tile = wid.x + wid.y * nwg.x;
     if (tile >= P.n_tiles) {
-        return Px(false, 0u, 0u);
+        return Px(false, 0u, 0u, 0u);
     }
     let bi = tile_box[tile];
     let b = boxes[bi];
     let local = (tile - b.tile_start) * 256u + li;
-    return Px(local < b.width * b.height, bi, b.offset + local);
+    return Px(local < b.width * b.height, bi, local, b.offset + local);
 }
 
 @compute @workgroup_size(256)
