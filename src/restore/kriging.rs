@@ -8,13 +8,17 @@
 //! |      1ᵀ       0 | |μ| = |    1     |        (γ(0) = 0 on the diagonal)
 //! ```
 //!
-//! the estimate is Σ λ_i z_i and the kriging variance Σ λ_i γ(s − p_i) + μ (mm²). It is solved by
-//! LU with partial pivoting (the matrix is symmetric indefinite) in a fixed-size workspace: no
-//! allocation per target. γ is divided by [`Variogram::normaliser`] first (and tabulated by squared
+//! the estimate is Σ λ_i z_i and the kriging variance Σ λ_i γ(s − p_i) + μ (mm²). It is first
+//! solved in the covariance form K = c·11ᵀ − Γ, positive definite for a valid model, by one LDLᵀ
+//! and two triangular solves (about a third of the work of LU on the bordered system; the same λ
+//! and variance to rounding). When K is not clearly positive definite (a pivot under
+//! [`PIVOT_RATIO`] times the largest), the bordered system above is solved by LU with partial
+//! pivoting, which decides regularisation as described below. Both run in a fixed-size workspace:
+//! no allocation per target. γ is divided by [`Variogram::normaliser`] first (and tabulated by squared
 //! distance for pixel grids, [`GammaTable`]) (the weights do not change;
 //! the variance is scaled back). Values are centred on the box's mean before they are combined.
 //!
-//! An ill-conditioned system (smallest pivot under [`PIVOT_RATIO`] times the largest) is regularised:
+//! An ill-conditioned LU system (smallest pivot under [`PIVOT_RATIO`] times the largest) is regularised:
 //! `δ·I` (δ = [`REG_START`], then ×10 up to [`REG_MAX`], in normalised units) is subtracted from the
 //! γ block, which is a nugget of δ added to the covariance, and the target is flagged
 //! [`REGULARISED`]. If even that fails, the estimate is the mean of the neighbours (flag
@@ -65,12 +69,150 @@ pub struct Workspace {
     rhs: Vec<f64>,
     x: Vec<f64>,
     b0: Vec<f64>,
+    d: Vec<f64>,
+    u: Vec<f64>,
+    w: Vec<f64>,
 }
 
 impl Default for Workspace {
     fn default() -> Self {
-        Workspace { a: vec![0.0; N1 * N1], rhs: vec![0.0; N1], x: vec![0.0; N1], b0: vec![0.0; N1] }
+        let v = || vec![0.0; N1];
+        Workspace { a: vec![0.0; N1 * N1], rhs: v(), x: v(), b0: v(), d: v(), u: v(), w: v() }
     }
+}
+
+/// LDLᵀ of the symmetric `n x n` matrix whose lower triangle is in `a` (row-major, stride `n`),
+/// in place (L's strict lower part replaces it), then solves K·u = `u` and K·x = `x` in place.
+/// Returns false unless every pivot is positive and at least PIVOT_RATIO times the largest.
+fn ldl_solve2(a: &mut [f64], n: usize, d: &mut [f64], u: &mut [f64], x: &mut [f64]) -> bool {
+    // Common sizes get a copy with n known at compile time (unrolled; the same operations).
+    match n {
+        8 => ldl_any(a, 8, d, u, x),
+        12 => ldl_any(a, 12, d, u, x),
+        16 => ldl_any(a, 16, d, u, x),
+        24 => ldl_any(a, 24, d, u, x),
+        32 => ldl_any(a, 32, d, u, x),
+        _ => ldl_any(a, n, d, u, x),
+    }
+}
+
+#[inline(always)]
+fn ldl_any(a: &mut [f64], n: usize, d: &mut [f64], u: &mut [f64], x: &mut [f64]) -> bool {
+    let a = &mut a[..n * n];
+    let mut wcol = [0.0f64; N1];
+    let mut dmax = 0.0f64;
+    // Right-looking: each step's rank-1 update of the trailing triangle has no dependency chain.
+    for k in 0..n {
+        let dk = a[k * n + k];
+        if !(dk > 0.0 && dk.is_finite()) {
+            return false;
+        }
+        dmax = dmax.max(dk);
+        d[k] = dk;
+        let inv = 1.0 / dk;
+        for i in k + 1..n {
+            let w = a[i * n + k];
+            wcol[i] = w;
+            a[i * n + k] = w * inv;
+        }
+        for i in k + 1..n {
+            let l = a[i * n + k];
+            let row = &mut a[i * n + k + 1..i * n + i + 1];
+            for (r, w) in row.iter_mut().zip(&wcol[k + 1..i + 1]) {
+                *r -= l * w;
+            }
+        }
+    }
+    if d[..n].iter().any(|&di| di < PIVOT_RATIO * dmax) {
+        return false;
+    }
+    for i in 0..n {
+        let l = &a[i * n..i * n + i];
+        let (mut su, mut sx) = (u[i], x[i]);
+        for j in 0..i {
+            su -= l[j] * u[j];
+            sx -= l[j] * x[j];
+        }
+        u[i] = su;
+        x[i] = sx;
+    }
+    for i in (0..n).rev() {
+        let (mut su, mut sx) = (u[i] / d[i], x[i] / d[i]);
+        for j in i + 1..n {
+            let l = a[j * n + i];
+            su -= l * u[j];
+            sx -= l * x[j];
+        }
+        u[i] = su;
+        x[i] = sx;
+    }
+    true
+}
+
+/// The fast path: the covariance form K = c·11ᵀ − Γ (c = the normalised sill for bounded models,
+/// else twice the largest γ of the system), which is positive definite for a valid model and
+/// gives the same λ and variance as the semivariogram form (the constant only moves μ by c). One
+/// LDLᵀ and two solves, u = K⁻¹1 and x = K⁻¹γ₀, then λ = ν·u − x with ν = (1 + Σx) / Σu. `None`
+/// when K is not clearly positive definite: the LU path then decides.
+fn krige_cov(grid: &PointGrid, z: &[f64], nb: &Neighbours, g: &GammaTable, ws: &mut Workspace) -> Option<Estimate> {
+    let n = nb.len;
+    let a = &mut ws.a[..n * n];
+    let mut gmax = 0.0f64;
+    // Pixel grids: integer squared distances index the table directly.
+    let mut ix = [0i64; MAX_K];
+    let mut iy = [0i64; MAX_K];
+    let mut integral = true;
+    for i in 0..n {
+        let (x, y) = (grid.x(nb.idx[i]), grid.y(nb.idx[i]));
+        (ix[i], iy[i]) = (x as i64, y as i64);
+        integral &= ix[i] as f64 == x && iy[i] as f64 == y && x.abs() < 1e9 && y.abs() < 1e9;
+    }
+    for i in 0..n {
+        for j in 0..i {
+            let v = if integral {
+                let (dx, dy) = (ix[i] - ix[j], iy[i] - iy[j]);
+                let d2 = (dx * dx + dy * dy) as usize;
+                if d2 < g.lut.len() { g.lut[d2] } else { g.at_d2(d2 as f64) }
+            } else {
+                let dx = grid.x(nb.idx[i]) - grid.x(nb.idx[j]);
+                let dy = grid.y(nb.idx[i]) - grid.y(nb.idx[j]);
+                g.at_d2(dx * dx + dy * dy)
+            };
+            gmax = gmax.max(v);
+            a[i * n + j] = v;
+        }
+    }
+    let c = g.sill.unwrap_or(2.0 * gmax.max(ws.b0[..n].iter().cloned().fold(0.0, f64::max)));
+    if !(c > 0.0 && c.is_finite()) {
+        return None;
+    }
+    for i in 0..n {
+        for j in 0..i {
+            a[i * n + j] = c - a[i * n + j];
+        }
+        a[i * n + i] = c;
+        ws.u[i] = 1.0;
+        ws.w[i] = ws.b0[i];
+    }
+    if !ldl_solve2(&mut ws.a, n, &mut ws.d, &mut ws.u, &mut ws.w) {
+        return None;
+    }
+    let su: f64 = ws.u[..n].iter().sum();
+    let sx: f64 = ws.w[..n].iter().sum();
+    let nu = (1.0 + sx) / su;
+    if !(su > 0.0 && nu.is_finite()) {
+        return None;
+    }
+    let (mut est, mut var) = (0.0, nu - c);
+    for i in 0..n {
+        let l = nu * ws.u[i] - ws.w[i];
+        est += l * z[nb.idx[i] as usize];
+        var += l * ws.b0[i];
+    }
+    if !(est.is_finite() && var.is_finite()) {
+        return None;
+    }
+    Some(Estimate { value: est, variance: (var * g.s).max(0.0), neighbours: n as u32, flags: ESTIMATED })
 }
 
 /// LU with partial pivoting of the `m x m` matrix `a` (row-major, row stride `m`), in place, with
@@ -160,6 +302,8 @@ pub struct GammaTable {
     v: Variogram,
     s: f64,
     inv_s: f64,
+    /// γ(∞)/s of bounded models.
+    sill: Option<f64>,
     lut: Vec<f64>,
 }
 
@@ -169,7 +313,13 @@ impl GammaTable {
         let s = v.normaliser();
         let inv_s = 1.0 / s;
         let lut = (0..=max_d2.min(1 << 16)).map(|d2| v.gamma((d2 as f64).sqrt()) * inv_s).collect();
-        GammaTable { v: *v, s, inv_s, lut }
+        let sill = match *v {
+            Variogram::Spherical { psill, nugget, .. }
+            | Variogram::Exponential { psill, nugget, .. }
+            | Variogram::Gaussian { psill, nugget, .. } => Some((psill + nugget) * inv_s),
+            Variogram::Linear { .. } | Variogram::Power { .. } => None,
+        };
+        GammaTable { v: *v, s, inv_s, sill, lut }
     }
 
     /// γ(√d2) / s.
@@ -192,13 +342,22 @@ pub fn krige_one(grid: &PointGrid, z: &[f64], nb: &Neighbours, g: &GammaTable, w
     if n == 0 {
         return Estimate { value: f64::NAN, variance: f64::NAN, neighbours: 0, flags: NO_NEIGHBOURS };
     }
-    let s = g.s;
-    let m = n + 1;
     // Right-hand side: γ(s − p_i) / s (0 at coincident points: exact interpolation), then 1.
     for i in 0..n {
         ws.b0[i] = g.at_d2(nb.d2[i]);
     }
     ws.b0[n] = 1.0;
+    if let Some(e) = krige_cov(grid, z, nb, g, ws) {
+        return e;
+    }
+    krige_lu(grid, z, nb, g, ws)
+}
+
+/// The semivariogram form by LU, with regularisation (`ws.b0` holds the right-hand side).
+fn krige_lu(grid: &PointGrid, z: &[f64], nb: &Neighbours, g: &GammaTable, ws: &mut Workspace) -> Estimate {
+    let n = nb.len;
+    let s = g.s;
+    let m = n + 1;
     let mut flags = ESTIMATED;
     let mut delta = 0.0;
     loop {
@@ -314,6 +473,56 @@ mod tests {
             assert!(e.variance > 0.0);
             assert_eq!(e.flags, ESTIMATED);
         }
+    }
+
+    #[test]
+    fn covariance_form_agrees_with_the_lu_form() {
+        // Pixel data with holes; every model: the fast path and LU give the same estimate and variance.
+        let mut rng = crate::restore::variogram::SplitMix64(11);
+        let (mut xs, mut ys) = (vec![], vec![]);
+        for y in 0..40 {
+            for x in 0..40 {
+                let hole = (x as f64 - 20.0).hypot(y as f64 - 18.0) < 7.0;
+                if !hole && rng.next_f64() > 0.35 {
+                    xs.push(x as f64);
+                    ys.push(y as f64);
+                }
+            }
+        }
+        let zs: Vec<f64> =
+            xs.iter().zip(&ys).map(|(x, y)| 5.0 * (x * 0.11).sin() + 0.02 * y * y + rng.normal()).collect();
+        let grid = PointGrid::new(xs.clone(), ys.clone());
+        let models = [
+            Variogram::Spherical { psill: 30.0, range: 300.0, nugget: 0.0 },
+            Variogram::Spherical { psill: 20.0, range: 12.0, nugget: 0.4 },
+            Variogram::Exponential { psill: 10.0, range: 25.0, nugget: 0.1 },
+            Variogram::Gaussian { psill: 10.0, range: 30.0, nugget: 0.5 },
+            Variogram::Linear { slope: 1.5, nugget: 0.2 },
+            Variogram::Power { scale: 1.0, exponent: 1.4, nugget: 0.0 },
+        ];
+        let (mut ws, mut nb) = (Workspace::default(), Neighbours::default());
+        let mut fast = 0;
+        for v in &models {
+            let g = GammaTable::new(v, 4096);
+            for q in 0..300 {
+                let (qx, qy) = ((q % 40) as f64, (7 + q / 40 * 4) as f64);
+                for k in [8, 16, 32] {
+                    grid.knn(qx, qy, k, None, &mut nb);
+                    for i in 0..nb.len {
+                        ws.b0[i] = g.at_d2(nb.d2[i]);
+                    }
+                    ws.b0[nb.len] = 1.0;
+                    let Some(c) = krige_cov(&grid, &zs, &nb, &g, &mut ws) else { continue };
+                    fast += 1;
+                    let l = krige_lu(&grid, &zs, &nb, &g, &mut ws);
+                    assert_eq!(l.flags, ESTIMATED, "{v:?} q {q} k {k}");
+                    let scale = zs.iter().map(|z| z.abs()).fold(1.0, f64::max);
+                    assert!((c.value - l.value).abs() <= 1e-9 * scale, "{v:?} q {q} k {k}: {c:?} vs {l:?}");
+                    assert!((c.variance - l.variance).abs() <= 1e-9 * l.variance.max(1.0), "{v:?}: {c:?} vs {l:?}");
+                }
+            }
+        }
+        assert!(fast > 4000, "the fast path ran {fast} times");
     }
 
     #[test]
