@@ -46,13 +46,11 @@ pub(crate) fn run(p: &Prepared, method: Method, local: &LocalOptions, idw_power:
 }
 
 fn knn_based(p: &Prepared, local: &LocalOptions, f: impl Fn(&Neighbours, &[f64]) -> f64) -> Vec<(f64, f64, u8)> {
-    let w = p.width as usize;
     let mut nb = Neighbours::default();
     p.targets
         .iter()
         .map(|&t| {
-            let (qx, qy) = ((t as usize % w) as f64, (t as usize / w) as f64);
-            p.grid.knn(qx, qy, local.k, local.radius_px, &mut nb);
+            p.knn_target(t, local.k, local.radius_px, &mut nb);
             if nb.len == 0 { (f64::NAN, f64::NAN, NO_NEIGHBOURS) } else { (f(&nb, &p.data_z), f64::NAN, ESTIMATED) }
         })
         .collect()

@@ -204,6 +204,94 @@ impl PointGrid {
     }
 }
 
+/// Radius (px) of the pixel-offset scan of [`PixelGrid`]; queries that need farther neighbours use
+/// the bucket search.
+pub const PIXEL_SCAN_RADIUS: i32 = 24;
+
+/// Offsets (dx, dy, d²) within [`PIXEL_SCAN_RADIUS`], ordered by (d², dy, dx): on a row-major pixel
+/// grid that is the (squared distance, point index) order of [`PointGrid::knn`].
+fn scan_offsets() -> &'static [(i32, i32, u32)] {
+    static OFFSETS: std::sync::OnceLock<Vec<(i32, i32, u32)>> = std::sync::OnceLock::new();
+    OFFSETS.get_or_init(|| {
+        let r = PIXEL_SCAN_RADIUS;
+        let mut v = Vec::new();
+        for dy in -r..=r {
+            for dx in -r..=r {
+                let d2 = (dx * dx + dy * dy) as u32;
+                if d2 <= (r * r) as u32 {
+                    v.push((dx, dy, d2));
+                }
+            }
+        }
+        v.sort_by_key(|&(dx, dy, d2)| (d2, dy, dx));
+        v
+    })
+}
+
+/// The data points of a crop as a padded pixel map, for k-nearest-neighbour queries at pixels by a
+/// scan of offsets in order of distance: the same neighbours, in the same order, as
+/// [`PointGrid::knn`] on the same points, at a fraction of the cost when the neighbours are near.
+#[derive(Debug, Clone)]
+pub struct PixelGrid {
+    w: usize,
+    h: usize,
+    stride: usize,
+    /// Point index per padded pixel, `u32::MAX` where there is none.
+    map: Vec<u32>,
+    /// Per scan offset: its step in the padded map, and d² (px²).
+    steps: Vec<(isize, u32)>,
+}
+
+impl PixelGrid {
+    /// The points `px` (row-major pixel indices of a `w x h` crop, increasing: point i is `px[i]`).
+    pub fn new(w: u32, h: u32, px: &[u32]) -> Self {
+        let (w, h) = (w as usize, h as usize);
+        let pad = PIXEL_SCAN_RADIUS as usize;
+        let stride = w + 2 * pad;
+        let mut map = vec![u32::MAX; stride * (h + 2 * pad)];
+        for (i, &p) in px.iter().enumerate() {
+            let (x, y) = (p as usize % w.max(1), p as usize / w.max(1));
+            map[(y + pad) * stride + x + pad] = i as u32;
+        }
+        let steps =
+            scan_offsets().iter().map(|&(dx, dy, d2)| (dy as isize * stride as isize + dx as isize, d2)).collect();
+        PixelGrid { w, h, stride, map, steps }
+    }
+
+    /// The `k` (1..=[`MAX_K`]) nearest points of pixel (x, y) within `radius_px` (inclusive) if
+    /// given. Returns false, with `out` unspecified, when the answer may lie beyond
+    /// [`PIXEL_SCAN_RADIUS`] (then ask [`PointGrid::knn`]).
+    #[inline]
+    pub fn knn(&self, x: usize, y: usize, k: usize, radius_px: Option<f64>, out: &mut Neighbours) -> bool {
+        out.len = 0;
+        let k = k.clamp(1, MAX_K);
+        if x >= self.w || y >= self.h {
+            return false;
+        }
+        let r2max = radius_px.map(|r| r * r).unwrap_or(f64::INFINITY);
+        let pad = PIXEL_SCAN_RADIUS as usize;
+        let base = ((y + pad) * self.stride + x + pad) as isize;
+        for &(step, d2) in &self.steps {
+            let d2 = d2 as f64;
+            if d2 > r2max {
+                // Every offset left is farther than the radius, and the scan covered all nearer ones.
+                return true;
+            }
+            // In bounds: |step| reaches at most PIXEL_SCAN_RADIUS rows and columns into the padding.
+            let i = self.map[(base + step) as usize];
+            if i != u32::MAX {
+                out.idx[out.len] = i;
+                out.d2[out.len] = d2;
+                out.len += 1;
+                if out.len == k {
+                    return true;
+                }
+            }
+        }
+        false
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -250,6 +338,47 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn pixel_scan_equals_the_bucket_search() {
+        // Sparse speckle, dense data and a hole wider than the scan radius (the fallback), at every pixel.
+        let mut rng = SplitMix64(3);
+        let (w, h) = (90u32, 70u32);
+        let mut px = Vec::new();
+        for y in 0..h {
+            for x in 0..w {
+                let big_hole = (x as f64 - 55.0).hypot(y as f64 - 35.0) < 30.0;
+                if !big_hole && rng.next_f64() > 0.3 {
+                    px.push(y * w + x);
+                }
+            }
+        }
+        let xs = px.iter().map(|p| (p % w) as f64).collect();
+        let ys = px.iter().map(|p| (p / w) as f64).collect();
+        let g = PointGrid::new(xs, ys);
+        let pg = PixelGrid::new(w, h, &px);
+        let (mut a, mut b) = (Neighbours::default(), Neighbours::default());
+        let (mut scanned, mut fell_back) = (0, 0);
+        for y in 0..h as usize {
+            for x in 0..w as usize {
+                for (k, r) in [(1, None), (16, None), (64, None), (16, Some(4.5)), (16, Some(40.0))] {
+                    g.knn(x as f64, y as f64, k, r, &mut b);
+                    if pg.knn(x, y, k, r, &mut a) {
+                        scanned += 1;
+                        assert_eq!(
+                            (&a.idx[..a.len], &a.d2[..a.len]),
+                            (&b.idx[..b.len], &b.d2[..b.len]),
+                            "({x}, {y}) k {k}"
+                        );
+                    } else {
+                        fell_back += 1;
+                    }
+                }
+            }
+        }
+        assert!(scanned > 20_000 && fell_back > 100, "scanned {scanned}, fell back {fell_back}");
+        assert!(!pg.knn(w as usize, 0, 16, None, &mut a), "outside the crop");
     }
 
     #[test]

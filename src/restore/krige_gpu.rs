@@ -139,8 +139,7 @@ fn finish_batch(
             let mut ws = kriging::Workspace::default();
             let mut nb = super::knn::Neighbours::default();
             for i in redo {
-                let t = p.targets[i] as usize;
-                p.grid.knn((t % w2) as f64, (t / w2) as f64, k, opts.radius_px, &mut nb);
+                p.knn_target(p.targets[i], k, opts.radius_px, &mut nb);
                 let r = kriging::krige_one(&p.grid, &zc, &nb, &g, &mut ws);
                 e[i] = (r.value + c, r.variance, r.flags);
             }
@@ -181,7 +180,7 @@ fn neighbour_lists(
         let mut nb = super::knn::Neighbours::default();
         for ((&t, tgt), list) in ts.iter().zip(tg.iter_mut()).zip(nl.chunks_exact_mut(k)) {
             let (qx, qy) = ((t as usize % w) as f64, (t as usize / w) as f64);
-            p.grid.knn(qx, qy, k, radius_px, &mut nb);
+            p.knn_target(t, k, radius_px, &mut nb);
             tgt.x = qx as f32;
             tgt.y = qy as f32;
             tgt.n = nb.len as u32;

@@ -28,7 +28,7 @@ use crate::backend::{Backend, BackendUsed};
 use crate::error::{Error, Result};
 use depth_io::ValidRange;
 use image::GrayImage;
-use knn::{Neighbours, PointGrid};
+use knn::{Neighbours, PixelGrid, PointGrid};
 use kriging::{ESTIMATED, LocalOptions, NO_NEIGHBOURS, OBSERVED, OUTLIER, REGULARISED, Workspace};
 use serde::{Deserialize, Serialize};
 use variogram::{EmpiricalOptions, ModelKind, Variogram, VariogramFit};
@@ -269,9 +269,21 @@ pub(crate) struct Prepared {
     pub counts: RestoreCounts,
     pub median_mm: f32,
     pub grid: PointGrid,
+    pub pixels: PixelGrid,
 }
 
 impl Prepared {
+    /// The k nearest data points of the target pixel `t` (row-major index in the crop): the pixel
+    /// scan when it is conclusive, else the bucket search (the same answer either way).
+    #[inline]
+    pub fn knn_target(&self, t: u32, k: usize, radius_px: Option<f64>, nb: &mut Neighbours) {
+        let w = self.width as usize;
+        let (x, y) = (t as usize % w, t as usize / w);
+        if !self.pixels.knn(x, y, k, radius_px, nb) {
+            self.grid.knn(x as f64, y as f64, k, radius_px, nb);
+        }
+    }
+
     pub fn centre(&self) -> f64 {
         if self.data_z.is_empty() { 0.0 } else { self.data_z.iter().sum::<f64>() / self.data_z.len() as f64 }
     }
@@ -348,6 +360,7 @@ pub(crate) fn prepare(b: &BoxDepth, opts: &RestoreOptions) -> Prepared {
     counts.target_px = targets.len();
     let xs = data_px.iter().map(|&p| (p as usize % w) as f64).collect();
     let ys = data_px.iter().map(|&p| (p as usize / w) as f64).collect();
+    let pixels = PixelGrid::new(b.width, b.height, &data_px);
     Prepared {
         width: b.width,
         height: b.height,
@@ -358,6 +371,7 @@ pub(crate) fn prepare(b: &BoxDepth, opts: &RestoreOptions) -> Prepared {
         counts,
         median_mm,
         grid: PointGrid::new(xs, ys),
+        pixels,
     }
 }
 
@@ -449,7 +463,6 @@ pub(crate) fn krige_prepared_cpu(
     local: &LocalOptions,
     threads: usize,
 ) -> Vec<(f64, f64, u8)> {
-    let w = p.width as usize;
     let c = p.centre();
     let zc: Vec<f64> = p.data_z.iter().map(|z| z - c).collect();
     let (w2, h2) = (p.width as usize, p.height as usize);
@@ -458,8 +471,7 @@ pub(crate) fn krige_prepared_cpu(
         let mut ws = Workspace::default();
         let mut nb = Neighbours::default();
         for (&t, o) in targets.iter().zip(out.iter_mut()) {
-            let (qx, qy) = ((t as usize % w) as f64, (t as usize / w) as f64);
-            p.grid.knn(qx, qy, local.k, local.radius_px, &mut nb);
+            p.knn_target(t, local.k, local.radius_px, &mut nb);
             let e = kriging::krige_one(&p.grid, &zc, &nb, &g, &mut ws);
             *o = (e.value + c, e.variance, e.flags);
         }
@@ -508,6 +520,41 @@ fn restore_checked_cpu(b: &BoxDepth, opts: &RestoreOptions) -> RestoredBox {
     }
 }
 
+/// Restores checked boxes on the CPU. Several boxes run on the threads at once, one box per thread
+/// (largest first); a single box splits its targets over the threads. Each box's result is the
+/// same either way.
+fn restore_boxes_cpu(boxes: &[BoxDepth], opts: &RestoreOptions) -> Vec<RestoredBox> {
+    let threads = resolve_threads(opts.threads).min(boxes.len());
+    if threads <= 1 {
+        return boxes.iter().map(|b| restore_checked_cpu(b, opts)).collect();
+    }
+    let inner = RestoreOptions { threads: 1, ..opts.clone() };
+    let mut order: Vec<usize> = (0..boxes.len()).collect();
+    order.sort_by_key(|&i| std::cmp::Reverse(boxes[i].width as usize * boxes[i].height as usize));
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let done: Vec<Vec<(usize, RestoredBox)>> = std::thread::scope(|s| {
+        let handles: Vec<_> = (0..threads)
+            .map(|_| {
+                s.spawn(|| {
+                    let mut mine = Vec::new();
+                    loop {
+                        let j = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                        let Some(&i) = order.get(j) else { break };
+                        mine.push((i, restore_checked_cpu(&boxes[i], &inner)));
+                    }
+                    mine
+                })
+            })
+            .collect();
+        handles.into_iter().map(|h| h.join().expect("restoration thread panicked")).collect()
+    });
+    let mut out: Vec<Option<RestoredBox>> = (0..boxes.len()).map(|_| None).collect();
+    for (i, r) in done.into_iter().flatten() {
+        out[i] = Some(r);
+    }
+    out.into_iter().map(|r| r.expect("every box restored")).collect()
+}
+
 /// Restores every box of a batch. Kriging runs on `opts.backend` (`Auto`: the GPU when an adapter
 /// exists, else the CPU); the GPU path solves every system of every box in one dispatch. Baselines
 /// run on the CPU. Returns the boxes in order and the backend that ran.
@@ -527,7 +574,7 @@ pub fn restore_batch(boxes: &[BoxDepth], opts: &RestoreOptions) -> Result<(Vec<R
         let out = krige_gpu::restore_batch_gpu(ctx, boxes, opts)?;
         return Ok((out, BackendUsed { backend: "gpu".into(), adapter: ctx.adapter_name() }));
     }
-    Ok((boxes.iter().map(|b| restore_checked_cpu(b, opts)).collect(), BackendUsed::cpu()))
+    Ok((restore_boxes_cpu(boxes, opts), BackendUsed::cpu()))
 }
 
 #[cfg(test)]
