@@ -269,26 +269,24 @@ impl PixelGrid {
             return false;
         }
         let r2max = radius_px.map(|r| r * r).unwrap_or(f64::INFINITY);
+        // Offsets within the radius; when the radius ends inside the table, the scan is conclusive.
+        let last = self.steps.last().map_or(0.0, |s| s.1 as f64);
+        let lim = if r2max >= last { self.steps.len() } else { self.steps.partition_point(|s| s.1 as f64 <= r2max) };
         let pad = PIXEL_SCAN_RADIUS as usize;
         let base = ((y + pad) * self.stride + x + pad) as isize;
-        for &(step, d2) in &self.steps {
-            let d2 = d2 as f64;
-            if d2 > r2max {
-                // Every offset left is farther than the radius, and the scan covered all nearer ones.
-                return true;
-            }
+        for &(step, d2) in &self.steps[..lim] {
             // In bounds: |step| reaches at most PIXEL_SCAN_RADIUS rows and columns into the padding.
             let i = self.map[(base + step) as usize];
             if i != u32::MAX {
                 out.idx[out.len] = i;
-                out.d2[out.len] = d2;
+                out.d2[out.len] = d2 as f64;
                 out.len += 1;
                 if out.len == k {
                     return true;
                 }
             }
         }
-        false
+        lim < self.steps.len()
     }
 }
 

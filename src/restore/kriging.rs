@@ -9,11 +9,12 @@
 //! ```
 //!
 //! the estimate is Σ λ_i z_i and the kriging variance Σ λ_i γ(s − p_i) + μ (mm²). It is first
-//! solved in the covariance form K = c·11ᵀ − Γ, positive definite for a valid model, by one LDLᵀ
-//! and two triangular solves (about a third of the work of LU on the bordered system; the same λ
-//! and variance to rounding). When K is not clearly positive definite (a pivot under
-//! [`PIVOT_RATIO`] times the largest), the bordered system above is solved by LU with partial
-//! pivoting, which decides regularisation as described below. Both run in a fixed-size workspace:
+//! solved in a reduced form: λ_0 = 1 − Σ λ_i eliminates the constraint and μ and leaves an
+//! (n−1)x(n−1) positive-definite system, solved by one LDLᵀ (about a third of the work of LU on
+//! the bordered system; the same λ and variance to rounding). When that system is not clearly
+//! positive definite (a pivot under [`PIVOT_RATIO`] times the largest), the bordered system above
+//! is solved by LU with partial pivoting, which decides regularisation as described below. Both
+//! run in a fixed-size workspace:
 //! no allocation per target. γ is divided by [`Variogram::normaliser`] first (and tabulated by squared
 //! distance for pixel grids, [`GammaTable`]) (the weights do not change;
 //! the variance is scaled back). Values are centred on the box's mean before they are combined.
@@ -82,22 +83,23 @@ impl Default for Workspace {
 }
 
 /// LDLᵀ of the symmetric `n x n` matrix whose lower triangle is in `a` (row-major, stride `n`),
-/// in place (L's strict lower part replaces it), then solves K·u = `u` and K·x = `x` in place.
-/// Returns false unless every pivot is positive and at least PIVOT_RATIO times the largest.
-fn ldl_solve2(a: &mut [f64], n: usize, d: &mut [f64], u: &mut [f64], x: &mut [f64]) -> bool {
-    // Common sizes get a copy with n known at compile time (unrolled; the same operations).
+/// in place (L's strict lower part replaces it), then solves M·x = `x` in place. Returns false
+/// unless every pivot is positive and at least PIVOT_RATIO times the largest.
+#[inline(always)]
+fn ldl_solve(a: &mut [f64], n: usize, d: &mut [f64], x: &mut [f64]) -> bool {
+    // Common sizes (k = 8, 12, 16, 24, 32) get a copy with n known at compile time (unrolled).
     match n {
-        8 => ldl_any(a, 8, d, u, x),
-        12 => ldl_any(a, 12, d, u, x),
-        16 => ldl_any(a, 16, d, u, x),
-        24 => ldl_any(a, 24, d, u, x),
-        32 => ldl_any(a, 32, d, u, x),
-        _ => ldl_any(a, n, d, u, x),
+        7 => ldl_any(a, 7, d, x),
+        11 => ldl_any(a, 11, d, x),
+        15 => ldl_any(a, 15, d, x),
+        23 => ldl_any(a, 23, d, x),
+        31 => ldl_any(a, 31, d, x),
+        _ => ldl_any(a, n, d, x),
     }
 }
 
 #[inline(always)]
-fn ldl_any(a: &mut [f64], n: usize, d: &mut [f64], u: &mut [f64], x: &mut [f64]) -> bool {
+fn ldl_any(a: &mut [f64], n: usize, d: &mut [f64], x: &mut [f64]) -> bool {
     let a = &mut a[..n * n];
     let mut wcol = [0.0f64; N1];
     let mut dmax = 0.0f64;
@@ -126,39 +128,32 @@ fn ldl_any(a: &mut [f64], n: usize, d: &mut [f64], u: &mut [f64], x: &mut [f64])
     if d[..n].iter().any(|&di| di < PIVOT_RATIO * dmax) {
         return false;
     }
+    // L y = x, then D z = y, then Lᵀ x = z by rows of L (contiguous).
     for i in 0..n {
         let l = &a[i * n..i * n + i];
-        let (mut su, mut sx) = (u[i], x[i]);
-        for j in 0..i {
-            su -= l[j] * u[j];
-            sx -= l[j] * x[j];
-        }
-        u[i] = su;
-        x[i] = sx;
+        x[i] -= l.iter().zip(&x[..i]).map(|(l, x)| l * x).sum::<f64>();
+    }
+    for (xi, di) in x[..n].iter_mut().zip(&d[..n]) {
+        *xi /= di;
     }
     for i in (0..n).rev() {
-        let (mut su, mut sx) = (u[i] / d[i], x[i] / d[i]);
-        for j in i + 1..n {
-            let l = a[j * n + i];
-            su -= l * u[j];
-            sx -= l * x[j];
+        let xi = x[i];
+        for (xj, l) in x[..i].iter_mut().zip(&a[i * n..i * n + i]) {
+            *xj -= l * xi;
         }
-        u[i] = su;
-        x[i] = sx;
     }
     true
 }
 
-/// The fast path: the covariance form K = c·11ᵀ − Γ (c = the normalised sill for bounded models,
-/// else twice the largest γ of the system), which is positive definite for a valid model and
-/// gives the same λ and variance as the semivariogram form (the constant only moves μ by c). One
-/// LDLᵀ and two solves, u = K⁻¹1 and x = K⁻¹γ₀, then λ = ν·u − x with ν = (1 + Σx) / Σu. `None`
-/// when K is not clearly positive definite: the LU path then decides.
-fn krige_cov(grid: &PointGrid, z: &[f64], nb: &Neighbours, g: &GammaTable, ws: &mut Workspace) -> Option<Estimate> {
+/// The fast path: λ_0 = 1 − Σ_{i≥1} λ_i removes the constraint and μ, which leaves the
+/// (n−1)x(n−1) system M λ' = r with M_ij = γ_i0 + γ_j0 − γ_ij and r_i = γ_i0 + γ(s−p_0) − γ(s−p_i)
+/// (i, j ≥ 1; point 0 is the nearest neighbour). M is positive definite for every valid model,
+/// bounded or not, so one LDLᵀ and one solve replace LU on the (n+1)x(n+1) bordered system; then
+/// μ = γ(s−p_0) − Σ_j γ_0j λ_j. `None` when M is not clearly positive definite: the LU path decides.
+fn krige_reduced(grid: &PointGrid, z: &[f64], nb: &Neighbours, g: &GammaTable, ws: &mut Workspace) -> Option<Estimate> {
     let n = nb.len;
+    // γ_ij / s into the lower triangle of `a` (stride n); pixel grids index the table directly.
     let a = &mut ws.a[..n * n];
-    let mut gmax = 0.0f64;
-    // Pixel grids: integer squared distances index the table directly.
     let mut ix = [0i64; MAX_K];
     let mut iy = [0i64; MAX_K];
     let mut integral = true;
@@ -169,7 +164,7 @@ fn krige_cov(grid: &PointGrid, z: &[f64], nb: &Neighbours, g: &GammaTable, ws: &
     }
     for i in 0..n {
         for j in 0..i {
-            let v = if integral {
+            a[i * n + j] = if integral {
                 let (dx, dy) = (ix[i] - ix[j], iy[i] - iy[j]);
                 let d2 = (dx * dx + dy * dy) as usize;
                 if d2 < g.lut.len() { g.lut[d2] } else { g.at_d2(d2 as f64) }
@@ -178,37 +173,36 @@ fn krige_cov(grid: &PointGrid, z: &[f64], nb: &Neighbours, g: &GammaTable, ws: &
                 let dy = grid.y(nb.idx[i]) - grid.y(nb.idx[j]);
                 g.at_d2(dx * dx + dy * dy)
             };
-            gmax = gmax.max(v);
-            a[i * n + j] = v;
         }
     }
-    let c = g.sill.unwrap_or(2.0 * gmax.max(ws.b0[..n].iter().cloned().fold(0.0, f64::max)));
-    if !(c > 0.0 && c.is_finite()) {
-        return None;
+    // M (stride m = n − 1) overwrites the front of `a` row by row: row i of M only reads rows
+    // ≥ i + 1 of Γ, which are still intact.
+    let m = n - 1;
+    let g0 = ws.b0[0];
+    for i in 0..m {
+        ws.w[i] = a[(i + 1) * n];
     }
-    for i in 0..n {
+    for i in 0..m {
+        let gi0 = ws.w[i];
         for j in 0..i {
-            a[i * n + j] = c - a[i * n + j];
+            a[i * m + j] = gi0 + ws.w[j] - a[(i + 1) * n + j + 1];
         }
-        a[i * n + i] = c;
-        ws.u[i] = 1.0;
-        ws.w[i] = ws.b0[i];
+        a[i * m + i] = 2.0 * gi0;
+        ws.u[i] = gi0 + g0 - ws.b0[i + 1];
     }
-    if !ldl_solve2(&mut ws.a, n, &mut ws.d, &mut ws.u, &mut ws.w) {
+    if !ldl_solve(&mut ws.a, m, &mut ws.d, &mut ws.u) {
         return None;
     }
-    let su: f64 = ws.u[..n].iter().sum();
-    let sx: f64 = ws.w[..n].iter().sum();
-    let nu = (1.0 + sx) / su;
-    if !(su > 0.0 && nu.is_finite()) {
-        return None;
+    let (mut l0, mut est, mut var, mut mu) = (1.0, 0.0, 0.0, g0);
+    for i in 0..m {
+        let l = ws.u[i];
+        l0 -= l;
+        est += l * z[nb.idx[i + 1] as usize];
+        var += l * ws.b0[i + 1];
+        mu -= l * ws.w[i];
     }
-    let (mut est, mut var) = (0.0, nu - c);
-    for i in 0..n {
-        let l = nu * ws.u[i] - ws.w[i];
-        est += l * z[nb.idx[i] as usize];
-        var += l * ws.b0[i];
-    }
+    est += l0 * z[nb.idx[0] as usize];
+    var += l0 * g0 + mu;
     if !(est.is_finite() && var.is_finite()) {
         return None;
     }
@@ -302,8 +296,6 @@ pub struct GammaTable {
     v: Variogram,
     s: f64,
     inv_s: f64,
-    /// γ(∞)/s of bounded models.
-    sill: Option<f64>,
     lut: Vec<f64>,
 }
 
@@ -313,13 +305,7 @@ impl GammaTable {
         let s = v.normaliser();
         let inv_s = 1.0 / s;
         let lut = (0..=max_d2.min(1 << 16)).map(|d2| v.gamma((d2 as f64).sqrt()) * inv_s).collect();
-        let sill = match *v {
-            Variogram::Spherical { psill, nugget, .. }
-            | Variogram::Exponential { psill, nugget, .. }
-            | Variogram::Gaussian { psill, nugget, .. } => Some((psill + nugget) * inv_s),
-            Variogram::Linear { .. } | Variogram::Power { .. } => None,
-        };
-        GammaTable { v: *v, s, inv_s, sill, lut }
+        GammaTable { v: *v, s, inv_s, lut }
     }
 
     /// γ(√d2) / s.
@@ -347,7 +333,7 @@ pub fn krige_one(grid: &PointGrid, z: &[f64], nb: &Neighbours, g: &GammaTable, w
         ws.b0[i] = g.at_d2(nb.d2[i]);
     }
     ws.b0[n] = 1.0;
-    if let Some(e) = krige_cov(grid, z, nb, g, ws) {
+    if let Some(e) = krige_reduced(grid, z, nb, g, ws) {
         return e;
     }
     krige_lu(grid, z, nb, g, ws)
@@ -476,7 +462,7 @@ mod tests {
     }
 
     #[test]
-    fn covariance_form_agrees_with_the_lu_form() {
+    fn reduced_form_agrees_with_the_lu_form() {
         // Pixel data with holes; every model: the fast path and LU give the same estimate and variance.
         let mut rng = crate::restore::variogram::SplitMix64(11);
         let (mut xs, mut ys) = (vec![], vec![]);
@@ -512,7 +498,7 @@ mod tests {
                         ws.b0[i] = g.at_d2(nb.d2[i]);
                     }
                     ws.b0[nb.len] = 1.0;
-                    let Some(c) = krige_cov(&grid, &zs, &nb, &g, &mut ws) else { continue };
+                    let Some(c) = krige_reduced(&grid, &zs, &nb, &g, &mut ws) else { continue };
                     fast += 1;
                     let l = krige_lu(&grid, &zs, &nb, &g, &mut ws);
                     assert_eq!(l.flags, ESTIMATED, "{v:?} q {q} k {k}");

@@ -340,14 +340,17 @@ pub fn empirical(xs: &[f64], ys: &[f64], zs: &[f64], opts: &EmpiricalOptions) ->
     let mut sum_h = vec![0.0f64; n_lags];
     let mut sum_g = vec![0.0f64; n_lags];
     let mut cnt = vec![0u64; n_lags];
+    // One cache line per point: sampled pairs touch points at random.
+    let pts: Vec<[f64; 3]> = (0..n).map(|i| [xs[i], ys[i], zs[i]]).collect();
     let mut add = |i: usize, j: usize| {
-        let h = ((xs[i] - xs[j]).powi(2) + (ys[i] - ys[j]).powi(2)).sqrt();
+        let (p, q) = (&pts[i], &pts[j]);
+        let h = ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2)).sqrt();
         if h <= 0.0 || h > max_lag {
             return;
         }
         let b = ((h / width) as usize).min(n_lags - 1);
         sum_h[b] += h;
-        sum_g[b] += 0.5 * (zs[i] - zs[j]).powi(2);
+        sum_g[b] += 0.5 * (p[2] - q[2]).powi(2);
         cnt[b] += 1;
     };
     let all_pairs = (n as u128) * (n as u128 - 1) / 2;
