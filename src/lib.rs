@@ -17,6 +17,7 @@ pub mod image_io;
 pub mod locate;
 pub mod output;
 pub mod overlay;
+mod par;
 pub mod pipeline;
 pub mod restore;
 pub mod segment;

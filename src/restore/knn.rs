@@ -34,11 +34,25 @@ pub struct Neighbours {
     pub d2: [f64; MAX_K],
     /// How many were found (≤ k).
     pub len: usize,
+    /// When filled by [`PixelGrid::knn`]: each neighbour's offset from the query pixel as
+    /// dy·[`OFFSET_STRIDE`] + dx ([`offset_code`]); `false` after [`PointGrid::knn`].
+    pub has_offsets: bool,
+    /// The offset codes (valid when `has_offsets`).
+    pub offsets: [i32; MAX_K],
+}
+
+/// Row stride of offset codes: differences of two codes within [`PIXEL_SCAN_RADIUS`] stay unique.
+pub const OFFSET_STRIDE: i32 = 4 * PIXEL_SCAN_RADIUS + 1;
+
+/// The code of the pixel offset (dx, dy): dy·[`OFFSET_STRIDE`] + dx.
+#[inline]
+pub fn offset_code(dx: i32, dy: i32) -> i32 {
+    dy * OFFSET_STRIDE + dx
 }
 
 impl Default for Neighbours {
     fn default() -> Self {
-        Neighbours { idx: [0; MAX_K], d2: [0.0; MAX_K], len: 0 }
+        Neighbours { idx: [0; MAX_K], d2: [0.0; MAX_K], len: 0, has_offsets: false, offsets: [0; MAX_K] }
     }
 }
 
@@ -144,6 +158,7 @@ impl PointGrid {
     #[inline(always)]
     fn knn_impl(&self, qx: f64, qy: f64, k: usize, radius_px: Option<f64>, out: &mut Neighbours) {
         out.len = 0;
+        out.has_offsets = false;
         let k = k.clamp(1, MAX_K);
         if self.items.is_empty() {
             return;
@@ -238,8 +253,11 @@ pub struct PixelGrid {
     stride: usize,
     /// Point index per padded pixel, `u32::MAX` where there is none.
     map: Vec<u32>,
-    /// Per scan offset: its step in the padded map, and d² (px²).
-    steps: Vec<(isize, u32)>,
+    /// Per scan offset: its step in the padded map (scanned), and on a hit its d² (px²) and
+    /// [`offset_code`].
+    steps: Vec<isize>,
+    steps_d2: Vec<u32>,
+    steps_code: Vec<i32>,
 }
 
 impl PixelGrid {
@@ -253,9 +271,11 @@ impl PixelGrid {
             let (x, y) = (p as usize % w.max(1), p as usize / w.max(1));
             map[(y + pad) * stride + x + pad] = i as u32;
         }
-        let steps =
-            scan_offsets().iter().map(|&(dx, dy, d2)| (dy as isize * stride as isize + dx as isize, d2)).collect();
-        PixelGrid { w, h, stride, map, steps }
+        let offs = scan_offsets();
+        let steps = offs.iter().map(|&(dx, dy, _)| dy as isize * stride as isize + dx as isize).collect();
+        let steps_d2 = offs.iter().map(|o| o.2).collect();
+        let steps_code = offs.iter().map(|&(dx, dy, _)| offset_code(dx, dy)).collect();
+        PixelGrid { w, h, stride, map, steps, steps_d2, steps_code }
     }
 
     /// The `k` (1..=[`MAX_K`]) nearest points of pixel (x, y) within `radius_px` (inclusive) if
@@ -264,29 +284,32 @@ impl PixelGrid {
     #[inline]
     pub fn knn(&self, x: usize, y: usize, k: usize, radius_px: Option<f64>, out: &mut Neighbours) -> bool {
         out.len = 0;
+        out.has_offsets = true;
         let k = k.clamp(1, MAX_K);
         if x >= self.w || y >= self.h {
             return false;
         }
         let r2max = radius_px.map(|r| r * r).unwrap_or(f64::INFINITY);
         // Offsets within the radius; when the radius ends inside the table, the scan is conclusive.
-        let last = self.steps.last().map_or(0.0, |s| s.1 as f64);
-        let lim = if r2max >= last { self.steps.len() } else { self.steps.partition_point(|s| s.1 as f64 <= r2max) };
+        let d2s = &self.steps_d2;
+        let last = d2s.last().map_or(0.0, |&d| d as f64);
+        let lim = if r2max >= last { d2s.len() } else { d2s.partition_point(|&d| d as f64 <= r2max) };
         let pad = PIXEL_SCAN_RADIUS as usize;
         let base = ((y + pad) * self.stride + x + pad) as isize;
-        for &(step, d2) in &self.steps[..lim] {
+        for (s, &step) in self.steps[..lim].iter().enumerate() {
             // In bounds: |step| reaches at most PIXEL_SCAN_RADIUS rows and columns into the padding.
             let i = self.map[(base + step) as usize];
             if i != u32::MAX {
                 out.idx[out.len] = i;
-                out.d2[out.len] = d2 as f64;
+                out.d2[out.len] = d2s[s] as f64;
+                out.offsets[out.len] = self.steps_code[s];
                 out.len += 1;
                 if out.len == k {
                     return true;
                 }
             }
         }
-        lim < self.steps.len()
+        lim < d2s.len()
     }
 }
 

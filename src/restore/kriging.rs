@@ -70,143 +70,301 @@ pub struct Workspace {
     rhs: Vec<f64>,
     x: Vec<f64>,
     b0: Vec<f64>,
-    d: Vec<f64>,
-    u: Vec<f64>,
-    w: Vec<f64>,
+    one: LaneWorkspace<1>,
 }
 
 impl Default for Workspace {
     fn default() -> Self {
         let v = || vec![0.0; N1];
-        Workspace { a: vec![0.0; N1 * N1], rhs: v(), x: v(), b0: v(), d: v(), u: v(), w: v() }
+        Workspace { a: vec![0.0; N1 * N1], rhs: v(), x: v(), b0: v(), one: LaneWorkspace::default() }
     }
 }
 
-/// LDLᵀ of the symmetric `n x n` matrix whose lower triangle is in `a` (row-major, stride `n`),
-/// in place (L's strict lower part replaces it), then solves M·x = `x` in place. Returns false
-/// unless every pivot is positive and at least PIVOT_RATIO times the largest.
+/// Targets solved together by [`krige_lanes`], one per vector lane.
+pub const LANES: usize = 4;
+
+/// `rows[j] −= li · w[j]` lane by lane (a multiply, then a subtraction: the same bits on every
+/// path). With `avx2` (only set where the CPU has it) and four lanes, one 256-bit operation each.
 #[inline(always)]
-fn ldl_solve(a: &mut [f64], n: usize, d: &mut [f64], x: &mut [f64]) -> bool {
-    // Common sizes (k = 8, 12, 16, 24, 32) get a copy with n known at compile time (unrolled).
-    match n {
-        7 => ldl_any(a, 7, d, x),
-        11 => ldl_any(a, 11, d, x),
-        15 => ldl_any(a, 15, d, x),
-        23 => ldl_any(a, 23, d, x),
-        31 => ldl_any(a, 31, d, x),
-        _ => ldl_any(a, n, d, x),
+fn rank1<const L: usize>(rows: &mut [[f64; L]], w: &[[f64; L]], li: &[f64; L], avx2: bool) {
+    #[cfg(target_arch = "x86_64")]
+    if L == 4 && avx2 {
+        // SAFETY: AVX2 is present (`avx2` is only set after detecting it), and with L == 4 each
+        // [f64; L] holds the four f64 that an unaligned 256-bit load or store touches.
+        unsafe {
+            use std::arch::x86_64::{_mm256_loadu_pd, _mm256_mul_pd, _mm256_storeu_pd, _mm256_sub_pd};
+            let l = _mm256_loadu_pd(li.as_ptr());
+            for (r, w) in rows.iter_mut().zip(w) {
+                let p = r.as_mut_ptr();
+                let v = _mm256_sub_pd(_mm256_loadu_pd(p), _mm256_mul_pd(l, _mm256_loadu_pd(w.as_ptr())));
+                _mm256_storeu_pd(p, v);
+            }
+        }
+        return;
+    }
+    for (r, w) in rows.iter_mut().zip(w) {
+        for l in 0..L {
+            r[l] -= li[l] * w[l];
+        }
     }
 }
 
+/// Workspace of the reduced solve of `L` targets at once (lane-interleaved, allocated once).
+pub struct LaneWorkspace<const L: usize> {
+    /// Whether 256-bit operations may be used (set by [`krige_many`] after detecting AVX2).
+    avx2: bool,
+    a: Vec<[f64; L]>,
+    x: Vec<[f64; L]>,
+    b0: Vec<[f64; L]>,
+    g0: Vec<[f64; L]>,
+    d: Vec<[f64; L]>,
+    wcol: Vec<[f64; L]>,
+}
+
+impl<const L: usize> Default for LaneWorkspace<L> {
+    fn default() -> Self {
+        let v = || vec![[0.0; L]; MAX_K];
+        LaneWorkspace { avx2: false, a: vec![[0.0; L]; MAX_K * MAX_K], x: v(), b0: v(), g0: v(), d: v(), wcol: v() }
+    }
+}
+
+/// The reduced form of `L` targets with the same neighbour count n ≥ 1: λ_0 = 1 − Σ_{i≥1} λ_i
+/// removes the constraint and μ, which leaves the (n−1)x(n−1) system M λ' = r with
+/// M_ij = γ_i0 + γ_j0 − γ_ij and r_i = γ_i0 + γ(s−p_0) − γ(s−p_i) (i, j ≥ 1; point 0 is the nearest
+/// neighbour). M is positive definite for every valid model, bounded or not: one LDLᵀ and one
+/// solve replace LU on the (n+1)x(n+1) bordered system; then μ = γ(s−p_0) − Σ_j γ_0j λ_j. Each
+/// lane runs the same operations in the same order, so its bits do not depend on `L` or on the
+/// other lanes. A lane is `None` when its M is not clearly positive definite (a pivot not positive
+/// or under PIVOT_RATIO times the largest): the LU path then decides.
 #[inline(always)]
-fn ldl_any(a: &mut [f64], n: usize, d: &mut [f64], x: &mut [f64]) -> bool {
-    let a = &mut a[..n * n];
-    let mut wcol = [0.0f64; N1];
-    let mut dmax = 0.0f64;
-    // Right-looking: each step's rank-1 update of the trailing triangle has no dependency chain.
-    for k in 0..n {
-        let dk = a[k * n + k];
-        if !(dk > 0.0 && dk.is_finite()) {
-            return false;
+fn reduced_lanes<const L: usize>(
+    grid: &PointGrid,
+    z: &[f64],
+    nbs: [&Neighbours; L],
+    g: &GammaTable,
+    ws: &mut LaneWorkspace<L>,
+) -> [Option<Estimate>; L] {
+    let n = nbs[0].len;
+    debug_assert!(n >= 1 && nbs.iter().all(|nb| nb.len == n));
+    let m = n - 1;
+    let a = &mut ws.a[..n * n];
+    // Per lane: γ_ij / s into the lower triangle (stride n) and the right-hand side γ(s − p_i) / s.
+    // Pixel grids index the table by integer squared distance.
+    for (l, nb) in nbs.iter().enumerate() {
+        if nb.has_offsets {
+            // The same table values by offset-code differences: one subtraction per pair.
+            let off = &nb.offsets[..n];
+            for i in 0..n {
+                let ci = PAIR_CENTRE + off[i];
+                ws.b0[i][l] = g.pair[ci as usize];
+                for j in 0..i {
+                    a[i * n + j][l] = g.pair[(ci - off[j]) as usize];
+                }
+            }
+            continue;
         }
-        dmax = dmax.max(dk);
-        d[k] = dk;
-        let inv = 1.0 / dk;
-        for i in k + 1..n {
-            let w = a[i * n + k];
-            wcol[i] = w;
-            a[i * n + k] = w * inv;
+        let mut ix = [0i64; MAX_K];
+        let mut iy = [0i64; MAX_K];
+        let mut integral = true;
+        for i in 0..n {
+            let (x, y) = (grid.x(nb.idx[i]), grid.y(nb.idx[i]));
+            (ix[i], iy[i]) = (x as i64, y as i64);
+            integral &= ix[i] as f64 == x && iy[i] as f64 == y && x.abs() < 1e9 && y.abs() < 1e9;
+            ws.b0[i][l] = g.at_d2(nb.d2[i]);
         }
-        for i in k + 1..n {
-            let l = a[i * n + k];
-            let row = &mut a[i * n + k + 1..i * n + i + 1];
-            for (r, w) in row.iter_mut().zip(&wcol[k + 1..i + 1]) {
-                *r -= l * w;
+        for i in 0..n {
+            for j in 0..i {
+                a[i * n + j][l] = if integral {
+                    let (dx, dy) = (ix[i] - ix[j], iy[i] - iy[j]);
+                    let d2 = (dx * dx + dy * dy) as usize;
+                    if d2 < g.lut.len() { g.lut[d2] } else { g.at_d2(d2 as f64) }
+                } else {
+                    let dx = grid.x(nb.idx[i]) - grid.x(nb.idx[j]);
+                    let dy = grid.y(nb.idx[i]) - grid.y(nb.idx[j]);
+                    g.at_d2(dx * dx + dy * dy)
+                };
             }
         }
     }
-    if d[..n].iter().any(|&di| di < PIVOT_RATIO * dmax) {
-        return false;
+    // M (stride m) overwrites the front of `a` row by row; row i of M only reads rows ≥ i + 1 of
+    // Γ, which are still intact (γ_i0 is saved first: row i of M ends on Γ's entry (i, 0)).
+    let b0 = ws.b0[0];
+    for i in 0..m {
+        ws.g0[i] = a[(i + 1) * n];
     }
-    // L y = x, then D z = y, then Lᵀ x = z by rows of L (contiguous).
-    for i in 0..n {
-        let l = &a[i * n..i * n + i];
-        x[i] -= l.iter().zip(&x[..i]).map(|(l, x)| l * x).sum::<f64>();
+    for i in 0..m {
+        let gi0 = ws.g0[i];
+        for j in 0..i {
+            let (gj0, gij) = (ws.g0[j], a[(i + 1) * n + j + 1]);
+            a[i * m + j] = std::array::from_fn(|l| gi0[l] + gj0[l] - gij[l]);
+        }
+        a[i * m + i] = std::array::from_fn(|l| 2.0 * gi0[l]);
+        let bi = ws.b0[i + 1];
+        ws.x[i] = std::array::from_fn(|l| gi0[l] + b0[l] - bi[l]);
     }
-    for (xi, di) in x[..n].iter_mut().zip(&d[..n]) {
-        *xi /= di;
-    }
-    for i in (0..n).rev() {
-        let xi = x[i];
-        for (xj, l) in x[..i].iter_mut().zip(&a[i * n..i * n + i]) {
-            *xj -= l * xi;
+    // LDLᵀ, right-looking: each step's rank-1 update of the trailing triangle has no dependency chain.
+    let a = &mut ws.a[..m * m];
+    let mut ok = [true; L];
+    let mut dmax = [0.0f64; L];
+    for k in 0..m {
+        let mut dk = a[k * m + k];
+        for l in 0..L {
+            if !(dk[l] > 0.0 && dk[l].is_finite()) {
+                ok[l] = false;
+                dk[l] = 1.0;
+            }
+            dmax[l] = dmax[l].max(dk[l]);
+        }
+        ws.d[k] = dk;
+        let inv: [f64; L] = std::array::from_fn(|l| 1.0 / dk[l]);
+        for i in k + 1..m {
+            let w = a[i * m + k];
+            ws.wcol[i] = w;
+            a[i * m + k] = std::array::from_fn(|l| w[l] * inv[l]);
+        }
+        for i in k + 1..m {
+            let li = a[i * m + k];
+            rank1(&mut a[i * m + k + 1..i * m + i + 1], &ws.wcol[k + 1..i + 1], &li, ws.avx2);
         }
     }
-    true
+    for k in 0..m {
+        for l in 0..L {
+            ok[l] &= ws.d[k][l] >= PIVOT_RATIO * dmax[l];
+        }
+    }
+    // L y = r, D z = y, Lᵀ λ' = z (by rows of L: contiguous).
+    let x = &mut ws.x[..m];
+    for i in 0..m {
+        let mut s = [0.0f64; L];
+        for (lij, xj) in a[i * m..i * m + i].iter().zip(&x[..i]) {
+            for l in 0..L {
+                s[l] += lij[l] * xj[l];
+            }
+        }
+        for l in 0..L {
+            x[i][l] -= s[l];
+        }
+    }
+    for (xi, di) in x.iter_mut().zip(&ws.d[..m]) {
+        for l in 0..L {
+            xi[l] /= di[l];
+        }
+    }
+    for i in (0..m).rev() {
+        let xi = x[i];
+        for (xj, lij) in x[..i].iter_mut().zip(&a[i * m..i * m + i]) {
+            for l in 0..L {
+                xj[l] -= lij[l] * xi[l];
+            }
+        }
+    }
+    std::array::from_fn(|l| {
+        if !ok[l] {
+            return None;
+        }
+        let nb = nbs[l];
+        let (mut l0, mut est, mut var, mut mu) = (1.0, 0.0, 0.0, b0[l]);
+        for i in 0..m {
+            let li = x[i][l];
+            l0 -= li;
+            est += li * z[nb.idx[i + 1] as usize];
+            var += li * ws.b0[i + 1][l];
+            mu -= li * ws.g0[i][l];
+        }
+        est += l0 * z[nb.idx[0] as usize];
+        var += l0 * b0[l] + mu;
+        (est.is_finite() && var.is_finite()).then(|| Estimate {
+            value: est,
+            variance: (var * g.s).max(0.0),
+            neighbours: n as u32,
+            flags: ESTIMATED,
+        })
+    })
 }
 
-/// The fast path: λ_0 = 1 − Σ_{i≥1} λ_i removes the constraint and μ, which leaves the
-/// (n−1)x(n−1) system M λ' = r with M_ij = γ_i0 + γ_j0 − γ_ij and r_i = γ_i0 + γ(s−p_0) − γ(s−p_i)
-/// (i, j ≥ 1; point 0 is the nearest neighbour). M is positive definite for every valid model,
-/// bounded or not, so one LDLᵀ and one solve replace LU on the (n+1)x(n+1) bordered system; then
-/// μ = γ(s−p_0) − Σ_j γ_0j λ_j. `None` when M is not clearly positive definite: the LU path decides.
-fn krige_reduced(grid: &PointGrid, z: &[f64], nb: &Neighbours, g: &GammaTable, ws: &mut Workspace) -> Option<Estimate> {
-    let n = nb.len;
-    // γ_ij / s into the lower triangle of `a` (stride n); pixel grids index the table directly.
-    let a = &mut ws.a[..n * n];
-    let mut ix = [0i64; MAX_K];
-    let mut iy = [0i64; MAX_K];
-    let mut integral = true;
-    for i in 0..n {
-        let (x, y) = (grid.x(nb.idx[i]), grid.y(nb.idx[i]));
-        (ix[i], iy[i]) = (x as i64, y as i64);
-        integral &= ix[i] as f64 == x && iy[i] as f64 == y && x.abs() < 1e9 && y.abs() < 1e9;
+/// Workspace of [`krige_many`].
+#[derive(Default)]
+pub struct BatchWorkspace {
+    one: Workspace,
+    lanes: LaneWorkspace<LANES>,
+}
+
+/// Kriges many targets, `nbs[i]` the neighbours of target i, into `out[i]`: runs of [`LANES`]
+/// targets with equal neighbour counts are solved together. On x86-64 with AVX2 the same code is
+/// compiled for 256-bit vectors too; Rust never fuses a multiply and an add on its own, so every
+/// estimate has the bits of [`krige_one`] on that target alone, on any CPU.
+pub fn krige_many(
+    grid: &PointGrid,
+    z: &[f64],
+    nbs: &[Neighbours],
+    g: &GammaTable,
+    ws: &mut BatchWorkspace,
+    out: &mut [Estimate],
+) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") && std::env::var("NOAVX").is_err() {
+        ws.lanes.avx2 = true;
+        // SAFETY: the CPU has AVX2, checked just above.
+        unsafe { krige_many_avx2(grid, z, nbs, g, ws, out) };
+        return;
     }
-    for i in 0..n {
-        for j in 0..i {
-            a[i * n + j] = if integral {
-                let (dx, dy) = (ix[i] - ix[j], iy[i] - iy[j]);
-                let d2 = (dx * dx + dy * dy) as usize;
-                if d2 < g.lut.len() { g.lut[d2] } else { g.at_d2(d2 as f64) }
-            } else {
-                let dx = grid.x(nb.idx[i]) - grid.x(nb.idx[j]);
-                let dy = grid.y(nb.idx[i]) - grid.y(nb.idx[j]);
-                g.at_d2(dx * dx + dy * dy)
-            };
+    ws.lanes.avx2 = false;
+    krige_many_plain(grid, z, nbs, g, ws, out)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn krige_many_avx2(
+    grid: &PointGrid,
+    z: &[f64],
+    nbs: &[Neighbours],
+    g: &GammaTable,
+    ws: &mut BatchWorkspace,
+    out: &mut [Estimate],
+) {
+    krige_many_plain(grid, z, nbs, g, ws, out)
+}
+
+#[inline(always)]
+fn krige_many_plain(
+    grid: &PointGrid,
+    z: &[f64],
+    nbs: &[Neighbours],
+    g: &GammaTable,
+    ws: &mut BatchWorkspace,
+    out: &mut [Estimate],
+) {
+    let mut i = 0;
+    while i < nbs.len().min(out.len()) {
+        let n = nbs[i].len;
+        if i + LANES <= nbs.len().min(out.len()) && n > 0 && nbs[i..i + LANES].iter().all(|nb| nb.len == n) {
+            let est = krige_lanes(grid, z, std::array::from_fn(|l| &nbs[i + l]), g, &mut ws.lanes, &mut ws.one);
+            out[i..i + LANES].copy_from_slice(&est);
+            i += LANES;
+        } else {
+            out[i] = krige_one(grid, z, &nbs[i], g, &mut ws.one);
+            i += 1;
         }
     }
-    // M (stride m = n − 1) overwrites the front of `a` row by row: row i of M only reads rows
-    // ≥ i + 1 of Γ, which are still intact.
-    let m = n - 1;
-    let g0 = ws.b0[0];
-    for i in 0..m {
-        ws.w[i] = a[(i + 1) * n];
+}
+
+/// Kriges [`LANES`] targets at once; each lane's neighbours must have the same count. Every
+/// estimate has the same bits as [`krige_one`] on that target alone.
+#[inline(always)]
+pub fn krige_lanes(
+    grid: &PointGrid,
+    z: &[f64],
+    nbs: [&Neighbours; LANES],
+    g: &GammaTable,
+    lanes: &mut LaneWorkspace<LANES>,
+    ws: &mut Workspace,
+) -> [Estimate; LANES] {
+    let n = nbs[0].len;
+    if n == 0 || nbs.iter().any(|nb| nb.len != n) {
+        return nbs.map(|nb| krige_one(grid, z, nb, g, ws));
     }
-    for i in 0..m {
-        let gi0 = ws.w[i];
-        for j in 0..i {
-            a[i * m + j] = gi0 + ws.w[j] - a[(i + 1) * n + j + 1];
-        }
-        a[i * m + i] = 2.0 * gi0;
-        ws.u[i] = gi0 + g0 - ws.b0[i + 1];
-    }
-    if !ldl_solve(&mut ws.a, m, &mut ws.d, &mut ws.u) {
-        return None;
-    }
-    let (mut l0, mut est, mut var, mut mu) = (1.0, 0.0, 0.0, g0);
-    for i in 0..m {
-        let l = ws.u[i];
-        l0 -= l;
-        est += l * z[nb.idx[i + 1] as usize];
-        var += l * ws.b0[i + 1];
-        mu -= l * ws.w[i];
-    }
-    est += l0 * z[nb.idx[0] as usize];
-    var += l0 * g0 + mu;
-    if !(est.is_finite() && var.is_finite()) {
-        return None;
-    }
-    Some(Estimate { value: est, variance: (var * g.s).max(0.0), neighbours: n as u32, flags: ESTIMATED })
+    let out = reduced_lanes(grid, z, nbs, g, lanes);
+    std::array::from_fn(|l| out[l].unwrap_or_else(|| krige_one(grid, z, nbs[l], g, ws)))
 }
 
 /// LU with partial pivoting of the `m x m` matrix `a` (row-major, row stride `m`), in place, with
@@ -297,15 +455,31 @@ pub struct GammaTable {
     s: f64,
     inv_s: f64,
     lut: Vec<f64>,
+    /// γ/s by the difference of two offset codes (centred at PAIR_CENTRE): pixel-scan
+    /// neighbours look their pairs up with one subtraction.
+    pair: Vec<f64>,
 }
 
+/// Largest coordinate difference of two pixel-scan neighbours (px).
+const PAIR_R: i32 = 2 * crate::restore::knn::PIXEL_SCAN_RADIUS;
+/// Index of the zero difference in [`GammaTable`]'s pair table.
+const PAIR_CENTRE: i32 = PAIR_R * crate::restore::knn::OFFSET_STRIDE + PAIR_R;
+
 impl GammaTable {
-    /// Tabulates γ/s for h² in 0..=max_d2 (px², capped at 2^16).
+    /// Tabulates γ/s for h² in 0..=max_d2 (px², at least 2·(2·PIXEL_SCAN_RADIUS)², capped at 2^16).
     pub fn new(v: &Variogram, max_d2: usize) -> Self {
         let s = v.normaliser();
         let inv_s = 1.0 / s;
-        let lut = (0..=max_d2.min(1 << 16)).map(|d2| v.gamma((d2 as f64).sqrt()) * inv_s).collect();
-        GammaTable { v: *v, s, inv_s, lut }
+        let max_d2 = max_d2.max(2 * (PAIR_R * PAIR_R) as usize);
+        let lut: Vec<f64> = (0..=max_d2.min(1 << 16)).map(|d2| v.gamma((d2 as f64).sqrt()) * inv_s).collect();
+        let stride = crate::restore::knn::OFFSET_STRIDE;
+        let mut pair = vec![f64::NAN; (2 * PAIR_CENTRE + 1) as usize];
+        for dy in -PAIR_R..=PAIR_R {
+            for dx in -PAIR_R..=PAIR_R {
+                pair[(PAIR_CENTRE + dy * stride + dx) as usize] = lut[(dx * dx + dy * dy) as usize];
+            }
+        }
+        GammaTable { v: *v, s, inv_s, lut, pair }
     }
 
     /// γ(√d2) / s.
@@ -328,14 +502,14 @@ pub fn krige_one(grid: &PointGrid, z: &[f64], nb: &Neighbours, g: &GammaTable, w
     if n == 0 {
         return Estimate { value: f64::NAN, variance: f64::NAN, neighbours: 0, flags: NO_NEIGHBOURS };
     }
+    if let [Some(e)] = reduced_lanes(grid, z, [nb], g, &mut ws.one) {
+        return e;
+    }
     // Right-hand side: γ(s − p_i) / s (0 at coincident points: exact interpolation), then 1.
     for i in 0..n {
         ws.b0[i] = g.at_d2(nb.d2[i]);
     }
     ws.b0[n] = 1.0;
-    if let Some(e) = krige_reduced(grid, z, nb, g, ws) {
-        return e;
-    }
     krige_lu(grid, z, nb, g, ws)
 }
 
@@ -494,12 +668,12 @@ mod tests {
                 let (qx, qy) = ((q % 40) as f64, (7 + q / 40 * 4) as f64);
                 for k in [8, 16, 32] {
                     grid.knn(qx, qy, k, None, &mut nb);
+                    let [Some(c)] = reduced_lanes(&grid, &zs, [&nb], &g, &mut ws.one) else { continue };
+                    fast += 1;
                     for i in 0..nb.len {
                         ws.b0[i] = g.at_d2(nb.d2[i]);
                     }
                     ws.b0[nb.len] = 1.0;
-                    let Some(c) = krige_reduced(&grid, &zs, &nb, &g, &mut ws) else { continue };
-                    fast += 1;
                     let l = krige_lu(&grid, &zs, &nb, &g, &mut ws);
                     assert_eq!(l.flags, ESTIMATED, "{v:?} q {q} k {k}");
                     let scale = zs.iter().map(|z| z.abs()).fold(1.0, f64::max);
@@ -509,6 +683,91 @@ mod tests {
             }
         }
         assert!(fast > 4000, "the fast path ran {fast} times");
+    }
+
+    #[test]
+    fn pixel_offsets_give_the_bits_of_coordinates() {
+        // The same targets through the pixel scan (pair table by offset codes) and through the
+        // bucket search (coordinates): identical neighbours, so identical bits, in batches.
+        use crate::restore::knn::PixelGrid;
+        let mut rng = crate::restore::variogram::SplitMix64(9);
+        let (w, h) = (64u32, 48u32);
+        let px: Vec<u32> =
+            (0..w * h).filter(|&p| rng.next_f64() > 0.45 && (p % w) as f64 > 10.0 + (p / w) as f64 * 0.3).collect();
+        let xs = px.iter().map(|p| (p % w) as f64).collect();
+        let ys = px.iter().map(|p| (p / w) as f64).collect();
+        let zs: Vec<f64> = px.iter().map(|&p| ((p % w) as f64 * 0.3).sin() * 4.0 + rng.normal()).collect();
+        let grid = PointGrid::new(xs, ys);
+        let pg = PixelGrid::new(w, h, &px);
+        let targets: Vec<u32> = (0..w * h).filter(|p| px.binary_search(p).is_err()).collect();
+        let g = GammaTable::new(&Variogram::Spherical { psill: 50.0, range: 200.0, nugget: 0.0 }, 4096);
+        let (mut by_scan, mut by_coords) =
+            (vec![Neighbours::default(); targets.len()], vec![Neighbours::default(); targets.len()]);
+        let mut scanned = 0;
+        for ((&t, a), b) in targets.iter().zip(&mut by_scan).zip(&mut by_coords) {
+            let (x, y) = ((t % w) as usize, (t / w) as usize);
+            grid.knn(x as f64, y as f64, 16, None, b);
+            if pg.knn(x, y, 16, None, a) {
+                scanned += 1;
+            } else {
+                *a = b.clone();
+            }
+        }
+        assert!(scanned > targets.len() / 2 && by_scan.iter().any(|nb| nb.has_offsets));
+        let est = |nbs: &[Neighbours]| {
+            let mut out = vec![Estimate { value: 0.0, variance: 0.0, neighbours: 0, flags: 0 }; nbs.len()];
+            krige_many(&grid, &zs, nbs, &g, &mut BatchWorkspace::default(), &mut out);
+            out
+        };
+        let mut ws = Workspace::default();
+        for (i, (a, b)) in est(&by_scan).iter().zip(est(&by_coords)).enumerate() {
+            // And one target at a time, without the vector path.
+            let c = krige_one(&grid, &zs, &by_coords[i], &g, &mut ws);
+            assert_eq!(
+                (a.value.to_bits(), a.variance.to_bits()),
+                (c.value.to_bits(), c.variance.to_bits()),
+                "target {i}"
+            );
+            assert_eq!(
+                (a.value.to_bits(), a.variance.to_bits(), a.flags),
+                (b.value.to_bits(), b.variance.to_bits(), b.flags),
+                "target {i}"
+            );
+        }
+    }
+
+    #[test]
+    fn lanes_give_the_bits_of_single_targets() {
+        // Random points (some coincident, which take the LU path), targets in groups of LANES.
+        let mut rng = crate::restore::variogram::SplitMix64(5);
+        let mut xs: Vec<f64> = (0..400).map(|_| (rng.next_f64() * 60.0).round()).collect();
+        let mut ys: Vec<f64> = (0..400).map(|_| (rng.next_f64() * 60.0).round()).collect();
+        xs.push(xs[0]);
+        ys.push(ys[0]);
+        let zs: Vec<f64> = (0..xs.len()).map(|i| (xs[i] * 0.2).cos() * 9.0 + rng.normal()).collect();
+        let grid = PointGrid::new(xs.clone(), ys.clone());
+        let (mut ws, mut lanes) = (Workspace::default(), LaneWorkspace::<LANES>::default());
+        for v in [
+            Variogram::Spherical { psill: 9.0, range: 40.0, nugget: 0.2 },
+            Variogram::Power { scale: 1.0, exponent: 1.2, nugget: 0.0 },
+        ] {
+            let g = GammaTable::new(&v, 4096);
+            for q in 0..200 {
+                let mut nbs: [Neighbours; LANES] = Default::default();
+                for (l, nb) in nbs.iter_mut().enumerate() {
+                    let t = (q * LANES + l) % xs.len();
+                    let (qx, qy) = if q % 3 == 0 { (xs[t], ys[t]) } else { (xs[t] + 0.5, ys[t] - 0.25) };
+                    grid.knn(qx, qy, 16, None, nb);
+                }
+                let got = krige_lanes(&grid, &zs, std::array::from_fn(|l| &nbs[l]), &g, &mut lanes, &mut ws);
+                for l in 0..LANES {
+                    let want = krige_one(&grid, &zs, &nbs[l], &g, &mut ws);
+                    assert_eq!(got[l].value.to_bits(), want.value.to_bits(), "{v:?} q {q} lane {l}");
+                    assert_eq!(got[l].variance.to_bits(), want.variance.to_bits());
+                    assert_eq!(got[l].flags, want.flags);
+                }
+            }
+        }
     }
 
     #[test]

@@ -29,7 +29,7 @@ use crate::error::{Error, Result};
 use depth_io::ValidRange;
 use image::GrayImage;
 use knn::{Neighbours, PixelGrid, PointGrid};
-use kriging::{ESTIMATED, LocalOptions, NO_NEIGHBOURS, OBSERVED, OUTLIER, REGULARISED, Workspace};
+use kriging::{ESTIMATED, LocalOptions, NO_NEIGHBOURS, OBSERVED, OUTLIER, REGULARISED};
 use serde::{Deserialize, Serialize};
 use variogram::{EmpiricalOptions, ModelKind, Variogram, VariogramFit};
 
@@ -467,15 +467,7 @@ pub(crate) fn krige_prepared_cpu(
     let zc: Vec<f64> = p.data_z.iter().map(|z| z - c).collect();
     let (w2, h2) = (p.width as usize, p.height as usize);
     let g = kriging::GammaTable::new(v, (w2 * w2 + h2 * h2).min(4096));
-    let run = |targets: &[u32], out: &mut [(f64, f64, u8)]| {
-        let mut ws = Workspace::default();
-        let mut nb = Neighbours::default();
-        for (&t, o) in targets.iter().zip(out.iter_mut()) {
-            p.knn_target(t, local.k, local.radius_px, &mut nb);
-            let e = kriging::krige_one(&p.grid, &zc, &nb, &g, &mut ws);
-            *o = (e.value + c, e.variance, e.flags);
-        }
-    };
+    let run = |targets: &[u32], out: &mut [(f64, f64, u8)]| krige_targets(p, &zc, c, &g, local, targets, out);
     let mut out = vec![(0.0, 0.0, 0u8); p.targets.len()];
     let threads = resolve_threads(threads).min(p.targets.len() / 512).max(1);
     if threads == 1 {
@@ -492,10 +484,33 @@ pub(crate) fn krige_prepared_cpu(
     out
 }
 
-/// `0` = all available cores.
-pub(crate) fn resolve_threads(threads: usize) -> usize {
-    if threads > 0 { threads } else { std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1) }
+/// Kriges `targets` into `out` (value + centre mm, variance mm², flags), a block at a time: the
+/// neighbours of a block, then its solves.
+fn krige_targets(
+    p: &Prepared,
+    zc: &[f64],
+    c: f64,
+    g: &kriging::GammaTable,
+    local: &LocalOptions,
+    targets: &[u32],
+    out: &mut [(f64, f64, u8)],
+) {
+    const BLOCK: usize = 64;
+    let mut ws = kriging::BatchWorkspace::default();
+    let mut nbs = vec![Neighbours::default(); BLOCK];
+    let mut est = [kriging::Estimate { value: 0.0, variance: 0.0, neighbours: 0, flags: 0 }; BLOCK];
+    for (ts, os) in targets.chunks(BLOCK).zip(out.chunks_mut(BLOCK)) {
+        for (&t, nb) in ts.iter().zip(nbs.iter_mut()) {
+            p.knn_target(t, local.k, local.radius_px, nb);
+        }
+        kriging::krige_many(&p.grid, zc, &nbs[..ts.len()], g, &mut ws, &mut est[..ts.len()]);
+        for (o, e) in os.iter_mut().zip(&est) {
+            *o = (e.value + c, e.variance, e.flags);
+        }
+    }
 }
+
+pub(crate) use crate::par::resolve_threads;
 
 /// Restores one box on the CPU with `opts.method` (the reference path; `opts.backend` is ignored).
 pub fn restore_box_cpu(b: &BoxDepth, opts: &RestoreOptions) -> Result<RestoredBox> {
@@ -524,35 +539,16 @@ fn restore_checked_cpu(b: &BoxDepth, opts: &RestoreOptions) -> RestoredBox {
 /// (largest first); a single box splits its targets over the threads. Each box's result is the
 /// same either way.
 fn restore_boxes_cpu(boxes: &[BoxDepth], opts: &RestoreOptions) -> Vec<RestoredBox> {
-    let threads = resolve_threads(opts.threads).min(boxes.len());
-    if threads <= 1 {
+    if boxes.len() <= 1 {
         return boxes.iter().map(|b| restore_checked_cpu(b, opts)).collect();
     }
     let inner = RestoreOptions { threads: 1, ..opts.clone() };
-    let mut order: Vec<usize> = (0..boxes.len()).collect();
-    order.sort_by_key(|&i| std::cmp::Reverse(boxes[i].width as usize * boxes[i].height as usize));
-    let next = std::sync::atomic::AtomicUsize::new(0);
-    let done: Vec<Vec<(usize, RestoredBox)>> = std::thread::scope(|s| {
-        let handles: Vec<_> = (0..threads)
-            .map(|_| {
-                s.spawn(|| {
-                    let mut mine = Vec::new();
-                    loop {
-                        let j = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                        let Some(&i) = order.get(j) else { break };
-                        mine.push((i, restore_checked_cpu(&boxes[i], &inner)));
-                    }
-                    mine
-                })
-            })
-            .collect();
-        handles.into_iter().map(|h| h.join().expect("restoration thread panicked")).collect()
-    });
-    let mut out: Vec<Option<RestoredBox>> = (0..boxes.len()).map(|_| None).collect();
-    for (i, r) in done.into_iter().flatten() {
-        out[i] = Some(r);
-    }
-    out.into_iter().map(|r| r.expect("every box restored")).collect()
+    crate::par::map_by_cost(
+        boxes.len(),
+        opts.threads,
+        |i| boxes[i].width as usize * boxes[i].height as usize,
+        |i| restore_checked_cpu(&boxes[i], &inner),
+    )
 }
 
 /// Restores every box of a batch. Kriging runs on `opts.backend` (`Auto`: the GPU when an adapter

@@ -267,7 +267,7 @@ pub struct EmpiricalOptions {
 
 impl Default for EmpiricalOptions {
     fn default() -> Self {
-        EmpiricalOptions { n_lags: 12, max_lag_px: None, max_pairs: 200_000, seed: 0x5eed_c17c }
+        EmpiricalOptions { n_lags: 12, max_lag_px: None, max_pairs: 50_000, seed: 0x5eed_c17c }
     }
 }
 

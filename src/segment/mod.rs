@@ -216,7 +216,13 @@ impl Segmenter {
         let plan = plan_batch(frames, boxes, params)?;
         let out = match self.gpu {
             Some(g) => gpu::segment_gpu(g, frames, &plan, params)?,
-            None => plan.iter().map(|p| segment_box_cpu(frames[p.frame], p, params)).collect(),
+            // Boxes are independent: all cores, largest first.
+            None => crate::par::map_by_cost(
+                plan.len(),
+                0,
+                |i| plan[i].crop.w as usize * plan[i].crop.h as usize,
+                |i| segment_box_cpu(frames[plan[i].frame], &plan[i], params),
+            ),
         };
         Ok(SegmentOutput { boxes: out, backend: self.backend() })
     }
