@@ -7,11 +7,17 @@
 /// The largest supported number of neighbours.
 pub const MAX_K: usize = 64;
 
-/// Points (px) bucketed into square cells.
+/// Points (px), bucketed into square cells on the first query (pixel crops mostly never need it).
 #[derive(Debug, Clone)]
 pub struct PointGrid {
     xs: Vec<f64>,
     ys: Vec<f64>,
+    buckets: std::sync::OnceLock<Buckets>,
+}
+
+/// The cells of a [`PointGrid`].
+#[derive(Debug, Clone)]
+struct Buckets {
     x0: f64,
     y0: f64,
     cell: f64,
@@ -80,8 +86,22 @@ impl Neighbours {
 }
 
 impl PointGrid {
-    /// Buckets the points (x, y in px). Cells hold about 4 points on average.
-    pub fn new(xs: Vec<f64>, ys: Vec<f64>) -> Self {
+    /// The points (x, y in px); see [`PointGrid::knn`].
+    pub fn new(mut xs: Vec<f64>, mut ys: Vec<f64>) -> Self {
+        let n = xs.len().min(ys.len());
+        xs.truncate(n);
+        ys.truncate(n);
+        PointGrid { xs, ys, buckets: std::sync::OnceLock::new() }
+    }
+
+    fn buckets(&self) -> &Buckets {
+        self.buckets.get_or_init(|| Buckets::new(&self.xs, &self.ys))
+    }
+}
+
+impl Buckets {
+    /// Cells hold about 4 points on average.
+    fn new(xs: &[f64], ys: &[f64]) -> Self {
         let n = xs.len().min(ys.len());
         let (mut x0, mut x1, mut y0, mut y1) = (0.0f64, 1.0f64, 0.0f64, 1.0f64);
         if n > 0 {
@@ -118,17 +138,19 @@ impl PointGrid {
             fill[c] += 1;
         }
         let cell_xy = items.iter().map(|&i| [xs[i as usize], ys[i as usize]]).collect();
-        PointGrid { xs, ys, x0, y0, cell, nx, ny, start, cell_xy, items }
+        Buckets { x0, y0, cell, nx, ny, start, cell_xy, items }
     }
+}
 
+impl PointGrid {
     /// Number of points.
     pub fn len(&self) -> usize {
-        self.items.len()
+        self.xs.len()
     }
 
     /// Whether there are no points.
     pub fn is_empty(&self) -> bool {
-        self.items.is_empty()
+        self.xs.is_empty()
     }
 
     /// x of point `i` (px).
@@ -146,15 +168,23 @@ impl PointGrid {
     /// The `k` (1..=[`MAX_K`]) nearest points of (qx, qy), within `radius_px` if given (inclusive).
     pub fn knn(&self, qx: f64, qy: f64, k: usize, radius_px: Option<f64>, out: &mut Neighbours) {
         // Common k get a copy with k known at compile time (same result, faster insertion).
+        out.len = 0;
+        out.has_offsets = false;
+        if self.xs.is_empty() {
+            return;
+        }
+        let b = self.buckets();
         match k {
-            1 => self.knn_impl(qx, qy, 1, radius_px, out),
-            8 => self.knn_impl(qx, qy, 8, radius_px, out),
-            16 => self.knn_impl(qx, qy, 16, radius_px, out),
-            32 => self.knn_impl(qx, qy, 32, radius_px, out),
-            _ => self.knn_impl(qx, qy, k, radius_px, out),
+            1 => b.knn_impl(qx, qy, 1, radius_px, out),
+            8 => b.knn_impl(qx, qy, 8, radius_px, out),
+            16 => b.knn_impl(qx, qy, 16, radius_px, out),
+            32 => b.knn_impl(qx, qy, 32, radius_px, out),
+            _ => b.knn_impl(qx, qy, k, radius_px, out),
         }
     }
+}
 
+impl Buckets {
     #[inline(always)]
     fn knn_impl(&self, qx: f64, qy: f64, k: usize, radius_px: Option<f64>, out: &mut Neighbours) {
         out.len = 0;
@@ -258,6 +288,8 @@ pub struct PixelGrid {
     steps: Vec<isize>,
     steps_d2: Vec<u32>,
     steps_code: Vec<i32>,
+    /// Per d² (px²) up to the table's radius: the first step at least that far.
+    first_step: Vec<usize>,
 }
 
 impl PixelGrid {
@@ -275,7 +307,9 @@ impl PixelGrid {
         let steps = offs.iter().map(|&(dx, dy, _)| dy as isize * stride as isize + dx as isize).collect();
         let steps_d2 = offs.iter().map(|o| o.2).collect();
         let steps_code = offs.iter().map(|&(dx, dy, _)| offset_code(dx, dy)).collect();
-        PixelGrid { w, h, stride, map, steps, steps_d2, steps_code }
+        let r2 = (PIXEL_SCAN_RADIUS * PIXEL_SCAN_RADIUS) as u32;
+        let first_step = (0..=r2).map(|d2| offs.partition_point(|o| o.2 < d2)).collect();
+        PixelGrid { w, h, stride, map, steps, steps_d2, steps_code, first_step }
     }
 
     /// The `k` (1..=[`MAX_K`]) nearest points of pixel (x, y) within `radius_px` (inclusive) if
@@ -283,12 +317,28 @@ impl PixelGrid {
     /// [`PIXEL_SCAN_RADIUS`] (then ask [`PointGrid::knn`]).
     #[inline]
     pub fn knn(&self, x: usize, y: usize, k: usize, radius_px: Option<f64>, out: &mut Neighbours) -> bool {
+        self.knn_from(x, y, k, radius_px, 0, out)
+    }
+
+    /// [`PixelGrid::knn`] given `min_d2` (px²), a lower bound on the squared distance of the
+    /// nearest point: nearer offsets are not scanned.
+    #[inline]
+    pub fn knn_from(
+        &self,
+        x: usize,
+        y: usize,
+        k: usize,
+        radius_px: Option<f64>,
+        min_d2: u32,
+        out: &mut Neighbours,
+    ) -> bool {
         out.len = 0;
         out.has_offsets = true;
         let k = k.clamp(1, MAX_K);
         if x >= self.w || y >= self.h {
             return false;
         }
+        let Some(&first) = self.first_step.get(min_d2 as usize) else { return false };
         let r2max = radius_px.map(|r| r * r).unwrap_or(f64::INFINITY);
         // Offsets within the radius; when the radius ends inside the table, the scan is conclusive.
         let d2s = &self.steps_d2;
@@ -296,20 +346,25 @@ impl PixelGrid {
         let lim = if r2max >= last { d2s.len() } else { d2s.partition_point(|&d| d as f64 <= r2max) };
         let pad = PIXEL_SCAN_RADIUS as usize;
         let base = ((y + pad) * self.stride + x + pad) as isize;
-        for (s, &step) in self.steps[..lim].iter().enumerate() {
+        let mut len = 0usize;
+        let mut complete = lim < d2s.len();
+        let (steps, codes) = (&self.steps[first.min(lim)..lim], &self.steps_code[first.min(lim)..lim]);
+        for ((&step, &d2), &code) in steps.iter().zip(&d2s[first.min(lim)..lim]).zip(codes) {
             // In bounds: |step| reaches at most PIXEL_SCAN_RADIUS rows and columns into the padding.
             let i = self.map[(base + step) as usize];
             if i != u32::MAX {
-                out.idx[out.len] = i;
-                out.d2[out.len] = d2s[s] as f64;
-                out.offsets[out.len] = self.steps_code[s];
-                out.len += 1;
-                if out.len == k {
-                    return true;
+                out.idx[len] = i;
+                out.d2[len] = d2 as f64;
+                out.offsets[len] = code;
+                len += 1;
+                if len == k {
+                    complete = true;
+                    break;
                 }
             }
         }
-        lim < d2s.len()
+        out.len = len;
+        complete
     }
 }
 

@@ -153,12 +153,12 @@ fn reduced_lanes<const L: usize>(
     for (l, nb) in nbs.iter().enumerate() {
         if nb.has_offsets {
             // The same table values by offset-code differences: one subtraction per pair.
-            let off = &nb.offsets[..n];
-            for i in 0..n {
-                let ci = PAIR_CENTRE + off[i];
-                ws.b0[i][l] = g.pair[ci as usize];
-                for j in 0..i {
-                    a[i * n + j][l] = g.pair[(ci - off[j]) as usize];
+            let (off, pair) = (&nb.offsets[..n], &g.pair[..]);
+            for (i, (&oi, b0)) in off.iter().zip(&mut ws.b0[..n]).enumerate() {
+                let ci = PAIR_CENTRE + oi;
+                b0[l] = pair[ci as usize];
+                for (dst, &oj) in a[i * n..i * n + i].iter_mut().zip(&off[..i]) {
+                    dst[l] = pair[(ci - oj) as usize];
                 }
             }
             continue;

@@ -256,6 +256,18 @@ pub struct RestoredBox {
     pub method: Method,
 }
 
+/// What [`Prepared::knn_target_after`] keeps of the previous query.
+pub(crate) struct ScanHint {
+    prev: u32,
+    nearest_d2: f64,
+}
+
+impl Default for ScanHint {
+    fn default() -> Self {
+        ScanHint { prev: u32::MAX, nearest_d2: 0.0 }
+    }
+}
+
 /// A box reduced to its data and targets (shared by the CPU and GPU paths and the baselines).
 pub(crate) struct Prepared {
     pub width: u32,
@@ -277,11 +289,27 @@ impl Prepared {
     /// scan when it is conclusive, else the bucket search (the same answer either way).
     #[inline]
     pub fn knn_target(&self, t: u32, k: usize, radius_px: Option<f64>, nb: &mut Neighbours) {
+        self.knn_target_after(t, k, radius_px, nb, &mut ScanHint::default())
+    }
+
+    /// [`Prepared::knn_target`] for targets in increasing order: when the previous query (in
+    /// `hint`) was the pixel to the left, its nearest distance less 1 px bounds this one's (the
+    /// triangle inequality), and the scan skips the disc known to be empty.
+    #[inline]
+    pub fn knn_target_after(&self, t: u32, k: usize, radius_px: Option<f64>, nb: &mut Neighbours, hint: &mut ScanHint) {
         let w = self.width as usize;
         let (x, y) = (t as usize % w, t as usize / w);
-        if !self.pixels.knn(x, y, k, radius_px, nb) {
+        let min_d2 = if x > 0 && hint.prev == t.wrapping_sub(1) && hint.nearest_d2 > 1.0 {
+            let r = hint.nearest_d2.sqrt() - 1.0;
+            // The smallest integer not below r² (1e-9 px² spare for the rounding of r).
+            (r * r - 1e-9).ceil().max(0.0) as u32
+        } else {
+            0
+        };
+        if !self.pixels.knn_from(x, y, k, radius_px, min_d2, nb) {
             self.grid.knn(x as f64, y as f64, k, radius_px, nb);
         }
+        (hint.prev, hint.nearest_d2) = if nb.len > 0 { (t, nb.d2[0]) } else { (u32::MAX, 0.0) };
     }
 
     pub fn centre(&self) -> f64 {
@@ -499,9 +527,10 @@ fn krige_targets(
     let mut ws = kriging::BatchWorkspace::default();
     let mut nbs = vec![Neighbours::default(); BLOCK];
     let mut est = [kriging::Estimate { value: 0.0, variance: 0.0, neighbours: 0, flags: 0 }; BLOCK];
+    let mut hint = ScanHint::default();
     for (ts, os) in targets.chunks(BLOCK).zip(out.chunks_mut(BLOCK)) {
         for (&t, nb) in ts.iter().zip(nbs.iter_mut()) {
-            p.knn_target(t, local.k, local.radius_px, nb);
+            p.knn_target_after(t, local.k, local.radius_px, nb, &mut hint);
         }
         kriging::krige_many(&p.grid, zc, &nbs[..ts.len()], g, &mut ws, &mut est[..ts.len()]);
         for (o, e) in os.iter_mut().zip(&est) {
@@ -579,6 +608,36 @@ mod tests {
 
     fn full(w: u32, h: u32) -> GrayImage {
         GrayImage::from_pixel(w, h, image::Luma([255]))
+    }
+
+    #[test]
+    fn scan_hints_change_no_neighbour() {
+        // Speckle, a wide hole and a strip without depth: every target's neighbours are the same
+        // with the left neighbour's hint as without it.
+        let (w, h) = (120u32, 90u32);
+        let mut rng = variogram::SplitMix64(21);
+        let d: Vec<f32> = (0..w * h)
+            .map(|i| {
+                let (x, y) = ((i % w) as f64, (i / w) as f64);
+                let hole = (x - 70.0).hypot(y - 40.0) < 26.0 || (20.0..23.0).contains(&x) || rng.next_f64() < 0.4;
+                if hole { f32::NAN } else { 700.0 + (x * 0.05).sin() as f32 * 9.0 }
+            })
+            .collect();
+        let m = full(w, h);
+        let p = prepare(
+            &BoxDepth { width: w, height: h, depth_mm: &d, observed: &m, region: &m },
+            &RestoreOptions::default(),
+        );
+        let (mut a, mut b, mut hint) = (Neighbours::default(), Neighbours::default(), ScanHint::default());
+        let mut hinted = 0;
+        for &t in &p.targets {
+            let skip = hint.prev == t.wrapping_sub(1) && hint.nearest_d2 > 4.0;
+            hinted += skip as usize;
+            p.knn_target_after(t, 16, None, &mut a, &mut hint);
+            p.knn_target(t, 16, None, &mut b);
+            assert_eq!((&a.idx[..a.len], &a.d2[..a.len]), (&b.idx[..b.len], &b.d2[..b.len]), "target {t}");
+        }
+        assert!(hinted > 500, "only {hinted} targets used a hint");
     }
 
     #[test]

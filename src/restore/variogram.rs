@@ -337,18 +337,17 @@ pub fn empirical(xs: &[f64], ys: &[f64], zs: &[f64], opts: &EmpiricalOptions) ->
         return Empirical::default();
     }
     let width = max_lag / n_lags as f64;
-    let mut sum_h = vec![0.0f64; n_lags];
-    let mut sum_g = vec![0.0f64; n_lags];
-    let mut cnt = vec![0u64; n_lags];
+    // One more bin collects the pairs outside (0, max_lag] and is dropped: no branch to mispredict.
+    let mut sum_h = vec![0.0f64; n_lags + 1];
+    let mut sum_g = vec![0.0f64; n_lags + 1];
+    let mut cnt = vec![0u64; n_lags + 1];
     // One cache line per point: sampled pairs touch points at random.
     let pts: Vec<[f64; 3]> = (0..n).map(|i| [xs[i], ys[i], zs[i]]).collect();
     let mut add = |i: usize, j: usize| {
         let (p, q) = (&pts[i], &pts[j]);
         let h = ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2)).sqrt();
-        if h <= 0.0 || h > max_lag {
-            return;
-        }
-        let b = ((h / width) as usize).min(n_lags - 1);
+        let inside = h > 0.0 && h <= max_lag;
+        let b = if inside { ((h / width) as usize).min(n_lags - 1) } else { n_lags };
         sum_h[b] += h;
         sum_g[b] += 0.5 * (p[2] - q[2]).powi(2);
         cnt[b] += 1;
