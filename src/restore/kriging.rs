@@ -109,8 +109,35 @@ fn rank1<const L: usize>(rows: &mut [[f64; L]], w: &[[f64; L]], li: &[f64; L], a
     }
 }
 
+/// Γ (lower triangle, stride n) and γ₀ of four pixel-scan lanes: one gather per entry from the
+/// pair table, indexed by PAIR_CENTRE + o_i − o_j (the same values as the lane-by-lane loop).
+///
+/// # Safety
+/// The CPU has AVX2, and every PAIR_CENTRE + o_i and PAIR_CENTRE + o_i − o_j is an index of `pair`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn gather_pairs(a: &mut [[f64; 4]], b0: &mut [[f64; 4]], n: usize, offs: &[[i32; 4]], pair: &[f64]) {
+    use std::arch::x86_64::{__m128i, _mm_add_epi32, _mm_loadu_si128, _mm_set1_epi32, _mm_sub_epi32};
+    use std::arch::x86_64::{_mm256_i32gather_pd, _mm256_storeu_pd};
+    let c = _mm_set1_epi32(PAIR_CENTRE);
+    let p = pair.as_ptr();
+    for i in 0..n {
+        // SAFETY: the loads read four i32 of an [i32; 4]; the gathers stay inside `pair` (caller).
+        unsafe {
+            let oi = _mm_add_epi32(c, _mm_loadu_si128(offs[i].as_ptr() as *const __m128i));
+            _mm256_storeu_pd(b0[i].as_mut_ptr(), _mm256_i32gather_pd::<8>(p, oi));
+            for (dst, oj) in a[i * n..i * n + i].iter_mut().zip(&offs[..i]) {
+                let idx = _mm_sub_epi32(oi, _mm_loadu_si128(oj.as_ptr() as *const __m128i));
+                _mm256_storeu_pd(dst.as_mut_ptr(), _mm256_i32gather_pd::<8>(p, idx));
+            }
+        }
+    }
+}
+
 /// Workspace of the reduced solve of `L` targets at once (lane-interleaved, allocated once).
 pub struct LaneWorkspace<const L: usize> {
+    /// Offset codes of the lanes' neighbours, lane-interleaved (the AVX2 gather path).
+    offs: Vec<[i32; L]>,
     /// Whether 256-bit operations may be used (set by [`krige_many`] after detecting AVX2).
     avx2: bool,
     a: Vec<[f64; L]>,
@@ -124,7 +151,16 @@ pub struct LaneWorkspace<const L: usize> {
 impl<const L: usize> Default for LaneWorkspace<L> {
     fn default() -> Self {
         let v = || vec![[0.0; L]; MAX_K];
-        LaneWorkspace { avx2: false, a: vec![[0.0; L]; MAX_K * MAX_K], x: v(), b0: v(), g0: v(), d: v(), wcol: v() }
+        LaneWorkspace {
+            avx2: false,
+            offs: vec![[0; L]; MAX_K],
+            a: vec![[0.0; L]; MAX_K * MAX_K],
+            x: v(),
+            b0: v(),
+            g0: v(),
+            d: v(),
+            wcol: v(),
+        }
     }
 }
 
@@ -148,9 +184,33 @@ fn reduced_lanes<const L: usize>(
     debug_assert!(n >= 1 && nbs.iter().all(|nb| nb.len == n));
     let m = n - 1;
     let a = &mut ws.a[..n * n];
-    // Per lane: γ_ij / s into the lower triangle (stride n) and the right-hand side γ(s − p_i) / s.
-    // Pixel grids index the table by integer squared distance.
+    // γ_ij / s into the lower triangle (stride n) and the right-hand side γ(s − p_i) / s: four
+    // pixel-scan lanes by AVX2 gathers from the pair table, else lane by lane.
+    #[cfg(target_arch = "x86_64")]
+    let gathered = L == 4
+        && ws.avx2
+        && nbs.iter().all(|nb| nb.has_offsets && nb.offsets[..n].iter().all(|o| o.abs() <= PAIR_CENTRE / 2))
+        && {
+            for (i, o) in ws.offs[..n].iter_mut().enumerate() {
+                *o = std::array::from_fn(|l| nbs[l].offsets[i]);
+            }
+            // SAFETY: AVX2 is present (`avx2` is only set after detecting it); with L == 4 the
+            // lane arrays are [f64; 4] and [i32; 4] (n ≤ MAX_K rows of `offs`); every |offset| ≤ PAIR_CENTRE / 2 (checked above), so each
+            // gathered index PAIR_CENTRE + o_i − o_j lies in 0..=2·PAIR_CENTRE, inside the table.
+            unsafe {
+                let a4 = std::slice::from_raw_parts_mut(a.as_mut_ptr() as *mut [f64; 4], a.len());
+                let b4 = std::slice::from_raw_parts_mut(ws.b0.as_mut_ptr() as *mut [f64; 4], ws.b0.len());
+                let o4 = std::slice::from_raw_parts(ws.offs.as_ptr() as *const [i32; 4], n);
+                gather_pairs(a4, b4, n, o4, &g.pair);
+            }
+            true
+        };
+    #[cfg(not(target_arch = "x86_64"))]
+    let gathered = false;
     for (l, nb) in nbs.iter().enumerate() {
+        if gathered {
+            break;
+        }
         if nb.has_offsets {
             // The same table values by offset-code differences: one subtraction per pair.
             let (off, pair) = (&nb.offsets[..n], &g.pair[..]);
