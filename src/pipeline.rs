@@ -255,25 +255,37 @@ impl Pipeline {
                 restored: Vec::new(),
             })
             .collect();
-        for (((b, r), crop_d), &idx) in seg.boxes.into_iter().zip(restored).zip(&crops).zip(&det_index) {
+        // Algorithm 1 and the summaries, fruit by fruit on all cores.
+        let located = crate::par::map_by_cost(
+            seg.boxes.len(),
+            0,
+            |i| seg.boxes[i].hull_area as usize,
+            |i| {
+                let (b, r) = (&seg.boxes[i], &restored[i]);
+                let f = &frames[b.frame];
+                let det = &f.detections[det_index[i]];
+                let loc = locate(
+                    &LocateInput {
+                        hull: &b.hull_mask,
+                        crop: b.crop,
+                        depth_mm: &r.depth_mm,
+                        box_px: BoxPx {
+                            x0: det.x as f64,
+                            y0: det.y as f64,
+                            x1: (det.x + det.w) as f64,
+                            y1: (det.y + det.h) as f64,
+                        },
+                    },
+                    f.camera,
+                    &self.options.locate,
+                );
+                loc.map(|l| (l, summarise(b, r, &crops[i], &ropts)))
+            },
+        );
+        for (((b, r), located), &idx) in seg.boxes.into_iter().zip(restored).zip(located).zip(&det_index) {
             let f = &frames[b.frame];
             let det = &f.detections[idx];
-            let loc = locate(
-                &LocateInput {
-                    hull: &b.hull_mask,
-                    crop: b.crop,
-                    depth_mm: &r.depth_mm,
-                    box_px: BoxPx {
-                        x0: det.x as f64,
-                        y0: det.y as f64,
-                        x1: (det.x + det.w) as f64,
-                        y1: (det.y + det.h) as f64,
-                    },
-                },
-                f.camera,
-                &self.options.locate,
-            )?;
-            let summary = summarise(&b, &r, crop_d, &ropts);
+            let (loc, summary) = located?;
             let out = &mut outs[b.frame];
             out.record.fruits.push(FruitRecord {
                 index: idx,

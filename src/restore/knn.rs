@@ -288,6 +288,10 @@ pub struct PixelGrid {
     steps: Vec<isize>,
     steps_d2: Vec<u32>,
     steps_code: Vec<i32>,
+    /// The steps as i32, for the AVX2 scan (eight map reads per gather).
+    steps32: Vec<i32>,
+    /// Whether the CPU has AVX2.
+    avx2: bool,
     /// Per d² (px²) up to the table's radius: the first step at least that far.
     first_step: Vec<usize>,
 }
@@ -309,7 +313,12 @@ impl PixelGrid {
         let steps_code = offs.iter().map(|&(dx, dy, _)| offset_code(dx, dy)).collect();
         let r2 = (PIXEL_SCAN_RADIUS * PIXEL_SCAN_RADIUS) as u32;
         let first_step = (0..=r2).map(|d2| offs.partition_point(|o| o.2 < d2)).collect();
-        PixelGrid { w, h, stride, map, steps, steps_d2, steps_code, first_step }
+        let steps32 = offs.iter().map(|&(dx, dy, _)| dy * stride as i32 + dx).collect();
+        #[cfg(target_arch = "x86_64")]
+        let avx2 = std::arch::is_x86_feature_detected!("avx2");
+        #[cfg(not(target_arch = "x86_64"))]
+        let avx2 = false;
+        PixelGrid { w, h, stride, map, steps, steps_d2, steps_code, steps32, avx2, first_step }
     }
 
     /// The `k` (1..=[`MAX_K`]) nearest points of pixel (x, y) within `radius_px` (inclusive) if
@@ -348,7 +357,18 @@ impl PixelGrid {
         let base = ((y + pad) * self.stride + x + pad) as isize;
         let mut len = 0usize;
         let mut complete = lim < d2s.len();
-        let (steps, codes) = (&self.steps[first.min(lim)..lim], &self.steps_code[first.min(lim)..lim]);
+        let mut first = first.min(lim);
+        #[cfg(target_arch = "x86_64")]
+        if self.avx2 {
+            // SAFETY: AVX2 is present; base + step is inside the padded map for every step.
+            let (l, s, done) = unsafe { self.scan_avx2(base, first, lim, k, out) };
+            if done {
+                out.len = l;
+                return true;
+            }
+            (len, first) = (l, s);
+        }
+        let (steps, codes) = (&self.steps[first..lim], &self.steps_code[first..lim]);
         for ((&step, &d2), &code) in steps.iter().zip(&d2s[first.min(lim)..lim]).zip(codes) {
             // In bounds: |step| reaches at most PIXEL_SCAN_RADIUS rows and columns into the padding.
             let i = self.map[(base + step) as usize];
@@ -365,6 +385,62 @@ impl PixelGrid {
         }
         out.len = len;
         complete
+    }
+
+    /// The same grid scanning without AVX2 (tests hold both scans to the bucket search).
+    #[cfg(test)]
+    fn without_simd(mut self) -> Self {
+        self.avx2 = false;
+        self
+    }
+
+    /// The scan of steps `first..lim` eight at a time (one gather of the map, hits taken in step
+    /// order from the mask). Returns (hits, where the scalar scan goes on, whether k were found).
+    ///
+    /// # Safety
+    /// The CPU has AVX2, and `base` is the padded-map index of a pixel of the crop.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn scan_avx2(
+        &self,
+        base: isize,
+        first: usize,
+        lim: usize,
+        k: usize,
+        out: &mut Neighbours,
+    ) -> (usize, usize, bool) {
+        use std::arch::x86_64::_mm256_castsi256_ps;
+        use std::arch::x86_64::{__m256i, _mm256_add_epi32, _mm256_cmpeq_epi32, _mm256_i32gather_epi32};
+        use std::arch::x86_64::{_mm256_loadu_si256, _mm256_movemask_ps, _mm256_set1_epi32, _mm256_storeu_si256};
+        let (b, none) = (_mm256_set1_epi32(base as i32), _mm256_set1_epi32(-1));
+        let map = self.map.as_ptr() as *const i32;
+        let mut s = first;
+        let mut len = 0;
+        let mut got = [0u32; 8];
+        while s + 8 <= lim {
+            // SAFETY: reads steps32[s..s + 8] (s + 8 ≤ lim ≤ len); every base + step indexes the
+            // padded map (the padding is the table's radius); the store fills `got`.
+            let m = unsafe {
+                let idx = _mm256_add_epi32(b, _mm256_loadu_si256(self.steps32.as_ptr().add(s) as *const __m256i));
+                let v = _mm256_i32gather_epi32::<4>(map, idx);
+                _mm256_storeu_si256(got.as_mut_ptr() as *mut __m256i, v);
+                !_mm256_movemask_ps(_mm256_castsi256_ps(_mm256_cmpeq_epi32(v, none))) & 0xff
+            };
+            let mut m = m as u32;
+            while m != 0 {
+                let j = m.trailing_zeros() as usize;
+                m &= m - 1;
+                out.idx[len] = got[j];
+                out.d2[len] = self.steps_d2[s + j] as f64;
+                out.offsets[len] = self.steps_code[s + j];
+                len += 1;
+                if len == k {
+                    return (len, s + j + 1, true);
+                }
+            }
+            s += 8;
+        }
+        (len, s, false)
     }
 }
 
@@ -433,28 +509,26 @@ mod tests {
         let xs = px.iter().map(|p| (p % w) as f64).collect();
         let ys = px.iter().map(|p| (p / w) as f64).collect();
         let g = PointGrid::new(xs, ys);
-        let pg = PixelGrid::new(w, h, &px);
         let (mut a, mut b) = (Neighbours::default(), Neighbours::default());
-        let (mut scanned, mut fell_back) = (0, 0);
-        for y in 0..h as usize {
-            for x in 0..w as usize {
-                for (k, r) in [(1, None), (16, None), (64, None), (16, Some(4.5)), (16, Some(40.0))] {
-                    g.knn(x as f64, y as f64, k, r, &mut b);
-                    if pg.knn(x, y, k, r, &mut a) {
-                        scanned += 1;
-                        assert_eq!(
-                            (&a.idx[..a.len], &a.d2[..a.len]),
-                            (&b.idx[..b.len], &b.d2[..b.len]),
-                            "({x}, {y}) k {k}"
-                        );
-                    } else {
-                        fell_back += 1;
+        for pg in [PixelGrid::new(w, h, &px), PixelGrid::new(w, h, &px).without_simd()] {
+            let (mut scanned, mut fell_back) = (0, 0);
+            for y in 0..h as usize {
+                for x in 0..w as usize {
+                    for (k, r) in [(1, None), (16, None), (64, None), (16, Some(4.5)), (16, Some(40.0))] {
+                        g.knn(x as f64, y as f64, k, r, &mut b);
+                        if pg.knn(x, y, k, r, &mut a) {
+                            scanned += 1;
+                            let (ga, gb) = ((&a.idx[..a.len], &a.d2[..a.len]), (&b.idx[..b.len], &b.d2[..b.len]));
+                            assert_eq!(ga, gb, "({x}, {y}) k {k} avx2 {}", pg.avx2);
+                        } else {
+                            fell_back += 1;
+                        }
                     }
                 }
             }
+            assert!(scanned > 20_000 && fell_back > 100, "scanned {scanned}, fell back {fell_back}");
+            assert!(!pg.knn(w as usize, 0, 16, None, &mut a), "outside the crop");
         }
-        assert!(scanned > 20_000 && fell_back > 100, "scanned {scanned}, fell back {fell_back}");
-        assert!(!pg.knn(w as usize, 0, 16, None, &mut a), "outside the crop");
     }
 
     #[test]
