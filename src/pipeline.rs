@@ -222,20 +222,13 @@ impl Pipeline {
                 }
             }
         }
-        let seg = self.segmenter.run(&rgbs, &items, &self.options.segment)?;
-        let t_seg = t0.elapsed().as_secs_f64() * 1e3;
-
-        // Depth crops of every fruit, restored in one batch.
-        let crops: Vec<Vec<f32>> = seg
-            .boxes
-            .iter()
-            .map(|b| crop_plane(frames[b.frame].depth_mm, frames[b.frame].rgb.width(), &b.crop))
-            .collect();
-        let inputs: Vec<BoxDepth> =
-            seg.boxes.iter().zip(&crops).map(|(b, d)| BoxDepth::from_segmentation(b, d)).collect();
         let ropts = RestoreOptions { backend: self.options.backend, ..self.options.restore.clone() };
-        let (restored, restore_backend) = restore_batch(&inputs, &ropts)?;
-        let t_restore = t0.elapsed().as_secs_f64() * 1e3 - t_seg;
+        let (fruits, segment_backend, restore_backend, [t_seg, t_restore]) =
+            if self.segmenter.backend().backend == "cpu" && !crate::restore::runs_on_gpu(&ropts) {
+                self.run_fused(frames, &rgbs, &items, &det_index, &ropts, t0)?
+            } else {
+                self.run_staged(frames, &rgbs, &items, &det_index, &ropts, t0)?
+            };
 
         let mut outs: Vec<FrameOutput> = frames
             .iter()
@@ -245,7 +238,7 @@ impl Pipeline {
                     width: f.rgb.width(),
                     height: f.rgb.height(),
                     camera: *f.camera,
-                    segment_backend: seg.backend.clone(),
+                    segment_backend: segment_backend.clone(),
                     restore_backend: restore_backend.clone(),
                     times: StageTimes::default(),
                     fruits: Vec::new(),
@@ -255,37 +248,8 @@ impl Pipeline {
                 restored: Vec::new(),
             })
             .collect();
-        // Algorithm 1 and the summaries, fruit by fruit on all cores.
-        let located = crate::par::map_by_cost(
-            seg.boxes.len(),
-            0,
-            |i| seg.boxes[i].hull_area as usize,
-            |i| {
-                let (b, r) = (&seg.boxes[i], &restored[i]);
-                let f = &frames[b.frame];
-                let det = &f.detections[det_index[i]];
-                let loc = locate(
-                    &LocateInput {
-                        hull: &b.hull_mask,
-                        crop: b.crop,
-                        depth_mm: &r.depth_mm,
-                        box_px: BoxPx {
-                            x0: det.x as f64,
-                            y0: det.y as f64,
-                            x1: (det.x + det.w) as f64,
-                            y1: (det.y + det.h) as f64,
-                        },
-                    },
-                    f.camera,
-                    &self.options.locate,
-                );
-                loc.map(|l| (l, summarise(b, r, &crops[i], &ropts)))
-            },
-        );
-        for (((b, r), located), &idx) in seg.boxes.into_iter().zip(restored).zip(located).zip(&det_index) {
-            let f = &frames[b.frame];
-            let det = &f.detections[idx];
-            let (loc, summary) = located?;
+        for ((b, r, loc, summary), &idx) in fruits.into_iter().zip(&det_index) {
+            let det = &frames[b.frame].detections[idx];
             let out = &mut outs[b.frame];
             out.record.fruits.push(FruitRecord {
                 index: idx,
@@ -315,7 +279,127 @@ impl Pipeline {
         }
         Ok(outs)
     }
+
+    /// The CPU path: each fruit goes through segmentation, restoration and Algorithm 1 on one
+    /// thread, fruits spread over the cores (largest first) with no wait between stages. The
+    /// stage times split the wall time in proportion to the time the fruits spent in each stage.
+    fn run_fused(
+        &self,
+        frames: &[FrameInput],
+        rgbs: &[&RgbImage],
+        items: &[BoxItem],
+        det_index: &[usize],
+        ropts: &RestoreOptions,
+        t0: Instant,
+    ) -> Result<Staged> {
+        let plan = crate::segment::plan_batch(rgbs, items, &self.options.segment)?;
+        let inner = RestoreOptions { threads: 1, ..ropts.clone() };
+        let per_fruit = crate::par::map_by_cost(
+            plan.len(),
+            ropts.threads,
+            |i| plan[i].crop.w as usize * plan[i].crop.h as usize,
+            |i| -> Result<(Fruit, [f64; 3])> {
+                let p = &plan[i];
+                let f = &frames[p.frame];
+                let t = Instant::now();
+                let b = crate::segment::segment_box_cpu(f.rgb, p, &self.options.segment);
+                let t_seg = t.elapsed().as_secs_f64();
+                let crop = crop_plane(f.depth_mm, f.rgb.width(), &b.crop);
+                let r = crate::restore::restore_box_cpu(&BoxDepth::from_segmentation(&b, &crop), &inner)
+                    .map_err(|e| Error::invalid(format!("box {i}: {e}")))?;
+                let t_restore = t.elapsed().as_secs_f64() - t_seg;
+                let (loc, summary) = self.locate_fruit(f, &f.detections[det_index[i]], &b, &r, &crop, ropts)?;
+                let t_all = t.elapsed().as_secs_f64();
+                Ok(((b, r, loc, summary), [t_seg, t_restore, t_all - t_seg - t_restore]))
+            },
+        );
+        let mut fruits = Vec::with_capacity(per_fruit.len());
+        let mut busy = [0.0f64; 3];
+        for r in per_fruit {
+            let (fruit, t) = r?;
+            fruits.push(fruit);
+            (0..3).for_each(|s| busy[s] += t[s]);
+        }
+        let wall = t0.elapsed().as_secs_f64() * 1e3;
+        let sum: f64 = busy.iter().sum();
+        let share = |s: usize| if sum > 0.0 { wall * busy[s] / sum } else { 0.0 };
+        Ok((fruits, BackendUsed::cpu(), BackendUsed::cpu(), [share(0), share(1)]))
+    }
+
+    /// The batched path (GPU stages): one segmentation batch, one restoration batch, then
+    /// Algorithm 1 per fruit on all cores.
+    fn run_staged(
+        &self,
+        frames: &[FrameInput],
+        rgbs: &[&RgbImage],
+        items: &[BoxItem],
+        det_index: &[usize],
+        ropts: &RestoreOptions,
+        t0: Instant,
+    ) -> Result<Staged> {
+        let seg = self.segmenter.run(rgbs, items, &self.options.segment)?;
+        let t_seg = t0.elapsed().as_secs_f64() * 1e3;
+        // Depth crops of every fruit, restored in one batch.
+        let crops: Vec<Vec<f32>> = seg
+            .boxes
+            .iter()
+            .map(|b| crop_plane(frames[b.frame].depth_mm, frames[b.frame].rgb.width(), &b.crop))
+            .collect();
+        let inputs: Vec<BoxDepth> =
+            seg.boxes.iter().zip(&crops).map(|(b, d)| BoxDepth::from_segmentation(b, d)).collect();
+        let (restored, restore_backend) = restore_batch(&inputs, ropts)?;
+        let t_restore = t0.elapsed().as_secs_f64() * 1e3 - t_seg;
+        let located = crate::par::map_by_cost(
+            seg.boxes.len(),
+            ropts.threads,
+            |i| seg.boxes[i].hull_area as usize,
+            |i| {
+                let (b, r) = (&seg.boxes[i], &restored[i]);
+                let f = &frames[b.frame];
+                self.locate_fruit(f, &f.detections[det_index[i]], b, r, &crops[i], ropts)
+            },
+        );
+        let mut fruits = Vec::with_capacity(located.len());
+        for ((b, r), l) in seg.boxes.into_iter().zip(restored).zip(located) {
+            let (loc, summary) = l?;
+            fruits.push((b, r, loc, summary));
+        }
+        Ok((fruits, seg.backend, restore_backend, [t_seg, t_restore]))
+    }
+
+    /// Algorithm 1 and the restoration summary of one fruit.
+    fn locate_fruit(
+        &self,
+        f: &FrameInput,
+        det: &Detection,
+        b: &BoxSegmentation,
+        r: &RestoredBox,
+        crop: &[f32],
+        ropts: &RestoreOptions,
+    ) -> Result<(Location, RestoreSummary)> {
+        let loc = locate(
+            &LocateInput {
+                hull: &b.hull_mask,
+                crop: b.crop,
+                depth_mm: &r.depth_mm,
+                box_px: BoxPx {
+                    x0: det.x as f64,
+                    y0: det.y as f64,
+                    x1: (det.x + det.w) as f64,
+                    y1: (det.y + det.h) as f64,
+                },
+            },
+            f.camera,
+            &self.options.locate,
+        )?;
+        Ok((loc, summarise(b, r, crop, ropts)))
+    }
 }
+
+/// A fruit's segmentation, restoration, location and summary.
+type Fruit = (BoxSegmentation, RestoredBox, Location, RestoreSummary);
+/// The fruits of a batch with the two backends and the segmentation and restoration times (ms).
+type Staged = (Vec<Fruit>, BackendUsed, BackendUsed, [f64; 2]);
 
 fn check_frame(f: &FrameInput) -> std::result::Result<(), String> {
     let (w, h) = f.rgb.dimensions();

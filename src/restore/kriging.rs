@@ -134,6 +134,34 @@ unsafe fn gather_pairs(a: &mut [[f64; 4]], b0: &mut [[f64; 4]], n: usize, offs: 
     }
 }
 
+/// Σ_j a[j] · x[j] lane by lane, in order from 0 (the same bits on every path; 256-bit with
+/// `avx2` and four lanes, like [`rank1`]).
+#[inline(always)]
+fn dot<const L: usize>(a: &[[f64; L]], x: &[[f64; L]], avx2: bool) -> [f64; L] {
+    let mut s = [0.0f64; L];
+    #[cfg(target_arch = "x86_64")]
+    if L == 4 && avx2 {
+        // SAFETY: as in `rank1`: AVX2 is present and each [f64; L] holds four f64.
+        unsafe {
+            use std::arch::x86_64::{
+                _mm256_add_pd, _mm256_loadu_pd, _mm256_mul_pd, _mm256_setzero_pd, _mm256_storeu_pd,
+            };
+            let mut acc = _mm256_setzero_pd();
+            for (a, x) in a.iter().zip(x) {
+                acc = _mm256_add_pd(acc, _mm256_mul_pd(_mm256_loadu_pd(a.as_ptr()), _mm256_loadu_pd(x.as_ptr())));
+            }
+            _mm256_storeu_pd(s.as_mut_ptr(), acc);
+        }
+        return s;
+    }
+    for (a, x) in a.iter().zip(x) {
+        for l in 0..L {
+            s[l] += a[l] * x[l];
+        }
+    }
+    s
+}
+
 /// Workspace of the reduced solve of `L` targets at once (lane-interleaved, allocated once).
 pub struct LaneWorkspace<const L: usize> {
     /// Offset codes of the lanes' neighbours, lane-interleaved (the AVX2 gather path).
@@ -269,10 +297,10 @@ fn reduced_lanes<const L: usize>(
     for k in 0..m {
         let mut dk = a[k * m + k];
         for l in 0..L {
-            if !(dk[l] > 0.0 && dk[l].is_finite()) {
-                ok[l] = false;
-                dk[l] = 1.0;
-            }
+            // A failed lane goes on with a pivot of 1 (its result is dropped): no branch.
+            let good = dk[l] > 0.0 && dk[l].is_finite();
+            ok[l] &= good;
+            dk[l] = if good { dk[l] } else { 1.0 };
             dmax[l] = dmax[l].max(dk[l]);
         }
         ws.d[k] = dk;
@@ -295,14 +323,10 @@ fn reduced_lanes<const L: usize>(
     // L y = r, D z = y, Lᵀ λ' = z (by rows of L: contiguous).
     let x = &mut ws.x[..m];
     for i in 0..m {
-        let mut s = [0.0f64; L];
-        for (lij, xj) in a[i * m..i * m + i].iter().zip(&x[..i]) {
-            for l in 0..L {
-                s[l] += lij[l] * xj[l];
-            }
-        }
+        let (done, rest) = x.split_at_mut(i);
+        let s = dot(&a[i * m..i * m + i], done, ws.avx2);
         for l in 0..L {
-            x[i][l] -= s[l];
+            rest[0][l] -= s[l];
         }
     }
     for (xi, di) in x.iter_mut().zip(&ws.d[..m]) {
@@ -311,12 +335,8 @@ fn reduced_lanes<const L: usize>(
         }
     }
     for i in (0..m).rev() {
-        let xi = x[i];
-        for (xj, lij) in x[..i].iter_mut().zip(&a[i * m..i * m + i]) {
-            for l in 0..L {
-                xj[l] -= lij[l] * xi[l];
-            }
-        }
+        let (head, tail) = x.split_at_mut(i);
+        rank1(head, &a[i * m..i * m + i], &tail[0], ws.avx2);
     }
     std::array::from_fn(|l| {
         if !ok[l] {

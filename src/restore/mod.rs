@@ -580,6 +580,17 @@ fn restore_boxes_cpu(boxes: &[BoxDepth], opts: &RestoreOptions) -> Vec<RestoredB
     )
 }
 
+/// Whether [`restore_batch`] kriges on the GPU with these options (`Auto`: a hardware adapter
+/// exists and k is at most [`krige_gpu::GPU_MAX_K`]); baselines always run on the CPU.
+pub fn runs_on_gpu(opts: &RestoreOptions) -> bool {
+    opts.method == Method::Kriging
+        && match opts.backend {
+            Backend::Cpu => false,
+            Backend::Gpu => true,
+            Backend::Auto => opts.k <= krige_gpu::GPU_MAX_K && crate::gpu::GpuContext::shared_hardware().is_some(),
+        }
+}
+
 /// Restores every box of a batch. Kriging runs on `opts.backend` (`Auto`: the GPU when an adapter
 /// exists, else the CPU); the GPU path solves every system of every box in one dispatch. Baselines
 /// run on the CPU. Returns the boxes in order and the backend that ran.
@@ -588,13 +599,7 @@ pub fn restore_batch(boxes: &[BoxDepth], opts: &RestoreOptions) -> Result<(Vec<R
     for (i, b) in boxes.iter().enumerate() {
         check_box(b, i)?;
     }
-    let use_gpu = opts.method == Method::Kriging
-        && match opts.backend {
-            Backend::Cpu => false,
-            Backend::Gpu => true,
-            Backend::Auto => opts.k <= krige_gpu::GPU_MAX_K && crate::gpu::GpuContext::shared_hardware().is_some(),
-        };
-    if use_gpu {
+    if runs_on_gpu(opts) {
         let ctx = crate::gpu::GpuContext::shared()?;
         let out = krige_gpu::restore_batch_gpu(ctx, boxes, opts)?;
         return Ok((out, BackendUsed { backend: "gpu".into(), adapter: ctx.adapter_name() }));
