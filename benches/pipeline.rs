@@ -28,6 +28,7 @@ fn bench(c: &mut Criterion) {
     let mut g = c.benchmark_group("pipeline");
     g.sample_size(10);
     for (name, p) in &backends {
+        g.throughput(Throughput::Elements(1));
         g.bench_function(format!("after_detection/{name}"), |b| b.iter(|| p.run_frame(&inputs[0]).expect("run")));
         g.bench_function(format!("with_colour_proposals/{name}"), |b| {
             b.iter(|| {

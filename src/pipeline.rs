@@ -3,7 +3,9 @@
 //!
 //! [`Pipeline`] keeps the GPU context, pipelines and buffers from call to call: a robot feeds frame
 //! after frame to [`Pipeline::run_frame`]; an offline job hands several frames to
-//! [`Pipeline::run_batch`], which makes one segmentation batch and one restoration batch of them.
+//! [`Pipeline::run_batch`], which makes one segmentation batch and one restoration batch of them
+//! on the GPU. On the CPU every fruit of the batch goes through all stages on one core, the fruits
+//! spread over all cores, largest first.
 
 use crate::backend::{Backend, BackendUsed};
 use crate::camera::CameraIntrinsics;
@@ -114,7 +116,9 @@ pub struct FruitRecord {
     pub location: Location,
 }
 
-/// Wall-clock times of one frame (a batch's times are shared by its frames), ms.
+/// Wall-clock times of one frame (a batch's times are shared by its frames), ms. On the CPU the
+/// stages of different fruits overlap (each fruit runs them in turn on one core): there the three
+/// stage times split the wall time in proportion to the time the fruits spent in each stage.
 #[derive(Debug, Clone, Copy, Default, Serialize)]
 pub struct StageTimes {
     /// Segmentation.
@@ -197,7 +201,8 @@ impl Pipeline {
         self.run_batch(std::slice::from_ref(frame)).map(|mut v| v.remove(0))
     }
 
-    /// Several frames in one segmentation batch and one restoration batch.
+    /// Several frames in one segmentation batch and one restoration batch (GPU), or with their
+    /// fruits spread over all cores (CPU). The result does not depend on the batching.
     pub fn run_batch(&self, frames: &[FrameInput]) -> Result<Vec<FrameOutput>> {
         let t0 = Instant::now();
         for (fi, f) in frames.iter().enumerate() {

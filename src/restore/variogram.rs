@@ -259,7 +259,7 @@ pub struct EmpiricalOptions {
     pub n_lags: usize,
     /// Maximum lag in px; `None` = half the diagonal of the points' bounding box (default).
     pub max_lag_px: Option<f64>,
-    /// Above this many pairs, a deterministic sample of this many pairs is used (default 200,000).
+    /// Above this many pairs, a deterministic sample of this many pairs is used (default 20,000).
     pub max_pairs: usize,
     /// Seed of that sample.
     pub seed: u64,
@@ -267,7 +267,7 @@ pub struct EmpiricalOptions {
 
 impl Default for EmpiricalOptions {
     fn default() -> Self {
-        EmpiricalOptions { n_lags: 12, max_lag_px: None, max_pairs: 50_000, seed: 0x5eed_c17c }
+        EmpiricalOptions { n_lags: 12, max_lag_px: None, max_pairs: 20_000, seed: 0x5eed_c17c }
     }
 }
 
