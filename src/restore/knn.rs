@@ -314,8 +314,9 @@ impl PixelGrid {
         let r2 = (PIXEL_SCAN_RADIUS * PIXEL_SCAN_RADIUS) as u32;
         let first_step = (0..=r2).map(|d2| offs.partition_point(|o| o.2 < d2)).collect();
         let steps32 = offs.iter().map(|&(dx, dy, _)| dy * stride as i32 + dx).collect();
+        // The gather indexes the map with i32.
         #[cfg(target_arch = "x86_64")]
-        let avx2 = std::arch::is_x86_feature_detected!("avx2");
+        let avx2 = std::arch::is_x86_feature_detected!("avx2") && map.len() < i32::MAX as usize;
         #[cfg(not(target_arch = "x86_64"))]
         let avx2 = false;
         PixelGrid { w, h, stride, map, steps, steps_d2, steps_code, steps32, avx2, first_step }

@@ -65,7 +65,7 @@ pub struct Estimate {
     pub flags: u8,
 }
 
-/// Reusable workspace of one kriging solve (about 35 KB, allocated once per call, not per target).
+/// Reusable workspace of one kriging solve (about 70 KB, allocated once per call, not per target).
 pub struct Workspace {
     a: Vec<f64>,
     rhs: Vec<f64>,
