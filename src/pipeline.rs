@@ -228,11 +228,12 @@ impl Pipeline {
             }
         }
         let ropts = RestoreOptions { backend: self.options.backend, ..self.options.restore.clone() };
+        let batch = Batch { frames, rgbs: &rgbs, items: &items, det_index: &det_index, ropts: &ropts, t0 };
         let (fruits, segment_backend, restore_backend, [t_seg, t_restore]) =
             if self.segmenter.backend().backend == "cpu" && !crate::restore::runs_on_gpu(&ropts) {
-                self.run_fused(frames, &rgbs, &items, &det_index, &ropts, t0)?
+                self.run_fused(&batch)?
             } else {
-                self.run_staged(frames, &rgbs, &items, &det_index, &ropts, t0)?
+                self.run_staged(&batch)?
             };
 
         let mut outs: Vec<FrameOutput> = frames
@@ -288,15 +289,8 @@ impl Pipeline {
     /// The CPU path: each fruit goes through segmentation, restoration and Algorithm 1 on one
     /// thread, fruits spread over the cores (largest first) with no wait between stages. The
     /// stage times split the wall time in proportion to the time the fruits spent in each stage.
-    fn run_fused(
-        &self,
-        frames: &[FrameInput],
-        rgbs: &[&RgbImage],
-        items: &[BoxItem],
-        det_index: &[usize],
-        ropts: &RestoreOptions,
-        t0: Instant,
-    ) -> Result<Staged> {
+    fn run_fused(&self, batch: &Batch) -> Result<Staged> {
+        let Batch { frames, rgbs, items, det_index, ropts, t0 } = *batch;
         let plan = crate::segment::plan_batch(rgbs, items, &self.options.segment)?;
         let inner = RestoreOptions { threads: 1, ..ropts.clone() };
         let per_fruit = crate::par::map_by_cost(
@@ -333,15 +327,8 @@ impl Pipeline {
 
     /// The batched path (GPU stages): one segmentation batch, one restoration batch, then
     /// Algorithm 1 per fruit on all cores.
-    fn run_staged(
-        &self,
-        frames: &[FrameInput],
-        rgbs: &[&RgbImage],
-        items: &[BoxItem],
-        det_index: &[usize],
-        ropts: &RestoreOptions,
-        t0: Instant,
-    ) -> Result<Staged> {
+    fn run_staged(&self, batch: &Batch) -> Result<Staged> {
+        let Batch { frames, rgbs, items, det_index, ropts, t0 } = *batch;
         let seg = self.segmenter.run(rgbs, items, &self.options.segment)?;
         let t_seg = t0.elapsed().as_secs_f64() * 1e3;
         // Depth crops of every fruit, restored in one batch.
@@ -399,6 +386,17 @@ impl Pipeline {
         )?;
         Ok((loc, summarise(b, r, crop, ropts)))
     }
+}
+
+/// A batch on its way through the chain: the frames, their usable detections (as segmentation
+/// items, with each one's index in its frame's detections), the restoration options, and the start.
+struct Batch<'a> {
+    frames: &'a [FrameInput<'a>],
+    rgbs: &'a [&'a RgbImage],
+    items: &'a [BoxItem],
+    det_index: &'a [usize],
+    ropts: &'a RestoreOptions,
+    t0: Instant,
 }
 
 /// A fruit's segmentation, restoration, location and summary.

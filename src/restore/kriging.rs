@@ -382,39 +382,35 @@ pub fn krige_many(
     ws: &mut BatchWorkspace,
     out: &mut [Estimate],
 ) {
+    let args = Many { grid, z, nbs, g };
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") && std::env::var("NOAVX").is_err() {
+    if std::arch::is_x86_feature_detected!("avx2") {
         ws.lanes.avx2 = true;
         // SAFETY: the CPU has AVX2, checked just above.
-        unsafe { krige_many_avx2(grid, z, nbs, g, ws, out) };
+        unsafe { krige_many_avx2(&args, ws, out) };
         return;
     }
     ws.lanes.avx2 = false;
-    krige_many_plain(grid, z, nbs, g, ws, out)
+    krige_many_plain(&args, ws, out)
+}
+
+/// The fixed inputs of [`krige_many`].
+struct Many<'a> {
+    grid: &'a PointGrid,
+    z: &'a [f64],
+    nbs: &'a [Neighbours],
+    g: &'a GammaTable,
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-fn krige_many_avx2(
-    grid: &PointGrid,
-    z: &[f64],
-    nbs: &[Neighbours],
-    g: &GammaTable,
-    ws: &mut BatchWorkspace,
-    out: &mut [Estimate],
-) {
-    krige_many_plain(grid, z, nbs, g, ws, out)
+fn krige_many_avx2(args: &Many, ws: &mut BatchWorkspace, out: &mut [Estimate]) {
+    krige_many_plain(args, ws, out)
 }
 
 #[inline(always)]
-fn krige_many_plain(
-    grid: &PointGrid,
-    z: &[f64],
-    nbs: &[Neighbours],
-    g: &GammaTable,
-    ws: &mut BatchWorkspace,
-    out: &mut [Estimate],
-) {
+fn krige_many_plain(args: &Many, ws: &mut BatchWorkspace, out: &mut [Estimate]) {
+    let Many { grid, z, nbs, g } = *args;
     let mut i = 0;
     while i < nbs.len().min(out.len()) {
         let n = nbs[i].len;
