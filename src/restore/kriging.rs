@@ -175,6 +175,8 @@ pub struct LaneWorkspace<const L: usize> {
     g0: Vec<[f64; L]>,
     d: Vec<[f64; L]>,
     wcol: Vec<[f64; L]>,
+    /// The neighbours' centred values, lane-interleaved.
+    zv: Vec<[f64; L]>,
 }
 
 impl<const L: usize> Default for LaneWorkspace<L> {
@@ -189,6 +191,7 @@ impl<const L: usize> Default for LaneWorkspace<L> {
             g0: v(),
             d: v(),
             wcol: v(),
+            zv: v(),
         }
     }
 }
@@ -339,21 +342,27 @@ fn reduced_lanes<const L: usize>(
         let (head, tail) = x.split_at_mut(i);
         rank1(head, &a[i * m..i * m + i], &tail[0], ws.avx2);
     }
+    // Estimate and variance, all lanes together (each lane's sums in the same order as alone).
+    for (i, zi) in ws.zv[..n].iter_mut().enumerate() {
+        *zi = std::array::from_fn(|l| z[nbs[l].idx[i] as usize]);
+    }
+    let (mut l0, mut est, mut var, mut mu) = ([1.0f64; L], [0.0f64; L], [0.0f64; L], b0);
+    for i in 0..m {
+        let (li, zi, bi, gi) = (x[i], ws.zv[i + 1], ws.b0[i + 1], ws.g0[i]);
+        for l in 0..L {
+            l0[l] -= li[l];
+            est[l] += li[l] * zi[l];
+            var[l] += li[l] * bi[l];
+            mu[l] -= li[l] * gi[l];
+        }
+    }
+    let z0 = ws.zv[0];
     std::array::from_fn(|l| {
         if !ok[l] {
             return None;
         }
-        let nb = nbs[l];
-        let (mut l0, mut est, mut var, mut mu) = (1.0, 0.0, 0.0, b0[l]);
-        for i in 0..m {
-            let li = x[i][l];
-            l0 -= li;
-            est += li * z[nb.idx[i + 1] as usize];
-            var += li * ws.b0[i + 1][l];
-            mu -= li * ws.g0[i][l];
-        }
-        est += l0 * z[nb.idx[0] as usize];
-        var += l0 * b0[l] + mu;
+        let est = est[l] + l0[l] * z0[l];
+        let var = var[l] + (l0[l] * b0[l] + mu[l]);
         (est.is_finite() && var.is_finite()).then(|| Estimate {
             value: est,
             variance: (var * g.s).max(0.0),
