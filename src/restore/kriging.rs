@@ -347,8 +347,8 @@ fn reduced_lanes<const L: usize>(
         *zi = std::array::from_fn(|l| z[nbs[l].idx[i] as usize]);
     }
     let (mut l0, mut est, mut var, mut mu) = ([1.0f64; L], [0.0f64; L], [0.0f64; L], b0);
-    for i in 0..m {
-        let (li, zi, bi, gi) = (x[i], ws.zv[i + 1], ws.b0[i + 1], ws.g0[i]);
+    for (i, &li) in x.iter().enumerate() {
+        let (zi, bi, gi) = (ws.zv[i + 1], ws.b0[i + 1], ws.g0[i]);
         for l in 0..L {
             l0[l] -= li[l];
             est[l] += li[l] * zi[l];
