@@ -41,7 +41,8 @@ pub struct Neighbours {
     /// How many were found (≤ k).
     pub len: usize,
     /// When filled by [`PixelGrid::knn`]: each neighbour's offset from the query pixel as
-    /// dy·[`OFFSET_STRIDE`] + dx ([`offset_code`]); `false` after [`PointGrid::knn`].
+    /// dy·[`OFFSET_STRIDE`] + dx ([`offset_code`]); `false` after [`PointGrid::knn`]. Kriging
+    /// takes pair distances from these codes when set, so they must describe `idx`.
     pub has_offsets: bool,
     /// The offset codes (valid when `has_offsets`).
     pub offsets: [i32; MAX_K],

@@ -163,6 +163,14 @@ fn dot<const L: usize>(a: &[[f64; L]], x: &[[f64; L]], avx2: bool) -> [f64; L] {
     s
 }
 
+/// Whether `nb` carries offset codes that index the pair table: |o| ≤ PAIR_CENTRE / 2 keeps every
+/// PAIR_CENTRE + o_i − o_j in 0..=2·PAIR_CENTRE. Codes out of that range (not from
+/// [`PixelGrid::knn`](super::knn::PixelGrid::knn)) fall back to the coordinates.
+#[inline(always)]
+fn offsets_usable(nb: &Neighbours) -> bool {
+    nb.has_offsets && nb.offsets[..nb.len].iter().all(|o| o.abs() <= PAIR_CENTRE / 2)
+}
+
 /// Workspace of the reduced solve of `L` targets at once (lane-interleaved, allocated once).
 pub struct LaneWorkspace<const L: usize> {
     /// Offset codes of the lanes' neighbours, lane-interleaved (the AVX2 gather path).
@@ -219,31 +227,29 @@ fn reduced_lanes<const L: usize>(
     // γ_ij / s into the lower triangle (stride n) and the right-hand side γ(s − p_i) / s: four
     // pixel-scan lanes by AVX2 gathers from the pair table, else lane by lane.
     #[cfg(target_arch = "x86_64")]
-    let gathered = L == 4
-        && ws.avx2
-        && nbs.iter().all(|nb| nb.has_offsets && nb.offsets[..n].iter().all(|o| o.abs() <= PAIR_CENTRE / 2))
-        && {
-            for (i, o) in ws.offs[..n].iter_mut().enumerate() {
-                *o = std::array::from_fn(|l| nbs[l].offsets[i]);
-            }
-            // SAFETY: AVX2 is present (`avx2` is only set after detecting it); with L == 4 the
-            // lane arrays are [f64; 4] and [i32; 4] (n ≤ MAX_K rows of `offs`); every |offset| ≤ PAIR_CENTRE / 2 (checked above), so each
-            // gathered index PAIR_CENTRE + o_i − o_j lies in 0..=2·PAIR_CENTRE, inside the table.
-            unsafe {
-                let a4 = std::slice::from_raw_parts_mut(a.as_mut_ptr() as *mut [f64; 4], a.len());
-                let b4 = std::slice::from_raw_parts_mut(ws.b0.as_mut_ptr() as *mut [f64; 4], ws.b0.len());
-                let o4 = std::slice::from_raw_parts(ws.offs.as_ptr() as *const [i32; 4], n);
-                gather_pairs(a4, b4, n, o4, &g.pair);
-            }
-            true
-        };
+    let gathered = L == 4 && ws.avx2 && nbs.iter().all(|nb| offsets_usable(nb)) && {
+        for (i, o) in ws.offs[..n].iter_mut().enumerate() {
+            *o = std::array::from_fn(|l| nbs[l].offsets[i]);
+        }
+        // SAFETY: AVX2 is present (`avx2` is only set after detecting it). With L == 4 the
+        // lane arrays are [f64; 4] and [i32; 4] (n ≤ MAX_K rows of `offs`). Every
+        // |offset| ≤ PAIR_CENTRE / 2 (`offsets_usable`), so each gathered index
+        // PAIR_CENTRE + o_i − o_j lies in 0..=2·PAIR_CENTRE, inside the table.
+        unsafe {
+            let a4 = std::slice::from_raw_parts_mut(a.as_mut_ptr() as *mut [f64; 4], a.len());
+            let b4 = std::slice::from_raw_parts_mut(ws.b0.as_mut_ptr() as *mut [f64; 4], ws.b0.len());
+            let o4 = std::slice::from_raw_parts(ws.offs.as_ptr() as *const [i32; 4], n);
+            gather_pairs(a4, b4, n, o4, &g.pair);
+        }
+        true
+    };
     #[cfg(not(target_arch = "x86_64"))]
     let gathered = false;
     for (l, nb) in nbs.iter().enumerate() {
         if gathered {
             break;
         }
-        if nb.has_offsets {
+        if offsets_usable(nb) {
             // The same table values by offset-code differences: one subtraction per pair.
             let (off, pair) = (&nb.offsets[..n], &g.pair[..]);
             for (i, (&oi, b0)) in off.iter().zip(&mut ws.b0[..n]).enumerate() {
@@ -820,6 +826,28 @@ mod tests {
                 "target {i}"
             );
         }
+    }
+
+    #[test]
+    fn offset_codes_out_of_range_fall_back_to_coordinates() {
+        let (xs, ys): (Vec<f64>, Vec<f64>) = (0..40).map(|i| ((i % 8) as f64, (i / 8) as f64)).unzip();
+        let zs: Vec<f64> = xs.iter().map(|x| x * 0.5).collect();
+        let grid = PointGrid::new(xs, ys);
+        let g = GammaTable::new(&Variogram::Spherical { psill: 5.0, range: 20.0, nugget: 0.0 }, 4096);
+        let mut nb = Neighbours::default();
+        grid.knn(3.5, 2.5, 16, None, &mut nb);
+        let want = krige_one(&grid, &zs, &nb, &g, &mut Workspace::default());
+        nb.has_offsets = true;
+        nb.offsets[3] = i32::MAX;
+        let got = krige_many_one(&grid, &zs, &nb, &g);
+        assert_eq!((got.value.to_bits(), got.variance.to_bits()), (want.value.to_bits(), want.variance.to_bits()));
+    }
+
+    fn krige_many_one(grid: &PointGrid, z: &[f64], nb: &Neighbours, g: &GammaTable) -> Estimate {
+        let nbs = vec![nb.clone(); LANES];
+        let mut out = vec![Estimate { value: 0.0, variance: 0.0, neighbours: 0, flags: 0 }; LANES];
+        krige_many(grid, z, &nbs, g, &mut BatchWorkspace::default(), &mut out);
+        out[0]
     }
 
     #[test]
