@@ -304,8 +304,7 @@ impl Pipeline {
                 let b = crate::segment::segment_box_cpu(f.rgb, p, &self.options.segment);
                 let t_seg = t.elapsed().as_secs_f64();
                 let crop = crop_plane(f.depth_mm, f.rgb.width(), &b.crop);
-                let r = crate::restore::restore_box_cpu(&BoxDepth::from_segmentation(&b, &crop), &inner)
-                    .map_err(|e| Error::invalid(format!("box {i}: {e}")))?;
+                let r = crate::restore::restore_box_cpu_as(&BoxDepth::from_segmentation(&b, &crop), i, &inner)?;
                 let t_restore = t.elapsed().as_secs_f64() - t_seg;
                 let (loc, summary) = self.locate_fruit(f, &f.detections[det_index[i]], &b, &r, &crop, ropts)?;
                 let t_all = t.elapsed().as_secs_f64();

@@ -46,11 +46,11 @@ pub(crate) fn run(p: &Prepared, method: Method, local: &LocalOptions, idw_power:
 }
 
 fn knn_based(p: &Prepared, local: &LocalOptions, f: impl Fn(&Neighbours, &[f64]) -> f64) -> Vec<(f64, f64, u8)> {
-    let mut nb = Neighbours::default();
+    let (mut nb, mut hint) = (Neighbours::default(), super::ScanHint::default());
     p.targets
         .iter()
         .map(|&t| {
-            p.knn_target(t, local.k, local.radius_px, &mut nb);
+            p.knn_target_after(t, local.k, local.radius_px, &mut nb, &mut hint);
             if nb.len == 0 { (f64::NAN, f64::NAN, NO_NEIGHBOURS) } else { (f(&nb, &p.data_z), f64::NAN, ESTIMATED) }
         })
         .collect()

@@ -284,13 +284,11 @@ pub struct PixelGrid {
     stride: usize,
     /// Point index per padded pixel, `u32::MAX` where there is none.
     map: Vec<u32>,
-    /// Per scan offset: its step in the padded map (scanned), and on a hit its d² (px²) and
-    /// [`offset_code`].
-    steps: Vec<isize>,
+    /// Per scan offset: its step in the padded map (scanned; i32 for the AVX2 gather), and on a
+    /// hit its d² (px²) and [`offset_code`].
+    steps: Vec<i32>,
     steps_d2: Vec<u32>,
     steps_code: Vec<i32>,
-    /// The steps as i32, for the AVX2 scan (eight map reads per gather).
-    steps32: Vec<i32>,
     /// Whether the CPU has AVX2.
     avx2: bool,
     /// Per d² (px²) up to the table's radius: the first step at least that far.
@@ -309,18 +307,17 @@ impl PixelGrid {
             map[(y + pad) * stride + x + pad] = i as u32;
         }
         let offs = scan_offsets();
-        let steps = offs.iter().map(|&(dx, dy, _)| dy as isize * stride as isize + dx as isize).collect();
+        let steps = offs.iter().map(|&(dx, dy, _)| dy * stride as i32 + dx).collect();
         let steps_d2 = offs.iter().map(|o| o.2).collect();
         let steps_code = offs.iter().map(|&(dx, dy, _)| offset_code(dx, dy)).collect();
         let r2 = (PIXEL_SCAN_RADIUS * PIXEL_SCAN_RADIUS) as u32;
         let first_step = (0..=r2).map(|d2| offs.partition_point(|o| o.2 < d2)).collect();
-        let steps32 = offs.iter().map(|&(dx, dy, _)| dy * stride as i32 + dx).collect();
         // The gather indexes the map with i32.
         #[cfg(target_arch = "x86_64")]
         let avx2 = std::arch::is_x86_feature_detected!("avx2") && map.len() < i32::MAX as usize;
         #[cfg(not(target_arch = "x86_64"))]
         let avx2 = false;
-        PixelGrid { w, h, stride, map, steps, steps_d2, steps_code, steps32, avx2, first_step }
+        PixelGrid { w, h, stride, map, steps, steps_d2, steps_code, avx2, first_step }
     }
 
     /// The `k` (1..=[`MAX_K`]) nearest points of pixel (x, y) within `radius_px` (inclusive) if
@@ -371,9 +368,9 @@ impl PixelGrid {
             (len, first) = (l, s);
         }
         let (steps, codes) = (&self.steps[first..lim], &self.steps_code[first..lim]);
-        for ((&step, &d2), &code) in steps.iter().zip(&d2s[first.min(lim)..lim]).zip(codes) {
+        for ((&step, &d2), &code) in steps.iter().zip(&d2s[first..lim]).zip(codes) {
             // In bounds: |step| reaches at most PIXEL_SCAN_RADIUS rows and columns into the padding.
-            let i = self.map[(base + step) as usize];
+            let i = self.map[(base + step as isize) as usize];
             if i != u32::MAX {
                 out.idx[len] = i;
                 out.d2[len] = d2 as f64;
@@ -420,10 +417,10 @@ impl PixelGrid {
         let mut len = 0;
         let mut got = [0u32; 8];
         while s + 8 <= lim {
-            // SAFETY: reads steps32[s..s + 8] (s + 8 ≤ lim ≤ len); every base + step indexes the
+            // SAFETY: reads steps[s..s + 8] (s + 8 ≤ lim ≤ len); every base + step indexes the
             // padded map (the padding is the table's radius); the store fills `got`.
             let m = unsafe {
-                let idx = _mm256_add_epi32(b, _mm256_loadu_si256(self.steps32.as_ptr().add(s) as *const __m256i));
+                let idx = _mm256_add_epi32(b, _mm256_loadu_si256(self.steps.as_ptr().add(s) as *const __m256i));
                 let v = _mm256_i32gather_epi32::<4>(map, idx);
                 _mm256_storeu_si256(got.as_mut_ptr() as *mut __m256i, v);
                 !_mm256_movemask_ps(_mm256_castsi256_ps(_mm256_cmpeq_epi32(v, none))) & 0xff

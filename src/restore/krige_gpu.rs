@@ -1,8 +1,7 @@
 //! The GPU path of kriging: `shaders/krige.wgsl` solves every system of every box of a batch in one
 //! dispatch (f32, depth centred on each box's mean, γ normalised). The CPU prepares each box (I_V,
 //! I_in, outliers, variogram fit) and finds the k nearest neighbours of every target with the same
-//! grid-bucket search as the CPU path (so both paths solve the same systems); the GPU builds and
-//! solves them.
+//! search as the CPU path (so both paths solve the same systems); the GPU builds and solves them.
 
 use super::kriging::{self, ESTIMATED, NO_NEIGHBOURS};
 use super::{BoxDepth, Method, RestoreOptions, RestoredBox, box_variogram, finish, prepare};
@@ -178,9 +177,10 @@ fn neighbour_lists(
     let w = p.width as usize;
     let run = |ts: &[u32], tg: &mut [Target], nl: &mut [u32]| {
         let mut nb = super::knn::Neighbours::default();
+        let mut hint = super::ScanHint::default();
         for ((&t, tgt), list) in ts.iter().zip(tg.iter_mut()).zip(nl.chunks_exact_mut(k)) {
             let (qx, qy) = ((t as usize % w) as f64, (t as usize / w) as f64);
-            p.knn_target(t, k, radius_px, &mut nb);
+            p.knn_target_after(t, k, radius_px, &mut nb, &mut hint);
             tgt.x = qx as f32;
             tgt.y = qy as f32;
             tgt.n = nb.len as u32;

@@ -543,8 +543,13 @@ pub(crate) use crate::par::resolve_threads;
 
 /// Restores one box on the CPU with `opts.method` (the reference path; `opts.backend` is ignored).
 pub fn restore_box_cpu(b: &BoxDepth, opts: &RestoreOptions) -> Result<RestoredBox> {
+    restore_box_cpu_as(b, 0, opts)
+}
+
+/// [`restore_box_cpu`] for box `i` of a batch (errors name it).
+pub(crate) fn restore_box_cpu_as(b: &BoxDepth, i: usize, opts: &RestoreOptions) -> Result<RestoredBox> {
     opts.check()?;
-    check_box(b, 0)?;
+    check_box(b, i)?;
     Ok(restore_checked_cpu(b, opts))
 }
 
