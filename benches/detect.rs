@@ -4,9 +4,12 @@
 //! ort's API is process-global, so without `CITRUS_BENCH_RUNTIME` this binary runs itself once per
 //! runtime. ONNX Runtime comes from `ORT_DYLIB_PATH` or python3's `onnxruntime` package.
 
+#[path = "../tests/common/mod.rs"]
+mod common;
+
 use citrus_loc::detect::{Detector, DetectorOptions, Runtime};
 use citrus_loc::image_io::load_rgb;
-use citrus_loc::testdata::data_root;
+use common::data_root;
 use criterion::{Criterion, Throughput};
 use std::path::PathBuf;
 use std::process::Command;

@@ -6,10 +6,10 @@
 //! `cargo bench --bench krige -- --warm-up-time 1 --measurement-time 5 --sample-size 10`
 //! (`KRIGE_BENCH_NO_PEER=1` skips the peer).
 
+use citrus_loc::Backend;
 use citrus_loc::restore::experiment::{HideScheme, hide_mask};
-use citrus_loc::restore::krige_gpu::restore_batch_gpu;
 use citrus_loc::restore::variogram::Variogram;
-use citrus_loc::restore::{BoxDepth, RestoreOptions, VariogramChoice, restore_box_cpu};
+use citrus_loc::restore::{BoxDepth, RestoreOptions, VariogramChoice, restore_batch, restore_box_cpu};
 use criterion::{BenchmarkId, Criterion};
 use image::{GrayImage, Luma};
 use std::hint::black_box;
@@ -28,7 +28,7 @@ struct Crop {
 fn crop(r: f64, random_holes: bool) -> Crop {
     let size = (2.0 * r + 8.0).ceil() as u32;
     let c = size as f64 / 2.0;
-    let mut rng = citrus_loc::restore::variogram::SplitMix64(160);
+    let mut rng = citrus_loc::rng::SplitMix64(160);
     let region = GrayImage::from_fn(size, size, |x, y| {
         Luma([if (x as f64 - c).powi(2) + (y as f64 - c).powi(2) <= r * r { 255 } else { 0 }])
     });
@@ -92,17 +92,17 @@ fn main() {
             b.iter(|| black_box(restore_box_cpu(&boxed(&base), &o).unwrap()))
         });
     }
-    match citrus_loc::gpu::GpuContext::shared() {
-        Ok(ctx) => {
-            println!("GPU adapter: {}", ctx.adapter_name());
-            let o = opts(16, 0);
+    let o = RestoreOptions { backend: Backend::Gpu, ..opts(16, 0) };
+    match restore_batch(&[boxed(&base)], &o) {
+        Ok((_, used)) => {
+            println!("GPU adapter: {}", used.adapter);
             g.bench_function(BenchmarkId::new("gpu", format!("{targets}_targets_k16")), |b| {
-                b.iter(|| black_box(restore_batch_gpu(ctx, &[boxed(&base)], &o).unwrap()))
+                b.iter(|| black_box(restore_batch(&[boxed(&base)], &o).unwrap()))
             });
             // Eight such boxes in one batch (one dispatch).
             let batch: Vec<BoxDepth> = (0..8).map(|_| boxed(&base)).collect();
             g.bench_function(BenchmarkId::new("gpu_batch8", format!("{}_targets_k16", 8 * targets)), |b| {
-                b.iter(|| black_box(restore_batch_gpu(ctx, &batch, &o).unwrap()))
+                b.iter(|| black_box(restore_batch(&batch, &o).unwrap()))
             });
         }
         Err(e) => println!("SKIP GPU bench: {e}"),

@@ -147,7 +147,7 @@ impl CameraIntrinsics {
 
     /// Writes the camera as JSON in this crate's format, atomically.
     pub fn save_json(&self, path: &Path) -> Result<()> {
-        crate::cli::write_json(path, self)
+        crate::files::write_json(path, self)
     }
 
     /// Parses the JSON form (long or short keys); no validation.
@@ -155,13 +155,18 @@ impl CameraIntrinsics {
         serde_json::from_str(text).map_err(|e| format!("not a camera JSON ({e})"))
     }
 
-    /// Parses the subset of ROS `CameraInfo` YAML that carries the intrinsics; no validation.
+    /// Parses a ROS `CameraInfo` YAML file (`camera_calibration`'s `camera_matrix.data`,
+    /// `image_width`, `image_height`, or a `CameraInfo` message's `k`/`K`, `width`, `height`); no
+    /// validation.
     pub fn parse_ros_yaml(text: &str) -> std::result::Result<Self, String> {
-        let doc = mini_yaml(text)?;
-        let get = |keys: &[&str]| keys.iter().find_map(|k| doc.iter().find(|(p, _)| p == k).map(|(_, v)| v));
+        let docs = yaml_rust2::YamlLoader::load_from_str(text).map_err(|e| format!("not valid YAML: {e}"))?;
+        let doc = docs.first().ok_or("an empty YAML document")?;
+        let mut flat = Vec::new();
+        flatten_yaml(doc, "", &mut flat);
+        let get = |keys: &[&str]| keys.iter().find_map(|k| flat.iter().find(|(p, _)| p == k).map(|(_, v)| *v));
         let k = get(&["K", "k", "camera_matrix.data", "camera_matrix"])
             .ok_or("no camera matrix (K, k or camera_matrix.data)")?;
-        let k = parse_list(k).map_err(|e| format!("camera matrix: {e}"))?;
+        let k = yaml_numbers(k).map_err(|e| format!("camera matrix: {e}"))?;
         if k.len() != 9 {
             return Err(format!("camera matrix has {} values, expected 9", k.len()));
         }
@@ -170,7 +175,9 @@ impl CameraIntrinsics {
         }
         let dim = |keys: &[&str], what: &str| -> std::result::Result<u32, String> {
             let v = get(keys).ok_or(format!("no {what} ({})", keys.join(" or ")))?;
-            v.trim().parse::<u32>().map_err(|_| format!("{what} '{v}' is not a whole number"))
+            v.as_i64()
+                .and_then(|n| u32::try_from(n).ok())
+                .ok_or(format!("{what} '{}' is not a whole number", yaml_text(v)))
         };
         Ok(CameraIntrinsics {
             fx_px: k[0],
@@ -190,44 +197,26 @@ impl CameraIntrinsics {
             format!("{width}x{height} is not a ZED resolution ({})", known.join(", "))
         })?;
         let section = format!("LEFT_CAM_{res}");
-        let mut current = String::new();
-        let mut found = false;
-        let (mut fx, mut fy, mut cx, mut cy) = (None, None, None, None);
-        for (no, raw) in text.lines().enumerate() {
-            let line = raw.split(['#', ';']).next().unwrap_or("").trim();
-            if line.is_empty() {
-                continue;
-            }
-            if let Some(name) = line.strip_prefix('[').and_then(|l| l.strip_suffix(']')) {
-                current = name.trim().to_ascii_uppercase();
-                found |= current == section;
-                continue;
-            }
-            if current != section {
-                continue;
-            }
-            let Some((key, value)) = line.split_once('=') else {
-                return Err(format!("line {}: '{line}' is not key=value", no + 1));
-            };
-            let v: f64 =
-                value.trim().parse().map_err(|_| format!("line {}: '{}' is not a number", no + 1, value.trim()))?;
-            match key.trim().to_ascii_lowercase().as_str() {
-                "fx" => fx = Some(v),
-                "fy" => fy = Some(v),
-                "cx" => cx = Some(v),
-                "cy" => cy = Some(v),
-                _ => {}
-            }
-        }
-        if !found {
-            return Err(format!("no section [{section}] for {width}x{height}"));
-        }
-        let need = |v: Option<f64>, k: &str| v.ok_or(format!("section [{section}] has no {k}"));
+        let ini = ini::Ini::load_from_str(text).map_err(|e| format!("not an INI file: {e}"))?;
+        // Section and key names are matched without regard to case, as the ZED SDK does.
+        let props = ini
+            .iter()
+            .find(|(name, _)| name.is_some_and(|n| n.trim().eq_ignore_ascii_case(&section)))
+            .map(|(_, p)| p)
+            .ok_or(format!("no section [{section}] for {width}x{height}"))?;
+        let get = |k: &str| -> std::result::Result<f64, String> {
+            let v = props
+                .iter()
+                .find(|(key, _)| key.trim().eq_ignore_ascii_case(k))
+                .map(|(_, v)| v.trim())
+                .ok_or(format!("section [{section}] has no {k}"))?;
+            v.parse().map_err(|_| format!("section [{section}]: {k} = '{v}' is not a number"))
+        };
         Ok(CameraIntrinsics {
-            fx_px: need(fx, "fx")?,
-            fy_px: need(fy, "fy")?,
-            cx_px: need(cx, "cx")?,
-            cy_px: need(cy, "cy")?,
+            fx_px: get("fx")?,
+            fy_px: get("fy")?,
+            cx_px: get("cx")?,
+            cy_px: get("cy")?,
             width,
             height,
         })
@@ -250,89 +239,37 @@ impl CameraFormat {
     }
 }
 
-/// A flat view of a small YAML document: `(dotted.key.path, raw value)` for every key with a value;
-/// block lists (`- x` items) and flow lists spanning lines are joined into one `[a, b, ...]` string.
-/// Enough for ROS camera files; anchors, multi-document streams and quoted keys are not supported.
-fn mini_yaml(text: &str) -> std::result::Result<Vec<(String, String)>, String> {
-    let mut out: Vec<(String, String)> = Vec::new();
-    let mut stack: Vec<(usize, String)> = Vec::new(); // (indent, key) of open mappings
-    let mut open_flow: Option<(String, String)> = None; // a flow list still waiting for its ']'
-    let mut block_list: Option<(usize, String, Vec<String>)> = None;
-    for (no, raw) in text.lines().enumerate() {
-        let line = strip_comment(raw);
-        if line.trim().is_empty() || line.trim() == "---" {
-            continue;
+/// Every key of a YAML mapping with its dotted path (`camera_matrix.data`).
+fn flatten_yaml<'a>(node: &'a yaml_rust2::Yaml, prefix: &str, out: &mut Vec<(String, &'a yaml_rust2::Yaml)>) {
+    if let yaml_rust2::Yaml::Hash(h) = node {
+        for (k, v) in h {
+            let key = yaml_text(k);
+            let path = if prefix.is_empty() { key } else { format!("{prefix}.{key}") };
+            flatten_yaml(v, &path, out);
+            out.push((path, v));
         }
-        if let Some((key, mut acc)) = open_flow.take() {
-            acc.push(' ');
-            acc.push_str(line.trim());
-            if acc.contains(']') {
-                out.push((key, acc));
-            } else {
-                open_flow = Some((key, acc));
-            }
-            continue;
-        }
-        let indent = line.len() - line.trim_start().len();
-        let body = line.trim();
-        if let Some(item) = body.strip_prefix('-') {
-            match &mut block_list {
-                Some((_, _, items)) => {
-                    items.push(item.trim().to_string());
-                    continue;
-                }
-                None => return Err(format!("line {}: list item without a key", no + 1)),
-            }
-        }
-        if let Some((_, key, items)) = block_list.take()
-            && !items.is_empty()
-        {
-            out.push((key, format!("[{}]", items.join(", "))));
-        }
-        let Some((key, value)) = body.split_once(':') else {
-            return Err(format!("line {}: '{body}' is not 'key: value'", no + 1));
-        };
-        while stack.last().is_some_and(|(i, _)| *i >= indent) {
-            stack.pop();
-        }
-        let key = key.trim().trim_matches(['"', '\'']).to_string();
-        let path = stack.iter().map(|(_, k)| k.as_str()).chain([key.as_str()]).collect::<Vec<_>>().join(".");
-        let value = value.trim().trim_matches(['"', '\'']).to_string();
-        if value.is_empty() {
-            stack.push((indent, key));
-            block_list = Some((indent, path, Vec::new()));
-        } else if value.starts_with('[') && !value.contains(']') {
-            open_flow = Some((path, value));
-        } else {
-            out.push((path, value));
-        }
-    }
-    if let Some((key, acc)) = open_flow {
-        return Err(format!("'{key}': list '{acc}' has no closing ']'"));
-    }
-    if let Some((_, key, items)) = block_list.take()
-        && !items.is_empty()
-    {
-        out.push((key, format!("[{}]", items.join(", "))));
-    }
-    Ok(out)
-}
-
-fn strip_comment(line: &str) -> &str {
-    match line.find('#') {
-        Some(i) => &line[..i],
-        None => line,
     }
 }
 
-/// Parses `[a, b, c]` (or `a, b, c`) into numbers.
-fn parse_list(s: &str) -> std::result::Result<Vec<f64>, String> {
-    let inner = s.trim().trim_start_matches('[').trim_end_matches(']');
-    inner
-        .split(',')
-        .map(str::trim)
-        .filter(|t| !t.is_empty())
-        .map(|t| t.parse::<f64>().map_err(|_| format!("'{t}' is not a number")))
+/// A scalar as text, for keys and messages.
+fn yaml_text(v: &yaml_rust2::Yaml) -> String {
+    use yaml_rust2::Yaml;
+    match v {
+        Yaml::Real(s) | Yaml::String(s) => s.clone(),
+        Yaml::Integer(i) => i.to_string(),
+        Yaml::Boolean(b) => b.to_string(),
+        other => format!("{other:?}"),
+    }
+}
+
+/// A YAML list of numbers (integers or reals).
+fn yaml_numbers(v: &yaml_rust2::Yaml) -> std::result::Result<Vec<f64>, String> {
+    let items = v.as_vec().ok_or_else(|| format!("'{}' is not a list", yaml_text(v)))?;
+    items
+        .iter()
+        .map(|t| {
+            t.as_f64().or_else(|| t.as_i64().map(|i| i as f64)).ok_or(format!("'{}' is not a number", yaml_text(t)))
+        })
         .collect()
 }
 
@@ -378,17 +315,12 @@ mod tests {
     }
 
     #[test]
-    fn mini_yaml_block_and_flow_lists() {
-        let y = "a:\n  rows: 3\n  data: [1, 2,\n    3]\nb:\n- 4\n- 5\nc: 6 # note\n";
-        let d = mini_yaml(y).unwrap();
-        assert_eq!(
-            d,
-            vec![
-                ("a.rows".to_string(), "3".to_string()),
-                ("a.data".to_string(), "[1, 2, 3]".to_string()),
-                ("b".to_string(), "[4, 5]".to_string()),
-                ("c".to_string(), "6".to_string()),
-            ]
-        );
+    fn ros_yaml_block_and_flow_lists() {
+        let y = "image_width: 640\nimage_height: 480\ncamera_matrix:\n  rows: 3\n  data: [600, 0, 320.5,\n    0, 601, 240, 0, 0, 1] # note\n";
+        let c = CameraIntrinsics::parse_ros_yaml(y).unwrap();
+        assert_eq!((c.fx_px, c.fy_px, c.cx_px, c.cy_px, c.width, c.height), (600.0, 601.0, 320.5, 240.0, 640, 480));
+        let block = "width: 4\nheight: 2\nk:\n- 1\n- 0\n- 2\n- 0\n- 1\n- 1\n- 0\n- 0\n- 1\n";
+        assert_eq!(CameraIntrinsics::parse_ros_yaml(block).unwrap().cx_px, 2.0);
+        assert!(CameraIntrinsics::parse_ros_yaml("k: [1, 2").unwrap_err().contains("YAML"));
     }
 }

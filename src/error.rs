@@ -25,6 +25,33 @@ pub enum Error {
     /// An argument or an input value is out of its domain (box outside the frame, NaN intrinsics, ...).
     #[error("invalid input: {0}")]
     InvalidInput(String),
+    /// A box is unusable: zero or non-finite size, or wholly outside its frame.
+    #[error("box {index}: {reason}")]
+    BadBox {
+        /// Index of the box in its batch or frame.
+        index: usize,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// Two inputs that must agree in size do not (depth and colour, a mask and its crop, a camera and
+    /// its frame).
+    #[error("{what}: expected {expected}, got {got}")]
+    SizeMismatch {
+        /// Which input is at fault.
+        what: String,
+        /// The size it should have.
+        expected: String,
+        /// The size it has.
+        got: String,
+    },
+    /// A backend or runtime was asked for that this build left out.
+    #[error("{what} needs the cargo feature `{feature}`, which this build of citrus-loc was compiled without")]
+    FeatureDisabled {
+        /// The cargo feature.
+        feature: &'static str,
+        /// What asked for it (a flag or an option).
+        what: String,
+    },
     /// No GPU adapter could be found while the GPU backend was required.
     #[error("no GPU adapter: {0}")]
     NoAdapter(String),
@@ -52,6 +79,10 @@ impl Error {
     /// Shorthand for [`Error::Io`].
     pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
         Error::Io { path: path.into(), source }
+    }
+    /// Shorthand for [`Error::SizeMismatch`].
+    pub fn size_mismatch(what: impl Into<String>, expected: impl ToString, got: impl ToString) -> Self {
+        Error::SizeMismatch { what: what.into(), expected: expected.to_string(), got: got.to_string() }
     }
     /// Shorthand for [`Error::InvalidInput`].
     pub fn invalid(message: impl Into<String>) -> Self {

@@ -26,7 +26,7 @@ pub fn save_gray_png(path: &Path, img: &GrayImage) -> Result<()> {
     let mut buf = Vec::new();
     img.write_to(&mut std::io::Cursor::new(&mut buf), image::ImageFormat::Png)
         .map_err(|e| Error::file(path, format!("PNG encoding: {e}")))?;
-    crate::cli::write_atomic(path, &buf)
+    crate::files::write_atomic(path, &buf)
 }
 
 /// Writes an RGB image as PNG, atomically.
@@ -34,5 +34,5 @@ pub fn save_rgb_png(path: &Path, img: &RgbImage) -> Result<()> {
     let mut buf = Vec::new();
     img.write_to(&mut std::io::Cursor::new(&mut buf), image::ImageFormat::Png)
         .map_err(|e| Error::file(path, format!("PNG encoding: {e}")))?;
-    crate::cli::write_atomic(path, &buf)
+    crate::files::write_atomic(path, &buf)
 }

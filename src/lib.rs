@@ -6,12 +6,14 @@
 //! camera lost inside it by kriging; [`locate`] turns it into diameters, centre, distance and a 3D box.
 //! Every stage between the boxes and the restored depth runs as a WGSL compute shader ([`gpu`]) and
 //! has a CPU mirror in Rust of the same name.
+#![warn(missing_docs)]
 
 pub mod backend;
 pub mod camera;
-pub mod cli;
 pub mod detect;
 pub mod error;
+pub mod files;
+#[cfg(feature = "gpu")]
 pub mod gpu;
 pub mod image_io;
 pub mod locate;
@@ -19,10 +21,11 @@ pub mod output;
 pub mod overlay;
 mod par;
 pub mod pipeline;
+pub mod rect;
 pub mod restore;
+pub mod rng;
 pub mod segment;
 pub mod synth;
-pub mod testdata;
 
 pub use backend::{Backend, BackendUsed};
 pub use error::{Error, Result};

@@ -30,30 +30,11 @@ use image::GrayImage;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
-pub use crate::segment::CropRect;
-
-/// A detector box in frame pixel-edge coordinates (pixel column i spans `[i, i + 1)`), as detectors output.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct BoxPx {
-    /// Left edge, px.
-    pub x0: f64,
-    /// Top edge, px.
-    pub y0: f64,
-    /// Right edge, px.
-    pub x1: f64,
-    /// Bottom edge, px.
-    pub y1: f64,
-}
-
-impl BoxPx {
-    /// The pixel (column, row) that contains the box centre, unclamped.
-    pub fn centre_pixel(&self) -> (i64, i64) {
-        (((self.x0 + self.x1) * 0.5).floor() as i64, ((self.y0 + self.y1) * 0.5).floor() as i64)
-    }
-}
+pub use crate::rect::{CropRect, PixelBox};
 
 /// How d_x and d_y are measured between the extreme pixels.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 #[serde(rename_all = "snake_case")]
 pub enum WidthMode {
     /// Between the outer edges of A and C (u ± 0.5) and of B and D (v ± 0.5): a region n pixels wide spans
@@ -65,7 +46,8 @@ pub enum WidthMode {
 }
 
 /// Which length of the back-projected extremes is a diameter.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 #[serde(rename_all = "snake_case")]
 pub enum DiameterMode {
     /// The paper's `d_x = X_C - X_A`, `d_y = Y_D - Y_B`. Off the optical axis the limb of a round fruit
@@ -120,7 +102,7 @@ impl DzModel {
 
     /// Writes the model as JSON, atomically.
     pub fn save(&self, path: &Path) -> Result<()> {
-        crate::cli::write_json(path, self)
+        crate::files::write_json(path, self)
     }
 }
 
@@ -195,7 +177,7 @@ pub struct LocateInput<'a> {
     /// and negative values are missing.
     pub depth_mm: &'a [f32],
     /// The detector's box in the frame.
-    pub box_px: BoxPx,
+    pub box_px: PixelBox,
 }
 
 /// Why part of a [`Location`] is missing or deserves caution.
@@ -339,7 +321,7 @@ pub fn locate(input: &LocateInput<'_>, camera: &CameraIntrinsics, options: &Loca
         )));
     }
     let b = input.box_px;
-    if ![b.x0, b.y0, b.x1, b.y1].iter().all(|v| v.is_finite()) || b.x1 < b.x0 || b.y1 < b.y0 {
+    if ![b.x, b.y, b.w, b.h].iter().all(|v| v.is_finite()) || b.w < 0.0 || b.h < 0.0 {
         return Err(Error::invalid(format!("locate: box {b:?} is not a finite, ordered rectangle")));
     }
     let mut loc = Location {
@@ -481,7 +463,7 @@ mod tests {
         // Crop at (90, 40); I_C = columns 3..=12 (10 px), rows 2..=9 (8 px), Z = 500 mm everywhere.
         let (m, depth) = rect_input(3, 12, 2, 9, 500.0);
         let crop = CropRect { x: 90, y: 40, w: 20, h: 16 };
-        let box_px = BoxPx { x0: 93.0, y0: 42.0, x1: 103.0, y1: 50.0 }; // centre (98, 46) -> pixel (98, 46)
+        let box_px = PixelBox::from_edges(93.0, 42.0, 103.0, 50.0); // centre (98, 46) -> pixel (98, 46)
         let input = LocateInput { hull: &m, crop, depth_mm: &depth, box_px };
         let loc = locate(&input, &cam(), &LocateOptions::default()).unwrap();
         assert!(loc.flags.is_empty(), "{:?}", loc.flags);
@@ -522,7 +504,7 @@ mod tests {
         let (m, depth) = rect_input(3, 12, 2, 9, 500.0);
         let crop = CropRect { x: 90, y: 40, w: 20, h: 16 };
         let input =
-            LocateInput { hull: &m, crop, depth_mm: &depth, box_px: BoxPx { x0: 93.0, y0: 42.0, x1: 103.0, y1: 50.0 } };
+            LocateInput { hull: &m, crop, depth_mm: &depth, box_px: PixelBox::from_edges(93.0, 42.0, 103.0, 50.0) };
         let opt = LocateOptions { width_mode: WidthMode::PixelCentres, ..Default::default() };
         let loc = locate(&input, &cam(), &opt).unwrap();
         assert!((loc.dx_mm.unwrap() - 4.5).abs() < 1e-12); // 9 px * 0.5 mm
@@ -537,7 +519,7 @@ mod tests {
         depth[(5 * 20 + 12) as usize] = 600.0; // C = (12, 5)
         let crop = CropRect { x: 90, y: 40, w: 20, h: 16 };
         let input =
-            LocateInput { hull: &m, crop, depth_mm: &depth, box_px: BoxPx { x0: 93.0, y0: 42.0, x1: 103.0, y1: 50.0 } };
+            LocateInput { hull: &m, crop, depth_mm: &depth, box_px: PixelBox::from_edges(93.0, 42.0, 103.0, 50.0) };
         let loc = locate(&input, &cam(), &LocateOptions::default()).unwrap();
         assert!((loc.dx_mm.unwrap() - 4.5).abs() < 1e-12, "{:?}", loc.dx_mm);
     }
@@ -549,7 +531,7 @@ mod tests {
         depth[(6 * 20 + 8) as usize] = 0.0; // Q0 = box centre (98, 46) -> crop (8, 6)
         let crop = CropRect { x: 90, y: 40, w: 20, h: 16 };
         let input =
-            LocateInput { hull: &m, crop, depth_mm: &depth, box_px: BoxPx { x0: 93.0, y0: 42.0, x1: 103.0, y1: 50.0 } };
+            LocateInput { hull: &m, crop, depth_mm: &depth, box_px: PixelBox::from_edges(93.0, 42.0, 103.0, 50.0) };
         let loc = locate(&input, &cam(), &LocateOptions::default()).unwrap();
         assert_eq!(loc.flags, vec![LocateFlag::MissingDepthA, LocateFlag::MissingDepthQ0]);
         assert_eq!(loc.dx_mm, None);
@@ -565,7 +547,7 @@ mod tests {
         let (m, _) = rect_input(3, 12, 2, 9, 500.0);
         let depth = vec![f32::NAN; 320];
         let crop = CropRect { x: 0, y: 0, w: 20, h: 16 };
-        let bx = BoxPx { x0: 3.0, y0: 2.0, x1: 13.0, y1: 10.0 };
+        let bx = PixelBox::from_edges(3.0, 2.0, 13.0, 10.0);
         let loc =
             locate(&LocateInput { hull: &m, crop, depth_mm: &depth, box_px: bx }, &cam(), &Default::default()).unwrap();
         assert!(loc.flags.contains(&LocateFlag::MissingDepthQ0) && loc.flags.contains(&LocateFlag::MissingDepthD));
@@ -583,7 +565,7 @@ mod tests {
         let (m, depth) = rect_input(3, 12, 2, 9, 500.0);
         let crop = CropRect { x: 90, y: 40, w: 20, h: 16 };
         // Centre (107.5, 46.5) -> pixel (107, 46) -> crop (17, 6); nearest I_C pixel is (12, 6).
-        let bx = BoxPx { x0: 105.0, y0: 42.0, x1: 110.0, y1: 51.0 };
+        let bx = PixelBox::from_edges(105.0, 42.0, 110.0, 51.0);
         let loc =
             locate(&LocateInput { hull: &m, crop, depth_mm: &depth, box_px: bx }, &cam(), &Default::default()).unwrap();
         assert_eq!(loc.flags, vec![LocateFlag::Q0OutsideHull]);
@@ -616,7 +598,7 @@ mod tests {
     #[test]
     fn size_mismatch_is_an_error() {
         let (m, depth) = rect_input(3, 12, 2, 9, 500.0);
-        let bx = BoxPx { x0: 3.0, y0: 2.0, x1: 13.0, y1: 10.0 };
+        let bx = PixelBox::from_edges(3.0, 2.0, 13.0, 10.0);
         let crop = CropRect { x: 0, y: 0, w: 21, h: 16 };
         assert!(
             locate(&LocateInput { hull: &m, crop, depth_mm: &depth, box_px: bx }, &cam(), &Default::default()).is_err()

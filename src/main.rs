@@ -1,7 +1,9 @@
 //! The `citrus-loc` command-line tool.
 
-use citrus_loc::cli::{detect, pipeline, restore, run, segment};
+mod cli;
+
 use clap::{Parser, Subcommand};
+use cli::{detect, pipeline, restore, run, segment};
 
 /// Finds ripe citrus in orchard RGB-D frames: detection, segmentation, depth restoration, 3D localization.
 #[derive(Parser)]

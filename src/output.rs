@@ -3,10 +3,9 @@
 //! written atomically (a temporary file, then a rename), the JSON last, so that its presence means the
 //! frame is complete.
 
-use crate::cli::{write_atomic, write_json};
 use crate::error::Result;
+use crate::files::{write_atomic, write_json};
 use crate::image_io::save_rgb_png;
-use crate::locate::BoxPx;
 use crate::overlay;
 use crate::pipeline::{FrameInput, FrameOutput, FruitRecord};
 use image::{Rgb, RgbImage};
@@ -85,20 +84,11 @@ pub fn write_frame(dir: &Path, stem: &str, input: &FrameInput, out: &FrameOutput
     write_json(&json, &out.record)
 }
 
-fn box_px(f: &FruitRecord) -> BoxPx {
-    BoxPx {
-        x0: f.bbox.x as f64,
-        y0: f.bbox.y as f64,
-        x1: (f.bbox.x + f.bbox.w) as f64,
-        y1: (f.bbox.y + f.bbox.h) as f64,
-    }
-}
-
 /// The frame with every 2D box and its score.
 pub fn overlay_2d(rgb: &RgbImage, out: &FrameOutput) -> RgbImage {
     let mut img = rgb.clone();
     for f in &out.record.fruits {
-        overlay::draw_detection(&mut img, &box_px(f), f.score, overlay::BOX_2D);
+        overlay::draw_detection(&mut img, &f.bbox, f.score, overlay::BOX_2D);
     }
     img
 }
@@ -109,7 +99,7 @@ pub fn overlay_3d(rgb: &RgbImage, out: &FrameOutput) -> RgbImage {
     for f in &out.record.fruits {
         match &f.location.corners_px {
             Some(p) => overlay::draw_box_3d(&mut img, p, 2),
-            None => overlay::draw_box_2d(&mut img, &box_px(f), 1, Rgb([128, 128, 128])),
+            None => overlay::draw_box_2d(&mut img, &f.bbox, 1, Rgb([128, 128, 128])),
         }
     }
     img

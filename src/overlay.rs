@@ -3,7 +3,7 @@
 //! missing pixels black. Everything clips to the image: no coordinate can panic.
 
 use crate::error::{Error, Result};
-use crate::locate::{BoxPx, CropRect};
+use crate::rect::{CropRect, PixelBox};
 use image::{GrayImage, Rgb, RgbImage};
 
 /// Colour of the front face (Z = Zq, P5..P8).
@@ -91,12 +91,13 @@ pub fn draw_line(img: &mut RgbImage, p: [f64; 2], q: [f64; 2], thickness: u32, c
 }
 
 /// Draws the outline of a 2D box (pixel-edge coordinates), `thickness` px inside the box.
-pub fn draw_box_2d(img: &mut RgbImage, b: &BoxPx, thickness: u32, c: Rgb<u8>) {
-    if ![b.x0, b.y0, b.x1, b.y1].iter().all(|v| v.is_finite()) {
+pub fn draw_box_2d(img: &mut RgbImage, b: &PixelBox, thickness: u32, c: Rgb<u8>) {
+    let [bx0, by0, bx1, by1] = b.edges();
+    if ![bx0, by0, bx1, by1].iter().all(|v| v.is_finite()) {
         return;
     }
     let clamp = |v: f64| v.clamp(-1e6, 1e6).round() as i64;
-    let (x0, y0, x1, y1) = (clamp(b.x0), clamp(b.y0), clamp(b.x1), clamp(b.y1));
+    let (x0, y0, x1, y1) = (clamp(bx0), clamp(by0), clamp(bx1), clamp(by1));
     let t = thickness.max(1) as i64;
     fill_rect(img, x0, y0, x1, y0 + t, c);
     fill_rect(img, x0, y1 - t, x1, y1, c);
@@ -128,15 +129,15 @@ pub fn draw_text(img: &mut RgbImage, x: i64, y: i64, text: &str, scale: u32, c: 
 }
 
 /// Draws a detection: its box and the score with two decimals above it (inside the image).
-pub fn draw_detection(img: &mut RgbImage, b: &BoxPx, score: f32, c: Rgb<u8>) {
+pub fn draw_detection(img: &mut RgbImage, b: &PixelBox, score: f32, c: Rgb<u8>) {
     let thick = (img.width() / 640).clamp(1, 4);
     draw_box_2d(img, b, thick, c);
     let scale = (img.width() / 480).clamp(1, 5);
     let text = format!("{:.2}", score.clamp(-9.99, 9.99));
     let text_h = 6 * scale as i64;
-    let top = b.y0.clamp(-1e6, 1e6) as i64;
+    let top = (b.y as f64).clamp(-1e6, 1e6) as i64;
     let y = if top - text_h > 0 { top - text_h } else { top + 2 * scale as i64 };
-    draw_text(img, b.x0.clamp(0.0, 1e6) as i64 + scale as i64, y.max(scale as i64), &text, scale, c);
+    draw_text(img, (b.x as f64).clamp(0.0, 1e6) as i64 + scale as i64, y.max(scale as i64), &text, scale, c);
 }
 
 /// Draws a 3D box from its projected corners p1..p8 (order as in [`crate::locate`]): back face
@@ -265,11 +266,11 @@ mod tests {
         assert_eq!(*img.get_pixel(3, 2), Rgb([255, 255, 255]));
         assert_eq!(*img.get_pixel(7, 4), Rgb([0, 0, 0]));
         assert_eq!(*img.get_pixel(6, 4), Rgb([255, 255, 255]));
-        draw_box_2d(&mut img, &BoxPx { x0: 20.0, y0: 10.0, x1: 30.0, y1: 20.0 }, 1, BOX_2D);
+        draw_box_2d(&mut img, &PixelBox::from_edges(20.0, 10.0, 30.0, 20.0), 1, BOX_2D);
         assert_eq!(*img.get_pixel(20, 15), BOX_2D);
         assert_eq!(*img.get_pixel(29, 15), BOX_2D);
         assert_eq!(*img.get_pixel(25, 15), Rgb([0, 0, 0]));
-        draw_detection(&mut img, &BoxPx { x0: -5.0, y0: -5.0, x1: 1e7, y1: 1e7 }, 0.87, BOX_2D);
+        draw_detection(&mut img, &PixelBox::from_edges(-5.0, -5.0, 1e7, 1e7), 0.87, BOX_2D);
     }
 
     #[test]

@@ -11,7 +11,7 @@ use crate::backend::{Backend, BackendUsed};
 use crate::camera::CameraIntrinsics;
 use crate::detect::Detection;
 use crate::error::{Error, Result};
-use crate::locate::{BoxPx, LocateInput, LocateOptions, Location, locate};
+use crate::locate::{LocateInput, LocateOptions, Location, locate};
 use crate::restore::depth_io::crop_plane;
 use crate::restore::variogram::VariogramFit;
 use crate::restore::{BoxDepth, RestoreOptions, RestoredBox, restore_batch};
@@ -216,7 +216,7 @@ impl Pipeline {
         let mut skipped: Vec<Vec<SkippedDetection>> = vec![Vec::new(); frames.len()];
         for (fi, f) in frames.iter().enumerate() {
             for (di, d) in f.detections.iter().enumerate() {
-                let bbox = PixelBox { x: d.x, y: d.y, w: d.w, h: d.h };
+                let bbox = d.bbox;
                 let (fw, fh) = f.rgb.dimensions();
                 match crate::segment::crop_rect(&bbox, self.options.segment.margin, fw, fh, di) {
                     Ok(_) => {
@@ -230,7 +230,7 @@ impl Pipeline {
         let ropts = RestoreOptions { backend: self.options.backend, ..self.options.restore.clone() };
         let batch = Batch { frames, rgbs: &rgbs, items: &items, det_index: &det_index, ropts: &ropts, t0 };
         let (fruits, segment_backend, restore_backend, [t_seg, t_restore]) =
-            if self.segmenter.backend().backend == "cpu" && !crate::restore::runs_on_gpu(&ropts) {
+            if self.segmenter.backend().is_cpu() && !crate::restore::runs_on_gpu(&ropts) {
                 self.run_fused(&batch)?
             } else {
                 self.run_staged(&batch)?
@@ -369,17 +369,7 @@ impl Pipeline {
         ropts: &RestoreOptions,
     ) -> Result<(Location, RestoreSummary)> {
         let loc = locate(
-            &LocateInput {
-                hull: &b.hull_mask,
-                crop: b.crop,
-                depth_mm: &r.depth_mm,
-                box_px: BoxPx {
-                    x0: det.x as f64,
-                    y0: det.y as f64,
-                    x1: (det.x + det.w) as f64,
-                    y1: (det.y + det.h) as f64,
-                },
-            },
+            &LocateInput { hull: &b.hull_mask, crop: b.crop, depth_mm: &r.depth_mm, box_px: det.bbox },
             f.camera,
             &self.options.locate,
         )?;

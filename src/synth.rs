@@ -15,53 +15,16 @@
 
 use crate::camera::{CameraIntrinsics, ZED2_FHD};
 use crate::error::{Error, Result};
-use crate::locate::{BoxPx, DzModel};
-use image::{ImageBuffer, Luma, Rgb, RgbImage};
+use crate::locate::DzModel;
+use crate::rect::PixelBox;
+use image::{Rgb, RgbImage};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
 /// Stereo baseline used for the disparity noise model, mm (ZED 2).
 pub const BASELINE_MM: f64 = 120.0;
 
-/// splitmix64: a tiny, fast, well-mixed generator; enough for scene layout and noise.
-#[derive(Debug, Clone)]
-pub struct SplitMix64(u64);
-
-impl SplitMix64 {
-    /// A generator from a seed.
-    pub fn new(seed: u64) -> Self {
-        SplitMix64(seed)
-    }
-    /// The next 64 random bits.
-    pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        mix64(self.0)
-    }
-    /// Uniform in [0, 1).
-    pub fn f64(&mut self) -> f64 {
-        (self.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
-    }
-    /// Uniform in [lo, hi).
-    pub fn range(&mut self, lo: f64, hi: f64) -> f64 {
-        lo + (hi - lo) * self.f64()
-    }
-    /// Standard normal (Box-Muller).
-    pub fn normal(&mut self) -> f64 {
-        let u1 = self.f64().max(1e-300);
-        let u2 = self.f64();
-        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
-    }
-    /// Uniform integer in [0, n), n > 0.
-    pub fn below(&mut self, n: u64) -> u64 {
-        self.next_u64() % n
-    }
-}
-
-fn mix64(mut z: u64) -> u64 {
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
-}
+use crate::rng::{SplitMix64, mix64};
 
 /// Hash of a lattice point to [0, 1).
 fn hash2(x: i64, y: i64, seed: u64) -> f64 {
@@ -139,7 +102,7 @@ pub struct FruitTruth {
     /// Diameters along X, Y, Z (d_x, d_y, d_z), mm.
     pub diameters_mm: [f64; 3],
     /// Bounding box of the fruit's whole silhouette (occluded parts included), pixel-edge coordinates.
-    pub box_px: BoxPx,
+    pub box_px: PixelBox,
     /// The fruit surface on the ray through the box-centre pixel (Algorithm 1's Q0), mm.
     pub surface_mm: [f64; 3],
     /// |surface_mm|, Algorithm 1's d, mm.
@@ -345,7 +308,7 @@ pub fn generate(cfg: &SceneConfig) -> Result<Scene> {
     }
     // Leaves in front of some fruit, covering one side of each.
     for (i, f) in fruits.iter().enumerate() {
-        if rng.f64() >= cfg.occluded_share {
+        if rng.next_f64() >= cfg.occluded_share {
             continue;
         }
         let (uc, vc, rad) = discs[i];
@@ -434,7 +397,7 @@ pub fn generate(cfg: &SceneConfig) -> Result<Scene> {
     let mut truths = Vec::with_capacity(fruits.len());
     for (fi, f) in fruits.iter().enumerate() {
         let (sx0, sy0, sx1, sy1, count) = silhouettes[fi];
-        let box_px = BoxPx { x0: sx0 as f64, y0: sy0 as f64, x1: sx1 as f64 + 1.0, y1: sy1 as f64 + 1.0 };
+        let box_px = PixelBox::from_edges(sx0 as f32, sy0 as f32, sx1 as f32 + 1.0, sy1 as f32 + 1.0);
         let (cu, cv) = box_px.centre_pixel();
         let z = f.hit(&cam, cu as f64, cv as f64).unwrap_or(f.c[2] - f.r[2]);
         let surface = cam.back_project(cu as f64, cv as f64, z);
@@ -482,12 +445,13 @@ pub fn generate(cfg: &SceneConfig) -> Result<Scene> {
             continue;
         }
         let target = (cfg.missing_fraction * pix.len() as f64).ceil() as usize;
-        let rmax = ((t.box_px.x1 - t.box_px.x0) / 10.0).max(3.0);
+        let rmax = (t.box_px.w as f64 / 10.0).max(3.0);
         let mut lost = pix.iter().filter(|&&i| missing[i]).count();
         let mut guard = 0;
         while lost < target && guard < 100_000 {
             guard += 1;
-            let i = pix[rng.below(pix.len() as u64) as usize];
+            // A modulo draw, not `below`: the scenes of every seed stay as they were generated.
+            let i = pix[(rng.next_u64() % pix.len() as u64) as usize];
             let r = rng.range(2.0, rmax);
             punch_disc(&mut missing, w, h, (i as u32 % w) as f64, (i as u32 / w) as f64, r);
             lost = pix.iter().filter(|&&i| missing[i]).count();
@@ -559,12 +523,12 @@ impl Scene {
         let mut s = String::from(TRUTH_CSV_HEADER);
         s.push('\n');
         for (i, f) in self.fruits.iter().enumerate() {
-            let b = f.box_px;
+            let [x0, y0, x1, y1] = f.box_px.edges();
             let vals = [
-                b.x0,
-                b.y0,
-                b.x1,
-                b.y1,
+                x0,
+                y0,
+                x1,
+                y1,
                 f.centre_mm[0],
                 f.centre_mm[1],
                 f.centre_mm[2],
@@ -600,20 +564,10 @@ impl Scene {
     /// Writes the scene to the given paths (folders are created; every file atomically).
     pub fn write_files(&self, paths: &ScenePaths, frame: &str) -> Result<()> {
         crate::image_io::save_rgb_png(&paths.rgb, &self.rgb)?;
-        save_depth_u16_png(&paths.depth, self.camera.width, self.camera.height, self.depth_u16())?;
+        crate::restore::depth_io::write_png_u16(&paths.depth, self.camera.width, self.camera.height, self.depth_u16())?;
         self.camera.save_json(&paths.camera)?;
-        crate::cli::write_atomic(&paths.truth, self.truth_csv(frame).as_bytes())
+        crate::files::write_atomic(&paths.truth, self.truth_csv(frame).as_bytes())
     }
-}
-
-/// Writes u16 depth (mm) as a 16-bit gray PNG, atomically.
-pub fn save_depth_u16_png(path: &Path, width: u32, height: u32, depth: Vec<u16>) -> Result<()> {
-    let img: ImageBuffer<Luma<u16>, Vec<u16>> = ImageBuffer::from_raw(width, height, depth)
-        .ok_or_else(|| Error::invalid(format!("{}: depth buffer does not match {width}x{height}", path.display())))?;
-    let mut buf = Vec::new();
-    img.write_to(&mut std::io::Cursor::new(&mut buf), image::ImageFormat::Png)
-        .map_err(|e| Error::file(path, format!("PNG encoding: {e}")))?;
-    crate::cli::write_atomic(path, &buf)
 }
 
 #[cfg(test)]
@@ -624,17 +578,6 @@ mod tests {
         let camera =
             CameraIntrinsics { fx_px: 530.0, fy_px: 530.0, cx_px: 320.0, cy_px: 240.0, width: 640, height: 480 };
         SceneConfig { n_fruit: 3, diameter_px: (60.0, 90.0), n_leaves: 10, camera, ..Default::default() }
-    }
-
-    #[test]
-    fn splitmix_is_deterministic_and_uniform() {
-        let mut a = SplitMix64::new(7);
-        let mut b = SplitMix64::new(7);
-        let xs: Vec<f64> = (0..10_000).map(|_| a.f64()).collect();
-        assert!(xs.iter().zip((0..10_000).map(|_| b.f64())).all(|(x, y)| *x == y));
-        let mean = xs.iter().sum::<f64>() / xs.len() as f64;
-        assert!((mean - 0.5).abs() < 0.02, "{mean}");
-        assert!(xs.iter().all(|x| (0.0..1.0).contains(x)));
     }
 
     #[test]
@@ -653,7 +596,7 @@ mod tests {
         let s = generate(&cfg).unwrap();
         assert_eq!(s.fruits.len(), 3);
         for (i, f) in s.fruits.iter().enumerate() {
-            let wpx = f.box_px.x1 - f.box_px.x0;
+            let wpx = f.box_px.w as f64;
             assert!(wpx > 55.0 && wpx < 100.0, "fruit {i}: {wpx} px");
             // The projected width of the ellipsoid at its centre depth is about its pixel width.
             let expect = cfg.camera.fx_px * f.diameters_mm[0] / f.centre_mm[2];

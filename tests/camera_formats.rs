@@ -1,5 +1,7 @@
 //! Camera files in every supported format, and the errors for bad ones.
 
+mod common;
+
 use citrus_loc::camera::{CameraFormat, CameraIntrinsics, ZED2_FHD};
 use std::path::PathBuf;
 
@@ -67,7 +69,7 @@ fn save_json_round_trips() {
 
 #[test]
 fn real_realsense_json() {
-    let Some(p) = citrus_loc::testdata::shared_data("real_realsense_json", "depth/trunk_camera.json") else {
+    let Some(p) = common::shared_data("real_realsense_json", "depth/trunk_camera.json") else {
         return;
     };
     let c = CameraIntrinsics::load(&p, Some((640, 480))).unwrap();

@@ -3,7 +3,8 @@
 //! resumes (skips finished frames, redoes an interrupted one); `--force` redoes everything.
 
 use citrus_loc::camera::CameraIntrinsics;
-use citrus_loc::synth::{SceneConfig, generate, save_depth_u16_png};
+use citrus_loc::restore::depth_io::write_png_u16;
+use citrus_loc::synth::{SceneConfig, generate};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -51,7 +52,7 @@ fn folder_run_skips_a_bad_frame_and_resumes() {
         })
         .expect("scene");
         s.rgb.save(rgb_dir.join(format!("f{i}.png"))).expect("rgb");
-        save_depth_u16_png(&depth_dir.join(format!("f{i}.png")), s.rgb.width(), s.rgb.height(), s.depth_u16())
+        write_png_u16(&depth_dir.join(format!("f{i}.png")), s.rgb.width(), s.rgb.height(), s.depth_u16())
             .expect("depth");
     }
     // A corrupt frame in the middle of the order.

@@ -1,7 +1,7 @@
 //! Exact decoding of the tiny fixture models of scripts/detect_fixture.py (one per output layout),
 //! run for real through ort on tract, against the expected boxes the script computed with NumPy.
 
-use citrus_loc::detect::{ClassFilter, Detection, Detector, DetectorOptions, Format, LetterboxAlign};
+use citrus_loc::detect::{ClassFilter, Detection, Detector, DetectorOptions, Format, LetterboxAlign, PixelBox};
 use std::path::PathBuf;
 
 fn fixture(name: &str) -> PathBuf {
@@ -16,10 +16,12 @@ fn expected(key: &str) -> Vec<Detection> {
         .unwrap()
         .iter()
         .map(|d| Detection {
-            x: d["x"].as_f64().unwrap() as f32,
-            y: d["y"].as_f64().unwrap() as f32,
-            w: d["w"].as_f64().unwrap() as f32,
-            h: d["h"].as_f64().unwrap() as f32,
+            bbox: PixelBox {
+                x: d["x"].as_f64().unwrap() as f32,
+                y: d["y"].as_f64().unwrap() as f32,
+                w: d["w"].as_f64().unwrap() as f32,
+                h: d["h"].as_f64().unwrap() as f32,
+            },
             score: d["score"].as_f64().unwrap() as f32,
             class_id: d["class_id"].as_u64().unwrap() as usize,
             class_name: None,
@@ -37,10 +39,10 @@ fn check(got: &[Detection], want: &[Detection], what: &str) {
     for (g, w) in got.iter().zip(want) {
         let close = |a: f32, b: f32| (a - b).abs() <= 1e-3;
         assert!(
-            close(g.x, w.x)
-                && close(g.y, w.y)
-                && close(g.w, w.w)
-                && close(g.h, w.h)
+            close(g.bbox.x, w.bbox.x)
+                && close(g.bbox.y, w.bbox.y)
+                && close(g.bbox.w, w.bbox.w)
+                && close(g.bbox.h, w.bbox.h)
                 && (g.score - w.score).abs() <= 1e-5
                 && g.class_id == w.class_id,
             "{what}: {g:?} vs {w:?}"

@@ -1,6 +1,8 @@
 //! The letterbox against the upstream YOLOv5 `letterbox` and YOLOX `preproc` (OpenCV), run by
 //! scripts/detect_letterbox_cv2.py. OpenCV resizes in 8-bit fixed point, so values agree within 1.
 
+mod common;
+
 use citrus_loc::detect::{ChannelOrder, Letterbox, LetterboxAlign, PixelScale};
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -59,10 +61,9 @@ fn letterbox_matches_upstream_yolo_preprocessing() {
         .save(&odd)
         .unwrap();
     let mut cases: Vec<(PathBuf, u32, u32)> = vec![(odd.clone(), 64, 64), (odd.clone(), 416, 320), (odd, 30, 30)];
-    if let Some(real) = citrus_loc::testdata::shared_data(
-        "letterbox_matches_upstream_yolo_preprocessing",
-        "citrus/paper_fig_2dbbox.png",
-    ) {
+    if let Some(real) =
+        common::shared_data("letterbox_matches_upstream_yolo_preprocessing", "citrus/paper_fig_2dbbox.png")
+    {
         cases.push((real, 416, 416));
     }
     for (p, w, h) in &cases {

@@ -1,8 +1,10 @@
 //! ONNX Runtime (loaded from the PyPI wheel's shared library) in this process; tract in a child
 //! process (the `citrus-loc` binary), since ort's API is process-global.
 
+mod common;
+
 use citrus_loc::detect::{Detection, Detector, DetectorOptions, ExecutionProvider, Format, Runtime};
-use citrus_loc::testdata::shared_data;
+use common::shared_data;
 use std::path::PathBuf;
 use std::process::Command;
 
@@ -69,9 +71,14 @@ fn tract_and_onnxruntime_give_the_same_boxes() {
     let mut worst = (0.0f32, 0.0f32);
     for (a, b) in ours.iter().zip(&tract) {
         assert_eq!(a.class_id, b.class_id);
-        let dpx = [(a.x - b.x).abs(), (a.y - b.y).abs(), (a.w - b.w).abs(), (a.h - b.h).abs()]
-            .into_iter()
-            .fold(0.0, f32::max);
+        let dpx = [
+            (a.bbox.x - b.bbox.x).abs(),
+            (a.bbox.y - b.bbox.y).abs(),
+            (a.bbox.w - b.bbox.w).abs(),
+            (a.bbox.h - b.bbox.h).abs(),
+        ]
+        .into_iter()
+        .fold(0.0, f32::max);
         worst = (worst.0.max(dpx), worst.1.max((a.score - b.score).abs()));
     }
     println!("{} boxes; worst {:.4} px, score {:.2e}", ours.len(), worst.0, worst.1);
@@ -105,7 +112,7 @@ fn fixtures_decode_the_same_on_onnxruntime() {
         assert_eq!(got.len(), want.len(), "{key}");
         for (g, w) in got.iter().zip(want) {
             assert!(
-                (g.x - w["x"].as_f64().unwrap() as f32).abs() < 1e-3
+                (g.bbox.x - w["x"].as_f64().unwrap() as f32).abs() < 1e-3
                     && (g.score - w["score"].as_f64().unwrap() as f32).abs() < 1e-5,
                 "{key}: {g:?} {w}"
             );

@@ -1,11 +1,13 @@
 //! The detector on the real YOLOX-Nano weights of ../shared/data, on tract (this process).
 
+mod common;
+
 use citrus_loc::detect::{
     ClassFilter, Detection, Detector, DetectorOptions, ExecutionProvider, Format, LetterboxAlign, TileOptions,
     detect_tiled, evaluate_image, read_yolo_labels,
 };
 use citrus_loc::image_io::load_rgb;
-use citrus_loc::testdata::shared_data;
+use common::shared_data;
 use std::path::Path;
 
 fn opts() -> DetectorOptions {
@@ -21,14 +23,25 @@ fn assert_same(a: &[Detection], b: &[Detection], px: f32, score: f32, what: &str
             .iter()
             .filter(|e| e.class_id == d.class_id)
             .min_by(|p, q| {
-                let dp = (p.x - d.x).abs() + (p.y - d.y).abs() + (p.w - d.w).abs() + (p.h - d.h).abs();
-                let dq = (q.x - d.x).abs() + (q.y - d.y).abs() + (q.w - d.w).abs() + (q.h - d.h).abs();
+                let dp = (p.bbox.x - d.bbox.x).abs()
+                    + (p.bbox.y - d.bbox.y).abs()
+                    + (p.bbox.w - d.bbox.w).abs()
+                    + (p.bbox.h - d.bbox.h).abs();
+                let dq = (q.bbox.x - d.bbox.x).abs()
+                    + (q.bbox.y - d.bbox.y).abs()
+                    + (q.bbox.w - d.bbox.w).abs()
+                    + (q.bbox.h - d.bbox.h).abs();
                 dp.total_cmp(&dq)
             })
             .unwrap_or_else(|| panic!("{what}: no box of class {} in the other list", d.class_id));
-        let dpx = [(e.x - d.x).abs(), (e.y - d.y).abs(), (e.w - d.w).abs(), (e.h - d.h).abs()]
-            .into_iter()
-            .fold(0.0, f32::max);
+        let dpx = [
+            (e.bbox.x - d.bbox.x).abs(),
+            (e.bbox.y - d.bbox.y).abs(),
+            (e.bbox.w - d.bbox.w).abs(),
+            (e.bbox.h - d.bbox.h).abs(),
+        ]
+        .into_iter()
+        .fold(0.0, f32::max);
         worst = (worst.0.max(dpx), worst.1.max((e.score - d.score).abs()));
     }
     println!("{what}: {} boxes, worst {:.4} px, score {:.2e}", a.len(), worst.0, worst.1);
@@ -115,7 +128,14 @@ fn batch_equals_single_and_grey_gives_nothing() {
     assert_eq!(batch[2], single);
     assert!(batch[1].is_empty(), "a uniform grey frame has no object: {:?}", batch[1]);
     for d in &single {
-        assert!(d.x >= 0.0 && d.y >= 0.0 && d.x + d.w <= 1280.0 && d.y + d.h <= 720.0 && d.w > 0.0, "{d:?}");
+        assert!(
+            d.bbox.x >= 0.0
+                && d.bbox.y >= 0.0
+                && d.bbox.x + d.bbox.w <= 1280.0
+                && d.bbox.y + d.bbox.h <= 720.0
+                && d.bbox.w > 0.0,
+            "{d:?}"
+        );
         assert!(d.score >= 0.25 && d.score <= 1.0);
     }
     let t = det.last_timings();

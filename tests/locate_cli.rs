@@ -84,14 +84,14 @@ fn eval_locate_against_synthetic_truth() {
     // Results: every fruit found with its box shifted by 2 px, d +3 mm, dx -1, dy +2; dz missing for one.
     let mut res = String::from("frame,x0,y0,x1,y1,distance_mm,dx_mm,dy_mm,dz_mm\n");
     for (i, f) in s.fruits.iter().enumerate() {
-        let b = f.box_px;
+        let [bx0, by0, bx1, by1] = f.box_px.edges();
         let dz = if i == 0 { String::new() } else { format!("{}", f.diameters_mm[2] - 4.0) };
         res.push_str(&format!(
             "frame0,{},{},{},{},{},{},{},{dz}\n",
-            b.x0 + 2.0,
-            b.y0,
-            b.x1 + 2.0,
-            b.y1,
+            bx0 + 2.0,
+            by0,
+            bx1 + 2.0,
+            by1,
             f.distance_mm + 3.0,
             f.diameters_mm[0] - 1.0,
             f.diameters_mm[1] + 2.0

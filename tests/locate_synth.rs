@@ -9,13 +9,13 @@ use image::GrayImage;
 
 /// The crop of the fruit's box grown by 10% per side, its mask (pixels labelled `fi`) and depth.
 fn crop_of(s: &Scene, fi: usize, depth: &[f32]) -> (CropRect, GrayImage, Vec<f32>) {
-    let b = s.fruits[fi].box_px;
-    let (mx, my) = (0.1 * (b.x1 - b.x0), 0.1 * (b.y1 - b.y0));
+    let [bx0, by0, bx1, by1] = s.fruits[fi].box_px.edges();
+    let (mx, my) = (0.1 * (bx1 - bx0), 0.1 * (by1 - by0));
     let (w, h) = (s.camera.width as f64, s.camera.height as f64);
-    let x0 = (b.x0 - mx).floor().clamp(0.0, w) as u32;
-    let y0 = (b.y0 - my).floor().clamp(0.0, h) as u32;
-    let x1 = (b.x1 + mx).ceil().clamp(0.0, w) as u32;
-    let y1 = (b.y1 + my).ceil().clamp(0.0, h) as u32;
+    let x0 = (bx0 - mx).floor().clamp(0.0, w) as u32;
+    let y0 = (by0 - my).floor().clamp(0.0, h) as u32;
+    let x1 = (bx1 + mx).ceil().clamp(0.0, w) as u32;
+    let y1 = (by1 + my).ceil().clamp(0.0, h) as u32;
     let crop = CropRect { x: x0, y: y0, w: x1 - x0, h: y1 - y0 };
     let mut m = GrayImage::new(crop.w, crop.h);
     let mut d = Vec::with_capacity((crop.w * crop.h) as usize);
@@ -173,13 +173,19 @@ fn scene_files_round_trip() {
     }
     let cam = citrus_loc::camera::CameraIntrinsics::load(&p.camera, Some((1920, 1080))).unwrap();
     assert_eq!(cam, s.camera);
-    let rows = citrus_loc::cli::run::read_measures(&p.truth).unwrap();
+    // The truth CSV, read by its header names as `eval locate` reads it.
+    let text = std::fs::read_to_string(&p.truth).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).unwrap_or_else(|| panic!("no column {name}"));
+    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
     assert_eq!(rows.len(), 3);
+    let num = |r: &Vec<&str>, name: &str| r[col(name)].parse::<f64>().unwrap();
     for (r, t) in rows.iter().zip(&s.fruits) {
-        assert_eq!(r.frame, "f7");
-        assert!((r.values_mm[0].unwrap() - t.distance_mm).abs() < 1e-3);
-        assert!((r.values_mm[3].unwrap() - t.diameters_mm[2]).abs() < 1e-3);
-        assert!((r.box_px.x0 - t.box_px.x0).abs() < 1e-3);
+        assert_eq!(r[col("frame")], "f7");
+        assert!((num(r, "distance_mm") - t.distance_mm).abs() < 1e-3);
+        assert!((num(r, "dz_mm") - t.diameters_mm[2]).abs() < 1e-3);
+        assert!((num(r, "box_x0") - t.box_px.x as f64).abs() < 1e-3);
     }
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -2,25 +2,16 @@
 //! error at most 4 mm and diameter errors at most 3 mm, on the CPU and the GPU paths alike; and the
 //! inputs a robot can get wrong come back as errors or flags.
 
+mod common;
+
 use citrus_loc::Backend;
-use citrus_loc::detect::Detection;
+use citrus_loc::detect::{Detection, PixelBox};
 use citrus_loc::locate::{DiameterMode, LocateOptions};
 use citrus_loc::pipeline::{FrameInput, Pipeline, PipelineOptions};
 use citrus_loc::synth::{Scene, SceneConfig, generate};
 
 fn truth_boxes(s: &Scene) -> Vec<Detection> {
-    s.fruits
-        .iter()
-        .map(|f| Detection {
-            x: f.box_px.x0 as f32,
-            y: f.box_px.y0 as f32,
-            w: (f.box_px.x1 - f.box_px.x0) as f32,
-            h: (f.box_px.y1 - f.box_px.y0) as f32,
-            score: 1.0,
-            class_id: 0,
-            class_name: None,
-        })
-        .collect()
+    s.fruits.iter().map(|f| Detection { bbox: f.box_px, score: 1.0, class_id: 0, class_name: None }).collect()
 }
 
 /// Mean absolute errors of d (every fruit) and of d_x, d_y (fruit no leaf hides: Algorithm 1 measures
@@ -90,7 +81,7 @@ fn synthetic_scenes_cpu_within_the_papers_errors() {
 
 #[test]
 fn synthetic_scenes_gpu_within_the_papers_errors() {
-    if citrus_loc::gpu::test_context("synthetic_scenes_gpu_within_the_papers_errors").is_none() {
+    if !common::gpu_available("synthetic_scenes_gpu_within_the_papers_errors") {
         return;
     }
     check(Backend::Gpu, "gpu");
@@ -115,8 +106,9 @@ fn bad_frames_are_errors_and_missing_depth_is_flagged() {
     );
     // A degenerate detection (zero width, or wholly outside the frame) is left out, not fatal.
     let mut odd = dets.clone();
-    odd.insert(0, Detection { x: 5000.0, y: 10.0, w: 20.0, h: 20.0, score: 0.5, class_id: 0, class_name: None });
-    odd.push(Detection { w: 0.0, ..dets[0].clone() });
+    let far = PixelBox { x: 5000.0, y: 10.0, w: 20.0, h: 20.0 };
+    odd.insert(0, Detection { bbox: far, score: 0.5, class_id: 0, class_name: None });
+    odd.push(Detection { bbox: PixelBox { w: 0.0, ..dets[0].bbox }, ..dets[0].clone() });
     let out = pipe
         .run_frame(&FrameInput { rgb: &s.rgb, depth_mm: &s.depth_mm, camera: &s.camera, detections: &odd })
         .expect("odd boxes");

@@ -1,6 +1,8 @@
 //! Box-level restoration on the CPU: the semantics of I_V / I_in, and bad input (no depth, a single
 //! valid pixel, constant depth, NaN inside the valid range, a region of 10^6 pixels).
 
+mod common;
+
 use citrus_loc::restore::kriging::{ESTIMATED, NO_NEIGHBOURS, OBSERVED, OUTLIER};
 use citrus_loc::restore::variogram::{ModelKind, Variogram};
 use citrus_loc::restore::{BoxDepth, Method, RestoreOptions, VariogramChoice, restore_box_cpu};
@@ -179,7 +181,7 @@ fn real_realsense_holes_are_filled_or_flagged() {
     use citrus_loc::restore::depth_io::{DepthReadOptions, read_depth};
     use citrus_loc::restore::kriging::REGULARISED;
     let test = "real_realsense_holes_are_filled_or_flagged";
-    let Some(p) = citrus_loc::testdata::shared_data(test, "depth/kiwi_canopy_depth_mm.png") else {
+    let Some(p) = common::shared_data(test, "depth/kiwi_canopy_depth_mm.png") else {
         return;
     };
     let map = read_depth(&p, &DepthReadOptions::default()).unwrap();

@@ -2,6 +2,8 @@
 //! (16-bit PNG, f32 TIFF, .npy f32/f64 in mm or m), including the real RealSense depth (SKIP where
 //! absent).
 
+mod common;
+
 use citrus_loc::restore::depth_io::{
     DepthFormat, DepthReadOptions, DepthUnits, ValidRange, decode_npy, encode_npy_f64, read_depth, write_depth_png_u16,
     write_npy_f32, write_tiff_f32,
@@ -94,9 +96,7 @@ fn depth_readers_agree_across_formats_and_units() {
 
 #[test]
 fn real_realsense_depth_reads_with_its_holes() {
-    let Some(p) =
-        citrus_loc::testdata::shared_data("real_realsense_depth_reads_with_its_holes", "depth/trunk_depth_mm.png")
-    else {
+    let Some(p) = common::shared_data("real_realsense_depth_reads_with_its_holes", "depth/trunk_depth_mm.png") else {
         return;
     };
     let m = read_depth(&p, &DepthReadOptions::default()).unwrap();

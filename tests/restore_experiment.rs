@@ -1,6 +1,8 @@
 //! The paper's restoration experiment: kriging must be the most accurate method on each hiding
 //! scheme of the synthetic fruit; on the real RealSense depth (SKIP where absent) it runs and reports.
 
+mod common;
+
 use citrus_loc::Backend;
 use citrus_loc::restore::depth_io::{DepthReadOptions, read_depth};
 use citrus_loc::restore::experiment::{
@@ -42,7 +44,7 @@ fn kriging_is_the_most_accurate_on_every_synthetic_scheme() {
 #[test]
 fn experiment_on_real_realsense_depth() {
     for (name, window) in [("depth/trunk_depth_mm.png", 32), ("depth/kiwi_canopy_depth_mm.png", 48)] {
-        let Some(p) = citrus_loc::testdata::shared_data("experiment_on_real_realsense_depth", name) else {
+        let Some(p) = common::shared_data("experiment_on_real_realsense_depth", name) else {
             continue;
         };
         let map = read_depth(&p, &DepthReadOptions::default()).unwrap();

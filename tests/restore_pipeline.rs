@@ -7,7 +7,7 @@ use citrus_loc::Backend;
 use citrus_loc::restore::depth_io::{DepthFormat, DepthMap};
 use citrus_loc::restore::kriging::ESTIMATED;
 use citrus_loc::restore::{BoxDepth, Method, RestoreOptions, restore_batch};
-use citrus_loc::segment::{BoxItem, PixelBox, SegmentParams, Segmenter};
+use citrus_loc::segment::{BoxItem, SegmentParams, Segmenter};
 use citrus_loc::synth::{SceneConfig, generate};
 
 #[test]
@@ -16,19 +16,7 @@ fn segmented_fruit_depth_is_restored_close_to_the_truth() {
     let (w, h) = (scene.rgb.width(), scene.rgb.height());
     let map =
         DepthMap { width: w, height: h, depth_mm: scene.depth_mm.clone(), format: DepthFormat::NpyF32, missing: 0 };
-    let boxes: Vec<BoxItem> = scene
-        .fruits
-        .iter()
-        .map(|f| BoxItem {
-            frame: 0,
-            bbox: PixelBox {
-                x: f.box_px.x0 as f32,
-                y: f.box_px.y0 as f32,
-                w: (f.box_px.x1 - f.box_px.x0) as f32,
-                h: (f.box_px.y1 - f.box_px.y0) as f32,
-            },
-        })
-        .collect();
+    let boxes: Vec<BoxItem> = scene.fruits.iter().map(|f| BoxItem { frame: 0, bbox: f.box_px }).collect();
     let seg = Segmenter::new(Backend::Cpu).unwrap().run(&[&scene.rgb], &boxes, &SegmentParams::default()).unwrap();
     let crops: Vec<Vec<f32>> = seg.boxes.iter().map(|s| map.crop_rect(&s.crop).unwrap()).collect();
     let inputs: Vec<BoxDepth> = seg.boxes.iter().zip(&crops).map(|(s, d)| BoxDepth::from_segmentation(s, d)).collect();

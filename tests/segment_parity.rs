@@ -1,6 +1,8 @@
 //! GPU and CPU paths of the segmentation chain give bit-identical outputs for every stage: M, t,
 //! the mask after each stage (isolated by switching the later stages off), I_O, I_C and the hull.
-//! Fresh random inputs each run; the seed is printed (set CITRUS_SEED to replay one).
+//! Random inputs from a fixed seed, printed; `CITRUS_TEST_SEED` runs another one.
+
+mod common;
 
 use citrus_loc::Backend;
 use citrus_loc::segment::morphology::{ElementShape, MorphOp};
@@ -8,14 +10,6 @@ use citrus_loc::segment::{BoxItem, MorphStep, PixelBox, SegmentParams, Segmenter
 use image::RgbImage;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-
-fn seed() -> u64 {
-    let s = std::env::var("CITRUS_SEED").ok().and_then(|s| s.parse().ok()).unwrap_or_else(|| {
-        std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_nanos() as u64).unwrap_or(1)
-    });
-    println!("seed {s} (CITRUS_SEED={s} replays it)");
-    s
-}
 
 /// An orchard-like frame: noisy green background, orange discs, speckle.
 fn random_frame(rng: &mut ChaCha8Rng, w: u32, h: u32) -> RgbImage {
@@ -94,12 +88,12 @@ fn compare(gpu: &Segmenter, cpu: &Segmenter, frames: &[&RgbImage], boxes: &[BoxI
 
 #[test]
 fn gpu_equals_cpu_on_odd_sizes_and_mixed_batches() {
-    let Some(_) = citrus_loc::gpu::test_context("gpu_equals_cpu_on_odd_sizes_and_mixed_batches") else {
+    if !common::gpu_available("gpu_equals_cpu_on_odd_sizes_and_mixed_batches") {
         return;
-    };
+    }
     let gpu = Segmenter::new(Backend::Gpu).expect("gpu");
     let cpu = Segmenter::new(Backend::Cpu).expect("cpu");
-    let mut rng = ChaCha8Rng::seed_from_u64(seed());
+    let mut rng = ChaCha8Rng::seed_from_u64(common::seed("gpu_equals_cpu_on_odd_sizes_and_mixed_batches", 20221));
 
     // Exact crop sizes (no margin): 1x1, 2x3, 37x23, 640x480, each alone.
     for &(w, h) in &[(1u32, 1u32), (2, 3), (37, 23), (640, 480)] {
@@ -137,9 +131,9 @@ fn gpu_equals_cpu_on_odd_sizes_and_mixed_batches() {
 
 #[test]
 fn gpu_equals_cpu_on_uniform_crops() {
-    let Some(_) = citrus_loc::gpu::test_context("gpu_equals_cpu_on_uniform_crops") else {
+    if !common::gpu_available("gpu_equals_cpu_on_uniform_crops") {
         return;
-    };
+    }
     let gpu = Segmenter::new(Backend::Gpu).expect("gpu");
     let cpu = Segmenter::new(Backend::Cpu).expect("cpu");
     // Uniform colour, all background (green), all foreground (orange), and a half/half crop.
@@ -182,11 +176,12 @@ fn empty_batch_and_bad_boxes() {
 
 #[test]
 fn batches_over_the_buffer_limit_are_split_not_refused() {
-    let Some(_) = citrus_loc::gpu::test_context("batches_over_the_buffer_limit_are_split_not_refused") else {
+    if !common::gpu_available("batches_over_the_buffer_limit_are_split_not_refused") {
         return;
-    };
+    }
     let gpu = Segmenter::new(Backend::Gpu).expect("gpu");
-    let mut rng = ChaCha8Rng::seed_from_u64(seed());
+    let mut rng =
+        ChaCha8Rng::seed_from_u64(common::seed("batches_over_the_buffer_limit_are_split_not_refused", 972445));
     let f = random_frame(&mut rng, 200, 150);
     let boxes: Vec<BoxItem> = (0..12)
         .map(|i| BoxItem { frame: 0, bbox: PixelBox { x: (i * 15) as f32, y: (i * 10) as f32, w: 40.0, h: 30.0 } })

@@ -2,6 +2,8 @@
 //! GPU equals CPU; t equals OpenCV's on the same crop (where python3 with OpenCV is present); I_C
 //! covers the fruit.
 
+mod common;
+
 use citrus_loc::Backend;
 use citrus_loc::segment::{BoxItem, PixelBox, SegmentParams, Segmenter, crop_rgb};
 use std::process::Command;
@@ -21,8 +23,7 @@ fn boxes() -> Vec<BoxItem> {
 
 #[test]
 fn real_citrus_gpu_equals_cpu_and_covers_fruit() {
-    let Some(path) =
-        citrus_loc::testdata::shared_data("real_citrus_gpu_equals_cpu_and_covers_fruit", "citrus/paper_fig_2dbbox.png")
+    let Some(path) = common::shared_data("real_citrus_gpu_equals_cpu_and_covers_fruit", "citrus/paper_fig_2dbbox.png")
     else {
         return;
     };
@@ -46,7 +47,7 @@ fn real_citrus_gpu_equals_cpu_and_covers_fruit() {
             b.hull.len()
         );
     }
-    if citrus_loc::gpu::test_context("real_citrus_gpu_equals_cpu").is_some() {
+    if common::gpu_available("real_citrus_gpu_equals_cpu") {
         let gpu = Segmenter::new(Backend::Gpu).expect("gpu").run(&[&frame], &boxes(), &params).expect("gpu run");
         for (g, c) in gpu.boxes.iter().zip(&cpu.boxes) {
             assert_eq!(g, c, "GPU differs from CPU on box {:?}", c.bbox);
@@ -71,7 +72,7 @@ fn real_citrus_gpu_equals_cpu_and_covers_fruit() {
             println!("t equals OpenCV's: {ts:?}");
         }
         other => {
-            if std::env::var_os(citrus_loc::testdata::REQUIRE_DATA_ENV).is_some() {
+            if std::env::var_os(common::REQUIRE_DATA_ENV).is_some() {
                 panic!("python3 with OpenCV is required here: {other:?}");
             }
             println!("SKIP OpenCV comparison: python3 with cv2 not available ({other:?})");

@@ -1,11 +1,13 @@
 //! `citrus-loc detect` and `citrus-loc eval detect`.
 
-use crate::detect::{
-    ChannelOrder, ClassFilter, ColourProposals, Counts, Detection, Detector, DetectorOptions, ExecutionProvider,
-    Format, LetterboxAlign, PixelScale, Runtime, TileOptions, Timings, detect_tiled, evaluate_image, read_yolo_labels,
+use citrus_loc::detect::{
+    ChannelOrder, ColourProposals, Counts, Detection, ExecutionProvider, Format, LetterboxAlign, PixelScale, Runtime,
+    Timings, evaluate_image, read_yolo_labels,
 };
-use crate::error::{Error, Result};
-use crate::image_io::load_rgb;
+#[cfg(feature = "onnx")]
+use citrus_loc::detect::{ClassFilter, Detector, DetectorOptions, TileOptions, detect_tiled};
+use citrus_loc::error::{Error, Result};
+use citrus_loc::image_io::load_rgb;
 use image::RgbImage;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -115,6 +117,7 @@ pub struct EvalDetectArgs {
 /// A detector of either kind: the model given by `--model`, or the colour proposals without one.
 pub enum AnyDetector {
     /// An ONNX model, with its tiling.
+    #[cfg(feature = "onnx")]
     Model(Box<Detector>, TileOptions),
     /// The model-free colour proposals.
     Colour(ColourProposals),
@@ -129,32 +132,39 @@ impl AnyDetector {
             }
             return Ok(AnyDetector::Colour(ColourProposals::default()));
         };
-        let opts = DetectorOptions {
-            runtime: a.runtime,
-            ort_lib: a.ort_lib.clone(),
-            ep: a.ep,
-            format: a.format,
-            imgsz: a.imgsz,
-            channel_order: a.channel_order,
-            pixel_scale: a.pixel_scale,
-            letterbox: a.letterbox,
-            names: a.names.clone(),
-            classes: ClassFilter::parse(&a.classes),
-            conf: a.conf,
-            iou: a.iou,
-            max_det: a.max_det,
-            class_agnostic: a.agnostic_nms,
-            threads: a.threads,
-            ..Default::default()
-        };
-        let tiles = TileOptions { tiles: a.tile.max(1), overlap: a.tile_overlap, include_full: true };
-        Ok(AnyDetector::Model(Box::new(Detector::new(model, opts)?), tiles))
+        #[cfg(not(feature = "onnx"))]
+        return Err(Error::FeatureDisabled { feature: "onnx", what: format!("--model {}", model.display()) });
+        #[cfg(feature = "onnx")]
+        {
+            let opts = DetectorOptions {
+                runtime: a.runtime,
+                ort_lib: a.ort_lib.clone(),
+                ep: a.ep,
+                format: a.format,
+                imgsz: a.imgsz,
+                channel_order: a.channel_order,
+                pixel_scale: a.pixel_scale,
+                letterbox: a.letterbox,
+                names: a.names.clone(),
+                classes: ClassFilter::parse(&a.classes),
+                conf: a.conf,
+                iou: a.iou,
+                max_det: a.max_det,
+                class_agnostic: a.agnostic_nms,
+                threads: a.threads,
+                ..Default::default()
+            };
+            let tiles = TileOptions { tiles: a.tile.max(1), overlap: a.tile_overlap, include_full: true };
+            Ok(AnyDetector::Model(Box::new(Detector::new(model, opts)?), tiles))
+        }
     }
 
     /// Boxes of one image, with the detector's timings.
     pub fn detect(&mut self, img: &RgbImage, a: &ModelArgs) -> Result<(Vec<Detection>, Timings)> {
         match self {
+            #[cfg(feature = "onnx")]
             AnyDetector::Model(d, t) if t.tiles > 1 => detect_tiled(d, img, t, a.iou, a.max_det),
+            #[cfg(feature = "onnx")]
             AnyDetector::Model(d, _) => {
                 let r = d.detect(img)?;
                 Ok((r, d.last_timings()))
@@ -170,6 +180,7 @@ impl AnyDetector {
     /// What the detector is, as JSON.
     pub fn describe(&self) -> serde_json::Value {
         match self {
+            #[cfg(feature = "onnx")]
             AnyDetector::Model(d, t) => serde_json::json!({
                 "kind": "model", "model": d.info(), "tiles": t.tiles,
             }),
@@ -180,6 +191,7 @@ impl AnyDetector {
     /// The runtime's name (`none` for the colour proposals).
     pub fn runtime(&self) -> &'static str {
         match self {
+            #[cfg(feature = "onnx")]
             AnyDetector::Model(d, _) => d.info().runtime.name(),
             AnyDetector::Colour(_) => "none",
         }
@@ -255,7 +267,7 @@ pub fn detect(a: &DetectArgs, json: bool) -> Result<()> {
             detections: dets,
         };
         if let Some(out) = &a.out {
-            crate::cli::write_json(&out.join(rel).with_extension("json"), &r)?;
+            citrus_loc::files::write_json(&out.join(rel).with_extension("json"), &r)?;
         }
         if !json {
             println!("{}: {} boxes, {:.1} ms ({})", path.display(), r.detections.len(), r.total_ms, r.runtime);

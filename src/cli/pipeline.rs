@@ -1,17 +1,18 @@
 //! `citrus-loc run` (the whole chain on RGB-D frames, one pair or folders) and `citrus-loc demo`.
 
-use crate::backend::Backend;
-use crate::camera::CameraIntrinsics;
 use crate::cli::detect::{AnyDetector, ModelArgs};
-use crate::cli::{print_json, write_atomic};
-use crate::error::{Error, Result};
-use crate::image_io::load_rgb;
-use crate::locate::{DiameterMode, DzModel, LocateOptions, WidthMode};
-use crate::output::{frame_paths, write_frame};
-use crate::pipeline::{FrameInput, FrameOutput, Pipeline, PipelineOptions};
-use crate::restore::RestoreOptions;
-use crate::restore::depth_io::{DepthReadOptions, DepthUnits, read_depth};
-use crate::synth::{SceneConfig, generate};
+use crate::cli::print_json;
+use citrus_loc::backend::Backend;
+use citrus_loc::camera::CameraIntrinsics;
+use citrus_loc::error::{Error, Result};
+use citrus_loc::files::write_atomic;
+use citrus_loc::image_io::load_rgb;
+use citrus_loc::locate::{DiameterMode, DzModel, LocateOptions, WidthMode};
+use citrus_loc::output::{frame_paths, write_frame};
+use citrus_loc::pipeline::{FrameInput, FrameOutput, Pipeline, PipelineOptions};
+use citrus_loc::restore::RestoreOptions;
+use citrus_loc::restore::depth_io::{DepthReadOptions, DepthUnits, read_depth};
+use citrus_loc::synth::{SceneConfig, generate};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -103,6 +104,7 @@ pub struct DemoArgs {
 
 fn detector_name(d: &AnyDetector) -> String {
     match d {
+        #[cfg(feature = "onnx")]
         AnyDetector::Model(..) => format!("model ({})", d.runtime()),
         AnyDetector::Colour(_) => "colour proposals".into(),
     }
@@ -315,14 +317,6 @@ pub struct DemoReport {
     pub out: String,
 }
 
-fn iou(a: [f64; 4], b: [f64; 4]) -> f64 {
-    let ix = (a[2].min(b[2]) - a[0].max(b[0])).max(0.0);
-    let iy = (a[3].min(b[3]) - a[1].max(b[1])).max(0.0);
-    let i = ix * iy;
-    let u = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - i;
-    if u > 0.0 { i / u } else { 0.0 }
-}
-
 fn mean(v: impl Iterator<Item = Option<f64>>) -> Option<f64> {
     let v: Vec<f64> = v.flatten().collect();
     (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
@@ -344,10 +338,7 @@ pub fn demo(a: &DemoArgs, json: bool) -> Result<()> {
     for (ti, t) in scene.fruits.iter().enumerate() {
         for (di, f) in o.record.fruits.iter().enumerate() {
             let b = f.bbox;
-            let v = iou(
-                [t.box_px.x0, t.box_px.y0, t.box_px.x1, t.box_px.y1],
-                [b.x as f64, b.y as f64, (b.x + b.w) as f64, (b.y + b.h) as f64],
-            );
+            let v = citrus_loc::rect::iou(t.box_px.edges(), b.edges());
             if v >= 0.3 {
                 pairs.push((v, ti, di));
             }

@@ -1,14 +1,14 @@
 //! `citrus-loc restore` (restore the depth inside a region) and `citrus-loc eval restore` (the
 //! paper's restoration experiment on one depth map, or on built-in synthetic fruit).
 
-use crate::backend::Backend;
-use crate::error::{Error, Result};
-use crate::restore::depth_io::{
+use citrus_loc::backend::Backend;
+use citrus_loc::error::{Error, Result};
+use citrus_loc::restore::depth_io::{
     DepthReadOptions, DepthUnits, ValidRange, read_depth, write_depth_png_u16, write_npy_f32,
 };
-use crate::restore::experiment::{SyntheticOptions, find_valid_windows, run_experiment, synthetic_fruits};
-use crate::restore::variogram::{ModelKind, Variogram};
-use crate::restore::{BoxDepth, Method, RestoreOptions, VariogramChoice, restore_batch};
+use citrus_loc::restore::experiment::{SyntheticOptions, find_valid_windows, run_experiment, synthetic_fruits};
+use citrus_loc::restore::variogram::{ModelKind, Variogram};
+use citrus_loc::restore::{BoxDepth, Method, RestoreOptions, VariogramChoice, restore_batch};
 use serde::Serialize;
 use std::path::PathBuf;
 
@@ -157,8 +157,8 @@ struct RestoreSummary<'a> {
     k: usize,
     median_mm: Option<f32>,
     no_depth: bool,
-    counts: crate::restore::RestoreCounts,
-    variogram: Option<&'a crate::restore::variogram::VariogramFit>,
+    counts: citrus_loc::restore::RestoreCounts,
+    variogram: Option<&'a citrus_loc::restore::variogram::VariogramFit>,
     outputs: Vec<String>,
 }
 
@@ -168,12 +168,12 @@ pub fn restore(a: &RestoreArgs, json: bool) -> Result<()> {
     let map = read_depth(&a.depth, &ro)?;
     let opts = a.kriging.options(a.method, ro.valid_range)?;
     if let Some(rgb) = &a.rgb {
-        let img = crate::image_io::load_rgb(rgb)?;
-        crate::restore::depth_io::check_same_size((map.width, map.height), (img.width(), img.height()))?;
+        let img = citrus_loc::image_io::load_rgb(rgb)?;
+        citrus_loc::restore::depth_io::check_same_size((map.width, map.height), (img.width(), img.height()))?;
     }
-    let region = crate::image_io::load_mask(&a.region)?;
+    let region = citrus_loc::image_io::load_mask(&a.region)?;
     let observed = match &a.observed {
-        Some(p) => crate::image_io::load_mask(p)?,
+        Some(p) => citrus_loc::image_io::load_mask(p)?,
         None => region.clone(),
     };
     for (p, m) in [(&a.region, &region), (a.observed.as_ref().unwrap_or(&a.region), &observed)] {
@@ -209,7 +209,7 @@ pub fn restore(a: &RestoreArgs, json: bool) -> Result<()> {
     let flags =
         image::GrayImage::from_raw(r.width, r.height, r.flags.clone()).ok_or_else(|| Error::invalid("flags size"))?;
     let p = a.out.join("flags.png");
-    crate::image_io::save_gray_png(&p, &flags)?;
+    citrus_loc::image_io::save_gray_png(&p, &flags)?;
     outputs.push(p.display().to_string());
     let summary = RestoreSummary {
         depth: a.depth.display().to_string(),
@@ -225,7 +225,7 @@ pub fn restore(a: &RestoreArgs, json: bool) -> Result<()> {
         outputs,
     };
     let p = a.out.join("summary.json");
-    crate::cli::write_json(&p, &summary)?;
+    citrus_loc::files::write_json(&p, &summary)?;
     if json {
         crate::cli::print_json(&summary)?;
     } else {
@@ -319,11 +319,11 @@ pub fn eval_restore(a: &EvalRestoreArgs, json: bool) -> Result<()> {
         source: &'a str,
         regions: Vec<&'a str>,
         k: usize,
-        table: &'a crate::restore::experiment::ExperimentTable,
+        table: &'a citrus_loc::restore::experiment::ExperimentTable,
     }
     let doc =
         Doc { source: &source, regions: cases.iter().map(|c| c.name.as_str()).collect(), k: opts.k, table: &table };
-    crate::cli::write_json(&a.out.join("experiment.json"), &doc)?;
+    citrus_loc::files::write_json(&a.out.join("experiment.json"), &doc)?;
     let md = format!(
         "Restoration experiment on {source}: {} regions, k = {}, kriging on {}; MAE in mm (mean relative error)\n\n{}",
         table.cases,
@@ -331,7 +331,7 @@ pub fn eval_restore(a: &EvalRestoreArgs, json: bool) -> Result<()> {
         table.backend,
         table.to_markdown()
     );
-    crate::cli::write_atomic(&a.out.join("experiment.md"), md.as_bytes())?;
+    citrus_loc::files::write_atomic(&a.out.join("experiment.md"), md.as_bytes())?;
     if json {
         crate::cli::print_json(&doc)?;
     } else {

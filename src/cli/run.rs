@@ -1,7 +1,8 @@
 //! `citrus-loc fit-dz` and `eval locate` (`run` and `demo` are in [`super::pipeline`]).
 
-use crate::error::{Error, Result};
-use crate::locate::{BoxPx, DzModel, fit_dz as fit_dz_model};
+use citrus_loc::error::{Error, Result};
+use citrus_loc::locate::{DzModel, fit_dz as fit_dz_model};
+use citrus_loc::rect::PixelBox;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 
@@ -155,7 +156,7 @@ pub struct FruitMeasure {
     /// Frame name (file stem), empty when the table has no `frame` column.
     pub frame: String,
     /// The box in frame pixels.
-    pub box_px: BoxPx,
+    pub box_px: PixelBox,
     /// `[d, d_x, d_y, d_z]` in mm; None where missing.
     pub values_mm: [Option<f64>; 4],
 }
@@ -190,7 +191,7 @@ pub fn read_measures(path: &Path) -> Result<Vec<FruitMeasure>> {
         }
         out.push(FruitMeasure {
             frame: frame.map(|c| t.rows[r].1[c].clone()).unwrap_or_default(),
-            box_px: BoxPx { x0: bx[0], y0: bx[1], x1: bx[2], y1: bx[3] },
+            box_px: PixelBox::from_edges(bx[0] as f32, bx[1] as f32, bx[2] as f32, bx[3] as f32),
             values_mm: vals,
         });
     }
@@ -211,14 +212,6 @@ fn csv_files(path: &Path) -> Result<Vec<PathBuf>> {
         return Err(Error::file(path, "no .csv file in this folder"));
     }
     Ok(files)
-}
-
-fn iou(a: &BoxPx, b: &BoxPx) -> f64 {
-    let iw = (a.x1.min(b.x1) - a.x0.max(b.x0)).max(0.0);
-    let ih = (a.y1.min(b.y1) - a.y0.max(b.y0)).max(0.0);
-    let inter = iw * ih;
-    let union = (a.x1 - a.x0) * (a.y1 - a.y0) + (b.x1 - b.x0) * (b.y1 - b.y0) - inter;
-    if union > 0.0 { inter / union } else { 0.0 }
 }
 
 /// Errors of located fruit against measured ones.
@@ -242,7 +235,7 @@ pub fn locate_errors(results: &[FruitMeasure], truth: &[FruitMeasure], min_iou: 
     for (ti, t) in truth.iter().enumerate() {
         for (ri, r) in results.iter().enumerate() {
             if r.frame == t.frame {
-                let o = iou(&r.box_px, &t.box_px);
+                let o = citrus_loc::rect::iou(r.box_px.edges(), t.box_px.edges());
                 if o >= min_iou && o > 0.0 {
                     pairs.push((o, ti, ri));
                 }
@@ -313,10 +306,10 @@ pub fn eval_locate(a: &EvalLocateArgs, json: bool) -> Result<()> {
 mod tests {
     use super::*;
 
-    fn m(frame: &str, x0: f64, d: f64) -> FruitMeasure {
+    fn m(frame: &str, x0: f32, d: f64) -> FruitMeasure {
         FruitMeasure {
             frame: frame.into(),
-            box_px: BoxPx { x0, y0: 0.0, x1: x0 + 10.0, y1: 10.0 },
+            box_px: PixelBox::from_edges(x0, 0.0, x0 + 10.0, 10.0),
             values_mm: [Some(d), Some(60.0), Some(61.0), None],
         }
     }

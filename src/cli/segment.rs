@@ -1,10 +1,11 @@
 //! `citrus-loc segment`: the fruit region of every box of one frame.
 
-use crate::backend::Backend;
-use crate::cli::{print_json, write_json};
-use crate::error::{Error, Result};
-use crate::image_io::{load_rgb, save_gray_png};
-use crate::segment::{BoxItem, CropRect, PixelBox, SegmentParams, Segmenter};
+use crate::cli::print_json;
+use citrus_loc::backend::Backend;
+use citrus_loc::error::{Error, Result};
+use citrus_loc::files::write_json;
+use citrus_loc::image_io::{load_rgb, save_gray_png};
+use citrus_loc::segment::{BoxItem, CropRect, PixelBox, SegmentParams, Segmenter};
 use image::RgbImage;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
@@ -65,8 +66,8 @@ pub struct BoxReport {
 pub struct SegmentReport {
     /// Input image, or "built-in".
     pub rgb: String,
-    /// "gpu" or "cpu".
-    pub backend: String,
+    /// The GPU or the CPU (`"gpu"` / `"cpu"`).
+    pub backend: citrus_loc::backend::BackendKind,
     /// Adapter name.
     pub adapter: String,
     /// Wall time of the batch, ms.
@@ -154,7 +155,7 @@ pub fn segment(a: &SegmentArgs, json: bool) -> Result<()> {
     }
     let report = SegmentReport {
         rgb: name,
-        backend: out.backend.backend.clone(),
+        backend: out.backend.backend,
         adapter: out.backend.adapter.clone(),
         time_ms,
         boxes: reports,

@@ -74,10 +74,7 @@ impl ColourProposals {
                     && aspect <= o.max_aspect
                     && fill >= o.min_fill;
                 ok.then(|| Detection {
-                    x: x1 as f32 * sx,
-                    y: y1 as f32 * sy,
-                    w: bw * sx,
-                    h: bh * sy,
+                    bbox: crate::rect::PixelBox { x: x1 as f32 * sx, y: y1 as f32 * sy, w: bw * sx, h: bh * sy },
                     score: fill.min(1.0),
                     class_id: 0,
                     class_name: Some("citrus".into()),
@@ -153,8 +150,8 @@ mod tests {
         let d = ColourProposals::default().detect(&scene()).unwrap();
         assert_eq!(d.len(), 1, "{d:?}");
         let b = &d[0];
-        assert!((b.x - 40.0).abs() <= 1.0 && (b.y - 30.0).abs() <= 1.0, "{b:?}");
-        assert!((b.w - 41.0).abs() <= 2.0 && (b.h - 41.0).abs() <= 2.0, "{b:?}");
+        assert!((b.bbox.x - 40.0).abs() <= 1.0 && (b.bbox.y - 30.0).abs() <= 1.0, "{b:?}");
+        assert!((b.bbox.w - 41.0).abs() <= 2.0 && (b.bbox.h - 41.0).abs() <= 2.0, "{b:?}");
         assert!(b.score > 0.7 && b.score < 0.85);
     }
 
@@ -164,7 +161,7 @@ mod tests {
         let opts = ColourOptions { max_side_px: 160, ..Default::default() };
         let d = ColourProposals::new(opts).detect(&img).unwrap();
         assert_eq!(d.len(), 1);
-        assert!((d[0].x - 160.0).abs() <= 8.0 && (d[0].w - 164.0).abs() <= 10.0, "{:?}", d[0]);
+        assert!((d[0].bbox.x - 160.0).abs() <= 8.0 && (d[0].bbox.w - 164.0).abs() <= 10.0, "{:?}", d[0]);
     }
 
     #[test]

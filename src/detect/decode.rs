@@ -3,7 +3,8 @@
 use super::nms::ScoredBox;
 
 /// The layout of a model's first output.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 #[serde(rename_all = "kebab-case")]
 pub enum Format {
     /// `[B, N, 5 + nc]`: cx, cy, w, h in input pixels, objectness, class scores; score = obj x cls.
@@ -85,7 +86,7 @@ pub fn class_count(format: Format, d1: usize, d2: usize, w: u32, h: u32) -> Resu
 
 /// Decoding thresholds and the class filter.
 #[derive(Debug, Clone, Copy)]
-pub struct DecodeParams<'a> {
+pub(crate) struct DecodeParams<'a> {
     /// Minimum score (objectness x class, or class for YOLOv8), 0..1.
     pub conf: f32,
     /// Classes considered; `None` = all.
@@ -115,7 +116,7 @@ fn from_centre(cx: f32, cy: f32, w: f32, h: f32, score: f32, class_id: usize) ->
 
 /// Decodes the output of one image, `data` = `d1 * d2` values of layout `format` for an input of
 /// `in_w` x `in_h` pixels, into boxes in input pixels (one per row: its best allowed class).
-pub fn decode(
+pub(crate) fn decode(
     format: Format,
     data: &[f32],
     d1: usize,

@@ -127,122 +127,158 @@ fn dims(v: &ort::value::ValueType) -> Vec<i64> {
     v.tensor_shape().map(|s| s.iter().copied().collect()).unwrap_or_default()
 }
 
+/// The input and output a model declares, checked.
+struct ModelIo {
+    input_name: String,
+    input_shape: Vec<i64>,
+    output_name: String,
+    output_shape: Vec<i64>,
+    batch: Option<usize>,
+    input_w: u32,
+    input_h: u32,
+}
+
+type ModelErr<'a> = dyn Fn(&str, &dyn std::fmt::Display) -> Error + 'a;
+
+/// Phase 1 of [`Detector::new`]: options and the model file, before any runtime is touched.
+fn check_options(model: &Path, opts: &DetectorOptions) -> Result<()> {
+    if !(0.0..=1.0).contains(&opts.conf) || !(0.0..=1.0).contains(&opts.iou) {
+        return Err(Error::invalid(format!("conf {} and iou {} must lie in 0..1", opts.conf, opts.iou)));
+    }
+    if opts.max_batch == 0 {
+        return Err(Error::invalid("max_batch must be at least 1"));
+    }
+    let meta = std::fs::metadata(model).map_err(|e| Error::io(model, e))?;
+    if !meta.is_file() {
+        return Err(Error::file(model, "not a file"));
+    }
+    if opts.runtime == Runtime::Tract && opts.ep != ExecutionProvider::Cpu {
+        return Err(Error::invalid(format!(
+            "execution provider {:?} needs --runtime onnxruntime (tract runs on the CPU only)",
+            opts.ep
+        )));
+    }
+    Ok(())
+}
+
+/// Phase 2: the runtime's session on the model, with its execution provider.
+fn open_session(model: &Path, opts: &DetectorOptions, merr: &ModelErr) -> Result<Session> {
+    let env = runtime::environment(opts.runtime, opts.ort_lib.as_deref())?;
+    let mut b = Session::builder(&env).map_err(|e| merr("session options", &e))?;
+    b = b.with_optimization_level(GraphOptimizationLevel::Level3).map_err(|e| merr("optimization level", &e))?;
+    if let (Runtime::OnnxRuntime, Some(n)) = (opts.runtime, opts.threads) {
+        b = b.with_intra_threads(n).map_err(|e| merr("threads", &e))?;
+    }
+    if let Some(ep) = runtime::ep_dispatch(opts.ep)? {
+        b = b.with_execution_providers([ep]).map_err(|e| {
+            merr(&format!("execution provider {:?} could not be registered (no fall back to the CPU)", opts.ep), &e)
+        })?;
+    }
+    b.commit_from_file(model).map_err(|e| merr("not a loadable ONNX model", &e))
+}
+
+/// Phase 3: one f32 image input [B, 3, H, W] and a rank-3 output, the input size resolved.
+fn read_io(session: &Session, opts: &DetectorOptions, merr: &ModelErr) -> Result<ModelIo> {
+    if session.inputs().len() != 1 {
+        let names: Vec<&str> = session.inputs().iter().map(|i| i.name()).collect();
+        return Err(merr("model", &format!("has inputs {names:?}; expected one image input")));
+    }
+    let (Some(inp), Some(out)) = (session.inputs().first(), session.outputs().first()) else {
+        return Err(merr("model", &"has no input or no output"));
+    };
+    let input_name = inp.name().to_string();
+    let output_name = out.name().to_string();
+    let input_shape = dims(inp.dtype());
+    let output_shape = dims(out.dtype());
+    if inp.dtype().tensor_type() != Some(ort::value::TensorElementType::Float32) {
+        return Err(merr("input", &format!("{input_name} is {:?}, expected an f32 tensor", inp.dtype())));
+    }
+    if input_shape.len() != 4 || !(input_shape[1] == 3 || input_shape[1] < 0) {
+        return Err(merr("input", &format!("{input_name} has shape {input_shape:?}, expected [B, 3, H, W]")));
+    }
+    let batch = (input_shape[0] > 0).then_some(input_shape[0] as usize);
+    let (input_w, input_h) = match (input_shape[3], input_shape[2]) {
+        (w, h) if w > 0 && h > 0 => {
+            if let Some((iw, ih)) = opts.imgsz
+                && (iw, ih) != (w as u32, h as u32)
+            {
+                return Err(merr("input", &format!("size is fixed at {w}x{h}; imgsz {iw}x{ih} does not apply")));
+            }
+            (w as u32, h as u32)
+        }
+        _ => opts.imgsz.unwrap_or((640, 640)),
+    };
+    if input_w == 0 || input_h == 0 {
+        return Err(Error::invalid("imgsz must be positive"));
+    }
+    if output_shape.len() != 3 {
+        return Err(merr(
+            "output",
+            &format!(
+                "{output_name} has shape {output_shape:?}; expected rank 3: {}",
+                decode::expected_shapes(input_w, input_h)
+            ),
+        ));
+    }
+    Ok(ModelIo { input_name, input_shape, output_name, output_shape, batch, input_w, input_h })
+}
+
+/// Phase 4: the output format (given or detected from the shape) and the number of classes.
+fn output_layout(io: &ModelIo, opts: &DetectorOptions, merr: &ModelErr) -> Result<(Format, bool, usize)> {
+    let ModelIo { output_name, output_shape, input_w, input_h, .. } = io;
+    let (input_w, input_h) = (*input_w, *input_h);
+    let (d1, d2) = (output_shape[1], output_shape[2]);
+    let (format, format_detected) = match opts.format {
+        Some(f) => (f, false),
+        None => {
+            let found =
+                (d1 > 0 && d2 > 0).then(|| decode::detect_format(d1 as usize, d2 as usize, input_w, input_h)).flatten();
+            match found {
+                Some(f) => (f, true),
+                None => {
+                    return Err(merr(
+                        "output",
+                        &format!(
+                            "{output_name} has shape {output_shape:?}, which fits no format unambiguously; expected {} (or give the format)",
+                            decode::expected_shapes(input_w, input_h)
+                        ),
+                    ));
+                }
+            }
+        }
+    };
+    let channel_dim = if format == Format::Yolov8 { d1 } else { d2 };
+    if channel_dim <= 0 {
+        return Err(merr(
+            "output",
+            &format!("{output_name} has shape {output_shape:?}: the class dimension must be fixed"),
+        ));
+    }
+    // Check the other dimension too where it is known; a dynamic one is checked on each run.
+    let (c1, c2) = if format == Format::Yolov8 {
+        (d1 as usize, if d2 > 0 { d2 as usize } else { usize::MAX })
+    } else {
+        (if d1 > 0 { d1 as usize } else { decode::grid_points(input_w, input_h) }, d2 as usize)
+    };
+    let num_classes = decode::class_count(format, c1, c2, input_w, input_h).map_err(|m| {
+        merr("output", &format!("{output_name} has shape {output_shape:?}, expected for {}: {m}", format.name()))
+    })?;
+    Ok((format, format_detected, num_classes))
+}
+
 impl Detector {
     /// Loads `model` with `opts`; errors name the file and what is wrong (missing, corrupt, an input
     /// that is not `[B,3,H,W]` f32, an output shape that fits no format, a class not in the names).
     pub fn new(model: &Path, opts: DetectorOptions) -> Result<Self> {
-        if !(0.0..=1.0).contains(&opts.conf) || !(0.0..=1.0).contains(&opts.iou) {
-            return Err(Error::invalid(format!("conf {} and iou {} must lie in 0..1", opts.conf, opts.iou)));
-        }
-        if opts.max_batch == 0 {
-            return Err(Error::invalid("max_batch must be at least 1"));
-        }
-        let meta = std::fs::metadata(model).map_err(|e| Error::io(model, e))?;
-        if !meta.is_file() {
-            return Err(Error::file(model, "not a file"));
-        }
-        if opts.runtime == Runtime::Tract && opts.ep != ExecutionProvider::Cpu {
-            return Err(Error::invalid(format!(
-                "execution provider {:?} needs --runtime onnxruntime (tract runs on the CPU only)",
-                opts.ep
-            )));
-        }
-        let env = runtime::environment(opts.runtime, opts.ort_lib.as_deref())?;
+        check_options(model, &opts)?;
         let merr = |what: &str, e: &dyn std::fmt::Display| Error::Model {
             path: model.to_path_buf(),
             message: format!("{what}: {e}"),
         };
-        let mut b = Session::builder(&env).map_err(|e| merr("session options", &e))?;
-        b = b.with_optimization_level(GraphOptimizationLevel::Level3).map_err(|e| merr("optimization level", &e))?;
-        if let (Runtime::OnnxRuntime, Some(n)) = (opts.runtime, opts.threads) {
-            b = b.with_intra_threads(n).map_err(|e| merr("threads", &e))?;
-        }
-        if let Some(ep) = runtime::ep_dispatch(opts.ep) {
-            b = b.with_execution_providers([ep]).map_err(|e| {
-                merr(&format!("execution provider {:?} could not be registered (no fall back to the CPU)", opts.ep), &e)
-            })?;
-        }
-        let session = b.commit_from_file(model).map_err(|e| merr("not a loadable ONNX model", &e))?;
-
-        if session.inputs().len() != 1 {
-            let names: Vec<&str> = session.inputs().iter().map(|i| i.name()).collect();
-            return Err(merr("model", &format!("has inputs {names:?}; expected one image input")));
-        }
-        let (Some(inp), Some(out)) = (session.inputs().first(), session.outputs().first()) else {
-            return Err(merr("model", &"has no input or no output"));
-        };
-        let input_name = inp.name().to_string();
-        let output_name = out.name().to_string();
-        let input_shape = dims(inp.dtype());
-        let output_shape = dims(out.dtype());
-        if inp.dtype().tensor_type() != Some(ort::value::TensorElementType::Float32) {
-            return Err(merr("input", &format!("{input_name} is {:?}, expected an f32 tensor", inp.dtype())));
-        }
-        if input_shape.len() != 4 || !(input_shape[1] == 3 || input_shape[1] < 0) {
-            return Err(merr("input", &format!("{input_name} has shape {input_shape:?}, expected [B, 3, H, W]")));
-        }
-        let batch = (input_shape[0] > 0).then_some(input_shape[0] as usize);
-        let (input_w, input_h) = match (input_shape[3], input_shape[2]) {
-            (w, h) if w > 0 && h > 0 => {
-                if let Some((iw, ih)) = opts.imgsz
-                    && (iw, ih) != (w as u32, h as u32)
-                {
-                    return Err(merr("input", &format!("size is fixed at {w}x{h}; imgsz {iw}x{ih} does not apply")));
-                }
-                (w as u32, h as u32)
-            }
-            _ => opts.imgsz.unwrap_or((640, 640)),
-        };
-        if input_w == 0 || input_h == 0 {
-            return Err(Error::invalid("imgsz must be positive"));
-        }
-        if output_shape.len() != 3 {
-            return Err(merr(
-                "output",
-                &format!(
-                    "{output_name} has shape {output_shape:?}; expected rank 3: {}",
-                    decode::expected_shapes(input_w, input_h)
-                ),
-            ));
-        }
-        let (d1, d2) = (output_shape[1], output_shape[2]);
-        let (format, format_detected) = match opts.format {
-            Some(f) => (f, false),
-            None => {
-                let found = (d1 > 0 && d2 > 0)
-                    .then(|| decode::detect_format(d1 as usize, d2 as usize, input_w, input_h))
-                    .flatten();
-                match found {
-                    Some(f) => (f, true),
-                    None => {
-                        return Err(merr(
-                            "output",
-                            &format!(
-                                "{output_name} has shape {output_shape:?}, which fits no format unambiguously; expected {} (or give the format)",
-                                decode::expected_shapes(input_w, input_h)
-                            ),
-                        ));
-                    }
-                }
-            }
-        };
-        let channel_dim = if format == Format::Yolov8 { d1 } else { d2 };
-        if channel_dim <= 0 {
-            return Err(merr(
-                "output",
-                &format!("{output_name} has shape {output_shape:?}: the class dimension must be fixed"),
-            ));
-        }
-        // Check the other dimension too where it is known; a dynamic one is checked on each run.
-        let (c1, c2) = if format == Format::Yolov8 {
-            (d1 as usize, if d2 > 0 { d2 as usize } else { usize::MAX })
-        } else {
-            (if d1 > 0 { d1 as usize } else { decode::grid_points(input_w, input_h) }, d2 as usize)
-        };
-        let num_classes = decode::class_count(format, c1, c2, input_w, input_h).map_err(|m| {
-            merr("output", &format!("{output_name} has shape {output_shape:?}, expected for {}: {m}", format.name()))
-        })?;
-
+        let session = open_session(model, &opts, &merr)?;
+        let io = read_io(&session, &opts, &merr)?;
+        let (format, format_detected, num_classes) = output_layout(&io, &opts, &merr)?;
+        let ModelIo { input_name, input_shape, output_name, output_shape, batch, input_w, input_h } = io;
         let names = match &opts.names {
             Some(p) => {
                 let n = read_names(p)?;
@@ -405,10 +441,7 @@ impl Detector {
             return None;
         }
         Some(Detection {
-            x: x1,
-            y: y1,
-            w: x2 - x1,
-            h: y2 - y1,
+            bbox: crate::rect::PixelBox::from_edges(x1, y1, x2, y2),
             score: b.score,
             class_id: b.class_id,
             class_name: self.names.as_ref().and_then(|n| n.get(b.class_id).cloned()),

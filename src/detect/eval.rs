@@ -11,26 +11,14 @@ use std::path::Path;
 pub struct LabelBox {
     /// Label class index.
     pub class_id: usize,
-    /// Left edge, pixels.
-    pub x: f32,
-    /// Top edge, pixels.
-    pub y: f32,
-    /// Width, pixels.
-    pub w: f32,
-    /// Height, pixels.
-    pub h: f32,
+    /// The box, px.
+    pub bbox: crate::rect::PixelBox,
 }
 
 impl LabelBox {
     fn scored_box(&self) -> ScoredBox {
-        ScoredBox {
-            x1: self.x,
-            y1: self.y,
-            x2: self.x + self.w,
-            y2: self.y + self.h,
-            score: 1.0,
-            class_id: self.class_id,
-        }
+        let [x1, y1, x2, y2] = self.bbox.corners();
+        ScoredBox { x1, y1, x2, y2, score: 1.0, class_id: self.class_id }
     }
 }
 
@@ -60,7 +48,10 @@ pub fn read_yolo_labels(path: &Path, img_w: u32, img_h: u32) -> Result<Vec<Label
             return Err(bad("values must be normalised to 0..1 with w, h > 0"));
         }
         let (w, h) = (v[2] * iw, v[3] * ih);
-        out.push(LabelBox { class_id, x: v[0] * iw - w / 2.0, y: v[1] * ih - h / 2.0, w, h });
+        out.push(LabelBox {
+            class_id,
+            bbox: crate::rect::PixelBox { x: v[0] * iw - w / 2.0, y: v[1] * ih - h / 2.0, w, h },
+        });
     }
     Ok(out)
 }
@@ -134,10 +125,10 @@ mod tests {
     use super::*;
 
     fn det(x: f32, y: f32, w: f32, h: f32, score: f32) -> Detection {
-        Detection { x, y, w, h, score, class_id: 0, class_name: None }
+        Detection { bbox: crate::rect::PixelBox { x, y, w, h }, score, class_id: 0, class_name: None }
     }
     fn lab(x: f32, y: f32, w: f32, h: f32) -> LabelBox {
-        LabelBox { class_id: 0, x, y, w, h }
+        LabelBox { class_id: 0, bbox: crate::rect::PixelBox { x, y, w, h } }
     }
 
     #[test]
@@ -181,7 +172,7 @@ mod tests {
         std::fs::write(&p, "2 0.5 0.5 0.25 0.5\n\n0 0.1 0.2 0.1 0.1\n").unwrap();
         let l = read_yolo_labels(&p, 200, 100).unwrap();
         assert_eq!(l.len(), 2);
-        assert_eq!(l[0], LabelBox { class_id: 2, x: 75.0, y: 25.0, w: 50.0, h: 50.0 });
+        assert_eq!(l[0], LabelBox { class_id: 2, bbox: crate::rect::PixelBox { x: 75.0, y: 25.0, w: 50.0, h: 50.0 } });
         for bad in ["2 0.5 0.5 0.25\n", "x 0.5 0.5 0.1 0.1\n", "0 0.5 0.5 1.5 0.1\n", "0 0.5 nan 0.1 0.1\n"] {
             std::fs::write(&p, bad).unwrap();
             let e = read_yolo_labels(&p, 200, 100).unwrap_err().to_string();

@@ -4,7 +4,8 @@
 use image::RgbImage;
 
 /// Where the resized image sits inside the model input (the rest is padding).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 #[serde(rename_all = "kebab-case")]
 pub enum LetterboxAlign {
     /// Centred, padding split between both sides (YOLOv5 / YOLOv8 `letterbox`); resized size rounded.
@@ -14,7 +15,8 @@ pub enum LetterboxAlign {
 }
 
 /// Channel order of the model input.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 #[serde(rename_all = "kebab-case")]
 pub enum ChannelOrder {
     /// Red, green, blue (YOLOv5 / YOLOv8 exports).
@@ -24,7 +26,8 @@ pub enum ChannelOrder {
 }
 
 /// Scale of the model input values.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 #[serde(rename_all = "kebab-case")]
 pub enum PixelScale {
     /// 0..1 (pixel / 255).

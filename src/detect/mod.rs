@@ -4,21 +4,26 @@
 
 pub mod colour;
 pub mod decode;
+#[cfg(feature = "onnx")]
 pub mod detector;
 pub mod eval;
 pub mod letterbox;
 pub mod names;
-pub mod nms;
+pub(crate) mod nms;
 pub mod runtime;
+#[cfg(feature = "onnx")]
 pub mod tile;
 
+pub use crate::rect::PixelBox;
 pub use colour::{ColourOptions, ColourProposals};
 pub use decode::Format;
+#[cfg(feature = "onnx")]
 pub use detector::{Detector, DetectorOptions, ModelInfo};
 pub use eval::{Counts, LabelBox, evaluate_image, read_yolo_labels};
 pub use letterbox::{ChannelOrder, Letterbox, LetterboxAlign, PixelScale};
 pub use names::{ClassFilter, read_names};
 pub use runtime::{ExecutionProvider, Runtime};
+#[cfg(feature = "onnx")]
 pub use tile::{TileOptions, detect_tiled};
 
 /// What the model-backed [`Detector`] and the model-free [`ColourProposals`] have in common, so that
@@ -28,6 +33,7 @@ pub trait FruitDetector {
     fn detect_boxes(&mut self, img: &image::RgbImage) -> crate::error::Result<Vec<Detection>>;
 }
 
+#[cfg(feature = "onnx")]
 impl FruitDetector for Detector {
     fn detect_boxes(&mut self, img: &image::RgbImage) -> crate::error::Result<Vec<Detection>> {
         self.detect(img)
@@ -43,14 +49,9 @@ impl FruitDetector for ColourProposals {
 /// One detected box in pixels of the original image.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Detection {
-    /// Left edge, pixels.
-    pub x: f32,
-    /// Top edge, pixels.
-    pub y: f32,
-    /// Width, pixels.
-    pub w: f32,
-    /// Height, pixels.
-    pub h: f32,
+    /// The box, px (serialised flat: `x`, `y`, `w`, `h`).
+    #[serde(flatten)]
+    pub bbox: PixelBox,
     /// Confidence, 0..1.
     pub score: f32,
     /// Class index of the model (0 for the colour proposals).
@@ -61,15 +62,9 @@ pub struct Detection {
 
 impl Detection {
     /// The box as corners for NMS and IoU.
-    pub fn scored_box(&self) -> nms::ScoredBox {
-        nms::ScoredBox {
-            x1: self.x,
-            y1: self.y,
-            x2: self.x + self.w,
-            y2: self.y + self.h,
-            score: self.score,
-            class_id: self.class_id,
-        }
+    pub(crate) fn scored_box(&self) -> nms::ScoredBox {
+        let [x1, y1, x2, y2] = self.bbox.corners();
+        nms::ScoredBox { x1, y1, x2, y2, score: self.score, class_id: self.class_id }
     }
 }
 

@@ -1,8 +1,9 @@
 //! Greedy non-maximum suppression, class-aware or not.
 
-/// An axis-aligned box with a score and a class, corners in pixels (`x1 <= x2`, `y1 <= y2`).
+/// NMS's working form of a box: corners in pixels (`x1 <= x2`, `y1 <= y2`) as the decoders give
+/// them, a score and a class.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct ScoredBox {
+pub(crate) struct ScoredBox {
     /// Left edge, pixels.
     pub x1: f32,
     /// Top edge, pixels.
@@ -17,26 +18,15 @@ pub struct ScoredBox {
     pub class_id: usize,
 }
 
-impl ScoredBox {
-    /// Area in square pixels (0 for degenerate boxes).
-    pub fn area(&self) -> f32 {
-        (self.x2 - self.x1).max(0.0) * (self.y2 - self.y1).max(0.0)
-    }
-}
-
-/// Intersection over union of two boxes; 0 when the union is empty.
-pub fn iou(a: &ScoredBox, b: &ScoredBox) -> f32 {
-    let iw = (a.x2.min(b.x2) - a.x1.max(b.x1)).max(0.0);
-    let ih = (a.y2.min(b.y2) - a.y1.max(b.y1)).max(0.0);
-    let inter = iw * ih;
-    let union = a.area() + b.area() - inter;
-    if union > 0.0 { inter / union } else { 0.0 }
+/// Intersection over union of two boxes ([`crate::rect::iou`] of their corners).
+pub(crate) fn iou(a: &ScoredBox, b: &ScoredBox) -> f32 {
+    crate::rect::iou([a.x1, a.y1, a.x2, a.y2], [b.x1, b.y1, b.x2, b.y2])
 }
 
 /// Keeps the highest-scoring boxes, dropping any box whose IoU with a kept box of the same class
 /// (any class when `class_aware` is false) is above `iou_threshold`; at most `max_keep` boxes.
 /// Returns indices into `boxes` by descending score; equal scores keep the input order.
-pub fn nms(boxes: &[ScoredBox], iou_threshold: f32, max_keep: usize, class_aware: bool) -> Vec<usize> {
+pub(crate) fn nms(boxes: &[ScoredBox], iou_threshold: f32, max_keep: usize, class_aware: bool) -> Vec<usize> {
     let mut order: Vec<usize> = (0..boxes.len()).collect();
     // Stable sort: ties keep the earlier box, so the result never depends on the sort algorithm.
     order.sort_by(|&a, &b| boxes[b].score.total_cmp(&boxes[a].score));

@@ -2,18 +2,21 @@
 //! time from a shared library. `ort`'s API table and its environment are process-global, so the
 //! first detector of a process fixes the runtime for the rest of that process.
 
+#[cfg(feature = "onnx")]
 use crate::error::{Error, Result};
 use std::path::{Path, PathBuf};
+#[cfg(feature = "onnx")]
 use std::sync::Mutex;
 
 /// Which inference engine runs the model.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 #[serde(rename_all = "kebab-case")]
 pub enum Runtime {
     /// tract through `ort-tract`: pure Rust, nothing to install, CPU only.
     Tract,
     /// Microsoft ONNX Runtime, loaded from a shared library (`--ort-lib` or `ORT_DYLIB_PATH`).
-    #[value(name = "onnxruntime")]
+    #[cfg_attr(feature = "cli", value(name = "onnxruntime"))]
     #[serde(rename = "onnxruntime")]
     OnnxRuntime,
 }
@@ -29,7 +32,8 @@ impl Runtime {
 }
 
 /// The execution provider of ONNX Runtime. One that was asked for and cannot be registered is an error.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 #[serde(rename_all = "kebab-case")]
 pub enum ExecutionProvider {
     /// The CPU (both runtimes).
@@ -37,7 +41,7 @@ pub enum ExecutionProvider {
     /// NVIDIA CUDA (ONNX Runtime built with CUDA, e.g. the `onnxruntime-gpu` wheel).
     Cuda,
     /// NVIDIA TensorRT (ONNX Runtime built with TensorRT).
-    #[value(name = "tensorrt")]
+    #[cfg_attr(feature = "cli", value(name = "tensorrt"))]
     #[serde(rename = "tensorrt")]
     TensorRt,
 }
@@ -45,6 +49,7 @@ pub enum ExecutionProvider {
 /// The environment variable naming the ONNX Runtime shared library.
 pub const ORT_DYLIB_ENV: &str = "ORT_DYLIB_PATH";
 
+#[cfg(feature = "onnx")]
 struct Active {
     runtime: Runtime,
     lib: Option<PathBuf>,
@@ -52,6 +57,7 @@ struct Active {
 }
 
 // `ort` allows one environment per process, ever: it is kept for the life of the process.
+#[cfg(feature = "onnx")]
 static ACTIVE: Mutex<Option<Active>> = Mutex::new(None);
 
 /// The ONNX Runtime library that `lib` or `ORT_DYLIB_PATH` names, else the system's `libonnxruntime`.
@@ -66,12 +72,14 @@ pub fn ort_library(lib: Option<&Path>) -> PathBuf {
 }
 
 /// The process's runtime, if a detector has already fixed it.
+#[cfg(feature = "onnx")]
 pub fn active_runtime() -> Option<Runtime> {
     ACTIVE.lock().ok().and_then(|a| a.as_ref().map(|a| a.runtime))
 }
 
 /// The environment of `runtime`, set up on first use; an error when the process already uses the
 /// other runtime or another ONNX Runtime library.
+#[cfg(feature = "onnx")]
 pub(crate) fn environment(runtime: Runtime, lib: Option<&Path>) -> Result<ort::environment::Environment> {
     let mut guard = ACTIVE.lock().map_err(|_| Error::invalid("runtime lock poisoned by an earlier panic"))?;
     let want_lib = (runtime == Runtime::OnnxRuntime).then(|| ort_library(lib));
@@ -122,11 +130,21 @@ pub(crate) fn environment(runtime: Runtime, lib: Option<&Path>) -> Result<ort::e
     Ok(env)
 }
 
-/// The execution provider dispatch of `ep`, registration failures turned into errors.
-pub(crate) fn ep_dispatch(ep: ExecutionProvider) -> Option<ort::ep::ExecutionProviderDispatch> {
+/// The execution provider dispatch of `ep`, registration failures turned into errors; a provider
+/// this build left out is an error naming its cargo feature.
+#[cfg(feature = "onnx")]
+pub(crate) fn ep_dispatch(ep: ExecutionProvider) -> Result<Option<ort::ep::ExecutionProviderDispatch>> {
+    #[cfg(not(all(feature = "cuda", feature = "tensorrt")))]
+    let disabled = |feature| Error::FeatureDisabled { feature, what: format!("execution provider {ep:?}") };
     match ep {
-        ExecutionProvider::Cpu => None,
-        ExecutionProvider::Cuda => Some(ort::ep::CUDA::default().build().error_on_failure()),
-        ExecutionProvider::TensorRt => Some(ort::ep::TensorRT::default().build().error_on_failure()),
+        ExecutionProvider::Cpu => Ok(None),
+        #[cfg(feature = "cuda")]
+        ExecutionProvider::Cuda => Ok(Some(ort::ep::CUDA::default().build().error_on_failure())),
+        #[cfg(not(feature = "cuda"))]
+        ExecutionProvider::Cuda => Err(disabled("cuda")),
+        #[cfg(feature = "tensorrt")]
+        ExecutionProvider::TensorRt => Ok(Some(ort::ep::TensorRT::default().build().error_on_failure())),
+        #[cfg(not(feature = "tensorrt"))]
+        ExecutionProvider::TensorRt => Err(disabled("tensorrt")),
     }
 }

@@ -68,8 +68,8 @@ pub fn detect_tiled(
     let mut all: Vec<Detection> = Vec::new();
     for (dets, &(x, y, _, _)) in per_tile.into_iter().zip(&rects) {
         all.extend(dets.into_iter().map(|mut d| {
-            d.x += x as f32;
-            d.y += y as f32;
+            d.bbox.x += x as f32;
+            d.bbox.y += y as f32;
             d
         }));
     }

@@ -120,7 +120,7 @@ impl GpuContext {
 
     /// Exclusive use of the context's pooled buffers for one batch: hold the guard while a batch's
     /// buffers are written, dispatched and read back, so that threads sharing the context queue up.
-    pub fn exclusive(&self) -> std::sync::MutexGuard<'_, ()> {
+    pub(crate) fn exclusive(&self) -> std::sync::MutexGuard<'_, ()> {
         self.busy.lock().unwrap_or_else(|p| p.into_inner())
     }
 
@@ -147,12 +147,12 @@ impl GpuContext {
     }
 
     /// Largest storage buffer binding in bytes.
-    pub fn max_binding_bytes(&self) -> u64 {
+    pub(crate) fn max_binding_bytes(&self) -> u64 {
         self.limits.max_storage_buffer_binding_size.min(self.limits.max_buffer_size)
     }
 
     /// Errors out when the device was lost.
-    pub fn check_alive(&self) -> Result<()> {
+    pub(crate) fn check_alive(&self) -> Result<()> {
         if let Some(msg) = self.lost.lock().ok().and_then(|l| l.clone()) {
             return Err(Error::DeviceLost(msg));
         }
@@ -162,7 +162,7 @@ impl GpuContext {
     /// The kernel `entry` of shader `shader` (a file name in `shaders/` without `.wgsl`), built once
     /// and cached. `layout[i]` is the kind of `@binding(i)` of `@group(0)`; `constants` set the
     /// shader's `override` constants.
-    pub fn kernel(
+    pub(crate) fn kernel(
         &self,
         shader: &str,
         entry: &str,
@@ -221,7 +221,7 @@ impl GpuContext {
 
     /// A buffer named `key` of at least `size` bytes, reused while it is big enough; grown (to the next
     /// power of two) when not. Contents are unspecified.
-    pub fn buffer(&self, key: &str, size: u64, usage: wgpu::BufferUsages) -> Result<wgpu::Buffer> {
+    pub(crate) fn buffer(&self, key: &str, size: u64, usage: wgpu::BufferUsages) -> Result<wgpu::Buffer> {
         let size = size.max(16).next_multiple_of(16);
         let mut pool = self.buffers.lock().map_err(poisoned)?;
         if let Some(b) = pool.get(key)
@@ -244,7 +244,7 @@ impl GpuContext {
     }
 
     /// A storage buffer (`STORAGE | COPY_SRC | COPY_DST`) from the pool, filled with `data`.
-    pub fn storage_with<T: bytemuck::Pod>(&self, key: &str, data: &[T]) -> Result<wgpu::Buffer> {
+    pub(crate) fn storage_with<T: bytemuck::Pod>(&self, key: &str, data: &[T]) -> Result<wgpu::Buffer> {
         let bytes: &[u8] = bytemuck::cast_slice(data);
         let buf = self.storage(key, bytes.len() as u64)?;
         if !bytes.is_empty() {
@@ -260,7 +260,7 @@ impl GpuContext {
     }
 
     /// A storage buffer (`STORAGE | COPY_SRC | COPY_DST`) from the pool.
-    pub fn storage(&self, key: &str, size: u64) -> Result<wgpu::Buffer> {
+    pub(crate) fn storage(&self, key: &str, size: u64) -> Result<wgpu::Buffer> {
         self.buffer(
             key,
             size,
@@ -270,7 +270,7 @@ impl GpuContext {
 
     /// Runs `f` inside validation and out-of-memory error scopes; an error caught there, an
     /// uncaptured error or a lost device becomes an [`Error`].
-    pub fn scoped<T>(&self, f: impl FnOnce() -> T) -> Result<T> {
+    pub(crate) fn scoped<T>(&self, f: impl FnOnce() -> T) -> Result<T> {
         self.check_alive()?;
         let oom = self.device.push_error_scope(wgpu::ErrorFilter::OutOfMemory);
         let val = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
@@ -288,7 +288,7 @@ impl GpuContext {
     }
 
     /// Bind group for `kernel` with `resources[i]` at `@binding(i)` (whole buffers or ranges).
-    pub fn bind(&self, kernel: &Kernel, resources: &[wgpu::BindingResource]) -> wgpu::BindGroup {
+    pub(crate) fn bind(&self, kernel: &Kernel, resources: &[wgpu::BindingResource]) -> wgpu::BindGroup {
         let entries: Vec<wgpu::BindGroupEntry> = resources
             .iter()
             .enumerate()
@@ -302,7 +302,13 @@ impl GpuContext {
     }
 
     /// Records a dispatch of `groups` workgroups (split over y when over the per-dimension limit).
-    pub fn dispatch(&self, enc: &mut wgpu::CommandEncoder, kernel: &Kernel, bind: &wgpu::BindGroup, groups: u32) {
+    pub(crate) fn dispatch(
+        &self,
+        enc: &mut wgpu::CommandEncoder,
+        kernel: &Kernel,
+        bind: &wgpu::BindGroup,
+        groups: u32,
+    ) {
         if groups == 0 {
             return;
         }
@@ -315,7 +321,7 @@ impl GpuContext {
 
     /// Submits `enc`, copies the first `size` bytes of `src` into a mapped staging buffer and returns
     /// them. Waits for the GPU.
-    pub fn submit_and_read(
+    pub(crate) fn submit_and_read(
         &self,
         mut enc: wgpu::CommandEncoder,
         reads: &[(&wgpu::Buffer, u64)],
@@ -350,7 +356,7 @@ impl GpuContext {
     }
 
     /// A new command encoder.
-    pub fn encoder(&self) -> wgpu::CommandEncoder {
+    pub(crate) fn encoder(&self) -> wgpu::CommandEncoder {
         self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: None })
     }
 }
@@ -358,7 +364,7 @@ impl GpuContext {
 /// The kind of one `@group(0)` binding of a kernel. Storage buffers are declared `read_write` in the
 /// shaders, so that one layout kind fits every use.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum BindKind {
+pub(crate) enum BindKind {
     /// `var<uniform>`.
     Uniform,
     /// `var<storage, read_write>`.
@@ -366,7 +372,7 @@ pub enum BindKind {
 }
 
 /// A compute pipeline with its explicit bind group layout.
-pub struct Kernel {
+pub(crate) struct Kernel {
     /// The pipeline.
     pub pipeline: wgpu::ComputePipeline,
     /// Its group-0 layout.
@@ -374,7 +380,7 @@ pub struct Kernel {
 }
 
 /// Workgroup grid (x, y) covering `groups` groups with x at most `max`.
-pub fn split_groups(groups: u32, max: u32) -> (u32, u32) {
+pub(crate) fn split_groups(groups: u32, max: u32) -> (u32, u32) {
     if groups <= max { (groups, 1) } else { (max, groups.div_ceil(max)) }
 }
 
@@ -382,9 +388,10 @@ fn poisoned<T>(_: T) -> Error {
     Error::Gpu("a GPU context lock was poisoned by a panic".into())
 }
 
+#[cfg(test)]
 /// Opens the GPU for a test: `Some(ctx)` and prints the adapter, or prints SKIP and returns `None`;
 /// panics instead of skipping when `CITRUS_REQUIRE_GPU` is set (CI).
-pub fn test_context(test: &str) -> Option<&'static GpuContext> {
+pub(crate) fn test_context(test: &str) -> Option<&'static GpuContext> {
     match GpuContext::shared() {
         Ok(c) => {
             println!("{test}: GPU adapter {}", c.adapter_name());

@@ -10,7 +10,8 @@ use serde::{Deserialize, Serialize};
 use std::path::Path;
 
 /// Units of the raw values of a depth file.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 #[serde(rename_all = "lowercase")]
 pub enum DepthUnits {
     /// Millimetres (the default, and what 16-bit PNGs of RealSense and ZED hold).
@@ -254,7 +255,7 @@ pub fn write_tiff_f32(path: &Path, width: u32, height: u32, data: &[f32]) -> Res
     let mut enc = tiff::encoder::TiffEncoder::new(&mut buf).map_err(|e| Error::file(path, format!("TIFF: {e}")))?;
     enc.write_image::<tiff::encoder::colortype::Gray32Float>(width, height, data)
         .map_err(|e| Error::file(path, format!("TIFF: {e}")))?;
-    crate::cli::write_atomic(path, buf.get_ref())
+    crate::files::write_atomic(path, buf.get_ref())
 }
 
 /// Writes depth in mm as a 16-bit PNG in millimetres: rounded, clamped to 1..65534, missing
@@ -265,13 +266,29 @@ pub fn write_depth_png_u16(path: &Path, width: u32, height: u32, depth_mm: &[f32
         .iter()
         .map(|&d| if d.is_finite() && d > 0.0 { d.round().clamp(1.0, 65534.0) as u16 } else { 0 })
         .collect();
+    write_png_u16(path, width, height, raw)
+}
+
+/// Writes raw u16 values (depth in mm, 0 = no data) as a 16-bit gray PNG, atomically.
+///
+/// ```
+/// use citrus_loc::restore::depth_io::{DepthReadOptions, read_depth, write_png_u16};
+/// let path = std::env::temp_dir().join(format!("citrus-depth-doc-{}.png", std::process::id()));
+/// write_png_u16(&path, 3, 1, vec![0, 800, 1200]).unwrap();
+/// let d = read_depth(&path, &DepthReadOptions::default()).unwrap();
+/// assert_eq!((d.width, d.height), (3, 1));
+/// assert!(d.depth_mm[0].is_nan() && d.depth_mm[2] == 1200.0);
+/// # std::fs::remove_file(&path).unwrap();
+/// ```
+pub fn write_png_u16(path: &Path, width: u32, height: u32, raw: Vec<u16>) -> Result<()> {
+    check_len(raw.len(), width, height)?;
     let img = image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_raw(width, height, raw)
         .ok_or_else(|| Error::invalid("depth PNG buffer size"))?;
     let mut out = Vec::new();
     image::DynamicImage::ImageLuma16(img)
         .write_to(&mut std::io::Cursor::new(&mut out), image::ImageFormat::Png)
         .map_err(|e| Error::file(path, format!("PNG encoding: {e}")))?;
-    crate::cli::write_atomic(path, &out)
+    crate::files::write_atomic(path, &out)
 }
 
 fn check_len(len: usize, width: u32, height: u32) -> Result<()> {
@@ -328,84 +345,38 @@ impl NpyArray {
     }
 }
 
-/// Decodes a `.npy` file (format versions 1–3; `<f4`, `<f8`, `<u2` and their big-endian forms;
-/// Fortran order is transposed to C order).
+/// Decodes a `.npy` file (any format version; `<f4`, `<f8`, `<u2` and their big-endian forms;
+/// Fortran order is transposed to C order). The data must be all there: a shape larger than the
+/// file is an error, checked before anything is allocated.
 pub fn decode_npy(bytes: &[u8]) -> std::result::Result<NpyArray, String> {
-    if bytes.len() < 10 || &bytes[..6] != b"\x93NUMPY" {
-        return Err("not a .npy file (bad magic)".into());
-    }
-    let major = bytes[6];
-    let (hlen, start): (usize, usize) = match major {
-        1 => (u16::from_le_bytes([bytes[8], bytes[9]]) as usize, 10),
-        2 | 3 => {
-            if bytes.len() < 12 {
-                return Err("truncated .npy header".into());
-            }
-            (u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]) as usize, 12)
-        }
-        v => return Err(format!("unsupported .npy version {v}")),
-    };
-    let end = start.checked_add(hlen).filter(|&e| e <= bytes.len()).ok_or("truncated .npy header")?;
-    let header = std::str::from_utf8(&bytes[start..end]).map_err(|_| "non-UTF-8 .npy header")?;
-    let descr = dict_value(header, "descr").ok_or("no 'descr' in .npy header")?;
-    let descr = descr.trim_matches(|c| c == '\'' || c == '"');
-    let fortran = dict_value(header, "fortran_order").ok_or("no 'fortran_order' in .npy header")?;
-    let fortran = match fortran.trim() {
-        "True" => true,
-        "False" => false,
-        o => return Err(format!("bad fortran_order {o}")),
-    };
-    let shape_s = dict_value(header, "shape").ok_or("no 'shape' in .npy header")?;
-    let shape: Vec<usize> = shape_s
-        .trim_matches(|c| c == '(' || c == ')')
-        .split(',')
-        .map(str::trim)
-        .filter(|s| !s.is_empty())
-        .map(|s| s.parse::<usize>().map_err(|_| format!("bad shape {shape_s}")))
-        .collect::<std::result::Result<_, _>>()?;
+    let mut body: &[u8] = bytes;
+    let header = npyz::NpyHeader::from_reader(&mut body).map_err(|e| format!("not a readable .npy file ({e})"))?;
+    let npy = npyz::NpyFile::with_header(header, body);
+    let shape: Vec<usize> = npy
+        .shape()
+        .iter()
+        .map(|&d| usize::try_from(d))
+        .collect::<std::result::Result<_, _>>()
+        .map_err(|_| "shape overflows".to_string())?;
     let count = shape.iter().try_fold(1usize, |a, &d| a.checked_mul(d)).ok_or("shape overflows")?;
-    let body = &bytes[end..];
-    let (big, kind) = match descr.as_bytes().first() {
-        Some(b'<') | Some(b'|') | Some(b'=') => (false, &descr[1..]),
-        Some(b'>') => (true, &descr[1..]),
-        _ => (false, descr),
-    };
+    let descr = npy.dtype().descr();
+    let kind = descr.trim_start_matches(['<', '>', '|', '=']);
     let size = match kind {
         "f4" => 4,
         "f8" => 8,
         "u2" => 2,
-        k => {
-            return Err(format!("unsupported .npy dtype '{k}' (expected f4, f8 or u2)"));
-        }
+        k => return Err(format!("unsupported .npy dtype '{k}' (expected f4, f8 or u2)")),
     };
     let need = count.checked_mul(size).ok_or("shape overflows")?;
     if body.len() < need {
         return Err(format!("truncated .npy data: {} bytes for {count} elements of {size} bytes", body.len()));
     }
-    let body = &body[..need];
+    let fortran = npy.order() == npyz::Order::Fortran;
+    let read = |e: std::io::Error| format!("unreadable .npy data ({e})");
     let mut data = match kind {
-        "f4" => NpyData::F32(
-            body.chunks_exact(4)
-                .map(|c| {
-                    let a = [c[0], c[1], c[2], c[3]];
-                    if big { f32::from_be_bytes(a) } else { f32::from_le_bytes(a) }
-                })
-                .collect(),
-        ),
-        "f8" => NpyData::F64(
-            body.chunks_exact(8)
-                .map(|c| {
-                    let mut a = [0u8; 8];
-                    a.copy_from_slice(c);
-                    if big { f64::from_be_bytes(a) } else { f64::from_le_bytes(a) }
-                })
-                .collect(),
-        ),
-        _ => NpyData::U16(
-            body.chunks_exact(2)
-                .map(|c| if big { u16::from_be_bytes([c[0], c[1]]) } else { u16::from_le_bytes([c[0], c[1]]) })
-                .collect(),
-        ),
+        "f4" => NpyData::F32(npy.into_vec::<f32>().map_err(read)?),
+        "f8" => NpyData::F64(npy.into_vec::<f64>().map_err(read)?),
+        _ => NpyData::U16(npy.into_vec::<u16>().map_err(read)?),
     };
     if fortran && shape.len() >= 2 {
         // Reverse-order strides: element (i0, i1, ...) sits at i0 + d0 * (i1 + d1 * ...).
@@ -442,53 +413,38 @@ fn fortran_to_c_index(shape: &[usize]) -> Vec<usize> {
     out
 }
 
-/// The text of `key`'s value in a Python dict literal such as the .npy header.
-fn dict_value<'a>(header: &'a str, key: &str) -> Option<&'a str> {
-    let pos = header.find(&format!("'{key}'")).or_else(|| header.find(&format!("\"{key}\"")))?;
-    let rest = &header[pos + key.len() + 2..];
-    let rest = rest.trim_start().strip_prefix(':')?.trim_start();
-    if rest.starts_with('(') {
-        let close = rest.find(')')?;
-        return Some(&rest[..=close]);
-    }
-    let end = rest.find([',', '}']).unwrap_or(rest.len());
-    Some(rest[..end].trim())
-}
-
-/// Encodes a C-order f32 array as `.npy` (version 1.0, little-endian `<f4`).
-pub fn encode_npy_f32(shape: &[usize], data: &[f32]) -> Vec<u8> {
-    let bytes: Vec<u8> = data.iter().flat_map(|v| v.to_le_bytes()).collect();
-    encode_npy_raw("<f4", shape, &bytes)
-}
-
-/// Encodes a C-order f64 array as `.npy` (version 1.0, little-endian `<f8`).
-pub fn encode_npy_f64(shape: &[usize], data: &[f64]) -> Vec<u8> {
-    let bytes: Vec<u8> = data.iter().flat_map(|v| v.to_le_bytes()).collect();
-    encode_npy_raw("<f8", shape, &bytes)
-}
-
-fn encode_npy_raw(descr: &str, shape: &[usize], body: &[u8]) -> Vec<u8> {
-    let shape_s = match shape {
-        [n] => format!("({n},)"),
-        s => format!("({})", s.iter().map(|d| d.to_string()).collect::<Vec<_>>().join(", ")),
-    };
-    let mut header = format!("{{'descr': '{descr}', 'fortran_order': False, 'shape': {shape_s}, }}");
-    // Pad so that magic (6) + version (2) + length (2) + header ends on a 64-byte boundary.
-    let total = 10 + header.len() + 1;
-    header.push_str(&" ".repeat(total.next_multiple_of(64) - total));
-    header.push('\n');
-    let mut out = Vec::with_capacity(10 + header.len() + body.len());
-    out.extend_from_slice(b"\x93NUMPY\x01\x00");
-    out.extend_from_slice(&(header.len() as u16).to_le_bytes());
-    out.extend_from_slice(header.as_bytes());
-    out.extend_from_slice(body);
+/// Encodes a C-order array as `.npy` (little-endian, the data aligned as NumPy aligns it).
+fn encode_npy<T: npyz::AutoSerialize + Copy>(shape: &[usize], data: &[T], order: npyz::Order) -> Vec<u8> {
+    use npyz::WriterBuilder;
+    let shape: Vec<u64> = shape.iter().map(|&d| d as u64).collect();
+    let mut out = Vec::new();
+    // Writing to a Vec cannot fail.
+    let mut w = npyz::WriteOptions::new()
+        .default_dtype()
+        .shape(&shape)
+        .order(order)
+        .writer(&mut out)
+        .begin_nd()
+        .expect("npy header into a Vec");
+    w.extend(data.iter().copied()).expect("npy data into a Vec");
+    w.finish().expect("npy into a Vec");
     out
+}
+
+/// Encodes a C-order f32 array as `.npy` (little-endian `<f4`).
+pub fn encode_npy_f32(shape: &[usize], data: &[f32]) -> Vec<u8> {
+    encode_npy(shape, data, npyz::Order::C)
+}
+
+/// Encodes a C-order f64 array as `.npy` (little-endian `<f8`).
+pub fn encode_npy_f64(shape: &[usize], data: &[f64]) -> Vec<u8> {
+    encode_npy(shape, data, npyz::Order::C)
 }
 
 /// Writes a `height x width` f32 image as `.npy`, atomically.
 pub fn write_npy_f32(path: &Path, width: u32, height: u32, data: &[f32]) -> Result<()> {
     check_len(data.len(), width, height)?;
-    crate::cli::write_atomic(path, &encode_npy_f32(&[height as usize, width as usize], data))
+    crate::files::write_atomic(path, &encode_npy_f32(&[height as usize, width as usize], data))
 }
 
 #[cfg(test)]
@@ -514,11 +470,7 @@ mod tests {
     #[test]
     fn npy_fortran_order_is_transposed() {
         // A 2x3 array [[1,2,3],[4,5,6]] stored column-major: 1 4 2 5 3 6.
-        let body: Vec<u8> = [1.0f64, 4.0, 2.0, 5.0, 3.0, 6.0].iter().flat_map(|v| v.to_le_bytes()).collect();
-        let mut bytes = encode_npy_raw("<f8", &[2, 3], &body);
-        let from = b"'fortran_order': False";
-        let at = bytes.windows(from.len()).position(|w| w == from).unwrap();
-        bytes[at..at + from.len()].copy_from_slice(b"'fortran_order': True ");
+        let bytes = encode_npy(&[2, 3], &[1.0f64, 4.0, 2.0, 5.0, 3.0, 6.0], npyz::Order::Fortran);
         let a = decode_npy(&bytes).unwrap();
         assert_eq!(a.data, NpyData::F64(vec![1.0, 2.0, 3.0, 4.0, 5.0, 6.0]));
     }
@@ -526,7 +478,13 @@ mod tests {
     #[test]
     fn npy_rejects_garbage() {
         assert!(decode_npy(b"hello").is_err());
-        assert!(decode_npy(&encode_npy_raw("<i8", &[1], &[0; 8])).is_err());
+        assert!(decode_npy(&encode_npy(&[1], &[0i64], npyz::Order::C)).is_err());
+        // A header that claims more data than the file holds.
+        let mut big = encode_npy_f32(&[1, 4], &[1.0; 4]);
+        let from = b"(1, 4)";
+        let at = big.windows(from.len()).position(|w| w == from).unwrap();
+        big[at..at + from.len()].copy_from_slice(b"(9, 9)");
+        assert!(decode_npy(&big).unwrap_err().contains("truncated"));
         let mut t = encode_npy_f32(&[4, 4], &[1.0; 16]);
         t.truncate(t.len() - 3);
         assert!(decode_npy(&t).is_err());

@@ -7,14 +7,15 @@
 //! from fully valid windows of a real depth map ([`find_valid_windows`]).
 
 use super::depth_io::DepthMap;
-use super::variogram::SplitMix64;
 use super::{BoxDepth, Method, RestoreOptions, restore_batch};
 use crate::error::Result;
+use crate::rng::SplitMix64;
 use image::{GrayImage, Luma};
 use serde::{Deserialize, Serialize};
 
 /// How pixels are hidden.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 #[serde(rename_all = "snake_case")]
 pub enum HideScheme {
     /// (1) A central vertical band.

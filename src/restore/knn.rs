@@ -446,7 +446,7 @@ impl PixelGrid {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::restore::variogram::SplitMix64;
+    use crate::rng::SplitMix64;
 
     fn brute(xs: &[f64], ys: &[f64], qx: f64, qy: f64, k: usize, r: Option<f64>) -> Vec<(f64, u32)> {
         let mut v: Vec<(f64, u32)> = (0..xs.len())

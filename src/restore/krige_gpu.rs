@@ -158,7 +158,8 @@ pub const F64_CHECK: u32 = 64;
 
 /// How many targets of a GPU batch the kernel handed back for an f64 solve (diagnostics and tests):
 /// runs [`restore_batch_gpu`]'s kernel alone and counts [`F64_CHECK`] flags.
-pub fn count_f64_checks(ctx: &GpuContext, boxes: &[BoxDepth], opts: &RestoreOptions) -> Result<usize> {
+#[cfg(test)]
+pub(crate) fn count_f64_checks(ctx: &GpuContext, boxes: &[BoxDepth], opts: &RestoreOptions) -> Result<usize> {
     let GpuBatch { k, vgs, points, targets, nbrs, .. } = gpu_inputs(boxes, opts)?;
     Ok(solve_on_gpu(ctx, k, &vgs, &points, &targets, &nbrs)?.iter().filter(|e| e.flags & F64_CHECK != 0).count())
 }
@@ -265,3 +266,7 @@ fn solve_on_gpu(
     let raw = read.into_iter().next().ok_or_else(|| Error::Gpu("no read-back".into()))?;
     Ok(bytemuck::pod_collect_to_vec(&raw))
 }
+
+#[cfg(test)]
+#[path = "krige_gpu_tests.rs"]
+mod tests;

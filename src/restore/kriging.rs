@@ -222,7 +222,23 @@ fn reduced_lanes<const L: usize>(
 ) -> [Option<Estimate>; L] {
     let n = nbs[0].len;
     debug_assert!(n >= 1 && nbs.iter().all(|nb| nb.len == n));
-    let m = n - 1;
+    fill_gamma(grid, nbs, g, ws, n);
+    reduce(ws, n);
+    let ok = factor_ldlt(ws, n - 1);
+    substitute(ws, n - 1);
+    combine(z, nbs, g, ws, n, ok)
+}
+
+/// Phase 1 of [`reduced_lanes`]: γ_ij / s into the lower triangle of `ws.a` (stride n) and the
+/// right-hand side γ(s − p_i) / s into `ws.b0`.
+#[inline(always)]
+fn fill_gamma<const L: usize>(
+    grid: &PointGrid,
+    nbs: [&Neighbours; L],
+    g: &GammaTable,
+    ws: &mut LaneWorkspace<L>,
+    n: usize,
+) {
     let a = &mut ws.a[..n * n];
     // γ_ij / s into the lower triangle (stride n) and the right-hand side γ(s − p_i) / s: four
     // pixel-scan lanes by AVX2 gathers from the pair table, else lane by lane.
@@ -284,6 +300,13 @@ fn reduced_lanes<const L: usize>(
             }
         }
     }
+}
+
+/// Phase 2: the reduced (n − 1)-square system M λ' = r, with λ_0 eliminated.
+#[inline(always)]
+fn reduce<const L: usize>(ws: &mut LaneWorkspace<L>, n: usize) {
+    let m = n - 1;
+    let a = &mut ws.a[..n * n];
     // M (stride m) overwrites the front of `a` row by row; row i of M only reads rows ≥ i + 1 of
     // Γ, which are still intact (γ_i0 is saved first: row i of M ends on Γ's entry (i, 0)).
     let b0 = ws.b0[0];
@@ -300,6 +323,12 @@ fn reduced_lanes<const L: usize>(
         let bi = ws.b0[i + 1];
         ws.x[i] = std::array::from_fn(|l| gi0[l] + b0[l] - bi[l]);
     }
+}
+
+/// Phase 3: LDLᵀ of M in place; per lane, whether every pivot was positive, finite and not too
+/// small against the largest.
+#[inline(always)]
+fn factor_ldlt<const L: usize>(ws: &mut LaneWorkspace<L>, m: usize) -> [bool; L] {
     // LDLᵀ, right-looking: each step's rank-1 update of the trailing triangle has no dependency chain.
     let a = &mut ws.a[..m * m];
     let mut ok = [true; L];
@@ -330,7 +359,13 @@ fn reduced_lanes<const L: usize>(
             ok[l] &= ws.d[k][l] >= PIVOT_RATIO * dmax[l];
         }
     }
-    // L y = r, D z = y, Lᵀ λ' = z (by rows of L: contiguous).
+    ok
+}
+
+/// Phase 4: L y = r, D z = y, Lᵀ λ' = z in `ws.x` (by rows of L: contiguous).
+#[inline(always)]
+fn substitute<const L: usize>(ws: &mut LaneWorkspace<L>, m: usize) {
+    let a = &ws.a[..m * m];
     let x = &mut ws.x[..m];
     for i in 0..m {
         let (done, rest) = x.split_at_mut(i);
@@ -348,6 +383,20 @@ fn reduced_lanes<const L: usize>(
         let (head, tail) = x.split_at_mut(i);
         rank1(head, &a[i * m..i * m + i], &tail[0], ws.avx2);
     }
+}
+
+/// Phase 5: estimate and variance of every lane from λ' (λ_0 = 1 − Σλ_i).
+#[inline(always)]
+fn combine<const L: usize>(
+    z: &[f64],
+    nbs: [&Neighbours; L],
+    g: &GammaTable,
+    ws: &mut LaneWorkspace<L>,
+    n: usize,
+    ok: [bool; L],
+) -> [Option<Estimate>; L] {
+    let x = &ws.x[..n - 1];
+    let b0 = ws.b0[0];
     // Estimate and variance, all lanes together (each lane's sums in the same order as alone).
     for (i, zi) in ws.zv[..n].iter_mut().enumerate() {
         *zi = std::array::from_fn(|l| z[nbs[l].idx[i] as usize]);
@@ -730,7 +779,7 @@ mod tests {
     #[test]
     fn reduced_form_agrees_with_the_lu_form() {
         // Pixel data with holes; every model: the fast path and LU give the same estimate and variance.
-        let mut rng = crate::restore::variogram::SplitMix64(11);
+        let mut rng = crate::rng::SplitMix64(11);
         let (mut xs, mut ys) = (vec![], vec![]);
         for y in 0..40 {
             for x in 0..40 {
@@ -782,7 +831,7 @@ mod tests {
         // The same targets through the pixel scan (pair table by offset codes) and through the
         // bucket search (coordinates): identical neighbours, so identical bits, in batches.
         use crate::restore::knn::PixelGrid;
-        let mut rng = crate::restore::variogram::SplitMix64(9);
+        let mut rng = crate::rng::SplitMix64(9);
         let (w, h) = (64u32, 48u32);
         let px: Vec<u32> =
             (0..w * h).filter(|&p| rng.next_f64() > 0.45 && (p % w) as f64 > 10.0 + (p / w) as f64 * 0.3).collect();
@@ -853,7 +902,7 @@ mod tests {
     #[test]
     fn lanes_give_the_bits_of_single_targets() {
         // Random points (some coincident, which take the LU path), targets in groups of LANES.
-        let mut rng = crate::restore::variogram::SplitMix64(5);
+        let mut rng = crate::rng::SplitMix64(5);
         let mut xs: Vec<f64> = (0..400).map(|_| (rng.next_f64() * 60.0).round()).collect();
         let mut ys: Vec<f64> = (0..400).map(|_| (rng.next_f64() * 60.0).round()).collect();
         xs.push(xs[0]);

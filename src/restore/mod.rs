@@ -20,7 +20,8 @@ pub mod baselines;
 pub mod depth_io;
 pub mod experiment;
 pub mod knn;
-pub mod krige_gpu;
+#[cfg(feature = "gpu")]
+pub(crate) mod krige_gpu;
 pub mod kriging;
 pub mod variogram;
 
@@ -36,7 +37,8 @@ use variogram::{EmpiricalOptions, ModelKind, Variogram, VariogramFit};
 pub use knn::MAX_K;
 
 /// The restoration method.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 #[serde(rename_all = "snake_case")]
 pub enum Method {
     /// Local ordinary kriging (the paper's method).
@@ -288,6 +290,7 @@ impl Prepared {
     /// The k nearest data points of the target pixel `t` (row-major index in the crop): the pixel
     /// scan when it is conclusive, else the bucket search (the same answer either way).
     #[inline]
+    #[cfg(any(feature = "gpu", test))]
     pub fn knn_target(&self, t: u32, k: usize, radius_px: Option<f64>, nb: &mut Neighbours) {
         self.knn_target_after(t, k, radius_px, nb, &mut ScanHint::default())
     }
@@ -320,25 +323,22 @@ impl Prepared {
 fn check_box(b: &BoxDepth, i: usize) -> Result<()> {
     let n = b.width as usize * b.height as usize;
     if b.width == 0 || b.height == 0 {
-        return Err(Error::invalid(format!("box {i}: empty crop {}x{}", b.width, b.height)));
+        return Err(Error::BadBox { index: i, reason: format!("empty crop {}x{}", b.width, b.height) });
     }
     if b.depth_mm.len() != n {
-        return Err(Error::invalid(format!(
-            "box {i}: {} depth values for a {}x{} crop",
+        return Err(Error::size_mismatch(
+            format!("box {i}: depth values of the {}x{} crop", b.width, b.height),
+            n,
             b.depth_mm.len(),
-            b.width,
-            b.height
-        )));
+        ));
     }
     for (name, m) in [("observed (I_O)", b.observed), ("region (I_C)", b.region)] {
         if m.dimensions() != (b.width, b.height) {
-            return Err(Error::invalid(format!(
-                "box {i}: {name} mask is {}x{} but the crop is {}x{}",
-                m.width(),
-                m.height(),
-                b.width,
-                b.height
-            )));
+            return Err(Error::size_mismatch(
+                format!("box {i}: {name} mask"),
+                format!("{}x{} (the crop)", b.width, b.height),
+                format!("{}x{}", m.width(), m.height()),
+            ));
         }
     }
     Ok(())
@@ -586,14 +586,20 @@ fn restore_boxes_cpu(boxes: &[BoxDepth], opts: &RestoreOptions) -> Vec<RestoredB
 }
 
 /// Whether [`restore_batch`] kriges on the GPU with these options (`Auto`: a hardware adapter
-/// exists and k is at most [`krige_gpu::GPU_MAX_K`]); baselines always run on the CPU.
+/// exists and k is at most 32, the GPU kernel's limit); baselines always run on the CPU.
 pub fn runs_on_gpu(opts: &RestoreOptions) -> bool {
-    opts.method == Method::Kriging
+    #[cfg(feature = "gpu")]
+    return opts.method == Method::Kriging
         && match opts.backend {
             Backend::Cpu => false,
             Backend::Gpu => true,
             Backend::Auto => opts.k <= krige_gpu::GPU_MAX_K && crate::gpu::GpuContext::shared_hardware().is_some(),
-        }
+        };
+    #[cfg(not(feature = "gpu"))]
+    {
+        let _ = opts;
+        false
+    }
 }
 
 /// Restores every box of a batch. Kriging runs on `opts.backend` (`Auto`: the GPU when an adapter
@@ -604,10 +610,15 @@ pub fn restore_batch(boxes: &[BoxDepth], opts: &RestoreOptions) -> Result<(Vec<R
     for (i, b) in boxes.iter().enumerate() {
         check_box(b, i)?;
     }
+    #[cfg(feature = "gpu")]
     if runs_on_gpu(opts) {
         let ctx = crate::gpu::GpuContext::shared()?;
         let out = krige_gpu::restore_batch_gpu(ctx, boxes, opts)?;
-        return Ok((out, BackendUsed { backend: "gpu".into(), adapter: ctx.adapter_name() }));
+        return Ok((out, BackendUsed::gpu(ctx.adapter_name())));
+    }
+    #[cfg(not(feature = "gpu"))]
+    if opts.method == Method::Kriging {
+        crate::backend::check_available(opts.backend)?;
     }
     Ok((restore_boxes_cpu(boxes, opts), BackendUsed::cpu()))
 }
@@ -625,7 +636,7 @@ mod tests {
         // Speckle, a wide hole and a strip without depth: every target's neighbours are the same
         // with the left neighbour's hint as without it.
         let (w, h) = (120u32, 90u32);
-        let mut rng = variogram::SplitMix64(21);
+        let mut rng = crate::rng::SplitMix64(21);
         let d: Vec<f32> = (0..w * h)
             .map(|i| {
                 let (x, y) = ((i % w) as f64, (i / w) as f64);

@@ -13,6 +13,7 @@
 //!
 //! γ(0) = 0 by definition (the nugget is the jump just after 0); the kriging matrix uses that.
 
+use crate::rng::SplitMix64;
 use serde::{Deserialize, Serialize};
 
 /// Spherical model: `psill` (mm²), `range` (px), `nugget` (mm²).
@@ -52,7 +53,8 @@ pub fn power(h: f64, scale: f64, exponent: f64, nugget: f64) -> f64 {
 }
 
 /// The family of a variogram model.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 #[serde(rename_all = "lowercase")]
 pub enum ModelKind {
     /// Spherical.
@@ -285,35 +287,6 @@ pub struct Empirical {
     pub max_lag_px: f64,
     /// Whether the pairs were sampled.
     pub sampled: bool,
-}
-
-/// SplitMix64, the deterministic generator used for pair sampling and synthetic data.
-#[derive(Debug, Clone)]
-pub struct SplitMix64(pub u64);
-
-impl SplitMix64 {
-    /// Next 64 random bits.
-    pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-        z ^ (z >> 31)
-    }
-    /// Uniform in [0, 1).
-    pub fn next_f64(&mut self) -> f64 {
-        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
-    }
-    /// Uniform integer in [0, n), n > 0.
-    pub fn below(&mut self, n: usize) -> usize {
-        ((self.next_u64() as u128 * n as u128) >> 64) as usize
-    }
-    /// Standard normal (Box–Muller).
-    pub fn normal(&mut self) -> f64 {
-        let u1 = 1.0 - self.next_f64();
-        let u2 = self.next_f64();
-        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
-    }
 }
 
 /// The empirical semivariogram of points (x, y in px; z in mm). Uses every pair when there are at

@@ -5,43 +5,21 @@
 pub mod components;
 pub mod convex_hull;
 pub mod crcb;
-pub mod gpu;
+#[cfg(feature = "gpu")]
+pub(crate) mod gpu;
 pub mod hole_fill;
 pub mod morphology;
 pub mod otsu;
 
 use crate::backend::{Backend, BackendUsed};
 use crate::error::{Error, Result};
+#[cfg(feature = "gpu")]
 use crate::gpu::GpuContext;
 use image::{GrayImage, RgbImage};
 use morphology::{Element, ElementShape, MorphOp};
 use serde::{Deserialize, Serialize};
 
-/// A detector box in frame pixels: top-left corner and size (may reach outside the frame).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct PixelBox {
-    /// Left edge, px.
-    pub x: f32,
-    /// Top edge, px.
-    pub y: f32,
-    /// Width, px.
-    pub w: f32,
-    /// Height, px.
-    pub h: f32,
-}
-
-/// A rectangle of whole pixels inside a frame: columns `x..x + w`, rows `y..y + h`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-pub struct CropRect {
-    /// First column, px.
-    pub x: u32,
-    /// First row, px.
-    pub y: u32,
-    /// Width, px.
-    pub w: u32,
-    /// Height, px.
-    pub h: u32,
-}
+pub use crate::rect::{CropRect, PixelBox};
 
 /// One morphological step of the chain.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -137,30 +115,9 @@ pub struct SegmentOutput {
     pub backend: BackendUsed,
 }
 
-/// The crop of `b` grown by `margin` on each side and clipped to a `fw` x `fh` frame. Boxes wholly
-/// outside the frame, of zero or non-finite size, or frames of zero size are errors naming the box.
+/// The crop of box `b` in a `fw` x `fh` frame (see [`CropRect::around`]).
 pub fn crop_rect(b: &PixelBox, margin: f32, fw: u32, fh: u32, index: usize) -> Result<CropRect> {
-    if fw == 0 || fh == 0 {
-        return Err(Error::invalid(format!("box {index}: the frame has zero size")));
-    }
-    if ![b.x, b.y, b.w, b.h, margin].iter().all(|v| v.is_finite()) || b.w <= 0.0 || b.h <= 0.0 || margin < 0.0 {
-        return Err(Error::invalid(format!(
-            "box {index} (x {}, y {}, w {}, h {}): size must be positive and finite, margin {margin} non-negative",
-            b.x, b.y, b.w, b.h
-        )));
-    }
-    let (mx, my) = (b.w * margin, b.h * margin);
-    let x0 = (b.x - mx).floor().max(0.0);
-    let y0 = (b.y - my).floor().max(0.0);
-    let x1 = (b.x + b.w + mx).ceil().min(fw as f32);
-    let y1 = (b.y + b.h + my).ceil().min(fh as f32);
-    if x1 <= x0 || y1 <= y0 || b.x >= fw as f32 || b.y >= fh as f32 || b.x + b.w <= 0.0 || b.y + b.h <= 0.0 {
-        return Err(Error::invalid(format!(
-            "box {index} (x {}, y {}, w {}, h {}) lies wholly outside the {fw}x{fh} frame",
-            b.x, b.y, b.w, b.h
-        )));
-    }
-    Ok(CropRect { x: x0 as u32, y: y0 as u32, w: (x1 - x0) as u32, h: (y1 - y0) as u32 })
+    CropRect::around(b, margin, fw, fh, index)
 }
 
 /// Copies the crop out of a frame.
@@ -188,6 +145,7 @@ pub fn elements_for(params: &SegmentParams, bw: u32, bh: u32) -> Result<Vec<Elem
 /// Runs the chain on every box, on the CPU or the GPU. Holds the GPU context so that a robot loop
 /// reuses pipelines and buffers from frame to frame.
 pub struct Segmenter {
+    #[cfg(feature = "gpu")]
     gpu: Option<&'static GpuContext>,
 }
 
@@ -195,42 +153,45 @@ impl Segmenter {
     /// Opens the backend: `Auto` takes the GPU when a hardware adapter exists, `Gpu` takes any adapter
     /// (software Vulkan included) and errors without one.
     pub fn new(backend: Backend) -> Result<Self> {
-        let gpu = match backend {
-            Backend::Cpu => None,
-            Backend::Gpu => Some(GpuContext::shared()?),
-            Backend::Auto => GpuContext::shared_hardware(),
-        };
-        Ok(Segmenter { gpu })
+        #[cfg(feature = "gpu")]
+        return Ok(Segmenter { gpu: crate::backend::gpu_context(backend)? });
+        #[cfg(not(feature = "gpu"))]
+        {
+            crate::backend::check_available(backend)?;
+            Ok(Segmenter {})
+        }
     }
 
     /// The backend this segmenter runs.
     pub fn backend(&self) -> BackendUsed {
-        match self.gpu {
-            Some(g) => BackendUsed { backend: "gpu".into(), adapter: g.adapter_name() },
-            None => BackendUsed::cpu(),
+        #[cfg(feature = "gpu")]
+        if let Some(g) = self.gpu {
+            return BackendUsed::gpu(g.adapter_name());
         }
+        BackendUsed::cpu()
     }
 
     /// Segments every box of the batch. An empty batch gives an empty result.
     pub fn run(&self, frames: &[&RgbImage], boxes: &[BoxItem], params: &SegmentParams) -> Result<SegmentOutput> {
         let plan = plan_batch(frames, boxes, params)?;
-        let out = match self.gpu {
-            Some(g) => gpu::segment_gpu(g, frames, &plan, params)?,
-            // Boxes are independent: all cores, largest first.
-            None => crate::par::map_by_cost(
-                plan.len(),
-                0,
-                |i| plan[i].crop.w as usize * plan[i].crop.h as usize,
-                |i| segment_box_cpu(frames[plan[i].frame], &plan[i], params),
-            ),
-        };
+        #[cfg(feature = "gpu")]
+        if let Some(g) = self.gpu {
+            return Ok(SegmentOutput { boxes: gpu::segment_gpu(g, frames, &plan, params)?, backend: self.backend() });
+        }
+        // Boxes are independent: all cores, largest first.
+        let out = crate::par::map_by_cost(
+            plan.len(),
+            0,
+            |i| plan[i].crop.w as usize * plan[i].crop.h as usize,
+            |i| segment_box_cpu(frames[plan[i].frame], &plan[i], params),
+        );
         Ok(SegmentOutput { boxes: out, backend: self.backend() })
     }
 }
 
 /// One box with its crop and elements, validated.
 #[derive(Debug, Clone)]
-pub struct PlannedBox {
+pub(crate) struct PlannedBox {
     /// Frame index.
     pub frame: usize,
     /// The detector box.
@@ -242,7 +203,7 @@ pub struct PlannedBox {
 }
 
 /// Validates the batch and computes crops and elements.
-pub fn plan_batch(frames: &[&RgbImage], boxes: &[BoxItem], params: &SegmentParams) -> Result<Vec<PlannedBox>> {
+pub(crate) fn plan_batch(frames: &[&RgbImage], boxes: &[BoxItem], params: &SegmentParams) -> Result<Vec<PlannedBox>> {
     if !params.margin.is_finite() || params.margin < 0.0 || params.margin > 10.0 {
         return Err(Error::invalid(format!("margin {} must be in 0..=10", params.margin)));
     }
@@ -266,7 +227,7 @@ pub fn plan_batch(frames: &[&RgbImage], boxes: &[BoxItem], params: &SegmentParam
 }
 
 /// The whole chain on one box, on the CPU.
-pub fn segment_box_cpu(frame: &RgbImage, p: &PlannedBox, params: &SegmentParams) -> BoxSegmentation {
+pub(crate) fn segment_box_cpu(frame: &RgbImage, p: &PlannedBox, params: &SegmentParams) -> BoxSegmentation {
     let rgb = crop_rgb(frame, &p.crop);
     let m = crcb::crcb_from_rgb(&rgb);
     let t = otsu::otsu_threshold(&otsu::histogram(&m, None));
@@ -288,7 +249,7 @@ pub fn segment_box_cpu(frame: &RgbImage, p: &PlannedBox, params: &SegmentParams)
 }
 
 /// Assembles a [`BoxSegmentation`], counting the areas.
-pub fn finish(
+pub(crate) fn finish(
     p: &PlannedBox,
     t: u8,
     m: GrayImage,

@@ -13,7 +13,8 @@ use image::GrayImage;
 use serde::{Deserialize, Serialize};
 
 /// Shape of a structuring element (OpenCV `MORPH_RECT`, `MORPH_CROSS`, `MORPH_ELLIPSE`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 #[serde(rename_all = "lowercase")]
 pub enum ElementShape {
     /// All ones.
@@ -25,7 +26,8 @@ pub enum ElementShape {
 }
 
 /// A morphological operation (OpenCV `MORPH_ERODE`, `MORPH_DILATE`, `MORPH_OPEN`, `MORPH_CLOSE`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 #[serde(rename_all = "lowercase")]
 pub enum MorphOp {
     /// Minimum over the element.

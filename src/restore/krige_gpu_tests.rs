@@ -1,9 +1,10 @@
-//! GPU kriging (`shaders/krige.wgsl`, one dispatch for the whole batch) against the CPU reference:
+//! Unit tests of the GPU kriging (`shaders/krige.wgsl`, one dispatch for the whole batch) against the CPU reference:
 //! max abs difference ≤ 0.05 mm for depth in 300..1500 mm, and the same flagged pixels.
 
-use citrus_loc::restore::krige_gpu::{count_f64_checks, restore_batch_gpu};
-use citrus_loc::restore::variogram::{ModelKind, SplitMix64, Variogram};
-use citrus_loc::restore::{BoxDepth, RestoreOptions, VariogramChoice, restore_box_cpu};
+use super::{count_f64_checks, restore_batch_gpu};
+use crate::restore::variogram::{ModelKind, Variogram};
+use crate::restore::{BoxDepth, RestoreOptions, VariogramChoice, restore_box_cpu};
+use crate::rng::SplitMix64;
 use image::{GrayImage, Luma};
 
 struct Fruit {
@@ -49,7 +50,7 @@ fn fruit(rng: &mut SplitMix64) -> Fruit {
 
 /// Compares the paths; returns (targets, targets the kernel handed back for an f64 solve).
 fn compare(test: &str, opts: &RestoreOptions, n_boxes: usize, seed: u64) -> (usize, usize) {
-    let Some(ctx) = citrus_loc::gpu::test_context(test) else {
+    let Some(ctx) = crate::gpu::test_context(test) else {
         return (0, 0);
     };
     let mut rng = SplitMix64(seed);

@@ -1,0 +1,63 @@
+//! Support shared by the integration tests and benches: the real data of `../shared/data`, the GPU
+//! (SKIP or fail), and fixed seeds for randomised tests.
+#![allow(dead_code)]
+
+use std::path::PathBuf;
+
+/// Environment variable that turns a missing data set from a SKIP into a failure (CI sets it).
+pub const REQUIRE_DATA_ENV: &str = "CITRUS_REQUIRE_DATA";
+/// Environment variable that turns "no adapter" from a SKIP into a test failure (CI sets it).
+pub const REQUIRE_GPU_ENV: &str = "CITRUS_REQUIRE_GPU";
+/// Environment variable that overrides the fixed seed of every randomised test.
+pub const SEED_ENV: &str = "CITRUS_TEST_SEED";
+
+/// The folder of the shared data: `$CITRUS_DATA`, else `../shared/data` beside the crate.
+pub fn data_root() -> PathBuf {
+    match std::env::var_os("CITRUS_DATA") {
+        Some(p) => PathBuf::from(p),
+        None => PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..").join("shared").join("data"),
+    }
+}
+
+/// The path of `rel` under the shared data, or `None` after printing `SKIP <test>: ...` when it is
+/// absent; panics instead when `CITRUS_REQUIRE_DATA` is set.
+pub fn shared_data(test: &str, rel: &str) -> Option<PathBuf> {
+    let p = data_root().join(rel);
+    if p.exists() {
+        return Some(p);
+    }
+    if std::env::var_os(REQUIRE_DATA_ENV).is_some() {
+        panic!("{test}: {REQUIRE_DATA_ENV} is set but {} is missing", p.display());
+    }
+    println!("SKIP {test}: {} is absent", p.display());
+    None
+}
+
+/// Whether the GPU backend can run for a test: true (and prints the adapter), or prints SKIP and
+/// returns false; panics instead of skipping when `CITRUS_REQUIRE_GPU` is set (CI).
+pub fn gpu_available(test: &str) -> bool {
+    match citrus_loc::segment::Segmenter::new(citrus_loc::Backend::Gpu) {
+        Ok(s) => {
+            println!("{test}: GPU adapter {}", s.backend().adapter);
+            true
+        }
+        Err(e) => {
+            if std::env::var_os(REQUIRE_GPU_ENV).is_some() {
+                panic!("{test}: {REQUIRE_GPU_ENV} is set but no GPU: {e}");
+            }
+            println!("SKIP {test}: no GPU adapter ({e})");
+            false
+        }
+    }
+}
+
+/// The seed of a randomised test: `default`, or `$CITRUS_TEST_SEED`. Printed, so that a failing
+/// test's output names the seed to rerun it with.
+pub fn seed(test: &str, default: u64) -> u64 {
+    let s = match std::env::var(SEED_ENV) {
+        Ok(v) => v.trim().parse().unwrap_or_else(|_| panic!("{SEED_ENV}={v:?} is not an unsigned integer")),
+        Err(_) => default,
+    };
+    println!("{test}: seed {s} (set {SEED_ENV} to change it)");
+    s
+}
