@@ -1,4 +1,4 @@
-//! 3D localization of one fruit, Algorithm 1 of Hou et al. (2022) as `DESIGN.md` specifies it.
+//! 3D localization of one fruit, Algorithm 1 of Hou et al. (2022) as `docs/architecture.md` specifies it.
 //!
 //! Input: the convex-hull mask I_C of a crop, the crop's rectangle in the frame, the restored depth of the
 //! crop (mm, missing = NaN, 0 or negative), the detector's box and the camera. Output: the extreme pixels

@@ -1,5 +1,5 @@
 //! Depth maps in and out: 16-bit PNG in millimetres, 32-bit float TIFF and NumPy `.npy` (f32, f64 or
-//! u16), with explicit units and scale, and the validity rule of DESIGN.md ("Depth validity").
+//! u16), with explicit units and scale, and the validity rule of `docs/architecture.md` ("Depth validity").
 //!
 //! Internally depth is `f32` millimetres, row-major, with `NaN` for every missing pixel. A raw value
 //! `r` becomes `r * scale * unit` mm (`unit` = 1 for mm, 1000 for m). Missing: raw 0, NaN, ±inf, raw
@@ -281,7 +281,7 @@ fn check_len(len: usize, width: u32, height: u32) -> Result<()> {
     Ok(())
 }
 
-/// Checks that a depth map and an RGB frame have the same size (DESIGN.md: depth is aligned to colour).
+/// Checks that a depth map and an RGB frame have the same size (`docs/architecture.md`: depth is aligned to colour).
 pub fn check_same_size(depth_wh: (u32, u32), rgb_wh: (u32, u32)) -> Result<()> {
     if depth_wh != rgb_wh {
         return Err(Error::invalid(format!(

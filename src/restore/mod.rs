@@ -1,5 +1,5 @@
 //! Depth restoration inside each fruit region: the stereo depth lost on the fruit is restored by local
-//! ordinary kriging (DESIGN.md, "Kriging"), or by one of the baselines.
+//! ordinary kriging (`docs/architecture.md`, "Kriging"), or by one of the baselines.
 //!
 //! Per box: I_V = pixels of I_O (observed region) with valid depth within `outlier_mm` of the
 //! region's median; I_in = pixels of I_C (region) that are not in I_V. Every pixel of I_in gets an
