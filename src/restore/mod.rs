@@ -93,7 +93,7 @@ pub enum VariogramChoice {
 }
 
 impl Default for VariogramChoice {
-    /// Fit the spherical model (the README, *Variogram*, says why).
+    /// Fit the spherical model (`docs/restoration.md`, *Variogram*, says why).
     fn default() -> Self {
         VariogramChoice::Fit(ModelKind::Spherical)
     }
