@@ -126,6 +126,21 @@ impl CameraIntrinsics {
     /// Loads and validates a camera file, the format chosen by [`CameraFormat::guess`]. `frame_size`
     /// (`(width, height)` px) is required for ZED files (it picks the section) and, when given, must equal
     /// the camera's image size. Errors name the file.
+    ///
+    /// ```
+    /// use citrus_loc::camera::CameraIntrinsics;
+    /// let dir = std::env::temp_dir().join(format!("citrus-camera-doc-{}", std::process::id()));
+    /// std::fs::create_dir_all(&dir)?;
+    /// // A ROS CameraInfo YAML (camera_calibration's format).
+    /// let path = dir.join("left.yaml");
+    /// std::fs::write(&path, "image_width: 1280\nimage_height: 720\ncamera_matrix:\n  rows: 3\n  cols: 3\n  data: [910.0, 0.0, 640.5, 0.0, 910.0, 360.5, 0.0, 0.0, 1.0]\n")?;
+    /// let cam = CameraIntrinsics::load(&path, Some((1280, 720)))?;
+    /// assert_eq!((cam.fx_px, cam.cx_px, cam.width), (910.0, 640.5, 1280));
+    /// // The frame size must match the camera's.
+    /// assert!(CameraIntrinsics::load(&path, Some((640, 480))).is_err());
+    /// # std::fs::remove_dir_all(&dir)?;
+    /// # Ok::<(), Box<dyn std::error::Error>>(())
+    /// ```
     pub fn load(path: &Path, frame_size: Option<(u32, u32)>) -> Result<Self> {
         let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
         let format = CameraFormat::guess(path, &text);

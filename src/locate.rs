@@ -301,6 +301,30 @@ pub fn extremes(hull: &GrayImage) -> Option<[(u32, u32); 4]> {
 
 /// Algorithm 1 for one fruit. Errors only on inconsistent input (sizes that disagree, a crop outside the
 /// camera's image); missing depth gives a [`Location`] with flags instead.
+///
+/// ```
+/// use citrus_loc::camera::CameraIntrinsics;
+/// use citrus_loc::locate::{CropRect, LocateInput, PixelBox, locate};
+///
+/// let cam = CameraIntrinsics { fx_px: 1000.0, fy_px: 1000.0, cx_px: 320.0, cy_px: 240.0, width: 640, height: 480 };
+/// // I_C: a 41 px wide disc in a 60x60 crop at (290, 210), its surface 1 m away.
+/// let hull = image::GrayImage::from_fn(60, 60, |x, y| {
+///     let (dx, dy) = (x as i32 - 30, y as i32 - 30);
+///     image::Luma([if dx * dx + dy * dy <= 400 { 255 } else { 0 }])
+/// });
+/// let depth = vec![1000.0f32; 60 * 60];
+/// let input = LocateInput {
+///     hull: &hull,
+///     crop: CropRect { x: 290, y: 210, w: 60, h: 60 },
+///     depth_mm: &depth,
+///     box_px: PixelBox { x: 299.0, y: 219.0, w: 42.0, h: 42.0 },
+/// };
+/// let loc = locate(&input, &cam, &Default::default())?;
+/// // 41 px at 1000 mm with fx = 1000 px: d_x = 41 mm between the outer edges.
+/// assert!((loc.dx_mm.unwrap() - 41.0).abs() < 1e-9);
+/// assert!((loc.distance_mm.unwrap() - 1000.0).abs() < 1.0);
+/// # Ok::<(), citrus_loc::Error>(())
+/// ```
 pub fn locate(input: &LocateInput<'_>, camera: &CameraIntrinsics, options: &LocateOptions) -> Result<Location> {
     let crop = input.crop;
     let (w, h) = input.hull.dimensions();

@@ -175,6 +175,30 @@ pub struct FrameOutput {
 }
 
 /// The chain, holding its backends.
+///
+/// ```
+/// use citrus_loc::camera::CameraIntrinsics;
+/// use citrus_loc::detect::ColourProposals;
+/// use citrus_loc::pipeline::{FrameInput, Pipeline, PipelineOptions};
+/// use citrus_loc::synth::{SceneConfig, generate};
+///
+/// // A generated 640x480 orchard frame with exact truth; use your own RGB, depth (mm) and camera.
+/// let camera = CameraIntrinsics { fx_px: 530.0, fy_px: 530.0, cx_px: 320.0, cy_px: 240.0, width: 640, height: 480 };
+/// let scene = generate(&SceneConfig { n_fruit: 2, diameter_px: (70.0, 90.0), n_leaves: 4, camera, ..Default::default() })?;
+/// let boxes = ColourProposals::default().detect(&scene.rgb)?;
+/// let pipeline = Pipeline::new(PipelineOptions::default())?; // keep it: device, pipelines, buffers
+/// let out = pipeline.run_frame(&FrameInput {
+///     rgb: &scene.rgb,
+///     depth_mm: &scene.depth_mm,
+///     camera: &scene.camera,
+///     detections: &boxes,
+/// })?;
+/// assert!(!out.record.fruits.is_empty());
+/// for f in &out.record.fruits {
+///     println!("fruit {}: d {:?} mm, d_x {:?} mm", f.index, f.location.distance_mm, f.location.dx_mm);
+/// }
+/// # Ok::<(), citrus_loc::Error>(())
+/// ```
 pub struct Pipeline {
     segmenter: Segmenter,
     options: PipelineOptions,

@@ -27,7 +27,7 @@ fn cpu_kriging_matches_pykrige() {
             let k = case["k"].as_u64().expect("k") as usize;
             let (qx, qy) = (floats(&case["qx"]), floats(&case["qy"]));
             let (wz, ws) = (floats(&case["z"]), floats(&case["sigmasq"]));
-            let got = krige_points(&x, &y, &z, &qx, &qy, &v, &LocalOptions { k, radius_px: None });
+            let got = krige_points(&x, &y, &z, &qx, &qy, &v, &LocalOptions { k, radius_px: None }).expect("kriging");
             let mut worst = (0.0f64, 0.0f64);
             for (i, e) in got.iter().enumerate() {
                 assert_eq!(e.flags, ESTIMATED, "{} {model} k={k} query {i}", set["name"]);

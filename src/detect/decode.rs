@@ -1,4 +1,6 @@
 //! Decoding of the three YOLO output layouts into scored boxes in model-input pixels.
+// Only the ONNX detector decodes and suppresses boxes.
+#![cfg_attr(not(feature = "onnx"), allow(dead_code))]
 
 use super::nms::ScoredBox;
 

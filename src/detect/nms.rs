@@ -1,4 +1,6 @@
 //! Greedy non-maximum suppression, class-aware or not.
+// Only the ONNX detector decodes and suppresses boxes.
+#![cfg_attr(not(feature = "onnx"), allow(dead_code))]
 
 /// NMS's working form of a box: corners in pixels (`x1 <= x2`, `y1 <= y2`) as the decoders give
 /// them, a score and a class.

@@ -149,10 +149,6 @@ impl PointGrid {
         self.xs.len()
     }
 
-    /// Whether there are no points.
-    pub fn is_empty(&self) -> bool {
-        self.xs.is_empty()
-    }
 
     /// x of point `i` (px).
     #[inline]
@@ -323,7 +319,7 @@ impl PixelGrid {
     /// The `k` (1..=[`MAX_K`]) nearest points of pixel (x, y) within `radius_px` (inclusive) if
     /// given. Returns false, with `out` unspecified, when the answer may lie beyond
     /// [`PIXEL_SCAN_RADIUS`] (then ask [`PointGrid::knn`]).
-    #[inline]
+    #[cfg(test)]
     pub fn knn(&self, x: usize, y: usize, k: usize, radius_px: Option<f64>, out: &mut Neighbours) -> bool {
         self.knn_from(x, y, k, radius_px, 0, out)
     }

@@ -17,7 +17,7 @@
 //! is solved by LU with partial pivoting, which decides regularisation as described below. Both
 //! run in a fixed-size workspace:
 //! no allocation per target. γ is divided by [`Variogram::normaliser`] first (and tabulated by squared
-//! distance for pixel grids, [`GammaTable`]) (the weights do not change;
+//! distance for pixel grids) (the weights do not change;
 //! the variance is scaled back). Values are centred on the box's mean before they are combined.
 //!
 //! An ill-conditioned LU system (smallest pivot under [`PIVOT_RATIO`] times the largest) is regularised:
@@ -66,7 +66,7 @@ pub struct Estimate {
 }
 
 /// Reusable workspace of one kriging solve (about 70 KB, allocated once per call, not per target).
-pub struct Workspace {
+pub(crate) struct Workspace {
     a: Vec<f64>,
     rhs: Vec<f64>,
     x: Vec<f64>,
@@ -82,7 +82,7 @@ impl Default for Workspace {
 }
 
 /// Targets solved together by [`krige_lanes`], one per vector lane.
-pub const LANES: usize = 4;
+pub(crate) const LANES: usize = 4;
 
 /// `rows[j] −= li · w[j]` lane by lane (a multiply, then a subtraction: the same bits on every
 /// path). With `avx2` (only set where the CPU has it) and four lanes, one 256-bit operation each.
@@ -172,7 +172,7 @@ fn offsets_usable(nb: &Neighbours) -> bool {
 }
 
 /// Workspace of the reduced solve of `L` targets at once (lane-interleaved, allocated once).
-pub struct LaneWorkspace<const L: usize> {
+pub(crate) struct LaneWorkspace<const L: usize> {
     /// Offset codes of the lanes' neighbours, lane-interleaved (the AVX2 gather path).
     offs: Vec<[i32; L]>,
     /// Whether 256-bit operations may be used (set by [`krige_many`] after detecting AVX2).
@@ -429,7 +429,7 @@ fn combine<const L: usize>(
 
 /// Workspace of [`krige_many`].
 #[derive(Default)]
-pub struct BatchWorkspace {
+pub(crate) struct BatchWorkspace {
     one: Workspace,
     lanes: LaneWorkspace<LANES>,
 }
@@ -438,7 +438,7 @@ pub struct BatchWorkspace {
 /// targets with equal neighbour counts are solved together. On x86-64 with AVX2 the same code is
 /// compiled for 256-bit vectors too; Rust never fuses a multiply and an add on its own, so every
 /// estimate has the bits of [`krige_one`] on that target alone, on any CPU.
-pub fn krige_many(
+pub(crate) fn krige_many(
     grid: &PointGrid,
     z: &[f64],
     nbs: &[Neighbours],
@@ -492,7 +492,7 @@ fn krige_many_plain(args: &Many, ws: &mut BatchWorkspace, out: &mut [Estimate]) 
 /// Kriges [`LANES`] targets at once; each lane's neighbours must have the same count. Every
 /// estimate has the same bits as [`krige_one`] on that target alone.
 #[inline(always)]
-pub fn krige_lanes(
+pub(crate) fn krige_lanes(
     grid: &PointGrid,
     z: &[f64],
     nbs: [&Neighbours; LANES],
@@ -591,7 +591,7 @@ fn lu_solve_any(a: &mut [f64], m: usize, rhs: &mut [f64], x: &mut [f64]) -> bool
 /// γ(h) / s as a function of the squared distance h² (px²), tabulated for the integer squared
 /// distances of pixel grids (the same expression, so the same bits, as computing it directly).
 #[derive(Debug, Clone)]
-pub struct GammaTable {
+pub(crate) struct GammaTable {
     v: Variogram,
     s: f64,
     inv_s: f64,
@@ -630,15 +630,11 @@ impl GammaTable {
         if i < self.lut.len() && i as f64 == d2 { self.lut[i] } else { self.v.gamma(d2.sqrt()) * self.inv_s }
     }
 
-    /// The normaliser s (mm²).
-    pub fn normaliser(&self) -> f64 {
-        self.s
-    }
 }
 
 /// Kriges one target from its neighbours `nb` in `grid`, with values `z` (centred, mm) indexed
 /// like the grid's points, and the model's table `g`.
-pub fn krige_one(grid: &PointGrid, z: &[f64], nb: &Neighbours, g: &GammaTable, ws: &mut Workspace) -> Estimate {
+pub(crate) fn krige_one(grid: &PointGrid, z: &[f64], nb: &Neighbours, g: &GammaTable, ws: &mut Workspace) -> Estimate {
     let n = nb.len;
     if n == 0 {
         return Estimate { value: f64::NAN, variance: f64::NAN, neighbours: 0, flags: NO_NEIGHBOURS };
@@ -721,6 +717,18 @@ impl Default for LocalOptions {
 
 /// Ordinary kriging of arbitrary points: data (x, y in px; z in mm), targets (x, y in px). Each
 /// target uses its `k` nearest data points (ties by data index). Values are centred on the data mean.
+/// Errors when the data or target arrays differ in length, a value is not finite, `k` is outside
+/// `1..=MAX_K` or the variogram is invalid.
+///
+/// ```
+/// use citrus_loc::restore::kriging::{LocalOptions, krige_points};
+/// use citrus_loc::restore::variogram::Variogram;
+/// let (x, y, z) = ([0.0, 1.0, 0.0, 1.0], [0.0, 0.0, 1.0, 1.0], [10.0, 12.0, 14.0, 16.0]);
+/// let v = Variogram::Linear { slope: 1.0, nugget: 0.0 };
+/// let e = krige_points(&x, &y, &z, &[0.5], &[0.5], &v, &LocalOptions { k: 4, radius_px: None })?;
+/// assert!((e[0].value - 13.0).abs() < 1e-9); // the centre of a plane
+/// # Ok::<(), citrus_loc::Error>(())
+/// ```
 pub fn krige_points(
     data_x: &[f64],
     data_y: &[f64],
@@ -729,15 +737,42 @@ pub fn krige_points(
     query_y: &[f64],
     v: &Variogram,
     opts: &LocalOptions,
-) -> Vec<Estimate> {
-    let n = data_x.len().min(data_y.len()).min(data_z.len());
+) -> crate::Result<Vec<Estimate>> {
+    use crate::Error;
+    if data_x.len() != data_y.len() || data_x.len() != data_z.len() {
+        return Err(Error::size_mismatch(
+            "krige_points: data_y and data_z",
+            format!("{} values (data_x)", data_x.len()),
+            format!("{} and {}", data_y.len(), data_z.len()),
+        ));
+    }
+    if query_x.len() != query_y.len() {
+        return Err(Error::size_mismatch("krige_points: query_y", query_x.len(), query_y.len()));
+    }
+    if opts.k == 0 || opts.k > MAX_K {
+        return Err(Error::invalid(format!("krige_points: k = {} must lie in 1..={MAX_K}", opts.k)));
+    }
+    if let Some(r) = opts.radius_px
+        && !(r.is_finite() && r > 0.0)
+    {
+        return Err(Error::invalid(format!("krige_points: radius_px = {r} must be positive and finite")));
+    }
+    for (name, a) in [("data_x", data_x), ("data_y", data_y), ("data_z", data_z), ("query_x", query_x), ("query_y", query_y)]
+    {
+        if let Some(i) = a.iter().position(|v| !v.is_finite()) {
+            return Err(Error::invalid(format!("krige_points: {name}[{i}] = {} is not finite", a[i])));
+        }
+    }
+    Variogram::from_params(v.kind(), &v.params())
+        .map_err(|e| Error::invalid(format!("krige_points: variogram {v:?}: {e}")))?;
+    let n = data_x.len();
     let grid = PointGrid::new(data_x[..n].to_vec(), data_y[..n].to_vec());
     let centre = if n > 0 { data_z[..n].iter().sum::<f64>() / n as f64 } else { 0.0 };
     let zc: Vec<f64> = data_z[..n].iter().map(|z| z - centre).collect();
     let mut ws = Workspace::default();
     let mut nb = Neighbours::default();
     let g = GammaTable::new(v, 4096);
-    query_x
+    Ok(query_x
         .iter()
         .zip(query_y)
         .map(|(&qx, &qy)| {
@@ -746,7 +781,7 @@ pub fn krige_points(
             e.value += centre;
             e
         })
-        .collect()
+        .collect())
 }
 
 #[cfg(test)]
@@ -768,7 +803,7 @@ mod tests {
         }
         let zs = vec![812.5; xs.len()];
         let v = Variogram::Exponential { psill: 20.0, range: 10.0, nugget: 0.5 };
-        let out = krige_points(&xs, &ys, &zs, &[4.0, 5.0], &[4.0, 7.0], &v, &LocalOptions::default());
+        let out = krige_points(&xs, &ys, &zs, &[4.0, 5.0], &[4.0, 7.0], &v, &LocalOptions::default()).unwrap();
         for e in &out {
             assert!((e.value - 812.5).abs() < 1e-9, "{e:?}");
             assert!(e.variance > 0.0);
@@ -939,7 +974,7 @@ mod tests {
         let ys = [0.0, 0.0, 0.0, 0.0];
         let zs = [1.0, 3.0, 2.0, 2.0];
         let v = Variogram::Linear { slope: 1.0, nugget: 0.0 };
-        let e = krige_points(&xs, &ys, &zs, &[0.5], &[1.0], &v, &LocalOptions::default())[0];
+        let e = krige_points(&xs, &ys, &zs, &[0.5], &[1.0], &v, &LocalOptions::default()).unwrap()[0];
         assert!(e.value.is_finite() && e.variance.is_finite());
         assert!(e.flags & REGULARISED != 0, "{e:?}");
     }
@@ -954,11 +989,19 @@ mod tests {
             &[0.0],
             &Variogram::fallback(),
             &LocalOptions { k: 4, radius_px: Some(3.0) },
-        )[0];
+        )
+        .unwrap()[0];
         assert_eq!(e.flags, NO_NEIGHBOURS);
         assert!(e.value.is_nan());
         let one =
-            krige_points(&[0.0], &[0.0], &[5.0], &[10.0], &[0.0], &Variogram::fallback(), &LocalOptions::default());
+            krige_points(&[0.0], &[0.0], &[5.0], &[10.0], &[0.0], &Variogram::fallback(), &LocalOptions::default())
+                .unwrap();
         assert_eq!(one[0].value, 5.0);
+        // Bad arguments are errors, not panics.
+        let fb = Variogram::fallback();
+        assert!(krige_points(&[0.0], &[0.0, 1.0], &[5.0], &[1.0], &[1.0], &fb, &LocalOptions::default()).is_err());
+        assert!(krige_points(&[0.0], &[0.0], &[f64::NAN], &[1.0], &[1.0], &fb, &LocalOptions::default()).is_err());
+        let k0 = LocalOptions { k: 0, radius_px: None };
+        assert!(krige_points(&[0.0], &[0.0], &[5.0], &[1.0], &[1.0], &fb, &k0).is_err());
     }
 }

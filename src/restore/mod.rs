@@ -7,19 +7,27 @@
 //! their depth; pixels outside I_C and I_V are `NaN`. [`restore_batch`] runs every box of a batch on
 //! the backend chosen, the GPU solving all the systems of all boxes in one dispatch.
 //!
-//! ```no_run
+//! ```
 //! use citrus_loc::restore::{BoxDepth, RestoreOptions, restore_batch};
-//! # fn f(depth: &[f32], io: &image::GrayImage, ic: &image::GrayImage) -> citrus_loc::Result<()> {
-//! let boxes = [BoxDepth { width: io.width(), height: io.height(), depth_mm: depth, observed: io, region: ic }];
+//! // A 24x20 crop: a fruit surface 800 mm away, its middle band lost by the stereo camera.
+//! let (w, h) = (24u32, 20u32);
+//! let region = image::GrayImage::from_pixel(w, h, image::Luma([255])); // I_C
+//! let observed = region.clone(); // I_O
+//! let depth: Vec<f32> = (0..w * h)
+//!     .map(|i| if (8..14).contains(&(i % w)) { f32::NAN } else { 800.0 + (i % w) as f32 * 0.5 })
+//!     .collect();
+//! let boxes = [BoxDepth { width: w, height: h, depth_mm: &depth, observed: &observed, region: &region }];
 //! let (restored, backend) = restore_batch(&boxes, &RestoreOptions::default())?;
+//! assert_eq!(restored[0].counts.restored_px, 6 * 20);
+//! assert!(restored[0].depth_mm.iter().all(|d| (795.0..815.0).contains(d)));
 //! println!("{} px restored on {backend}", restored[0].counts.restored_px);
-//! # Ok(()) }
+//! # Ok::<(), citrus_loc::Error>(())
 //! ```
 
 pub mod baselines;
 pub mod depth_io;
 pub mod experiment;
-pub mod knn;
+pub(crate) mod knn;
 #[cfg(feature = "gpu")]
 pub(crate) mod krige_gpu;
 pub mod kriging;

@@ -144,6 +144,23 @@ pub fn elements_for(params: &SegmentParams, bw: u32, bh: u32) -> Result<Vec<Elem
 
 /// Runs the chain on every box, on the CPU or the GPU. Holds the GPU context so that a robot loop
 /// reuses pipelines and buffers from frame to frame.
+///
+/// ```
+/// use citrus_loc::Backend;
+/// use citrus_loc::segment::{BoxItem, PixelBox, SegmentParams, Segmenter};
+///
+/// // An orange disc of radius 12 px on green leaves.
+/// let frame = image::RgbImage::from_fn(64, 48, |x, y| {
+///     let (dx, dy) = (x as i32 - 30, y as i32 - 22);
+///     if dx * dx + dy * dy <= 144 { image::Rgb([240, 130, 20]) } else { image::Rgb([40, 120, 40]) }
+/// });
+/// let boxes = [BoxItem { frame: 0, bbox: PixelBox { x: 16.0, y: 8.0, w: 28.0, h: 28.0 } }];
+/// let seg = Segmenter::new(Backend::Cpu)?.run(&[&frame], &boxes, &SegmentParams::default())?;
+/// let fruit = &seg.boxes[0];
+/// assert!(fruit.region_area > 400 && fruit.hull_area >= fruit.region_area);
+/// println!("Otsu t = {}, I_C {} px, crop {:?}", fruit.t, fruit.hull_area, fruit.crop);
+/// # Ok::<(), citrus_loc::Error>(())
+/// ```
 pub struct Segmenter {
     #[cfg(feature = "gpu")]
     gpu: Option<&'static GpuContext>,
