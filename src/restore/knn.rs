@@ -149,7 +149,6 @@ impl PointGrid {
         self.xs.len()
     }
 
-
     /// x of point `i` (px).
     #[inline]
     pub fn x(&self, i: u32) -> f64 {

@@ -629,7 +629,6 @@ impl GammaTable {
         let i = d2 as usize;
         if i < self.lut.len() && i as f64 == d2 { self.lut[i] } else { self.v.gamma(d2.sqrt()) * self.inv_s }
     }
-
 }
 
 /// Kriges one target from its neighbours `nb` in `grid`, with values `z` (centred, mm) indexed
@@ -757,7 +756,8 @@ pub fn krige_points(
     {
         return Err(Error::invalid(format!("krige_points: radius_px = {r} must be positive and finite")));
     }
-    for (name, a) in [("data_x", data_x), ("data_y", data_y), ("data_z", data_z), ("query_x", query_x), ("query_y", query_y)]
+    for (name, a) in
+        [("data_x", data_x), ("data_y", data_y), ("data_z", data_z), ("query_x", query_x), ("query_y", query_y)]
     {
         if let Some(i) = a.iter().position(|v| !v.is_finite()) {
             return Err(Error::invalid(format!("krige_points: {name}[{i}] = {} is not finite", a[i])));
