@@ -230,7 +230,7 @@ impl Pipeline {
     pub fn run_batch(&self, frames: &[FrameInput]) -> Result<Vec<FrameOutput>> {
         let t0 = Instant::now();
         for (fi, f) in frames.iter().enumerate() {
-            check_frame(f).map_err(|e| Error::invalid(format!("frame {fi}: {e}")))?;
+            check_frame(f, fi)?;
         }
         let rgbs: Vec<&RgbImage> = frames.iter().map(|f| f.rgb).collect();
         // Detections that cover no pixel of the frame (zero or non-finite size, wholly outside) are
@@ -417,20 +417,29 @@ type Fruit = (BoxSegmentation, RestoredBox, Location, RestoreSummary);
 /// The fruits of a batch with the two backends and the segmentation and restoration times (ms).
 type Staged = (Vec<Fruit>, BackendUsed, BackendUsed, [f64; 2]);
 
-fn check_frame(f: &FrameInput) -> std::result::Result<(), String> {
+/// Checks frame `fi` of a batch: a non-empty image, depth of the same size, a plausible camera
+/// for that size.
+fn check_frame(f: &FrameInput, fi: usize) -> Result<()> {
     let (w, h) = f.rgb.dimensions();
     if w == 0 || h == 0 {
-        return Err("the RGB frame has zero size".into());
+        return Err(Error::invalid(format!("frame {fi}: the RGB frame has zero size")));
     }
     if f.depth_mm.len() != w as usize * h as usize {
-        return Err(format!(
-            "depth has {} values but the RGB frame is {w}x{h} ({} pixels): depth and RGB must have the same size",
+        return Err(Error::size_mismatch(
+            format!("frame {fi}: depth values (depth and RGB must have the same size)"),
+            format!("{} (the {w}x{h} RGB frame)", w as u64 * h as u64),
             f.depth_mm.len(),
-            w as u64 * h as u64
         ));
     }
-    f.camera.check()?;
-    f.camera.check_size(w, h)
+    f.camera.check().map_err(|e| Error::invalid(format!("frame {fi}: camera: {e}")))?;
+    if (f.camera.width, f.camera.height) != (w, h) {
+        return Err(Error::size_mismatch(
+            format!("frame {fi}: the camera's image size"),
+            format!("{w}x{h} (the RGB frame)"),
+            format!("{}x{}", f.camera.width, f.camera.height),
+        ));
+    }
+    Ok(())
 }
 
 fn summarise(b: &BoxSegmentation, r: &RestoredBox, depth: &[f32], opts: &RestoreOptions) -> RestoreSummary {
