@@ -20,6 +20,7 @@ pub mod overlay;
 mod par;
 pub mod pipeline;
 pub mod restore;
+pub mod runner;
 pub mod segment;
 pub mod synth;
 pub mod testdata;

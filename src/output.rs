@@ -4,13 +4,15 @@
 //! frame is complete.
 
 use crate::cli::{write_atomic, write_json};
+use crate::error::Error;
 use crate::error::Result;
-use crate::image_io::save_rgb_png;
+use crate::image_io::{PngCompression, save_rgb_png_with};
 use crate::locate::BoxPx;
-use crate::overlay;
+use crate::overlay::{self, DepthColourMap};
 use crate::pipeline::{FrameInput, FrameOutput, FruitRecord};
 use image::{Rgb, RgbImage};
 use std::path::{Path, PathBuf};
+use std::str::FromStr;
 
 /// Header of the per-fruit CSV.
 pub const CSV_HEADER: &str = "frame,fruit,score,box_x0,box_y0,box_x1,box_y1,otsu_t,region_px,hull_px,valid_share,\
@@ -68,21 +70,128 @@ pub fn frame_paths(dir: &Path, stem: &str) -> [PathBuf; 6] {
     ]
 }
 
-/// Writes every file of a frame; the JSON goes last.
-pub fn write_frame(dir: &Path, stem: &str, input: &FrameInput, out: &FrameOutput) -> Result<()> {
-    let [json, csv, p2d, p3d, pmask, pdepth] = frame_paths(dir, stem);
-    let mut rows = String::from(CSV_HEADER);
-    rows.push('\n');
-    for f in &out.record.fruits {
-        rows.push_str(&csv_row(stem, f));
-        rows.push('\n');
+/// Which overlays a frame gets: `all` (the default), `none`, or a comma list of `2d`, `3d`, `masks`,
+/// `depth`. The frame JSON and CSV are always written.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Overlays {
+    /// `<stem>_2d.png`: the boxes and scores.
+    pub boxes_2d: bool,
+    /// `<stem>_3d.png`: the 3D boxes.
+    pub boxes_3d: bool,
+    /// `<stem>_masks.png`: I_C and I_O tinted.
+    pub masks: bool,
+    /// `<stem>_depth.png`: the restored depth as a colour map.
+    pub depth: bool,
+}
+
+impl Overlays {
+    /// Every overlay.
+    pub const ALL: Overlays = Overlays { boxes_2d: true, boxes_3d: true, masks: true, depth: true };
+    /// No overlay.
+    pub const NONE: Overlays = Overlays { boxes_2d: false, boxes_3d: false, masks: false, depth: false };
+}
+
+impl Default for Overlays {
+    fn default() -> Self {
+        Overlays::ALL
     }
-    write_atomic(&csv, rows.as_bytes())?;
-    save_rgb_png(&p2d, &overlay_2d(input.rgb, out))?;
-    save_rgb_png(&p3d, &overlay_3d(input.rgb, out))?;
-    save_rgb_png(&pmask, &overlay_masks(input.rgb, out)?)?;
-    save_rgb_png(&pdepth, &overlay_depth(input, out)?)?;
-    write_json(&json, &out.record)
+}
+
+impl FromStr for Overlays {
+    type Err = Error;
+
+    fn from_str(s: &str) -> Result<Self> {
+        match s.trim() {
+            "all" => return Ok(Overlays::ALL),
+            "none" => return Ok(Overlays::NONE),
+            _ => {}
+        }
+        let mut o = Overlays::NONE;
+        for part in s.split(',').map(str::trim) {
+            match part {
+                "2d" => o.boxes_2d = true,
+                "3d" => o.boxes_3d = true,
+                "masks" => o.masks = true,
+                "depth" => o.depth = true,
+                _ => {
+                    return Err(Error::invalid(format!(
+                        "--overlays: unknown overlay {part:?} in {s:?}; expected all, none, or a comma list of 2d, 3d, masks, depth"
+                    )));
+                }
+            }
+        }
+        Ok(o)
+    }
+}
+
+/// Writes frame after frame, keeping its image, depth and PNG buffers (and the colour table of the
+/// depth overlay) from one frame to the next.
+#[derive(Debug, Clone, Default)]
+pub struct FrameWriter {
+    /// Overlays written.
+    pub overlays: Overlays,
+    /// PNG compression of the overlays.
+    pub png: PngCompression,
+    img: RgbImage,
+    depth: Vec<f32>,
+    colour: DepthColourMap,
+    buf: Vec<u8>,
+}
+
+impl FrameWriter {
+    /// A writer of `overlays` with `png` compression.
+    pub fn new(overlays: Overlays, png: PngCompression) -> Self {
+        FrameWriter { overlays, png, ..Default::default() }
+    }
+
+    /// Writes the files of a frame (see [`frame_paths`]); the JSON goes last. Overlays left out are
+    /// not touched.
+    pub fn write(&mut self, dir: &Path, stem: &str, input: &FrameInput, out: &FrameOutput) -> Result<()> {
+        let [json, csv, p2d, p3d, pmask, pdepth] = frame_paths(dir, stem);
+        let mut rows = String::from(CSV_HEADER);
+        rows.push('\n');
+        for f in &out.record.fruits {
+            rows.push_str(&csv_row(stem, f));
+            rows.push('\n');
+        }
+        write_atomic(&csv, rows.as_bytes())?;
+        let o = self.overlays;
+        if o.boxes_2d {
+            copy_into(&mut self.img, input.rgb);
+            draw_2d(&mut self.img, out);
+            save_rgb_png_with(&p2d, &self.img, self.png, &mut self.buf)?;
+        }
+        if o.boxes_3d {
+            copy_into(&mut self.img, input.rgb);
+            draw_3d(&mut self.img, out);
+            save_rgb_png_with(&p3d, &self.img, self.png, &mut self.buf)?;
+        }
+        if o.masks {
+            copy_into(&mut self.img, input.rgb);
+            draw_masks(&mut self.img, out)?;
+            save_rgb_png_with(&pmask, &self.img, self.png, &mut self.buf)?;
+        }
+        if o.depth {
+            paste_restored(&mut self.depth, input, out);
+            let (w, h) = input.rgb.dimensions();
+            self.colour.render(&self.depth, w, h, None, &mut self.img)?;
+            save_rgb_png_with(&pdepth, &self.img, self.png, &mut self.buf)?;
+        }
+        write_json(&json, &out.record)
+    }
+}
+
+fn copy_into(dst: &mut RgbImage, src: &RgbImage) {
+    if dst.dimensions() == src.dimensions() {
+        dst.copy_from_slice(src.as_raw());
+    } else {
+        *dst = src.clone();
+    }
+}
+
+/// Writes every file of a frame, every overlay, with the default compression; the JSON goes last.
+pub fn write_frame(dir: &Path, stem: &str, input: &FrameInput, out: &FrameOutput) -> Result<()> {
+    FrameWriter::default().write(dir, stem, input, out)
 }
 
 fn box_px(f: &FruitRecord) -> BoxPx {
@@ -97,47 +206,70 @@ fn box_px(f: &FruitRecord) -> BoxPx {
 /// The frame with every 2D box and its score.
 pub fn overlay_2d(rgb: &RgbImage, out: &FrameOutput) -> RgbImage {
     let mut img = rgb.clone();
-    for f in &out.record.fruits {
-        overlay::draw_detection(&mut img, &box_px(f), f.score, overlay::BOX_2D);
-    }
+    draw_2d(&mut img, out);
     img
+}
+
+fn draw_2d(img: &mut RgbImage, out: &FrameOutput) {
+    for f in &out.record.fruits {
+        overlay::draw_detection(img, &box_px(f), f.score, overlay::BOX_2D);
+    }
 }
 
 /// The frame with every located fruit's 3D box (the paper's Fig. 12 colours).
 pub fn overlay_3d(rgb: &RgbImage, out: &FrameOutput) -> RgbImage {
     let mut img = rgb.clone();
+    draw_3d(&mut img, out);
+    img
+}
+
+fn draw_3d(img: &mut RgbImage, out: &FrameOutput) {
     for f in &out.record.fruits {
         match &f.location.corners_px {
-            Some(p) => overlay::draw_box_3d(&mut img, p, 2),
-            None => overlay::draw_box_2d(&mut img, &box_px(f), 1, Rgb([128, 128, 128])),
+            Some(p) => overlay::draw_box_3d(img, p, 2),
+            None => overlay::draw_box_2d(img, &box_px(f), 1, Rgb([128, 128, 128])),
         }
     }
-    img
 }
 
 /// The frame with I_C tinted yellow and I_O tinted magenta.
 pub fn overlay_masks(rgb: &RgbImage, out: &FrameOutput) -> Result<RgbImage> {
     let mut img = rgb.clone();
-    for s in &out.segments {
-        overlay::tint_mask(&mut img, &s.crop, &s.hull_mask, Rgb([255, 230, 0]), 0.35)?;
-        overlay::tint_mask(&mut img, &s.crop, &s.region, Rgb([255, 0, 255]), 0.45)?;
-    }
+    draw_masks(&mut img, out)?;
     Ok(img)
+}
+
+fn draw_masks(img: &mut RgbImage, out: &FrameOutput) -> Result<()> {
+    for s in &out.segments {
+        overlay::tint_mask(img, &s.crop, &s.hull_mask, Rgb([255, 230, 0]), 0.35)?;
+        overlay::tint_mask(img, &s.crop, &s.region, Rgb([255, 0, 255]), 0.45)?;
+    }
+    Ok(())
+}
+
+/// The frame's depth into `depth` (reused) with every fruit's restored depth pasted in over I_C.
+fn paste_restored(depth: &mut Vec<f32>, input: &FrameInput, out: &FrameOutput) {
+    let w = input.rgb.width() as usize;
+    depth.clear();
+    depth.extend_from_slice(input.depth_mm);
+    for (s, r) in out.segments.iter().zip(&out.restored) {
+        let cw = s.crop.w as usize;
+        for y in 0..s.crop.h as usize {
+            let row = (s.crop.y as usize + y) * w + s.crop.x as usize;
+            for x in 0..cw {
+                let v = r.depth_mm[y * cw + x];
+                if v.is_finite() && s.hull_mask.as_raw()[y * cw + x] != 0 {
+                    depth[row + x] = v;
+                }
+            }
+        }
+    }
 }
 
 /// The depth map with every fruit's restored depth pasted in, as a colour map (missing: black).
 pub fn overlay_depth(input: &FrameInput, out: &FrameOutput) -> Result<RgbImage> {
     let (w, h) = input.rgb.dimensions();
-    let mut depth = input.depth_mm.to_vec();
-    for (s, r) in out.segments.iter().zip(&out.restored) {
-        for y in 0..s.crop.h as usize {
-            for x in 0..s.crop.w as usize {
-                let v = r.depth_mm[y * s.crop.w as usize + x];
-                if v.is_finite() && s.hull_mask.as_raw()[y * s.crop.w as usize + x] != 0 {
-                    depth[(s.crop.y as usize + y) * w as usize + s.crop.x as usize + x] = v;
-                }
-            }
-        }
-    }
+    let mut depth = Vec::new();
+    paste_restored(&mut depth, input, out);
     overlay::depth_colour_map(&depth, w, h, None)
 }

@@ -166,14 +166,27 @@ pub fn tint_mask(img: &mut RgbImage, crop: &CropRect, mask: &GrayImage, colour: 
         )));
     }
     let a = alpha.clamp(0.0, 1.0);
-    for (x, y, m) in mask.enumerate_pixels() {
-        let (u, v) = (crop.x as u64 + x as u64, crop.y as u64 + y as u64);
-        if m[0] == 0 || u >= img.width() as u64 || v >= img.height() as u64 {
-            continue;
-        }
-        let p = img.get_pixel_mut(u as u32, v as u32);
-        for k in 0..3 {
-            p[k] = (p[k] as f32 * (1.0 - a) + colour[k] as f32 * a).round() as u8;
+    // The blend of every channel value, computed once: the same arithmetic as per pixel.
+    let lut: [[u8; 256]; 3] =
+        std::array::from_fn(|k| std::array::from_fn(|p| (p as f32 * (1.0 - a) + colour[k] as f32 * a).round() as u8));
+    let (iw, ih) = (img.width() as u64, img.height() as u64);
+    let (x0, y0) = (crop.x as u64, crop.y as u64);
+    if x0 >= iw || y0 >= ih {
+        return Ok(());
+    }
+    let cols = (crop.w as u64).min(iw - x0) as usize;
+    let rows = (crop.h as u64).min(ih - y0) as usize;
+    let stride = iw as usize * 3;
+    let raw: &mut [u8] = img;
+    for (y, mrow) in mask.as_raw().chunks_exact(crop.w as usize).take(rows).enumerate() {
+        let start = (y0 as usize + y) * stride + x0 as usize * 3;
+        let row = &mut raw[start..start + cols * 3];
+        for (p, &m) in row.chunks_exact_mut(3).zip(&mrow[..cols]) {
+            if m != 0 {
+                for k in 0..3 {
+                    p[k] = lut[k][p[k] as usize];
+                }
+            }
         }
     }
     Ok(())
@@ -195,37 +208,93 @@ pub fn turbo(t: f64) -> Rgb<u8> {
 /// far = blue, over `range_mm` = (near, far) (default: the 1st and 99th percentiles of the valid depth);
 /// missing pixels are black. Colours follow inverse depth, as disparity does, so that near fruit get
 /// most of the scale, and stay within turbo's bright middle (0.1..0.95) so that no depth looks missing.
+/// A frame after frame job should keep a [`DepthColourMap`] instead (its buffers and table are reused).
 pub fn depth_colour_map(depth_mm: &[f32], width: u32, height: u32, range_mm: Option<(f32, f32)>) -> Result<RgbImage> {
-    if depth_mm.len() != width as usize * height as usize {
-        return Err(Error::invalid(format!("overlay: {} depth values for a {width}x{height} image", depth_mm.len())));
-    }
-    let valid = |z: f32| z.is_finite() && z > 0.0;
-    let (near, far) = match range_mm {
-        Some((a, b)) if valid(a) && valid(b) => (a.min(b) as f64, a.max(b) as f64),
-        Some(r) => {
-            return Err(Error::invalid(format!("overlay: depth range {r:?} is not two positive numbers")));
-        }
-        None => {
-            let mut v: Vec<f32> = depth_mm.iter().copied().filter(|&z| valid(z)).collect();
-            if v.is_empty() {
-                (1.0, 2.0)
-            } else {
-                v.sort_unstable_by(f32::total_cmp);
-                let at = |q: f64| v[((v.len() - 1) as f64 * q).round() as usize] as f64;
-                (at(0.01), at(0.99))
-            }
-        }
-    };
-    let (inv_near, inv_far) = (1.0 / near, 1.0 / far);
-    let span = (inv_near - inv_far).max(1e-12);
     let mut img = RgbImage::new(width, height);
-    for (p, &z) in img.pixels_mut().zip(depth_mm) {
-        if valid(z) {
-            let t = ((1.0 / z as f64 - inv_far) / span).clamp(0.0, 1.0);
-            *p = turbo(0.1 + 0.85 * t);
-        }
-    }
+    DepthColourMap::default().render(depth_mm, width, height, range_mm, &mut img)?;
     Ok(img)
+}
+
+/// Entries of the turbo table over the colour scale: one step is 1.3e-5 of turbo's range, so a table
+/// colour differs from the exact polynomial by at most one level in a channel (in about 1% of pixels).
+const TURBO_STEPS: usize = 1 << 16;
+
+/// [`depth_colour_map`] with its buffers kept from frame to frame: the turbo colours come from a table
+/// and the percentiles from a selection (`select_nth_unstable`, linear), not a full sort.
+#[derive(Debug, Clone, Default)]
+pub struct DepthColourMap {
+    lut: Vec<[u8; 3]>,
+    valid: Vec<f32>,
+}
+
+impl DepthColourMap {
+    /// The colour range `render` uses without `range_mm`: the 1st and 99th percentiles of the valid
+    /// depth (the value at the rounded rank, as after a sort), mm; (1, 2) when nothing is valid.
+    pub fn percentile_range(&mut self, depth_mm: &[f32]) -> (f64, f64) {
+        self.valid.clear();
+        self.valid.extend(depth_mm.iter().copied().filter(|&z| valid_depth(z)));
+        let v = &mut self.valid;
+        if v.is_empty() {
+            return (1.0, 2.0);
+        }
+        let rank = |q: f64| ((v.len() - 1) as f64 * q).round() as usize;
+        let (lo, hi) = (rank(0.01), rank(0.99));
+        let (_, &mut near, above) = v.select_nth_unstable_by(lo, f32::total_cmp);
+        let far = if hi > lo { *above.select_nth_unstable_by(hi - lo - 1, f32::total_cmp).1 } else { near };
+        (near as f64, far as f64)
+    }
+
+    /// Renders `depth_mm` into `img` (resized to `width` x `height` if needed); see [`depth_colour_map`].
+    pub fn render(
+        &mut self,
+        depth_mm: &[f32],
+        width: u32,
+        height: u32,
+        range_mm: Option<(f32, f32)>,
+        img: &mut RgbImage,
+    ) -> Result<()> {
+        if depth_mm.len() != width as usize * height as usize {
+            return Err(Error::invalid(format!(
+                "overlay: {} depth values for a {width}x{height} image",
+                depth_mm.len()
+            )));
+        }
+        let (near, far) = match range_mm {
+            Some((a, b)) if valid_depth(a) && valid_depth(b) => (a.min(b) as f64, a.max(b) as f64),
+            Some(r) => {
+                return Err(Error::invalid(format!("overlay: depth range {r:?} is not two positive numbers")));
+            }
+            None => self.percentile_range(depth_mm),
+        };
+        if self.lut.is_empty() {
+            let last = (TURBO_STEPS - 1) as f64;
+            self.lut = (0..TURBO_STEPS).map(|i| turbo(0.1 + 0.85 * (i as f64 / last)).0).collect();
+        }
+        if img.dimensions() != (width, height) {
+            *img = RgbImage::new(width, height);
+        }
+        let (inv_near, inv_far) = (1.0 / near, 1.0 / far);
+        let span = (inv_near - inv_far).max(1e-12);
+        // t = (1/z - 1/far) / span, as table index: z * a - b folded into one division per pixel.
+        let (scale, offset) =
+            (((TURBO_STEPS - 1) as f64 / span) as f32, (inv_far / span * (TURBO_STEPS - 1) as f64) as f32);
+        let top = (TURBO_STEPS - 1) as f32;
+        let raw: &mut [u8] = img;
+        for (p, &z) in raw.chunks_exact_mut(3).zip(depth_mm) {
+            let c = if valid_depth(z) {
+                let i = (scale / z - offset).clamp(0.0, top) + 0.5;
+                self.lut[i as usize]
+            } else {
+                [0, 0, 0]
+            };
+            p.copy_from_slice(&c);
+        }
+        Ok(())
+    }
+}
+
+fn valid_depth(z: f32) -> bool {
+    z.is_finite() && z > 0.0
 }
 
 #[cfg(test)]

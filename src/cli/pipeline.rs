@@ -1,20 +1,17 @@
 //! `citrus-loc run` (the whole chain on RGB-D frames, one pair or folders) and `citrus-loc demo`.
 
 use crate::backend::Backend;
-use crate::camera::CameraIntrinsics;
 use crate::cli::detect::{AnyDetector, ModelArgs};
 use crate::cli::{print_json, write_atomic};
 use crate::error::{Error, Result};
-use crate::image_io::load_rgb;
 use crate::locate::{DiameterMode, DzModel, LocateOptions, WidthMode};
-use crate::output::{frame_paths, write_frame};
-use crate::pipeline::{FrameInput, FrameOutput, Pipeline, PipelineOptions};
+use crate::output::write_frame;
+use crate::pipeline::{FrameInput, Pipeline, PipelineOptions};
 use crate::restore::RestoreOptions;
-use crate::restore::depth_io::{DepthReadOptions, DepthUnits, read_depth};
+use crate::restore::depth_io::DepthUnits;
 use crate::synth::{SceneConfig, generate};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
-use std::time::Instant;
 
 /// Options of the chain shared by `run` and `demo`.
 #[derive(Debug, clap::Args)]
@@ -79,6 +76,9 @@ pub struct RunArgs {
     /// Detector options (without `--model`, the colour proposals are used).
     #[command(flatten)]
     pub model: ModelArgs,
+    /// Throughput options.
+    #[command(flatten)]
+    pub throughput: crate::cli::folder::ThroughputArgs,
 }
 
 /// `citrus-loc demo` arguments.
@@ -101,7 +101,7 @@ pub struct DemoArgs {
     pub model: ModelArgs,
 }
 
-fn detector_name(d: &AnyDetector) -> String {
+pub(crate) fn detector_name(d: &AnyDetector) -> String {
     match d {
         AnyDetector::Model(..) => format!("model ({})", d.runtime()),
         AnyDetector::Colour(_) => "colour proposals".into(),
@@ -180,99 +180,9 @@ pub struct RunSummary {
     pub mean_ms_after_detection: f64,
 }
 
-fn process(pipe: &Pipeline, det: &mut AnyDetector, a: &RunArgs, rgb_p: &Path, depth_p: &Path) -> Result<FrameOutput> {
-    let rgb = load_rgb(rgb_p)?;
-    let depth = read_depth(depth_p, &DepthReadOptions { units: a.depth_units, ..Default::default() })?;
-    if (depth.width, depth.height) != rgb.dimensions() {
-        return Err(Error::file(
-            depth_p,
-            format!(
-                "depth is {}x{} but the RGB {} is {}x{}",
-                depth.width,
-                depth.height,
-                rgb_p.display(),
-                rgb.width(),
-                rgb.height()
-            ),
-        ));
-    }
-    let cam = CameraIntrinsics::load(&a.camera, Some(rgb.dimensions()))?;
-    let (dets, _) = det.detect(&rgb, &a.model)?;
-    let input = FrameInput { rgb: &rgb, depth_mm: &depth.depth_mm, camera: &cam, detections: &dets };
-    let o = pipe.run_frame(&input)?;
-    write_frame(&a.out, &stem(rgb_p), &input, &o)?;
-    Ok(o)
-}
-
-/// Runs `run`.
+/// Runs `run` (through the pipelined runner, [`crate::cli::folder::run`]).
 pub fn run(a: &RunArgs, json: bool) -> Result<()> {
-    let pairs = pairs(&a.rgb, &a.depth)?;
-    std::fs::create_dir_all(&a.out).map_err(|e| Error::io(&a.out, e))?;
-    let probe = a.out.join(".write-test");
-    std::fs::write(&probe, b"").map_err(|e| Error::io(&a.out, e))?;
-    let _ = std::fs::remove_file(&probe);
-    let pipe = Pipeline::new(a.chain.options()?)?;
-    let mut det = AnyDetector::new(&a.model)?;
-    let mut s = RunSummary {
-        frames: pairs.len(),
-        processed: 0,
-        skipped: 0,
-        failed: Vec::new(),
-        fruit: 0,
-        backend: pipe.backend().to_string(),
-        detector: detector_name(&det),
-        mean_ms_after_detection: 0.0,
-    };
-    let t0 = Instant::now();
-    let mut ms = 0.0;
-    for (i, (r, d)) in pairs.iter().enumerate() {
-        let name = stem(r);
-        let done = frame_paths(&a.out, &name)[0].exists();
-        let status = if done && !a.force {
-            s.skipped += 1;
-            "skipped (output exists)".to_string()
-        } else {
-            match process(&pipe, &mut det, a, r, d) {
-                Ok(o) => {
-                    s.processed += 1;
-                    s.fruit += o.record.fruits.len();
-                    ms += o.record.times.total_ms;
-                    format!("{} fruit", o.record.fruits.len())
-                }
-                Err(e) => {
-                    s.failed.push((name.clone(), e.to_string()));
-                    format!("FAILED: {e}")
-                }
-            }
-        };
-        let el = t0.elapsed().as_secs_f64();
-        let eta = el / (i + 1) as f64 * (pairs.len() - i - 1) as f64;
-        let bar = "#".repeat((i + 1) * 20 / pairs.len()) + &".".repeat(20 - (i + 1) * 20 / pairs.len());
-        eprintln!("[{bar}] {}/{} {name}: {status}  (ETA {eta:.0} s)", i + 1, pairs.len());
-    }
-    s.mean_ms_after_detection = if s.processed > 0 { ms / s.processed as f64 } else { 0.0 };
-    let bytes = serde_json::to_vec_pretty(&s).map_err(|e| Error::invalid(e.to_string()))?;
-    write_atomic(&a.out.join("summary.json"), &bytes)?;
-    if json {
-        print_json(&s)?;
-    } else {
-        println!(
-            "run: {} frames, {} processed, {} skipped, {} failed, {} fruit; {} on {}; {:.1} ms/frame after detection",
-            s.frames,
-            s.processed,
-            s.skipped,
-            s.failed.len(),
-            s.fruit,
-            s.detector,
-            s.backend,
-            s.mean_ms_after_detection
-        );
-    }
-    if !s.failed.is_empty() {
-        let list: Vec<String> = s.failed.iter().map(|(n, e)| format!("{n}: {e}")).collect();
-        return Err(Error::invalid(format!("{} frame(s) failed:\n  {}", s.failed.len(), list.join("\n  "))));
-    }
-    Ok(())
+    crate::cli::folder::run(a, json)
 }
 
 /// One fruit of the demo, matched to its ground truth.

@@ -7,11 +7,25 @@ use crate::segment::crcb::crcb_from_rgb;
 use crate::segment::otsu::{histogram, otsu_threshold, threshold};
 use image::{GrayImage, RgbImage};
 
+/// How the frame is shrunk before the colour map.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Shrink {
+    /// By the smallest integer factor f that brings the longer side to at most `max_side_px`: each
+    /// pixel is the rounded mean of an f x f block (the default; a few ms on a 1080p frame).
+    #[default]
+    BoxInteger,
+    /// To exactly `max_side_px` with `image`'s Triangle filter (the former path, several times slower;
+    /// kept as the reference the box filter is compared against).
+    Triangle,
+}
+
 /// Filters of the colour proposals; areas are fractions of the frame so that they hold at any size.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ColourOptions {
     /// The frame is first shrunk so that its longer side is at most this many pixels (speed).
     pub max_side_px: u32,
+    /// How it is shrunk.
+    pub shrink: Shrink,
     /// Smallest component, fraction of the frame area.
     pub min_area_frac: f32,
     /// Largest component, fraction of the frame area.
@@ -24,7 +38,14 @@ pub struct ColourOptions {
 
 impl Default for ColourOptions {
     fn default() -> Self {
-        ColourOptions { max_side_px: 1024, min_area_frac: 2e-4, max_area_frac: 0.25, max_aspect: 2.5, min_fill: 0.45 }
+        ColourOptions {
+            max_side_px: 1024,
+            shrink: Shrink::BoxInteger,
+            min_area_frac: 2e-4,
+            max_area_frac: 0.25,
+            max_aspect: 2.5,
+            min_fill: 0.45,
+        }
     }
 }
 
@@ -46,14 +67,22 @@ impl ColourProposals {
     pub fn detect(&self, img: &RgbImage) -> Result<Vec<Detection>> {
         let o = &self.opts;
         let (w0, h0) = img.dimensions();
-        let k = (o.max_side_px.max(1) as f32 / w0.max(h0) as f32).min(1.0);
+        let longer = w0.max(h0);
+        let max_side = o.max_side_px.max(1);
         let small;
-        let work = if k < 1.0 {
-            let (w, h) = (((w0 as f32 * k).round() as u32).max(1), ((h0 as f32 * k).round() as u32).max(1));
-            small = image::imageops::resize(img, w, h, image::imageops::FilterType::Triangle);
-            &small
-        } else {
-            img
+        let (work, sx, sy) = match o.shrink {
+            _ if longer <= max_side => (img, 1.0, 1.0),
+            Shrink::BoxInteger => {
+                let f = longer.div_ceil(max_side);
+                small = shrink_box(img, f);
+                (&small, f as f32, f as f32)
+            }
+            Shrink::Triangle => {
+                let k = max_side as f32 / longer as f32;
+                let (w, h) = (((w0 as f32 * k).round() as u32).max(1), ((h0 as f32 * k).round() as u32).max(1));
+                small = image::imageops::resize(img, w, h, image::imageops::FilterType::Triangle);
+                (&small, w0 as f32 / w as f32, h0 as f32 / h as f32)
+            }
         };
         let (w, h) = work.dimensions();
         let m = crcb_from_rgb(work);
@@ -61,7 +90,6 @@ impl ColourProposals {
         let mask = threshold(&m, t);
         let stats = component_boxes(&mask);
         let frame = (w * h) as f32;
-        let (sx, sy) = (w0 as f32 / w as f32, h0 as f32 / h as f32);
         let mut out: Vec<Detection> = stats
             .into_iter()
             .filter_map(|[x1, y1, x2, y2, area]| {
@@ -73,11 +101,13 @@ impl ColourProposals {
                     && a <= o.max_area_frac * frame
                     && aspect <= o.max_aspect
                     && fill >= o.min_fill;
+                // Back to frame pixels; a partial block at the right or bottom edge ends at the frame.
+                let (x, y) = (x1 as f32 * sx, y1 as f32 * sy);
                 ok.then(|| Detection {
-                    x: x1 as f32 * sx,
-                    y: y1 as f32 * sy,
-                    w: bw * sx,
-                    h: bh * sy,
+                    x,
+                    y,
+                    w: (bw * sx).min(w0 as f32 - x),
+                    h: (bh * sy).min(h0 as f32 - y),
                     score: fill.min(1.0),
                     class_id: 0,
                     class_name: Some("citrus".into()),
@@ -87,6 +117,40 @@ impl ColourProposals {
         out.sort_by(|a, b| b.score.total_cmp(&a.score));
         Ok(out)
     }
+}
+
+/// `img` shrunk by the integer factor `f`: each output pixel is the rounded mean of its f x f block
+/// (blocks at the right and bottom edge may be partial: the mean of the pixels they have).
+pub fn shrink_box(img: &RgbImage, f: u32) -> RgbImage {
+    let f = f.max(1);
+    let (w0, h0) = img.dimensions();
+    let (w, h) = (w0.div_ceil(f), h0.div_ceil(f));
+    let (f, w0u, wu) = (f as usize, w0 as usize, w as usize);
+    let src = img.as_raw();
+    let mut out = vec![0u8; wu * h as usize * 3];
+    let mut sums = vec![0u32; wu * 3];
+    for (oy, orow) in out.chunks_exact_mut(wu * 3).enumerate() {
+        sums.fill(0);
+        let rows = (oy * f..(oy * f + f).min(h0 as usize)).len();
+        for y in oy * f..oy * f + rows {
+            let srow = &src[y * w0u * 3..(y + 1) * w0u * 3];
+            for (ox, block) in srow.chunks(f * 3).enumerate() {
+                let s = &mut sums[ox * 3..ox * 3 + 3];
+                for p in block.chunks_exact(3) {
+                    s[0] += p[0] as u32;
+                    s[1] += p[1] as u32;
+                    s[2] += p[2] as u32;
+                }
+            }
+        }
+        for (ox, (o, s)) in orow.chunks_exact_mut(3).zip(sums.chunks_exact(3)).enumerate() {
+            let n = (rows * (w0u - ox * f).min(f)) as u32;
+            for k in 0..3 {
+                o[k] = ((s[k] + n / 2) / n) as u8;
+            }
+        }
+    }
+    RgbImage::from_raw(w, h, out).expect("w * h * 3 bytes")
 }
 
 /// Bounding box `[x1, y1, x2, y2]` (inclusive) and pixel count of each 8-connected component of the

@@ -1,0 +1,211 @@
+//! `citrus-loc run` on a pair or folders through the pipelined [`crate::runner`]: the folder source
+//! (pairs matched by stem, loaded on the decoding workers), the file sink (frame JSON, CSV and the
+//! overlays asked for) and the run's throughput options.
+
+use crate::camera::CameraIntrinsics;
+use crate::cli::detect::{AnyDetector, ModelArgs};
+use crate::cli::pipeline::{RunArgs, RunSummary, detector_name, pairs};
+use crate::cli::{print_json, write_atomic, write_json};
+use crate::detect::Detection;
+use crate::error::{Error, Result};
+use crate::image_io::{PngCompression, load_rgb};
+use crate::output::{FrameWriter, Overlays, frame_paths};
+use crate::pipeline::{FrameOutput, Pipeline};
+use crate::restore::depth_io::{DepthReadOptions, DepthUnits, read_depth};
+use crate::runner::{Frame, FrameDetector, FrameJob, FrameReport, FrameSink, FrameStatus, RunnerOptions};
+use image::RgbImage;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// Throughput options of `run` (none changes the frame JSON or CSV).
+#[derive(Debug, Clone, clap::Args)]
+pub struct ThroughputArgs {
+    /// Overlays per frame: all, none, or a comma list of 2d, 3d, masks, depth.
+    #[arg(long, default_value = "all", value_parser = parse_overlays)]
+    pub overlays: Overlays,
+    /// PNG compression of the overlays.
+    #[arg(long, value_enum, default_value_t = PngCompression::Fast)]
+    pub png_compression: PngCompression,
+    /// Overlap decoding, detection, the chain and writing (on), or run them in turn on one thread (off).
+    #[arg(long, value_enum, default_value_t = OnOff::On)]
+    pub pipeline: OnOff,
+    /// Threads decoding the input files (pipeline on).
+    #[arg(long, default_value_t = 2)]
+    pub decoders: usize,
+    /// CPU threads of the chain's fruit pool (0 = all cores).
+    #[arg(long, default_value_t = 0)]
+    pub chain_threads: usize,
+    /// Most frames in flight between reading and writing (bounds the memory).
+    #[arg(long, default_value_t = 4)]
+    pub queue_depth: usize,
+    /// Most waiting frames the chain takes in one batch (GPU: one dispatch for all; each frame's
+    /// `times` are then the batch's).
+    #[arg(long, default_value_t = 1)]
+    pub batch: usize,
+    /// Write the run's stage times (wall time, busy time per stage) as JSON to this file.
+    #[arg(long)]
+    pub stats: Option<PathBuf>,
+}
+
+/// On or off.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum OnOff {
+    /// On.
+    On,
+    /// Off.
+    Off,
+}
+
+fn parse_overlays(s: &str) -> std::result::Result<Overlays, String> {
+    s.parse().map_err(|e: Error| e.to_string())
+}
+
+/// One (RGB, depth) pair of files, loaded on a decoding worker.
+struct PairJob<'a> {
+    rgb: PathBuf,
+    depth: PathBuf,
+    camera: &'a Path,
+    units: DepthUnits,
+}
+
+impl FrameJob for PairJob<'_> {
+    fn stem(&self) -> String {
+        self.rgb.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default()
+    }
+
+    fn load(self) -> Result<Frame> {
+        let rgb = load_rgb(&self.rgb)?;
+        let depth = read_depth(&self.depth, &DepthReadOptions { units: self.units, ..Default::default() })?;
+        if (depth.width, depth.height) != rgb.dimensions() {
+            return Err(Error::file(
+                &self.depth,
+                format!(
+                    "depth is {}x{} but the RGB {} is {}x{}",
+                    depth.width,
+                    depth.height,
+                    self.rgb.display(),
+                    rgb.width(),
+                    rgb.height()
+                ),
+            ));
+        }
+        let camera = CameraIntrinsics::load(self.camera, Some(rgb.dimensions()))?;
+        Ok(Frame { rgb, depth_mm: depth.depth_mm, camera })
+    }
+}
+
+/// The CLI's detector with its options.
+struct CliDetector<'a> {
+    det: &'a mut AnyDetector,
+    args: &'a ModelArgs,
+}
+
+impl FrameDetector for CliDetector<'_> {
+    fn detect_frame(&mut self, rgb: &RgbImage) -> Result<Vec<Detection>> {
+        self.det.detect(rgb, self.args).map(|(d, _)| d)
+    }
+}
+
+/// Frame files into a folder.
+struct FolderSink<'a> {
+    dir: &'a Path,
+    writer: FrameWriter,
+}
+
+impl FrameSink for FolderSink<'_> {
+    fn write(&mut self, stem: &str, frame: &Frame, detections: &[Detection], out: &FrameOutput) -> Result<()> {
+        self.writer.write(self.dir, stem, &frame.input(detections), out)
+    }
+}
+
+/// Runs `citrus-loc run`.
+pub fn run(a: &RunArgs, json: bool) -> Result<()> {
+    let t = &a.throughput;
+    let pairs = pairs(&a.rgb, &a.depth)?;
+    std::fs::create_dir_all(&a.out).map_err(|e| Error::io(&a.out, e))?;
+    let probe = a.out.join(".write-test");
+    std::fs::write(&probe, b"").map_err(|e| Error::io(&a.out, e))?;
+    let _ = std::fs::remove_file(&probe);
+    let mut options = a.chain.options()?;
+    options.restore.threads = t.chain_threads;
+    let pipe = Pipeline::new(options)?;
+    let mut det = AnyDetector::new(&a.model)?;
+    let detector = detector_name(&det);
+    let n = pairs.len();
+    let jobs = pairs.into_iter().map(|(rgb, depth)| PairJob { rgb, depth, camera: &a.camera, units: a.depth_units });
+    let mut sink = FolderSink { dir: &a.out, writer: FrameWriter::new(t.overlays, t.png_compression) };
+    let opts = RunnerOptions {
+        pipelined: t.pipeline == OnOff::On,
+        decoders: t.decoders.max(1),
+        queue_depth: t.queue_depth.max(1),
+        batch: t.batch.max(1),
+    };
+    let done = |stem: &str| !a.force && frame_paths(&a.out, stem)[0].exists();
+    let t0 = Instant::now();
+    let mut progress = |r: &FrameReport| {
+        let status = match &r.status {
+            FrameStatus::Skipped => "skipped (output exists)".to_string(),
+            FrameStatus::Done { fruit, .. } => format!("{fruit} fruit"),
+            FrameStatus::Failed(e) => format!("FAILED: {e}"),
+        };
+        let i = r.index;
+        let el = t0.elapsed().as_secs_f64();
+        let eta = el / (i + 1) as f64 * (n - i - 1) as f64;
+        let bar = "#".repeat((i + 1) * 20 / n) + &".".repeat(20 - (i + 1) * 20 / n);
+        eprintln!("[{bar}] {}/{n} {}: {status}  (ETA {eta:.0} s)", i + 1, r.stem);
+    };
+    let mut cli_det = CliDetector { det: &mut det, args: &a.model };
+    let outcome = crate::runner::run(&pipe, jobs, &mut cli_det, &mut sink, &opts, &done, &mut progress);
+    let mut s = RunSummary {
+        frames: n,
+        processed: 0,
+        skipped: 0,
+        failed: Vec::new(),
+        fruit: 0,
+        backend: pipe.backend().to_string(),
+        detector,
+        mean_ms_after_detection: 0.0,
+    };
+    let mut ms = 0.0;
+    for r in &outcome.reports {
+        match &r.status {
+            FrameStatus::Skipped => s.skipped += 1,
+            FrameStatus::Done { fruit, chain_ms } => {
+                s.processed += 1;
+                s.fruit += fruit;
+                ms += chain_ms;
+            }
+            FrameStatus::Failed(e) => s.failed.push((r.stem.clone(), e.clone())),
+        }
+    }
+    s.mean_ms_after_detection = if s.processed > 0 { ms / s.processed as f64 } else { 0.0 };
+    let bytes = serde_json::to_vec_pretty(&s).map_err(|e| Error::invalid(e.to_string()))?;
+    write_atomic(&a.out.join("summary.json"), &bytes)?;
+    if let Some(p) = &t.stats {
+        write_json(p, &outcome.stats)?;
+    }
+    let st = &outcome.stats;
+    let shares: Vec<String> =
+        st.stages.iter().map(|g| format!("{} {:.0}%", g.name, 100.0 * g.busy_s / st.wall_s.max(1e-9))).collect();
+    eprintln!("citrus-loc: {:.2} s wall, {:.2} frames/s; busy: {}", st.wall_s, n as f64 / st.wall_s, shares.join(", "));
+    if json {
+        print_json(&s)?;
+    } else {
+        println!(
+            "run: {} frames, {} processed, {} skipped, {} failed, {} fruit; {} on {}; {:.1} ms/frame after detection",
+            s.frames,
+            s.processed,
+            s.skipped,
+            s.failed.len(),
+            s.fruit,
+            s.detector,
+            s.backend,
+            s.mean_ms_after_detection
+        );
+    }
+    if !s.failed.is_empty() {
+        let list: Vec<String> = s.failed.iter().map(|(n, e)| format!("{n}: {e}")).collect();
+        return Err(Error::invalid(format!("{} frame(s) failed:\n  {}", s.failed.len(), list.join("\n  "))));
+    }
+    Ok(())
+}

@@ -1,0 +1,266 @@
+//! The pipelined runner against the sequential one: the same outputs byte for byte (frame JSON
+//! without its wall-clock `times`, CSV, overlays, summary) on a folder with a corrupt frame in the
+//! middle; a run killed mid-folder (SIGKILL) resumes and ends with the same outputs; in the library,
+//! batches with a frame the chain rejects, and the bound on frames in flight.
+
+use citrus_loc::Backend;
+use citrus_loc::camera::CameraIntrinsics;
+use citrus_loc::detect::{ColourProposals, Detection};
+use citrus_loc::pipeline::{FrameOutput, Pipeline, PipelineOptions};
+use citrus_loc::runner::{Frame, FrameJob, FrameSink, FrameStatus, RunnerOptions, run};
+use citrus_loc::synth::{SceneConfig, generate, save_depth_u16_png};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::{Duration, Instant};
+
+const CAM: CameraIntrinsics =
+    CameraIntrinsics { fx_px: 530.0, fy_px: 530.0, cx_px: 480.0, cy_px: 270.0, width: 960, height: 540 };
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("citrus_runner_{name}_{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).expect("temp dir");
+    d
+}
+
+/// `n` generated 960x540 frames f0..f{n-1} (seeds from 60), a corrupt `f1b` after f1 when `bad`.
+fn folder(dir: &Path, n: u64, bad: bool) -> (PathBuf, PathBuf, PathBuf) {
+    let (rgb, depth) = (dir.join("rgb"), dir.join("depth"));
+    std::fs::create_dir_all(&rgb).expect("mkdir");
+    std::fs::create_dir_all(&depth).expect("mkdir");
+    for i in 0..n {
+        let s = generate(&SceneConfig {
+            seed: 60 + i,
+            n_fruit: 3,
+            diameter_px: (50.0, 80.0),
+            camera: CAM,
+            ..Default::default()
+        })
+        .expect("scene");
+        s.rgb.save(rgb.join(format!("f{i}.png"))).expect("rgb");
+        save_depth_u16_png(&depth.join(format!("f{i}.png")), s.rgb.width(), s.rgb.height(), s.depth_u16())
+            .expect("depth");
+    }
+    if bad {
+        std::fs::write(rgb.join("f1b.png"), b"\x89PNG\r\n\x1a\ntruncated").expect("corrupt");
+        std::fs::copy(depth.join("f1.png"), depth.join("f1b.png")).expect("depth copy");
+    }
+    let cam = dir.join("camera.json");
+    CAM.save_json(&cam).expect("camera");
+    (rgb, depth, cam)
+}
+
+fn command(rgb: &Path, depth: &Path, cam: &Path, out: &Path, extra: &[&str]) -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_citrus-loc"));
+    c.args(["run", "--backend", "cpu", "--rgb"])
+        .arg(rgb)
+        .arg("--depth")
+        .arg(depth)
+        .arg("--camera")
+        .arg(cam)
+        .arg("--out")
+        .arg(out)
+        .args(extra);
+    c
+}
+
+/// Removes the `"times": { ... }` object (wall-clock, differs from run to run) from a frame JSON's text.
+fn without_times(text: &str) -> String {
+    let Some(a) = text.find("\"times\": {") else { return text.to_string() };
+    let b = a + text[a..].find('}').expect("times object ends");
+    format!("{}{}", &text[..a], &text[b + 1..])
+}
+
+/// Every visible file of an output folder, JSON without its times, summary without its mean time.
+fn outputs(dir: &Path) -> BTreeMap<String, Vec<u8>> {
+    let mut m = BTreeMap::new();
+    for e in std::fs::read_dir(dir).expect("out dir") {
+        let p = e.expect("entry").path();
+        let name = p.file_name().unwrap().to_string_lossy().into_owned();
+        if name.starts_with('.') {
+            continue;
+        }
+        let bytes = std::fs::read(&p).expect("read");
+        let bytes = if name == "summary.json" {
+            let mut v: serde_json::Value = serde_json::from_slice(&bytes).expect("summary");
+            v["mean_ms_after_detection"] = serde_json::Value::Null;
+            serde_json::to_vec(&v).unwrap()
+        } else if name.ends_with(".json") {
+            without_times(&String::from_utf8(bytes).expect("utf-8")).into_bytes()
+        } else {
+            bytes
+        };
+        m.insert(name, bytes);
+    }
+    m
+}
+
+fn assert_same(a: &BTreeMap<String, Vec<u8>>, b: &BTreeMap<String, Vec<u8>>, what: &str) {
+    assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>(), "{what}: file lists");
+    for (k, v) in a {
+        assert!(v == &b[k], "{what}: {k} differs");
+    }
+}
+
+#[test]
+fn pipelined_outputs_equal_sequential_ones_with_a_bad_frame_in_the_middle() {
+    let dir = tmp("equal");
+    let (rgb, depth, cam) = folder(&dir, 5, true);
+    let mut runs = Vec::new();
+    for (name, extra) in [
+        ("seq", &["--pipeline", "off"][..]),
+        ("pipe", &["--decoders", "2", "--queue-depth", "2"][..]),
+        ("pipe_batch", &["--decoders", "3", "--queue-depth", "5", "--batch", "3"][..]),
+    ] {
+        let out = dir.join(name);
+        let o = command(&rgb, &depth, &cam, &out, extra).output().expect("run");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success(), "{name}: the corrupt frame must fail the run");
+        assert!(err.contains("f1b") && err.contains("1 frame(s) failed"), "{name}: {err}");
+        // Progress lines come in source order.
+        let order: Vec<&str> =
+            err.lines().filter_map(|l| l.split_once("] ").map(|(_, r)| r.split(':').next().unwrap_or(""))).collect();
+        let want: Vec<String> =
+            ["f0", "f1", "f1b", "f2", "f3", "f4"].iter().enumerate().map(|(i, s)| format!("{}/6 {s}", i + 1)).collect();
+        assert_eq!(order, want, "{name}: {err}");
+        let files = outputs(&out);
+        assert!(files.contains_key("f4_depth.png") && !files.contains_key("f1b.json"), "{name}: {:?}", files.keys());
+        runs.push((name, files));
+    }
+    for (name, files) in &runs[1..] {
+        assert_same(&runs[0].1, files, name);
+    }
+    // `--overlays` leaves the JSON and CSV as they are and writes only what it names.
+    let out = dir.join("some");
+    let o = command(&rgb, &depth, &cam, &out, &["--overlays", "3d,depth", "--png-compression", "small"])
+        .output()
+        .expect("run");
+    assert!(!o.status.success());
+    let some = outputs(&out);
+    for (k, v) in &runs[0].1 {
+        if k.ends_with(".json") || k.ends_with(".csv") {
+            assert!(v == &some[k], "--overlays changed {k}");
+        }
+    }
+    assert!(some.contains_key("f0_3d.png") && some.contains_key("f0_depth.png") && !some.contains_key("f0_2d.png"));
+    let o = command(&rgb, &depth, &cam, &dir.join("bad"), &["--overlays", "2d,heat"]).output().expect("run");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("--overlays") && err.contains("heat"), "{err}");
+}
+
+#[test]
+fn a_run_killed_mid_folder_resumes_with_the_same_outputs() {
+    let dir = tmp("kill");
+    let (rgb, depth, cam) = folder(&dir, 8, false);
+    let reference = dir.join("reference");
+    assert!(command(&rgb, &depth, &cam, &reference, &[]).status().expect("run").success());
+    let out = dir.join("out");
+    let mut child = command(&rgb, &depth, &cam, &out, &[]).stderr(Stdio::null()).spawn().expect("spawn");
+    // Kill it (SIGKILL) once two frames are complete, while it is writing others.
+    let t0 = Instant::now();
+    let complete = || {
+        std::fs::read_dir(&out)
+            .map(|d| d.filter(|e| e.as_ref().is_ok_and(|e| e.file_name().to_string_lossy().ends_with(".json"))).count())
+            .unwrap_or(0)
+    };
+    while complete() < 2 && t0.elapsed() < Duration::from_secs(300) {
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    child.kill().expect("SIGKILL");
+    child.wait().expect("wait");
+    let done = complete();
+    assert!(done >= 2, "the run wrote {done} frames in 300 s");
+    assert!(!out.join("summary.json").exists(), "killed before the end: {done} frames complete");
+    let o = command(&rgb, &depth, &cam, &out, &[]).output().expect("rerun");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    assert_eq!(err.matches("skipped (output exists)").count(), done, "{err}");
+    let summary: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("summary.json")).expect("summary")).expect("json");
+    assert_eq!(
+        (summary["processed"].as_u64(), summary["skipped"].as_u64()),
+        (Some(8 - done as u64), Some(done as u64))
+    );
+    // The summary counts this run's frames; every other file equals the uninterrupted run's.
+    let (mut a, mut b) = (outputs(&reference), outputs(&out));
+    a.remove("summary.json");
+    b.remove("summary.json");
+    assert_same(&a, &b, "resumed");
+}
+
+/// A synthetic frame; `bad_camera` gives it a camera of another size, which only the chain rejects.
+struct Job {
+    seed: u64,
+    bad_camera: bool,
+    in_flight: &'static AtomicUsize,
+    max_in_flight: &'static AtomicUsize,
+}
+
+impl FrameJob for Job {
+    fn stem(&self) -> String {
+        format!("s{}", self.seed)
+    }
+
+    fn load(self) -> citrus_loc::Result<Frame> {
+        let cam = CameraIntrinsics { width: 320, height: 240, cx_px: 160.0, cy_px: 120.0, ..CAM };
+        let s = generate(&SceneConfig {
+            seed: self.seed,
+            n_fruit: 2,
+            diameter_px: (40.0, 60.0),
+            camera: cam,
+            ..Default::default()
+        })?;
+        let n = self.in_flight.fetch_add(1, Ordering::SeqCst) + 1;
+        self.max_in_flight.fetch_max(n, Ordering::SeqCst);
+        let camera = if self.bad_camera { CameraIntrinsics { width: 640, ..cam } } else { cam };
+        Ok(Frame { rgb: s.rgb, depth_mm: s.depth_mm, camera })
+    }
+}
+
+struct Records {
+    out: Vec<(String, serde_json::Value)>,
+    in_flight: &'static AtomicUsize,
+}
+
+impl FrameSink for Records {
+    fn write(&mut self, stem: &str, _: &Frame, _: &[Detection], o: &FrameOutput) -> citrus_loc::Result<()> {
+        let mut v = serde_json::to_value(&o.record).expect("record");
+        v["times"] = serde_json::Value::Null;
+        self.out.push((stem.to_string(), v));
+        self.in_flight.fetch_sub(1, Ordering::SeqCst);
+        Ok(())
+    }
+}
+
+#[test]
+fn batches_isolate_a_frame_the_chain_rejects_and_frames_in_flight_stay_bounded() {
+    let pipe = Pipeline::new(PipelineOptions { backend: Backend::Cpu, ..Default::default() }).expect("pipeline");
+    let mut results = Vec::new();
+    for opts in [
+        RunnerOptions { pipelined: false, ..Default::default() },
+        RunnerOptions { pipelined: true, decoders: 3, queue_depth: 3, batch: 4 },
+        RunnerOptions { pipelined: true, decoders: 1, queue_depth: 1, batch: 2 },
+    ] {
+        let in_flight: &'static AtomicUsize = Box::leak(Box::new(AtomicUsize::new(0)));
+        let max_in_flight: &'static AtomicUsize = Box::leak(Box::new(AtomicUsize::new(0)));
+        let jobs = (0..9u64).map(|i| Job { seed: 100 + i, bad_camera: i == 4, in_flight, max_in_flight });
+        let mut sink = Records { out: Vec::new(), in_flight };
+        let skip = |s: &str| s == "s107";
+        let o = run(&pipe, jobs, &mut ColourProposals::default(), &mut sink, &opts, &skip, &mut |_| {});
+        let status: Vec<&FrameStatus> = o.reports.iter().map(|r| &r.status).collect();
+        assert_eq!(o.reports.iter().map(|r| r.index).collect::<Vec<_>>(), (0..9).collect::<Vec<_>>());
+        assert!(matches!(status[4], FrameStatus::Failed(e) if e.contains("camera")), "{opts:?}: {:?}", status[4]);
+        assert_eq!(status[7], &FrameStatus::Skipped);
+        assert_eq!(status.iter().filter(|s| matches!(s, FrameStatus::Done { .. })).count(), 7, "{opts:?}");
+        // The failed frame was loaded but never written.
+        let peak = max_in_flight.load(Ordering::SeqCst);
+        assert!(peak <= opts.queue_depth.max(1) + 1, "{opts:?}: {peak} frames in flight");
+        assert_eq!(o.stats.stages.len(), 4);
+        results.push(sink.out);
+    }
+    assert_eq!(results[0].len(), 7);
+    assert_eq!(results[0], results[1]);
+    assert_eq!(results[0], results[2]);
+}
