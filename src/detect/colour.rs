@@ -10,13 +10,17 @@ use image::{GrayImage, RgbImage};
 /// How the frame is shrunk before the colour map.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Shrink {
-    /// By the smallest integer factor f that brings the longer side to at most `max_side_px`: each
-    /// pixel is the rounded mean of an f x f block (the default; a few ms on a 1080p frame).
+    /// To exactly `max_side_px` with a Triangle filter: the same pixels as `image`'s Triangle resize
+    /// (the same weights and f32 sums in the same order), in tight separable passes (the default).
     #[default]
-    BoxInteger,
-    /// To exactly `max_side_px` with `image`'s Triangle filter (the former path, several times slower;
-    /// kept as the reference the box filter is compared against).
     Triangle,
+    /// The same through `image::imageops::resize` (the former path, several times slower; kept as
+    /// the reference).
+    TriangleImage,
+    /// By the integer factor nearest to the longer side / `max_side_px`: each pixel is the rounded
+    /// mean of an f x f block. The fastest; the same boxes within a pixel of the shrunk frame on clean
+    /// frames, but a different set of small blobs on cluttered photos.
+    BoxInteger,
 }
 
 /// Filters of the colour proposals; areas are fractions of the frame so that they hold at any size.
@@ -40,7 +44,7 @@ impl Default for ColourOptions {
     fn default() -> Self {
         ColourOptions {
             max_side_px: 1024,
-            shrink: Shrink::BoxInteger,
+            shrink: Shrink::Triangle,
             min_area_frac: 2e-4,
             max_area_frac: 0.25,
             max_aspect: 2.5,
@@ -73,14 +77,18 @@ impl ColourProposals {
         let (work, sx, sy) = match o.shrink {
             _ if longer <= max_side => (img, 1.0, 1.0),
             Shrink::BoxInteger => {
-                let f = longer.div_ceil(max_side);
+                let f = shrink_factor(longer, max_side);
                 small = shrink_box(img, f);
                 (&small, f as f32, f as f32)
             }
-            Shrink::Triangle => {
+            Shrink::Triangle | Shrink::TriangleImage => {
                 let k = max_side as f32 / longer as f32;
                 let (w, h) = (((w0 as f32 * k).round() as u32).max(1), ((h0 as f32 * k).round() as u32).max(1));
-                small = image::imageops::resize(img, w, h, image::imageops::FilterType::Triangle);
+                small = if o.shrink == Shrink::Triangle {
+                    resize_triangle(img, w, h)
+                } else {
+                    image::imageops::resize(img, w, h, image::imageops::FilterType::Triangle)
+                };
                 (&small, w0 as f32 / w as f32, h0 as f32 / h as f32)
             }
         };
@@ -117,6 +125,75 @@ impl ColourProposals {
         out.sort_by(|a, b| b.score.total_cmp(&a.score));
         Ok(out)
     }
+}
+
+/// The taps of a Triangle filter from `n` samples to `new_n` (`image`'s rule: the kernel widened by
+/// the downscale ratio, weights normalised to sum 1): per output sample, its first input and weights.
+fn triangle_taps(n: u32, new_n: u32) -> Vec<(usize, Vec<f32>)> {
+    let ratio = n as f32 / new_n as f32;
+    let sratio = if ratio < 1.0 { 1.0 } else { ratio };
+    let support = sratio;
+    (0..new_n)
+        .map(|o| {
+            let centre = (o as f32 + 0.5) * ratio;
+            let left = ((centre - support).floor() as i64).clamp(0, n as i64 - 1);
+            let right = ((centre + support).ceil() as i64).clamp(left + 1, n as i64);
+            let centre = centre - 0.5;
+            let mut ws: Vec<f32> = (left..right)
+                .map(|i| {
+                    let x = ((i as f32 - centre) / sratio).abs();
+                    if x < 1.0 { 1.0 - x } else { 0.0 }
+                })
+                .collect();
+            let sum: f32 = ws.iter().sum();
+            ws.iter_mut().for_each(|w| *w /= sum);
+            (left as usize, ws)
+        })
+        .collect()
+}
+
+/// `img` resized to `nw` x `nh` with a Triangle filter, pixel for pixel what
+/// `image::imageops::resize(img, nw, nh, FilterType::Triangle)` gives: a vertical pass into f32 rows,
+/// then a horizontal pass rounded to u8, with `image`'s weights and summation order.
+pub fn resize_triangle(img: &RgbImage, nw: u32, nh: u32) -> RgbImage {
+    let (w, h) = img.dimensions();
+    if (w, h) == (nw, nh) || w == 0 || h == 0 || nw == 0 || nh == 0 {
+        return image::imageops::resize(img, nw, nh, image::imageops::FilterType::Triangle);
+    }
+    let src = img.as_raw();
+    let row = w as usize * 3;
+    let mut tall = vec![0f32; row * nh as usize];
+    for ((top, ws), out) in triangle_taps(h, nh).iter().zip(tall.chunks_exact_mut(row)) {
+        for (i, &wt) in ws.iter().enumerate() {
+            let s = &src[(top + i) * row..(top + i + 1) * row];
+            for (o, &v) in out.iter_mut().zip(s) {
+                *o += v as f32 * wt;
+            }
+        }
+    }
+    let taps = triangle_taps(w, nw);
+    let mut out = vec![0u8; nw as usize * 3 * nh as usize];
+    for (t, o) in tall.chunks_exact(row).zip(out.chunks_exact_mut(nw as usize * 3)) {
+        for ((left, ws), p) in taps.iter().zip(o.chunks_exact_mut(3)) {
+            let mut acc = [0f32; 3];
+            for (i, &wt) in ws.iter().enumerate() {
+                let q = &t[(left + i) * 3..(left + i) * 3 + 3];
+                for k in 0..3 {
+                    acc[k] += q[k] * wt;
+                }
+            }
+            for k in 0..3 {
+                p[k] = acc[k].clamp(0.0, 255.0).round() as u8;
+            }
+        }
+    }
+    RgbImage::from_raw(nw, nh, out).expect("nw * nh * 3 bytes")
+}
+
+/// The box filter's factor for a frame whose longer side is `longer` px: the integer nearest to
+/// `longer / max_side`, at least 1.
+pub fn shrink_factor(longer: u32, max_side: u32) -> u32 {
+    ((longer as f64 / max_side.max(1) as f64).round() as u32).max(1)
 }
 
 /// `img` shrunk by the integer factor `f`: each output pixel is the rounded mean of its f x f block

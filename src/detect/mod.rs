@@ -12,7 +12,7 @@ pub mod nms;
 pub mod runtime;
 pub mod tile;
 
-pub use colour::{ColourOptions, ColourProposals, Shrink, shrink_box};
+pub use colour::{ColourOptions, ColourProposals, Shrink, resize_triangle, shrink_box, shrink_factor};
 pub use decode::Format;
 pub use detector::{Detector, DetectorOptions, ModelInfo};
 pub use eval::{Counts, LabelBox, evaluate_image, read_yolo_labels};
