@@ -363,6 +363,64 @@ mod tests {
         assert!(depth_colour_map(&[f32::NAN; 4], 2, 2, None).is_ok());
     }
 
+    /// The former renderer: a full sort for the percentiles, the polynomial per pixel.
+    fn depth_colour_map_exact(depth_mm: &[f32], width: u32, height: u32) -> RgbImage {
+        let valid = |z: f32| z.is_finite() && z > 0.0;
+        let mut v: Vec<f32> = depth_mm.iter().copied().filter(|&z| valid(z)).collect();
+        v.sort_unstable_by(f32::total_cmp);
+        let at = |q: f64| v[((v.len() - 1) as f64 * q).round() as usize] as f64;
+        let (inv_near, inv_far) = (1.0 / at(0.01), 1.0 / at(0.99));
+        let span = (inv_near - inv_far).max(1e-12);
+        let mut img = RgbImage::new(width, height);
+        for (p, &z) in img.pixels_mut().zip(depth_mm) {
+            if valid(z) {
+                *p = turbo(0.1 + 0.85 * ((1.0 / z as f64 - inv_far) / span).clamp(0.0, 1.0));
+            }
+        }
+        img
+    }
+
+    #[test]
+    fn the_table_and_selection_match_the_polynomial_and_sort() {
+        // A real-looking depth frame: a slanted plane with noise, holes and outliers (fixed seed).
+        let scene = crate::synth::generate(&crate::synth::SceneConfig { seed: 7, ..Default::default() }).unwrap();
+        let (w, h) = scene.rgb.dimensions();
+        let mut depth = scene.depth_mm.clone();
+        let mut rng = crate::synth::SplitMix64::new(11);
+        for z in depth.iter_mut() {
+            match rng.below(1000) {
+                0 => *z = 0.0,
+                1 => *z = -5.0,
+                2 => *z = f32::INFINITY,
+                3 => *z = rng.range(1.0, 60000.0) as f32,
+                _ => {}
+            }
+        }
+        let exact = depth_colour_map_exact(&depth, w, h);
+        let mut map = DepthColourMap::default();
+        let mut img = RgbImage::new(1, 1);
+        map.render(&depth, w, h, None, &mut img).unwrap();
+        let mut sorted: Vec<f32> = depth.iter().copied().filter(|z| z.is_finite() && *z > 0.0).collect();
+        sorted.sort_unstable_by(f32::total_cmp);
+        let n = sorted.len() - 1;
+        let want =
+            (sorted[(n as f64 * 0.01).round() as usize] as f64, sorted[(n as f64 * 0.99).round() as usize] as f64);
+        assert_eq!(map.percentile_range(&depth), want, "selection gives the sorted ranks");
+        let (mut differ, mut worst) = (0usize, 0u8);
+        for (a, b) in exact.pixels().zip(img.pixels()) {
+            let d = (0..3).map(|k| a[k].abs_diff(b[k])).max().unwrap();
+            differ += (d > 0) as usize;
+            worst = worst.max(d);
+        }
+        let share = differ as f64 / (w * h) as f64;
+        println!("depth colour map: {differ} of {} pixels differ ({:.3}%), by at most {worst}", w * h, 100.0 * share);
+        assert!(worst <= 1 && share < 0.02, "{differ} pixels differ, by up to {worst}");
+        // Reused buffers give the same image.
+        let mut again = RgbImage::new(w, h);
+        map.render(&depth, w, h, None, &mut again).unwrap();
+        assert!(again == img);
+    }
+
     #[test]
     fn tint_blends_inside_the_mask() {
         let mut img = RgbImage::from_pixel(10, 10, Rgb([100, 100, 100]));
