@@ -39,13 +39,25 @@ struct Row {
     fps: f64,
     chain_ms: f64,
     ratio: f64,
+    cpu_ms: Option<f64>,
     shares: String,
+}
+
+/// CPU time (user + system) of the waited-for children of this process, s (Linux; None elsewhere).
+fn children_cpu_s() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    // Fields after the command name: state is field 3; cutime and cstime are fields 16 and 17.
+    let rest = &stat[stat.rfind(')')? + 2..];
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let ticks = f.get(13)?.parse::<f64>().ok()? + f.get(14)?.parse::<f64>().ok()?;
+    Some(ticks / 100.0)
 }
 
 fn run(dir: &Path, n: usize, label: &str, extra: &[String]) -> Option<Row> {
     let out = dir.join(format!("out_{label}"));
     let _ = std::fs::remove_dir_all(&out);
     let stats = dir.join(format!("stats_{label}.json"));
+    let cpu0 = children_cpu_s();
     let t0 = Instant::now();
     let o = Command::new(env!("CARGO_BIN_EXE_citrus-loc"))
         .args(["run", "--backend", "cpu", "--rgb"])
@@ -62,6 +74,7 @@ fn run(dir: &Path, n: usize, label: &str, extra: &[String]) -> Option<Row> {
         .output()
         .expect("citrus-loc run");
     let wall = t0.elapsed().as_secs_f64();
+    let cpu_ms = cpu0.zip(children_cpu_s()).map(|(a, b)| (b - a) * 1e3 / n as f64);
     if !o.status.success() {
         eprintln!("{label}: run failed: {}", String::from_utf8_lossy(&o.stderr));
         return None;
@@ -97,7 +110,7 @@ fn run(dir: &Path, n: usize, label: &str, extra: &[String]) -> Option<Row> {
         })
         .unwrap_or_else(|| "-".into());
     let per_frame_ms = wall * 1e3 / n as f64;
-    Some(Row { label: label.into(), fps: n as f64 / wall, chain_ms, ratio: per_frame_ms / chain_ms, shares })
+    Some(Row { label: label.into(), fps: n as f64 / wall, chain_ms, ratio: per_frame_ms / chain_ms, cpu_ms, shares })
 }
 
 fn main() {
@@ -124,11 +137,25 @@ fn main() {
         configs.retain(|(l, _)| pick.contains(&l.as_str()));
     }
     println!("{n} synthetic 1920x1080 frames in {}", dir.display());
-    println!("| configuration | frames/s | chain ms/frame | wall/chain | busy share of the wall time |");
-    println!("|---|---|---|---|---|");
+    let cores = std::thread::available_parallelism().map(|c| c.get()).unwrap_or(1);
+    let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
+    println!("{cores} cores; load average before: {}", load.split_whitespace().take(3).collect::<Vec<_>>().join(" "));
+    println!(
+        "| configuration | frames/s | wall ms/frame | chain ms/frame | wall/chain | CPU ms/frame | busy share of the wall time |"
+    );
+    println!("|---|---|---|---|---|---|---|");
     for (label, extra) in &configs {
         if let Some(r) = run(&dir, n, label, extra) {
-            println!("| {} | {:.2} | {:.1} | {:.2} | {} |", r.label, r.fps, r.chain_ms, r.ratio, r.shares);
+            let cpu = r.cpu_ms.map(|c| format!("{c:.0}")).unwrap_or_else(|| "-".into());
+            println!(
+                "| {} | {:.2} | {:.1} | {:.1} | {:.2} | {cpu} | {} |",
+                r.label,
+                r.fps,
+                1e3 / r.fps,
+                r.chain_ms,
+                r.ratio,
+                r.shares
+            );
         }
     }
 }

@@ -125,17 +125,17 @@ impl FromStr for Overlays {
 }
 
 /// Writes frame after frame, keeping its image, depth and PNG buffers (and the colour table of the
-/// depth overlay) from one frame to the next.
+/// depth overlay) from one frame to the next. The overlays are drawn and encoded on one thread each.
 #[derive(Debug, Clone, Default)]
 pub struct FrameWriter {
     /// Overlays written.
     pub overlays: Overlays,
     /// PNG compression of the overlays.
     pub png: PngCompression,
-    img: RgbImage,
+    /// Per overlay (2d, 3d, masks, depth): its image and PNG buffers.
+    slots: [(RgbImage, Vec<u8>); 4],
     depth: Vec<f32>,
     colour: DepthColourMap,
-    buf: Vec<u8>,
 }
 
 impl FrameWriter {
@@ -156,37 +156,50 @@ impl FrameWriter {
         }
         write_atomic(&csv, rows.as_bytes())?;
         let o = self.overlays;
-        if o.boxes_2d {
-            copy_into(&mut self.img, input.rgb);
-            draw_2d(&mut self.img, out);
-            save_rgb_png_with(&p2d, &self.img, self.png, &mut self.buf)?;
-        }
-        if o.boxes_3d {
-            copy_into(&mut self.img, input.rgb);
-            draw_3d(&mut self.img, out);
-            save_rgb_png_with(&p3d, &self.img, self.png, &mut self.buf)?;
-        }
-        if o.masks {
-            copy_into(&mut self.img, input.rgb);
-            draw_masks(&mut self.img, out)?;
-            save_rgb_png_with(&pmask, &self.img, self.png, &mut self.buf)?;
-        }
-        if o.depth {
-            paste_restored(&mut self.depth, input, out);
-            let (w, h) = input.rgb.dimensions();
-            self.colour.render(&self.depth, w, h, None, &mut self.img)?;
-            save_rgb_png_with(&pdepth, &self.img, self.png, &mut self.buf)?;
-        }
+        let png = self.png;
+        let [s2d, s3d, smask, sdepth] = &mut self.slots;
+        let (depth, colour) = (&mut self.depth, &mut self.colour);
+        let results: Vec<Result<()>> = std::thread::scope(|s| {
+            let mut handles = Vec::new();
+            for (k, (img, buf), path, on) in
+                [(0, s2d, &p2d, o.boxes_2d), (1, s3d, &p3d, o.boxes_3d), (2, smask, &pmask, o.masks)]
+            {
+                if on {
+                    handles.push(s.spawn(move || {
+                        let img = copy_into(img, input.rgb);
+                        match k {
+                            0 => draw_2d(img, out),
+                            1 => draw_3d(img, out),
+                            _ => draw_masks(img, out)?,
+                        }
+                        save_rgb_png_with(path, img, png, buf)
+                    }));
+                }
+            }
+            if o.depth {
+                let (img, buf) = sdepth;
+                let pdepth = &pdepth;
+                handles.push(s.spawn(move || {
+                    paste_restored(depth, input, out);
+                    let (w, h) = input.rgb.dimensions();
+                    colour.render(depth, w, h, None, img)?;
+                    save_rgb_png_with(pdepth, img, png, buf)
+                }));
+            }
+            handles.into_iter().map(|h| h.join().unwrap_or_else(|e| std::panic::resume_unwind(e))).collect()
+        });
+        results.into_iter().collect::<Result<()>>()?;
         write_json(&json, &out.record)
     }
 }
 
-fn copy_into(dst: &mut RgbImage, src: &RgbImage) {
+fn copy_into<'a>(dst: &'a mut RgbImage, src: &RgbImage) -> &'a mut RgbImage {
     if dst.dimensions() == src.dimensions() {
         dst.copy_from_slice(src.as_raw());
     } else {
         *dst = src.clone();
     }
+    dst
 }
 
 /// Writes every file of a frame, every overlay, with the default compression; the JSON goes last.

@@ -220,28 +220,53 @@ pub fn depth_colour_map(depth_mm: &[f32], width: u32, height: u32, range_mm: Opt
 const TURBO_STEPS: usize = 1 << 16;
 
 /// [`depth_colour_map`] with its buffers kept from frame to frame: the turbo colours come from a table
-/// and the percentiles from a selection (`select_nth_unstable`, linear), not a full sort.
+/// and the percentiles from a histogram and a selection (linear), not a full sort.
 #[derive(Debug, Clone, Default)]
 pub struct DepthColourMap {
     lut: Vec<[u8; 3]>,
+    hist: Vec<u32>,
     valid: Vec<f32>,
 }
 
 impl DepthColourMap {
     /// The colour range `render` uses without `range_mm`: the 1st and 99th percentiles of the valid
-    /// depth (the value at the rounded rank, as after a sort), mm; (1, 2) when nothing is valid.
+    /// depth (the value at the rounded rank, exactly as after a sort), mm; (1, 2) when nothing is valid.
+    /// Found without a sort: a histogram of the top 16 bits of the values (positive floats order as
+    /// their bits), then a selection among the few values of the two bins that hold the ranks.
     pub fn percentile_range(&mut self, depth_mm: &[f32]) -> (f64, f64) {
-        self.valid.clear();
-        self.valid.extend(depth_mm.iter().copied().filter(|&z| valid_depth(z)));
-        let v = &mut self.valid;
-        if v.is_empty() {
+        let hist = &mut self.hist;
+        hist.clear();
+        hist.resize(1 << 16, 0);
+        let mut n = 0usize;
+        for &z in depth_mm {
+            if valid_depth(z) {
+                hist[(z.to_bits() >> 16) as usize] += 1;
+                n += 1;
+            }
+        }
+        if n == 0 {
             return (1.0, 2.0);
         }
-        let rank = |q: f64| ((v.len() - 1) as f64 * q).round() as usize;
+        let rank = |q: f64| ((n - 1) as f64 * q).round() as usize;
         let (lo, hi) = (rank(0.01), rank(0.99));
-        let (_, &mut near, above) = v.select_nth_unstable_by(lo, f32::total_cmp);
-        let far = if hi > lo { *above.select_nth_unstable_by(hi - lo - 1, f32::total_cmp).1 } else { near };
-        (near as f64, far as f64)
+        // The bin of each rank, and the rank within that bin.
+        let find = |r: usize| {
+            let mut below = 0usize;
+            for (b, &c) in hist.iter().enumerate() {
+                if below + c as usize > r {
+                    return (b as u32, r - below);
+                }
+                below += c as usize;
+            }
+            unreachable!("rank {r} < {n} values")
+        };
+        let ((b_lo, r_lo), (b_hi, r_hi)) = (find(lo), find(hi));
+        let mut pick = |bin: u32, r: usize| {
+            self.valid.clear();
+            self.valid.extend(depth_mm.iter().copied().filter(|&z| valid_depth(z) && z.to_bits() >> 16 == bin));
+            *self.valid.select_nth_unstable_by(r, f32::total_cmp).1 as f64
+        };
+        (pick(b_lo, r_lo), pick(b_hi, r_hi))
     }
 
     /// Renders `depth_mm` into `img` (resized to `width` x `height` if needed); see [`depth_colour_map`].
