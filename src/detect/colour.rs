@@ -162,18 +162,19 @@ pub fn resize_triangle(img: &RgbImage, nw: u32, nh: u32) -> RgbImage {
     }
     let src = img.as_raw();
     let row = w as usize * 3;
-    let mut tall = vec![0f32; row * nh as usize];
-    for ((top, ws), out) in triangle_taps(h, nh).iter().zip(tall.chunks_exact_mut(row)) {
-        for (i, &wt) in ws.iter().enumerate() {
-            let s = &src[(top + i) * row..(top + i + 1) * row];
-            for (o, &v) in out.iter_mut().zip(s) {
-                *o += v as f32 * wt;
-            }
-        }
-    }
     let taps = triangle_taps(w, nw);
     let mut out = vec![0u8; nw as usize * 3 * nh as usize];
-    for (t, o) in tall.chunks_exact(row).zip(out.chunks_exact_mut(nw as usize * 3)) {
+    // One output row at a time: the vertical pass into a row of f32 (it stays in cache), then the
+    // horizontal pass of that row.
+    let mut t = vec![0f32; row];
+    for ((top, ws), o) in triangle_taps(h, nh).iter().zip(out.chunks_exact_mut(nw as usize * 3)) {
+        t.fill(0.0);
+        for (i, &wt) in ws.iter().enumerate() {
+            let s = &src[(top + i) * row..(top + i + 1) * row];
+            for (acc, &v) in t.iter_mut().zip(s) {
+                *acc += v as f32 * wt;
+            }
+        }
         for ((left, ws), p) in taps.iter().zip(o.chunks_exact_mut(3)) {
             let mut acc = [0f32; 3];
             for (i, &wt) in ws.iter().enumerate() {
@@ -183,11 +184,20 @@ pub fn resize_triangle(img: &RgbImage, nw: u32, nh: u32) -> RgbImage {
                 }
             }
             for k in 0..3 {
-                p[k] = acc[k].clamp(0.0, 255.0).round() as u8;
+                p[k] = round_u8(acc[k]);
             }
         }
     }
     RgbImage::from_raw(nw, nh, out).expect("nw * nh * 3 bytes")
+}
+
+/// `x.clamp(0, 255).round() as u8` (half away from zero) without the libm call: for 0 <= x < 2^23
+/// the fraction `x - trunc(x)` is exact.
+#[inline]
+fn round_u8(x: f32) -> u8 {
+    let x = x.clamp(0.0, 255.0);
+    let i = x as u32;
+    (i + (x - i as f32 >= 0.5) as u32) as u8
 }
 
 /// The box filter's factor for a frame whose longer side is `longer` px: the integer nearest to
