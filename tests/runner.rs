@@ -155,7 +155,7 @@ fn a_run_killed_mid_folder_resumes_with_the_same_outputs() {
     let dir = tmp("kill");
     let (rgb, depth, cam) = folder(&dir, 8, false);
     let reference = dir.join("reference");
-    assert!(command(&rgb, &depth, &cam, &reference, &[]).status().expect("run").success());
+    assert!(command(&rgb, &depth, &cam, &reference, &[]).output().expect("run").status.success());
     let out = dir.join("out");
     let mut child = command(&rgb, &depth, &cam, &out, &[]).stderr(Stdio::null()).spawn().expect("spawn");
     // Kill it (SIGKILL) once two frames are complete, while it is writing others.
@@ -173,10 +173,18 @@ fn a_run_killed_mid_folder_resumes_with_the_same_outputs() {
     let done = complete();
     assert!(done >= 2, "the run wrote {done} frames in 300 s");
     assert!(!out.join("summary.json").exists(), "killed before the end: {done} frames complete");
+    // A temporary file as a kill during a write leaves it: the rerun removes it.
+    std::fs::write(out.join(".f7.csv.tmp999999"), b"partial").expect("stale temporary");
     let o = command(&rgb, &depth, &cam, &out, &[]).output().expect("rerun");
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(o.status.success(), "{err}");
     assert_eq!(err.matches("skipped (output exists)").count(), done, "{err}");
+    let hidden: Vec<String> = std::fs::read_dir(&out)
+        .expect("out")
+        .filter_map(|e| e.ok().map(|e| e.file_name().to_string_lossy().into_owned()))
+        .filter(|n| n.starts_with('.'))
+        .collect();
+    assert!(hidden.is_empty(), "temporary files left: {hidden:?}");
     let summary: serde_json::Value =
         serde_json::from_slice(&std::fs::read(out.join("summary.json")).expect("summary")).expect("json");
     assert_eq!(
