@@ -24,6 +24,7 @@ pub mod pipeline;
 pub mod rect;
 pub mod restore;
 pub mod rng;
+pub mod runner;
 pub mod segment;
 pub mod synth;
 

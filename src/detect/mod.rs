@@ -15,7 +15,7 @@ pub mod runtime;
 pub mod tile;
 
 pub use crate::rect::PixelBox;
-pub use colour::{ColourOptions, ColourProposals};
+pub use colour::{ColourOptions, ColourProposals, Shrink, resize_triangle, shrink_box, shrink_factor};
 pub use decode::Format;
 #[cfg(feature = "onnx")]
 pub use detector::{Detector, DetectorOptions, ModelInfo};
