@@ -162,21 +162,18 @@ pub fn run(a: &RunArgs, json: bool) -> Result<()> {
         batch: t.batch.max(1),
     };
     let done = |stem: &str| !a.force && frame_paths(&a.out, stem)[0].exists();
-    let t0 = Instant::now();
+    let bar = Progress::new(n);
     let mut progress = |r: &FrameReport| {
         let status = match &r.status {
             FrameStatus::Skipped => "skipped (output exists)".to_string(),
             FrameStatus::Done { fruit, .. } => format!("{fruit} fruit"),
             FrameStatus::Failed(e) => format!("FAILED: {e}"),
         };
-        let i = r.index;
-        let el = t0.elapsed().as_secs_f64();
-        let eta = el / (i + 1) as f64 * (n - i - 1) as f64;
-        let bar = "#".repeat((i + 1) * 20 / n) + &".".repeat(20 - (i + 1) * 20 / n);
-        eprintln!("[{bar}] {}/{n} {}: {status}  (ETA {eta:.0} s)", i + 1, r.stem);
+        bar.frame(r.index, &r.stem, &status, matches!(r.status, FrameStatus::Failed(_)));
     };
     let mut cli_det = CliDetector { det: &mut det, args: &a.model };
     let outcome = citrus_loc::runner::run(&pipe, jobs, &mut cli_det, &mut sink, &opts, &done, &mut progress);
+    bar.finish();
     let mut s = RunSummary {
         frames: n,
         processed: 0,
@@ -229,4 +226,52 @@ pub fn run(a: &RunArgs, json: bool) -> Result<()> {
         return Err(Error::invalid(format!("{} frame(s) failed:\n  {}", s.failed.len(), list.join("\n  "))));
     }
     Ok(())
+}
+
+/// The progress of a run: a live indicatif bar on a terminal; on a pipe or a log file, one line per
+/// frame (`[####....] i/n stem: status (ETA s)`), which scripts and tests read.
+struct Progress {
+    bar: Option<indicatif::ProgressBar>,
+    n: usize,
+    t0: Instant,
+}
+
+impl Progress {
+    fn new(n: usize) -> Self {
+        use std::io::IsTerminal;
+        let bar = std::io::stderr().is_terminal().then(|| {
+            let b = indicatif::ProgressBar::new(n as u64);
+            let style =
+                indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} frames, {per_sec}, ETA {eta} {msg}")
+                    .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar());
+            b.set_style(style);
+            b
+        });
+        Progress { bar, n, t0: Instant::now() }
+    }
+
+    fn frame(&self, i: usize, stem: &str, status: &str, failed: bool) {
+        match &self.bar {
+            Some(b) => {
+                if failed {
+                    b.println(format!("{stem}: {status}"));
+                }
+                b.set_message(format!("{stem}: {status}"));
+                b.inc(1);
+            }
+            None => {
+                let n = self.n;
+                let el = self.t0.elapsed().as_secs_f64();
+                let eta = el / (i + 1) as f64 * (n - i - 1) as f64;
+                let bar = "#".repeat((i + 1) * 20 / n) + &".".repeat(20 - (i + 1) * 20 / n);
+                eprintln!("[{bar}] {}/{n} {stem}: {status}  (ETA {eta:.0} s)", i + 1);
+            }
+        }
+    }
+
+    fn finish(&self) {
+        if let Some(b) = &self.bar {
+            b.finish();
+        }
+    }
 }
