@@ -20,6 +20,8 @@ pub mod overlay;
 mod par;
 pub mod pipeline;
 pub mod restore;
+#[cfg(feature = "ros2")]
+pub mod ros2;
 pub mod segment;
 pub mod synth;
 pub mod testdata;

@@ -152,6 +152,12 @@ pub struct FrameRecord {
     pub fruits: Vec<FruitRecord>,
     /// Detections left out (zero or non-finite size, wholly outside the frame), with the reason.
     pub skipped: Vec<SkippedDetection>,
+    /// Header stamp of the colour image, ns since the epoch (frames from a ROS 2 bag).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub stamp_ns: Option<u64>,
+    /// `frame_id` of the colour image (frames from a ROS 2 bag).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub frame_id: Option<String>,
 }
 
 /// A detection the chain could not use.
@@ -249,6 +255,8 @@ impl Pipeline {
                     times: StageTimes::default(),
                     fruits: Vec::new(),
                     skipped: Vec::new(),
+                    stamp_ns: None,
+                    frame_id: None,
                 },
                 segments: Vec::new(),
                 restored: Vec::new(),

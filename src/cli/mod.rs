@@ -1,5 +1,7 @@
 //! The command-line tool's subcommands; `src/main.rs` only parses and dispatches.
 
+#[cfg(feature = "ros2")]
+pub mod bag;
 pub mod detect;
 pub mod pipeline;
 pub mod restore;

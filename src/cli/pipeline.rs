@@ -57,13 +57,17 @@ impl ChainArgs {
 pub struct RunArgs {
     /// RGB image, or a folder of them (PNG, JPEG, TIFF).
     #[arg(long)]
-    pub rgb: PathBuf,
+    pub rgb: Option<PathBuf>,
     /// Depth map aligned to the RGB (u16 PNG, f32 TIFF, .npy), or a folder: pairs match by file stem.
     #[arg(long)]
-    pub depth: PathBuf,
+    pub depth: Option<PathBuf>,
     /// Camera intrinsics: JSON, ROS CameraInfo YAML or ZED SN*.conf.
     #[arg(long)]
-    pub camera: PathBuf,
+    pub camera: Option<PathBuf>,
+    /// A ROS 2 bag instead of --rgb/--depth/--camera.
+    #[cfg(feature = "ros2")]
+    #[command(flatten)]
+    pub bag: crate::cli::bag::BagArgs,
     /// Units of the depth files.
     #[arg(long, value_enum, default_value_t = DepthUnits::Mm)]
     pub depth_units: DepthUnits,
@@ -101,7 +105,7 @@ pub struct DemoArgs {
     pub model: ModelArgs,
 }
 
-fn detector_name(d: &AnyDetector) -> String {
+pub(crate) fn detector_name(d: &AnyDetector) -> String {
     match d {
         AnyDetector::Model(..) => format!("model ({})", d.runtime()),
         AnyDetector::Colour(_) => "colour proposals".into(),
@@ -180,7 +184,14 @@ pub struct RunSummary {
     pub mean_ms_after_detection: f64,
 }
 
-fn process(pipe: &Pipeline, det: &mut AnyDetector, a: &RunArgs, rgb_p: &Path, depth_p: &Path) -> Result<FrameOutput> {
+fn process(
+    pipe: &Pipeline,
+    det: &mut AnyDetector,
+    a: &RunArgs,
+    camera: &Path,
+    rgb_p: &Path,
+    depth_p: &Path,
+) -> Result<FrameOutput> {
     let rgb = load_rgb(rgb_p)?;
     let depth = read_depth(depth_p, &DepthReadOptions { units: a.depth_units, ..Default::default() })?;
     if (depth.width, depth.height) != rgb.dimensions() {
@@ -196,7 +207,7 @@ fn process(pipe: &Pipeline, det: &mut AnyDetector, a: &RunArgs, rgb_p: &Path, de
             ),
         ));
     }
-    let cam = CameraIntrinsics::load(&a.camera, Some(rgb.dimensions()))?;
+    let cam = CameraIntrinsics::load(camera, Some(rgb.dimensions()))?;
     let (dets, _) = det.detect(&rgb, &a.model)?;
     let input = FrameInput { rgb: &rgb, depth_mm: &depth.depth_mm, camera: &cam, detections: &dets };
     let o = pipe.run_frame(&input)?;
@@ -204,17 +215,17 @@ fn process(pipe: &Pipeline, det: &mut AnyDetector, a: &RunArgs, rgb_p: &Path, de
     Ok(o)
 }
 
-/// Runs `run`.
-pub fn run(a: &RunArgs, json: bool) -> Result<()> {
-    let pairs = pairs(&a.rgb, &a.depth)?;
+/// Creates the output folder (checking that it is writable), the chain and the detector, and an
+/// empty summary of `frames` frames.
+pub(crate) fn start_run(a: &RunArgs, frames: usize) -> Result<(Pipeline, AnyDetector, RunSummary)> {
     std::fs::create_dir_all(&a.out).map_err(|e| Error::io(&a.out, e))?;
     let probe = a.out.join(".write-test");
     std::fs::write(&probe, b"").map_err(|e| Error::io(&a.out, e))?;
     let _ = std::fs::remove_file(&probe);
     let pipe = Pipeline::new(a.chain.options()?)?;
-    let mut det = AnyDetector::new(&a.model)?;
-    let mut s = RunSummary {
-        frames: pairs.len(),
+    let det = AnyDetector::new(&a.model)?;
+    let s = RunSummary {
+        frames,
         processed: 0,
         skipped: 0,
         failed: Vec::new(),
@@ -223,16 +234,43 @@ pub fn run(a: &RunArgs, json: bool) -> Result<()> {
         detector: detector_name(&det),
         mean_ms_after_detection: 0.0,
     };
+    Ok((pipe, det, s))
+}
+
+/// Whether frame `stem` is to be skipped: its `<stem>.json` exists and `--force` is not given.
+pub(crate) fn frame_done(a: &RunArgs, stem: &str) -> bool {
+    !a.force && frame_paths(&a.out, stem)[0].exists()
+}
+
+/// The progress line of frame `i` (from 0) of `n`, with the time left estimated from `t0`.
+pub(crate) fn progress(i: usize, n: usize, t0: Instant, name: &str, status: &str) {
+    let el = t0.elapsed().as_secs_f64();
+    let eta = el / (i + 1) as f64 * (n - i - 1) as f64;
+    let bar = "#".repeat((i + 1) * 20 / n) + &".".repeat(20 - (i + 1) * 20 / n);
+    eprintln!("[{bar}] {}/{} {name}: {status}  (ETA {eta:.0} s)", i + 1, n);
+}
+
+/// Runs `run`.
+pub fn run(a: &RunArgs, json: bool) -> Result<()> {
+    #[cfg(feature = "ros2")]
+    if a.bag.bag.is_some() {
+        return crate::cli::bag::run(a, json);
+    }
+    let need = "--rgb, --depth and --camera (or --bag with --rgb-topic, --depth-topic and --info-topic)";
+    let (Some(rgb), Some(depth), Some(camera)) = (&a.rgb, &a.depth, &a.camera) else {
+        return Err(Error::invalid(format!("run needs {need}")));
+    };
+    let pairs = pairs(rgb, depth)?;
+    let (pipe, mut det, mut s) = start_run(a, pairs.len())?;
     let t0 = Instant::now();
     let mut ms = 0.0;
     for (i, (r, d)) in pairs.iter().enumerate() {
         let name = stem(r);
-        let done = frame_paths(&a.out, &name)[0].exists();
-        let status = if done && !a.force {
+        let status = if frame_done(a, &name) {
             s.skipped += 1;
             "skipped (output exists)".to_string()
         } else {
-            match process(&pipe, &mut det, a, r, d) {
+            match process(&pipe, &mut det, a, camera, r, d) {
                 Ok(o) => {
                     s.processed += 1;
                     s.fruit += o.record.fruits.len();
@@ -245,16 +283,19 @@ pub fn run(a: &RunArgs, json: bool) -> Result<()> {
                 }
             }
         };
-        let el = t0.elapsed().as_secs_f64();
-        let eta = el / (i + 1) as f64 * (pairs.len() - i - 1) as f64;
-        let bar = "#".repeat((i + 1) * 20 / pairs.len()) + &".".repeat(20 - (i + 1) * 20 / pairs.len());
-        eprintln!("[{bar}] {}/{} {name}: {status}  (ETA {eta:.0} s)", i + 1, pairs.len());
+        progress(i, pairs.len(), t0, &name, &status);
     }
     s.mean_ms_after_detection = if s.processed > 0 { ms / s.processed as f64 } else { 0.0 };
-    let bytes = serde_json::to_vec_pretty(&s).map_err(|e| Error::invalid(e.to_string()))?;
+    finish_run(a, &s, &s, json)
+}
+
+/// Writes `summary.json` (`full`: the summary with anything a run adds to it), prints the summary,
+/// and fails when a frame failed.
+pub(crate) fn finish_run<T: Serialize>(a: &RunArgs, s: &RunSummary, full: &T, json: bool) -> Result<()> {
+    let bytes = serde_json::to_vec_pretty(full).map_err(|e| Error::invalid(e.to_string()))?;
     write_atomic(&a.out.join("summary.json"), &bytes)?;
     if json {
-        print_json(&s)?;
+        print_json(full)?;
     } else {
         println!(
             "run: {} frames, {} processed, {} skipped, {} failed, {} fruit; {} on {}; {:.1} ms/frame after detection",

@@ -1,0 +1,232 @@
+//! `citrus-loc run --bag`: the chain on the frames of a ROS 2 bag (MCAP), in batches, with the folder
+//! run's per-frame outputs, resume rule and `summary.json`, plus `OUT/detections.mcap`.
+
+use crate::cli::detect::AnyDetector;
+use crate::cli::pipeline::{RunArgs, RunSummary, finish_run, frame_done, progress, start_run};
+use crate::error::{Error, Result};
+use crate::output::{frame_paths, write_frame};
+use crate::pipeline::{FrameInput, FrameOutput, Pipeline};
+use crate::ros2::{BagFrame, BagPlan, BagStats, BagTopics, DetectionsWriter, FrameResult, scan};
+use serde::Serialize;
+use std::path::PathBuf;
+use std::time::Instant;
+
+/// The bag options of `citrus-loc run`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct BagArgs {
+    /// ROS 2 bag: an MCAP file, or a rosbag2 folder holding one (replaces --rgb, --depth, --camera).
+    #[arg(long)]
+    pub bag: Option<PathBuf>,
+    /// Colour topic of the bag (sensor_msgs/msg/Image rgb8, bgr8, rgba8, bgra8, or CompressedImage).
+    #[arg(long, requires = "bag")]
+    pub rgb_topic: Option<String>,
+    /// Depth topic, registered to the colour image (sensor_msgs/msg/Image, 16UC1 mm or 32FC1 m).
+    #[arg(long, requires = "bag")]
+    pub depth_topic: Option<String>,
+    /// sensor_msgs/msg/CameraInfo topic of the colour image; each frame uses the latest one.
+    #[arg(long, requires = "bag")]
+    pub info_topic: Option<String>,
+    /// Colour and depth pair by header stamp, nearest within this many milliseconds.
+    #[arg(long, default_value_t = 20.0)]
+    pub sync_tol_ms: f64,
+    /// Frames per batch of the chain (one segmentation and one restoration batch on the GPU).
+    #[arg(long, default_value_t = 8)]
+    pub batch: usize,
+}
+
+impl BagArgs {
+    fn topics(&self) -> Result<BagTopics> {
+        let missing: Vec<&str> = [
+            ("--rgb-topic", &self.rgb_topic),
+            ("--depth-topic", &self.depth_topic),
+            ("--info-topic", &self.info_topic),
+        ]
+        .iter()
+        .filter(|(_, v)| v.is_none())
+        .map(|(n, _)| *n)
+        .collect();
+        match (&self.rgb_topic, &self.depth_topic, &self.info_topic) {
+            (Some(rgb), Some(depth), Some(info)) => {
+                Ok(BagTopics { rgb: rgb.clone(), depth: depth.clone(), info: info.clone() })
+            }
+            _ => Err(Error::invalid(format!("--bag needs {}", missing.join(", ")))),
+        }
+    }
+}
+
+/// `summary.json` of a bag run: the run's summary and the bag's counts.
+#[derive(Debug, Serialize)]
+struct BagSummary<'a> {
+    #[serde(flatten)]
+    run: &'a RunSummary,
+    bag: &'a BagStats,
+    detections_mcap: String,
+}
+
+/// A bag run in progress.
+struct BagRun<'a> {
+    a: &'a RunArgs,
+    plan: &'a BagPlan,
+    pipe: Pipeline,
+    det: AnyDetector,
+    s: RunSummary,
+    writer: DetectionsWriter,
+    batch: Vec<BagFrame>,
+    t0: Instant,
+    seen: usize,
+    ms: f64,
+}
+
+impl BagRun<'_> {
+    fn report(&mut self, stem: &str, status: &str) {
+        progress(self.seen, self.plan.pairs.len(), self.t0, stem, status);
+        self.seen += 1;
+    }
+
+    fn fail(&mut self, pair: usize, why: String) {
+        let stem = self.plan.pairs[pair].stem();
+        self.report(&stem, &format!("FAILED: {why}"));
+        self.s.failed.push((stem, why));
+    }
+
+    fn on_frame(&mut self, pair: usize, frame: std::result::Result<BagFrame, String>) -> Result<()> {
+        match frame {
+            Ok(f) => {
+                self.batch.push(f);
+                if self.batch.len() >= self.a.bag.batch {
+                    self.flush()?;
+                }
+            }
+            Err(e) => self.fail(pair, e),
+        }
+        Ok(())
+    }
+
+    /// Detects and runs the chain on the batch, then writes each frame; a failing batch is rerun
+    /// frame by frame so that one bad frame fails alone.
+    fn flush(&mut self) -> Result<()> {
+        let frames = std::mem::take(&mut self.batch);
+        let mut kept = Vec::with_capacity(frames.len());
+        let mut dets = Vec::with_capacity(frames.len());
+        for f in frames {
+            match self.det.detect(&f.rgb, &self.a.model) {
+                Ok((d, _)) => {
+                    dets.push(d);
+                    kept.push(f);
+                }
+                Err(e) => self.fail(f.pair, e.to_string()),
+            }
+        }
+        if kept.is_empty() {
+            return Ok(());
+        }
+        let inputs: Vec<FrameInput> = kept
+            .iter()
+            .zip(&dets)
+            .map(|(f, d)| FrameInput { rgb: &f.rgb, depth_mm: &f.depth_mm, camera: &f.camera, detections: d })
+            .collect();
+        let outs: Vec<Result<FrameOutput>> = match self.pipe.run_batch(&inputs) {
+            Ok(o) => {
+                // A batch's times are shared by its frames: count them once.
+                self.ms += o.first().map_or(0.0, |o| o.record.times.total_ms);
+                o.into_iter().map(Ok).collect()
+            }
+            Err(_) if inputs.len() > 1 => inputs
+                .iter()
+                .map(|i| {
+                    let o = self.pipe.run_frame(i)?;
+                    self.ms += o.record.times.total_ms;
+                    Ok(o)
+                })
+                .collect(),
+            Err(e) => vec![Err(e)],
+        };
+        for ((f, input), o) in kept.iter().zip(&inputs).zip(outs) {
+            let stem = self.plan.pairs[f.pair].stem();
+            let written = o.and_then(|mut o| {
+                o.record.stamp_ns = Some(f.stamp_ns);
+                o.record.frame_id = Some(f.frame_id.clone());
+                write_frame(&self.a.out, &stem, input, &o)?;
+                Ok(o)
+            });
+            match written {
+                Ok(o) => {
+                    self.writer.write(&FrameResult::from_record(&o.record, f.stamp_ns, &f.frame_id))?;
+                    self.s.processed += 1;
+                    self.s.fruit += o.record.fruits.len();
+                    self.report(&stem, &format!("{} fruit", o.record.fruits.len()));
+                }
+                Err(e) => self.fail(f.pair, e.to_string()),
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Runs `run --bag`.
+pub fn run(a: &RunArgs, json: bool) -> Result<()> {
+    let b = &a.bag;
+    let Some(bag) = &b.bag else {
+        return Err(Error::invalid("run --bag: no bag given"));
+    };
+    if a.rgb.is_some() || a.depth.is_some() || a.camera.is_some() {
+        return Err(Error::invalid("--bag replaces --rgb, --depth and --camera: give either, not both"));
+    }
+    let topics = b.topics()?;
+    if !(b.sync_tol_ms.is_finite() && b.sync_tol_ms >= 0.0) {
+        return Err(Error::invalid(format!("--sync-tol-ms must be a number >= 0, got {}", b.sync_tol_ms)));
+    }
+    if b.batch == 0 {
+        return Err(Error::invalid("--batch must be at least 1"));
+    }
+    let plan = scan(bag, &topics, (b.sync_tol_ms * 1e6).round() as u64)?;
+    let st = &plan.stats;
+    if plan.pairs.is_empty() {
+        let why = st.read_error.as_deref().map(|e| format!("; {e}")).unwrap_or_default();
+        return Err(Error::file(
+            &plan.path,
+            format!(
+                "no colour/depth pair within --sync-tol-ms {} ({} messages on {}, {} on {}){why}",
+                b.sync_tol_ms, st.colour_messages, topics.rgb, st.depth_messages, topics.depth
+            ),
+        ));
+    }
+    eprintln!(
+        "citrus-loc: {}: {} frames; unpaired: {} colour, {} depth; {} bad messages",
+        plan.path.display(),
+        st.paired,
+        st.unpaired_colour,
+        st.unpaired_depth,
+        st.bad_messages.len()
+    );
+    let (pipe, det, s) = start_run(a, plan.pairs.len())?;
+    let out_bag = a.out.join("detections.mcap");
+    let writer = DetectionsWriter::create(&out_bag)?;
+    let mut r =
+        BagRun { a, plan: &plan, pipe, det, s, writer, batch: Vec::new(), t0: Instant::now(), seen: 0, ms: 0.0 };
+    // Frames written before: skipped, their messages rebuilt from their JSON.
+    let wanted: Vec<bool> = plan.pairs.iter().map(|p| !frame_done(a, &p.stem())).collect();
+    for (i, p) in plan.pairs.iter().enumerate().filter(|(i, _)| !wanted[*i]) {
+        r.s.skipped += 1;
+        let stem = p.stem();
+        match FrameResult::from_json_file(&frame_paths(&a.out, &stem)[0]) {
+            Ok(f) => {
+                r.writer.write(&f)?;
+                r.report(&stem, "skipped (output exists)");
+            }
+            Err(e) => r.fail(i, format!("skipped, but its JSON does not give detections: {e}")),
+        }
+    }
+    plan.read_frames(&wanted, |pair, f| r.on_frame(pair, f))?;
+    r.flush()?;
+    for m in &plan.stats.bad_messages {
+        r.s.failed.push(("bag".into(), m.clone()));
+    }
+    if let Some(e) = &plan.stats.read_error {
+        r.s.failed.push(("bag".into(), e.clone()));
+    }
+    r.s.mean_ms_after_detection = if r.s.processed > 0 { r.ms / r.s.processed as f64 } else { 0.0 };
+    let path = r.writer.finish()?;
+    let summary = BagSummary { run: &r.s, bag: &plan.stats, detections_mcap: path.display().to_string() };
+    finish_run(a, &r.s, &summary, json)
+}
