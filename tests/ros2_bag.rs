@@ -77,8 +77,12 @@ struct Out {
 }
 
 fn citrus(args: &[&str], paths: &[(&str, &Path)]) -> Out {
+    citrus_on("cpu", args, paths)
+}
+
+fn citrus_on(backend: &str, args: &[&str], paths: &[(&str, &Path)]) -> Out {
     let mut c = Command::new(env!("CARGO_BIN_EXE_citrus-loc"));
-    c.args(["run", "--backend", "cpu"]).args(args);
+    c.args(["run", "--backend", backend]).args(args);
     for (flag, p) in paths {
         c.arg(flag).arg(p);
     }
@@ -87,9 +91,25 @@ fn citrus(args: &[&str], paths: &[(&str, &Path)]) -> Out {
 }
 
 fn run_bag(bag: &Path, out: &Path, extra: &[&str]) -> Out {
+    run_bag_on("cpu", bag, out, extra)
+}
+
+fn run_bag_on(backend: &str, bag: &Path, out: &Path, extra: &[&str]) -> Out {
     let mut args = vec!["--rgb-topic", RGB, "--depth-topic", DEPTH, "--info-topic", INFO];
     args.extend_from_slice(extra);
-    citrus(&args, &[("--bag", bag), ("--out", out)])
+    citrus_on(backend, &args, &[("--bag", bag), ("--out", out)])
+}
+
+fn png_run(backend: &str, src: &Path, out: &Path) {
+    let paths = [
+        ("--rgb", &src.join("rgb")),
+        ("--depth", &src.join("depth")),
+        ("--camera", &src.join("camera.json")),
+        ("--out", &out.to_path_buf()),
+    ];
+    let paths: Vec<(&str, &Path)> = paths.iter().map(|(f, p)| (*f, p.as_path())).collect();
+    let o = citrus_on(backend, &[], &paths);
+    assert!(o.ok, "{}", o.stderr);
 }
 
 fn read_json(p: &Path) -> Value {
@@ -170,16 +190,7 @@ fn bags_give_the_png_runs_results_and_a_valid_detections_mcap() {
     let src = dir.join("frames");
     frames(&src, 4);
     let png_out = dir.join("png");
-    let o = citrus(
-        &[],
-        &[
-            ("--rgb", &src.join("rgb")),
-            ("--depth", &src.join("depth")),
-            ("--camera", &src.join("camera.json")),
-            ("--out", &png_out),
-        ],
-    );
-    assert!(o.ok, "{}", o.stderr);
+    png_run("cpu", &src, &png_out);
 
     // Colour orders, depth encodings, compressions, padded rows, a late depth stamp, a dropped depth.
     // 16UC1 gives the PNG's millimetres exactly; 32FC1 metres are within an f32 step (3e-5 mm at 500 mm).
@@ -221,6 +232,15 @@ fn bags_give_the_png_runs_results_and_a_valid_detections_mcap() {
         assert!(r["detections"].as_u64().unwrap() >= n as u64, "{name}: {r}");
         eprintln!("{name}: {r}");
     }
+
+    // JPEG colour is lossy: the frames run, the output decodes.
+    let bag = dir.join("jpeg.mcap");
+    make_bag(&src, &bag, &["--colour", "jpeg"]);
+    let out = dir.join("jpeg");
+    let o = run_bag(&bag, &out, &[]);
+    assert!(o.ok, "{}", o.stderr);
+    assert_eq!(read_json(&out.join("summary.json"))["processed"], 4);
+    check_output(&out, 4);
 
     // A depth stamp beyond the tolerance leaves its colour unpaired.
     let bag = dir.join("late.mcap");
@@ -300,5 +320,27 @@ fn bad_bags_give_clear_errors_and_later_frames_go_on() {
     assert!(s["processed"].as_u64().unwrap() >= 1, "{s}");
     assert!(s["bag"]["read_error"].as_str().is_some(), "{s}");
     check_output(&out, s["processed"].as_u64().unwrap() as usize);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// On the GPU a bag run puts `--batch` frames in one segmentation and one restoration batch; the
+/// results must equal the folder run's, which sends the frames one by one.
+#[test]
+fn gpu_batches_of_bag_frames_give_the_frame_by_frame_results() {
+    if !have_python() || citrus_loc::gpu::test_context("gpu_batches_of_bag_frames").is_none() {
+        return;
+    }
+    let dir = tmp("gpu");
+    let src = dir.join("frames");
+    frames(&src, 4);
+    let png_out = dir.join("png");
+    png_run("gpu", &src, &png_out);
+    let bag = dir.join("rec.mcap");
+    let manifest = make_bag(&src, &bag, &["--colour", "bgr8"]);
+    let out = dir.join("bag");
+    let o = run_bag_on("gpu", &bag, &out, &["--batch", "4"]);
+    assert!(o.ok, "{}", o.stderr);
+    assert_eq!(assert_same_as_png(&manifest, &out, &png_out, &[], 0.0), 4);
+    assert_eq!(read_json(&out.join("summary.json"))["processed"], 4);
     let _ = std::fs::remove_dir_all(&dir);
 }

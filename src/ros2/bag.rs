@@ -253,6 +253,26 @@ fn msg_name(topic: &str, index: usize) -> String {
 /// rosbag2 folder) and pairs colour with depth: each colour message takes the depth message nearest
 /// in stamp within `sync_tol_ns`, closest pairs first, each depth message used once. A topic missing
 /// from the bag is an error that lists the topics there are.
+///
+/// ```no_run
+/// use citrus_loc::ros2::{BagTopics, scan};
+///
+/// let topics = BagTopics {
+///     rgb: "/zed2/zed_node/rgb/image_rect_color".into(),
+///     depth: "/zed2/zed_node/depth/depth_registered".into(),
+///     info: "/zed2/zed_node/rgb/camera_info".into(),
+/// };
+/// let plan = scan("rec.mcap".as_ref(), &topics, 20_000_000).unwrap();
+/// println!("{} frames, {} colour unpaired", plan.pairs.len(), plan.stats.unpaired_colour);
+/// plan.read_frames(&vec![true; plan.pairs.len()], |_, frame| {
+///     match frame {
+///         Ok(f) => println!("{}: {}x{}, fx {} px", f.stamp_ns, f.rgb.width(), f.rgb.height(), f.camera.fx_px),
+///         Err(e) => eprintln!("{e}"),
+///     }
+///     Ok(())
+/// })
+/// .unwrap();
+/// ```
 pub fn scan(path: &Path, topics: &BagTopics, sync_tol_ns: u64) -> Result<BagPlan> {
     let path = resolve_bag(path)?;
     let mut rgb: Vec<(u64, usize, String)> = Vec::new();

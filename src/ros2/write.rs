@@ -166,6 +166,31 @@ impl FrameResult {
 }
 
 /// Writes `detections.mcap` frame by frame; [`DetectionsWriter::finish`] renames it into place.
+///
+/// ```
+/// use citrus_loc::ros2::write::{DetectionsWriter, FrameResult, FruitResult};
+///
+/// let dir = std::env::temp_dir().join(format!("citrus_doc_detections_{}", std::process::id()));
+/// std::fs::create_dir_all(&dir).unwrap();
+/// let mut w = DetectionsWriter::create(&dir.join("detections.mcap")).unwrap();
+/// w.write(&FrameResult {
+///     stamp_ns: 1_700_000_000_000_000_000,
+///     frame_id: "zed_left_camera_optical_frame".into(),
+///     fruits: vec![FruitResult {
+///         index: 0,
+///         score: 0.9,
+///         class_name: "citrus".into(),
+///         centre_mm: [12.0, -40.0, 650.0],
+///         size_mm: [72.0, 70.0, 68.0],
+///         corners_mm: None,
+///     }],
+/// })
+/// .unwrap();
+/// let path = w.finish().unwrap();
+/// let bytes = std::fs::read(&path).unwrap();
+/// assert_eq!(mcap::MessageStream::new(&bytes).unwrap().count(), 2);
+/// # std::fs::remove_dir_all(&dir).unwrap();
+/// ```
 pub struct DetectionsWriter {
     writer: mcap::Writer<BufWriter<std::fs::File>>,
     tmp: PathBuf,
