@@ -165,7 +165,8 @@ impl FrameResult {
     }
 }
 
-/// Writes `detections.mcap` frame by frame; [`DetectionsWriter::finish`] renames it into place.
+/// Writes `detections.mcap` frame by frame; [`DetectionsWriter::finish`] renames it into place
+/// (dropped unfinished, the temporary file is removed and an earlier file is left as it was).
 ///
 /// ```
 /// use citrus_loc::ros2::write::{DetectionsWriter, FrameResult, FruitResult};
@@ -192,7 +193,8 @@ impl FrameResult {
 /// # std::fs::remove_dir_all(&dir).unwrap();
 /// ```
 pub struct DetectionsWriter {
-    writer: mcap::Writer<BufWriter<std::fs::File>>,
+    /// None once finished.
+    writer: Option<mcap::Writer<BufWriter<std::fs::File>>>,
     tmp: PathBuf,
     path: PathBuf,
     detections: u16,
@@ -225,7 +227,7 @@ impl DetectionsWriter {
             .add_schema(MARKER_ARRAY, "ros2msg", marker_array_schema().as_bytes())
             .map_err(|e| mcap_err(&tmp, e))?;
         let markers = writer.add_channel(s, MARKERS_TOPIC, "cdr", &meta).map_err(|e| mcap_err(&tmp, e))?;
-        Ok(DetectionsWriter { writer, tmp, path: path.to_path_buf(), detections, markers, sequence: 0 })
+        Ok(DetectionsWriter { writer: Some(writer), tmp, path: path.to_path_buf(), detections, markers, sequence: 0 })
     }
 
     /// Writes a frame's two messages, logged at the colour stamp.
@@ -241,7 +243,8 @@ impl DetectionsWriter {
                 log_time: f.stamp_ns,
                 publish_time: f.stamp_ns,
             };
-            self.writer.write_to_known_channel(&header, &data).map_err(|e| mcap_err(&self.tmp, e))?;
+            let w = self.writer.as_mut().ok_or_else(|| Error::file(&self.tmp, "written after finish"))?;
+            w.write_to_known_channel(&header, &data).map_err(|e| mcap_err(&self.tmp, e))?;
         }
         self.sequence += 1;
         Ok(())
@@ -249,12 +252,25 @@ impl DetectionsWriter {
 
     /// Finishes the file (summary, footer) and renames it to its path.
     pub fn finish(mut self) -> Result<PathBuf> {
-        self.writer.finish().map_err(|e| mcap_err(&self.tmp, e))?;
-        let file = self.writer.into_inner().into_inner().map_err(|e| Error::io(&self.tmp, e.into_error()))?;
-        file.sync_all().map_err(|e| Error::io(&self.tmp, e))?;
-        drop(file);
-        std::fs::rename(&self.tmp, &self.path).map_err(|e| Error::io(&self.path, e))?;
-        Ok(self.path)
+        let mut w = self.writer.take().ok_or_else(|| Error::file(&self.tmp, "finished twice"))?;
+        let done = w.finish().map_err(|e| mcap_err(&self.tmp, e)).and_then(|_| {
+            let file = w.into_inner().into_inner().map_err(|e| Error::io(&self.tmp, e.into_error()))?;
+            file.sync_all().map_err(|e| Error::io(&self.tmp, e))?;
+            drop(file);
+            std::fs::rename(&self.tmp, &self.path).map_err(|e| Error::io(&self.path, e))
+        });
+        if done.is_err() {
+            let _ = std::fs::remove_file(&self.tmp);
+        }
+        done.map(|_| self.path.clone())
+    }
+}
+
+impl Drop for DetectionsWriter {
+    fn drop(&mut self) {
+        if self.writer.take().is_some() {
+            let _ = std::fs::remove_file(&self.tmp);
+        }
     }
 }
 
@@ -289,6 +305,10 @@ mod tests {
         w.write(&FrameResult { fruits: Vec::new(), ..frame(1_500_000_000_350_000_000) }).unwrap();
         assert!(!path.exists(), "the file appears only when finished");
         w.finish().unwrap();
+        let abandoned = DetectionsWriter::create(&path).unwrap();
+        drop(abandoned);
+        let left: Vec<_> = std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().file_name()).collect();
+        assert_eq!(left, vec![std::ffi::OsString::from("detections.mcap")], "no temporary file left");
         let bytes = std::fs::read(&path).unwrap();
         let msgs: Vec<mcap::Message> = mcap::MessageStream::new(&bytes).unwrap().map(|m| m.unwrap()).collect();
         assert_eq!(msgs.len(), 4);
