@@ -600,6 +600,19 @@ mod tests {
     }
 
     #[test]
+    fn a_rosbag2_folder_gives_its_only_mcap() {
+        let dir = std::env::temp_dir().join(format!("citrus_ros2_folder_{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        assert!(resolve_bag(&dir).unwrap_err().to_string().contains("no .mcap file"));
+        std::fs::write(dir.join("metadata.yaml"), "rosbag2_bagfile_information: {}\n").unwrap();
+        std::fs::write(dir.join("rec_0.mcap"), b"").unwrap();
+        assert_eq!(resolve_bag(&dir).unwrap(), dir.join("rec_0.mcap"));
+        std::fs::write(dir.join("rec_1.mcap"), b"").unwrap();
+        assert!(resolve_bag(&dir).unwrap_err().to_string().contains("2 .mcap files"));
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
     fn latest_camera_info_wins() {
         let cam = |fx| CameraIntrinsics { fx_px: fx, ..crate::camera::ZED2_FHD };
         let infos = vec![(10, Ok(cam(100.0))), (20, Ok(cam(200.0))), (30, Err("bad".into()))];
