@@ -24,6 +24,8 @@ pub mod pipeline;
 pub mod rect;
 pub mod restore;
 pub mod rng;
+#[cfg(feature = "ros2")]
+pub mod ros2;
 pub mod runner;
 pub mod segment;
 pub mod synth;

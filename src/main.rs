@@ -21,7 +21,7 @@ enum Cmd {
     /// Generate a synthetic orchard scene with ground truth, run the whole chain, report the errors.
     Demo(pipeline::DemoArgs),
     /// Run the whole chain on RGB-D frames (one pair or folders).
-    Run(pipeline::RunArgs),
+    Run(Box<pipeline::RunArgs>),
     /// Detect fruit boxes with an ONNX model or the colour proposals.
     Detect(detect::DetectArgs),
     /// Extract the fruit region (I_O, I_C) inside given boxes.

@@ -141,7 +141,11 @@ fn remove_stale_temporaries(dir: &Path) {
 /// Runs `citrus-loc run`.
 pub fn run(a: &RunArgs, json: bool) -> Result<()> {
     let t = &a.throughput;
-    let pairs = pairs(&a.rgb, &a.depth)?;
+    let need = "--rgb, --depth and --camera (or --bag with --rgb-topic, --depth-topic and --info-topic)";
+    let (Some(rgb), Some(depth), Some(camera)) = (&a.rgb, &a.depth, &a.camera) else {
+        return Err(Error::invalid(format!("run needs {need}")));
+    };
+    let pairs = pairs(rgb, depth)?;
     std::fs::create_dir_all(&a.out).map_err(|e| Error::io(&a.out, e))?;
     let probe = a.out.join(".write-test");
     std::fs::write(&probe, b"").map_err(|e| Error::io(&a.out, e))?;
@@ -153,7 +157,7 @@ pub fn run(a: &RunArgs, json: bool) -> Result<()> {
     let mut det = AnyDetector::new(&a.model)?;
     let detector = detector_name(&det);
     let n = pairs.len();
-    let jobs = pairs.into_iter().map(|(rgb, depth)| PairJob { rgb, depth, camera: &a.camera, units: a.depth_units });
+    let jobs = pairs.into_iter().map(|(rgb, depth)| PairJob { rgb, depth, camera, units: a.depth_units });
     let mut sink = FolderSink { dir: &a.out, writer: FrameWriter::new(t.overlays, t.png_compression) };
     let opts = RunnerOptions {
         pipelined: t.pipeline == OnOff::On,

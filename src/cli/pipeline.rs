@@ -6,13 +6,14 @@ use citrus_loc::backend::Backend;
 use citrus_loc::error::{Error, Result};
 use citrus_loc::files::write_atomic;
 use citrus_loc::locate::{DiameterMode, DzModel, LocateOptions, WidthMode};
-use citrus_loc::output::write_frame;
+use citrus_loc::output::{frame_paths, write_frame};
 use citrus_loc::pipeline::{FrameInput, Pipeline, PipelineOptions};
 use citrus_loc::restore::RestoreOptions;
 use citrus_loc::restore::depth_io::DepthUnits;
 use citrus_loc::synth::{SceneConfig, generate};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
+use std::time::Instant;
 
 /// Options of the chain shared by `run` and `demo`.
 #[derive(Debug, clap::Args)]
@@ -55,13 +56,17 @@ impl ChainArgs {
 pub struct RunArgs {
     /// RGB image, or a folder of them (PNG, JPEG, TIFF).
     #[arg(long)]
-    pub rgb: PathBuf,
+    pub rgb: Option<PathBuf>,
     /// Depth map aligned to the RGB (u16 PNG, f32 TIFF, .npy), or a folder: pairs match by file stem.
     #[arg(long)]
-    pub depth: PathBuf,
+    pub depth: Option<PathBuf>,
     /// Camera intrinsics: JSON, ROS CameraInfo YAML or ZED SN*.conf.
     #[arg(long)]
-    pub camera: PathBuf,
+    pub camera: Option<PathBuf>,
+    /// A ROS 2 bag instead of --rgb/--depth/--camera.
+    #[cfg(feature = "ros2")]
+    #[command(flatten)]
+    pub bag: crate::cli::bag::BagArgs,
     /// Units of the depth files.
     #[arg(long, value_enum, default_value_t = DepthUnits::Mm)]
     pub depth_units: DepthUnits,
@@ -182,9 +187,75 @@ pub struct RunSummary {
     pub mean_ms_after_detection: f64,
 }
 
-/// Runs `run` (through the pipelined runner, [`crate::cli::folder::run`]).
+/// Creates the output folder (checking that it is writable), the chain and the detector, and an
+/// empty summary of `frames` frames.
+pub(crate) fn start_run(a: &RunArgs, frames: usize) -> Result<(Pipeline, AnyDetector, RunSummary)> {
+    std::fs::create_dir_all(&a.out).map_err(|e| Error::io(&a.out, e))?;
+    let probe = a.out.join(".write-test");
+    std::fs::write(&probe, b"").map_err(|e| Error::io(&a.out, e))?;
+    let _ = std::fs::remove_file(&probe);
+    let pipe = Pipeline::new(a.chain.options()?)?;
+    let det = AnyDetector::new(&a.model)?;
+    let s = RunSummary {
+        frames,
+        processed: 0,
+        skipped: 0,
+        failed: Vec::new(),
+        fruit: 0,
+        backend: pipe.backend().to_string(),
+        detector: detector_name(&det),
+        mean_ms_after_detection: 0.0,
+    };
+    Ok((pipe, det, s))
+}
+
+/// Whether frame `stem` is to be skipped: its `<stem>.json` exists and `--force` is not given.
+pub(crate) fn frame_done(a: &RunArgs, stem: &str) -> bool {
+    !a.force && frame_paths(&a.out, stem)[0].exists()
+}
+
+/// The progress line of frame `i` (from 0) of `n`, with the time left estimated from `t0`.
+pub(crate) fn progress(i: usize, n: usize, t0: Instant, name: &str, status: &str) {
+    let el = t0.elapsed().as_secs_f64();
+    let eta = el / (i + 1) as f64 * (n - i - 1) as f64;
+    let bar = "#".repeat((i + 1) * 20 / n) + &".".repeat(20 - (i + 1) * 20 / n);
+    eprintln!("[{bar}] {}/{} {name}: {status}  (ETA {eta:.0} s)", i + 1, n);
+}
+
+/// Runs `run`: a bag, or folders through the pipelined runner ([`crate::cli::folder::run`]).
 pub fn run(a: &RunArgs, json: bool) -> Result<()> {
+    #[cfg(feature = "ros2")]
+    if a.bag.bag.is_some() {
+        return crate::cli::bag::run(a, json);
+    }
     crate::cli::folder::run(a, json)
+}
+
+/// Writes `summary.json` (`full`: the summary with anything a run adds to it), prints the summary,
+/// and fails when a frame failed.
+pub(crate) fn finish_run<T: Serialize>(a: &RunArgs, s: &RunSummary, full: &T, json: bool) -> Result<()> {
+    let bytes = serde_json::to_vec_pretty(full).map_err(|e| Error::invalid(e.to_string()))?;
+    write_atomic(&a.out.join("summary.json"), &bytes)?;
+    if json {
+        print_json(full)?;
+    } else {
+        println!(
+            "run: {} frames, {} processed, {} skipped, {} failed, {} fruit; {} on {}; {:.1} ms/frame after detection",
+            s.frames,
+            s.processed,
+            s.skipped,
+            s.failed.len(),
+            s.fruit,
+            s.detector,
+            s.backend,
+            s.mean_ms_after_detection
+        );
+    }
+    if !s.failed.is_empty() {
+        let list: Vec<String> = s.failed.iter().map(|(n, e)| format!("{n}: {e}")).collect();
+        return Err(Error::invalid(format!("{} frame(s) failed:\n  {}", s.failed.len(), list.join("\n  "))));
+    }
+    Ok(())
 }
 
 /// One fruit of the demo, matched to its ground truth.
