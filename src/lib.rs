@@ -21,6 +21,7 @@ mod par;
 pub mod pipeline;
 pub mod restore;
 pub mod segment;
+pub mod size_fit;
 pub mod synth;
 pub mod testdata;
 

@@ -78,6 +78,19 @@ pub enum DiameterMode {
     Chord,
 }
 
+/// How the size (d_x, d_y, d_z) is measured.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum SizeMode {
+    /// The paper's Algorithm 1: d_x, d_y between the extreme pixels of I_C, d_z from the regression.
+    Algorithm1,
+    /// A model of the whole fruit ([`crate::size_fit`]): an ellipse fitted to the silhouette (occluded
+    /// contour left out, shaded limb recovered), an ellipsoid to the restored depth. Falls back to
+    /// Algorithm 1, flagged [`LocateFlag::SizeFitRefused`], where the fit is refused.
+    #[default]
+    Fit,
+}
+
 /// The d_z regression `d_z = β0 + β1 d_x² + β2 d_y² + β3 d_x + β4 d_y` (all in mm), with its fit quality.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct DzModel {
@@ -182,6 +195,9 @@ pub struct LocateOptions {
     pub diameter_mode: DiameterMode,
     /// The d_z regression.
     pub dz_model: DzModel,
+    /// Algorithm 1's extremes, or the shape fit.
+    #[serde(default)]
+    pub size_mode: SizeMode,
 }
 
 /// The inputs of [`locate`] for one fruit.
@@ -216,6 +232,8 @@ pub enum LocateFlag {
     Q0OutsideHull,
     /// The depth at Q0 is missing: no Q0, d, centre or 3D box.
     MissingDepthQ0,
+    /// [`SizeMode::Fit`] was asked for but the fit was refused (see `fit_refused`): Algorithm 1's values.
+    SizeFitRefused,
 }
 
 /// One extreme pixel of I_C and its 3D point.
@@ -265,6 +283,31 @@ pub struct Location {
     pub corners_px: Option<[[f64; 2]; 8]>,
     /// What is missing or approximate, and why.
     pub flags: Vec<LocateFlag>,
+    /// The mode asked for (a refused fit is flagged [`LocateFlag::SizeFitRefused`]).
+    #[serde(default = "paper_mode")]
+    pub size_mode: SizeMode,
+    /// Fit mode: RMS distance of the silhouette points to the fitted ellipse, px.
+    #[serde(default)]
+    pub fit_rms_px: Option<f64>,
+    /// Fit mode: the same at the fruit's depth, mm.
+    #[serde(default)]
+    pub fit_rms_mm: Option<f64>,
+    /// Fit mode: share of the contour judged occluded (a nearer object outside it, or the crop border), 0..1.
+    #[serde(default)]
+    pub occluded_share: Option<f64>,
+    /// Fit mode: the fitted silhouette ellipse, frame px.
+    #[serde(default)]
+    pub ellipse_px: Option<crate::size_fit::EllipsePx>,
+    /// Fit mode: why the fit was refused.
+    #[serde(default)]
+    pub fit_refused: Option<crate::size_fit::FitRefusal>,
+    /// Fit mode: d_z came from the regression of the fitted d_x, d_y rather than the ellipsoid fit.
+    #[serde(default)]
+    pub dz_from_regression: Option<bool>,
+}
+
+fn paper_mode() -> SizeMode {
+    SizeMode::Algorithm1
 }
 
 impl Location {
@@ -317,9 +360,94 @@ pub fn extremes(hull: &GrayImage) -> Option<[(u32, u32); 4]> {
     ])
 }
 
-/// Algorithm 1 for one fruit. Errors only on inconsistent input (sizes that disagree, a crop outside the
-/// camera's image); missing depth gives a [`Location`] with flags instead.
+/// Algorithm 1 for one fruit, or the shape fit when `options.size_mode` is [`SizeMode::Fit`] (with I_C and
+/// the restored depth only; [`locate_with`] gives it I_O, M, t and the raw depth too). Errors only on
+/// inconsistent input (sizes that disagree, a crop outside the camera's image); missing depth gives a
+/// [`Location`] with flags instead.
 pub fn locate(input: &LocateInput<'_>, camera: &CameraIntrinsics, options: &LocateOptions) -> Result<Location> {
+    locate_with(input, None, camera, options)
+}
+
+/// [`locate`] with the extra inputs of the shape fit ([`crate::size_fit::FitExtras`]); they are unused by
+/// [`SizeMode::Algorithm1`].
+///
+/// ```
+/// use citrus_loc::camera::CameraIntrinsics;
+/// use citrus_loc::locate::{BoxPx, CropRect, LocateInput, LocateOptions, SizeMode, locate_with};
+/// use image::{GrayImage, Luma};
+/// // A disc of radius 40 px at 600 mm, on the optical axis.
+/// let cam = CameraIntrinsics { fx_px: 1000.0, fy_px: 1000.0, cx_px: 100.0, cy_px: 100.0, width: 200, height: 200 };
+/// let crop = CropRect { x: 50, y: 50, w: 100, h: 100 };
+/// let mut hull = GrayImage::new(100, 100);
+/// for (x, y, p) in hull.enumerate_pixels_mut() {
+///     if (x as f64 - 50.0).powi(2) + (y as f64 - 50.0).powi(2) <= 1600.0 {
+///         *p = Luma([255]);
+///     }
+/// }
+/// let depth = vec![600.0f32; 100 * 100];
+/// let input = LocateInput { hull: &hull, crop, depth_mm: &depth, box_px: BoxPx { x0: 60.0, y0: 60.0, x1: 141.0, y1: 141.0 } };
+/// let loc = locate_with(&input, None, &cam, &LocateOptions { size_mode: SizeMode::Fit, ..Default::default() }).unwrap();
+/// assert_eq!(loc.size_mode, SizeMode::Fit);
+/// assert!(loc.ellipse_px.is_some() && loc.dx_mm.is_some());
+/// ```
+pub fn locate_with(
+    input: &LocateInput<'_>,
+    extras: Option<&crate::size_fit::FitExtras<'_>>,
+    camera: &CameraIntrinsics,
+    options: &LocateOptions,
+) -> Result<Location> {
+    let mut loc = algorithm1(input, camera, options)?;
+    if options.size_mode == SizeMode::Fit {
+        apply_fit(&mut loc, input, extras, camera, options);
+    }
+    Ok(loc)
+}
+
+/// Replaces Algorithm 1's sizes by the shape fit's, or flags the refusal.
+fn apply_fit(
+    loc: &mut Location,
+    input: &LocateInput<'_>,
+    extras: Option<&crate::size_fit::FitExtras<'_>>,
+    camera: &CameraIntrinsics,
+    options: &LocateOptions,
+) {
+    loc.size_mode = SizeMode::Fit;
+    if loc.flags.contains(&LocateFlag::EmptyHull) {
+        loc.fit_refused = Some(crate::size_fit::FitRefusal::TooFewSilhouettePoints);
+        loc.flags.push(LocateFlag::SizeFitRefused);
+        return;
+    }
+    match crate::size_fit::fit_fruit(input.hull, input.crop, input.depth_mm, extras, camera, &options.dz_model) {
+        Ok(f) => {
+            loc.dx_mm = Some(f.dx_mm);
+            loc.dy_mm = Some(f.dy_mm);
+            loc.dz_mm = Some(f.dz_mm);
+            loc.fit_rms_px = Some(f.rms_px);
+            loc.fit_rms_mm = Some(f.rms_mm);
+            loc.occluded_share = Some(f.occluded_share);
+            loc.ellipse_px = Some(f.ellipse_px);
+            loc.dz_from_regression = Some(f.dz_from_regression);
+            loc.centre_mm = Some(f.centre_mm);
+            loc.centre_on_ray_mm = None;
+            loc.corners_mm = None;
+            loc.corners_px = None;
+            if let (Some(q0), Some(d)) = (loc.q0_mm, loc.distance_mm) {
+                loc.centre_on_ray_mm = Some(q0.map(|c| c * (1.0 + 0.5 * f.dz_mm / d)));
+                let corners = box_corners(q0, f.dx_mm, f.dy_mm, f.dz_mm);
+                loc.corners_mm = Some(corners);
+                loc.corners_px = Some(corners.map(|p| camera.project(p)));
+            }
+        }
+        Err(r) => {
+            loc.fit_refused = Some(r.reason);
+            loc.occluded_share = r.occluded_share;
+            loc.flags.push(LocateFlag::SizeFitRefused);
+        }
+    }
+}
+
+/// Algorithm 1 proper (every [`SizeMode`] starts from it).
+fn algorithm1(input: &LocateInput<'_>, camera: &CameraIntrinsics, options: &LocateOptions) -> Result<Location> {
     let crop = input.crop;
     let (w, h) = input.hull.dimensions();
     if (w, h) != (crop.w, crop.h) {
@@ -358,6 +486,13 @@ pub fn locate(input: &LocateInput<'_>, camera: &CameraIntrinsics, options: &Loca
         corners_mm: None,
         corners_px: None,
         flags: Vec::new(),
+        size_mode: SizeMode::Algorithm1,
+        fit_rms_px: None,
+        fit_rms_mm: None,
+        occluded_share: None,
+        ellipse_px: None,
+        fit_refused: None,
+        dz_from_regression: None,
     };
     let Some(ext) = extremes(input.hull) else {
         loc.flags.push(LocateFlag::EmptyHull);
@@ -460,6 +595,11 @@ fn nearest_in_mask(mask: &GrayImage, x: i64, y: i64) -> Option<(u32, u32)> {
 mod tests {
     use super::*;
 
+    /// Algorithm 1's options: these tests check the paper's numbers.
+    fn paper() -> LocateOptions {
+        LocateOptions { size_mode: SizeMode::Algorithm1, ..Default::default() }
+    }
+
     fn cam() -> CameraIntrinsics {
         CameraIntrinsics { fx_px: 1000.0, fy_px: 800.0, cx_px: 100.0, cy_px: 50.0, width: 200, height: 120 }
     }
@@ -483,7 +623,7 @@ mod tests {
         let crop = CropRect { x: 90, y: 40, w: 20, h: 16 };
         let box_px = BoxPx { x0: 93.0, y0: 42.0, x1: 103.0, y1: 50.0 }; // centre (98, 46) -> pixel (98, 46)
         let input = LocateInput { hull: &m, crop, depth_mm: &depth, box_px };
-        let loc = locate(&input, &cam(), &LocateOptions::default()).unwrap();
+        let loc = locate(&input, &cam(), &paper()).unwrap();
         assert!(loc.flags.is_empty(), "{:?}", loc.flags);
         // A: column 93, rows 42..=49 (8 px) -> middle = 4th = row 45. B: row 42, columns 93..=102 -> 97.
         let (a, b, c, d) = (loc.a.unwrap(), loc.b.unwrap(), loc.c.unwrap(), loc.d.unwrap());
@@ -523,7 +663,7 @@ mod tests {
         let crop = CropRect { x: 90, y: 40, w: 20, h: 16 };
         let input =
             LocateInput { hull: &m, crop, depth_mm: &depth, box_px: BoxPx { x0: 93.0, y0: 42.0, x1: 103.0, y1: 50.0 } };
-        let opt = LocateOptions { width_mode: WidthMode::PixelCentres, ..Default::default() };
+        let opt = LocateOptions { width_mode: WidthMode::PixelCentres, ..paper() };
         let loc = locate(&input, &cam(), &opt).unwrap();
         assert!((loc.dx_mm.unwrap() - 4.5).abs() < 1e-12); // 9 px * 0.5 mm
         assert!((loc.dy_mm.unwrap() - 4.375).abs() < 1e-12); // 7 px * 500/800
@@ -538,7 +678,7 @@ mod tests {
         let crop = CropRect { x: 90, y: 40, w: 20, h: 16 };
         let input =
             LocateInput { hull: &m, crop, depth_mm: &depth, box_px: BoxPx { x0: 93.0, y0: 42.0, x1: 103.0, y1: 50.0 } };
-        let loc = locate(&input, &cam(), &LocateOptions::default()).unwrap();
+        let loc = locate(&input, &cam(), &paper()).unwrap();
         assert!((loc.dx_mm.unwrap() - 4.5).abs() < 1e-12, "{:?}", loc.dx_mm);
     }
 
@@ -550,7 +690,7 @@ mod tests {
         let crop = CropRect { x: 90, y: 40, w: 20, h: 16 };
         let input =
             LocateInput { hull: &m, crop, depth_mm: &depth, box_px: BoxPx { x0: 93.0, y0: 42.0, x1: 103.0, y1: 50.0 } };
-        let loc = locate(&input, &cam(), &LocateOptions::default()).unwrap();
+        let loc = locate(&input, &cam(), &paper()).unwrap();
         assert_eq!(loc.flags, vec![LocateFlag::MissingDepthA, LocateFlag::MissingDepthQ0]);
         assert_eq!(loc.dx_mm, None);
         assert!(loc.dy_mm.is_some());
@@ -566,14 +706,11 @@ mod tests {
         let depth = vec![f32::NAN; 320];
         let crop = CropRect { x: 0, y: 0, w: 20, h: 16 };
         let bx = BoxPx { x0: 3.0, y0: 2.0, x1: 13.0, y1: 10.0 };
-        let loc =
-            locate(&LocateInput { hull: &m, crop, depth_mm: &depth, box_px: bx }, &cam(), &Default::default()).unwrap();
+        let loc = locate(&LocateInput { hull: &m, crop, depth_mm: &depth, box_px: bx }, &cam(), &paper()).unwrap();
         assert!(loc.flags.contains(&LocateFlag::MissingDepthQ0) && loc.flags.contains(&LocateFlag::MissingDepthD));
         assert_eq!((loc.dx_mm, loc.dy_mm, loc.distance_mm), (None, None, None));
         let empty = GrayImage::new(20, 16);
-        let loc =
-            locate(&LocateInput { hull: &empty, crop, depth_mm: &depth, box_px: bx }, &cam(), &Default::default())
-                .unwrap();
+        let loc = locate(&LocateInput { hull: &empty, crop, depth_mm: &depth, box_px: bx }, &cam(), &paper()).unwrap();
         assert_eq!(loc.flags, vec![LocateFlag::EmptyHull]);
         assert_eq!(loc.a, None);
     }
@@ -584,8 +721,7 @@ mod tests {
         let crop = CropRect { x: 90, y: 40, w: 20, h: 16 };
         // Centre (107.5, 46.5) -> pixel (107, 46) -> crop (17, 6); nearest I_C pixel is (12, 6).
         let bx = BoxPx { x0: 105.0, y0: 42.0, x1: 110.0, y1: 51.0 };
-        let loc =
-            locate(&LocateInput { hull: &m, crop, depth_mm: &depth, box_px: bx }, &cam(), &Default::default()).unwrap();
+        let loc = locate(&LocateInput { hull: &m, crop, depth_mm: &depth, box_px: bx }, &cam(), &paper()).unwrap();
         assert_eq!(loc.flags, vec![LocateFlag::Q0OutsideHull]);
         assert_eq!(loc.q0_px, Some([102, 46]));
         assert!(loc.is_complete());
@@ -618,18 +754,11 @@ mod tests {
         let (m, depth) = rect_input(3, 12, 2, 9, 500.0);
         let bx = BoxPx { x0: 3.0, y0: 2.0, x1: 13.0, y1: 10.0 };
         let crop = CropRect { x: 0, y: 0, w: 21, h: 16 };
-        assert!(
-            locate(&LocateInput { hull: &m, crop, depth_mm: &depth, box_px: bx }, &cam(), &Default::default()).is_err()
-        );
+        assert!(locate(&LocateInput { hull: &m, crop, depth_mm: &depth, box_px: bx }, &cam(), &paper()).is_err());
         let crop = CropRect { x: 0, y: 0, w: 20, h: 16 };
-        assert!(
-            locate(&LocateInput { hull: &m, crop, depth_mm: &depth[1..], box_px: bx }, &cam(), &Default::default())
-                .is_err()
-        );
+        assert!(locate(&LocateInput { hull: &m, crop, depth_mm: &depth[1..], box_px: bx }, &cam(), &paper()).is_err());
         let crop = CropRect { x: 190, y: 0, w: 20, h: 16 };
-        assert!(
-            locate(&LocateInput { hull: &m, crop, depth_mm: &depth, box_px: bx }, &cam(), &Default::default()).is_err()
-        );
+        assert!(locate(&LocateInput { hull: &m, crop, depth_mm: &depth, box_px: bx }, &cam(), &paper()).is_err());
     }
 
     #[test]

@@ -14,7 +14,8 @@ use std::path::{Path, PathBuf};
 
 /// Header of the per-fruit CSV.
 pub const CSV_HEADER: &str = "frame,fruit,score,box_x0,box_y0,box_x1,box_y1,otsu_t,region_px,hull_px,valid_share,\
-dx_mm,dy_mm,dz_mm,q0_x_mm,q0_y_mm,q0_z_mm,distance_mm,centre_x_mm,centre_y_mm,centre_z_mm,flags";
+dx_mm,dy_mm,dz_mm,q0_x_mm,q0_y_mm,q0_z_mm,distance_mm,centre_x_mm,centre_y_mm,centre_z_mm,flags,\
+size_mode,fit_rms_px,fit_rms_mm,occluded_share";
 
 fn opt(v: Option<f64>) -> String {
     v.map(|x| format!("{x:.3}")).unwrap_or_default()
@@ -31,7 +32,7 @@ pub fn csv_row(frame: &str, f: &FruitRecord) -> String {
         flags = if flags.is_empty() { "NoDepth".into() } else { format!("NoDepth;{flags}") };
     }
     format!(
-        "{frame},{},{:.4},{:.1},{:.1},{:.1},{:.1},{},{},{},{:.4},{},{},{},{},{},{},{},{},{},{},{}",
+        "{frame},{},{:.4},{:.1},{:.1},{:.1},{:.1},{},{},{},{:.4},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
         f.index,
         f.score,
         f.bbox.x,
@@ -52,7 +53,14 @@ pub fn csv_row(frame: &str, f: &FruitRecord) -> String {
         opt(c[0]),
         opt(c[1]),
         opt(c[2]),
-        flags
+        flags,
+        match l.size_mode {
+            crate::locate::SizeMode::Algorithm1 => "algorithm1",
+            crate::locate::SizeMode::Fit => "fit",
+        },
+        opt(l.fit_rms_px),
+        opt(l.fit_rms_mm),
+        opt(l.occluded_share)
     )
 }
 
@@ -94,11 +102,15 @@ fn box_px(f: &FruitRecord) -> BoxPx {
     }
 }
 
-/// The frame with every 2D box and its score.
+/// The frame with every 2D box and its score, and the fitted silhouette ellipse (fit mode).
 pub fn overlay_2d(rgb: &RgbImage, out: &FrameOutput) -> RgbImage {
     let mut img = rgb.clone();
     for f in &out.record.fruits {
         overlay::draw_detection(&mut img, &box_px(f), f.score, overlay::BOX_2D);
+        if let Some(e) = &f.location.ellipse_px {
+            let thick = (img.width() / 960).clamp(1, 3);
+            overlay::draw_ellipse(&mut img, e, thick, overlay::ELLIPSE);
+        }
     }
     img
 }

@@ -14,6 +14,8 @@ pub const BACK: Rgb<u8> = Rgb([255, 0, 0]);
 pub const CONNECT: Rgb<u8> = Rgb([255, 230, 0]);
 /// Colour of 2D boxes.
 pub const BOX_2D: Rgb<u8> = Rgb([0, 255, 0]);
+/// Colour of the fitted silhouette ellipse.
+pub const ELLIPSE: Rgb<u8> = Rgb([255, 0, 255]);
 
 /// 3x5 bitmaps of `0-9 . -`, one row per 3 bits (MSB left).
 const FONT: [(char, [u8; 5]); 12] = [
@@ -139,6 +141,20 @@ pub fn draw_detection(img: &mut RgbImage, b: &BoxPx, score: f32, c: Rgb<u8>) {
     draw_text(img, b.x0.clamp(0.0, 1e6) as i64 + scale as i64, y.max(scale as i64), &text, scale, c);
 }
 
+/// Draws an ellipse (frame px) as a closed polyline, `thickness` px wide; clips like [`draw_line`].
+pub fn draw_ellipse(img: &mut RgbImage, e: &crate::size_fit::EllipsePx, thickness: u32, c: Rgb<u8>) {
+    let r = e.semi_axes_px[0].max(e.semi_axes_px[1]);
+    if !(r.is_finite() && r > 0.0) {
+        return;
+    }
+    // About one segment per 4 px of perimeter, 16..256 segments.
+    let n = ((std::f64::consts::TAU * r / 4.0).ceil() as usize).clamp(16, 256);
+    let step = std::f64::consts::TAU / n as f64;
+    for i in 0..n {
+        draw_line(img, e.point_at(i as f64 * step), e.point_at((i + 1) as f64 * step), thickness, c);
+    }
+}
+
 /// Draws a 3D box from its projected corners p1..p8 (order as in [`crate::locate`]): back face
 /// (p1..p4) red, connecting edges yellow, front face (p5..p8) blue on top.
 pub fn draw_box_3d(img: &mut RgbImage, p: &[[f64; 2]; 8], thickness: u32) {
@@ -255,6 +271,18 @@ mod tests {
         q[5] = [1e9, -1e9];
         q[6] = [f64::NAN, 3.0];
         draw_box_3d(&mut img, &q, 3); // must not panic or hang
+    }
+
+    #[test]
+    fn ellipse_is_drawn_on_its_outline() {
+        let mut img = RgbImage::new(100, 80);
+        let e = crate::size_fit::EllipsePx { centre_px: [50.0, 40.0], semi_axes_px: [30.0, 20.0], angle_rad: 0.0 };
+        draw_ellipse(&mut img, &e, 1, ELLIPSE);
+        assert_eq!(*img.get_pixel(80, 40), ELLIPSE);
+        assert_eq!(*img.get_pixel(50, 20), ELLIPSE);
+        assert_eq!(*img.get_pixel(50, 40), Rgb([0, 0, 0]));
+        let wild = crate::size_fit::EllipsePx { semi_axes_px: [f64::NAN, 1e12], ..e };
+        draw_ellipse(&mut img, &wild, 2, ELLIPSE); // must not panic or hang
     }
 
     #[test]

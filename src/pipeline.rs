@@ -11,7 +11,7 @@ use crate::backend::{Backend, BackendUsed};
 use crate::camera::CameraIntrinsics;
 use crate::detect::Detection;
 use crate::error::{Error, Result};
-use crate::locate::{BoxPx, LocateInput, LocateOptions, Location, locate};
+use crate::locate::{BoxPx, LocateInput, LocateOptions, Location, locate_with};
 use crate::restore::depth_io::crop_plane;
 use crate::restore::variogram::VariogramFit;
 use crate::restore::{BoxDepth, RestoreOptions, RestoredBox, restore_batch};
@@ -368,7 +368,8 @@ impl Pipeline {
         crop: &[f32],
         ropts: &RestoreOptions,
     ) -> Result<(Location, RestoreSummary)> {
-        let loc = locate(
+        let extras = crate::size_fit::FitExtras { region: &b.region, crcb: &b.crcb, otsu_t: b.t, raw_depth_mm: crop };
+        let loc = locate_with(
             &LocateInput {
                 hull: &b.hull_mask,
                 crop: b.crop,
@@ -380,6 +381,7 @@ impl Pipeline {
                     y1: (det.y + det.h) as f64,
                 },
             },
+            Some(&extras),
             f.camera,
             &self.options.locate,
         )?;

@@ -554,6 +554,22 @@ impl Scene {
             .collect()
     }
 
+    /// The true boxes as detections (score 1, class 0): the chain fed as if by a perfect detector.
+    pub fn truth_detections(&self) -> Vec<crate::detect::Detection> {
+        self.fruits
+            .iter()
+            .map(|f| crate::detect::Detection {
+                x: f.box_px.x0 as f32,
+                y: f.box_px.y0 as f32,
+                w: (f.box_px.x1 - f.box_px.x0) as f32,
+                h: (f.box_px.y1 - f.box_px.y0) as f32,
+                score: 1.0,
+                class_id: 0,
+                class_name: None,
+            })
+            .collect()
+    }
+
     /// The ground truth as CSV text ([`TRUTH_CSV_HEADER`] and one row per fruit), `frame` in its first column.
     pub fn truth_csv(&self, frame: &str) -> String {
         let mut s = String::from(TRUTH_CSV_HEADER);

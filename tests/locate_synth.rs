@@ -3,7 +3,7 @@
 //! the d_z regression against the fruit's spread), which must be far inside the paper's figures.
 
 use citrus_loc::camera::ZED2_FHD;
-use citrus_loc::locate::{CropRect, DiameterMode, LocateFlag, LocateInput, LocateOptions, locate};
+use citrus_loc::locate::{CropRect, DiameterMode, LocateFlag, LocateInput, LocateOptions, SizeMode, locate};
 use citrus_loc::synth::{Scene, SceneConfig, generate};
 use image::GrayImage;
 
@@ -31,6 +31,11 @@ fn crop_of(s: &Scene, fi: usize, depth: &[f32]) -> (CropRect, GrayImage, Vec<f32
     (crop, m, d)
 }
 
+/// Algorithm 1's options (the default size mode is the shape fit; these tests check the paper's method).
+fn alg1() -> LocateOptions {
+    LocateOptions { size_mode: SizeMode::Algorithm1, ..Default::default() }
+}
+
 fn mean(v: &[f64]) -> f64 {
     v.iter().sum::<f64>() / v.len() as f64
 }
@@ -52,8 +57,8 @@ fn exact_inputs_reproduce_the_ground_truth() {
             assert_eq!(t.visible_fraction, 1.0, "seed {seed} fruit {fi}: no leaf should cover it");
             let (crop, m, d) = crop_of(&s, fi, &s.depth_true_mm);
             let input = LocateInput { hull: &m, crop, depth_mm: &d, box_px: t.box_px };
-            let paper = locate(&input, &s.camera, &LocateOptions::default()).unwrap();
-            let opt = LocateOptions { diameter_mode: DiameterMode::Chord, ..Default::default() };
+            let paper = locate(&input, &s.camera, &alg1()).unwrap();
+            let opt = LocateOptions { diameter_mode: DiameterMode::Chord, ..alg1() };
             let ch = locate(&input, &s.camera, &opt).unwrap();
             for loc in [&paper, &ch] {
                 assert!(loc.flags.is_empty() && loc.is_complete(), "seed {seed} fruit {fi}: {:?}", loc.flags);
@@ -112,7 +117,7 @@ fn paper_diameters_near_the_axis() {
             assert!((xc / zc).atan().abs() <= 10.5f64.to_radians() && (yc / zc).atan().abs() <= 10.5f64.to_radians());
             let (crop, m, d) = crop_of(&s, fi, &s.depth_true_mm);
             let input = LocateInput { hull: &m, crop, depth_mm: &d, box_px: t.box_px };
-            let loc = locate(&input, &s.camera, &LocateOptions::default()).unwrap();
+            let loc = locate(&input, &s.camera, &alg1()).unwrap();
             let vals = [loc.distance_mm, loc.dx_mm, loc.dy_mm, loc.dz_mm].map(Option::unwrap);
             let truth = [t.distance_mm, t.diameters_mm[0], t.diameters_mm[1], t.diameters_mm[2]];
             for k in 0..4 {
@@ -139,9 +144,7 @@ fn holes_in_unrestored_depth_are_flagged() {
     let mut flagged = 0;
     for (fi, t) in s.fruits.iter().enumerate() {
         let (crop, m, d) = crop_of(&s, fi, &s.depth_mm);
-        let loc =
-            locate(&LocateInput { hull: &m, crop, depth_mm: &d, box_px: t.box_px }, &s.camera, &Default::default())
-                .unwrap();
+        let loc = locate(&LocateInput { hull: &m, crop, depth_mm: &d, box_px: t.box_px }, &s.camera, &alg1()).unwrap();
         let q = loc.q0_px.unwrap();
         let z = s.depth_mm[(q[1] * s.camera.width + q[0]) as usize];
         // Exactly when Q0's pixel is a hole, there is no distance.

@@ -4,24 +4,9 @@
 
 use citrus_loc::Backend;
 use citrus_loc::detect::Detection;
-use citrus_loc::locate::{DiameterMode, LocateOptions};
+use citrus_loc::locate::{DiameterMode, LocateOptions, SizeMode};
 use citrus_loc::pipeline::{FrameInput, Pipeline, PipelineOptions};
-use citrus_loc::synth::{Scene, SceneConfig, generate};
-
-fn truth_boxes(s: &Scene) -> Vec<Detection> {
-    s.fruits
-        .iter()
-        .map(|f| Detection {
-            x: f.box_px.x0 as f32,
-            y: f.box_px.y0 as f32,
-            w: (f.box_px.x1 - f.box_px.x0) as f32,
-            h: (f.box_px.y1 - f.box_px.y0) as f32,
-            score: 1.0,
-            class_id: 0,
-            class_name: None,
-        })
-        .collect()
-}
+use citrus_loc::synth::{SceneConfig, generate};
 
 /// Mean absolute errors of d (every fruit) and of d_x, d_y (fruit no leaf hides: Algorithm 1 measures
 /// the visible outline, so a hidden part is missing from it by construction). The paper's d_x = X_C - X_A
@@ -29,7 +14,7 @@ fn truth_boxes(s: &Scene) -> Vec<Detection> {
 /// (docs/locate.md): with the paper's rule the fruit stay within 15° of the axis; the chord rule holds
 /// anywhere in the field of view.
 fn errors(backend: Backend, diameter_mode: DiameterMode) -> ([f64; 3], usize, usize) {
-    let locate = LocateOptions { diameter_mode, ..Default::default() };
+    let locate = LocateOptions { diameter_mode, size_mode: SizeMode::Algorithm1, ..Default::default() };
     let pipe = Pipeline::new(PipelineOptions { backend, locate, ..Default::default() }).expect("pipeline");
     let off_axis = match diameter_mode {
         DiameterMode::Chord => None,
@@ -40,7 +25,7 @@ fn errors(backend: Backend, diameter_mode: DiameterMode) -> ([f64; 3], usize, us
         let cfg = SceneConfig { seed, max_off_axis_deg: off_axis, ..Default::default() };
         let cfg = if off_axis.is_some() { SceneConfig { n_fruit: 4, diameter_px: (80.0, 110.0), ..cfg } } else { cfg };
         let s = generate(&cfg).expect("scene");
-        let dets = truth_boxes(&s);
+        let dets = s.truth_detections();
         let out = pipe
             .run_frame(&FrameInput { rgb: &s.rgb, depth_mm: &s.depth_mm, camera: &s.camera, detections: &dets })
             .expect("run");
@@ -99,7 +84,7 @@ fn synthetic_scenes_gpu_within_the_papers_errors() {
 #[test]
 fn bad_frames_are_errors_and_missing_depth_is_flagged() {
     let s = generate(&SceneConfig { seed: 9, n_fruit: 2, ..Default::default() }).expect("scene");
-    let dets = truth_boxes(&s);
+    let dets = s.truth_detections();
     let pipe = Pipeline::new(PipelineOptions { backend: Backend::Cpu, ..Default::default() }).expect("pipeline");
     // Depth of another size.
     let short = &s.depth_mm[..s.depth_mm.len() - 1];

@@ -6,7 +6,7 @@ use crate::cli::detect::{AnyDetector, ModelArgs};
 use crate::cli::{print_json, write_atomic};
 use crate::error::{Error, Result};
 use crate::image_io::load_rgb;
-use crate::locate::{DiameterMode, DzModel, LocateOptions, WidthMode};
+use crate::locate::{DiameterMode, DzModel, LocateOptions, SizeMode, WidthMode};
 use crate::output::{frame_paths, write_frame};
 use crate::pipeline::{FrameInput, FrameOutput, Pipeline, PipelineOptions};
 use crate::restore::RestoreOptions;
@@ -31,6 +31,10 @@ pub struct ChainArgs {
     /// The paper's axis difference X_C - X_A (default), or the 3D chord |C - A|, exact off axis.
     #[arg(long, value_enum, default_value_t = DiameterMode::default())]
     pub diameter_mode: DiameterMode,
+    /// How the size is measured: `fit` (default: an ellipse fitted to the silhouette, an ellipsoid to the
+    /// depth; docs/localization.md) or `algorithm1` (the paper's extreme pixels and d_z regression).
+    #[arg(long, value_enum, default_value_t = SizeMode::default())]
+    pub size_mode: SizeMode,
     /// Kriging neighbours per restored pixel.
     #[arg(long, default_value_t = 16)]
     pub k: usize,
@@ -46,7 +50,12 @@ impl ChainArgs {
         Ok(PipelineOptions {
             backend: self.backend,
             restore: RestoreOptions { k: self.k, ..Default::default() },
-            locate: LocateOptions { width_mode: self.width_mode, diameter_mode: self.diameter_mode, dz_model },
+            locate: LocateOptions {
+                width_mode: self.width_mode,
+                diameter_mode: self.diameter_mode,
+                dz_model,
+                size_mode: self.size_mode,
+            },
             ..Default::default()
         })
     }

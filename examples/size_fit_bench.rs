@@ -1,0 +1,168 @@
+//! Both size modes side by side on synthetic orchard scenes with exact truth: leaves over half the fruit,
+//! one-sided light, fruit at about 0.4-1.5 m, 40% of each fruit's depth missing. The whole chain runs on
+//! the CPU from the true boxes; per mode it prints the mean and 95th percentile of |error| of d_x, d_y,
+//! d_z and d, the share of fruit found (a complete location), and the CPU time of the size step per fruit.
+//!
+//! `cargo run --release --example size_fit_bench -- [scenes] [first seed]` (defaults: 24 scenes from seed
+//! 101; the tests use seeds 1..=5). With `--write DIR` it also writes the scenes (`DIR/scenes`) and both
+//! modes' results (`DIR/algorithm1`, `DIR/fit`) for `citrus-loc eval locate`.
+
+use citrus_loc::Backend;
+use citrus_loc::locate::{BoxPx, LocateInput, LocateOptions, SizeMode, locate_with};
+use citrus_loc::pipeline::{FrameInput, Pipeline, PipelineOptions};
+use citrus_loc::restore::depth_io::crop_plane;
+use citrus_loc::size_fit::FitExtras;
+use citrus_loc::synth::{SceneConfig, generate};
+use std::path::PathBuf;
+use std::time::Instant;
+
+/// This thread's time on a CPU so far, s (Linux `schedstat`; wall time where it cannot be read): the
+/// machine may be shared, and waiting for a core is not the fit's time.
+fn cpu_time(wall0: Instant) -> f64 {
+    std::fs::read_to_string("/proc/thread-self/schedstat")
+        .ok()
+        .and_then(|s| s.split_whitespace().next().and_then(|v| v.parse::<f64>().ok()))
+        .map_or_else(|| wall0.elapsed().as_secs_f64(), |ns| ns * 1e-9)
+}
+
+fn mean(v: &[f64]) -> f64 {
+    v.iter().sum::<f64>() / v.len().max(1) as f64
+}
+
+fn p95(v: &[f64]) -> f64 {
+    let mut s = v.to_vec();
+    s.sort_by(f64::total_cmp);
+    if s.is_empty() { f64::NAN } else { s[((0.95 * s.len() as f64).ceil() as usize).clamp(1, s.len()) - 1] }
+}
+
+fn main() -> citrus_loc::Result<()> {
+    let mut args: Vec<String> = std::env::args().skip(1).collect();
+    let write = args.iter().position(|a| a == "--write").map(|i| {
+        let d = PathBuf::from(args.get(i + 1).cloned().unwrap_or_else(|| "size-fit-bench".into()));
+        args.drain(i..(i + 2).min(args.len()));
+        d
+    });
+    let n_scenes: u64 = args.first().and_then(|a| a.parse().ok()).unwrap_or(24);
+    let seed0: u64 = args.get(1).and_then(|a| a.parse().ok()).unwrap_or(101);
+    let wall0 = Instant::now();
+    let verbose = std::env::var_os("SIZE_FIT_VERBOSE").is_some();
+    let modes = [SizeMode::Algorithm1, SizeMode::Fit];
+    let pipes: Vec<Pipeline> = modes
+        .iter()
+        .map(|&size_mode| {
+            let locate = LocateOptions { size_mode, ..Default::default() };
+            Pipeline::new(PipelineOptions { backend: Backend::Cpu, locate, ..Default::default() })
+        })
+        .collect::<citrus_loc::Result<_>>()?;
+    // Per mode: |errors| of [dx, dy, dz, d], found, refused; time per fruit of the size step (s).
+    let mut err = vec![vec![Vec::new(); 4]; 2];
+    let (mut found, mut refused, mut t_size) = ([0usize; 2], [0usize; 2], [0.0f64; 2]);
+    let (mut n_fruit, mut zmin, mut zmax) = (0usize, f64::MAX, 0.0f64);
+    for seed in seed0..seed0 + n_scenes {
+        let cfg = SceneConfig { seed, diameter_px: (60.0, 150.0), ..Default::default() };
+        let s = generate(&cfg)?;
+        let dets = s.truth_detections();
+        let input = FrameInput { rgb: &s.rgb, depth_mm: &s.depth_mm, camera: &s.camera, detections: &dets };
+        if let Some(dir) = &write {
+            s.write_to_dir(&dir.join("scenes"), &format!("s{seed}"))?;
+        }
+        for (mi, pipe) in pipes.iter().enumerate() {
+            let out = pipe.run_frame(&input)?;
+            if let Some(dir) = &write {
+                let name = if mi == 0 { "algorithm1" } else { "fit" };
+                citrus_loc::output::write_frame(&dir.join(name), &format!("s{seed}"), &input, &out)?;
+            }
+            for ((f, b), r) in out.record.fruits.iter().zip(&out.segments).zip(&out.restored) {
+                let t = &s.fruits[f.index];
+                let l = &f.location;
+                if l.flags.contains(&citrus_loc::locate::LocateFlag::SizeFitRefused) {
+                    refused[mi] += 1;
+                }
+                if let (true, Some(dx), Some(dy), Some(dz), Some(d)) =
+                    (l.is_complete(), l.dx_mm, l.dy_mm, l.dz_mm, l.distance_mm)
+                {
+                    found[mi] += 1;
+                    let e = [dx - t.diameters_mm[0], dy - t.diameters_mm[1], dz - t.diameters_mm[2], d - t.distance_mm];
+                    for k in 0..4 {
+                        err[mi][k].push(e[k].abs());
+                    }
+                    if verbose && mi == 1 {
+                        eprintln!(
+                            "seed {seed} fruit {}: err dx {:+.2} dy {:+.2} dz {:+.2} | vis {:.2} occ {:?} rms {:?} dzreg {:?} z {:.0} off {:.0}px",
+                            f.index,
+                            e[0],
+                            e[1],
+                            e[2],
+                            t.visible_fraction,
+                            l.occluded_share,
+                            l.fit_rms_px,
+                            l.dz_from_regression,
+                            t.centre_mm[2],
+                            (t.box_px.x0 + t.box_px.x1) / 2.0 - s.camera.cx_px
+                        );
+                    }
+                }
+                // Time of the size step alone on the same inputs (Algorithm 1, or Algorithm 1 + the fit).
+                let crop = crop_plane(&s.depth_mm, s.camera.width, &b.crop);
+                let extras = FitExtras { region: &b.region, crcb: &b.crcb, otsu_t: b.t, raw_depth_mm: &crop };
+                let box_px = BoxPx {
+                    x0: f.bbox.x as f64,
+                    y0: f.bbox.y as f64,
+                    x1: (f.bbox.x + f.bbox.w) as f64,
+                    y1: (f.bbox.y + f.bbox.h) as f64,
+                };
+                let li = LocateInput { hull: &b.hull_mask, crop: b.crop, depth_mm: &r.depth_mm, box_px };
+                let opts = LocateOptions { size_mode: modes[mi], ..Default::default() };
+                let reps = 20;
+                let t0 = cpu_time(wall0);
+                for _ in 0..reps {
+                    std::hint::black_box(locate_with(&li, Some(&extras), &s.camera, &opts)?);
+                }
+                t_size[mi] += (cpu_time(wall0) - t0) / reps as f64;
+                if mi == 0 {
+                    n_fruit += 1;
+                    zmin = zmin.min(t.centre_mm[2]);
+                    zmax = zmax.max(t.centre_mm[2]);
+                }
+            }
+        }
+    }
+    println!(
+        "{n_scenes} scenes (seeds {seed0}..={}), {n_fruit} fruit at {:.2}-{:.2} m, leaves over half, 40% depth missing",
+        seed0 + n_scenes - 1,
+        zmin / 1e3,
+        zmax / 1e3
+    );
+    println!();
+    println!(
+        "| mode | d_x mean | d_x p95 | d_y mean | d_y p95 | d_z mean | d_z p95 | d mean | d p95 | found | refused | ms/fruit |"
+    );
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|");
+    for mi in 0..2 {
+        let e = &err[mi];
+        println!(
+            "| {} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {}/{} ({:.0}%) | {} | {:.3} |",
+            if mi == 0 { "algorithm1" } else { "fit" },
+            mean(&e[0]),
+            p95(&e[0]),
+            mean(&e[1]),
+            p95(&e[1]),
+            mean(&e[2]),
+            p95(&e[2]),
+            mean(&e[3]),
+            p95(&e[3]),
+            found[mi],
+            n_fruit,
+            100.0 * found[mi] as f64 / n_fruit.max(1) as f64,
+            refused[mi],
+            1e3 * t_size[mi] / n_fruit.max(1) as f64
+        );
+    }
+    println!();
+    println!(
+        "errors in mm (|located - true|); ms/fruit: the size step (Algorithm 1, or Algorithm 1 + fit) on one core (CPU time); \
+         the fit alone: {:.3} ms/fruit",
+        1e3 * (t_size[1] - t_size[0]) / n_fruit.max(1) as f64
+    );
+    Ok(())
+}

@@ -1,0 +1,128 @@
+//! The shape fit ([`SizeMode::Fit`]) through the whole chain on synthetic scenes with exact truth (leaves over
+//! half the fruit, one-sided light, 40% of the depth missing), against the goals of issue 12; and the
+//! flagged fallback to Algorithm 1 on inputs the fit cannot use, never a NaN.
+
+use citrus_loc::Backend;
+use citrus_loc::locate::{BoxPx, CropRect, LocateFlag, LocateInput, LocateOptions, Location, SizeMode, locate_with};
+use citrus_loc::pipeline::{FrameInput, Pipeline, PipelineOptions};
+use citrus_loc::size_fit::{FitExtras, FitRefusal};
+use citrus_loc::synth::{SceneConfig, generate};
+use image::{GrayImage, Luma};
+
+/// Mean |error| of [d_x, d_y, d_z, d] over the fruit of seeds 1..=5 and the number located, per mode.
+fn errors(size_mode: SizeMode) -> ([f64; 4], usize, usize) {
+    let locate = LocateOptions { size_mode, ..Default::default() };
+    let pipe = Pipeline::new(PipelineOptions { backend: Backend::Cpu, locate, ..Default::default() }).unwrap();
+    let (mut sum, mut found, mut n) = ([0.0; 4], 0, 0);
+    for seed in 1..=5 {
+        let s = generate(&SceneConfig { seed, ..Default::default() }).unwrap();
+        let dets = s.truth_detections();
+        let out = pipe
+            .run_frame(&FrameInput { rgb: &s.rgb, depth_mm: &s.depth_mm, camera: &s.camera, detections: &dets })
+            .unwrap();
+        for f in &out.record.fruits {
+            let (t, l) = (&s.fruits[f.index], &f.location);
+            n += 1;
+            assert_eq!(l.size_mode, size_mode);
+            let (Some(dx), Some(dy), Some(dz), Some(d)) = (l.dx_mm, l.dy_mm, l.dz_mm, l.distance_mm) else {
+                continue;
+            };
+            if !l.is_complete() {
+                continue;
+            }
+            found += 1;
+            let e = [dx - t.diameters_mm[0], dy - t.diameters_mm[1], dz - t.diameters_mm[2], d - t.distance_mm];
+            for k in 0..4 {
+                sum[k] += e[k].abs();
+            }
+            if size_mode == SizeMode::Fit {
+                assert!(!l.flags.contains(&LocateFlag::SizeFitRefused), "seed {seed} fruit {}: {:?}", f.index, l);
+                let (rms, occ) = (l.fit_rms_px.unwrap(), l.occluded_share.unwrap());
+                assert!(rms.is_finite() && l.fit_rms_mm.unwrap().is_finite() && (0.0..=1.0).contains(&occ));
+                assert!(l.ellipse_px.is_some());
+            }
+        }
+    }
+    (sum.map(|v| v / found.max(1) as f64), found, n)
+}
+
+#[test]
+fn fit_meets_the_goals_on_the_test_seeds() {
+    let (fit, found, n) = errors(SizeMode::Fit);
+    let (paper, paper_found, _) = errors(SizeMode::Algorithm1);
+    println!(
+        "fit:        MAE d_x {:.2} d_y {:.2} d_z {:.2} d {:.2} mm, {found}/{n} found",
+        fit[0], fit[1], fit[2], fit[3]
+    );
+    println!(
+        "algorithm1: MAE d_x {:.2} d_y {:.2} d_z {:.2} d {:.2} mm, {paper_found}/{n} found",
+        paper[0], paper[1], paper[2], paper[3]
+    );
+    assert_eq!(found, n, "every fruit must still be found");
+    assert!(found >= paper_found);
+    assert!(fit[0] <= 2.0 && fit[1] <= 2.0, "d_x {:.2}, d_y {:.2} mm: goal 2.0", fit[0], fit[1]);
+    assert!(fit[2] <= 2.5, "d_z {:.2} mm: goal 2.5", fit[2]);
+    assert!(fit[3] <= paper[3] + 1e-9, "d {:.3} mm, Algorithm 1 {:.3} mm", fit[3], paper[3]);
+    // The fit must beat the paper's method where it matters, not just meet the goal.
+    assert!(fit[0] < paper[0] && fit[1] < paper[1] && fit[2] < paper[2]);
+}
+
+fn cam() -> citrus_loc::camera::CameraIntrinsics {
+    citrus_loc::camera::CameraIntrinsics {
+        fx_px: 1000.0,
+        fy_px: 1000.0,
+        cx_px: 100.0,
+        cy_px: 100.0,
+        width: 200,
+        height: 200,
+    }
+}
+
+fn finite(l: &Location) -> bool {
+    let opt = [l.dx_mm, l.dy_mm, l.dz_mm, l.distance_mm, l.fit_rms_px, l.fit_rms_mm, l.occluded_share];
+    opt.iter().flatten().all(|v| v.is_finite())
+        && l.centre_mm.iter().flatten().all(|v| v.is_finite())
+        && l.corners_px.iter().flatten().flatten().all(|v| v.is_finite())
+}
+
+/// Runs both modes on a crop; the fit must be refused for `why`, flagged, and keep Algorithm 1's sizes.
+fn refused(mask: &GrayImage, depth: &[f32], extras: Option<&FitExtras>, why: &[FitRefusal]) {
+    let crop = CropRect { x: 50, y: 50, w: mask.width(), h: mask.height() };
+    let input =
+        LocateInput { hull: mask, crop, depth_mm: depth, box_px: BoxPx { x0: 60.0, y0: 60.0, x1: 80.0, y1: 80.0 } };
+    let alg1 = LocateOptions { size_mode: SizeMode::Algorithm1, ..Default::default() };
+    let a = locate_with(&input, extras, &cam(), &alg1).unwrap();
+    let f =
+        locate_with(&input, extras, &cam(), &LocateOptions { size_mode: SizeMode::Fit, ..Default::default() }).unwrap();
+    assert!(f.flags.contains(&LocateFlag::SizeFitRefused), "{f:?}");
+    assert!(why.contains(&f.fit_refused.unwrap()), "{:?}", f.fit_refused);
+    assert_eq!((f.dx_mm, f.dy_mm, f.dz_mm, f.distance_mm), (a.dx_mm, a.dy_mm, a.dz_mm, a.distance_mm));
+    assert_eq!(f.corners_px, a.corners_px);
+    assert!(finite(&f) && f.ellipse_px.is_none() && f.size_mode == SizeMode::Fit);
+    let json = serde_json::to_string(&f).unwrap();
+    assert!(json.contains("\"size_fit_refused\"") && !json.contains("NaN"), "{json}");
+}
+
+#[test]
+fn degenerate_inputs_fall_back_flagged_never_nan() {
+    let depth = vec![600.0f32; 60 * 60];
+    // A few pixels.
+    let few =
+        GrayImage::from_fn(60, 60, |x, y| Luma([if (20..22).contains(&x) && (20..22).contains(&y) { 255 } else { 0 }]));
+    refused(&few, &depth, None, &[FitRefusal::TooFewSilhouettePoints]);
+    // Collinear: a line one pixel high.
+    let line = GrayImage::from_fn(60, 60, |x, y| Luma([if y == 30 && (5..55).contains(&x) { 255 } else { 0 }]));
+    refused(&line, &depth, None, &[FitRefusal::NoEllipse, FitRefusal::ImplausibleEllipse]);
+    // A disc whose whole contour is occluded: a nearer surface all around it.
+    let disc = GrayImage::from_fn(60, 60, |x, y| {
+        Luma([if (x as f64 - 30.0).powi(2) + (y as f64 - 30.0).powi(2) < 300.0 { 255 } else { 0 }])
+    });
+    let near: Vec<f32> = disc.as_raw().iter().map(|&m| if m != 0 { 600.0 } else { 450.0 }).collect();
+    let ex = FitExtras { region: &disc, crcb: &disc, otsu_t: 128, raw_depth_mm: &near };
+    refused(&disc, &near, Some(&ex), &[FitRefusal::TooFewSilhouettePoints]);
+    // No valid depth at all.
+    let none = vec![f32::NAN; 60 * 60];
+    refused(&disc, &none, None, &[FitRefusal::NoDepth]);
+    // An empty hull.
+    refused(&GrayImage::new(60, 60), &depth, None, &[FitRefusal::TooFewSilhouettePoints]);
+}
