@@ -288,13 +288,22 @@ pub fn fit_fruit(
 /// layer, at most `max(2, min(w, h) / 12)` layers, and not where the raw depth is valid and more than
 /// a fruit's size from `z_ref` (a depth discontinuity). Returns the pixels added.
 fn grow_hysteresis(mask: &mut [u8], w: usize, h: usize, m: &[u8], t: u8, raw: &[f32], z_ref: f64) -> usize {
-    // Background level: mean and 99th percentile of M at or below t. The low threshold lies half way
+    // Background level: mean and 99th percentile of M at or below t on the crop's outer frame (2 px
+    // wide: the box margin, background, where the shaded limb is not). The low threshold lies half way
     // between the mean and t, and above the background's upper tail: when t already sits at that tail
     // (a clean split), nothing is grown.
     let mut hist = [0u64; 256];
-    for &v in m {
-        if v <= t {
-            hist[v as usize] += 1;
+    for y in 0..h {
+        let row = &m[y * w..(y + 1) * w];
+        let mut add = |v: u8| {
+            if v <= t {
+                hist[v as usize] += 1;
+            }
+        };
+        if y < 2 || y + 2 >= h {
+            row.iter().for_each(|&v| add(v));
+        } else {
+            row.iter().take(2).chain(row.iter().skip(w.saturating_sub(2))).for_each(|&v| add(v));
         }
     }
     let n: u64 = hist.iter().sum();
@@ -1031,6 +1040,43 @@ mod tests {
         // Half an arc leaves the eccentricity less determined: within 0.8 mm (Algorithm 1 would give half).
         assert!(close(f.dx_mm, 2.0 * r[0], 0.8) && close(f.dy_mm, 2.0 * r[1], 0.8), "{f:?}");
         assert!(!f.dz_from_regression && close(f.centre_mm[0], c[0], 0.5), "{f:?}");
+    }
+
+    #[test]
+    fn shaded_limb_is_recovered_up_to_the_depth_discontinuity() {
+        let cam = cam();
+        let (c, r) = ([-60.0, 20.0, 480.0], [35.0, 35.0, 33.0]);
+        let (crop, full, depth) = render(&cam, c, r);
+        let [pu, pv] = cam.project(c);
+        let rad = r[0] * cam.fx_px / c[2];
+        // The limb right of 0.75 of the radius is shaded under Otsu's t (M 60 < t 100, lit 200,
+        // background 5); a thin arc of orange-ish background (M 60) just outside it lies far behind.
+        let (mut region, mut m) = (full.clone(), GrayImage::from_pixel(crop.w, crop.h, Luma([5])));
+        let mut ring = 0;
+        for y in 0..crop.h {
+            for x in 0..crop.w {
+                let (u, v) = ((crop.x + x) as f64, (crop.y + y) as f64);
+                let d = ((u - pu).powi(2) + (v - pv).powi(2)).sqrt();
+                let right = u > pu + 0.75 * rad;
+                if full.get_pixel(x, y)[0] != 0 {
+                    m.put_pixel(x, y, Luma([if right { 60 } else { 200 }]));
+                    if right {
+                        region.put_pixel(x, y, Luma([0]));
+                    }
+                } else if right && d < rad + 2.0 {
+                    m.put_pixel(x, y, Luma([60]));
+                    ring += 1;
+                }
+            }
+        }
+        assert!(ring > 20);
+        let extras = FitExtras { region: &region, crcb: &m, otsu_t: 100, raw_depth_mm: &depth };
+        let f = fit_fruit(&region, crop, &depth, Some(&extras), &cam, &DzModel::default()).unwrap();
+        let lost = full.as_raw().iter().zip(region.as_raw()).filter(|&(&a, &b)| a != b).count();
+        // Every shaded pixel back, none of the arc behind.
+        assert_eq!(f.recovered_px, lost, "{f:?}");
+        assert!(close(f.dx_mm, 2.0 * r[0], 0.15) && close(f.dy_mm, 2.0 * r[1], 0.15), "{f:?}");
+        assert!(f.occluded_share == 0.0 && f.rms_px < 0.5);
     }
 
     #[test]

@@ -126,3 +126,59 @@ fn degenerate_inputs_fall_back_flagged_never_nan() {
     // An empty hull.
     refused(&GrayImage::new(60, 60), &depth, None, &[FitRefusal::TooFewSilhouettePoints]);
 }
+
+#[test]
+fn run_both_modes_and_eval_them_side_by_side() {
+    let dir = std::env::temp_dir().join(format!("citrus_size_modes_{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let scenes = dir.join("scenes");
+    for seed in [21u64, 22] {
+        let s = generate(&SceneConfig { seed, n_fruit: 4, ..Default::default() }).unwrap();
+        s.write_to_dir(&scenes, &format!("f{seed}")).unwrap();
+    }
+    let bin = env!("CARGO_BIN_EXE_citrus-loc");
+    for mode in ["algorithm1", "fit"] {
+        let o = std::process::Command::new(bin)
+            .args(["run", "--backend", "cpu", "--size-mode", mode, "--rgb"])
+            .arg(scenes.join("rgb"))
+            .arg("--depth")
+            .arg(scenes.join("depth"))
+            .arg("--camera")
+            .arg(scenes.join("camera.json"))
+            .arg("--out")
+            .arg(dir.join(mode))
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let csv = std::fs::read_to_string(dir.join(mode).join("f21.csv")).unwrap();
+        let header: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
+        let col = header.iter().position(|&h| h == "size_mode").expect("size_mode column");
+        assert!(csv.lines().skip(1).all(|l| l.split(',').nth(col) == Some(mode)), "{csv}");
+    }
+    let eval = |json: bool| {
+        let mut c = std::process::Command::new(bin);
+        if json {
+            c.arg("--json");
+        }
+        c.args(["eval", "locate", "--results"]).arg(dir.join("algorithm1")).arg(dir.join("fit")).arg("--truth");
+        c.arg(scenes.join("truth")).output().unwrap()
+    };
+    let o = eval(true);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let errs = v.as_array().expect("one entry per results folder");
+    assert_eq!(errs.len(), 2);
+    let mae = |i: usize, k: usize| errs[i]["errors"]["mae_mm"][k].as_f64().unwrap();
+    for (i, e) in errs.iter().enumerate() {
+        assert!(e["errors"]["n_matched"].as_u64().unwrap() >= 7);
+        assert!(e["errors"]["p95_mm"][1].as_f64().unwrap() >= mae(i, 1));
+    }
+    // d_x and d_y of the fit beat Algorithm 1's; the distance is the same measurement.
+    assert!(mae(1, 1) < mae(0, 1) && mae(1, 2) < mae(0, 2), "{v}");
+    assert!((mae(1, 0) - mae(0, 0)).abs() < 1e-9, "{v}");
+    // The text form names both folders.
+    let o = eval(false);
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(text.contains("algorithm1") && text.contains("fit") && text.contains("d_z"), "{text}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -1,6 +1,7 @@
 //! The command-line tool's subcommands; `src/main.rs` only parses and dispatches.
 
 pub mod detect;
+pub mod eval_compare;
 pub mod pipeline;
 pub mod restore;
 pub mod run;

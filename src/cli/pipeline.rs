@@ -318,6 +318,8 @@ pub struct DemoReport {
     pub matched: Vec<DemoFruit>,
     /// Mean absolute errors (d, d_x, d_y, d_z), mm.
     pub mae_mm: [Option<f64>; 4],
+    /// How the sizes were measured.
+    pub size_mode: SizeMode,
     /// Time after detection, ms.
     pub ms_after_detection: f64,
     /// Output folder.
@@ -395,6 +397,7 @@ pub fn demo(a: &DemoArgs, json: bool) -> Result<()> {
             mean(matched.iter().map(|m| m.dz_err_mm)),
         ],
         matched,
+        size_mode: a.chain.size_mode,
         ms_after_detection: o.record.times.total_ms,
         out: a.out.display().to_string(),
     };
@@ -406,7 +409,15 @@ pub fn demo(a: &DemoArgs, json: bool) -> Result<()> {
     let f = |v: Option<f64>| v.map(|x| format!("{x:6.2}")).unwrap_or("     -".into());
     println!("citrus-loc demo: synthetic 1920x1080 orchard frame (seed {}), {} fruit", a.seed, report.truth_fruit);
     println!("backend: {} (restoration: {}); detector: {}", report.backend, o.record.restore_backend, report.detector);
-    println!("{} boxes, {} matched to the truth", report.detections, report.matched.len());
+    println!(
+        "{} boxes, {} matched to the truth; size mode {}",
+        report.detections,
+        report.matched.len(),
+        match report.size_mode {
+            SizeMode::Algorithm1 => "algorithm1 (the paper's; --size-mode fit fits the shape)",
+            SizeMode::Fit => "fit (--size-mode algorithm1 for the paper's)",
+        }
+    );
     println!("fruit  IoU   |d err| |dx err| |dy err| |dz err|  (mm)");
     for m in &report.matched {
         println!(

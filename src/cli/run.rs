@@ -20,9 +20,10 @@ pub struct FitDzArgs {
 #[derive(Debug, clap::Args)]
 pub struct EvalLocateArgs {
     /// Folder of results: every `*.csv` in it with a row per fruit (`frame`, box `x0 y0 x1 y1`,
-    /// `distance_mm`, `dx_mm`, `dy_mm`, `dz_mm`).
-    #[arg(long)]
-    pub results: PathBuf,
+    /// `distance_mm`, `dx_mm`, `dy_mm`, `dz_mm`). Several folders (e.g. `run --size-mode algorithm1` and
+    /// `--size-mode fit` on the same frames) are evaluated side by side.
+    #[arg(long, num_args = 1.., required = true)]
+    pub results: Vec<PathBuf>,
     /// Measured values: a CSV (or a folder of them) with `frame`, the box and `distance_mm`/`d_mm`,
     /// `dx_mm`, `dy_mm`, `dz_mm`; `citrus-loc demo` and the synthetic scenes write this format.
     #[arg(long)]
@@ -232,6 +233,8 @@ pub struct LocateErrors {
     pub mae_mm: [Option<f64>; 4],
     /// Mean signed errors (result - truth) `[d, d_x, d_y, d_z]`, mm.
     pub bias_mm: [Option<f64>; 4],
+    /// 95th percentiles of the absolute errors `[d, d_x, d_y, d_z]`, mm.
+    pub p95_mm: [Option<f64>; 4],
     /// How many pairs entered each mean `[d, d_x, d_y, d_z]` (a flagged result has missing values).
     pub n_values: [usize; 4],
 }
@@ -252,6 +255,7 @@ pub fn locate_errors(results: &[FruitMeasure], truth: &[FruitMeasure], min_iou: 
     pairs.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)).then(a.2.cmp(&b.2)));
     let (mut t_used, mut r_used) = (vec![false; truth.len()], vec![false; results.len()]);
     let (mut sum_abs, mut sum, mut n) = ([0.0; 4], [0.0; 4], [0usize; 4]);
+    let mut abs: [Vec<f64>; 4] = Default::default();
     let mut matched = 0;
     for (_, ti, ri) in pairs {
         if t_used[ti] || r_used[ri] {
@@ -263,13 +267,27 @@ pub fn locate_errors(results: &[FruitMeasure], truth: &[FruitMeasure], min_iou: 
         for k in 0..4 {
             if let (Some(a), Some(b)) = (results[ri].values_mm[k], truth[ti].values_mm[k]) {
                 sum_abs[k] += (a - b).abs();
+                abs[k].push((a - b).abs());
                 sum[k] += a - b;
                 n[k] += 1;
             }
         }
     }
     let mean = |s: [f64; 4]| std::array::from_fn(|k| (n[k] > 0).then(|| s[k] / n[k] as f64));
-    LocateErrors { n_truth: truth.len(), n_matched: matched, mae_mm: mean(sum_abs), bias_mm: mean(sum), n_values: n }
+    let p95 = std::array::from_fn(|k| {
+        let v = &mut abs[k];
+        v.sort_by(f64::total_cmp);
+        // The smallest value at or above 95% of the pairs.
+        (!v.is_empty()).then(|| v[((0.95 * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1])
+    });
+    LocateErrors {
+        n_truth: truth.len(),
+        n_matched: matched,
+        mae_mm: mean(sum_abs),
+        bias_mm: mean(sum),
+        p95_mm: p95,
+        n_values: n,
+    }
 }
 
 /// Runs `eval locate`.
@@ -282,17 +300,24 @@ pub fn eval_locate(a: &EvalLocateArgs, json: bool) -> Result<()> {
         truth.extend(read_measures(&f)?);
     }
     let truth_files = csv_files(&a.truth)?;
-    let mut results = Vec::new();
-    for f in csv_files(&a.results)? {
-        // A truth file inside the results folder is not a result.
-        if truth_files.iter().any(|t| t == &f) {
-            continue;
+    let mut all = Vec::with_capacity(a.results.len());
+    for dir in &a.results {
+        let mut results = Vec::new();
+        for f in csv_files(dir)? {
+            // A truth file inside the results folder is not a result.
+            if truth_files.iter().any(|t| t == &f) {
+                continue;
+            }
+            results.extend(read_measures(&f)?);
         }
-        results.extend(read_measures(&f)?);
+        all.push(locate_errors(&results, &truth, a.min_iou));
     }
-    let e = locate_errors(&results, &truth, a.min_iou);
+    if a.results.len() > 1 {
+        return crate::cli::eval_compare::print_side_by_side(&a.results, &all, a.min_iou, json);
+    }
+    let e = &all[0];
     if json {
-        return crate::cli::print_json(&e);
+        return crate::cli::print_json(e);
     }
     println!("{} measured fruit, {} paired with a result (IoU >= {})", e.n_truth, e.n_matched, a.min_iou);
     let names = ["d", "d_x", "d_y", "d_z"];
@@ -300,8 +325,11 @@ pub fn eval_locate(a: &EvalLocateArgs, json: bool) -> Result<()> {
     for k in 0..4 {
         match (e.mae_mm[k], e.bias_mm[k]) {
             (Some(m), Some(b)) => println!(
-                "{:>4}: mean absolute error {m:.2} mm (bias {b:+.2} mm, {} fruit; the paper: {:.2} mm)",
-                names[k], e.n_values[k], paper[k]
+                "{:>4}: mean absolute error {m:.2} mm (bias {b:+.2} mm, 95th percentile {:.2} mm, {} fruit; the paper: {:.2} mm)",
+                names[k],
+                e.p95_mm[k].unwrap_or(f64::NAN),
+                e.n_values[k],
+                paper[k]
             ),
             _ => println!("{:>4}: no pair with both values", names[k]),
         }
