@@ -613,7 +613,9 @@ pub fn fit_ellipse(pts: &[[f64; 2]]) -> Option<EllipseFit> {
         pts.iter().step_by(every).filter(|&&p| sampson(&k, p).abs() < thr).count()
     };
     let mut best = ell.map_or(0, |e| score(&e));
-    if n >= 12 {
+    // RANSAC only when the plain fit leaves more than 5% of the points off it (occlusion labels missed).
+    let scored = n.div_ceil(every);
+    if n >= 12 && (best as f64) < 0.95 * scored as f64 {
         let mut rng = SplitMix64::new(RANSAC_SEED ^ n as u64);
         let mut sample = [0usize; 6];
         for _ in 0..RANSAC_ITERS {
