@@ -182,3 +182,27 @@ fn run_both_modes_and_eval_them_side_by_side() {
     assert!(text.contains("algorithm1") && text.contains("fit") && text.contains("d_z"), "{text}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn gpu_path_fits_like_the_cpu_path() {
+    if citrus_loc::gpu::test_context("gpu_path_fits_like_the_cpu_path").is_none() {
+        return;
+    }
+    let s = generate(&SceneConfig { seed: 3, n_fruit: 4, ..Default::default() }).unwrap();
+    let dets = s.truth_detections();
+    let input = FrameInput { rgb: &s.rgb, depth_mm: &s.depth_mm, camera: &s.camera, detections: &dets };
+    let run = |backend| {
+        let opts = PipelineOptions { backend, ..Default::default() };
+        Pipeline::new(opts).unwrap().run_frame(&input).unwrap()
+    };
+    let (cpu, gpu) = (run(Backend::Cpu), run(Backend::Gpu));
+    for (c, g) in cpu.record.fruits.iter().zip(&gpu.record.fruits) {
+        let (c, g) = (&c.location, &g.location);
+        assert_eq!((c.size_mode, g.size_mode), (SizeMode::Fit, SizeMode::Fit));
+        assert!(c.fit_refused.is_none() && g.fit_refused.is_none(), "{c:?} {g:?}");
+        // Same segmentation; the restored depth may differ in the last bits of the kriging.
+        for (a, b) in [(c.dx_mm, g.dx_mm), (c.dy_mm, g.dy_mm), (c.dz_mm, g.dz_mm)] {
+            assert!((a.unwrap() - b.unwrap()).abs() < 0.05, "{a:?} {b:?}");
+        }
+    }
+}
