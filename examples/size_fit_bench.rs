@@ -3,8 +3,9 @@
 //! the CPU from the true boxes; per mode it prints the mean and 95th percentile of |error| of d_x, d_y,
 //! d_z and d, the share of fruit found (a complete location), and the CPU time of the size step per fruit.
 //!
-//! `cargo run --release --example size_fit_bench -- [scenes] [first seed]` (defaults: 24 scenes from seed
-//! 101; the tests use seeds 1..=5). With `--write DIR` it also writes the scenes (`DIR/scenes`) and both
+//! `cargo run --release --example size_fit_bench -- [scenes] [first seed] [--occluded SHARE] [--missing
+//! FRACTION]` (defaults: 24 scenes from seed 101, a leaf in front of half the fruit, 40% of the depth
+//! missing; the tests use seeds 1..=5). With `--write DIR` it also writes the scenes (`DIR/scenes`) and both
 //! modes' results (`DIR/algorithm1`, `DIR/fit`) for `citrus-loc eval locate`.
 
 use citrus_loc::Backend;
@@ -42,6 +43,16 @@ fn main() -> citrus_loc::Result<()> {
         args.drain(i..(i + 2).min(args.len()));
         d
     });
+    // `--occluded SHARE` and `--missing FRACTION` override the scene's leaf share (0.5) and missing depth (0.4).
+    let mut knob = |name: &str| {
+        args.iter().position(|a| a == name).map(|i| {
+            let v: f64 = args.get(i + 1).and_then(|v| v.parse().ok()).unwrap_or(f64::NAN);
+            args.drain(i..(i + 2).min(args.len()));
+            v
+        })
+    };
+    let occluded = knob("--occluded").unwrap_or(0.5);
+    let missing = knob("--missing").unwrap_or(0.4);
     let n_scenes: u64 = args.first().and_then(|a| a.parse().ok()).unwrap_or(24);
     let seed0: u64 = args.get(1).and_then(|a| a.parse().ok()).unwrap_or(101);
     let wall0 = Instant::now();
@@ -59,7 +70,13 @@ fn main() -> citrus_loc::Result<()> {
     let (mut found, mut refused, mut t_size) = ([0usize; 2], [0usize; 2], [0.0f64; 2]);
     let (mut n_fruit, mut zmin, mut zmax) = (0usize, f64::MAX, 0.0f64);
     for seed in seed0..seed0 + n_scenes {
-        let cfg = SceneConfig { seed, diameter_px: (60.0, 150.0), ..Default::default() };
+        let cfg = SceneConfig {
+            seed,
+            diameter_px: (60.0, 150.0),
+            occluded_share: occluded,
+            missing_fraction: missing,
+            ..Default::default()
+        };
         let s = generate(&cfg)?;
         let dets = s.truth_detections();
         let input = FrameInput { rgb: &s.rgb, depth_mm: &s.depth_mm, camera: &s.camera, detections: &dets };
@@ -128,10 +145,13 @@ fn main() -> citrus_loc::Result<()> {
         }
     }
     println!(
-        "{n_scenes} scenes (seeds {seed0}..={}), {n_fruit} fruit at {:.2}-{:.2} m, leaves over half, 40% depth missing",
+        "{n_scenes} scenes (seeds {seed0}..={}), {n_fruit} fruit at {:.2}-{:.2} m, a leaf in front of {:.0}% of them, \
+         {:.0}% of each fruit's depth missing",
         seed0 + n_scenes - 1,
         zmin / 1e3,
-        zmax / 1e3
+        zmax / 1e3,
+        100.0 * occluded,
+        100.0 * missing
     );
     println!();
     println!(

@@ -96,6 +96,9 @@ pub enum FitRefusal {
     NoEllipse,
     /// The ellipse does not fit the region (too elongated, too large or small, centre far outside it).
     ImplausibleEllipse,
+    /// The silhouette points lie far from the best ellipse (RMS over [`MAX_RMS_PX`]): an occluding edge
+    /// no depth revealed, or no fruit-like outline.
+    PoorFit,
     /// No valid depth in the region: no size in mm.
     NoDepth,
     /// The camera model gives no real ellipsoid for this silhouette and depth.
@@ -155,8 +158,14 @@ pub struct Refused {
 pub const MIN_SILHOUETTE_POINTS: usize = 24;
 /// A contour point is occluded when the outside depth is nearer than the fruit's median by this, mm.
 pub const OCCLUSION_MARGIN_MM: f64 = 15.0;
+/// Largest ratio of the fitted ellipse's axes: citrus is near round (d_y / d_x within about 0.8..1.25), and
+/// off the axis its image stretches radially by at most 1/cos θ (1.24 at 36°). A longer ellipse is an
+/// occluding edge taken for silhouette.
+pub const MAX_AXIS_RATIO: f64 = 1.6;
+/// Largest RMS distance of the silhouette points to the accepted ellipse, px.
+pub const MAX_RMS_PX: f64 = 2.0;
 /// RANSAC iterations (fixed seed).
-const RANSAC_ITERS: usize = 32;
+const RANSAC_ITERS: usize = 96;
 /// Seed of the RANSAC generator.
 const RANSAC_SEED: u64 = 0x05EE_DF17;
 /// Depth points used by the ellipsoid fit, at most.
@@ -235,6 +244,9 @@ pub fn fit_fruit(
     }
     let fit = fit_ellipse(&pts).ok_or(refuse(FitRefusal::NoEllipse, occ))?;
     let e = fit.ellipse;
+    if fit.rms_px > MAX_RMS_PX {
+        return Err(refuse(FitRefusal::PoorFit, occ));
+    }
     // Plausibility against the region: the silhouette of a fruit, not a sliver or a wild extrapolation.
     let (area, size) = (mask.iter().filter(|&&m| m != 0).count() as f64, w.max(h) as f64);
     let [sa, sb] = e.semi_axes_px;
@@ -242,7 +254,7 @@ pub fn fit_fruit(
     let [cu, cv] = e.centre_px;
     let inside_crop =
         |c: f64, lo: u32, n: u32| c > lo as f64 - 0.25 * n as f64 && c < (lo + n) as f64 + 0.25 * n as f64;
-    if sa.max(sb) > 2.5 * sa.min(sb)
+    if sa.max(sb) > MAX_AXIS_RATIO * sa.min(sb)
         || sa.max(sb) > 1.5 * size
         || ellipse_area < 0.6 * area
         || ellipse_area > 4.0 * area.max(1.0)
@@ -603,7 +615,12 @@ pub fn fit_ellipse(pts: &[[f64; 2]]) -> Option<EllipseFit> {
             angle_rad: e.angle_rad,
         })
     };
-    let mut ell = to_px(direct_fit(pts, &all, None, m, s)?);
+    let plausible = |e: &EllipsePx| {
+        let [a, b] = e.semi_axes_px;
+        a.max(b) <= MAX_AXIS_RATIO * a.min(b) && a.max(b) <= 10.0 * s
+    };
+    let first = direct_fit(pts, &all, None, m, s);
+    let mut ell = first.and_then(to_px).filter(plausible);
     // RANSAC: keep the sample whose ellipse has most points within 1 px.
     let thr = 1.0f64.max(0.01 * s);
     // Scored on at most 128 of the points, evenly spread.
@@ -627,12 +644,9 @@ pub fn fit_ellipse(pts: &[[f64; 2]]) -> Option<EllipseFit> {
                     }
                 };
             }
-            let Some(e) = direct_fit(pts, &sample, None, m, s).and_then(to_px) else {
+            let Some(e) = direct_fit(pts, &sample, None, m, s).and_then(to_px).filter(plausible) else {
                 continue;
             };
-            if e.semi_axes_px[0].max(e.semi_axes_px[1]) > 10.0 * s {
-                continue;
-            }
             let c = score(&e);
             if c > best {
                 best = c;
@@ -656,7 +670,7 @@ pub fn fit_ellipse(pts: &[[f64; 2]]) -> Option<EllipseFit> {
             let u = ri / c;
             *wi = if u.abs() < 1.0 { (1.0 - u * u).powi(2) } else { 0.0 };
         }
-        let Some(next) = direct_fit(pts, &all, Some(&wt), m, s).and_then(to_px) else {
+        let Some(next) = direct_fit(pts, &all, Some(&wt), m, s).and_then(to_px).filter(plausible) else {
             break;
         };
         let moved = (next.centre_px[0] - e.centre_px[0]).abs()

@@ -206,3 +206,66 @@ fn gpu_path_fits_like_the_cpu_path() {
         }
     }
 }
+
+#[test]
+fn real_citrus_silhouettes_take_an_ellipse() {
+    // The authors' frame has no depth: a flat 800 mm stands in, so the fit measures the outline only. The
+    // first fruit is half hidden by a leaf whose curved edge, with no depth to mark it nearer, looks like
+    // silhouette; the third is overexposed and cut by leaves. Each must be fitted closely or refused
+    // (flagged, Algorithm 1 kept) rather than sized wrong; the second, whole, must be fitted.
+    let Some(path) =
+        citrus_loc::testdata::shared_data("real_citrus_silhouettes_take_an_ellipse", "citrus/paper_fig_2dbbox.png")
+    else {
+        return;
+    };
+    use citrus_loc::segment::{BoxItem, PixelBox, SegmentParams, Segmenter};
+    let frame = citrus_loc::image_io::load_rgb(&path).unwrap();
+    let boxes: Vec<BoxItem> = [(988.0, 382.0, 64.0, 66.0), (868.0, 392.0, 74.0, 68.0), (782.0, 428.0, 68.0, 74.0)]
+        .iter()
+        .map(|&(x, y, w, h)| BoxItem { frame: 0, bbox: PixelBox { x, y, w, h } })
+        .collect();
+    let seg = Segmenter::new(Backend::Cpu).unwrap().run(&[&frame], &boxes, &SegmentParams::default()).unwrap();
+    let cam = citrus_loc::camera::CameraIntrinsics {
+        fx_px: 1060.0 * 2.0 / 3.0,
+        fy_px: 1060.0 * 2.0 / 3.0,
+        cx_px: 640.0,
+        cy_px: 360.0,
+        width: 1280,
+        height: 720,
+    };
+    for b in &seg.boxes {
+        let depth = vec![800.0f32; (b.crop.w * b.crop.h) as usize];
+        let extras = FitExtras { region: &b.region, crcb: &b.crcb, otsu_t: b.t, raw_depth_mm: &depth };
+        let bx = BoxPx {
+            x0: b.bbox.x as f64,
+            y0: b.bbox.y as f64,
+            x1: (b.bbox.x + b.bbox.w) as f64,
+            y1: (b.bbox.y + b.bbox.h) as f64,
+        };
+        let input = LocateInput { hull: &b.hull_mask, crop: b.crop, depth_mm: &depth, box_px: bx };
+        let l = locate_with(&input, Some(&extras), &cam, &LocateOptions::default()).unwrap();
+        assert!(finite(&l), "{l:?}");
+        let Some(e) = l.ellipse_px else {
+            println!("real box {:?}: refused ({:?})", b.bbox, l.fit_refused);
+            assert!(l.flags.contains(&LocateFlag::SizeFitRefused) && b.bbox.x != 868.0, "{l:?}");
+            continue;
+        };
+        let rms = l.fit_rms_px.unwrap();
+        // Share of I_O inside the ellipse grown by 2 px: the fit encloses the visible fruit.
+        let grown = citrus_loc::size_fit::EllipsePx { semi_axes_px: e.semi_axes_px.map(|a| a + 2.0), ..e };
+        let k = grown.conic();
+        let (mut inside, mut n) = (0, 0);
+        for (x, y, p) in b.region.enumerate_pixels() {
+            if p[0] != 0 {
+                let (u, v) = ((b.crop.x + x) as f64, (b.crop.y + y) as f64);
+                n += 1;
+                inside += (k[0] * u * u + k[1] * u * v + k[2] * v * v + k[3] * u + k[4] * v + k[5] <= 0.0) as usize;
+            }
+        }
+        let share = inside as f64 / n as f64;
+        println!("real box {:?}: ellipse {e:?}, rms {rms:.2} px, I_O inside {:.1}%", b.bbox, 100.0 * share);
+        assert!(rms < 1.6, "box {:?}: rms {rms}", b.bbox);
+        assert!(share > 0.97, "box {:?}: {share}", b.bbox);
+        assert!(e.semi_axes_px[0].max(e.semi_axes_px[1]) < 0.75 * b.bbox.w.max(b.bbox.h) as f64, "{e:?}");
+    }
+}
