@@ -122,12 +122,7 @@ fn main() -> citrus_loc::Result<()> {
                 // Time of the size step alone on the same inputs (Algorithm 1, or Algorithm 1 + the fit).
                 let crop = crop_plane(&s.depth_mm, s.camera.width, &b.crop);
                 let extras = FitExtras { region: &b.region, crcb: &b.crcb, otsu_t: b.t, raw_depth_mm: &crop };
-                let box_px = BoxPx {
-                    x0: f.bbox.x as f64,
-                    y0: f.bbox.y as f64,
-                    x1: (f.bbox.x + f.bbox.w) as f64,
-                    y1: (f.bbox.y + f.bbox.h) as f64,
-                };
+                let box_px = BoxPx::from_pixel_box(&f.bbox);
                 let li = LocateInput { hull: &b.hull_mask, crop: b.crop, depth_mm: &r.depth_mm, box_px };
                 let opts = LocateOptions { size_mode: modes[mi], ..Default::default() };
                 let reps = 20;

@@ -46,6 +46,11 @@ pub struct BoxPx {
 }
 
 impl BoxPx {
+    /// The edges of a top-left-and-size box, px.
+    pub fn from_pixel_box(b: &crate::segment::PixelBox) -> Self {
+        BoxPx { x0: b.x as f64, y0: b.y as f64, x1: (b.x + b.w) as f64, y1: (b.y + b.h) as f64 }
+    }
+
     /// The pixel (column, row) that contains the box centre, unclamped.
     pub fn centre_pixel(&self) -> (i64, i64) {
         (((self.x0 + self.x1) * 0.5).floor() as i64, ((self.y0 + self.y1) * 0.5).floor() as i64)

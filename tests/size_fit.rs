@@ -236,12 +236,7 @@ fn real_citrus_silhouettes_take_an_ellipse() {
     for b in &seg.boxes {
         let depth = vec![800.0f32; (b.crop.w * b.crop.h) as usize];
         let extras = FitExtras { region: &b.region, crcb: &b.crcb, otsu_t: b.t, raw_depth_mm: &depth };
-        let bx = BoxPx {
-            x0: b.bbox.x as f64,
-            y0: b.bbox.y as f64,
-            x1: (b.bbox.x + b.bbox.w) as f64,
-            y1: (b.bbox.y + b.bbox.h) as f64,
-        };
+        let bx = BoxPx::from_pixel_box(&b.bbox);
         let input = LocateInput { hull: &b.hull_mask, crop: b.crop, depth_mm: &depth, box_px: bx };
         let l = locate_with(&input, Some(&extras), &cam, &LocateOptions::default()).unwrap();
         assert!(finite(&l), "{l:?}");
