@@ -105,7 +105,7 @@ fn main() -> citrus_loc::Result<()> {
                     }
                     if verbose && mi == 1 {
                         eprintln!(
-                            "seed {seed} fruit {}: err dx {:+.2} dy {:+.2} dz {:+.2} | vis {:.2} occ {:?} rms {:?} dzreg {:?} z {:.0} off {:.0}px",
+                            "seed {seed} fruit {}: err dx {:+.2} dy {:+.2} dz {:+.2} | vis {:.2} occ {:?} rms {:?} dz {:?} z {:.0} off {:.0}px",
                             f.index,
                             e[0],
                             e[1],
@@ -113,7 +113,7 @@ fn main() -> citrus_loc::Result<()> {
                             t.visible_fraction,
                             l.occluded_share,
                             l.fit_rms_px,
-                            l.dz_from_regression,
+                            l.dz_source,
                             t.centre_mm[2],
                             (t.box_px.x0 + t.box_px.x1) / 2.0 - s.camera.cx_px
                         );

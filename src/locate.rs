@@ -306,9 +306,9 @@ pub struct Location {
     /// Fit mode: why the fit was refused.
     #[serde(default)]
     pub fit_refused: Option<crate::size_fit::FitRefusal>,
-    /// Fit mode: d_z came from the regression of the fitted d_x, d_y rather than the ellipsoid fit.
+    /// Fit mode: where d_z came from (the ellipsoid fitted to the depth, a sphere, or the regression).
     #[serde(default)]
-    pub dz_from_regression: Option<bool>,
+    pub dz_source: Option<crate::size_fit::DzSource>,
 }
 
 fn paper_mode() -> SizeMode {
@@ -431,7 +431,7 @@ fn apply_fit(
             loc.fit_rms_mm = Some(f.rms_mm);
             loc.occluded_share = Some(f.occluded_share);
             loc.ellipse_px = Some(f.ellipse_px);
-            loc.dz_from_regression = Some(f.dz_from_regression);
+            loc.dz_source = Some(f.dz_source);
             loc.centre_mm = Some(f.centre_mm);
             loc.centre_on_ray_mm = None;
             loc.corners_mm = None;
@@ -497,7 +497,7 @@ fn algorithm1(input: &LocateInput<'_>, camera: &CameraIntrinsics, options: &Loca
         occluded_share: None,
         ellipse_px: None,
         fit_refused: None,
-        dz_from_regression: None,
+        dz_source: None,
     };
     let Some(ext) = extremes(input.hull) else {
         loc.flags.push(LocateFlag::EmptyHull);

@@ -141,8 +141,22 @@ pub struct FruitFit {
     pub recovered_px: usize,
     /// RMS depth residual of the ellipsoid fit, mm.
     pub depth_rms_mm: f64,
-    /// d_z came from the regression (too few depth points, or a poor ellipsoid fit).
-    pub dz_from_regression: bool,
+    /// Where d_z came from.
+    pub dz_source: DzSource,
+}
+
+/// Where the fit's d_z came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DzSource {
+    /// The ellipsoid fitted to the depth (centre depth and Z half-extent both free).
+    Ellipsoid,
+    /// Too few depth points for the ellipsoid: a sphere-like fit, the Z half-extent tied to the mean of the
+    /// X and Y half-extents, only the centre depth free.
+    Sphere,
+    /// The d_z regression of the fitted d_x, d_y (the depth fits were poor or disagreed with it), the
+    /// centre depth fitted.
+    Regression,
 }
 
 /// A refused fit: why, and the occluded share when the contour was labelled.
@@ -268,7 +282,7 @@ pub fn fit_fruit(
     if depth.is_empty() {
         return Err(refuse(FitRefusal::NoDepth, occ));
     }
-    let (cz, rz, depth_rms, from_reg) =
+    let (cz, rz, depth_rms, dz_source) =
         fit_depth(&cstar, &depth, &e, camera, dz_model).ok_or(refuse(FitRefusal::Geometry, occ))?;
     let s = ellipsoid_from_silhouette(&cstar, cz, rz).ok_or(refuse(FitRefusal::Geometry, occ))?;
     let (dx, dy) = (2.0 * s.d11.sqrt(), 2.0 * s.d22.sqrt());
@@ -284,7 +298,7 @@ pub fn fit_fruit(
         silhouette_points: fit.inliers,
         recovered_px,
         depth_rms_mm: depth_rms,
-        dz_from_regression: from_reg,
+        dz_source,
     };
     let finite = [out.dx_mm, out.dy_mm, out.dz_mm, out.rms_px, out.rms_mm, out.depth_rms_mm]
         .iter()
@@ -802,16 +816,17 @@ fn depth_cost(cstar: &Matrix3<f64>, pts: &[[f64; 3]], wt: &[f64], cz: f64, rz: f
     cost.is_finite().then_some(cost)
 }
 
-/// Fits (Cz, r_z) to the depth points by Gauss-Newton (Huber weights after the first steps); with fewer
-/// than 40 points, or a poor or implausible result, r_z comes from the d_z regression and only Cz is
-/// fitted. Returns `(Cz, r_z, RMS residual, r_z from the regression)`.
+/// Fits (Cz, r_z) to the depth points by Gauss-Newton (Huber weights after the first steps). With fewer
+/// than 40 points r_z is tied to the silhouette's mean X-Y half-extent (a sphere) and only Cz is fitted;
+/// where that is poor or implausible too, r_z comes from the d_z regression. Returns
+/// `(Cz, r_z, RMS residual, source of r_z)`.
 fn fit_depth(
     cstar: &Matrix3<f64>,
     pts: &[[f64; 3]],
     e: &EllipsePx,
     cam: &CameraIntrinsics,
     dz_model: &DzModel,
-) -> Option<(f64, f64, f64, bool)> {
+) -> Option<(f64, f64, f64, DzSource)> {
     let mut zs: Vec<f64> = pts.iter().map(|p| p[2]).collect();
     let z_front = {
         zs.sort_unstable_by(f64::total_cmp);
@@ -827,6 +842,15 @@ fn fit_depth(
         }
         (rz > 0.0 && rz < cz).then_some(rz)
     };
+    // Sphere-like r_z: the mean of the X and Y half-extents the silhouette gives at this centre depth.
+    let sphere_rz = |cz: f64| -> Option<f64> {
+        let mut rz = reg_rz(cz)?;
+        for _ in 0..4 {
+            let s = ellipsoid_from_silhouette(cstar, cz, rz.clamp(1.0, 0.9 * cz))?;
+            rz = 0.5 * (s.d11.sqrt() + s.d22.sqrt());
+        }
+        (rz > 0.0 && rz < cz).then_some(rz)
+    };
     let mut rz = reg_rz(z_front + 35.0)?;
     let mut cz = z_front + rz;
     let n = pts.len();
@@ -834,12 +858,13 @@ fn fit_depth(
     let mut res = vec![0.0; n];
     let (mut r1, mut r2, mut abs) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
     let h = 0.05;
-    // Gauss-Newton over (cz, rz) when `both`, else over cz with rz from the regression.
-    let mut solve = |both: bool, cz: &mut f64, rz: &mut f64| -> Option<f64> {
+    // Gauss-Newton over (cz, rz) without `tie`, else over cz with rz = tie(cz).
+    let mut solve = |tie: Option<&dyn Fn(f64) -> Option<f64>>, cz: &mut f64, rz: &mut f64| -> Option<f64> {
+        let both = tie.is_none();
         wt.iter_mut().for_each(|w| *w = 1.0);
         for it in 0..10 {
-            if !both {
-                *rz = reg_rz(*cz)?;
+            if let Some(t) = tie {
+                *rz = t(*cz)?;
             }
             depth_cost(cstar, pts, &wt, *cz, *rz, &mut res)?;
             if it >= 2 {
@@ -882,27 +907,33 @@ fn fit_depth(
                 break;
             }
         }
-        if !both {
-            *rz = reg_rz(*cz)?;
+        if let Some(t) = tie {
+            *rz = t(*cz)?;
         }
         depth_cost(cstar, pts, &wt, *cz, *rz, &mut res)?;
         let wsum: f64 = wt.iter().sum();
         let cost: f64 = res.iter().zip(&wt).map(|(r, w)| w * r * r).sum();
         Some((cost / wsum.max(1e-12)).sqrt())
     };
+    // Checked against the silhouette (r_z within 0.5..1.5 of the mean X-Y radius) and the regression.
+    let plausible = |cz: f64, rz: f64, rms: f64| -> bool {
+        let Some(s) = ellipsoid_from_silhouette(cstar, cz, rz) else {
+            return false;
+        };
+        let r_xy = 0.5 * (s.d11.sqrt() + s.d22.sqrt());
+        let reg = reg_rz(cz).unwrap_or(rz);
+        rms < 3.0 && rz > 0.5 * r_xy && rz < 1.5 * r_xy && (rz - reg).abs() < 5.0
+    };
+    let (mut cz2, mut rz2) = (cz, rz);
     if n >= 40 {
-        let (mut cz2, mut rz2) = (cz, rz);
-        if let Some(rms) = solve(true, &mut cz2, &mut rz2) {
-            let s = ellipsoid_from_silhouette(cstar, cz2, rz2)?;
-            let r_xy = 0.25 * (2.0 * s.d11.sqrt() + 2.0 * s.d22.sqrt());
-            let reg = reg_rz(cz2).unwrap_or(rz2);
-            if rms < 3.0 && rz2 > 0.5 * r_xy && rz2 < 1.5 * r_xy && (rz2 - reg).abs() < 5.0 {
-                return Some((cz2, rz2, rms, false));
-            }
+        if let Some(rms) = solve(None, &mut cz2, &mut rz2).filter(|&rms| plausible(cz2, rz2, rms)) {
+            return Some((cz2, rz2, rms, DzSource::Ellipsoid));
         }
+    } else if let Some(rms) = solve(Some(&sphere_rz), &mut cz2, &mut rz2).filter(|&rms| plausible(cz2, rz2, rms)) {
+        return Some((cz2, rz2, rms, DzSource::Sphere));
     }
-    let rms = solve(false, &mut cz, &mut rz)?;
-    Some((cz, rz, rms, true))
+    let rms = solve(Some(&reg_rz), &mut cz, &mut rz)?;
+    Some((cz, rz, rms, DzSource::Regression))
 }
 
 #[cfg(test)]
@@ -1030,8 +1061,34 @@ mod tests {
             // which the depth fit doubles in d_z.
             let ok = err[0].abs() < 0.1 && err[1].abs() < 0.1 && err[2].abs() < 0.2 && ec.iter().all(|e| e.abs() < 0.1);
             assert!(ok, "{c:?} {r:?}: size {err:?} centre {ec:?} {f:?}");
-            assert!(!f.dz_from_regression && f.occluded_share == 0.0 && f.rms_px < 0.5);
+            assert!(f.dz_source == DzSource::Ellipsoid && f.occluded_share == 0.0 && f.rms_px < 0.5);
         }
+    }
+
+    #[test]
+    fn few_depth_points_fit_a_sphere() {
+        let cam = cam();
+        let (c, r) = ([50.0, 40.0, 520.0], [34.0, 34.0, 34.0]);
+        let (crop, m, mut depth) = render(&cam, c, r);
+        // Depth only in a disc of 20 px around the centre: about 25 points on the sampling grid.
+        let p = cam.project(c);
+        for y in 0..crop.h {
+            for x in 0..crop.w {
+                let d = ((crop.x + x) as f64 - p[0]).hypot((crop.y + y) as f64 - p[1]);
+                if d > 20.0 {
+                    depth[(y * crop.w + x) as usize] = f32::NAN;
+                }
+            }
+        }
+        let f = fit_fruit(&m, crop, &depth, None, &cam, &DzModel::default()).unwrap();
+        assert_eq!(f.dz_source, DzSource::Sphere, "{f:?}");
+        assert!(close(f.dz_mm, 2.0 * r[2], 0.2) && close(f.centre_mm[2], c[2], 0.2), "{f:?}");
+        // No depth near the fruit's centre at all: the fruit is refused rather than guessed.
+        let none: Vec<f32> = depth.iter().map(|_| f32::NAN).collect();
+        assert_eq!(
+            fit_fruit(&m, crop, &none, None, &cam, &DzModel::default()).unwrap_err().reason,
+            FitRefusal::NoDepth
+        );
     }
 
     #[test]
@@ -1055,7 +1112,7 @@ mod tests {
         assert!(f.occluded_share > 0.25 && f.occluded_share < 0.6, "{}", f.occluded_share);
         // Half an arc leaves the eccentricity less determined: within 0.8 mm (Algorithm 1 would give half).
         assert!(close(f.dx_mm, 2.0 * r[0], 0.8) && close(f.dy_mm, 2.0 * r[1], 0.8), "{f:?}");
-        assert!(!f.dz_from_regression && close(f.centre_mm[0], c[0], 0.5), "{f:?}");
+        assert!(f.dz_source == DzSource::Ellipsoid && close(f.centre_mm[0], c[0], 0.5), "{f:?}");
     }
 
     #[test]
