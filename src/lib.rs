@@ -28,6 +28,7 @@ pub mod rng;
 pub mod ros2;
 pub mod runner;
 pub mod segment;
+pub mod size_fit;
 pub mod synth;
 
 pub use backend::{Backend, BackendUsed};

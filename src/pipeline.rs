@@ -11,7 +11,7 @@ use crate::backend::{Backend, BackendUsed};
 use crate::camera::CameraIntrinsics;
 use crate::detect::Detection;
 use crate::error::{Error, Result};
-use crate::locate::{LocateInput, LocateOptions, Location, locate};
+use crate::locate::{LocateInput, LocateOptions, Location, locate_with};
 use crate::restore::depth_io::crop_plane;
 use crate::restore::variogram::VariogramFit;
 use crate::restore::{BoxDepth, RestoreOptions, RestoredBox, restore_batch};
@@ -400,8 +400,10 @@ impl Pipeline {
         crop: &[f32],
         ropts: &RestoreOptions,
     ) -> Result<(Location, RestoreSummary)> {
-        let loc = locate(
+        let extras = crate::size_fit::FitExtras { region: &b.region, crcb: &b.crcb, otsu_t: b.t, raw_depth_mm: crop };
+        let loc = locate_with(
             &LocateInput { hull: &b.hull_mask, crop: b.crop, depth_mm: &r.depth_mm, box_px: det.bbox },
+            Some(&extras),
             f.camera,
             &self.options.locate,
         )?;

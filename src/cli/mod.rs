@@ -3,6 +3,7 @@
 #[cfg(feature = "ros2")]
 pub mod bag;
 pub mod detect;
+pub mod eval_compare;
 pub mod folder;
 pub mod pipeline;
 pub mod restore;

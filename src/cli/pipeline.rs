@@ -5,7 +5,7 @@ use crate::cli::print_json;
 use citrus_loc::backend::Backend;
 use citrus_loc::error::{Error, Result};
 use citrus_loc::files::write_atomic;
-use citrus_loc::locate::{DiameterMode, DzModel, LocateOptions, WidthMode};
+use citrus_loc::locate::{DiameterMode, DzModel, LocateOptions, SizeMode, WidthMode};
 use citrus_loc::output::{frame_paths, write_frame};
 use citrus_loc::pipeline::{FrameInput, Pipeline, PipelineOptions};
 use citrus_loc::restore::RestoreOptions;
@@ -30,6 +30,10 @@ pub struct ChainArgs {
     /// The paper's axis difference X_C - X_A (default), or the 3D chord |C - A|, exact off axis.
     #[arg(long, value_enum, default_value_t = DiameterMode::default())]
     pub diameter_mode: DiameterMode,
+    /// How the size is measured: `fit` (default: an ellipse fitted to the silhouette, an ellipsoid to the
+    /// depth; docs/localization.md) or `algorithm1` (the paper's extreme pixels and d_z regression).
+    #[arg(long, value_enum, default_value_t = SizeMode::default())]
+    pub size_mode: SizeMode,
     /// Kriging neighbours per restored pixel.
     #[arg(long, default_value_t = 16)]
     pub k: usize,
@@ -45,7 +49,12 @@ impl ChainArgs {
         Ok(PipelineOptions {
             backend: self.backend,
             restore: RestoreOptions { k: self.k, ..Default::default() },
-            locate: LocateOptions { width_mode: self.width_mode, diameter_mode: self.diameter_mode, dz_model },
+            locate: LocateOptions {
+                width_mode: self.width_mode,
+                diameter_mode: self.diameter_mode,
+                dz_model,
+                size_mode: self.size_mode,
+            },
             ..Default::default()
         })
     }
@@ -292,6 +301,8 @@ pub struct DemoReport {
     pub matched: Vec<DemoFruit>,
     /// Mean absolute errors (d, d_x, d_y, d_z), mm.
     pub mae_mm: [Option<f64>; 4],
+    /// How the sizes were measured.
+    pub size_mode: SizeMode,
     /// Time after detection, ms.
     pub ms_after_detection: f64,
     /// Output folder.
@@ -358,6 +369,7 @@ pub fn demo(a: &DemoArgs, json: bool) -> Result<()> {
             mean(matched.iter().map(|m| m.dz_err_mm)),
         ],
         matched,
+        size_mode: a.chain.size_mode,
         ms_after_detection: o.record.times.total_ms,
         out: a.out.display().to_string(),
     };
@@ -369,7 +381,15 @@ pub fn demo(a: &DemoArgs, json: bool) -> Result<()> {
     let f = |v: Option<f64>| v.map(|x| format!("{x:6.2}")).unwrap_or("     -".into());
     println!("citrus-loc demo: synthetic 1920x1080 orchard frame (seed {}), {} fruit", a.seed, report.truth_fruit);
     println!("backend: {} (restoration: {}); detector: {}", report.backend, o.record.restore_backend, report.detector);
-    println!("{} boxes, {} matched to the truth", report.detections, report.matched.len());
+    println!(
+        "{} boxes, {} matched to the truth; size mode {}",
+        report.detections,
+        report.matched.len(),
+        match report.size_mode {
+            SizeMode::Algorithm1 => "algorithm1 (the paper's; --size-mode fit fits the shape)",
+            SizeMode::Fit => "fit (--size-mode algorithm1 for the paper's)",
+        }
+    );
     println!("fruit  IoU   |d err| |dx err| |dy err| |dz err|  (mm)");
     for m in &report.matched {
         println!(
