@@ -1,0 +1,173 @@
+"""Type stubs of citrus_loc (the names come from the native module citrus_loc._native)."""
+
+from os import PathLike
+from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
+
+import numpy as np
+import numpy.typing as npt
+
+_Path = Union[str, PathLike]
+_Boxes = Union[npt.ArrayLike, Sequence[Sequence[float]]]
+
+SCHEMA: str
+__version__: str
+
+class Camera:
+    """Pinhole intrinsics (px) of the depth-aligned colour image, for width x height frames."""
+
+    def __init__(self, fx: float, fy: float, cx: float, cy: float, width: int, height: int) -> None: ...
+    @staticmethod
+    def load(path: _Path, width: Optional[int] = None, height: Optional[int] = None) -> "Camera":
+        """JSON, ROS CameraInfo YAML or ZED SN*.conf (which needs width and height)."""
+    @property
+    def fx(self) -> float: ...
+    @property
+    def fy(self) -> float: ...
+    @property
+    def cx(self) -> float: ...
+    @property
+    def cy(self) -> float: ...
+    @property
+    def width(self) -> int: ...
+    @property
+    def height(self) -> int: ...
+    def to_dict(self) -> Dict[str, Any]: ...
+
+class Location:
+    """Algorithm 1 for one fruit, mm and px; None where the fruit had no usable depth."""
+
+    dx_mm: Optional[float]
+    dy_mm: Optional[float]
+    dz_mm: Optional[float]
+    q0_px: Optional[List[int]]
+    q0_mm: Optional[List[float]]
+    distance_mm: Optional[float]
+    centre_mm: Optional[List[float]]
+    centre_on_ray_mm: Optional[List[float]]
+    corners_mm: Optional[List[List[float]]]
+    corners_px: Optional[List[List[float]]]
+    flags: List[str]
+
+class Fruit:
+    """One fruit: the frame JSON's fields, plus its crop's masks and restored depth."""
+
+    index: int
+    bbox: Tuple[float, float, float, float]
+    score: float
+    class_name: Optional[str]
+    crop: Tuple[int, int, int, int]
+    otsu_t: int
+    region_area_px: int
+    hull_area_px: int
+    hull_px: List[List[int]]
+    restore: Dict[str, Any]
+    location: Location
+    region: npt.NDArray[np.bool_]
+    hull: npt.NDArray[np.bool_]
+    depth_mm: npt.NDArray[np.float32]
+    variance_mm2: Optional[npt.NDArray[np.float32]]
+
+class FrameResult:
+    @property
+    def fruits(self) -> List[Fruit]: ...
+    @property
+    def backend(self) -> str: ...
+    @property
+    def restore_backend(self) -> str: ...
+    @property
+    def adapter(self) -> str: ...
+    @property
+    def times(self) -> Dict[str, float]: ...
+    @property
+    def width(self) -> int: ...
+    @property
+    def height(self) -> int: ...
+    @property
+    def camera(self) -> Camera: ...
+    @property
+    def skipped(self) -> List[Tuple[int, str]]: ...
+    def to_dict(self) -> Dict[str, Any]:
+        """Exactly the frame JSON that `citrus-loc run` writes (schema citrus-loc.frame/1)."""
+    def to_json(self) -> str: ...
+
+class Pipeline:
+    """The whole chain; keeps its GPU pipelines and the ONNX session between calls."""
+
+    def __init__(
+        self,
+        backend: str = "auto",
+        model: Optional[_Path] = None,
+        *,
+        format: Optional[str] = None,
+        names: Optional[_Path] = None,
+        class_name: Union[None, str, Sequence[str]] = None,
+        runtime: str = "tract",
+        ort_lib: Optional[_Path] = None,
+        ep: str = "cpu",
+        imgsz: Union[None, int, Tuple[int, int]] = None,
+        conf: float = 0.25,
+        iou: float = 0.45,
+        max_det: int = 300,
+        agnostic_nms: bool = False,
+        tile: int = 1,
+        tile_overlap: float = 0.2,
+        threads: Optional[int] = None,
+        k: int = 16,
+        width_mode: Optional[str] = None,
+        diameter_mode: Optional[str] = None,
+        dz_model: Optional[_Path] = None,
+        margin: float = 0.10,
+    ) -> None: ...
+    @property
+    def backend(self) -> str: ...
+    @property
+    def adapter(self) -> str: ...
+    @property
+    def detector(self) -> str: ...
+    def run(
+        self,
+        rgb: npt.NDArray[np.uint8],
+        depth: Union[npt.NDArray[np.uint16], npt.NDArray[np.float32]],
+        camera: Camera,
+        boxes: Optional[_Boxes] = None,
+    ) -> FrameResult: ...
+    def run_batch(self, frames: Sequence[Tuple[Any, ...]]) -> List[FrameResult]: ...
+    def detect(self, rgb: npt.NDArray[np.uint8]) -> npt.NDArray[np.float32]:
+        """N x 6 float32: x, y, w, h, score, class (px)."""
+
+class Segment:
+    index: int
+    bbox: Tuple[float, float, float, float]
+    crop: Tuple[int, int, int, int]
+    t: int
+    crcb: npt.NDArray[np.uint8]
+    region: npt.NDArray[np.bool_]
+    hull: npt.NDArray[np.bool_]
+    region_area: int
+    hull_area: int
+    hull_px: List[List[int]]
+    backend: str
+
+def segment(
+    rgb: npt.NDArray[np.uint8],
+    boxes: _Boxes,
+    backend: str = "auto",
+    margin: float = 0.10,
+    keep_all: bool = False,
+    fill_holes: bool = True,
+) -> List[Segment]: ...
+def restore(
+    depth: Union[npt.NDArray[np.uint16], npt.NDArray[np.float32]],
+    region: Union[npt.NDArray[np.bool_], npt.NDArray[np.uint8]],
+    observed: Union[None, npt.NDArray[np.bool_], npt.NDArray[np.uint8]] = None,
+    method: str = "kriging",
+    k: int = 16,
+    *,
+    radius_px: Optional[float] = None,
+    outlier_mm: Optional[float] = 60.0,
+    variogram: str = "spherical",
+    variogram_params: Optional[Sequence[float]] = None,
+    backend: str = "auto",
+) -> Tuple[npt.NDArray[np.float32], Optional[npt.NDArray[np.float32]]]: ...
+def load_rgb(path: _Path) -> npt.NDArray[np.uint8]: ...
+def read_depth(path: _Path, units: str = "mm", scale: float = 1.0) -> npt.NDArray[np.float32]: ...

@@ -1,0 +1,733 @@
+//! Python bindings of citrus-loc: the module `citrus_loc._native`, re-exported by the package
+//! `citrus_loc`. Arrays come in and go out as numpy arrays; compute runs with the GIL released.
+//!
+//! Errors: bad input raises `ValueError` naming the argument, a missing file `OSError`, model and GPU
+//! failures `RuntimeError`; a panic in the library becomes a `RuntimeError` too.
+
+mod arrays;
+mod detector;
+mod errors;
+
+use arrays::{DepthArg, bool_mask_2d, f32_2d, gray_arg, rgb_arg, u8_2d};
+use citrus_loc::backend::Backend;
+use citrus_loc::camera::CameraIntrinsics;
+use citrus_loc::detect::Detection;
+use citrus_loc::locate::{DiameterMode, DzModel, LocateOptions, WidthMode};
+use citrus_loc::pipeline::{FrameInput, FrameOutput, FrameRecord, Pipeline, PipelineOptions};
+use citrus_loc::restore::variogram::{ModelKind, Variogram};
+use citrus_loc::restore::{BoxDepth, Method, RestoreOptions, VariogramChoice, restore_batch};
+use citrus_loc::segment::{BoxItem, PixelBox, SegmentParams, Segmenter};
+use detector::{AnyDetector, DetectorArgs};
+use errors::{guarded, to_py};
+use numpy::PyArray2;
+use pyo3::exceptions::PyValueError;
+use pyo3::prelude::*;
+use pyo3::types::{PyList, PyTuple};
+use std::path::PathBuf;
+use std::sync::Mutex;
+
+/// Parses a CLI-style enum value (`--backend auto`, `--method idw`, ...) or names the argument.
+fn parse_enum<T: clap::ValueEnum>(arg: &str, value: &str) -> PyResult<T> {
+    T::from_str(value, false).map_err(|_| {
+        let names: Vec<String> = T::value_variants()
+            .iter()
+            .filter_map(|v| v.to_possible_value())
+            .map(|p| p.get_name().to_string())
+            .collect();
+        PyValueError::new_err(format!("{arg}: {value:?} is not one of {}", names.join(", ")))
+    })
+}
+
+/// JSON text to a Python object (via the `json` module, so that the dict is exactly the file's).
+fn json_to_py<'py>(py: Python<'py>, text: &str) -> PyResult<Bound<'py, PyAny>> {
+    py.import("json")?.call_method1("loads", (text,))
+}
+
+fn to_json<T: serde::Serialize>(v: &T) -> PyResult<String> {
+    serde_json::to_string_pretty(v).map_err(|e| pyo3::exceptions::PyRuntimeError::new_err(format!("JSON: {e}")))
+}
+
+/// Pinhole intrinsics of the depth-aligned colour image (px), for `width` x `height` frames.
+#[pyclass(name = "Camera", module = "citrus_loc", frozen)]
+#[derive(Clone)]
+struct PyCamera {
+    inner: CameraIntrinsics,
+}
+
+#[pymethods]
+impl PyCamera {
+    #[new]
+    #[pyo3(signature = (fx, fy, cx, cy, width, height))]
+    fn new(fx: f64, fy: f64, cx: f64, cy: f64, width: u32, height: u32) -> PyResult<Self> {
+        let inner = CameraIntrinsics { fx_px: fx, fy_px: fy, cx_px: cx, cy_px: cy, width, height };
+        inner.check().map_err(|m| PyValueError::new_err(format!("camera: {m}")))?;
+        Ok(PyCamera { inner })
+    }
+
+    /// Loads a camera file (JSON, ROS CameraInfo YAML, ZED SN*.conf); `width`/`height` pick the ZED
+    /// section and, when given, must match the file's image size.
+    #[staticmethod]
+    #[pyo3(signature = (path, width=None, height=None))]
+    fn load(py: Python<'_>, path: PathBuf, width: Option<u32>, height: Option<u32>) -> PyResult<Self> {
+        let size = match (width, height) {
+            (Some(w), Some(h)) => Some((w, h)),
+            (None, None) => None,
+            _ => return Err(PyValueError::new_err("width, height: give both or neither")),
+        };
+        let inner = guarded(py, || CameraIntrinsics::load(&path, size))?;
+        Ok(PyCamera { inner })
+    }
+
+    #[getter]
+    fn fx(&self) -> f64 {
+        self.inner.fx_px
+    }
+    #[getter]
+    fn fy(&self) -> f64 {
+        self.inner.fy_px
+    }
+    #[getter]
+    fn cx(&self) -> f64 {
+        self.inner.cx_px
+    }
+    #[getter]
+    fn cy(&self) -> f64 {
+        self.inner.cy_px
+    }
+    #[getter]
+    fn width(&self) -> u32 {
+        self.inner.width
+    }
+    #[getter]
+    fn height(&self) -> u32 {
+        self.inner.height
+    }
+
+    /// The camera as the frame JSON writes it (`fx_px`, ..., `width`, `height`).
+    fn to_dict<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        json_to_py(py, &to_json(&self.inner)?)
+    }
+
+    fn __repr__(&self) -> String {
+        let c = &self.inner;
+        format!(
+            "Camera(fx={}, fy={}, cx={}, cy={}, width={}, height={})",
+            c.fx_px, c.fy_px, c.cx_px, c.cy_px, c.width, c.height
+        )
+    }
+
+    fn __eq__(&self, other: &Bound<'_, PyAny>) -> bool {
+        other.extract::<PyRef<PyCamera>>().is_ok_and(|o| o.inner == self.inner)
+    }
+}
+
+/// Algorithm 1's result for one fruit (mm, px); `None` where the fruit had no depth.
+#[pyclass(name = "Location", module = "citrus_loc", frozen, get_all)]
+struct PyLocation {
+    dx_mm: Option<f64>,
+    dy_mm: Option<f64>,
+    dz_mm: Option<f64>,
+    q0_px: Option<[u32; 2]>,
+    q0_mm: Option<[f64; 3]>,
+    distance_mm: Option<f64>,
+    centre_mm: Option<[f64; 3]>,
+    centre_on_ray_mm: Option<[f64; 3]>,
+    corners_mm: Option<[[f64; 3]; 8]>,
+    corners_px: Option<[[f64; 2]; 8]>,
+    flags: Vec<String>,
+}
+
+/// One fruit of a frame: the record fields of the frame JSON plus its masks and restored depth.
+#[pyclass(name = "Fruit", module = "citrus_loc", frozen, get_all)]
+struct PyFruit {
+    index: usize,
+    bbox: (f32, f32, f32, f32),
+    score: f32,
+    class_name: Option<String>,
+    crop: (u32, u32, u32, u32),
+    otsu_t: u8,
+    region_area_px: u32,
+    hull_area_px: u32,
+    hull_px: Vec<[i32; 2]>,
+    restore: Py<PyAny>,
+    location: Py<PyLocation>,
+    region: Py<PyAny>,
+    hull: Py<PyAny>,
+    depth_mm: Py<PyAny>,
+    variance_mm2: Option<Py<PyAny>>,
+}
+
+/// The result of one frame.
+#[pyclass(name = "FrameResult", module = "citrus_loc", frozen)]
+struct PyFrameResult {
+    record: FrameRecord,
+    json: String,
+    fruits: Py<PyList>,
+}
+
+#[pymethods]
+impl PyFrameResult {
+    /// The fruits, in the detector's order.
+    #[getter]
+    fn fruits(&self, py: Python<'_>) -> Py<PyList> {
+        self.fruits.clone_ref(py)
+    }
+    /// The segmentation backend that ran: `"gpu"` or `"cpu"`.
+    #[getter]
+    fn backend(&self) -> String {
+        self.record.segment_backend.backend.clone()
+    }
+    /// The restoration backend that ran.
+    #[getter]
+    fn restore_backend(&self) -> String {
+        self.record.restore_backend.backend.clone()
+    }
+    /// The GPU adapter (or `"cpu"`).
+    #[getter]
+    fn adapter(&self) -> String {
+        self.record.segment_backend.adapter.clone()
+    }
+    /// Stage times, ms: `segment_ms`, `restore_ms`, `locate_ms`, `total_ms` (after detection).
+    #[getter]
+    fn times<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        json_to_py(py, &to_json(&self.record.times)?)
+    }
+    #[getter]
+    fn width(&self) -> u32 {
+        self.record.width
+    }
+    #[getter]
+    fn height(&self) -> u32 {
+        self.record.height
+    }
+    #[getter]
+    fn camera(&self) -> PyCamera {
+        PyCamera { inner: self.record.camera }
+    }
+    /// Detections left out, as `(index, reason)`.
+    #[getter]
+    fn skipped(&self) -> Vec<(usize, String)> {
+        self.record.skipped.iter().map(|s| (s.index, s.reason.clone())).collect()
+    }
+    /// The frame JSON (schema `citrus-loc.frame/1`) as a dict: what `citrus-loc run` writes.
+    fn to_dict<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        json_to_py(py, &self.json)
+    }
+    /// The frame JSON as text, formatted as `citrus-loc run` writes it.
+    fn to_json(&self) -> String {
+        self.json.clone()
+    }
+    fn __repr__(&self) -> String {
+        format!(
+            "FrameResult({}x{}, {} fruit, backend={}, {:.1} ms)",
+            self.record.width,
+            self.record.height,
+            self.record.fruits.len(),
+            self.record.segment_backend,
+            self.record.times.total_ms
+        )
+    }
+}
+
+fn frame_result(py: Python<'_>, out: FrameOutput) -> PyResult<PyFrameResult> {
+    let json = to_json(&out.record)?;
+    let fruits = PyList::empty(py);
+    for ((f, s), r) in out.record.fruits.iter().zip(&out.segments).zip(&out.restored) {
+        let l = &f.location;
+        let location = Py::new(
+            py,
+            PyLocation {
+                dx_mm: l.dx_mm,
+                dy_mm: l.dy_mm,
+                dz_mm: l.dz_mm,
+                q0_px: l.q0_px,
+                q0_mm: l.q0_mm,
+                distance_mm: l.distance_mm,
+                centre_mm: l.centre_mm,
+                centre_on_ray_mm: l.centre_on_ray_mm,
+                corners_mm: l.corners_mm,
+                corners_px: l.corners_px,
+                flags: l.flags.iter().map(|fl| format!("{fl:?}")).collect(),
+            },
+        )?;
+        let (w, h) = (s.crop.w, s.crop.h);
+        let fruit = PyFruit {
+            index: f.index,
+            bbox: (f.bbox.x, f.bbox.y, f.bbox.w, f.bbox.h),
+            score: f.score,
+            class_name: f.class_name.clone(),
+            crop: (f.crop.x, f.crop.y, f.crop.w, f.crop.h),
+            otsu_t: f.otsu_t,
+            region_area_px: f.region_area_px,
+            hull_area_px: f.hull_area_px,
+            hull_px: f.hull_px.clone(),
+            restore: json_to_py(py, &to_json(&f.restore)?)?.unbind(),
+            location,
+            region: bool_mask_2d(py, s.region.as_raw(), w, h)?.into_any().unbind(),
+            hull: bool_mask_2d(py, s.hull_mask.as_raw(), w, h)?.into_any().unbind(),
+            depth_mm: f32_2d(py, r.depth_mm.clone(), w, h)?.into_any().unbind(),
+            variance_mm2: match &r.variance_mm2 {
+                Some(v) => Some(f32_2d(py, v.clone(), w, h)?.into_any().unbind()),
+                None => None,
+            },
+        };
+        fruits.append(Py::new(py, fruit)?)?;
+    }
+    Ok(PyFrameResult { record: out.record, json, fruits: fruits.unbind() })
+}
+
+/// Boxes given by the caller: an N x 4 (x, y, w, h), N x 5 (+ score) or N x 6 (+ class) array, px.
+fn boxes_arg(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<Detection>> {
+    let a = arrays::float_2d(obj, name)?;
+    let cols = a.first().map_or(4, |r| r.len());
+    if !(4..=6).contains(&cols) {
+        return Err(PyValueError::new_err(format!(
+            "{name}: expected N x 4 (x, y, w, h), N x 5 (+ score) or N x 6 (+ class) values, got N x {cols}"
+        )));
+    }
+    a.iter()
+        .enumerate()
+        .map(|(i, r)| {
+            if r[..4].iter().any(|v| !v.is_finite()) || r[2] <= 0.0 || r[3] <= 0.0 {
+                return Err(PyValueError::new_err(format!(
+                    "{name}: box {i} (x {}, y {}, w {}, h {}) must have a finite position and a positive size",
+                    r[0], r[1], r[2], r[3]
+                )));
+            }
+            let class_id = r.get(5).copied().unwrap_or(0.0);
+            if !(class_id >= 0.0 && class_id.fract() == 0.0) {
+                return Err(PyValueError::new_err(format!("{name}: box {i} has class {class_id}, not an index")));
+            }
+            Ok(Detection {
+                x: r[0] as f32,
+                y: r[1] as f32,
+                w: r[2] as f32,
+                h: r[3] as f32,
+                score: r.get(4).copied().unwrap_or(1.0) as f32,
+                class_id: class_id as usize,
+                class_name: None,
+            })
+        })
+        .collect()
+}
+
+/// Checks that every box covers part of a `w` x `h` frame (the `boxes` argument's error).
+fn check_inside(name: &str, boxes: &[Detection], w: u32, h: u32, margin: f32) -> PyResult<()> {
+    for (i, d) in boxes.iter().enumerate() {
+        let b = PixelBox { x: d.x, y: d.y, w: d.w, h: d.h };
+        citrus_loc::segment::crop_rect(&b, margin, w, h, i)
+            .map_err(|e| PyValueError::new_err(format!("{name}: {}", errors::message(&e))))?;
+    }
+    Ok(())
+}
+
+/// The whole chain with its backends (GPU pipelines, ONNX session), kept between calls.
+#[pyclass(name = "Pipeline", module = "citrus_loc")]
+struct PyPipeline {
+    pipe: Pipeline,
+    detector: Mutex<AnyDetector>,
+    description: String,
+}
+
+/// One frame's owned inputs, checked.
+struct Frame<'py> {
+    rgb: image::RgbImage,
+    depth: DepthArg<'py>,
+    camera: CameraIntrinsics,
+    boxes: Option<Vec<Detection>>,
+}
+
+fn frame_args<'py>(
+    rgb: &Bound<'py, PyAny>,
+    depth: &Bound<'py, PyAny>,
+    camera: &Bound<'py, PyAny>,
+    boxes: Option<&Bound<'py, PyAny>>,
+    prefix: &str,
+) -> PyResult<Frame<'py>> {
+    let rgb = rgb_arg(rgb, &format!("{prefix}rgb"))?;
+    let (w, h) = rgb.dimensions();
+    let depth = DepthArg::new(depth, &format!("{prefix}depth"), (w, h))?;
+    let cam: PyRef<PyCamera> = camera.extract().map_err(|_| {
+        PyValueError::new_err(format!("{prefix}camera: expected a citrus_loc.Camera, got {}", type_name(camera)))
+    })?;
+    cam.inner.check_size(w, h).map_err(|m| PyValueError::new_err(format!("{prefix}camera: {m}")))?;
+    let boxes = boxes.map(|b| boxes_arg(b, &format!("{prefix}boxes"))).transpose()?;
+    Ok(Frame { rgb, depth, camera: cam.inner, boxes })
+}
+
+fn type_name(obj: &Bound<'_, PyAny>) -> String {
+    obj.get_type().name().map(|n| n.to_string()).unwrap_or_else(|_| "?".into())
+}
+
+impl PyPipeline {
+    /// Detects where no boxes were given, then runs the chain on every frame in one batch.
+    fn run_frames(&self, py: Python<'_>, frames: &[Frame<'_>]) -> PyResult<Vec<FrameOutput>> {
+        // Plain references only: the numpy borrows stay on this side of the released GIL.
+        let parts: Vec<(&image::RgbImage, &[f32], &CameraIntrinsics, Option<&Vec<Detection>>)> =
+            frames.iter().map(|f| (&f.rgb, f.depth.as_slice(), &f.camera, f.boxes.as_ref())).collect();
+        guarded(py, || {
+            let mut dets = Vec::with_capacity(parts.len());
+            for &(rgb, _, _, boxes) in &parts {
+                dets.push(match boxes {
+                    Some(b) => b.clone(),
+                    None => self.detector.lock().map_err(|_| poisoned())?.detect(rgb)?,
+                });
+            }
+            let inputs: Vec<FrameInput> = parts
+                .iter()
+                .zip(&dets)
+                .map(|(&(rgb, depth_mm, camera, _), dets)| FrameInput { rgb, depth_mm, camera, detections: dets })
+                .collect();
+            self.pipe.run_batch(&inputs)
+        })
+    }
+}
+
+fn poisoned() -> citrus_loc::Error {
+    citrus_loc::Error::Gpu("the detector failed in another thread".into())
+}
+
+#[pymethods]
+impl PyPipeline {
+    #[new]
+    #[pyo3(signature = (
+        backend="auto", model=None, *, format=None, names=None, class_name=None, runtime="tract", ort_lib=None,
+        ep="cpu", imgsz=None, conf=0.25, iou=0.45, max_det=300, agnostic_nms=false, tile=1, tile_overlap=0.2,
+        threads=None, k=16, width_mode=None, diameter_mode=None, dz_model=None, margin=0.10
+    ))]
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        py: Python<'_>,
+        backend: &str,
+        model: Option<PathBuf>,
+        format: Option<&str>,
+        names: Option<PathBuf>,
+        class_name: Option<&Bound<'_, PyAny>>,
+        runtime: &str,
+        ort_lib: Option<PathBuf>,
+        ep: &str,
+        imgsz: Option<&Bound<'_, PyAny>>,
+        conf: f32,
+        iou: f32,
+        max_det: usize,
+        agnostic_nms: bool,
+        tile: u32,
+        tile_overlap: f32,
+        threads: Option<usize>,
+        k: usize,
+        width_mode: Option<&str>,
+        diameter_mode: Option<&str>,
+        dz_model: Option<PathBuf>,
+        margin: f32,
+    ) -> PyResult<Self> {
+        let backend: Backend = parse_enum("backend", backend)?;
+        let classes: Vec<String> = match class_name {
+            None => Vec::new(),
+            Some(c) => match c.extract::<String>() {
+                Ok(s) => s.split(',').map(|s| s.trim().to_string()).collect(),
+                Err(_) => c
+                    .extract::<Vec<String>>()
+                    .map_err(|_| PyValueError::new_err("class_name: expected a name or index, or a list of them"))?,
+            },
+        };
+        let imgsz = match imgsz {
+            None => None,
+            Some(v) => Some(match v.extract::<u32>() {
+                Ok(n) => (n, n),
+                Err(_) => v
+                    .extract::<(u32, u32)>()
+                    .map_err(|_| PyValueError::new_err("imgsz: expected N or (width, height) in pixels"))?,
+            }),
+        };
+        if imgsz.is_some_and(|(w, h)| w == 0 || h == 0) {
+            return Err(PyValueError::new_err("imgsz: the input size must be positive"));
+        }
+        if !(margin.is_finite() && margin >= 0.0) {
+            return Err(PyValueError::new_err(format!("margin: {margin} must be a non-negative fraction")));
+        }
+        let args = DetectorArgs {
+            model,
+            format: format.map(|f| parse_enum("format", f)).transpose()?,
+            names,
+            classes,
+            runtime: parse_enum("runtime", runtime)?,
+            ort_lib,
+            ep: parse_enum("ep", ep)?,
+            imgsz,
+            conf,
+            iou,
+            max_det,
+            agnostic_nms,
+            tile,
+            tile_overlap,
+            threads,
+        };
+        let locate = LocateOptions {
+            width_mode: width_mode.map(|m| parse_enum("width_mode", m)).transpose()?.unwrap_or(WidthMode::default()),
+            diameter_mode: diameter_mode
+                .map(|m| parse_enum("diameter_mode", m))
+                .transpose()?
+                .unwrap_or(DiameterMode::default()),
+            dz_model: DzModel::default(),
+        };
+        let restore = RestoreOptions { k, ..Default::default() };
+        restore.check().map_err(|e| PyValueError::new_err(format!("k: {}", errors::message(&e))))?;
+        let (pipe, detector) = guarded(py, || {
+            let dz_model = match &dz_model {
+                Some(p) => DzModel::load(p)?,
+                None => DzModel::default(),
+            };
+            let options = PipelineOptions {
+                backend,
+                segment: SegmentParams { margin, ..Default::default() },
+                restore,
+                locate: LocateOptions { dz_model, ..locate },
+            };
+            Ok((Pipeline::new(options)?, AnyDetector::new(&args)?))
+        })?;
+        let description = detector.describe();
+        Ok(PyPipeline { pipe, detector: Mutex::new(detector), description })
+    }
+
+    /// The segmentation backend: `"gpu"` or `"cpu"`.
+    #[getter]
+    fn backend(&self) -> String {
+        self.pipe.backend().backend
+    }
+
+    /// The GPU adapter's name (or `"cpu"`).
+    #[getter]
+    fn adapter(&self) -> String {
+        self.pipe.backend().adapter
+    }
+
+    /// The detector: `"colour proposals"` or `"model (<runtime>)"`.
+    #[getter]
+    fn detector(&self) -> String {
+        self.description.clone()
+    }
+
+    /// One frame: `rgb` H x W x 3 uint8 (RGB order), `depth` H x W uint16 or float32 mm (NaN or 0 =
+    /// missing), `camera` for W x H frames; `boxes` (N x 4..6, px) replaces the detector.
+    #[pyo3(signature = (rgb, depth, camera, boxes=None))]
+    fn run(
+        &self,
+        py: Python<'_>,
+        rgb: &Bound<'_, PyAny>,
+        depth: &Bound<'_, PyAny>,
+        camera: &Bound<'_, PyAny>,
+        boxes: Option<&Bound<'_, PyAny>>,
+    ) -> PyResult<PyFrameResult> {
+        let f = frame_args(rgb, depth, camera, boxes, "")?;
+        let out = self.run_frames(py, std::slice::from_ref(&f))?.remove(0);
+        frame_result(py, out)
+    }
+
+    /// Several frames, `[(rgb, depth, camera), ...]` or `[(rgb, depth, camera, boxes), ...]`, in one
+    /// batch through the GPU or the CPU pool; the results equal those of `run` frame by frame.
+    fn run_batch(&self, py: Python<'_>, frames: &Bound<'_, PyAny>) -> PyResult<Vec<PyFrameResult>> {
+        let mut args = Vec::new();
+        for (i, item) in frames.try_iter()?.enumerate() {
+            let item = item?;
+            let t = item.cast::<PyTuple>().map_err(|_| {
+                PyValueError::new_err(format!("frames[{i}]: expected a tuple (rgb, depth, camera[, boxes])"))
+            })?;
+            if !(3..=4).contains(&t.len()) {
+                return Err(PyValueError::new_err(format!(
+                    "frames[{i}]: expected (rgb, depth, camera[, boxes]), got {} items",
+                    t.len()
+                )));
+            }
+            let boxes = if t.len() == 4 { Some(t.get_item(3)?).filter(|b| !b.is_none()) } else { None };
+            args.push(frame_args(
+                &t.get_item(0)?,
+                &t.get_item(1)?,
+                &t.get_item(2)?,
+                boxes.as_ref(),
+                &format!("frames[{i}]."),
+            )?);
+        }
+        self.run_frames(py, &args)?.into_iter().map(|o| frame_result(py, o)).collect()
+    }
+
+    /// The detector's boxes: N x 6 float32 (x, y, w, h, score, class), px.
+    fn detect<'py>(&self, py: Python<'py>, rgb: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyArray2<f32>>> {
+        let img = rgb_arg(rgb, "rgb")?;
+        let dets = guarded(py, || self.detector.lock().map_err(|_| poisoned())?.detect(&img))?;
+        let flat: Vec<f32> = dets.iter().flat_map(|d| [d.x, d.y, d.w, d.h, d.score, d.class_id as f32]).collect();
+        arrays::f32_nx(py, flat, 6)
+    }
+
+    fn __repr__(&self) -> String {
+        format!("Pipeline(backend={}, detector={})", self.pipe.backend(), self.description)
+    }
+}
+
+/// One box's segmentation: the crop (frame px) its masks cover, the Otsu threshold, the Cr-Cb map
+/// and the masks I_O (`region`) and I_C (`hull`) as bool arrays of the crop's size.
+#[pyclass(name = "Segment", module = "citrus_loc", frozen, get_all)]
+struct PySegment {
+    index: usize,
+    bbox: (f32, f32, f32, f32),
+    crop: (u32, u32, u32, u32),
+    t: u8,
+    crcb: Py<PyAny>,
+    region: Py<PyAny>,
+    hull: Py<PyAny>,
+    region_area: u32,
+    hull_area: u32,
+    hull_px: Vec<[i32; 2]>,
+    backend: String,
+}
+
+/// Segments every box of one frame (what `citrus-loc segment` writes).
+#[pyfunction]
+#[pyo3(signature = (rgb, boxes, backend="auto", margin=0.10, keep_all=false, fill_holes=true))]
+fn segment(
+    py: Python<'_>,
+    rgb: &Bound<'_, PyAny>,
+    boxes: &Bound<'_, PyAny>,
+    backend: &str,
+    margin: f32,
+    keep_all: bool,
+    fill_holes: bool,
+) -> PyResult<Vec<PySegment>> {
+    let backend: Backend = parse_enum("backend", backend)?;
+    let img = rgb_arg(rgb, "rgb")?;
+    if !(margin.is_finite() && margin >= 0.0) {
+        return Err(PyValueError::new_err(format!("margin: {margin} must be a non-negative fraction")));
+    }
+    let dets = boxes_arg(boxes, "boxes")?;
+    check_inside("boxes", &dets, img.width(), img.height(), margin)?;
+    let params = SegmentParams { margin, keep_all, fill_holes, ..Default::default() };
+    let items: Vec<BoxItem> =
+        dets.iter().map(|d| BoxItem { frame: 0, bbox: PixelBox { x: d.x, y: d.y, w: d.w, h: d.h } }).collect();
+    let out = guarded(py, || Segmenter::new(backend)?.run(&[&img], &items, &params))?;
+    let used = out.backend.backend.clone();
+    out.boxes
+        .into_iter()
+        .enumerate()
+        .map(|(i, b)| {
+            let (w, h) = (b.crop.w, b.crop.h);
+            Ok(PySegment {
+                index: i,
+                bbox: (b.bbox.x, b.bbox.y, b.bbox.w, b.bbox.h),
+                crop: (b.crop.x, b.crop.y, w, h),
+                t: b.t,
+                crcb: u8_2d(py, b.crcb.into_raw(), w, h)?.into_any().unbind(),
+                region: bool_mask_2d(py, b.region.as_raw(), w, h)?.into_any().unbind(),
+                hull: bool_mask_2d(py, b.hull_mask.as_raw(), w, h)?.into_any().unbind(),
+                region_area: b.region_area,
+                hull_area: b.hull_area,
+                hull_px: b.hull.iter().map(|&(x, y)| [x + b.crop.x as i32, y + b.crop.y as i32]).collect(),
+                backend: used.clone(),
+            })
+        })
+        .collect()
+}
+
+fn model_kind(name: &str) -> PyResult<Option<ModelKind>> {
+    Ok(match name {
+        "best" => None,
+        "spherical" => Some(ModelKind::Spherical),
+        "exponential" => Some(ModelKind::Exponential),
+        "gaussian" => Some(ModelKind::Gaussian),
+        "linear" => Some(ModelKind::Linear),
+        "power" => Some(ModelKind::Power),
+        _ => {
+            return Err(PyValueError::new_err(format!(
+                "variogram: {name:?} is not one of best, spherical, exponential, gaussian, linear, power"
+            )));
+        }
+    })
+}
+
+/// Restores the depth inside `region` (I_C) from the valid depth of `observed` (I_O; default the
+/// region), as `citrus-loc restore`. Returns full-size float32 depth (mm) and kriging variance (mm²;
+/// `None` for the baselines), NaN where nothing was restored.
+#[pyfunction]
+#[pyo3(signature = (
+    depth, region, observed=None, method="kriging", k=16, *, radius_px=None, outlier_mm=Some(60.0),
+    variogram="spherical", variogram_params=None, backend="auto"
+))]
+#[allow(clippy::too_many_arguments)]
+fn restore<'py>(
+    py: Python<'py>,
+    depth: &Bound<'py, PyAny>,
+    region: &Bound<'py, PyAny>,
+    observed: Option<&Bound<'py, PyAny>>,
+    method: &str,
+    k: usize,
+    radius_px: Option<f64>,
+    outlier_mm: Option<f32>,
+    variogram: &str,
+    variogram_params: Option<Vec<f64>>,
+    backend: &str,
+) -> PyResult<(Bound<'py, PyArray2<f32>>, Option<Bound<'py, PyArray2<f32>>>)> {
+    let method: Method = parse_enum("method", method)?;
+    let backend: Backend = parse_enum("backend", backend)?;
+    let family = model_kind(variogram)?;
+    let variogram = match (variogram_params, family) {
+        (Some(_), None) => return Err(PyValueError::new_err("variogram_params: needs a model family, not best")),
+        (Some(p), Some(f)) => VariogramChoice::Fixed(
+            Variogram::from_params(f, &p)
+                .map_err(|e| PyValueError::new_err(format!("variogram_params: {}", errors::message(&e))))?,
+        ),
+        (None, None) => VariogramChoice::Best(ModelKind::ALL.to_vec()),
+        (None, Some(f)) => VariogramChoice::Fit(f),
+    };
+    let opts = RestoreOptions { method, k, radius_px, outlier_mm, variogram, backend, ..Default::default() };
+    opts.check().map_err(to_py)?;
+    let (h, w) = arrays::shape_2d(depth, "depth")?;
+    let depth = DepthArg::new(depth, "depth", (w, h))?;
+    let region = gray_arg(region, "region", (w, h))?;
+    let observed = match observed {
+        Some(o) => gray_arg(o, "observed", (w, h))?,
+        None => region.clone(),
+    };
+    let d = depth.as_slice();
+    let mut out = guarded(py, || {
+        let b = BoxDepth { width: w, height: h, depth_mm: d, observed: &observed, region: &region };
+        restore_batch(&[b], &opts).map(|(v, _)| v)
+    })?;
+    let r = out.remove(0);
+    let var = r.variance_mm2.map(|v| f32_2d(py, v, w, h)).transpose()?;
+    Ok((f32_2d(py, r.depth_mm, w, h)?, var))
+}
+
+/// Reads an RGB image (PNG, JPEG, TIFF) as H x W x 3 uint8, as the CLI does.
+#[pyfunction]
+fn load_rgb<'py>(py: Python<'py>, path: PathBuf) -> PyResult<Bound<'py, numpy::PyArray3<u8>>> {
+    let img = guarded(py, || citrus_loc::image_io::load_rgb(&path))?;
+    arrays::rgb_out(py, img)
+}
+
+/// Reads a depth map (u16 PNG, f32 TIFF, .npy) as H x W float32 mm, NaN where missing, as the CLI
+/// does; `units` is one of the CLI's `--depth-units`.
+#[pyfunction]
+#[pyo3(signature = (path, units="mm", scale=1.0))]
+fn read_depth<'py>(py: Python<'py>, path: PathBuf, units: &str, scale: f64) -> PyResult<Bound<'py, PyArray2<f32>>> {
+    use citrus_loc::restore::depth_io::{DepthReadOptions, DepthUnits};
+    let units: DepthUnits = parse_enum("units", units)?;
+    let map = guarded(py, || {
+        citrus_loc::restore::depth_io::read_depth(&path, &DepthReadOptions { units, scale, ..Default::default() })
+    })?;
+    f32_2d(py, map.depth_mm, map.width, map.height)
+}
+
+#[pymodule]
+fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<PyCamera>()?;
+    m.add_class::<PyPipeline>()?;
+    m.add_class::<PyFrameResult>()?;
+    m.add_class::<PyFruit>()?;
+    m.add_class::<PyLocation>()?;
+    m.add_class::<PySegment>()?;
+    m.add_function(wrap_pyfunction!(segment, m)?)?;
+    m.add_function(wrap_pyfunction!(restore, m)?)?;
+    m.add_function(wrap_pyfunction!(load_rgb, m)?)?;
+    m.add_function(wrap_pyfunction!(read_depth, m)?)?;
+    m.add("SCHEMA", citrus_loc::pipeline::SCHEMA)?;
+    m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    Ok(())
+}
