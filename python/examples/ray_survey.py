@@ -199,9 +199,13 @@ def run_survey(
     batch_size: int = 2,
     force: bool = False,
     num_gpus: Optional[float] = None,
+    num_cpus: float = 1.0,
     **pipeline_kwargs: Any,
 ) -> Dict[str, Any]:
-    """Runs the survey on the current Ray cluster (``ray.init`` first); returns a summary."""
+    """Runs the survey on the current Ray cluster (``ray.init`` first); returns a summary.
+
+    Each actor reserves ``num_cpus`` CPUs and, where the cluster has GPUs, ``num_gpus`` (default 1).
+    """
     import pandas as pd
     import ray
 
@@ -210,8 +214,9 @@ def run_survey(
     if not pairs:
         raise ValueError("no frames")
     t0 = time.perf_counter()
-    ds = ray.data.from_items([{"stem": s, "rgb": r, "depth": d} for s, r, d in pairs])
-    ds = ds.repartition(max(1, min(len(pairs), actors * 4)))
+    # Blocks straight from the driver: no upstream tasks competing with the actors for CPUs.
+    items = [{"stem": s, "rgb": r, "depth": d} for s, r, d in pairs]
+    ds = ray.data.from_items(items, override_num_blocks=max(1, min(len(pairs), actors * 4)))
     rows = ds.map_batches(
         CitrusLocator,
         fn_constructor_kwargs=dict(camera=camera, out=out, force=force, **pipeline_kwargs),
@@ -219,6 +224,7 @@ def run_survey(
         batch_format="numpy",
         concurrency=actors,
         num_gpus=num_gpus,
+        num_cpus=num_cpus,
     )
     table: pd.DataFrame = rows.to_pandas()
     seconds = time.perf_counter() - t0
@@ -228,7 +234,7 @@ def run_survey(
     for c in ("dx_mm", "dy_mm", "dz_mm", "distance_mm", "centre_x_mm", "centre_y_mm", "centre_z_mm",
               "q0_x_mm", "q0_y_mm", "q0_z_mm", "valid_share", "score", "box_x", "box_y", "box_w", "box_h"):
         fruit[c] = pd.to_numeric(fruit[c], errors="coerce").astype("float64")
-    ray.data.from_pandas(fruit).repartition(1).write_parquet(f"{out}/fruit")
+    ray.data.from_pandas(fruit).write_parquet(f"{out}/fruit")
     summary = {
         "frames": len(pairs),
         "failed": [{"frame": f, "error": e} for f, e in failed.itertuples(index=False)],

@@ -1,6 +1,7 @@
 """The bindings give the CLI's answers on the same files (frame JSON, detections, masks, restoration)."""
 
 import json
+import os
 import threading
 
 import cv2
@@ -171,3 +172,29 @@ def test_the_gil_is_released(scenes, pipe, camera):
         stop.set()
         t.join()
     assert during > 5, "another Python thread should run while the chain computes"
+
+
+def gpu_pipeline():
+    """A Pipeline on any GPU adapter (lavapipe counts); skipped without one unless CITRUS_REQUIRE_GPU=1."""
+    try:
+        return cl.Pipeline(backend="gpu")
+    except RuntimeError as e:
+        if os.environ.get("CITRUS_REQUIRE_GPU") == "1":
+            raise
+        pytest.skip(f"SKIP: no GPU adapter ({e})")
+
+
+def test_gpu_run_matches_cli(scenes, tmp_path, camera):
+    gpu = gpu_pipeline()
+    assert gpu.backend == "gpu"
+    out = tmp_path / "cli_gpu"
+    rgb_dir = tmp_path / "rgb"
+    rgb_dir.mkdir()
+    (rgb_dir / "frame3.png").write_bytes((scenes / "rgb" / "frame3.png").read_bytes())
+    cli("run", "--rgb", rgb_dir / "frame3.png", "--depth", scenes / "depth" / "frame3.png", "--camera",
+        scenes / "camera.json", "--out", out, "--backend", "gpu")
+    rgb, depth = read_frame(scenes, 3)
+    res = gpu.run(rgb, depth, camera)
+    want = load_json(out / "frame3.json")
+    assert want["segment_backend"]["backend"] == "gpu" and res.backend == "gpu"
+    assert without_times(res.to_dict()) == without_times(want)
