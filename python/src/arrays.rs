@@ -121,12 +121,6 @@ impl<'py> DepthArg<'py> {
             DepthArg::Owned(v) => v,
         }
     }
-
-    /// Whether the caller's array is read in place.
-    #[allow(dead_code)]
-    pub fn is_borrowed(&self) -> bool {
-        matches!(self, DepthArg::Borrowed(_))
-    }
 }
 
 /// A mask (bool or uint8, non-zero = in) of `size` = (w, h), as 0/255.

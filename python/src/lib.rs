@@ -359,11 +359,17 @@ fn type_name(obj: &Bound<'_, PyAny>) -> String {
     obj.get_type().name().map(|n| n.to_string()).unwrap_or_else(|_| "?".into())
 }
 
+/// A frame's colour image, depth (mm), camera and given boxes, borrowed.
+type FrameRefs<'a> = (&'a image::RgbImage, &'a [f32], &'a CameraIntrinsics, Option<&'a Vec<Detection>>);
+
+/// Restored depth (mm) and kriging variance (mm², none for the baselines).
+type Restored<'py> = (Bound<'py, PyArray2<f32>>, Option<Bound<'py, PyArray2<f32>>>);
+
 impl PyPipeline {
     /// Detects where no boxes were given, then runs the chain on every frame in one batch.
     fn run_frames(&self, py: Python<'_>, frames: &[Frame<'_>]) -> PyResult<Vec<FrameOutput>> {
         // Plain references only: the numpy borrows stay on this side of the released GIL.
-        let parts: Vec<(&image::RgbImage, &[f32], &CameraIntrinsics, Option<&Vec<Detection>>)> =
+        let parts: Vec<FrameRefs> =
             frames.iter().map(|f| (&f.rgb, f.depth.as_slice(), &f.camera, f.boxes.as_ref())).collect();
         guarded(py, || {
             let mut dets = Vec::with_capacity(parts.len());
@@ -663,7 +669,7 @@ fn restore<'py>(
     variogram: &str,
     variogram_params: Option<Vec<f64>>,
     backend: &str,
-) -> PyResult<(Bound<'py, PyArray2<f32>>, Option<Bound<'py, PyArray2<f32>>>)> {
+) -> PyResult<Restored<'py>> {
     let method: Method = parse_enum("method", method)?;
     let backend: Backend = parse_enum("backend", backend)?;
     let family = model_kind(variogram)?;
