@@ -100,6 +100,16 @@ def _write_text(out: str, rel: str, text: str) -> None:
     os.replace(tmp, path)
 
 
+def _read_text(out: str, rel: str) -> str:
+    if "://" in out and not out.startswith("file://"):
+        from pyarrow import fs
+
+        filesystem, base = fs.FileSystem.from_uri(out)
+        with filesystem.open_input_stream(f"{base}/{rel}") as f:
+            return f.read().decode()
+    return (Path(out.removeprefix("file://")) / rel).read_text()
+
+
 def _exists(out: str, rel: str) -> bool:
     if "://" in out and not out.startswith("file://"):
         from pyarrow import fs
@@ -160,8 +170,8 @@ class CitrusLocator:
                 rel = f"frames/{stem}.json"
                 try:
                     if not self.force and _exists(self.out, rel):
-                        with open(Path(self.out.removeprefix("file://")) / rel) as f:
-                            rows += [dict(r, error=None, status="skipped") for r in fruit_rows(stem, json.load(f))]
+                        done = json.loads(_read_text(self.out, rel))
+                        rows += [dict(r, error=None, status="skipped") for r in fruit_rows(stem, done)]
                         continue
                     rgb = cl.load_rgb(_local(str(rgb_uri), tmp))
                     depth = cl.read_depth(_local(str(depth_uri), tmp))
