@@ -115,6 +115,7 @@ class Pipeline:
         k: int = 16,
         width_mode: Optional[str] = None,
         diameter_mode: Optional[str] = None,
+        size_mode: Optional[str] = None,
         dz_model: Optional[_Path] = None,
         margin: float = 0.10,
     ) -> None: ...

@@ -18,6 +18,8 @@ pub fn message(e: &Error) -> String {
 pub fn to_py(e: Error) -> PyErr {
     match &e {
         Error::InvalidInput(_) => PyValueError::new_err(message(&e)),
+        Error::BadBox { .. } | Error::SizeMismatch { .. } => PyValueError::new_err(e.to_string()),
+        Error::FeatureDisabled { .. } => PyRuntimeError::new_err(e.to_string()),
         Error::File { .. } => PyValueError::new_err(e.to_string()),
         Error::Io { source, .. } if source.kind() == std::io::ErrorKind::NotFound => {
             PyFileNotFoundError::new_err(e.to_string())

@@ -12,7 +12,7 @@ use arrays::{DepthArg, bool_mask_2d, f32_2d, gray_arg, rgb_arg, u8_2d};
 use citrus_loc::backend::Backend;
 use citrus_loc::camera::CameraIntrinsics;
 use citrus_loc::detect::Detection;
-use citrus_loc::locate::{DiameterMode, DzModel, LocateOptions, WidthMode};
+use citrus_loc::locate::{DiameterMode, DzModel, LocateOptions, SizeMode, WidthMode};
 use citrus_loc::pipeline::{FrameInput, FrameOutput, FrameRecord, Pipeline, PipelineOptions};
 use citrus_loc::restore::variogram::{ModelKind, Variogram};
 use citrus_loc::restore::{BoxDepth, Method, RestoreOptions, VariogramChoice, restore_batch};
@@ -27,6 +27,14 @@ use std::path::PathBuf;
 use std::sync::Mutex;
 
 /// Parses a CLI-style enum value (`--backend auto`, `--method idw`, ...) or names the argument.
+/// `"gpu"` or `"cpu"`, as the frame JSON writes it.
+fn kind_name(k: citrus_loc::backend::BackendKind) -> String {
+    match k {
+        citrus_loc::backend::BackendKind::Gpu => "gpu".into(),
+        citrus_loc::backend::BackendKind::Cpu => "cpu".into(),
+    }
+}
+
 fn parse_enum<T: clap::ValueEnum>(arg: &str, value: &str) -> PyResult<T> {
     T::from_str(value, false).map_err(|_| {
         let names: Vec<String> = T::value_variants()
@@ -175,12 +183,12 @@ impl PyFrameResult {
     /// The segmentation backend that ran: `"gpu"` or `"cpu"`.
     #[getter]
     fn backend(&self) -> String {
-        self.record.segment_backend.backend.clone()
+        kind_name(self.record.segment_backend.backend)
     }
     /// The restoration backend that ran.
     #[getter]
     fn restore_backend(&self) -> String {
-        self.record.restore_backend.backend.clone()
+        kind_name(self.record.restore_backend.backend)
     }
     /// The GPU adapter (or `"cpu"`).
     #[getter]
@@ -299,10 +307,7 @@ fn boxes_arg(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<Detection>> {
                 return Err(PyValueError::new_err(format!("{name}: box {i} has class {class_id}, not an index")));
             }
             Ok(Detection {
-                x: r[0] as f32,
-                y: r[1] as f32,
-                w: r[2] as f32,
-                h: r[3] as f32,
+                bbox: PixelBox { x: r[0] as f32, y: r[1] as f32, w: r[2] as f32, h: r[3] as f32 },
                 score: r.get(4).copied().unwrap_or(1.0) as f32,
                 class_id: class_id as usize,
                 class_name: None,
@@ -314,7 +319,7 @@ fn boxes_arg(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<Detection>> {
 /// Checks that every box covers part of a `w` x `h` frame (the `boxes` argument's error).
 fn check_inside(name: &str, boxes: &[Detection], w: u32, h: u32, margin: f32) -> PyResult<()> {
     for (i, d) in boxes.iter().enumerate() {
-        let b = PixelBox { x: d.x, y: d.y, w: d.w, h: d.h };
+        let b = d.bbox;
         citrus_loc::segment::crop_rect(&b, margin, w, h, i)
             .map_err(|e| PyValueError::new_err(format!("{name}: {}", errors::message(&e))))?;
     }
@@ -399,7 +404,7 @@ impl PyPipeline {
     #[pyo3(signature = (
         backend="auto", model=None, *, format=None, names=None, class_name=None, runtime="tract", ort_lib=None,
         ep="cpu", imgsz=None, conf=0.25, iou=0.45, max_det=300, agnostic_nms=false, tile=1, tile_overlap=0.2,
-        threads=None, k=16, width_mode=None, diameter_mode=None, dz_model=None, margin=0.10
+        threads=None, k=16, width_mode=None, diameter_mode=None, size_mode=None, dz_model=None, margin=0.10
     ))]
     #[allow(clippy::too_many_arguments)]
     fn new(
@@ -423,6 +428,7 @@ impl PyPipeline {
         k: usize,
         width_mode: Option<&str>,
         diameter_mode: Option<&str>,
+        size_mode: Option<&str>,
         dz_model: Option<PathBuf>,
         margin: f32,
     ) -> PyResult<Self> {
@@ -474,6 +480,7 @@ impl PyPipeline {
                 .map(|m| parse_enum("diameter_mode", m))
                 .transpose()?
                 .unwrap_or(DiameterMode::default()),
+            size_mode: size_mode.map(|m| parse_enum("size_mode", m)).transpose()?.unwrap_or(SizeMode::default()),
             dz_model: DzModel::default(),
         };
         let restore = RestoreOptions { k, ..Default::default() };
@@ -498,7 +505,7 @@ impl PyPipeline {
     /// The segmentation backend: `"gpu"` or `"cpu"`.
     #[getter]
     fn backend(&self) -> String {
-        self.pipe.backend().backend
+        kind_name(self.pipe.backend().backend)
     }
 
     /// The GPU adapter's name (or `"cpu"`).
@@ -560,7 +567,8 @@ impl PyPipeline {
     fn detect<'py>(&self, py: Python<'py>, rgb: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyArray2<f32>>> {
         let img = rgb_arg(rgb, "rgb")?;
         let dets = guarded(py, || self.detector.lock().map_err(|_| poisoned())?.detect(&img))?;
-        let flat: Vec<f32> = dets.iter().flat_map(|d| [d.x, d.y, d.w, d.h, d.score, d.class_id as f32]).collect();
+        let flat: Vec<f32> =
+            dets.iter().flat_map(|d| [d.bbox.x, d.bbox.y, d.bbox.w, d.bbox.h, d.score, d.class_id as f32]).collect();
         arrays::f32_nx(py, flat, 6)
     }
 
@@ -606,10 +614,9 @@ fn segment(
     let dets = boxes_arg(boxes, "boxes")?;
     check_inside("boxes", &dets, img.width(), img.height(), margin)?;
     let params = SegmentParams { margin, keep_all, fill_holes, ..Default::default() };
-    let items: Vec<BoxItem> =
-        dets.iter().map(|d| BoxItem { frame: 0, bbox: PixelBox { x: d.x, y: d.y, w: d.w, h: d.h } }).collect();
+    let items: Vec<BoxItem> = dets.iter().map(|d| BoxItem { frame: 0, bbox: d.bbox }).collect();
     let out = guarded(py, || Segmenter::new(backend)?.run(&[&img], &items, &params))?;
-    let used = out.backend.backend.clone();
+    let used = kind_name(out.backend.backend);
     out.boxes
         .into_iter()
         .enumerate()
