@@ -456,28 +456,7 @@ fn apply_fit(
 
 /// Algorithm 1 proper (every [`SizeMode`] starts from it).
 fn algorithm1(input: &LocateInput<'_>, camera: &CameraIntrinsics, options: &LocateOptions) -> Result<Location> {
-    let crop = input.crop;
-    let (w, h) = input.hull.dimensions();
-    if (w, h) != (crop.w, crop.h) {
-        return Err(Error::invalid(format!("locate: hull mask is {w}x{h} but the crop is {}x{}", crop.w, crop.h)));
-    }
-    if input.depth_mm.len() != (w as usize) * (h as usize) {
-        return Err(Error::invalid(format!(
-            "locate: {} depth values for a {w}x{h} crop (expected {})",
-            input.depth_mm.len(),
-            w as u64 * h as u64
-        )));
-    }
-    if crop.x as u64 + w as u64 > camera.width as u64 || crop.y as u64 + h as u64 > camera.height as u64 {
-        return Err(Error::invalid(format!(
-            "locate: crop {}x{} at ({}, {}) exceeds the camera image {}x{}",
-            w, h, crop.x, crop.y, camera.width, camera.height
-        )));
-    }
-    let b = input.box_px;
-    if ![b.x, b.y, b.w, b.h].iter().all(|v| v.is_finite()) || b.w < 0.0 || b.h < 0.0 {
-        return Err(Error::invalid(format!("locate: box {b:?} is not a finite, ordered rectangle")));
-    }
+    check_input(input, camera)?;
     let mut loc = Location {
         a: None,
         b: None,
@@ -506,10 +485,55 @@ fn algorithm1(input: &LocateInput<'_>, camera: &CameraIntrinsics, options: &Loca
         loc.flags.push(LocateFlag::EmptyHull);
         return Ok(loc);
     };
-    let depth_at = |x: u32, y: u32| valid_depth(input.depth_mm[(y * w + x) as usize]);
+    diameters(&mut loc, input, ext, camera, options);
+    centre_and_box(&mut loc, input, ext, camera);
+    Ok(loc)
+}
+
+/// The inputs of [`locate`] agree with each other and with the camera.
+fn check_input(input: &LocateInput<'_>, camera: &CameraIntrinsics) -> Result<()> {
+    let crop = input.crop;
+    let (w, h) = input.hull.dimensions();
+    if (w, h) != (crop.w, crop.h) {
+        return Err(Error::invalid(format!("locate: hull mask is {w}x{h} but the crop is {}x{}", crop.w, crop.h)));
+    }
+    if input.depth_mm.len() != (w as usize) * (h as usize) {
+        return Err(Error::invalid(format!(
+            "locate: {} depth values for a {w}x{h} crop (expected {})",
+            input.depth_mm.len(),
+            w as u64 * h as u64
+        )));
+    }
+    if crop.x as u64 + w as u64 > camera.width as u64 || crop.y as u64 + h as u64 > camera.height as u64 {
+        return Err(Error::invalid(format!(
+            "locate: crop {}x{} at ({}, {}) exceeds the camera image {}x{}",
+            w, h, crop.x, crop.y, camera.width, camera.height
+        )));
+    }
+    let b = input.box_px;
+    if ![b.x, b.y, b.w, b.h].iter().all(|v| v.is_finite()) || b.w < 0.0 || b.h < 0.0 {
+        return Err(Error::invalid(format!("locate: box {b:?} is not a finite, ordered rectangle")));
+    }
+    Ok(())
+}
+
+/// The depth of crop pixel (x, y), if valid.
+fn depth_at(input: &LocateInput<'_>, x: u32, y: u32) -> Option<f64> {
+    valid_depth(input.depth_mm[(y * input.crop.w + x) as usize])
+}
+
+/// Steps 1–3 of Algorithm 1: the extreme points A, B, C, D with their depth, d_x, d_y and d_z.
+fn diameters(
+    loc: &mut Location,
+    input: &LocateInput<'_>,
+    ext: [(u32, u32); 4],
+    camera: &CameraIntrinsics,
+    options: &LocateOptions,
+) {
+    let crop = input.crop;
     let point = |(x, y): (u32, u32)| {
         let (u, v) = (crop.x + x, crop.y + y);
-        let z = depth_at(x, y);
+        let z = depth_at(input, x, y);
         ExtremePoint { u_px: u, v_px: v, depth_mm: z, point_mm: z.map(|z| camera.back_project(u as f64, v as f64, z)) }
     };
     let [pa, pb, pc, pd] = ext.map(point);
@@ -539,7 +563,13 @@ fn algorithm1(input: &LocateInput<'_>, camera: &CameraIntrinsics, options: &Loca
         loc.dz_mm = Some(options.dz_model.dz_mm(dx, dy));
     }
     (loc.a, loc.b, loc.c, loc.d) = (Some(pa), Some(pb), Some(pc), Some(pd));
+}
 
+/// Step 4: Q0 at the box centre (or the nearest pixel of I_C), its distance d, the centre and the
+/// 3D box with its projection.
+fn centre_and_box(loc: &mut Location, input: &LocateInput<'_>, ext: [(u32, u32); 4], camera: &CameraIntrinsics) {
+    let (crop, b) = (input.crop, input.box_px);
+    let (w, h) = (crop.w, crop.h);
     // Q0: the box-centre pixel if it is in I_C, else the nearest pixel of I_C (first in row order on ties).
     let (cu, cv) = b.centre_pixel();
     let (lx, ly) = (cu - crop.x as i64, cv - crop.y as i64);
@@ -552,15 +582,15 @@ fn algorithm1(input: &LocateInput<'_>, camera: &CameraIntrinsics, options: &Loca
     };
     let (qu, qv) = (crop.x + qx, crop.y + qy);
     loc.q0_px = Some([qu, qv]);
-    let Some(zq) = depth_at(qx, qy) else {
+    let Some(zq) = depth_at(input, qx, qy) else {
         loc.flags.push(LocateFlag::MissingDepthQ0);
-        return Ok(loc);
+        return;
     };
     let q0 = camera.back_project(qu as f64, qv as f64, zq);
     loc.q0_mm = Some(q0);
     loc.distance_mm = Some((q0[0] * q0[0] + q0[1] * q0[1] + q0[2] * q0[2]).sqrt());
     let (Some(dx), Some(dy), Some(dz)) = (loc.dx_mm, loc.dy_mm, loc.dz_mm) else {
-        return Ok(loc);
+        return;
     };
     loc.centre_mm = Some([q0[0], q0[1], q0[2] + dz * 0.5]);
     let d = loc.distance_mm.unwrap_or(q0[2]);
@@ -572,7 +602,6 @@ fn algorithm1(input: &LocateInput<'_>, camera: &CameraIntrinsics, options: &Loca
     if corners.iter().all(|p| p[2] > 0.0) {
         loc.corners_px = Some(corners.map(|p| camera.project(p)));
     }
-    Ok(loc)
 }
 
 /// P1..P8 from Q0 = (Xq, Yq, Zq) and the three extents, all in mm (order in the module documentation).
