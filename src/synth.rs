@@ -26,6 +26,14 @@ pub const BASELINE_MM: f64 = 120.0;
 
 use crate::rng::{SplitMix64, mix64};
 
+/// A standard normal draw (Box–Muller on `u` itself, clamped away from 0): the form the scenes were
+/// generated with, kept so that every seed gives the same depth noise as before.
+fn disparity_normal(rng: &mut SplitMix64) -> f64 {
+    let u1 = rng.next_f64().max(1e-300);
+    let u2 = rng.next_f64();
+    (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+}
+
 /// Hash of a lattice point to [0, 1).
 fn hash2(x: i64, y: i64, seed: u64) -> f64 {
     let h = mix64(seed ^ mix64((x as u64).wrapping_mul(0x1F1F_1F1F) ^ (y as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)));
@@ -465,7 +473,7 @@ pub fn generate(cfg: &SceneConfig) -> Result<Scene> {
                 f32::NAN
             } else {
                 let z = zbuf[i];
-                (z + rng.normal() * z * z * sigma_k) as f32
+                (z + disparity_normal(&mut rng) * z * z * sigma_k) as f32
             }
         })
         .collect();
