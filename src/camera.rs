@@ -17,6 +17,9 @@ use std::path::Path;
 
 /// Largest focal length accepted, in pixels; anything above is taken for a unit mistake.
 pub const MAX_FOCAL_PX: f64 = 100_000.0;
+/// Smallest focal length accepted, in pixels: below one pixel a lens sees more than a half-sphere
+/// across one pixel, and distances come out infinite (e.g. fx = 1e-30 from a unit mistake).
+pub const MIN_FOCAL_PX: f64 = 1.0;
 
 /// Pinhole intrinsics in pixels, for images of `width` x `height` pixels.
 ///
@@ -91,8 +94,8 @@ impl CameraIntrinsics {
             }
         }
         for (name, v) in [("fx", self.fx_px), ("fy", self.fy_px)] {
-            if v <= 0.0 || v > MAX_FOCAL_PX {
-                return Err(format!("{name} = {v} px is outside (0, {MAX_FOCAL_PX}]"));
+            if !(MIN_FOCAL_PX..=MAX_FOCAL_PX).contains(&v) {
+                return Err(format!("{name} = {v} px is outside [{MIN_FOCAL_PX}, {MAX_FOCAL_PX}]"));
             }
         }
         if self.width == 0 || self.height == 0 {
@@ -142,7 +145,7 @@ impl CameraIntrinsics {
     /// # Ok::<(), Box<dyn std::error::Error>>(())
     /// ```
     pub fn load(path: &Path, frame_size: Option<(u32, u32)>) -> Result<Self> {
-        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        let text = crate::files::read_capped_string(path, crate::files::MAX_TEXT_BYTES, "camera file")?;
         let format = CameraFormat::guess(path, &text);
         let cam = match format {
             CameraFormat::Json => Self::parse_json(&text),

@@ -44,6 +44,54 @@ pub fn write_json<T: serde::Serialize>(path: &Path, value: &T) -> Result<()> {
     write_atomic(path, &s)
 }
 
+/// Size cap for small text inputs: camera files, boxes JSON, label files, models (bytes).
+pub const MAX_TEXT_BYTES: u64 = 8 << 20;
+/// Size cap for an image or depth file (bytes); decoders have their own pixel limits on top.
+pub const MAX_IMAGE_BYTES: u64 = 1 << 30;
+/// Largest number of pixels of a decoded image or depth map (a 16384 x 16384 frame).
+pub const MAX_PIXELS: u64 = 1 << 28;
+
+/// Reads the whole of `path`, refusing what is not a regular file (a folder, a FIFO, a device, also
+/// through a symlink) and a file larger than `max_bytes`. `what` says what the file was meant to be
+/// ("camera file", "boxes JSON"); every error names the file.
+///
+/// The type is checked before opening (opening a FIFO would block), and the read is bounded with
+/// `take`, so a file that grows while it is read cannot exceed the cap either.
+///
+/// ```
+/// let path = std::env::temp_dir().join(format!("citrus-capped-doc-{}.txt", std::process::id()));
+/// std::fs::write(&path, b"0123456789").unwrap();
+/// assert_eq!(citrus_loc::files::read_capped(&path, 100, "text").unwrap(), b"0123456789");
+/// assert!(citrus_loc::files::read_capped(&path, 4, "text").is_err());
+/// assert!(citrus_loc::files::read_capped(std::path::Path::new("/dev/zero"), 100, "text").is_err());
+/// # std::fs::remove_file(&path).unwrap();
+/// ```
+pub fn read_capped(path: &Path, max_bytes: u64, what: &str) -> Result<Vec<u8>> {
+    use std::io::Read;
+    let meta = std::fs::metadata(path).map_err(|e| Error::io(path, e))?;
+    let ft = meta.file_type();
+    if !ft.is_file() {
+        let kind = if ft.is_dir() { "a folder" } else { "not a regular file (a FIFO, socket or device)" };
+        return Err(Error::file(path, format!("{what}: is {kind}; expected a regular file")));
+    }
+    if meta.len() > max_bytes {
+        return Err(Error::file(path, format!("{what}: {} bytes, more than the limit of {max_bytes}", meta.len())));
+    }
+    let f = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+    let mut buf = Vec::with_capacity(meta.len() as usize);
+    f.take(max_bytes + 1).read_to_end(&mut buf).map_err(|e| Error::io(path, e))?;
+    if buf.len() as u64 > max_bytes {
+        return Err(Error::file(path, format!("{what}: grew past the limit of {max_bytes} bytes while read")));
+    }
+    Ok(buf)
+}
+
+/// [`read_capped`] for text: the bytes must be UTF-8.
+pub fn read_capped_string(path: &Path, max_bytes: u64, what: &str) -> Result<String> {
+    let bytes = read_capped(path, max_bytes, what)?;
+    String::from_utf8(bytes).map_err(|e| Error::file(path, format!("{what}: not UTF-8 text ({e})")))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -67,5 +115,28 @@ mod tests {
         write_json(&p, &1).unwrap();
         write_json(&p, &2).unwrap();
         assert_eq!(std::fs::read_to_string(&p).unwrap(), "2");
+    }
+
+    #[test]
+    fn read_capped_refuses_devices_fifos_folders_and_big_files() {
+        let dir = tempfile::tempdir().unwrap();
+        // A symlink to /dev/zero must fail at once, not read forever.
+        let zero = dir.path().join("camera.json");
+        std::os::unix::fs::symlink("/dev/zero", &zero).unwrap();
+        let e = read_capped(&zero, 1 << 20, "camera file").unwrap_err().to_string();
+        assert!(e.contains("camera.json") && e.contains("not a regular file"), "{e}");
+        // A FIFO: opening it would block; it must be refused first.
+        let fifo = dir.path().join("boxes.json");
+        let ok = std::process::Command::new("mkfifo").arg(&fifo).status().unwrap();
+        assert!(ok.success());
+        let e = read_capped(&fifo, 1 << 20, "boxes JSON").unwrap_err().to_string();
+        assert!(e.contains("boxes.json") && e.contains("FIFO"), "{e}");
+        let e = read_capped(dir.path(), 1 << 20, "camera file").unwrap_err().to_string();
+        assert!(e.contains("a folder"), "{e}");
+        let big = dir.path().join("big.json");
+        std::fs::write(&big, vec![b' '; 2000]).unwrap();
+        let e = read_capped(&big, 1000, "camera file").unwrap_err().to_string();
+        assert!(e.contains("big.json") && e.contains("limit of 1000"), "{e}");
+        assert_eq!(read_capped(&big, 2000, "camera file").unwrap().len(), 2000);
     }
 }

@@ -78,7 +78,7 @@ pub struct SegmentReport {
 
 /// Reads a boxes file: a JSON list of `{"x","y","w","h"}` in pixels.
 pub fn load_boxes(path: &Path) -> Result<Vec<PixelBox>> {
-    let s = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    let s = citrus_loc::files::read_capped_string(path, citrus_loc::files::MAX_TEXT_BYTES, "boxes JSON")?;
     serde_json::from_str(&s)
         .map_err(|e| Error::file(path, format!("expected [{{\"x\":..,\"y\":..,\"w\":..,\"h\":..}}, ...]: {e}")))
 }

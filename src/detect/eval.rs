@@ -26,7 +26,7 @@ impl LabelBox {
 /// `img_w` x `img_h` pixels; blank lines are skipped, anything else malformed is an error naming
 /// the line.
 pub fn read_yolo_labels(path: &Path, img_w: u32, img_h: u32) -> Result<Vec<LabelBox>> {
-    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    let text = crate::files::read_capped_string(path, crate::files::MAX_TEXT_BYTES, "label file")?;
     let (iw, ih) = (img_w as f32, img_h as f32);
     let mut out = Vec::new();
     for (n, line) in text.lines().enumerate() {

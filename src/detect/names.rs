@@ -6,7 +6,7 @@ use std::path::Path;
 /// Reads a names file: one class name a line, line i = class i; blank trailing lines are ignored,
 /// surrounding white space trimmed.
 pub fn read_names(path: &Path) -> Result<Vec<String>> {
-    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    let text = crate::files::read_capped_string(path, crate::files::MAX_TEXT_BYTES, "names file")?;
     let mut names: Vec<String> = text.lines().map(|l| l.trim().to_string()).collect();
     while names.last().is_some_and(|n| n.is_empty()) {
         names.pop();

@@ -172,7 +172,7 @@ pub fn read_depth(path: &Path, opts: &DepthReadOptions) -> Result<DepthMap> {
         return Err(Error::invalid(format!("depth scale must be a positive number, got {}", opts.scale)));
     }
     let ext = path.extension().map(|e| e.to_string_lossy().to_lowercase()).unwrap_or_default();
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let bytes = crate::files::read_capped(path, crate::files::MAX_IMAGE_BYTES, "depth map")?;
     let k = opts.scale * opts.units.mm_per_unit();
     let (width, height, format, mut depth_mm) = match ext.as_str() {
         "png" => {
