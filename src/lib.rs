@@ -16,6 +16,7 @@ pub mod files;
 #[cfg(feature = "gpu")]
 pub mod gpu;
 pub mod image_io;
+pub mod jpeg;
 pub mod locate;
 pub mod output;
 pub mod overlay;
