@@ -91,7 +91,7 @@ impl DzModel {
 
     /// Reads a model written by [`save`](Self::save) (or `citrus-loc fit-dz`).
     pub fn load(path: &Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        let text = crate::files::read_capped_string(path, crate::files::MAX_TEXT_BYTES, "d_z model")?;
         let m: DzModel =
             serde_json::from_str(&text).map_err(|e| Error::file(path, format!("not a d_z model JSON ({e})")))?;
         if m.beta.iter().any(|b| !b.is_finite()) {
@@ -106,9 +106,14 @@ impl DzModel {
     }
 }
 
+/// The diameters (mm) [`fit_dz`] accepts: a citrus fruit is between 1 mm and 1 m across; anything
+/// else is a unit or typing error.
+pub const DZ_FIT_RANGE_MM: std::ops::RangeInclusive<f64> = 1.0..=1000.0;
+
 /// Fits the d_z regression by least squares to measured `(d_x, d_y, d_z)` triples in mm, and reports
-/// the RMSE and R² of the fit on the same samples. Errors on fewer than 5 samples, non-finite values or
-/// a degenerate design (e.g. every fruit the same size).
+/// the RMSE and R² of the fit on the same samples. Errors on fewer than 5 samples, non-finite values,
+/// diameters outside [`DZ_FIT_RANGE_MM`], a degenerate design (e.g. every fruit the same size), a solve
+/// that does not converge (bounded iterations) or non-finite coefficients.
 pub fn fit_dz(samples: &[(f64, f64, f64)]) -> Result<DzModel> {
     let n = samples.len();
     if n < 5 {
@@ -118,6 +123,16 @@ pub fn fit_dz(samples: &[(f64, f64, f64)]) -> Result<DzModel> {
         samples.iter().enumerate().find(|(_, s)| !(s.0.is_finite() && s.1.is_finite() && s.2.is_finite()))
     {
         return Err(Error::invalid(format!("fit d_z: sample {} {s:?} has a non-finite value", i + 1)));
+    }
+    if let Some((i, s)) =
+        samples.iter().enumerate().find(|(_, s)| [s.0, s.1, s.2].iter().any(|v| !DZ_FIT_RANGE_MM.contains(v)))
+    {
+        return Err(Error::invalid(format!(
+            "fit d_z: sample {} (dx, dy, dz) = {s:?} mm: every diameter must lie in {}..={} mm",
+            i + 1,
+            DZ_FIT_RANGE_MM.start(),
+            DZ_FIT_RANGE_MM.end()
+        )));
     }
     // Columns are scaled to unit maximum so that d_x² (~10^4) and 1 do not differ by orders of magnitude.
     let row = |s: &(f64, f64, f64)| [1.0, s.0 * s.0, s.1 * s.1, s.0, s.1];
@@ -132,7 +147,10 @@ pub fn fit_dz(samples: &[(f64, f64, f64)]) -> Result<DzModel> {
     }
     let a = nalgebra::DMatrix::from_fn(n, 5, |i, k| row(&samples[i])[k] / scale[k]);
     let b = nalgebra::DVector::from_fn(n, |i, _| samples[i].2);
-    let svd = a.svd(true, true);
+    // A bounded SVD: nalgebra's plain `svd` iterates until convergence, which NaN never reaches.
+    let svd = a.try_svd(true, true, f64::EPSILON, 10_000).ok_or_else(|| {
+        Error::invalid(format!("fit d_z: the least-squares solve of the {n} samples did not converge"))
+    })?;
     let smax = svd.singular_values.max();
     let tol = smax * 1e-10;
     if svd.rank(tol) < 5 {
@@ -142,6 +160,11 @@ pub fn fit_dz(samples: &[(f64, f64, f64)]) -> Result<DzModel> {
     }
     let x = svd.solve(&b, tol).map_err(|e| Error::invalid(format!("fit d_z: {e}")))?;
     let beta: [f64; 5] = std::array::from_fn(|k| x[k] / scale[k]);
+    if beta.iter().any(|b| !b.is_finite()) {
+        return Err(Error::invalid(format!(
+            "fit d_z: the fit gave non-finite coefficients {beta:?}; no model written"
+        )));
+    }
     let mut model = DzModel { beta, rmse_mm: None, r2: None, n: Some(n) };
     let mean = samples.iter().map(|s| s.2).sum::<f64>() / n as f64;
     let (mut ss_res, mut ss_tot) = (0.0, 0.0);
@@ -682,6 +705,16 @@ mod tests {
             let dot: f64 = s.iter().zip(&res).map(|(t, r)| [1.0, t.0 * t.0, t.1 * t.1, t.0, t.1][k] * r).sum();
             assert!(dot.abs() < 1e-6 * (1.0 + s.iter().map(|t| t.0 * t.0).sum::<f64>()), "{k}: {dot}");
         }
+    }
+
+    #[test]
+    fn fit_dz_refuses_absurd_diameters_at_once_naming_the_sample() {
+        // Issue 10: one diameter of 1e200 made the SVD spin forever.
+        let s = [(1e200, 70.0, 60.0), (71.0, 72.0, 61.0), (73.0, 70.0, 62.0), (75.0, 76.0, 65.0), (60.0, 61.0, 55.0)];
+        let e = fit_dz(&s).unwrap_err().to_string();
+        assert!(e.contains("sample 1") && e.contains("1..=1000"), "{e}");
+        let s = [(0.5, 70.0, 60.0), (71.0, 72.0, 61.0), (73.0, 70.0, 62.0), (75.0, 76.0, 65.0), (60.0, 61.0, 55.0)];
+        assert!(fit_dz(&s).is_err());
     }
 
     #[test]

@@ -48,7 +48,7 @@ pub struct CsvTable {
 impl CsvTable {
     /// Reads a CSV file.
     pub fn read(path: &Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        let text = citrus_loc::files::read_capped_string(path, citrus_loc::files::MAX_TEXT_BYTES, "CSV")?;
         let mut lines =
             text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty() && !l.trim_start().starts_with('#'));
         let (_, head) = lines.next().ok_or_else(|| Error::file(path, "empty CSV (no header)"))?;
@@ -104,8 +104,21 @@ pub fn read_dz_samples(path: &Path) -> Result<Vec<(f64, f64, f64)>> {
     for r in 0..t.rows.len() {
         let line = t.rows[r].0;
         let get = |c: usize| -> Result<f64> {
-            t.number(r, c)?
-                .ok_or_else(|| Error::file(path, format!("line {line}: empty cell in column {}", t.header[c])))
+            let cell = t.rows[r].1[c].as_str();
+            let col = &t.header[c];
+            let v = t.number(r, c)?.ok_or_else(|| {
+                let what =
+                    if cell.is_empty() { "an empty cell".to_string() } else { format!("'{cell}' is not a number") };
+                Error::file(path, format!("line {line}, column {col}: {what}; expected a diameter in mm"))
+            })?;
+            let range = citrus_loc::locate::DZ_FIT_RANGE_MM;
+            if !range.contains(&v) {
+                return Err(Error::file(
+                    path,
+                    format!("line {line}, column {col}: {cell} mm is outside {}..={} mm", range.start(), range.end()),
+                ));
+            }
+            Ok(v)
         };
         out.push((get(cx)?, get(cy)?, get(cz)?));
     }
