@@ -117,7 +117,9 @@ fn from_centre(cx: f32, cy: f32, w: f32, h: f32, score: f32, class_id: usize) ->
 }
 
 /// Decodes the output of one image, `data` = `d1 * d2` values of layout `format` for an input of
-/// `in_w` x `in_h` pixels, into boxes in input pixels (one per row: its best allowed class).
+/// `in_w` x `in_h` pixels, into boxes in input pixels (one per row: its best allowed class). Rows
+/// with a non-finite coordinate or score (an infinite width would become a full-frame box once
+/// clipped) are dropped.
 pub(crate) fn decode(
     format: Format,
     data: &[f32],
@@ -153,12 +155,12 @@ pub(crate) fn decode(
         Format::Yolox => {
             let nc = d2 - 5;
             let mut rows = data.chunks_exact(d2);
-            for s in YOLOX_STRIDES {
+            'strides: for s in YOLOX_STRIDES {
                 let (gw, gh) = (in_w / s, in_h / s);
                 let sf = s as f32;
                 for gy in 0..gh {
                     for gx in 0..gw {
-                        let Some(row) = rows.next() else { return out };
+                        let Some(row) = rows.next() else { break 'strides };
                         let obj = row[4];
                         if obj < p.conf {
                             continue;
@@ -173,6 +175,7 @@ pub(crate) fn decode(
             }
         }
     }
+    out.retain(|b| [b.x1, b.y1, b.x2, b.y2, b.score].iter().all(|v| v.is_finite()));
     out
 }
 
@@ -213,6 +216,20 @@ mod tests {
         let only0 = DecodeParams { conf: 0.05, classes: Some(&[0]) };
         let b = decode(Format::Yolov5, &d, 3, 7, 32, 32, &only0);
         assert_eq!(b.iter().map(|b| b.class_id).collect::<Vec<_>>(), vec![0, 0, 0]);
+    }
+
+    #[test]
+    fn rows_of_infinite_or_nan_size_are_dropped() {
+        // Three YOLOv5 rows: one good, one of infinite width, one with a NaN centre.
+        let rows = [
+            [50.0, 40.0, 10.0, 12.0, 0.9, 1.0],
+            [50.0, 40.0, f32::INFINITY, 12.0, 0.9, 1.0],
+            [f32::NAN, 40.0, 10.0, 12.0, 0.9, 1.0],
+        ];
+        let data: Vec<f32> = rows.iter().flatten().copied().collect();
+        let b = decode(Format::Yolov5, &data, 3, 6, 640, 640, &ALL);
+        assert_eq!(b.len(), 1, "{b:?}");
+        assert_eq!((b[0].x1, b[0].x2), (45.0, 55.0));
     }
 
     #[test]

@@ -191,7 +191,14 @@ fn read_io(session: &Session, opts: &DetectorOptions, merr: &ModelErr) -> Result
     let input_shape = dims(inp.dtype());
     let output_shape = dims(out.dtype());
     if inp.dtype().tensor_type() != Some(ort::value::TensorElementType::Float32) {
-        return Err(merr("input", &format!("{input_name} is {:?}, expected an f32 tensor", inp.dtype())));
+        let got = match inp.dtype().tensor_type() {
+            Some(t) => format!("a {} tensor", format!("{t:?}").to_lowercase()),
+            None => "not a tensor".to_string(),
+        };
+        return Err(merr(
+            "input",
+            &format!("{input_name} is {got}, expected a float32 tensor (export the model with a float input)"),
+        ));
     }
     if input_shape.len() != 4 || !(input_shape[1] == 3 || input_shape[1] < 0) {
         return Err(merr("input", &format!("{input_name} has shape {input_shape:?}, expected [B, 3, H, W]")));

@@ -29,6 +29,38 @@ pub struct GpuContext {
 /// Environment variable that turns "no adapter" from a SKIP into a test failure (CI sets it).
 pub const REQUIRE_GPU_ENV: &str = "CITRUS_REQUIRE_GPU";
 
+/// The names `WGPU_BACKEND` accepts (a comma-separated list of them), as wgpu parses it.
+pub const WGPU_BACKEND_NAMES: &[&str] =
+    &["vulkan", "vk", "dx12", "d3d12", "metal", "mtl", "opengl", "gles", "gl", "webgpu", "noop"];
+
+/// Checks a `WGPU_BACKEND` value: every comma-separated name must be one of [`WGPU_BACKEND_NAMES`]
+/// (case-insensitive). wgpu itself skips unknown names with only a log line; a typo would then pick
+/// another backend without a word. `None` (unset) and an empty value are fine.
+///
+/// ```
+/// use citrus_loc::gpu::check_backend_env;
+/// assert!(check_backend_env(Some("Vulkan,gl")).is_ok());
+/// assert!(check_backend_env(None).is_ok());
+/// let e = check_backend_env(Some("bogus")).unwrap_err().to_string();
+/// assert!(e.contains("WGPU_BACKEND") && e.contains("vulkan"), "{e}");
+/// ```
+pub fn check_backend_env(value: Option<&str>) -> Result<()> {
+    let Some(v) = value.filter(|v| !v.trim().is_empty()) else {
+        return Ok(());
+    };
+    for name in v.split(',') {
+        let n = name.trim().to_lowercase();
+        if !WGPU_BACKEND_NAMES.contains(&n.as_str()) {
+            return Err(Error::invalid(format!(
+                "WGPU_BACKEND={v}: '{}' is not a wgpu backend; expected a comma-separated list of {}",
+                name.trim(),
+                WGPU_BACKEND_NAMES.join(", ")
+            )));
+        }
+    }
+    Ok(())
+}
+
 impl GpuContext {
     /// Opens the adapter chosen by the environment (see the module docs).
     pub fn new() -> Result<Self> {
@@ -36,6 +68,7 @@ impl GpuContext {
     }
 
     async fn new_async() -> Result<Self> {
+        check_backend_env(std::env::var("WGPU_BACKEND").ok().as_deref())?;
         // Vulkan, Metal or DX12 unless WGPU_BACKEND says otherwise (GL needs a display).
         let desc = wgpu::InstanceDescriptor {
             backends: wgpu::Backends::PRIMARY,
@@ -111,10 +144,13 @@ impl GpuContext {
 
     /// A process-wide shared context, opened on first use (the robot-loop case: one device, reused).
     pub fn shared() -> Result<&'static GpuContext> {
-        static CTX: OnceLock<std::result::Result<GpuContext, String>> = OnceLock::new();
-        match CTX.get_or_init(|| GpuContext::new().map_err(|e| e.to_string())) {
+        // The first failure is kept and returned again, without wrapping its message once more.
+        static CTX: OnceLock<std::result::Result<GpuContext, Error>> = OnceLock::new();
+        match CTX.get_or_init(GpuContext::new) {
             Ok(c) => Ok(c),
-            Err(e) => Err(Error::NoAdapter(e.clone())),
+            Err(Error::NoAdapter(m)) => Err(Error::NoAdapter(m.clone())),
+            Err(Error::InvalidInput(m)) => Err(Error::InvalidInput(m.clone())),
+            Err(e) => Err(Error::Gpu(e.to_string())),
         }
     }
 
