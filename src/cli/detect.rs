@@ -1,5 +1,7 @@
 //! `citrus-loc detect` and `citrus-loc eval detect`.
 
+use super::checks::check_model_args;
+use super::walk::list_images;
 use citrus_loc::detect::{
     ChannelOrder, ColourProposals, Counts, Detection, ExecutionProvider, Format, LetterboxAlign, PixelScale, Runtime,
     Timings, evaluate_image, read_yolo_labels,
@@ -198,39 +200,6 @@ impl AnyDetector {
     }
 }
 
-const IMAGE_EXTS: [&str; 6] = ["jpg", "jpeg", "png", "tif", "tiff", "bmp"];
-
-/// The images under `root` (or `root` itself), sorted, as (absolute, relative) paths.
-fn list_images(root: &Path) -> Result<Vec<(PathBuf, PathBuf)>> {
-    let meta = std::fs::metadata(root).map_err(|e| Error::io(root, e))?;
-    if meta.is_file() {
-        let rel = PathBuf::from(root.file_name().unwrap_or_default());
-        return Ok(vec![(root.to_path_buf(), rel)]);
-    }
-    let mut out = Vec::new();
-    let mut stack = vec![root.to_path_buf()];
-    while let Some(dir) = stack.pop() {
-        for e in std::fs::read_dir(&dir).map_err(|e| Error::io(&dir, e))? {
-            let p = e.map_err(|e| Error::io(&dir, e))?.path();
-            if p.is_dir() {
-                stack.push(p);
-            } else if p
-                .extension()
-                .and_then(|x| x.to_str())
-                .is_some_and(|x| IMAGE_EXTS.contains(&x.to_ascii_lowercase().as_str()))
-            {
-                let rel = p.strip_prefix(root).unwrap_or(&p).to_path_buf();
-                out.push((p, rel));
-            }
-        }
-    }
-    out.sort();
-    if out.is_empty() {
-        return Err(Error::file(root, "holds no image (.jpg .jpeg .png .tif .tiff .bmp)"));
-    }
-    Ok(out)
-}
-
 #[derive(serde::Serialize)]
 struct ImageResult<'a> {
     image: &'a Path,
@@ -244,17 +213,29 @@ struct ImageResult<'a> {
     detections: Vec<Detection>,
 }
 
-/// Runs `detect`: one JSON per image under `--out`, a summary on stdout (JSON with `--json`).
+/// Runs `detect`: one JSON per image under `--out`, a summary on stdout (JSON with `--json`). An image
+/// that cannot be read or detected is reported on stderr and skipped; the command then fails at the
+/// end, after every other image is done.
 pub fn detect(a: &DetectArgs, json: bool) -> Result<()> {
-    let images = list_images(&a.images)?;
+    check_model_args(&a.model)?;
+    let list = list_images(&a.images)?;
     let mut det = AnyDetector::new(&a.model)?;
     let describe = det.describe();
     let mut summary = Vec::new();
-    for (path, rel) in &images {
+    let mut failed = Failures::new(list.problems);
+    for (path, rel) in &list.images {
         let t0 = Instant::now();
-        let img = load_rgb(path)?;
-        let load_ms = t0.elapsed().as_secs_f64() * 1e3;
-        let (dets, timings) = det.detect(&img, &a.model)?;
+        let one = load_rgb(path).and_then(|img| {
+            let load_ms = t0.elapsed().as_secs_f64() * 1e3;
+            det.detect(&img, &a.model).map(|d| (img, load_ms, d))
+        });
+        let (img, load_ms, (dets, timings)) = match one {
+            Ok(v) => v,
+            Err(e) => {
+                failed.push(path, e);
+                continue;
+            }
+        };
         let r = ImageResult {
             image: path,
             width: img.width(),
@@ -275,9 +256,44 @@ pub fn detect(a: &DetectArgs, json: bool) -> Result<()> {
         summary.push(serde_json::to_value(&r).map_err(|e| Error::invalid(format!("JSON: {e}")))?);
     }
     if json {
-        crate::cli::print_json(&serde_json::json!({ "images": summary }))?;
+        crate::cli::print_json(&serde_json::json!({ "images": summary, "failed": failed.to_json() }))?;
     }
-    Ok(())
+    failed.finish(list.images.len())
+}
+
+/// Images reported and skipped during a folder command.
+struct Failures(Vec<(PathBuf, String)>);
+
+impl Failures {
+    fn new(problems: Vec<(PathBuf, String)>) -> Self {
+        for (p, m) in &problems {
+            eprintln!("skipped {}: {m}", p.display());
+        }
+        Failures(problems)
+    }
+
+    fn push(&mut self, path: &Path, e: Error) {
+        let m = e.to_string();
+        eprintln!("skipped {}: {m}", path.display());
+        self.0.push((path.to_path_buf(), m));
+    }
+
+    fn to_json(&self) -> serde_json::Value {
+        self.0.iter().map(|(p, m)| serde_json::json!({ "image": p, "error": m })).collect()
+    }
+
+    /// An error (so a non-zero exit) when anything failed.
+    fn finish(&self, total: usize) -> Result<()> {
+        if self.0.is_empty() {
+            return Ok(());
+        }
+        Err(Error::invalid(format!(
+            "{} of {} inputs failed and were skipped (each named above): first {}",
+            self.0.len(),
+            total.max(self.0.len()),
+            self.0[0].0.display()
+        )))
+    }
 }
 
 #[derive(Debug, Default, Clone, serde::Serialize)]
@@ -307,22 +323,41 @@ pub fn eval_detect(a: &EvalDetectArgs, json: bool) -> Result<()> {
     if !(0.0..=1.0).contains(&a.match_iou) {
         return Err(Error::invalid(format!("--match-iou {} must lie in 0..1", a.match_iou)));
     }
-    let images = list_images(&a.images)?;
+    check_model_args(&a.model)?;
+    if let Some(l) = &a.labels {
+        let m = std::fs::metadata(l).map_err(|e| Error::io(l, e))?;
+        if !m.is_dir() {
+            return Err(Error::file(l, "--labels: is not a folder; expected a folder of YOLO .txt label files"));
+        }
+    }
+    let list = list_images(&a.images)?;
     let img_root =
         if a.images.is_file() { a.images.parent().unwrap_or(Path::new(".")).to_path_buf() } else { a.images.clone() };
     let label_root = a.labels.clone().unwrap_or(img_root);
     let mut det = AnyDetector::new(&a.model)?;
     let mut groups: std::collections::BTreeMap<String, (GroupReport, f64)> = Default::default();
     let mut total = (GroupReport { group: "total".into(), ..Default::default() }, 0.0);
-    for (path, rel) in &images {
-        let img = load_rgb(path)?;
+    let mut failed = Failures::new(list.problems);
+    for (path, rel) in &list.images {
         let label_path = label_root.join(rel).with_extension("txt");
-        let mut labels =
-            if label_path.exists() { read_yolo_labels(&label_path, img.width(), img.height())? } else { Vec::new() };
+        let one = load_rgb(path).and_then(|img| {
+            let labels = if label_path.exists() {
+                read_yolo_labels(&label_path, img.width(), img.height())?
+            } else {
+                Vec::new()
+            };
+            det.detect(&img, &a.model).map(|d| (labels, d))
+        });
+        let (mut labels, (dets, t)) = match one {
+            Ok(v) => v,
+            Err(e) => {
+                failed.push(path, e);
+                continue;
+            }
+        };
         if !a.label_classes.is_empty() {
             labels.retain(|l| a.label_classes.contains(&l.class_id));
         }
-        let (dets, t) = det.detect(&img, &a.model)?;
         let c = evaluate_image(&dets, &labels, a.match_iou);
         let group = rel
             .parent()
@@ -341,6 +376,7 @@ pub fn eval_detect(a: &EvalDetectArgs, json: bool) -> Result<()> {
     if json {
         crate::cli::print_json(&serde_json::json!({
             "detector": det.describe(), "match_iou": a.match_iou, "groups": groups, "total": total,
+            "failed": failed.to_json(),
         }))?;
     } else {
         println!(
@@ -354,5 +390,5 @@ pub fn eval_detect(a: &EvalDetectArgs, json: bool) -> Result<()> {
             );
         }
     }
-    Ok(())
+    failed.finish(list.images.len())
 }

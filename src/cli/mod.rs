@@ -1,10 +1,12 @@
 //! The command-line tool's subcommands; `src/main.rs` only parses and dispatches.
 
+pub mod checks;
 pub mod detect;
 pub mod pipeline;
 pub mod restore;
 pub mod run;
 pub mod segment;
+pub mod walk;
 
 use citrus_loc::error::{Error, Result};
 
