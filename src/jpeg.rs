@@ -116,8 +116,9 @@ fn libjpeg_message(cinfo: &mut ffi::jpeg_common_struct) -> String {
         if let Some(fmt) = cinfo.err.as_ref().and_then(|e| e.format_message) {
             // The binding types the buffer as `&[u8; 80]`; libjpeg writes up to JMSG_LENGTH_MAX
             // (200) bytes through that pointer, so pass a pointer to 200 bytes.
+            type Bound = unsafe extern "C-unwind" fn(&mut ffi::jpeg_common_struct, &[u8; 80]);
             type Fmt = unsafe extern "C-unwind" fn(&mut ffi::jpeg_common_struct, *mut u8);
-            let fmt = std::mem::transmute::<_, Fmt>(fmt);
+            let fmt = std::mem::transmute::<Bound, Fmt>(fmt);
             fmt(cinfo, buf.as_mut_ptr());
         }
     }

@@ -231,3 +231,30 @@ fn a_camera_with_fx_1e_minus_30_is_refused_at_load() {
     let e = citrus_loc::camera::CameraIntrinsics::load(&cam, None).unwrap_err().to_string();
     assert!(e.contains("cam.json") && e.contains("fx = ") && e.contains("outside [1, 100000]"), "{e}");
 }
+
+#[test]
+fn a_bogus_wgpu_backend_is_an_error_naming_the_variable() {
+    let dir = tmp("wgpu");
+    let o = bin()
+        .env("WGPU_BACKEND", "bogus")
+        .args(["segment", "--backend", "gpu", "--out"])
+        .arg(dir.join("o"))
+        .output()
+        .unwrap();
+    let e = stderr(&o);
+    assert!(!o.status.success() && e.contains("WGPU_BACKEND=bogus") && e.contains("vulkan"), "{e}");
+}
+
+#[test]
+fn no_adapter_is_said_once() {
+    let dir = tmp("noadapter");
+    let o = bin()
+        .env("WGPU_ADAPTER_NAME", "no-such-adapter-anywhere")
+        .args(["segment", "--backend", "gpu", "--out"])
+        .arg(dir.join("o"))
+        .output()
+        .unwrap();
+    let e = stderr(&o);
+    assert!(!o.status.success());
+    assert_eq!(e.matches("no GPU adapter").count(), 1, "{e}");
+}

@@ -230,6 +230,12 @@ fn decode_tiff_f32(path: &Path, bytes: &[u8]) -> Result<(u32, u32, Vec<f32>)> {
     let err = |e: tiff::TiffError| Error::file(path, format!("not a readable TIFF: {e}"));
     let mut dec = Decoder::new(std::io::Cursor::new(bytes)).map_err(err)?;
     let (w, h) = dec.dimensions().map_err(err)?;
+    if (w as u64) * (h as u64) > crate::files::MAX_PIXELS {
+        return Err(Error::file(
+            path,
+            format!("TIFF of {w}x{h} is more than the limit of {} pixels", crate::files::MAX_PIXELS),
+        ));
+    }
     let ct = dec.colortype().map_err(err)?;
     if !matches!(ct, tiff::ColorType::Gray(32) | tiff::ColorType::Gray(64) | tiff::ColorType::Gray(16)) {
         return Err(Error::file(path, format!("depth TIFF must be single-channel float, got {ct:?}")));
@@ -359,8 +365,12 @@ pub fn decode_npy(bytes: &[u8]) -> std::result::Result<NpyArray, String> {
         .collect::<std::result::Result<_, _>>()
         .map_err(|_| "shape overflows".to_string())?;
     let count = shape.iter().try_fold(1usize, |a, &d| a.checked_mul(d)).ok_or("shape overflows")?;
+    if count as u64 > crate::files::MAX_PIXELS {
+        return Err(format!("shape {shape:?} is more than the limit of {} values", crate::files::MAX_PIXELS));
+    }
     let descr = npy.dtype().descr();
-    let kind = descr.trim_start_matches(['<', '>', '|', '=']);
+    // npyz gives the descr as Python writes it, quotes included (`'<f4'`).
+    let kind = descr.trim_matches(['\'', '"']).trim_start_matches(['<', '>', '|', '=']);
     let size = match kind {
         "f4" => 4,
         "f8" => 8,
@@ -481,10 +491,12 @@ mod tests {
         assert!(decode_npy(&encode_npy(&[1], &[0i64], npyz::Order::C)).is_err());
         // A header that claims more data than the file holds.
         let mut big = encode_npy_f32(&[1, 4], &[1.0; 4]);
-        let from = b"(1, 4)";
-        let at = big.windows(from.len()).position(|w| w == from).unwrap();
-        big[at..at + from.len()].copy_from_slice(b"(9, 9)");
-        assert!(decode_npy(&big).unwrap_err().contains("truncated"));
+        // Every digit of the shape (npyz's spacing varies by version) becomes a 9.
+        let at = big.windows(8).position(|w| w == b"'shape':").unwrap();
+        let end = at + big[at..].iter().position(|&c| c == b')').unwrap();
+        big[at..end].iter_mut().filter(|c| c.is_ascii_digit()).for_each(|c| *c = b'9');
+        let e = decode_npy(&big).unwrap_err();
+        assert!(e.contains("truncated"), "{e}");
         let mut t = encode_npy_f32(&[4, 4], &[1.0; 16]);
         t.truncate(t.len() - 3);
         assert!(decode_npy(&t).is_err());
