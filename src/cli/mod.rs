@@ -2,6 +2,7 @@
 
 #[cfg(feature = "ros2")]
 pub mod bag;
+pub mod checks;
 pub mod detect;
 pub mod eval_compare;
 pub mod folder;
@@ -9,6 +10,7 @@ pub mod pipeline;
 pub mod restore;
 pub mod run;
 pub mod segment;
+pub mod walk;
 
 use citrus_loc::error::{Error, Result};
 

@@ -233,6 +233,9 @@ pub(crate) fn progress(i: usize, n: usize, t0: Instant, name: &str, status: &str
 
 /// Runs `run`: a bag, or folders through the pipelined runner ([`crate::cli::folder::run`]).
 pub fn run(a: &RunArgs, json: bool) -> Result<()> {
+    // Bounds first, before any file is read or any frame detected.
+    crate::cli::checks::check_model_args(&a.model)?;
+    crate::cli::checks::check_k(a.chain.k)?;
     #[cfg(feature = "ros2")]
     if a.bag.bag.is_some() {
         return crate::cli::bag::run(a, json);
@@ -316,6 +319,8 @@ fn mean(v: impl Iterator<Item = Option<f64>>) -> Option<f64> {
 
 /// Runs `demo`.
 pub fn demo(a: &DemoArgs, json: bool) -> Result<()> {
+    crate::cli::checks::check_model_args(&a.model)?;
+    crate::cli::checks::check_k(a.chain.k)?;
     let scene = generate(&SceneConfig { seed: a.seed, n_fruit: a.fruit, ..Default::default() })?;
     std::fs::create_dir_all(&a.out).map_err(|e| Error::io(&a.out, e))?;
     scene.write_to_dir(&a.out, "scene")?;
