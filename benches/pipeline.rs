@@ -1,16 +1,24 @@
-//! The chain on a synthetic 1920x1080 frame with 8 fruit of 80 to 160 px, 40% of their depth
+//! The chain on synthetic 1920x1080 frames with 8 fruit of 80 to 160 px, 40% of their depth
 //! missing: after detection (the target: at most 20 ms on the CPU path), with the colour proposals
-//! included, and frames per second in batch mode (4 frames a batch); CPU and GPU.
+//! included, and batches of 1, 4 and 16 frames; the CPU path and the GPU path side by side.
+//!
+//! Before timing, each GPU case prints what one run moves: queue submissions, bytes uploaded
+//! (`Queue::write_buffer`) and bytes read back, per frame. `CITRUS_BENCH_QUICK=1` shortens every
+//! case to 10 samples over about a second (scripts/gpu_bench.sh sets it unless told otherwise).
 
 use citrus_loc::Backend;
 use citrus_loc::detect::ColourProposals;
+use citrus_loc::gpu::GpuContext;
 use citrus_loc::pipeline::{FrameInput, Pipeline, PipelineOptions};
 use citrus_loc::synth::{SceneConfig, generate};
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
+use std::time::Duration;
+
+const BATCHES: [usize; 3] = [1, 4, 16];
 
 fn bench(c: &mut Criterion) {
     let scenes: Vec<_> =
-        (0..4).map(|i| generate(&SceneConfig { seed: 1 + i, ..Default::default() }).expect("scene")).collect();
+        (0..16).map(|i| generate(&SceneConfig { seed: 1 + i, ..Default::default() }).expect("scene")).collect();
     let det = ColourProposals::default();
     let dets: Vec<_> = scenes.iter().map(|s| det.detect(&s.rgb).expect("detect")).collect();
     let inputs: Vec<FrameInput> = scenes
@@ -21,12 +29,22 @@ fn bench(c: &mut Criterion) {
     println!("boxes per frame: {:?}", dets.iter().map(|d| d.len()).collect::<Vec<_>>());
     let mut backends =
         vec![("cpu", Pipeline::new(PipelineOptions { backend: Backend::Cpu, ..Default::default() }).expect("cpu"))];
-    if let Ok(p) = Pipeline::new(PipelineOptions { backend: Backend::Gpu, ..Default::default() }) {
-        println!("GPU: {}", p.backend());
-        backends.push(("gpu", p));
+    match Pipeline::new(PipelineOptions { backend: Backend::Gpu, ..Default::default() }) {
+        Ok(p) => {
+            println!("GPU adapter: {}", p.backend().adapter);
+            backends.push(("gpu", p));
+        }
+        Err(e) => println!("GPU adapter: none ({e}); only the CPU path runs"),
     }
+    if let Some((_, p)) = backends.iter().find(|(n, _)| *n == "gpu") {
+        report_traffic(p, &inputs);
+    }
+    let quick = std::env::var_os("CITRUS_BENCH_QUICK").is_some_and(|v| v != "0");
     let mut g = c.benchmark_group("pipeline");
     g.sample_size(10);
+    if quick {
+        g.warm_up_time(Duration::from_millis(300)).measurement_time(Duration::from_secs(1));
+    }
     for (name, p) in &backends {
         g.throughput(Throughput::Elements(1));
         g.bench_function(format!("after_detection/{name}"), |b| b.iter(|| p.run_frame(&inputs[0]).expect("run")));
@@ -36,10 +54,33 @@ fn bench(c: &mut Criterion) {
                 p.run_frame(&FrameInput { detections: &d, ..inputs[0] }).expect("run")
             })
         });
-        g.throughput(Throughput::Elements(inputs.len() as u64));
-        g.bench_function(format!("batch_of_4_frames/{name}"), |b| b.iter(|| p.run_batch(&inputs).expect("batch")));
+        for n in BATCHES {
+            g.throughput(Throughput::Elements(n as u64));
+            g.bench_function(format!("batch_of_{n}_frames/{name}"), |b| {
+                b.iter(|| p.run_batch(&inputs[..n]).expect("batch"))
+            });
+        }
     }
     g.finish();
+}
+
+/// One untimed run of each GPU case, with the shared context's counters around it.
+fn report_traffic(p: &Pipeline, inputs: &[FrameInput]) {
+    let Ok(ctx) = GpuContext::shared() else { return };
+    p.run_frame(&inputs[0]).expect("warm-up run");
+    for n in BATCHES {
+        let before = ctx.counters();
+        p.run_batch(&inputs[..n]).expect("batch");
+        let d = ctx.counters().since(&before);
+        let nf = n as f64;
+        println!(
+            "gpu traffic, batch of {n:>2}: {} submissions ({:.1} per frame), upload {:.2} MiB per frame, download {:.2} MiB per frame",
+            d.submissions,
+            d.submissions as f64 / nf,
+            d.upload_bytes as f64 / nf / 1048576.0,
+            d.download_bytes as f64 / nf / 1048576.0
+        );
+    }
 }
 
 criterion_group!(benches, bench);

@@ -3,20 +3,8 @@
 // a component's root is its first pixel in raster order (as on the CPU).
 // CPU mirror: src/segment/components.rs (label_components).
 
-struct Pass { n_pixels: u32, n_tiles: u32, step: u32, mode: u32, n_steps: u32, value: u32, n_boxes: u32, keep_all: u32 }
-struct BoxInfo {
-    offset: u32, width: u32, height: u32, tile_start: u32,
-    row_start: u32, row_tile_start: u32, hull_offset: u32, t: u32,
-    hx0: u32, hy0: u32, hx1: u32, hy1: u32,
-    pad0: u32, pad1: u32, pad2: u32, pad3: u32,
-}
-
-const NO_LABEL: u32 = 0xffffffffu;
-
-@group(0) @binding(0) var<uniform> P: Pass;
-@group(0) @binding(1) var<storage, read_write> boxes: array<BoxInfo>;
-@group(0) @binding(2) var<storage, read_write> tile_box: array<u32>;
-@group(0) @binding(3) var<storage, read_write> src: array<u32>;
+// #prelude pass tiles
+@group(0) @binding(3) var<storage, read> src: array<u32>;
 @group(0) @binding(4) var<storage, read_write> parent: array<atomic<u32>>;
 
 fn find(x0: u32) -> u32 {
@@ -52,20 +40,6 @@ fn unite(a0: u32, b0: u32) {
         // Someone linked `a` first: unite what it points to with `b`.
         a = old;
     }
-}
-
-// The pixel of this invocation: its box, its index in the box's crop and in the batch.
-struct Px { valid: bool, bi: u32, local: u32, i: u32 }
-
-fn pixel(wid: vec3<u32>, nwg: vec3<u32>, li: u32) -> Px {
-    let tile = wid.x + wid.y * nwg.x;
-    if (tile >= P.n_tiles) {
-        return Px(false, 0u, 0u, 0u);
-    }
-    let bi = tile_box[tile];
-    let b = boxes[bi];
-    let local = (tile - b.tile_start) * 256u + li;
-    return Px(local < b.width * b.height, bi, local, b.offset + local);
 }
 
 @compute @workgroup_size(256)

@@ -4,18 +4,8 @@
 // dropped); `hull_rows`: one thread per row, the exact interval of the row inside the hull;
 // `hull_mask`: one thread per pixel, which also packs the outputs M | I_O << 8 | I_C << 9.
 
-struct Pass { n_pixels: u32, n_tiles: u32, step: u32, mode: u32, n_steps: u32, value: u32, n_boxes: u32, keep_all: u32 }
-struct BoxInfo {
-    offset: u32, width: u32, height: u32, tile_start: u32,
-    row_start: u32, row_tile_start: u32, hull_offset: u32, t: u32,
-    hx0: u32, hy0: u32, hx1: u32, hy1: u32,
-    pad0: u32, pad1: u32, pad2: u32, pad3: u32,
-}
-
-@group(0) @binding(0) var<uniform> P: Pass;
-@group(0) @binding(1) var<storage, read_write> boxes: array<BoxInfo>;
-@group(0) @binding(2) var<storage, read_write> tile_box: array<u32>;      // row tiles or pixel tiles
-@group(0) @binding(3) var<storage, read_write> region: array<u32>;
+// #prelude pass tiles
+@group(0) @binding(3) var<storage, read> region: array<u32>;
 @group(0) @binding(4) var<storage, read_write> extremes: array<vec2<i32>>;  // per row: (left, right), -1 if empty
 @group(0) @binding(5) var<storage, read_write> hull: array<vec2<i32>>;      // per box: 4 * height + 4 slots
 @group(0) @binding(6) var<storage, read_write> hull_count: array<u32>;
@@ -24,15 +14,12 @@ struct BoxInfo {
 @compute @workgroup_size(64)
 fn row_extremes(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
                 @builtin(local_invocation_index) li: u32) {
-    let tile = wid.x + wid.y * nwg.x;
-    if (tile >= P.n_tiles) {
+    let rw = row(wid, nwg, li);
+    if (!rw.valid) {
         return;
     }
-    let b = boxes[tile_box[tile]];
-    let y = (tile - b.row_tile_start) * 64u + li;
-    if (y >= b.height) {
-        return;
-    }
+    let b = boxes[rw.bi];
+    let y = rw.y;
     let row = b.offset + y * b.width;
     var l = -1;
     var r = -1;
@@ -138,16 +125,13 @@ fn floor_div(a: i32, b: i32) -> i32 {
 @compute @workgroup_size(64)
 fn hull_rows(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
              @builtin(local_invocation_index) li: u32) {
-    let tile = wid.x + wid.y * nwg.x;
-    if (tile >= P.n_tiles) {
+    let rw = row(wid, nwg, li);
+    if (!rw.valid) {
         return;
     }
-    let bi = tile_box[tile];
+    let bi = rw.bi;
     let b = boxes[bi];
-    let yu = (tile - b.row_tile_start) * 64u + li;
-    if (yu >= b.height) {
-        return;
-    }
+    let yu = rw.y;
     let y = i32(yu);
     let n = hull_count[bi];
     let base = b.hull_offset;
@@ -210,17 +194,14 @@ fn hull_rows(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg
 @compute @workgroup_size(256)
 fn hull_mask(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
              @builtin(local_invocation_index) li: u32) {
-    let tile = wid.x + wid.y * nwg.x;
-    if (tile >= P.n_tiles) {
+    let p = pixel(wid, nwg, li);
+    if (!p.valid) {
         return;
     }
-    let bi = tile_box[tile];
+    let bi = p.bi;
     let b = boxes[bi];
-    let local = (tile - b.tile_start) * 256u + li;
-    if (local >= b.width * b.height) {
-        return;
-    }
-    let i = b.offset + local;
+    let local = p.local;
+    let i = p.i;
     let x = i32(local % b.width);
     let span = extremes[b.row_start + local / b.width];
     let in_hull = x >= span.x && x <= span.y;

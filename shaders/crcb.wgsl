@@ -1,10 +1,9 @@
 // Cr-Cb chromatic map M = clamp(Cr - Cb, 0, 255), OpenCV's 8-bit RGB2YCrCb fixed point.
 // CPU mirror: src/segment/crcb.rs. One thread per pixel of every crop of the batch.
 
-struct Pass { n_pixels: u32, n_tiles: u32, step: u32, mode: u32, n_steps: u32, value: u32, n_boxes: u32, keep_all: u32 }
+// #prelude pass
 
-@group(0) @binding(0) var<uniform> P: Pass;
-@group(0) @binding(1) var<storage, read_write> rgb: array<u32>;   // r | g << 8 | b << 16
+@group(0) @binding(1) var<storage, read> rgb: array<u32>;   // r | g << 8 | b << 16
 @group(0) @binding(2) var<storage, read_write> m: array<u32>;
 
 const R2Y: i32 = 4899;

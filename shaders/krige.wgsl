@@ -1,17 +1,23 @@
-// Local ordinary kriging: one invocation solves the (n+1)x(n+1) system of one target, for every
-// target of every box of a batch in one dispatch. The mirror of `src/restore/kriging.rs`
-// (`krige_one`), in f32: same matrix, same partial-pivot LU, same ill-conditioning rule and
-// regularisation ladder, same fallback.
+// Local ordinary kriging: one invocation solves the (n+1)x(n+1) bordered system of one target,
+// for every target of every box of a batch in one dispatch, in f32 (γ divided by the box's
+// normaliser s, depth centred on the box's mean). The CPU path (`krige_one` in
+// src/restore/kriging.rs, f64) first solves the reduced (n-1)x(n-1) system by LDLᵀ and falls back
+// to LU on the bordered system only when that one is not clearly positive definite; this kernel
+// always runs the LU with partial pivoting on the bordered system, with the CPU's ill-conditioning
+// rule (smallest pivot under PIVOT_RATIO of the largest), regularisation ladder and mean fallback.
+// Both forms give the same weights and variance up to rounding.
 //
-// Inputs: per box its variogram (model id and PyKrige-ordered parameters, γ normaliser s);
-// per data point (x, y in px, z in mm centred on its box's mean); per target (x, y, box, n) and
-// its n ≤ K neighbours' global point indices (found on the CPU by the grid-bucket search, nearest
-// first). Output per target: centred estimate (mm), kriging variance (mm²), flags.
+// Inputs: per box its variogram (model id and PyKrige-ordered parameters, s); per data point
+// (x, y in px, z in mm centred on its box's mean); per target (x, y, box, n) and its n ≤ k
+// neighbours' global point indices (found on the host by the CPU path's grid-bucket search,
+// nearest first, so that both paths solve the same systems). Output per target: centred estimate
+// (mm), kriging variance (mm²), flags, n. Rust mirror of the structs: src/restore/krige_gpu.rs.
 //
 // f32 cannot decide ill-conditioning exactly as the f64 reference does: a target whose
 // unregularised pivot ratio is under F64_CHECK_RATIO (1e-4, i.e. a condition number over ~1e4) is
-// flagged F64_CHECK and re-solved by the host in f64, so that both paths regularise the same
-// targets and agree to 0.05 mm; well-conditioned systems (nearly all) stay on the GPU.
+// flagged F64_CHECK, and the host re-solves it with `krige_one` in f64, so that both paths
+// regularise the same targets and agree to 0.05 mm; well-conditioned systems (nearly all) stay on
+// the GPU.
 
 const MAXN: u32 = 33u;          // k ≤ 32, plus the Lagrange row
 const ESTIMATED: u32 = 2u;
@@ -54,10 +60,10 @@ struct Estimate {
 }
 
 @group(0) @binding(0) var<uniform> params: Params;
-@group(0) @binding(1) var<storage, read_write> boxes: array<BoxVariogram>;
-@group(0) @binding(2) var<storage, read_write> points: array<vec4<f32>>;
-@group(0) @binding(3) var<storage, read_write> targets: array<Target>;
-@group(0) @binding(4) var<storage, read_write> neighbours: array<u32>;
+@group(0) @binding(1) var<storage, read> boxes: array<BoxVariogram>;
+@group(0) @binding(2) var<storage, read> points: array<vec4<f32>>;
+@group(0) @binding(3) var<storage, read> targets: array<Target>;
+@group(0) @binding(4) var<storage, read> neighbours: array<u32>;
 @group(0) @binding(5) var<storage, read_write> out: array<Estimate>;
 
 // 1 − exp(−x) without cancellation for small x.

@@ -2,35 +2,22 @@
 // box's element of step P.step. CPU mirror: src/segment/morphology.rs (morph_runs, morph_free).
 // `runs`: one thread per row; `apply`: one thread per pixel. Pixels outside the crop never block.
 
-struct Pass { n_pixels: u32, n_tiles: u32, step: u32, mode: u32, n_steps: u32, value: u32, n_boxes: u32, keep_all: u32 }
-struct BoxInfo {
-    offset: u32, width: u32, height: u32, tile_start: u32,
-    row_start: u32, row_tile_start: u32, hull_offset: u32, t: u32,
-    hx0: u32, hy0: u32, hx1: u32, hy1: u32,
-    pad0: u32, pad1: u32, pad2: u32, pad3: u32,
-}
-
-@group(0) @binding(0) var<uniform> P: Pass;
-@group(0) @binding(1) var<storage, read_write> boxes: array<BoxInfo>;
-@group(0) @binding(2) var<storage, read_write> tile_box: array<u32>;     // pixel tiles (apply) or row tiles (runs)
-@group(0) @binding(3) var<storage, read_write> src: array<u32>;
+// #prelude pass tiles
+@group(0) @binding(3) var<storage, read> src: array<u32>;
 @group(0) @binding(4) var<storage, read_write> dst: array<u32>;
 @group(0) @binding(5) var<storage, read_write> runs: array<u32>;
-@group(0) @binding(6) var<storage, read_write> elems: array<vec2<i32>>;   // per element row: [j1, j2)
-@group(0) @binding(7) var<storage, read_write> elem_index: array<vec4<u32>>; // per (box, step): first row, height, width
+@group(0) @binding(6) var<storage, read> elems: array<vec2<i32>>;   // per element row: [j1, j2)
+@group(0) @binding(7) var<storage, read> elem_index: array<vec4<u32>>; // per (box, step): first row, height, width
 
 @compute @workgroup_size(64)
 fn runs_pass(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
              @builtin(local_invocation_index) li: u32) {
-    let tile = wid.x + wid.y * nwg.x;
-    if (tile >= P.n_tiles) {
+    let rw = row(wid, nwg, li);
+    if (!rw.valid) {
         return;
     }
-    let b = boxes[tile_box[tile]];
-    let y = (tile - b.row_tile_start) * 64u + li;
-    if (y >= b.height) {
-        return;
-    }
+    let b = boxes[rw.bi];
+    let y = rw.y;
     let blocker = select(0u, 255u, P.mode == 1u);
     let row = b.offset + y * b.width;
     var run = 0u;
@@ -47,16 +34,13 @@ fn runs_pass(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg
 @compute @workgroup_size(256)
 fn apply(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
          @builtin(local_invocation_index) li: u32) {
-    let tile = wid.x + wid.y * nwg.x;
-    if (tile >= P.n_tiles) {
+    let p = pixel(wid, nwg, li);
+    if (!p.valid) {
         return;
     }
-    let bi = tile_box[tile];
+    let bi = p.bi;
     let b = boxes[bi];
-    let local = (tile - b.tile_start) * 256u + li;
-    if (local >= b.width * b.height) {
-        return;
-    }
+    let local = p.local;
     let x = i32(local % b.width);
     let y = i32(local / b.width);
     let w = i32(b.width);

@@ -2,14 +2,26 @@
 //!
 //! The instance honours `WGPU_BACKEND` (e.g. `vulkan`) and the adapter `WGPU_ADAPTER_NAME` (a
 //! case-insensitive substring of the adapter's name, e.g. `llvmpipe`). Validation and out-of-memory
-//! errors are caught with error scopes and come back as [`Error::Gpu`]; a lost device comes back as
-//! [`Error::DeviceLost`] on the next call.
+//! errors are caught with error scopes and come back as [`Error::Gpu`]. When the shared context's
+//! device is lost, the call that finds it lost opens a new one ([`GpuContext::shared`]); a call
+//! already under way when the device goes comes back as [`Error::DeviceLost`].
+//!
+//! An application that owns a wgpu device (a robot's renderer, say) hands it over with
+//! [`GpuContext::from_device`] and [`GpuContext::install`]; every `Backend::Gpu` / `Backend::Auto`
+//! stage then runs on it.
 
+#[cfg(test)]
+pub(crate) mod reflect;
 pub mod shaders;
 
 use crate::error::{Error, Result};
 use std::collections::HashMap;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, OnceLock};
+
+/// The process-wide context and, once opening one has failed (no adapter), why.
+static SHARED: Mutex<Option<&'static GpuContext>> = Mutex::new(None);
+static OPEN_FAILED: OnceLock<String> = OnceLock::new();
 
 /// A wgpu device and queue with a pipeline cache and a pool of reusable buffers.
 pub struct GpuContext {
@@ -24,6 +36,32 @@ pub struct GpuContext {
     pipelines: Mutex<HashMap<String, Arc<Kernel>>>,
     buffers: Mutex<HashMap<String, wgpu::Buffer>>,
     busy: Mutex<()>,
+    submissions: AtomicU64,
+    upload_bytes: AtomicU64,
+    download_bytes: AtomicU64,
+}
+
+/// What a context has moved since it was opened: read [`GpuContext::counters`] before and after a
+/// call and take [`GpuCounters::since`].
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct GpuCounters {
+    /// Queue submissions.
+    pub submissions: u64,
+    /// Bytes written to device buffers with `Queue::write_buffer` (uniforms included).
+    pub upload_bytes: u64,
+    /// Bytes read back from the device.
+    pub download_bytes: u64,
+}
+
+impl GpuCounters {
+    /// The counts from `earlier` to `self`.
+    pub fn since(&self, earlier: &GpuCounters) -> GpuCounters {
+        GpuCounters {
+            submissions: self.submissions - earlier.submissions,
+            upload_bytes: self.upload_bytes - earlier.upload_bytes,
+            download_bytes: self.download_bytes - earlier.download_bytes,
+        }
+    }
 }
 
 /// Environment variable that turns "no adapter" from a SKIP into a test failure (CI sets it).
@@ -81,6 +119,57 @@ impl GpuContext {
             })
             .await
             .map_err(|e| Error::Gpu(format!("request_device on {}: {e}", info.name)))?;
+        Ok(Self::wrap(device, queue, info, limits))
+    }
+
+    /// Runs the chain on the application's own device and queue (the robot case: one device for
+    /// rendering, inference and this library). The adapter's name comes from the device. The context
+    /// sets the device's lost callback and its uncaptured-error handler (it reports both as
+    /// [`Error`]s); an application that needs its own handlers must not hand its device over.
+    /// Install it with [`GpuContext::install`] to have the pipeline's stages use it.
+    ///
+    /// ```
+    /// use citrus_loc::gpu::GpuContext;
+    /// use citrus_loc::segment::{BoxItem, PixelBox, SegmentParams, Segmenter};
+    /// use citrus_loc::Backend;
+    /// # fn main() -> Result<(), Box<dyn std::error::Error>> {
+    /// // The application's own device.
+    /// let desc = wgpu::InstanceDescriptor {
+    ///     backends: wgpu::Backends::PRIMARY,
+    ///     ..wgpu::InstanceDescriptor::new_without_display_handle()
+    /// };
+    /// let instance = wgpu::Instance::new(desc);
+    /// let Ok(adapter) = pollster::block_on(instance.request_adapter(&wgpu::RequestAdapterOptions::default()))
+    /// else {
+    ///     println!("SKIP: no wgpu adapter here");
+    ///     return Ok(());
+    /// };
+    /// let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor::default()))?;
+    /// let ctx = GpuContext::install(GpuContext::from_device(device, queue));
+    /// assert_eq!(ctx.adapter_info().name, adapter.get_info().name);
+    ///
+    /// // Backend::Gpu now runs on it, with the CPU path's integer results.
+    /// let frame = image::RgbImage::from_fn(64, 48, |x, y| {
+    ///     let (dx, dy) = (x as i32 - 30, y as i32 - 22);
+    ///     if dx * dx + dy * dy <= 144 { image::Rgb([240, 130, 20]) } else { image::Rgb([40, 120, 40]) }
+    /// });
+    /// let boxes = [BoxItem { frame: 0, bbox: PixelBox { x: 16.0, y: 8.0, w: 28.0, h: 28.0 } }];
+    /// let gpu = Segmenter::new(Backend::Gpu)?;
+    /// assert_eq!(gpu.backend().adapter, ctx.adapter_name());
+    /// let on_gpu = gpu.run(&[&frame], &boxes, &SegmentParams::default())?;
+    /// let on_cpu = Segmenter::new(Backend::Cpu)?.run(&[&frame], &boxes, &SegmentParams::default())?;
+    /// assert_eq!(on_gpu.boxes[0].region_area, on_cpu.boxes[0].region_area);
+    /// println!("{}: I_O {} px", ctx.adapter_name(), on_gpu.boxes[0].region_area);
+    /// # Ok(())
+    /// # }
+    /// ```
+    pub fn from_device(device: wgpu::Device, queue: wgpu::Queue) -> Self {
+        let info = device.adapter_info();
+        let limits = device.limits();
+        Self::wrap(device, queue, info, limits)
+    }
+
+    fn wrap(device: wgpu::Device, queue: wgpu::Queue, info: wgpu::AdapterInfo, limits: wgpu::Limits) -> Self {
         let lost = Arc::new(Mutex::new(None));
         let lost2 = lost.clone();
         device.set_device_lost_callback(move |reason, msg| {
@@ -96,7 +185,7 @@ impl GpuContext {
             }
         }));
         log::info!("GPU adapter: {} ({:?}, {})", info.name, info.backend, info.driver);
-        Ok(GpuContext {
+        GpuContext {
             device,
             queue,
             info,
@@ -106,16 +195,68 @@ impl GpuContext {
             pipelines: Mutex::new(HashMap::new()),
             buffers: Mutex::new(HashMap::new()),
             busy: Mutex::new(()),
-        })
+            submissions: AtomicU64::new(0),
+            upload_bytes: AtomicU64::new(0),
+            download_bytes: AtomicU64::new(0),
+        }
     }
 
-    /// A process-wide shared context, opened on first use (the robot-loop case: one device, reused).
+    /// The process-wide context (the robot-loop case: one device, reused), opened on first use as
+    /// [`GpuContext::new`] opens one, unless one was [installed](GpuContext::install). When its
+    /// device has been lost, a new one is opened the same way. A first open that finds no adapter
+    /// is remembered: later calls give the same error without searching again.
     pub fn shared() -> Result<&'static GpuContext> {
-        static CTX: OnceLock<std::result::Result<GpuContext, String>> = OnceLock::new();
-        match CTX.get_or_init(|| GpuContext::new().map_err(|e| e.to_string())) {
-            Ok(c) => Ok(c),
-            Err(e) => Err(Error::NoAdapter(e.clone())),
+        let mut slot = SHARED.lock().unwrap_or_else(|p| p.into_inner());
+        match *slot {
+            Some(c) => match c.check_alive() {
+                Ok(()) => return Ok(c),
+                Err(e) => log::warn!("GPU context on {}: {e}; opening the adapter again", c.adapter_name()),
+            },
+            None => {
+                if let Some(e) = OPEN_FAILED.get() {
+                    return Err(Error::NoAdapter(e.clone()));
+                }
+            }
         }
+        match GpuContext::new() {
+            Ok(c) => Ok(Self::put(&mut slot, c)),
+            Err(e) => {
+                if slot.is_none() {
+                    let _ = OPEN_FAILED.set(e.to_string());
+                }
+                Err(e)
+            }
+        }
+    }
+
+    /// Makes `ctx` the process-wide context that every GPU stage runs on from now on (see
+    /// [`GpuContext::from_device`]), in place of any earlier one; returns it.
+    ///
+    /// Contexts handed out live as long as the process: a replaced or lost one is kept (not
+    /// dropped), since calls under way may still hold it.
+    pub fn install(ctx: GpuContext) -> &'static GpuContext {
+        let mut slot = SHARED.lock().unwrap_or_else(|p| p.into_inner());
+        Self::put(&mut slot, ctx)
+    }
+
+    fn put(slot: &mut Option<&'static GpuContext>, ctx: GpuContext) -> &'static GpuContext {
+        let c: &'static GpuContext = Box::leak(Box::new(ctx));
+        *slot = Some(c);
+        c
+    }
+
+    /// This context while its device lives, else the shared one (opened again if need be).
+    pub(crate) fn current(&'static self) -> Result<&'static GpuContext> {
+        match self.check_alive() {
+            Ok(()) => Ok(self),
+            Err(_) => GpuContext::shared(),
+        }
+    }
+
+    /// Whether the device has been lost (its lost callback ran); such a context only gives
+    /// [`Error::DeviceLost`].
+    pub fn is_lost(&self) -> bool {
+        self.check_alive().is_err()
     }
 
     /// Exclusive use of the context's pooled buffers for one batch: hold the guard while a batch's
@@ -188,6 +329,7 @@ impl GpuContext {
                     ty: wgpu::BindingType::Buffer {
                         ty: match k {
                             BindKind::Uniform => wgpu::BufferBindingType::Uniform,
+                            BindKind::ReadOnly => wgpu::BufferBindingType::Storage { read_only: true },
                             BindKind::Storage => wgpu::BufferBindingType::Storage { read_only: false },
                         },
                         has_dynamic_offset: false,
@@ -243,17 +385,33 @@ impl GpuContext {
         Ok(buf)
     }
 
+    /// `Queue::write_buffer`, counted in [`GpuContext::counters`].
+    pub(crate) fn write(&self, buf: &wgpu::Buffer, offset: u64, data: &[u8]) {
+        self.queue.write_buffer(buf, offset, data);
+        self.upload_bytes.fetch_add(data.len() as u64, Ordering::Relaxed);
+    }
+
+    /// Submissions and bytes moved so far by this library's calls on this context (an
+    /// application's own use of an installed device is not counted).
+    pub fn counters(&self) -> GpuCounters {
+        GpuCounters {
+            submissions: self.submissions.load(Ordering::Relaxed),
+            upload_bytes: self.upload_bytes.load(Ordering::Relaxed),
+            download_bytes: self.download_bytes.load(Ordering::Relaxed),
+        }
+    }
+
     /// A storage buffer (`STORAGE | COPY_SRC | COPY_DST`) from the pool, filled with `data`.
     pub(crate) fn storage_with<T: bytemuck::Pod>(&self, key: &str, data: &[T]) -> Result<wgpu::Buffer> {
         let bytes: &[u8] = bytemuck::cast_slice(data);
         let buf = self.storage(key, bytes.len() as u64)?;
         if !bytes.is_empty() {
             let n = bytes.len() & !3;
-            self.queue.write_buffer(&buf, 0, &bytes[..n]);
+            self.write(&buf, 0, &bytes[..n]);
             if n < bytes.len() {
                 let mut tail = [0u8; 4];
                 tail[..bytes.len() - n].copy_from_slice(&bytes[n..]);
-                self.queue.write_buffer(&buf, n as u64, &tail);
+                self.write(&buf, n as u64, &tail);
             }
         }
         Ok(buf)
@@ -335,6 +493,7 @@ impl GpuContext {
             staging.push((st, size));
         }
         self.scoped(|| self.queue.submit(Some(enc.finish())))?;
+        self.submissions.fetch_add(1, Ordering::Relaxed);
         let mut out = Vec::new();
         for ((st, size), (_, want)) in staging.iter().zip(reads) {
             let (tx, rx) = std::sync::mpsc::channel();
@@ -348,6 +507,7 @@ impl GpuContext {
             {
                 let view = st.get_mapped_range(..*size).map_err(|e| Error::Gpu(format!("get_mapped_range: {e}")))?;
                 out.push(view[..*want as usize].to_vec());
+                self.download_bytes.fetch_add(*size, Ordering::Relaxed);
             }
             st.unmap();
         }
@@ -361,12 +521,14 @@ impl GpuContext {
     }
 }
 
-/// The kind of one `@group(0)` binding of a kernel. Storage buffers are declared `read_write` in the
-/// shaders, so that one layout kind fits every use.
+/// The kind of one `@group(0)` binding of a kernel, as the shader declares it (each shader's table
+/// is checked against naga's reflection of the shader by the `layout` tests).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(crate) enum BindKind {
     /// `var<uniform>`.
     Uniform,
+    /// `var<storage, read>`: the module only reads it.
+    ReadOnly,
     /// `var<storage, read_write>`.
     Storage,
 }

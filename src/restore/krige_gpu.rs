@@ -9,6 +9,17 @@ use crate::error::{Error, Result};
 use crate::gpu::{BindKind, GpuContext};
 use bytemuck::{Pod, Zeroable};
 
+/// The `@group(0)` layout of `shaders/krige.wgsl`: params, then boxes, points, targets and
+/// neighbours (read only), then the estimates.
+pub(crate) const LAYOUT: &[BindKind] = &[
+    BindKind::Uniform,
+    BindKind::ReadOnly,
+    BindKind::ReadOnly,
+    BindKind::ReadOnly,
+    BindKind::ReadOnly,
+    BindKind::Storage,
+];
+
 /// Largest k the GPU kernel supports.
 pub const GPU_MAX_K: usize = 32;
 
@@ -211,62 +222,123 @@ fn solve_on_gpu(
     targets: &[Target],
     nbrs: &[u32],
 ) -> Result<Vec<Estimate>> {
+    solve_split(ctx, k, vgs, points, targets, nbrs, ctx.max_binding_bytes())
+}
+
+/// [`solve_on_gpu`] with every binding at most `max_bytes`: the targets go in chunks that fit
+/// (one dispatch and one read-back each); the boxes and points must fit whole.
+/// The first `bytes` of `buf` (a pooled buffer can be larger than the binding limit).
+fn sized(buf: &wgpu::Buffer, bytes: usize) -> wgpu::BindingResource<'_> {
+    wgpu::BindingResource::Buffer(wgpu::BufferBinding {
+        buffer: buf,
+        offset: 0,
+        size: wgpu::BufferSize::new(bytes as u64),
+    })
+}
+
+fn solve_split(
+    ctx: &GpuContext,
+    k: usize,
+    vgs: &[BoxVariogram],
+    points: &[[f32; 4]],
+    targets: &[Target],
+    nbrs: &[u32],
+    max_bytes: u64,
+) -> Result<Vec<Estimate>> {
     let n = targets.len();
     if n == 0 {
         return Ok(Vec::new());
     }
-    let bytes_nbr = (nbrs.len() * 4) as u64;
-    if bytes_nbr > ctx.max_binding_bytes() || (points.len() * 16) as u64 > ctx.max_binding_bytes() {
+    let point_bytes = std::mem::size_of_val(points) as u64;
+    if point_bytes > max_bytes || std::mem::size_of_val(vgs) as u64 > max_bytes {
         return Err(Error::Gpu(format!(
-            "batch too large for one binding: {n} targets x {k} neighbours, {} points",
+            "kriging batch too large for the device: {} points ({point_bytes} bytes) over the {max_bytes}-byte \
+             storage binding limit; restore fewer boxes at once",
             points.len()
         )));
     }
+    // Per target: k neighbour indices, its Target and its Estimate (16 bytes each).
+    let per_target = (k * 4).max(std::mem::size_of::<Target>()).max(std::mem::size_of::<Estimate>()) as u64;
+    let chunk = ((max_bytes / per_target) as usize).clamp(1, n);
     let _guard = ctx.exclusive();
-    let kernel = ctx.kernel(
-        "krige",
-        "krige",
-        &[
-            BindKind::Uniform,
-            BindKind::Storage,
-            BindKind::Storage,
-            BindKind::Storage,
-            BindKind::Storage,
-            BindKind::Storage,
-        ],
-        &[],
-    )?;
-    let params = Params { n_targets: n as u32, k: k as u32, _pad: [0; 2] };
-    let ubuf = ctx.buffer("krige.params", 16, wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST)?;
-    ctx.queue.write_buffer(&ubuf, 0, bytemuck::bytes_of(&params));
+    let kernel = ctx.kernel("krige", "krige", LAYOUT, &[])?;
     let bbox = ctx.storage_with("krige.boxes", vgs)?;
     // A batch whose boxes have no data at all still needs a non-empty points buffer.
     let pts_fallback = [[0.0f32; 4]];
     let bpts = ctx.storage_with("krige.points", if points.is_empty() { &pts_fallback[..] } else { points })?;
-    let btg = ctx.storage_with("krige.targets", targets)?;
-    let bnb = ctx.storage_with("krige.neighbours", nbrs)?;
-    let out_bytes = (n * std::mem::size_of::<Estimate>()) as u64;
-    let bout = ctx.storage("krige.out", out_bytes)?;
-    let bind = ctx.scoped(|| {
-        ctx.bind(
-            &kernel,
-            &[
-                ubuf.as_entire_binding(),
-                bbox.as_entire_binding(),
-                bpts.as_entire_binding(),
-                btg.as_entire_binding(),
-                bnb.as_entire_binding(),
-                bout.as_entire_binding(),
-            ],
-        )
-    })?;
-    let mut enc = ctx.encoder();
-    ctx.dispatch(&mut enc, &kernel, &bind, (n as u32).div_ceil(64));
-    let read = ctx.submit_and_read(enc, &[(&bout, out_bytes)])?;
-    let raw = read.into_iter().next().ok_or_else(|| Error::Gpu("no read-back".into()))?;
-    Ok(bytemuck::pod_collect_to_vec(&raw))
+    let mut out = Vec::with_capacity(n);
+    for (ci, tg) in targets.chunks(chunk).enumerate() {
+        let t0 = ci * chunk;
+        let params = Params { n_targets: tg.len() as u32, k: k as u32, _pad: [0; 2] };
+        let ubuf = ctx.buffer("krige.params", 16, wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST)?;
+        ctx.write(&ubuf, 0, bytemuck::bytes_of(&params));
+        let btg = ctx.storage_with("krige.targets", tg)?;
+        let bnb = ctx.storage_with("krige.neighbours", &nbrs[t0 * k..(t0 + tg.len()) * k])?;
+        let out_bytes = std::mem::size_of_val(tg) as u64;
+        let bout = ctx.storage("krige.out", out_bytes)?;
+        let bind = ctx.scoped(|| {
+            ctx.bind(
+                &kernel,
+                &[
+                    ubuf.as_entire_binding(),
+                    sized(&bbox, std::mem::size_of_val(vgs)),
+                    sized(&bpts, point_bytes.max(16) as usize),
+                    sized(&btg, std::mem::size_of_val(tg)),
+                    sized(&bnb, tg.len() * k * 4),
+                    sized(&bout, out_bytes as usize),
+                ],
+            )
+        })?;
+        let mut enc = ctx.encoder();
+        ctx.dispatch(&mut enc, &kernel, &bind, (tg.len() as u32).div_ceil(64));
+        let read = ctx.submit_and_read(enc, &[(&bout, out_bytes)])?;
+        let raw = read.into_iter().next().ok_or_else(|| Error::Gpu("no read-back".into()))?;
+        out.extend(bytemuck::pod_collect_to_vec::<u8, Estimate>(&raw));
+    }
+    Ok(out)
 }
 
 #[cfg(test)]
 #[path = "krige_gpu_tests.rs"]
 mod tests;
+
+#[cfg(test)]
+mod layout_tests {
+    use super::{BoxVariogram, Estimate, LAYOUT, Params, Target};
+    use crate::gpu::reflect::{assert_layout, assert_struct, assert_written, offsets};
+    use std::mem::{offset_of, size_of};
+
+    /// The structs shared with `shaders/krige.wgsl` and its bind-group layout match the shader.
+    #[test]
+    fn shared_structs_and_layout_match_the_shader() {
+        assert_layout("krige", LAYOUT);
+        assert_written("krige");
+        let pad = offset_of!(Params, _pad);
+        assert_struct(
+            "krige",
+            "Params",
+            size_of::<Params>(),
+            &[
+                ("n_targets", offset_of!(Params, n_targets)),
+                ("k", offset_of!(Params, k)),
+                ("_pad0", pad),
+                ("_pad1", pad + 4),
+            ],
+        );
+        let pad = offset_of!(BoxVariogram, _pad);
+        assert_struct(
+            "krige",
+            "BoxVariogram",
+            size_of::<BoxVariogram>(),
+            &[
+                ("model", offset_of!(BoxVariogram, model)),
+                ("_pad0", pad),
+                ("_pad1", pad + 4),
+                ("_pad2", pad + 8),
+                ("p", offset_of!(BoxVariogram, p)),
+            ],
+        );
+        assert_struct("krige", "Target", size_of::<Target>(), &offsets!(Target; x, y, box_id, n));
+        assert_struct("krige", "Estimate", size_of::<Estimate>(), &offsets!(Estimate; value, variance, flags, n));
+    }
+}

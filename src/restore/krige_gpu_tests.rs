@@ -135,3 +135,29 @@ fn gpu_matches_cpu_when_systems_are_regularised() {
     let (targets, checks) = compare("gpu_matches_cpu_when_systems_are_regularised", &opts, 4, 5);
     assert!(checks > 0 || targets == 0, "an ill-conditioned model must be handed back");
 }
+
+/// A batch over the binding limit is kriged in chunks of targets with the same results as in one
+/// dispatch (the limit forced down to the points' size, which needs several chunks at k = 32).
+#[test]
+fn gpu_splits_targets_over_the_binding_limit() {
+    let Some(ctx) = crate::gpu::test_context("gpu_splits_targets_over_the_binding_limit") else {
+        return;
+    };
+    let mut rng = SplitMix64(7);
+    let fruits: Vec<Fruit> = (0..3).map(|_| fruit(&mut rng)).collect();
+    let boxes: Vec<BoxDepth> = fruits
+        .iter()
+        .map(|f| BoxDepth { width: f.w, height: f.h, depth_mm: &f.depth, observed: &f.observed, region: &f.region })
+        .collect();
+    let opts = RestoreOptions { k: 32, ..Default::default() };
+    let super::GpuBatch { k, vgs, points, targets, nbrs, .. } = super::gpu_inputs(&boxes, &opts).expect("inputs");
+    let max = (points.len() * 16).max(4096) as u64;
+    assert!(targets.len() * k * 4 > 2 * max as usize, "the batch must need several chunks");
+    let whole = super::solve_split(ctx, k, &vgs, &points, &targets, &nbrs, u64::MAX).expect("one dispatch");
+    let split = super::solve_split(ctx, k, &vgs, &points, &targets, &nbrs, max).expect("chunks");
+    assert_eq!(whole.len(), targets.len());
+    let key = |e: &super::Estimate| (e.value.to_bits(), e.variance.to_bits(), e.flags, e.n);
+    assert!(whole.iter().map(key).eq(split.iter().map(key)), "chunked results differ");
+    let err = super::solve_split(ctx, k, &vgs, &points, &targets, &nbrs, 64).err().expect("points over the limit");
+    assert!(err.to_string().contains("points"), "{err}");
+}

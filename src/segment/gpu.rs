@@ -164,7 +164,7 @@ fn encode(ctx: &GpuContext, key: &str, list: &[Dispatch]) -> Result<wgpu::Comman
         uniforms[o..o + std::mem::size_of::<Pass>()].copy_from_slice(bytemuck::bytes_of(&d.pass));
     }
     let ubuf = ctx.buffer(key, uniforms.len() as u64, wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST)?;
-    ctx.queue.write_buffer(&ubuf, 0, &uniforms);
+    ctx.write(&ubuf, 0, &uniforms);
     let mut enc = ctx.encoder();
     ctx.scoped(|| {
         for (k, d) in list.iter().enumerate() {
@@ -184,12 +184,32 @@ fn encode(ctx: &GpuContext, key: &str, list: &[Dispatch]) -> Result<wgpu::Comman
     Ok(enc)
 }
 
-fn kernel(ctx: &GpuContext, shader: &str, entry: &str, n_storage: usize) -> Result<Arc<Kernel>> {
-    let mut layout = vec![BindKind::Uniform];
-    layout.extend(std::iter::repeat_n(BindKind::Storage, n_storage));
-    ctx.kernel(shader, entry, &layout, &[])
+use BindKind::{ReadOnly as R, Storage as W, Uniform as U};
+
+/// The `@group(0)` layout of each segmentation shader, as the shader declares its bindings (every
+/// entry point of a shader shares it); checked against the shaders by the layout test.
+pub(crate) const LAYOUTS: &[(&str, &[BindKind])] = &[
+    ("crcb", &[U, R, W]),
+    ("histogram", &[U, R, R, R, W]),
+    ("threshold", &[U, R, R, R, W]),
+    ("morphology", &[U, R, R, R, W, W, R, R]),
+    ("components", &[U, R, R, R, W]),
+    ("hole_fill", &[U, R, R, R, W, R, W]),
+    ("region", &[U, R, R, R, W, R, W, W]),
+    ("convex_hull", &[U, R, R, R, W, W, W, W]),
+];
+
+fn kernel(ctx: &GpuContext, shader: &str, entry: &str) -> Result<Arc<Kernel>> {
+    let layout = LAYOUTS
+        .iter()
+        .find(|(s, _)| *s == shader)
+        .map(|(_, l)| *l)
+        .ok_or_else(|| Error::Gpu(format!("no bind-group layout for shader {shader}")))?;
+    ctx.kernel(shader, entry, layout, &[])
 }
 
+/// One chunk of the batch (it fits the device's limits): pack and upload, submission 1 (Cr-Cb map
+/// and histograms), Otsu on the host, submission 2 (the mask chain), read back and unpack.
 fn segment_chunk(
     ctx: &GpuContext,
     frames: &[&RgbImage],
@@ -200,14 +220,25 @@ fn segment_chunk(
         return Ok(Vec::new());
     }
     let mut l = layout(plan, params)?;
-    let n_px = l.n_pixels as u64;
-    let nb = plan.len() as u32;
-    let n_steps = params.morphology.len().max(1) as u32;
-    let n_tiles = l.tile_box.len() as u32;
-    let n_row_tiles = l.row_tile_box.len() as u32;
+    let input = Input::upload(ctx, &l, &pack_crops(frames, plan, l.n_pixels as usize), params)?;
+    let ts = thresholds(ctx, &input, &mut l)?;
+    let mut chain = Chain::new(ctx, &l, input)?;
+    chain.threshold()?;
+    chain.morphology(params)?;
+    if params.fill_holes {
+        chain.fill_holes()?;
+    }
+    if !params.keep_all {
+        chain.main_region()?;
+    }
+    chain.hull()?;
+    let reads = chain.run()?;
+    unpack(plan, &l, &ts, &reads)
+}
 
-    // Pack the crops' pixels.
-    let mut rgb = Vec::with_capacity(n_px as usize);
+/// The crops' pixels, box after box, row after row, as `r | g << 8 | b << 16`.
+fn pack_crops(frames: &[&RgbImage], plan: &[PlannedBox], n_px: usize) -> Vec<u32> {
+    let mut rgb = Vec::with_capacity(n_px);
     for p in plan {
         let f = frames[p.frame];
         let raw = f.as_raw();
@@ -218,47 +249,67 @@ fn segment_chunk(
             rgb.extend(row.chunks_exact(3).map(|c| c[0] as u32 | (c[1] as u32) << 8 | (c[2] as u32) << 16));
         }
     }
+    rgb
+}
 
-    let px_bytes = n_px * 4;
-    let b_rgb = ctx.storage_with("seg.rgb", &rgb)?;
+/// What submission 1 needs on the device, and the uniform every dispatch starts from.
+struct Input {
+    base: Pass,
+    px_bytes: u64,
+    rgb: wgpu::Buffer,
+    tiles: wgpu::Buffer,
+    row_tiles: wgpu::Buffer,
+    /// M, then (after the hull) M | I_O << 8 | I_C << 9.
+    m: wgpu::Buffer,
+}
+
+impl Input {
+    fn upload(ctx: &GpuContext, l: &Layout, rgb: &[u32], params: &SegmentParams) -> Result<Self> {
+        Ok(Input {
+            base: Pass {
+                n_pixels: l.n_pixels,
+                n_tiles: l.tile_box.len() as u32,
+                n_steps: params.morphology.len().max(1) as u32,
+                n_boxes: l.infos.len() as u32,
+                keep_all: params.keep_all as u32,
+                ..Default::default()
+            },
+            px_bytes: l.n_pixels as u64 * 4,
+            rgb: ctx.storage_with("seg.rgb", rgb)?,
+            tiles: ctx.storage_with("seg.tile_box", &l.tile_box)?,
+            row_tiles: ctx.storage_with("seg.row_tile_box", &l.row_tile_box)?,
+            m: ctx.storage("seg.m", l.n_pixels as u64 * 4)?,
+        })
+    }
+}
+
+/// Submission 1: the Cr-Cb map M and each box's histogram of it; then each box's Otsu threshold
+/// on the host, stored in `l.infos[..].t` (the mask chain reads it there).
+fn thresholds(ctx: &GpuContext, input: &Input, l: &mut Layout) -> Result<Vec<u8>> {
+    let nb = l.infos.len();
+    let hist_bytes = nb as u64 * 256 * 4;
     let b_boxes = ctx.storage_with("seg.boxes", &l.infos)?;
-    let b_tiles = ctx.storage_with("seg.tile_box", &l.tile_box)?;
-    let b_rtiles = ctx.storage_with("seg.row_tile_box", &l.row_tile_box)?;
-    let b_m = ctx.storage("seg.m", px_bytes)?;
-    let b_hist = ctx.storage("seg.hist", nb as u64 * 256 * 4)?;
-    let base = Pass {
-        n_pixels: l.n_pixels,
-        n_tiles,
-        n_steps,
-        n_boxes: nb,
-        keep_all: params.keep_all as u32,
-        ..Default::default()
-    };
-    let pixel_groups = n_tiles;
-
-    // Submission 1: Cr-Cb map and histograms.
-    let k_crcb = kernel(ctx, "crcb", "crcb", 2)?;
-    let k_hist = kernel(ctx, "histogram", "histogram", 4)?;
+    let b_hist = ctx.storage("seg.hist", hist_bytes)?;
     let list = vec![
         Dispatch {
-            kernel: k_crcb,
-            buffers: vec![b_rgb.clone(), b_m.clone()],
-            pass: base,
+            kernel: kernel(ctx, "crcb", "crcb")?,
+            buffers: vec![input.rgb.clone(), input.m.clone()],
+            pass: input.base,
             groups: l.n_pixels.div_ceil(256),
             clear_before: vec![],
         },
         Dispatch {
-            kernel: k_hist,
-            buffers: vec![b_boxes.clone(), b_tiles.clone(), b_m.clone(), b_hist.clone()],
-            pass: base,
-            groups: pixel_groups,
-            clear_before: vec![(b_hist.clone(), nb as u64 * 256 * 4)],
+            kernel: kernel(ctx, "histogram", "histogram")?,
+            buffers: vec![b_boxes, input.tiles.clone(), input.m.clone(), b_hist.clone()],
+            pass: input.base,
+            groups: input.base.n_tiles,
+            clear_before: vec![(b_hist.clone(), hist_bytes)],
         },
     ];
     let enc = encode(ctx, "seg.uniform1", &list)?;
-    let hist_bytes = ctx.submit_and_read(enc, &[(&b_hist, nb as u64 * 256 * 4)])?.remove(0);
-    let hists: &[u32] = bytemuck::cast_slice(&hist_bytes);
-    let mut ts = Vec::with_capacity(plan.len());
+    let read = ctx.submit_and_read(enc, &[(&b_hist, hist_bytes)])?.remove(0);
+    let hists: &[u32] = bytemuck::cast_slice(&read);
+    let mut ts = Vec::with_capacity(nb);
     for (bi, info) in l.infos.iter_mut().enumerate() {
         let mut h = [0u32; 256];
         h.copy_from_slice(&hists[bi * 256..bi * 256 + 256]);
@@ -266,184 +317,182 @@ fn segment_chunk(
         info.t = t as u32;
         ts.push(t);
     }
-    let b_boxes = ctx.storage_with("seg.boxes", &l.infos)?;
+    Ok(ts)
+}
 
-    // Submission 2: threshold, morphology, hole fill, main region, hull.
-    let b_a = ctx.storage("seg.mask_a", px_bytes)?;
-    let b_b = ctx.storage("seg.mask_b", px_bytes)?;
-    let b_runs = ctx.storage("seg.runs", px_bytes)?;
-    let b_parent = ctx.storage("seg.parent", px_bytes)?;
-    let b_flag = ctx.storage("seg.flag", px_bytes)?;
-    let b_best = ctx.storage("seg.best", nb as u64 * 8)?;
-    let b_elems = ctx.storage_with("seg.elems", &l.elems)?;
-    let b_eidx = ctx.storage_with("seg.elem_index", &l.elem_index)?;
-    let b_ext = ctx.storage("seg.extremes", l.n_rows as u64 * 8)?;
-    let b_hull = ctx.storage("seg.hull", l.hull_slots as u64 * 8)?;
-    let b_hcount = ctx.storage("seg.hull_count", nb as u64 * 4)?;
-    let best_init: Vec<u32> = (0..nb).flat_map(|_| [0u32, u32::MAX]).collect();
-    ctx.queue.write_buffer(&b_best, 0, bytemuck::cast_slice(&best_init));
+/// Submission 2 being recorded: threshold, morphology, hole fill, main region and hull, each a
+/// phase that appends its dispatches. The mask moves between `cur` and `other`: each phase reads
+/// `cur` and leaves its result there.
+struct Chain<'a> {
+    ctx: &'a GpuContext,
+    l: &'a Layout,
+    input: Input,
+    boxes: wgpu::Buffer,
+    cur: wgpu::Buffer,
+    other: wgpu::Buffer,
+    /// Morphology's run lengths, then the main region's area counters.
+    runs: wgpu::Buffer,
+    /// Union-find labels.
+    parent: wgpu::Buffer,
+    hull: wgpu::Buffer,
+    hull_count: wgpu::Buffer,
+    list: Vec<Dispatch>,
+}
 
-    let k_thr = kernel(ctx, "threshold", "threshold", 4)?;
-    let k_runs = kernel(ctx, "morphology", "runs_pass", 7)?;
-    let k_apply = kernel(ctx, "morphology", "apply", 7)?;
-    let k_init = kernel(ctx, "components", "uf_init", 4)?;
-    let k_merge = kernel(ctx, "components", "uf_merge", 4)?;
-    let k_comp = kernel(ctx, "components", "uf_compress", 4)?;
-    let k_mark = kernel(ctx, "hole_fill", "mark_border", 6)?;
-    let k_fill = kernel(ctx, "hole_fill", "fill", 6)?;
-    let k_area = kernel(ctx, "region", "count_area", 7)?;
-    let k_max = kernel(ctx, "region", "box_max", 7)?;
-    let k_best = kernel(ctx, "region", "box_best", 7)?;
-    let k_sel = kernel(ctx, "region", "select_region", 7)?;
-    let k_ext = kernel(ctx, "convex_hull", "row_extremes", 7)?;
-    let k_chain = kernel(ctx, "convex_hull", "hull_chain", 7)?;
-    let k_hrows = kernel(ctx, "convex_hull", "hull_rows", 7)?;
-    let k_hmask = kernel(ctx, "convex_hull", "hull_mask", 7)?;
-
-    let mut list = Vec::new();
-    let (mut cur, mut other) = (b_a.clone(), b_b.clone());
-    list.push(Dispatch {
-        kernel: k_thr,
-        buffers: vec![b_boxes.clone(), b_tiles.clone(), b_m.clone(), cur.clone()],
-        pass: base,
-        groups: pixel_groups,
-        clear_before: vec![],
-    });
-    for (s, step) in params.morphology.iter().enumerate() {
-        for dilate in super::morphology::morph_passes(step.op, step.iterations) {
-            let pass = Pass { step: s as u32, mode: dilate as u32, ..base };
-            let bufs = |tiles: &wgpu::Buffer| {
-                vec![
-                    b_boxes.clone(),
-                    tiles.clone(),
-                    cur.clone(),
-                    other.clone(),
-                    b_runs.clone(),
-                    b_elems.clone(),
-                    b_eidx.clone(),
-                ]
-            };
-            list.push(Dispatch {
-                kernel: k_runs.clone(),
-                buffers: bufs(&b_rtiles),
-                pass: Pass { n_tiles: n_row_tiles, ..pass },
-                groups: n_row_tiles,
-                clear_before: vec![],
-            });
-            list.push(Dispatch {
-                kernel: k_apply.clone(),
-                buffers: bufs(&b_tiles),
-                pass,
-                groups: pixel_groups,
-                clear_before: vec![],
-            });
-            std::mem::swap(&mut cur, &mut other);
-        }
+impl<'a> Chain<'a> {
+    fn new(ctx: &'a GpuContext, l: &'a Layout, input: Input) -> Result<Self> {
+        let px = input.px_bytes;
+        Ok(Chain {
+            ctx,
+            l,
+            boxes: ctx.storage_with("seg.boxes", &l.infos)?,
+            cur: ctx.storage("seg.mask_a", px)?,
+            other: ctx.storage("seg.mask_b", px)?,
+            runs: ctx.storage("seg.runs", px)?,
+            parent: ctx.storage("seg.parent", px)?,
+            hull: ctx.storage("seg.hull", l.hull_slots as u64 * 8)?,
+            hull_count: ctx.storage("seg.hull_count", l.infos.len() as u64 * 4)?,
+            input,
+            list: Vec::new(),
+        })
     }
-    let uf = |list: &mut Vec<Dispatch>, src: &wgpu::Buffer, value: u32, conn: u32| {
-        let pass = Pass { value, mode: conn, ..base };
-        for k in [&k_init, &k_merge, &k_comp] {
-            list.push(Dispatch {
-                kernel: k.clone(),
-                buffers: vec![b_boxes.clone(), b_tiles.clone(), src.clone(), b_parent.clone()],
-                pass,
-                groups: pixel_groups,
-                clear_before: vec![],
-            });
-        }
-    };
-    if params.fill_holes {
-        uf(&mut list, &cur, 0, 4);
-        for k in [&k_mark, &k_fill] {
-            let first = Arc::ptr_eq(k, &k_mark);
-            list.push(Dispatch {
-                kernel: k.clone(),
-                buffers: vec![
-                    b_boxes.clone(),
-                    b_tiles.clone(),
-                    cur.clone(),
-                    other.clone(),
-                    b_parent.clone(),
-                    b_flag.clone(),
-                ],
-                pass: base,
-                groups: pixel_groups,
-                clear_before: if first { vec![(b_flag.clone(), px_bytes)] } else { vec![] },
-            });
-        }
-        std::mem::swap(&mut cur, &mut other);
-    }
-    // The area counters reuse `runs` (free after morphology), zeroed first.
-    if !params.keep_all {
-        uf(&mut list, &cur, 255, 8);
-        for k in [&k_area, &k_max, &k_best, &k_sel] {
-            let first = Arc::ptr_eq(k, &k_area);
-            list.push(Dispatch {
-                kernel: k.clone(),
-                buffers: vec![
-                    b_boxes.clone(),
-                    b_tiles.clone(),
-                    cur.clone(),
-                    other.clone(),
-                    b_parent.clone(),
-                    b_runs.clone(),
-                    b_best.clone(),
-                ],
-                pass: base,
-                groups: pixel_groups,
-                clear_before: if first { vec![(b_runs.clone(), px_bytes)] } else { vec![] },
-            });
-        }
-        std::mem::swap(&mut cur, &mut other);
-    }
-    let region_buf = cur.clone();
-    let hull_bufs = |tiles: &wgpu::Buffer| {
-        vec![
-            b_boxes.clone(),
-            tiles.clone(),
-            region_buf.clone(),
-            b_ext.clone(),
-            b_hull.clone(),
-            b_hcount.clone(),
-            b_m.clone(),
-        ]
-    };
-    list.push(Dispatch {
-        kernel: k_ext,
-        buffers: hull_bufs(&b_rtiles),
-        pass: Pass { n_tiles: n_row_tiles, ..base },
-        groups: n_row_tiles,
-        clear_before: vec![],
-    });
-    list.push(Dispatch {
-        kernel: k_chain,
-        buffers: hull_bufs(&b_tiles),
-        pass: base,
-        groups: nb.div_ceil(64),
-        clear_before: vec![],
-    });
-    list.push(Dispatch {
-        kernel: k_hrows,
-        buffers: hull_bufs(&b_rtiles),
-        pass: Pass { n_tiles: n_row_tiles, ..base },
-        groups: n_row_tiles,
-        clear_before: vec![],
-    });
-    list.push(Dispatch {
-        kernel: k_hmask,
-        buffers: hull_bufs(&b_tiles),
-        pass: base,
-        groups: pixel_groups,
-        clear_before: vec![],
-    });
 
-    let enc = encode(ctx, "seg.uniform2", &list)?;
-    let reads =
-        ctx.submit_and_read(enc, &[(&b_m, px_bytes), (&b_hull, l.hull_slots as u64 * 8), (&b_hcount, nb as u64 * 4)])?;
+    /// Appends a dispatch of `shader`'s `entry` over the pixel tiles (`rows`: the row tiles) with
+    /// `buffers` after the boxes and the tile map.
+    fn push(&mut self, shader: &str, entry: &str, rows: bool, pass: Pass, buffers: &[&wgpu::Buffer]) -> Result<()> {
+        self.push_cleared(shader, entry, rows, pass, buffers, None)
+    }
+
+    fn push_cleared(
+        &mut self,
+        shader: &str,
+        entry: &str,
+        rows: bool,
+        pass: Pass,
+        buffers: &[&wgpu::Buffer],
+        clear: Option<(&wgpu::Buffer, u64)>,
+    ) -> Result<()> {
+        let tiles = if rows { &self.input.row_tiles } else { &self.input.tiles };
+        let n_tiles = if rows { self.l.row_tile_box.len() as u32 } else { self.l.tile_box.len() as u32 };
+        let mut all = vec![self.boxes.clone(), tiles.clone()];
+        all.extend(buffers.iter().map(|b| (*b).clone()));
+        self.list.push(Dispatch {
+            kernel: kernel(self.ctx, shader, entry)?,
+            buffers: all,
+            pass: Pass { n_tiles, ..pass },
+            groups: n_tiles,
+            clear_before: clear.map(|(b, n)| vec![(b.clone(), n)]).unwrap_or_default(),
+        });
+        Ok(())
+    }
+
+    fn swap(&mut self) {
+        std::mem::swap(&mut self.cur, &mut self.other);
+    }
+
+    /// M > t per box into `cur`.
+    fn threshold(&mut self) -> Result<()> {
+        let (m, cur) = (self.input.m.clone(), self.cur.clone());
+        self.push("threshold", "threshold", false, self.input.base, &[&m, &cur])
+    }
+
+    /// Every elementary erosion or dilation of every step: run lengths per row, then the result.
+    fn morphology(&mut self, params: &SegmentParams) -> Result<()> {
+        let elems = self.ctx.storage_with("seg.elems", &self.l.elems)?;
+        let eidx = self.ctx.storage_with("seg.elem_index", &self.l.elem_index)?;
+        for (s, step) in params.morphology.iter().enumerate() {
+            for dilate in super::morphology::morph_passes(step.op, step.iterations) {
+                let pass = Pass { step: s as u32, mode: dilate as u32, ..self.input.base };
+                let (cur, other, runs) = (self.cur.clone(), self.other.clone(), self.runs.clone());
+                let bufs = [&cur, &other, &runs, &elems, &eidx];
+                self.push("morphology", "runs_pass", true, pass, &bufs)?;
+                self.push("morphology", "apply", false, pass, &bufs)?;
+                self.swap();
+            }
+        }
+        Ok(())
+    }
+
+    /// Labels the pixels of `cur` equal to `value` (`conn`-connected) into `parent`.
+    fn union_find(&mut self, value: u32, conn: u32) -> Result<()> {
+        let pass = Pass { value, mode: conn, ..self.input.base };
+        let (cur, parent) = (self.cur.clone(), self.parent.clone());
+        for entry in ["uf_init", "uf_merge", "uf_compress"] {
+            self.push("components", entry, false, pass, &[&cur, &parent])?;
+        }
+        Ok(())
+    }
+
+    /// Background components that do not touch the crop border become foreground.
+    fn fill_holes(&mut self) -> Result<()> {
+        self.union_find(0, 4)?;
+        let flag = self.ctx.storage("seg.flag", self.input.px_bytes)?;
+        let (cur, other, parent) = (self.cur.clone(), self.other.clone(), self.parent.clone());
+        let bufs = [&cur, &other, &parent, &flag];
+        let base = self.input.base;
+        self.push_cleared("hole_fill", "mark_border", false, base, &bufs, Some((&flag, self.input.px_bytes)))?;
+        self.push("hole_fill", "fill", false, base, &bufs)?;
+        self.swap();
+        Ok(())
+    }
+
+    /// The largest 8-connected component I_O. The area counters reuse `runs` (free after
+    /// morphology), zeroed first.
+    fn main_region(&mut self) -> Result<()> {
+        self.union_find(255, 8)?;
+        let nb = self.l.infos.len() as u32;
+        let best = self.ctx.storage("seg.best", nb as u64 * 8)?;
+        let best_init: Vec<u32> = (0..nb).flat_map(|_| [0u32, u32::MAX]).collect();
+        self.ctx.write(&best, 0, bytemuck::cast_slice(&best_init));
+        let (cur, other, parent, runs) = (self.cur.clone(), self.other.clone(), self.parent.clone(), self.runs.clone());
+        let bufs = [&cur, &other, &parent, &runs, &best];
+        let base = self.input.base;
+        self.push_cleared("region", "count_area", false, base, &bufs, Some((&runs, self.input.px_bytes)))?;
+        for entry in ["box_max", "box_best", "select_region"] {
+            self.push("region", entry, false, base, &bufs)?;
+        }
+        self.swap();
+        Ok(())
+    }
+
+    /// The hull of `cur` (row extremes, monotone chain per box, rows inside the hull) and the
+    /// packed output M | I_O << 8 | I_C << 9 in `m`.
+    fn hull(&mut self) -> Result<()> {
+        let ext = self.ctx.storage("seg.extremes", self.l.n_rows as u64 * 8)?;
+        let (region, hull, count, m) =
+            (self.cur.clone(), self.hull.clone(), self.hull_count.clone(), self.input.m.clone());
+        let bufs = [&region, &ext, &hull, &count, &m];
+        let base = self.input.base;
+        self.push("convex_hull", "row_extremes", true, base, &bufs)?;
+        self.push("convex_hull", "hull_chain", false, base, &bufs)?;
+        // One thread per box, not per tile.
+        if let Some(d) = self.list.last_mut() {
+            d.groups = self.l.infos.len().div_ceil(64) as u32;
+        }
+        self.push("convex_hull", "hull_rows", true, base, &bufs)?;
+        self.push("convex_hull", "hull_mask", false, base, &bufs)
+    }
+
+    /// Submits the recorded chain and reads back the packed masks, the hull vertices and counts.
+    fn run(self) -> Result<Vec<Vec<u8>>> {
+        let enc = encode(self.ctx, "seg.uniform2", &self.list)?;
+        let nb = self.l.infos.len() as u64;
+        self.ctx.submit_and_read(
+            enc,
+            &[
+                (&self.input.m, self.input.px_bytes),
+                (&self.hull, self.l.hull_slots as u64 * 8),
+                (&self.hull_count, nb * 4),
+            ],
+        )
+    }
+}
+
+/// Each box's M, I_O, I_C and hull from the read-back.
+fn unpack(plan: &[PlannedBox], l: &Layout, ts: &[u8], reads: &[Vec<u8>]) -> Result<Vec<BoxSegmentation>> {
     let packed: &[u32] = bytemuck::cast_slice(&reads[0]);
     let hull: &[[i32; 2]] = bytemuck::cast_slice(&reads[1]);
     let counts: &[u32] = bytemuck::cast_slice(&reads[2]);
-
     let mut out = Vec::with_capacity(plan.len());
     for (bi, p) in plan.iter().enumerate() {
         let info = &l.infos[bi];
@@ -472,4 +521,46 @@ fn segment_chunk(
         out.push(finish(p, ts[bi], m, region, hm, verts));
     }
     Ok(out)
+}
+
+#[cfg(test)]
+mod layout_tests {
+    use super::{BoxInfo, LAYOUTS, Pass};
+    use crate::gpu::reflect::{assert_layout, assert_struct, assert_written, offsets};
+    use std::mem::{offset_of, size_of};
+
+    /// `Pass` and `BoxInfo` as Rust lays them out match the prelude's structs in every shader that
+    /// includes it, and each shader's bindings match its layout table.
+    #[test]
+    fn shared_structs_and_layouts_match_the_shaders() {
+        let pass = offsets!(Pass; n_pixels, n_tiles, step, mode, n_steps, value, n_boxes, keep_all);
+        let pad = offset_of!(BoxInfo, pad);
+        let pads = [("pad0", pad), ("pad1", pad + 4), ("pad2", pad + 8), ("pad3", pad + 12)];
+        let head = offsets!(BoxInfo;
+            offset, width, height, tile_start, row_start, row_tile_start, hull_offset, t, hx0, hy0, hx1, hy1
+        );
+        let info = [&head[..], &pads[..]].concat();
+        for (shader, layout) in LAYOUTS {
+            assert_layout(shader, layout);
+            assert_written(shader);
+            assert_struct(shader, "Pass", size_of::<Pass>(), &pass);
+            if *shader != "crcb" {
+                assert_struct(shader, "BoxInfo", size_of::<BoxInfo>(), &info);
+            }
+        }
+        let all: Vec<&str> = crate::gpu::shaders::SHADERS.iter().map(|(n, _)| *n).filter(|n| *n != "krige").collect();
+        let covered: Vec<&str> = {
+            let mut v: Vec<&str> = LAYOUTS.iter().map(|(n, _)| *n).collect();
+            v.sort();
+            v
+        };
+        assert_eq!(covered, all, "every segmentation shader has a layout");
+    }
+
+    /// The layout test fails on a mismatch (a shader with a field the Rust struct lacks).
+    #[test]
+    #[should_panic(expected = "members and offsets of Pass")]
+    fn a_missing_field_fails_the_check() {
+        assert_struct("threshold", "Pass", size_of::<Pass>(), &[("n_pixels", 0)]);
+    }
 }

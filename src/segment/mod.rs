@@ -193,7 +193,10 @@ impl Segmenter {
         let plan = plan_batch(frames, boxes, params)?;
         #[cfg(feature = "gpu")]
         if let Some(g) = self.gpu {
-            return Ok(SegmentOutput { boxes: gpu::segment_gpu(g, frames, &plan, params)?, backend: self.backend() });
+            // A context whose device was lost gives way to the shared one, opened again.
+            let g = g.current()?;
+            let boxes = gpu::segment_gpu(g, frames, &plan, params)?;
+            return Ok(SegmentOutput { boxes, backend: BackendUsed::gpu(g.adapter_name()) });
         }
         // Boxes are independent: all cores, largest first.
         let out = crate::par::map_by_cost(

@@ -1,0 +1,44 @@
+// Prelude `tiles` (after `pass`): the boxes of a batch packed one after another, and the tile of
+// pixels (256 per workgroup) or rows (64 per workgroup) that an invocation works on.
+// Rust mirror: `BoxInfo` in src/segment/gpu.rs (checked against this by its layout test).
+
+struct BoxInfo {
+    offset: u32, width: u32, height: u32, tile_start: u32,
+    row_start: u32, row_tile_start: u32, hull_offset: u32, t: u32,
+    hx0: u32, hy0: u32, hx1: u32, hy1: u32,
+    pad0: u32, pad1: u32, pad2: u32, pad3: u32,
+}
+
+@group(0) @binding(1) var<storage, read> boxes: array<BoxInfo>;
+@group(0) @binding(2) var<storage, read> tile_box: array<u32>;   // per tile (pixel or row tiles): its box
+
+const NO_LABEL: u32 = 0xffffffffu;
+
+// The pixel of this invocation in a 256-pixel tile: its box, its index in the box's crop and in
+// the batch; `valid` is false past the last tile or the box's last pixel.
+struct Px { valid: bool, bi: u32, local: u32, i: u32 }
+
+fn pixel(wid: vec3<u32>, nwg: vec3<u32>, li: u32) -> Px {
+    let tile = wid.x + wid.y * nwg.x;
+    if (tile >= P.n_tiles) {
+        return Px(false, 0u, 0u, 0u);
+    }
+    let bi = tile_box[tile];
+    let b = boxes[bi];
+    let local = (tile - b.tile_start) * 256u + li;
+    return Px(local < b.width * b.height, bi, local, b.offset + local);
+}
+
+// The row of this invocation in a 64-row tile: its box and its row y in the box's crop; `valid`
+// is false past the last tile or the box's last row.
+struct Row { valid: bool, bi: u32, y: u32 }
+
+fn row(wid: vec3<u32>, nwg: vec3<u32>, li: u32) -> Row {
+    let tile = wid.x + wid.y * nwg.x;
+    if (tile >= P.n_tiles) {
+        return Row(false, 0u, 0u);
+    }
+    let bi = tile_box[tile];
+    let y = (tile - boxes[bi].row_tile_start) * 64u + li;
+    return Row(y < boxes[bi].height, bi, y);
+}

@@ -1,0 +1,85 @@
+//! Test support: naga's reflection of the embedded shaders, to hold the Rust side of each
+//! interface (the `#[repr(C)]` structs and the bind-group layouts) to what the shader declares.
+
+use super::BindKind;
+use super::shaders;
+
+fn module(shader: &str) -> naga::Module {
+    let src = shaders::source(shader).unwrap_or_else(|| panic!("no shader {shader}"));
+    naga::front::wgsl::parse_str(src).unwrap_or_else(|e| panic!("{shader}: {}", e.emit_to_string(src)))
+}
+
+/// Asserts that WGSL struct `name` of `shader` has `size` bytes (its array stride, as a Rust
+/// `size_of`) and each `(member, offset)` of `fields` at that byte offset; every WGSL member must
+/// be listed, so a member added on one side only fails.
+pub(crate) fn assert_struct(shader: &str, name: &str, size: usize, fields: &[(&str, usize)]) {
+    let m = module(shader);
+    let mut layouter = naga::proc::Layouter::default();
+    layouter.update(m.to_ctx()).expect("layout");
+    let (h, ty) = m
+        .types
+        .iter()
+        .find(|(_, t)| t.name.as_deref() == Some(name))
+        .unwrap_or_else(|| panic!("{shader}: no struct {name}"));
+    let naga::TypeInner::Struct { members, .. } = &ty.inner else { panic!("{shader}: {name} is not a struct") };
+    assert_eq!(layouter[h].to_stride() as usize, size, "{shader}: size of {name}");
+    let wgsl: Vec<(&str, usize)> =
+        members.iter().map(|mb| (mb.name.as_deref().unwrap_or(""), mb.offset as usize)).collect();
+    assert_eq!(wgsl, fields, "{shader}: members and offsets of {name} (WGSL left, Rust right)");
+}
+
+/// Asserts that `layout[i]` is the kind of `@group(0) @binding(i)` of `shader` for every binding the
+/// shader declares, and that it declares no other.
+pub(crate) fn assert_layout(shader: &str, layout: &[BindKind]) {
+    let m = module(shader);
+    let mut found: Vec<(u32, BindKind, String)> = m
+        .global_variables
+        .iter()
+        .filter_map(|(_, g)| {
+            let b = g.binding.as_ref()?;
+            assert_eq!(b.group, 0, "{shader}: {:?} outside group 0", g.name);
+            let kind = match g.space {
+                naga::AddressSpace::Uniform => BindKind::Uniform,
+                naga::AddressSpace::Storage { access } if access.contains(naga::StorageAccess::STORE) => {
+                    BindKind::Storage
+                }
+                naga::AddressSpace::Storage { .. } => BindKind::ReadOnly,
+                other => panic!("{shader}: binding {} in {other:?}", b.binding),
+            };
+            Some((b.binding, kind, g.name.clone().unwrap_or_default()))
+        })
+        .collect();
+    found.sort_by_key(|f| f.0);
+    let kinds: Vec<(u32, BindKind)> = found.iter().map(|f| (f.0, f.1)).collect();
+    let want: Vec<(u32, BindKind)> = layout.iter().enumerate().map(|(i, k)| (i as u32, *k)).collect();
+    assert_eq!(kinds, want, "{shader}: bindings {:?} (WGSL left, Rust layout right)", found);
+}
+
+/// Every `read_write` storage binding of `shader` is written by some entry point, so that a binding
+/// only read is declared `read` (a store or an atomic through it counts as a write).
+pub(crate) fn assert_written(shader: &str) {
+    let m = module(shader);
+    let writable: Vec<(naga::Handle<naga::GlobalVariable>, String)> = m
+        .global_variables
+        .iter()
+        .filter(|(_, g)| {
+            matches!(g.space, naga::AddressSpace::Storage { access } if access.contains(naga::StorageAccess::STORE))
+        })
+        .map(|(h, g)| (h, g.name.clone().unwrap_or_default()))
+        .collect();
+    let info = naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::empty())
+        .validate(&m)
+        .expect("valid");
+    for (h, name) in writable {
+        let written = (0..m.entry_points.len())
+            .any(|i| info.get_entry_point(i)[h].contains(naga::valid::GlobalUse::WRITE))
+            || m.functions.iter().any(|(fh, _)| info[fh][h].contains(naga::valid::GlobalUse::WRITE));
+        assert!(written, "{shader}: `{name}` is read_write but never written: declare it var<storage, read>");
+    }
+}
+
+/// `[("a", offset_of!(T, a)), ("b", ...)]` for the named fields of `T`, as [`assert_struct`] takes them.
+macro_rules! offsets {
+    ($t:ty; $($f:ident),* $(,)?) => { [$((stringify!($f), std::mem::offset_of!($t, $f))),*] };
+}
+pub(crate) use offsets;
