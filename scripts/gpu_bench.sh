@@ -53,6 +53,11 @@ fi
 export CITRUS_BENCH_QUICK=${CITRUS_BENCH_QUICK:-1}
 echo "gpu_bench.sh: $(date -u +%FT%TZ) on $(uname -n), $(nproc) CPUs"
 echo "gpu_bench.sh: executable $bin"
-echo "gpu_bench.sh: vulkan loader: $(ldconfig -p 2>/dev/null | grep -m1 -o '/[^ ]*libvulkan.so.1' || true) ${LD_LIBRARY_PATH:+(LD_LIBRARY_PATH=$LD_LIBRARY_PATH)}"
+if [[ -n $debs ]]; then
+    echo "gpu_bench.sh: vulkan loader from $debs (LD_LIBRARY_PATH=$LD_LIBRARY_PATH)"
+else
+    echo "gpu_bench.sh: vulkan loader of the system: $(ldconfig -p 2>/dev/null | grep -m1 -o '/[^ ]*libvulkan.so.1' || echo none found)"
+fi
+echo "gpu_bench.sh: extra Vulkan drivers: ${VK_ADD_DRIVER_FILES:-none}"
 echo "gpu_bench.sh: adapter selection: WGPU_BACKEND=${WGPU_BACKEND:-} WGPU_ADAPTER_NAME=${WGPU_ADAPTER_NAME:-} (unset: the high-performance adapter)"
 exec "$bin" --bench "$@"
