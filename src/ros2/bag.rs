@@ -3,7 +3,7 @@
 //! Two streaming passes, so that memory holds one batch of decoded frames, not the bag:
 //! [`scan`] reads every message header of the colour and depth topics and every `CameraInfo`, and
 //! pairs colour with depth by header stamp (nearest within the tolerance, one to one); then
-//! [`read_frames`] streams the bag again and decodes the frames asked for, handing each to a callback
+//! [`BagPlan::read_frames`] streams the bag again and decodes the frames asked for, handing each to a callback
 //! as soon as both of its messages have been read.
 //!
 //! A frame's stem is its colour stamp in nanoseconds. Errors name the topic and the message's index
