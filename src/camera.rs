@@ -177,7 +177,12 @@ impl CameraIntrinsics {
     /// `image_width`, `image_height`, or a `CameraInfo` message's `k`/`K`, `width`, `height`); no
     /// validation.
     pub fn parse_ros_yaml(text: &str) -> std::result::Result<Self, String> {
-        let docs = yaml_rust2::YamlLoader::load_from_str(text).map_err(|e| format!("not valid YAML: {e}"))?;
+        let docs = yaml_rust2::YamlLoader::load_from_str(text).map_err(|e| {
+            // The commonest hand-edit slip, said plainly.
+            let open = text.matches('[').count() > text.matches(']').count();
+            let hint = if open { "; a '[' list has no closing ']'" } else { "" };
+            format!("not valid YAML ({e}){hint}")
+        })?;
         let doc = docs.first().ok_or("an empty YAML document")?;
         let mut flat = Vec::new();
         flatten_yaml(doc, "", &mut flat);

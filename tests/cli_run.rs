@@ -90,3 +90,35 @@ fn folder_run_skips_a_bad_frame_and_resumes() {
     let (ok, _, err) = run(&rgb_dir, &depth_dir, &cam_file, &blocker.join("sub"), &[]);
     assert!(!ok && err.contains("file"), "{err}");
 }
+
+/// Folder pairing is by exactly the same stem: `rgb/frame1.png` never pairs with `depth/frame10.png`;
+/// the unpaired RGB is named in summary.json and skipped, and a missing `--rgb` is named as missing.
+#[test]
+fn folder_pairing_is_exact_by_stem_and_reports_the_unpaired() {
+    let dir = tmp("pairing");
+    let (rgb_dir, depth_dir, out) = (dir.join("rgb"), dir.join("depth"), dir.join("out"));
+    std::fs::create_dir_all(&rgb_dir).expect("mkdir");
+    std::fs::create_dir_all(&depth_dir).expect("mkdir");
+    let cam = CameraIntrinsics { fx_px: 530.0, fy_px: 530.0, cx_px: 480.0, cy_px: 270.0, width: 960, height: 540 };
+    let s =
+        generate(&SceneConfig { seed: 43, n_fruit: 2, diameter_px: (50.0, 80.0), camera: cam, ..Default::default() })
+            .expect("scene");
+    for name in ["frame1", "frame10"] {
+        s.rgb.save(rgb_dir.join(format!("{name}.png"))).expect("rgb");
+    }
+    write_png_u16(&depth_dir.join("frame10.png"), s.rgb.width(), s.rgb.height(), s.depth_u16()).expect("depth");
+    let cam_file = dir.join("camera.json");
+    cam.save_json(&cam_file).expect("camera");
+    let (ok, _, err) = run(&rgb_dir, &depth_dir, &cam_file, &out, &["--overlays", "none"]);
+    assert!(ok, "{err}");
+    assert!(out.join("frame10.json").exists() && !out.join("frame1.json").exists());
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).expect("summary")).expect("json");
+    assert_eq!(summary["frames"].as_u64(), Some(1));
+    let unpaired = summary["unpaired"].as_array().expect("unpaired list");
+    assert_eq!(unpaired.len(), 1);
+    assert!(unpaired[0].as_str().unwrap_or("").contains("frame1.png"), "{unpaired:?}");
+    // A missing --rgb path is named as missing.
+    let (ok, _, err) = run(&dir.join("nope"), &depth_dir, &cam_file, &out, &[]);
+    assert!(!ok && err.contains("--rgb") && err.contains("no such file"), "{err}");
+}

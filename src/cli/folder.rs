@@ -3,7 +3,7 @@
 //! overlays asked for) and the run's throughput options.
 
 use crate::cli::detect::{AnyDetector, ModelArgs};
-use crate::cli::pipeline::{RunArgs, RunSummary, detector_name, pairs};
+use crate::cli::pipeline::{Pairs, RunArgs, RunSummary, detector_name, pairs};
 use crate::cli::print_json;
 use citrus_loc::camera::CameraIntrinsics;
 use citrus_loc::detect::Detection;
@@ -145,7 +145,7 @@ pub fn run(a: &RunArgs, json: bool) -> Result<()> {
     let (Some(rgb), Some(depth), Some(camera)) = (&a.rgb, &a.depth, &a.camera) else {
         return Err(Error::invalid(format!("run needs {need}")));
     };
-    let pairs = pairs(rgb, depth)?;
+    let Pairs { pairs, unpaired } = pairs(rgb, depth)?;
     std::fs::create_dir_all(&a.out).map_err(|e| Error::io(&a.out, e))?;
     let probe = a.out.join(".write-test");
     std::fs::write(&probe, b"").map_err(|e| Error::io(&a.out, e))?;
@@ -187,6 +187,7 @@ pub fn run(a: &RunArgs, json: bool) -> Result<()> {
         backend: pipe.backend().to_string(),
         detector,
         mean_ms_after_detection: 0.0,
+        unpaired,
     };
     let mut ms = 0.0;
     for r in &outcome.reports {

@@ -142,34 +142,70 @@ fn list(dir: &Path, exts: &[&str]) -> Result<Vec<PathBuf>> {
     Ok(v)
 }
 
-/// The (rgb, depth) pairs: one pair, or folders matched by file stem.
-pub fn pairs(rgb: &Path, depth: &Path) -> Result<Vec<(PathBuf, PathBuf)>> {
+/// The (rgb, depth) pairs of a run and the files left unpaired.
+#[derive(Debug, Default)]
+pub struct Pairs {
+    /// RGB and depth files of one frame each.
+    pub pairs: Vec<(PathBuf, PathBuf)>,
+    /// Files that pair with nothing, or with more than one file, with the reason (skipped).
+    pub unpaired: Vec<String>,
+}
+
+/// The (rgb, depth) pairs: one pair, or two folders whose files pair by exactly the same stem
+/// (`rgb/f1.png` with `depth/f1.png`, never with `depth/f10.png`).
+pub fn pairs(rgb: &Path, depth: &Path) -> Result<Pairs> {
+    for (flag, p) in [("--rgb", rgb), ("--depth", depth)] {
+        if !p.exists() {
+            return Err(Error::invalid(format!("{flag} {}: no such file or folder", p.display())));
+        }
+    }
     if !rgb.is_dir() {
         if depth.is_dir() {
-            return Err(Error::invalid(format!("{} is a file but {} is a folder", rgb.display(), depth.display())));
+            return Err(Error::invalid(format!(
+                "--rgb {} is a file but --depth {} is a folder: give two files or two folders",
+                rgb.display(),
+                depth.display()
+            )));
         }
-        return Ok(vec![(rgb.to_path_buf(), depth.to_path_buf())]);
+        return Ok(Pairs { pairs: vec![(rgb.to_path_buf(), depth.to_path_buf())], unpaired: Vec::new() });
     }
     if !depth.is_dir() {
-        return Err(Error::invalid(format!("{} is a folder but {} is not", rgb.display(), depth.display())));
+        return Err(Error::invalid(format!(
+            "--rgb {} is a folder but --depth {} is not: give two files or two folders",
+            rgb.display(),
+            depth.display()
+        )));
     }
-    let depths = list(depth, &DEPTH_EXT)?;
-    let mut out = Vec::new();
-    for r in list(rgb, &IMAGE_EXT)? {
-        let s = stem(&r);
-        // The depth folder may hold the RGB too (same stem): pick a depth file that is not the RGB.
-        let d = depths
-            .iter()
-            .find(|d| stem(d) == s && **d != r)
-            .or_else(|| depths.iter().find(|d| stem(d).starts_with(&s) && **d != r));
-        match d {
-            Some(d) => out.push((r, d.clone())),
-            None => {
-                eprintln!("citrus-loc: {}: no depth file with stem {s} in {}: skipped", r.display(), depth.display())
-            }
+    let rgbs = list(rgb, &IMAGE_EXT)?;
+    // The depth folder may hold the RGB too (same stem): a depth file is never the RGB itself.
+    let depths: Vec<PathBuf> = list(depth, &DEPTH_EXT)?.into_iter().filter(|d| !rgbs.contains(d)).collect();
+    let mut by_stem: std::collections::BTreeMap<String, (Vec<&PathBuf>, Vec<&PathBuf>)> = Default::default();
+    for r in &rgbs {
+        by_stem.entry(stem(r)).or_default().0.push(r);
+    }
+    for d in &depths {
+        by_stem.entry(stem(d)).or_default().1.push(d);
+    }
+    let mut out = Pairs::default();
+    let names = |v: &[&PathBuf]| v.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", ");
+    for (s, (r, d)) in &by_stem {
+        match (r.as_slice(), d.as_slice()) {
+            ([r], [d]) => out.pairs.push(((*r).clone(), (*d).clone())),
+            ([], _) => {} // depth without colour: nothing to run
+            (r, []) => out.unpaired.push(format!("{}: no depth file with stem {s} in {}", names(r), depth.display())),
+            (r, d) => out.unpaired.push(format!(
+                "stem {s}: {} RGB ({}) and {} depth ({}) files; expected one of each",
+                r.len(),
+                names(r),
+                d.len(),
+                names(d)
+            )),
         }
     }
-    if out.is_empty() {
+    for u in &out.unpaired {
+        eprintln!("citrus-loc: {u}: skipped");
+    }
+    if out.pairs.is_empty() {
         return Err(Error::invalid(format!("no RGB/depth pairs in {} and {}", rgb.display(), depth.display())));
     }
     Ok(out)
@@ -194,6 +230,9 @@ pub struct RunSummary {
     pub detector: String,
     /// Mean time per processed frame after detection, ms.
     pub mean_ms_after_detection: f64,
+    /// Input files that paired with no other (or with several), with the reason; they were skipped.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub unpaired: Vec<String>,
 }
 
 /// Creates the output folder (checking that it is writable), the chain and the detector, and an
@@ -214,6 +253,7 @@ pub(crate) fn start_run(a: &RunArgs, frames: usize) -> Result<(Pipeline, AnyDete
         backend: pipe.backend().to_string(),
         detector: detector_name(&det),
         mean_ms_after_detection: 0.0,
+        unpaired: Vec::new(),
     };
     Ok((pipe, det, s))
 }
