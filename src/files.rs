@@ -92,8 +92,42 @@ pub fn read_capped_string(path: &Path, max_bytes: u64, what: &str) -> Result<Str
     String::from_utf8(bytes).map_err(|e| Error::file(path, format!("{what}: not UTF-8 text ({e})")))
 }
 
+/// Whether `name` is a temporary file of [`write_atomic`] (`.<name>.<random>.tmp`), or of the
+/// writers before it (`.<name>.tmp<pid>`).
+pub fn is_temporary(name: &str) -> bool {
+    name.starts_with('.')
+        && (name.ends_with(".tmp")
+            || name
+                .rsplit_once(".tmp")
+                .is_some_and(|(_, pid)| !pid.is_empty() && pid.bytes().all(|b| b.is_ascii_digit())))
+}
+
+/// Removes the temporary files a killed run left in `dir` (see [`is_temporary`]); call it before
+/// writing there, never while another writer may be working in the same folder.
+pub fn remove_stale_temporaries(dir: &Path) {
+    let Ok(entries) = std::fs::read_dir(dir) else { return };
+    for e in entries.flatten() {
+        if is_temporary(&e.file_name().to_string_lossy()) && e.file_type().is_ok_and(|t| t.is_file()) {
+            let _ = std::fs::remove_file(e.path());
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn temporaries_are_recognised() {
+        for t in [".f1.json.Ab3dEf.tmp", ".f1.csv.tmp123"] {
+            assert!(super::is_temporary(t), "{t}");
+        }
+        for n in ["f1.json", ".hidden", "a.tmp", ".f1.csv.tmpx"] {
+            assert!(!super::is_temporary(n), "{n}");
+        }
+    }
+}
+
+#[cfg(test)]
+mod write_tests {
     use super::*;
 
     #[test]

@@ -120,24 +120,6 @@ impl FrameSink for FolderSink<'_> {
     }
 }
 
-/// Removes the temporary files (`.<name>.tmp<pid>`, see [`write_atomic`]) that a killed run left in
-/// `dir`; files of this process are kept.
-fn remove_stale_temporaries(dir: &Path) {
-    let own = format!(".tmp{}", std::process::id());
-    let Ok(entries) = std::fs::read_dir(dir) else { return };
-    for e in entries.flatten() {
-        let name = e.file_name().to_string_lossy().into_owned();
-        let stale = name.starts_with('.')
-            && name
-                .rsplit_once(".tmp")
-                .is_some_and(|(_, pid)| !pid.is_empty() && pid.bytes().all(|b| b.is_ascii_digit()))
-            && !name.ends_with(&own);
-        if stale {
-            let _ = std::fs::remove_file(e.path());
-        }
-    }
-}
-
 /// Runs `citrus-loc run`.
 pub fn run(a: &RunArgs, json: bool) -> Result<()> {
     let t = &a.throughput;
@@ -150,7 +132,7 @@ pub fn run(a: &RunArgs, json: bool) -> Result<()> {
     let probe = a.out.join(".write-test");
     std::fs::write(&probe, b"").map_err(|e| Error::io(&a.out, e))?;
     let _ = std::fs::remove_file(&probe);
-    remove_stale_temporaries(&a.out);
+    citrus_loc::files::remove_stale_temporaries(&a.out);
     let mut options = a.chain.options()?;
     options.restore.threads = t.chain_threads;
     let pipe = Pipeline::new(options)?;
