@@ -243,10 +243,39 @@ pub fn generate(cfg: &SceneConfig) -> Result<Scene> {
     cfg.check()?;
     let cam = cfg.camera;
     let (w, h) = (cam.width, cam.height);
+    // One generator through every phase, in this order: a seed gives the same scene every time.
     let mut rng = SplitMix64::new(cfg.seed);
-    let dz_model = DzModel::default();
+    let (fruits, discs) = place_fruits(cfg, &mut rng)?;
+    let z_far = fruits.iter().map(|f| f.c[2] + f.r[2]).fold(600.0, f64::max);
+    let leaves = place_leaves(cfg, &mut rng, &fruits, &discs, z_far);
+    let n = (w * h) as usize;
+    let Render { zbuf, rgb, label, silhouettes } = render(cfg, &mut rng, &fruits, &discs, &leaves, z_far);
+    let mut truths = ground_truth(&cam, &fruits, &silhouettes, &label);
+    let depth_true_mm: Vec<f32> = zbuf.iter().map(|&z| z as f32).collect();
+    let missing = depth_holes(cfg, &mut rng, &zbuf, &label, &mut truths);
+    let sigma_k = cfg.disparity_noise_px / (cam.fx_px * BASELINE_MM);
+    let depth_mm = (0..n)
+        .map(|i| {
+            if missing[i] {
+                f32::NAN
+            } else {
+                let z = zbuf[i];
+                (z + disparity_normal(&mut rng) * z * z * sigma_k) as f32
+            }
+        })
+        .collect();
+    Ok(Scene { rgb, depth_mm, depth_true_mm, label, camera: cam, fruits: truths })
+}
 
-    // Layout: fruit discs in the image must not overlap, so that each has its own detector box.
+/// A fruit's disc in the image: centre (u, v) and radius, px.
+type Disc = (f64, f64, f64);
+
+/// Phase 1 of [`generate`]: fruit ellipsoids whose discs in the image do not overlap, so that each
+/// has its own detector box; with their discs (u, v, radius px).
+fn place_fruits(cfg: &SceneConfig, rng: &mut SplitMix64) -> Result<(Vec<Fruit>, Vec<Disc>)> {
+    let cam = cfg.camera;
+    let (w, h) = (cam.width, cam.height);
+    let dz_model = DzModel::default();
     let mut fruits: Vec<Fruit> = Vec::new();
     let mut discs: Vec<(f64, f64, f64)> = Vec::new(); // (u, v, radius px)
     let mut tries = 0;
@@ -284,8 +313,13 @@ pub fn generate(cfg: &SceneConfig) -> Result<Scene> {
         fruits.push(Fruit { c, r: [dx / 2.0, dy / 2.0, dz / 2.0], colour, tex_seed: rng.next_u64() });
         discs.push((uc, vc, rad));
     }
-    let z_far = fruits.iter().map(|f| f.c[2] + f.r[2]).fold(600.0, f64::max);
+    Ok((fruits, discs))
+}
 
+/// Phase 2: far leaves behind every fruit, and leaves in front of some fruit, covering one side.
+fn place_leaves(cfg: &SceneConfig, rng: &mut SplitMix64, fruits: &[Fruit], discs: &[Disc], z_far: f64) -> Vec<Leaf> {
+    let cam = cfg.camera;
+    let (w, h) = (cam.width, cam.height);
     let mut leaves: Vec<Leaf> = Vec::new();
     let leaf = |rng: &mut SplitMix64, uc: f64, vc: f64, z0: f64, angle: f64| {
         let len_mm = rng.range(70.0, 120.0);
@@ -312,7 +346,7 @@ pub fn generate(cfg: &SceneConfig) -> Result<Scene> {
         let (uc, vc) = (rng.range(0.0, w as f64), rng.range(0.0, h as f64));
         let z0 = rng.range(z_far + 150.0, z_far + 1400.0);
         let a = rng.range(0.0, std::f64::consts::PI);
-        leaves.push(leaf(&mut rng, uc, vc, z0, a));
+        leaves.push(leaf(rng, uc, vc, z0, a));
     }
     // Leaves in front of some fruit, covering one side of each.
     for (i, f) in fruits.iter().enumerate() {
@@ -323,7 +357,7 @@ pub fn generate(cfg: &SceneConfig) -> Result<Scene> {
         let dir = rng.range(0.0, std::f64::consts::TAU);
         let z0 = f.c[2] - f.r[2] - rng.range(30.0, 150.0);
         let angle = dir + std::f64::consts::FRAC_PI_2 + rng.range(-0.5, 0.5);
-        let mut l = leaf(&mut rng, 0.0, 0.0, z0, angle);
+        let mut l = leaf(rng, 0.0, 0.0, z0, angle);
         // The leaf's edge reaches 15..35% of the fruit's diameter into the disc.
         let reach = rad * (1.0 - rng.range(0.3, 0.7));
         let off = reach + l.half_wid;
@@ -332,7 +366,29 @@ pub fn generate(cfg: &SceneConfig) -> Result<Scene> {
         leaves.push(l);
     }
 
-    // Render: background canopy, then every object through a z-buffer.
+    leaves
+}
+
+/// What [`render`] draws: depth (z-buffer, mm), colour, the object of each pixel (fruit index, -1
+/// background, -2 leaf) and each fruit's silhouette box and pixel count.
+struct Render {
+    zbuf: Vec<f64>,
+    rgb: RgbImage,
+    label: Vec<i16>,
+    silhouettes: Vec<(u32, u32, u32, u32, usize)>,
+}
+
+/// Phase 3: the background canopy, then every leaf and fruit through a z-buffer.
+fn render(
+    cfg: &SceneConfig,
+    rng: &mut SplitMix64,
+    fruits: &[Fruit],
+    discs: &[Disc],
+    leaves: &[Leaf],
+    z_far: f64,
+) -> Render {
+    let cam = cfg.camera;
+    let (w, h) = (cam.width, cam.height);
     let n = (w * h) as usize;
     let mut zbuf = vec![0f64; n];
     let mut rgb = RgbImage::new(w, h);
@@ -348,7 +404,7 @@ pub fn generate(cfg: &SceneConfig) -> Result<Scene> {
             rgb.put_pixel(x, y, Rgb([(70.0 * k) as u8, (95.0 * k) as u8, (55.0 * k) as u8]));
         }
     }
-    for l in &leaves {
+    for l in leaves {
         let (x0, y0, x1, y1) = l.bbox(w, h);
         for y in y0..y1 {
             for x in x0..x1 {
@@ -401,7 +457,17 @@ pub fn generate(cfg: &SceneConfig) -> Result<Scene> {
         }
     }
 
-    // Ground truth.
+    Render { zbuf, rgb, label, silhouettes }
+}
+
+/// Phase 4: each fruit's truth (box, diameters, surface point, distance, visible share).
+fn ground_truth(
+    cam: &CameraIntrinsics,
+    fruits: &[Fruit],
+    silhouettes: &[(u32, u32, u32, u32, usize)],
+    label: &[i16],
+) -> Vec<FruitTruth> {
+    let cam = *cam;
     let mut truths = Vec::with_capacity(fruits.len());
     for (fi, f) in fruits.iter().enumerate() {
         let (sx0, sy0, sx1, sy1, count) = silhouettes[fi];
@@ -421,7 +487,20 @@ pub fn generate(cfg: &SceneConfig) -> Result<Scene> {
         });
     }
 
-    let depth_true_mm: Vec<f32> = zbuf.iter().map(|&z| z as f32).collect();
+    truths
+}
+
+/// Phase 5: where the stereo camera loses depth: bands along occlusion edges, speckle, and more
+/// holes on each fruit until its share of missing depth is reached (recorded in its truth).
+fn depth_holes(
+    cfg: &SceneConfig,
+    rng: &mut SplitMix64,
+    zbuf: &[f64],
+    label: &[i16],
+    truths: &mut [FruitTruth],
+) -> Vec<bool> {
+    let (w, h) = (cfg.camera.width, cfg.camera.height);
+    let n = (w * h) as usize;
     let mut missing = vec![false; n];
     // Occlusion edges: a band of 2..6 px (per side of the edge, by the nearer object) where the depth jumps.
     let jump = |a: f64, b: f64| (a - b).abs() > 40.0;
@@ -466,18 +545,7 @@ pub fn generate(cfg: &SceneConfig) -> Result<Scene> {
         }
         t.depth_missing_fraction = lost as f64 / pix.len() as f64;
     }
-    let sigma_k = cfg.disparity_noise_px / (cam.fx_px * BASELINE_MM);
-    let depth_mm = (0..n)
-        .map(|i| {
-            if missing[i] {
-                f32::NAN
-            } else {
-                let z = zbuf[i];
-                (z + disparity_normal(&mut rng) * z * z * sigma_k) as f32
-            }
-        })
-        .collect();
-    Ok(Scene { rgb, depth_mm, depth_true_mm, label, camera: cam, fruits: truths })
+    missing
 }
 
 fn punch_disc(missing: &mut [bool], w: u32, h: u32, u: f64, v: f64, r: f64) {
