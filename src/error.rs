@@ -26,11 +26,11 @@ pub enum Error {
     #[error("invalid input: {0}")]
     InvalidInput(String),
     /// A box is unusable: zero or non-finite size, or wholly outside its frame.
-    #[error("box {index}: {reason}")]
+    #[error("box {index} {reason}")]
     BadBox {
         /// Index of the box in its batch or frame.
         index: usize,
-        /// What is wrong with it.
+        /// What is wrong with it, as it reads after "box N" ("lies wholly outside the frame").
         reason: String,
     },
     /// Two inputs that must agree in size do not (depth and colour, a mask and its crop, a camera and

@@ -112,7 +112,7 @@ impl CropRect {
     /// non-finite size, a negative margin, or a box wholly outside the frame.
     pub fn around(b: &PixelBox, margin: f32, fw: u32, fh: u32, index: usize) -> Result<CropRect> {
         if fw == 0 || fh == 0 {
-            return Err(Error::BadBox { index, reason: "the frame has zero size".into() });
+            return Err(Error::BadBox { index, reason: "lies in a frame of zero size".into() });
         }
         if !b.is_valid() || !margin.is_finite() || margin < 0.0 {
             return Err(Error::BadBox {

@@ -331,7 +331,7 @@ impl Prepared {
 fn check_box(b: &BoxDepth, i: usize) -> Result<()> {
     let n = b.width as usize * b.height as usize;
     if b.width == 0 || b.height == 0 {
-        return Err(Error::BadBox { index: i, reason: format!("empty crop {}x{}", b.width, b.height) });
+        return Err(Error::BadBox { index: i, reason: format!("has an empty crop {}x{}", b.width, b.height) });
     }
     if b.depth_mm.len() != n {
         return Err(Error::size_mismatch(
