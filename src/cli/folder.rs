@@ -3,13 +3,12 @@
 //! overlays asked for) and the run's throughput options.
 
 use crate::cli::detect::{AnyDetector, ModelArgs};
-use crate::cli::pipeline::{Pairs, RunArgs, RunSummary, detector_name, pairs};
-use crate::cli::print_json;
+use crate::cli::pipeline::{Pairs, RunArgs, RunSummary, detector_name, finish_run, pairs};
 use citrus_loc::camera::CameraIntrinsics;
 use citrus_loc::detect::Detection;
 use citrus_loc::detect::FruitDetector;
 use citrus_loc::error::{Error, Result};
-use citrus_loc::files::{write_atomic, write_json};
+use citrus_loc::files::write_json;
 use citrus_loc::image_io::{PngCompression, load_rgb};
 use citrus_loc::output::{FrameWriter, Overlays, frame_paths};
 use citrus_loc::pipeline::{FrameOutput, Pipeline};
@@ -184,8 +183,6 @@ pub fn run(a: &RunArgs, json: bool) -> Result<()> {
         }
     }
     s.mean_ms_after_detection = if s.processed > 0 { ms / s.processed as f64 } else { 0.0 };
-    let bytes = serde_json::to_vec_pretty(&s).map_err(|e| Error::invalid(e.to_string()))?;
-    write_atomic(&a.out.join("summary.json"), &bytes)?;
     if let Some(p) = &t.stats {
         write_json(p, &outcome.stats)?;
     }
@@ -193,26 +190,7 @@ pub fn run(a: &RunArgs, json: bool) -> Result<()> {
     let shares: Vec<String> =
         st.stages.iter().map(|g| format!("{} {:.0}%", g.name, 100.0 * g.busy_s / st.wall_s.max(1e-9))).collect();
     eprintln!("citrus-loc: {:.2} s wall, {:.2} frames/s; busy: {}", st.wall_s, n as f64 / st.wall_s, shares.join(", "));
-    if json {
-        print_json(&s)?;
-    } else {
-        println!(
-            "run: {} frames, {} processed, {} skipped, {} failed, {} fruit; {} on {}; {:.1} ms/frame after detection",
-            s.frames,
-            s.processed,
-            s.skipped,
-            s.failed.len(),
-            s.fruit,
-            s.detector,
-            s.backend,
-            s.mean_ms_after_detection
-        );
-    }
-    if !s.failed.is_empty() {
-        let list: Vec<String> = s.failed.iter().map(|(n, e)| format!("{n}: {e}")).collect();
-        return Err(Error::invalid(format!("{} frame(s) failed:\n  {}", s.failed.len(), list.join("\n  "))));
-    }
-    Ok(())
+    finish_run(a, &s, &s, json)
 }
 
 /// The progress of a run: a live indicatif bar on a terminal; on a pipe or a log file, one line per
