@@ -27,11 +27,16 @@ pub fn csv_row(frame: &str, f: &FruitRecord) -> String {
     let l = &f.location;
     let q = l.q0_mm.map(|p| p.map(Some)).unwrap_or([None; 3]);
     let c = l.centre_mm.map(|p| p.map(Some)).unwrap_or([None; 3]);
-    let flags: Vec<String> = l.flags.iter().map(|fl| format!("{fl:?}")).collect();
-    let mut flags = flags.join(";");
+    // The names the frame JSON uses (`missing_depth_a`), so that both files say the same.
+    let mut names: Vec<String> = Vec::new();
     if f.restore.no_depth {
-        flags = if flags.is_empty() { "NoDepth".into() } else { format!("NoDepth;{flags}") };
+        names.push("no_depth".into());
     }
+    names.extend(l.flags.iter().map(|fl| match serde_json::to_value(fl) {
+        Ok(serde_json::Value::String(n)) => n,
+        _ => format!("{fl:?}"),
+    }));
+    let flags = names.join(";");
     format!(
         "{frame},{},{:.4},{:.1},{:.1},{:.1},{:.1},{},{},{},{:.4},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
         f.index,

@@ -118,6 +118,23 @@ fn folder_pairing_is_exact_by_stem_and_reports_the_unpaired() {
     let unpaired = summary["unpaired"].as_array().expect("unpaired list");
     assert_eq!(unpaired.len(), 1);
     assert!(unpaired[0].as_str().unwrap_or("").contains("frame1.png"), "{unpaired:?}");
+    // The CSV's flags are the frame JSON's, by the same names.
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("frame10.json")).expect("json")).expect("parse");
+    let csv = std::fs::read_to_string(out.join("frame10.csv")).expect("csv");
+    let header: Vec<&str> = csv.lines().next().expect("header").split(',').collect();
+    let col = header.iter().position(|h| *h == "flags").expect("flags column");
+    for (row, fruit) in csv.lines().skip(1).zip(json["fruits"].as_array().expect("fruits")) {
+        let mut want: Vec<String> = Vec::new();
+        if fruit["restore"]["no_depth"] == true {
+            want.push("no_depth".into());
+        }
+        want.extend(
+            fruit["location"]["flags"].as_array().expect("flags").iter().map(|f| f.as_str().unwrap().to_string()),
+        );
+        let got: Vec<&str> = row.split(',').nth(col).unwrap_or("").split(';').filter(|f| !f.is_empty()).collect();
+        assert_eq!(got, want, "{row}");
+    }
     // A missing --rgb path is named as missing.
     let (ok, _, err) = run(&dir.join("nope"), &depth_dir, &cam_file, &out, &[]);
     assert!(!ok && err.contains("--rgb") && err.contains("no such file"), "{err}");
