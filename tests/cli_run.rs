@@ -135,6 +135,11 @@ fn folder_pairing_is_exact_by_stem_and_reports_the_unpaired() {
         let got: Vec<&str> = row.split(',').nth(col).unwrap_or("").split(';').filter(|f| !f.is_empty()).collect();
         assert_eq!(got, want, "{row}");
     }
+    // --out on a regular file says so.
+    let file = dir.join("a_file");
+    std::fs::write(&file, b"").expect("file");
+    let (ok, _, err) = run(&rgb_dir, &depth_dir, &cam_file, &file, &[]);
+    assert!(!ok && err.contains("--out") && err.contains("is a file"), "{err}");
     // A missing --rgb path is named as missing.
     let (ok, _, err) = run(&dir.join("nope"), &depth_dir, &cam_file, &out, &[]);
     assert!(!ok && err.contains("--rgb") && err.contains("no such file"), "{err}");

@@ -127,7 +127,7 @@ pub fn run(a: &RunArgs, json: bool) -> Result<()> {
         return Err(Error::invalid(format!("run needs {need}")));
     };
     let Pairs { pairs, unpaired } = pairs(rgb, depth)?;
-    std::fs::create_dir_all(&a.out).map_err(|e| Error::io(&a.out, e))?;
+    crate::cli::create_out_dir(&a.out)?;
     let probe = a.out.join(".write-test");
     std::fs::write(&probe, b"").map_err(|e| Error::io(&a.out, e))?;
     let _ = std::fs::remove_file(&probe);

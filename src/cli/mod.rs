@@ -20,3 +20,15 @@ pub fn print_json<T: serde::Serialize>(value: &T) -> Result<()> {
     println!("{s}");
     Ok(())
 }
+
+/// Creates the output folder `--out` (and its parents); a path that exists and is not a folder is
+/// an error saying so, not the system's "File exists".
+pub fn create_out_dir(out: &std::path::Path) -> Result<()> {
+    if out.exists() && !out.is_dir() {
+        return Err(Error::invalid(format!(
+            "--out {}: is a file, expected a folder (it is created when missing)",
+            out.display()
+        )));
+    }
+    std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))
+}

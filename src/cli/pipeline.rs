@@ -238,7 +238,7 @@ pub struct RunSummary {
 /// Creates the output folder (checking that it is writable), the chain and the detector, and an
 /// empty summary of `frames` frames.
 pub(crate) fn start_run(a: &RunArgs, frames: usize) -> Result<(Pipeline, AnyDetector, RunSummary)> {
-    std::fs::create_dir_all(&a.out).map_err(|e| Error::io(&a.out, e))?;
+    crate::cli::create_out_dir(&a.out)?;
     let probe = a.out.join(".write-test");
     std::fs::write(&probe, b"").map_err(|e| Error::io(&a.out, e))?;
     let _ = std::fs::remove_file(&probe);
@@ -362,7 +362,7 @@ pub fn demo(a: &DemoArgs, json: bool) -> Result<()> {
     crate::cli::checks::check_model_args(&a.model)?;
     crate::cli::checks::check_k(a.chain.k)?;
     let scene = generate(&SceneConfig { seed: a.seed, n_fruit: a.fruit, ..Default::default() })?;
-    std::fs::create_dir_all(&a.out).map_err(|e| Error::io(&a.out, e))?;
+    crate::cli::create_out_dir(&a.out)?;
     scene.write_to_dir(&a.out, "scene")?;
     let pipe = Pipeline::new(a.chain.options()?)?;
     let mut det = AnyDetector::new(&a.model)?;

@@ -193,7 +193,7 @@ pub fn restore(a: &RestoreArgs, json: bool) -> Result<()> {
     };
     let (mut out, used) = restore_batch(&[b], &opts)?;
     let r = out.remove(0);
-    std::fs::create_dir_all(&a.out).map_err(|e| Error::io(&a.out, e))?;
+    crate::cli::create_out_dir(&a.out)?;
     let mut outputs = Vec::new();
     let p = a.out.join("restored_depth_mm.npy");
     write_npy_f32(&p, r.width, r.height, &r.depth_mm)?;
@@ -313,7 +313,7 @@ pub fn eval_restore(a: &EvalRestoreArgs, json: bool) -> Result<()> {
     }
     let methods = a.methods.clone().unwrap_or_else(|| Method::ALL.to_vec());
     let table = run_experiment(&cases, &methods, &opts)?;
-    std::fs::create_dir_all(&a.out).map_err(|e| Error::io(&a.out, e))?;
+    crate::cli::create_out_dir(&a.out)?;
     #[derive(Serialize)]
     struct Doc<'a> {
         source: &'a str,

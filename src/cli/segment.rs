@@ -132,7 +132,7 @@ pub fn segment(a: &SegmentArgs, json: bool) -> Result<()> {
     let t0 = std::time::Instant::now();
     let out = seg.run(&[&frame], &items, &params)?;
     let time_ms = t0.elapsed().as_secs_f64() * 1e3;
-    std::fs::create_dir_all(&a.out).map_err(|e| Error::io(&a.out, e))?;
+    crate::cli::create_out_dir(&a.out)?;
     let mut reports = Vec::new();
     for (i, b) in out.boxes.iter().enumerate() {
         let names = [format!("box{i:03}_crcb.png"), format!("box{i:03}_region.png"), format!("box{i:03}_hull.png")];
