@@ -240,6 +240,8 @@ pub enum LocateFlag {
     MissingDepthQ0,
     /// [`SizeMode::Fit`] was asked for but the fit was refused (see `fit_refused`): Algorithm 1's values.
     SizeFitRefused,
+    /// A value came out infinite or NaN (an extreme camera or depth); it is left out (`None`).
+    NonFinite,
 }
 
 /// One extreme pixel of I_C and its 3D point.
@@ -431,6 +433,7 @@ pub fn locate_with(
     if options.size_mode == SizeMode::Fit {
         apply_fit(&mut loc, input, extras, camera, options);
     }
+    drop_non_finite(&mut loc);
     Ok(loc)
 }
 
@@ -627,6 +630,43 @@ fn centre_and_box(loc: &mut Location, input: &LocateInput<'_>, ext: [(u32, u32);
     }
 }
 
+/// Leaves out every value that is not finite, with [`LocateFlag::NonFinite`]: the JSON (null) and
+/// the CSV (an empty cell) then say the same, with the flag.
+fn drop_non_finite(loc: &mut Location) {
+    let mut bad = false;
+    let mut keep = |v: &mut Option<f64>| {
+        if v.is_some_and(|x| !x.is_finite()) {
+            *v = None;
+            bad = true;
+        }
+    };
+    for v in
+        [&mut loc.dx_mm, &mut loc.dy_mm, &mut loc.dz_mm, &mut loc.distance_mm, &mut loc.fit_rms_px, &mut loc.fit_rms_mm]
+    {
+        keep(v);
+    }
+    fn all_finite<const N: usize>(p: &[f64; N]) -> bool {
+        p.iter().all(|x| x.is_finite())
+    }
+    for p in [&mut loc.q0_mm, &mut loc.centre_mm, &mut loc.centre_on_ray_mm] {
+        if p.is_some_and(|p| !all_finite(&p)) {
+            *p = None;
+            bad = true;
+        }
+    }
+    if loc.corners_mm.is_some_and(|c| !c.iter().all(all_finite)) {
+        loc.corners_mm = None;
+        bad = true;
+    }
+    if loc.corners_px.is_some_and(|c| !c.iter().all(all_finite)) {
+        loc.corners_px = None;
+        bad = true;
+    }
+    if bad {
+        loc.flags.push(LocateFlag::NonFinite);
+    }
+}
+
 /// P1..P8 from Q0 = (Xq, Yq, Zq) and the three extents, all in mm (order in the module documentation).
 pub fn box_corners(q0_mm: [f64; 3], dx_mm: f64, dy_mm: f64, dz_mm: f64) -> [[f64; 3]; 8] {
     let [xq, yq, zq] = q0_mm;
@@ -662,6 +702,26 @@ mod tests {
 
     fn cam() -> CameraIntrinsics {
         CameraIntrinsics { fx_px: 1000.0, fy_px: 800.0, cx_px: 100.0, cy_px: 50.0, width: 200, height: 120 }
+    }
+
+    #[test]
+    fn non_finite_values_are_left_out_with_a_flag() {
+        // An extreme but valid depth, then non-finite values put where an overflow would leave them.
+        let crop = CropRect { x: 90, y: 40, w: 20, h: 16 };
+        let m = GrayImage::from_fn(20, 16, |x, y| {
+            image::Luma([if (4..16).contains(&x) && (3..13).contains(&y) { 255 } else { 0 }])
+        });
+        let depth = vec![3.0e38f32; 20 * 16];
+        let input =
+            LocateInput { hull: &m, crop, depth_mm: &depth, box_px: PixelBox::from_edges(93.0, 42.0, 107.0, 54.0) };
+        let mut loc = locate(&input, &cam(), &paper()).unwrap();
+        loc.distance_mm = Some(f64::INFINITY);
+        loc.centre_mm = Some([0.0, f64::NAN, 1.0]);
+        drop_non_finite(&mut loc);
+        assert_eq!((loc.distance_mm, loc.centre_mm), (None, None));
+        assert!(loc.flags.contains(&LocateFlag::NonFinite));
+        let finite = |v: Option<f64>| v.is_none_or(f64::is_finite);
+        assert!(finite(loc.dx_mm) && finite(loc.dy_mm) && finite(loc.dz_mm));
     }
 
     /// A crop with I_C = the axis-aligned rectangle [x0, x1] x [y0, y1] (inclusive) and constant depth.

@@ -19,7 +19,8 @@ dx_mm,dy_mm,dz_mm,q0_x_mm,q0_y_mm,q0_z_mm,distance_mm,centre_x_mm,centre_y_mm,ce
 size_mode,fit_rms_px,fit_rms_mm,occluded_share";
 
 fn opt(v: Option<f64>) -> String {
-    v.map(|x| format!("{x:.3}")).unwrap_or_default()
+    // Empty for missing and for non-finite values, as the JSON writes null for both.
+    v.filter(|x| x.is_finite()).map(|x| format!("{x:.3}")).unwrap_or_default()
 }
 
 /// One CSV row (no newline) for a fruit of frame `frame`.
