@@ -92,6 +92,67 @@ pub fn read_capped_string(path: &Path, max_bytes: u64, what: &str) -> Result<Str
     String::from_utf8(bytes).map_err(|e| Error::file(path, format!("{what}: not UTF-8 text ({e})")))
 }
 
+/// The lock a run holds on its output folder: the file `.citrus-loc.lock` holding the process id.
+/// A second run on the same folder refuses to start while the first one lives; a lock left by a
+/// process that is gone (killed) is taken over. The file is removed when the lock is dropped.
+#[derive(Debug)]
+pub struct DirLock {
+    path: std::path::PathBuf,
+}
+
+/// Name of the lock file in an output folder.
+pub const LOCK_FILE: &str = ".citrus-loc.lock";
+
+impl DirLock {
+    /// Takes the lock on `dir` (which must exist), or says which process holds it.
+    ///
+    /// ```
+    /// let dir = tempfile::tempdir().unwrap();
+    /// let lock = citrus_loc::files::DirLock::acquire(dir.path()).unwrap();
+    /// // This process holds it: a second lock on the same folder is refused.
+    /// assert!(citrus_loc::files::DirLock::acquire(dir.path()).is_err());
+    /// drop(lock);
+    /// assert!(citrus_loc::files::DirLock::acquire(dir.path()).is_ok());
+    /// ```
+    pub fn acquire(dir: &Path) -> Result<DirLock> {
+        let path = dir.join(LOCK_FILE);
+        for _ in 0..2 {
+            match std::fs::OpenOptions::new().write(true).create_new(true).open(&path) {
+                Ok(mut f) => {
+                    f.write_all(std::process::id().to_string().as_bytes()).map_err(|e| Error::io(&path, e))?;
+                    return Ok(DirLock { path });
+                }
+                Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
+                    let holder = std::fs::read_to_string(&path).ok().and_then(|t| t.trim().parse::<u32>().ok());
+                    let alive = match holder {
+                        // Without /proc the holder cannot be checked: it is taken to be alive.
+                        Some(pid) => !Path::new("/proc/self").exists() || Path::new(&format!("/proc/{pid}")).exists(),
+                        None => false,
+                    };
+                    if alive {
+                        return Err(Error::invalid(format!(
+                            "{} is in use by citrus-loc process {} (lock file {}); wait for it to finish, or remove the lock file if that process is gone",
+                            dir.display(),
+                            holder.map(|p| p.to_string()).unwrap_or_default(),
+                            path.display()
+                        )));
+                    }
+                    // A lock left by a killed run: take it over.
+                    let _ = std::fs::remove_file(&path);
+                }
+                Err(e) => return Err(Error::io(&path, e)),
+            }
+        }
+        Err(Error::invalid(format!("{}: could not take the lock file {LOCK_FILE}", dir.display())))
+    }
+}
+
+impl Drop for DirLock {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.path);
+    }
+}
+
 /// Whether `name` is a temporary file of [`write_atomic`] (`.<name>.<random>.tmp`), or of the
 /// writers before it (`.<name>.tmp<pid>`).
 pub fn is_temporary(name: &str) -> bool {

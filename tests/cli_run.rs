@@ -135,6 +135,20 @@ fn folder_pairing_is_exact_by_stem_and_reports_the_unpaired() {
         let got: Vec<&str> = row.split(',').nth(col).unwrap_or("").split(';').filter(|f| !f.is_empty()).collect();
         assert_eq!(got, want, "{row}");
     }
+    // Two runs on one folder: the second refuses while the first lives (its lock names it), and a
+    // lock left by a process that is gone is taken over.
+    let locked = dir.join("locked");
+    std::fs::create_dir_all(&locked).expect("mkdir");
+    std::fs::write(locked.join(".citrus-loc.lock"), std::process::id().to_string()).expect("lock");
+    let (ok, _, err) = run(&rgb_dir, &depth_dir, &cam_file, &locked, &["--overlays", "none"]);
+    assert!(!ok && err.contains("in use") && err.contains(&std::process::id().to_string()), "{err}");
+    let mut gone = Command::new("true").spawn().expect("spawn");
+    let dead = gone.id();
+    gone.wait().expect("wait");
+    std::fs::write(locked.join(".citrus-loc.lock"), dead.to_string()).expect("stale lock");
+    let (ok, _, err) = run(&rgb_dir, &depth_dir, &cam_file, &locked, &["--overlays", "none"]);
+    assert!(ok, "{err}");
+    assert!(!locked.join(".citrus-loc.lock").exists(), "the lock goes with the run");
     // --out on a regular file says so.
     let file = dir.join("a_file");
     std::fs::write(&file, b"").expect("file");

@@ -196,7 +196,7 @@ pub fn run(a: &RunArgs, json: bool) -> Result<()> {
         st.unpaired_depth,
         st.bad_messages.len()
     );
-    let (pipe, det, s) = start_run(a, plan.pairs.len())?;
+    let (pipe, det, s, _lock) = start_run(a, plan.pairs.len())?;
     let out_bag = a.out.join("detections.mcap");
     let writer = DetectionsWriter::create(&out_bag)?;
     let mut r =

@@ -128,6 +128,8 @@ pub fn run(a: &RunArgs, json: bool) -> Result<()> {
     };
     let Pairs { pairs, unpaired } = pairs(rgb, depth)?;
     crate::cli::create_out_dir(&a.out)?;
+    // Held to the end of the run: a second run on this folder refuses to start.
+    let _lock = citrus_loc::files::DirLock::acquire(&a.out)?;
     let probe = a.out.join(".write-test");
     std::fs::write(&probe, b"").map_err(|e| Error::io(&a.out, e))?;
     let _ = std::fs::remove_file(&probe);

@@ -235,10 +235,14 @@ pub struct RunSummary {
     pub unpaired: Vec<String>,
 }
 
-/// Creates the output folder (checking that it is writable), the chain and the detector, and an
-/// empty summary of `frames` frames.
-pub(crate) fn start_run(a: &RunArgs, frames: usize) -> Result<(Pipeline, AnyDetector, RunSummary)> {
+/// Creates the output folder (checking that it is writable) and takes its lock, opens the chain and
+/// the detector, and makes an empty summary of `frames` frames.
+pub(crate) fn start_run(
+    a: &RunArgs,
+    frames: usize,
+) -> Result<(Pipeline, AnyDetector, RunSummary, citrus_loc::files::DirLock)> {
     crate::cli::create_out_dir(&a.out)?;
+    let lock = citrus_loc::files::DirLock::acquire(&a.out)?;
     let probe = a.out.join(".write-test");
     std::fs::write(&probe, b"").map_err(|e| Error::io(&a.out, e))?;
     let _ = std::fs::remove_file(&probe);
@@ -255,7 +259,7 @@ pub(crate) fn start_run(a: &RunArgs, frames: usize) -> Result<(Pipeline, AnyDete
         mean_ms_after_detection: 0.0,
         unpaired: Vec::new(),
     };
-    Ok((pipe, det, s))
+    Ok((pipe, det, s, lock))
 }
 
 /// Whether frame `stem` is to be skipped: its `<stem>.json` exists and `--force` is not given.
