@@ -107,6 +107,9 @@ fn folder_pairing_is_exact_by_stem_and_reports_the_unpaired() {
         s.rgb.save(rgb_dir.join(format!("{name}.png"))).expect("rgb");
     }
     write_png_u16(&depth_dir.join("frame10.png"), s.rgb.width(), s.rgb.height(), s.depth_u16()).expect("depth");
+    // A frame named like the run's own summary.
+    s.rgb.save(rgb_dir.join("summary.png")).expect("rgb");
+    write_png_u16(&depth_dir.join("summary.png"), s.rgb.width(), s.rgb.height(), s.depth_u16()).expect("depth");
     let cam_file = dir.join("camera.json");
     cam.save_json(&cam_file).expect("camera");
     let (ok, _, err) = run(&rgb_dir, &depth_dir, &cam_file, &out, &["--overlays", "none"]);
@@ -114,7 +117,14 @@ fn folder_pairing_is_exact_by_stem_and_reports_the_unpaired() {
     assert!(out.join("frame10.json").exists() && !out.join("frame1.json").exists());
     let summary: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).expect("summary")).expect("json");
-    assert_eq!(summary["frames"].as_u64(), Some(1));
+    assert_eq!(summary["frames"].as_u64(), Some(2));
+    let frame: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary~.json")).expect("frame summary"))
+            .expect("json");
+    assert_eq!(frame["schema"], citrus_loc::pipeline::SCHEMA);
+    // A rerun skips both finished frames, the one named summary too.
+    let (ok, _, err) = run(&rgb_dir, &depth_dir, &cam_file, &out, &["--overlays", "none"]);
+    assert!(ok && err.matches("skipped (output exists)").count() == 2, "{err}");
     let unpaired = summary["unpaired"].as_array().expect("unpaired list");
     assert_eq!(unpaired.len(), 1);
     assert!(unpaired[0].as_str().unwrap_or("").contains("frame1.png"), "{unpaired:?}");
