@@ -8,7 +8,7 @@ use crate::error::Result;
 use crate::files::{write_atomic, write_json};
 use crate::image_io::{PngCompression, save_rgb_png_with};
 use crate::overlay::{self, DepthColourMap};
-use crate::pipeline::{FrameInput, FrameOutput, FruitRecord};
+use crate::pipeline::{FrameInput, FrameOutput, FrameRecord, FruitRecord};
 use image::{Rgb, RgbImage};
 use std::path::{Path, PathBuf};
 use std::str::FromStr;
@@ -160,6 +160,8 @@ pub struct FrameWriter {
     pub overlays: Overlays,
     /// PNG compression of the overlays.
     pub png: PngCompression,
+    /// Written into the next frame JSON as its `provenance` (the caller sets it per frame).
+    pub provenance: Option<serde_json::Value>,
     /// Per overlay (2d, 3d, masks, depth): its image and PNG buffers.
     slots: [(RgbImage, Vec<u8>); 4],
     depth: Vec<f32>,
@@ -217,7 +219,10 @@ impl FrameWriter {
             handles.into_iter().map(|h| h.join().unwrap_or_else(|e| std::panic::resume_unwind(e))).collect()
         });
         results.into_iter().collect::<Result<()>>()?;
-        write_json(&json, &out.record)
+        match &self.provenance {
+            Some(p) => write_json(&json, &FrameRecord { provenance: Some(p.clone()), ..out.record.clone() }),
+            None => write_json(&json, &out.record),
+        }
     }
 }
 

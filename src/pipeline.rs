@@ -158,6 +158,10 @@ pub struct FrameRecord {
     /// `frame_id` of the colour image (frames from a ROS 2 bag).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub frame_id: Option<String>,
+    /// Where the frame came from and the settings that gave it (input files, detector and model
+    /// hash, chain options), as the tool records them; `None` from the library.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub provenance: Option<serde_json::Value>,
 }
 
 /// A detection the chain could not use.
@@ -281,6 +285,7 @@ impl Pipeline {
                     skipped: Vec::new(),
                     stamp_ns: None,
                     frame_id: None,
+                    provenance: None,
                 },
                 segments: Vec::new(),
                 restored: Vec::new(),

@@ -168,3 +168,39 @@ fn folder_pairing_is_exact_by_stem_and_reports_the_unpaired() {
     let (ok, _, err) = run(&dir.join("nope"), &depth_dir, &cam_file, &out, &[]);
     assert!(!ok && err.contains("--rgb") && err.contains("no such file"), "{err}");
 }
+
+/// Every frame JSON records its input files and the settings that change results; a rerun with other
+/// settings redoes the frames made with the old ones, a rerun with the same settings skips them.
+#[test]
+fn resume_redoes_frames_made_with_other_settings() {
+    let dir = tmp("provenance");
+    let (rgb_dir, depth_dir, out) = (dir.join("rgb"), dir.join("depth"), dir.join("out"));
+    std::fs::create_dir_all(&rgb_dir).expect("mkdir");
+    std::fs::create_dir_all(&depth_dir).expect("mkdir");
+    let cam = CameraIntrinsics { fx_px: 530.0, fy_px: 530.0, cx_px: 480.0, cy_px: 270.0, width: 960, height: 540 };
+    let s =
+        generate(&SceneConfig { seed: 44, n_fruit: 2, diameter_px: (50.0, 80.0), camera: cam, ..Default::default() })
+            .expect("scene");
+    s.rgb.save(rgb_dir.join("f0.png")).expect("rgb");
+    write_png_u16(&depth_dir.join("f0.png"), s.rgb.width(), s.rgb.height(), s.depth_u16()).expect("depth");
+    let cam_file = dir.join("camera.json");
+    cam.save_json(&cam_file).expect("camera");
+    let none = ["--overlays", "none"];
+    let (ok, _, err) = run(&rgb_dir, &depth_dir, &cam_file, &out, &none);
+    assert!(ok, "{err}");
+    let j: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("f0.json")).expect("json")).expect("parse");
+    let p = &j["provenance"];
+    assert!(p["inputs"]["rgb"].as_str().unwrap_or("").ends_with("f0.png"), "{p}");
+    assert!(p["inputs"]["camera"].as_str().unwrap_or("").ends_with("camera.json"), "{p}");
+    assert_eq!(p["settings"]["detector"], "colour proposals");
+    assert_eq!(p["settings"]["chain"]["k"], 16);
+    // The same settings: skipped. Other settings (k): done again, and recorded.
+    let (_, _, err) = run(&rgb_dir, &depth_dir, &cam_file, &out, &none);
+    assert!(err.contains("f0: skipped"), "{err}");
+    let (ok, _, err) = run(&rgb_dir, &depth_dir, &cam_file, &out, &["--overlays", "none", "--k", "8"]);
+    assert!(ok && !err.contains("f0: skipped"), "{err}");
+    let j: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("f0.json")).expect("json")).expect("parse");
+    assert_eq!(j["provenance"]["settings"]["chain"]["k"], 8);
+}

@@ -118,10 +118,11 @@ fn read_json(p: &Path) -> Value {
     serde_json::from_str(&std::fs::read_to_string(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))).expect("JSON")
 }
 
-/// The frame JSON without what may differ between runs (times) or exists only in bag runs.
+/// The frame JSON without what may differ between runs (times), exists only in bag runs, or names
+/// the input files (provenance).
 fn comparable(mut v: Value) -> Value {
     let o = v.as_object_mut().expect("object");
-    for k in ["times", "stamp_ns", "frame_id"] {
+    for k in ["times", "stamp_ns", "frame_id", "provenance"] {
         o.remove(k);
     }
     v

@@ -15,7 +15,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 /// The model and detection options shared by `detect` and `eval detect`.
-#[derive(Debug, Clone, clap::Args)]
+#[derive(Debug, Clone, clap::Args, serde::Serialize)]
 pub struct ModelArgs {
     /// ONNX model; without one, the model-free colour proposals run.
     #[arg(long)]
@@ -70,6 +70,8 @@ pub struct ModelArgs {
     pub tile_overlap: f32,
     /// ONNX Runtime intra-op threads (default: ONNX Runtime's; tract ignores it).
     #[arg(long)]
+    // Speed only: not a setting that changes results.
+    #[serde(skip)]
     pub threads: Option<usize>,
 }
 

@@ -111,10 +111,17 @@ impl FruitDetector for CliDetector<'_> {
 struct FolderSink<'a> {
     dir: &'a Path,
     writer: FrameWriter,
+    /// Per stem: the input files; with `settings`, the provenance of each frame JSON.
+    inputs: std::collections::HashMap<String, serde_json::Value>,
+    settings: serde_json::Value,
 }
 
 impl FrameSink for FolderSink<'_> {
     fn write(&mut self, stem: &str, frame: &Frame, detections: &[Detection], out: &FrameOutput) -> Result<()> {
+        self.writer.provenance = Some(serde_json::json!({
+            "inputs": self.inputs.get(stem).cloned().unwrap_or_default(),
+            "settings": self.settings,
+        }));
         self.writer.write(self.dir, stem, &frame.input(detections), out)
     }
 }
@@ -139,16 +146,25 @@ pub fn run(a: &RunArgs, json: bool) -> Result<()> {
     let pipe = Pipeline::new(options)?;
     let mut det = AnyDetector::new(&a.model)?;
     let detector = detector_name(&det);
+    let settings = run_settings(a, &detector)?;
     let n = pairs.len();
+    let stem_of = |p: &Path| p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+    let inputs = pairs
+        .iter()
+        .map(|(r, d)| (stem_of(r), serde_json::json!({ "rgb": r, "depth": d, "camera": camera })))
+        .collect();
     let jobs = pairs.into_iter().map(|(rgb, depth)| PairJob { rgb, depth, camera, units: a.depth_units });
-    let mut sink = FolderSink { dir: &a.out, writer: FrameWriter::new(t.overlays, t.png_compression) };
+    let writer = FrameWriter::new(t.overlays, t.png_compression);
+    let mut sink = FolderSink { dir: &a.out, writer, inputs, settings: settings.clone() };
     let opts = RunnerOptions {
         pipelined: t.pipeline == OnOff::On,
         decoders: t.decoders.max(1),
         queue_depth: t.queue_depth.max(1),
         batch: t.batch.max(1),
     };
-    let done = |stem: &str| !a.force && frame_paths(&a.out, stem)[0].exists();
+    // A frame is done when its JSON exists and was made with this run's settings; one made with
+    // other settings (another detector or model, other chain options) is done again.
+    let done = |stem: &str| !a.force && recorded_settings(&frame_paths(&a.out, stem)[0]).as_ref() == Some(&settings);
     let bar = Progress::new(n);
     let mut progress = |r: &FrameReport| {
         let status = match &r.status {
@@ -241,4 +257,31 @@ impl Progress {
             b.finish();
         }
     }
+}
+
+/// The settings of a run that change its results, as its frame JSONs record them: the detector (with
+/// the model file's SHA-256), the chain options and the depth units.
+fn run_settings(a: &RunArgs, detector: &str) -> Result<serde_json::Value> {
+    let model_sha256 = match &a.model.model {
+        Some(m) => {
+            use sha2::Digest;
+            let bytes = std::fs::read(m).map_err(|e| Error::io(m, e))?;
+            Some(format!("{:x}", sha2::Sha256::digest(&bytes)))
+        }
+        None => None,
+    };
+    Ok(serde_json::json!({
+        "detector": detector,
+        "model": a.model,
+        "model_sha256": model_sha256,
+        "chain": a.chain,
+        "depth_units": a.depth_units,
+    }))
+}
+
+/// The settings a frame JSON records, if it exists and records them.
+fn recorded_settings(json: &Path) -> Option<serde_json::Value> {
+    let bytes = citrus_loc::files::read_capped(json, citrus_loc::files::MAX_TEXT_BYTES, "frame JSON").ok()?;
+    let mut v: serde_json::Value = serde_json::from_slice(&bytes).ok()?;
+    Some(v.get_mut("provenance")?.get_mut("settings")?.take())
 }

@@ -16,7 +16,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 /// Options of the chain shared by `run` and `demo`.
-#[derive(Debug, clap::Args)]
+#[derive(Debug, clap::Args, serde::Serialize)]
 pub struct ChainArgs {
     /// Backend of the GPU stages.
     #[arg(long, value_enum, default_value_t = Backend::Auto)]
