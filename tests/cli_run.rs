@@ -35,31 +35,42 @@ fn run(rgb: &Path, depth: &Path, cam: &Path, out: &Path, extra: &[&str]) -> (boo
     )
 }
 
+/// The camera of the test folders (960x540).
+const CAM: CameraIntrinsics =
+    CameraIntrinsics { fx_px: 530.0, fy_px: 530.0, cx_px: 480.0, cy_px: 270.0, width: 960, height: 540 };
+
+/// `dir/rgb`, `dir/depth`, `dir/out` and `dir/camera.json` (written), the two folders created.
+fn layout(dir: &Path) -> (PathBuf, PathBuf, PathBuf, PathBuf) {
+    let (rgb_dir, depth_dir, out, cam_file) =
+        (dir.join("rgb"), dir.join("depth"), dir.join("out"), dir.join("camera.json"));
+    std::fs::create_dir_all(&rgb_dir).expect("mkdir");
+    std::fs::create_dir_all(&depth_dir).expect("mkdir");
+    CAM.save_json(&cam_file).expect("camera");
+    (rgb_dir, depth_dir, out, cam_file)
+}
+
+/// A generated scene (`n_fruit` fruit, seed `seed`) written as `rgb/<name>.png` and, when `depth`,
+/// `depth/<name>.png`.
+fn write_scene(rgb_dir: &Path, depth_dir: &Path, name: &str, seed: u64, n_fruit: usize, depth: bool) {
+    let s = generate(&SceneConfig { seed, n_fruit, diameter_px: (50.0, 80.0), camera: CAM, ..Default::default() })
+        .expect("scene");
+    s.rgb.save(rgb_dir.join(format!("{name}.png"))).expect("rgb");
+    if depth {
+        write_png_u16(&depth_dir.join(format!("{name}.png")), s.rgb.width(), s.rgb.height(), s.depth_u16())
+            .expect("depth");
+    }
+}
+
 #[test]
 fn folder_run_skips_a_bad_frame_and_resumes() {
     let dir = tmp("folder");
-    let (rgb_dir, depth_dir, out) = (dir.join("rgb"), dir.join("depth"), dir.join("out"));
-    std::fs::create_dir_all(&rgb_dir).expect("mkdir");
-    std::fs::create_dir_all(&depth_dir).expect("mkdir");
-    let cam = CameraIntrinsics { fx_px: 530.0, fy_px: 530.0, cx_px: 480.0, cy_px: 270.0, width: 960, height: 540 };
+    let (rgb_dir, depth_dir, out, cam_file) = layout(&dir);
     for i in 0..3u64 {
-        let s = generate(&SceneConfig {
-            seed: 40 + i,
-            n_fruit: 3,
-            diameter_px: (50.0, 80.0),
-            camera: cam,
-            ..Default::default()
-        })
-        .expect("scene");
-        s.rgb.save(rgb_dir.join(format!("f{i}.png"))).expect("rgb");
-        write_png_u16(&depth_dir.join(format!("f{i}.png")), s.rgb.width(), s.rgb.height(), s.depth_u16())
-            .expect("depth");
+        write_scene(&rgb_dir, &depth_dir, &format!("f{i}"), 40 + i, 3, true);
     }
     // A corrupt frame in the middle of the order.
     std::fs::write(rgb_dir.join("f1b.png"), b"\x89PNG\r\n\x1a\ntruncated").expect("corrupt");
     std::fs::copy(depth_dir.join("f1.png"), depth_dir.join("f1b.png")).expect("depth copy");
-    let cam_file = dir.join("camera.json");
-    cam.save_json(&cam_file).expect("camera");
 
     let (ok, _, err) = run(&rgb_dir, &depth_dir, &cam_file, &out, &[]);
     assert!(!ok, "a failed frame must make the exit status non-zero");
@@ -96,22 +107,12 @@ fn folder_run_skips_a_bad_frame_and_resumes() {
 #[test]
 fn folder_pairing_is_exact_by_stem_and_reports_the_unpaired() {
     let dir = tmp("pairing");
-    let (rgb_dir, depth_dir, out) = (dir.join("rgb"), dir.join("depth"), dir.join("out"));
-    std::fs::create_dir_all(&rgb_dir).expect("mkdir");
-    std::fs::create_dir_all(&depth_dir).expect("mkdir");
-    let cam = CameraIntrinsics { fx_px: 530.0, fy_px: 530.0, cx_px: 480.0, cy_px: 270.0, width: 960, height: 540 };
-    let s =
-        generate(&SceneConfig { seed: 43, n_fruit: 2, diameter_px: (50.0, 80.0), camera: cam, ..Default::default() })
-            .expect("scene");
-    for name in ["frame1", "frame10"] {
-        s.rgb.save(rgb_dir.join(format!("{name}.png"))).expect("rgb");
-    }
-    write_png_u16(&depth_dir.join("frame10.png"), s.rgb.width(), s.rgb.height(), s.depth_u16()).expect("depth");
-    // A frame named like the run's own summary.
-    s.rgb.save(rgb_dir.join("summary.png")).expect("rgb");
-    write_png_u16(&depth_dir.join("summary.png"), s.rgb.width(), s.rgb.height(), s.depth_u16()).expect("depth");
-    let cam_file = dir.join("camera.json");
-    cam.save_json(&cam_file).expect("camera");
+    let (rgb_dir, depth_dir, out, cam_file) = layout(&dir);
+    // The same scene three times: frame1 without depth, frame10, and a frame named like the run's
+    // own summary.
+    write_scene(&rgb_dir, &depth_dir, "frame1", 43, 2, false);
+    write_scene(&rgb_dir, &depth_dir, "frame10", 43, 2, true);
+    write_scene(&rgb_dir, &depth_dir, "summary", 43, 2, true);
     let (ok, _, err) = run(&rgb_dir, &depth_dir, &cam_file, &out, &["--overlays", "none"]);
     assert!(ok, "{err}");
     assert!(out.join("frame10.json").exists() && !out.join("frame1.json").exists());
@@ -174,17 +175,8 @@ fn folder_pairing_is_exact_by_stem_and_reports_the_unpaired() {
 #[test]
 fn resume_redoes_frames_made_with_other_settings() {
     let dir = tmp("provenance");
-    let (rgb_dir, depth_dir, out) = (dir.join("rgb"), dir.join("depth"), dir.join("out"));
-    std::fs::create_dir_all(&rgb_dir).expect("mkdir");
-    std::fs::create_dir_all(&depth_dir).expect("mkdir");
-    let cam = CameraIntrinsics { fx_px: 530.0, fy_px: 530.0, cx_px: 480.0, cy_px: 270.0, width: 960, height: 540 };
-    let s =
-        generate(&SceneConfig { seed: 44, n_fruit: 2, diameter_px: (50.0, 80.0), camera: cam, ..Default::default() })
-            .expect("scene");
-    s.rgb.save(rgb_dir.join("f0.png")).expect("rgb");
-    write_png_u16(&depth_dir.join("f0.png"), s.rgb.width(), s.rgb.height(), s.depth_u16()).expect("depth");
-    let cam_file = dir.join("camera.json");
-    cam.save_json(&cam_file).expect("camera");
+    let (rgb_dir, depth_dir, out, cam_file) = layout(&dir);
+    write_scene(&rgb_dir, &depth_dir, "f0", 44, 2, true);
     let none = ["--overlays", "none"];
     let (ok, _, err) = run(&rgb_dir, &depth_dir, &cam_file, &out, &none);
     assert!(ok, "{err}");
