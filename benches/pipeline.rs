@@ -24,7 +24,7 @@ fn bench(c: &mut Criterion) {
     let inputs: Vec<FrameInput> = scenes
         .iter()
         .zip(&dets)
-        .map(|(s, d)| FrameInput { rgb: &s.rgb, depth_mm: &s.depth_mm, camera: &s.camera, detections: d })
+        .map(|(s, d)| FrameInput { rgb: (&s.rgb).into(), depth_mm: &s.depth_mm, camera: &s.camera, detections: d })
         .collect();
     println!("boxes per frame: {:?}", dets.iter().map(|d| d.len()).collect::<Vec<_>>());
     let mut backends =

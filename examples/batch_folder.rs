@@ -21,7 +21,7 @@ fn main() -> citrus_loc::Result<()> {
     let inputs: Vec<FrameInput> = scenes
         .iter()
         .zip(&dets)
-        .map(|(s, d)| FrameInput { rgb: &s.rgb, depth_mm: &s.depth_mm, camera: &s.camera, detections: d })
+        .map(|(s, d)| FrameInput { rgb: (&s.rgb).into(), depth_mm: &s.depth_mm, camera: &s.camera, detections: d })
         .collect();
     let pipeline = Pipeline::new(PipelineOptions::default())?;
     let outs = pipeline.run_batch(&inputs)?;

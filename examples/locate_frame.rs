@@ -23,8 +23,12 @@ fn main() -> citrus_loc::Result<()> {
     };
     let detections = ColourProposals::default().detect(&rgb)?;
     let pipeline = Pipeline::new(PipelineOptions::default())?;
-    let out =
-        pipeline.run_frame(&FrameInput { rgb: &rgb, depth_mm: &depth, camera: &camera, detections: &detections })?;
+    let out = pipeline.run_frame(&FrameInput {
+        rgb: (&rgb).into(),
+        depth_mm: &depth,
+        camera: &camera,
+        detections: &detections,
+    })?;
     println!("{} fruit on {}", out.record.fruits.len(), out.record.segment_backend);
     for f in &out.record.fruits {
         let l = &f.location;

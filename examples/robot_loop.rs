@@ -21,7 +21,7 @@ fn main() -> citrus_loc::Result<()> {
         let dets = detector.detect(&s.rgb)?;
         let t_det = t0.elapsed();
         let out = pipeline.run_frame(&FrameInput {
-            rgb: &s.rgb,
+            rgb: (&s.rgb).into(),
             depth_mm: &s.depth_mm,
             camera: &s.camera,
             detections: &dets,

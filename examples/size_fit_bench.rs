@@ -79,7 +79,7 @@ fn main() -> citrus_loc::Result<()> {
         };
         let s = generate(&cfg)?;
         let dets = s.truth_detections();
-        let input = FrameInput { rgb: &s.rgb, depth_mm: &s.depth_mm, camera: &s.camera, detections: &dets };
+        let input = FrameInput { rgb: (&s.rgb).into(), depth_mm: &s.depth_mm, camera: &s.camera, detections: &dets };
         if let Some(dir) = &write {
             s.write_to_dir(&dir.join("scenes"), &format!("s{seed}"))?;
         }

@@ -16,6 +16,7 @@ pub mod files;
 #[cfg(feature = "gpu")]
 pub mod gpu;
 pub mod image_io;
+pub mod image_ref;
 pub mod jpeg;
 pub mod locate;
 pub mod output;
@@ -34,3 +35,4 @@ pub mod synth;
 
 pub use backend::{Backend, BackendUsed};
 pub use error::{Error, Result};
+pub use image_ref::RgbRef;

@@ -226,11 +226,11 @@ impl FrameWriter {
     }
 }
 
-fn copy_into<'a>(dst: &'a mut RgbImage, src: &RgbImage) -> &'a mut RgbImage {
+fn copy_into<'a>(dst: &'a mut RgbImage, src: crate::RgbRef) -> &'a mut RgbImage {
     if dst.dimensions() == src.dimensions() {
         dst.copy_from_slice(src.as_raw());
     } else {
-        *dst = src.clone();
+        *dst = src.to_image();
     }
     dst
 }

@@ -11,11 +11,13 @@ use crate::backend::{Backend, BackendUsed};
 use crate::camera::CameraIntrinsics;
 use crate::detect::Detection;
 use crate::error::{Error, Result};
+use crate::image_ref::RgbRef;
 use crate::locate::{LocateInput, LocateOptions, Location, locate_with};
 use crate::restore::depth_io::crop_plane;
 use crate::restore::variogram::VariogramFit;
 use crate::restore::{BoxDepth, RestoreOptions, RestoredBox, restore_batch};
 use crate::segment::{BoxItem, BoxSegmentation, CropRect, PixelBox, SegmentParams, Segmenter};
+#[cfg(doc)]
 use image::RgbImage;
 use serde::Serialize;
 use std::time::Instant;
@@ -39,8 +41,9 @@ pub struct PipelineOptions {
 /// One frame's inputs.
 #[derive(Debug, Clone, Copy)]
 pub struct FrameInput<'a> {
-    /// The colour frame.
-    pub rgb: &'a RgbImage,
+    /// The colour frame, borrowed: `(&image).into()` for an [`RgbImage`], [`RgbRef::new`] for
+    /// pixels held elsewhere (read in place, never copied).
+    pub rgb: RgbRef<'a>,
     /// Depth aligned to `rgb`, row-major, mm (missing: NaN, 0, ±inf or outside the valid range).
     pub depth_mm: &'a [f32],
     /// The camera of `rgb`.
@@ -131,6 +134,24 @@ pub struct StageTimes {
     pub total_ms: f64,
 }
 
+/// What the GPU path moved and cost for the batch of a frame (a batch's figures are shared by its
+/// frames, as its times are).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct GpuStats {
+    /// Queue submissions.
+    pub submissions: u64,
+    /// Bytes written to the device (uniforms included).
+    pub upload_bytes: u64,
+    /// Bytes read back from the device.
+    pub download_bytes: u64,
+    /// CPU time of the library's own threads during the chain after detection (the calling thread
+    /// and the workers it used, `CLOCK_THREAD_CPUTIME_ID`; not the driver's threads), ms.
+    pub host_cpu_ms: Option<f64>,
+    /// Device time of the chain's submissions from timestamp queries, ms; `None` where the adapter
+    /// has none.
+    pub device_ms: Option<f64>,
+}
+
 /// The result of one frame, as written to `<stem>.json` (schema [`SCHEMA`]).
 #[derive(Debug, Clone, Serialize)]
 pub struct FrameRecord {
@@ -148,6 +169,9 @@ pub struct FrameRecord {
     pub restore_backend: BackendUsed,
     /// Times.
     pub times: StageTimes,
+    /// What the GPU path moved and cost, when a GPU stage ran.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub gpu: Option<GpuStats>,
     /// One record per detection that covers part of the frame.
     pub fruits: Vec<FruitRecord>,
     /// Detections left out (zero or non-finite size, wholly outside the frame), with the reason.
@@ -198,7 +222,7 @@ pub struct FrameOutput {
 /// let boxes = ColourProposals::default().detect(&scene.rgb)?;
 /// let pipeline = Pipeline::new(PipelineOptions::default())?; // keep it: device, pipelines, buffers
 /// let out = pipeline.run_frame(&FrameInput {
-///     rgb: &scene.rgb,
+///     rgb: (&scene.rgb).into(),
 ///     depth_mm: &scene.depth_mm,
 ///     camera: &scene.camera,
 ///     detections: &boxes,
@@ -242,7 +266,7 @@ impl Pipeline {
         for (fi, f) in frames.iter().enumerate() {
             check_frame(f, fi)?;
         }
-        let rgbs: Vec<&RgbImage> = frames.iter().map(|f| f.rgb).collect();
+        let rgbs: Vec<RgbRef> = frames.iter().map(|f| f.rgb).collect();
         // Detections that cover no pixel of the frame (zero or non-finite size, wholly outside) are
         // left out rather than failing the frame; `FruitRecord::index` keeps the detector's numbering.
         let mut items = Vec::new();
@@ -263,11 +287,12 @@ impl Pipeline {
         }
         let ropts = RestoreOptions { backend: self.options.backend, ..self.options.restore.clone() };
         let batch = Batch { frames, rgbs: &rgbs, items: &items, det_index: &det_index, ropts: &ropts, t0 };
-        let (fruits, segment_backend, restore_backend, [t_seg, t_restore]) =
+        let (fruits, segment_backend, restore_backend, [t_seg, t_restore], gpu) =
             if self.segmenter.backend().is_cpu() && !crate::restore::runs_on_gpu(&ropts) {
-                self.run_fused(&batch)?
+                let (f, s, r, t) = self.run_fused(&batch)?;
+                (f, s, r, t, None)
             } else {
-                self.run_staged(&batch)?
+                self.run_staged_measured(&batch)?
             };
 
         let mut outs: Vec<FrameOutput> = frames
@@ -281,6 +306,7 @@ impl Pipeline {
                     segment_backend: segment_backend.clone(),
                     restore_backend: restore_backend.clone(),
                     times: StageTimes::default(),
+                    gpu,
                     fruits: Vec::new(),
                     skipped: Vec::new(),
                     stamp_ns: None,
@@ -361,6 +387,33 @@ impl Pipeline {
         Ok((fruits, BackendUsed::cpu(), BackendUsed::cpu(), [share(0), share(1)]))
     }
 
+    /// [`Pipeline::run_staged`] with what the GPU moved and the host's CPU time.
+    fn run_staged_measured(&self, batch: &Batch) -> Result<Measured> {
+        #[cfg(feature = "gpu")]
+        let ctx = crate::gpu::GpuContext::shared().ok();
+        #[cfg(feature = "gpu")]
+        let before = ctx.map(|c| c.counters());
+        let (staged, host_cpu_ms) = crate::par::cpu_metered(|| self.run_staged(batch));
+        let (fruits, seg, restore, times) = staged?;
+        #[cfg(feature = "gpu")]
+        let gpu = ctx.zip(before).map(|(c, b)| {
+            let d = c.counters().since(&b);
+            GpuStats {
+                submissions: d.submissions,
+                upload_bytes: d.upload_bytes,
+                download_bytes: d.download_bytes,
+                host_cpu_ms,
+                device_ms: None,
+            }
+        });
+        #[cfg(not(feature = "gpu"))]
+        let gpu = {
+            let _ = host_cpu_ms;
+            None
+        };
+        Ok((fruits, seg, restore, times, gpu))
+    }
+
     /// The batched path (GPU stages): one segmentation batch, one restoration batch, then
     /// Algorithm 1 per fruit on all cores.
     fn run_staged(&self, batch: &Batch) -> Result<Staged> {
@@ -420,7 +473,7 @@ impl Pipeline {
 /// items, with each one's index in its frame's detections), the restoration options, and the start.
 struct Batch<'a> {
     frames: &'a [FrameInput<'a>],
-    rgbs: &'a [&'a RgbImage],
+    rgbs: &'a [RgbRef<'a>],
     items: &'a [BoxItem],
     det_index: &'a [usize],
     ropts: &'a RestoreOptions,
@@ -431,6 +484,8 @@ struct Batch<'a> {
 type Fruit = (BoxSegmentation, RestoredBox, Location, RestoreSummary);
 /// The fruits of a batch with the two backends and the segmentation and restoration times (ms).
 type Staged = (Vec<Fruit>, BackendUsed, BackendUsed, [f64; 2]);
+/// [`Staged`] with the GPU's figures.
+type Measured = (Vec<Fruit>, BackendUsed, BackendUsed, [f64; 2], Option<GpuStats>);
 
 /// Checks frame `fi` of a batch: a non-empty image, depth of the same size, a plausible camera
 /// for that size.

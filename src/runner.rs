@@ -44,7 +44,7 @@ pub struct Frame {
 impl Frame {
     /// The chain's input for this frame with `detections`.
     pub fn input<'a>(&'a self, detections: &'a [Detection]) -> FrameInput<'a> {
-        FrameInput { rgb: &self.rgb, depth_mm: &self.depth_mm, camera: &self.camera, detections }
+        FrameInput { rgb: (&self.rgb).into(), depth_mm: &self.depth_mm, camera: &self.camera, detections }
     }
 }
 
@@ -185,7 +185,7 @@ fn decode<J: FrameJob>(item: Item<J>) -> Item<J> {
 
 fn detect<J, D: FruitDetector + ?Sized>(det: &mut D, item: Item<J>) -> Item<J> {
     let stage = match item.stage {
-        Stage::Loaded(f) => match det.detect_boxes(&f.rgb) {
+        Stage::Loaded(f) => match det.detect_boxes((&f.rgb).into()) {
             Ok(d) => Stage::Detected(f, d),
             Err(e) => Stage::Failed(e.to_string()),
         },

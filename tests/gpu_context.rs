@@ -60,8 +60,10 @@ fn a_lost_device_is_reopened_and_an_application_device_is_used() {
     let before = own.counters();
     assert_eq!(area(&seg), want.boxes[0]);
     let moved = own.counters().since(&before);
-    // Submission 1 (M and histograms) reads 256 bins; submission 2 reads the packed crop back.
+    // Submission 1 (M and histograms) reads 256 bins; submission 2 reads the crop back compact: M as
+    // bytes, I_O and I_C as bits (under a u32 per pixel), and the hull.
     assert_eq!(moved.submissions, 2, "{test}: {moved:?}");
-    assert!(moved.upload_bytes >= 36 * 36 * 4 && moved.download_bytes >= 36 * 36 * 4 + 1024, "{test}: {moved:?}");
+    let (up, down) = (moved.upload_bytes, moved.download_bytes);
+    assert!(up >= 36 * 36 * 4 && (1024 + 36 * 36..1024 + 36 * 36 * 4).contains(&down), "{test}: {moved:?}");
     println!("{test}: reopened on {}, then ran on the application's {}", second.adapter_name(), own.adapter_name());
 }

@@ -29,7 +29,12 @@ fn errors(backend: Backend, diameter_mode: DiameterMode) -> ([f64; 3], usize, us
         let s = generate(&cfg).expect("scene");
         let dets = s.truth_detections();
         let out = pipe
-            .run_frame(&FrameInput { rgb: &s.rgb, depth_mm: &s.depth_mm, camera: &s.camera, detections: &dets })
+            .run_frame(&FrameInput {
+                rgb: (&s.rgb).into(),
+                depth_mm: &s.depth_mm,
+                camera: &s.camera,
+                detections: &dets,
+            })
             .expect("run");
         for (f, t) in out.record.fruits.iter().zip(&s.fruits) {
             let l = &f.location;
@@ -90,15 +95,17 @@ fn bad_frames_are_errors_and_missing_depth_is_flagged() {
     let pipe = Pipeline::new(PipelineOptions { backend: Backend::Cpu, ..Default::default() }).expect("pipeline");
     // Depth of another size.
     let short = &s.depth_mm[..s.depth_mm.len() - 1];
-    let e =
-        pipe.run_frame(&FrameInput { rgb: &s.rgb, depth_mm: short, camera: &s.camera, detections: &dets }).unwrap_err();
+    let e = pipe
+        .run_frame(&FrameInput { rgb: (&s.rgb).into(), depth_mm: short, camera: &s.camera, detections: &dets })
+        .unwrap_err();
     assert!(e.to_string().contains("same size"), "{e}");
     // A camera for another resolution.
     let mut cam = s.camera;
     cam.width = 1280;
     cam.height = 720;
     assert!(
-        pipe.run_frame(&FrameInput { rgb: &s.rgb, depth_mm: &s.depth_mm, camera: &cam, detections: &dets }).is_err()
+        pipe.run_frame(&FrameInput { rgb: (&s.rgb).into(), depth_mm: &s.depth_mm, camera: &cam, detections: &dets })
+            .is_err()
     );
     // A degenerate detection (zero width, or wholly outside the frame) is left out, not fatal.
     let mut odd = dets.clone();
@@ -106,18 +113,18 @@ fn bad_frames_are_errors_and_missing_depth_is_flagged() {
     odd.insert(0, Detection { bbox: far, score: 0.5, class_id: 0, class_name: None });
     odd.push(Detection { bbox: PixelBox { w: 0.0, ..dets[0].bbox }, ..dets[0].clone() });
     let out = pipe
-        .run_frame(&FrameInput { rgb: &s.rgb, depth_mm: &s.depth_mm, camera: &s.camera, detections: &odd })
+        .run_frame(&FrameInput { rgb: (&s.rgb).into(), depth_mm: &s.depth_mm, camera: &s.camera, detections: &odd })
         .expect("odd boxes");
     assert_eq!(out.record.fruits.iter().map(|f| f.index).collect::<Vec<_>>(), (1..=dets.len()).collect::<Vec<_>>());
     // No fruit: an empty, valid result.
     let out = pipe
-        .run_frame(&FrameInput { rgb: &s.rgb, depth_mm: &s.depth_mm, camera: &s.camera, detections: &[] })
+        .run_frame(&FrameInput { rgb: (&s.rgb).into(), depth_mm: &s.depth_mm, camera: &s.camera, detections: &[] })
         .expect("empty");
     assert!(out.record.fruits.is_empty());
     // Every depth missing: the fruit are reported, flagged, with no made-up distance.
     let none = vec![f32::NAN; s.depth_mm.len()];
     let out = pipe
-        .run_frame(&FrameInput { rgb: &s.rgb, depth_mm: &none, camera: &s.camera, detections: &dets })
+        .run_frame(&FrameInput { rgb: (&s.rgb).into(), depth_mm: &none, camera: &s.camera, detections: &dets })
         .expect("no depth");
     assert_eq!(out.record.fruits.len(), dets.len());
     for f in &out.record.fruits {

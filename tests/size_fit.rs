@@ -20,7 +20,12 @@ fn errors(size_mode: SizeMode) -> ([f64; 4], usize, usize) {
         let s = generate(&SceneConfig { seed, ..Default::default() }).unwrap();
         let dets = s.truth_detections();
         let out = pipe
-            .run_frame(&FrameInput { rgb: &s.rgb, depth_mm: &s.depth_mm, camera: &s.camera, detections: &dets })
+            .run_frame(&FrameInput {
+                rgb: (&s.rgb).into(),
+                depth_mm: &s.depth_mm,
+                camera: &s.camera,
+                detections: &dets,
+            })
             .unwrap();
         for f in &out.record.fruits {
             let (t, l) = (&s.fruits[f.index], &f.location);
@@ -191,7 +196,7 @@ fn gpu_path_fits_like_the_cpu_path() {
     }
     let s = generate(&SceneConfig { seed: 3, n_fruit: 4, ..Default::default() }).unwrap();
     let dets = s.truth_detections();
-    let input = FrameInput { rgb: &s.rgb, depth_mm: &s.depth_mm, camera: &s.camera, detections: &dets };
+    let input = FrameInput { rgb: (&s.rgb).into(), depth_mm: &s.depth_mm, camera: &s.camera, detections: &dets };
     let run = |backend| {
         let opts = PipelineOptions { backend, ..Default::default() };
         Pipeline::new(opts).unwrap().run_frame(&input).unwrap()

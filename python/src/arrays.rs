@@ -1,9 +1,10 @@
 //! numpy arrays in and out, with the checks that name the argument at fault.
 //!
 //! Contiguous float32 depth is read in place; uint16 depth is converted once (0 and 65535 = missing,
-//! as the CLI reads a u16 PNG); a non-contiguous array is copied once. The colour image is copied
-//! once into the library's `RgbImage`, which owns its pixels.
+//! as the CLI reads a u16 PNG); a non-contiguous array is copied once. A contiguous colour image is
+//! read in place too (the library takes a borrowed `RgbRef`); a non-contiguous one is copied once.
 
+use citrus_loc::RgbRef;
 use image::{GrayImage, RgbImage};
 use numpy::ndarray::{Array2, Array3};
 use numpy::{
@@ -53,27 +54,54 @@ pub fn shape_2d(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<(u32, u32)> {
     Ok((h as u32, w as u32))
 }
 
-/// An H x W x 3 uint8 RGB image.
-pub fn rgb_arg(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<RgbImage> {
-    let a = untyped(obj, name)?;
-    let s = a.shape();
-    if a.ndim() != 3 || s[2] != 3 {
-        let got = if a.ndim() == 3 { format!("{} channels", s[2]) } else { format!("shape {s:?}") };
-        return Err(err(format!("{name}: expected an (H, W, 3) RGB array, got {got}")));
+/// An H x W x 3 uint8 RGB image: read in place where C-contiguous, else an owned copy.
+pub enum RgbArg<'py> {
+    Borrowed(numpy::PyReadonlyArray3<'py, u8>, u32, u32),
+    Owned(RgbImage),
+}
+
+impl<'py> RgbArg<'py> {
+    /// Checks dtype (uint8) and shape (H, W, 3).
+    pub fn new(obj: &Bound<'py, PyAny>, name: &str) -> PyResult<Self> {
+        let a = untyped(obj, name)?;
+        let s = a.shape();
+        if a.ndim() != 3 || s[2] != 3 {
+            let got = if a.ndim() == 3 { format!("{} channels", s[2]) } else { format!("shape {s:?}") };
+            return Err(err(format!("{name}: expected an (H, W, 3) RGB array, got {got}")));
+        }
+        if !is::<u8>(a) {
+            return Err(err(format!("{name}: expected dtype uint8, got {}", dtype_name(a))));
+        }
+        let (h, w) = (s[0], s[1]);
+        if h == 0 || w == 0 || h > u32::MAX as usize || w > u32::MAX as usize {
+            return Err(err(format!("{name}: shape {s:?} is empty or too large")));
+        }
+        let arr = a.cast::<PyArray3<u8>>()?.readonly();
+        if c_slice(&arr).is_some() {
+            return Ok(RgbArg::Borrowed(arr, w as u32, h as u32));
+        }
+        let px: Vec<u8> = arr.as_array().iter().copied().collect();
+        RgbImage::from_raw(w as u32, h as u32, px)
+            .map(RgbArg::Owned)
+            .ok_or_else(|| err(format!("{name}: inconsistent size")))
     }
-    if !is::<u8>(a) {
-        return Err(err(format!("{name}: expected dtype uint8, got {}", dtype_name(a))));
+
+    /// The pixels as the library's borrowed frame.
+    pub fn view(&self) -> RgbRef<'_> {
+        match self {
+            // The length was checked in `new`, and numpy arrays keep their shape while borrowed.
+            RgbArg::Borrowed(a, w, h) => match RgbRef::new(*w, *h, c_slice(a).unwrap_or(&[])) {
+                Ok(v) => v,
+                Err(_) => RgbRef::default(),
+            },
+            RgbArg::Owned(img) => RgbRef::from(img),
+        }
     }
-    let (h, w) = (s[0], s[1]);
-    if h == 0 || w == 0 || h > u32::MAX as usize || w > u32::MAX as usize {
-        return Err(err(format!("{name}: shape {s:?} is empty or too large")));
+
+    /// (width, height) in px.
+    pub fn dimensions(&self) -> (u32, u32) {
+        self.view().dimensions()
     }
-    let arr = a.cast::<PyArray3<u8>>()?.readonly();
-    let px = match c_slice(&arr) {
-        Some(v) => v.to_vec(),
-        None => arr.as_array().iter().copied().collect(),
-    };
-    RgbImage::from_raw(w as u32, h as u32, px).ok_or_else(|| err(format!("{name}: inconsistent size")))
 }
 
 /// A depth argument: float32 read in place where contiguous, else an owned copy in mm.

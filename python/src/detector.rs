@@ -1,12 +1,12 @@
 //! The detector a `Pipeline` holds: an ONNX model (kept loaded between calls, with its tiling) or,
 //! without a model, the model-free colour proposals; the same choice `citrus-loc run` makes.
 
+use citrus_loc::RgbRef;
 use citrus_loc::detect::{
     ClassFilter, ColourProposals, Detection, Detector, DetectorOptions, ExecutionProvider, Format, Runtime,
     TileOptions, detect_tiled,
 };
 use citrus_loc::{Error, Result};
-use image::RgbImage;
 use std::path::PathBuf;
 
 /// The detector options of `Pipeline(...)`, named as the CLI's flags.
@@ -66,7 +66,7 @@ impl AnyDetector {
         })
     }
 
-    pub fn detect(&mut self, img: &RgbImage) -> Result<Vec<Detection>> {
+    pub fn detect(&mut self, img: RgbRef) -> Result<Vec<Detection>> {
         match self {
             AnyDetector::Model { detector, tiles, iou, max_det } if tiles.tiles > 1 => {
                 detect_tiled(detector, img, tiles, *iou, *max_det).map(|(d, _)| d)

@@ -8,7 +8,7 @@ mod arrays;
 mod detector;
 mod errors;
 
-use arrays::{DepthArg, bool_mask_2d, f32_2d, gray_arg, rgb_arg, u8_2d};
+use arrays::{DepthArg, RgbArg, bool_mask_2d, f32_2d, gray_arg, u8_2d};
 use citrus_loc::backend::Backend;
 use citrus_loc::camera::CameraIntrinsics;
 use citrus_loc::detect::Detection;
@@ -336,7 +336,7 @@ struct PyPipeline {
 
 /// One frame's owned inputs, checked.
 struct Frame<'py> {
-    rgb: image::RgbImage,
+    rgb: RgbArg<'py>,
     depth: DepthArg<'py>,
     camera: CameraIntrinsics,
     boxes: Option<Vec<Detection>>,
@@ -349,7 +349,7 @@ fn frame_args<'py>(
     boxes: Option<&Bound<'py, PyAny>>,
     prefix: &str,
 ) -> PyResult<Frame<'py>> {
-    let rgb = rgb_arg(rgb, &format!("{prefix}rgb"))?;
+    let rgb = RgbArg::new(rgb, &format!("{prefix}rgb"))?;
     let (w, h) = rgb.dimensions();
     let depth = DepthArg::new(depth, &format!("{prefix}depth"), (w, h))?;
     let cam: PyRef<PyCamera> = camera.extract().map_err(|_| {
@@ -365,7 +365,7 @@ fn type_name(obj: &Bound<'_, PyAny>) -> String {
 }
 
 /// A frame's colour image, depth (mm), camera and given boxes, borrowed.
-type FrameRefs<'a> = (&'a image::RgbImage, &'a [f32], &'a CameraIntrinsics, Option<&'a Vec<Detection>>);
+type FrameRefs<'a> = (citrus_loc::RgbRef<'a>, &'a [f32], &'a CameraIntrinsics, Option<&'a Vec<Detection>>);
 
 /// Restored depth (mm) and kriging variance (mm², none for the baselines).
 type Restored<'py> = (Bound<'py, PyArray2<f32>>, Option<Bound<'py, PyArray2<f32>>>);
@@ -375,7 +375,7 @@ impl PyPipeline {
     fn run_frames(&self, py: Python<'_>, frames: &[Frame<'_>]) -> PyResult<Vec<FrameOutput>> {
         // Plain references only: the numpy borrows stay on this side of the released GIL.
         let parts: Vec<FrameRefs> =
-            frames.iter().map(|f| (&f.rgb, f.depth.as_slice(), &f.camera, f.boxes.as_ref())).collect();
+            frames.iter().map(|f| (f.rgb.view(), f.depth.as_slice(), &f.camera, f.boxes.as_ref())).collect();
         guarded(py, || {
             let mut dets = Vec::with_capacity(parts.len());
             for &(rgb, _, _, boxes) in &parts {
@@ -565,8 +565,9 @@ impl PyPipeline {
 
     /// The detector's boxes: N x 6 float32 (x, y, w, h, score, class), px.
     fn detect<'py>(&self, py: Python<'py>, rgb: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyArray2<f32>>> {
-        let img = rgb_arg(rgb, "rgb")?;
-        let dets = guarded(py, || self.detector.lock().map_err(|_| poisoned())?.detect(&img))?;
+        let img = RgbArg::new(rgb, "rgb")?;
+        let view = img.view();
+        let dets = guarded(py, || self.detector.lock().map_err(|_| poisoned())?.detect(view))?;
         let flat: Vec<f32> =
             dets.iter().flat_map(|d| [d.bbox.x, d.bbox.y, d.bbox.w, d.bbox.h, d.score, d.class_id as f32]).collect();
         arrays::f32_nx(py, flat, 6)
@@ -607,7 +608,8 @@ fn segment(
     fill_holes: bool,
 ) -> PyResult<Vec<PySegment>> {
     let backend: Backend = parse_enum("backend", backend)?;
-    let img = rgb_arg(rgb, "rgb")?;
+    let img = RgbArg::new(rgb, "rgb")?;
+    let img = img.view();
     if !(margin.is_finite() && margin >= 0.0) {
         return Err(PyValueError::new_err(format!("margin: {margin} must be a non-negative fraction")));
     }
@@ -615,7 +617,7 @@ fn segment(
     check_inside("boxes", &dets, img.width(), img.height(), margin)?;
     let params = SegmentParams { margin, keep_all, fill_holes, ..Default::default() };
     let items: Vec<BoxItem> = dets.iter().map(|d| BoxItem { frame: 0, bbox: d.bbox }).collect();
-    let out = guarded(py, || Segmenter::new(backend)?.run(&[&img], &items, &params))?;
+    let out = guarded(py, || Segmenter::new(backend)?.run(&[img], &items, &params))?;
     let used = kind_name(out.backend.backend);
     out.boxes
         .into_iter()

@@ -75,6 +75,29 @@ def test_non_contiguous_inputs_are_read_right(scenes, pipe, camera):
     assert without_times(pipe.run(rgb[:, :, ::-1][:, :, ::-1], depth_f, camera).to_dict()) == want
 
 
+def test_contiguous_inputs_are_not_copied(pipe):
+    # A 144 MB colour frame and its 192 MB depth: read in place, the peak memory of a run grows by
+    # far less than either; a non-contiguous view of the same frame is copied once (the check can
+    # fail). ru_maxrss is the process's peak, in KiB on Linux.
+    import resource
+
+    h, w = 6000, 8000
+    rgb = np.full((h, w, 3), 7, np.uint8)
+    depth = np.full((h, w), 800.0, np.float32)
+    cam = cl.Camera(fx=4000.0, fy=4000.0, cx=3999.5, cy=2999.5, width=w, height=h)
+    none = np.zeros((0, 6), np.float32)
+    peak = lambda: resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    before = peak()
+    r = pipe.run(rgb, depth, cam, boxes=none)
+    grown = peak() - before
+    assert r.to_dict()["fruits"] == [] and grown < 40e6, f"peak grew by {grown / 1e6:.0f} MB"
+    strided = rgb[:, ::-1]
+    assert not strided.flags.c_contiguous
+    before = peak()
+    pipe.run(strided, depth, cam, boxes=none)
+    assert peak() - before > 100e6, "a non-contiguous frame is copied once"
+
+
 def test_run_batch_equals_run(scenes, cli_run, pipe, camera):
     frames = [(*read_frame(scenes, i), camera) for i in (1, 2, 6)]
     results = pipe.run_batch(frames)

@@ -120,7 +120,7 @@ impl BagRun<'_> {
         let inputs: Vec<FrameInput> = kept
             .iter()
             .zip(&dets)
-            .map(|(f, d)| FrameInput { rgb: &f.rgb, depth_mm: &f.depth_mm, camera: &f.camera, detections: d })
+            .map(|(f, d)| FrameInput { rgb: (&f.rgb).into(), depth_mm: &f.depth_mm, camera: &f.camera, detections: d })
             .collect();
         let outs: Vec<Result<FrameOutput>> = match self.pipe.run_batch(&inputs) {
             Ok(o) => {

@@ -10,7 +10,6 @@ use citrus_loc::detect::{
 use citrus_loc::detect::{ClassFilter, Detector, DetectorOptions, TileOptions, detect_tiled};
 use citrus_loc::error::{Error, Result};
 use citrus_loc::image_io::load_rgb;
-use image::RgbImage;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -164,7 +163,12 @@ impl AnyDetector {
     }
 
     /// Boxes of one image, with the detector's timings.
-    pub fn detect(&mut self, img: &RgbImage, a: &ModelArgs) -> Result<(Vec<Detection>, Timings)> {
+    pub fn detect<'f>(
+        &mut self,
+        img: impl Into<citrus_loc::RgbRef<'f>>,
+        a: &ModelArgs,
+    ) -> Result<(Vec<Detection>, Timings)> {
+        let img = img.into();
         match self {
             #[cfg(feature = "onnx")]
             AnyDetector::Model(d, t) if t.tiles > 1 => detect_tiled(d, img, t, a.iou, a.max_det),

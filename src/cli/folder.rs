@@ -14,7 +14,6 @@ use citrus_loc::output::{FrameWriter, Overlays, frame_paths};
 use citrus_loc::pipeline::{FrameOutput, Pipeline};
 use citrus_loc::restore::depth_io::{DepthReadOptions, DepthUnits, read_depth};
 use citrus_loc::runner::{Frame, FrameJob, FrameReport, FrameSink, FrameStatus, RunnerOptions};
-use image::RgbImage;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -102,7 +101,7 @@ struct CliDetector<'a> {
 }
 
 impl FruitDetector for CliDetector<'_> {
-    fn detect_boxes(&mut self, rgb: &RgbImage) -> Result<Vec<Detection>> {
+    fn detect_boxes(&mut self, rgb: citrus_loc::RgbRef) -> Result<Vec<Detection>> {
         self.det.detect(rgb, self.args).map(|(d, _)| d)
     }
 }

@@ -371,7 +371,8 @@ pub fn demo(a: &DemoArgs, json: bool) -> Result<()> {
     let pipe = Pipeline::new(a.chain.options()?)?;
     let mut det = AnyDetector::new(&a.model)?;
     let (dets, _) = det.detect(&scene.rgb, &a.model)?;
-    let input = FrameInput { rgb: &scene.rgb, depth_mm: &scene.depth_mm, camera: &scene.camera, detections: &dets };
+    let input =
+        FrameInput { rgb: (&scene.rgb).into(), depth_mm: &scene.depth_mm, camera: &scene.camera, detections: &dets };
     let o = pipe.run_frame(&input)?;
     write_frame(&a.out, "scene", &input, &o)?;
     // Greedy matching of detections to the truth by IoU.

@@ -2,6 +2,7 @@
 //! run the chain without a model.
 
 use super::Detection;
+use crate::RgbRef;
 use crate::error::Result;
 use crate::segment::crcb::crcb_from_rgb;
 use crate::segment::otsu::{histogram, otsu_threshold, threshold};
@@ -68,7 +69,8 @@ impl ColourProposals {
 
     /// Boxes of fruit-coloured blobs in pixels of `img`, by descending score (the fill ratio);
     /// class 0, named `citrus`.
-    pub fn detect(&self, img: &RgbImage) -> Result<Vec<Detection>> {
+    pub fn detect<'f>(&self, img: impl Into<RgbRef<'f>>) -> Result<Vec<Detection>> {
+        let img = img.into();
         let o = &self.opts;
         let (w0, h0) = img.dimensions();
         let longer = w0.max(h0);
@@ -79,7 +81,7 @@ impl ColourProposals {
             Shrink::BoxInteger => {
                 let f = shrink_factor(longer, max_side);
                 small = shrink_box(img, f);
-                (&small, f as f32, f as f32)
+                (RgbRef::from(&small), f as f32, f as f32)
             }
             Shrink::Triangle | Shrink::TriangleImage => {
                 let k = max_side as f32 / longer as f32;
@@ -87,9 +89,9 @@ impl ColourProposals {
                 small = if o.shrink == Shrink::Triangle {
                     resize_triangle(img, w, h)
                 } else {
-                    image::imageops::resize(img, w, h, image::imageops::FilterType::Triangle)
+                    image::imageops::resize(&img.as_image(), w, h, image::imageops::FilterType::Triangle)
                 };
-                (&small, w0 as f32 / w as f32, h0 as f32 / h as f32)
+                (RgbRef::from(&small), w0 as f32 / w as f32, h0 as f32 / h as f32)
             }
         };
         let (w, h) = work.dimensions();
@@ -157,10 +159,11 @@ fn triangle_taps(n: u32, new_n: u32) -> Vec<(usize, Vec<f32>)> {
 /// `img` resized to `nw` x `nh` with a Triangle filter, pixel for pixel what
 /// `image::imageops::resize(img, nw, nh, FilterType::Triangle)` gives: a vertical pass into f32 rows,
 /// then a horizontal pass rounded to u8, with `image`'s weights and summation order.
-pub fn resize_triangle(img: &RgbImage, nw: u32, nh: u32) -> RgbImage {
+pub fn resize_triangle<'f>(img: impl Into<RgbRef<'f>>, nw: u32, nh: u32) -> RgbImage {
+    let img = img.into();
     let (w, h) = img.dimensions();
     if (w, h) == (nw, nh) || w == 0 || h == 0 || nw == 0 || nh == 0 {
-        return image::imageops::resize(img, nw, nh, image::imageops::FilterType::Triangle);
+        return image::imageops::resize(&img.as_image(), nw, nh, image::imageops::FilterType::Triangle);
     }
     let src = img.as_raw();
     let row = w as usize * 3;
@@ -210,7 +213,8 @@ pub fn shrink_factor(longer: u32, max_side: u32) -> u32 {
 
 /// `img` shrunk by the integer factor `f`: each output pixel is the rounded mean of its f x f block
 /// (blocks at the right and bottom edge may be partial: the mean of the pixels they have).
-pub fn shrink_box(img: &RgbImage, f: u32) -> RgbImage {
+pub fn shrink_box<'f>(img: impl Into<RgbRef<'f>>, f: u32) -> RgbImage {
+    let img = img.into();
     let f = f.max(1);
     let (w0, h0) = img.dimensions();
     let (w, h) = (w0.div_ceil(f), h0.div_ceil(f));

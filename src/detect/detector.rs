@@ -6,8 +6,8 @@ use super::names::{ClassFilter, read_names};
 use super::nms::{ScoredBox, nms};
 use super::runtime::{self, ExecutionProvider, Runtime};
 use super::{Detection, Timings};
+use crate::RgbRef;
 use crate::error::{Error, Result};
-use image::RgbImage;
 use ort::session::Session;
 use ort::session::builder::GraphOptimizationLevel;
 use ort::value::TensorRef;
@@ -342,13 +342,14 @@ impl Detector {
     }
 
     /// Detects in one image; boxes in pixels of `img`, by descending score. No fruit = empty.
-    pub fn detect(&mut self, img: &RgbImage) -> Result<Vec<Detection>> {
-        Ok(self.detect_batch(&[img])?.pop().unwrap_or_default())
+    pub fn detect<'f>(&mut self, img: impl Into<RgbRef<'f>>) -> Result<Vec<Detection>> {
+        Ok(self.detect_batch(&[img.into()])?.pop().unwrap_or_default())
     }
 
     /// Detects in several images, in runs of the model's batch size (dynamic batch: up to
     /// `max_batch` images a run); one result per image.
-    pub fn detect_batch(&mut self, imgs: &[&RgbImage]) -> Result<Vec<Vec<Detection>>> {
+    pub fn detect_batch<'f, F: Into<RgbRef<'f>> + Copy>(&mut self, imgs: &[F]) -> Result<Vec<Vec<Detection>>> {
+        let imgs: Vec<RgbRef> = imgs.iter().map(|&i| i.into()).collect();
         if let Some(i) = imgs.iter().position(|im| im.width() == 0 || im.height() == 0) {
             return Err(Error::invalid(format!("image {i} of the batch has zero size")));
         }
@@ -377,7 +378,13 @@ impl Detector {
 
     /// Letterboxes `imgs` into `input` as one NCHW batch of `batch` slots (unused slots are padding);
     /// returns the geometry of each image.
-    pub fn preprocess(&self, imgs: &[&RgbImage], batch: usize, input: &mut Vec<f32>) -> Vec<Letterbox> {
+    pub fn preprocess<'f, F: Into<RgbRef<'f>> + Copy>(
+        &self,
+        imgs: &[F],
+        batch: usize,
+        input: &mut Vec<f32>,
+    ) -> Vec<Letterbox> {
+        let imgs: Vec<RgbRef> = imgs.iter().map(|&i| i.into()).collect();
         let (w, h) = (self.info.input_w, self.info.input_h);
         let per = 3 * (w * h) as usize;
         input.resize(batch.max(imgs.len()) * per, 0.0);

@@ -1,8 +1,6 @@
 //! Letterbox pre-processing: resize keeping the aspect ratio, pad with grey 114, write the model's
 //! NCHW f32 input; and the inverse mapping of boxes back to the original image.
 
-use image::RgbImage;
-
 /// Where the resized image sits inside the model input (the rest is padding).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
@@ -91,7 +89,8 @@ impl Letterbox {
 
     /// Writes the letterboxed `img` into `out` (3 planes of `dst_h * dst_w`, NCHW for one image),
     /// bilinear with half-pixel centres like `cv2.INTER_LINEAR` (without its 8-bit rounding).
-    pub fn fill(&self, img: &RgbImage, order: ChannelOrder, scale: PixelScale, out: &mut [f32]) {
+    pub fn fill<'f>(&self, img: impl Into<crate::RgbRef<'f>>, order: ChannelOrder, scale: PixelScale, out: &mut [f32]) {
+        let img = img.into();
         let (dw, dh) = (self.dst_w as usize, self.dst_h as usize);
         let plane = dw * dh;
         assert_eq!(out.len(), 3 * plane, "letterbox output must hold 3 planes");
@@ -175,6 +174,7 @@ impl Letterbox {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use image::RgbImage;
 
     #[test]
     fn centred_geometry_matches_yolov5() {

@@ -30,18 +30,18 @@ pub use tile::{TileOptions, detect_tiled};
 /// the pipeline can take either.
 pub trait FruitDetector {
     /// Boxes in pixels of `img`, by descending score; no fruit = empty.
-    fn detect_boxes(&mut self, img: &image::RgbImage) -> crate::error::Result<Vec<Detection>>;
+    fn detect_boxes(&mut self, img: crate::RgbRef) -> crate::error::Result<Vec<Detection>>;
 }
 
 #[cfg(feature = "onnx")]
 impl FruitDetector for Detector {
-    fn detect_boxes(&mut self, img: &image::RgbImage) -> crate::error::Result<Vec<Detection>> {
+    fn detect_boxes(&mut self, img: crate::RgbRef) -> crate::error::Result<Vec<Detection>> {
         self.detect(img)
     }
 }
 
 impl FruitDetector for ColourProposals {
-    fn detect_boxes(&mut self, img: &image::RgbImage) -> crate::error::Result<Vec<Detection>> {
+    fn detect_boxes(&mut self, img: crate::RgbRef) -> crate::error::Result<Vec<Detection>> {
         self.detect(img)
     }
 }

@@ -47,13 +47,14 @@ pub fn tile_rects(w: u32, h: u32, opts: &TileOptions) -> Vec<(u32, u32, u32, u32
 
 /// Detects over tiles of `img` (and the whole frame when asked), then NMS across tiles with the
 /// detector's IoU threshold; boxes in pixels of `img`. Returns the summed timings too.
-pub fn detect_tiled(
+pub fn detect_tiled<'f>(
     det: &mut Detector,
-    img: &RgbImage,
+    img: impl Into<crate::RgbRef<'f>>,
     opts: &TileOptions,
     iou: f32,
     max_det: usize,
 ) -> Result<(Vec<Detection>, Timings)> {
+    let img = img.into();
     if !(0.0..0.5).contains(&opts.overlap) {
         return Err(Error::invalid(format!("tile overlap {} must lie in 0..0.5", opts.overlap)));
     }
@@ -61,8 +62,10 @@ pub fn detect_tiled(
     if opts.include_full && rects.len() > 1 {
         rects.push((0, 0, img.width(), img.height()));
     }
-    let crops: Vec<RgbImage> =
-        rects.iter().map(|&(x, y, w, h)| image::imageops::crop_imm(img, x, y, w, h).to_image()).collect();
+    let crops: Vec<RgbImage> = rects
+        .iter()
+        .map(|&(x, y, w, h)| crate::segment::crop_rgb(img, &crate::rect::CropRect { x, y, w, h }))
+        .collect();
     let refs: Vec<&RgbImage> = crops.iter().collect();
     let per_tile = det.detect_batch(&refs)?;
     let mut all: Vec<Detection> = Vec::new();

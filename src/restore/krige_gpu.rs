@@ -35,7 +35,8 @@ struct Params {
 #[derive(Clone, Copy, Pod, Zeroable)]
 struct BoxVariogram {
     model: u32,
-    _pad: [u32; 3],
+    out_base: u32,
+    _pad: [u32; 2],
     p: [f32; 4],
 }
 
@@ -100,7 +101,7 @@ fn gpu_inputs(boxes: &[BoxDepth], opts: &RestoreOptions) -> Result<GpuBatch> {
             *d = *s as f32;
         }
         pp[3] = v.normaliser() as f32;
-        vgs.push(BoxVariogram { model: v.kind().gpu_id(), _pad: [0; 3], p: pp });
+        vgs.push(BoxVariogram { model: v.kind().gpu_id(), out_base: 0, _pad: [0; 2], p: pp });
         let c = p.centre();
         centres.push(c);
         let base = points.len() as u32;
@@ -332,9 +333,9 @@ mod layout_tests {
             size_of::<BoxVariogram>(),
             &[
                 ("model", offset_of!(BoxVariogram, model)),
-                ("_pad0", pad),
-                ("_pad1", pad + 4),
-                ("_pad2", pad + 8),
+                ("out_base", offset_of!(BoxVariogram, out_base)),
+                ("_pad1", pad),
+                ("_pad2", pad + 4),
                 ("p", offset_of!(BoxVariogram, p)),
             ],
         );

@@ -291,7 +291,8 @@ pub(crate) struct Prepared {
     pub counts: RestoreCounts,
     pub median_mm: f32,
     pub grid: PointGrid,
-    pub pixels: PixelGrid,
+    /// The pixel map for the offset scan, built on the first query.
+    pixels: std::sync::OnceLock<PixelGrid>,
 }
 
 impl Prepared {
@@ -317,10 +318,14 @@ impl Prepared {
         } else {
             0
         };
-        if !self.pixels.knn_from(x, y, k, radius_px, min_d2, nb) {
+        if !self.pixels().knn_from(x, y, k, radius_px, min_d2, nb) {
             self.grid.knn(x as f64, y as f64, k, radius_px, nb);
         }
         (hint.prev, hint.nearest_d2) = if nb.len > 0 { (t, nb.d2[0]) } else { (u32::MAX, 0.0) };
+    }
+
+    fn pixels(&self) -> &PixelGrid {
+        self.pixels.get_or_init(|| PixelGrid::new(self.width, self.height, &self.data_px))
     }
 
     pub fn centre(&self) -> f64 {
@@ -353,6 +358,12 @@ fn check_box(b: &BoxDepth, i: usize) -> Result<()> {
 }
 
 pub(crate) fn prepare(b: &BoxDepth, opts: &RestoreOptions) -> Prepared {
+    prepare_with_median(b, opts, None)
+}
+
+/// [`prepare`], given the median of the box's valid depth in I_O when it is known already (the
+/// GPU chain's, which equals the CPU's bit for bit).
+pub(crate) fn prepare_with_median(b: &BoxDepth, opts: &RestoreOptions, median_mm: Option<f32>) -> Prepared {
     let n = b.width as usize * b.height as usize;
     let w = b.width as usize;
     let obs = b.observed.as_raw();
@@ -364,12 +375,12 @@ pub(crate) fn prepare(b: &BoxDepth, opts: &RestoreOptions) -> Prepared {
         counts.region_px += (reg[i] != 0) as usize;
         if obs[i] != 0 {
             counts.observed_px += 1;
-            if opts.valid_range.is_valid(b.depth_mm[i]) {
+            if median_mm.is_none() && opts.valid_range.is_valid(b.depth_mm[i]) {
                 valid.push(b.depth_mm[i]);
             }
         }
     }
-    let median_mm = median(&mut valid);
+    let median_mm = median_mm.unwrap_or_else(|| median(&mut valid));
     let mut data_px = Vec::new();
     let mut data_z = Vec::new();
     let mut targets = Vec::new();
@@ -396,7 +407,6 @@ pub(crate) fn prepare(b: &BoxDepth, opts: &RestoreOptions) -> Prepared {
     counts.target_px = targets.len();
     let xs = data_px.iter().map(|&p| (p as usize % w) as f64).collect();
     let ys = data_px.iter().map(|&p| (p as usize / w) as f64).collect();
-    let pixels = PixelGrid::new(b.width, b.height, &data_px);
     Prepared {
         width: b.width,
         height: b.height,
@@ -407,7 +417,7 @@ pub(crate) fn prepare(b: &BoxDepth, opts: &RestoreOptions) -> Prepared {
         counts,
         median_mm,
         grid: PointGrid::new(xs, ys),
-        pixels,
+        pixels: std::sync::OnceLock::new(),
     }
 }
 

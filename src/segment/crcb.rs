@@ -3,7 +3,7 @@
 //! RGB to YCrCb exactly as OpenCV's `COLOR_RGB2YCrCb` for 8-bit input (BT.601, 14-bit fixed point,
 //! offset 128, rounding by adding `1 << 13` before the shift), then `M = clamp(Cr - Cb, 0, 255)`.
 
-use image::{GrayImage, RgbImage};
+use image::GrayImage;
 
 /// Fixed-point weight of R in Y (OpenCV `R2Y`).
 pub const R2Y: i32 = 4899;
@@ -42,14 +42,16 @@ pub fn crcb_pixel(r: u8, g: u8, b: u8) -> u8 {
 }
 
 /// The Cr-Cb map of a whole RGB image.
-pub fn crcb_from_rgb(rgb: &RgbImage) -> GrayImage {
+pub fn crcb_from_rgb<'f>(rgb: impl Into<crate::RgbRef<'f>>) -> GrayImage {
+    let rgb = rgb.into();
     let mut out = GrayImage::new(rgb.width(), rgb.height());
     crcb_from_rgb_mut(rgb, &mut out);
     out
 }
 
 /// In-place form of [`crcb_from_rgb`]: `out` must have the size of `rgb`.
-pub fn crcb_from_rgb_mut(rgb: &RgbImage, out: &mut GrayImage) {
+pub fn crcb_from_rgb_mut<'f>(rgb: impl Into<crate::RgbRef<'f>>, out: &mut GrayImage) {
+    let rgb = rgb.into();
     assert_eq!(rgb.dimensions(), out.dimensions(), "crcb_from_rgb_mut: size mismatch");
     for (o, p) in out.as_mut().iter_mut().zip(rgb.as_raw().chunks_exact(3)) {
         *o = crcb_pixel(p[0], p[1], p[2]);

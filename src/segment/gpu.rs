@@ -5,7 +5,8 @@
 use super::{BoxSegmentation, PlannedBox, SegmentParams, finish, otsu};
 use crate::error::{Error, Result};
 use crate::gpu::{BindKind, GpuContext, Kernel};
-use image::{GrayImage, RgbImage};
+use crate::image_ref::RgbRef;
+use image::GrayImage;
 use std::sync::Arc;
 
 const PIXEL_TILE: u32 = 256;
@@ -28,7 +29,9 @@ struct BoxInfo {
     hy0: u32,
     hx1: u32,
     hy1: u32,
-    pad: [u32; 4],
+    /// The box's first word in the compact read-back (`shaders/pack.wgsl`).
+    out_word: u32,
+    pad: [u32; 3],
 }
 
 /// Per-dispatch uniform (`Pass`).
@@ -53,6 +56,8 @@ struct Layout {
     n_pixels: u32,
     n_rows: u32,
     hull_slots: u32,
+    /// Words of the compact read-back (`shaders/pack.wgsl`).
+    out_words: u32,
     elems: Vec<[i32; 2]>,
     elem_index: Vec<[u32; 4]>,
 }
@@ -65,6 +70,7 @@ fn layout(plan: &[PlannedBox], params: &SegmentParams) -> Result<Layout> {
         n_pixels: 0,
         n_rows: 0,
         hull_slots: 0,
+        out_words: 0,
         elems: Vec::new(),
         elem_index: Vec::new(),
     };
@@ -90,8 +96,10 @@ fn layout(plan: &[PlannedBox], params: &SegmentParams) -> Result<Layout> {
             hy0: 0,
             hx1: w,
             hy1: h,
-            pad: [0; 4],
+            out_word: l.out_words,
+            pad: [0; 3],
         });
+        l.out_words += packed_words(w * h);
         l.tile_box.extend(std::iter::repeat_n(bi as u32, tiles as usize));
         l.row_tile_box.extend(std::iter::repeat_n(bi as u32, row_tiles as usize));
         l.n_pixels =
@@ -114,10 +122,15 @@ fn layout(plan: &[PlannedBox], params: &SegmentParams) -> Result<Layout> {
     Ok(l)
 }
 
+/// Words of one box's compact read-back: M as bytes, then I_O and I_C as bits (`shaders/pack.wgsl`).
+fn packed_words(n: u32) -> u32 {
+    n.div_ceil(4) + 2 * n.div_ceil(32)
+}
+
 /// Runs the chain on the GPU, splitting the batch where it would exceed the device's buffer limits.
 pub fn segment_gpu(
     ctx: &GpuContext,
-    frames: &[&RgbImage],
+    frames: &[RgbRef],
     plan: &[PlannedBox],
     params: &SegmentParams,
 ) -> Result<Vec<BoxSegmentation>> {
@@ -197,6 +210,7 @@ pub(crate) const LAYOUTS: &[(&str, &[BindKind])] = &[
     ("hole_fill", &[U, R, R, R, W, R, W]),
     ("region", &[U, R, R, R, W, R, W, W]),
     ("convex_hull", &[U, R, R, R, W, W, W, W]),
+    ("pack", &[U, R, R, R, W]),
 ];
 
 fn kernel(ctx: &GpuContext, shader: &str, entry: &str) -> Result<Arc<Kernel>> {
@@ -212,7 +226,7 @@ fn kernel(ctx: &GpuContext, shader: &str, entry: &str) -> Result<Arc<Kernel>> {
 /// and histograms), Otsu on the host, submission 2 (the mask chain), read back and unpack.
 fn segment_chunk(
     ctx: &GpuContext,
-    frames: &[&RgbImage],
+    frames: &[RgbRef],
     plan: &[PlannedBox],
     params: &SegmentParams,
 ) -> Result<Vec<BoxSegmentation>> {
@@ -237,7 +251,7 @@ fn segment_chunk(
 }
 
 /// The crops' pixels, box after box, row after row, as `r | g << 8 | b << 16`.
-fn pack_crops(frames: &[&RgbImage], plan: &[PlannedBox], n_px: usize) -> Vec<u32> {
+fn pack_crops(frames: &[RgbRef], plan: &[PlannedBox], n_px: usize) -> Vec<u32> {
     let mut rgb = Vec::with_capacity(n_px);
     for p in plan {
         let f = frames[p.frame];
@@ -336,6 +350,8 @@ struct Chain<'a> {
     parent: wgpu::Buffer,
     hull: wgpu::Buffer,
     hull_count: wgpu::Buffer,
+    /// The compact read-back.
+    out: wgpu::Buffer,
     list: Vec<Dispatch>,
 }
 
@@ -352,6 +368,7 @@ impl<'a> Chain<'a> {
             parent: ctx.storage("seg.parent", px)?,
             hull: ctx.storage("seg.hull", l.hull_slots as u64 * 8)?,
             hull_count: ctx.storage("seg.hull_count", l.infos.len() as u64 * 4)?,
+            out: ctx.storage("seg.out", (l.out_words as u64 * 4).max(4))?,
             input,
             list: Vec::new(),
         })
@@ -470,17 +487,19 @@ impl<'a> Chain<'a> {
             d.groups = self.l.infos.len().div_ceil(64) as u32;
         }
         self.push("convex_hull", "hull_rows", true, base, &bufs)?;
-        self.push("convex_hull", "hull_mask", false, base, &bufs)
+        self.push("convex_hull", "hull_mask", false, base, &bufs)?;
+        let (m, out) = (self.input.m.clone(), self.out.clone());
+        self.push("pack", "pack", false, base, &[&m, &out])
     }
 
-    /// Submits the recorded chain and reads back the packed masks, the hull vertices and counts.
+    /// Submits the recorded chain and reads back the compact masks, the hull vertices and counts.
     fn run(self) -> Result<Vec<Vec<u8>>> {
         let enc = encode(self.ctx, "seg.uniform2", &self.list)?;
         let nb = self.l.infos.len() as u64;
         self.ctx.submit_and_read(
             enc,
             &[
-                (&self.input.m, self.input.px_bytes),
+                (&self.out, self.l.out_words as u64 * 4),
                 (&self.hull, self.l.hull_slots as u64 * 8),
                 (&self.hull_count, nb * 4),
             ],
@@ -490,34 +509,30 @@ impl<'a> Chain<'a> {
 
 /// Each box's M, I_O, I_C and hull from the read-back.
 fn unpack(plan: &[PlannedBox], l: &Layout, ts: &[u8], reads: &[Vec<u8>]) -> Result<Vec<BoxSegmentation>> {
-    let packed: &[u32] = bytemuck::cast_slice(&reads[0]);
+    let words: &[u32] = bytemuck::cast_slice(&reads[0]);
     let hull: &[[i32; 2]] = bytemuck::cast_slice(&reads[1]);
     let counts: &[u32] = bytemuck::cast_slice(&reads[2]);
     let mut out = Vec::with_capacity(plan.len());
     for (bi, p) in plan.iter().enumerate() {
         let info = &l.infos[bi];
-        let px = &packed[info.offset as usize..(info.offset + info.width * info.height) as usize];
-        let m = GrayImage::from_raw(info.width, info.height, px.iter().map(|&v| (v & 255) as u8).collect());
-        let region = GrayImage::from_raw(
-            info.width,
-            info.height,
-            px.iter().map(|&v| if v & 256 != 0 { 255 } else { 0 }).collect(),
-        );
-        let hm = GrayImage::from_raw(
-            info.width,
-            info.height,
-            px.iter().map(|&v| if v & 512 != 0 { 255 } else { 0 }).collect(),
-        );
-        let (Some(m), Some(region), Some(hm)) = (m, region, hm) else {
+        let n = (info.width * info.height) as usize;
+        let (o, mw, bw) = (info.out_word as usize, n.div_ceil(4), n.div_ceil(32));
+        let w = words.get(o..o + mw + 2 * bw).ok_or_else(|| Error::Gpu("read-back size mismatch".into()))?;
+        let m: Vec<u8> = w[..mw].iter().flat_map(|v| v.to_le_bytes()).take(n).collect();
+        let bits =
+            |ws: &[u32]| -> Vec<u8> { (0..n).map(|i| if ws[i / 32] >> (i % 32) & 1 != 0 { 255 } else { 0 }).collect() };
+        let (region, hm) = (bits(&w[mw..mw + bw]), bits(&w[mw + bw..]));
+        let gray = |v: Vec<u8>| GrayImage::from_raw(info.width, info.height, v);
+        let (Some(m), Some(region), Some(hm)) = (gray(m), gray(region), gray(hm)) else {
             return Err(Error::Gpu("read-back size mismatch".into()));
         };
-        let n = counts[bi] as usize;
+        let nv = counts[bi] as usize;
         let cap = (4 * info.height + 4) as usize;
-        if n > cap {
-            return Err(Error::Gpu(format!("box {bi}: hull count {n} over its capacity {cap}")));
+        if nv > cap {
+            return Err(Error::Gpu(format!("box {bi}: hull count {nv} over its capacity {cap}")));
         }
         let o = info.hull_offset as usize;
-        let verts: Vec<(i32, i32)> = hull[o..o + n].iter().map(|v| (v[0], v[1])).collect();
+        let verts: Vec<(i32, i32)> = hull[o..o + nv].iter().map(|v| (v[0], v[1])).collect();
         out.push(finish(p, ts[bi], m, region, hm, verts));
     }
     Ok(out)
@@ -535,9 +550,9 @@ mod layout_tests {
     fn shared_structs_and_layouts_match_the_shaders() {
         let pass = offsets!(Pass; n_pixels, n_tiles, step, mode, n_steps, value, n_boxes, keep_all);
         let pad = offset_of!(BoxInfo, pad);
-        let pads = [("pad0", pad), ("pad1", pad + 4), ("pad2", pad + 8), ("pad3", pad + 12)];
+        let pads = [("pad1", pad), ("pad2", pad + 4), ("pad3", pad + 8)];
         let head = offsets!(BoxInfo;
-            offset, width, height, tile_start, row_start, row_tile_start, hull_offset, t, hx0, hy0, hx1, hy1
+            offset, width, height, tile_start, row_start, row_tile_start, hull_offset, t, hx0, hy0, hx1, hy1, out_word
         );
         let info = [&head[..], &pads[..]].concat();
         for (shader, layout) in LAYOUTS {
@@ -548,7 +563,11 @@ mod layout_tests {
                 assert_struct(shader, "BoxInfo", size_of::<BoxInfo>(), &info);
             }
         }
-        let all: Vec<&str> = crate::gpu::shaders::SHADERS.iter().map(|(n, _)| *n).filter(|n| *n != "krige").collect();
+        let all: Vec<&str> = crate::gpu::shaders::SHADERS
+            .iter()
+            .map(|(n, _)| *n)
+            .filter(|n| !["krige", "knn", "restore_prep", "krige_chain"].contains(n))
+            .collect();
         let covered: Vec<&str> = {
             let mut v: Vec<&str> = LAYOUTS.iter().map(|(n, _)| *n).collect();
             v.sort();

@@ -15,6 +15,7 @@ use crate::backend::{Backend, BackendUsed};
 use crate::error::{Error, Result};
 #[cfg(feature = "gpu")]
 use crate::gpu::GpuContext;
+use crate::image_ref::RgbRef;
 use image::{GrayImage, RgbImage};
 use morphology::{Element, ElementShape, MorphOp};
 use serde::{Deserialize, Serialize};
@@ -121,7 +122,8 @@ pub fn crop_rect(b: &PixelBox, margin: f32, fw: u32, fh: u32, index: usize) -> R
 }
 
 /// Copies the crop out of a frame.
-pub fn crop_rgb(frame: &RgbImage, c: &CropRect) -> RgbImage {
+pub fn crop_rgb<'f>(frame: impl Into<RgbRef<'f>>, c: &CropRect) -> RgbImage {
+    let frame = frame.into();
     let (fw, raw) = (frame.width() as usize, frame.as_raw());
     let mut out = Vec::with_capacity(c.w as usize * c.h as usize * 3);
     for y in c.y as usize..(c.y + c.h) as usize {
@@ -188,8 +190,16 @@ impl Segmenter {
         BackendUsed::cpu()
     }
 
-    /// Segments every box of the batch. An empty batch gives an empty result.
-    pub fn run(&self, frames: &[&RgbImage], boxes: &[BoxItem], params: &SegmentParams) -> Result<SegmentOutput> {
+    /// Segments every box of the batch. An empty batch gives an empty result. Frames are
+    /// `&RgbImage` or [`RgbRef`] (borrowed pixels, read in place).
+    pub fn run<'f, F: Into<RgbRef<'f>> + Copy>(
+        &self,
+        frames: &[F],
+        boxes: &[BoxItem],
+        params: &SegmentParams,
+    ) -> Result<SegmentOutput> {
+        let frames: Vec<RgbRef> = frames.iter().map(|&f| f.into()).collect();
+        let frames = &frames[..];
         let plan = plan_batch(frames, boxes, params)?;
         #[cfg(feature = "gpu")]
         if let Some(g) = self.gpu {
@@ -223,7 +233,7 @@ pub(crate) struct PlannedBox {
 }
 
 /// Validates the batch and computes crops and elements.
-pub(crate) fn plan_batch(frames: &[&RgbImage], boxes: &[BoxItem], params: &SegmentParams) -> Result<Vec<PlannedBox>> {
+pub(crate) fn plan_batch(frames: &[RgbRef], boxes: &[BoxItem], params: &SegmentParams) -> Result<Vec<PlannedBox>> {
     if !params.margin.is_finite() || params.margin < 0.0 || params.margin > 10.0 {
         return Err(Error::invalid(format!("margin {} must be in 0..=10", params.margin)));
     }
@@ -247,7 +257,7 @@ pub(crate) fn plan_batch(frames: &[&RgbImage], boxes: &[BoxItem], params: &Segme
 }
 
 /// The whole chain on one box, on the CPU.
-pub(crate) fn segment_box_cpu(frame: &RgbImage, p: &PlannedBox, params: &SegmentParams) -> BoxSegmentation {
+pub(crate) fn segment_box_cpu(frame: RgbRef, p: &PlannedBox, params: &SegmentParams) -> BoxSegmentation {
     let rgb = crop_rgb(frame, &p.crop);
     let m = crcb::crcb_from_rgb(&rgb);
     let t = otsu::otsu_threshold(&otsu::histogram(&m, None));
