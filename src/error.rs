@@ -88,6 +88,30 @@ impl Error {
     pub fn invalid(message: impl Into<String>) -> Self {
         Error::InvalidInput(message.into())
     }
+    /// Whether this is a write that found the disk full or the quota spent (`ENOSPC`, `EDQUOT`):
+    /// no later write to the same folder can succeed, so a run stops at the first one.
+    ///
+    /// ```
+    /// use citrus_loc::Error;
+    /// let full = std::io::Error::from_raw_os_error(28);
+    /// assert!(Error::io("out/f1.json", full).is_disk_full());
+    /// let denied = std::io::Error::from(std::io::ErrorKind::PermissionDenied);
+    /// assert!(!Error::io("out/f1.json", denied).is_disk_full());
+    /// ```
+    pub fn is_disk_full(&self) -> bool {
+        match self {
+            Error::Io { source, .. } => io_is_disk_full(source),
+            _ => false,
+        }
+    }
+}
+
+/// Whether `e` says "no space left on device" or "disk quota exceeded" (see [`Error::is_disk_full`]).
+pub fn io_is_disk_full(e: &std::io::Error) -> bool {
+    use std::io::ErrorKind;
+    // The raw codes are Linux's ENOSPC and EDQUOT, for errors that carry only the code.
+    matches!(e.kind(), ErrorKind::StorageFull | ErrorKind::QuotaExceeded)
+        || (cfg!(target_os = "linux") && matches!(e.raw_os_error(), Some(28 | 122)))
 }
 
 /// Result with the crate's [`Error`].

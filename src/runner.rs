@@ -15,8 +15,11 @@
 //! At most [`RunnerOptions::queue_depth`] frames are between the source and the sink at any time,
 //! so memory is bounded by the queue depth, not by the number of frames. The reports come back in
 //! source order and do not depend on the threading; a frame that fails (load, detection, chain or
-//! write) is reported and the run goes on. With [`RunnerOptions::pipelined`] off every stage runs
-//! in turn on the calling thread (the reference the tests compare against).
+//! write) is reported and the run goes on, except on a full disk: the first write that fails with
+//! "no space left on device" or "quota exceeded" ([`crate::Error::is_disk_full`]) stops the run (no new frame
+//! is read, the frames in flight are dropped unwritten, [`RunOutcome::stopped`] says why). With
+//! [`RunnerOptions::pipelined`] off every stage runs in turn on the calling thread (the reference the
+//! tests compare against).
 
 use crate::camera::CameraIntrinsics;
 use crate::detect::{Detection, FruitDetector};
@@ -26,7 +29,7 @@ use image::RgbImage;
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::sync::Mutex;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::sync_channel;
 use std::time::Instant;
 
@@ -137,15 +140,20 @@ pub struct RunStats {
 /// The outcome of [`run`]: one report per frame in source order, and the times.
 #[derive(Debug, Clone)]
 pub struct RunOutcome {
-    /// Per frame, in source order.
+    /// Per frame, in source order; after a stop (see `stopped`) only the frames up to the one whose
+    /// write found the disk full, which is the last report (failed).
     pub reports: Vec<FrameReport>,
     /// Times.
     pub stats: RunStats,
+    /// Set when a write found the disk full and the run stopped: the error of that write.
+    pub stopped: Option<String>,
 }
 
 enum Stage<J> {
     Job(J),
     Skip,
+    /// Dropped unprocessed: the run is stopping.
+    Dropped,
     Failed(String),
     Loaded(Frame),
     Detected(Frame, Vec<Detection>),
@@ -231,20 +239,38 @@ fn chain<J>(pipe: &Pipeline, items: Vec<Item<J>>) -> Vec<Item<J>> {
         .collect()
 }
 
-fn write<J, S: FrameSink + ?Sized>(sink: &mut S, item: Item<J>) -> FrameReport {
+/// Writes a frame; with its report, whether the write found the disk full (the run must stop).
+fn write<J, S: FrameSink + ?Sized>(sink: &mut S, item: Item<J>) -> (FrameReport, bool) {
+    let mut full = false;
     let status = match item.stage {
         Stage::Skip => FrameStatus::Skipped,
         Stage::Failed(e) => FrameStatus::Failed(e),
         Stage::Chained(f, d, o) => match sink.write(&item.stem, &f, &d, &o) {
             Ok(()) => FrameStatus::Done { fruit: o.record.fruits.len(), chain_ms: o.record.times.total_ms },
-            Err(e) => FrameStatus::Failed(e.to_string()),
+            Err(e) => {
+                full = e.is_disk_full();
+                FrameStatus::Failed(e.to_string())
+            }
         },
         // Every stage before the writer turns its input into its output or a failure.
-        Stage::Job(_) | Stage::Loaded(_) | Stage::Detected(..) => {
+        Stage::Job(_) | Stage::Dropped | Stage::Loaded(_) | Stage::Detected(..) => {
             FrameStatus::Failed("internal: the frame skipped a stage".into())
         }
     };
-    FrameReport { index: item.index, stem: item.stem, status }
+    (FrameReport { index: item.index, stem: item.stem, status }, full)
+}
+
+/// `item` dropped unprocessed when the run is stopping, else `f(item)`.
+fn unless_stopped<J>(stop: &AtomicBool, item: Item<J>, f: impl FnOnce(Item<J>) -> Item<J>) -> Item<J> {
+    if stop.load(Ordering::Relaxed) { Item { stage: Stage::Dropped, ..item } } else { f(item) }
+}
+
+/// The reason of a report that stopped the run.
+fn reason(r: &FrameReport) -> String {
+    match &r.status {
+        FrameStatus::Failed(e) => e.clone(),
+        _ => String::new(),
+    }
 }
 
 fn first_stage<J: FrameJob>(index: usize, job: J, done: &(dyn Fn(&str) -> bool + Sync)) -> Item<J> {
@@ -306,20 +332,27 @@ where
 {
     let t0 = Instant::now();
     let busy = Busy::default();
-    let reports = if opts.pipelined {
+    let (reports, stopped) = if opts.pipelined {
         pipelined(pipe, jobs, det, sink, opts, done, progress, &busy)
     } else {
         let mut reports = Vec::new();
+        let mut stopped = None;
         for (index, job) in jobs.into_iter().enumerate() {
             let item = first_stage(index, job, done);
             let item = busy.time(0, || decode(item));
             let item = busy.time(1, || detect(det, item));
             let item = busy.time(2, || chain(pipe, vec![item]).remove(0));
-            let r = busy.time(3, || write(sink, item));
+            let (r, full) = busy.time(3, || write(sink, item));
             progress(&r);
+            if full {
+                stopped = Some(reason(&r));
+            }
             reports.push(r);
+            if full {
+                break;
+            }
         }
-        reports
+        (reports, stopped)
     };
     let threads = if opts.pipelined { [opts.decoders.max(1), 1, 1, 1] } else { [1; 4] };
     let stages = STAGES
@@ -340,6 +373,7 @@ where
             stages,
         },
         reports,
+        stopped,
     }
 }
 
@@ -353,7 +387,7 @@ fn pipelined<I, D, S>(
     done: &(dyn Fn(&str) -> bool + Sync),
     progress: &mut (dyn FnMut(&FrameReport) + Send),
     busy: &Busy,
-) -> Vec<FrameReport>
+) -> (Vec<FrameReport>, Option<String>)
 where
     I: IntoIterator,
     I::IntoIter: Send,
@@ -371,11 +405,17 @@ where
     let (dec_tx, dec_rx) = sync_channel::<It<I>>(depth);
     let (det_tx, det_rx) = sync_channel::<It<I>>(depth);
     let (chain_tx, chain_rx) = sync_channel::<It<I>>(depth);
-    let jobs = jobs.into_iter();
+    let mut jobs = jobs.into_iter();
+    // Set by the writer when a write finds the disk full: no new frame starts, those in flight are dropped.
+    let stop = &AtomicBool::new(false);
     std::thread::scope(|s| {
         s.spawn(move || {
-            for (index, job) in jobs.enumerate() {
-                if slot_tx.send(()).is_err() || job_tx.send(first_stage(index, job, done)).is_err() {
+            for index in 0.. {
+                if stop.load(Ordering::Relaxed) || slot_tx.send(()).is_err() || stop.load(Ordering::Relaxed) {
+                    break;
+                }
+                let Some(job) = jobs.next() else { break };
+                if job_tx.send(first_stage(index, job, done)).is_err() {
                     break;
                 }
             }
@@ -387,7 +427,7 @@ where
                     // The lock is only held while waiting for the next job.
                     let next = job_rx.lock().map_err(|_| ()).and_then(|rx| rx.recv().map_err(|_| ()));
                     let Ok(item) = next else { break };
-                    if dec_tx.send(busy.time(0, || decode(item))).is_err() {
+                    if dec_tx.send(unless_stopped(stop, item, |i| busy.time(0, || decode(i)))).is_err() {
                         break;
                     }
                 }
@@ -403,6 +443,9 @@ where
                         Err(_) => break,
                     }
                 }
+                if stop.load(Ordering::Relaxed) {
+                    items = items.into_iter().map(|i| Item { stage: Stage::Dropped, ..i }).collect();
+                }
                 for item in busy.time(2, || chain(pipe, items)) {
                     if chain_tx.send(item).is_err() {
                         return;
@@ -412,13 +455,21 @@ where
         });
         let writer = s.spawn(move || {
             let mut reports = Vec::new();
+            let mut stopped = None;
             for item in chain_rx {
-                let r = busy.time(3, || write(sink, item));
-                progress(&r);
-                reports.push(r);
+                // After a stop the frames still in flight are drained unwritten and unreported.
+                if stopped.is_none() {
+                    let (r, full) = busy.time(3, || write(sink, item));
+                    progress(&r);
+                    if full {
+                        stopped = Some(reason(&r));
+                        stop.store(true, Ordering::Relaxed);
+                    }
+                    reports.push(r);
+                }
                 let _ = slot_rx.recv();
             }
-            reports
+            (reports, stopped)
         });
         // Detection on this thread, in source order (decoders may finish out of order).
         let mut pending = BTreeMap::new();
@@ -427,7 +478,7 @@ where
             pending.insert(item.index, item);
             while let Some(item) = pending.remove(&next) {
                 next += 1;
-                if det_tx.send(busy.time(1, || detect(det, item))).is_err() {
+                if det_tx.send(unless_stopped(stop, item, |i| busy.time(1, || detect(det, i)))).is_err() {
                     break 'frames;
                 }
             }

@@ -187,6 +187,7 @@ pub fn run(a: &RunArgs, json: bool) -> Result<()> {
         detector,
         mean_ms_after_detection: 0.0,
         unpaired,
+        stopped: outcome.stopped.clone(),
     };
     let mut ms = 0.0;
     for r in &outcome.reports {
@@ -202,7 +203,11 @@ pub fn run(a: &RunArgs, json: bool) -> Result<()> {
     }
     s.mean_ms_after_detection = if s.processed > 0 { ms / s.processed as f64 } else { 0.0 };
     if let Some(p) = &t.stats {
-        write_json(p, &outcome.stats)?;
+        match write_json(p, &outcome.stats) {
+            // After a stop on a full disk the stats may not fit: the stop is what to report.
+            Err(e) if outcome.stopped.is_none() => return Err(e),
+            _ => {}
+        }
     }
     let st = &outcome.stats;
     let shares: Vec<String> =
@@ -261,7 +266,7 @@ impl Progress {
 
 /// The settings of a run that change its results, as its frame JSONs record them: the detector (with
 /// the model file's SHA-256), the chain options and the depth units.
-fn run_settings(a: &RunArgs, detector: &str) -> Result<serde_json::Value> {
+pub(crate) fn run_settings(a: &RunArgs, detector: &str) -> Result<serde_json::Value> {
     let model_sha256 = match &a.model.model {
         Some(m) => {
             use sha2::Digest;
@@ -280,7 +285,7 @@ fn run_settings(a: &RunArgs, detector: &str) -> Result<serde_json::Value> {
 }
 
 /// The settings a frame JSON records, if it exists and records them.
-fn recorded_settings(json: &Path) -> Option<serde_json::Value> {
+pub(crate) fn recorded_settings(json: &Path) -> Option<serde_json::Value> {
     let bytes = citrus_loc::files::read_capped(json, citrus_loc::files::MAX_TEXT_BYTES, "frame JSON").ok()?;
     let mut v: serde_json::Value = serde_json::from_slice(&bytes).ok()?;
     Some(v.get_mut("provenance")?.get_mut("settings")?.take())

@@ -6,7 +6,7 @@ use citrus_loc::backend::Backend;
 use citrus_loc::error::{Error, Result};
 use citrus_loc::files::write_atomic;
 use citrus_loc::locate::{DiameterMode, DzModel, LocateOptions, SizeMode, WidthMode};
-use citrus_loc::output::{frame_paths, write_frame};
+use citrus_loc::output::write_frame;
 use citrus_loc::pipeline::{FrameInput, Pipeline, PipelineOptions};
 use citrus_loc::restore::RestoreOptions;
 use citrus_loc::restore::depth_io::DepthUnits;
@@ -233,6 +233,9 @@ pub struct RunSummary {
     /// Input files that paired with no other (or with several), with the reason; they were skipped.
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub unpaired: Vec<String>,
+    /// Set when the run stopped early because a write found the disk full: that write's error.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub stopped: Option<String>,
 }
 
 /// Creates the output folder (checking that it is writable) and takes its lock, opens the chain and
@@ -246,6 +249,8 @@ pub(crate) fn start_run(
     let probe = a.out.join(".write-test");
     std::fs::write(&probe, b"").map_err(|e| Error::io(&a.out, e))?;
     let _ = std::fs::remove_file(&probe);
+    // A killed run's temporary files (the lock makes this run the only writer).
+    citrus_loc::files::remove_stale_temporaries(&a.out);
     let pipe = Pipeline::new(a.chain.options()?)?;
     let det = AnyDetector::new(&a.model)?;
     let s = RunSummary {
@@ -258,13 +263,9 @@ pub(crate) fn start_run(
         detector: detector_name(&det),
         mean_ms_after_detection: 0.0,
         unpaired: Vec::new(),
+        stopped: None,
     };
     Ok((pipe, det, s, lock))
-}
-
-/// Whether frame `stem` is to be skipped: its `<stem>.json` exists and `--force` is not given.
-pub(crate) fn frame_done(a: &RunArgs, stem: &str) -> bool {
-    !a.force && frame_paths(&a.out, stem)[0].exists()
 }
 
 /// The progress line of frame `i` (from 0) of `n`, with the time left estimated from `t0`.
@@ -288,10 +289,15 @@ pub fn run(a: &RunArgs, json: bool) -> Result<()> {
 }
 
 /// Writes `summary.json` (`full`: the summary with anything a run adds to it), prints the summary,
-/// and fails when a frame failed.
+/// and fails when a frame failed; a run stopped by a full disk fails with [`disk_full_error`]
+/// (its summary written if there is room).
 pub(crate) fn finish_run<T: Serialize>(a: &RunArgs, s: &RunSummary, full: &T, json: bool) -> Result<()> {
     let bytes = serde_json::to_vec_pretty(full).map_err(|e| Error::invalid(e.to_string()))?;
-    write_atomic(&a.out.join("summary.json"), &bytes)?;
+    let written = write_atomic(&a.out.join("summary.json"), &bytes);
+    if let Some(why) = &s.stopped {
+        return Err(disk_full_error(&a.out, s, why, written.is_ok()));
+    }
+    written?;
     if json {
         print_json(full)?;
     } else {
@@ -312,6 +318,20 @@ pub(crate) fn finish_run<T: Serialize>(a: &RunArgs, s: &RunSummary, full: &T, js
         return Err(Error::invalid(format!("{} frame(s) failed:\n  {}", s.failed.len(), list.join("\n  "))));
     }
     Ok(())
+}
+
+/// The error of a run stopped by a full disk: it names the output folder, says what is intact and
+/// how to go on.
+pub(crate) fn disk_full_error(out: &Path, s: &RunSummary, why: &str, summary_written: bool) -> Error {
+    let left = s.frames.saturating_sub(s.processed + s.skipped + s.failed.len());
+    let summary = if summary_written { "summary.json written" } else { "no room for summary.json either" };
+    let message = format!(
+        "no space left on device: the run stopped at the first write that failed ({why}); \
+         the {} finished frames are intact, {left} frames were not processed ({summary}); \
+         free some space and rerun the same command to resume",
+        s.processed + s.skipped
+    );
+    Error::io(out, std::io::Error::new(std::io::ErrorKind::StorageFull, message))
 }
 
 /// One fruit of the demo, matched to its ground truth.

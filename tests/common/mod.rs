@@ -61,3 +61,53 @@ pub fn seed(test: &str, default: u64) -> u64 {
     println!("{test}: seed {s} (set {SEED_ENV} to change it)");
     s
 }
+
+/// A tmpfs of a fixed size mounted on a folder, for tests of a full disk (a real `ENOSPC` from the
+/// kernel); unmounted when dropped.
+pub struct Tmpfs {
+    /// The mount point.
+    pub dir: PathBuf,
+}
+
+impl Tmpfs {
+    /// Mounts a tmpfs of `bytes` (rounded up to whole pages by the kernel) on `dir` (created), or
+    /// prints `SKIP <test>` and returns `None` when not root. As root the mount must work (CI runs
+    /// as root in a container that allows it): a refused mount fails the test.
+    pub fn mount(test: &str, dir: &std::path::Path, bytes: u64) -> Option<Tmpfs> {
+        let uid = std::process::Command::new("id").arg("-u").output().expect("id -u");
+        if String::from_utf8_lossy(&uid.stdout).trim() != "0" {
+            println!("SKIP {test}: mounting a tmpfs needs root");
+            return None;
+        }
+        std::fs::create_dir_all(dir).expect("mount point");
+        let o = std::process::Command::new("mount")
+            .args(["-t", "tmpfs", "-o", &format!("size={bytes}")])
+            .arg("tmpfs")
+            .arg(dir)
+            .output()
+            .expect("mount");
+        assert!(
+            o.status.success(),
+            "{test}: mount -t tmpfs on {}: {}",
+            dir.display(),
+            String::from_utf8_lossy(&o.stderr)
+        );
+        Some(Tmpfs { dir: dir.to_path_buf() })
+    }
+
+    /// Grows (or shrinks) the filesystem to `bytes`, keeping its files: "space freed".
+    pub fn resize(&self, bytes: u64) {
+        let o = std::process::Command::new("mount")
+            .args(["-o", &format!("remount,size={bytes}")])
+            .arg(&self.dir)
+            .output()
+            .expect("mount");
+        assert!(o.status.success(), "remount {}: {}", self.dir.display(), String::from_utf8_lossy(&o.stderr));
+    }
+}
+
+impl Drop for Tmpfs {
+    fn drop(&mut self) {
+        let _ = std::process::Command::new("umount").arg("-l").arg(&self.dir).status();
+    }
+}
