@@ -347,3 +347,137 @@ fn gpu_batches_of_bag_frames_give_the_frame_by_frame_results() {
     assert_eq!(read_json(&out.join("summary.json"))["processed"], 4);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// Every frame JSON of a bag run records where it came from (the bag's path, size and time, the
+/// topics, its two messages) and the run's settings; a rerun skips exactly the frames recorded with
+/// this run's settings, as folder runs do.
+#[test]
+fn bag_frames_record_their_provenance_and_a_rerun_redoes_frames_of_other_settings() {
+    if !have_python() {
+        return;
+    }
+    let dir = tmp("provenance");
+    let src = dir.join("frames");
+    frames(&src, 3);
+    let bag = dir.join("rec.mcap");
+    let manifest = make_bag(&src, &bag, &[]);
+    let stamps: Vec<u64> =
+        manifest["frames"].as_array().unwrap().iter().map(|f| f["stamp_ns"].as_u64().unwrap()).collect();
+    let out = dir.join("out");
+    let o = run_bag(&bag, &out, &[]);
+    assert!(o.ok, "{}", o.stderr);
+    let bytes = std::fs::metadata(&bag).expect("bag").len();
+    for (i, s) in stamps.iter().enumerate() {
+        let p = &read_json(&out.join(format!("{s}.json")))["provenance"];
+        let inputs = &p["inputs"];
+        assert_eq!(inputs["bag"].as_str(), Some(bag.to_str().unwrap()), "{p}");
+        assert_eq!(inputs["bag_bytes"].as_u64(), Some(bytes), "{p}");
+        assert!(inputs["bag_modified_ns"].as_u64().is_some_and(|t| t > 0), "{p}");
+        assert_eq!(inputs["topics"], serde_json::json!({ "rgb": RGB, "depth": DEPTH, "info": INFO }), "{p}");
+        assert_eq!(
+            (inputs["rgb_message"].as_u64(), inputs["depth_message"].as_u64()),
+            (Some(i as u64), Some(i as u64))
+        );
+        let settings = &p["settings"];
+        assert_eq!(settings["detector"], "colour proposals", "{p}");
+        assert!(settings["model_sha256"].is_null() && settings.get("depth_units").is_none(), "{p}");
+        assert_eq!(settings["chain"]["k"], 16, "{p}");
+        assert_eq!(settings["bag"]["sync_tol_ms"], 20.0, "{p}");
+        assert_eq!(settings["bag"]["topics"]["rgb"], RGB, "{p}");
+    }
+    let summary = |o: &Out| {
+        assert!(o.ok, "{}", o.stderr);
+        let s = read_json(&out.join("summary.json"));
+        (s["processed"].as_u64().unwrap(), s["skipped"].as_u64().unwrap())
+    };
+    // The same settings: every frame skipped (throughput options are not settings).
+    assert_eq!(summary(&run_bag(&bag, &out, &["--batch", "2"])), (0, 3));
+    // Other chain options, another pairing tolerance: every frame done again, then skipped.
+    assert_eq!(summary(&run_bag(&bag, &out, &["--k", "8"])), (3, 0));
+    assert_eq!(read_json(&out.join(format!("{}.json", stamps[1])))["provenance"]["settings"]["chain"]["k"], 8);
+    assert_eq!(summary(&run_bag(&bag, &out, &["--k", "8"])), (0, 3));
+    assert_eq!(summary(&run_bag(&bag, &out, &["--k", "8", "--sync-tol-ms", "25"])), (3, 0));
+    // A frame JSON without provenance (an older run) is done again; --force redoes all.
+    let p = out.join(format!("{}.json", stamps[2]));
+    let mut v = read_json(&p);
+    v.as_object_mut().unwrap().remove("provenance");
+    std::fs::write(&p, serde_json::to_vec_pretty(&v).unwrap()).unwrap();
+    assert_eq!(summary(&run_bag(&bag, &out, &["--k", "8", "--sync-tol-ms", "25"])), (1, 2));
+    assert_eq!(summary(&run_bag(&bag, &out, &["--k", "8", "--sync-tol-ms", "25", "--force"])), (3, 0));
+    check_output(&out, 3);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A full disk (a small tmpfs) stops a bag run at the first failed write with one message naming the
+/// output folder; no temporary file and no half `detections.mcap` stay, the finished frames equal a
+/// clean run's; once the filesystem grows the same command resumes and ends with the clean outputs.
+#[test]
+fn a_full_disk_stops_a_bag_run_and_a_rerun_resumes() {
+    let test = "a_full_disk_stops_a_bag_run_and_a_rerun_resumes";
+    if !have_python() {
+        return;
+    }
+    let dir = tmp("full");
+    let src = dir.join("frames");
+    frames(&src, 5);
+    let bag = dir.join("rec.mcap");
+    make_bag(&src, &bag, &[]);
+    let reference = dir.join("reference");
+    assert!(run_bag(&bag, &reference, &[]).ok);
+    let files = |d: &Path| -> std::collections::BTreeMap<String, Vec<u8>> {
+        std::fs::read_dir(d)
+            .expect("out")
+            .map(|e| e.expect("entry").path())
+            .filter(|p| !p.ends_with("summary.json") && !p.ends_with("detections.mcap"))
+            .map(|p| {
+                let name = p.file_name().unwrap().to_string_lossy().into_owned();
+                let bytes = std::fs::read(&p).expect("read");
+                let bytes = if name.ends_with(".json") {
+                    let mut v: Value = serde_json::from_slice(&bytes).expect("frame JSON");
+                    v.as_object_mut().unwrap().remove("times");
+                    serde_json::to_vec(&v).unwrap()
+                } else {
+                    bytes
+                };
+                (name, bytes)
+            })
+            .collect()
+    };
+    let clean = files(&reference);
+    let page = 4096u64;
+    let stem = clean.keys().find(|k| k.ends_with(".csv")).unwrap().trim_end_matches(".csv").to_string();
+    let per_frame: u64 = clean
+        .iter()
+        .filter(|(k, _)| k.starts_with(&format!("{stem}.")) || k.starts_with(&format!("{stem}_")))
+        .map(|(_, b)| (b.len() as u64).div_ceil(page) * page)
+        .sum();
+    let Some(fs) = common::Tmpfs::mount(test, &dir.join("small"), 2 * page + per_frame * 5 / 2) else { return };
+    let out = fs.dir.join("out");
+    let o = run_bag(&bag, &out, &[]);
+    assert!(!o.ok, "{}", o.stderr);
+    let last = o.stderr.lines().last().unwrap_or("");
+    assert!(
+        last.contains(&out.display().to_string()) && last.contains("no space left on device") && last.contains("rerun"),
+        "{}",
+        o.stderr
+    );
+    let failed = o.stderr.lines().filter(|l| l.starts_with('[') && l.contains("FAILED")).count();
+    assert_eq!(failed, 1, "the run stops at the first failed write: {}", o.stderr);
+    let names: Vec<String> =
+        std::fs::read_dir(&out).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+    assert!(!names.iter().any(|n| n.starts_with('.') || n == "detections.mcap"), "{names:?}");
+    let partial = files(&out);
+    let finished = partial.keys().filter(|k| k.ends_with(".json")).count();
+    assert!((1..5).contains(&finished), "{names:?}");
+    for (k, v) in &partial {
+        assert!(clean.get(k) == Some(v), "{k} differs from the clean run's");
+    }
+    fs.resize(64 << 20);
+    let o = run_bag(&bag, &out, &[]);
+    assert!(o.ok, "{}", o.stderr);
+    assert_eq!(o.stderr.matches("skipped (output exists)").count(), finished, "{}", o.stderr);
+    assert_eq!(files(&out), clean);
+    check_output(&out, 5);
+    drop(fs);
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -1,14 +1,17 @@
 //! `citrus-loc run --bag`: the chain on the frames of a ROS 2 bag (MCAP), in batches, with the folder
-//! run's per-frame outputs, resume rule and `summary.json`, plus `OUT/detections.mcap`.
+//! run's per-frame outputs, provenance, resume rule, disk-full stop and `summary.json`, plus
+//! `OUT/detections.mcap`.
 
 use crate::cli::detect::AnyDetector;
-use crate::cli::pipeline::{RunArgs, RunSummary, finish_run, frame_done, progress, start_run};
+use crate::cli::folder::{recorded_settings, run_settings};
+use crate::cli::pipeline::{RunArgs, RunSummary, detector_name, finish_run, progress, start_run};
 use citrus_loc::error::{Error, Result};
-use citrus_loc::output::{frame_paths, write_frame};
+use citrus_loc::output::{FrameWriter, frame_paths};
 use citrus_loc::pipeline::{FrameInput, FrameOutput, Pipeline};
 use citrus_loc::ros2::{BagFrame, BagPlan, BagStats, BagTopics, DetectionsWriter, FrameResult, scan};
 use serde::Serialize;
-use std::path::PathBuf;
+use serde_json::{Value, json};
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 /// The bag options of `citrus-loc run`.
@@ -57,7 +60,29 @@ struct BagSummary<'a> {
     #[serde(flatten)]
     run: &'a RunSummary,
     bag: &'a BagStats,
-    detections_mcap: String,
+    /// None when the run stopped on a full disk (the file is then not written).
+    detections_mcap: Option<String>,
+}
+
+/// The settings of a bag run that change its frames: the folder run's block (detector, model hash,
+/// chain options; not the depth units, which a bag's depth encoding gives) and the topics and pairing
+/// tolerance. A rerun redoes every frame recorded with other settings.
+fn bag_settings(a: &RunArgs, detector: &str, topics: &BagTopics) -> Result<Value> {
+    let mut v = run_settings(a, detector)?;
+    if let Some(o) = v.as_object_mut() {
+        o.remove("depth_units");
+        o.insert("bag".into(), json!({ "topics": topics, "sync_tol_ms": a.bag.sync_tol_ms }));
+    }
+    Ok(v)
+}
+
+/// The bag file's identity: its path, size and modification time (a hash would read a bag of many
+/// GB once more).
+fn bag_identity(path: &Path) -> Result<Value> {
+    let m = std::fs::metadata(path).map_err(|e| Error::io(path, e))?;
+    let modified_ns =
+        m.modified().ok().and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok()).map(|d| d.as_nanos() as u64);
+    Ok(json!({ "bag": path, "bag_bytes": m.len(), "bag_modified_ns": modified_ns }))
 }
 
 /// A bag run in progress.
@@ -68,6 +93,10 @@ struct BagRun<'a> {
     det: AnyDetector,
     s: RunSummary,
     writer: DetectionsWriter,
+    frames: FrameWriter,
+    /// The bag's identity (see [`bag_identity`]) and this run's settings, for each frame's provenance.
+    identity: Value,
+    settings: Value,
     batch: Vec<BagFrame>,
     t0: Instant,
     seen: usize,
@@ -86,6 +115,20 @@ impl BagRun<'_> {
         self.s.failed.push((stem, why));
     }
 
+    /// The `provenance` of pair `pair`'s frame JSON: the bag, the topics and the two messages, and
+    /// the run's settings.
+    fn provenance(&self, pair: usize) -> Value {
+        let p = &self.plan.pairs[pair];
+        let mut inputs = self.identity.clone();
+        if let Some(o) = inputs.as_object_mut() {
+            o.insert("topics".into(), json!(self.plan.topics));
+            o.insert("rgb_message".into(), json!(p.rgb_index));
+            o.insert("depth_message".into(), json!(p.depth_index));
+            o.insert("depth_offset_ns".into(), json!(p.depth_offset_ns));
+        }
+        json!({ "inputs": inputs, "settings": self.settings })
+    }
+
     fn on_frame(&mut self, pair: usize, frame: std::result::Result<BagFrame, String>) -> Result<()> {
         match frame {
             Ok(f) => {
@@ -100,7 +143,8 @@ impl BagRun<'_> {
     }
 
     /// Detects and runs the chain on the batch, then writes each frame; a failing batch is rerun
-    /// frame by frame so that one bad frame fails alone.
+    /// frame by frame so that one bad frame fails alone. A write that finds the disk full is returned
+    /// as the error (the run stops; the rest of the batch is not written).
     fn flush(&mut self) -> Result<()> {
         let frames = std::mem::take(&mut self.batch);
         let mut kept = Vec::with_capacity(frames.len());
@@ -140,18 +184,23 @@ impl BagRun<'_> {
         };
         for ((f, input), o) in kept.iter().zip(&inputs).zip(outs) {
             let stem = self.plan.pairs[f.pair].stem();
+            self.frames.provenance = Some(self.provenance(f.pair));
             let written = o.and_then(|mut o| {
                 o.record.stamp_ns = Some(f.stamp_ns);
                 o.record.frame_id = Some(f.frame_id.clone());
-                write_frame(&self.a.out, &stem, input, &o)?;
+                self.frames.write(&self.a.out, &stem, input, &o)?;
                 Ok(o)
             });
             match written {
                 Ok(o) => {
-                    self.writer.write(&FrameResult::from_record(&o.record, f.stamp_ns, &f.frame_id))?;
                     self.s.processed += 1;
                     self.s.fruit += o.record.fruits.len();
                     self.report(&stem, &format!("{} fruit", o.record.fruits.len()));
+                    self.writer.write(&FrameResult::from_record(&o.record, f.stamp_ns, &f.frame_id))?;
+                }
+                Err(e) if e.is_disk_full() => {
+                    self.fail(f.pair, e.to_string());
+                    return Err(e);
                 }
                 Err(e) => self.fail(f.pair, e.to_string()),
             }
@@ -197,33 +246,69 @@ pub fn run(a: &RunArgs, json: bool) -> Result<()> {
         st.bad_messages.len()
     );
     let (pipe, det, s, _lock) = start_run(a, plan.pairs.len())?;
+    let settings = bag_settings(a, &detector_name(&det), &topics)?;
+    let identity = bag_identity(&plan.path)?;
     let out_bag = a.out.join("detections.mcap");
     let writer = DetectionsWriter::create(&out_bag)?;
-    let mut r =
-        BagRun { a, plan: &plan, pipe, det, s, writer, batch: Vec::new(), t0: Instant::now(), seen: 0, ms: 0.0 };
-    // Frames written before: skipped, their messages rebuilt from their JSON.
-    let wanted: Vec<bool> = plan.pairs.iter().map(|p| !frame_done(a, &p.stem())).collect();
-    for (i, p) in plan.pairs.iter().enumerate().filter(|(i, _)| !wanted[*i]) {
-        r.s.skipped += 1;
-        let stem = p.stem();
-        match FrameResult::from_json_file(&frame_paths(&a.out, &stem)[0]) {
-            Ok(f) => {
-                r.writer.write(&f)?;
-                r.report(&stem, "skipped (output exists)");
+    let frames = FrameWriter::new(a.throughput.overlays, a.throughput.png_compression);
+    let mut r = BagRun {
+        a,
+        plan: &plan,
+        pipe,
+        det,
+        s,
+        writer,
+        frames,
+        identity,
+        settings,
+        batch: Vec::new(),
+        t0: Instant::now(),
+        seen: 0,
+        ms: 0.0,
+    };
+    // Frames written before with this run's settings: skipped, their messages rebuilt from their
+    // JSON; frames made with other settings are done again (as in folder runs).
+    let done = |stem: &str| !a.force && recorded_settings(&frame_paths(&a.out, stem)[0]).as_ref() == Some(&r.settings);
+    let wanted: Vec<bool> = plan.pairs.iter().map(|p| !done(&p.stem())).collect();
+    let body = (|| -> Result<()> {
+        for (i, p) in plan.pairs.iter().enumerate().filter(|(i, _)| !wanted[*i]) {
+            r.s.skipped += 1;
+            let stem = p.stem();
+            match FrameResult::from_json_file(&frame_paths(&a.out, &stem)[0]) {
+                Ok(f) => {
+                    r.writer.write(&f)?;
+                    r.report(&stem, "skipped (output exists)");
+                }
+                Err(e) => r.fail(i, format!("skipped, but its JSON does not give detections: {e}")),
             }
-            Err(e) => r.fail(i, format!("skipped, but its JSON does not give detections: {e}")),
         }
+        plan.read_frames(&wanted, |pair, f| r.on_frame(pair, f))?;
+        r.flush()
+    })();
+    // A full disk stops the run: what is written stays, the unfinished detections.mcap goes.
+    let BagRun { writer, mut s, ms, .. } = r;
+    match body {
+        Err(e) if e.is_disk_full() => s.stopped = Some(e.to_string()),
+        other => other?,
     }
-    plan.read_frames(&wanted, |pair, f| r.on_frame(pair, f))?;
-    r.flush()?;
     for m in &plan.stats.bad_messages {
-        r.s.failed.push(("bag".into(), m.clone()));
+        s.failed.push(("bag".into(), m.clone()));
     }
     if let Some(e) = &plan.stats.read_error {
-        r.s.failed.push(("bag".into(), e.clone()));
+        s.failed.push(("bag".into(), e.clone()));
     }
-    r.s.mean_ms_after_detection = if r.s.processed > 0 { r.ms / r.s.processed as f64 } else { 0.0 };
-    let path = r.writer.finish()?;
-    let summary = BagSummary { run: &r.s, bag: &plan.stats, detections_mcap: path.display().to_string() };
-    finish_run(a, &r.s, &summary, json)
+    s.mean_ms_after_detection = if s.processed > 0 { ms / s.processed as f64 } else { 0.0 };
+    let path = match s.stopped {
+        Some(_) => None,
+        None => match writer.finish() {
+            Ok(p) => Some(p.display().to_string()),
+            Err(e) if e.is_disk_full() => {
+                s.stopped = Some(e.to_string());
+                None
+            }
+            Err(e) => return Err(e),
+        },
+    };
+    let summary = BagSummary { run: &s, bag: &plan.stats, detections_mcap: path };
+    finish_run(a, &s, &summary, json)
 }

@@ -20,7 +20,7 @@ use std::io::Read;
 use std::path::{Path, PathBuf};
 
 /// The three topics of a bag run.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
 pub struct BagTopics {
     /// `sensor_msgs/msg/Image` or `sensor_msgs/msg/CompressedImage` colour topic.
     pub rgb: String,

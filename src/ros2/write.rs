@@ -202,8 +202,12 @@ pub struct DetectionsWriter {
     sequence: u32,
 }
 
+/// An I/O error stays one (so that a full disk is recognised, see [`Error::is_disk_full`]).
 fn mcap_err(path: &Path, e: mcap::McapError) -> Error {
-    Error::file(path, format!("MCAP writing: {e}"))
+    match e {
+        mcap::McapError::Io(e) => Error::io(path, e),
+        e => Error::file(path, format!("MCAP writing: {e}")),
+    }
 }
 
 impl DetectionsWriter {
