@@ -76,11 +76,38 @@ pub struct SegmentReport {
     pub boxes: Vec<BoxReport>,
 }
 
-/// Reads a boxes file: a JSON list of `{"x","y","w","h"}` in pixels.
+/// A box as the file gives it, before the values are checked to fit `f32`.
+#[derive(serde::Deserialize)]
+struct RawBox {
+    x: f64,
+    y: f64,
+    w: f64,
+    h: f64,
+}
+
+/// Reads a boxes file: a JSON list of `{"x","y","w","h"}` in pixels. A value too large for a 32-bit
+/// float (which would become infinite) is an error naming the box and the field.
 pub fn load_boxes(path: &Path) -> Result<Vec<PixelBox>> {
     let s = citrus_loc::files::read_capped_string(path, citrus_loc::files::MAX_TEXT_BYTES, "boxes JSON")?;
-    serde_json::from_str(&s)
-        .map_err(|e| Error::file(path, format!("expected [{{\"x\":..,\"y\":..,\"w\":..,\"h\":..}}, ...]: {e}")))
+    let raw: Vec<RawBox> = serde_json::from_str(&s)
+        .map_err(|e| Error::file(path, format!("expected [{{\"x\":..,\"y\":..,\"w\":..,\"h\":..}}, ...]: {e}")))?;
+    raw.iter()
+        .enumerate()
+        .map(|(i, b)| {
+            let f = |name: &str, v: f64| {
+                let v32 = v as f32;
+                if v32.is_finite() {
+                    Ok(v32)
+                } else {
+                    Err(Error::file(
+                        path,
+                        format!("box {i}: {name} = {v:e} px; expected a finite number of pixels below {:e}", f32::MAX),
+                    ))
+                }
+            };
+            Ok(PixelBox { x: f("x", b.x)?, y: f("y", b.y)?, w: f("w", b.w)?, h: f("h", b.h)? })
+        })
+        .collect()
 }
 
 /// The built-in frame: 640x480, leaves and three orange fruit, with boxes around the fruit.
