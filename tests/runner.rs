@@ -1,7 +1,10 @@
 //! The pipelined runner against the sequential one: the same outputs byte for byte (frame JSON
 //! without its wall-clock `times`, CSV, overlays, summary) on a folder with a corrupt frame in the
-//! middle; a run killed mid-folder (SIGKILL) resumes and ends with the same outputs; in the library,
-//! batches with a frame the chain rejects, and the bound on frames in flight.
+//! middle; a run killed mid-folder (SIGKILL) resumes and ends with the same outputs; a run killed
+//! again and again at random moments (seeded) leaves only whole files and ends with a clean run's
+//! outputs; in the library, batches with a frame the chain rejects, and the bound on frames in flight.
+
+mod common;
 
 use citrus_loc::Backend;
 use citrus_loc::camera::CameraIntrinsics;
@@ -28,6 +31,11 @@ fn tmp(name: &str) -> PathBuf {
 
 /// `n` generated 960x540 frames f0..f{n-1} (seeds from 60), a corrupt `f1b` after f1 when `bad`.
 fn folder(dir: &Path, n: u64, bad: bool) -> (PathBuf, PathBuf, PathBuf) {
+    folder_with(dir, n, bad, CAM)
+}
+
+/// [`folder`] with frames of `cam`'s size.
+fn folder_with(dir: &Path, n: u64, bad: bool, cam: CameraIntrinsics) -> (PathBuf, PathBuf, PathBuf) {
     let (rgb, depth) = (dir.join("rgb"), dir.join("depth"));
     std::fs::create_dir_all(&rgb).expect("mkdir");
     std::fs::create_dir_all(&depth).expect("mkdir");
@@ -36,7 +44,7 @@ fn folder(dir: &Path, n: u64, bad: bool) -> (PathBuf, PathBuf, PathBuf) {
             seed: 60 + i,
             n_fruit: 3,
             diameter_px: (50.0, 80.0),
-            camera: CAM,
+            camera: cam,
             ..Default::default()
         })
         .expect("scene");
@@ -47,9 +55,9 @@ fn folder(dir: &Path, n: u64, bad: bool) -> (PathBuf, PathBuf, PathBuf) {
         std::fs::write(rgb.join("f1b.png"), b"\x89PNG\r\n\x1a\ntruncated").expect("corrupt");
         std::fs::copy(depth.join("f1.png"), depth.join("f1b.png")).expect("depth copy");
     }
-    let cam = dir.join("camera.json");
-    CAM.save_json(&cam).expect("camera");
-    (rgb, depth, cam)
+    let path = dir.join("camera.json");
+    cam.save_json(&path).expect("camera");
+    (rgb, depth, path)
 }
 
 fn command(rgb: &Path, depth: &Path, cam: &Path, out: &Path, extra: &[&str]) -> Command {
@@ -196,6 +204,86 @@ fn a_run_killed_mid_folder_resumes_with_the_same_outputs() {
     a.remove("summary.json");
     b.remove("summary.json");
     assert_same(&a, &b, "resumed");
+}
+
+/// Every visible file of `dir` is whole: frame JSONs and the summary parse, CSVs have the header and
+/// whole lines, PNGs decode.
+fn assert_whole(dir: &Path, what: &str) {
+    let Ok(entries) = std::fs::read_dir(dir) else { return };
+    for e in entries {
+        let p = e.expect("entry").path();
+        let name = p.file_name().unwrap().to_string_lossy().into_owned();
+        if name.starts_with('.') {
+            continue;
+        }
+        let bytes = std::fs::read(&p).expect("read");
+        let whole = match p.extension().and_then(|e| e.to_str()) {
+            Some("json") => serde_json::from_slice::<serde_json::Value>(&bytes).is_ok(),
+            Some("csv") => bytes.starts_with(citrus_loc::output::CSV_HEADER.as_bytes()) && bytes.ends_with(b"\n"),
+            Some("png") => image::load_from_memory(&bytes).is_ok(),
+            _ => false,
+        };
+        assert!(whole, "{what}: {name} is not a whole output file");
+    }
+}
+
+#[test]
+fn a_run_killed_at_random_moments_resumes_to_the_clean_runs_outputs() {
+    use rand::{Rng, SeedableRng};
+    let seed = common::seed("a_run_killed_at_random_moments_resumes_to_the_clean_runs_outputs", 12);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let dir = tmp("kills");
+    let cam = CameraIntrinsics { fx_px: 400.0, fy_px: 400.0, cx_px: 240.0, cy_px: 135.0, width: 480, height: 270 };
+    let (rgb, depth, cam) = folder_with(&dir, 6, false, cam);
+    let reference = dir.join("reference");
+    let t0 = Instant::now();
+    let o = command(&rgb, &depth, &cam, &reference, &[]).output().expect("run");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let clean_ms = t0.elapsed().as_millis() as u64;
+    let out = dir.join("out");
+    let mut moments = Vec::new();
+    let complete = |d: &Path| (0..6).filter(|i| d.join(format!("f{i}.json")).exists()).count() as u64;
+    for k in 0..8 {
+        // Anywhere from the start (before the lock, before any frame) to a little past the time a
+        // clean run would need for the frames left (a resumed run skips the others).
+        let left = 6 - complete(&out);
+        if left == 0 {
+            break;
+        }
+        let at = Duration::from_millis(rng.gen_range(0..=clean_ms * (left + 2) / 7));
+        let mut child = command(&rgb, &depth, &cam, &out, &[]).stderr(Stdio::null()).spawn().expect("spawn");
+        std::thread::sleep(at);
+        let _ = child.kill();
+        let status = child.wait().expect("wait");
+        let files = std::fs::read_dir(&out).map(|d| d.count()).unwrap_or(0);
+        moments.push(format!(
+            "{} ms ({}, {files} files)",
+            at.as_millis(),
+            if status.success() { "finished" } else { "killed" }
+        ));
+        assert_whole(&out, &format!("seed {seed}, kill {k} at {} ms", at.as_millis()));
+    }
+    println!("clean run {clean_ms} ms; kills at {moments:?}");
+    let o = command(&rgb, &depth, &cam, &out, &[]).output().expect("resume");
+    assert!(o.status.success(), "seed {seed}: {}", String::from_utf8_lossy(&o.stderr));
+    assert_whole(&out, "resumed");
+    let hidden: Vec<String> = std::fs::read_dir(&out)
+        .expect("out")
+        .filter_map(|e| e.ok().map(|e| e.file_name().to_string_lossy().into_owned()))
+        .filter(|n| n.starts_with('.'))
+        .collect();
+    assert!(hidden.is_empty(), "seed {seed}: left behind: {hidden:?}");
+    // Every frame file equals the clean run's; the summary counts this run's frames, the rest agrees.
+    let (mut a, mut b) = (outputs(&reference), outputs(&out));
+    let (sa, sb) = (a.remove("summary.json").expect("summary"), b.remove("summary.json").expect("summary"));
+    assert_same(&a, &b, &format!("seed {seed}: resumed after kills at {moments:?}"));
+    let (sa, sb): (serde_json::Value, serde_json::Value) =
+        (serde_json::from_slice(&sa).unwrap(), serde_json::from_slice(&sb).unwrap());
+    for k in ["frames", "failed", "backend", "detector"] {
+        assert_eq!(sa[k], sb[k], "seed {seed}: summary {k}");
+    }
+    assert_eq!(sb["processed"].as_u64().unwrap() + sb["skipped"].as_u64().unwrap(), 6, "{sb}");
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// A synthetic frame; `bad_camera` gives it a camera of another size, which only the chain rejects.
