@@ -16,10 +16,10 @@
 //! so memory is bounded by the queue depth, not by the number of frames. The reports come back in
 //! source order and do not depend on the threading; a frame that fails (load, detection, chain or
 //! write) is reported and the run goes on, except on a full disk: the first write that fails with
-//! "no space left on device" or "quota exceeded" ([`crate::Error::is_disk_full`]) stops the run (no new frame
-//! is read, the frames in flight are dropped unwritten, [`RunOutcome::stopped`] says why). With
-//! [`RunnerOptions::pipelined`] off every stage runs in turn on the calling thread (the reference the
-//! tests compare against).
+//! "no space left on device" or "quota exceeded" ([`crate::Error::is_disk_full`]) stops the run
+//! (no new frame is read, the frames in flight are dropped unwritten, [`RunOutcome::stopped`] says
+//! why). With [`RunnerOptions::pipelined`] off every stage runs in turn on the calling thread (the
+//! reference the tests compare against).
 
 use crate::camera::CameraIntrinsics;
 use crate::detect::{Detection, FruitDetector};
