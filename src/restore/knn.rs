@@ -251,7 +251,7 @@ pub const PIXEL_SCAN_RADIUS: i32 = 24;
 
 /// Offsets (dx, dy, d²) within [`PIXEL_SCAN_RADIUS`], ordered by (d², dy, dx): on a row-major pixel
 /// grid that is the (squared distance, point index) order of [`PointGrid::knn`].
-fn scan_offsets() -> &'static [(i32, i32, u32)] {
+pub(crate) fn scan_offsets() -> &'static [(i32, i32, u32)] {
     static OFFSETS: std::sync::OnceLock<Vec<(i32, i32, u32)>> = std::sync::OnceLock::new();
     OFFSETS.get_or_init(|| {
         let r = PIXEL_SCAN_RADIUS;

@@ -29,6 +29,8 @@ pub mod depth_io;
 pub mod experiment;
 pub(crate) mod knn;
 #[cfg(feature = "gpu")]
+pub(crate) mod knn_gpu;
+#[cfg(feature = "gpu")]
 pub(crate) mod krige_gpu;
 pub mod kriging;
 pub mod variogram;

@@ -1,0 +1,112 @@
+// #prelude pass tiles
+// k nearest neighbours of every target of every box of a batch (packed layout), the same lists
+// in the same order as the CPU (`Prepared::knn_target` in src/restore/mod.rs): nearest first, ties
+// by local point rank, within the radius (inclusive). One invocation per packed pixel slot: slot s
+// of box b handles target s when s < n_targets.
+//
+// Uniform `P`: n_pixels, n_tiles, n_boxes as usual; `value` = k (1..=32); `step` = floor(r²) px²
+// as an integer (the CPU's `d2 <= r*r` in f64 on integer d² is `d2 <= floor(r*r)`), 0x7f800000
+// for no radius (above every d² of a crop under 16384 px a side).
+//
+// First the offset scan: the CPU's table (dx, dy, d²) in (d², dy, dx) order up to 24 px, which on
+// a row-major crop is (d², rank) order, so hits come sorted. It is conclusive when k were found or
+// the radius ends inside the table; otherwise every point of the box beyond the table is tried,
+// with sorted insertion by (d², rank) after the hits (they all lie within the table, so nearer).
+// Rust mirror: src/restore/knn_gpu.rs (its layout test checks the structs and bindings).
+
+struct PrepSummary {
+    n_points: u32, n_targets: u32, n_observed: u32, n_region: u32,
+    n_valid: u32, n_outlier: u32, median: f32, centre: f32,
+    x0: u32, y0: u32, x1: u32, y1: u32,
+    pad0: u32, pad1: u32, pad2: u32, pad3: u32,
+}
+
+@group(0) @binding(3) var<storage, read> summary: array<PrepSummary>;
+@group(0) @binding(4) var<storage, read> map: array<u32>;          // per packed pixel: rank in I_V or NO_LABEL
+@group(0) @binding(5) var<storage, read> targets: array<u32>;      // offset + s: local pixel of target s
+@group(0) @binding(6) var<storage, read> points: array<vec4<f32>>; // offset + r: (x px, y px, z, 0)
+@group(0) @binding(7) var<storage, read> offsets: array<vec4<i32>>; // (dx, dy, d², 0), bound to its exact length
+@group(0) @binding(8) var<storage, read_write> neighbours: array<u32>; // (offset + s) * k + j: rank
+@group(0) @binding(9) var<storage, read_write> n_found: array<u32>;    // offset + s
+
+const MAX_K: u32 = 32u;
+
+// The sorted list of one target (d² px², rank).
+var<private> best_d2: array<u32, 32>;
+var<private> best_rank: array<u32, 32>;
+
+// Inserts (d2, r) into the sorted list of `len` entries kept to at most k; returns the new length.
+fn insert_sorted(len: u32, k: u32, d2: u32, r: u32) -> u32 {
+    var n = len;
+    if (n == k) {
+        let ld = best_d2[k - 1u];
+        if (d2 > ld || (d2 == ld && r > best_rank[k - 1u])) {
+            return n;
+        }
+    } else {
+        n = n + 1u;
+    }
+    var p = n - 1u;
+    loop {
+        if (p == 0u) { break; }
+        let qd = best_d2[p - 1u];
+        if (!(qd > d2 || (qd == d2 && best_rank[p - 1u] > r))) { break; }
+        best_d2[p] = qd;
+        best_rank[p] = best_rank[p - 1u];
+        p = p - 1u;
+    }
+    best_d2[p] = d2;
+    best_rank[p] = r;
+    return n;
+}
+
+@compute @workgroup_size(256)
+fn knn(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+       @builtin(local_invocation_index) li: u32) {
+    let px = pixel(wid, nwg, li);
+    if (!px.valid) { return; }
+    let s = summary[px.bi];
+    if (px.local >= s.n_targets) { return; }
+    let b = boxes[px.bi];
+    let k = clamp(P.value, 1u, MAX_K);
+    let r2 = P.step;
+    let t = targets[b.offset + px.local];
+    let tx = i32(t % b.width);
+    let ty = i32(t / b.width);
+    var len = 0u;
+    if (s.n_points > 0u) {
+        // The offset scan, within the radius.
+        let n_off = arrayLength(&offsets);
+        for (var i = 0u; i < n_off && len < k; i = i + 1u) {
+            let o = offsets[i];
+            if (u32(o.z) > r2) { break; }
+            let x = tx + o.x;
+            let y = ty + o.y;
+            if (x < 0 || y < 0 || x >= i32(b.width) || y >= i32(b.height)) { continue; }
+            let r = map[b.offset + u32(y) * b.width + u32(x)];
+            if (r != NO_LABEL) {
+                best_d2[len] = u32(o.z);
+                best_rank[len] = r;
+                len = len + 1u;
+            }
+        }
+        // Not conclusive: the table held fewer than k and the radius reaches past it.
+        let table_d2 = u32(offsets[n_off - 1u].z);
+        if (len < k && r2 >= table_d2) {
+            for (var r = 0u; r < s.n_points; r = r + 1u) {
+                let p = points[b.offset + r];
+                let dx = abs(i32(p.x) - tx);
+                let dy = abs(i32(p.y) - ty);
+                let d2 = u32(dx) * u32(dx) + u32(dy) * u32(dy);
+                if (d2 > table_d2 && d2 <= r2) {
+                    len = insert_sorted(len, k, d2, r);
+                }
+            }
+        }
+    }
+    let slot = b.offset + px.local;
+    n_found[slot] = len;
+    for (var j = 0u; j < k; j = j + 1u) {
+        neighbours[slot * k + j] = select(NO_LABEL, best_rank[j], j < len);
+    }
+}

@@ -1,0 +1,389 @@
+//! The GPU k-nearest-neighbour search: `shaders/knn.wgsl` finds the neighbours of every target of
+//! every box of a batch in one dispatch, the same lists in the same order as the CPU's
+//! [`Prepared::knn_target`] (nearest first, ties by point rank), from the restoration prep
+//! kernel's outputs in the packed layout (`/work/HELPERS.md`, "shared interface"): the offset scan
+//! of [`super::knn::PixelGrid`] with the CPU's own table, and an exact search over the box's points
+//! where the scan is not conclusive (the CPU's bucket fallback).
+//!
+//! [`record_knn`] records the dispatch into an encoder (so that it can follow the prep kernel in
+//! one submission); [`knn_prepared_gpu`] builds the inputs from CPU-prepared boxes and reads the
+//! lists back (tests, and a reference for the device chain).
+
+// Until the device restoration chain calls it, only the tests use this module.
+#![cfg_attr(not(test), allow(dead_code))]
+
+use super::Prepared;
+use super::knn::scan_offsets;
+use crate::error::{Error, Result};
+use crate::gpu::{BindKind, GpuContext};
+use bytemuck::{Pod, Zeroable};
+
+use BindKind::{ReadOnly as R, Storage as W, Uniform as U};
+
+/// The `@group(0)` layout of `shaders/knn.wgsl`: 0 the `Pass` uniform, 1 boxes (`BoxInfo`),
+/// 2 tile_box, 3 summary (`PrepSummary`), 4 map, 5 targets, 6 points, 7 the offset table (read
+/// only), then 8 neighbours and 9 n_found (written).
+pub(crate) const LAYOUT: &[BindKind] = &[U, R, R, R, R, R, R, R, W, W];
+
+/// Largest k the kernel supports (its per-invocation lists).
+pub(crate) const KNN_GPU_MAX_K: usize = 32;
+
+/// `Pass.step` for no radius: above every d² (px²) of a crop under 16384 px a side.
+pub(crate) const NO_RADIUS: u32 = 0x7f80_0000;
+// The largest d² of a crop of the GPU path (16383 px a side at most) stays below it.
+const _: () = assert!(2 * 16383 * 16383 < NO_RADIUS);
+
+const PIXEL_TILE: u32 = 256;
+
+/// The kernel's `Pass.step` for a search radius (px, inclusive): floor(r²) as an integer. For an
+/// integer d², the CPU's `d2 <= r * r` (f64) holds exactly when `d2 <= floor(r * r)`, so the
+/// kernel compares integers only (an f32 r² could round up to the next integer: r = √3).
+pub(crate) fn radius_step(radius_px: Option<f64>) -> u32 {
+    let Some(r) = radius_px else { return NO_RADIUS };
+    let r2 = (r * r).floor();
+    if r2.is_nan() {
+        0
+    } else if r2 >= NO_RADIUS as f64 {
+        NO_RADIUS
+    } else {
+        r2 as u32
+    }
+}
+
+/// Per-dispatch uniform (`Pass` of `shaders/common/pass.wgsl`; mirror of src/segment/gpu.rs's).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, Pod, Zeroable)]
+struct Pass {
+    n_pixels: u32,
+    n_tiles: u32,
+    step: u32,
+    mode: u32,
+    n_steps: u32,
+    value: u32,
+    n_boxes: u32,
+    keep_all: u32,
+}
+
+/// Per-box record (`BoxInfo` of `shaders/common/tiles.wgsl`; mirror of src/segment/gpu.rs's).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, Pod, Zeroable)]
+pub(crate) struct BoxInfo {
+    offset: u32,
+    width: u32,
+    height: u32,
+    tile_start: u32,
+    row_start: u32,
+    row_tile_start: u32,
+    hull_offset: u32,
+    t: u32,
+    hx0: u32,
+    hy0: u32,
+    hx1: u32,
+    hy1: u32,
+    pad: [u32; 4],
+}
+
+/// Per-box result of the restoration prep (`PrepSummary`, 64 bytes); the kernel reads `n_points`
+/// and `n_targets`.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, Pod, Zeroable)]
+pub(crate) struct PrepSummary {
+    n_points: u32,
+    n_targets: u32,
+    n_observed: u32,
+    n_region: u32,
+    n_valid: u32,
+    n_outlier: u32,
+    /// Median of the region's valid depth (mm), NaN when none.
+    median: f32,
+    /// Mean of the depth of I_V (mm), 0 when none.
+    centre: f32,
+    x0: u32,
+    y0: u32,
+    x1: u32,
+    y1: u32,
+    pad: [u32; 4],
+}
+
+/// The device buffers of one kNN dispatch (packed layout, `/work/HELPERS.md`), each at least the
+/// size given, bound in this order after the uniform (bindings 1..=6, 8, 9).
+pub(crate) struct KnnBuffers<'a> {
+    /// `BoxInfo` per box (64 bytes each).
+    pub boxes: &'a wgpu::Buffer,
+    /// The box of each 256-pixel tile (u32 per tile).
+    pub tile_box: &'a wgpu::Buffer,
+    /// `PrepSummary` per box (64 bytes each).
+    pub summary: &'a wgpu::Buffer,
+    /// Per packed pixel: its rank in I_V, or `u32::MAX` (4 bytes per pixel).
+    pub map: &'a wgpu::Buffer,
+    /// At `offset + s`: the local pixel of target s (4 bytes per pixel).
+    pub targets: &'a wgpu::Buffer,
+    /// At `offset + r`: `vec4<f32>` (x px, y px, z − centre mm, 0) of point r (16 bytes per pixel).
+    pub points: &'a wgpu::Buffer,
+    /// Written: at `(offset + s) * k + j`, the rank of neighbour j of target s, `u32::MAX` for
+    /// j ≥ n_found (4·k bytes per pixel).
+    pub neighbours: &'a wgpu::Buffer,
+    /// Written: at `offset + s`, how many neighbours target s has (4 bytes per pixel).
+    pub n_found: &'a wgpu::Buffer,
+}
+
+/// The shape of one kNN dispatch.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct KnnDispatch {
+    /// Pixels of the batch (sum of w·h).
+    pub n_pixels: u32,
+    /// 256-pixel tiles of the batch (entries of `tile_box`).
+    pub n_tiles: u32,
+    /// Boxes of the batch.
+    pub n_boxes: u32,
+    /// Neighbours per target, 1..=[`KNN_GPU_MAX_K`].
+    pub k: usize,
+    /// Search radius (px, inclusive), `None` for none.
+    pub radius_px: Option<f64>,
+}
+
+/// The CPU's scan table as `vec4<i32>` (dx, dy, d², 0), in its (d², dy, dx) order.
+fn offset_table() -> Vec<[i32; 4]> {
+    scan_offsets().iter().map(|&(dx, dy, d2)| [dx, dy, d2 as i32, 0]).collect()
+}
+
+/// The first `bytes` of `buf` (pooled buffers can be larger than the data, or than the binding limit).
+fn sized(buf: &wgpu::Buffer, bytes: u64) -> wgpu::BindingResource<'_> {
+    wgpu::BindingResource::Buffer(wgpu::BufferBinding { buffer: buf, offset: 0, size: wgpu::BufferSize::new(bytes) })
+}
+
+/// Records the kNN dispatch into `enc`: after the caller submits it, `bufs.neighbours` and
+/// `bufs.n_found` hold every target's list. Writes the uniform (`knn.pass`) and the offset table
+/// (`knn.offsets`) through the queue, so one kNN dispatch per submission. The caller holds
+/// [`GpuContext::exclusive`] until the submission.
+pub(crate) fn record_knn(
+    ctx: &GpuContext,
+    enc: &mut wgpu::CommandEncoder,
+    bufs: &KnnBuffers,
+    d: &KnnDispatch,
+) -> Result<()> {
+    if d.k == 0 || d.k > KNN_GPU_MAX_K {
+        return Err(Error::invalid(format!("the GPU kNN supports k in 1..={KNN_GPU_MAX_K}, got {}", d.k)));
+    }
+    let px = d.n_pixels as u64;
+    let nb_bytes = px * d.k as u64 * 4;
+    if nb_bytes > ctx.max_binding_bytes() || px * 16 > ctx.max_binding_bytes() {
+        return Err(Error::Gpu(format!(
+            "kNN batch of {px} px with k {} over the device's {}-byte storage binding limit",
+            d.k,
+            ctx.max_binding_bytes()
+        )));
+    }
+    let kernel = ctx.kernel("knn", "knn", LAYOUT, &[])?;
+    let pass = Pass {
+        n_pixels: d.n_pixels,
+        n_tiles: d.n_tiles,
+        step: radius_step(d.radius_px),
+        value: d.k as u32,
+        n_boxes: d.n_boxes,
+        ..Default::default()
+    };
+    let ubuf = ctx.buffer("knn.pass", 32, wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST)?;
+    ctx.write(&ubuf, 0, bytemuck::bytes_of(&pass));
+    let table = offset_table();
+    let btable = ctx.storage_with("knn.offsets", &table)?;
+    let (nbox, ntile) = (d.n_boxes.max(1) as u64, d.n_tiles.max(1) as u64);
+    let px = px.max(1);
+    let bind = ctx.scoped(|| {
+        ctx.bind(
+            &kernel,
+            &[
+                sized(&ubuf, 32),
+                sized(bufs.boxes, nbox * 64),
+                sized(bufs.tile_box, ntile * 4),
+                sized(bufs.summary, nbox * 64),
+                sized(bufs.map, px * 4),
+                sized(bufs.targets, px * 4),
+                sized(bufs.points, px * 16),
+                sized(&btable, std::mem::size_of_val(&table[..]) as u64),
+                sized(bufs.neighbours, px * d.k as u64 * 4),
+                sized(bufs.n_found, px * 4),
+            ],
+        )
+    })?;
+    ctx.dispatch(enc, &kernel, &bind, d.n_tiles);
+    Ok(())
+}
+
+/// The packed inputs of a batch of prepared boxes, as the prep kernel lays them out.
+pub(crate) struct PackedBatch {
+    pub infos: Vec<BoxInfo>,
+    pub tile_box: Vec<u32>,
+    pub summary: Vec<PrepSummary>,
+    pub map: Vec<u32>,
+    pub targets: Vec<u32>,
+    pub points: Vec<[f32; 4]>,
+}
+
+impl PackedBatch {
+    /// Packs `boxes` one after another (offsets and tiles as src/segment/gpu.rs lays them out).
+    pub fn new(boxes: &[&Prepared]) -> Result<Self> {
+        let mut b = PackedBatch {
+            infos: Vec::with_capacity(boxes.len()),
+            tile_box: Vec::new(),
+            summary: Vec::with_capacity(boxes.len()),
+            map: Vec::new(),
+            targets: Vec::new(),
+            points: Vec::new(),
+        };
+        let mut rows = 0u32;
+        for (bi, p) in boxes.iter().enumerate() {
+            let (w, h) = (p.width, p.height);
+            if w >= 16384 || h >= 16384 {
+                return Err(Error::invalid(format!("box {bi}: crop {w}x{h} exceeds the GPU path's 16383 px per side")));
+            }
+            let offset = b.map.len() as u32;
+            let n = (w * h) as usize;
+            b.infos.push(BoxInfo {
+                offset,
+                width: w,
+                height: h,
+                tile_start: b.tile_box.len() as u32,
+                row_start: rows,
+                row_tile_start: 0,
+                hx1: w,
+                hy1: h,
+                ..Default::default()
+            });
+            rows += h;
+            b.tile_box.extend(std::iter::repeat_n(bi as u32, (w * h).div_ceil(PIXEL_TILE) as usize));
+            b.summary.push(summary_of(p));
+            let mut map = vec![u32::MAX; n];
+            for (r, &px) in p.data_px.iter().enumerate() {
+                map[px as usize] = r as u32;
+            }
+            b.map.extend(map);
+            let mut targets = p.targets.clone();
+            targets.resize(n, 0);
+            b.targets.extend(targets);
+            let c = p.centre();
+            let mut pts: Vec<[f32; 4]> = p
+                .data_px
+                .iter()
+                .zip(&p.data_z)
+                .map(|(&px, &z)| [(px % w) as f32, (px / w) as f32, (z - c) as f32, 0.0])
+                .collect();
+            pts.resize(n, [0.0; 4]);
+            b.points.extend(pts);
+        }
+        u32::try_from(b.map.len()).map_err(|_| Error::invalid("batch too large for 32-bit pixel indices"))?;
+        Ok(b)
+    }
+}
+
+/// The summary the prep kernel writes for box `p`.
+fn summary_of(p: &Prepared) -> PrepSummary {
+    let w = p.width.max(1);
+    let (mut x0, mut y0, mut x1, mut y1) = (u32::MAX, u32::MAX, 0, 0);
+    for &px in &p.data_px {
+        let (x, y) = (px % w, px / w);
+        (x0, y0, x1, y1) = (x0.min(x), y0.min(y), x1.max(x), y1.max(y));
+    }
+    if p.data_px.is_empty() {
+        (x0, y0) = (0, 0);
+    }
+    PrepSummary {
+        n_points: p.data_px.len() as u32,
+        n_targets: p.targets.len() as u32,
+        n_observed: p.counts.observed_px as u32,
+        n_region: p.counts.region_px as u32,
+        n_valid: p.counts.valid_px as u32,
+        n_outlier: p.counts.outlier_px as u32,
+        median: p.median_mm,
+        centre: p.centre() as f32,
+        x0,
+        y0,
+        x1,
+        y1,
+        pad: [0; 4],
+    }
+}
+
+/// The neighbour lists of every target of `boxes` on the GPU, one dispatch: per box, per target
+/// (in [`Prepared::targets`] order), the ranks of its neighbours in [`Prepared::data_px`].
+pub(crate) fn knn_prepared_gpu(
+    ctx: &GpuContext,
+    boxes: &[&Prepared],
+    k: usize,
+    radius_px: Option<f64>,
+) -> Result<Vec<Vec<Vec<u32>>>> {
+    if boxes.is_empty() {
+        return Ok(Vec::new());
+    }
+    let b = PackedBatch::new(boxes)?;
+    let d = KnnDispatch {
+        n_pixels: b.map.len() as u32,
+        n_tiles: b.tile_box.len() as u32,
+        n_boxes: b.infos.len() as u32,
+        k,
+        radius_px,
+    };
+    let _guard = ctx.exclusive();
+    let px = b.map.len() as u64;
+    let (neighbours, n_found) =
+        (ctx.storage("knn.neighbours", px * k as u64 * 4)?, ctx.storage("knn.n_found", px * 4)?);
+    let bufs = KnnBuffers {
+        boxes: &ctx.storage_with("knn.boxes", &b.infos)?,
+        tile_box: &ctx.storage_with("knn.tile_box", &b.tile_box)?,
+        summary: &ctx.storage_with("knn.summary", &b.summary)?,
+        map: &ctx.storage_with("knn.map", &b.map)?,
+        targets: &ctx.storage_with("knn.targets", &b.targets)?,
+        points: &ctx.storage_with("knn.points", &b.points)?,
+        neighbours: &neighbours,
+        n_found: &n_found,
+    };
+    let mut enc = ctx.encoder();
+    record_knn(ctx, &mut enc, &bufs, &d)?;
+    let read = ctx.submit_and_read(enc, &[(&neighbours, px * k as u64 * 4), (&n_found, px * 4)])?;
+    let (nb, nf): (&[u32], &[u32]) = (bytemuck::cast_slice(&read[0]), bytemuck::cast_slice(&read[1]));
+    Ok(b.infos
+        .iter()
+        .zip(boxes)
+        .map(|(info, p)| {
+            (0..p.targets.len())
+                .map(|s| {
+                    let slot = info.offset as usize + s;
+                    let n = (nf[slot] as usize).min(k);
+                    nb[slot * k..slot * k + n].to_vec()
+                })
+                .collect()
+        })
+        .collect())
+}
+
+#[cfg(test)]
+#[path = "knn_gpu_tests.rs"]
+mod tests;
+
+#[cfg(test)]
+mod layout_tests {
+    use super::{BoxInfo, LAYOUT, Pass, PrepSummary};
+    use crate::gpu::reflect::{assert_layout, assert_struct, assert_written, offsets};
+    use std::mem::{offset_of, size_of};
+
+    /// The structs shared with `shaders/knn.wgsl` and its bind-group layout match the shader.
+    #[test]
+    fn knn_structs_and_layout_match_the_shader() {
+        assert_layout("knn", LAYOUT);
+        assert_written("knn");
+        let pass = offsets!(Pass; n_pixels, n_tiles, step, mode, n_steps, value, n_boxes, keep_all);
+        assert_struct("knn", "Pass", size_of::<Pass>(), &pass);
+        let pad = offset_of!(BoxInfo, pad);
+        let pads = [("pad0", pad), ("pad1", pad + 4), ("pad2", pad + 8), ("pad3", pad + 12)];
+        let head = offsets!(BoxInfo;
+            offset, width, height, tile_start, row_start, row_tile_start, hull_offset, t, hx0, hy0, hx1, hy1
+        );
+        assert_struct("knn", "BoxInfo", size_of::<BoxInfo>(), &[&head[..], &pads[..]].concat());
+        let pad = offset_of!(PrepSummary, pad);
+        let pads = [("pad0", pad), ("pad1", pad + 4), ("pad2", pad + 8), ("pad3", pad + 12)];
+        let head = offsets!(PrepSummary;
+            n_points, n_targets, n_observed, n_region, n_valid, n_outlier, median, centre, x0, y0, x1, y1
+        );
+        assert_struct("knn", "PrepSummary", size_of::<PrepSummary>(), &[&head[..], &pads[..]].concat());
+    }
+}
