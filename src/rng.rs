@@ -1,5 +1,6 @@
 //! The crate's one random generator: SplitMix64, deterministic from its seed on every platform, used
-//! for synthetic scenes, the variogram's pair sample, the restoration experiment and the tests.
+//! for synthetic scenes, the restoration experiment and the tests. (The variogram's pair sample is
+//! drawn by a counter-based hash instead, `restore::variogram::sample_pair`, so that the GPU draws the same.)
 
 /// SplitMix64 (Steele, Lea and Flood 2014): 64 bits of state, a Weyl step and a 64-bit finaliser.
 ///

@@ -31,6 +31,10 @@ pub(crate) mod knn;
 #[cfg(feature = "gpu")]
 pub(crate) mod krige_gpu;
 pub mod kriging;
+#[cfg(feature = "gpu")]
+// Used by its tests until the device-side chain (issue 14) calls it.
+#[cfg_attr(not(test), allow(dead_code))]
+pub(crate) mod prep_gpu;
 pub mod variogram;
 
 use crate::backend::{Backend, BackendUsed};

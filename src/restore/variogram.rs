@@ -13,7 +13,6 @@
 //!
 //! γ(0) = 0 by definition (the nugget is the jump just after 0); the kriging matrix uses that.
 
-use crate::rng::SplitMix64;
 use serde::{Deserialize, Serialize};
 
 /// Spherical model: `psill` (mm²), `range` (px), `nugget` (mm²).
@@ -290,7 +289,13 @@ pub struct Empirical {
 }
 
 /// The empirical semivariogram of points (x, y in px; z in mm). Uses every pair when there are at
-/// most `max_pairs`, else `max_pairs` pairs drawn deterministically; memory is O(n_lags).
+/// most `max_pairs`, else `max_pairs` pairs drawn by [`sample_pair`] (a counter-based hash of the pair
+/// index, so the GPU draws the same ones); memory is O(n_lags).
+///
+/// Points on integer coordinates (pixels; |x|, |y| ≤ 2²⁴) are binned by the exact integer rule of
+/// [`LagRule`] on the squared distance d² (so the GPU bins them the same way); other points by
+/// `floor(h / width)`. The two rules differ only for distances on a bin edge. Means are f64:
+/// Σh / count and Σ½(z_i − z_j)² / count.
 pub fn empirical(xs: &[f64], ys: &[f64], zs: &[f64], opts: &EmpiricalOptions) -> Empirical {
     let n = xs.len().min(ys.len()).min(zs.len());
     let n_lags = opts.n_lags.max(1);
@@ -309,6 +314,11 @@ pub fn empirical(xs: &[f64], ys: &[f64], zs: &[f64], opts: &EmpiricalOptions) ->
     if max_lag <= 0.0 {
         return Empirical::default();
     }
+    let integer = [xs, ys].iter().all(|v| v[..n].iter().all(|c| c.fract() == 0.0 && c.abs() <= (1 << 24) as f64));
+    let rule = integer.then(|| {
+        let d2 = ((x1 - x0).powi(2) + (y1 - y0).powi(2)) as u64;
+        LagRule::new(n_lags, opts.max_lag_px, d2)
+    });
     let width = max_lag / n_lags as f64;
     // One more bin collects the pairs outside (0, max_lag] and is dropped: no branch to mispredict.
     let mut sum_h = vec![0.0f64; n_lags + 1];
@@ -318,9 +328,13 @@ pub fn empirical(xs: &[f64], ys: &[f64], zs: &[f64], opts: &EmpiricalOptions) ->
     let pts: Vec<[f64; 3]> = (0..n).map(|i| [xs[i], ys[i], zs[i]]).collect();
     let mut add = |i: usize, j: usize| {
         let (p, q) = (&pts[i], &pts[j]);
-        let h = ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2)).sqrt();
-        let inside = h > 0.0 && h <= max_lag;
-        let b = if inside { ((h / width) as usize).min(n_lags - 1) } else { n_lags };
+        let d2 = (p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2);
+        let h = d2.sqrt();
+        let b = match &rule {
+            Some(r) => r.bin(d2 as u64).unwrap_or(n_lags),
+            None if h > 0.0 && h <= max_lag => ((h / width) as usize).min(n_lags - 1),
+            None => n_lags,
+        };
         sum_h[b] += h;
         sum_g[b] += 0.5 * (p[2] - q[2]).powi(2);
         cnt[b] += 1;
@@ -334,15 +348,10 @@ pub fn empirical(xs: &[f64], ys: &[f64], zs: &[f64], opts: &EmpiricalOptions) ->
             }
         }
     } else {
-        let mut rng = SplitMix64(opts.seed);
-        let mut drawn = 0usize;
-        while drawn < opts.max_pairs {
-            let i = rng.below(n);
-            let j = rng.below(n);
-            if i != j {
-                add(i, j);
-                drawn += 1;
-            }
+        let seed = seed32(opts.seed);
+        for j in 0..opts.max_pairs {
+            let (a, b) = sample_pair(seed, j as u32, n as u32);
+            add(a as usize, b as usize);
         }
     }
     let mut e = Empirical { max_lag_px: max_lag, sampled, ..Default::default() };
@@ -354,6 +363,108 @@ pub fn empirical(xs: &[f64], ys: &[f64], zs: &[f64], opts: &EmpiricalOptions) ->
         }
     }
     e
+}
+
+/// The exact lag binning of points on integer coordinates, by the squared distance d² (px²) of a
+/// pair: shared by [`empirical`] and the GPU kernel (`shaders/restore_prep.wgsl`).
+///
+/// - Default maximum lag (half the diagonal of the points' bounding box, whose squared diagonal is
+///   D = Δx² + Δy²): a pair counts iff 0 < d² and 4·d² ≤ D; its bin is the largest b < n_lags with
+///   b²·D ≤ 4·n_lags²·d² (that is, b ≤ h / width with h = √d², width = √D / 2 / n_lags).
+/// - A given maximum lag L: a pair counts iff 0 < d² ≤ ⌊L²⌋; its bin is the largest b < n_lags with
+///   d² ≥ t_b = ⌈(b·L / n_lags)²⌉ (thresholds computed in f64, once).
+#[derive(Debug, Clone, PartialEq)]
+pub enum LagRule {
+    /// Half the bounding box's diagonal; `diag2` = D (px²).
+    HalfDiagonal {
+        /// Number of bins.
+        n_lags: usize,
+        /// Squared diagonal D of the points' bounding box (px²).
+        diag2: u64,
+    },
+    /// A given maximum lag.
+    Thresholds {
+        /// Largest d² inside, ⌊L²⌋ (px²).
+        max_d2: u64,
+        /// `t[b]` = smallest d² of bin b (px²), b in 0..n_lags (`t[0]` = 0).
+        t: Vec<u64>,
+    },
+}
+
+impl LagRule {
+    /// The rule for `n_lags` bins and the maximum lag `max_lag_px` (`None`, non-finite or ≤ 0:
+    /// half the diagonal, with `diag2` = D the bounding box's squared diagonal, px²).
+    pub fn new(n_lags: usize, max_lag_px: Option<f64>, diag2: u64) -> Self {
+        let n_lags = n_lags.max(1);
+        match max_lag_px.filter(|m| m.is_finite() && *m > 0.0) {
+            None => LagRule::HalfDiagonal { n_lags, diag2 },
+            Some(l) => {
+                let sq = |v: f64| v * v;
+                let t = (0..n_lags).map(|b| sq(b as f64 * l / n_lags as f64).ceil() as u64).collect();
+                LagRule::Thresholds { max_d2: sq(l).floor() as u64, t }
+            }
+        }
+    }
+
+    /// The bin of a pair at squared distance `d2` (px²), `None` when outside (0, max lag].
+    pub fn bin(&self, d2: u64) -> Option<usize> {
+        if d2 == 0 {
+            return None;
+        }
+        match self {
+            LagRule::HalfDiagonal { n_lags, diag2 } => {
+                if 4 * d2 as u128 > *diag2 as u128 {
+                    return None;
+                }
+                let rhs = 4 * (*n_lags as u128).pow(2) * d2 as u128;
+                Some(largest(*n_lags, |b| (b as u128).pow(2) * *diag2 as u128 <= rhs))
+            }
+            LagRule::Thresholds { max_d2, t } => (d2 <= *max_d2).then(|| largest(t.len(), |b| t[b] <= d2)),
+        }
+    }
+}
+
+/// The largest b in 0..n with `ok(b)`, for `ok` true at 0 and monotone (a binary search, as the GPU
+/// kernel does it).
+fn largest(n: usize, ok: impl Fn(usize) -> bool) -> usize {
+    let (mut lo, mut hi) = (0, n.max(1) - 1);
+    while lo < hi {
+        let mid = (lo + hi).div_ceil(2);
+        if ok(mid) {
+            lo = mid;
+        } else {
+            hi = mid - 1;
+        }
+    }
+    lo
+}
+
+/// The 32-bit seed of the pair sample, from [`EmpiricalOptions::seed`]: both halves folded by
+/// [`lowbias32`].
+pub fn seed32(seed: u64) -> u32 {
+    lowbias32(seed as u32 ^ lowbias32((seed >> 32) as u32))
+}
+
+/// Chris Wellons' `lowbias32` integer hash: a bijective, well-mixed u32 → u32 map with only
+/// wrapping 32-bit arithmetic (WGSL reproduces it bit for bit).
+#[inline]
+pub fn lowbias32(mut x: u32) -> u32 {
+    x ^= x >> 16;
+    x = x.wrapping_mul(0x7feb_352d);
+    x ^= x >> 15;
+    x = x.wrapping_mul(0x846c_a68b);
+    x ^ (x >> 16)
+}
+
+/// Pair `j` of the sample of `n` ≥ 2 points with seed `seed` ([`seed32`]): two distinct point
+/// indices, i = h(2j) mod n and i + 1 + h(2j + 1) mod (n − 1), wrapped mod n, where
+/// h(c) = lowbias32(seed ^ c) (u32 counters, wrapping). No sequential state: any pair is drawn alone.
+#[inline]
+pub fn sample_pair(seed: u32, j: u32, n: u32) -> (u32, u32) {
+    let c = j.wrapping_mul(2);
+    let i = lowbias32(seed ^ c) % n;
+    let step = 1 + lowbias32(seed ^ c.wrapping_add(1)) % (n - 1);
+    (i, ((i as u64 + step as u64) % n as u64) as u32)
 }
 
 /// The result of fitting (or choosing) a variogram.
@@ -608,5 +719,75 @@ mod tests {
         assert!(a.sampled);
         assert_eq!(a, b);
         assert_eq!(a.pairs.iter().sum::<u64>(), 300);
+    }
+
+    #[test]
+    fn sampled_pairs_are_distinct_in_range_and_uniform() {
+        let seed = seed32(EmpiricalOptions::default().seed);
+        for n in [2u32, 3, 17, 1000, 70_001] {
+            for j in 0..5000 {
+                let (a, b) = sample_pair(seed, j, n);
+                assert!(a < n && b < n && a != b, "n {n} pair {j}: ({a}, {b})");
+            }
+        }
+        let mut seen = [0usize; 10];
+        for j in 0..20_000 {
+            let (a, b) = sample_pair(seed, j, 10);
+            seen[a as usize] += 1;
+            seen[b as usize] += 1;
+        }
+        assert!(seen.iter().all(|&c| (3700..4300).contains(&c)), "{seen:?}");
+        assert_ne!(seed32(1), seed32(1 << 32), "both halves of the seed count");
+    }
+
+    #[test]
+    fn the_exact_lag_rule_is_the_float_rule_off_bin_edges() {
+        for (n_lags, diag2) in [(12usize, 845u64), (12, 2 * 230 * 230), (7, 1), (64, 99_999)] {
+            let rule = LagRule::new(n_lags, None, diag2);
+            let (max_lag, mut edges) = ((diag2 as f64).sqrt() / 2.0, 0);
+            let width = max_lag / n_lags as f64;
+            for d2 in 0..=diag2 / 4 + 3 {
+                let h = (d2 as f64).sqrt();
+                let t = h / width;
+                let float = (h > 0.0 && h <= max_lag).then(|| (t as usize).min(n_lags - 1));
+                if (t - t.round()).abs() < 1e-9 {
+                    edges += 1;
+                    continue;
+                }
+                assert_eq!(rule.bin(d2), float, "n_lags {n_lags} D {diag2} d2 {d2}");
+            }
+            assert!(edges < 40, "{edges}");
+        }
+        let rule = LagRule::new(10, Some(7.5), 0);
+        let width = 0.75;
+        for d2 in 0..100u64 {
+            let h = (d2 as f64).sqrt();
+            let float = (h > 0.0 && h <= 7.5).then(|| ((h / width) as usize).min(9));
+            assert_eq!(rule.bin(d2), float, "d2 {d2}");
+        }
+    }
+
+    #[test]
+    fn integer_points_use_the_exact_rule() {
+        // Pairs of integer points fall in the bins LagRule gives them; the repeated point (d² = 0)
+        // and pairs beyond half the diagonal (5 px) are left out.
+        let xs = [0.0, 3.0, 6.0, 0.0];
+        let ys = [0.0, 4.0, 8.0, 0.0];
+        let zs = [1.0, 2.0, 4.0, 1.0];
+        let opts = EmpiricalOptions { n_lags: 3, ..Default::default() };
+        let e = empirical(&xs, &ys, &zs, &opts);
+        let rule = LagRule::new(3, None, 100);
+        let mut want = [0u64; 3];
+        for i in 0..4 {
+            for j in i + 1..4 {
+                let d2 = (xs[i] - xs[j]).powi(2) + (ys[i] - ys[j]).powi(2);
+                if let Some(b) = rule.bin(d2 as u64) {
+                    want[b] += 1;
+                }
+            }
+        }
+        let want: Vec<u64> = want.into_iter().filter(|&c| c > 0).collect();
+        assert_eq!(e.pairs, want);
+        assert_eq!(e.max_lag_px, 5.0);
     }
 }

@@ -548,7 +548,11 @@ mod layout_tests {
                 assert_struct(shader, "BoxInfo", size_of::<BoxInfo>(), &info);
             }
         }
-        let all: Vec<&str> = crate::gpu::shaders::SHADERS.iter().map(|(n, _)| *n).filter(|n| *n != "krige").collect();
+        let all: Vec<&str> = crate::gpu::shaders::SHADERS
+            .iter()
+            .map(|(n, _)| *n)
+            .filter(|n| !["krige", "knn", "restore_prep"].contains(n))
+            .collect();
         let covered: Vec<&str> = {
             let mut v: Vec<&str> = LAYOUTS.iter().map(|(n, _)| *n).collect();
             v.sort();
