@@ -156,10 +156,12 @@ pub(crate) struct LagBin {
     pub pad: u32,
 }
 
-/// The buffers of one prep dispatch (module docs: bindings 1 to 8). Outputs are sized for the
-/// batch: `map`, `targets` 4 bytes and `points` 16 bytes per packed pixel, `summary` 64 bytes and
-/// `bins` 1 KiB per box.
+/// The buffers of one prep dispatch (module docs: bindings 1 to 8) and the batch's packed pixel
+/// count. Each is at least: `boxes` 64 bytes and `summary` 64 bytes per box, `bins` 1 KiB per box,
+/// `m`, `depth`, `map`, `targets` 4 bytes and `points` 16 bytes per packed pixel; only that much
+/// of each is bound (pooled buffers can be larger than the binding limit).
 pub(crate) struct PrepBuffers<'a> {
+    pub n_pixels: u64,
     pub boxes: &'a wgpu::Buffer,
     pub m: &'a wgpu::Buffer,
     pub depth: &'a wgpu::Buffer,
@@ -201,27 +203,37 @@ pub(crate) fn record(
     params: &PrepParams,
     bufs: &PrepBuffers,
 ) -> Result<()> {
+    let (nb, npx) = (params.n_boxes as u64, bufs.n_pixels.max(1));
+    if nb == 0 {
+        return Ok(());
+    }
+    if npx * 16 > ctx.max_binding_bytes() {
+        return Err(Error::Gpu(format!(
+            "restoration prep: {npx} packed pixels ({} bytes of points) over the {}-byte storage binding limit",
+            npx * 16,
+            ctx.max_binding_bytes()
+        )));
+    }
     let kernel = ctx.kernel("restore_prep", "prep", LAYOUT, &[])?;
     let size = std::mem::size_of::<PrepParams>() as u64;
     let ubuf = ctx.buffer("prep.params", size, wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST)?;
     ctx.write(&ubuf, 0, bytemuck::bytes_of(params));
+    let sized = |buffer, bytes: u64| {
+        wgpu::BindingResource::Buffer(wgpu::BufferBinding { buffer, offset: 0, size: wgpu::BufferSize::new(bytes) })
+    };
     ctx.scoped(|| {
         let bind = ctx.bind(
             &kernel,
             &[
-                wgpu::BindingResource::Buffer(wgpu::BufferBinding {
-                    buffer: &ubuf,
-                    offset: 0,
-                    size: wgpu::BufferSize::new(size),
-                }),
-                bufs.boxes.as_entire_binding(),
-                bufs.m.as_entire_binding(),
-                bufs.depth.as_entire_binding(),
-                bufs.map.as_entire_binding(),
-                bufs.points.as_entire_binding(),
-                bufs.targets.as_entire_binding(),
-                bufs.summary.as_entire_binding(),
-                bufs.bins.as_entire_binding(),
+                sized(&ubuf, size),
+                sized(bufs.boxes, nb * 64),
+                sized(bufs.m, npx * 4),
+                sized(bufs.depth, npx * 4),
+                sized(bufs.map, npx * 4),
+                sized(bufs.points, npx * 16),
+                sized(bufs.targets, npx * 4),
+                sized(bufs.summary, nb * 64),
+                sized(bufs.bins, nb * (MAX_LAGS * 16) as u64),
             ],
         );
         ctx.dispatch(enc, &kernel, &bind, params.n_boxes);
@@ -297,6 +309,7 @@ pub(crate) fn prepare_on_gpu(ctx: &GpuContext, boxes: &[super::BoxDepth], opts: 
     let b_depth = ctx.storage_with("prep.depth", &depth)?;
     let out = PrepOutputs::new(ctx, n_px, boxes.len() as u64)?;
     let bufs = PrepBuffers {
+        n_pixels: n_px,
         boxes: &b_boxes,
         m: &b_m,
         depth: &b_depth,
