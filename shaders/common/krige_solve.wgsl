@@ -12,7 +12,7 @@
 // unregularised pivot ratio is under F64_CHECK_RATIO (1e-4, a condition number over ~1e4) is
 // flagged F64_CHECK, and the host re-solves it in f64, so that both paths regularise the same
 // targets and agree to 0.05 mm; well-conditioned systems (nearly all) stay on the device.
-// Rust mirror of the structs: src/restore/krige_gpu.rs.
+// Rust mirror of BoxVariogram: src/restore/chain_gpu.rs.
 
 const MAXN: u32 = 33u;          // k ≤ 32, plus the Lagrange row
 const ESTIMATED: u32 = 2u;

@@ -16,7 +16,6 @@ use super::Prepared;
 use super::knn::scan_offsets;
 use crate::error::{Error, Result};
 use crate::gpu::{BindKind, GpuContext};
-use bytemuck::{Pod, Zeroable};
 
 use BindKind::{ReadOnly as R, Storage as W, Uniform as U};
 
@@ -50,60 +49,8 @@ pub(crate) fn radius_step(radius_px: Option<f64>) -> u32 {
     }
 }
 
-/// Per-dispatch uniform (`Pass` of `shaders/common/pass.wgsl`; mirror of src/segment/gpu.rs's).
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Default, Pod, Zeroable)]
-struct Pass {
-    n_pixels: u32,
-    n_tiles: u32,
-    step: u32,
-    mode: u32,
-    n_steps: u32,
-    value: u32,
-    n_boxes: u32,
-    keep_all: u32,
-}
-
-/// Per-box record (`BoxInfo` of `shaders/common/tiles.wgsl`; mirror of src/segment/gpu.rs's).
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Default, Pod, Zeroable)]
-pub(crate) struct BoxInfo {
-    offset: u32,
-    width: u32,
-    height: u32,
-    tile_start: u32,
-    row_start: u32,
-    row_tile_start: u32,
-    hull_offset: u32,
-    t: u32,
-    hx0: u32,
-    hy0: u32,
-    hx1: u32,
-    hy1: u32,
-    pad: [u32; 4],
-}
-
-/// Per-box result of the restoration prep (`PrepSummary`, 64 bytes); the kernel reads `n_points`
-/// and `n_targets`.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Default, Pod, Zeroable)]
-pub(crate) struct PrepSummary {
-    n_points: u32,
-    n_targets: u32,
-    n_observed: u32,
-    n_region: u32,
-    n_valid: u32,
-    n_outlier: u32,
-    /// Median of the region's valid depth (mm), NaN when none.
-    median: f32,
-    /// Mean of the depth of I_V (mm), 0 when none.
-    centre: f32,
-    x0: u32,
-    y0: u32,
-    x1: u32,
-    y1: u32,
-    pad: [u32; 4],
-}
+pub(crate) use super::prep_gpu::PrepSummary;
+use crate::segment::gpu::{BoxInfo, Pass};
 
 /// The device buffers of one kNN dispatch (packed layout, `/work/HELPERS.md`), each at least the
 /// size given, bound in this order after the uniform (bindings 1..=6, 8, 9).
@@ -374,9 +321,9 @@ mod layout_tests {
         let pass = offsets!(Pass; n_pixels, n_tiles, step, mode, n_steps, value, n_boxes, keep_all);
         assert_struct("knn", "Pass", size_of::<Pass>(), &pass);
         let pad = offset_of!(BoxInfo, pad);
-        let pads = [("pad0", pad), ("pad1", pad + 4), ("pad2", pad + 8), ("pad3", pad + 12)];
+        let pads = [("pad1", pad), ("pad2", pad + 4), ("pad3", pad + 8)];
         let head = offsets!(BoxInfo;
-            offset, width, height, tile_start, row_start, row_tile_start, hull_offset, t, hx0, hy0, hx1, hy1
+            offset, width, height, tile_start, row_start, row_tile_start, hull_offset, t, hx0, hy0, hx1, hy1, out_word
         );
         assert_struct("knn", "BoxInfo", size_of::<BoxInfo>(), &[&head[..], &pads[..]].concat());
         let pad = offset_of!(PrepSummary, pad);

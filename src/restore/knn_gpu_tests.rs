@@ -74,7 +74,7 @@ fn compare(ctx: &GpuContext, boxes: &[&Prepared], runs: &[(usize, Option<f64>)],
                     "{what}: box {bi} target {s} (pixel {t}) k {k} radius {r:?}"
                 );
                 n += 1;
-                far += !p.pixels.knn_from(t as usize % w, t as usize / w, k, r, 0, &mut scan) as usize;
+                far += !p.pixels().knn_from(t as usize % w, t as usize / w, k, r, 0, &mut scan) as usize;
             }
         }
     }

@@ -25,13 +25,13 @@
 //! ```
 
 pub mod baselines;
+#[cfg(feature = "gpu")]
+pub(crate) mod chain_gpu;
 pub mod depth_io;
 pub mod experiment;
 pub(crate) mod knn;
 #[cfg(feature = "gpu")]
 pub(crate) mod knn_gpu;
-#[cfg(feature = "gpu")]
-pub(crate) mod krige_gpu;
 pub mod kriging;
 #[cfg(feature = "gpu")]
 // Used by its tests until the device-side chain (issue 14) calls it.
@@ -330,7 +330,7 @@ impl Prepared {
         (hint.prev, hint.nearest_d2) = if nb.len > 0 { (t, nb.d2[0]) } else { (u32::MAX, 0.0) };
     }
 
-    fn pixels(&self) -> &PixelGrid {
+    pub(crate) fn pixels(&self) -> &PixelGrid {
         self.pixels.get_or_init(|| PixelGrid::new(self.width, self.height, &self.data_px))
     }
 
@@ -617,7 +617,7 @@ pub fn runs_on_gpu(opts: &RestoreOptions) -> bool {
         && match opts.backend {
             Backend::Cpu => false,
             Backend::Gpu => true,
-            Backend::Auto => opts.k <= krige_gpu::GPU_MAX_K && crate::gpu::GpuContext::shared_hardware().is_some(),
+            Backend::Auto => opts.k <= chain_gpu::GPU_MAX_K && crate::gpu::GpuContext::shared_hardware().is_some(),
         };
     #[cfg(not(feature = "gpu"))]
     {
@@ -637,7 +637,7 @@ pub fn restore_batch(boxes: &[BoxDepth], opts: &RestoreOptions) -> Result<(Vec<R
     #[cfg(feature = "gpu")]
     if runs_on_gpu(opts) {
         let ctx = crate::gpu::GpuContext::shared()?;
-        let out = krige_gpu::restore_batch_gpu(ctx, boxes, opts)?;
+        let out = chain_gpu::restore_batch_gpu(ctx, boxes, opts)?;
         return Ok((out, BackendUsed::gpu(ctx.adapter_name())));
     }
     #[cfg(not(feature = "gpu"))]

@@ -369,7 +369,7 @@ mod layout_tests {
             "hy0",
             "hx1",
             "hy1",
-            "pad0",
+            "out_word",
             "pad1",
             "pad2",
             "pad3",

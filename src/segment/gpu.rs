@@ -13,39 +13,40 @@ const PIXEL_TILE: u32 = 256;
 const ROW_TILE: u32 = 64;
 const UNIFORM_STRIDE: u64 = 256;
 
-/// Per-box record shared with the shaders (`BoxInfo`).
+/// Per-box record shared with the shaders (`BoxInfo` of `shaders/common/tiles.wgsl`): the box's
+/// place in the packed layout and its tiles, and the per-stage fields of the segmentation.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, bytemuck::Pod, bytemuck::Zeroable)]
-struct BoxInfo {
-    offset: u32,
-    width: u32,
-    height: u32,
-    tile_start: u32,
-    row_start: u32,
-    row_tile_start: u32,
-    hull_offset: u32,
-    t: u32,
-    hx0: u32,
-    hy0: u32,
-    hx1: u32,
-    hy1: u32,
+pub(crate) struct BoxInfo {
+    pub offset: u32,
+    pub width: u32,
+    pub height: u32,
+    pub tile_start: u32,
+    pub row_start: u32,
+    pub row_tile_start: u32,
+    pub hull_offset: u32,
+    pub t: u32,
+    pub hx0: u32,
+    pub hy0: u32,
+    pub hx1: u32,
+    pub hy1: u32,
     /// The box's first word in the compact read-back (`shaders/pack.wgsl`).
-    out_word: u32,
-    pad: [u32; 3],
+    pub out_word: u32,
+    pub pad: [u32; 3],
 }
 
-/// Per-dispatch uniform (`Pass`).
+/// Per-dispatch uniform (`Pass` of `shaders/common/pass.wgsl`).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, bytemuck::Pod, bytemuck::Zeroable)]
-struct Pass {
-    n_pixels: u32,
-    n_tiles: u32,
-    step: u32,
-    mode: u32,
-    n_steps: u32,
-    value: u32,
-    n_boxes: u32,
-    keep_all: u32,
+pub(crate) struct Pass {
+    pub n_pixels: u32,
+    pub n_tiles: u32,
+    pub step: u32,
+    pub mode: u32,
+    pub n_steps: u32,
+    pub value: u32,
+    pub n_boxes: u32,
+    pub keep_all: u32,
 }
 
 /// The layout of the batch in the packed buffers.
@@ -566,7 +567,7 @@ mod layout_tests {
         let all: Vec<&str> = crate::gpu::shaders::SHADERS
             .iter()
             .map(|(n, _)| *n)
-            .filter(|n| !["krige", "knn", "restore_prep", "krige_chain"].contains(n))
+            .filter(|n| !["knn", "restore_prep", "krige_chain"].contains(n))
             .collect();
         let covered: Vec<&str> = {
             let mut v: Vec<&str> = LAYOUTS.iter().map(|(n, _)| *n).collect();

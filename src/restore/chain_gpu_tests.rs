@@ -1,7 +1,7 @@
-//! Unit tests of the GPU kriging (`shaders/krige.wgsl`, one dispatch for the whole batch) against the CPU reference:
-//! max abs difference ≤ 0.05 mm for depth in 300..1500 mm, and the same flagged pixels.
+//! The device restoration chain (prep, neighbour search and kriging on the device) against the CPU
+//! reference: max abs difference ≤ 0.05 mm for depth in 300..1500 mm, the same flags and counts.
 
-use super::{count_f64_checks, restore_batch_gpu};
+use super::restore_batch_gpu_in;
 use crate::restore::variogram::{ModelKind, Variogram};
 use crate::restore::{BoxDepth, RestoreOptions, VariogramChoice, restore_box_cpu};
 use crate::rng::SplitMix64;
@@ -69,7 +69,7 @@ fn compare(test: &str, opts: &RestoreOptions, n_boxes: usize, seed: u64) -> (usi
         observed: &empty_region,
         region: &empty_region,
     });
-    let gpu = restore_batch_gpu(ctx, &boxes, opts).expect("GPU batch");
+    let (gpu, checks) = restore_batch_gpu_in(ctx, &boxes, opts, u64::MAX).expect("GPU batch");
     let mut worst = 0.0f32;
     let mut worst_var = 0.0f32;
     let mut targets = 0;
@@ -89,7 +89,6 @@ fn compare(test: &str, opts: &RestoreOptions, n_boxes: usize, seed: u64) -> (usi
             }
         }
     }
-    let checks = count_f64_checks(ctx, &boxes, opts).expect("kernel");
     println!(
         "{test}: {} boxes, {targets} targets ({checks} re-solved in f64), max |GPU - CPU| = {worst:.5} mm, variance rel {worst_var:.2e}",
         boxes.len()
@@ -136,28 +135,27 @@ fn gpu_matches_cpu_when_systems_are_regularised() {
     assert!(checks > 0 || targets == 0, "an ill-conditioned model must be handed back");
 }
 
-/// A batch over the binding limit is kriged in chunks of targets with the same results as in one
-/// dispatch (the limit forced down to the points' size, which needs several chunks at k = 32).
+/// A batch over the binding limit is restored in chunks of boxes with the same results as in one
+/// batch; a single box over it is an error naming the box.
 #[test]
-fn gpu_splits_targets_over_the_binding_limit() {
-    let Some(ctx) = crate::gpu::test_context("gpu_splits_targets_over_the_binding_limit") else {
+fn gpu_splits_batches_over_the_binding_limit() {
+    let Some(ctx) = crate::gpu::test_context("gpu_splits_batches_over_the_binding_limit") else {
         return;
     };
     let mut rng = SplitMix64(7);
-    let fruits: Vec<Fruit> = (0..3).map(|_| fruit(&mut rng)).collect();
+    let fruits: Vec<Fruit> = (0..5).map(|_| fruit(&mut rng)).collect();
     let boxes: Vec<BoxDepth> = fruits
         .iter()
         .map(|f| BoxDepth { width: f.w, height: f.h, depth_mm: &f.depth, observed: &f.observed, region: &f.region })
         .collect();
     let opts = RestoreOptions { k: 32, ..Default::default() };
-    let super::GpuBatch { k, vgs, points, targets, nbrs, .. } = super::gpu_inputs(&boxes, &opts).expect("inputs");
-    let max = (points.len() * 16).max(4096) as u64;
-    assert!(targets.len() * k * 4 > 2 * max as usize, "the batch must need several chunks");
-    let whole = super::solve_split(ctx, k, &vgs, &points, &targets, &nbrs, u64::MAX).expect("one dispatch");
-    let split = super::solve_split(ctx, k, &vgs, &points, &targets, &nbrs, max).expect("chunks");
-    assert_eq!(whole.len(), targets.len());
-    let key = |e: &super::Estimate| (e.value.to_bits(), e.variance.to_bits(), e.flags, e.n);
+    let largest = fruits.iter().map(|f| (f.w * f.h) as u64).max().unwrap();
+    let (whole, _) = restore_batch_gpu_in(ctx, &boxes, &opts, u64::MAX).expect("one batch");
+    let (split, _) = restore_batch_gpu_in(ctx, &boxes, &opts, largest).expect("chunks");
+    let key = |r: &crate::restore::RestoredBox| {
+        (r.depth_mm.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), r.flags.clone(), r.counts)
+    };
     assert!(whole.iter().map(key).eq(split.iter().map(key)), "chunked results differ");
-    let err = super::solve_split(ctx, k, &vgs, &points, &targets, &nbrs, 64).err().expect("points over the limit");
-    assert!(err.to_string().contains("points"), "{err}");
+    let err = restore_batch_gpu_in(ctx, &boxes, &opts, largest - 1).expect_err("a box over the limit");
+    assert!(err.to_string().contains("box") && err.to_string().contains("limit"), "{err}");
 }

@@ -1,0 +1,419 @@
+//! The restoration on the device: the boxes' masks (I_O, I_C) and depth are in the packed layout
+//! of the segmentation (`BoxInfo`, 256-pixel tiles), and stay there. One submission runs the prep
+//! (`shaders/restore_prep.wgsl`: median, I_V and the outlier band, points and targets, the
+//! variogram's lag bins) and the neighbour search (`shaders/knn.wgsl`); the host reads back only
+//! each box's summary and bins and fits the variogram; a second submission kriges every target
+//! (`shaders/krige_chain.wgsl`) and reads back one estimate, variance and flags byte per target.
+//!
+//! The segmentation chains [`record`] after its own stages, so that a pipeline batch takes three
+//! submissions in all; [`restore_batch_gpu`] uploads host masks and runs the same chain.
+
+use super::knn_gpu::{self, KnnBuffers, KnnDispatch};
+use super::kriging::{self, ESTIMATED, NO_NEIGHBOURS};
+use super::prep_gpu::{self, LagBin, MAX_LAGS, PrepBuffers, PrepOutputs, PrepParams, PrepSummary};
+use super::{BoxDepth, Method, RestoreOptions, RestoredBox, finish, prepare_with_median};
+use crate::error::{Error, Result};
+use crate::gpu::{BindKind, GpuContext};
+use crate::segment::gpu::{BoxInfo, Pass};
+
+use BindKind::{ReadOnly as R, Storage as W, Uniform as U};
+use bytemuck::{Pod, Zeroable};
+
+/// Largest k the GPU path supports (the kernels' per-target lists).
+pub const GPU_MAX_K: usize = 32;
+
+/// Flag set by the kriging kernel on a target whose unregularised pivot ratio is under 1e-4 (see
+/// `shaders/common/krige_solve.wgsl`): the host re-solves it in f64.
+pub const F64_CHECK: u8 = 64;
+
+/// A box's variogram as the kriging kernel reads it (`BoxVariogram` of the `krige_solve` prelude).
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+pub(crate) struct BoxVariogram {
+    model: u32,
+    /// The box's first target in the batch's compact output.
+    pub out_base: u32,
+    _pad: [u32; 2],
+    p: [f32; 4],
+}
+
+impl BoxVariogram {
+    /// Model id, PyKrige-ordered parameters and the normaliser s (mm²) of `v`.
+    pub(crate) fn new(v: &super::variogram::Variogram, out_base: u32) -> Self {
+        let mut p = [0.0f32; 4];
+        for (d, s) in p.iter_mut().zip(&v.params()) {
+            *d = *s as f32;
+        }
+        p[3] = v.normaliser() as f32;
+        BoxVariogram { model: v.kind().gpu_id(), out_base, _pad: [0; 2], p }
+    }
+}
+
+/// The `@group(0)` layout of `shaders/krige_chain.wgsl`: the `Pass` uniform, boxes, tile_box,
+/// summary, targets, points, neighbours, n_found and the variograms (read only), then the estimates
+/// and their flags.
+pub(crate) const LAYOUT: &[BindKind] = &[U, R, R, R, R, R, R, R, R, W, W];
+
+/// Device bytes per packed pixel that the chain needs for neighbour lists of `k`: the largest of its
+/// per-pixel buffers (points, 16 bytes; neighbours, 4k bytes) must fit one binding.
+pub(crate) fn bytes_per_pixel(k: usize) -> u64 {
+    (4 * k as u64).max(16)
+}
+
+/// A batch's boxes on the device, in the packed layout.
+pub(crate) struct DeviceBoxes<'a> {
+    /// `BoxInfo` per box.
+    pub boxes: &'a wgpu::Buffer,
+    /// Box of each 256-pixel tile.
+    pub tile_box: &'a wgpu::Buffer,
+    /// Per packed pixel, bit 8 = I_O and bit 9 = I_C.
+    pub m: &'a wgpu::Buffer,
+    /// The boxes, as uploaded.
+    pub infos: &'a [BoxInfo],
+    /// Packed pixels and tiles.
+    pub n_pixels: u32,
+    pub n_tiles: u32,
+}
+
+/// What the first submission leaves on the device for the second.
+pub(crate) struct Pending {
+    prep: PrepOutputs,
+    neighbours: wgpu::Buffer,
+    n_found: wgpu::Buffer,
+    k: usize,
+}
+
+/// Checks that the chain runs these options (kriging, k ≤ [`GPU_MAX_K`], at most [`MAX_LAGS`] bins).
+pub(crate) fn check(opts: &RestoreOptions) -> Result<()> {
+    if opts.method != Method::Kriging {
+        return Err(Error::invalid("the GPU path runs kriging only"));
+    }
+    if opts.k == 0 || opts.k > GPU_MAX_K {
+        return Err(Error::invalid(format!("the GPU path supports k in 1..={GPU_MAX_K}, got {}", opts.k)));
+    }
+    PrepParams::new(1, opts).map(|_| ())
+}
+
+/// Uploads the packed depth (mm) and records the prep and the neighbour search into `enc`. The
+/// caller holds [`GpuContext::exclusive`] from here to [`Pending::finish`], submits `enc` and reads
+/// [`Pending::reads`] with it.
+pub(crate) fn record(
+    ctx: &GpuContext,
+    enc: &mut wgpu::CommandEncoder,
+    dev: &DeviceBoxes,
+    depth: &[f32],
+    opts: &RestoreOptions,
+) -> Result<Pending> {
+    check(opts)?;
+    let nb = dev.infos.len() as u32;
+    let px = dev.n_pixels as u64;
+    if depth.len() as u64 != px {
+        return Err(Error::size_mismatch("packed depth values", px, depth.len()));
+    }
+    let params = PrepParams::new(nb, opts)?;
+    let b_depth = ctx.storage_with("chain.depth", if depth.is_empty() { &[0.0f32][..] } else { depth })?;
+    let prep = PrepOutputs::new(ctx, px.max(1), nb.max(1) as u64)?;
+    let bufs = PrepBuffers {
+        n_pixels: px,
+        boxes: dev.boxes,
+        m: dev.m,
+        depth: &b_depth,
+        map: &prep.map,
+        points: &prep.points,
+        targets: &prep.targets,
+        summary: &prep.summary,
+        bins: &prep.bins,
+    };
+    prep_gpu::record(ctx, enc, &params, &bufs)?;
+    let k = opts.k;
+    let neighbours = ctx.storage("chain.neighbours", (px * k as u64 * 4).max(4))?;
+    let n_found = ctx.storage("chain.n_found", (px * 4).max(4))?;
+    let kb = KnnBuffers {
+        boxes: dev.boxes,
+        tile_box: dev.tile_box,
+        summary: &prep.summary,
+        map: &prep.map,
+        targets: &prep.targets,
+        points: &prep.points,
+        neighbours: &neighbours,
+        n_found: &n_found,
+    };
+    let d = KnnDispatch { n_pixels: dev.n_pixels, n_tiles: dev.n_tiles, n_boxes: nb, k, radius_px: opts.radius_px };
+    knn_gpu::record_knn(ctx, enc, &kb, &d)?;
+    Ok(Pending { prep, neighbours, n_found, k })
+}
+
+impl Pending {
+    /// The buffers the first submission reads back: the summaries (64 bytes a box) and the lag
+    /// bins (1 KiB a box).
+    pub fn reads(&self, n_boxes: usize) -> [(&wgpu::Buffer, u64); 2] {
+        let nb = n_boxes.max(1) as u64;
+        [(&self.prep.summary, nb * 64), (&self.prep.bins, nb * (MAX_LAGS * 16) as u64)]
+    }
+
+    /// From the read-back summaries and bins: fits each box's variogram, kriges every target on the
+    /// device (one submission), and builds each box's result from the host's copy of its masks and
+    /// depth (`host`, the same boxes in the same order). Also returns how many targets were
+    /// re-solved in f64.
+    pub fn finish(
+        self,
+        ctx: &GpuContext,
+        dev: &DeviceBoxes,
+        summary: &[u8],
+        bins: &[u8],
+        host: &[BoxDepth],
+        opts: &RestoreOptions,
+    ) -> Result<(Vec<RestoredBox>, usize)> {
+        let nb = dev.infos.len();
+        let summary: Vec<PrepSummary> = bytemuck::pod_collect_to_vec(summary);
+        let bins: Vec<LagBin> = bytemuck::pod_collect_to_vec(bins);
+        if summary.len() < nb || bins.len() < nb * MAX_LAGS || host.len() != nb {
+            return Err(Error::Gpu("restoration read-back size mismatch".into()));
+        }
+        let fits: Vec<_> = (0..nb)
+            .map(|b| prep_gpu::box_variogram(&summary[b], &bins[b * MAX_LAGS..(b + 1) * MAX_LAGS], opts))
+            .collect();
+        let mut vgs = Vec::with_capacity(nb);
+        let mut total = 0u32;
+        for (s, fit) in summary.iter().zip(&fits) {
+            vgs.push(BoxVariogram::new(&fit.variogram, total));
+            total = total
+                .checked_add(s.n_targets)
+                .ok_or_else(|| Error::Gpu("more than 2^32 targets in one batch".into()))?;
+        }
+        let (est, flags) = self.krige(ctx, dev, &vgs, total)?;
+        let mut out = Vec::with_capacity(nb);
+        let mut redone = 0usize;
+        for (b, ((hb, fit), s)) in host.iter().zip(fits).zip(&summary).enumerate() {
+            let p = prepare_with_median(hb, opts, Some(s.median));
+            if p.data_px.len() != s.n_points as usize || p.targets.len() != s.n_targets as usize {
+                return Err(Error::Gpu(format!(
+                    "box {b}: the device found {} data and {} target pixels, the host {} and {}",
+                    s.n_points,
+                    s.n_targets,
+                    p.data_px.len(),
+                    p.targets.len()
+                )));
+            }
+            let base = vgs[b].out_base as usize;
+            let centre = s.centre as f64;
+            let mut e: Vec<(f64, f64, u8)> = (0..p.targets.len())
+                .map(|i| {
+                    let [v, var] = est[base + i];
+                    let f = flags[base + i];
+                    if f & NO_NEIGHBOURS != 0 {
+                        (f64::NAN, f64::NAN, NO_NEIGHBOURS)
+                    } else {
+                        (v as f64 + centre, var as f64, (f & 0x3f) | ESTIMATED)
+                    }
+                })
+                .collect();
+            // Targets too ill-conditioned for f32 are re-solved in f64, as the CPU path solves them.
+            let redo: Vec<usize> = (0..p.targets.len()).filter(|&i| flags[base + i] & F64_CHECK != 0).collect();
+            if !redo.is_empty() {
+                redone += redo.len();
+                let c = p.centre();
+                let zc: Vec<f64> = p.data_z.iter().map(|z| z - c).collect();
+                let (w2, h2) = (p.width as usize, p.height as usize);
+                let g = kriging::GammaTable::new(&fit.variogram, (w2 * w2 + h2 * h2).min(4096));
+                let mut ws = kriging::Workspace::default();
+                let mut nbr = super::knn::Neighbours::default();
+                for i in redo {
+                    p.knn_target(p.targets[i], self.k, opts.radius_px, &mut nbr);
+                    let r = kriging::krige_one(&p.grid, &zc, &nbr, &g, &mut ws);
+                    e[i] = (r.value + c, r.variance, r.flags);
+                }
+            }
+            out.push(finish(p, hb, Method::Kriging, Some(fit), &e));
+        }
+        if redone > 0 {
+            log::debug!("chain_gpu: {redone} of {total} targets re-solved in f64");
+        }
+        Ok((out, redone))
+    }
+
+    /// The kriging submission: per target its (centred estimate mm, variance mm²) and flags.
+    fn krige(
+        &self,
+        ctx: &GpuContext,
+        dev: &DeviceBoxes,
+        vgs: &[BoxVariogram],
+        total: u32,
+    ) -> Result<(Vec<[f32; 2]>, Vec<u8>)> {
+        if total == 0 {
+            return Ok((Vec::new(), Vec::new()));
+        }
+        let (nb, px) = (vgs.len() as u64, dev.n_pixels as u64);
+        let kernel = ctx.kernel("krige_chain", "krige_chain", LAYOUT, &[])?;
+        let pass = Pass {
+            n_pixels: dev.n_pixels,
+            n_tiles: dev.n_tiles,
+            value: self.k as u32,
+            n_boxes: nb as u32,
+            ..Default::default()
+        };
+        let ubuf = ctx.buffer("chain.pass", 32, wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST)?;
+        ctx.write(&ubuf, 0, bytemuck::bytes_of(&pass));
+        let b_vgs = ctx.storage_with("chain.variograms", vgs)?;
+        let (out_bytes, flag_bytes) = (total as u64 * 8, (total as u64).div_ceil(4) * 4);
+        let b_out = ctx.storage("chain.out", out_bytes)?;
+        let b_flags = ctx.storage("chain.out_flags", flag_bytes)?;
+        let sized = |buffer, bytes: u64| {
+            wgpu::BindingResource::Buffer(wgpu::BufferBinding { buffer, offset: 0, size: wgpu::BufferSize::new(bytes) })
+        };
+        let mut enc = ctx.encoder();
+        enc.clear_buffer(&b_flags, 0, Some(flag_bytes));
+        ctx.scoped(|| {
+            let bind = ctx.bind(
+                &kernel,
+                &[
+                    sized(&ubuf, 32),
+                    sized(dev.boxes, nb * 64),
+                    sized(dev.tile_box, dev.n_tiles.max(1) as u64 * 4),
+                    sized(&self.prep.summary, nb * 64),
+                    sized(&self.prep.targets, px * 4),
+                    sized(&self.prep.points, px * 16),
+                    sized(&self.neighbours, px * self.k as u64 * 4),
+                    sized(&self.n_found, px * 4),
+                    sized(&b_vgs, nb * std::mem::size_of::<BoxVariogram>() as u64),
+                    sized(&b_out, out_bytes),
+                    sized(&b_flags, flag_bytes),
+                ],
+            );
+            ctx.dispatch(&mut enc, &kernel, &bind, dev.n_tiles);
+        })?;
+        let read = ctx.submit_and_read(enc, &[(&b_out, out_bytes), (&b_flags, flag_bytes)])?;
+        let est: Vec<[f32; 2]> = bytemuck::pod_collect_to_vec(&read[0]);
+        let mut flags = read[1].clone();
+        flags.truncate(total as usize);
+        Ok((est, flags))
+    }
+}
+
+/// The packed layout of host boxes: their `BoxInfo`s, the box of each tile, the masks (bit 8 =
+/// I_O, bit 9 = I_C) and the depth.
+struct HostPacked {
+    infos: Vec<BoxInfo>,
+    tile_box: Vec<u32>,
+    m: Vec<u32>,
+    depth: Vec<f32>,
+}
+
+fn pack_host(boxes: &[BoxDepth]) -> Result<HostPacked> {
+    let mut p = HostPacked { infos: Vec::new(), tile_box: Vec::new(), m: Vec::new(), depth: Vec::new() };
+    for (bi, b) in boxes.iter().enumerate() {
+        let n = b.width as usize * b.height as usize;
+        let offset =
+            u32::try_from(p.m.len()).map_err(|_| Error::invalid("batch too large for 32-bit pixel indices"))?;
+        p.infos.push(BoxInfo {
+            offset,
+            width: b.width,
+            height: b.height,
+            tile_start: p.tile_box.len() as u32,
+            ..Default::default()
+        });
+        p.tile_box.extend(std::iter::repeat_n(bi as u32, n.div_ceil(256)));
+        let (obs, reg) = (b.observed.as_raw(), b.region.as_raw());
+        p.m.extend(obs.iter().zip(reg).map(|(&o, &r)| ((o != 0) as u32) << 8 | ((r != 0) as u32) << 9));
+        p.depth.extend_from_slice(b.depth_mm);
+    }
+    Ok(p)
+}
+
+/// Kriges a batch of host boxes on the device: two submissions (prep and neighbours, then the
+/// solves), chunked where the device's binding limit requires it.
+pub(crate) fn restore_batch_gpu(
+    ctx: &GpuContext,
+    boxes: &[BoxDepth],
+    opts: &RestoreOptions,
+) -> Result<Vec<RestoredBox>> {
+    let max_px = (ctx.max_binding_bytes() / bytes_per_pixel(opts.k)).min(u32::MAX as u64 / 2);
+    restore_batch_gpu_in(ctx, boxes, opts, max_px).map(|(out, _)| out)
+}
+
+/// [`restore_batch_gpu`] in chunks of at most `max_px` packed pixels; also returns how many targets
+/// were re-solved in f64.
+pub(crate) fn restore_batch_gpu_in(
+    ctx: &GpuContext,
+    boxes: &[BoxDepth],
+    opts: &RestoreOptions,
+    max_px: u64,
+) -> Result<(Vec<RestoredBox>, usize)> {
+    check(opts)?;
+    let (mut out, mut redone) = (Vec::with_capacity(boxes.len()), 0);
+    let mut start = 0;
+    while start < boxes.len() {
+        let (mut end, mut px) = (start, 0u64);
+        while end < boxes.len() {
+            let n = boxes[end].width as u64 * boxes[end].height as u64;
+            if end > start && px + n > max_px {
+                break;
+            }
+            px += n;
+            end += 1;
+        }
+        if px > max_px {
+            return Err(Error::Gpu(format!(
+                "box {start}: crop of {px} px over the device's limit of {max_px} px for the restoration"
+            )));
+        }
+        let (o, r) = restore_chunk(ctx, &boxes[start..end], opts)?;
+        out.extend(o);
+        redone += r;
+        start = end;
+    }
+    Ok((out, redone))
+}
+
+fn restore_chunk(ctx: &GpuContext, boxes: &[BoxDepth], opts: &RestoreOptions) -> Result<(Vec<RestoredBox>, usize)> {
+    let hp = pack_host(boxes)?;
+    let _guard = ctx.exclusive();
+    let b_boxes = ctx.storage_with("chain.boxes", &hp.infos)?;
+    let b_tiles =
+        ctx.storage_with("chain.tile_box", if hp.tile_box.is_empty() { &[0u32][..] } else { &hp.tile_box })?;
+    let b_m = ctx.storage_with("chain.m", if hp.m.is_empty() { &[0u32][..] } else { &hp.m })?;
+    let dev = DeviceBoxes {
+        boxes: &b_boxes,
+        tile_box: &b_tiles,
+        m: &b_m,
+        infos: &hp.infos,
+        n_pixels: hp.m.len() as u32,
+        n_tiles: hp.tile_box.len() as u32,
+    };
+    let mut enc = ctx.encoder();
+    let pending = record(ctx, &mut enc, &dev, &hp.depth, opts)?;
+    let read = ctx.submit_and_read(enc, &pending.reads(boxes.len()))?;
+    pending.finish(ctx, &dev, &read[0], &read[1], boxes, opts)
+}
+
+#[cfg(test)]
+#[path = "chain_gpu_tests.rs"]
+mod tests;
+
+#[cfg(test)]
+mod layout_tests {
+    use super::{BoxVariogram, LAYOUT};
+    use crate::gpu::reflect::{assert_layout, assert_struct, assert_written};
+    use std::mem::{offset_of, size_of};
+
+    /// The kernel's bindings match the layout table, and `BoxVariogram` the prelude's struct (the
+    /// others are the segmentation's, checked by its layout test).
+    #[test]
+    fn layout_and_structs_match_the_shader() {
+        assert_layout("krige_chain", LAYOUT);
+        assert_written("krige_chain");
+        let pad = offset_of!(BoxVariogram, _pad);
+        assert_struct(
+            "krige_chain",
+            "BoxVariogram",
+            size_of::<BoxVariogram>(),
+            &[
+                ("model", offset_of!(BoxVariogram, model)),
+                ("out_base", offset_of!(BoxVariogram, out_base)),
+                ("_pad1", pad),
+                ("_pad2", pad + 4),
+                ("p", offset_of!(BoxVariogram, p)),
+            ],
+        );
+    }
+}
