@@ -2,13 +2,13 @@
 //! missing: after detection (the target: at most 20 ms on the CPU path), with the colour proposals
 //! included, and batches of 1, 4 and 16 frames; the CPU path and the GPU path side by side.
 //!
-//! Before timing, each GPU case prints what one run moves: queue submissions, bytes uploaded
-//! (`Queue::write_buffer`) and bytes read back, per frame. `CITRUS_BENCH_QUICK=1` shortens every
+//! Before timing, each GPU case prints what one run moves and costs, from the frame JSON's `gpu`
+//! block: queue submissions, bytes uploaded (`Queue::write_buffer`) and read back per frame, and
+//! the host's CPU time against the CPU path's `total_ms` on the same frames. `CITRUS_BENCH_QUICK=1` shortens every
 //! case to 10 samples over about a second (scripts/gpu_bench.sh sets it unless told otherwise).
 
 use citrus_loc::Backend;
 use citrus_loc::detect::ColourProposals;
-use citrus_loc::gpu::GpuContext;
 use citrus_loc::pipeline::{FrameInput, Pipeline, PipelineOptions};
 use citrus_loc::synth::{SceneConfig, generate};
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
@@ -37,7 +37,7 @@ fn bench(c: &mut Criterion) {
         Err(e) => println!("GPU adapter: none ({e}); only the CPU path runs"),
     }
     if let Some((_, p)) = backends.iter().find(|(n, _)| *n == "gpu") {
-        report_traffic(p, &inputs);
+        report_traffic(p, &backends[0].1, &inputs);
     }
     let quick = std::env::var_os("CITRUS_BENCH_QUICK").is_some_and(|v| v != "0");
     let mut g = c.benchmark_group("pipeline");
@@ -64,21 +64,33 @@ fn bench(c: &mut Criterion) {
     g.finish();
 }
 
-/// One untimed run of each GPU case, with the shared context's counters around it.
-fn report_traffic(p: &Pipeline, inputs: &[FrameInput]) {
-    let Ok(ctx) = GpuContext::shared() else { return };
-    p.run_frame(&inputs[0]).expect("warm-up run");
+/// One untimed run of each GPU case: its `gpu` block per frame, and the host's CPU time as a share
+/// of the CPU path's time on the same frames (median of 5 runs each).
+fn report_traffic(gpu: &Pipeline, cpu: &Pipeline, inputs: &[FrameInput]) {
+    gpu.run_frame(&inputs[0]).expect("warm-up run");
+    let median = |mut v: Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
     for n in BATCHES {
-        let before = ctx.counters();
-        p.run_batch(&inputs[..n]).expect("batch");
-        let d = ctx.counters().since(&before);
-        let nf = n as f64;
+        let runs: Vec<_> = (0..5).map(|_| gpu.run_batch(&inputs[..n]).expect("batch")).collect();
+        let Some(g) = runs[0][0].record.gpu else {
+            println!("gpu batch of {n}: no gpu block (the GPU path did not run)");
+            return;
+        };
+        let host = median(runs.iter().filter_map(|r| r[0].record.gpu.and_then(|g| g.host_cpu_ms)).collect());
+        let cpu_ms =
+            median((0..5).map(|_| cpu.run_batch(&inputs[..n]).expect("cpu")[0].record.times.total_ms).collect());
+        let (nf, mib) = (n as f64, 1048576.0);
         println!(
-            "gpu traffic, batch of {n:>2}: {} submissions ({:.1} per frame), upload {:.2} MiB per frame, download {:.2} MiB per frame",
-            d.submissions,
-            d.submissions as f64 / nf,
-            d.upload_bytes as f64 / nf / 1048576.0,
-            d.download_bytes as f64 / nf / 1048576.0
+            "gpu batch of {n:>2}: {} submissions, upload {:.2} MiB/frame, download {:.3} MiB/frame, host CPU {host:.2} ms \
+             ({:.2} ms/frame) vs CPU path {cpu_ms:.2} ms: {:.2}, device {}",
+            g.submissions,
+            g.upload_bytes as f64 / nf / mib,
+            g.download_bytes as f64 / nf / mib,
+            host / nf,
+            host / cpu_ms,
+            g.device_ms.map_or("n/a (no timestamp queries)".into(), |d| format!("{d:.2} ms")),
         );
     }
 }

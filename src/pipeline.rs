@@ -403,7 +403,7 @@ impl Pipeline {
                 upload_bytes: d.upload_bytes,
                 download_bytes: d.download_bytes,
                 host_cpu_ms,
-                device_ms: None,
+                device_ms: d.device_ns.map(|n| n as f64 / 1e6),
             }
         });
         #[cfg(not(feature = "gpu"))]
@@ -414,22 +414,27 @@ impl Pipeline {
         Ok((fruits, seg, restore, times, gpu))
     }
 
-    /// The batched path (GPU stages): one segmentation batch, one restoration batch, then
-    /// Algorithm 1 per fruit on all cores.
+    /// The batched path (GPU stages): one segmentation batch and one restoration batch (chained on
+    /// the device when both run there), then Algorithm 1 per fruit on all cores.
     fn run_staged(&self, batch: &Batch) -> Result<Staged> {
         let Batch { frames, rgbs, items, det_index, ropts, t0 } = *batch;
-        let seg = self.segmenter.run(rgbs, items, &self.options.segment)?;
-        let t_seg = t0.elapsed().as_secs_f64() * 1e3;
-        // Depth crops of every fruit, restored in one batch.
-        let crops: Vec<Vec<f32>> = seg
-            .boxes
-            .iter()
-            .map(|b| crop_plane(frames[b.frame].depth_mm, frames[b.frame].rgb.width(), &b.crop))
-            .collect();
-        let inputs: Vec<BoxDepth> =
-            seg.boxes.iter().zip(&crops).map(|(b, d)| BoxDepth::from_segmentation(b, d)).collect();
-        let (restored, restore_backend) = restore_batch(&inputs, ropts)?;
-        let t_restore = t0.elapsed().as_secs_f64() * 1e3 - t_seg;
+        let (seg, restored, crops, restore_backend, t_seg, t_restore) = match self.run_chained(batch)? {
+            Some(c) => c,
+            None => {
+                let seg = self.segmenter.run(rgbs, items, &self.options.segment)?;
+                let t_seg = t0.elapsed().as_secs_f64() * 1e3;
+                let crops: Vec<Vec<f32>> = seg
+                    .boxes
+                    .iter()
+                    .map(|b| crop_plane(frames[b.frame].depth_mm, frames[b.frame].rgb.width(), &b.crop))
+                    .collect();
+                let inputs: Vec<BoxDepth> =
+                    seg.boxes.iter().zip(&crops).map(|(b, d)| BoxDepth::from_segmentation(b, d)).collect();
+                let (restored, restore_backend) = restore_batch(&inputs, ropts)?;
+                let t_restore = t0.elapsed().as_secs_f64() * 1e3 - t_seg;
+                (seg, restored, crops, restore_backend, t_seg, t_restore)
+            }
+        };
         let located = crate::par::map_by_cost(
             seg.boxes.len(),
             ropts.threads,
@@ -446,6 +451,33 @@ impl Pipeline {
             fruits.push((b, r, loc, summary));
         }
         Ok((fruits, seg.backend, restore_backend, [t_seg, t_restore]))
+    }
+
+    /// Segmentation and restoration chained on the device (three submissions), when both run on the
+    /// GPU: the segmentation, the restored boxes, their depth crops, the restoration's backend and
+    /// the two times (ms; the restoration's prep and neighbour search share the segmentation's
+    /// submission and count there).
+    #[allow(clippy::type_complexity)]
+    fn run_chained(
+        &self,
+        batch: &Batch,
+    ) -> Result<Option<(crate::segment::SegmentOutput, Vec<RestoredBox>, Vec<Vec<f32>>, BackendUsed, f64, f64)>> {
+        #[cfg(feature = "gpu")]
+        if crate::restore::runs_on_gpu(batch.ropts) {
+            let depths: Vec<&[f32]> = batch.frames.iter().map(|f| f.depth_mm).collect();
+            let widths: Vec<u32> = batch.frames.iter().map(|f| f.rgb.width()).collect();
+            let r = crate::segment::gpu::ChainedRestore { depths: &depths, widths: &widths, opts: batch.ropts };
+            if let Some((mut seg, (boxes, restored, crops, ms))) =
+                self.segmenter.run_chained(batch.rgbs, batch.items, &self.options.segment, &r)?
+            {
+                seg.boxes = boxes;
+                let total = batch.t0.elapsed().as_secs_f64() * 1e3;
+                let backend = seg.backend.clone();
+                return Ok(Some((seg, restored, crops, backend, total - ms, ms)));
+            }
+        }
+        let _ = batch;
+        Ok(None)
     }
 
     /// Algorithm 1 and the restoration summary of one fruit.

@@ -132,3 +132,65 @@ fn bad_frames_are_errors_and_missing_depth_is_flagged() {
         assert!(f.location.distance_mm.is_none() && !f.location.flags.is_empty());
     }
 }
+
+/// The GPU path (segmentation and restoration chained on the device) gives the CPU path's answers
+/// on every fruit of synthetic scenes: the same segmentation (bit for bit), the same restoration
+/// counts, sizes and distance within 0.05 mm; one batch of several frames takes three submissions
+/// and reads back under 1 MiB a frame.
+#[test]
+fn gpu_path_equals_the_cpu_path_on_every_fruit() {
+    let test = "gpu_path_equals_the_cpu_path_on_every_fruit";
+    if !common::gpu_available(test) {
+        return;
+    }
+    let scenes: Vec<_> =
+        (11..=13).map(|seed| generate(&SceneConfig { seed, ..Default::default() }).expect("scene")).collect();
+    let dets: Vec<Vec<Detection>> = scenes.iter().map(|s| s.truth_detections()).collect();
+    let inputs: Vec<FrameInput> = scenes
+        .iter()
+        .zip(&dets)
+        .map(|(s, d)| FrameInput { rgb: (&s.rgb).into(), depth_mm: &s.depth_mm, camera: &s.camera, detections: d })
+        .collect();
+    let run = |backend| {
+        Pipeline::new(PipelineOptions { backend, ..Default::default() })
+            .expect("pipeline")
+            .run_batch(&inputs)
+            .expect("run")
+    };
+    let (cpu, gpu) = (run(Backend::Cpu), run(Backend::Gpu));
+    let mut worst = 0.0f64;
+    for (fi, (c, g)) in cpu.iter().zip(&gpu).enumerate() {
+        assert!(c.record.gpu.is_none(), "the CPU path has no gpu block");
+        let stats = g.record.gpu.expect("the GPU path records its gpu block");
+        assert_eq!(stats.submissions, 3, "{test}: one batch of {} frames: {stats:?}", inputs.len());
+        assert!(stats.download_bytes < inputs.len() as u64 * (1 << 20), "{test}: {stats:?}");
+        assert!(stats.host_cpu_ms.is_some_and(|ms| ms > 0.0), "{test}: {stats:?}");
+        assert_eq!(c.record.fruits.len(), g.record.fruits.len());
+        assert!(!c.record.fruits.is_empty());
+        for (a, b) in c.record.fruits.iter().zip(&g.record.fruits) {
+            let at = format!("{test}: frame {fi} fruit {}", a.index);
+            assert_eq!(
+                (a.otsu_t, a.region_area_px, a.hull_area_px, &a.hull_px),
+                (b.otsu_t, b.region_area_px, b.hull_area_px, &b.hull_px),
+                "{at}"
+            );
+            assert_eq!(
+                (a.restore.restored_px, a.restore.missing_px, a.restore.no_depth),
+                (b.restore.restored_px, b.restore.missing_px, b.restore.no_depth),
+                "{at}"
+            );
+            let (la, lb) = (&a.location, &b.location);
+            for (name, x, y) in [
+                ("d_x", la.dx_mm, lb.dx_mm),
+                ("d_y", la.dy_mm, lb.dy_mm),
+                ("d_z", la.dz_mm, lb.dz_mm),
+                ("distance", la.distance_mm, lb.distance_mm),
+            ] {
+                let (Some(x), Some(y)) = (x, y) else { panic!("{at}: {name} {x:?} vs {y:?}") };
+                worst = worst.max((x - y).abs());
+                assert!((x - y).abs() <= 0.05, "{at}: {name} {x} mm on the CPU, {y} mm on the GPU");
+            }
+        }
+    }
+    println!("{test}: {} frames, largest size or distance difference {worst:.4} mm", inputs.len());
+}

@@ -122,7 +122,7 @@ fn read_json(p: &Path) -> Value {
 /// the input files (provenance).
 fn comparable(mut v: Value) -> Value {
     let o = v.as_object_mut().expect("object");
-    for k in ["times", "stamp_ns", "frame_id", "provenance"] {
+    for k in ["times", "gpu", "stamp_ns", "frame_id", "provenance"] {
         o.remove(k);
     }
     v
@@ -435,6 +435,7 @@ fn a_full_disk_stops_a_bag_run_and_a_rerun_resumes() {
                 let bytes = if name.ends_with(".json") {
                     let mut v: Value = serde_json::from_slice(&bytes).expect("frame JSON");
                     v.as_object_mut().unwrap().remove("times");
+                    v.as_object_mut().unwrap().remove("gpu");
                     serde_json::to_vec(&v).unwrap()
                 } else {
                     bytes

@@ -324,6 +324,7 @@ impl FrameSink for Records {
     fn write(&mut self, stem: &str, _: &Frame, _: &[Detection], o: &FrameOutput) -> citrus_loc::Result<()> {
         let mut v = serde_json::to_value(&o.record).expect("record");
         v["times"] = serde_json::Value::Null;
+        v["gpu"] = serde_json::Value::Null;
         self.out.push((stem.to_string(), v));
         self.in_flight.fetch_sub(1, Ordering::SeqCst);
         Ok(())

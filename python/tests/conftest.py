@@ -27,10 +27,11 @@ def cli(*args: str) -> str:
 
 
 def without_times(record: dict) -> dict:
-    """The frame JSON less its wall-clock times, the one part that differs from run to run, and
-    less the provenance (input files and settings) that only the command line records."""
+    """The frame JSON less its wall-clock times and GPU figures, the parts that differ from run to
+    run, and less the provenance (input files and settings) that only the command line records."""
     d = dict(record)
     d.pop("times", None)
+    d.pop("gpu", None)
     d.pop("provenance", None)
     return d
 

@@ -65,7 +65,23 @@ pub struct GpuContext {
     submissions: AtomicU64,
     upload_bytes: AtomicU64,
     download_bytes: AtomicU64,
+    /// Timestamp queries around every compute pass, where the device has them.
+    timer: Option<Timer>,
 }
+
+/// Pass timestamps: a query pair per compute pass of the encoder being recorded, resolved and read
+/// back with the submission's own reads.
+struct Timer {
+    set: wgpu::QuerySet,
+    /// Pairs used by the encoder being recorded.
+    used: Mutex<u32>,
+    /// ns per timestamp tick.
+    period_ns: f64,
+    device_ns: AtomicU64,
+}
+
+/// Query pairs per submission; passes beyond it go untimed (and `device_ms` undercounts).
+const TIMED_PASSES: u32 = 1024;
 
 /// What a context has moved since it was opened: read [`GpuContext::counters`] before and after a
 /// call and take [`GpuCounters::since`].
@@ -75,8 +91,11 @@ pub struct GpuCounters {
     pub submissions: u64,
     /// Bytes written to device buffers with `Queue::write_buffer` (uniforms included).
     pub upload_bytes: u64,
-    /// Bytes read back from the device.
+    /// Bytes read back from the device (the timestamps included).
     pub download_bytes: u64,
+    /// Device time of the compute passes (ns, from timestamp queries); `None` where the device has
+    /// no timestamp queries.
+    pub device_ns: Option<u64>,
 }
 
 impl GpuCounters {
@@ -86,6 +105,7 @@ impl GpuCounters {
             submissions: self.submissions - earlier.submissions,
             upload_bytes: self.upload_bytes - earlier.upload_bytes,
             download_bytes: self.download_bytes - earlier.download_bytes,
+            device_ns: self.device_ns.zip(earlier.device_ns).map(|(a, b)| a - b),
         }
     }
 }
@@ -172,7 +192,7 @@ impl GpuContext {
         let (device, queue) = adapter
             .request_device(&wgpu::DeviceDescriptor {
                 label: Some("citrus-loc"),
-                required_features: wgpu::Features::empty(),
+                required_features: adapter.features() & wgpu::Features::TIMESTAMP_QUERY,
                 required_limits: limits.clone(),
                 ..Default::default()
             })
@@ -244,7 +264,18 @@ impl GpuContext {
             }
         }));
         log::info!("GPU adapter: {} ({:?}, {})", info.name, info.backend, info.driver);
+        let timer = device.features().contains(wgpu::Features::TIMESTAMP_QUERY).then(|| Timer {
+            set: device.create_query_set(&wgpu::QuerySetDescriptor {
+                label: Some("citrus-loc.timestamps"),
+                ty: wgpu::QueryType::Timestamp,
+                count: 2 * TIMED_PASSES,
+            }),
+            used: Mutex::new(0),
+            period_ns: queue.get_timestamp_period() as f64,
+            device_ns: AtomicU64::new(0),
+        });
         GpuContext {
+            timer,
             device,
             queue,
             info,
@@ -457,6 +488,7 @@ impl GpuContext {
             submissions: self.submissions.load(Ordering::Relaxed),
             upload_bytes: self.upload_bytes.load(Ordering::Relaxed),
             download_bytes: self.download_bytes.load(Ordering::Relaxed),
+            device_ns: self.timer.as_ref().map(|t| t.device_ns.load(Ordering::Relaxed)),
         }
     }
 
@@ -530,7 +562,19 @@ impl GpuContext {
             return;
         }
         let (x, y) = split_groups(groups, self.limits.max_compute_workgroups_per_dimension);
-        let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: None, timestamp_writes: None });
+        let pair = self.timer.as_ref().and_then(|t| {
+            let mut used = t.used.lock().ok()?;
+            (*used < TIMED_PASSES).then(|| {
+                *used += 1;
+                (&t.set, *used - 1)
+            })
+        });
+        let timestamp_writes = pair.map(|(set, i)| wgpu::ComputePassTimestampWrites {
+            query_set: set,
+            beginning_of_pass_write_index: Some(2 * i),
+            end_of_pass_write_index: Some(2 * i + 1),
+        });
+        let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: None, timestamp_writes });
         pass.set_pipeline(&kernel.pipeline);
         pass.set_bind_group(0, bind, &[]);
         pass.dispatch_workgroups(x, y, 1);
@@ -543,6 +587,22 @@ impl GpuContext {
         mut enc: wgpu::CommandEncoder,
         reads: &[(&wgpu::Buffer, u64)],
     ) -> Result<Vec<Vec<u8>>> {
+        // The pass timestamps of this encoder, resolved after its passes.
+        let timed = self.timer.as_ref().map_or(0, |t| t.used.lock().map(|mut u| std::mem::take(&mut *u)).unwrap_or(0));
+        let resolved = match (&self.timer, timed) {
+            (Some(t), n) if n > 0 => {
+                let bytes = n as u64 * 16;
+                let buf =
+                    self.buffer("timestamps", bytes, wgpu::BufferUsages::QUERY_RESOLVE | wgpu::BufferUsages::COPY_SRC)?;
+                enc.resolve_query_set(&t.set, 0..2 * n, &buf, 0);
+                Some((buf, bytes))
+            }
+            _ => None,
+        };
+        let mut reads: Vec<(&wgpu::Buffer, u64)> = reads.to_vec();
+        if let Some((buf, bytes)) = &resolved {
+            reads.push((buf, *bytes));
+        }
         let mut staging = Vec::new();
         for (i, (src, size)) in reads.iter().enumerate() {
             let size = size.next_multiple_of(4).max(4);
@@ -554,7 +614,7 @@ impl GpuContext {
         self.scoped(|| self.queue.submit(Some(enc.finish())))?;
         self.submissions.fetch_add(1, Ordering::Relaxed);
         let mut out = Vec::new();
-        for ((st, size), (_, want)) in staging.iter().zip(reads) {
+        for ((st, size), (_, want)) in staging.iter().zip(&reads) {
             let (tx, rx) = std::sync::mpsc::channel();
             st.slice(..*size).map_async(wgpu::MapMode::Read, move |r| {
                 let _ = tx.send(r);
@@ -571,11 +631,19 @@ impl GpuContext {
             st.unmap();
         }
         self.check_alive()?;
+        if let (Some(t), Some(_)) = (&self.timer, &resolved) {
+            let ticks: Vec<u64> = out.pop().map(|b| bytemuck::pod_collect_to_vec(&b)).unwrap_or_default();
+            let ns: f64 = ticks.chunks_exact(2).map(|p| p[1].saturating_sub(p[0]) as f64 * t.period_ns).sum();
+            t.device_ns.fetch_add(ns as u64, Ordering::Relaxed);
+        }
         Ok(out)
     }
 
-    /// A new command encoder.
+    /// A new command encoder (its passes are timed from the first query pair on).
     pub(crate) fn encoder(&self) -> wgpu::CommandEncoder {
+        if let Some(Ok(mut u)) = self.timer.as_ref().map(|t| t.used.lock()) {
+            *u = 0;
+        }
         self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: None })
     }
 }

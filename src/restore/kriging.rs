@@ -1,4 +1,5 @@
-//! Local ordinary kriging, the CPU reference (f64) of `shaders/krige.wgsl`: the same systems (the
+//! Local ordinary kriging, the CPU reference (f64) of the GPU path's solve (the prelude
+//! `shaders/common/krige_solve.wgsl`, run by `shaders/krige_chain.wgsl`): the same systems (the
 //! same neighbours, γ normalised and centred values), solved in f64.
 //!
 //! For a target s and its n ≤ k nearest data points p_1..p_n, the ordinary-kriging system in the

@@ -6,6 +6,8 @@ use super::{BoxSegmentation, PlannedBox, SegmentParams, finish, otsu};
 use crate::error::{Error, Result};
 use crate::gpu::{BindKind, GpuContext, Kernel};
 use crate::image_ref::RgbRef;
+use crate::restore::depth_io::crop_plane;
+use crate::restore::{BoxDepth, RestoreOptions, RestoredBox, chain_gpu};
 use image::GrayImage;
 use std::sync::Arc;
 
@@ -128,6 +130,19 @@ fn packed_words(n: u32) -> u32 {
     n.div_ceil(4) + 2 * n.div_ceil(32)
 }
 
+/// The depth planes of a batch's frames (mm, row-major, frame width) and the restoration options,
+/// for the restoration chained after the segmentation.
+pub(crate) struct ChainedRestore<'a> {
+    pub depths: &'a [&'a [f32]],
+    pub widths: &'a [u32],
+    pub opts: &'a RestoreOptions,
+}
+
+/// The segmentation and the chained restoration of a batch: per box its segmentation, its restored
+/// depth and its depth crop (mm); and the wall time (ms) of the restoration's own submission and
+/// host work (its prep and neighbour search share the segmentation's submission).
+pub(crate) type Chained = (Vec<BoxSegmentation>, Vec<RestoredBox>, Vec<Vec<f32>>, f64);
+
 /// Runs the chain on the GPU, splitting the batch where it would exceed the device's buffer limits.
 pub fn segment_gpu(
     ctx: &GpuContext,
@@ -135,10 +150,33 @@ pub fn segment_gpu(
     plan: &[PlannedBox],
     params: &SegmentParams,
 ) -> Result<Vec<BoxSegmentation>> {
+    Ok(run_chunks(ctx, frames, plan, params, None)?.0)
+}
+
+/// [`segment_gpu`] with the restoration of every box chained on the device: three submissions per
+/// chunk in all (see [`crate::restore::chain_gpu`]).
+pub(crate) fn segment_restore_gpu(
+    ctx: &GpuContext,
+    frames: &[RgbRef],
+    plan: &[PlannedBox],
+    params: &SegmentParams,
+    restore: &ChainedRestore,
+) -> Result<Chained> {
+    run_chunks(ctx, frames, plan, params, Some(restore))
+}
+
+fn run_chunks(
+    ctx: &GpuContext,
+    frames: &[RgbRef],
+    plan: &[PlannedBox],
+    params: &SegmentParams,
+    restore: Option<&ChainedRestore>,
+) -> Result<Chained> {
     let _guard = ctx.exclusive();
-    let device_px = (ctx.max_binding_bytes() / 4).min(u32::MAX as u64 / 2);
+    let per_px = restore.map_or(4, |r| chain_gpu::bytes_per_pixel(r.opts.k));
+    let device_px = (ctx.max_binding_bytes() / per_px).min(u32::MAX as u64 / 2);
     let max_px = params.gpu_max_pixels.map_or(device_px, |p| p.clamp(1, device_px));
-    let mut out = Vec::with_capacity(plan.len());
+    let mut out: Chained = (Vec::with_capacity(plan.len()), Vec::new(), Vec::new(), 0.0);
     let mut start = 0;
     while start < plan.len() {
         let mut end = start;
@@ -156,7 +194,11 @@ pub fn segment_gpu(
                 "box {start}: crop of {px} px exceeds the device's storage buffer limit ({max_px} px)"
             )));
         }
-        out.extend(segment_chunk(ctx, frames, &plan[start..end], params)?);
+        let (segs, restored, crops, ms) = segment_chunk(ctx, frames, &plan[start..end], params, restore)?;
+        out.0.extend(segs);
+        out.1.extend(restored);
+        out.2.extend(crops);
+        out.3 += ms;
         start = end;
     }
     Ok(out)
@@ -224,15 +266,17 @@ fn kernel(ctx: &GpuContext, shader: &str, entry: &str) -> Result<Arc<Kernel>> {
 }
 
 /// One chunk of the batch (it fits the device's limits): pack and upload, submission 1 (Cr-Cb map
-/// and histograms), Otsu on the host, submission 2 (the mask chain), read back and unpack.
+/// and histograms), Otsu on the host, submission 2 (the mask chain, then the restoration's prep and
+/// neighbour search when chained), read back and unpack, then the restoration's submission 3.
 fn segment_chunk(
     ctx: &GpuContext,
     frames: &[RgbRef],
     plan: &[PlannedBox],
     params: &SegmentParams,
-) -> Result<Vec<BoxSegmentation>> {
+    restore: Option<&ChainedRestore>,
+) -> Result<Chained> {
     if plan.is_empty() {
-        return Ok(Vec::new());
+        return Ok(Default::default());
     }
     let mut l = layout(plan, params)?;
     let input = Input::upload(ctx, &l, &pack_crops(frames, plan, l.n_pixels as usize), params)?;
@@ -247,8 +291,30 @@ fn segment_chunk(
         chain.main_region()?;
     }
     chain.hull()?;
-    let reads = chain.run()?;
-    unpack(plan, &l, &ts, &reads)
+    let Some(r) = restore else {
+        let reads = chain.run()?;
+        return Ok((unpack(plan, &l, &ts, &reads)?, Vec::new(), Vec::new(), 0.0));
+    };
+    let crops: Vec<Vec<f32>> = plan.iter().map(|p| crop_plane(r.depths[p.frame], r.widths[p.frame], &p.crop)).collect();
+    let depth: Vec<f32> = crops.concat();
+    let mut enc = encode(ctx, "seg.uniform2", &chain.list)?;
+    let dev = chain_gpu::DeviceBoxes {
+        boxes: &chain.boxes,
+        tile_box: &chain.input.tiles,
+        m: &chain.input.m,
+        infos: &l.infos,
+        n_pixels: l.n_pixels,
+        n_tiles: l.tile_box.len() as u32,
+    };
+    let pending = chain_gpu::record(ctx, &mut enc, &dev, &depth, r.opts)?;
+    let mut reads = chain.reads();
+    reads.extend(pending.reads(plan.len()));
+    let read = ctx.submit_and_read(enc, &reads)?;
+    let segs = unpack(plan, &l, &ts, &read[..3])?;
+    let t = std::time::Instant::now();
+    let host: Vec<BoxDepth> = segs.iter().zip(&crops).map(|(b, d)| BoxDepth::from_segmentation(b, d)).collect();
+    let (restored, _) = pending.finish(ctx, &dev, &read[3], &read[4], &host, r.opts)?;
+    Ok((segs, restored, crops, t.elapsed().as_secs_f64() * 1e3))
 }
 
 /// The crops' pixels, box after box, row after row, as `r | g << 8 | b << 16`.
@@ -496,15 +562,17 @@ impl<'a> Chain<'a> {
     /// Submits the recorded chain and reads back the compact masks, the hull vertices and counts.
     fn run(self) -> Result<Vec<Vec<u8>>> {
         let enc = encode(self.ctx, "seg.uniform2", &self.list)?;
+        self.ctx.submit_and_read(enc, &self.reads())
+    }
+
+    /// What [`Chain::run`] reads back: the compact masks, the hull vertices and their counts.
+    fn reads(&self) -> Vec<(&wgpu::Buffer, u64)> {
         let nb = self.l.infos.len() as u64;
-        self.ctx.submit_and_read(
-            enc,
-            &[
-                (&self.out, self.l.out_words as u64 * 4),
-                (&self.hull, self.l.hull_slots as u64 * 8),
-                (&self.hull_count, nb * 4),
-            ],
-        )
+        vec![
+            (&self.out, self.l.out_words as u64 * 4),
+            (&self.hull, self.l.hull_slots as u64 * 8),
+            (&self.hull_count, nb * 4),
+        ]
     }
 }
 
