@@ -10,8 +10,9 @@
 //
 // First the offset scan: the CPU's table (dx, dy, d²) in (d², dy, dx) order up to 24 px, which on
 // a row-major crop is (d², rank) order, so hits come sorted. It is conclusive when k were found or
-// the radius ends inside the table; otherwise every point of the box beyond the table is tried,
-// with sorted insertion by (d², rank) after the hits (they all lie within the table, so nearer).
+// the radius ends inside the table; otherwise the pixels beyond the table are searched ring by
+// ring, with sorted insertion by (d², rank) after the hits (they all lie within the table, so
+// nearer), until no pixel left could enter the list: the CPU's bucket fallback, on the pixel map.
 // Rust mirror: src/restore/knn_gpu.rs (its layout test checks the structs and bindings).
 
 struct PrepSummary {
@@ -24,10 +25,9 @@ struct PrepSummary {
 @group(0) @binding(3) var<storage, read> summary: array<PrepSummary>;
 @group(0) @binding(4) var<storage, read> map: array<u32>;          // per packed pixel: rank in I_V or NO_LABEL
 @group(0) @binding(5) var<storage, read> targets: array<u32>;      // offset + s: local pixel of target s
-@group(0) @binding(6) var<storage, read> points: array<vec4<f32>>; // offset + r: (x px, y px, z, 0)
-@group(0) @binding(7) var<storage, read> offsets: array<vec4<i32>>; // (dx, dy, d², 0), bound to its exact length
-@group(0) @binding(8) var<storage, read_write> neighbours: array<u32>; // (offset + s) * k + j: rank
-@group(0) @binding(9) var<storage, read_write> n_found: array<u32>;    // offset + s
+@group(0) @binding(6) var<storage, read> offsets: array<vec4<i32>>; // (dx, dy, d², 0), bound to its exact length
+@group(0) @binding(7) var<storage, read_write> neighbours: array<u32>; // (offset + s) * k + j: rank
+@group(0) @binding(8) var<storage, read_write> n_found: array<u32>;    // offset + s
 
 const MAX_K: u32 = 32u;
 
@@ -60,6 +60,19 @@ fn insert_sorted(len: u32, k: u32, d2: u32, r: u32) -> u32 {
     return n;
 }
 
+// Tries pixel (x, y) of box b for target (tx, ty): a point beyond the table and within the radius
+// goes into the sorted list; returns the list's length.
+fn ring_pixel(b: BoxInfo, x: i32, y: i32, tx: i32, ty: i32, len: u32, k: u32, r2: u32, table_d2: u32) -> u32 {
+    if (x < 0 || y < 0 || x >= i32(b.width) || y >= i32(b.height)) { return len; }
+    let r = map[b.offset + u32(y) * b.width + u32(x)];
+    if (r == NO_LABEL) { return len; }
+    let dx = u32(abs(x - tx));
+    let dy = u32(abs(y - ty));
+    let d2 = dx * dx + dy * dy;
+    if (d2 <= table_d2 || d2 > r2) { return len; }
+    return insert_sorted(len, k, d2, r);
+}
+
 @compute @workgroup_size(256)
 fn knn(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
        @builtin(local_invocation_index) li: u32) {
@@ -90,17 +103,25 @@ fn knn(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3
                 len = len + 1u;
             }
         }
-        // Not conclusive: the table held fewer than k and the radius reaches past it.
+        // Not conclusive: the table held fewer than k and the radius reaches past it. Then the
+        // pixels beyond the table, ring by ring (Chebyshev distance q from 17 on: nearer rings lie
+        // within the table): after ring q every pixel not visited lies at d² ≥ (q + 1)², so the
+        // search stops once the list is full with its k-th d² below that, or the radius ends.
         let table_d2 = u32(offsets[n_off - 1u].z);
         if (len < k && r2 >= table_d2) {
-            for (var r = 0u; r < s.n_points; r = r + 1u) {
-                let p = points[b.offset + r];
-                let dx = abs(i32(p.x) - tx);
-                let dy = abs(i32(p.y) - ty);
-                let d2 = u32(dx) * u32(dx) + u32(dy) * u32(dy);
-                if (d2 > table_d2 && d2 <= r2) {
-                    len = insert_sorted(len, k, d2, r);
+            let max_q = max(b.width, b.height);
+            for (var q = 17u; q <= max_q; q = q + 1u) {
+                let qi = i32(q);
+                for (var e = -qi; e <= qi; e = e + 1) {
+                    len = ring_pixel(b, tx + e, ty - qi, tx, ty, len, k, r2, table_d2);
+                    len = ring_pixel(b, tx + e, ty + qi, tx, ty, len, k, r2, table_d2);
+                    if (e > -qi && e < qi) {
+                        len = ring_pixel(b, tx - qi, ty + e, tx, ty, len, k, r2, table_d2);
+                        len = ring_pixel(b, tx + qi, ty + e, tx, ty, len, k, r2, table_d2);
+                    }
                 }
+                let next = (q + 1u) * (q + 1u);
+                if (next > r2 || (len == k && best_d2[k - 1u] < next)) { break; }
             }
         }
     }

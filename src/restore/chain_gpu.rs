@@ -134,7 +134,6 @@ pub(crate) fn record(
         summary: &prep.summary,
         map: &prep.map,
         targets: &prep.targets,
-        points: &prep.points,
         neighbours: &neighbours,
         n_found: &n_found,
     };

@@ -1,17 +1,15 @@
 //! The GPU k-nearest-neighbour search: `shaders/knn.wgsl` finds the neighbours of every target of
 //! every box of a batch in one dispatch, the same lists in the same order as the CPU's
 //! [`Prepared::knn_target`] (nearest first, ties by point rank), from the restoration prep
-//! kernel's outputs in the packed layout (`/work/HELPERS.md`, "shared interface"): the offset scan
-//! of [`super::knn::PixelGrid`] with the CPU's own table, and an exact search over the box's points
+//! kernel's outputs in the packed layout (see [`super::chain_gpu`]): the offset scan
+//! of [`super::knn::PixelGrid`] with the CPU's own table, and an exact ring search of the pixel map
 //! where the scan is not conclusive (the CPU's bucket fallback).
 //!
 //! [`record_knn`] records the dispatch into an encoder (so that it can follow the prep kernel in
 //! one submission); [`knn_prepared_gpu`] builds the inputs from CPU-prepared boxes and reads the
 //! lists back (tests, and a reference for the device chain).
 
-// Until the device restoration chain calls it, only the tests use this module.
-#![cfg_attr(not(test), allow(dead_code))]
-
+#[cfg(test)]
 use super::Prepared;
 use super::knn::scan_offsets;
 use crate::error::{Error, Result};
@@ -20,9 +18,9 @@ use crate::gpu::{BindKind, GpuContext};
 use BindKind::{ReadOnly as R, Storage as W, Uniform as U};
 
 /// The `@group(0)` layout of `shaders/knn.wgsl`: 0 the `Pass` uniform, 1 boxes (`BoxInfo`),
-/// 2 tile_box, 3 summary (`PrepSummary`), 4 map, 5 targets, 6 points, 7 the offset table (read
-/// only), then 8 neighbours and 9 n_found (written).
-pub(crate) const LAYOUT: &[BindKind] = &[U, R, R, R, R, R, R, R, W, W];
+/// 2 tile_box, 3 summary (`PrepSummary`), 4 map, 5 targets, 6 the offset table (read only), then
+/// 7 neighbours and 8 n_found (written).
+pub(crate) const LAYOUT: &[BindKind] = &[U, R, R, R, R, R, R, W, W];
 
 /// Largest k the kernel supports (its per-invocation lists).
 pub(crate) const KNN_GPU_MAX_K: usize = 32;
@@ -32,6 +30,7 @@ pub(crate) const NO_RADIUS: u32 = 0x7f80_0000;
 // The largest d² of a crop of the GPU path (16383 px a side at most) stays below it.
 const _: () = assert!(2 * 16383 * 16383 < NO_RADIUS);
 
+#[cfg(test)]
 const PIXEL_TILE: u32 = 256;
 
 /// The kernel's `Pass.step` for a search radius (px, inclusive): floor(r²) as an integer. For an
@@ -49,10 +48,13 @@ pub(crate) fn radius_step(radius_px: Option<f64>) -> u32 {
     }
 }
 
+#[cfg(test)]
 pub(crate) use super::prep_gpu::PrepSummary;
-use crate::segment::gpu::{BoxInfo, Pass};
+#[cfg(test)]
+use crate::segment::gpu::BoxInfo;
+use crate::segment::gpu::Pass;
 
-/// The device buffers of one kNN dispatch (packed layout, `/work/HELPERS.md`), each at least the
+/// The device buffers of one kNN dispatch (packed layout), each at least the
 /// size given, bound in this order after the uniform (bindings 1..=6, 8, 9).
 pub(crate) struct KnnBuffers<'a> {
     /// `BoxInfo` per box (64 bytes each).
@@ -65,8 +67,6 @@ pub(crate) struct KnnBuffers<'a> {
     pub map: &'a wgpu::Buffer,
     /// At `offset + s`: the local pixel of target s (4 bytes per pixel).
     pub targets: &'a wgpu::Buffer,
-    /// At `offset + r`: `vec4<f32>` (x px, y px, z − centre mm, 0) of point r (16 bytes per pixel).
-    pub points: &'a wgpu::Buffer,
     /// Written: at `(offset + s) * k + j`, the rank of neighbour j of target s, `u32::MAX` for
     /// j ≥ n_found (4·k bytes per pixel).
     pub neighbours: &'a wgpu::Buffer,
@@ -146,7 +146,6 @@ pub(crate) fn record_knn(
                 sized(bufs.summary, nbox * 64),
                 sized(bufs.map, px * 4),
                 sized(bufs.targets, px * 4),
-                sized(bufs.points, px * 16),
                 sized(&btable, std::mem::size_of_val(&table[..]) as u64),
                 sized(bufs.neighbours, px * d.k as u64 * 4),
                 sized(bufs.n_found, px * 4),
@@ -157,6 +156,7 @@ pub(crate) fn record_knn(
     Ok(())
 }
 
+#[cfg(test)]
 /// The packed inputs of a batch of prepared boxes, as the prep kernel lays them out.
 pub(crate) struct PackedBatch {
     pub infos: Vec<BoxInfo>,
@@ -164,9 +164,9 @@ pub(crate) struct PackedBatch {
     pub summary: Vec<PrepSummary>,
     pub map: Vec<u32>,
     pub targets: Vec<u32>,
-    pub points: Vec<[f32; 4]>,
 }
 
+#[cfg(test)]
 impl PackedBatch {
     /// Packs `boxes` one after another (offsets and tiles as src/segment/gpu.rs lays them out).
     pub fn new(boxes: &[&Prepared]) -> Result<Self> {
@@ -176,7 +176,6 @@ impl PackedBatch {
             summary: Vec::with_capacity(boxes.len()),
             map: Vec::new(),
             targets: Vec::new(),
-            points: Vec::new(),
         };
         let mut rows = 0u32;
         for (bi, p) in boxes.iter().enumerate() {
@@ -208,21 +207,13 @@ impl PackedBatch {
             let mut targets = p.targets.clone();
             targets.resize(n, 0);
             b.targets.extend(targets);
-            let c = p.centre();
-            let mut pts: Vec<[f32; 4]> = p
-                .data_px
-                .iter()
-                .zip(&p.data_z)
-                .map(|(&px, &z)| [(px % w) as f32, (px / w) as f32, (z - c) as f32, 0.0])
-                .collect();
-            pts.resize(n, [0.0; 4]);
-            b.points.extend(pts);
         }
         u32::try_from(b.map.len()).map_err(|_| Error::invalid("batch too large for 32-bit pixel indices"))?;
         Ok(b)
     }
 }
 
+#[cfg(test)]
 /// The summary the prep kernel writes for box `p`.
 fn summary_of(p: &Prepared) -> PrepSummary {
     let w = p.width.max(1);
@@ -251,6 +242,7 @@ fn summary_of(p: &Prepared) -> PrepSummary {
     }
 }
 
+#[cfg(test)]
 /// The neighbour lists of every target of `boxes` on the GPU, one dispatch: per box, per target
 /// (in [`Prepared::targets`] order), the ranks of its neighbours in [`Prepared::data_px`].
 pub(crate) fn knn_prepared_gpu(
@@ -280,7 +272,6 @@ pub(crate) fn knn_prepared_gpu(
         summary: &ctx.storage_with("knn.summary", &b.summary)?,
         map: &ctx.storage_with("knn.map", &b.map)?,
         targets: &ctx.storage_with("knn.targets", &b.targets)?,
-        points: &ctx.storage_with("knn.points", &b.points)?,
         neighbours: &neighbours,
         n_found: &n_found,
     };

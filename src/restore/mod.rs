@@ -34,8 +34,6 @@ pub(crate) mod knn;
 pub(crate) mod knn_gpu;
 pub mod kriging;
 #[cfg(feature = "gpu")]
-// Used by its tests until the device-side chain (issue 14) calls it.
-#[cfg_attr(not(test), allow(dead_code))]
 pub(crate) mod prep_gpu;
 pub mod variogram;
 

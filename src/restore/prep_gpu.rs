@@ -115,7 +115,7 @@ pub(crate) fn order_key(v: f32) -> u32 {
     if b & 0x8000_0000 != 0 { !b } else { b ^ 0x8000_0000 }
 }
 
-/// One box's summary as the kernel writes it (16 u32; /work/HELPERS.md's shared interface).
+/// One box's summary as the kernel writes it (16 u32).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
 pub(crate) struct PrepSummary {
