@@ -4,7 +4,8 @@
 // by local point rank, within the radius (inclusive). One invocation per packed pixel slot: slot s
 // of box b handles target s when s < n_targets.
 //
-// Uniform `P`: n_pixels, n_tiles, n_boxes as usual; `value` = k (1..=32); `step` = floor(r²) px²
+// One dispatch per window of boxes whose lists are bound together (tile_base..n_tiles; the binding
+// starts at list element P.slot_base). Uniform `P`: n_pixels, n_boxes as usual; `value` = k (1..=32); `step` = floor(r²) px²
 // as an integer (the CPU's `d2 <= r*r` in f64 on integer d² is `d2 <= floor(r*r)`), 0x7f800000
 // for no radius (above every d² of a crop under 16384 px a side).
 //
@@ -26,7 +27,7 @@ struct PrepSummary {
 @group(0) @binding(4) var<storage, read> map: array<u32>;          // per packed pixel: rank in I_V or NO_LABEL
 @group(0) @binding(5) var<storage, read> targets: array<u32>;      // offset + s: local pixel of target s
 @group(0) @binding(6) var<storage, read> offsets: array<vec4<i32>>; // (dx, dy, d², 0), bound to its exact length
-@group(0) @binding(7) var<storage, read_write> neighbours: array<u32>; // (offset + s) * k + j: rank
+@group(0) @binding(7) var<storage, read_write> neighbours: array<u32>; // (offset + s) * k + j − P.slot_base: rank
 @group(0) @binding(8) var<storage, read_write> n_found: array<u32>;    // offset + s
 
 const MAX_K: u32 = 32u;
@@ -128,6 +129,6 @@ fn knn(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     let slot = b.offset + px.local;
     n_found[slot] = len;
     for (var j = 0u; j < k; j = j + 1u) {
-        neighbours[slot * k + j] = select(NO_LABEL, best_rank[j], j < len);
+        neighbours[slot * k + j - P.slot_base] = select(NO_LABEL, best_rank[j], j < len);
     }
 }

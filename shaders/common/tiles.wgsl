@@ -19,7 +19,7 @@ const NO_LABEL: u32 = 0xffffffffu;
 struct Px { valid: bool, bi: u32, local: u32, i: u32 }
 
 fn pixel(wid: vec3<u32>, nwg: vec3<u32>, li: u32) -> Px {
-    let tile = wid.x + wid.y * nwg.x;
+    let tile = P.tile_base + wid.x + wid.y * nwg.x;
     if (tile >= P.n_tiles) {
         return Px(false, 0u, 0u, 0u);
     }

@@ -372,6 +372,11 @@ impl GpuContext {
         format!("{} ({:?}, {})", self.info.name, self.info.backend, self.info.driver)
     }
 
+    /// The alignment (bytes) of a storage binding's offset.
+    pub(crate) fn storage_offset_alignment(&self) -> u64 {
+        self.limits.min_storage_buffer_offset_alignment as u64
+    }
+
     /// The device limits in force.
     pub fn limits(&self) -> &wgpu::Limits {
         &self.limits

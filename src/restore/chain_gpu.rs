@@ -54,10 +54,59 @@ impl BoxVariogram {
 /// and their flags.
 pub(crate) const LAYOUT: &[BindKind] = &[U, R, R, R, R, R, R, R, R, W, W];
 
-/// Device bytes per packed pixel that the chain needs for neighbour lists of `k`: the largest of its
-/// per-pixel buffers (points, 16 bytes; neighbours, 4k bytes) must fit one binding.
-pub(crate) fn bytes_per_pixel(k: usize) -> u64 {
-    (4 * k as u64).max(16)
+/// The most packed pixels one chunk of the chain may hold on `ctx` with neighbour lists of `k`:
+/// the points (16 bytes a pixel) must fit one binding and the lists (4k bytes a pixel) one buffer.
+/// The lists are bound a window at a time (see [`list_windows`]).
+pub(crate) fn max_pixels(ctx: &GpuContext, k: usize) -> u64 {
+    let binding = ctx.limits().max_storage_buffer_binding_size;
+    let buffer = ctx.limits().max_buffer_size;
+    (binding.min(buffer) / 16).min(buffer / (4 * k as u64).max(1)).min(u32::MAX as u64 / 2)
+}
+
+/// A run of consecutive boxes whose neighbour lists are bound together: its tiles, and the first
+/// list element of the binding (aligned for the device).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) struct ListWindow {
+    pub first_tile: u32,
+    pub end_tile: u32,
+    /// The first u32 of the binding in the lists buffer.
+    pub elem_base: u64,
+    /// u32s bound.
+    pub elems: u64,
+}
+
+/// Splits the batch's boxes into windows whose lists (`k` u32 a packed pixel) fit `max_bytes`, so that
+/// each kNN and kriging dispatch binds only its window: any batch stays in one submission.
+pub(crate) fn list_windows(
+    infos: &[BoxInfo],
+    n_tiles: u32,
+    k: usize,
+    max_bytes: u64,
+    align: u64,
+) -> Result<Vec<ListWindow>> {
+    let k = k as u64;
+    let align_elems = (align / 4).max(1);
+    let mut out: Vec<ListWindow> = Vec::new();
+    for (bi, b) in infos.iter().enumerate() {
+        let end_tile = infos.get(bi + 1).map_or(n_tiles, |n| n.tile_start);
+        let (first, end) = (b.offset as u64 * k, (b.offset as u64 + b.width as u64 * b.height as u64) * k);
+        if let Some(w) = out.last_mut()
+            && (end - w.elem_base) * 4 <= max_bytes
+        {
+            w.end_tile = end_tile;
+            w.elems = end - w.elem_base;
+            continue;
+        }
+        let elem_base = first / align_elems * align_elems;
+        if (end - elem_base) * 4 > max_bytes {
+            return Err(Error::Gpu(format!(
+                "box {bi}: its neighbour lists ({} bytes at k = {k}) exceed the device's {max_bytes}-byte storage binding limit",
+                (end - first) * 4
+            )));
+        }
+        out.push(ListWindow { first_tile: b.tile_start, end_tile, elem_base, elems: end - elem_base });
+    }
+    Ok(out)
 }
 
 /// A batch's boxes on the device, in the packed layout.
@@ -73,6 +122,8 @@ pub(crate) struct DeviceBoxes<'a> {
     /// Packed pixels and tiles.
     pub n_pixels: u32,
     pub n_tiles: u32,
+    /// The largest binding of neighbour lists (bytes): the device's limit, lower in tests.
+    pub max_list_bytes: u64,
 }
 
 /// What the first submission leaves on the device for the second.
@@ -81,6 +132,7 @@ pub(crate) struct Pending {
     neighbours: wgpu::Buffer,
     n_found: wgpu::Buffer,
     k: usize,
+    windows: Vec<ListWindow>,
 }
 
 /// Checks that the chain runs these options (kriging, k ≤ [`GPU_MAX_K`], at most [`MAX_LAGS`] bins).
@@ -137,9 +189,10 @@ pub(crate) fn record(
         neighbours: &neighbours,
         n_found: &n_found,
     };
-    let d = KnnDispatch { n_pixels: dev.n_pixels, n_tiles: dev.n_tiles, n_boxes: nb, k, radius_px: opts.radius_px };
+    let windows = list_windows(dev.infos, dev.n_tiles, k, dev.max_list_bytes, ctx.storage_offset_alignment())?;
+    let d = KnnDispatch { n_pixels: dev.n_pixels, n_boxes: nb, k, radius_px: opts.radius_px, windows: &windows };
     knn_gpu::record_knn(ctx, enc, &kb, &d)?;
-    Ok(Pending { prep, neighbours, n_found, k })
+    Ok(Pending { prep, neighbours, n_found, k, windows })
 }
 
 impl Pending {
@@ -244,43 +297,49 @@ impl Pending {
         }
         let (nb, px) = (vgs.len() as u64, dev.n_pixels as u64);
         let kernel = ctx.kernel("krige_chain", "krige_chain", LAYOUT, &[])?;
-        let pass = Pass {
-            n_pixels: dev.n_pixels,
-            n_tiles: dev.n_tiles,
-            value: self.k as u32,
-            n_boxes: nb as u32,
-            ..Default::default()
-        };
-        let ubuf = ctx.buffer("chain.pass", 32, wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST)?;
-        ctx.write(&ubuf, 0, bytemuck::bytes_of(&pass));
         let b_vgs = ctx.storage_with("chain.variograms", vgs)?;
         let (out_bytes, flag_bytes) = (total as u64 * 8, (total as u64).div_ceil(4) * 4);
         let b_out = ctx.storage("chain.out", out_bytes)?;
         let b_flags = ctx.storage("chain.out_flags", flag_bytes)?;
-        let sized = |buffer, bytes: u64| {
-            wgpu::BindingResource::Buffer(wgpu::BufferBinding { buffer, offset: 0, size: wgpu::BufferSize::new(bytes) })
-        };
+        fn sized(buffer: &wgpu::Buffer, offset: u64, bytes: u64) -> wgpu::BindingResource<'_> {
+            wgpu::BindingResource::Buffer(wgpu::BufferBinding { buffer, offset, size: wgpu::BufferSize::new(bytes) })
+        }
         let mut enc = ctx.encoder();
         enc.clear_buffer(&b_flags, 0, Some(flag_bytes));
-        ctx.scoped(|| {
-            let bind = ctx.bind(
-                &kernel,
-                &[
-                    sized(&ubuf, 32),
-                    sized(dev.boxes, nb * 64),
-                    sized(dev.tile_box, dev.n_tiles.max(1) as u64 * 4),
-                    sized(&self.prep.summary, nb * 64),
-                    sized(&self.prep.targets, px * 4),
-                    sized(&self.prep.points, px * 16),
-                    sized(&self.neighbours, px * self.k as u64 * 4),
-                    sized(&self.n_found, px * 4),
-                    sized(&b_vgs, nb * std::mem::size_of::<BoxVariogram>() as u64),
-                    sized(&b_out, out_bytes),
-                    sized(&b_flags, flag_bytes),
-                ],
-            );
-            ctx.dispatch(&mut enc, &kernel, &bind, dev.n_tiles);
-        })?;
+        for (wi, w) in self.windows.iter().enumerate() {
+            let pass = Pass {
+                n_pixels: dev.n_pixels,
+                n_tiles: w.end_tile,
+                value: self.k as u32,
+                n_boxes: nb as u32,
+                tile_base: w.first_tile,
+                slot_base: w.elem_base as u32,
+                ..Default::default()
+            };
+            let pass_bytes = std::mem::size_of::<Pass>() as u64;
+            let usage = wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST;
+            let ubuf = ctx.buffer(&format!("chain.pass.{wi}"), pass_bytes, usage)?;
+            ctx.write(&ubuf, 0, bytemuck::bytes_of(&pass));
+            ctx.scoped(|| {
+                let bind = ctx.bind(
+                    &kernel,
+                    &[
+                        sized(&ubuf, 0, pass_bytes),
+                        sized(dev.boxes, 0, nb * 64),
+                        sized(dev.tile_box, 0, dev.n_tiles.max(1) as u64 * 4),
+                        sized(&self.prep.summary, 0, nb * 64),
+                        sized(&self.prep.targets, 0, px * 4),
+                        sized(&self.prep.points, 0, px * 16),
+                        sized(&self.neighbours, w.elem_base * 4, w.elems * 4),
+                        sized(&self.n_found, 0, px * 4),
+                        sized(&b_vgs, 0, nb * std::mem::size_of::<BoxVariogram>() as u64),
+                        sized(&b_out, 0, out_bytes),
+                        sized(&b_flags, 0, flag_bytes),
+                    ],
+                );
+                ctx.dispatch(&mut enc, &kernel, &bind, w.end_tile - w.first_tile);
+            })?;
+        }
         let read = ctx.submit_and_read(enc, &[(&b_out, out_bytes), (&b_flags, flag_bytes)])?;
         let est: Vec<[f32; 2]> = bytemuck::pod_collect_to_vec(&read[0]);
         let mut flags = read[1].clone();
@@ -326,19 +385,27 @@ pub(crate) fn restore_batch_gpu(
     boxes: &[BoxDepth],
     opts: &RestoreOptions,
 ) -> Result<Vec<RestoredBox>> {
-    let max_px = (ctx.max_binding_bytes() / bytes_per_pixel(opts.k)).min(u32::MAX as u64 / 2);
-    restore_batch_gpu_in(ctx, boxes, opts, max_px).map(|(out, _)| out)
+    let limits = Limits { max_px: max_pixels(ctx, opts.k), max_list_bytes: ctx.max_binding_bytes() };
+    restore_batch_gpu_in(ctx, boxes, opts, limits).map(|(out, _)| out)
 }
 
-/// [`restore_batch_gpu`] in chunks of at most `max_px` packed pixels; also returns how many targets
-/// were re-solved in f64.
+/// How a batch is cut to the device: packed pixels per chunk (one chunk per pair of submissions),
+/// bytes of neighbour lists per binding (any number of windows in one submission).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Limits {
+    pub max_px: u64,
+    pub max_list_bytes: u64,
+}
+
+/// [`restore_batch_gpu`] within `limits`; also returns how many targets were re-solved in f64.
 pub(crate) fn restore_batch_gpu_in(
     ctx: &GpuContext,
     boxes: &[BoxDepth],
     opts: &RestoreOptions,
-    max_px: u64,
+    limits: Limits,
 ) -> Result<(Vec<RestoredBox>, usize)> {
     check(opts)?;
+    let max_px = limits.max_px;
     let (mut out, mut redone) = (Vec::with_capacity(boxes.len()), 0);
     let mut start = 0;
     while start < boxes.len() {
@@ -356,7 +423,7 @@ pub(crate) fn restore_batch_gpu_in(
                 "box {start}: crop of {px} px over the device's limit of {max_px} px for the restoration"
             )));
         }
-        let (o, r) = restore_chunk(ctx, &boxes[start..end], opts)?;
+        let (o, r) = restore_chunk(ctx, &boxes[start..end], opts, limits.max_list_bytes)?;
         out.extend(o);
         redone += r;
         start = end;
@@ -364,7 +431,12 @@ pub(crate) fn restore_batch_gpu_in(
     Ok((out, redone))
 }
 
-fn restore_chunk(ctx: &GpuContext, boxes: &[BoxDepth], opts: &RestoreOptions) -> Result<(Vec<RestoredBox>, usize)> {
+fn restore_chunk(
+    ctx: &GpuContext,
+    boxes: &[BoxDepth],
+    opts: &RestoreOptions,
+    max_list_bytes: u64,
+) -> Result<(Vec<RestoredBox>, usize)> {
     let hp = pack_host(boxes)?;
     let _guard = ctx.exclusive();
     let b_boxes = ctx.storage_with("chain.boxes", &hp.infos)?;
@@ -378,6 +450,7 @@ fn restore_chunk(ctx: &GpuContext, boxes: &[BoxDepth], opts: &RestoreOptions) ->
         infos: &hp.infos,
         n_pixels: hp.m.len() as u32,
         n_tiles: hp.tile_box.len() as u32,
+        max_list_bytes,
     };
     let mut enc = ctx.encoder();
     let pending = record(ctx, &mut enc, &dev, &hp.depth, opts)?;

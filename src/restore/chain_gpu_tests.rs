@@ -1,7 +1,7 @@
 //! The device restoration chain (prep, neighbour search and kriging on the device) against the CPU
 //! reference: max abs difference ≤ 0.05 mm for depth in 300..1500 mm, the same flags and counts.
 
-use super::restore_batch_gpu_in;
+use super::{Limits, restore_batch_gpu_in};
 use crate::restore::variogram::{ModelKind, Variogram};
 use crate::restore::{BoxDepth, RestoreOptions, VariogramChoice, restore_box_cpu};
 use crate::rng::SplitMix64;
@@ -69,7 +69,8 @@ fn compare(test: &str, opts: &RestoreOptions, n_boxes: usize, seed: u64) -> (usi
         observed: &empty_region,
         region: &empty_region,
     });
-    let (gpu, checks) = restore_batch_gpu_in(ctx, &boxes, opts, u64::MAX).expect("GPU batch");
+    let whole = Limits { max_px: u64::MAX, max_list_bytes: ctx.max_binding_bytes() };
+    let (gpu, checks) = restore_batch_gpu_in(ctx, &boxes, opts, whole).expect("GPU batch");
     let mut worst = 0.0f32;
     let mut worst_var = 0.0f32;
     let mut targets = 0;
@@ -135,13 +136,17 @@ fn gpu_matches_cpu_when_systems_are_regularised() {
     assert!(checks > 0 || targets == 0, "an ill-conditioned model must be handed back");
 }
 
-/// A batch over the binding limit is restored in chunks of boxes with the same results as in one
-/// batch; a single box over it is an error naming the box.
+/// A batch whose neighbour lists exceed a binding is restored in one pair of submissions, its lists
+/// bound a window of boxes at a time; one over the pixel limit in chunks of boxes; both with the
+/// results of one whole batch. A single box over either limit is an error naming the box.
 #[test]
 fn gpu_splits_batches_over_the_binding_limit() {
-    let Some(ctx) = crate::gpu::test_context("gpu_splits_batches_over_the_binding_limit") else {
+    if crate::gpu::test_context("gpu_splits_batches_over_the_binding_limit").is_none() {
         return;
-    };
+    }
+    // A context of its own: the submissions counted are this test's only.
+    let own = crate::gpu::GpuContext::new().expect("a second context on the adapter");
+    let ctx = &own;
     let mut rng = SplitMix64(7);
     let fruits: Vec<Fruit> = (0..5).map(|_| fruit(&mut rng)).collect();
     let boxes: Vec<BoxDepth> = fruits
@@ -150,12 +155,38 @@ fn gpu_splits_batches_over_the_binding_limit() {
         .collect();
     let opts = RestoreOptions { k: 32, ..Default::default() };
     let largest = fruits.iter().map(|f| (f.w * f.h) as u64).max().unwrap();
-    let (whole, _) = restore_batch_gpu_in(ctx, &boxes, &opts, u64::MAX).expect("one batch");
-    let (split, _) = restore_batch_gpu_in(ctx, &boxes, &opts, largest).expect("chunks");
+    let device = ctx.max_binding_bytes();
     let key = |r: &crate::restore::RestoredBox| {
         (r.depth_mm.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), r.flags.clone(), r.counts)
     };
-    assert!(whole.iter().map(key).eq(split.iter().map(key)), "chunked results differ");
-    let err = restore_batch_gpu_in(ctx, &boxes, &opts, largest - 1).expect_err("a box over the limit");
+    let run = |limits: Limits| {
+        let before = ctx.counters();
+        let out = restore_batch_gpu_in(ctx, &boxes, &opts, limits).map(|(o, _)| o);
+        (out, ctx.counters().since(&before).submissions)
+    };
+    let (whole, subs) = run(Limits { max_px: u64::MAX, max_list_bytes: device });
+    let whole = whole.expect("one batch");
+    assert_eq!(subs, 2);
+    // Lists bound one or two boxes at a time: still two submissions.
+    let list_bytes =
+        (largest * 32 * 4).next_multiple_of(ctx.storage_offset_alignment()) + ctx.storage_offset_alignment();
+    let (windowed, subs) = run(Limits { max_px: u64::MAX, max_list_bytes: list_bytes });
+    assert!(windowed.expect("windows").iter().map(key).eq(whole.iter().map(key)), "windowed results differ");
+    assert_eq!(subs, 2, "windows share the submissions");
+    let windows = super::list_windows(
+        &super::pack_host(&boxes).unwrap().infos,
+        0,
+        32,
+        list_bytes,
+        ctx.storage_offset_alignment(),
+    )
+    .unwrap();
+    assert!(windows.len() >= 3, "{} windows", windows.len());
+    let (split, subs) = run(Limits { max_px: largest, max_list_bytes: device });
+    assert!(split.expect("chunks").iter().map(key).eq(whole.iter().map(key)), "chunked results differ");
+    assert!(subs > 2 && subs % 2 == 0 && subs <= 2 * boxes.len() as u64, "two submissions a chunk: {subs}");
+    let err = run(Limits { max_px: largest - 1, max_list_bytes: device }).0.expect_err("a box over the limit");
     assert!(err.to_string().contains("box") && err.to_string().contains("limit"), "{err}");
+    let err = run(Limits { max_px: u64::MAX, max_list_bytes: 1024 }).0.expect_err("lists over the limit");
+    assert!(err.to_string().contains("box 0") && err.to_string().contains("binding limit"), "{err}");
 }

@@ -76,11 +76,12 @@ pub(crate) struct KnnBuffers<'a> {
 
 /// The shape of one kNN dispatch.
 #[derive(Debug, Clone, Copy)]
-pub(crate) struct KnnDispatch {
+pub(crate) struct KnnDispatch<'a> {
     /// Pixels of the batch (sum of w·h).
     pub n_pixels: u32,
-    /// 256-pixel tiles of the batch (entries of `tile_box`).
-    pub n_tiles: u32,
+    /// The runs of boxes whose lists are bound together, one dispatch each (see
+    /// [`super::chain_gpu::list_windows`]).
+    pub windows: &'a [super::chain_gpu::ListWindow],
     /// Boxes of the batch.
     pub n_boxes: u32,
     /// Neighbours per target, 1..=[`KNN_GPU_MAX_K`].
@@ -94,14 +95,15 @@ fn offset_table() -> Vec<[i32; 4]> {
     scan_offsets().iter().map(|&(dx, dy, d2)| [dx, dy, d2 as i32, 0]).collect()
 }
 
-/// The first `bytes` of `buf` (pooled buffers can be larger than the data, or than the binding limit).
-fn sized(buf: &wgpu::Buffer, bytes: u64) -> wgpu::BindingResource<'_> {
-    wgpu::BindingResource::Buffer(wgpu::BufferBinding { buffer: buf, offset: 0, size: wgpu::BufferSize::new(bytes) })
+/// `bytes` of `buf` from `offset` (pooled buffers can be larger than the data, or than the binding
+/// limit).
+fn sized(buf: &wgpu::Buffer, offset: u64, bytes: u64) -> wgpu::BindingResource<'_> {
+    wgpu::BindingResource::Buffer(wgpu::BufferBinding { buffer: buf, offset, size: wgpu::BufferSize::new(bytes) })
 }
 
 /// Records the kNN dispatch into `enc`: after the caller submits it, `bufs.neighbours` and
-/// `bufs.n_found` hold every target's list. Writes the uniform (`knn.pass`) and the offset table
-/// (`knn.offsets`) through the queue, so one kNN dispatch per submission. The caller holds
+/// `bufs.n_found` hold every target's list: one dispatch per window of lists. Writes the uniforms
+/// (`knn.pass.N`) and the offset table (`knn.offsets`) through the queue, so one kNN per submission. The caller holds
 /// [`GpuContext::exclusive`] until the submission.
 pub(crate) fn record_knn(
     ctx: &GpuContext,
@@ -113,46 +115,51 @@ pub(crate) fn record_knn(
         return Err(Error::invalid(format!("the GPU kNN supports k in 1..={KNN_GPU_MAX_K}, got {}", d.k)));
     }
     let px = d.n_pixels as u64;
-    let nb_bytes = px * d.k as u64 * 4;
-    if nb_bytes > ctx.max_binding_bytes() || px * 16 > ctx.max_binding_bytes() {
+    if px * 16 > ctx.max_binding_bytes() {
         return Err(Error::Gpu(format!(
-            "kNN batch of {px} px with k {} over the device's {}-byte storage binding limit",
-            d.k,
+            "kNN batch of {px} px over the device's {}-byte storage binding limit",
             ctx.max_binding_bytes()
         )));
     }
     let kernel = ctx.kernel("knn", "knn", LAYOUT, &[])?;
-    let pass = Pass {
-        n_pixels: d.n_pixels,
-        n_tiles: d.n_tiles,
-        step: radius_step(d.radius_px),
-        value: d.k as u32,
-        n_boxes: d.n_boxes,
-        ..Default::default()
-    };
-    let ubuf = ctx.buffer("knn.pass", 32, wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST)?;
-    ctx.write(&ubuf, 0, bytemuck::bytes_of(&pass));
     let table = offset_table();
     let btable = ctx.storage_with("knn.offsets", &table)?;
-    let (nbox, ntile) = (d.n_boxes.max(1) as u64, d.n_tiles.max(1) as u64);
+    let n_tiles = d.windows.last().map_or(0, |w| w.end_tile);
+    let (nbox, ntile) = (d.n_boxes.max(1) as u64, n_tiles.max(1) as u64);
     let px = px.max(1);
-    let bind = ctx.scoped(|| {
-        ctx.bind(
-            &kernel,
-            &[
-                sized(&ubuf, 32),
-                sized(bufs.boxes, nbox * 64),
-                sized(bufs.tile_box, ntile * 4),
-                sized(bufs.summary, nbox * 64),
-                sized(bufs.map, px * 4),
-                sized(bufs.targets, px * 4),
-                sized(&btable, std::mem::size_of_val(&table[..]) as u64),
-                sized(bufs.neighbours, px * d.k as u64 * 4),
-                sized(bufs.n_found, px * 4),
-            ],
-        )
-    })?;
-    ctx.dispatch(enc, &kernel, &bind, d.n_tiles);
+    for (wi, w) in d.windows.iter().enumerate() {
+        let pass = Pass {
+            n_pixels: d.n_pixels,
+            n_tiles: w.end_tile,
+            step: radius_step(d.radius_px),
+            value: d.k as u32,
+            n_boxes: d.n_boxes,
+            tile_base: w.first_tile,
+            slot_base: w.elem_base as u32,
+            ..Default::default()
+        };
+        let pass_bytes = std::mem::size_of::<Pass>() as u64;
+        let usage = wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST;
+        let ubuf = ctx.buffer(&format!("knn.pass.{wi}"), pass_bytes, usage)?;
+        ctx.write(&ubuf, 0, bytemuck::bytes_of(&pass));
+        let bind = ctx.scoped(|| {
+            ctx.bind(
+                &kernel,
+                &[
+                    sized(&ubuf, 0, pass_bytes),
+                    sized(bufs.boxes, 0, nbox * 64),
+                    sized(bufs.tile_box, 0, ntile * 4),
+                    sized(bufs.summary, 0, nbox * 64),
+                    sized(bufs.map, 0, px * 4),
+                    sized(bufs.targets, 0, px * 4),
+                    sized(&btable, 0, std::mem::size_of_val(&table[..]) as u64),
+                    sized(bufs.neighbours, w.elem_base * 4, w.elems * 4),
+                    sized(bufs.n_found, 0, px * 4),
+                ],
+            )
+        })?;
+        ctx.dispatch(enc, &kernel, &bind, w.end_tile - w.first_tile);
+    }
     Ok(())
 }
 
@@ -255,13 +262,15 @@ pub(crate) fn knn_prepared_gpu(
         return Ok(Vec::new());
     }
     let b = PackedBatch::new(boxes)?;
-    let d = KnnDispatch {
-        n_pixels: b.map.len() as u32,
-        n_tiles: b.tile_box.len() as u32,
-        n_boxes: b.infos.len() as u32,
+    let windows = super::chain_gpu::list_windows(
+        &b.infos,
+        b.tile_box.len() as u32,
         k,
-        radius_px,
-    };
+        ctx.max_binding_bytes(),
+        ctx.storage_offset_alignment(),
+    )?;
+    let d =
+        KnnDispatch { n_pixels: b.map.len() as u32, n_boxes: b.infos.len() as u32, k, radius_px, windows: &windows };
     let _guard = ctx.exclusive();
     let px = b.map.len() as u64;
     let (neighbours, n_found) =
@@ -309,7 +318,12 @@ mod layout_tests {
     fn knn_structs_and_layout_match_the_shader() {
         assert_layout("knn", LAYOUT);
         assert_written("knn");
-        let pass = offsets!(Pass; n_pixels, n_tiles, step, mode, n_steps, value, n_boxes, keep_all);
+        let pad = offset_of!(Pass, pad);
+        let pass = [
+            &offsets!(Pass; n_pixels, n_tiles, step, mode, n_steps, value, n_boxes, keep_all, tile_base, slot_base)[..],
+            &[("pad0", pad), ("pad1", pad + 4)][..],
+        ]
+        .concat();
         assert_struct("knn", "Pass", size_of::<Pass>(), &pass);
         let pad = offset_of!(BoxInfo, pad);
         let pads = [("pad1", pad), ("pad2", pad + 4), ("pad3", pad + 8)];

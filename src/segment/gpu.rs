@@ -49,6 +49,11 @@ pub(crate) struct Pass {
     pub value: u32,
     pub n_boxes: u32,
     pub keep_all: u32,
+    /// First tile of a dispatch over part of the batch (`pixel()` adds it; `n_tiles` is the end).
+    pub tile_base: u32,
+    /// First packed pixel of that part (where per-target lists are bound from).
+    pub slot_base: u32,
+    pub pad: [u32; 2],
 }
 
 /// The layout of the batch in the packed buffers.
@@ -173,8 +178,10 @@ fn run_chunks(
     restore: Option<&ChainedRestore>,
 ) -> Result<Chained> {
     let _guard = ctx.exclusive();
-    let per_px = restore.map_or(4, |r| chain_gpu::bytes_per_pixel(r.opts.k));
-    let device_px = (ctx.max_binding_bytes() / per_px).min(u32::MAX as u64 / 2);
+    let device_px = match restore {
+        Some(r) => chain_gpu::max_pixels(ctx, r.opts.k),
+        None => (ctx.max_binding_bytes() / 4).min(u32::MAX as u64 / 2),
+    };
     let max_px = params.gpu_max_pixels.map_or(device_px, |p| p.clamp(1, device_px));
     let mut out: Chained = (Vec::with_capacity(plan.len()), Vec::new(), Vec::new(), 0.0);
     let mut start = 0;
@@ -305,6 +312,7 @@ fn segment_chunk(
         infos: &l.infos,
         n_pixels: l.n_pixels,
         n_tiles: l.tile_box.len() as u32,
+        max_list_bytes: ctx.max_binding_bytes(),
     };
     let pending = chain_gpu::record(ctx, &mut enc, &dev, &depth, r.opts)?;
     let mut reads = chain.reads();
@@ -617,7 +625,12 @@ mod layout_tests {
     /// includes it, and each shader's bindings match its layout table.
     #[test]
     fn shared_structs_and_layouts_match_the_shaders() {
-        let pass = offsets!(Pass; n_pixels, n_tiles, step, mode, n_steps, value, n_boxes, keep_all);
+        let pad = offset_of!(Pass, pad);
+        let pass = [
+            &offsets!(Pass; n_pixels, n_tiles, step, mode, n_steps, value, n_boxes, keep_all, tile_base, slot_base)[..],
+            &[("pad0", pad), ("pad1", pad + 4)][..],
+        ]
+        .concat();
         let pad = offset_of!(BoxInfo, pad);
         let pads = [("pad1", pad), ("pad2", pad + 4), ("pad3", pad + 8)];
         let head = offsets!(BoxInfo;
