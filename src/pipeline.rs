@@ -389,23 +389,22 @@ impl Pipeline {
 
     /// [`Pipeline::run_staged`] with what the GPU moved and the host's CPU time.
     fn run_staged_measured(&self, batch: &Batch) -> Result<Measured> {
+        // This thread's own counts: another thread's calls on the same context stay out.
         #[cfg(feature = "gpu")]
-        let ctx = crate::gpu::GpuContext::shared().ok();
-        #[cfg(feature = "gpu")]
-        let before = ctx.map(|c| c.counters());
+        let before = crate::gpu::thread_counters();
         let (staged, host_cpu_ms) = crate::par::cpu_metered(|| self.run_staged(batch));
         let (fruits, seg, restore, times) = staged?;
         #[cfg(feature = "gpu")]
-        let gpu = ctx.zip(before).map(|(c, b)| {
-            let d = c.counters().since(&b);
-            GpuStats {
+        let gpu = {
+            let d = crate::gpu::thread_counters().since(&before);
+            (d.submissions > 0).then_some(GpuStats {
                 submissions: d.submissions,
                 upload_bytes: d.upload_bytes,
                 download_bytes: d.download_bytes,
                 host_cpu_ms,
                 device_ms: d.device_ns.map(|n| n as f64 / 1e6),
-            }
-        });
+            })
+        };
         #[cfg(not(feature = "gpu"))]
         let gpu = {
             let _ = host_cpu_ms;

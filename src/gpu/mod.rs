@@ -98,6 +98,28 @@ pub struct GpuCounters {
     pub device_ns: Option<u64>,
 }
 
+thread_local! {
+    /// What this thread's calls moved, on any context.
+    static THREAD_COUNTERS: std::cell::Cell<GpuCounters> = const {
+        std::cell::Cell::new(GpuCounters { submissions: 0, upload_bytes: 0, download_bytes: 0, device_ns: None })
+    };
+}
+
+fn on_this_thread(f: impl FnOnce(&mut GpuCounters)) {
+    THREAD_COUNTERS.with(|c| {
+        let mut v = c.get();
+        f(&mut v);
+        c.set(v);
+    });
+}
+
+/// What this library's calls on the calling thread have moved so far, on any context: unlike
+/// [`GpuContext::counters`], calls of other threads at the same time are not included. `device_ns`
+/// is `None` until a timed submission ran on this thread.
+pub fn thread_counters() -> GpuCounters {
+    THREAD_COUNTERS.with(|c| c.get())
+}
+
 impl GpuCounters {
     /// The counts from `earlier` to `self`.
     pub fn since(&self, earlier: &GpuCounters) -> GpuCounters {
@@ -105,7 +127,7 @@ impl GpuCounters {
             submissions: self.submissions - earlier.submissions,
             upload_bytes: self.upload_bytes - earlier.upload_bytes,
             download_bytes: self.download_bytes - earlier.download_bytes,
-            device_ns: self.device_ns.zip(earlier.device_ns).map(|(a, b)| a - b),
+            device_ns: self.device_ns.map(|a| a - earlier.device_ns.unwrap_or(0)),
         }
     }
 }
@@ -484,6 +506,7 @@ impl GpuContext {
     pub(crate) fn write(&self, buf: &wgpu::Buffer, offset: u64, data: &[u8]) {
         self.queue.write_buffer(buf, offset, data);
         self.upload_bytes.fetch_add(data.len() as u64, Ordering::Relaxed);
+        on_this_thread(|c| c.upload_bytes += data.len() as u64);
     }
 
     /// Submissions and bytes moved so far by this library's calls on this context (an
@@ -618,6 +641,7 @@ impl GpuContext {
         }
         self.scoped(|| self.queue.submit(Some(enc.finish())))?;
         self.submissions.fetch_add(1, Ordering::Relaxed);
+        on_this_thread(|c| c.submissions += 1);
         let mut out = Vec::new();
         for ((st, size), (_, want)) in staging.iter().zip(&reads) {
             let (tx, rx) = std::sync::mpsc::channel();
@@ -632,6 +656,7 @@ impl GpuContext {
                 let view = st.get_mapped_range(..*size).map_err(|e| Error::Gpu(format!("get_mapped_range: {e}")))?;
                 out.push(view[..*want as usize].to_vec());
                 self.download_bytes.fetch_add(*size, Ordering::Relaxed);
+                on_this_thread(|c| c.download_bytes += *size);
             }
             st.unmap();
         }
@@ -640,6 +665,7 @@ impl GpuContext {
             let ticks: Vec<u64> = out.pop().map(|b| bytemuck::pod_collect_to_vec(&b)).unwrap_or_default();
             let ns: f64 = ticks.chunks_exact(2).map(|p| p[1].saturating_sub(p[0]) as f64 * t.period_ns).sum();
             t.device_ns.fetch_add(ns as u64, Ordering::Relaxed);
+            on_this_thread(|c| c.device_ns = Some(c.device_ns.unwrap_or(0) + ns as u64));
         }
         Ok(out)
     }
