@@ -2,6 +2,8 @@
 //! skipped (exit status non-zero, a summary of the failures), the good frames are written; a rerun
 //! resumes (skips finished frames, redoes an interrupted one); `--force` redoes everything.
 
+mod common;
+
 use citrus_loc::camera::CameraIntrinsics;
 use citrus_loc::restore::depth_io::write_png_u16;
 use citrus_loc::synth::{SceneConfig, generate};
@@ -16,18 +18,7 @@ fn tmp(name: &str) -> PathBuf {
 }
 
 fn run(rgb: &Path, depth: &Path, cam: &Path, out: &Path, extra: &[&str]) -> (bool, String, String) {
-    let o = Command::new(env!("CARGO_BIN_EXE_citrus-loc"))
-        .args(["run", "--backend", "cpu", "--rgb"])
-        .arg(rgb)
-        .arg("--depth")
-        .arg(depth)
-        .arg("--camera")
-        .arg(cam)
-        .arg("--out")
-        .arg(out)
-        .args(extra)
-        .output()
-        .expect("run");
+    let o = common::run_command(rgb, depth, cam, out, extra).output().expect("run");
     (
         o.status.success(),
         String::from_utf8_lossy(&o.stdout).into_owned(),

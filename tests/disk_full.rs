@@ -17,7 +17,6 @@ use citrus_loc::runner::{Frame, FrameJob, FrameSink, FrameStatus, RunnerOptions,
 use citrus_loc::synth::{SceneConfig, generate};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::process::Command;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 const CAM: CameraIntrinsics =
@@ -58,26 +57,11 @@ struct Out {
 }
 
 fn citrus_run(rgb: &Path, depth: &Path, cam: &Path, out: &Path) -> Out {
-    let o = Command::new(env!("CARGO_BIN_EXE_citrus-loc"))
-        .args(["run", "--backend", "cpu", "--rgb"])
-        .arg(rgb)
-        .arg("--depth")
-        .arg(depth)
-        .arg("--camera")
-        .arg(cam)
-        .arg("--out")
-        .arg(out)
-        .output()
-        .expect("citrus-loc");
+    let o = common::run_command(rgb, depth, cam, out, &[]).output().expect("citrus-loc");
     Out { ok: o.status.success(), stderr: String::from_utf8_lossy(&o.stderr).into_owned() }
 }
 
-/// Removes the `"times": { ... }` object (wall-clock) from a frame JSON's text.
-fn without_times(text: &str) -> String {
-    let Some(a) = text.find("\"times\": {") else { return text.to_string() };
-    let b = a + text[a..].find('}').expect("times object ends");
-    format!("{}{}", &text[..a], &text[b + 1..])
-}
+use common::without_times;
 
 /// Every file of an output folder but the summary (hidden ones too), JSON without its times.
 fn outputs(dir: &Path) -> BTreeMap<String, Vec<u8>> {

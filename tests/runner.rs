@@ -61,25 +61,10 @@ fn folder_with(dir: &Path, n: u64, bad: bool, cam: CameraIntrinsics) -> (PathBuf
 }
 
 fn command(rgb: &Path, depth: &Path, cam: &Path, out: &Path, extra: &[&str]) -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_citrus-loc"));
-    c.args(["run", "--backend", "cpu", "--rgb"])
-        .arg(rgb)
-        .arg("--depth")
-        .arg(depth)
-        .arg("--camera")
-        .arg(cam)
-        .arg("--out")
-        .arg(out)
-        .args(extra);
-    c
+    common::run_command(rgb, depth, cam, out, extra)
 }
 
-/// Removes the `"times": { ... }` object (wall-clock, differs from run to run) from a frame JSON's text.
-fn without_times(text: &str) -> String {
-    let Some(a) = text.find("\"times\": {") else { return text.to_string() };
-    let b = a + text[a..].find('}').expect("times object ends");
-    format!("{}{}", &text[..a], &text[b + 1..])
-}
+use common::without_times;
 
 /// Every visible file of an output folder, JSON without its times, summary without its mean time.
 fn outputs(dir: &Path) -> BTreeMap<String, Vec<u8>> {

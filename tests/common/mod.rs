@@ -111,3 +111,32 @@ impl Drop for Tmpfs {
         let _ = std::process::Command::new("umount").arg("-l").arg(&self.dir).status();
     }
 }
+
+/// `citrus-loc run --backend cpu` on an RGB folder (or file), its depth, a camera file, into `out`,
+/// with `extra` arguments (the binary of this build).
+pub fn run_command(
+    rgb: &std::path::Path,
+    depth: &std::path::Path,
+    cam: &std::path::Path,
+    out: &std::path::Path,
+    extra: &[&str],
+) -> std::process::Command {
+    let mut c = std::process::Command::new(env!("CARGO_BIN_EXE_citrus-loc"));
+    c.args(["run", "--backend", "cpu", "--rgb"])
+        .arg(rgb)
+        .arg("--depth")
+        .arg(depth)
+        .arg("--camera")
+        .arg(cam)
+        .arg("--out")
+        .arg(out)
+        .args(extra);
+    c
+}
+
+/// A frame JSON's text without its `"times": { ... }` object (wall-clock, differs from run to run).
+pub fn without_times(text: &str) -> String {
+    let Some(a) = text.find("\"times\": {") else { return text.to_string() };
+    let b = a + text[a..].find('}').expect("times object ends");
+    format!("{}{}", &text[..a], &text[b + 1..])
+}
