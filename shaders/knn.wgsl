@@ -1,12 +1,13 @@
 // #prelude pass tiles
 // k nearest neighbours of every target of every box of a batch (packed layout), the same lists
 // in the same order as the CPU (`Prepared::knn_target` in src/restore/mod.rs): nearest first, ties
-// by local point rank, within the radius (inclusive). One invocation per packed pixel slot: slot s
-// of box b handles target s when s < n_targets.
+// by local point rank, within the radius (inclusive). Slot s of box b handles its targets
+// RUN·s .. RUN·s + RUN − 1 in turn: as on the CPU, a target just right of the previous one starts
+// its scan at the distance that the previous one's nearest neighbour leaves possible.
 //
 // One dispatch per window of boxes whose lists are bound together (tile_base..n_tiles; the binding
-// starts at list element P.slot_base). Uniform `P`: n_pixels, n_boxes as usual; `value` = k (1..=32); `step` = floor(r²) px²
-// as an integer (the CPU's `d2 <= r*r` in f64 on integer d² is `d2 <= floor(r*r)`), 0x7f800000
+// starts at list element P.slot_base). Uniform `P`: n_pixels, n_boxes as usual; `value` = k
+// (1..=32); `step` = floor(r²) px² as an integer (the CPU's `d2 <= r*r` in f64 on integer d² is `d2 <= floor(r*r)`), 0x7f800000
 // for no radius (above every d² of a crop under 16384 px a side).
 //
 // First the offset scan: the CPU's table (dx, dy, d²) in (d², dy, dx) order up to 24 px, which on
@@ -31,6 +32,8 @@ struct PrepSummary {
 @group(0) @binding(8) var<storage, read_write> n_found: array<u32>;    // offset + s
 
 const MAX_K: u32 = 32u;
+// Consecutive targets per invocation (see `knn`).
+const RUN: u32 = 8u;
 
 // The sorted list of one target (d² px², rank).
 var<private> best_d2: array<u32, 32>;
@@ -80,18 +83,55 @@ fn knn(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     let px = pixel(wid, nwg, li);
     if (!px.valid) { return; }
     let s = summary[px.bi];
-    if (px.local >= s.n_targets) { return; }
+    if (px.local * RUN >= s.n_targets) { return; }
     let b = boxes[px.bi];
     let k = clamp(P.value, 1u, MAX_K);
-    let r2 = P.step;
-    let t = targets[b.offset + px.local];
+    // A run of RUN consecutive targets per invocation, each scan starting where the previous
+    // target's nearest neighbour says this one's can be (the CPU's hint, same lists).
+    var prev = NO_LABEL;
+    var prev_d2 = 0u;
+    for (var i = 0u; i < RUN; i = i + 1u) {
+        let si = px.local * RUN + i;
+        if (si >= s.n_targets) { break; }
+        let t = targets[b.offset + si];
+        var min_d2 = 0u;
+        if (t % b.width > 0u && prev == t - 1u && prev_d2 > 1u) {
+            // The triangle inequality: d ≥ d_prev − 1; a margin for f32's sqrt.
+            let r = sqrt(f32(prev_d2)) - 1.0;
+            min_d2 = u32(max(floor(r * r - 0.5), 0.0));
+        }
+        let len = knn_one(b, s.n_points, k, P.step, t, min_d2);
+        let slot = b.offset + si;
+        n_found[slot] = len;
+        for (var j = 0u; j < k; j = j + 1u) {
+            neighbours[slot * k + j - P.slot_base] = select(NO_LABEL, best_rank[j], j < len);
+        }
+        prev = select(NO_LABEL, t, len > 0u);
+        prev_d2 = best_d2[0];
+    }
+}
+
+// The first offset of the table at least `d2` away (the table is sorted by d²).
+fn first_offset(d2: u32, n_off: u32) -> u32 {
+    var lo = 0u;
+    var hi = n_off;
+    while (lo < hi) {
+        let mid = (lo + hi) / 2u;
+        if (u32(offsets[mid].z) < d2) { lo = mid + 1u; } else { hi = mid; }
+    }
+    return lo;
+}
+
+// The neighbours of target pixel t of box b into best_d2/best_rank; returns how many. `min_d2`: no
+// point lies nearer (px²), so the scan starts there.
+fn knn_one(b: BoxInfo, n_points: u32, k: u32, r2: u32, t: u32, min_d2: u32) -> u32 {
     let tx = i32(t % b.width);
     let ty = i32(t / b.width);
     var len = 0u;
-    if (s.n_points > 0u) {
+    if (n_points > 0u) {
         // The offset scan, within the radius.
         let n_off = arrayLength(&offsets);
-        for (var i = 0u; i < n_off && len < k; i = i + 1u) {
+        for (var i = first_offset(min_d2, n_off); i < n_off && len < k; i = i + 1u) {
             let o = offsets[i];
             if (u32(o.z) > r2) { break; }
             let x = tx + o.x;
@@ -106,12 +146,15 @@ fn knn(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3
         }
         // Not conclusive: the table held fewer than k and the radius reaches past it. Then the
         // pixels beyond the table, ring by ring (Chebyshev distance q from 17 on: nearer rings lie
-        // within the table): after ring q every pixel not visited lies at d² ≥ (q + 1)², so the
+        // within the table, or within min_d2): after ring q every pixel not visited lies at d² ≥ (q + 1)², so the
         // search stops once the list is full with its k-th d² below that, or the radius ends.
         let table_d2 = u32(offsets[n_off - 1u].z);
         if (len < k && r2 >= table_d2) {
             let max_q = max(b.width, b.height);
-            for (var q = 17u; q <= max_q; q = q + 1u) {
+            // Ring q holds no pixel nearer than q² and none farther than 2q²: rings wholly inside
+            // min_d2 are empty (floored: f32's sqrt may only make the start earlier).
+            let q0 = max(17u, u32(floor(sqrt(f32(min_d2) / 2.0))));
+            for (var q = q0; q <= max_q; q = q + 1u) {
                 let qi = i32(q);
                 for (var e = -qi; e <= qi; e = e + 1) {
                     len = ring_pixel(b, tx + e, ty - qi, tx, ty, len, k, r2, table_d2);
@@ -126,9 +169,6 @@ fn knn(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3
             }
         }
     }
-    let slot = b.offset + px.local;
-    n_found[slot] = len;
-    for (var j = 0u; j < k; j = j + 1u) {
-        neighbours[slot * k + j - P.slot_base] = select(NO_LABEL, best_rank[j], j < len);
-    }
+    return len;
 }
+
