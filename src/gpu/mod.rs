@@ -699,6 +699,38 @@ pub(crate) struct Kernel {
     pub layout: wgpu::BindGroupLayout,
 }
 
+/// `bytes` of `buf` from `offset` as a binding (pooled buffers can be larger than the data, or than
+/// the binding limit).
+pub(crate) fn binding(buf: &wgpu::Buffer, offset: u64, bytes: u64) -> wgpu::BindingResource<'_> {
+    wgpu::BindingResource::Buffer(wgpu::BufferBinding { buffer: buf, offset, size: wgpu::BufferSize::new(bytes) })
+}
+
+/// The batch's boxes `0..n` (box i of `px(i)` pixels) cut, in order, into runs of at most `max_px`
+/// pixels each, for one pass of the chain each; a box alone over it is an error naming the box.
+pub(crate) fn chunks_by_pixels(
+    n: usize,
+    px: impl Fn(usize) -> u64,
+    max_px: u64,
+) -> Result<Vec<std::ops::Range<usize>>> {
+    let mut out = Vec::new();
+    let mut start = 0;
+    while start < n {
+        let (mut end, mut sum) = (start, 0u64);
+        while end < n && (end == start || sum + px(end) <= max_px) {
+            sum += px(end);
+            end += 1;
+        }
+        if sum > max_px {
+            return Err(Error::invalid(format!(
+                "box {start}: crop of {sum} px exceeds the device's storage buffer limit ({max_px} px)"
+            )));
+        }
+        out.push(start..end);
+        start = end;
+    }
+    Ok(out)
+}
+
 /// Workgroup grid (x, y) covering `groups` groups with x at most `max`.
 pub(crate) fn split_groups(groups: u32, max: u32) -> (u32, u32) {
     if groups <= max { (groups, 1) } else { (max, groups.div_ceil(max)) }

@@ -13,7 +13,7 @@ use super::kriging::{self, ESTIMATED, NO_NEIGHBOURS};
 use super::prep_gpu::{self, LagBin, MAX_LAGS, PrepBuffers, PrepOutputs, PrepParams, PrepSummary};
 use super::{BoxDepth, Method, RestoreOptions, RestoredBox, finish, prepare_with_median};
 use crate::error::{Error, Result};
-use crate::gpu::{BindKind, GpuContext};
+use crate::gpu::{BindKind, GpuContext, binding as sized};
 use crate::segment::gpu::{BoxInfo, Pass};
 
 use BindKind::{ReadOnly as R, Storage as W, Uniform as U};
@@ -301,9 +301,6 @@ impl Pending {
         let (out_bytes, flag_bytes) = (total as u64 * 8, (total as u64).div_ceil(4) * 4);
         let b_out = ctx.storage("chain.out", out_bytes)?;
         let b_flags = ctx.storage("chain.out_flags", flag_bytes)?;
-        fn sized(buffer: &wgpu::Buffer, offset: u64, bytes: u64) -> wgpu::BindingResource<'_> {
-            wgpu::BindingResource::Buffer(wgpu::BufferBinding { buffer, offset, size: wgpu::BufferSize::new(bytes) })
-        }
         let mut enc = ctx.encoder();
         enc.clear_buffer(&b_flags, 0, Some(flag_bytes));
         for (wi, w) in self.windows.iter().enumerate() {
@@ -405,28 +402,12 @@ pub(crate) fn restore_batch_gpu_in(
     limits: Limits,
 ) -> Result<(Vec<RestoredBox>, usize)> {
     check(opts)?;
-    let max_px = limits.max_px;
     let (mut out, mut redone) = (Vec::with_capacity(boxes.len()), 0);
-    let mut start = 0;
-    while start < boxes.len() {
-        let (mut end, mut px) = (start, 0u64);
-        while end < boxes.len() {
-            let n = boxes[end].width as u64 * boxes[end].height as u64;
-            if end > start && px + n > max_px {
-                break;
-            }
-            px += n;
-            end += 1;
-        }
-        if px > max_px {
-            return Err(Error::Gpu(format!(
-                "box {start}: crop of {px} px over the device's limit of {max_px} px for the restoration"
-            )));
-        }
-        let (o, r) = restore_chunk(ctx, &boxes[start..end], opts, limits.max_list_bytes)?;
+    let px = |i: usize| boxes[i].width as u64 * boxes[i].height as u64;
+    for r in crate::gpu::chunks_by_pixels(boxes.len(), px, limits.max_px)? {
+        let (o, n) = restore_chunk(ctx, &boxes[r], opts, limits.max_list_bytes)?;
         out.extend(o);
-        redone += r;
-        start = end;
+        redone += n;
     }
     Ok((out, redone))
 }

@@ -13,7 +13,7 @@
 use super::Prepared;
 use super::knn::scan_offsets;
 use crate::error::{Error, Result};
-use crate::gpu::{BindKind, GpuContext};
+use crate::gpu::{BindKind, GpuContext, binding as sized};
 
 use BindKind::{ReadOnly as R, Storage as W, Uniform as U};
 
@@ -93,12 +93,6 @@ pub(crate) struct KnnDispatch<'a> {
 /// The CPU's scan table as `vec4<i32>` (dx, dy, d², 0), in its (d², dy, dx) order.
 fn offset_table() -> Vec<[i32; 4]> {
     scan_offsets().iter().map(|&(dx, dy, d2)| [dx, dy, d2 as i32, 0]).collect()
-}
-
-/// `bytes` of `buf` from `offset` (pooled buffers can be larger than the data, or than the binding
-/// limit).
-fn sized(buf: &wgpu::Buffer, offset: u64, bytes: u64) -> wgpu::BindingResource<'_> {
-    wgpu::BindingResource::Buffer(wgpu::BufferBinding { buffer: buf, offset, size: wgpu::BufferSize::new(bytes) })
 }
 
 /// Records the kNN dispatch into `enc`: after the caller submits it, `bufs.neighbours` and

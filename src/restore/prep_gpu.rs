@@ -36,16 +36,8 @@ pub(crate) const LAYOUT: &[BindKind] = &[
 /// Lag bins per box in the `bins` buffer: the kernel's largest `n_lags`.
 pub(crate) const MAX_LAGS: usize = 64;
 
-/// The segmentation's per-box record (`BoxInfo` of `shaders/common/tiles.wgsl`, mirrored by
-/// `src/segment/gpu.rs`); the kernel reads `offset`, `width` and `height` only.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Default, Pod, Zeroable)]
-pub(crate) struct BoxInfo {
-    pub offset: u32,
-    pub width: u32,
-    pub height: u32,
-    pub rest: [u32; 13],
-}
+#[cfg(test)]
+use crate::segment::gpu::BoxInfo;
 
 /// The batch's options as the kernel reads them (`PrepParams` of the shader).
 #[repr(C)]
@@ -218,9 +210,7 @@ pub(crate) fn record(
     let size = std::mem::size_of::<PrepParams>() as u64;
     let ubuf = ctx.buffer("prep.params", size, wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST)?;
     ctx.write(&ubuf, 0, bytemuck::bytes_of(params));
-    let sized = |buffer, bytes: u64| {
-        wgpu::BindingResource::Buffer(wgpu::BufferBinding { buffer, offset: 0, size: wgpu::BufferSize::new(bytes) })
-    };
+    let sized = |buffer, bytes: u64| crate::gpu::binding(buffer, 0, bytes);
     ctx.scoped(|| {
         let bind = ctx.bind(
             &kernel,
@@ -297,7 +287,7 @@ pub(crate) fn prepare_on_gpu(ctx: &GpuContext, boxes: &[super::BoxDepth], opts: 
     let mut infos = Vec::with_capacity(boxes.len());
     let (mut m, mut depth) = (Vec::new(), Vec::new());
     for b in boxes {
-        infos.push(BoxInfo { offset: m.len() as u32, width: b.width, height: b.height, rest: [0; 13] });
+        infos.push(BoxInfo { offset: m.len() as u32, width: b.width, height: b.height, ..Default::default() });
         let (obs, reg) = (b.observed.as_raw(), b.region.as_raw());
         m.extend(obs.iter().zip(reg).map(|(&o, &r)| ((o != 0) as u32) << 8 | ((r != 0) as u32) << 9));
         depth.extend_from_slice(b.depth_mm);
@@ -358,24 +348,16 @@ mod layout_tests {
     fn shared_structs_and_layout_match_the_shader() {
         assert_layout("restore_prep", LAYOUT);
         assert_written("restore_prep");
-        let rest = offset_of!(BoxInfo, rest);
-        let names = [
-            "tile_start",
-            "row_start",
-            "row_tile_start",
-            "hull_offset",
-            "t",
-            "hx0",
-            "hy0",
-            "hx1",
-            "hy1",
-            "out_word",
-            "pad1",
-            "pad2",
-            "pad3",
-        ];
-        let mut info = offsets!(BoxInfo; offset, width, height).to_vec();
-        info.extend(names.iter().enumerate().map(|(k, n)| (*n, rest + 4 * k)));
+        // The shader's copy of the `tiles` prelude's struct (it keeps to 8 storage bindings without
+        // the prelude's); the prelude's own is checked in `histogram`.
+        let pad = offset_of!(BoxInfo, pad);
+        let info = [
+            &offsets!(BoxInfo;
+                offset, width, height, tile_start, row_start, row_tile_start, hull_offset, t, hx0, hy0, hx1, hy1, out_word
+            )[..],
+            &[("pad1", pad), ("pad2", pad + 4), ("pad3", pad + 8)][..],
+        ]
+        .concat();
         for shader in ["restore_prep", "histogram"] {
             assert_struct(shader, "BoxInfo", size_of::<BoxInfo>(), &info);
         }

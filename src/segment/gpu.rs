@@ -184,29 +184,13 @@ fn run_chunks(
     };
     let max_px = params.gpu_max_pixels.map_or(device_px, |p| p.clamp(1, device_px));
     let mut out: Chained = (Vec::with_capacity(plan.len()), Vec::new(), Vec::new(), 0.0);
-    let mut start = 0;
-    while start < plan.len() {
-        let mut end = start;
-        let mut px = 0u64;
-        while end < plan.len() {
-            let n = plan[end].crop.w as u64 * plan[end].crop.h as u64;
-            if end > start && px + n > max_px {
-                break;
-            }
-            px += n;
-            end += 1;
-        }
-        if px > max_px {
-            return Err(Error::invalid(format!(
-                "box {start}: crop of {px} px exceeds the device's storage buffer limit ({max_px} px)"
-            )));
-        }
-        let (segs, restored, crops, ms) = segment_chunk(ctx, frames, &plan[start..end], params, restore)?;
+    let px = |i: usize| plan[i].crop.w as u64 * plan[i].crop.h as u64;
+    for r in crate::gpu::chunks_by_pixels(plan.len(), px, max_px)? {
+        let (segs, restored, crops, ms) = segment_chunk(ctx, frames, &plan[r], params, restore)?;
         out.0.extend(segs);
         out.1.extend(restored);
         out.2.extend(crops);
         out.3 += ms;
-        start = end;
     }
     Ok(out)
 }
