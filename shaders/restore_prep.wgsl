@@ -41,7 +41,7 @@ struct PrepSummary {
 struct LagBin { count: u32, sum_h: f32, sum_g: f32, pad: u32 }
 
 @group(0) @binding(0) var<uniform> R: PrepParams;
-@group(0) @binding(1) var<storage, read> boxes: array<BoxInfo>;
+@group(0) @binding(1) var<uniform> boxes: array<BoxInfo, 1024>;   // as the `tiles` prelude binds it
 @group(0) @binding(2) var<storage, read> m: array<u32>;        // M | I_O << 8 | I_C << 9
 @group(0) @binding(3) var<storage, read> depth: array<f32>;    // mm
 @group(0) @binding(4) var<storage, read_write> rank_map: array<u32>;

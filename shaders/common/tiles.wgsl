@@ -9,8 +9,15 @@ struct BoxInfo {
     out_word: u32, pad1: u32, pad2: u32, pad3: u32,   // out_word: the box's first word in `pack`'s output
 }
 
-@group(0) @binding(1) var<storage, read> boxes: array<BoxInfo>;
-@group(0) @binding(2) var<storage, read> tile_box: array<u32>;   // per tile (pixel or row tiles): its box
+// Uniform tables, read at one index by a whole workgroup (a scalar load on a SIMD device such as
+// lavapipe, which reads storage buffers lane by lane). A chunk holds at most 1024 boxes and 16384
+// tiles (src/gpu/mod.rs, BOX_SLOTS and TILE_SLOTS).
+@group(0) @binding(1) var<uniform> boxes: array<BoxInfo, 1024>;
+@group(0) @binding(2) var<uniform> tile_box: array<vec4<u32>, 4096>;   // per tile (pixel or row tiles): its box, four a vec4
+
+fn tile_box_at(tile: u32) -> u32 {
+    return tile_box[tile >> 2u][tile & 3u];
+}
 
 const NO_LABEL: u32 = 0xffffffffu;
 
@@ -23,7 +30,7 @@ fn pixel(wid: vec3<u32>, nwg: vec3<u32>, li: u32) -> Px {
     if (tile >= P.n_tiles) {
         return Px(false, 0u, 0u, 0u);
     }
-    let bi = tile_box[tile];
+    let bi = tile_box_at(tile);
     let b = boxes[bi];
     let local = (tile - b.tile_start) * 256u + li;
     return Px(local < b.width * b.height, bi, local, b.offset + local);
@@ -38,7 +45,7 @@ fn row(wid: vec3<u32>, nwg: vec3<u32>, li: u32) -> Row {
     if (tile >= P.n_tiles) {
         return Row(false, 0u, 0u);
     }
-    let bi = tile_box[tile];
+    let bi = tile_box_at(tile);
     let y = (tile - boxes[bi].row_tile_start) * 64u + li;
     return Row(y < boxes[bi].height, bi, y);
 }

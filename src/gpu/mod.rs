@@ -78,6 +78,10 @@ struct Timer {
     /// ns per timestamp tick.
     period_ns: f64,
     device_ns: AtomicU64,
+    /// The entry point of each timed pass of the encoder being recorded.
+    labels: Mutex<Vec<String>>,
+    /// `CITRUS_GPU_PASS_TIMES` is set: each pass's device time goes to stderr (a profiling aid).
+    print: bool,
 }
 
 /// Query pairs per submission; passes beyond it go untimed (and `device_ms` undercounts).
@@ -295,6 +299,8 @@ impl GpuContext {
             used: Mutex::new(0),
             period_ns: queue.get_timestamp_period() as f64,
             device_ns: AtomicU64::new(0),
+            labels: Mutex::new(Vec::new()),
+            print: std::env::var_os("CITRUS_GPU_PASS_TIMES").is_some_and(|v| !v.is_empty() && v != "0"),
         });
         GpuContext {
             timer,
@@ -427,11 +433,26 @@ impl GpuContext {
         layout: &[BindKind],
         constants: &[(&str, f64)],
     ) -> Result<Arc<Kernel>> {
+        let source = shaders::source(shader).ok_or_else(|| Error::Gpu(format!("unknown shader {shader}")))?;
+        self.kernel_from(shader, || Ok(source.to_string()), entry, layout, constants)
+    }
+
+    /// As [`kernel`](Self::kernel), from the source that `source` makes (called only when the
+    /// kernel is not cached yet); `name` tells variants of one shader apart.
+    pub(crate) fn kernel_from(
+        &self,
+        name: &str,
+        source: impl FnOnce() -> Result<String>,
+        entry: &str,
+        layout: &[BindKind],
+        constants: &[(&str, f64)],
+    ) -> Result<Arc<Kernel>> {
+        let shader = name;
         let key = format!("{shader}:{entry}:{layout:?}:{constants:?}");
         if let Some(p) = self.pipelines.lock().map_err(poisoned)?.get(&key) {
             return Ok(p.clone());
         }
-        let source = shaders::source(shader).ok_or_else(|| Error::Gpu(format!("unknown shader {shader}")))?;
+        let source = source()?;
         let kernel = self.scoped(|| {
             let module = self.device.create_shader_module(wgpu::ShaderModuleDescriptor {
                 label: Some(shader),
@@ -471,11 +492,25 @@ impl GpuContext {
                 compilation_options: wgpu::PipelineCompilationOptions { constants, ..Default::default() },
                 cache: None,
             });
-            Kernel { pipeline, layout: bgl }
+            Kernel { pipeline, layout: bgl, name: entry.to_string() }
         })?;
         let kernel = Arc::new(kernel);
         self.pipelines.lock().map_err(poisoned)?.insert(key, kernel.clone());
         Ok(kernel)
+    }
+
+    /// The 64 KiB uniform table `key` ([`TABLE_BYTES`]) holding `data` at its start: the `tiles`
+    /// prelude's boxes and tile map, which every invocation of a workgroup reads at the same index
+    /// (one scalar load on a SIMD device such as lavapipe, which reads storage lane by lane).
+    pub(crate) fn uniform_table(&self, key: &str, data: &[u8]) -> Result<wgpu::Buffer> {
+        if data.len() as u64 > TABLE_BYTES {
+            return Err(Error::Gpu(format!("{key}: {} bytes exceed its {TABLE_BYTES}-byte uniform table", data.len())));
+        }
+        let buf = self.buffer(key, TABLE_BYTES, wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST)?;
+        if !data.is_empty() {
+            self.write(&buf, 0, data);
+        }
+        Ok(buf)
     }
 
     /// A buffer named `key` of at least `size` bytes, reused while it is big enough; grown (to the next
@@ -594,6 +629,10 @@ impl GpuContext {
             let mut used = t.used.lock().ok()?;
             (*used < TIMED_PASSES).then(|| {
                 *used += 1;
+                if let Ok(mut l) = t.labels.lock() {
+                    l.truncate((*used - 1) as usize);
+                    l.push(kernel.name.clone());
+                }
                 (&t.set, *used - 1)
             })
         });
@@ -663,6 +702,14 @@ impl GpuContext {
         self.check_alive()?;
         if let (Some(t), Some(_)) = (&self.timer, &resolved) {
             let ticks: Vec<u64> = out.pop().map(|b| bytemuck::pod_collect_to_vec(&b)).unwrap_or_default();
+            if t.print
+                && let Ok(labels) = t.labels.lock()
+            {
+                for (i, p) in ticks.chunks_exact(2).enumerate() {
+                    let ms = p[1].saturating_sub(p[0]) as f64 * t.period_ns / 1e6;
+                    eprintln!("citrus-loc gpu pass {} {ms:.3} ms", labels.get(i).map_or("?", |s| s.as_str()));
+                }
+            }
             let ns: f64 = ticks.chunks_exact(2).map(|p| p[1].saturating_sub(p[0]) as f64 * t.period_ns).sum();
             t.device_ns.fetch_add(ns as u64, Ordering::Relaxed);
             on_this_thread(|c| c.device_ns = Some(c.device_ns.unwrap_or(0) + ns as u64));
@@ -697,6 +744,8 @@ pub(crate) struct Kernel {
     pub pipeline: wgpu::ComputePipeline,
     /// Its group-0 layout.
     pub layout: wgpu::BindGroupLayout,
+    /// Its entry point (named in the pass timings).
+    pub name: String,
 }
 
 /// `bytes` of `buf` from `offset` as a binding (pooled buffers can be larger than the data, or than
@@ -705,24 +754,53 @@ pub(crate) fn binding(buf: &wgpu::Buffer, offset: u64, bytes: u64) -> wgpu::Bind
     wgpu::BindingResource::Buffer(wgpu::BufferBinding { buffer: buf, offset, size: wgpu::BufferSize::new(bytes) })
 }
 
-/// The batch's boxes `0..n` (box i of `px(i)` pixels) cut, in order, into runs of at most `max_px`
-/// pixels each, for one pass of the chain each; a box alone over it is an error naming the box.
+/// Boxes one chunk of the chain may hold: the `tiles` prelude's uniform `boxes` array (64 bytes a
+/// box in a 64 KiB binding).
+pub(crate) const BOX_SLOTS: u64 = 1024;
+/// Pixel tiles (256 pixels) or row tiles (64 rows) one chunk may hold: the uniform `tile_box` array
+/// (4 bytes a tile in a 64 KiB binding).
+pub(crate) const TILE_SLOTS: u64 = 16384;
+/// Bytes of each of those uniform tables as bound.
+pub(crate) const TABLE_BYTES: u64 = 65536;
+
+/// The batch's boxes `0..n` (box i a crop of `size(i)` = (pixels, rows)) cut, in order, into runs of
+/// at most `max_px` pixels, [`BOX_SLOTS`] boxes and [`TILE_SLOTS`] pixel and row tiles each, for
+/// one pass of the chain each; a box alone over a limit is an error naming the box.
 pub(crate) fn chunks_by_pixels(
     n: usize,
-    px: impl Fn(usize) -> u64,
+    size: impl Fn(usize) -> (u64, u64),
     max_px: u64,
 ) -> Result<Vec<std::ops::Range<usize>>> {
+    let cost = |i: usize| {
+        let (px, rows) = size(i);
+        [px, px.div_ceil(256), rows.div_ceil(64)]
+    };
+    let max = [max_px, TILE_SLOTS, TILE_SLOTS];
     let mut out = Vec::new();
     let mut start = 0;
     while start < n {
-        let (mut end, mut sum) = (start, 0u64);
-        while end < n && (end == start || sum + px(end) <= max_px) {
-            sum += px(end);
+        let (mut end, mut sum) = (start, [0u64; 3]);
+        while end < n && end - start < BOX_SLOTS as usize {
+            let c = cost(end);
+            if end > start && (0..3).any(|j| sum[j] + c[j] > max[j]) {
+                break;
+            }
+            (0..3).for_each(|j| sum[j] += c[j]);
             end += 1;
         }
-        if sum > max_px {
+        if sum[0] > max_px {
             return Err(Error::invalid(format!(
-                "box {start}: crop of {sum} px exceeds the device's storage buffer limit ({max_px} px)"
+                "box {start}: crop of {} px exceeds the device's storage buffer limit ({max_px} px)",
+                sum[0]
+            )));
+        }
+        if sum[1] > TILE_SLOTS || sum[2] > TILE_SLOTS {
+            return Err(Error::invalid(format!(
+                "box {start}: crop of {} px in {} rows exceeds the GPU path's {} px and {} rows a box",
+                sum[0],
+                size(start).1,
+                TILE_SLOTS * 256,
+                TILE_SLOTS * 64
             )));
         }
         out.push(start..end);

@@ -22,9 +22,26 @@ use bytemuck::{Pod, Zeroable};
 /// Largest k the GPU path supports (the kernels' per-target lists).
 pub const GPU_MAX_K: usize = 32;
 
-/// Flag set by the kriging kernel on a target whose unregularised pivot ratio is under 1e-4 (see
-/// `shaders/common/krige_solve.wgsl`): the host re-solves it in f64.
+/// Flag set by the kriging kernel on a target the device leaves to the host, which re-solves it in
+/// f64 as the CPU path does: its reduced system has a pivot that is not positive or under 1e-4 of
+/// the largest (see `shaders/common/krige_solve.wgsl`).
 pub const F64_CHECK: u8 = 64;
+
+/// The straight-line solve for `k`, generated (the embedded source carries it for the default k).
+mod solve_gen {
+    #![allow(dead_code)]
+    include!("../../shaders/common/krige_gen.rs");
+}
+
+/// `krige_chain`'s source with the solve generated for `k`.
+fn krige_source(k: usize) -> Result<String> {
+    let src = crate::gpu::shaders::source("krige_chain").ok_or_else(|| Error::Gpu("no krige_chain shader".into()))?;
+    let (Some(a), Some(b)) = (src.find(solve_gen::KRIGE_GEN_BEGIN), src.find(solve_gen::KRIGE_GEN_END)) else {
+        return Err(Error::Gpu("krige_chain: no generated solve block".into()));
+    };
+    let end = b + solve_gen::KRIGE_GEN_END.len();
+    Ok(format!("{}{}{}", &src[..a], solve_gen::krige_solve_wgsl(k), &src[end..]))
+}
 
 /// A box's variogram as the kriging kernel reads it (`BoxVariogram` of the `krige_solve` prelude).
 #[repr(C)]
@@ -33,26 +50,65 @@ pub(crate) struct BoxVariogram {
     model: u32,
     /// The box's first target in the batch's compact output.
     pub out_base: u32,
-    _pad: [u32; 2],
+    /// The box's first target tile (256 targets a tile) of the kriging dispatch.
+    pub tile_start: u32,
+    /// The box's targets.
+    pub n_targets: u32,
     p: [f32; 4],
 }
 
 impl BoxVariogram {
     /// Model id, PyKrige-ordered parameters and the normaliser s (mm²) of `v`.
-    pub(crate) fn new(v: &super::variogram::Variogram, out_base: u32) -> Self {
+    /// (`tile_start` is set by the layout of the kriging's tiles.)
+    pub(crate) fn new(v: &super::variogram::Variogram, out_base: u32, n_targets: u32) -> Self {
         let mut p = [0.0f32; 4];
         for (d, s) in p.iter_mut().zip(&v.params()) {
             *d = *s as f32;
         }
         p[3] = v.normaliser() as f32;
-        BoxVariogram { model: v.kind().gpu_id(), out_base, _pad: [0; 2], p }
+        BoxVariogram { model: v.kind().gpu_id(), out_base, tile_start: 0, n_targets, p }
     }
 }
 
-/// The `@group(0)` layout of `shaders/krige_chain.wgsl`: the `Pass` uniform, boxes, tile_box,
-/// summary, targets, points, neighbours, n_found and the variograms (read only), then the estimates
-/// and their flags.
-pub(crate) const LAYOUT: &[BindKind] = &[U, R, R, R, R, R, R, R, R, W, W];
+/// The `@group(0)` layout of `shaders/krige_chain.wgsl`: the `Pass` uniform, boxes and the box of
+/// each target tile (uniform tables), targets, points, neighbours, n_found and the variograms (read only), the
+/// estimates and their flags.
+pub(crate) const LAYOUT: &[BindKind] = &[U, U, U, R, R, R, R, R, W, W];
+
+/// One kriging dispatch: the target tiles `tiles` of one window of lists, whose boxes all have
+/// variogram model `model`.
+struct KrigeDispatch {
+    window: usize,
+    model: u32,
+    tiles: std::ops::Range<u32>,
+}
+
+/// Lays out the kriging's target tiles (256 targets of one box each), ordered by window, then model,
+/// then box: sets each box's `tile_start` and returns the box of each tile and the dispatches.
+fn target_tiles(windows: &[ListWindow], infos: &[BoxInfo], vgs: &mut [BoxVariogram]) -> (Vec<u32>, Vec<KrigeDispatch>) {
+    let (mut tiles, mut out) = (Vec::new(), Vec::new());
+    for (wi, w) in windows.iter().enumerate() {
+        let in_window: Vec<usize> =
+            (0..vgs.len()).filter(|&b| (w.first_tile..w.end_tile).contains(&infos[b].tile_start)).collect();
+        let mut models: Vec<u32> = in_window.iter().map(|&b| vgs[b].model).collect();
+        models.sort_unstable();
+        models.dedup();
+        for model in models {
+            let first = tiles.len() as u32;
+            for &b in &in_window {
+                if vgs[b].model != model {
+                    continue;
+                }
+                vgs[b].tile_start = tiles.len() as u32;
+                tiles.resize(tiles.len() + vgs[b].n_targets.div_ceil(256) as usize, b as u32);
+            }
+            if tiles.len() as u32 > first {
+                out.push(KrigeDispatch { window: wi, model, tiles: first..tiles.len() as u32 });
+            }
+        }
+    }
+    (tiles, out)
+}
 
 /// The most packed pixels one chunk of the chain may hold on `ctx` with neighbour lists of `k`:
 /// the points (16 bytes a pixel) must fit one binding and the lists (4k bytes a pixel) one buffer.
@@ -228,7 +284,7 @@ impl Pending {
         let mut vgs = Vec::with_capacity(nb);
         let mut total = 0u32;
         for (s, fit) in summary.iter().zip(&fits) {
-            vgs.push(BoxVariogram::new(&fit.variogram, total));
+            vgs.push(BoxVariogram::new(&fit.variogram, total, s.n_targets));
             total = total
                 .checked_add(s.n_targets)
                 .ok_or_else(|| Error::Gpu("more than 2^32 targets in one batch".into()))?;
@@ -296,35 +352,45 @@ impl Pending {
             return Ok((Vec::new(), Vec::new()));
         }
         let (nb, px) = (vgs.len() as u64, dev.n_pixels as u64);
-        let kernel = ctx.kernel("krige_chain", "krige_chain", LAYOUT, &[])?;
-        let b_vgs = ctx.storage_with("chain.variograms", vgs)?;
+        let k = self.k;
+        let mut vgs = vgs.to_vec();
+        let (ttiles, dispatches) = target_tiles(&self.windows, dev.infos, &mut vgs);
+        let b_vgs = ctx.storage_with("chain.variograms", &vgs)?;
+        let b_ttiles = ctx.uniform_table("chain.target_tiles", bytemuck::cast_slice(&ttiles))?;
         let (out_bytes, flag_bytes) = (total as u64 * 8, (total as u64).div_ceil(4) * 4);
         let b_out = ctx.storage("chain.out", out_bytes)?;
         let b_flags = ctx.storage("chain.out_flags", flag_bytes)?;
         let mut enc = ctx.encoder();
         enc.clear_buffer(&b_flags, 0, Some(flag_bytes));
-        for (wi, w) in self.windows.iter().enumerate() {
+        let pass_bytes = std::mem::size_of::<Pass>() as u64;
+        let usage = wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST;
+        for (di, d) in dispatches.iter().enumerate() {
+            let kernel = ctx.kernel_from(
+                &format!("krige_chain_k{k}"),
+                || krige_source(k),
+                "krige_chain",
+                LAYOUT,
+                &[("MODEL", d.model as f64)],
+            )?;
+            let w = &self.windows[d.window];
             let pass = Pass {
                 n_pixels: dev.n_pixels,
-                n_tiles: w.end_tile,
-                value: self.k as u32,
+                n_tiles: d.tiles.end,
+                value: k as u32,
                 n_boxes: nb as u32,
-                tile_base: w.first_tile,
+                tile_base: d.tiles.start,
                 slot_base: w.elem_base as u32,
                 ..Default::default()
             };
-            let pass_bytes = std::mem::size_of::<Pass>() as u64;
-            let usage = wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST;
-            let ubuf = ctx.buffer(&format!("chain.pass.{wi}"), pass_bytes, usage)?;
+            let ubuf = ctx.buffer(&format!("chain.pass.{di}"), pass_bytes, usage)?;
             ctx.write(&ubuf, 0, bytemuck::bytes_of(&pass));
             ctx.scoped(|| {
                 let bind = ctx.bind(
                     &kernel,
                     &[
                         sized(&ubuf, 0, pass_bytes),
-                        sized(dev.boxes, 0, nb * 64),
-                        sized(dev.tile_box, 0, dev.n_tiles.max(1) as u64 * 4),
-                        sized(&self.prep.summary, 0, nb * 64),
+                        sized(dev.boxes, 0, crate::gpu::TABLE_BYTES),
+                        sized(&b_ttiles, 0, crate::gpu::TABLE_BYTES),
                         sized(&self.prep.targets, 0, px * 4),
                         sized(&self.prep.points, 0, px * 16),
                         sized(&self.neighbours, w.elem_base * 4, w.elems * 4),
@@ -334,7 +400,7 @@ impl Pending {
                         sized(&b_flags, 0, flag_bytes),
                     ],
                 );
-                ctx.dispatch(&mut enc, &kernel, &bind, w.end_tile - w.first_tile);
+                ctx.dispatch(&mut enc, &kernel, &bind, d.tiles.end - d.tiles.start);
             })?;
         }
         let read = ctx.submit_and_read(enc, &[(&b_out, out_bytes), (&b_flags, flag_bytes)])?;
@@ -403,8 +469,8 @@ pub(crate) fn restore_batch_gpu_in(
 ) -> Result<(Vec<RestoredBox>, usize)> {
     check(opts)?;
     let (mut out, mut redone) = (Vec::with_capacity(boxes.len()), 0);
-    let px = |i: usize| boxes[i].width as u64 * boxes[i].height as u64;
-    for r in crate::gpu::chunks_by_pixels(boxes.len(), px, limits.max_px)? {
+    let size = |i: usize| (boxes[i].width as u64 * boxes[i].height as u64, boxes[i].height as u64);
+    for r in crate::gpu::chunks_by_pixels(boxes.len(), size, limits.max_px)? {
         let (o, n) = restore_chunk(ctx, &boxes[r], opts, limits.max_list_bytes)?;
         out.extend(o);
         redone += n;
@@ -420,9 +486,8 @@ fn restore_chunk(
 ) -> Result<(Vec<RestoredBox>, usize)> {
     let hp = pack_host(boxes)?;
     let _guard = ctx.exclusive();
-    let b_boxes = ctx.storage_with("chain.boxes", &hp.infos)?;
-    let b_tiles =
-        ctx.storage_with("chain.tile_box", if hp.tile_box.is_empty() { &[0u32][..] } else { &hp.tile_box })?;
+    let b_boxes = ctx.uniform_table("chain.boxes", bytemuck::cast_slice(&hp.infos))?;
+    let b_tiles = ctx.uniform_table("chain.tile_box", bytemuck::cast_slice(&hp.tile_box))?;
     let b_m = ctx.storage_with("chain.m", if hp.m.is_empty() { &[0u32][..] } else { &hp.m })?;
     let dev = DeviceBoxes {
         boxes: &b_boxes,
@@ -445,7 +510,7 @@ mod tests;
 
 #[cfg(test)]
 mod layout_tests {
-    use super::{BoxVariogram, LAYOUT};
+    use super::{BoxVariogram, LAYOUT, krige_source};
     use crate::gpu::reflect::{assert_layout, assert_struct, assert_written};
     use std::mem::{offset_of, size_of};
 
@@ -455,7 +520,6 @@ mod layout_tests {
     fn layout_and_structs_match_the_shader() {
         assert_layout("krige_chain", LAYOUT);
         assert_written("krige_chain");
-        let pad = offset_of!(BoxVariogram, _pad);
         assert_struct(
             "krige_chain",
             "BoxVariogram",
@@ -463,10 +527,27 @@ mod layout_tests {
             &[
                 ("model", offset_of!(BoxVariogram, model)),
                 ("out_base", offset_of!(BoxVariogram, out_base)),
-                ("_pad1", pad),
-                ("_pad2", pad + 4),
+                ("tile_start", offset_of!(BoxVariogram, tile_start)),
+                ("n_targets", offset_of!(BoxVariogram, n_targets)),
                 ("p", offset_of!(BoxVariogram, p)),
             ],
         );
+    }
+
+    /// The solve generated for every k the GPU path takes parses and validates, and the embedded
+    /// source is the one generated for the default k.
+    #[test]
+    fn the_generated_solve_validates_for_every_k() {
+        for k in 1..=super::GPU_MAX_K {
+            let src = krige_source(k).expect("source");
+            let m =
+                naga::front::wgsl::parse_str(&src).unwrap_or_else(|e| panic!("k = {k}: {}", e.emit_to_string(&src)));
+            naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::empty())
+                .validate(&m)
+                .unwrap_or_else(|e| panic!("k = {k}: {}", e.emit_to_string(&src)));
+            assert!(src.contains(&format!("const SOLVE_K: u32 = {k}u;")));
+        }
+        let k = super::solve_gen::KRIGE_GEN_DEFAULT_K;
+        assert_eq!(krige_source(k).expect("source"), crate::gpu::shaders::source("krige_chain").expect("embedded"));
     }
 }

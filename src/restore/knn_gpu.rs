@@ -17,10 +17,14 @@ use crate::gpu::{BindKind, GpuContext, binding as sized};
 
 use BindKind::{ReadOnly as R, Storage as W, Uniform as U};
 
-/// The `@group(0)` layout of `shaders/knn.wgsl`: 0 the `Pass` uniform, 1 boxes (`BoxInfo`),
-/// 2 tile_box, 3 summary (`PrepSummary`), 4 map, 5 targets, 6 the offset table (read only), then
+/// The `@group(0)` layout of `shaders/knn.wgsl`: 0 the `Pass` uniform, 1 boxes (`BoxInfo`) and
+/// 2 tile_box (uniform tables, see [`crate::gpu::uniform_table`]), 3 summary (`PrepSummary`), 4 map, 5 targets (read only), 6 the offset table (a
+/// uniform: lavapipe gathers uniform arrays with vector loads, storage ones lane by lane), then
 /// 7 neighbours and 8 n_found (written).
-pub(crate) const LAYOUT: &[BindKind] = &[U, R, R, R, R, R, R, W, W];
+pub(crate) const LAYOUT: &[BindKind] = &[U, U, U, R, R, R, U, W, W];
+
+/// Entries of the kernel's uniform offset table (`OFF_SLOTS` in `shaders/knn.wgsl`).
+const OFF_SLOTS: usize = 2048;
 
 /// Largest k the kernel supports (its per-invocation lists).
 pub(crate) const KNN_GPU_MAX_K: usize = 32;
@@ -90,9 +94,15 @@ pub(crate) struct KnnDispatch<'a> {
     pub radius_px: Option<f64>,
 }
 
-/// The CPU's scan table as `vec4<i32>` (dx, dy, d², 0), in its (d², dy, dx) order.
-fn offset_table() -> Vec<[i32; 4]> {
-    scan_offsets().iter().map(|&(dx, dy, d2)| [dx, dy, d2 as i32, 0]).collect()
+/// The CPU's scan table in its (d², dy, dx) order, one u32 an entry: (dx + 128) | (dy + 128) << 8 |
+/// d² << 16, padded to [`OFF_SLOTS`]; and its length.
+fn offset_table() -> (Vec<u32>, u32) {
+    let t = scan_offsets();
+    debug_assert!(t.len() <= OFF_SLOTS && t.iter().all(|&(dx, dy, d2)| dx.abs() < 128 && dy.abs() < 128 && d2 < 65536));
+    let mut v: Vec<u32> =
+        t.iter().map(|&(dx, dy, d2)| (dx + 128) as u32 | ((dy + 128) as u32) << 8 | d2 << 16).collect();
+    v.resize(OFF_SLOTS, u32::MAX);
+    (v, t.len() as u32)
 }
 
 /// Records the kNN dispatch into `enc`: after the caller submits it, `bufs.neighbours` and
@@ -116,16 +126,18 @@ pub(crate) fn record_knn(
         )));
     }
     let kernel = ctx.kernel("knn", "knn", LAYOUT, &[])?;
-    let table = offset_table();
-    let btable = ctx.storage_with("knn.offsets", &table)?;
-    let n_tiles = d.windows.last().map_or(0, |w| w.end_tile);
-    let (nbox, ntile) = (d.n_boxes.max(1) as u64, n_tiles.max(1) as u64);
+    let (table, n_off) = offset_table();
+    let table_bytes = std::mem::size_of_val(&table[..]) as u64;
+    let btable = ctx.buffer("knn.offsets", table_bytes, wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST)?;
+    ctx.write(&btable, 0, bytemuck::cast_slice(&table));
+    let nbox = d.n_boxes.max(1) as u64;
     let px = px.max(1);
     for (wi, w) in d.windows.iter().enumerate() {
         let pass = Pass {
             n_pixels: d.n_pixels,
             n_tiles: w.end_tile,
             step: radius_step(d.radius_px),
+            n_steps: n_off,
             value: d.k as u32,
             n_boxes: d.n_boxes,
             tile_base: w.first_tile,
@@ -141,12 +153,12 @@ pub(crate) fn record_knn(
                 &kernel,
                 &[
                     sized(&ubuf, 0, pass_bytes),
-                    sized(bufs.boxes, 0, nbox * 64),
-                    sized(bufs.tile_box, 0, ntile * 4),
+                    sized(bufs.boxes, 0, crate::gpu::TABLE_BYTES),
+                    sized(bufs.tile_box, 0, crate::gpu::TABLE_BYTES),
                     sized(bufs.summary, 0, nbox * 64),
                     sized(bufs.map, 0, px * 4),
                     sized(bufs.targets, 0, px * 4),
-                    sized(&btable, 0, std::mem::size_of_val(&table[..]) as u64),
+                    sized(&btable, 0, table_bytes),
                     sized(bufs.neighbours, w.elem_base * 4, w.elems * 4),
                     sized(bufs.n_found, 0, px * 4),
                 ],
@@ -270,8 +282,8 @@ pub(crate) fn knn_prepared_gpu(
     let (neighbours, n_found) =
         (ctx.storage("knn.neighbours", px * k as u64 * 4)?, ctx.storage("knn.n_found", px * 4)?);
     let bufs = KnnBuffers {
-        boxes: &ctx.storage_with("knn.boxes", &b.infos)?,
-        tile_box: &ctx.storage_with("knn.tile_box", &b.tile_box)?,
+        boxes: &ctx.uniform_table("knn.boxes", bytemuck::cast_slice(&b.infos))?,
+        tile_box: &ctx.uniform_table("knn.tile_box", bytemuck::cast_slice(&b.tile_box))?,
         summary: &ctx.storage_with("knn.summary", &b.summary)?,
         map: &ctx.storage_with("knn.map", &b.map)?,
         targets: &ctx.storage_with("knn.targets", &b.targets)?,

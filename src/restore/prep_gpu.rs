@@ -23,7 +23,7 @@ use bytemuck::{Pod, Zeroable};
 /// The `@group(0)` layout of `shaders/restore_prep.wgsl` (see the module docs for the order).
 pub(crate) const LAYOUT: &[BindKind] = &[
     BindKind::Uniform,
-    BindKind::ReadOnly,
+    BindKind::Uniform,
     BindKind::ReadOnly,
     BindKind::ReadOnly,
     BindKind::Storage,
@@ -216,7 +216,7 @@ pub(crate) fn record(
             &kernel,
             &[
                 sized(&ubuf, size),
-                sized(bufs.boxes, nb * 64),
+                sized(bufs.boxes, crate::gpu::TABLE_BYTES),
                 sized(bufs.m, npx * 4),
                 sized(bufs.depth, npx * 4),
                 sized(bufs.map, npx * 4),
@@ -294,7 +294,10 @@ pub(crate) fn prepare_on_gpu(ctx: &GpuContext, boxes: &[super::BoxDepth], opts: 
     }
     let n_px = m.len() as u64;
     let _guard = ctx.exclusive();
-    let b_boxes = ctx.storage_with("prep.boxes", &infos)?;
+    if infos.len() as u64 > crate::gpu::BOX_SLOTS {
+        return Err(Error::invalid(format!("the GPU prep takes at most {} boxes a call", crate::gpu::BOX_SLOTS)));
+    }
+    let b_boxes = ctx.uniform_table("prep.boxes", bytemuck::cast_slice(&infos))?;
     let b_m = ctx.storage_with("prep.m", &m)?;
     let b_depth = ctx.storage_with("prep.depth", &depth)?;
     let out = PrepOutputs::new(ctx, n_px, boxes.len() as u64)?;

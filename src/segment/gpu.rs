@@ -184,8 +184,8 @@ fn run_chunks(
     };
     let max_px = params.gpu_max_pixels.map_or(device_px, |p| p.clamp(1, device_px));
     let mut out: Chained = (Vec::with_capacity(plan.len()), Vec::new(), Vec::new(), 0.0);
-    let px = |i: usize| plan[i].crop.w as u64 * plan[i].crop.h as u64;
-    for r in crate::gpu::chunks_by_pixels(plan.len(), px, max_px)? {
+    let size = |i: usize| (plan[i].crop.w as u64 * plan[i].crop.h as u64, plan[i].crop.h as u64);
+    for r in crate::gpu::chunks_by_pixels(plan.len(), size, max_px)? {
         let (segs, restored, crops, ms) = segment_chunk(ctx, frames, &plan[r], params, restore)?;
         out.0.extend(segs);
         out.1.extend(restored);
@@ -237,14 +237,14 @@ use BindKind::{ReadOnly as R, Storage as W, Uniform as U};
 /// entry point of a shader shares it); checked against the shaders by the layout test.
 pub(crate) const LAYOUTS: &[(&str, &[BindKind])] = &[
     ("crcb", &[U, R, W]),
-    ("histogram", &[U, R, R, R, W]),
-    ("threshold", &[U, R, R, R, W]),
-    ("morphology", &[U, R, R, R, W, W, R, R]),
-    ("components", &[U, R, R, R, W]),
-    ("hole_fill", &[U, R, R, R, W, R, W]),
-    ("region", &[U, R, R, R, W, R, W, W]),
-    ("convex_hull", &[U, R, R, R, W, W, W, W]),
-    ("pack", &[U, R, R, R, W]),
+    ("histogram", &[U, U, U, R, W]),
+    ("threshold", &[U, U, U, R, W]),
+    ("morphology", &[U, U, U, R, W, W, R, R]),
+    ("components", &[U, U, U, R, W]),
+    ("hole_fill", &[U, U, U, R, W, R, W]),
+    ("region", &[U, U, U, R, W, R, W, W]),
+    ("convex_hull", &[U, U, U, R, W, W, W, W]),
+    ("pack", &[U, U, U, R, W]),
 ];
 
 fn kernel(ctx: &GpuContext, shader: &str, entry: &str) -> Result<Arc<Kernel>> {
@@ -349,8 +349,8 @@ impl Input {
             },
             px_bytes: l.n_pixels as u64 * 4,
             rgb: ctx.storage_with("seg.rgb", rgb)?,
-            tiles: ctx.storage_with("seg.tile_box", &l.tile_box)?,
-            row_tiles: ctx.storage_with("seg.row_tile_box", &l.row_tile_box)?,
+            tiles: ctx.uniform_table("seg.tile_box", bytemuck::cast_slice(&l.tile_box))?,
+            row_tiles: ctx.uniform_table("seg.row_tile_box", bytemuck::cast_slice(&l.row_tile_box))?,
             m: ctx.storage("seg.m", l.n_pixels as u64 * 4)?,
         })
     }
@@ -361,7 +361,7 @@ impl Input {
 fn thresholds(ctx: &GpuContext, input: &Input, l: &mut Layout) -> Result<Vec<u8>> {
     let nb = l.infos.len();
     let hist_bytes = nb as u64 * 256 * 4;
-    let b_boxes = ctx.storage_with("seg.boxes", &l.infos)?;
+    let b_boxes = ctx.uniform_table("seg.boxes", bytemuck::cast_slice(&l.infos))?;
     let b_hist = ctx.storage("seg.hist", hist_bytes)?;
     let list = vec![
         Dispatch {
@@ -420,7 +420,7 @@ impl<'a> Chain<'a> {
         Ok(Chain {
             ctx,
             l,
-            boxes: ctx.storage_with("seg.boxes", &l.infos)?,
+            boxes: ctx.uniform_table("seg.boxes", bytemuck::cast_slice(&l.infos))?,
             cur: ctx.storage("seg.mask_a", px)?,
             other: ctx.storage("seg.mask_b", px)?,
             runs: ctx.storage("seg.runs", px)?,
