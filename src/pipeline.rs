@@ -144,8 +144,10 @@ pub struct GpuStats {
     pub upload_bytes: u64,
     /// Bytes read back from the device.
     pub download_bytes: u64,
-    /// CPU time of the library's own threads during the chain after detection (the calling thread
-    /// and the workers it used, `CLOCK_THREAD_CPUTIME_ID`; not the driver's threads), ms.
+    /// CPU time of the library's own threads during the device chain, segmentation and restoration
+    /// (the calling thread and the workers it used, `CLOCK_THREAD_CPUTIME_ID`; not the driver's
+    /// threads), ms. Algorithm 1, which both paths run on the host, is timed in
+    /// [`StageTimes::locate_ms`] instead.
     pub host_cpu_ms: Option<f64>,
     /// Device time of the chain's submissions from timestamp queries, ms; `None` where the adapter
     /// has none.
@@ -392,8 +394,7 @@ impl Pipeline {
         // This thread's own counts: another thread's calls on the same context stay out.
         #[cfg(feature = "gpu")]
         let before = crate::gpu::thread_counters();
-        let (staged, host_cpu_ms) = crate::par::cpu_metered(|| self.run_staged(batch));
-        let (fruits, seg, restore, times) = staged?;
+        let (fruits, seg, restore, times, host_cpu_ms) = self.run_staged(batch)?;
         #[cfg(feature = "gpu")]
         let gpu = {
             let d = crate::gpu::thread_counters().since(&before);
@@ -415,25 +416,29 @@ impl Pipeline {
 
     /// The batched path (GPU stages): one segmentation batch and one restoration batch (chained on
     /// the device when both run there), then Algorithm 1 per fruit on all cores.
-    fn run_staged(&self, batch: &Batch) -> Result<Staged> {
+    fn run_staged(&self, batch: &Batch) -> Result<StagedMetered> {
         let Batch { frames, rgbs, items, det_index, ropts, t0 } = *batch;
-        let (seg, restored, crops, restore_backend, t_seg, t_restore) = match self.run_chained(batch)? {
-            Some(c) => c,
-            None => {
-                let seg = self.segmenter.run(rgbs, items, &self.options.segment)?;
-                let t_seg = t0.elapsed().as_secs_f64() * 1e3;
-                let crops: Vec<Vec<f32>> = seg
-                    .boxes
-                    .iter()
-                    .map(|b| crop_plane(frames[b.frame].depth_mm, frames[b.frame].rgb.width(), &b.crop))
-                    .collect();
-                let inputs: Vec<BoxDepth> =
-                    seg.boxes.iter().zip(&crops).map(|(b, d)| BoxDepth::from_segmentation(b, d)).collect();
-                let (restored, restore_backend) = restore_batch(&inputs, ropts)?;
-                let t_restore = t0.elapsed().as_secs_f64() * 1e3 - t_seg;
-                (seg, restored, crops, restore_backend, t_seg, t_restore)
-            }
-        };
+        // The host's CPU time of the device chain (segmentation and restoration), without Algorithm 1.
+        let (chain, chain_cpu_ms) = crate::par::cpu_metered(|| -> Result<_> {
+            Ok(match self.run_chained(batch)? {
+                Some(c) => c,
+                None => {
+                    let seg = self.segmenter.run(rgbs, items, &self.options.segment)?;
+                    let t_seg = t0.elapsed().as_secs_f64() * 1e3;
+                    let crops: Vec<Vec<f32>> = seg
+                        .boxes
+                        .iter()
+                        .map(|b| crop_plane(frames[b.frame].depth_mm, frames[b.frame].rgb.width(), &b.crop))
+                        .collect();
+                    let inputs: Vec<BoxDepth> =
+                        seg.boxes.iter().zip(&crops).map(|(b, d)| BoxDepth::from_segmentation(b, d)).collect();
+                    let (restored, restore_backend) = restore_batch(&inputs, ropts)?;
+                    let t_restore = t0.elapsed().as_secs_f64() * 1e3 - t_seg;
+                    (seg, restored, crops, restore_backend, t_seg, t_restore)
+                }
+            })
+        });
+        let (seg, restored, crops, restore_backend, t_seg, t_restore) = chain?;
         let located = crate::par::map_by_cost(
             seg.boxes.len(),
             ropts.threads,
@@ -449,7 +454,7 @@ impl Pipeline {
             let (loc, summary) = l?;
             fruits.push((b, r, loc, summary));
         }
-        Ok((fruits, seg.backend, restore_backend, [t_seg, t_restore]))
+        Ok((fruits, seg.backend, restore_backend, [t_seg, t_restore], chain_cpu_ms))
     }
 
     /// Segmentation and restoration chained on the device (three submissions), when both run on the
@@ -515,6 +520,8 @@ struct Batch<'a> {
 type Fruit = (BoxSegmentation, RestoredBox, Location, RestoreSummary);
 /// The fruits of a batch with the two backends and the segmentation and restoration times (ms).
 type Staged = (Vec<Fruit>, BackendUsed, BackendUsed, [f64; 2]);
+/// [`Staged`] with the host's CPU time of those two stages (ms).
+type StagedMetered = (Vec<Fruit>, BackendUsed, BackendUsed, [f64; 2], Option<f64>);
 /// [`Staged`] with the GPU's figures.
 type Measured = (Vec<Fruit>, BackendUsed, BackendUsed, [f64; 2], Option<GpuStats>);
 

@@ -506,6 +506,12 @@ impl GpuContext {
         if data.len() as u64 > TABLE_BYTES {
             return Err(Error::Gpu(format!("{key}: {} bytes exceed its {TABLE_BYTES}-byte uniform table", data.len())));
         }
+        if (self.limits.max_uniform_buffer_binding_size as u64) < TABLE_BYTES {
+            return Err(Error::Gpu(format!(
+                "the device allows {}-byte uniform bindings; the GPU chain needs {TABLE_BYTES} (wgpu's default limits)",
+                self.limits.max_uniform_buffer_binding_size
+            )));
+        }
         let buf = self.buffer(key, TABLE_BYTES, wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST)?;
         if !data.is_empty() {
             self.write(&buf, 0, data);

@@ -11,7 +11,7 @@
 use super::knn_gpu::{self, KnnBuffers, KnnDispatch};
 use super::kriging::{self, ESTIMATED, NO_NEIGHBOURS};
 use super::prep_gpu::{self, LagBin, MAX_LAGS, PrepBuffers, PrepOutputs, PrepParams, PrepSummary};
-use super::{BoxDepth, Method, RestoreOptions, RestoredBox, finish, prepare_with_median};
+use super::{BoxDepth, Method, RestoreOptions, RestoredBox, finish_classified, prepare_with_median};
 use crate::error::{Error, Result};
 use crate::gpu::{BindKind, GpuContext, binding as sized};
 use crate::segment::gpu::{BoxInfo, Pass};
@@ -293,19 +293,10 @@ impl Pending {
         let mut out = Vec::with_capacity(nb);
         let mut redone = 0usize;
         for (b, ((hb, fit), s)) in host.iter().zip(fits).zip(&summary).enumerate() {
-            let p = prepare_with_median(hb, opts, Some(s.median));
-            if p.data_px.len() != s.n_points as usize || p.targets.len() != s.n_targets as usize {
-                return Err(Error::Gpu(format!(
-                    "box {b}: the device found {} data and {} target pixels, the host {} and {}",
-                    s.n_points,
-                    s.n_targets,
-                    p.data_px.len(),
-                    p.targets.len()
-                )));
-            }
             let base = vgs[b].out_base as usize;
             let centre = s.centre as f64;
-            let mut e: Vec<(f64, f64, u8)> = (0..p.targets.len())
+            let nt = s.n_targets as usize;
+            let mut e: Vec<(f64, f64, u8)> = (0..nt)
                 .map(|i| {
                     let [v, var] = est[base + i];
                     let f = flags[base + i];
@@ -316,10 +307,18 @@ impl Pending {
                     }
                 })
                 .collect();
-            // Targets too ill-conditioned for f32 are re-solved in f64, as the CPU path solves them.
-            let redo: Vec<usize> = (0..p.targets.len()).filter(|&i| flags[base + i] & F64_CHECK != 0).collect();
+            // Targets too ill-conditioned for f32 are re-solved in f64, as the CPU path solves them
+            // (only then does the host prepare the box as the CPU path does).
+            let redo: Vec<usize> = (0..nt).filter(|&i| flags[base + i] & F64_CHECK != 0).collect();
             if !redo.is_empty() {
                 redone += redo.len();
+                let p = prepare_with_median(hb, opts, Some(s.median));
+                if p.targets.len() != nt {
+                    return Err(Error::Gpu(format!(
+                        "box {b}: the device found {nt} target pixels, the host {}",
+                        p.targets.len()
+                    )));
+                }
                 let c = p.centre();
                 let zc: Vec<f64> = p.data_z.iter().map(|z| z - c).collect();
                 let (w2, h2) = (p.width as usize, p.height as usize);
@@ -332,7 +331,10 @@ impl Pending {
                     e[i] = (r.value + c, r.variance, r.flags);
                 }
             }
-            out.push(finish(p, hb, Method::Kriging, Some(fit), &e));
+            let counts = (s.n_points as usize, nt);
+            let r = finish_classified(hb, opts, s.median, Some(fit), counts, &e)
+                .map_err(|err| Error::Gpu(format!("box {b}: {err}")))?;
+            out.push(r);
         }
         if redone > 0 {
             log::debug!("chain_gpu: {redone} of {total} targets re-solved in f64");

@@ -506,6 +506,87 @@ pub(crate) fn finish(
     }
 }
 
+/// [`finish`] of a box restored by the device chain, without a [`Prepared`]: one pass over the
+/// crop classifies each pixel as [`prepare_with_median`] does (the device's median) and takes the
+/// estimates `est` of the targets in row-major order; the same flags, counts and values. Errors
+/// when the data and targets counted here are not the device's `n_points` and `n_targets`.
+pub(crate) fn finish_classified(
+    b: &BoxDepth,
+    opts: &RestoreOptions,
+    median_mm: f32,
+    fit: Option<VariogramFit>,
+    (n_points, n_targets): (usize, usize),
+    est: &[(f64, f64, u8)],
+) -> Result<RestoredBox> {
+    let n = b.width as usize * b.height as usize;
+    let (obs, reg) = (b.observed.as_raw(), b.region.as_raw());
+    let mut depth = vec![f32::NAN; n];
+    let mut var = fit.as_ref().map(|_| vec![f32::NAN; n]);
+    let mut flags = vec![0u8; n];
+    let mut counts = RestoreCounts::default();
+    let (mut n_data, mut n_tgt) = (0usize, 0usize);
+    for i in 0..n {
+        counts.region_px += (reg[i] != 0) as usize;
+        counts.observed_px += (obs[i] != 0) as usize;
+        let d = b.depth_mm[i];
+        let mut is_data = false;
+        if obs[i] != 0 && opts.valid_range.is_valid(d) {
+            if opts.outlier_mm.is_some_and(|o| (d - median_mm).abs() > o) {
+                flags[i] |= OUTLIER;
+                counts.outlier_px += 1;
+            } else {
+                is_data = true;
+            }
+        }
+        if is_data {
+            flags[i] |= OBSERVED;
+            depth[i] = d;
+            if let Some(v) = var.as_mut() {
+                v[i] = 0.0;
+            }
+            n_data += 1;
+        } else if reg[i] != 0 {
+            let Some(&(value, variance, f)) = est.get(n_tgt) else {
+                return Err(Error::Gpu(format!("the device found {n_targets} target pixels, the host more")));
+            };
+            n_tgt += 1;
+            flags[i] |= f;
+            if f & NO_NEIGHBOURS != 0 || !value.is_finite() {
+                flags[i] |= NO_NEIGHBOURS;
+                flags[i] &= !ESTIMATED;
+                counts.no_neighbour_px += 1;
+                continue;
+            }
+            counts.restored_px += 1;
+            counts.regularised_px += (f & REGULARISED != 0) as usize;
+            counts.fallback_px += (f & kriging::FALLBACK_MEAN != 0) as usize;
+            depth[i] = value as f32;
+            if let Some(v) = var.as_mut() {
+                v[i] = if variance.is_finite() { variance as f32 } else { 0.0 };
+            }
+        }
+    }
+    if n_data != n_points || n_tgt != n_targets {
+        return Err(Error::Gpu(format!(
+            "the device found {n_points} data and {n_targets} target pixels, the host {n_data} and {n_tgt}"
+        )));
+    }
+    counts.valid_px = n_data;
+    counts.target_px = n_tgt;
+    Ok(RestoredBox {
+        width: b.width,
+        height: b.height,
+        depth_mm: depth,
+        variance_mm2: var,
+        flags,
+        variogram: fit,
+        median_mm,
+        no_depth: n_data == 0,
+        counts,
+        method: Method::Kriging,
+    })
+}
+
 /// Kriges the targets of a prepared box on the CPU (f64), centred values.
 pub(crate) fn krige_prepared_cpu(
     p: &Prepared,

@@ -579,9 +579,18 @@ fn unpack(plan: &[PlannedBox], l: &Layout, ts: &[u8], reads: &[Vec<u8>]) -> Resu
         let n = (info.width * info.height) as usize;
         let (o, mw, bw) = (info.out_word as usize, n.div_ceil(4), n.div_ceil(32));
         let w = words.get(o..o + mw + 2 * bw).ok_or_else(|| Error::Gpu("read-back size mismatch".into()))?;
-        let m: Vec<u8> = w[..mw].iter().flat_map(|v| v.to_le_bytes()).take(n).collect();
-        let bits =
-            |ws: &[u32]| -> Vec<u8> { (0..n).map(|i| if ws[i / 32] >> (i % 32) & 1 != 0 { 255 } else { 0 }).collect() };
+        let mut m: Vec<u8> = Vec::with_capacity(mw * 4);
+        w[..mw].iter().for_each(|v| m.extend_from_slice(&v.to_le_bytes()));
+        m.truncate(n);
+        // 32 pixels a word (a loop the compiler vectorises).
+        let bits = |ws: &[u32]| -> Vec<u8> {
+            let mut v = Vec::with_capacity(ws.len() * 32);
+            for &word in ws {
+                v.extend((0..32).map(|b| ((word >> b) & 1) as u8 * 255));
+            }
+            v.truncate(n);
+            v
+        };
         let (region, hm) = (bits(&w[mw..mw + bw]), bits(&w[mw + bw..]));
         let gray = |v: Vec<u8>| GrayImage::from_raw(info.width, info.height, v);
         let (Some(m), Some(region), Some(hm)) = (gray(m), gray(region), gray(hm)) else {
