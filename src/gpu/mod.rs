@@ -506,7 +506,7 @@ impl GpuContext {
         if data.len() as u64 > TABLE_BYTES {
             return Err(Error::Gpu(format!("{key}: {} bytes exceed its {TABLE_BYTES}-byte uniform table", data.len())));
         }
-        if (self.limits.max_uniform_buffer_binding_size as u64) < TABLE_BYTES {
+        if self.limits.max_uniform_buffer_binding_size < TABLE_BYTES {
             return Err(Error::Gpu(format!(
                 "the device allows {}-byte uniform bindings; the GPU chain needs {TABLE_BYTES} (wgpu's default limits)",
                 self.limits.max_uniform_buffer_binding_size
