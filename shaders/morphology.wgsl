@@ -6,7 +6,9 @@
 @group(0) @binding(3) var<storage, read> src: array<u32>;
 @group(0) @binding(4) var<storage, read_write> dst: array<u32>;
 @group(0) @binding(5) var<storage, read_write> runs: array<u32>;
-@group(0) @binding(6) var<storage, read> elems: array<vec2<i32>>;   // per element row: [j1, j2)
+// Per element row: [j1, j2), two rows a vec4 (a uniform: a workgroup reads one row at a time; the
+// batch's distinct elements, at most 8192 rows).
+@group(0) @binding(6) var<uniform> elems: array<vec4<i32>, 4096>;
 @group(0) @binding(7) var<storage, read> elem_index: array<vec4<u32>>; // per (box, step): first row, height, width
 
 @compute @workgroup_size(64)
@@ -51,7 +53,9 @@ fn apply(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: ve
     var free = true;
     for (var i = 0; i < i32(e.y); i = i + 1) {
         let yy = y + i - r;
-        let span = elems[e.x + u32(i)];
+        let er = e.x + u32(i);
+        let pair = elems[er >> 1u];
+        let span = select(pair.xy, pair.zw, (er & 1u) == 1u);
         if (yy < 0 || yy >= h || span.x >= span.y) {
             continue;
         }

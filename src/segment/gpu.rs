@@ -70,6 +70,9 @@ struct Layout {
     elem_index: Vec<[u32; 4]>,
 }
 
+/// Rows of structuring elements a batch may hold: `morphology.wgsl`'s uniform `elems` (8 bytes a row).
+const ELEM_ROWS: u64 = crate::gpu::TABLE_BYTES / 8;
+
 fn layout(plan: &[PlannedBox], params: &SegmentParams) -> Result<Layout> {
     let mut l = Layout {
         infos: Vec::with_capacity(plan.len()),
@@ -83,6 +86,7 @@ fn layout(plan: &[PlannedBox], params: &SegmentParams) -> Result<Layout> {
         elem_index: Vec::new(),
     };
     let n_steps = params.morphology.len().max(1);
+    let mut seen: std::collections::HashMap<(u32, u32, Vec<[i32; 2]>), u32> = std::collections::HashMap::new();
     for (bi, p) in plan.iter().enumerate() {
         let (w, h) = (p.crop.w, p.crop.h);
         if w >= 16384 || h >= 16384 {
@@ -117,15 +121,28 @@ fn layout(plan: &[PlannedBox], params: &SegmentParams) -> Result<Layout> {
         for s in 0..n_steps {
             match p.elements.get(s) {
                 Some(el) => {
-                    l.elem_index.push([l.elems.len() as u32, el.height, el.width, 0]);
-                    l.elems.extend(el.rows.iter().map(|&(a, b)| [a, b]));
+                    // Boxes share elements (the default size has ten values): each one's rows once.
+                    let rows: Vec<[i32; 2]> = el.rows.iter().map(|&(a, b)| [a, b]).collect();
+                    let first = match seen.get(&(el.height, el.width, rows.clone())) {
+                        Some(&f) => f,
+                        None => {
+                            let f = l.elems.len() as u32;
+                            l.elems.extend_from_slice(&rows);
+                            seen.insert((el.height, el.width, rows), f);
+                            f
+                        }
+                    };
+                    l.elem_index.push([first, el.height, el.width, 0]);
                 }
                 None => l.elem_index.push([0, 0, 0, 0]),
             }
         }
     }
-    if l.elems.is_empty() {
-        l.elems.push([0, 0]);
+    if l.elems.len() as u64 > ELEM_ROWS {
+        return Err(Error::invalid(format!(
+            "the batch's structuring elements have {} distinct rows; the GPU path holds {ELEM_ROWS}",
+            l.elems.len()
+        )));
     }
     Ok(l)
 }
@@ -239,7 +256,7 @@ pub(crate) const LAYOUTS: &[(&str, &[BindKind])] = &[
     ("crcb", &[U, R, W]),
     ("histogram", &[U, U, U, R, W]),
     ("threshold", &[U, U, U, R, W]),
-    ("morphology", &[U, U, U, R, W, W, R, R]),
+    ("morphology", &[U, U, U, R, W, W, U, R]),
     ("components", &[U, U, U, R, W]),
     ("hole_fill", &[U, U, U, R, W, R, W]),
     ("region", &[U, U, U, R, W, R, W, W]),
@@ -474,7 +491,7 @@ impl<'a> Chain<'a> {
 
     /// Every elementary erosion or dilation of every step: run lengths per row, then the result.
     fn morphology(&mut self, params: &SegmentParams) -> Result<()> {
-        let elems = self.ctx.storage_with("seg.elems", &self.l.elems)?;
+        let elems = self.ctx.uniform_table("seg.elems", bytemuck::cast_slice(&self.l.elems))?;
         let eidx = self.ctx.storage_with("seg.elem_index", &self.l.elem_index)?;
         for (s, step) in params.morphology.iter().enumerate() {
             for dilate in super::morphology::morph_passes(step.op, step.iterations) {
