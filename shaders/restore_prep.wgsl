@@ -66,9 +66,9 @@ var<workgroup> scan2: array<vec2<u32>, 256>;
 var<workgroup> sel: array<u32, 4>;                 // prefix, rank left (upper); same (lower)
 var<workgroup> counts: array<atomic<u32>, 8>;
 var<workgroup> bbox: array<atomic<u32>, 4>;
-var<workgroup> scan: array<u32, 256>;
 var<workgroup> red_a: array<f32, 256>;
-var<workgroup> red_b: array<f32, 256>;
+var<workgroup> red4_a: array<vec4<f32>, 256>;      // the lag bins' sums, four bins a round
+var<workgroup> red4_b: array<vec4<f32>, 256>;
 var<workgroup> lag_n: array<atomic<u32>, 64>;
 
 const C_OBSERVED: u32 = 0u;
@@ -133,30 +133,28 @@ fn classify(off: u32, p: u32, med: f32) -> u32 {
 }
 
 // One radix-select step: finds, in each of the two histograms, the digit holding the remaining
-// rank, and appends it to that prefix.
+// rank, and appends it to that prefix. One invocation walks the 256 digits (a prefix sum over the
+// workgroup would take 16 barrier rounds, which a SIMD device such as lavapipe pays dearly).
 fn select_digit(li: u32) {
-    let h = vec2<u32>(atomicLoad(&hist[li]), atomicLoad(&hist[256u + li]));
-    let k = vec2<u32>(sel[1], sel[3]);
-    scan2[li] = h;
     workgroupBarrier();
-    for (var o = 1u; o < WG; o <<= 1u) {
-        var t = vec2<u32>(0u);
-        if (li >= o) {
-            t = scan2[li - o];
+    if (li == 0u) {
+        let k = vec2<u32>(sel[1], sel[3]);
+        var below = vec2<u32>(0u);
+        var found = vec2<bool>(false);
+        for (var d = 0u; d < 256u; d++) {
+            let h = vec2<u32>(atomicLoad(&hist[d]), atomicLoad(&hist[256u + d]));
+            if (!found.x && k.x < below.x + h.x) {
+                sel[0] = (sel[0] << 8u) | d;
+                sel[1] = k.x - below.x;
+                found.x = true;
+            }
+            if (!found.y && k.y < below.y + h.y) {
+                sel[2] = (sel[2] << 8u) | d;
+                sel[3] = k.y - below.y;
+                found.y = true;
+            }
+            below += h;
         }
-        workgroupBarrier();
-        scan2[li] += t;
-        workgroupBarrier();
-    }
-    let incl = scan2[li];
-    let excl = incl - h;
-    if (excl.x <= k.x && k.x < incl.x) {
-        sel[0] = (sel[0] << 8u) | li;
-        sel[1] = k.x - excl.x;
-    }
-    if (excl.y <= k.y && k.y < incl.y) {
-        sel[2] = (sel[2] << 8u) | li;
-        sel[3] = k.y - excl.y;
     }
     workgroupBarrier();
 }
@@ -295,45 +293,47 @@ fn stats(li: u32, bi: u32, off: u32, w: u32, npx: u32, med: f32) -> f32 {
     return centre;
 }
 
-// Writes rank_map, points and targets in row-major order (a workgroup prefix sum per 256 pixels).
+// Writes rank_map, points and targets in row-major order: each invocation takes a contiguous run of
+// the box's pixels, counts its points and targets, and one workgroup prefix sum over the runs gives
+// each run its first ranks (a prefix sum per 256 pixels would cost a barrier round per 256, which a
+// SIMD device such as lavapipe pays dearly).
 fn compact(li: u32, off: u32, w: u32, npx: u32, med: f32, centre: f32) {
-    var carry = vec2<u32>(0u);
-    for (var base = 0u; base < npx; base += WG) {
-        let p = base + li;
-        var c = 0u;
-        if (p < npx) {
-            c = classify(off, p, med);
+    let per = (npx + WG - 1u) / WG;
+    let p0 = min(li * per, npx);
+    let p1 = min(p0 + per, npx);
+    var own = vec2<u32>(0u);
+    for (var p = p0; p < p1; p++) {
+        let c = classify(off, p, med);
+        own += vec2<u32>(select(0u, 1u, (c & IS_POINT) != 0u), select(0u, 1u, (c & IS_TARGET) != 0u));
+    }
+    scan2[li] = own;
+    workgroupBarrier();
+    for (var o = 1u; o < WG; o <<= 1u) {
+        var t = vec2<u32>(0u);
+        if (li >= o) {
+            t = scan2[li - o];
         }
-        let v = select(0u, 1u, (c & IS_POINT) != 0u) | select(0u, 0x10000u, (c & IS_TARGET) != 0u);
-        scan[li] = v;
         workgroupBarrier();
-        for (var o = 1u; o < WG; o <<= 1u) {
-            var t = 0u;
-            if (li >= o) {
-                t = scan[li - o];
-            }
-            workgroupBarrier();
-            scan[li] += t;
-            workgroupBarrier();
-        }
-        let excl = scan[li] - v;
-        let total = scan[WG - 1u];
-        let rp = carry.x + (excl & 0xffffu);
-        let rt = carry.y + (excl >> 16u);
-        if (p < npx) {
-            if ((c & IS_POINT) != 0u) {
-                rank_map[off + p] = rp;
-                points[off + rp] = vec4<f32>(f32(p % w), f32(p / w), depth[off + p] - centre, 0.0);
-            } else {
-                rank_map[off + p] = NONE;
-            }
-            if ((c & IS_TARGET) != 0u) {
-                targets[off + rt] = p;
-            }
-        }
-        carry += vec2<u32>(total & 0xffffu, total >> 16u);
+        scan2[li] += t;
         workgroupBarrier();
     }
+    var rp = scan2[li].x - own.x;
+    var rt = scan2[li].y - own.y;
+    for (var p = p0; p < p1; p++) {
+        let c = classify(off, p, med);
+        if ((c & IS_POINT) != 0u) {
+            rank_map[off + p] = rp;
+            points[off + rp] = vec4<f32>(f32(p % w), f32(p / w), depth[off + p] - centre, 0.0);
+            rp += 1u;
+        } else {
+            rank_map[off + p] = NONE;
+        }
+        if ((c & IS_TARGET) != 0u) {
+            targets[off + rt] = p;
+            rt += 1u;
+        }
+    }
+    workgroupBarrier();
 }
 
 fn lowbias32(x0: u32) -> u32 {
@@ -459,19 +459,21 @@ fn variogram(li: u32, bi: u32, off: u32, w: u32) {
         }
     }
     workgroupBarrier();
-    for (var b = 0u; b < R.n_lags; b++) {
-        red_a[li] = acc_h[b];
-        red_b[li] = acc_g[b];
+    // Four bins a round of the tree (each bin's sum in the same order as one at a time).
+    for (var b0 = 0u; b0 < R.n_lags; b0 += 4u) {
+        red4_a[li] = vec4<f32>(acc_h[b0], acc_h[b0 + 1u], acc_h[b0 + 2u], acc_h[b0 + 3u]);
+        red4_b[li] = vec4<f32>(acc_g[b0], acc_g[b0 + 1u], acc_g[b0 + 2u], acc_g[b0 + 3u]);
         workgroupBarrier();
         for (var s = WG / 2u; s > 0u; s >>= 1u) {
             if (li < s) {
-                red_a[li] += red_a[li + s];
-                red_b[li] += red_b[li + s];
+                red4_a[li] += red4_a[li + s];
+                red4_b[li] += red4_b[li + s];
             }
             workgroupBarrier();
         }
-        if (li == 0u) {
-            bins[bi * MAX_LAGS + b] = LagBin(atomicLoad(&lag_n[b]), red_a[0], red_b[0], 0u);
+        if (li < 4u && b0 + li < R.n_lags) {
+            let b = b0 + li;
+            bins[bi * MAX_LAGS + b] = LagBin(atomicLoad(&lag_n[b]), red4_a[0][li], red4_b[0][li], 0u);
         }
         workgroupBarrier();
     }
