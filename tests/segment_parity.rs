@@ -62,6 +62,15 @@ fn stage_params() -> Vec<(&'static str, SegmentParams)> {
             "close ellipse 9 x3",
             SegmentParams { morphology: vec![step(MorphOp::Close, ElementShape::Ellipse, 9, 3)], ..none.clone() },
         ),
+        // Spans wider than one 32-pixel word and anchors more than a word away (the GPU's bit rows).
+        (
+            "dilate ellipse 45",
+            SegmentParams { morphology: vec![step(MorphOp::Dilate, ElementShape::Ellipse, 45, 1)], ..none.clone() },
+        ),
+        (
+            "dilate rect 71",
+            SegmentParams { morphology: vec![step(MorphOp::Dilate, ElementShape::Rect, 71, 1)], ..none.clone() },
+        ),
         ("hole fill", SegmentParams { fill_holes: true, ..none.clone() }),
         ("main region", SegmentParams { keep_all: false, ..none.clone() }),
         ("full chain (defaults)", full),

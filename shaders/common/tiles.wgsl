@@ -6,7 +6,9 @@ struct BoxInfo {
     offset: u32, width: u32, height: u32, tile_start: u32,
     row_start: u32, row_tile_start: u32, hull_offset: u32, t: u32,
     hx0: u32, hy0: u32, hx1: u32, hy1: u32,
-    out_word: u32, pad1: u32, pad2: u32, pad3: u32,   // out_word: the box's first word in `pack`'s output
+    out_word: u32, bits_offset: u32, word_tile_start: u32, pad3: u32,
+    // out_word: the box's first word in `pack`'s output; bits_offset, word_tile_start: its first
+    // word and word tile of the morphology's bit rows
 }
 
 // Uniform tables, read at one index by a whole workgroup (a scalar load on a SIMD device such as

@@ -332,9 +332,10 @@ mod layout_tests {
         .concat();
         assert_struct("knn", "Pass", size_of::<Pass>(), &pass);
         let pad = offset_of!(BoxInfo, pad);
-        let pads = [("pad1", pad), ("pad2", pad + 4), ("pad3", pad + 8)];
+        let pads = [("pad3", pad)];
         let head = offsets!(BoxInfo;
-            offset, width, height, tile_start, row_start, row_tile_start, hull_offset, t, hx0, hy0, hx1, hy1, out_word
+            offset, width, height, tile_start, row_start, row_tile_start, hull_offset, t, hx0, hy0, hx1, hy1, out_word,
+            bits_offset, word_tile_start
         );
         assert_struct("knn", "BoxInfo", size_of::<BoxInfo>(), &[&head[..], &pads[..]].concat());
         let pad = offset_of!(PrepSummary, pad);

@@ -356,9 +356,10 @@ mod layout_tests {
         let pad = offset_of!(BoxInfo, pad);
         let info = [
             &offsets!(BoxInfo;
-                offset, width, height, tile_start, row_start, row_tile_start, hull_offset, t, hx0, hy0, hx1, hy1, out_word
+                offset, width, height, tile_start, row_start, row_tile_start, hull_offset, t, hx0, hy0, hx1, hy1, out_word,
+                bits_offset, word_tile_start
             )[..],
-            &[("pad1", pad), ("pad2", pad + 4), ("pad3", pad + 8)][..],
+            &[("pad3", pad)][..],
         ]
         .concat();
         for shader in ["restore_prep", "histogram"] {

@@ -34,7 +34,12 @@ pub(crate) struct BoxInfo {
     pub hy1: u32,
     /// The box's first word in the compact read-back (`shaders/pack.wgsl`).
     pub out_word: u32,
-    pub pad: [u32; 3],
+    /// The box's first word of the morphology's bit rows (`shaders/morphology.wgsl`; ⌈w/32⌉ words
+    /// a row).
+    pub bits_offset: u32,
+    /// Its first tile of 256 bit-row words.
+    pub word_tile_start: u32,
+    pub pad: [u32; 1],
 }
 
 /// Per-dispatch uniform (`Pass` of `shaders/common/pass.wgsl`).
@@ -56,13 +61,25 @@ pub(crate) struct Pass {
     pub pad: [u32; 2],
 }
 
+/// Which tiles a dispatch runs over: 256 pixels, 64 rows or 256 bit-row words of one box each.
+#[derive(Clone, Copy)]
+enum Tiles {
+    Pixels,
+    Rows,
+    Words,
+}
+
 /// The layout of the batch in the packed buffers.
 struct Layout {
     infos: Vec<BoxInfo>,
     tile_box: Vec<u32>,
     row_tile_box: Vec<u32>,
+    /// The box of each tile of 256 bit-row words (the morphology's).
+    word_tile_box: Vec<u32>,
     n_pixels: u32,
     n_rows: u32,
+    /// Words of the morphology's bit rows.
+    n_words: u32,
     hull_slots: u32,
     /// Words of the compact read-back (`shaders/pack.wgsl`).
     out_words: u32,
@@ -78,8 +95,10 @@ fn layout(plan: &[PlannedBox], params: &SegmentParams) -> Result<Layout> {
         infos: Vec::with_capacity(plan.len()),
         tile_box: Vec::new(),
         row_tile_box: Vec::new(),
+        word_tile_box: Vec::new(),
         n_pixels: 0,
         n_rows: 0,
+        n_words: 0,
         hull_slots: 0,
         out_words: 0,
         elems: Vec::new(),
@@ -109,8 +128,13 @@ fn layout(plan: &[PlannedBox], params: &SegmentParams) -> Result<Layout> {
             hx1: w,
             hy1: h,
             out_word: l.out_words,
-            pad: [0; 3],
+            bits_offset: l.n_words,
+            word_tile_start: l.word_tile_box.len() as u32,
+            pad: [0; 1],
         });
+        let words = w.div_ceil(32) * h;
+        l.word_tile_box.extend(std::iter::repeat_n(bi as u32, words.div_ceil(PIXEL_TILE) as usize));
+        l.n_words += words;
         l.out_words += packed_words(w * h);
         l.tile_box.extend(std::iter::repeat_n(bi as u32, tiles as usize));
         l.row_tile_box.extend(std::iter::repeat_n(bi as u32, row_tiles as usize));
@@ -256,7 +280,7 @@ pub(crate) const LAYOUTS: &[(&str, &[BindKind])] = &[
     ("crcb", &[U, R, W]),
     ("histogram", &[U, U, U, R, W]),
     ("threshold", &[U, U, U, R, W]),
-    ("morphology", &[U, U, U, R, W, W, U, R]),
+    ("morphology", &[U, U, U, R, W, R, W, U, R]),
     ("components", &[U, U, U, R, W]),
     ("hole_fill", &[U, U, U, R, W, R, W]),
     ("region", &[U, U, U, R, W, R, W, W]),
@@ -349,6 +373,7 @@ struct Input {
     rgb: wgpu::Buffer,
     tiles: wgpu::Buffer,
     row_tiles: wgpu::Buffer,
+    word_tiles: wgpu::Buffer,
     /// M, then (after the hull) M | I_O << 8 | I_C << 9.
     m: wgpu::Buffer,
 }
@@ -368,6 +393,7 @@ impl Input {
             rgb: ctx.storage_with("seg.rgb", rgb)?,
             tiles: ctx.uniform_table("seg.tile_box", bytemuck::cast_slice(&l.tile_box))?,
             row_tiles: ctx.uniform_table("seg.row_tile_box", bytemuck::cast_slice(&l.row_tile_box))?,
+            word_tiles: ctx.uniform_table("seg.word_tile_box", bytemuck::cast_slice(&l.word_tile_box))?,
             m: ctx.storage("seg.m", l.n_pixels as u64 * 4)?,
         })
     }
@@ -420,7 +446,7 @@ struct Chain<'a> {
     boxes: wgpu::Buffer,
     cur: wgpu::Buffer,
     other: wgpu::Buffer,
-    /// Morphology's run lengths, then the main region's area counters.
+    /// The main region's area counters.
     runs: wgpu::Buffer,
     /// Union-find labels.
     parent: wgpu::Buffer,
@@ -453,7 +479,8 @@ impl<'a> Chain<'a> {
     /// Appends a dispatch of `shader`'s `entry` over the pixel tiles (`rows`: the row tiles) with
     /// `buffers` after the boxes and the tile map.
     fn push(&mut self, shader: &str, entry: &str, rows: bool, pass: Pass, buffers: &[&wgpu::Buffer]) -> Result<()> {
-        self.push_cleared(shader, entry, rows, pass, buffers, None)
+        let tiles = if rows { Tiles::Rows } else { Tiles::Pixels };
+        self.push_over(shader, entry, tiles, pass, buffers, None)
     }
 
     fn push_cleared(
@@ -465,8 +492,24 @@ impl<'a> Chain<'a> {
         buffers: &[&wgpu::Buffer],
         clear: Option<(&wgpu::Buffer, u64)>,
     ) -> Result<()> {
-        let tiles = if rows { &self.input.row_tiles } else { &self.input.tiles };
-        let n_tiles = if rows { self.l.row_tile_box.len() as u32 } else { self.l.tile_box.len() as u32 };
+        let tiles = if rows { Tiles::Rows } else { Tiles::Pixels };
+        self.push_over(shader, entry, tiles, pass, buffers, clear)
+    }
+
+    fn push_over(
+        &mut self,
+        shader: &str,
+        entry: &str,
+        over: Tiles,
+        pass: Pass,
+        buffers: &[&wgpu::Buffer],
+        clear: Option<(&wgpu::Buffer, u64)>,
+    ) -> Result<()> {
+        let (tiles, n_tiles) = match over {
+            Tiles::Pixels => (&self.input.tiles, self.l.tile_box.len() as u32),
+            Tiles::Rows => (&self.input.row_tiles, self.l.row_tile_box.len() as u32),
+            Tiles::Words => (&self.input.word_tiles, self.l.word_tile_box.len() as u32),
+        };
         let mut all = vec![self.boxes.clone(), tiles.clone()];
         all.extend(buffers.iter().map(|b| (*b).clone()));
         self.list.push(Dispatch {
@@ -489,20 +532,35 @@ impl<'a> Chain<'a> {
         self.push("threshold", "threshold", false, self.input.base, &[&m, &cur])
     }
 
-    /// Every elementary erosion or dilation of every step: run lengths per row, then the result.
+    /// Every elementary erosion or dilation of every step, on bit rows: `cur` packed 32 pixels a
+    /// word, each pass from one bit plane into the other, then unpacked into `cur`.
     fn morphology(&mut self, params: &SegmentParams) -> Result<()> {
         let elems = self.ctx.uniform_table("seg.elems", bytemuck::cast_slice(&self.l.elems))?;
         let eidx = self.ctx.storage_with("seg.elem_index", &self.l.elem_index)?;
+        let wb = (self.l.n_words.max(1) as u64) * 4;
+        let (mut bits_in, mut bits_out) = (self.ctx.storage("seg.bits_a", wb)?, self.ctx.storage("seg.bits_b", wb)?);
+        let (cur, other) = (self.cur.clone(), self.other.clone());
+        let base = self.input.base;
+        self.push_over(
+            "morphology",
+            "pack_bits",
+            Tiles::Words,
+            base,
+            &[&cur, &other, &bits_in, &bits_out, &elems, &eidx],
+            None,
+        )?;
+        std::mem::swap(&mut bits_in, &mut bits_out);
         for (s, step) in params.morphology.iter().enumerate() {
             for dilate in super::morphology::morph_passes(step.op, step.iterations) {
-                let pass = Pass { step: s as u32, mode: dilate as u32, ..self.input.base };
-                let (cur, other, runs) = (self.cur.clone(), self.other.clone(), self.runs.clone());
-                let bufs = [&cur, &other, &runs, &elems, &eidx];
-                self.push("morphology", "runs_pass", true, pass, &bufs)?;
-                self.push("morphology", "apply", false, pass, &bufs)?;
-                self.swap();
+                let pass = Pass { step: s as u32, mode: dilate as u32, ..base };
+                let bufs = [&cur, &other, &bits_in, &bits_out, &elems, &eidx];
+                self.push_over("morphology", "apply_bits", Tiles::Words, pass, &bufs, None)?;
+                std::mem::swap(&mut bits_in, &mut bits_out);
             }
         }
+        let bufs = [&cur, &other, &bits_in, &bits_out, &elems, &eidx];
+        self.push("morphology", "unpack_bits", false, base, &bufs)?;
+        self.swap();
         Ok(())
     }
 
@@ -529,8 +587,7 @@ impl<'a> Chain<'a> {
         Ok(())
     }
 
-    /// The largest 8-connected component I_O. The area counters reuse `runs` (free after
-    /// morphology), zeroed first.
+    /// The largest 8-connected component I_O. The area counters are `runs`, zeroed first.
     fn main_region(&mut self) -> Result<()> {
         self.union_find(255, 8)?;
         let nb = self.l.infos.len() as u32;
@@ -642,9 +699,10 @@ mod layout_tests {
         ]
         .concat();
         let pad = offset_of!(BoxInfo, pad);
-        let pads = [("pad1", pad), ("pad2", pad + 4), ("pad3", pad + 8)];
+        let pads = [("pad3", pad)];
         let head = offsets!(BoxInfo;
-            offset, width, height, tile_start, row_start, row_tile_start, hull_offset, t, hx0, hy0, hx1, hy1, out_word
+            offset, width, height, tile_start, row_start, row_tile_start, hull_offset, t, hx0, hy0, hx1, hy1, out_word,
+            bits_offset, word_tile_start
         );
         let info = [&head[..], &pads[..]].concat();
         for (shader, layout) in LAYOUTS {

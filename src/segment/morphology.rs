@@ -3,10 +3,10 @@
 //! Structuring elements are shaped exactly as `cv2.getStructuringElement` and stored as one span
 //! `[j1, j2)` of columns per row, which describes RECT, CROSS and ELLIPSE alike. The border never
 //! changes the result (OpenCV's default): pixels outside the crop count as foreground for erosion and
-//! as background for dilation. Each elementary pass has two kernels: `runs` (per row, the length of
-//! the run of pixels that do not block the pass starting at each column) and `apply` (per pixel, one
-//! run look-up per element row), so a pass costs O(width x height x element height); the CPU runs
-//! both on 64 columns at a time.
+//! as background for dilation. Both paths work on bit rows: here 64 columns a word, a run-length
+//! table per element span length and one shifted AND per element row; the shader (32 columns a
+//! word) ORs each element row's span of blocking pixels by doubling within a 64-bit window. A pass
+//! costs O(width x height x element height / word).
 
 use crate::error::{Error, Result};
 use image::GrayImage;
@@ -148,10 +148,10 @@ fn and_shifted(acc: &mut [u64], src: &[u64], s: i64) {
 
 /// Elementary passes in sequence (`true` = dilation) on a 0/255 mask.
 ///
-/// The same two kernels as the shader, bit-parallel (64 columns a word): `runs` gives, per element
-/// span length L, the positions where L non-blocking pixels start (run length >= L); `apply` ANDs one
-/// shifted run row per element row. Between passes the mask stays in bits: the next pass's
-/// non-blocking pixels are the result or its complement.
+/// Bit-parallel (64 columns a word): `runs` gives, per element span length L, the positions where L
+/// non-blocking pixels start (run length >= L); `apply` ANDs one shifted run row per element row.
+/// Between passes the mask stays in bits (as in the shader): the next pass's non-blocking pixels
+/// are the result or its complement.
 pub fn morph_sequence(src: &GrayImage, passes: &[(&Element, bool)]) -> GrayImage {
     let (w, h) = (src.width() as usize, src.height() as usize);
     if w == 0 || h == 0 || passes.is_empty() {
@@ -222,8 +222,8 @@ pub fn morph_sequence(src: &GrayImage, passes: &[(&Element, bool)]) -> GrayImage
     out
 }
 
-/// Kernels `runs` then `apply` for one pass: `acc` gets, per pixel, whether every element span
-/// placed there holds only non-blocking pixels.
+/// One pass: `acc` gets, per pixel, whether every element span placed there holds only
+/// non-blocking pixels.
 fn morph_apply(free: &BitRows, acc: &mut BitRows, h: usize, el: &Element) {
     let (r, c) = ((el.height / 2) as i64, (el.width / 2) as i64);
     let mut lengths: Vec<usize> = el.rows.iter().filter(|(a, b)| b > a).map(|(a, b)| (b - a) as usize).collect();
