@@ -1,6 +1,10 @@
 // Connected components by union-find over every box at once. Pixels whose mask value equals P.value
 // take part; P.mode = 8 links diagonals too. Roots are linked larger-under-smaller with atomicMin, so
 // a component's root is its first pixel in raster order (as on the CPU).
+// `uf_rows` links each horizontal run to its first pixel (one invocation a row, no atomics); then
+// `uf_merge` unites only what a run does not already give, by the decision tree of Wu et al.'s scan
+// (the up neighbour unless the left and up-left pixels already join the two; for 8: up, else
+// up-right with up-left), so that most pixels unite nothing; `uf_compress` points every pixel at its root.
 // CPU mirror: src/segment/components.rs (label_components).
 
 // #prelude pass tiles
@@ -42,15 +46,25 @@ fn unite(a0: u32, b0: u32) {
     }
 }
 
-@compute @workgroup_size(256)
-fn uf_init(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+@compute @workgroup_size(64)
+fn uf_rows(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
            @builtin(local_invocation_index) li: u32) {
-    let p = pixel(wid, nwg, li);
-    if (!p.valid) {
+    let rw = row(wid, nwg, li);
+    if (!rw.valid) {
         return;
     }
-    let i = p.i;
-    atomicStore(&parent[i], select(NO_LABEL, i, src[i] == P.value));
+    let b = boxes[rw.bi];
+    let row0 = b.offset + rw.y * b.width;
+    var start = NO_LABEL;
+    for (var x = 0u; x < b.width; x = x + 1u) {
+        let i = row0 + x;
+        if (src[i] == P.value) {
+            start = select(start, i, start == NO_LABEL);
+        } else {
+            start = NO_LABEL;
+        }
+        atomicStore(&parent[i], start);
+    }
 }
 
 @compute @workgroup_size(256)
@@ -61,29 +75,38 @@ fn uf_merge(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg:
         return;
     }
     let b = boxes[p.bi];
-    let local = p.local;
     let i = p.i;
-    if (src[i] != P.value) {
+    let x = p.local % b.width;
+    let y = p.local / b.width;
+    if (y == 0u || src[i] != P.value) {
         return;
     }
-    let x = local % b.width;
-    let y = local / b.width;
-    if (x > 0u && src[i - 1u] == P.value) {
-        unite(i, i - 1u);
+    // Neighbours above (a up-left, u up, c up-right) and d left; d is already in this run.
+    let up = i - b.width;
+    let v = P.value;
+    let has_u = src[up] == v;
+    let has_a = x > 0u && src[up - 1u] == v;
+    let has_d = x > 0u && src[i - 1u] == v;
+    var first = NO_LABEL;
+    var second = NO_LABEL;
+    if (P.mode == 8u) {
+        let has_c = x + 1u < b.width && src[up + 1u] == v;
+        if (has_u) {
+            first = up;
+        } else if (has_c) {
+            first = up + 1u;
+            second = select(NO_LABEL, up - 1u, has_a);
+        } else if (has_a) {
+            first = up - 1u;
+        }
+    } else if (has_u && !(has_d && has_a)) {
+        first = up;
     }
-    if (y > 0u) {
-        let up = i - b.width;
-        if (src[up] == P.value) {
-            unite(i, up);
-        }
-        if (P.mode == 8u) {
-            if (x > 0u && src[up - 1u] == P.value) {
-                unite(i, up - 1u);
-            }
-            if (x + 1u < b.width && src[up + 1u] == P.value) {
-                unite(i, up + 1u);
-            }
-        }
+    if (first != NO_LABEL) {
+        unite(i, first);
+    }
+    if (second != NO_LABEL) {
+        unite(i, second);
     }
 }
 

@@ -36,14 +36,14 @@ fn union(parent: &mut [u32], a: u32, b: u32) {
 }
 
 /// Labels the pixels whose value equals `value` (0 or 255): each gets the raster index of the first
-/// pixel of its component; other pixels get [`NO_LABEL`]. Kernels `uf_init`, `uf_merge`, `uf_compress`.
+/// pixel of its component; other pixels get [`NO_LABEL`]. Kernels `uf_rows`, `uf_merge`, `uf_compress`.
 ///
 /// The shader unites pixels; this mirror unites runs of equal pixels (one union-find node per run,
 /// in raster order), which gives the same roots and labels at a fraction of the cost.
 pub fn label_components(mask: &GrayImage, value: u8, conn: Connectivity) -> Vec<u32> {
     let (w, h) = (mask.width() as usize, mask.height() as usize);
     let m = mask.as_raw();
-    // uf_init: runs [x0, x1) of row y, in raster order.
+    // uf_rows: runs [x0, x1) of row y, in raster order.
     let mut runs: Vec<(u32, u32, u32)> = Vec::new();
     let mut row_start = Vec::with_capacity(h + 1);
     for y in 0..h {

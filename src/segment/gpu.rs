@@ -568,8 +568,8 @@ impl<'a> Chain<'a> {
     fn union_find(&mut self, value: u32, conn: u32) -> Result<()> {
         let pass = Pass { value, mode: conn, ..self.input.base };
         let (cur, parent) = (self.cur.clone(), self.parent.clone());
-        for entry in ["uf_init", "uf_merge", "uf_compress"] {
-            self.push("components", entry, false, pass, &[&cur, &parent])?;
+        for (entry, rows) in [("uf_rows", true), ("uf_merge", false), ("uf_compress", false)] {
+            self.push("components", entry, rows, pass, &[&cur, &parent])?;
         }
         Ok(())
     }
