@@ -524,52 +524,51 @@ pub(crate) fn finish_classified(
     let mut var = fit.as_ref().map(|_| vec![f32::NAN; n]);
     let mut flags = vec![0u8; n];
     let mut counts = RestoreCounts::default();
+    // Pass 1 without branches on the pixels (their pattern is random: branches would mispredict):
+    // the class of each pixel, the data copied, the targets listed in row-major order.
+    let mut targets = vec![0u32; n_targets + 1];
     let (mut n_data, mut n_tgt) = (0usize, 0usize);
+    let band = opts.outlier_mm.unwrap_or(f32::INFINITY);
     for i in 0..n {
-        counts.region_px += (reg[i] != 0) as usize;
-        counts.observed_px += (obs[i] != 0) as usize;
         let d = b.depth_mm[i];
-        let mut is_data = false;
-        if obs[i] != 0 && opts.valid_range.is_valid(d) {
-            if opts.outlier_mm.is_some_and(|o| (d - median_mm).abs() > o) {
-                flags[i] |= OUTLIER;
-                counts.outlier_px += 1;
-            } else {
-                is_data = true;
-            }
+        let (o, r) = (obs[i] != 0, reg[i] != 0);
+        let valid = o & opts.valid_range.is_valid(d);
+        let outlier = valid & ((d - median_mm).abs() > band);
+        let data = valid & !outlier;
+        counts.region_px += r as usize;
+        counts.observed_px += o as usize;
+        counts.outlier_px += outlier as usize;
+        flags[i] = OUTLIER * outlier as u8 | OBSERVED * data as u8;
+        depth[i] = if data { d } else { f32::NAN };
+        if let Some(v) = var.as_mut() {
+            v[i] = if data { 0.0 } else { f32::NAN };
         }
-        if is_data {
-            flags[i] |= OBSERVED;
-            depth[i] = d;
-            if let Some(v) = var.as_mut() {
-                v[i] = 0.0;
-            }
-            n_data += 1;
-        } else if reg[i] != 0 {
-            let Some(&(value, variance, f)) = est.get(n_tgt) else {
-                return Err(Error::Gpu(format!("the device found {n_targets} target pixels, the host more")));
-            };
-            n_tgt += 1;
-            flags[i] |= f;
-            if f & NO_NEIGHBOURS != 0 || !value.is_finite() {
-                flags[i] |= NO_NEIGHBOURS;
-                flags[i] &= !ESTIMATED;
-                counts.no_neighbour_px += 1;
-                continue;
-            }
-            counts.restored_px += 1;
-            counts.regularised_px += (f & REGULARISED != 0) as usize;
-            counts.fallback_px += (f & kriging::FALLBACK_MEAN != 0) as usize;
-            depth[i] = value as f32;
-            if let Some(v) = var.as_mut() {
-                v[i] = if variance.is_finite() { variance as f32 } else { 0.0 };
-            }
-        }
+        n_data += data as usize;
+        targets[n_tgt.min(n_targets)] = i as u32;
+        n_tgt += (!data & r) as usize;
     }
-    if n_data != n_points || n_tgt != n_targets {
+    if n_data != n_points || n_tgt != n_targets || est.len() != n_tgt {
         return Err(Error::Gpu(format!(
             "the device found {n_points} data and {n_targets} target pixels, the host {n_data} and {n_tgt}"
         )));
+    }
+    // Pass 2: the targets' estimates.
+    for (&t, &(value, variance, f)) in targets[..n_tgt].iter().zip(est) {
+        let i = t as usize;
+        flags[i] |= f;
+        if f & NO_NEIGHBOURS != 0 || !value.is_finite() {
+            flags[i] |= NO_NEIGHBOURS;
+            flags[i] &= !ESTIMATED;
+            counts.no_neighbour_px += 1;
+            continue;
+        }
+        counts.restored_px += 1;
+        counts.regularised_px += (f & REGULARISED != 0) as usize;
+        counts.fallback_px += (f & kriging::FALLBACK_MEAN != 0) as usize;
+        depth[i] = value as f32;
+        if let Some(v) = var.as_mut() {
+            v[i] = if variance.is_finite() { variance as f32 } else { 0.0 };
+        }
     }
     counts.valid_px = n_data;
     counts.target_px = n_tgt;
