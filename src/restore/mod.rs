@@ -538,7 +538,7 @@ pub(crate) fn finish_classified(
         counts.region_px += r as usize;
         counts.observed_px += o as usize;
         counts.outlier_px += outlier as usize;
-        flags[i] = OUTLIER * outlier as u8 | OBSERVED * data as u8;
+        flags[i] = (OUTLIER * outlier as u8) | (OBSERVED * data as u8);
         depth[i] = if data { d } else { f32::NAN };
         if let Some(v) = var.as_mut() {
             v[i] = if data { 0.0 } else { f32::NAN };
