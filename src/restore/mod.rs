@@ -510,6 +510,7 @@ pub(crate) fn finish(
 /// crop classifies each pixel as [`prepare_with_median`] does (the device's median) and takes the
 /// estimates `est` of the targets in row-major order; the same flags, counts and values. Errors
 /// when the data and targets counted here are not the device's `n_points` and `n_targets`.
+#[cfg(feature = "gpu")]
 pub(crate) fn finish_classified(
     b: &BoxDepth,
     opts: &RestoreOptions,
