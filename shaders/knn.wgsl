@@ -44,7 +44,7 @@ fn off_d2(i: u32) -> u32 {
     return offsets[i >> 2u][i & 3u] >> 16u;
 }
 // Consecutive targets per invocation (see `knn`). 8 is what the equality tests hold: on lavapipe,
-// runs of 12 or more gave wrong lists for some far targets (not understood yet, docs/gpu.md).
+// runs of 12 or more gave wrong lists for some targets (not understood yet, docs/gpu.md).
 const RUN: u32 = 8u;
 
 // The sorted list of one target (d² px², rank), for the search past the table only (the scan's
