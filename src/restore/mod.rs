@@ -456,6 +456,35 @@ pub(crate) fn box_variogram(p: &Prepared, opts: &RestoreOptions) -> VariogramFit
     }
 }
 
+/// The estimates `est` of `targets` (pixel indices, in the same order) into a box's flags, counts,
+/// depth and variance: a target without neighbours (or a non-finite value) stays missing.
+fn apply_estimates(
+    targets: &[u32],
+    est: &[(f64, f64, u8)],
+    flags: &mut [u8],
+    counts: &mut RestoreCounts,
+    depth: &mut [f32],
+    mut var: Option<&mut [f32]>,
+) {
+    for (&t, &(value, variance, f)) in targets.iter().zip(est) {
+        let t = t as usize;
+        flags[t] |= f;
+        if f & NO_NEIGHBOURS != 0 || !value.is_finite() {
+            flags[t] |= NO_NEIGHBOURS;
+            flags[t] &= !ESTIMATED;
+            counts.no_neighbour_px += 1;
+            continue;
+        }
+        counts.restored_px += 1;
+        counts.regularised_px += (f & REGULARISED != 0) as usize;
+        counts.fallback_px += (f & kriging::FALLBACK_MEAN != 0) as usize;
+        depth[t] = value as f32;
+        if let Some(v) = var.as_deref_mut() {
+            v[t] = if variance.is_finite() { variance as f32 } else { 0.0 };
+        }
+    }
+}
+
 /// Builds the output of a box from its estimates (value mm, variance mm², flags) per target.
 pub(crate) fn finish(
     p: Prepared,
@@ -475,23 +504,7 @@ pub(crate) fn finish(
             v[i as usize] = 0.0;
         }
     }
-    for (&t, &(value, variance, f)) in p.targets.iter().zip(est) {
-        let t = t as usize;
-        flags[t] |= f;
-        if f & NO_NEIGHBOURS != 0 || !value.is_finite() {
-            flags[t] |= NO_NEIGHBOURS;
-            flags[t] &= !ESTIMATED;
-            counts.no_neighbour_px += 1;
-            continue;
-        }
-        counts.restored_px += 1;
-        counts.regularised_px += (f & REGULARISED != 0) as usize;
-        counts.fallback_px += (f & kriging::FALLBACK_MEAN != 0) as usize;
-        depth[t] = value as f32;
-        if let Some(v) = var.as_mut() {
-            v[t] = if variance.is_finite() { variance as f32 } else { 0.0 };
-        }
-    }
+    apply_estimates(&p.targets, est, &mut flags, &mut counts, &mut depth, var.as_deref_mut());
     RestoredBox {
         width: p.width,
         height: p.height,
@@ -554,23 +567,7 @@ pub(crate) fn finish_classified(
         )));
     }
     // Pass 2: the targets' estimates.
-    for (&t, &(value, variance, f)) in targets[..n_tgt].iter().zip(est) {
-        let i = t as usize;
-        flags[i] |= f;
-        if f & NO_NEIGHBOURS != 0 || !value.is_finite() {
-            flags[i] |= NO_NEIGHBOURS;
-            flags[i] &= !ESTIMATED;
-            counts.no_neighbour_px += 1;
-            continue;
-        }
-        counts.restored_px += 1;
-        counts.regularised_px += (f & REGULARISED != 0) as usize;
-        counts.fallback_px += (f & kriging::FALLBACK_MEAN != 0) as usize;
-        depth[i] = value as f32;
-        if let Some(v) = var.as_mut() {
-            v[i] = if variance.is_finite() { variance as f32 } else { 0.0 };
-        }
-    }
+    apply_estimates(&targets[..n_tgt], est, &mut flags, &mut counts, &mut depth, var.as_deref_mut());
     counts.valid_px = n_data;
     counts.target_px = n_tgt;
     Ok(RestoredBox {

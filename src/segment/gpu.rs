@@ -483,19 +483,7 @@ impl<'a> Chain<'a> {
         self.push_over(shader, entry, tiles, pass, buffers, None)
     }
 
-    fn push_cleared(
-        &mut self,
-        shader: &str,
-        entry: &str,
-        rows: bool,
-        pass: Pass,
-        buffers: &[&wgpu::Buffer],
-        clear: Option<(&wgpu::Buffer, u64)>,
-    ) -> Result<()> {
-        let tiles = if rows { Tiles::Rows } else { Tiles::Pixels };
-        self.push_over(shader, entry, tiles, pass, buffers, clear)
-    }
-
+    /// [`push`](Self::push) over `over`'s tiles, with `clear` (a buffer and its bytes) zeroed first.
     fn push_over(
         &mut self,
         shader: &str,
@@ -581,7 +569,7 @@ impl<'a> Chain<'a> {
         let (cur, other, parent) = (self.cur.clone(), self.other.clone(), self.parent.clone());
         let bufs = [&cur, &other, &parent, &flag];
         let base = self.input.base;
-        self.push_cleared("hole_fill", "mark_border", false, base, &bufs, Some((&flag, self.input.px_bytes)))?;
+        self.push_over("hole_fill", "mark_border", Tiles::Pixels, base, &bufs, Some((&flag, self.input.px_bytes)))?;
         self.push("hole_fill", "fill", false, base, &bufs)?;
         self.swap();
         Ok(())
@@ -597,7 +585,7 @@ impl<'a> Chain<'a> {
         let (cur, other, parent, runs) = (self.cur.clone(), self.other.clone(), self.parent.clone(), self.runs.clone());
         let bufs = [&cur, &other, &parent, &runs, &best];
         let base = self.input.base;
-        self.push_cleared("region", "count_area", false, base, &bufs, Some((&runs, self.input.px_bytes)))?;
+        self.push_over("region", "count_area", Tiles::Pixels, base, &bufs, Some((&runs, self.input.px_bytes)))?;
         for entry in ["box_max", "box_best", "select_region"] {
             self.push("region", entry, false, base, &bufs)?;
         }
