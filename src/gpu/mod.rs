@@ -635,7 +635,10 @@ impl GpuContext {
             let mut used = t.used.lock().ok()?;
             (*used < TIMED_PASSES).then(|| {
                 *used += 1;
-                if let Ok(mut l) = t.labels.lock() {
+                // The names only where they are printed: no allocation per dispatch otherwise.
+                if t.print
+                    && let Ok(mut l) = t.labels.lock()
+                {
                     l.truncate((*used - 1) as usize);
                     l.push(kernel.name.clone());
                 }

@@ -118,6 +118,10 @@ fn gpu_matches_cpu_every_model_and_k() {
         let opts = RestoreOptions { variogram: VariogramChoice::Fixed(v), k: [8, 16, 32, 12][i], ..Default::default() };
         compare(&format!("gpu_matches_cpu_{:?}", v.kind()).to_lowercase(), &opts, 4, 10 + i as u64);
     }
+    // The smallest systems the generated solve has: none (k = 1), one and two unknowns.
+    for k in 1..=3 {
+        compare(&format!("gpu_matches_cpu_k{k}"), &RestoreOptions { k, ..Default::default() }, 4, 20 + k as u64);
+    }
     let opts = RestoreOptions {
         variogram: VariogramChoice::Best(ModelKind::ALL.to_vec()),
         radius_px: Some(4.0),

@@ -1,6 +1,6 @@
-//! Local ordinary kriging, the CPU reference (f64) of the GPU path's solve (the prelude
-//! `shaders/common/krige_solve.wgsl`, run by `shaders/krige_chain.wgsl`): the same systems (the
-//! same neighbours, γ normalised and centred values), solved in f64.
+//! Local ordinary kriging, the CPU reference (f64) of the GPU path's solve (`shaders/krige_chain.wgsl`,
+//! whose solve `shaders/common/krige_gen.rs` generates from the reduced form below): the same systems
+//! (the same neighbours, γ normalised and centred values), solved in f64.
 //!
 //! For a target s and its n ≤ k nearest data points p_1..p_n, the ordinary-kriging system in the
 //! semivariogram form is
