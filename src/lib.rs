@@ -34,5 +34,33 @@ pub mod size_fit;
 pub mod synth;
 
 pub use backend::{Backend, BackendUsed};
+
+// The Rust code of the README and of every page in docs/ is compiled as doctests, so that an
+// example that stops compiling fails CI (tests/docs_compiled.rs checks that every page is listed).
+macro_rules! doc_pages {
+    ($($name:ident = $path:literal),* $(,)?) => {
+        $(#[cfg(doctest)]
+        #[doc = include_str!($path)]
+        struct $name;)*
+    };
+}
+doc_pages! {
+    ReadmeDoc = "../README.md",
+    ArchitectureDoc = "../docs/architecture.md",
+    BenchmarksDoc = "../docs/benchmarks.md",
+    CliDoc = "../docs/cli.md",
+    DetectionDoc = "../docs/detection.md",
+    FormatsDoc = "../docs/formats.md",
+    LocalizationDoc = "../docs/localization.md",
+    PythonDoc = "../docs/python.md",
+    RestorationDoc = "../docs/restoration.md",
+    Ros2Doc = "../docs/ros2.md",
+    SegmentationDoc = "../docs/segmentation.md",
+    TestingDoc = "../docs/testing.md",
+    ThroughputDoc = "../docs/throughput.md",
+}
+#[cfg(all(doctest, feature = "gpu"))]
+#[doc = include_str!("../docs/gpu.md")]
+struct GpuDoc;
 pub use error::{Error, Result};
 pub use image_ref::RgbRef;
