@@ -30,7 +30,7 @@ use serde::Serialize;
 use std::collections::BTreeMap;
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::mpsc::sync_channel;
+use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
 use std::time::Instant;
 
 /// One frame's decoded inputs.
@@ -405,85 +405,130 @@ where
     let (dec_tx, dec_rx) = sync_channel::<It<I>>(depth);
     let (det_tx, det_rx) = sync_channel::<It<I>>(depth);
     let (chain_tx, chain_rx) = sync_channel::<It<I>>(depth);
-    let mut jobs = jobs.into_iter();
+    let jobs = jobs.into_iter();
     // Set by the writer when a write finds the disk full: no new frame starts, those in flight are dropped.
     let stop = &AtomicBool::new(false);
     std::thread::scope(|s| {
-        s.spawn(move || {
-            for index in 0.. {
-                if stop.load(Ordering::Relaxed) || slot_tx.send(()).is_err() || stop.load(Ordering::Relaxed) {
-                    break;
-                }
-                let Some(job) = jobs.next() else { break };
-                if job_tx.send(first_stage(index, job, done)).is_err() {
-                    break;
-                }
-            }
-        });
+        s.spawn(move || source_stage(jobs, &slot_tx, &job_tx, done, stop));
         for _ in 0..opts.decoders.max(1) {
             let (dec_tx, job_rx) = (dec_tx.clone(), &job_rx);
-            s.spawn(move || {
-                loop {
-                    // The lock is only held while waiting for the next job.
-                    let next = job_rx.lock().map_err(|_| ()).and_then(|rx| rx.recv().map_err(|_| ()));
-                    let Ok(item) = next else { break };
-                    if dec_tx.send(unless_stopped(stop, item, |i| busy.time(0, || decode(i)))).is_err() {
-                        break;
-                    }
-                }
-            });
+            s.spawn(move || decode_stage(job_rx, &dec_tx, stop, busy));
         }
         drop(dec_tx);
-        s.spawn(move || {
-            while let Ok(first) = det_rx.recv() {
-                let mut items = vec![first];
-                while items.len() < opts.batch.max(1) {
-                    match det_rx.try_recv() {
-                        Ok(i) => items.push(i),
-                        Err(_) => break,
-                    }
-                }
-                if stop.load(Ordering::Relaxed) {
-                    items = items.into_iter().map(|i| Item { stage: Stage::Dropped, ..i }).collect();
-                }
-                for item in busy.time(2, || chain(pipe, items)) {
-                    if chain_tx.send(item).is_err() {
-                        return;
-                    }
-                }
-            }
-        });
-        let writer = s.spawn(move || {
-            let mut reports = Vec::new();
-            let mut stopped = None;
-            for item in chain_rx {
-                // After a stop the frames still in flight are drained unwritten and unreported.
-                if stopped.is_none() {
-                    let (r, full) = busy.time(3, || write(sink, item));
-                    progress(&r);
-                    if full {
-                        stopped = Some(reason(&r));
-                        stop.store(true, Ordering::Relaxed);
-                    }
-                    reports.push(r);
-                }
-                let _ = slot_rx.recv();
-            }
-            (reports, stopped)
-        });
-        // Detection on this thread, in source order (decoders may finish out of order).
-        let mut pending = BTreeMap::new();
-        let mut next = 0;
-        'frames: for item in dec_rx {
-            pending.insert(item.index, item);
-            while let Some(item) = pending.remove(&next) {
-                next += 1;
-                if det_tx.send(unless_stopped(stop, item, |i| busy.time(1, || detect(det, i)))).is_err() {
-                    break 'frames;
-                }
-            }
-        }
+        s.spawn(move || chain_stage(pipe, &det_rx, &chain_tx, opts.batch.max(1), stop, busy));
+        let writer = s.spawn(move || write_stage(sink, chain_rx, &slot_rx, progress, stop, busy));
+        detect_stage(det, dec_rx, &det_tx, stop, busy);
         drop(det_tx);
         writer.join().unwrap_or_else(|e| std::panic::resume_unwind(e))
     })
+}
+
+/// Takes the jobs in order, one slot token each, until the source ends or a stop.
+fn source_stage<J: FrameJob>(
+    jobs: impl Iterator<Item = J>,
+    slot_tx: &SyncSender<()>,
+    job_tx: &SyncSender<Item<J>>,
+    done: &(dyn Fn(&str) -> bool + Sync),
+    stop: &AtomicBool,
+) {
+    for (index, job) in jobs.enumerate() {
+        if stop.load(Ordering::Relaxed) || slot_tx.send(()).is_err() || stop.load(Ordering::Relaxed) {
+            break;
+        }
+        if job_tx.send(first_stage(index, job, done)).is_err() {
+            break;
+        }
+    }
+}
+
+/// One decoding worker: the lock is only held while waiting for the next job.
+fn decode_stage<J: FrameJob>(
+    job_rx: &Mutex<Receiver<Item<J>>>,
+    dec_tx: &SyncSender<Item<J>>,
+    stop: &AtomicBool,
+    busy: &Busy,
+) {
+    loop {
+        let next = job_rx.lock().map_err(|_| ()).and_then(|rx| rx.recv().map_err(|_| ()));
+        let Ok(item) = next else { break };
+        if dec_tx.send(unless_stopped(stop, item, |i| busy.time(0, || decode(i)))).is_err() {
+            break;
+        }
+    }
+}
+
+/// The chain, on batches of the frames already waiting (at most `batch`).
+fn chain_stage<J: Send>(
+    pipe: &Pipeline,
+    det_rx: &Receiver<Item<J>>,
+    chain_tx: &SyncSender<Item<J>>,
+    batch: usize,
+    stop: &AtomicBool,
+    busy: &Busy,
+) {
+    while let Ok(first) = det_rx.recv() {
+        let mut items = vec![first];
+        while items.len() < batch {
+            match det_rx.try_recv() {
+                Ok(i) => items.push(i),
+                Err(_) => break,
+            }
+        }
+        if stop.load(Ordering::Relaxed) {
+            items = items.into_iter().map(|i| Item { stage: Stage::Dropped, ..i }).collect();
+        }
+        for item in busy.time(2, || chain(pipe, items)) {
+            if chain_tx.send(item).is_err() {
+                return;
+            }
+        }
+    }
+}
+
+/// Writes the frames in order and gives their slots back; after a stop the frames still in flight
+/// are drained unwritten and unreported.
+fn write_stage<J, S: FrameSink + ?Sized>(
+    sink: &mut S,
+    chain_rx: Receiver<Item<J>>,
+    slot_rx: &Receiver<()>,
+    progress: &mut (dyn FnMut(&FrameReport) + Send),
+    stop: &AtomicBool,
+    busy: &Busy,
+) -> (Vec<FrameReport>, Option<String>) {
+    let mut reports = Vec::new();
+    let mut stopped = None;
+    for item in chain_rx {
+        if stopped.is_none() {
+            let (r, full) = busy.time(3, || write(sink, item));
+            progress(&r);
+            if full {
+                stopped = Some(reason(&r));
+                stop.store(true, Ordering::Relaxed);
+            }
+            reports.push(r);
+        }
+        let _ = slot_rx.recv();
+    }
+    (reports, stopped)
+}
+
+/// Detection on the calling thread, in source order (decoders may finish out of order).
+fn detect_stage<J, D: FruitDetector + ?Sized>(
+    det: &mut D,
+    dec_rx: Receiver<Item<J>>,
+    det_tx: &SyncSender<Item<J>>,
+    stop: &AtomicBool,
+    busy: &Busy,
+) {
+    let mut pending = BTreeMap::new();
+    let mut next = 0;
+    for item in dec_rx {
+        pending.insert(item.index, item);
+        while let Some(item) = pending.remove(&next) {
+            next += 1;
+            if det_tx.send(unless_stopped(stop, item, |i| busy.time(1, || detect(det, i)))).is_err() {
+                return;
+            }
+        }
+    }
 }
