@@ -11,6 +11,7 @@
 pub mod backend;
 pub mod camera;
 pub mod detect;
+pub mod dz_model;
 pub mod error;
 pub mod files;
 #[cfg(feature = "gpu")]

@@ -26,10 +26,11 @@
 
 use crate::camera::CameraIntrinsics;
 use crate::error::{Error, Result};
+use crate::size_fit::{DzSource, EllipsePx, FitExtras, FitRefusal};
 use image::GrayImage;
 use serde::{Deserialize, Serialize};
-use std::path::Path;
 
+pub use crate::dz_model::{DZ_FIT_RANGE_MM, DzModel, PAPER_BETA, fit_dz};
 pub use crate::rect::{CropRect, PixelBox};
 
 /// How d_x and d_y are measured between the extreme pixels.
@@ -72,124 +73,6 @@ pub enum SizeMode {
     /// Algorithm 1, flagged [`LocateFlag::SizeFitRefused`], where the fit is refused.
     #[default]
     Fit,
-}
-
-/// The d_z regression `d_z = β0 + β1 d_x² + β2 d_y² + β3 d_x + β4 d_y` (all in mm), with its fit quality.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct DzModel {
-    /// `[β0 (mm), β1 (1/mm), β2 (1/mm), β3, β4]`.
-    pub beta: [f64; 5],
-    /// Root-mean-square residual of the fit, mm (None when unknown).
-    pub rmse_mm: Option<f64>,
-    /// Coefficient of determination of the fit (None when unknown).
-    pub r2: Option<f64>,
-    /// Number of fruit the fit used (None when unknown).
-    pub n: Option<usize>,
-}
-
-/// The paper's coefficients (fit on 137 fruit: RMSE 4.51 mm, R² 0.940).
-pub const PAPER_BETA: [f64; 5] = [16.0728, 0.0028, 0.0018, 0.0264, 0.4133];
-
-impl Default for DzModel {
-    fn default() -> Self {
-        DzModel { beta: PAPER_BETA, rmse_mm: Some(4.51), r2: Some(0.940), n: Some(137) }
-    }
-}
-
-impl DzModel {
-    /// d_z in mm from d_x and d_y in mm.
-    pub fn dz_mm(&self, dx_mm: f64, dy_mm: f64) -> f64 {
-        let b = &self.beta;
-        b[0] + b[1] * dx_mm * dx_mm + b[2] * dy_mm * dy_mm + b[3] * dx_mm + b[4] * dy_mm
-    }
-
-    /// Reads a model written by [`save`](Self::save) (or `citrus-loc fit-dz`).
-    pub fn load(path: &Path) -> Result<Self> {
-        let text = crate::files::read_capped_string(path, crate::files::MAX_TEXT_BYTES, "d_z model")?;
-        let m: DzModel =
-            serde_json::from_str(&text).map_err(|e| Error::file(path, format!("not a d_z model JSON ({e})")))?;
-        if m.beta.iter().any(|b| !b.is_finite()) {
-            return Err(Error::file(path, format!("beta {:?} has a non-finite value", m.beta)));
-        }
-        Ok(m)
-    }
-
-    /// Writes the model as JSON, atomically.
-    pub fn save(&self, path: &Path) -> Result<()> {
-        crate::files::write_json(path, self)
-    }
-}
-
-/// The diameters (mm) [`fit_dz`] accepts: a citrus fruit is between 1 mm and 1 m across; anything
-/// else is a unit or typing error.
-pub const DZ_FIT_RANGE_MM: std::ops::RangeInclusive<f64> = 1.0..=1000.0;
-
-/// Fits the d_z regression by least squares to measured `(d_x, d_y, d_z)` triples in mm, and reports
-/// the RMSE and R² of the fit on the same samples. Errors on fewer than 5 samples, non-finite values,
-/// diameters outside [`DZ_FIT_RANGE_MM`], a degenerate design (e.g. every fruit the same size), a solve
-/// that does not converge (bounded iterations) or non-finite coefficients.
-pub fn fit_dz(samples: &[(f64, f64, f64)]) -> Result<DzModel> {
-    let n = samples.len();
-    if n < 5 {
-        return Err(Error::invalid(format!("fit d_z: {n} samples, at least 5 are needed for 5 coefficients")));
-    }
-    if let Some((i, s)) =
-        samples.iter().enumerate().find(|(_, s)| !(s.0.is_finite() && s.1.is_finite() && s.2.is_finite()))
-    {
-        return Err(Error::invalid(format!("fit d_z: sample {} {s:?} has a non-finite value", i + 1)));
-    }
-    if let Some((i, s)) =
-        samples.iter().enumerate().find(|(_, s)| [s.0, s.1, s.2].iter().any(|v| !DZ_FIT_RANGE_MM.contains(v)))
-    {
-        return Err(Error::invalid(format!(
-            "fit d_z: sample {} (dx, dy, dz) = {s:?} mm: every diameter must lie in {}..={} mm",
-            i + 1,
-            DZ_FIT_RANGE_MM.start(),
-            DZ_FIT_RANGE_MM.end()
-        )));
-    }
-    // Columns are scaled to unit maximum so that d_x² (~10^4) and 1 do not differ by orders of magnitude.
-    let row = |s: &(f64, f64, f64)| [1.0, s.0 * s.0, s.1 * s.1, s.0, s.1];
-    let mut scale = [0.0f64; 5];
-    for s in samples {
-        for (k, v) in row(s).iter().enumerate() {
-            scale[k] = scale[k].max(v.abs());
-        }
-    }
-    if let Some(k) = scale.iter().position(|&v| v == 0.0) {
-        return Err(Error::invalid(format!("fit d_z: column {k} of the design is all zero (degenerate data)")));
-    }
-    let a = nalgebra::DMatrix::from_fn(n, 5, |i, k| row(&samples[i])[k] / scale[k]);
-    let b = nalgebra::DVector::from_fn(n, |i, _| samples[i].2);
-    // A bounded SVD: nalgebra's plain `svd` iterates until convergence, which NaN never reaches.
-    let svd = a.try_svd(true, true, f64::EPSILON, 10_000).ok_or_else(|| {
-        Error::invalid(format!("fit d_z: the least-squares solve of the {n} samples did not converge"))
-    })?;
-    let smax = svd.singular_values.max();
-    let tol = smax * 1e-10;
-    if svd.rank(tol) < 5 {
-        return Err(Error::invalid(format!(
-            "fit d_z: the {n} samples do not determine 5 coefficients (degenerate: too few distinct sizes)"
-        )));
-    }
-    let x = svd.solve(&b, tol).map_err(|e| Error::invalid(format!("fit d_z: {e}")))?;
-    let beta: [f64; 5] = std::array::from_fn(|k| x[k] / scale[k]);
-    if beta.iter().any(|b| !b.is_finite()) {
-        return Err(Error::invalid(format!(
-            "fit d_z: the fit gave non-finite coefficients {beta:?}; no model written"
-        )));
-    }
-    let mut model = DzModel { beta, rmse_mm: None, r2: None, n: Some(n) };
-    let mean = samples.iter().map(|s| s.2).sum::<f64>() / n as f64;
-    let (mut ss_res, mut ss_tot) = (0.0, 0.0);
-    for s in samples {
-        let r = s.2 - model.dz_mm(s.0, s.1);
-        ss_res += r * r;
-        ss_tot += (s.2 - mean) * (s.2 - mean);
-    }
-    model.rmse_mm = Some((ss_res / n as f64).sqrt());
-    model.r2 = if ss_tot > 0.0 { Some(1.0 - ss_res / ss_tot) } else { None };
-    Ok(model)
 }
 
 /// Options of [`locate`].
@@ -305,13 +188,13 @@ pub struct Location {
     pub occluded_share: Option<f64>,
     /// Fit mode: the fitted silhouette ellipse, frame px.
     #[serde(default)]
-    pub ellipse_px: Option<crate::size_fit::EllipsePx>,
+    pub ellipse_px: Option<EllipsePx>,
     /// Fit mode: why the fit was refused.
     #[serde(default)]
-    pub fit_refused: Option<crate::size_fit::FitRefusal>,
+    pub fit_refused: Option<FitRefusal>,
     /// Fit mode: where d_z came from (the ellipsoid fitted to the depth, a sphere, or the regression).
     #[serde(default)]
-    pub dz_source: Option<crate::size_fit::DzSource>,
+    pub dz_source: Option<DzSource>,
 }
 
 fn paper_mode() -> SizeMode {
@@ -425,7 +308,7 @@ pub fn locate(input: &LocateInput<'_>, camera: &CameraIntrinsics, options: &Loca
 /// ```
 pub fn locate_with(
     input: &LocateInput<'_>,
-    extras: Option<&crate::size_fit::FitExtras<'_>>,
+    extras: Option<&FitExtras<'_>>,
     camera: &CameraIntrinsics,
     options: &LocateOptions,
 ) -> Result<Location> {
@@ -441,13 +324,13 @@ pub fn locate_with(
 fn apply_fit(
     loc: &mut Location,
     input: &LocateInput<'_>,
-    extras: Option<&crate::size_fit::FitExtras<'_>>,
+    extras: Option<&FitExtras<'_>>,
     camera: &CameraIntrinsics,
     options: &LocateOptions,
 ) {
     loc.size_mode = SizeMode::Fit;
     if loc.flags.contains(&LocateFlag::EmptyHull) {
-        loc.fit_refused = Some(crate::size_fit::FitRefusal::TooFewSilhouettePoints);
+        loc.fit_refused = Some(FitRefusal::TooFewSilhouettePoints);
         loc.flags.push(LocateFlag::SizeFitRefused);
         return;
     }

@@ -1,0 +1,243 @@
+//! The ellipsoid's depth: centre depth and Z half-extent from the restored depth (step 5 of the module).
+
+use super::ellipsoid::{ellipsoid_from_silhouette, ray_depth};
+use super::{DzSource, EllipsePx, median, valid};
+use crate::camera::CameraIntrinsics;
+use crate::dz_model::DzModel;
+use crate::rect::CropRect;
+use image::GrayImage;
+use nalgebra::{Matrix2, Matrix3, Vector2};
+
+/// Depth points used by the ellipsoid fit, at most.
+const MAX_DEPTH_POINTS: usize = 200;
+
+/// Restored depth points of I_C well inside the ellipse (scaled by 0.85: the limb's depth is least
+/// reliable), evenly thinned to at most [`MAX_DEPTH_POINTS`]: `(x, y, z)` with `(x, y)` normalized camera
+/// coordinates and z in mm.
+pub(super) fn depth_points(
+    hull: &GrayImage,
+    crop: CropRect,
+    depth: &[f32],
+    e: &EllipsePx,
+    cam: &CameraIntrinsics,
+) -> Vec<[f64; 3]> {
+    let inner = EllipsePx { semi_axes_px: e.semi_axes_px.map(|a| 0.85 * a), ..*e };
+    let k = inner.conic();
+    let w = crop.w as usize;
+    let hm = hull.as_raw();
+    let inside = |x: usize, y: usize| {
+        let (u, v) = ((crop.x as usize + x) as f64, (crop.y as usize + y) as f64);
+        hm[y * w + x] != 0
+            && valid(depth[y * w + x])
+            && k[0] * u * u + k[1] * u * v + k[2] * v * v + k[3] * u + k[4] * v + k[5] < 0.0
+    };
+    // A square grid over the inner ellipse's bounding box, its step chosen for about MAX_DEPTH_POINTS.
+    let [a, b] = inner.semi_axes_px;
+    let area = std::f64::consts::PI * a * b;
+    let step = ((area / MAX_DEPTH_POINTS as f64).sqrt().floor() as usize).max(1);
+    let r = a.max(b);
+    let lo = |c: f64, o: u32| ((c - r).floor() - o as f64).max(0.0) as usize;
+    let hi = |c: f64, o: u32, n: u32| (((c + r).ceil() - o as f64 + 1.0).max(0.0) as usize).min(n as usize);
+    let [cu, cv] = inner.centre_px;
+    let mut out = Vec::with_capacity(2 * MAX_DEPTH_POINTS);
+    for y in (lo(cv, crop.y)..hi(cv, crop.y, crop.h)).step_by(step) {
+        for x in (lo(cu, crop.x)..hi(cu, crop.x, crop.w)).step_by(step) {
+            if inside(x, y) {
+                let (u, v) = ((crop.x as usize + x) as f64, (crop.y as usize + y) as f64);
+                out.push([(u - cam.cx_px) / cam.fx_px, (v - cam.cy_px) / cam.fy_px, depth[y * w + x] as f64]);
+            }
+        }
+    }
+    out
+}
+
+/// Weighted residuals of the depth points against the ellipsoid (cz, rz): sum of w r² and count, or None
+/// when the silhouette gives no ellipsoid.
+fn depth_cost(cstar: &Matrix3<f64>, pts: &[[f64; 3]], wt: &[f64], cz: f64, rz: f64, res: &mut [f64]) -> Option<f64> {
+    let s = ellipsoid_from_silhouette(cstar, cz, rz)?;
+    let mut cost = 0.0;
+    for ((p, r), w) in pts.iter().zip(res.iter_mut()).zip(wt) {
+        *r = p[2] - ray_depth(&s, cz, rz, p[0], p[1]);
+        cost += w * *r * *r;
+    }
+    cost.is_finite().then_some(cost)
+}
+
+/// Fits (Cz, r_z) to the depth points by Gauss-Newton (Huber weights after the first steps). With fewer
+/// than 40 points r_z is tied to the silhouette's mean X-Y half-extent (a sphere) and only Cz is fitted;
+/// where that is poor or implausible too, r_z comes from the d_z regression. Returns
+/// `(Cz, r_z, RMS residual, source of r_z)`.
+pub(super) fn fit_depth(
+    cstar: &Matrix3<f64>,
+    pts: &[[f64; 3]],
+    e: &EllipsePx,
+    cam: &CameraIntrinsics,
+    dz_model: &DzModel,
+) -> Option<(f64, f64, f64, DzSource)> {
+    let model = Ties { cstar, e, cam, dz_model };
+    let mut zs: Vec<f64> = pts.iter().map(|p| p[2]).collect();
+    let z_front = {
+        zs.sort_unstable_by(f64::total_cmp);
+        zs[zs.len() / 10]
+    };
+    let mut rz = model.reg_rz(z_front + 35.0)?;
+    let mut cz = z_front + rz;
+    let mut gn = GaussNewton::new(cstar, pts);
+    let (mut cz2, mut rz2) = (cz, rz);
+    if pts.len() >= 40 {
+        if let Some(rms) = gn.solve(None, &mut cz2, &mut rz2).filter(|&rms| model.plausible(cz2, rz2, rms)) {
+            return Some((cz2, rz2, rms, DzSource::Ellipsoid));
+        }
+    } else if let Some(rms) =
+        gn.solve(Some(&|cz| model.sphere_rz(cz)), &mut cz2, &mut rz2).filter(|&rms| model.plausible(cz2, rz2, rms))
+    {
+        return Some((cz2, rz2, rms, DzSource::Sphere));
+    }
+    let rms = gn.solve(Some(&|cz| model.reg_rz(cz)), &mut cz, &mut rz)?;
+    Some((cz, rz, rms, DzSource::Regression))
+}
+
+/// What ties r_z to the centre depth when the depth alone cannot: the silhouette (`cstar`, `e`) and the
+/// d_z regression.
+struct Ties<'a> {
+    cstar: &'a Matrix3<f64>,
+    e: &'a EllipsePx,
+    cam: &'a CameraIntrinsics,
+    dz_model: &'a DzModel,
+}
+
+impl Ties<'_> {
+    /// Regression r_z for a given centre depth (a fixed point: d_x, d_y depend weakly on r_z).
+    fn reg_rz(&self, cz: f64) -> Option<f64> {
+        let (e, cam) = (self.e, self.cam);
+        let mut rz = 0.5
+            * self.dz_model.dz_mm(2.0 * e.semi_axes_px[0] * cz / cam.fx_px, 2.0 * e.semi_axes_px[1] * cz / cam.fy_px);
+        for _ in 0..3 {
+            let s = ellipsoid_from_silhouette(self.cstar, cz, rz.clamp(1.0, 0.9 * cz))?;
+            rz = 0.5 * self.dz_model.dz_mm(2.0 * s.d11.sqrt(), 2.0 * s.d22.sqrt());
+        }
+        (rz > 0.0 && rz < cz).then_some(rz)
+    }
+
+    /// Sphere-like r_z: the mean of the X and Y half-extents the silhouette gives at this centre depth.
+    fn sphere_rz(&self, cz: f64) -> Option<f64> {
+        let mut rz = self.reg_rz(cz)?;
+        for _ in 0..4 {
+            let s = ellipsoid_from_silhouette(self.cstar, cz, rz.clamp(1.0, 0.9 * cz))?;
+            rz = 0.5 * (s.d11.sqrt() + s.d22.sqrt());
+        }
+        (rz > 0.0 && rz < cz).then_some(rz)
+    }
+
+    /// A depth fit checked against the silhouette (r_z within 0.5..1.5 of the mean X-Y radius) and the
+    /// regression.
+    fn plausible(&self, cz: f64, rz: f64, rms: f64) -> bool {
+        let Some(s) = ellipsoid_from_silhouette(self.cstar, cz, rz) else {
+            return false;
+        };
+        let r_xy = 0.5 * (s.d11.sqrt() + s.d22.sqrt());
+        let reg = self.reg_rz(cz).unwrap_or(rz);
+        rms < 3.0 && rz > 0.5 * r_xy && rz < 1.5 * r_xy && (rz - reg).abs() < 5.0
+    }
+}
+
+/// Gauss-Newton over (cz, rz) against the depth points, with its buffers.
+struct GaussNewton<'a> {
+    cstar: &'a Matrix3<f64>,
+    pts: &'a [[f64; 3]],
+    wt: Vec<f64>,
+    res: Vec<f64>,
+    r1: Vec<f64>,
+    r2: Vec<f64>,
+    abs: Vec<f64>,
+}
+
+/// The finite-difference step of the Jacobian, mm.
+const GN_STEP_MM: f64 = 0.05;
+
+impl<'a> GaussNewton<'a> {
+    fn new(cstar: &'a Matrix3<f64>, pts: &'a [[f64; 3]]) -> Self {
+        let n = pts.len();
+        GaussNewton {
+            cstar,
+            pts,
+            wt: vec![1.0; n],
+            res: vec![0.0; n],
+            r1: vec![0.0; n],
+            r2: vec![0.0; n],
+            abs: vec![0.0; n],
+        }
+    }
+
+    /// Over (cz, rz) without `tie`, else over cz with rz = tie(cz); the weighted RMS residual, mm.
+    fn solve(&mut self, tie: Option<&dyn Fn(f64) -> Option<f64>>, cz: &mut f64, rz: &mut f64) -> Option<f64> {
+        let (cstar, pts) = (self.cstar, self.pts);
+        let both = tie.is_none();
+        self.wt.iter_mut().for_each(|w| *w = 1.0);
+        for it in 0..10 {
+            if let Some(t) = tie {
+                *rz = t(*cz)?;
+            }
+            depth_cost(cstar, pts, &self.wt, *cz, *rz, &mut self.res)?;
+            if it >= 2 {
+                self.huber_weights()?;
+            }
+            let st = self.step(both, *cz, *rz)?;
+            *cz += st[0];
+            if both {
+                *rz += st[1];
+            }
+            if !(*cz > *rz && *rz > 0.0) {
+                return None;
+            }
+            if st[0].abs() + st[1].abs() < 1e-3 {
+                break;
+            }
+        }
+        if let Some(t) = tie {
+            *rz = t(*cz)?;
+        }
+        depth_cost(cstar, pts, &self.wt, *cz, *rz, &mut self.res)?;
+        let wsum: f64 = self.wt.iter().sum();
+        let cost: f64 = self.res.iter().zip(&self.wt).map(|(r, w)| w * r * r).sum();
+        Some((cost / wsum.max(1e-12)).sqrt())
+    }
+
+    /// Huber weights from the current residuals, scale from their MAD (at least 0.3 mm).
+    fn huber_weights(&mut self) -> Option<()> {
+        self.abs.iter_mut().zip(&self.res).for_each(|(a, r)| *a = r.abs());
+        let sig = (1.4826 * median(&mut self.abs)?).max(0.3);
+        for (w, r) in self.wt.iter_mut().zip(&self.res) {
+            let u = r.abs() / (2.0 * sig);
+            *w = if u <= 1.0 { 1.0 } else { 1.0 / u };
+        }
+        Some(())
+    }
+
+    /// One Gauss-Newton step (forward differences), centre-depth steps capped: the cost is flat far from
+    /// the surface.
+    fn step(&mut self, both: bool, cz: f64, rz: f64) -> Option<Vector2<f64>> {
+        let (cstar, pts, h, n) = (self.cstar, self.pts, GN_STEP_MM, self.pts.len());
+        let (res, wt) = (&self.res, &self.wt);
+        depth_cost(cstar, pts, wt, cz + h, rz, &mut self.r1)?;
+        let step = if both {
+            depth_cost(cstar, pts, wt, cz, rz + h, &mut self.r2)?;
+            let (mut jtj, mut jtr) = (Matrix2::<f64>::zeros(), Vector2::<f64>::zeros());
+            for i in 0..n {
+                let j = Vector2::new((res[i] - self.r1[i]) / h, (res[i] - self.r2[i]) / h);
+                jtj += wt[i] * j * j.transpose();
+                jtr += wt[i] * j * res[i];
+            }
+            jtj.try_inverse()? * jtr
+        } else {
+            let (mut jj, mut jr) = (0.0, 0.0);
+            for i in 0..n {
+                let j = (res[i] - self.r1[i]) / h;
+                jj += wt[i] * j * j;
+                jr += wt[i] * j * res[i];
+            }
+            Vector2::new(if jj > 0.0 { jr / jj } else { 0.0 }, 0.0)
+        };
+        Some(step.map(|v| v.clamp(-20.0, 20.0)))
+    }
+}

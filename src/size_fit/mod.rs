@@ -1,0 +1,300 @@
+//! Fruit size from a model of the whole fruit ([`crate::locate::SizeMode::Fit`]), beyond Algorithm 1.
+//!
+//! Algorithm 1 reads d_x and d_y between the extreme pixels of I_C, so a leaf over part of the fruit, or a
+//! shaded limb under the Otsu threshold, shrinks the size. Here instead:
+//!
+//! 1. **Recovery.** The main region I_O grows by hysteresis: pixels next to it whose Cr-Cb value is above
+//!    a second, lower threshold (half way between Otsu's t and the mean of the background below t) join
+//!    it, layer by layer, for at most a few pixels, and never across a depth discontinuity (a valid raw
+//!    depth far from the fruit's).
+//! 2. **Contour.** Every pixel edge between the grown region and the outside is a contour point (at the
+//!    edge's midpoint). It is *occluded* when the first valid raw depth outwards is nearer than the fruit
+//!    (a leaf or another fruit in front), or when the outside is the crop border; points within a few
+//!    pixels of an occluded one are left out too, where morphology rounded the corners. The rest is the
+//!    true silhouette.
+//! 3. **Ellipse.** A conic is fitted to the silhouette points only: Fitzgibbon's direct least-squares
+//!    ellipse fit (in Halír and Flusser's stable form), seeded by RANSAC with a fixed-seed generator and
+//!    refined by iteratively reweighted least squares (Tukey weights on the Sampson distance).
+//! 4. **Camera model.** The image of an ellipsoid with centre C and shape matrix D is the conic whose
+//!    dual, in normalized camera coordinates, is `D - C Cᵀ` (up to scale). Given the centre's depth Cz
+//!    and the depth half-extent r_z, this gives C_x, C_y and the X and Y half-extents exactly, anywhere in
+//!    the field of view: no pixel length is divided by fx at the centre.
+//! 5. **Depth.** (Cz, r_z) are fitted by Gauss-Newton to the restored depth of I_C (rays through the
+//!    pixels against the ellipsoid the silhouette implies). A poor fit (or too few points: then only Cz is
+//!    fitted, a sphere-like cap with r_z from the regression) falls back to the d_z regression of the
+//!    fitted d_x, d_y.
+//!
+//! Anything the fit cannot do (a few pixels, collinear points, the whole contour occluded, no valid
+//! depth, an implausible ellipse) is a [`FitRefusal`]; [`crate::locate`] then keeps Algorithm 1's values
+//! and flags the fruit. No NaN ever leaves this module.
+
+use crate::camera::CameraIntrinsics;
+use crate::dz_model::DzModel;
+use crate::rect::CropRect;
+use image::GrayImage;
+use serde::{Deserialize, Serialize};
+
+mod contour;
+mod depth;
+mod ellipse;
+mod ellipsoid;
+#[cfg(test)]
+mod tests;
+
+use contour::{boundary, grow_hysteresis, silhouette_points};
+use depth::{depth_points, fit_depth};
+pub use ellipse::{EllipseFit, EllipsePx, fit_ellipse};
+use ellipsoid::{dual_conic_normalized, ellipsoid_from_silhouette};
+
+/// What the fit needs beyond Algorithm 1's inputs, all of the crop (`crop.w` x `crop.h`, row-major).
+#[derive(Debug, Clone, Copy)]
+pub struct FitExtras<'a> {
+    /// I_O, the main region (non-zero = in).
+    pub region: &'a GrayImage,
+    /// The Cr-Cb map M.
+    pub crcb: &'a GrayImage,
+    /// Otsu's threshold t on M (foreground `M > t`).
+    pub otsu_t: u8,
+    /// The depth before restoration, mm (NaN, ±inf, 0 and negatives are missing).
+    pub raw_depth_mm: &'a [f32],
+}
+
+/// Why the fit was refused (Algorithm 1's values are kept).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FitRefusal {
+    /// Fewer silhouette points than a robust fit needs (tiny region, or most of the contour occluded).
+    TooFewSilhouettePoints,
+    /// The silhouette points determine no ellipse (collinear, or the conic is not an ellipse).
+    NoEllipse,
+    /// The ellipse does not fit the region (too elongated, too large or small, centre far outside it).
+    ImplausibleEllipse,
+    /// The silhouette points lie far from the best ellipse (RMS over [`MAX_RMS_PX`]): an occluding edge
+    /// no depth revealed, or no fruit-like outline.
+    PoorFit,
+    /// No valid depth in the region: no size in mm.
+    NoDepth,
+    /// The camera model gives no real ellipsoid for this silhouette and depth.
+    Geometry,
+}
+
+/// The fitted size of one fruit. Lengths in mm, camera frame.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FruitFit {
+    /// The fitted silhouette, frame px.
+    pub ellipse_px: EllipsePx,
+    /// X extent of the fitted ellipsoid, mm.
+    pub dx_mm: f64,
+    /// Y extent, mm.
+    pub dy_mm: f64,
+    /// Z extent, mm.
+    pub dz_mm: f64,
+    /// Centre of the ellipsoid, mm.
+    pub centre_mm: [f64; 3],
+    /// RMS distance of the silhouette points to the ellipse, px.
+    pub rms_px: f64,
+    /// The same at the fruit's depth, mm.
+    pub rms_mm: f64,
+    /// Share of the contour judged occluded (0..1).
+    pub occluded_share: f64,
+    /// Silhouette points the ellipse was fitted to.
+    pub silhouette_points: usize,
+    /// Pixels the hysteresis added to I_O.
+    pub recovered_px: usize,
+    /// RMS depth residual of the ellipsoid fit, mm.
+    pub depth_rms_mm: f64,
+    /// Where d_z came from.
+    pub dz_source: DzSource,
+}
+
+/// Where the fit's d_z came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DzSource {
+    /// The ellipsoid fitted to the depth (centre depth and Z half-extent both free).
+    Ellipsoid,
+    /// Too few depth points for the ellipsoid: a sphere-like fit, the Z half-extent tied to the mean of the
+    /// X and Y half-extents, only the centre depth free.
+    Sphere,
+    /// The d_z regression of the fitted d_x, d_y (the depth fits were poor or disagreed with it), the
+    /// centre depth fitted.
+    Regression,
+}
+
+/// A refused fit: why, and the occluded share when the contour was labelled.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Refused {
+    /// Why.
+    pub reason: FitRefusal,
+    /// Share of the contour judged occluded, when known.
+    pub occluded_share: Option<f64>,
+}
+
+/// Least silhouette points for a fit.
+pub const MIN_SILHOUETTE_POINTS: usize = 24;
+/// A contour point is occluded when the outside depth is nearer than the fruit's median by this, mm.
+pub const OCCLUSION_MARGIN_MM: f64 = 15.0;
+/// Largest ratio of the fitted ellipse's axes: citrus is near round (d_y / d_x within about 0.8..1.25), and
+/// off the axis its image stretches radially by at most 1/cos θ (1.24 at 36°). A longer ellipse is an
+/// occluding edge taken for silhouette.
+pub const MAX_AXIS_RATIO: f64 = 1.6;
+/// Largest RMS distance of the silhouette points to the accepted ellipse, px.
+pub const MAX_RMS_PX: f64 = 2.0;
+
+pub(super) fn valid(z: f32) -> bool {
+    z.is_finite() && z > 0.0
+}
+
+/// Median of a slice (reordered), None when empty.
+pub(super) fn median(v: &mut [f64]) -> Option<f64> {
+    if v.is_empty() {
+        return None;
+    }
+    let k = v.len() / 2;
+    v.select_nth_unstable_by(k, f64::total_cmp);
+    Some(v[k])
+}
+
+/// Valid depths (mm) under the mask, thinned evenly to at most 2048 values.
+fn sample_depth(mask: &[u8], depth: &[f32]) -> Vec<f64> {
+    let n = mask.iter().filter(|&&m| m != 0).count();
+    let stride = n.div_ceil(2048).max(1);
+    let mut out = Vec::with_capacity(n.min(2048));
+    let mut k = 0;
+    for (&m, &z) in mask.iter().zip(depth) {
+        if m != 0 {
+            if k == 0 && valid(z) {
+                out.push(z as f64);
+            }
+            k = if k + 1 == stride { 0 } else { k + 1 };
+        }
+    }
+    out
+}
+
+/// Fits the size of one fruit. `hull` is I_C, `restored` the restored depth of the crop (mm); `extras`
+/// (I_O, M, t and the raw depth) enable recovery and occlusion labelling, without them I_C and the restored
+/// depth stand in.
+pub fn fit_fruit(
+    hull: &GrayImage,
+    crop: CropRect,
+    restored: &[f32],
+    extras: Option<&FitExtras<'_>>,
+    camera: &CameraIntrinsics,
+    dz_model: &DzModel,
+) -> std::result::Result<FruitFit, Refused> {
+    let refuse = |reason, occ| Refused { reason, occluded_share: occ };
+    let region = recover_region(hull, crop, restored, extras).ok_or(refuse(FitRefusal::NoDepth, None))?;
+    let (pts, occ_share) = frame_silhouette(&region, crop);
+    let occ = Some(occ_share);
+    if pts.len() < MIN_SILHOUETTE_POINTS {
+        return Err(refuse(FitRefusal::TooFewSilhouettePoints, occ));
+    }
+    let fit = fit_ellipse(&pts).ok_or(refuse(FitRefusal::NoEllipse, occ))?;
+    let e = fit.ellipse;
+    if fit.rms_px > MAX_RMS_PX {
+        return Err(refuse(FitRefusal::PoorFit, occ));
+    }
+    if !plausible_ellipse(&e, &region.mask, crop) {
+        return Err(refuse(FitRefusal::ImplausibleEllipse, occ));
+    }
+    let cstar = dual_conic_normalized(&e, camera).ok_or(refuse(FitRefusal::Geometry, occ))?;
+    let depth = depth_points(hull, crop, restored, &e, camera);
+    if depth.is_empty() {
+        return Err(refuse(FitRefusal::NoDepth, occ));
+    }
+    let (cz, rz, depth_rms, dz_source) =
+        fit_depth(&cstar, &depth, &e, camera, dz_model).ok_or(refuse(FitRefusal::Geometry, occ))?;
+    let s = ellipsoid_from_silhouette(&cstar, cz, rz).ok_or(refuse(FitRefusal::Geometry, occ))?;
+    let out = FruitFit {
+        ellipse_px: e,
+        dx_mm: 2.0 * s.d11.sqrt(),
+        dy_mm: 2.0 * s.d22.sqrt(),
+        dz_mm: 2.0 * rz,
+        centre_mm: [s.cx, s.cy, cz],
+        rms_px: fit.rms_px,
+        rms_mm: fit.rms_px * cz / camera.fx_px.min(camera.fy_px),
+        occluded_share: occ_share,
+        silhouette_points: fit.inliers,
+        recovered_px: region.recovered_px,
+        depth_rms_mm: depth_rms,
+        dz_source,
+    };
+    if !out.is_finite() {
+        return Err(refuse(FitRefusal::Geometry, occ));
+    }
+    Ok(out)
+}
+
+impl FruitFit {
+    /// Every number finite and d_z positive.
+    fn is_finite(&self) -> bool {
+        let v = [self.dx_mm, self.dy_mm, self.dz_mm, self.rms_px, self.rms_mm, self.depth_rms_mm];
+        v.iter().chain(&self.centre_mm).all(|v| v.is_finite()) && self.ellipse_px.is_finite() && self.dz_mm > 0.0
+    }
+}
+
+/// The region the silhouette is taken from (0/1, crop-sized), after recovery.
+struct Region<'a> {
+    mask: Vec<u8>,
+    /// The depth that labels occlusion: the raw depth with extras, else the restored one, mm.
+    raw: &'a [f32],
+    /// The median of the region's depth, mm.
+    z_ref: f64,
+    /// Pixels the hysteresis added.
+    recovered_px: usize,
+}
+
+/// Step 1: I_O (or I_C without extras) grown by hysteresis. None when the region has no valid depth.
+fn recover_region<'a>(
+    hull: &'a GrayImage,
+    crop: CropRect,
+    restored: &'a [f32],
+    extras: Option<&FitExtras<'a>>,
+) -> Option<Region<'a>> {
+    let (w, h) = (crop.w as usize, crop.h as usize);
+    let usable = |m: &GrayImage| m.dimensions() == (crop.w, crop.h);
+    let extras = extras.filter(|e| usable(e.region) && usable(e.crcb) && e.raw_depth_mm.len() == w * h);
+    let raw = extras.map_or(restored, |e| e.raw_depth_mm);
+    let base = extras.map_or(hull, |e| e.region);
+    let mut mask: Vec<u8> = base.as_raw().iter().map(|&v| (v != 0) as u8).collect();
+    let mut zs = sample_depth(&mask, raw);
+    if zs.is_empty() {
+        // The raw depth may be all holes where the restored one is not.
+        zs = sample_depth(&mask, restored);
+    }
+    let z_ref = median(&mut zs)?;
+    let recovered_px = match extras {
+        Some(e) => grow_hysteresis(&mut mask, w, h, e.crcb.as_raw(), e.otsu_t, raw, z_ref),
+        None => 0,
+    };
+    Some(Region { mask, raw, z_ref, recovered_px })
+}
+
+/// Step 2: the silhouette points in frame pixels and the occluded share of the contour.
+fn frame_silhouette(region: &Region<'_>, crop: CropRect) -> (Vec<[f64; 2]>, f64) {
+    let (w, h) = (crop.w as usize, crop.h as usize);
+    let edge = boundary(&region.mask, w, h);
+    let (mut pts, occ_share) = silhouette_points(&region.mask, &edge, w, h, region.raw, region.z_ref);
+    for p in &mut pts {
+        p[0] += crop.x as f64;
+        p[1] += crop.y as f64;
+    }
+    (pts, occ_share)
+}
+
+/// Plausibility against the region: the silhouette of a fruit, not a sliver or a wild extrapolation.
+fn plausible_ellipse(e: &EllipsePx, mask: &[u8], crop: CropRect) -> bool {
+    let (area, size) = (mask.iter().filter(|&&m| m != 0).count() as f64, crop.w.max(crop.h) as f64);
+    let [sa, sb] = e.semi_axes_px;
+    let ellipse_area = std::f64::consts::PI * sa * sb;
+    let [cu, cv] = e.centre_px;
+    let inside_crop =
+        |c: f64, lo: u32, n: u32| c > lo as f64 - 0.25 * n as f64 && c < (lo + n) as f64 + 0.25 * n as f64;
+    !(sa.max(sb) > MAX_AXIS_RATIO * sa.min(sb)
+        || sa.max(sb) > 1.5 * size
+        || ellipse_area < 0.6 * area
+        || ellipse_area > 4.0 * area.max(1.0)
+        || !inside_crop(cu, crop.x, crop.w)
+        || !inside_crop(cv, crop.y, crop.h))
+}
