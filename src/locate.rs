@@ -26,7 +26,7 @@
 
 use crate::camera::CameraIntrinsics;
 use crate::error::{Error, Result};
-use crate::size_fit::{DzSource, EllipsePx, FitExtras, FitRefusal};
+use crate::size_fit::{DzSource, EllipsePx, FitExtras, FitRefusal, quality};
 use image::GrayImage;
 use serde::{Deserialize, Serialize};
 
@@ -73,6 +73,17 @@ pub enum SizeMode {
     /// Algorithm 1, flagged [`LocateFlag::SizeFitRefused`], where the fit is refused.
     #[default]
     Fit,
+}
+
+/// Which method produced a fruit's d_x, d_y, d_z ([`Location::size_source`]): with [`SizeMode::Fit`], the
+/// fit, or Algorithm 1 where the fit was refused (the reason in [`Location::fit_refused`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SizeSource {
+    /// The shape fit ([`crate::size_fit`]).
+    Fit,
+    /// Algorithm 1's extremes and the d_z regression.
+    Algorithm1,
 }
 
 /// Options of [`locate`].
@@ -174,7 +185,8 @@ pub struct Location {
     pub corners_px: Option<[[f64; 2]; 8]>,
     /// What is missing or approximate, and why.
     pub flags: Vec<LocateFlag>,
-    /// The mode asked for (a refused fit is flagged [`LocateFlag::SizeFitRefused`]).
+    /// The mode asked for; the method that produced the sizes is `size_source` (a refused fit is also
+    /// flagged [`LocateFlag::SizeFitRefused`]).
     #[serde(default = "paper_mode")]
     pub size_mode: SizeMode,
     /// Fit mode: RMS distance of the silhouette points to the fitted ellipse, px.
@@ -195,6 +207,14 @@ pub struct Location {
     /// Fit mode: where d_z came from (the ellipsoid fitted to the depth, a sphere, or the regression).
     #[serde(default)]
     pub dz_source: Option<DzSource>,
+    /// The method whose d_x, d_y, d_z these are (`size_mode` is the one asked for); None when no size was
+    /// measured (an empty hull, or no depth at the extremes).
+    #[serde(default)]
+    pub size_source: Option<SizeSource>,
+    /// An uncertainty figure of the sizes, mm: larger for the sizes more likely wrong, to rank them (see
+    /// [`crate::size_fit::quality`]; a rough scale, not a calibrated standard deviation). None with no size.
+    #[serde(default)]
+    pub size_uncertainty_mm: Option<f64>,
 }
 
 fn paper_mode() -> SizeMode {
@@ -313,6 +333,10 @@ pub fn locate_with(
     options: &LocateOptions,
 ) -> Result<Location> {
     let mut loc = algorithm1(input, camera, options)?;
+    if loc.dx_mm.is_some() || loc.dy_mm.is_some() {
+        loc.size_source = Some(SizeSource::Algorithm1);
+        loc.size_uncertainty_mm = Some(quality::algorithm1_uncertainty_mm(None, &options.dz_model));
+    }
     if options.size_mode == SizeMode::Fit {
         apply_fit(&mut loc, input, extras, camera, options);
     }
@@ -344,6 +368,8 @@ fn apply_fit(
             loc.occluded_share = Some(f.occluded_share);
             loc.ellipse_px = Some(f.ellipse_px);
             loc.dz_source = Some(f.dz_source);
+            loc.size_source = Some(SizeSource::Fit);
+            loc.size_uncertainty_mm = Some(quality::fit_uncertainty_mm(&f, &options.dz_model));
             loc.centre_mm = Some(f.centre_mm);
             loc.centre_on_ray_mm = None;
             loc.corners_mm = None;
@@ -359,6 +385,9 @@ fn apply_fit(
             loc.fit_refused = Some(r.reason);
             loc.occluded_share = r.occluded_share;
             loc.flags.push(LocateFlag::SizeFitRefused);
+            if loc.size_source.is_some() {
+                loc.size_uncertainty_mm = Some(quality::algorithm1_uncertainty_mm(r.occluded_share, &options.dz_model));
+            }
         }
     }
 }
@@ -389,6 +418,8 @@ fn algorithm1(input: &LocateInput<'_>, camera: &CameraIntrinsics, options: &Loca
         ellipse_px: None,
         fit_refused: None,
         dz_source: None,
+        size_source: None,
+        size_uncertainty_mm: None,
     };
     let Some(ext) = extremes(input.hull) else {
         loc.flags.push(LocateFlag::EmptyHull);
@@ -523,9 +554,15 @@ fn drop_non_finite(loc: &mut Location) {
             bad = true;
         }
     };
-    for v in
-        [&mut loc.dx_mm, &mut loc.dy_mm, &mut loc.dz_mm, &mut loc.distance_mm, &mut loc.fit_rms_px, &mut loc.fit_rms_mm]
-    {
+    for v in [
+        &mut loc.dx_mm,
+        &mut loc.dy_mm,
+        &mut loc.dz_mm,
+        &mut loc.distance_mm,
+        &mut loc.fit_rms_px,
+        &mut loc.fit_rms_mm,
+        &mut loc.size_uncertainty_mm,
+    ] {
         keep(v);
     }
     fn all_finite<const N: usize>(p: &[f64; N]) -> bool {

@@ -97,6 +97,8 @@ pub enum FrameStatus {
         fruit: usize,
         /// The chain's time (`times.total_ms` of its record), ms.
         chain_ms: f64,
+        /// Fruit whose shape fit was asked for and refused (Algorithm 1's sizes kept).
+        size_fit_refused: usize,
     },
     /// Failed at some stage, with the reason (the error names the file or field).
     Failed(String),
@@ -246,7 +248,11 @@ fn write<J, S: FrameSink + ?Sized>(sink: &mut S, item: Item<J>) -> (FrameReport,
         Stage::Skip => FrameStatus::Skipped,
         Stage::Failed(e) => FrameStatus::Failed(e),
         Stage::Chained(f, d, o) => match sink.write(&item.stem, &f, &d, &o) {
-            Ok(()) => FrameStatus::Done { fruit: o.record.fruits.len(), chain_ms: o.record.times.total_ms },
+            Ok(()) => FrameStatus::Done {
+                fruit: o.record.fruits.len(),
+                chain_ms: o.record.times.total_ms,
+                size_fit_refused: o.record.fruits.iter().filter(|f| f.location.fit_refused.is_some()).count(),
+            },
             Err(e) => {
                 full = e.is_disk_full();
                 FrameStatus::Failed(e.to_string())

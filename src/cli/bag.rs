@@ -195,6 +195,8 @@ impl BagRun<'_> {
                 Ok(o) => {
                     self.s.processed += 1;
                     self.s.fruit += o.record.fruits.len();
+                    self.s.size_fit_refused +=
+                        o.record.fruits.iter().filter(|f| f.location.fit_refused.is_some()).count();
                     self.report(&stem, &format!("{} fruit", o.record.fruits.len()));
                     self.writer.write(&FrameResult::from_record(&o.record, f.stamp_ns, &f.frame_id))?;
                 }

@@ -182,6 +182,7 @@ pub fn run(a: &RunArgs, json: bool) -> Result<()> {
         skipped: 0,
         failed: Vec::new(),
         fruit: 0,
+        size_fit_refused: 0,
         backend: pipe.backend().to_string(),
         detector,
         mean_ms_after_detection: 0.0,
@@ -192,9 +193,10 @@ pub fn run(a: &RunArgs, json: bool) -> Result<()> {
     for r in &outcome.reports {
         match &r.status {
             FrameStatus::Skipped => s.skipped += 1,
-            FrameStatus::Done { fruit, chain_ms } => {
+            FrameStatus::Done { fruit, chain_ms, size_fit_refused } => {
                 s.processed += 1;
                 s.fruit += fruit;
+                s.size_fit_refused += size_fit_refused;
                 ms += chain_ms;
             }
             FrameStatus::Failed(e) => s.failed.push((r.stem.clone(), e.clone())),

@@ -224,6 +224,9 @@ pub struct RunSummary {
     pub failed: Vec<(String, String)>,
     /// Fruit found in the processed frames.
     pub fruit: usize,
+    /// Fruit of the processed frames whose shape fit was refused: Algorithm 1's sizes kept
+    /// (`location.size_source`).
+    pub size_fit_refused: usize,
     /// Backend of the GPU stages.
     pub backend: String,
     /// Detector.
@@ -259,6 +262,7 @@ pub(crate) fn start_run(
         skipped: 0,
         failed: Vec::new(),
         fruit: 0,
+        size_fit_refused: 0,
         backend: pipe.backend().to_string(),
         detector: detector_name(&det),
         mean_ms_after_detection: 0.0,

@@ -38,6 +38,7 @@ mod contour;
 mod depth;
 mod ellipse;
 mod ellipsoid;
+pub mod quality;
 #[cfg(test)]
 mod tests;
 
