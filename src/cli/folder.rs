@@ -7,6 +7,7 @@ use crate::cli::pipeline::{Pairs, RunArgs, RunSummary, detector_name, finish_run
 use citrus_loc::camera::CameraIntrinsics;
 use citrus_loc::detect::Detection;
 use citrus_loc::detect::FruitDetector;
+use citrus_loc::detect::boxes_file::BoxesSource;
 use citrus_loc::error::{Error, Result};
 use citrus_loc::files::write_json;
 use citrus_loc::image_io::{PngCompression, load_rgb};
@@ -98,12 +99,41 @@ impl FrameJob for PairJob<'_> {
 struct CliDetector<'a> {
     det: &'a mut AnyDetector,
     args: &'a ModelArgs,
+    /// `--boxes`: the boxes are read, not detected.
+    boxes: Option<&'a BoxesSource>,
 }
 
 impl FruitDetector for CliDetector<'_> {
     fn detect_boxes(&mut self, rgb: citrus_loc::RgbRef) -> Result<Vec<Detection>> {
         self.det.detect(rgb, self.args).map(|(d, _)| d)
     }
+
+    fn detect_frame(&mut self, stem: &str, rgb: citrus_loc::RgbRef) -> Result<Vec<Detection>> {
+        match self.boxes {
+            Some(b) => b.boxes_for(stem, rgb.width(), rgb.height()),
+            None => self.detect_boxes(rgb),
+        }
+    }
+}
+
+/// `--boxes`: the source of each frame's boxes, checked against the other flags and the frame count.
+fn boxes_source(a: &RunArgs, frames: usize) -> Result<Option<BoxesSource>> {
+    let Some(path) = &a.boxes else {
+        return Ok(None);
+    };
+    if a.model.model.is_some() {
+        return Err(Error::invalid("--boxes replaces the detector: give --boxes or --model, not both"));
+    }
+    let src = BoxesSource::open(path)?;
+    if matches!(src, BoxesSource::File(_)) && frames > 1 {
+        return Err(Error::file(
+            path,
+            format!(
+                "--boxes: a file gives one frame's boxes, but the run has {frames} frames; give a folder of <stem>.json or <stem>.txt"
+            ),
+        ));
+    }
+    Ok(Some(src))
 }
 
 /// Frame files into a folder.
@@ -133,6 +163,7 @@ pub fn run(a: &RunArgs, json: bool) -> Result<()> {
         return Err(Error::invalid(format!("run needs {need}")));
     };
     let Pairs { pairs, unpaired } = pairs(rgb, depth)?;
+    let boxes = boxes_source(a, pairs.len())?;
     crate::cli::create_out_dir(&a.out)?;
     // Held to the end of the run: a second run on this folder refuses to start.
     let _lock = citrus_loc::files::DirLock::acquire(&a.out)?;
@@ -144,7 +175,7 @@ pub fn run(a: &RunArgs, json: bool) -> Result<()> {
     options.restore.threads = t.chain_threads;
     let pipe = Pipeline::new(options)?;
     let mut det = AnyDetector::new(&a.model)?;
-    let detector = detector_name(&det);
+    let detector = a.boxes.as_ref().map_or_else(|| detector_name(&det), |p| format!("boxes from {}", p.display()));
     let settings = run_settings(a, &detector)?;
     let n = pairs.len();
     let stem_of = |p: &Path| p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
@@ -173,7 +204,7 @@ pub fn run(a: &RunArgs, json: bool) -> Result<()> {
         };
         bar.frame(r.index, &r.stem, &status, matches!(r.status, FrameStatus::Failed(_)));
     };
-    let mut cli_det = CliDetector { det: &mut det, args: &a.model };
+    let mut cli_det = CliDetector { det: &mut det, args: &a.model, boxes: boxes.as_ref() };
     let outcome = citrus_loc::runner::run(&pipe, jobs, &mut cli_det, &mut sink, &opts, &done, &mut progress);
     bar.finish();
     let mut s = RunSummary {

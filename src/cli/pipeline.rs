@@ -91,6 +91,11 @@ pub struct RunArgs {
     /// Detector options (without `--model`, the colour proposals are used).
     #[command(flatten)]
     pub model: ModelArgs,
+    /// Boxes from another detector instead of detecting: a boxes JSON (as `segment --boxes` takes), the
+    /// per-image JSON of `detect --out`, or YOLO labels (.txt); a folder holds `<stem>.json` or
+    /// `<stem>.txt` per frame (a frame without one has no fruit).
+    #[arg(long)]
+    pub boxes: Option<PathBuf>,
     /// Throughput options.
     #[command(flatten)]
     pub throughput: crate::cli::folder::ThroughputArgs,
@@ -287,6 +292,9 @@ pub fn run(a: &RunArgs, json: bool) -> Result<()> {
     crate::cli::checks::check_k(a.chain.k)?;
     #[cfg(feature = "ros2")]
     if a.bag.bag.is_some() {
+        if a.boxes.is_some() {
+            return Err(Error::invalid("--boxes pairs files with frames by stem: it takes --rgb/--depth, not --bag"));
+        }
         return crate::cli::bag::run(a, json);
     }
     crate::cli::folder::run(a, json)

@@ -2,6 +2,7 @@
 //! or from colour alone ([`ColourProposals`]); tiling for large photos; YOLO labels and the P/R/F1
 //! evaluation of the paper's Table 2.
 
+pub mod boxes_file;
 pub mod colour;
 pub mod decode;
 #[cfg(feature = "onnx")]
@@ -31,6 +32,13 @@ pub use tile::{TileOptions, detect_tiled};
 pub trait FruitDetector {
     /// Boxes in pixels of `img`, by descending score; no fruit = empty.
     fn detect_boxes(&mut self, img: crate::RgbRef) -> crate::error::Result<Vec<Detection>>;
+
+    /// The boxes of the frame named `stem` (the runner's frames): detectors that look only at the image
+    /// ignore the name; boxes read from files ([`boxes_file`]) are found by it.
+    fn detect_frame(&mut self, stem: &str, img: crate::RgbRef) -> crate::error::Result<Vec<Detection>> {
+        let _ = stem;
+        self.detect_boxes(img)
+    }
 }
 
 #[cfg(feature = "onnx")]
