@@ -26,22 +26,24 @@ pub const BASELINE_MM: f64 = 120.0;
 
 use crate::rng::{SplitMix64, mix64};
 
+pub mod orchard;
+
 /// A standard normal draw (Box–Muller on `u` itself, clamped away from 0): the form the scenes were
 /// generated with, kept so that every seed gives the same depth noise as before.
-fn disparity_normal(rng: &mut SplitMix64) -> f64 {
+pub(crate) fn disparity_normal(rng: &mut SplitMix64) -> f64 {
     let u1 = rng.next_f64().max(1e-300);
     let u2 = rng.next_f64();
     (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
 }
 
 /// Hash of a lattice point to [0, 1).
-fn hash2(x: i64, y: i64, seed: u64) -> f64 {
+pub(crate) fn hash2(x: i64, y: i64, seed: u64) -> f64 {
     let h = mix64(seed ^ mix64((x as u64).wrapping_mul(0x1F1F_1F1F) ^ (y as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)));
     (h >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
 }
 
 /// Smooth value noise in [0, 1) with features of about `scale` pixels.
-fn value_noise(u: f64, v: f64, scale: f64, seed: u64) -> f64 {
+pub(crate) fn value_noise(u: f64, v: f64, scale: f64, seed: u64) -> f64 {
     let (x, y) = (u / scale, v / scale);
     let (x0, y0) = (x.floor(), y.floor());
     let (fx, fy) = (x - x0, y - y0);
@@ -165,22 +167,22 @@ impl Fruit {
     }
 }
 
-struct Leaf {
-    uc: f64,
-    vc: f64,
-    half_len: f64,
-    half_wid: f64,
-    angle: f64,
-    z0: f64,
-    gu: f64,
-    gv: f64,
-    colour: [f64; 3],
-    tex_seed: u64,
+pub(crate) struct Leaf {
+    pub(crate) uc: f64,
+    pub(crate) vc: f64,
+    pub(crate) half_len: f64,
+    pub(crate) half_wid: f64,
+    pub(crate) angle: f64,
+    pub(crate) z0: f64,
+    pub(crate) gu: f64,
+    pub(crate) gv: f64,
+    pub(crate) colour: [f64; 3],
+    pub(crate) tex_seed: u64,
 }
 
 impl Leaf {
     /// `(Z mm, across-leaf coordinate in -1..1)` at pixel (u, v) if the leaf covers it.
-    fn hit(&self, u: f64, v: f64) -> Option<(f64, f64)> {
+    pub(crate) fn hit(&self, u: f64, v: f64) -> Option<(f64, f64)> {
         let (du, dv) = (u - self.uc, v - self.vc);
         let (s, c) = self.angle.sin_cos();
         let a = (du * c + dv * s) / self.half_len;
@@ -191,13 +193,35 @@ impl Leaf {
         let w = 1.0 - a * a;
         (t.abs() <= w).then(|| (self.z0 + self.gu * du + self.gv * dv, t / w.max(1e-6)))
     }
-    fn bbox(&self, w: u32, h: u32) -> (u32, u32, u32, u32) {
+    pub(crate) fn bbox(&self, w: u32, h: u32) -> (u32, u32, u32, u32) {
         let r = self.half_len.max(self.half_wid) + 1.0;
         clip_box(self.uc - r, self.vc - r, self.uc + r, self.vc + r, w, h)
     }
 }
 
-fn clip_box(x0: f64, y0: f64, x1: f64, y1: f64, w: u32, h: u32) -> (u32, u32, u32, u32) {
+/// Draws leaf `l` through the z-buffer: its pixels get its depth, its shaded colour and label -2.
+pub(crate) fn draw_leaf(l: &Leaf, zbuf: &mut [f64], rgb: &mut RgbImage, label: &mut [i16]) {
+    let (w, h) = rgb.dimensions();
+    let (x0, y0, x1, y1) = l.bbox(w, h);
+    for y in y0..y1 {
+        for x in x0..x1 {
+            let Some((z, t)) = l.hit(x as f64, y as f64) else {
+                continue;
+            };
+            let i = (y * w + x) as usize;
+            if z <= 0.0 || z >= zbuf[i] {
+                continue;
+            }
+            zbuf[i] = z;
+            label[i] = -2;
+            let tex = 0.9 + 0.2 * value_noise(x as f64, y as f64, 3.0, l.tex_seed);
+            let k = (1.0 - 0.3 * t.abs()) * tex * if t.abs() < 0.05 { 1.25 } else { 1.0 };
+            rgb.put_pixel(x, y, Rgb(l.colour.map(|c| (c * k).clamp(0.0, 255.0) as u8)));
+        }
+    }
+}
+
+pub(crate) fn clip_box(x0: f64, y0: f64, x1: f64, y1: f64, w: u32, h: u32) -> (u32, u32, u32, u32) {
     let cl = |v: f64, m: u32| v.floor().clamp(0.0, m as f64) as u32;
     (cl(x0, w), cl(y0, h), cl(x1 + 1.0, w), cl(y1 + 1.0, h))
 }
@@ -405,23 +429,7 @@ fn render(
         }
     }
     for l in leaves {
-        let (x0, y0, x1, y1) = l.bbox(w, h);
-        for y in y0..y1 {
-            for x in x0..x1 {
-                let Some((z, t)) = l.hit(x as f64, y as f64) else {
-                    continue;
-                };
-                let i = (y * w + x) as usize;
-                if z <= 0.0 || z >= zbuf[i] {
-                    continue;
-                }
-                zbuf[i] = z;
-                label[i] = -2;
-                let tex = 0.9 + 0.2 * value_noise(x as f64, y as f64, 3.0, l.tex_seed);
-                let k = (1.0 - 0.3 * t.abs()) * tex * if t.abs() < 0.05 { 1.25 } else { 1.0 };
-                rgb.put_pixel(x, y, Rgb(l.colour.map(|c| (c * k).clamp(0.0, 255.0) as u8)));
-            }
-        }
+        draw_leaf(l, &mut zbuf, &mut rgb, &mut label);
     }
     let light = normalize([-0.35, -0.55, -0.75]);
     let mut silhouettes = vec![(u32::MAX, u32::MAX, 0u32, 0u32, 0usize); fruits.len()];
@@ -548,7 +556,7 @@ fn depth_holes(
     missing
 }
 
-fn punch_disc(missing: &mut [bool], w: u32, h: u32, u: f64, v: f64, r: f64) {
+pub(crate) fn punch_disc(missing: &mut [bool], w: u32, h: u32, u: f64, v: f64, r: f64) {
     let (x0, y0, x1, y1) = clip_box(u - r, v - r, u + r, v + r, w, h);
     for y in y0..y1 {
         for x in x0..x1 {
@@ -559,11 +567,11 @@ fn punch_disc(missing: &mut [bool], w: u32, h: u32, u: f64, v: f64, r: f64) {
     }
 }
 
-fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
+pub(crate) fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
     a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 }
 
-fn normalize(a: [f64; 3]) -> [f64; 3] {
+pub(crate) fn normalize(a: [f64; 3]) -> [f64; 3] {
     let n = dot(a, a).sqrt();
     a.map(|c| c / n)
 }
