@@ -91,6 +91,8 @@ def main():
     ap.add_argument("--compression", choices=["zstd", "lz4", "none"], default="zstd")
     ap.add_argument("--colour", choices=["rgb8", "bgr8", "rgba8", "bgra8", "png", "jpeg"], default="rgb8")
     ap.add_argument("--depth", choices=["16UC1", "32FC1"], default="16UC1")
+    ap.add_argument("--depth-32f-mm", action="store_true",
+                    help="32FC1 depth holding millimetres instead of metres (a wrong driver)")
     ap.add_argument("--pad", type=int, default=0, help="extra bytes at the end of every image row")
     ap.add_argument("--depth-offset-ms", default="", help="frame=ms,...: depth stamp offsets")
     ap.add_argument("--drop-depth", default="", help="frame,...: frames without a depth message")

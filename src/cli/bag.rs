@@ -2,9 +2,11 @@
 //! run's per-frame outputs, provenance, resume rule, disk-full stop and `summary.json`, plus
 //! `OUT/detections.mcap`.
 
+use crate::cli::depth_check::DepthSource;
 use crate::cli::detect::AnyDetector;
 use crate::cli::folder::{recorded_settings, run_settings};
 use crate::cli::pipeline::{RunArgs, RunSummary, detector_name, finish_run, progress, start_run};
+use crate::cli::signals::INTERRUPTED;
 use citrus_loc::error::{Error, Result};
 use citrus_loc::output::{FrameWriter, frame_paths};
 use citrus_loc::pipeline::{FrameInput, FrameOutput, Pipeline};
@@ -70,7 +72,10 @@ struct BagSummary<'a> {
 fn bag_settings(a: &RunArgs, detector: &str, topics: &BagTopics) -> Result<Value> {
     let mut v = run_settings(a, detector)?;
     if let Some(o) = v.as_object_mut() {
-        o.remove("depth_units");
+        // The units only when given (they override the encoding's), so older runs' frames stay done.
+        if a.depth_units.is_none() {
+            o.remove("depth_units");
+        }
         o.insert("bag".into(), json!({ "topics": topics, "sync_tol_ms": a.bag.sync_tol_ms }));
     }
     Ok(v)
@@ -149,8 +154,15 @@ impl BagRun<'_> {
         let frames = std::mem::take(&mut self.batch);
         let mut kept = Vec::with_capacity(frames.len());
         let mut dets = Vec::with_capacity(frames.len());
+        let flags = self.a.depth_flags();
         for f in frames {
-            match self.det.detect(&f.rgb, &self.a.model) {
+            let stem = self.plan.pairs[f.pair].stem();
+            let source = DepthSource::Bag(f.depth_mm_per_raw);
+            let checked = self.det.detect(&f.rgb, &self.a.model).and_then(|(d, _)| {
+                flags.check(&stem, &f.depth_mm, f.rgb.width(), &d, f.camera.fx_px, source)?;
+                Ok((d, ()))
+            });
+            match checked {
                 Ok((d, _)) => {
                     dets.push(d);
                     kept.push(f);
@@ -225,7 +237,9 @@ pub fn run(a: &RunArgs, json: bool) -> Result<()> {
     if a.throughput.batch == 0 {
         return Err(Error::invalid("--batch must be at least 1"));
     }
-    let plan = scan(bag, &topics, (b.sync_tol_ms * 1e6).round() as u64)?;
+    let mut plan = scan(bag, &topics, (b.sync_tol_ms * 1e6).round() as u64)?;
+    plan.depth_units = a.depth_units;
+    plan.depth_scale = a.depth_scale;
     let st = &plan.stats;
     if plan.pairs.is_empty() {
         let why = st.read_error.as_deref().map(|e| format!("; {e}")).unwrap_or_default();

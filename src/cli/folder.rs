@@ -2,6 +2,7 @@
 //! (pairs matched by stem, loaded on the decoding workers), the file sink (frame JSON, CSV and the
 //! overlays asked for) and the run's throughput options.
 
+use crate::cli::depth_check::{DepthFlags, DepthSource};
 use crate::cli::detect::{AnyDetector, ModelArgs};
 use crate::cli::pipeline::{Pairs, RunArgs, RunSummary, detector_name, finish_run, pairs};
 use citrus_loc::camera::CameraIntrinsics;
@@ -66,6 +67,7 @@ struct PairJob<'a> {
     depth: PathBuf,
     camera: &'a Path,
     units: DepthUnits,
+    scale: f64,
 }
 
 impl FrameJob for PairJob<'_> {
@@ -75,7 +77,8 @@ impl FrameJob for PairJob<'_> {
 
     fn load(self) -> Result<Frame> {
         let rgb = load_rgb(&self.rgb)?;
-        let depth = read_depth(&self.depth, &DepthReadOptions { units: self.units, ..Default::default() })?;
+        let depth =
+            read_depth(&self.depth, &DepthReadOptions { units: self.units, scale: self.scale, ..Default::default() })?;
         if (depth.width, depth.height) != rgb.dimensions() {
             return Err(Error::file(
                 &self.depth,
@@ -109,6 +112,9 @@ impl FruitDetector for CliDetector<'_> {
 /// Frame files into a folder.
 struct FolderSink<'a> {
     dir: &'a Path,
+    depth: DepthFlags,
+    /// Per stem: where its depth came from (a PNG's unit is fixed).
+    sources: std::collections::HashMap<String, DepthSource>,
     writer: FrameWriter,
     /// Per stem: the input files; with `settings`, the provenance of each frame JSON.
     inputs: std::collections::HashMap<String, serde_json::Value>,
@@ -117,6 +123,9 @@ struct FolderSink<'a> {
 
 impl FrameSink for FolderSink<'_> {
     fn write(&mut self, stem: &str, frame: &Frame, detections: &[Detection], out: &FrameOutput) -> Result<()> {
+        let source = self.sources.get(stem).copied().unwrap_or(DepthSource::File);
+        let w = frame.rgb.width();
+        self.depth.check(stem, &frame.depth_mm, w, detections, frame.camera.fx_px, source)?;
         self.writer.provenance = Some(serde_json::json!({
             "inputs": self.inputs.get(stem).cloned().unwrap_or_default(),
             "settings": self.settings,
@@ -133,6 +142,9 @@ pub fn run(a: &RunArgs, json: bool) -> Result<()> {
         return Err(Error::invalid(format!("run needs {need}")));
     };
     let Pairs { pairs, unpaired } = pairs(rgb, depth)?;
+    check_fixed_units(a, &pairs)?;
+    check_stats_path(t.stats.as_deref())?;
+    check_camera(camera, &pairs[0].0, pairs.len())?;
     crate::cli::create_out_dir(&a.out)?;
     // Held to the end of the run: a second run on this folder refuses to start.
     let _lock = citrus_loc::files::DirLock::acquire(&a.out)?;
@@ -152,9 +164,16 @@ pub fn run(a: &RunArgs, json: bool) -> Result<()> {
         .iter()
         .map(|(r, d)| (stem_of(r), serde_json::json!({ "rgb": r, "depth": d, "camera": camera })))
         .collect();
-    let jobs = pairs.into_iter().map(|(rgb, depth)| PairJob { rgb, depth, camera, units: a.depth_units });
+    let sources = pairs.iter().map(|(r, d)| (stem_of(r), depth_source(d))).collect();
+    let units = a.depth_units.unwrap_or_default();
+    // After SIGINT or SIGTERM no new frame is read; the frames in flight finish.
+    let jobs = pairs
+        .into_iter()
+        .take_while(|_| crate::cli::signals::received().is_none())
+        .map(|(rgb, depth)| PairJob { rgb, depth, camera, units, scale: a.depth_scale });
     let writer = FrameWriter::new(t.overlays, t.png_compression);
-    let mut sink = FolderSink { dir: &a.out, writer, inputs, settings: settings.clone() };
+    let depth = a.depth_flags();
+    let mut sink = FolderSink { dir: &a.out, depth, sources, writer, inputs, settings: settings.clone() };
     let opts = RunnerOptions {
         pipelined: t.pipeline == OnOff::On,
         decoders: t.decoders.max(1),
@@ -279,8 +298,61 @@ pub(crate) fn run_settings(a: &RunArgs, detector: &str) -> Result<serde_json::Va
         "model": a.model,
         "model_sha256": model_sha256,
         "chain": a.chain,
-        "depth_units": a.depth_units,
+        "depth_units": a.depth_units.unwrap_or_default(),
     }))
+    .map(|mut v| {
+        // Recorded only when given, so that older runs' frames still count as done.
+        if a.depth_scale != 1.0 {
+            v["depth_scale"] = serde_json::json!(a.depth_scale);
+        }
+        v
+    })
+}
+
+/// `--stats` must name a file that can be written: checked before any work.
+fn check_stats_path(stats: Option<&Path>) -> Result<()> {
+    let Some(p) = stats else { return Ok(()) };
+    if p.is_dir() {
+        return Err(Error::invalid(format!("--stats {}: is a folder, expected a JSON file to write", p.display())));
+    }
+    let dir = p.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    std::fs::create_dir_all(dir).map_err(|e| Error::invalid(format!("--stats {}: {e}", p.display())))?;
+    let probe = tempfile::Builder::new().prefix(".stats-probe").tempfile_in(dir);
+    probe.map(drop).map_err(|e| Error::invalid(format!("--stats {}: cannot write there ({e})", p.display())))
+}
+
+/// The camera file against the first frame's size: a camera for another resolution is one error
+/// before any work, not one per frame.
+fn check_camera(camera: &Path, first_rgb: &Path, frames: usize) -> Result<()> {
+    // An unreadable first frame fails on its own, as any frame does.
+    let Ok(rgb) = load_rgb(first_rgb) else { return Ok(()) };
+    CameraIntrinsics::load(camera, Some(rgb.dimensions())).map(drop).map_err(|e| {
+        Error::invalid(format!(
+            "--camera: {e} (checked against {}, the first of {frames} frames, before any work)",
+            first_rgb.display()
+        ))
+    })
+}
+
+/// Where a depth file's unit comes from: a 16-bit PNG holds mm, the others what `--depth-units` says.
+fn depth_source(depth: &Path) -> DepthSource {
+    let png = depth.extension().is_some_and(|e| e.eq_ignore_ascii_case("png"));
+    if png { DepthSource::FixedMm } else { DepthSource::File }
+}
+
+/// `--depth-units m` with a PNG depth file (mm by its format) is refused before any work.
+fn check_fixed_units(a: &RunArgs, pairs: &[(PathBuf, PathBuf)]) -> Result<()> {
+    if a.depth_units != Some(DepthUnits::M) {
+        return Ok(());
+    }
+    match pairs.iter().find(|(_, d)| depth_source(d) == DepthSource::FixedMm) {
+        Some((_, d)) => Err(Error::invalid(format!(
+            "--depth-units m: {} is a 16-bit PNG, which holds millimetres by its format; \
+             for a PNG in other units give --depth-scale F (mm = value x F)",
+            d.display()
+        ))),
+        None => Ok(()),
+    }
 }
 
 /// The settings a frame JSON records, if it exists and records them.

@@ -3,6 +3,7 @@
 #[cfg(feature = "ros2")]
 pub mod bag;
 pub mod checks;
+pub mod depth_check;
 pub mod detect;
 pub mod eval_compare;
 pub mod folder;

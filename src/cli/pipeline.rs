@@ -76,9 +76,22 @@ pub struct RunArgs {
     #[cfg(feature = "ros2")]
     #[command(flatten)]
     pub bag: crate::cli::bag::BagArgs,
-    /// Units of the depth files.
-    #[arg(long, value_enum, default_value_t = DepthUnits::Mm)]
-    pub depth_units: DepthUnits,
+    /// Units of the depth files (TIFF, NPY; default mm; a 16-bit PNG is mm by its format) and, when
+    /// given, of a bag's depth topic, overriding its encoding's convention (16UC1 mm, 32FC1 m).
+    #[arg(long, value_enum)]
+    pub depth_units: Option<DepthUnits>,
+    /// Factor on the raw depth values of files and bags: mm = value x F (times 1000 with
+    /// `--depth-units m`), e.g. 10 for a centimetre PNG.
+    #[arg(long, default_value_t = 1.0)]
+    pub depth_scale: f64,
+    /// Warn instead of failing a frame whose depth does not look like a scene (median outside
+    /// 0.2..20 m, or fruit outside about 30..150 mm at that depth).
+    #[arg(long)]
+    pub allow_odd_depth: bool,
+    /// Exit 0 although frames were left unpaired (an RGB file without one depth file, a colour
+    /// message without depth within `--sync-tol-ms`); they are still reported and skipped.
+    #[arg(long)]
+    pub allow_unpaired: bool,
     /// Output folder: per frame `<stem>.json`, `<stem>.csv` and overlays, and `summary.json`.
     #[arg(long)]
     pub out: PathBuf,
@@ -114,6 +127,17 @@ pub struct DemoArgs {
     /// Detector options (without `--model`, the colour proposals are used).
     #[command(flatten)]
     pub model: ModelArgs,
+}
+
+impl RunArgs {
+    /// The depth flags of this run.
+    pub fn depth_flags(&self) -> crate::cli::depth_check::DepthFlags {
+        crate::cli::depth_check::DepthFlags {
+            units: self.depth_units,
+            scale: self.depth_scale,
+            allow_odd: self.allow_odd_depth,
+        }
+    }
 }
 
 pub(crate) fn detector_name(d: &AnyDetector) -> String {
@@ -281,6 +305,10 @@ pub fn run(a: &RunArgs, json: bool) -> Result<()> {
     // Bounds first, before any file is read or any frame detected.
     crate::cli::checks::check_model_args(&a.model)?;
     crate::cli::checks::check_k(a.chain.k)?;
+    if !(a.depth_scale.is_finite() && a.depth_scale > 0.0) {
+        return Err(Error::invalid(format!("--depth-scale {}: expected a number > 0 (mm = value x F)", a.depth_scale)));
+    }
+    crate::cli::signals::install();
     #[cfg(feature = "ros2")]
     if a.bag.bag.is_some() {
         return crate::cli::bag::run(a, json);

@@ -176,6 +176,13 @@ pub fn read_depth(path: &Path, opts: &DepthReadOptions) -> Result<DepthMap> {
     let k = opts.scale * opts.units.mm_per_unit();
     let (width, height, format, mut depth_mm) = match ext.as_str() {
         "png" => {
+            if opts.units != DepthUnits::Mm {
+                return Err(Error::file(
+                    path,
+                    "a 16-bit depth PNG holds millimetres by its format: units m do not apply \
+                     (--depth-units is for TIFF, NPY and bags; for a PNG in other units give --depth-scale F, mm = value x F)",
+                ));
+            }
             let (w, h, raw) = decode_png_u16(path, &bytes)?;
             (w, h, DepthFormat::PngU16, u16_to_mm(&raw, k))
         }
@@ -313,6 +320,118 @@ pub fn check_same_size(depth_wh: (u32, u32), rgb_wh: (u32, u32)) -> Result<()> {
         )));
     }
     Ok(())
+}
+
+/// Depth a stereo or RGB-D camera sees in an orchard, mm: about 0.2 to 20 m. The frame's median
+/// valid depth outside it means the units are wrong (see [`check_depth_scale`]).
+pub const SCENE_DEPTH_MM: std::ops::RangeInclusive<f64> = 200.0..=20_000.0;
+/// The width of a citrus, mm: about 30 to 150 mm.
+pub const FRUIT_SIZE_MM: std::ops::RangeInclusive<f64> = 30.0..=150.0;
+/// How far a box's width at its depth may stray from [`FRUIT_SIZE_MM`] before it counts against
+/// the units (a box holds leaves, or half a fruit): a factor of 3 either way, which still tells a
+/// 10x error apart.
+pub const FRUIT_SIZE_SLACK: f64 = 3.0;
+
+/// What [`check_depth_scale`] found in one frame.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct DepthScaleCheck {
+    /// Median of the valid depth over the frame, mm (None without valid depth).
+    pub median_mm: Option<f64>,
+    /// Median over the boxes of a box's larger side at the median depth inside it, mm (None
+    /// without a box holding valid depth).
+    pub fruit_mm: Option<f64>,
+    /// None when the depth is plausible as it is; else the factor that makes both the median and
+    /// the fruit plausible (1000: the values look like metres read as mm; 10: centimetres;
+    /// 0.001: mm read as metres), or `Some(NaN)` when no factor of ten does.
+    pub factor: Option<f64>,
+}
+
+impl DepthScaleCheck {
+    /// Whether the depth looks right as it is (or could not be judged).
+    pub fn plausible(&self) -> bool {
+        self.factor.is_none()
+    }
+
+    /// What is wrong, in words, e.g. "median depth 0.81 mm and fruit about 0.06 mm wide, where a
+    /// camera sees 0.2 to 20 m and citrus are 30 to 150 mm: the values look like metres
+    /// (x1000)". Empty when plausible.
+    pub fn describe(&self) -> String {
+        let Some(f) = self.factor else { return String::new() };
+        let fruit = self.fruit_mm.map(|v| format!(" and fruit about {v:.3} mm wide")).unwrap_or_default();
+        let median = self.median_mm.unwrap_or(f64::NAN);
+        let seen = format!(
+            "median depth {median:.3} mm{fruit}, where a camera sees {}..{} m and citrus are {}..{} mm",
+            SCENE_DEPTH_MM.start() / 1000.0,
+            SCENE_DEPTH_MM.end() / 1000.0,
+            FRUIT_SIZE_MM.start(),
+            FRUIT_SIZE_MM.end()
+        );
+        let cause = match f {
+            f if f.is_nan() => "no factor of ten makes both plausible".to_string(),
+            1000.0 => "the values look like metres read as millimetres (x1000)".to_string(),
+            0.001 => "the values look like millimetres read as metres (x0.001)".to_string(),
+            10.0 => "the values look like centimetres (x10)".to_string(),
+            f => format!("the values look {f}x too small"),
+        };
+        format!("{seen}: {cause}")
+    }
+}
+
+/// The median of the valid (finite, positive) values, or None.
+fn median_valid(values: impl Iterator<Item = f32>) -> Option<f64> {
+    let mut v: Vec<f32> = values.filter(|d| d.is_finite() && *d > 0.0).collect();
+    if v.is_empty() {
+        return None;
+    }
+    let mid = v.len() / 2;
+    let (_, m, _) = v.select_nth_unstable_by(mid, f32::total_cmp);
+    Some(*m as f64)
+}
+
+/// Checks depth in mm (row-major, `width` wide, NaN = missing) against the scene a camera sees: the
+/// frame's median valid depth against [`SCENE_DEPTH_MM`] and, for each box, its larger side at
+/// the box's median depth (`side_px * z / fx_px`) against [`FRUIT_SIZE_MM`] (within
+/// [`FRUIT_SIZE_SLACK`]). A pure function: the CLI, the Python bindings and a live node call it on
+/// each frame after detection.
+///
+/// ```
+/// use citrus_loc::rect::PixelBox;
+/// use citrus_loc::restore::depth_io::check_depth_scale;
+/// // A 60 px fruit at 0.9 m with fx 900 px is 60 mm wide; the same values in metres are not.
+/// let mm = vec![900.0f32; 100 * 100];
+/// let boxes = [PixelBox::from_edges(20.0, 20.0, 80.0, 80.0)];
+/// assert!(check_depth_scale(&mm, 100, &boxes, 900.0).plausible());
+/// let m: Vec<f32> = mm.iter().map(|d| d / 1000.0).collect();
+/// assert_eq!(check_depth_scale(&m, 100, &boxes, 900.0).factor, Some(1000.0));
+/// ```
+pub fn check_depth_scale(depth_mm: &[f32], width: u32, boxes: &[crate::rect::PixelBox], fx_px: f64) -> DepthScaleCheck {
+    let median_mm = median_valid(depth_mm.iter().copied());
+    let w = width.max(1) as usize;
+    let h = depth_mm.len() / w;
+    let sizes: Vec<f32> = boxes
+        .iter()
+        .filter_map(|b| {
+            let (x0, y0) = (b.x.max(0.0) as usize, b.y.max(0.0) as usize);
+            let (x1, y1) = (((b.x + b.w).max(0.0) as usize).min(w), ((b.y + b.h).max(0.0) as usize).min(h));
+            let inside = (y0..y1).flat_map(|y| depth_mm[y * w + x0.min(x1)..y * w + x1].iter().copied());
+            let z = median_valid(inside)?;
+            Some((b.w.max(b.h) as f64 * z / fx_px) as f32)
+        })
+        .collect();
+    let fruit_mm = median_valid(sizes.into_iter());
+    let fits = |f: f64| {
+        median_mm.is_none_or(|m| SCENE_DEPTH_MM.contains(&(m * f)))
+            && fruit_mm.is_none_or(|s| {
+                (FRUIT_SIZE_MM.start() / FRUIT_SIZE_SLACK..=FRUIT_SIZE_MM.end() * FRUIT_SIZE_SLACK).contains(&(s * f))
+            })
+    };
+    let factor = if median_mm.is_none() || !fx_px.is_finite() || fits(1.0) {
+        None
+    } else {
+        // The common causes first: metres, centimetres, mm read as metres, tenths of mm.
+        Some([1000.0, 10.0, 0.001, 0.1, 100.0, 0.01].into_iter().find(|&f| fits(f)).unwrap_or(f64::NAN))
+    };
+    DepthScaleCheck { median_mm, fruit_mm, factor }
 }
 
 /// Element data of a NumPy array.

@@ -111,6 +111,11 @@ pub struct BagPlan {
     pub pairs: Vec<FramePair>,
     /// Counts.
     pub stats: BagStats,
+    /// Units of the depth topic instead of its encoding's convention (16UC1 mm, 32FC1 m); None:
+    /// the convention (`--depth-units`).
+    pub depth_units: Option<crate::restore::depth_io::DepthUnits>,
+    /// Factor on the raw depth after the units: mm = value x unit x scale (`--depth-scale`; default 1).
+    pub depth_scale: f64,
     colour: ColourKind,
 }
 
@@ -127,6 +132,9 @@ pub struct BagFrame {
     pub rgb: RgbImage,
     /// Depth, mm, row-major, `NaN` where missing.
     pub depth_mm: Vec<f32>,
+    /// mm per raw value of the depth encoding's convention (1 for 16UC1, 1000 for 32FC1), before
+    /// [`BagPlan::depth_units`] and [`BagPlan::depth_scale`].
+    pub depth_mm_per_raw: f64,
     /// The camera.
     pub camera: CameraIntrinsics,
 }
@@ -458,7 +466,9 @@ impl BagPlan {
         }
         .map_err(|e| format!("{rn}: {e}"))?;
         let dimg = Image::decode(depth).map_err(|e| format!("{dn}: {e}"))?;
-        let depth_mm = dimg.to_depth_mm().map_err(|e| format!("{dn}: {e}"))?;
+        let conv = dimg.depth_mm_per_raw().unwrap_or(1.0);
+        let depth_mm_per_raw = self.depth_units.map_or(conv, |u| u.mm_per_unit()) * self.depth_scale;
+        let depth_mm = dimg.to_depth_mm_with(depth_mm_per_raw).map_err(|e| format!("{dn}: {e}"))?;
         if (dimg.width, dimg.height) != rgb.dimensions() {
             return Err(format!(
                 "{dn} is {}x{} but the colour {rn} is {}x{}: depth must be registered to the colour image",
@@ -470,7 +480,15 @@ impl BagPlan {
         }
         let camera = p.camera.clone()?;
         camera.check_size(rgb.width(), rgb.height()).map_err(|e| format!("{}: {e}", self.topics.info))?;
-        Ok(BagFrame { pair, stamp_ns: p.stamp_ns, frame_id: p.frame_id.clone(), rgb, depth_mm, camera })
+        Ok(BagFrame {
+            pair,
+            stamp_ns: p.stamp_ns,
+            frame_id: p.frame_id.clone(),
+            rgb,
+            depth_mm,
+            depth_mm_per_raw: conv,
+            camera,
+        })
     }
 }
 

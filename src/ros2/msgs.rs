@@ -118,6 +118,28 @@ impl<'a> Image<'a> {
         RgbImage::from_raw(self.width, self.height, out).ok_or_else(|| "image size overflow".to_string())
     }
 
+    /// mm per raw value by the encoding's convention: 1 for `16UC1`/`mono16`, 1000 for `32FC1`
+    /// (None for another encoding).
+    pub fn depth_mm_per_raw(&self) -> Option<f64> {
+        match self.encoding.as_str() {
+            "16UC1" | "mono16" => Some(1.0),
+            "32FC1" => Some(1000.0),
+            _ => None,
+        }
+    }
+
+    /// [`Image::to_depth_mm`] with `mm_per_raw` mm per raw value instead of the encoding's
+    /// convention (`--depth-units` and `--depth-scale` on a bag).
+    pub fn to_depth_mm_with(&self, mm_per_raw: f64) -> Result<Vec<f32>, String> {
+        let mut d = self.to_depth_mm()?;
+        let conv = self.depth_mm_per_raw().unwrap_or(1.0);
+        if mm_per_raw != conv {
+            let k = mm_per_raw / conv;
+            d.iter_mut().for_each(|v| *v = (*v as f64 * k) as f32);
+        }
+        Ok(d)
+    }
+
     /// The depth as millimetres, row-major, `NaN` where missing: `16UC1` (or `mono16`) in mm, with 0
     /// and 65535 missing; `32FC1` in metres, with 0, NaN and ±inf missing.
     pub fn to_depth_mm(&self) -> Result<Vec<f32>, String> {
