@@ -59,8 +59,16 @@ fn main() {
         Cmd::Eval(Eval::Detect(a)) => detect::eval_detect(a, json),
         Cmd::Eval(Eval::Locate(a)) => run::eval_locate(a, json),
     };
-    if let Err(e) = r {
-        eprintln!("citrus-loc: {e}");
-        std::process::exit(1);
+    let code = match r {
+        Ok(()) => 0,
+        Err(e) => {
+            eprintln!("citrus-loc: {e}");
+            1
+        }
+    };
+    // A run stopped by SIGINT or SIGTERM exits as the shell reports a signal: 128 + its number.
+    match cli::signals::received() {
+        Some(sig) => std::process::exit(128 + sig),
+        None => std::process::exit(code),
     }
 }

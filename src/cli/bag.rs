@@ -135,6 +135,8 @@ impl BagRun<'_> {
     }
 
     fn on_frame(&mut self, pair: usize, frame: std::result::Result<BagFrame, String>) -> Result<()> {
+        // After SIGINT or SIGTERM the stream stops: this frame and the batch are dropped unwritten.
+        interrupted()?;
         match frame {
             Ok(f) => {
                 self.batch.push(f);
@@ -286,6 +288,7 @@ pub fn run(a: &RunArgs, json: bool) -> Result<()> {
     let wanted: Vec<bool> = plan.pairs.iter().map(|p| !done(&p.stem())).collect();
     let body = (|| -> Result<()> {
         for (i, p) in plan.pairs.iter().enumerate().filter(|(i, _)| !wanted[*i]) {
+            interrupted()?;
             r.s.skipped += 1;
             let stem = p.stem();
             match FrameResult::from_json_file(&frame_paths(&a.out, &stem)[0]) {
@@ -303,6 +306,7 @@ pub fn run(a: &RunArgs, json: bool) -> Result<()> {
     let BagRun { writer, mut s, ms, .. } = r;
     match body {
         Err(e) if e.is_disk_full() => s.stopped = Some(e.to_string()),
+        _ if crate::cli::signals::received().is_some() => s.stopped = Some(INTERRUPTED.into()),
         other => other?,
     }
     for m in &plan.stats.bad_messages {
@@ -312,9 +316,10 @@ pub fn run(a: &RunArgs, json: bool) -> Result<()> {
         s.failed.push(("bag".into(), e.clone()));
     }
     s.mean_ms_after_detection = if s.processed > 0 { ms / s.processed as f64 } else { 0.0 };
-    let path = match s.stopped {
-        Some(_) => None,
-        None => match writer.finish() {
+    // After a signal the messages so far make a whole file; after a full disk it goes.
+    let path = match &s.stopped {
+        Some(why) if why != INTERRUPTED => None,
+        _ => match writer.finish() {
             Ok(p) => Some(p.display().to_string()),
             Err(e) if e.is_disk_full() => {
                 s.stopped = Some(e.to_string());

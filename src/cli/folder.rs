@@ -207,6 +207,9 @@ pub fn run(a: &RunArgs, json: bool) -> Result<()> {
         unpaired,
         stopped: outcome.stopped.clone(),
     };
+    if s.stopped.is_none() && crate::cli::signals::received().is_some() {
+        s.stopped = Some(crate::cli::signals::INTERRUPTED.into());
+    }
     let mut ms = 0.0;
     for r in &outcome.reports {
         match &r.status {

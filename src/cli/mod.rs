@@ -11,6 +11,7 @@ pub mod pipeline;
 pub mod restore;
 pub mod run;
 pub mod segment;
+pub mod signals;
 pub mod walk;
 
 use citrus_loc::error::{Error, Result};

@@ -323,6 +323,9 @@ pub(crate) fn finish_run<T: Serialize>(a: &RunArgs, s: &RunSummary, full: &T, js
     let bytes = serde_json::to_vec_pretty(full).map_err(|e| Error::invalid(e.to_string()))?;
     let written = write_atomic(&a.out.join("summary.json"), &bytes);
     if let Some(why) = &s.stopped {
+        if why == crate::cli::signals::INTERRUPTED {
+            return Err(interrupted_error(s, written.is_ok()));
+        }
         return Err(disk_full_error(&a.out, s, why, written.is_ok()));
     }
     written?;
@@ -345,7 +348,28 @@ pub(crate) fn finish_run<T: Serialize>(a: &RunArgs, s: &RunSummary, full: &T, js
         let list: Vec<String> = s.failed.iter().map(|(n, e)| format!("{n}: {e}")).collect();
         return Err(Error::invalid(format!("{} frame(s) failed:\n  {}", s.failed.len(), list.join("\n  "))));
     }
+    if !s.unpaired.is_empty() && !a.allow_unpaired {
+        return Err(Error::invalid(format!(
+            "{} input(s) left unpaired and skipped:\n  {}\n(--allow-unpaired accepts them)",
+            s.unpaired.len(),
+            s.unpaired.join("\n  ")
+        )));
+    }
     Ok(())
+}
+
+/// The error of a run stopped by SIGINT or SIGTERM: what is intact and that a rerun resumes.
+pub(crate) fn interrupted_error(s: &RunSummary, summary_written: bool) -> Error {
+    let sig = crate::cli::signals::received().map_or("a signal", crate::cli::signals::name);
+    let left = s.frames.saturating_sub(s.processed + s.skipped + s.failed.len());
+    let summary = if summary_written { "summary.json written" } else { "summary.json could not be written" };
+    Error::invalid(format!(
+        "interrupted by {sig}: the {} finished frames are intact ({} written now, {} done before), \
+         {left} frames were not processed ({summary}); rerun the same command to resume",
+        s.processed + s.skipped,
+        s.processed,
+        s.skipped
+    ))
 }
 
 /// The error of a run stopped by a full disk: it names the output folder, says what is intact and
