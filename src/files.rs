@@ -92,16 +92,56 @@ pub fn read_capped_string(path: &Path, max_bytes: u64, what: &str) -> Result<Str
     String::from_utf8(bytes).map_err(|e| Error::file(path, format!("{what}: not UTF-8 text ({e})")))
 }
 
-/// The lock a run holds on its output folder: the file `.citrus-loc.lock` holding the process id.
-/// A second run on the same folder refuses to start while the first one lives; a lock left by a
-/// process that is gone (killed) is taken over. The file is removed when the lock is dropped.
+/// The lock a run holds on its output folder: the file `.citrus-loc.lock` holding the process id,
+/// with an OS lock (`flock`) on it while the run lives. A second run on the same folder refuses to
+/// start while the first one lives; a lock left by a process that is gone (killed) is taken over.
+/// The file is removed when the lock is dropped.
+///
+/// The file comes into place with its owner already in it (written to a file of its own, then
+/// linked, or renamed over a stale lock), so that no reader ever sees an empty lock; the `flock`
+/// makes two runs that find a stale lock at the same instant take it one at a time.
 #[derive(Debug)]
 pub struct DirLock {
     path: std::path::PathBuf,
+    /// Open, with the `flock` held, until the lock is dropped.
+    _file: std::fs::File,
 }
 
 /// Name of the lock file in an output folder.
 pub const LOCK_FILE: &str = ".citrus-loc.lock";
+
+/// Whether `pid` is a live process (without /proc it cannot be checked: taken to be alive).
+fn alive(pid: u32) -> bool {
+    pid == std::process::id() || !Path::new("/proc/self").exists() || Path::new(&format!("/proc/{pid}")).exists()
+}
+
+/// Takes `f`'s `flock` without waiting; false when another open file holds it.
+#[cfg(unix)]
+fn flock_now(f: &std::fs::File) -> bool {
+    use std::os::fd::AsRawFd;
+    // SAFETY: a valid descriptor for the life of `f`.
+    unsafe { libc::flock(f.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) == 0 }
+}
+
+#[cfg(not(unix))]
+fn flock_now(_: &std::fs::File) -> bool {
+    true
+}
+
+/// Whether the open `f` is still the file at `path` (not removed or replaced meanwhile).
+#[cfg(unix)]
+fn same_file(f: &std::fs::File, path: &Path) -> bool {
+    use std::os::unix::fs::MetadataExt;
+    match (f.metadata(), std::fs::metadata(path)) {
+        (Ok(a), Ok(b)) => (a.dev(), a.ino()) == (b.dev(), b.ino()),
+        _ => false,
+    }
+}
+
+#[cfg(not(unix))]
+fn same_file(_: &std::fs::File, path: &Path) -> bool {
+    path.exists()
+}
 
 impl DirLock {
     /// Takes the lock on `dir` (which must exist), or says which process holds it.
@@ -116,39 +156,72 @@ impl DirLock {
     /// ```
     pub fn acquire(dir: &Path) -> Result<DirLock> {
         let path = dir.join(LOCK_FILE);
-        for _ in 0..2 {
-            match std::fs::OpenOptions::new().write(true).create_new(true).open(&path) {
-                Ok(mut f) => {
-                    f.write_all(std::process::id().to_string().as_bytes()).map_err(|e| Error::io(&path, e))?;
-                    return Ok(DirLock { path });
-                }
-                Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
-                    let holder = std::fs::read_to_string(&path).ok().and_then(|t| t.trim().parse::<u32>().ok());
-                    let alive = match holder {
-                        // Without /proc the holder cannot be checked: it is taken to be alive.
-                        Some(pid) => !Path::new("/proc/self").exists() || Path::new(&format!("/proc/{pid}")).exists(),
-                        None => false,
-                    };
-                    if alive {
-                        return Err(Error::invalid(format!(
-                            "{} is in use by citrus-loc process {} (lock file {}); wait for it to finish, or remove the lock file if that process is gone",
-                            dir.display(),
-                            holder.map(|p| p.to_string()).unwrap_or_default(),
-                            path.display()
-                        )));
-                    }
-                    // A lock left by a killed run: take it over.
-                    let _ = std::fs::remove_file(&path);
-                }
-                Err(e) => return Err(Error::io(&path, e)),
+        // Not a name `remove_stale_temporaries` takes: another run may be about to link it.
+        let mine = dir.join(format!("{LOCK_FILE}.new{}", std::process::id()));
+        for _ in 0..8 {
+            let file = Self::own_file(&mine)?;
+            let taken = Self::take(dir, &path, &mine, &file);
+            let _ = std::fs::remove_file(&mine);
+            match taken {
+                Ok(true) => return Ok(DirLock { path, _file: file }),
+                Ok(false) => continue, // the lock file changed meanwhile: look again
+                Err(e) => return Err(e),
             }
         }
         Err(Error::invalid(format!("{}: could not take the lock file {LOCK_FILE}", dir.display())))
+    }
+
+    /// A file at `mine` holding this process id, its `flock` held.
+    fn own_file(mine: &Path) -> Result<std::fs::File> {
+        let mut f = std::fs::OpenOptions::new()
+            .read(true)
+            .write(true)
+            .create(true)
+            .truncate(true)
+            .open(mine)
+            .map_err(|e| Error::io(mine, e))?;
+        f.write_all(std::process::id().to_string().as_bytes()).map_err(|e| Error::io(mine, e))?;
+        if !flock_now(&f) {
+            return Err(Error::file(mine, "cannot lock this process's own lock file"));
+        }
+        Ok(f)
+    }
+
+    /// Puts `mine` (open as `file`) in place of the lock: true when done, false when the lock file
+    /// changed while looked at, an error when a live process holds it.
+    fn take(dir: &Path, path: &Path, mine: &Path, file: &std::fs::File) -> Result<bool> {
+        match std::fs::hard_link(mine, path) {
+            Ok(()) => return Ok(true),
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {}
+            Err(e) => return Err(Error::io(path, e)),
+        }
+        let existing = match std::fs::File::open(path) {
+            Ok(f) => f,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(false),
+            Err(e) => return Err(Error::io(path, e)),
+        };
+        let holder = std::fs::read_to_string(path).ok().and_then(|t| t.trim().parse::<u32>().ok());
+        // Held: its flock is taken, or a live process wrote it (a run that predates the flock).
+        if !flock_now(&existing) || holder.is_some_and(alive) {
+            return Err(Error::invalid(format!(
+                "{} is in use by citrus-loc process {} (lock file {}); wait for it to finish, or remove the lock file if that process is gone",
+                dir.display(),
+                holder.map(|p| p.to_string()).unwrap_or_else(|| "(unknown)".into()),
+                path.display()
+            )));
+        }
+        if !same_file(&existing, path) {
+            return Ok(false);
+        }
+        // A lock left by a killed run, its flock ours now: ours replaces it in one rename.
+        std::fs::rename(mine, path).map_err(|e| Error::io(path, e))?;
+        Ok(same_file(file, path))
     }
 }
 
 impl Drop for DirLock {
     fn drop(&mut self) {
+        // Removed while the flock is held; the file closes after.
         let _ = std::fs::remove_file(&self.path);
     }
 }
