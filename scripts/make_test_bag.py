@@ -99,6 +99,10 @@ def main():
     ap.add_argument("--bad-encoding", default="", help="frame,...: colour encoding 'yuv422'")
     ap.add_argument("--bad-step", default="", help="frame,...: colour step one byte short of a row")
     ap.add_argument("--cut-cdr", default="", help="frame,...: colour message cut to half its bytes")
+    ap.add_argument("--cut-jpeg", default="", help="frame,...: compressed colour data cut to half its bytes")
+    ap.add_argument("--corrupt-jpeg", default="", help="frame,...: compressed colour entropy data overwritten")
+    ap.add_argument("--dup-stamp", default="", help="frame,...: a second colour message with the frame's stamp")
+    ap.add_argument("--neg-stamp", default="", help="frame,...: colour header.stamp.sec negative (-5)")
     ap.add_argument("--truncate", type=float, default=None, help="keep this share of the file's bytes")
     ap.add_argument("--rgb-topic", default="/zed2/zed_node/rgb/image_rect_color")
     ap.add_argument("--depth-topic", default="/zed2/zed_node/depth/depth_registered")
@@ -108,6 +112,7 @@ def main():
     ints = lambda s: {int(x) for x in s.split(",") if x}
     offsets = pairs(a.depth_offset_ms)
     drop, bad_enc, bad_step, cut = ints(a.drop_depth), ints(a.bad_encoding), ints(a.bad_step), ints(a.cut_cdr)
+    cut_jpeg, corrupt_jpeg, dup, neg = ints(a.cut_jpeg), ints(a.corrupt_jpeg), ints(a.dup_stamp), ints(a.neg_stamp)
     with open(os.path.join(a.frames, "camera.json")) as f:
         cam = json.load(f)
     stems = sorted(os.path.splitext(n)[0] for n in os.listdir(os.path.join(a.frames, "rgb")) if n.endswith(".png"))
@@ -175,13 +180,24 @@ def main():
         else:
             ok, buf = cv2.imencode("." + ("jpg" if a.colour == "jpeg" else "png"), bgr)
             assert ok
-            put(a.rgb_topic, stamp, {"header": header(stamp), "format": a.colour, "data": buf.tobytes()},
-                cut_half=i in cut)
+            data = buf.tobytes()
+            if i in cut_jpeg:
+                data = data[: len(data) // 2]
+            if i in corrupt_jpeg:
+                # Past the headers, in the entropy-coded data: bytes that are no valid Huffman code.
+                mid = len(data) // 2
+                data = data[:mid] + b"\xff\x00" * 64 + b"\xff\xd0" + bytes(range(256)) * 4 + data[mid + 1700:]
+            h = header(stamp)
+            if i in neg:
+                h["stamp"]["sec"] = -5
+            put(a.rgb_topic, stamp, {"header": h, "format": a.colour, "data": data}, cut_half=i in cut)
+            if i in dup:
+                put(a.rgb_topic, stamp, {"header": header(stamp), "format": a.colour, "data": buf.tobytes()})
         if i not in drop:
             if a.depth == "16UC1":
                 rows = depth.astype("<u2").view(np.uint8).reshape(h, -1)
             else:
-                m = depth.astype(np.float32) / np.float32(1000.0)
+                m = depth.astype(np.float32) / np.float32(1.0 if a.depth_32f_mm else 1000.0)
                 # Missing depth as the wrappers publish it: NaN, and some +inf and 0.
                 m[depth == 0] = np.nan
                 miss = np.flatnonzero(depth.reshape(-1) == 0)
@@ -192,7 +208,8 @@ def main():
             put(a.depth_topic, d_stamp, {"header": header(d_stamp), "height": h, "width": wd, "encoding": a.depth,
                                          "is_bigendian": 0, "step": step, "data": data})
         manifest.append({"index": i, "stem": stem, "stamp_ns": stamp, "depth_dropped": i in drop,
-                         "bad": i in bad_enc or i in bad_step or i in cut})
+                         "bad": i in bad_enc or i in bad_step or i in cut or i in cut_jpeg or i in corrupt_jpeg
+                         or i in neg})
     w.finish()
     out.close()
     if a.truncate is not None:

@@ -223,7 +223,7 @@ fn bags_give_the_png_runs_results_and_a_valid_detections_mcap() {
         let bag = dir.join(format!("{name}.mcap"));
         let out = dir.join(name);
         let manifest = make_bag(&src, &bag, args);
-        let o = run_bag(&bag, &out, &["--batch", "3"]);
+        let o = run_bag(&bag, &out, &["--batch", "3", "--allow-unpaired"]);
         assert!(o.ok, "{name}: {}", o.stderr);
         let n = assert_same_as_png(&manifest, &out, &png_out, dropped, rel);
         assert_eq!(n, 4 - dropped.len(), "{name}");
@@ -249,8 +249,13 @@ fn bags_give_the_png_runs_results_and_a_valid_detections_mcap() {
     let bag = dir.join("late.mcap");
     make_bag(&src, &bag, &["--depth-offset-ms", "1=30"]);
     let out = dir.join("late");
-    assert!(run_bag(&bag, &out, &[]).ok);
+    // Unpaired frames make the exit status non-zero, naming the stamp; --allow-unpaired accepts them.
+    let o = run_bag(&bag, &out, &[]);
+    let late = 1_700_000_000_100_000_000u64;
+    assert!(!o.ok && o.stderr.contains(&format!("(stamps {late} ns)")), "{}", o.stderr);
+    assert!(o.stderr.contains("--allow-unpaired"), "{}", o.stderr);
     assert_eq!(read_json(&out.join("summary.json"))["bag"]["unpaired_colour"], 1);
+    assert!(run_bag(&bag, &out, &["--allow-unpaired"]).ok);
     let out = dir.join("late_tol");
     assert!(run_bag(&bag, &out, &["--sync-tol-ms", "35"]).ok);
     assert_eq!(read_json(&out.join("summary.json"))["processed"], 4);
@@ -323,6 +328,40 @@ fn bad_bags_give_clear_errors_and_later_frames_go_on() {
     assert!(s["processed"].as_u64().unwrap() >= 1, "{s}");
     assert!(s["bag"]["read_error"].as_str().is_some(), "{s}");
     check_output(&out, s["processed"].as_u64().unwrap() as usize);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn bags_decode_as_strictly_as_files_and_name_repeated_or_clamped_stamps() {
+    if !have_python() {
+        return;
+    }
+    let dir = tmp("strict");
+    let src = dir.join("frames");
+    frames(&src, 5);
+    // A JPEG cut in half, one with corrupt entropy data, a negative stamp, a repeated stamp.
+    let bag = dir.join("strict.mcap");
+    let manifest = make_bag(
+        &src,
+        &bag,
+        &["--colour", "jpeg", "--cut-jpeg", "1", "--corrupt-jpeg", "2", "--neg-stamp", "3", "--dup-stamp", "4"],
+    );
+    let out = dir.join("out");
+    let o = run_bag(&bag, &out, &["--allow-unpaired"]);
+    let e = &o.stderr;
+    assert!(!o.ok, "bad frames must make the exit status non-zero: {e}");
+    assert!(e.contains(&format!("{RGB} message #1: ")) && e.contains("not a readable JPEG"), "{e}");
+    assert!(e.contains(&format!("{RGB} message #2: ")), "{e}");
+    assert!(e.contains(&format!("{RGB} message #3: header.stamp.sec is -5")), "{e}");
+    assert!(e.contains(&format!("{RGB} message #5: repeats the stamp")), "{e}");
+    let stamps: Vec<u64> =
+        manifest["frames"].as_array().unwrap().iter().map(|f| f["stamp_ns"].as_u64().unwrap()).collect();
+    for (i, s) in stamps.iter().enumerate() {
+        assert_eq!(out.join(format!("{s}.json")).exists(), i == 0 || i == 4, "frame {i}: {e}");
+    }
+    let s = read_json(&out.join("summary.json"));
+    assert_eq!(s["bag"]["duplicate_colour_stamps"], 1, "{s}");
+    assert_eq!(s["failed"].as_array().unwrap().len(), 4, "{s}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -223,6 +223,32 @@ impl BagRun<'_> {
     }
 }
 
+/// The bag's messages left unpaired, in words (`summary.json`'s `unpaired`).
+fn unpaired(plan: &BagPlan, tol_ms: f64) -> Vec<String> {
+    let (st, t) = (&plan.stats, &plan.topics);
+    let mut v = Vec::new();
+    if !st.unpaired_colour_stamps.is_empty() {
+        let shown: Vec<String> = st.unpaired_colour_stamps.iter().take(8).map(|s| s.to_string()).collect();
+        let more = if st.unpaired_colour_stamps.len() > 8 { ", ..." } else { "" };
+        v.push(format!(
+            "{} colour message(s) on {} without a depth message within --sync-tol-ms {tol_ms} (stamps {}{more} ns)",
+            st.unpaired_colour_stamps.len(),
+            t.rgb,
+            shown.join(", ")
+        ));
+    }
+    // Depth without colour is nothing to run (as in folders): counted in `bag`, not unpaired.
+    v
+}
+
+/// An error when SIGINT or SIGTERM asked the run to stop.
+fn interrupted() -> Result<()> {
+    match crate::cli::signals::received() {
+        Some(_) => Err(Error::invalid(INTERRUPTED)),
+        None => Ok(()),
+    }
+}
+
 /// Runs `run --bag`.
 pub fn run(a: &RunArgs, json: bool) -> Result<()> {
     let b = &a.bag;
@@ -261,7 +287,11 @@ pub fn run(a: &RunArgs, json: bool) -> Result<()> {
         st.unpaired_depth,
         st.bad_messages.len()
     );
-    let (pipe, det, s, _lock) = start_run(a, plan.pairs.len())?;
+    let (pipe, det, mut s, _lock) = start_run(a, plan.pairs.len())?;
+    s.unpaired = unpaired(&plan, b.sync_tol_ms);
+    for u in &s.unpaired {
+        eprintln!("citrus-loc: {u}: skipped");
+    }
     let settings = bag_settings(a, &detector_name(&det), &topics)?;
     let identity = bag_identity(&plan.path)?;
     let out_bag = a.out.join("detections.mcap");

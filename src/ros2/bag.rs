@@ -66,6 +66,9 @@ pub struct BagStats {
     pub unpaired_colour: usize,
     /// Depth messages left without colour.
     pub unpaired_depth: usize,
+    /// The stamps (ns) of the colour messages without depth.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub unpaired_colour_stamps: Vec<u64>,
     /// Colour messages with the stamp of an earlier one (left out: the stem would repeat).
     pub duplicate_colour_stamps: usize,
     /// Messages whose header or CameraInfo could not be decoded, with the reason.
@@ -291,11 +294,11 @@ pub fn scan(path: &Path, topics: &BagTopics, sync_tol_ns: u64) -> Result<BagPlan
     let mut bad = Vec::new();
     let (channels, read_error) = stream(&path, topics, |role, index, data| {
         match role {
-            Role::Rgb => match read_header(data) {
+            Role::Rgb => match checked_header(data) {
                 Ok(h) => rgb.push((h.stamp_ns, index, h.frame_id)),
                 Err(e) => bad.push(format!("{}: {e}", msg_name(&topics.rgb, index))),
             },
-            Role::Depth => match read_header(data) {
+            Role::Depth => match checked_header(data) {
                 Ok(h) => depth.push((h.stamp_ns, index)),
                 Err(e) => bad.push(format!("{}: {e}", msg_name(&topics.depth, index))),
             },
@@ -307,25 +310,10 @@ pub fn scan(path: &Path, topics: &BagTopics, sync_tol_ns: u64) -> Result<BagPlan
         Ok(())
     })?;
     let topic_count = |t: &str| channels.values().filter(|c| c.topic == t).map(|c| c.messages).sum::<usize>();
-    let missing: Vec<&str> = [&topics.rgb, &topics.depth, &topics.info]
-        .into_iter()
-        .filter(|t| !channels.values().any(|c| &c.topic == *t))
-        .map(|t| t.as_str())
-        .collect();
-    if !missing.is_empty() {
-        let list: Vec<String> =
-            channels.values().map(|c| format!("{} ({}, {} messages)", c.topic, c.schema, c.messages)).collect();
-        let list = if list.is_empty() { "none".to_string() } else { list.join(", ") };
-        let why = read_error.as_deref().map(|e| format!(" (reading stopped early: {e})")).unwrap_or_default();
-        return Err(Error::file(
-            &path,
-            format!("topic(s) {} not in the bag; topics there: {list}{why}", missing.join(", ")),
-        ));
-    }
+    check_topics(&path, topics, &channels, read_error.as_deref())?;
     stats.colour_messages = topic_count(&topics.rgb);
     stats.depth_messages = topic_count(&topics.depth);
     stats.info_messages = topic_count(&topics.info);
-    stats.bad_messages = bad;
     stats.read_error = read_error;
     let colour = if channels.values().any(|c| c.topic == topics.rgb && c.schema == COMPRESSED) {
         ColourKind::Compressed
@@ -333,10 +321,11 @@ pub fn scan(path: &Path, topics: &BagTopics, sync_tol_ns: u64) -> Result<BagPlan
         ColourKind::Raw
     };
 
-    rgb.sort_by_key(|r| (r.0, r.1));
     let before = rgb.len();
-    rgb.dedup_by_key(|r| r.0);
+    let rgb = without_repeated_stamps(rgb, &topics.rgb, &mut bad);
     stats.duplicate_colour_stamps = before - rgb.len();
+    bad.sort();
+    stats.bad_messages = bad;
     depth.sort();
     infos.sort_by_key(|i| i.0);
     let matches = match_stamps(
@@ -346,7 +335,10 @@ pub fn scan(path: &Path, topics: &BagTopics, sync_tol_ns: u64) -> Result<BagPlan
     );
     let mut pairs = Vec::new();
     for (ci, m) in matches.iter().enumerate() {
-        let Some(di) = *m else { continue };
+        let Some(di) = *m else {
+            stats.unpaired_colour_stamps.push(rgb[ci].0);
+            continue;
+        };
         let (stamp_ns, rgb_index, frame_id) = rgb[ci].clone();
         pairs.push(FramePair {
             stamp_ns,
@@ -360,7 +352,63 @@ pub fn scan(path: &Path, topics: &BagTopics, sync_tol_ns: u64) -> Result<BagPlan
     stats.paired = pairs.len();
     stats.unpaired_colour = rgb.len() - pairs.len();
     stats.unpaired_depth = depth.len() - pairs.len();
-    Ok(BagPlan { path, topics: topics.clone(), pairs, stats, colour })
+    Ok(BagPlan { path, topics: topics.clone(), pairs, stats, depth_units: None, depth_scale: 1.0, colour })
+}
+
+/// An error listing the topics there are when one of `topics` is not in the bag.
+fn check_topics(
+    path: &Path,
+    topics: &BagTopics,
+    channels: &BTreeMap<u16, ChannelInfo>,
+    read_error: Option<&str>,
+) -> Result<()> {
+    let missing: Vec<&str> = [&topics.rgb, &topics.depth, &topics.info]
+        .into_iter()
+        .filter(|t| !channels.values().any(|c| &c.topic == *t))
+        .map(|t| t.as_str())
+        .collect();
+    if missing.is_empty() {
+        return Ok(());
+    }
+    let list: Vec<String> =
+        channels.values().map(|c| format!("{} ({}, {} messages)", c.topic, c.schema, c.messages)).collect();
+    let list = if list.is_empty() { "none".to_string() } else { list.join(", ") };
+    let why = read_error.map(|e| format!(" (reading stopped early: {e})")).unwrap_or_default();
+    Err(Error::file(path, format!("topic(s) {} not in the bag; topics there: {list}{why}", missing.join(", "))))
+}
+
+/// The colour messages sorted by stamp, each stamp once: a repeated stamp would repeat the frame's
+/// name, so the later message is left out and named in `bad`.
+fn without_repeated_stamps(
+    mut rgb: Vec<(u64, usize, String)>,
+    topic: &str,
+    bad: &mut Vec<String>,
+) -> Vec<(u64, usize, String)> {
+    rgb.sort_by_key(|r| (r.0, r.1));
+    let mut kept: Vec<(u64, usize, String)> = Vec::with_capacity(rgb.len());
+    for r in rgb {
+        match kept.last() {
+            Some(k) if k.0 == r.0 => bad.push(format!(
+                "{}: repeats the stamp {} ns of {}; left out (a frame's name is its stamp)",
+                msg_name(topic, r.1),
+                r.0,
+                msg_name(topic, k.1)
+            )),
+            _ => kept.push(r),
+        }
+    }
+    kept
+}
+
+/// The header of a colour or depth message; a negative `stamp.sec` (which would clamp to 0, so that
+/// every such message had one stamp) is an error.
+fn checked_header(data: &[u8]) -> std::result::Result<super::msgs::Header, String> {
+    let h = read_header(data).map_err(|e| e.to_string())?;
+    let sec = super::msgs::read_stamp_sec(data).map_err(|e| e.to_string())?;
+    if sec < 0 {
+        return Err(format!("header.stamp.sec is {sec}, before 1970: the stamp cannot pair; left out"));
+    }
+    Ok(h)
 }
 
 /// For each colour stamp (sorted), the index of its depth stamp (sorted): the nearest within `tol`,

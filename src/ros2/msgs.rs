@@ -41,6 +41,12 @@ pub fn read_header(msg: &[u8]) -> CdrResult<Header> {
     Header::read(&mut CdrReader::new(msg)?)
 }
 
+/// The `stamp.sec` of a message's header as written (negative before 1970, where
+/// [`Header::stamp_ns`] clamps to 0).
+pub fn read_stamp_sec(msg: &[u8]) -> CdrResult<i32> {
+    CdrReader::new(msg)?.i32("header.stamp.sec")
+}
+
 /// `sensor_msgs/msg/Image`, borrowing its pixel data from the message.
 #[derive(Debug, Clone)]
 pub struct Image<'a> {
@@ -202,12 +208,20 @@ impl<'a> CompressedImage<'a> {
             image::guess_format(self.data)
                 .map_err(|_| format!("unknown compressed format '{}' (expected jpeg or png)", self.format))?
         };
-        let img = image::load_from_memory_with_format(self.data, kind)
-            .map_err(|e| format!("{} data does not decode: {e}", self.format))?;
+        // As strict as the files: libjpeg-turbo refuses a cut or corrupt JPEG, the PNG decoder a
+        // cut PNG; the error names the format (the caller adds the topic and message).
+        let name = std::path::Path::new("CompressedImage data");
+        if kind == image::ImageFormat::Jpeg {
+            if !crate::jpeg::is_jpeg(self.data) {
+                return Err(format!("format '{}' but the data is not a JPEG", self.format));
+            }
+            return crate::jpeg::decode_rgb(name, self.data).map_err(|e| e.to_string());
+        }
+        let img = crate::image_io::decode_other(name, self.data).map_err(|e| e.to_string())?;
         if img.width() == 0 || img.height() == 0 {
             return Err("compressed image has zero size".into());
         }
-        Ok(img.to_rgb8())
+        Ok(img.into_rgb8())
     }
 }
 
