@@ -225,6 +225,8 @@ struct ImageResult<'a> {
 pub fn detect(a: &DetectArgs, json: bool) -> Result<()> {
     check_model_args(&a.model)?;
     let list = list_images(&a.images)?;
+    // Two images of one stem would write one JSON: both are reported and skipped.
+    let list = if a.out.is_some() { list.unique_stems() } else { list };
     let mut det = AnyDetector::new(&a.model)?;
     let describe = det.describe();
     let mut summary = Vec::new();
@@ -336,7 +338,8 @@ pub fn eval_detect(a: &EvalDetectArgs, json: bool) -> Result<()> {
             return Err(Error::file(l, "--labels: is not a folder; expected a folder of YOLO .txt label files"));
         }
     }
-    let list = list_images(&a.images)?;
+    // Two images of one stem would read one label file: both are reported and skipped.
+    let list = list_images(&a.images)?.unique_stems();
     let img_root =
         if a.images.is_file() { a.images.parent().unwrap_or(Path::new(".")).to_path_buf() } else { a.images.clone() };
     let label_root = a.labels.clone().unwrap_or(img_root);

@@ -77,6 +77,37 @@ pub fn list_images(root: &Path) -> Result<ImageList> {
     Ok(list)
 }
 
+impl ImageList {
+    /// The list without images that share a name once the extension goes (`a.png` and `a.jpg`:
+    /// both would write `a.json`, or read `a.txt`): each of them becomes a problem naming the
+    /// others, so that it is reported and skipped (as `run` reports such files unpaired) and never
+    /// overwrites another's output.
+    pub fn unique_stems(mut self) -> ImageList {
+        let mut by_stem: std::collections::BTreeMap<PathBuf, Vec<usize>> = Default::default();
+        for (i, (_, rel)) in self.images.iter().enumerate() {
+            by_stem.entry(rel.with_extension("")).or_default().push(i);
+        }
+        let mut drop = vec![false; self.images.len()];
+        for (stem, idx) in by_stem.iter().filter(|(_, v)| v.len() > 1) {
+            for &i in idx {
+                drop[i] = true;
+                let others: Vec<String> =
+                    idx.iter().filter(|&&j| j != i).map(|&j| self.images[j].0.display().to_string()).collect();
+                let why = format!(
+                    "shares the name {} with {}: skipped (its outputs and labels would be the other's; rename one)",
+                    stem.display(),
+                    others.join(", ")
+                );
+                self.problems.push((self.images[i].0.clone(), why));
+            }
+        }
+        let mut keep = drop.iter().map(|d| !d);
+        self.images.retain(|_| keep.next().unwrap_or(true));
+        self.problems.sort_by(|a, b| a.0.cmp(&b.0));
+        self
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -93,5 +124,18 @@ mod tests {
         assert_eq!(l.images.len(), 1, "{:?}", l.images);
         assert_eq!(l.problems.len(), 1, "{:?}", l.problems);
         assert!(l.problems[0].0.ends_with("dangling.jpg"));
+    }
+
+    #[test]
+    fn images_of_one_stem_are_both_problems() {
+        let d = tempfile::tempdir().unwrap();
+        for n in ["a.png", "a.jpg", "b.png"] {
+            std::fs::write(d.path().join(n), b"").unwrap();
+        }
+        let l = list_images(d.path()).unwrap().unique_stems();
+        assert_eq!(l.images.len(), 1, "{:?}", l.images);
+        assert!(l.images[0].0.ends_with("b.png"));
+        assert_eq!(l.problems.len(), 2, "{:?}", l.problems);
+        assert!(l.problems[0].1.contains("a.png") && l.problems[1].1.contains("a.jpg"), "{:?}", l.problems);
     }
 }
