@@ -146,12 +146,14 @@ impl CameraIntrinsics {
     /// ```
     pub fn load(path: &Path, frame_size: Option<(u32, u32)>) -> Result<Self> {
         let text = crate::files::read_capped_string(path, crate::files::MAX_TEXT_BYTES, "camera file")?;
-        let format = CameraFormat::guess(path, &text);
+        // A byte order mark (as some Windows editors write) is not part of the text.
+        let text = text.strip_prefix('\u{feff}').unwrap_or(&text);
+        let format = CameraFormat::guess(path, text);
         let cam = match format {
-            CameraFormat::Json => Self::parse_json(&text),
-            CameraFormat::RosYaml => Self::parse_ros_yaml(&text),
+            CameraFormat::Json => Self::parse_json(text),
+            CameraFormat::RosYaml => Self::parse_ros_yaml(text),
             CameraFormat::ZedConf => match frame_size {
-                Some((w, h)) => Self::parse_zed_conf(&text, w, h),
+                Some((w, h)) => Self::parse_zed_conf(text, w, h),
                 None => Err("a ZED calibration file needs the image size to choose its section".into()),
             },
         }
@@ -168,9 +170,43 @@ impl CameraIntrinsics {
         crate::files::write_json(path, self)
     }
 
-    /// Parses the JSON form (long or short keys); no validation.
+    /// Parses the JSON form (long or short keys; a UTF-8 byte order mark is skipped); no validation.
+    /// An error names the field and the type it expects.
+    ///
+    /// ```
+    /// use citrus_loc::camera::CameraIntrinsics;
+    /// let e = CameraIntrinsics::parse_json(r#"{"fx": "1060", "fy": 1060, "cx": 960, "cy": 540, "width": 1920, "height": 1080}"#);
+    /// assert!(e.unwrap_err().contains("fx_px (or fx): expected a number"));
+    /// ```
     pub fn parse_json(text: &str) -> std::result::Result<Self, String> {
-        serde_json::from_str(text).map_err(|e| format!("not a camera JSON ({e})"))
+        let text = text.strip_prefix('\u{feff}').unwrap_or(text);
+        let v: serde_json::Value = serde_json::from_str(text).map_err(|e| format!("not valid JSON ({e})"))?;
+        let obj = v.as_object().ok_or_else(|| {
+            format!("expected a JSON object with fx_px, fy_px, cx_px, cy_px, width, height; got {}", json_kind(&v))
+        })?;
+        let field = |names: &[&str]| -> std::result::Result<&serde_json::Value, String> {
+            names.iter().find_map(|n| obj.get(*n)).ok_or_else(|| format!("no field {}", field_names(names)))
+        };
+        let num = |names: &[&str]| -> std::result::Result<f64, String> {
+            let v = field(names)?;
+            v.as_f64().ok_or_else(|| {
+                format!("field {}: expected a number (pixels), got {}", field_names(names), json_kind(v))
+            })
+        };
+        let whole = |names: &[&str]| -> std::result::Result<u32, String> {
+            let v = field(names)?;
+            v.as_u64().and_then(|n| u32::try_from(n).ok()).ok_or_else(|| {
+                format!("field {}: expected a whole number of pixels, got {}", field_names(names), json_kind(v))
+            })
+        };
+        Ok(CameraIntrinsics {
+            fx_px: num(&["fx_px", "fx"])?,
+            fy_px: num(&["fy_px", "fy"])?,
+            cx_px: num(&["cx_px", "cx", "u0"])?,
+            cy_px: num(&["cy_px", "cy", "v0"])?,
+            width: whole(&["width", "image_width"])?,
+            height: whole(&["height", "image_height"])?,
+        })
     }
 
     /// Parses a ROS `CameraInfo` YAML file (`camera_calibration`'s `camera_matrix.data`,
@@ -243,6 +279,28 @@ impl CameraIntrinsics {
             width,
             height,
         })
+    }
+}
+
+/// `fx_px (or fx)`: a field's name and its aliases.
+fn field_names(names: &[&str]) -> String {
+    match names {
+        [first, rest @ ..] if !rest.is_empty() => format!("{first} (or {})", rest.join(", ")),
+        _ => names.join(""),
+    }
+}
+
+/// What a JSON value is, in words, with the value when short (`the string "1060"`, `1920.5`).
+fn json_kind(v: &serde_json::Value) -> String {
+    use serde_json::Value;
+    match v {
+        Value::Null => "null".into(),
+        Value::Bool(b) => format!("the boolean {b}"),
+        Value::Number(n) => format!("{n}"),
+        Value::String(t) if t.len() <= 40 => format!("the string \"{t}\""),
+        Value::String(_) => "a string".into(),
+        Value::Array(_) => "an array".into(),
+        Value::Object(_) => "an object".into(),
     }
 }
 

@@ -45,8 +45,38 @@ enum Eval {
     Locate(run::EvalLocateArgs),
 }
 
+/// `cmd` and its subcommands with negative numbers taken as values (`--k -1` reaches the flag's
+/// own check, which names it, instead of clap's "unexpected argument '-1'").
+fn negative_numbers(cmd: clap::Command) -> clap::Command {
+    cmd.mut_args(|a| a.allow_negative_numbers(true)).mut_subcommands(negative_numbers)
+}
+
+/// Without `XDG_RUNTIME_DIR` the Vulkan loader prints "error:" lines while it looks for its
+/// settings there; a private folder (mode 0700, this user's) is set before any instance is made.
+fn private_runtime_dir() {
+    if std::env::var_os("XDG_RUNTIME_DIR").is_some() {
+        return;
+    }
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::{DirBuilderExt, MetadataExt};
+        // SAFETY: getuid(2) cannot fail.
+        let uid = unsafe { libc::getuid() };
+        let dir = std::env::temp_dir().join(format!("citrus-loc-runtime-{uid}"));
+        let _ = std::fs::DirBuilder::new().mode(0o700).create(&dir);
+        let ours = std::fs::symlink_metadata(&dir).is_ok_and(|m| m.is_dir() && m.uid() == uid && m.mode() & 0o077 == 0);
+        if ours {
+            // SAFETY: at the start of main, before any other thread exists.
+            unsafe { std::env::set_var("XDG_RUNTIME_DIR", &dir) };
+        }
+    }
+}
+
 fn main() {
-    let cli = Cli::parse();
+    use clap::{CommandFactory, FromArgMatches};
+    private_runtime_dir();
+    let matches = negative_numbers(Cli::command()).get_matches();
+    let cli = Cli::from_arg_matches(&matches).unwrap_or_else(|e| e.exit());
     let json = cli.json;
     let r = match &cli.cmd {
         Cmd::Demo(a) => pipeline::demo(a, json),

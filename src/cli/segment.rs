@@ -144,6 +144,9 @@ pub fn builtin_frame() -> (RgbImage, Vec<PixelBox>) {
 
 /// Runs `segment`.
 pub fn segment(a: &SegmentArgs, json: bool) -> Result<()> {
+    if !(a.margin.is_finite() && (0.0..=10.0).contains(&a.margin)) {
+        return Err(Error::invalid(format!("--margin {}: expected a fraction of the box in 0..=10", a.margin)));
+    }
     let (frame, boxes, name) = match (&a.rgb, &a.boxes) {
         (Some(rgb), Some(b)) => (load_rgb(rgb)?, load_boxes(b)?, rgb.display().to_string()),
         (Some(_), None) => return Err(Error::invalid("--rgb needs --boxes")),
