@@ -8,7 +8,8 @@ use std::path::Path;
 ///
 /// The format is sniffed from the content, not the extension. JPEG goes through [`crate::jpeg`]
 /// (libjpeg-turbo's decoder: the pixels of OpenCV's `imread`, EXIF orientation applied); the others
-/// through the `image` crate under its default memory limits. The file must be a regular file under
+/// (PNG, TIFF, BMP) through the `image` crate under its default memory limits, their EXIF
+/// orientation applied too. The file must be a regular file under
 /// [`crate::files::MAX_IMAGE_BYTES`]; a truncated or corrupt file is an error naming it.
 pub fn load_rgb(path: &Path) -> Result<RgbImage> {
     let bytes = crate::files::read_capped(path, crate::files::MAX_IMAGE_BYTES, "image")?;
@@ -48,7 +49,13 @@ pub(crate) fn decode_other(path: &Path, bytes: &[u8]) -> Result<image::DynamicIm
     let mut r =
         image::ImageReader::new(std::io::Cursor::new(bytes)).with_guessed_format().map_err(|e| Error::io(path, e))?;
     r.limits(image::Limits::default());
-    r.decode().map_err(err)
+    // EXIF orientation (a PNG's eXIf chunk, a TIFF's tag) applied as for JPEG and as OpenCV does.
+    use image::ImageDecoder;
+    let mut dec = r.into_decoder().map_err(err)?;
+    let orientation = dec.orientation().map_err(err)?;
+    let mut img = image::DynamicImage::from_decoder(dec).map_err(err)?;
+    img.apply_orientation(orientation);
+    Ok(img)
 }
 
 /// Writes a gray image as PNG, atomically.

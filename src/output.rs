@@ -38,8 +38,8 @@ pub fn csv_row(frame: &str, f: &FruitRecord) -> String {
         _ => format!("{fl:?}"),
     }));
     let flags = names.join(";");
-    format!(
-        "{frame},{},{:.4},{:.1},{:.1},{:.1},{:.1},{},{},{},{:.4},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+    let cells = format!(
+        "{},{:.4},{:.1},{:.1},{:.1},{:.1},{},{},{},{:.4},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
         f.index,
         f.score,
         f.bbox.x,
@@ -68,7 +68,21 @@ pub fn csv_row(frame: &str, f: &FruitRecord) -> String {
         opt(l.fit_rms_px),
         opt(l.fit_rms_mm),
         opt(l.occluded_share)
-    )
+    );
+    // Only the frame's name can hold a comma, a quote or a line break: quoted as RFC 4180 asks.
+    format!("{},{cells}", csv_cell(frame))
+}
+
+/// One CSV cell as RFC 4180 writes it (by the `csv` crate): quoted when it holds a comma, a quote
+/// or a line break, its quotes doubled.
+pub fn csv_cell(cell: &str) -> String {
+    let mut w = csv::WriterBuilder::new().terminator(csv::Terminator::Any(b'\n')).from_writer(Vec::new());
+    let bytes = match w.write_record([cell]).and_then(|_| w.flush().map_err(csv::Error::from)) {
+        Ok(()) => w.into_inner().unwrap_or_default(),
+        Err(_) => return format!("\"{}\"", cell.replace('"', "\"\"")),
+    };
+    let s = String::from_utf8_lossy(&bytes).into_owned();
+    s.strip_suffix('\n').unwrap_or(&s).to_string()
 }
 
 /// The paths [`write_frame`] writes for `stem` in `dir`.

@@ -34,8 +34,8 @@ pub struct EvalLocateArgs {
     pub min_iou: f64,
 }
 
-/// A small CSV table: header names (trimmed, lower case) and rows of cells. No quoting beyond
-/// stripping quotes around a cell; `#` lines and blank lines are skipped.
+/// A small CSV table: header names (trimmed, lower case) and rows of cells; `#` lines and blank
+/// lines are skipped.
 #[derive(Debug, Clone)]
 pub struct CsvTable {
     /// The file it came from.
@@ -47,24 +47,32 @@ pub struct CsvTable {
 }
 
 impl CsvTable {
-    /// Reads a CSV file.
+    /// Reads a CSV file (RFC 4180, by the `csv` crate: quoted cells may hold commas, quotes and
+    /// line breaks); cells are trimmed, `#` lines and blank lines are skipped.
     pub fn read(path: &Path) -> Result<Self> {
         let text = citrus_loc::files::read_capped_string(path, citrus_loc::files::MAX_TEXT_BYTES, "CSV")?;
-        let mut lines =
-            text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty() && !l.trim_start().starts_with('#'));
-        let (_, head) = lines.next().ok_or_else(|| Error::file(path, "empty CSV (no header)"))?;
-        let split = |l: &str| l.split(',').map(|c| c.trim().trim_matches('"').to_string()).collect::<Vec<_>>();
-        let header: Vec<String> = split(head).into_iter().map(|h| h.to_ascii_lowercase()).collect();
+        let text = text.strip_prefix('\u{feff}').unwrap_or(&text);
+        let mut r = csv::ReaderBuilder::new()
+            .has_headers(false)
+            .flexible(true)
+            .comment(Some(b'#'))
+            .trim(csv::Trim::All)
+            .from_reader(text.as_bytes());
+        let mut records = r.records().filter(|rec| rec.as_ref().map_or(true, |c| c.iter().any(|x| !x.is_empty())));
+        let line_of = |rec: &csv::StringRecord| rec.position().map_or(0, |p| p.line() as usize);
+        let bad = |e: csv::Error| Error::file(path, format!("not a readable CSV: {e}"));
+        let head = records.next().ok_or_else(|| Error::file(path, "empty CSV (no header)"))?.map_err(bad)?;
+        let header: Vec<String> = head.iter().map(|h| h.to_ascii_lowercase()).collect();
         let mut rows = Vec::new();
-        for (no, l) in lines {
-            let cells = split(l);
-            if cells.len() != header.len() {
+        for rec in records {
+            let rec = rec.map_err(bad)?;
+            if rec.len() != header.len() {
                 return Err(Error::file(
                     path,
-                    format!("line {}: {} cells, the header has {}", no + 1, cells.len(), header.len()),
+                    format!("line {}: {} cells, the header has {}", line_of(&rec), rec.len(), header.len()),
                 ));
             }
-            rows.push((no + 1, cells));
+            rows.push((line_of(&rec), rec.iter().map(str::to_string).collect()));
         }
         Ok(CsvTable { path: path.to_path_buf(), header, rows })
     }
