@@ -1,10 +1,26 @@
 //! `citrus-loc eval locate` with several results folders: their errors side by side (e.g. the two size
 //! modes run on the same frames).
 
-use crate::cli::run::LocateErrors;
 use citrus_loc::error::Result;
 use serde::Serialize;
 use std::path::PathBuf;
+
+/// Errors of located fruit against measured ones.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct LocateErrors {
+    /// Measured fruit.
+    pub n_truth: usize,
+    /// Measured fruit paired with a result (IoU at least the threshold, each result used once).
+    pub n_matched: usize,
+    /// Mean absolute errors `[d, d_x, d_y, d_z]`, mm, over the pairs where both values exist.
+    pub mae_mm: [Option<f64>; 4],
+    /// Mean signed errors (result - truth) `[d, d_x, d_y, d_z]`, mm.
+    pub bias_mm: [Option<f64>; 4],
+    /// 95th percentiles of the absolute errors `[d, d_x, d_y, d_z]`, mm.
+    pub p95_mm: [Option<f64>; 4],
+    /// How many pairs entered each mean `[d, d_x, d_y, d_z]` (a flagged result has missing values).
+    pub n_values: [usize; 4],
+}
 
 /// The errors of one results folder.
 #[derive(Debug, Serialize)]

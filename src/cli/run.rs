@@ -1,5 +1,6 @@
 //! `citrus-loc fit-dz` and `eval locate` (`run` and `demo` are in [`super::pipeline`]).
 
+use crate::cli::eval_compare::LocateErrors;
 use citrus_loc::error::{Error, Result};
 use citrus_loc::locate::{DzModel, fit_dz as fit_dz_model};
 use citrus_loc::rect::PixelBox;
@@ -234,23 +235,6 @@ fn csv_files(path: &Path) -> Result<Vec<PathBuf>> {
         return Err(Error::file(path, "no .csv file in this folder"));
     }
     Ok(files)
-}
-
-/// Errors of located fruit against measured ones.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct LocateErrors {
-    /// Measured fruit.
-    pub n_truth: usize,
-    /// Measured fruit paired with a result (IoU at least the threshold, each result used once).
-    pub n_matched: usize,
-    /// Mean absolute errors `[d, d_x, d_y, d_z]`, mm, over the pairs where both values exist.
-    pub mae_mm: [Option<f64>; 4],
-    /// Mean signed errors (result - truth) `[d, d_x, d_y, d_z]`, mm.
-    pub bias_mm: [Option<f64>; 4],
-    /// 95th percentiles of the absolute errors `[d, d_x, d_y, d_z]`, mm.
-    pub p95_mm: [Option<f64>; 4],
-    /// How many pairs entered each mean `[d, d_x, d_y, d_z]` (a flagged result has missing values).
-    pub n_values: [usize; 4],
 }
 
 /// Pairs results with measured fruit (per frame, greedily by IoU, best first) and averages the errors.
