@@ -249,8 +249,8 @@ fn interrupted() -> Result<()> {
     }
 }
 
-/// Runs `run --bag`.
-pub fn run(a: &RunArgs, json: bool) -> Result<()> {
+/// Checks the bag options and scans the bag: its plan, with the depth flags applied.
+fn plan(a: &RunArgs) -> Result<BagPlan> {
     let b = &a.bag;
     let Some(bag) = &b.bag else {
         return Err(Error::invalid("run --bag: no bag given"));
@@ -287,15 +287,20 @@ pub fn run(a: &RunArgs, json: bool) -> Result<()> {
         st.unpaired_depth,
         st.bad_messages.len()
     );
+    Ok(plan)
+}
+
+/// Runs `run --bag`: the plan, the output folder and its lock, the frames, then the summary.
+pub fn run(a: &RunArgs, json: bool) -> Result<()> {
+    let plan = plan(a)?;
     let (pipe, det, mut s, _lock) = start_run(a, plan.pairs.len())?;
-    s.unpaired = unpaired(&plan, b.sync_tol_ms);
+    s.unpaired = unpaired(&plan, a.bag.sync_tol_ms);
     for u in &s.unpaired {
         eprintln!("citrus-loc: {u}: skipped");
     }
-    let settings = bag_settings(a, &detector_name(&det), &topics)?;
+    let settings = bag_settings(a, &detector_name(&det), &plan.topics)?;
     let identity = bag_identity(&plan.path)?;
-    let out_bag = a.out.join("detections.mcap");
-    let writer = DetectionsWriter::create(&out_bag)?;
+    let writer = DetectionsWriter::create(&a.out.join("detections.mcap"))?;
     let frames = FrameWriter::new(a.throughput.overlays, a.throughput.png_compression);
     let mut r = BagRun {
         a,
@@ -312,26 +317,7 @@ pub fn run(a: &RunArgs, json: bool) -> Result<()> {
         seen: 0,
         ms: 0.0,
     };
-    // Frames written before with this run's settings: skipped, their messages rebuilt from their
-    // JSON; frames made with other settings are done again (as in folder runs).
-    let done = |stem: &str| !a.force && recorded_settings(&frame_paths(&a.out, stem)[0]).as_ref() == Some(&r.settings);
-    let wanted: Vec<bool> = plan.pairs.iter().map(|p| !done(&p.stem())).collect();
-    let body = (|| -> Result<()> {
-        for (i, p) in plan.pairs.iter().enumerate().filter(|(i, _)| !wanted[*i]) {
-            interrupted()?;
-            r.s.skipped += 1;
-            let stem = p.stem();
-            match FrameResult::from_json_file(&frame_paths(&a.out, &stem)[0]) {
-                Ok(f) => {
-                    r.writer.write(&f)?;
-                    r.report(&stem, "skipped (output exists)");
-                }
-                Err(e) => r.fail(i, format!("skipped, but its JSON does not give detections: {e}")),
-            }
-        }
-        plan.read_frames(&wanted, |pair, f| r.on_frame(pair, f))?;
-        r.flush()
-    })();
+    let body = r.all_frames();
     // A full disk stops the run: what is written stays, the unfinished detections.mcap goes.
     let BagRun { writer, mut s, ms, .. } = r;
     match body {
@@ -346,18 +332,49 @@ pub fn run(a: &RunArgs, json: bool) -> Result<()> {
         s.failed.push(("bag".into(), e.clone()));
     }
     s.mean_ms_after_detection = if s.processed > 0 { ms / s.processed as f64 } else { 0.0 };
-    // After a signal the messages so far make a whole file; after a full disk it goes.
-    let path = match &s.stopped {
-        Some(why) if why != INTERRUPTED => None,
-        _ => match writer.finish() {
-            Ok(p) => Some(p.display().to_string()),
-            Err(e) if e.is_disk_full() => {
-                s.stopped = Some(e.to_string());
-                None
-            }
-            Err(e) => return Err(e),
-        },
-    };
+    let path = finish_detections(writer, &mut s)?;
     let summary = BagSummary { run: &s, bag: &plan.stats, detections_mcap: path };
     finish_run(a, &s, &summary, json)
+}
+
+/// Finishes `detections.mcap`: after a signal the messages so far make a whole file; after a full
+/// disk it goes (and a full disk now stops the run).
+fn finish_detections(writer: DetectionsWriter, s: &mut RunSummary) -> Result<Option<String>> {
+    match &s.stopped {
+        Some(why) if why != INTERRUPTED => Ok(None),
+        _ => match writer.finish() {
+            Ok(p) => Ok(Some(p.display().to_string())),
+            Err(e) if e.is_disk_full() => {
+                s.stopped = Some(e.to_string());
+                Ok(None)
+            }
+            Err(e) => Err(e),
+        },
+    }
+}
+
+impl BagRun<'_> {
+    /// Every frame: those written before with this run's settings are skipped, their messages
+    /// rebuilt from their JSON; frames made with other settings are done again (as in folder runs).
+    fn all_frames(&mut self) -> Result<()> {
+        let (a, plan) = (self.a, self.plan);
+        let done = |stem: &str, settings: &Value| {
+            !a.force && recorded_settings(&frame_paths(&a.out, stem)[0]).as_ref() == Some(settings)
+        };
+        let wanted: Vec<bool> = plan.pairs.iter().map(|p| !done(&p.stem(), &self.settings)).collect();
+        for (i, p) in plan.pairs.iter().enumerate().filter(|(i, _)| !wanted[*i]) {
+            interrupted()?;
+            self.s.skipped += 1;
+            let stem = p.stem();
+            match FrameResult::from_json_file(&frame_paths(&a.out, &stem)[0]) {
+                Ok(f) => {
+                    self.writer.write(&f)?;
+                    self.report(&stem, "skipped (output exists)");
+                }
+                Err(e) => self.fail(i, format!("skipped, but its JSON does not give detections: {e}")),
+            }
+        }
+        plan.read_frames(&wanted, |pair, f| self.on_frame(pair, f))?;
+        self.flush()
+    }
 }

@@ -14,7 +14,7 @@ use citrus_loc::image_io::{PngCompression, load_rgb};
 use citrus_loc::output::{FrameWriter, Overlays, frame_paths};
 use citrus_loc::pipeline::{FrameOutput, Pipeline};
 use citrus_loc::restore::depth_io::{DepthReadOptions, DepthUnits, read_depth};
-use citrus_loc::runner::{Frame, FrameJob, FrameReport, FrameSink, FrameStatus, RunnerOptions};
+use citrus_loc::runner::{Frame, FrameJob, FrameReport, FrameSink, FrameStatus, RunOutcome, RunnerOptions};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -134,7 +134,8 @@ impl FrameSink for FolderSink<'_> {
     }
 }
 
-/// Runs `citrus-loc run`.
+/// Runs `citrus-loc run`: checks, the output folder and its lock, the chain and the detector, the
+/// frames through the runner, then the summary.
 pub fn run(a: &RunArgs, json: bool) -> Result<()> {
     let t = &a.throughput;
     let need = "--rgb, --depth and --camera (or --bag with --rgb-topic, --depth-topic and --info-topic)";
@@ -159,6 +160,35 @@ pub fn run(a: &RunArgs, json: bool) -> Result<()> {
     let detector = detector_name(&det);
     let settings = run_settings(a, &detector)?;
     let n = pairs.len();
+    let outcome = run_frames(a, camera, pairs, &pipe, &mut det, &settings);
+    let mut s = RunSummary {
+        frames: n,
+        processed: 0,
+        skipped: 0,
+        failed: Vec::new(),
+        fruit: 0,
+        backend: pipe.backend().to_string(),
+        detector,
+        mean_ms_after_detection: 0.0,
+        unpaired,
+        stopped: outcome.stopped.clone(),
+    };
+    count_reports(&outcome, &mut s);
+    report_stats(t, &outcome, n)?;
+    finish_run(a, &s, &s, json)
+}
+
+/// The frames of `pairs` through the runner, into `a.out`, with the progress on stderr.
+fn run_frames(
+    a: &RunArgs,
+    camera: &Path,
+    pairs: Vec<(PathBuf, PathBuf)>,
+    pipe: &Pipeline,
+    det: &mut AnyDetector,
+    settings: &serde_json::Value,
+) -> RunOutcome {
+    let t = &a.throughput;
+    let n = pairs.len();
     let stem_of = |p: &Path| p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
     let inputs = pairs
         .iter()
@@ -182,7 +212,7 @@ pub fn run(a: &RunArgs, json: bool) -> Result<()> {
     };
     // A frame is done when its JSON exists and was made with this run's settings; one made with
     // other settings (another detector or model, other chain options) is done again.
-    let done = |stem: &str| !a.force && recorded_settings(&frame_paths(&a.out, stem)[0]).as_ref() == Some(&settings);
+    let done = |stem: &str| !a.force && recorded_settings(&frame_paths(&a.out, stem)[0]).as_ref() == Some(settings);
     let bar = Progress::new(n);
     let mut progress = |r: &FrameReport| {
         let status = match &r.status {
@@ -192,21 +222,14 @@ pub fn run(a: &RunArgs, json: bool) -> Result<()> {
         };
         bar.frame(r.index, &r.stem, &status, matches!(r.status, FrameStatus::Failed(_)));
     };
-    let mut cli_det = CliDetector { det: &mut det, args: &a.model };
-    let outcome = citrus_loc::runner::run(&pipe, jobs, &mut cli_det, &mut sink, &opts, &done, &mut progress);
+    let mut cli_det = CliDetector { det, args: &a.model };
+    let outcome = citrus_loc::runner::run(pipe, jobs, &mut cli_det, &mut sink, &opts, &done, &mut progress);
     bar.finish();
-    let mut s = RunSummary {
-        frames: n,
-        processed: 0,
-        skipped: 0,
-        failed: Vec::new(),
-        fruit: 0,
-        backend: pipe.backend().to_string(),
-        detector,
-        mean_ms_after_detection: 0.0,
-        unpaired,
-        stopped: outcome.stopped.clone(),
-    };
+    outcome
+}
+
+/// The runner's reports counted into the summary; a stop by a signal noted.
+fn count_reports(outcome: &RunOutcome, s: &mut RunSummary) {
     if s.stopped.is_none() && crate::cli::signals::received().is_some() {
         s.stopped = Some(crate::cli::signals::INTERRUPTED.into());
     }
@@ -223,6 +246,10 @@ pub fn run(a: &RunArgs, json: bool) -> Result<()> {
         }
     }
     s.mean_ms_after_detection = if s.processed > 0 { ms / s.processed as f64 } else { 0.0 };
+}
+
+/// Writes `--stats` and prints the wall time and each stage's share.
+fn report_stats(t: &ThroughputArgs, outcome: &RunOutcome, n: usize) -> Result<()> {
     if let Some(p) = &t.stats {
         match write_json(p, &outcome.stats) {
             // After a stop on a full disk the stats may not fit: the stop is what to report.
@@ -234,7 +261,7 @@ pub fn run(a: &RunArgs, json: bool) -> Result<()> {
     let shares: Vec<String> =
         st.stages.iter().map(|g| format!("{} {:.0}%", g.name, 100.0 * g.busy_s / st.wall_s.max(1e-9))).collect();
     eprintln!("citrus-loc: {:.2} s wall, {:.2} frames/s; busy: {}", st.wall_s, n as f64 / st.wall_s, shares.join(", "));
-    finish_run(a, &s, &s, json)
+    Ok(())
 }
 
 /// The progress of a run: a live indicatif bar on a terminal; on a pipe or a log file, one line per

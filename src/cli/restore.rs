@@ -162,7 +162,48 @@ struct RestoreSummary<'a> {
     outputs: Vec<String>,
 }
 
-/// Runs `restore`.
+/// The region mask and the observed mask (the region when not given), each the depth map's size.
+fn masks(a: &RestoreArgs, size: (u32, u32)) -> Result<(image::GrayImage, image::GrayImage)> {
+    let region = citrus_loc::image_io::load_mask(&a.region)?;
+    let observed = match &a.observed {
+        Some(p) => citrus_loc::image_io::load_mask(p)?,
+        None => region.clone(),
+    };
+    for (p, m) in [(&a.region, &region), (a.observed.as_ref().unwrap_or(&a.region), &observed)] {
+        if m.dimensions() != size {
+            return Err(Error::file(
+                p,
+                format!("mask is {}x{} but the depth map is {}x{}", m.width(), m.height(), size.0, size.1),
+            ));
+        }
+    }
+    Ok((region, observed))
+}
+
+/// Writes the restored depth (NPY and PNG), the variance and the flags into `out`; their paths.
+fn write_outputs(out: &std::path::Path, r: &citrus_loc::restore::RestoredBox) -> Result<Vec<String>> {
+    crate::cli::create_out_dir(out)?;
+    let mut outputs = Vec::new();
+    let p = out.join("restored_depth_mm.npy");
+    write_npy_f32(&p, r.width, r.height, &r.depth_mm)?;
+    outputs.push(p.display().to_string());
+    let p = out.join("restored_depth_mm.png");
+    write_depth_png_u16(&p, r.width, r.height, &r.depth_mm)?;
+    outputs.push(p.display().to_string());
+    if let Some(v) = &r.variance_mm2 {
+        let p = out.join("variance_mm2.npy");
+        write_npy_f32(&p, r.width, r.height, v)?;
+        outputs.push(p.display().to_string());
+    }
+    let flags =
+        image::GrayImage::from_raw(r.width, r.height, r.flags.clone()).ok_or_else(|| Error::invalid("flags size"))?;
+    let p = out.join("flags.png");
+    citrus_loc::image_io::save_gray_png(&p, &flags)?;
+    outputs.push(p.display().to_string());
+    Ok(outputs)
+}
+
+/// Runs `restore`: reads the depth and the masks, restores, writes the outputs and the summary.
 pub fn restore(a: &RestoreArgs, json: bool) -> Result<()> {
     let ro = a.depth_opts.read_options();
     let map = read_depth(&a.depth, &ro)?;
@@ -171,19 +212,7 @@ pub fn restore(a: &RestoreArgs, json: bool) -> Result<()> {
         let img = citrus_loc::image_io::load_rgb(rgb)?;
         citrus_loc::restore::depth_io::check_same_size((map.width, map.height), (img.width(), img.height()))?;
     }
-    let region = citrus_loc::image_io::load_mask(&a.region)?;
-    let observed = match &a.observed {
-        Some(p) => citrus_loc::image_io::load_mask(p)?,
-        None => region.clone(),
-    };
-    for (p, m) in [(&a.region, &region), (a.observed.as_ref().unwrap_or(&a.region), &observed)] {
-        if m.dimensions() != (map.width, map.height) {
-            return Err(Error::file(
-                p,
-                format!("mask is {}x{} but the depth map is {}x{}", m.width(), m.height(), map.width, map.height),
-            ));
-        }
-    }
+    let (region, observed) = masks(a, (map.width, map.height))?;
     let b = BoxDepth {
         width: map.width,
         height: map.height,
@@ -193,24 +222,7 @@ pub fn restore(a: &RestoreArgs, json: bool) -> Result<()> {
     };
     let (mut out, used) = restore_batch(&[b], &opts)?;
     let r = out.remove(0);
-    crate::cli::create_out_dir(&a.out)?;
-    let mut outputs = Vec::new();
-    let p = a.out.join("restored_depth_mm.npy");
-    write_npy_f32(&p, r.width, r.height, &r.depth_mm)?;
-    outputs.push(p.display().to_string());
-    let p = a.out.join("restored_depth_mm.png");
-    write_depth_png_u16(&p, r.width, r.height, &r.depth_mm)?;
-    outputs.push(p.display().to_string());
-    if let Some(v) = &r.variance_mm2 {
-        let p = a.out.join("variance_mm2.npy");
-        write_npy_f32(&p, r.width, r.height, v)?;
-        outputs.push(p.display().to_string());
-    }
-    let flags =
-        image::GrayImage::from_raw(r.width, r.height, r.flags.clone()).ok_or_else(|| Error::invalid("flags size"))?;
-    let p = a.out.join("flags.png");
-    citrus_loc::image_io::save_gray_png(&p, &flags)?;
-    outputs.push(p.display().to_string());
+    let outputs = write_outputs(&a.out, &r)?;
     let summary = RestoreSummary {
         depth: a.depth.display().to_string(),
         width: r.width,
