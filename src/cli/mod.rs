@@ -3,6 +3,7 @@
 #[cfg(feature = "ros2")]
 pub mod bag;
 pub mod checks;
+pub mod depth_check;
 pub mod detect;
 pub mod eval_compare;
 pub mod folder;
@@ -10,6 +11,7 @@ pub mod pipeline;
 pub mod restore;
 pub mod run;
 pub mod segment;
+pub mod signals;
 pub mod walk;
 
 use citrus_loc::error::{Error, Result};
