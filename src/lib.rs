@@ -10,6 +10,7 @@
 
 pub mod backend;
 pub mod camera;
+pub mod choice;
 pub mod detect;
 pub mod error;
 pub mod files;
