@@ -71,6 +71,63 @@ pub fn detect_format(d1: usize, d2: usize, w: u32, h: u32) -> Option<Format> {
     }
 }
 
+/// The two layouts an output `[B, d1, d2]` fits alike, where the shape cannot tell them apart: G rows
+/// of 5 + nc values is a raw YOLOX head, or a YOLOv5-style export with one box per grid point
+/// (`yolox_nano_v5fmt.onnx`). [`Detector`](super::Detector) decides on the first frame.
+pub fn ambiguous_formats(d1: usize, d2: usize, w: u32, h: u32) -> Option<[Format; 2]> {
+    let g = grid_points(w, h);
+    (g > 0 && d1 == g && d2 >= 6).then_some([Format::Yolox, Format::Yolov5])
+}
+
+/// How plausible the boxes of one decoding are (see [`plausibility`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+pub struct Plausibility {
+    /// Rows whose score (objectness x best class) reaches the threshold.
+    pub rows: usize,
+    /// Of those, the boxes that are finite, inside the input (centre in it, edges at most 10% beyond),
+    /// at least 2 px wide and high, smaller than 90% of the input, with a score in 0..1.
+    pub plausible: usize,
+}
+
+impl Plausibility {
+    /// At least one box, and 80% of them plausible.
+    pub fn holds(&self) -> bool {
+        self.rows > 0 && self.plausible * 5 >= self.rows * 4
+    }
+}
+
+/// The score threshold of [`plausibility`]: low, so that a frame without the model's favourite
+/// classes still gives rows to judge.
+pub const PLAUSIBILITY_CONF: f32 = 0.05;
+
+/// Judges the decoding of `data` (one image, `[d1, d2]` rows of 5 + nc values) as `format` on an
+/// input of `w` x `h` px, by the rows scoring at least [`PLAUSIBILITY_CONF`].
+pub fn plausibility(format: Format, data: &[f32], d1: usize, d2: usize, w: u32, h: u32) -> Plausibility {
+    let p = DecodeParams { conf: PLAUSIBILITY_CONF, classes: None };
+    let nc = d2.saturating_sub(5);
+    let rows =
+        data.chunks_exact(d2).filter(|r| r[4] >= p.conf && best_class(|c| r[5 + c], nc, r[4], &p).is_some()).count();
+    let (fw, fh) = (w as f32, h as f32);
+    let plausible = decode(format, data, d1, d2, w, h, &p)
+        .iter()
+        .filter(|b| {
+            let (bw, bh) = (b.x2 - b.x1, b.y2 - b.y1);
+            let (cx, cy) = ((b.x1 + b.x2) / 2.0, (b.y1 + b.y2) / 2.0);
+            (0.0..=1.0).contains(&b.score)
+                && bw >= 2.0
+                && bh >= 2.0
+                && (0.0..=fw).contains(&cx)
+                && (0.0..=fh).contains(&cy)
+                && b.x1 >= -0.1 * fw
+                && b.y1 >= -0.1 * fh
+                && b.x2 <= 1.1 * fw
+                && b.y2 <= 1.1 * fh
+                && bw * bh <= 0.9 * fw * fh
+        })
+        .count();
+    Plausibility { rows, plausible }
+}
+
 /// The number of classes of an output `[B, d1, d2]` in `format`, or why the shape does not fit.
 pub fn class_count(format: Format, d1: usize, d2: usize, w: u32, h: u32) -> Result<usize, String> {
     match format {
@@ -199,6 +256,32 @@ mod tests {
         assert_eq!(class_count(Format::Yolov8, 5, 8400, 640, 640), Ok(1));
         assert!(class_count(Format::Yolox, 3548, 85, 416, 416).is_err());
         assert!(class_count(Format::Yolov8, 8400, 84, 640, 640).is_err());
+        assert_eq!(ambiguous_formats(3549, 85, 416, 416), Some([Format::Yolox, Format::Yolov5]));
+        assert_eq!(ambiguous_formats(3 * 3549, 85, 416, 416), None);
+        assert_eq!(ambiguous_formats(84, 3549, 416, 416), None);
+    }
+
+    #[test]
+    fn plausibility_tells_the_layouts_apart() {
+        // 32x32 input: 21 rows, nc = 1. Row 5 holds a YOLOX box (offsets, log sizes); row 6 a
+        // YOLOv5-style box (centre and size in input px).
+        let (n, c) = (21, 6);
+        let mut x = vec![0.0f32; n * c];
+        x[5 * c..6 * c].copy_from_slice(&[0.5, 0.25, 0.0, (2.0f32).ln(), 0.9, 0.9]);
+        let yolox = plausibility(Format::Yolox, &x, n, c, 32, 32);
+        assert_eq!(yolox, Plausibility { rows: 1, plausible: 1 });
+        // Read as YOLOv5 the same row is a box 0 px wide at the corner.
+        assert!(!plausibility(Format::Yolov5, &x, n, c, 32, 32).holds());
+        let mut v = vec![0.0f32; n * c];
+        v[6 * c..7 * c].copy_from_slice(&[20.0, 12.0, 8.0, 10.0, 0.9, 0.9]);
+        assert!(plausibility(Format::Yolov5, &v, n, c, 32, 32).holds());
+        // Read as YOLOX, exp(8) * 8 px: wider than the input.
+        assert!(!plausibility(Format::Yolox, &v, n, c, 32, 32).holds());
+        // Scores above 1 are never plausible.
+        v[6 * c + 4] = 5.0;
+        assert!(!plausibility(Format::Yolov5, &v, n, c, 32, 32).holds());
+        // No row above the threshold: no evidence either way.
+        assert!(!plausibility(Format::Yolov5, &vec![0.0; n * c], n, c, 32, 32).holds());
     }
 
     #[test]

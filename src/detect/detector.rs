@@ -98,6 +98,10 @@ pub struct ModelInfo {
     pub format: Format,
     /// Whether the layout was detected from the shape (`false` = given).
     pub format_detected: bool,
+    /// Where the shape fits two layouts (YOLOX and a YOLOv5-style export, both `[1, G, 5+nc]`):
+    /// how plausible each decoding was on the first frame, which decided. `None` until that frame,
+    /// and where the shape or the options decided.
+    pub format_trial: Option<Vec<(Format, decode::Plausibility)>>,
     /// Number of classes of the model.
     pub num_classes: usize,
     /// Channel order used.
@@ -121,6 +125,8 @@ pub struct Detector {
     opts: DetectorOptions,
     input: Vec<f32>,
     timings: Timings,
+    /// The layouts still in question (the first frame decides).
+    undecided: Option<[Format; 2]>,
 }
 
 fn dims(v: &ort::value::ValueType) -> Vec<i64> {
@@ -273,6 +279,17 @@ fn output_layout(io: &ModelIo, opts: &DetectorOptions, merr: &ModelErr) -> Resul
     Ok((format, format_detected, num_classes))
 }
 
+/// The input layout of `format` (YOLOv5/v8: RGB, 0..1, centred; YOLOX: BGR, 0..255, bottom-right
+/// padding), each part overridden by the options where given.
+fn input_layout(format: Format, opts: &DetectorOptions) -> (ChannelOrder, PixelScale, LetterboxAlign) {
+    let yolox = format == Format::Yolox;
+    (
+        opts.channel_order.unwrap_or(if yolox { ChannelOrder::Bgr } else { ChannelOrder::Rgb }),
+        opts.pixel_scale.unwrap_or(if yolox { PixelScale::Byte } else { PixelScale::Unit }),
+        opts.letterbox.unwrap_or(if yolox { LetterboxAlign::BottomRight } else { LetterboxAlign::Centre }),
+    )
+}
+
 impl Detector {
     /// Loads `model` with `opts`; errors name the file and what is wrong (missing, corrupt, an input
     /// that is not `[B,3,H,W]` f32, an output shape that fits no format, a class not in the names).
@@ -285,6 +302,10 @@ impl Detector {
         let session = open_session(model, &opts, &merr)?;
         let io = read_io(&session, &opts, &merr)?;
         let (format, format_detected, num_classes) = output_layout(&io, &opts, &merr)?;
+        let (d1, d2) = (io.output_shape[1], io.output_shape[2]);
+        let undecided = (opts.format.is_none() && d1 > 0)
+            .then(|| decode::ambiguous_formats(d1 as usize, d2 as usize, io.input_w, io.input_h))
+            .flatten();
         let ModelIo { input_name, input_shape, output_name, output_shape, batch, input_w, input_h } = io;
         let names = match &opts.names {
             Some(p) => {
@@ -300,7 +321,7 @@ impl Detector {
             None => None,
         };
         let classes = opts.classes.resolve(num_classes, opts.names.as_deref().zip(names.as_deref()))?;
-        let yolox = format == Format::Yolox;
+        let (channel_order, pixel_scale, letterbox) = input_layout(format, &opts);
         let info = ModelInfo {
             path: model.to_path_buf(),
             input_name,
@@ -312,21 +333,72 @@ impl Detector {
             input_h,
             format,
             format_detected,
+            format_trial: None,
             num_classes,
-            channel_order: opts.channel_order.unwrap_or(if yolox { ChannelOrder::Bgr } else { ChannelOrder::Rgb }),
-            pixel_scale: opts.pixel_scale.unwrap_or(if yolox { PixelScale::Byte } else { PixelScale::Unit }),
-            letterbox: opts.letterbox.unwrap_or(if yolox {
-                LetterboxAlign::BottomRight
-            } else {
-                LetterboxAlign::Centre
-            }),
+            channel_order,
+            pixel_scale,
+            letterbox,
             runtime: opts.runtime,
             ep: opts.ep,
         };
-        Ok(Detector { session, info, names, classes, opts, input: Vec::new(), timings: Timings::default() })
+        Ok(Detector { session, info, names, classes, opts, input: Vec::new(), timings: Timings::default(), undecided })
     }
 
-    /// What was read from the model.
+    /// Where the output shape fits two layouts: runs `img` as each (with its input layout), and keeps
+    /// the one whose boxes are plausible; neither or both is an error asking for the format.
+    fn decide_format(&mut self, img: RgbRef, candidates: [Format; 2]) -> Result<()> {
+        let mut trial = Vec::with_capacity(2);
+        for f in candidates {
+            self.set_format(f);
+            let batch = self.info.batch.unwrap_or(1);
+            let mut input = std::mem::take(&mut self.input);
+            self.preprocess(&[img], batch, &mut input);
+            let out = self.run(&input, batch);
+            self.input = input;
+            let (shape, data) = out?;
+            let (d1, d2) = (shape.get(1).copied().unwrap_or(0), shape.get(2).copied().unwrap_or(0));
+            if shape.len() != 3 || d2 < 6 || data.len() < d1 * d2 {
+                return Err(Error::Model {
+                    path: self.info.path.clone(),
+                    message: format!("output has shape {shape:?}; expected [B, N, 5+nc]"),
+                });
+            }
+            let p = decode::plausibility(f, &data[..d1 * d2], d1, d2, self.info.input_w, self.info.input_h);
+            trial.push((f, p));
+        }
+        let fits: Vec<Format> = trial.iter().filter(|(_, p)| p.holds()).map(|&(f, _)| f).collect();
+        let seen: Vec<String> =
+            trial.iter().map(|(f, p)| format!("{}: {} of {} boxes plausible", f.name(), p.plausible, p.rows)).collect();
+        let [chosen] = fits[..] else {
+            // Still undecided: the next frame tries again, from the first layout.
+            self.set_format(candidates[0]);
+            return Err(Error::Model {
+                path: self.info.path.clone(),
+                message: format!(
+                    "output {:?} fits {} alike, and on the first frame {} gives plausible boxes ({}); give the format (--format {} or --format {})",
+                    self.info.output_shape,
+                    candidates.map(Format::name).join(" and "),
+                    if fits.is_empty() { "neither" } else { "each" },
+                    seen.join("; "),
+                    candidates[0].name(),
+                    candidates[1].name(),
+                ),
+            });
+        };
+        self.set_format(chosen);
+        self.info.format_trial = Some(trial);
+        self.undecided = None;
+        Ok(())
+    }
+
+    /// Makes `format` the output layout, with its input layout where the options leave it open.
+    fn set_format(&mut self, format: Format) {
+        let (c, p, l) = input_layout(format, &self.opts);
+        (self.info.format, self.info.channel_order, self.info.pixel_scale, self.info.letterbox) = (format, c, p, l);
+    }
+
+    /// What was read from the model. Where the output shape fits two layouts, `format` is
+    /// provisional until the first frame decides it ([`ModelInfo::format_trial`]).
     pub fn info(&self) -> &ModelInfo {
         &self.info
     }
@@ -352,6 +424,9 @@ impl Detector {
         let imgs: Vec<RgbRef> = imgs.iter().map(|&i| i.into()).collect();
         if let Some(i) = imgs.iter().position(|im| im.width() == 0 || im.height() == 0) {
             return Err(Error::invalid(format!("image {i} of the batch has zero size")));
+        }
+        if let (Some(c), Some(&first)) = (self.undecided, imgs.first()) {
+            self.decide_format(first, c)?;
         }
         let chunk = self.info.batch.unwrap_or(self.opts.max_batch).max(1);
         let mut all = Vec::with_capacity(imgs.len());
