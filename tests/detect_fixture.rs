@@ -128,7 +128,8 @@ fn model_and_colour_detectors_share_one_interface() {
     let mut colour = ColourProposals::default();
     let img = image();
     let dets: Vec<&mut dyn FruitDetector> = vec![&mut model, &mut colour];
-    let counts: Vec<usize> = dets.into_iter().map(|d| d.detect_boxes((&img).into()).unwrap().len()).collect();
+    let counts: Vec<usize> =
+        dets.into_iter().map(|d| d.detect_boxes((&img).into(), None, None).unwrap().len()).collect();
     // The gradient frame has no fruit colour; the model's constant head gives its boxes.
     assert_eq!(counts, vec![expected("yolov5").len(), 0]);
 }

@@ -2,9 +2,9 @@
 //! run's per-frame outputs, provenance, resume rule, disk-full stop and `summary.json`, plus
 //! `OUT/detections.mcap`.
 
-use crate::cli::detect::AnyDetector;
 use crate::cli::folder::{recorded_settings, run_settings};
-use crate::cli::pipeline::{RunArgs, RunSummary, detector_name, finish_run, progress, start_run};
+use crate::cli::pipeline::{RunArgs, RunSummary, finish_run, progress, start_run};
+use citrus_loc::detect::AnyDetector;
 use citrus_loc::error::{Error, Result};
 use citrus_loc::output::{FrameWriter, frame_paths};
 use citrus_loc::pipeline::{FrameInput, FrameOutput, Pipeline};
@@ -150,8 +150,8 @@ impl BagRun<'_> {
         let mut kept = Vec::with_capacity(frames.len());
         let mut dets = Vec::with_capacity(frames.len());
         for f in frames {
-            match self.det.detect(&f.rgb, &self.a.model) {
-                Ok((d, _)) => {
+            match self.det.detect((&f.rgb).into(), Some(f.depth_mm.as_slice()), Some(&f.camera)) {
+                Ok(d) => {
                     dets.push(d);
                     kept.push(f);
                 }
@@ -246,7 +246,7 @@ pub fn run(a: &RunArgs, json: bool) -> Result<()> {
         st.bad_messages.len()
     );
     let (pipe, det, s, _lock) = start_run(a, plan.pairs.len())?;
-    let settings = bag_settings(a, &detector_name(&det), &topics)?;
+    let settings = bag_settings(a, &det.name(), &topics)?;
     let identity = bag_identity(&plan.path)?;
     let out_bag = a.out.join("detections.mcap");
     let writer = DetectionsWriter::create(&out_bag)?;

@@ -1,13 +1,10 @@
 //! `citrus-loc detect` and `citrus-loc eval detect`.
 
-use super::checks::check_model_args;
 use super::walk::list_images;
 use citrus_loc::detect::{
-    ChannelOrder, ColourProposals, Counts, Detection, ExecutionProvider, Format, LetterboxAlign, PixelScale, Runtime,
-    Timings, evaluate_image, read_yolo_labels,
+    AnyDetector, AnyOptions, ChannelOrder, Counts, Detection, ExecutionProvider, Format, LetterboxAlign, PixelScale,
+    Runtime, Timings, evaluate_image, no_fruit_hint, read_yolo_labels,
 };
-#[cfg(feature = "onnx")]
-use citrus_loc::detect::{ClassFilter, Detector, DetectorOptions, TileOptions, detect_tiled};
 use citrus_loc::error::{Error, Result};
 use citrus_loc::image_io::load_rgb;
 use std::path::{Path, PathBuf};
@@ -117,92 +114,51 @@ pub struct EvalDetectArgs {
     pub model: ModelArgs,
 }
 
-/// A detector of either kind: the model given by `--model`, or the colour proposals without one.
-pub enum AnyDetector {
-    /// An ONNX model, with its tiling.
-    #[cfg(feature = "onnx")]
-    Model(Box<Detector>, TileOptions),
-    /// The model-free colour proposals.
-    Colour(ColourProposals),
+impl ModelArgs {
+    /// The library's options of these flags.
+    pub fn options(&self) -> AnyOptions {
+        AnyOptions {
+            model: self.model.clone(),
+            format: self.format,
+            names: self.names.clone(),
+            class_name: self.classes.clone(),
+            runtime: self.runtime,
+            ort_lib: self.ort_lib.clone(),
+            ep: self.ep,
+            imgsz: self.imgsz,
+            channel_order: self.channel_order,
+            pixel_scale: self.pixel_scale,
+            letterbox: self.letterbox,
+            conf: self.conf,
+            iou: self.iou,
+            max_det: self.max_det,
+            agnostic_nms: self.agnostic_nms,
+            tile: self.tile,
+            tile_overlap: self.tile_overlap,
+            threads: self.threads,
+        }
+    }
+
+    /// Checks the flags' bounds, and that each one given does something for the detector chosen;
+    /// the error names the flag. Done at the start of a command, before any file is read.
+    pub fn check(&self) -> Result<()> {
+        self.options().check().map_err(|e| e.for_cli())
+    }
+
+    /// The detector the flags ask for (checked as [`ModelArgs::check`] does).
+    pub fn detector(&self) -> Result<AnyDetector> {
+        self.check()?;
+        AnyDetector::new(&self.options())
+    }
 }
 
-impl AnyDetector {
-    /// Builds the detector the arguments ask for.
-    pub fn new(a: &ModelArgs) -> Result<Self> {
-        let Some(model) = &a.model else {
-            if a.format.is_some() || !a.classes.is_empty() || a.tile > 1 || a.runtime != Runtime::Tract {
-                return Err(Error::invalid("--format, --class, --tile and --runtime need --model"));
-            }
-            return Ok(AnyDetector::Colour(ColourProposals::default()));
-        };
-        #[cfg(not(feature = "onnx"))]
-        return Err(Error::FeatureDisabled { feature: "onnx", what: format!("--model {}", model.display()) });
-        #[cfg(feature = "onnx")]
-        {
-            let opts = DetectorOptions {
-                runtime: a.runtime,
-                ort_lib: a.ort_lib.clone(),
-                ep: a.ep,
-                format: a.format,
-                imgsz: a.imgsz,
-                channel_order: a.channel_order,
-                pixel_scale: a.pixel_scale,
-                letterbox: a.letterbox,
-                names: a.names.clone(),
-                classes: ClassFilter::parse(&a.classes),
-                conf: a.conf,
-                iou: a.iou,
-                max_det: a.max_det,
-                class_agnostic: a.agnostic_nms,
-                threads: a.threads,
-                ..Default::default()
-            };
-            let tiles = TileOptions { tiles: a.tile.max(1), overlap: a.tile_overlap, include_full: true };
-            Ok(AnyDetector::Model(Box::new(Detector::new(model, opts)?), tiles))
-        }
-    }
-
-    /// Boxes of one image, with the detector's timings.
-    pub fn detect<'f>(
-        &mut self,
-        img: impl Into<citrus_loc::RgbRef<'f>>,
-        a: &ModelArgs,
-    ) -> Result<(Vec<Detection>, Timings)> {
-        let img = img.into();
-        match self {
-            #[cfg(feature = "onnx")]
-            AnyDetector::Model(d, t) if t.tiles > 1 => detect_tiled(d, img, t, a.iou, a.max_det),
-            #[cfg(feature = "onnx")]
-            AnyDetector::Model(d, _) => {
-                let r = d.detect(img)?;
-                Ok((r, d.last_timings()))
-            }
-            AnyDetector::Colour(c) => {
-                let t0 = Instant::now();
-                let r = c.detect(img)?;
-                Ok((r, Timings { post_ms: t0.elapsed().as_secs_f64() * 1e3, ..Default::default() }))
-            }
-        }
-    }
-
-    /// What the detector is, as JSON.
-    pub fn describe(&self) -> serde_json::Value {
-        match self {
-            #[cfg(feature = "onnx")]
-            AnyDetector::Model(d, t) => serde_json::json!({
-                "kind": "model", "model": d.info(), "tiles": t.tiles,
-            }),
-            AnyDetector::Colour(_) => serde_json::json!({ "kind": "colour-proposals" }),
-        }
-    }
-
-    /// The runtime's name (`none` for the colour proposals).
-    pub fn runtime(&self) -> &'static str {
-        match self {
-            #[cfg(feature = "onnx")]
-            AnyDetector::Model(d, _) => d.info().runtime.name(),
-            AnyDetector::Colour(_) => "none",
-        }
+/// Prints a warning where an image gave no box or no fruit (`found` = 0) and its channels suggest
+/// why (grey, or BGR order).
+pub fn warn_no_fruit(what: &Path, img: citrus_loc::RgbRef, found: usize) {
+    if found == 0
+        && let Some(h) = no_fruit_hint(img)
+    {
+        eprintln!("warning: {}: no fruit found; {h}", what.display());
     }
 }
 
@@ -223,17 +179,18 @@ struct ImageResult<'a> {
 /// that cannot be read or detected is reported on stderr and skipped; the command then fails at the
 /// end, after every other image is done.
 pub fn detect(a: &DetectArgs, json: bool) -> Result<()> {
-    check_model_args(&a.model)?;
+    a.model.check()?;
     let list = list_images(&a.images)?;
-    let mut det = AnyDetector::new(&a.model)?;
-    let describe = det.describe();
+    let mut det = a.model.detector()?;
     let mut summary = Vec::new();
     let mut failed = Failures::new(list.problems);
     for (path, rel) in &list.images {
         let t0 = Instant::now();
         let one = load_rgb(path).and_then(|img| {
             let load_ms = t0.elapsed().as_secs_f64() * 1e3;
-            det.detect(&img, &a.model).map(|d| (img, load_ms, d))
+            let d = det.detect((&img).into(), None, None)?;
+            warn_no_fruit(path, (&img).into(), d.len());
+            Ok((img, load_ms, (d, det.last_timings())))
         });
         let (img, load_ms, (dets, timings)) = match one {
             Ok(v) => v,
@@ -242,6 +199,8 @@ pub fn detect(a: &DetectArgs, json: bool) -> Result<()> {
                 continue;
             }
         };
+        // After the first frame, which may have decided the model's layout.
+        let describe = det.describe();
         let r = ImageResult {
             image: path,
             width: img.width(),
@@ -329,7 +288,7 @@ pub fn eval_detect(a: &EvalDetectArgs, json: bool) -> Result<()> {
     if !(0.0..=1.0).contains(&a.match_iou) {
         return Err(Error::invalid(format!("--match-iou {} must lie in 0..1", a.match_iou)));
     }
-    check_model_args(&a.model)?;
+    a.model.check()?;
     if let Some(l) = &a.labels {
         let m = std::fs::metadata(l).map_err(|e| Error::io(l, e))?;
         if !m.is_dir() {
@@ -340,7 +299,7 @@ pub fn eval_detect(a: &EvalDetectArgs, json: bool) -> Result<()> {
     let img_root =
         if a.images.is_file() { a.images.parent().unwrap_or(Path::new(".")).to_path_buf() } else { a.images.clone() };
     let label_root = a.labels.clone().unwrap_or(img_root);
-    let mut det = AnyDetector::new(&a.model)?;
+    let mut det = a.model.detector()?;
     let mut groups: std::collections::BTreeMap<String, (GroupReport, f64)> = Default::default();
     let mut total = (GroupReport { group: "total".into(), ..Default::default() }, 0.0);
     let mut failed = Failures::new(list.problems);
@@ -352,7 +311,8 @@ pub fn eval_detect(a: &EvalDetectArgs, json: bool) -> Result<()> {
             } else {
                 Vec::new()
             };
-            det.detect(&img, &a.model).map(|d| (labels, d))
+            let d = det.detect((&img).into(), None, None)?;
+            Ok((labels, (d, det.last_timings())))
         });
         let (mut labels, (dets, t)) = match one {
             Ok(v) => v,

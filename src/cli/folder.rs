@@ -2,11 +2,9 @@
 //! (pairs matched by stem, loaded on the decoding workers), the file sink (frame JSON, CSV and the
 //! overlays asked for) and the run's throughput options.
 
-use crate::cli::detect::{AnyDetector, ModelArgs};
-use crate::cli::pipeline::{Pairs, RunArgs, RunSummary, detector_name, finish_run, pairs};
+use crate::cli::pipeline::{Pairs, RunArgs, RunSummary, finish_run, pairs};
 use citrus_loc::camera::CameraIntrinsics;
 use citrus_loc::detect::Detection;
-use citrus_loc::detect::FruitDetector;
 use citrus_loc::error::{Error, Result};
 use citrus_loc::files::write_json;
 use citrus_loc::image_io::{PngCompression, load_rgb};
@@ -94,18 +92,6 @@ impl FrameJob for PairJob<'_> {
     }
 }
 
-/// The CLI's detector with its options.
-struct CliDetector<'a> {
-    det: &'a mut AnyDetector,
-    args: &'a ModelArgs,
-}
-
-impl FruitDetector for CliDetector<'_> {
-    fn detect_boxes(&mut self, rgb: citrus_loc::RgbRef) -> Result<Vec<Detection>> {
-        self.det.detect(rgb, self.args).map(|(d, _)| d)
-    }
-}
-
 /// Frame files into a folder.
 struct FolderSink<'a> {
     dir: &'a Path,
@@ -121,6 +107,7 @@ impl FrameSink for FolderSink<'_> {
             "inputs": self.inputs.get(stem).cloned().unwrap_or_default(),
             "settings": self.settings,
         }));
+        crate::cli::detect::warn_no_fruit(Path::new(stem), (&frame.rgb).into(), out.record.fruits.len());
         self.writer.write(self.dir, stem, &frame.input(detections), out)
     }
 }
@@ -143,8 +130,8 @@ pub fn run(a: &RunArgs, json: bool) -> Result<()> {
     let mut options = a.chain.options()?;
     options.restore.threads = t.chain_threads;
     let pipe = Pipeline::new(options)?;
-    let mut det = AnyDetector::new(&a.model)?;
-    let detector = detector_name(&det);
+    let mut det = a.model.detector()?;
+    let detector = det.name();
     let settings = run_settings(a, &detector)?;
     let n = pairs.len();
     let stem_of = |p: &Path| p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
@@ -173,8 +160,7 @@ pub fn run(a: &RunArgs, json: bool) -> Result<()> {
         };
         bar.frame(r.index, &r.stem, &status, matches!(r.status, FrameStatus::Failed(_)));
     };
-    let mut cli_det = CliDetector { det: &mut det, args: &a.model };
-    let outcome = citrus_loc::runner::run(&pipe, jobs, &mut cli_det, &mut sink, &opts, &done, &mut progress);
+    let outcome = citrus_loc::runner::run(&pipe, jobs, &mut det, &mut sink, &opts, &done, &mut progress);
     bar.finish();
     let mut s = RunSummary {
         frames: n,

@@ -1,8 +1,9 @@
 //! `citrus-loc run` (the whole chain on RGB-D frames, one pair or folders) and `citrus-loc demo`.
 
-use crate::cli::detect::{AnyDetector, ModelArgs};
+use crate::cli::detect::ModelArgs;
 use crate::cli::print_json;
 use citrus_loc::backend::Backend;
+use citrus_loc::detect::AnyDetector;
 use citrus_loc::error::{Error, Result};
 use citrus_loc::files::write_atomic;
 use citrus_loc::locate::{DiameterMode, DzModel, LocateOptions, SizeMode, WidthMode};
@@ -114,14 +115,6 @@ pub struct DemoArgs {
     /// Detector options (without `--model`, the colour proposals are used).
     #[command(flatten)]
     pub model: ModelArgs,
-}
-
-pub(crate) fn detector_name(d: &AnyDetector) -> String {
-    match d {
-        #[cfg(feature = "onnx")]
-        AnyDetector::Model(..) => format!("model ({})", d.runtime()),
-        AnyDetector::Colour(_) => "colour proposals".into(),
-    }
 }
 
 const IMAGE_EXT: [&str; 5] = ["png", "jpg", "jpeg", "tif", "tiff"];
@@ -252,7 +245,7 @@ pub(crate) fn start_run(
     // A killed run's temporary files (the lock makes this run the only writer).
     citrus_loc::files::remove_stale_temporaries(&a.out);
     let pipe = Pipeline::new(a.chain.options()?)?;
-    let det = AnyDetector::new(&a.model)?;
+    let det = a.model.detector()?;
     let s = RunSummary {
         frames,
         processed: 0,
@@ -260,7 +253,7 @@ pub(crate) fn start_run(
         failed: Vec::new(),
         fruit: 0,
         backend: pipe.backend().to_string(),
-        detector: detector_name(&det),
+        detector: det.name(),
         mean_ms_after_detection: 0.0,
         unpaired: Vec::new(),
         stopped: None,
@@ -279,7 +272,7 @@ pub(crate) fn progress(i: usize, n: usize, t0: Instant, name: &str, status: &str
 /// Runs `run`: a bag, or folders through the pipelined runner ([`crate::cli::folder::run`]).
 pub fn run(a: &RunArgs, json: bool) -> Result<()> {
     // Bounds first, before any file is read or any frame detected.
-    crate::cli::checks::check_model_args(&a.model)?;
+    a.model.check()?;
     crate::cli::checks::check_k(a.chain.k)?;
     #[cfg(feature = "ros2")]
     if a.bag.bag.is_some() {
@@ -383,14 +376,14 @@ fn mean(v: impl Iterator<Item = Option<f64>>) -> Option<f64> {
 
 /// Runs `demo`.
 pub fn demo(a: &DemoArgs, json: bool) -> Result<()> {
-    crate::cli::checks::check_model_args(&a.model)?;
+    a.model.check()?;
     crate::cli::checks::check_k(a.chain.k)?;
     let scene = generate(&SceneConfig { seed: a.seed, n_fruit: a.fruit, ..Default::default() })?;
     crate::cli::create_out_dir(&a.out)?;
     scene.write_to_dir(&a.out, "scene")?;
     let pipe = Pipeline::new(a.chain.options()?)?;
-    let mut det = AnyDetector::new(&a.model)?;
-    let (dets, _) = det.detect(&scene.rgb, &a.model)?;
+    let mut det = a.model.detector()?;
+    let dets = det.detect((&scene.rgb).into(), Some(scene.depth_mm.as_slice()), Some(&scene.camera))?;
     let input =
         FrameInput { rgb: (&scene.rgb).into(), depth_mm: &scene.depth_mm, camera: &scene.camera, detections: &dets };
     let o = pipe.run_frame(&input)?;
@@ -429,7 +422,7 @@ pub fn demo(a: &DemoArgs, json: bool) -> Result<()> {
     matched.sort_by_key(|m| m.truth);
     let report = DemoReport {
         backend: o.record.segment_backend.to_string(),
-        detector: detector_name(&det),
+        detector: det.name(),
         truth_fruit: scene.fruits.len(),
         detections: dets.len(),
         mae_mm: [

@@ -2,11 +2,13 @@
 //! or from colour alone ([`ColourProposals`]); tiling for large photos; YOLO labels and the P/R/F1
 //! evaluation of the paper's Table 2.
 
+pub mod any;
 pub mod colour;
 pub mod decode;
 #[cfg(feature = "onnx")]
 pub mod detector;
 pub mod eval;
+pub mod hint;
 pub mod letterbox;
 pub mod names;
 pub(crate) mod nms;
@@ -15,33 +17,51 @@ pub mod runtime;
 pub mod tile;
 
 pub use crate::rect::PixelBox;
+pub use any::{AnyDetector, AnyOptions, MAX_TILES, OptionError, check_scores};
 pub use colour::{ColourOptions, ColourProposals, Shrink, resize_triangle, shrink_box, shrink_factor};
 pub use decode::Format;
 #[cfg(feature = "onnx")]
 pub use detector::{Detector, DetectorOptions, ModelInfo};
 pub use eval::{Counts, LabelBox, evaluate_image, read_yolo_labels};
+pub use hint::no_fruit_hint;
 pub use letterbox::{ChannelOrder, Letterbox, LetterboxAlign, PixelScale};
 pub use names::{ClassFilter, read_names};
 pub use runtime::{ExecutionProvider, Runtime};
 #[cfg(feature = "onnx")]
 pub use tile::{TileOptions, detect_tiled};
 
-/// What the model-backed [`Detector`] and the model-free [`ColourProposals`] have in common, so that
-/// the pipeline can take either.
+/// What the model-backed [`Detector`], the model-free [`ColourProposals`] and the choice of either,
+/// [`AnyDetector`], have in common, so that the pipeline can take any of them.
 pub trait FruitDetector {
-    /// Boxes in pixels of `img`, by descending score; no fruit = empty.
-    fn detect_boxes(&mut self, img: crate::RgbRef) -> crate::error::Result<Vec<Detection>>;
+    /// Boxes in pixels of `img`, by descending score; no fruit = empty. `depth_mm` (row-major, the
+    /// image's size, mm) and `camera` give the scene's scale to a detector that uses it.
+    fn detect_boxes(
+        &mut self,
+        img: crate::RgbRef,
+        depth_mm: Option<&[f32]>,
+        camera: Option<&crate::camera::CameraIntrinsics>,
+    ) -> crate::error::Result<Vec<Detection>>;
 }
 
 #[cfg(feature = "onnx")]
 impl FruitDetector for Detector {
-    fn detect_boxes(&mut self, img: crate::RgbRef) -> crate::error::Result<Vec<Detection>> {
+    fn detect_boxes(
+        &mut self,
+        img: crate::RgbRef,
+        _depth_mm: Option<&[f32]>,
+        _camera: Option<&crate::camera::CameraIntrinsics>,
+    ) -> crate::error::Result<Vec<Detection>> {
         self.detect(img)
     }
 }
 
 impl FruitDetector for ColourProposals {
-    fn detect_boxes(&mut self, img: crate::RgbRef) -> crate::error::Result<Vec<Detection>> {
+    fn detect_boxes(
+        &mut self,
+        img: crate::RgbRef,
+        _depth_mm: Option<&[f32]>,
+        _camera: Option<&crate::camera::CameraIntrinsics>,
+    ) -> crate::error::Result<Vec<Detection>> {
         self.detect(img)
     }
 }
