@@ -108,10 +108,36 @@ impl DzModel {
         let text = crate::files::read_capped_string(path, crate::files::MAX_TEXT_BYTES, "d_z model")?;
         let m: DzModel =
             serde_json::from_str(&text).map_err(|e| Error::file(path, format!("not a d_z model JSON ({e})")))?;
-        if m.beta.iter().any(|b| !b.is_finite()) {
-            return Err(Error::file(path, format!("beta {:?} has a non-finite value", m.beta)));
-        }
+        m.check().map_err(|why| Error::file(path, why))?;
         Ok(m)
+    }
+
+    /// Refuses a model that cannot be right: a non-finite β, or a d_z outside 10..=300 mm for some
+    /// fruit of d_x, d_y in 30..=150 mm (a citrus seen from 0.2 to 20 m: the regression has no Z, so
+    /// the diameters are the whole range). The bounds are exact: d_z is a sum of one quadratic in d_x
+    /// and one in d_y, so its extremes lie at the ends or at a vertex of each.
+    pub fn check(&self) -> std::result::Result<(), String> {
+        let b = &self.beta;
+        if b.iter().any(|v| !v.is_finite()) {
+            return Err(format!("beta {b:?} has a non-finite value"));
+        }
+        let (lo, hi) = (30.0, 150.0);
+        let range = |a: f64, l: f64| {
+            let f = |x: f64| a * x * x + l * x;
+            let mut v = vec![f(lo), f(hi)];
+            if a != 0.0 && (lo..=hi).contains(&(-l / (2.0 * a))) {
+                v.push(f(-l / (2.0 * a)));
+            }
+            (v.iter().copied().fold(f64::INFINITY, f64::min), v.iter().copied().fold(f64::NEG_INFINITY, f64::max))
+        };
+        let ((x0, x1), (y0, y1)) = (range(b[1], b[3]), range(b[2], b[4]));
+        let (min, max) = (b[0] + x0 + y0, b[0] + x1 + y1);
+        if !(min >= 10.0 && max <= 300.0) {
+            return Err(format!(
+                "beta {b:?} gives d_z from {min:.4e} to {max:.4e} mm for d_x, d_y of {lo}..{hi} mm; a citrus needs 10..300 mm (a unit or typing error?)"
+            ));
+        }
+        Ok(())
     }
 
     /// Writes the model as JSON, atomically.

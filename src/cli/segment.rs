@@ -83,6 +83,9 @@ struct RawBox {
     y: f64,
     w: f64,
     h: f64,
+    /// A detector's confidence, when the file has one: 0..1.
+    #[serde(default)]
+    score: Option<f64>,
 }
 
 /// Reads a boxes file: a JSON list of `{"x","y","w","h"}` in pixels. A value too large for a 32-bit
@@ -105,6 +108,11 @@ pub fn load_boxes(path: &Path) -> Result<Vec<PixelBox>> {
                     ))
                 }
             };
+            if let Some(s) = b.score
+                && !(0.0..=1.0).contains(&s)
+            {
+                return Err(Error::file(path, format!("box {i}: score = {s}; expected a confidence in 0..1")));
+            }
             Ok(PixelBox { x: f("x", b.x)?, y: f("y", b.y)?, w: f("w", b.w)?, h: f("h", b.h)? })
         })
         .collect()
