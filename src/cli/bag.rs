@@ -3,10 +3,10 @@
 //! `OUT/detections.mcap`.
 
 use crate::cli::depth_check::DepthSource;
-use crate::cli::detect::AnyDetector;
 use crate::cli::folder::{recorded_settings, run_settings};
-use crate::cli::pipeline::{RunArgs, RunSummary, detector_name, finish_run, progress, start_run};
+use crate::cli::pipeline::{RunArgs, RunSummary, finish_run, progress, start_run};
 use crate::cli::signals::INTERRUPTED;
+use citrus_loc::detect::AnyDetector;
 use citrus_loc::error::{Error, Result};
 use citrus_loc::output::{FrameWriter, frame_paths};
 use citrus_loc::pipeline::{FrameInput, FrameOutput, Pipeline};
@@ -160,12 +160,12 @@ impl BagRun<'_> {
         for f in frames {
             let stem = self.plan.pairs[f.pair].stem();
             let source = DepthSource::Bag(f.depth_mm_per_raw);
-            let checked = self.det.detect(&f.rgb, &self.a.model).and_then(|(d, _)| {
+            let checked = self.det.detect((&f.rgb).into(), Some(f.depth_mm.as_slice()), Some(&f.camera)).and_then(|d| {
                 flags.check(&stem, &f.depth_mm, f.rgb.width(), &d, f.camera.fx_px, source)?;
-                Ok((d, ()))
+                Ok(d)
             });
             match checked {
-                Ok((d, _)) => {
+                Ok(d) => {
                     dets.push(d);
                     kept.push(f);
                 }
@@ -300,7 +300,7 @@ pub fn run(a: &RunArgs, json: bool) -> Result<()> {
     for u in &s.unpaired {
         eprintln!("citrus-loc: {u}: skipped");
     }
-    let settings = bag_settings(a, &detector_name(&det), &plan.topics)?;
+    let settings = bag_settings(a, &det.name(), &plan.topics)?;
     let identity = bag_identity(&plan.path)?;
     let writer = DetectionsWriter::create(&a.out.join("detections.mcap"))?;
     let frames = FrameWriter::new(a.throughput.overlays, a.throughput.png_compression);
