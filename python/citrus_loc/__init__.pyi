@@ -34,19 +34,61 @@ class Camera:
     def to_dict(self) -> Dict[str, Any]: ...
 
 class Location:
-    """Algorithm 1 for one fruit, mm and px; None where the fruit had no usable depth."""
+    """Algorithm 1 and the shape fit for one fruit, mm and px (the frame JSON's ``location``); None
+    where the fruit had no usable depth, or where the fit did not run."""
 
-    dx_mm: Optional[float]
-    dy_mm: Optional[float]
-    dz_mm: Optional[float]
-    q0_px: Optional[List[int]]
-    q0_mm: Optional[List[float]]
-    distance_mm: Optional[float]
-    centre_mm: Optional[List[float]]
-    centre_on_ray_mm: Optional[List[float]]
-    corners_mm: Optional[List[List[float]]]
-    corners_px: Optional[List[List[float]]]
-    flags: List[str]
+    @property
+    def dx_mm(self) -> Optional[float]: ...
+    @property
+    def dy_mm(self) -> Optional[float]: ...
+    @property
+    def dz_mm(self) -> Optional[float]: ...
+    @property
+    def q0_px(self) -> Optional[List[int]]: ...
+    @property
+    def q0_mm(self) -> Optional[List[float]]: ...
+    @property
+    def distance_mm(self) -> Optional[float]: ...
+    @property
+    def centre_mm(self) -> Optional[List[float]]: ...
+    @property
+    def centre_on_ray_mm(self) -> Optional[List[float]]: ...
+    @property
+    def corners_mm(self) -> Optional[List[List[float]]]: ...
+    @property
+    def corners_px(self) -> Optional[List[List[float]]]: ...
+    @property
+    def flags(self) -> List[str]: ...
+    @property
+    def a(self) -> Optional[Dict[str, Any]]:
+        """Leftmost pixel of I_C: u_px, v_px, depth_mm, point_mm."""
+    @property
+    def b(self) -> Optional[Dict[str, Any]]:
+        """Topmost pixel of I_C."""
+    @property
+    def c(self) -> Optional[Dict[str, Any]]:
+        """Rightmost pixel of I_C."""
+    @property
+    def d(self) -> Optional[Dict[str, Any]]:
+        """Bottom-most pixel of I_C."""
+    @property
+    def size_mode(self) -> str:
+        """"algorithm1" or "fit"."""
+    @property
+    def fit_rms_px(self) -> Optional[float]: ...
+    @property
+    def fit_rms_mm(self) -> Optional[float]: ...
+    @property
+    def occluded_share(self) -> Optional[float]: ...
+    @property
+    def ellipse_px(self) -> Optional[Dict[str, Any]]:
+        """centre_px, semi_axes_px (px), angle_rad."""
+    @property
+    def fit_refused(self) -> Optional[str]: ...
+    @property
+    def dz_source(self) -> Optional[str]:
+        """"ellipsoid", "sphere" or "regression"."""
+    def to_dict(self) -> Dict[str, Any]: ...
 
 class Fruit:
     """One fruit: the frame JSON's fields, plus its crop's masks and restored depth."""
@@ -124,7 +166,8 @@ class Pipeline:
     @property
     def adapter(self) -> str: ...
     @property
-    def detector(self) -> str: ...
+    def detector(self) -> str:
+        """"colour proposals" or "model (<runtime>)"."""
     def run(
         self,
         rgb: npt.NDArray[np.uint8],

@@ -7,59 +7,51 @@
 mod arrays;
 mod detector;
 mod errors;
+mod results;
 
 use arrays::{DepthArg, RgbArg, bool_mask_2d, f32_2d, gray_arg, u8_2d};
 use citrus_loc::backend::Backend;
 use citrus_loc::camera::CameraIntrinsics;
 use citrus_loc::detect::Detection;
-use citrus_loc::locate::{DiameterMode, DzModel, LocateOptions, SizeMode, WidthMode};
+use citrus_loc::locate::{DzModel, LocateOptions};
 use citrus_loc::pipeline::{FrameInput, FrameOutput, FrameRecord, Pipeline, PipelineOptions};
 use citrus_loc::restore::variogram::{ModelKind, Variogram};
 use citrus_loc::restore::{BoxDepth, Method, RestoreOptions, VariogramChoice, restore_batch};
 use citrus_loc::segment::{BoxItem, PixelBox, SegmentParams, Segmenter};
-use detector::{AnyDetector, DetectorArgs};
+use citrus_loc::detect::{AnyDetector, AnyOptions, no_fruit_hint};
+use detector::{PipelineArgs, parse_choice};
 use errors::{guarded, to_py};
+use results::{PyFrameResult, PyFruit, PyLocation, PySegment, frame_result};
 use numpy::PyArray2;
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
-use pyo3::types::{PyList, PyTuple};
+use pyo3::types::{PyTuple, PyType};
 use std::path::PathBuf;
 use std::sync::Mutex;
 
-/// Parses a CLI-style enum value (`--backend auto`, `--method idw`, ...) or names the argument.
 /// `"gpu"` or `"cpu"`, as the frame JSON writes it.
-fn kind_name(k: citrus_loc::backend::BackendKind) -> String {
+pub(crate) fn kind_name(k: citrus_loc::backend::BackendKind) -> String {
     match k {
         citrus_loc::backend::BackendKind::Gpu => "gpu".into(),
         citrus_loc::backend::BackendKind::Cpu => "cpu".into(),
     }
 }
 
-fn parse_enum<T: clap::ValueEnum>(arg: &str, value: &str) -> PyResult<T> {
-    T::from_str(value, false).map_err(|_| {
-        let names: Vec<String> = T::value_variants()
-            .iter()
-            .filter_map(|v| v.to_possible_value())
-            .map(|p| p.get_name().to_string())
-            .collect();
-        PyValueError::new_err(format!("{arg}: {value:?} is not one of {}", names.join(", ")))
-    })
-}
 
 /// JSON text to a Python object (via the `json` module, so that the dict is exactly the file's).
-fn json_to_py<'py>(py: Python<'py>, text: &str) -> PyResult<Bound<'py, PyAny>> {
+pub(crate) fn json_to_py<'py>(py: Python<'py>, text: &str) -> PyResult<Bound<'py, PyAny>> {
     py.import("json")?.call_method1("loads", (text,))
 }
 
-fn to_json<T: serde::Serialize>(v: &T) -> PyResult<String> {
+pub(crate) fn to_json<T: serde::Serialize>(v: &T) -> PyResult<String> {
     serde_json::to_string_pretty(v).map_err(|e| pyo3::exceptions::PyRuntimeError::new_err(format!("JSON: {e}")))
 }
 
 /// Pinhole intrinsics of the depth-aligned colour image (px), for `width` x `height` frames.
 #[pyclass(name = "Camera", module = "citrus_loc", frozen)]
 #[derive(Clone)]
-struct PyCamera {
-    inner: CameraIntrinsics,
+pub(crate) struct PyCamera {
+    pub(crate) inner: CameraIntrinsics,
 }
 
 #[pymethods]
@@ -127,161 +119,12 @@ impl PyCamera {
     fn __eq__(&self, other: &Bound<'_, PyAny>) -> bool {
         other.extract::<PyRef<PyCamera>>().is_ok_and(|o| o.inner == self.inner)
     }
-}
 
-/// Algorithm 1's result for one fruit (mm, px); `None` where the fruit had no depth.
-#[pyclass(name = "Location", module = "citrus_loc", frozen, get_all)]
-struct PyLocation {
-    dx_mm: Option<f64>,
-    dy_mm: Option<f64>,
-    dz_mm: Option<f64>,
-    q0_px: Option<[u32; 2]>,
-    q0_mm: Option<[f64; 3]>,
-    distance_mm: Option<f64>,
-    centre_mm: Option<[f64; 3]>,
-    centre_on_ray_mm: Option<[f64; 3]>,
-    corners_mm: Option<[[f64; 3]; 8]>,
-    corners_px: Option<[[f64; 2]; 8]>,
-    flags: Vec<String>,
-}
-
-/// One fruit of a frame: the record fields of the frame JSON plus its masks and restored depth.
-#[pyclass(name = "Fruit", module = "citrus_loc", frozen, get_all)]
-struct PyFruit {
-    index: usize,
-    bbox: (f32, f32, f32, f32),
-    score: f32,
-    class_name: Option<String>,
-    crop: (u32, u32, u32, u32),
-    otsu_t: u8,
-    region_area_px: u32,
-    hull_area_px: u32,
-    hull_px: Vec<[i32; 2]>,
-    restore: Py<PyAny>,
-    location: Py<PyLocation>,
-    region: Py<PyAny>,
-    hull: Py<PyAny>,
-    depth_mm: Py<PyAny>,
-    variance_mm2: Option<Py<PyAny>>,
-}
-
-/// The result of one frame.
-#[pyclass(name = "FrameResult", module = "citrus_loc", frozen)]
-struct PyFrameResult {
-    record: FrameRecord,
-    json: String,
-    fruits: Py<PyList>,
-}
-
-#[pymethods]
-impl PyFrameResult {
-    /// The fruits, in the detector's order.
-    #[getter]
-    fn fruits(&self, py: Python<'_>) -> Py<PyList> {
-        self.fruits.clone_ref(py)
+    /// Pickles as its constructor's arguments.
+    fn __reduce__<'py>(slf: &Bound<'py, Self>) -> (Bound<'py, PyType>, (f64, f64, f64, f64, u32, u32)) {
+        let c = &slf.get().inner;
+        (slf.get_type(), (c.fx_px, c.fy_px, c.cx_px, c.cy_px, c.width, c.height))
     }
-    /// The segmentation backend that ran: `"gpu"` or `"cpu"`.
-    #[getter]
-    fn backend(&self) -> String {
-        kind_name(self.record.segment_backend.backend)
-    }
-    /// The restoration backend that ran.
-    #[getter]
-    fn restore_backend(&self) -> String {
-        kind_name(self.record.restore_backend.backend)
-    }
-    /// The GPU adapter (or `"cpu"`).
-    #[getter]
-    fn adapter(&self) -> String {
-        self.record.segment_backend.adapter.clone()
-    }
-    /// Stage times, ms: `segment_ms`, `restore_ms`, `locate_ms`, `total_ms` (after detection).
-    #[getter]
-    fn times<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
-        json_to_py(py, &to_json(&self.record.times)?)
-    }
-    #[getter]
-    fn width(&self) -> u32 {
-        self.record.width
-    }
-    #[getter]
-    fn height(&self) -> u32 {
-        self.record.height
-    }
-    #[getter]
-    fn camera(&self) -> PyCamera {
-        PyCamera { inner: self.record.camera }
-    }
-    /// Detections left out, as `(index, reason)`.
-    #[getter]
-    fn skipped(&self) -> Vec<(usize, String)> {
-        self.record.skipped.iter().map(|s| (s.index, s.reason.clone())).collect()
-    }
-    /// The frame JSON (schema `citrus-loc.frame/1`) as a dict: what `citrus-loc run` writes.
-    fn to_dict<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
-        json_to_py(py, &self.json)
-    }
-    /// The frame JSON as text, formatted as `citrus-loc run` writes it.
-    fn to_json(&self) -> String {
-        self.json.clone()
-    }
-    fn __repr__(&self) -> String {
-        format!(
-            "FrameResult({}x{}, {} fruit, backend={}, {:.1} ms)",
-            self.record.width,
-            self.record.height,
-            self.record.fruits.len(),
-            self.record.segment_backend,
-            self.record.times.total_ms
-        )
-    }
-}
-
-fn frame_result(py: Python<'_>, out: FrameOutput) -> PyResult<PyFrameResult> {
-    let json = to_json(&out.record)?;
-    let fruits = PyList::empty(py);
-    for ((f, s), r) in out.record.fruits.iter().zip(&out.segments).zip(&out.restored) {
-        let l = &f.location;
-        let location = Py::new(
-            py,
-            PyLocation {
-                dx_mm: l.dx_mm,
-                dy_mm: l.dy_mm,
-                dz_mm: l.dz_mm,
-                q0_px: l.q0_px,
-                q0_mm: l.q0_mm,
-                distance_mm: l.distance_mm,
-                centre_mm: l.centre_mm,
-                centre_on_ray_mm: l.centre_on_ray_mm,
-                corners_mm: l.corners_mm,
-                corners_px: l.corners_px,
-                flags: l.flags.iter().map(|fl| format!("{fl:?}")).collect(),
-            },
-        )?;
-        let (w, h) = (s.crop.w, s.crop.h);
-        let fruit = PyFruit {
-            index: f.index,
-            bbox: (f.bbox.x, f.bbox.y, f.bbox.w, f.bbox.h),
-            score: f.score,
-            class_name: f.class_name.clone(),
-            crop: (f.crop.x, f.crop.y, f.crop.w, f.crop.h),
-            otsu_t: f.otsu_t,
-            region_area_px: f.region_area_px,
-            hull_area_px: f.hull_area_px,
-            hull_px: f.hull_px.clone(),
-            restore: json_to_py(py, &to_json(&f.restore)?)?.unbind(),
-            location,
-            region: bool_mask_2d(py, s.region.as_raw(), w, h)?.into_any().unbind(),
-            hull: bool_mask_2d(py, s.hull_mask.as_raw(), w, h)?.into_any().unbind(),
-            depth_mm: f32_2d(py, r.depth_mm.clone(), w, h)?.into_any().unbind(),
-            variance_mm2: match &r.variance_mm2 {
-                Some(v) => Some(f32_2d(py, v.clone(), w, h)?.into_any().unbind()),
-                None => None,
-            },
-        };
-        fruits.append(Py::new(py, fruit)?)?;
-    }
-    Ok(PyFrameResult { record: out.record, json, fruits: fruits.unbind() })
 }
 
 /// Boxes given by the caller: an N x 4 (x, y, w, h), N x 5 (+ score) or N x 6 (+ class) array, px.
@@ -302,13 +145,19 @@ fn boxes_arg(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<Detection>> {
                     r[0], r[1], r[2], r[3]
                 )));
             }
+            let score = r.get(4).copied().unwrap_or(1.0);
+            if !(0.0..=1.0).contains(&score) {
+                return Err(PyValueError::new_err(format!(
+                    "{name}: box {i} has score {score}; expected a confidence in 0..1"
+                )));
+            }
             let class_id = r.get(5).copied().unwrap_or(0.0);
             if !(class_id >= 0.0 && class_id.fract() == 0.0) {
                 return Err(PyValueError::new_err(format!("{name}: box {i} has class {class_id}, not an index")));
             }
             Ok(Detection {
                 bbox: PixelBox { x: r[0] as f32, y: r[1] as f32, w: r[2] as f32, h: r[3] as f32 },
-                score: r.get(4).copied().unwrap_or(1.0) as f32,
+                score: score as f32,
                 class_id: class_id as usize,
                 class_name: None,
             })
@@ -332,6 +181,7 @@ struct PyPipeline {
     pipe: Pipeline,
     detector: Mutex<AnyDetector>,
     description: String,
+    args: PipelineArgs,
 }
 
 /// One frame's owned inputs, checked.
@@ -371,17 +221,33 @@ type FrameRefs<'a> = (citrus_loc::RgbRef<'a>, &'a [f32], &'a CameraIntrinsics, O
 type Restored<'py> = (Bound<'py, PyArray2<f32>>, Option<Bound<'py, PyArray2<f32>>>);
 
 impl PyPipeline {
+    /// Checks `args` as the CLI checks its flags, then opens the chain and the detector.
+    fn build(py: Python<'_>, args: PipelineArgs) -> PyResult<Self> {
+        args.check_detector()?;
+        let options = args.chain_options()?;
+        let (pipe, detector) = guarded(py, || {
+            let dz_model = match &args.dz_model {
+                Some(p) => DzModel::load(p)?,
+                None => DzModel::default(),
+            };
+            let options = PipelineOptions { locate: LocateOptions { dz_model, ..options.locate }, ..options };
+            Ok((Pipeline::new(options)?, AnyDetector::new(&args.detector)?))
+        })?;
+        let description = detector.name();
+        Ok(PyPipeline { pipe, detector: Mutex::new(detector), description, args })
+    }
+
     /// Detects where no boxes were given, then runs the chain on every frame in one batch.
     fn run_frames(&self, py: Python<'_>, frames: &[Frame<'_>]) -> PyResult<Vec<FrameOutput>> {
         // Plain references only: the numpy borrows stay on this side of the released GIL.
         let parts: Vec<FrameRefs> =
             frames.iter().map(|f| (f.rgb.view(), f.depth.as_slice(), &f.camera, f.boxes.as_ref())).collect();
-        guarded(py, || {
+        let (outs, hints) = guarded(py, || {
             let mut dets = Vec::with_capacity(parts.len());
-            for &(rgb, _, _, boxes) in &parts {
+            for &(rgb, depth_mm, camera, boxes) in &parts {
                 dets.push(match boxes {
                     Some(b) => b.clone(),
-                    None => self.detector.lock().map_err(|_| poisoned())?.detect(rgb)?,
+                    None => self.detector.lock().map_err(|_| poisoned())?.detect(rgb, Some(depth_mm), Some(camera))?,
                 });
             }
             let inputs: Vec<FrameInput> = parts
@@ -389,9 +255,28 @@ impl PyPipeline {
                 .zip(&dets)
                 .map(|(&(rgb, depth_mm, camera, _), dets)| FrameInput { rgb, depth_mm, camera, detections: dets })
                 .collect();
-            self.pipe.run_batch(&inputs)
-        })
+            let outs = self.pipe.run_batch(&inputs)?;
+            // Where no fruit came out, what the channels say.
+            let hints: Vec<String> = outs
+                .iter()
+                .zip(&parts)
+                .filter(|(o, _)| o.record.fruits.is_empty())
+                .filter_map(|(_, &(rgb, ..))| no_fruit_hint(rgb))
+                .collect();
+            Ok((outs, hints))
+        })?;
+        for h in hints {
+            warn_no_fruit(py, &h)?;
+        }
+        Ok(outs)
     }
+}
+
+/// A `UserWarning` that no fruit was found, with the likely cause.
+fn warn_no_fruit(py: Python<'_>, hint: &str) -> PyResult<()> {
+    let msg = std::ffi::CString::new(format!("no fruit found; {hint}")).unwrap_or_default();
+    let category = py.get_type::<pyo3::exceptions::PyUserWarning>();
+    PyErr::warn(py, category.as_any(), &msg, 1)
 }
 
 fn poisoned() -> citrus_loc::Error {
@@ -432,40 +317,15 @@ impl PyPipeline {
         dz_model: Option<PathBuf>,
         margin: f32,
     ) -> PyResult<Self> {
-        let backend: Backend = parse_enum("backend", backend)?;
-        let classes: Vec<String> = match class_name {
-            None => Vec::new(),
-            Some(c) => match c.extract::<String>() {
-                Ok(s) => s.split(',').map(|s| s.trim().to_string()).collect(),
-                Err(_) => c
-                    .extract::<Vec<String>>()
-                    .map_err(|_| PyValueError::new_err("class_name: expected a name or index, or a list of them"))?,
-            },
-        };
-        let imgsz = match imgsz {
-            None => None,
-            Some(v) => Some(match v.extract::<u32>() {
-                Ok(n) => (n, n),
-                Err(_) => v
-                    .extract::<(u32, u32)>()
-                    .map_err(|_| PyValueError::new_err("imgsz: expected N or (width, height) in pixels"))?,
-            }),
-        };
-        if imgsz.is_some_and(|(w, h)| w == 0 || h == 0) {
-            return Err(PyValueError::new_err("imgsz: the input size must be positive"));
-        }
-        if !(margin.is_finite() && margin >= 0.0) {
-            return Err(PyValueError::new_err(format!("margin: {margin} must be a non-negative fraction")));
-        }
-        let args = DetectorArgs {
+        let detector = AnyOptions {
             model,
-            format: format.map(|f| parse_enum("format", f)).transpose()?,
+            format: format.map(|f| parse_choice("format", f)).transpose()?,
             names,
-            classes,
-            runtime: parse_enum("runtime", runtime)?,
+            class_name: detector::class_names(class_name)?,
+            runtime: parse_choice("runtime", runtime)?,
             ort_lib,
-            ep: parse_enum("ep", ep)?,
-            imgsz,
+            ep: parse_choice("ep", ep)?,
+            imgsz: detector::input_size(imgsz)?,
             conf,
             iou,
             max_det,
@@ -473,33 +333,19 @@ impl PyPipeline {
             tile,
             tile_overlap,
             threads,
+            ..Default::default()
         };
-        let locate = LocateOptions {
-            width_mode: width_mode.map(|m| parse_enum("width_mode", m)).transpose()?.unwrap_or(WidthMode::default()),
-            diameter_mode: diameter_mode
-                .map(|m| parse_enum("diameter_mode", m))
-                .transpose()?
-                .unwrap_or(DiameterMode::default()),
-            size_mode: size_mode.map(|m| parse_enum("size_mode", m)).transpose()?.unwrap_or(SizeMode::default()),
-            dz_model: DzModel::default(),
+        let args = PipelineArgs {
+            backend: backend.to_string(),
+            detector,
+            k,
+            width_mode: width_mode.map(str::to_string),
+            diameter_mode: diameter_mode.map(str::to_string),
+            size_mode: size_mode.map(str::to_string),
+            dz_model,
+            margin,
         };
-        let restore = RestoreOptions { k, ..Default::default() };
-        restore.check().map_err(|e| PyValueError::new_err(format!("k: {}", errors::message(&e))))?;
-        let (pipe, detector) = guarded(py, || {
-            let dz_model = match &dz_model {
-                Some(p) => DzModel::load(p)?,
-                None => DzModel::default(),
-            };
-            let options = PipelineOptions {
-                backend,
-                segment: SegmentParams { margin, ..Default::default() },
-                restore,
-                locate: LocateOptions { dz_model, ..locate },
-            };
-            Ok((Pipeline::new(options)?, AnyDetector::new(&args)?))
-        })?;
-        let description = detector.describe();
-        Ok(PyPipeline { pipe, detector: Mutex::new(detector), description })
+        PyPipeline::build(py, args)
     }
 
     /// The segmentation backend: `"gpu"` or `"cpu"`.
@@ -567,7 +413,10 @@ impl PyPipeline {
     fn detect<'py>(&self, py: Python<'py>, rgb: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyArray2<f32>>> {
         let img = RgbArg::new(rgb, "rgb")?;
         let view = img.view();
-        let dets = guarded(py, || self.detector.lock().map_err(|_| poisoned())?.detect(view))?;
+        let dets = guarded(py, || self.detector.lock().map_err(|_| poisoned())?.detect(view, None, None))?;
+        if let Some(h) = dets.is_empty().then(|| no_fruit_hint(view)).flatten() {
+            warn_no_fruit(py, &h)?;
+        }
         let flat: Vec<f32> =
             dets.iter().flat_map(|d| [d.bbox.x, d.bbox.y, d.bbox.w, d.bbox.h, d.score, d.class_id as f32]).collect();
         arrays::f32_nx(py, flat, 6)
@@ -576,23 +425,14 @@ impl PyPipeline {
     fn __repr__(&self) -> String {
         format!("Pipeline(backend={}, detector={})", self.pipe.backend(), self.description)
     }
-}
 
-/// One box's segmentation: the crop (frame px) its masks cover, the Otsu threshold, the Cr-Cb map
-/// and the masks I_O (`region`) and I_C (`hull`) as bool arrays of the crop's size.
-#[pyclass(name = "Segment", module = "citrus_loc", frozen, get_all)]
-struct PySegment {
-    index: usize,
-    bbox: (f32, f32, f32, f32),
-    crop: (u32, u32, u32, u32),
-    t: u8,
-    crcb: Py<PyAny>,
-    region: Py<PyAny>,
-    hull: Py<PyAny>,
-    region_area: u32,
-    hull_area: u32,
-    hull_px: Vec<[i32; 2]>,
-    backend: String,
+    /// Pickles as its construction arguments: loading one (in a Ray task, another process) opens
+    /// its own device and ONNX session, with the same files.
+    fn __reduce__<'py>(&self, py: Python<'py>) -> PyResult<(Bound<'py, PyAny>, ())> {
+        let ctor = py.import("citrus_loc")?.getattr("Pipeline")?;
+        let partial = py.import("functools")?.getattr("partial")?;
+        Ok((partial.call((ctor,), Some(&self.args.kwargs(py)?))?, ()))
+    }
 }
 
 /// Segments every box of one frame (what `citrus-loc segment` writes).
@@ -607,7 +447,7 @@ fn segment(
     keep_all: bool,
     fill_holes: bool,
 ) -> PyResult<Vec<PySegment>> {
-    let backend: Backend = parse_enum("backend", backend)?;
+    let backend: Backend = parse_choice("backend", backend)?;
     let img = RgbArg::new(rgb, "rgb")?;
     let img = img.view();
     if !(margin.is_finite() && margin >= 0.0) {
@@ -679,8 +519,8 @@ fn restore<'py>(
     variogram_params: Option<Vec<f64>>,
     backend: &str,
 ) -> PyResult<Restored<'py>> {
-    let method: Method = parse_enum("method", method)?;
-    let backend: Backend = parse_enum("backend", backend)?;
+    let method: Method = parse_choice("method", method)?;
+    let backend: Backend = parse_choice("backend", backend)?;
     let family = model_kind(variogram)?;
     let variogram = match (variogram_params, family) {
         (Some(_), None) => return Err(PyValueError::new_err("variogram_params: needs a model family, not best")),
@@ -723,7 +563,7 @@ fn load_rgb<'py>(py: Python<'py>, path: PathBuf) -> PyResult<Bound<'py, numpy::P
 #[pyo3(signature = (path, units="mm", scale=1.0))]
 fn read_depth<'py>(py: Python<'py>, path: PathBuf, units: &str, scale: f64) -> PyResult<Bound<'py, PyArray2<f32>>> {
     use citrus_loc::restore::depth_io::{DepthReadOptions, DepthUnits};
-    let units: DepthUnits = parse_enum("units", units)?;
+    let units: DepthUnits = parse_choice("units", units)?;
     let map = guarded(py, || {
         citrus_loc::restore::depth_io::read_depth(&path, &DepthReadOptions { units, scale, ..Default::default() })
     })?;

@@ -123,7 +123,7 @@ def test_bad_options():
         cl.Pipeline(backend="fast")
     with pytest.raises(ValueError, match="k:"):
         cl.Pipeline(backend="cpu", k=0)
-    with pytest.raises(ValueError, match="need model"):
+    with pytest.raises(ValueError, match="tile 2: needs a model"):
         cl.Pipeline(backend="cpu", tile=2)
 
 
