@@ -26,10 +26,11 @@
 
 use crate::camera::CameraIntrinsics;
 use crate::error::{Error, Result};
+use crate::size_fit::{DzSource, EllipsePx, FitExtras, FitRefusal, quality};
 use image::GrayImage;
 use serde::{Deserialize, Serialize};
-use std::path::Path;
 
+pub use crate::dz_model::{DZ_FIT_RANGE_MM, DzModel, PAPER_BETA, fit_dz};
 pub use crate::rect::{CropRect, PixelBox};
 
 /// How d_x and d_y are measured between the extreme pixels.
@@ -74,148 +75,15 @@ pub enum SizeMode {
     Fit,
 }
 
-/// The d_z regression `d_z = β0 + β1 d_x² + β2 d_y² + β3 d_x + β4 d_y` (all in mm), with its fit quality.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct DzModel {
-    /// `[β0 (mm), β1 (1/mm), β2 (1/mm), β3, β4]`.
-    pub beta: [f64; 5],
-    /// Root-mean-square residual of the fit, mm (None when unknown).
-    pub rmse_mm: Option<f64>,
-    /// Coefficient of determination of the fit (None when unknown).
-    pub r2: Option<f64>,
-    /// Number of fruit the fit used (None when unknown).
-    pub n: Option<usize>,
-}
-
-/// The paper's coefficients (fit on 137 fruit: RMSE 4.51 mm, R² 0.940).
-pub const PAPER_BETA: [f64; 5] = [16.0728, 0.0028, 0.0018, 0.0264, 0.4133];
-
-impl Default for DzModel {
-    fn default() -> Self {
-        DzModel { beta: PAPER_BETA, rmse_mm: Some(4.51), r2: Some(0.940), n: Some(137) }
-    }
-}
-
-impl DzModel {
-    /// d_z in mm from d_x and d_y in mm.
-    pub fn dz_mm(&self, dx_mm: f64, dy_mm: f64) -> f64 {
-        let b = &self.beta;
-        b[0] + b[1] * dx_mm * dx_mm + b[2] * dy_mm * dy_mm + b[3] * dx_mm + b[4] * dy_mm
-    }
-
-    /// Reads a model written by [`save`](Self::save) (or `citrus-loc fit-dz`).
-    pub fn load(path: &Path) -> Result<Self> {
-        let text = crate::files::read_capped_string(path, crate::files::MAX_TEXT_BYTES, "d_z model")?;
-        let m: DzModel =
-            serde_json::from_str(&text).map_err(|e| Error::file(path, format!("not a d_z model JSON ({e})")))?;
-        m.check().map_err(|why| Error::file(path, why))?;
-        Ok(m)
-    }
-
-    /// Refuses a model that cannot be right: a non-finite β, or a d_z outside 10..=300 mm for some
-    /// fruit of d_x, d_y in 30..=150 mm (a citrus seen from 0.2 to 20 m: the regression has no Z, so
-    /// the diameters are the whole range). The bounds are exact: d_z is a sum of one quadratic in d_x
-    /// and one in d_y, so its extremes lie at the ends or at a vertex of each.
-    pub fn check(&self) -> std::result::Result<(), String> {
-        let b = &self.beta;
-        if b.iter().any(|v| !v.is_finite()) {
-            return Err(format!("beta {b:?} has a non-finite value"));
-        }
-        let (lo, hi) = (30.0, 150.0);
-        let range = |a: f64, l: f64| {
-            let f = |x: f64| a * x * x + l * x;
-            let mut v = vec![f(lo), f(hi)];
-            if a != 0.0 && (lo..=hi).contains(&(-l / (2.0 * a))) {
-                v.push(f(-l / (2.0 * a)));
-            }
-            (v.iter().copied().fold(f64::INFINITY, f64::min), v.iter().copied().fold(f64::NEG_INFINITY, f64::max))
-        };
-        let ((x0, x1), (y0, y1)) = (range(b[1], b[3]), range(b[2], b[4]));
-        let (min, max) = (b[0] + x0 + y0, b[0] + x1 + y1);
-        if !(min >= 10.0 && max <= 300.0) {
-            return Err(format!(
-                "beta {b:?} gives d_z from {min:.4e} to {max:.4e} mm for d_x, d_y of {lo}..{hi} mm; a citrus needs 10..300 mm (a unit or typing error?)"
-            ));
-        }
-        Ok(())
-    }
-
-    /// Writes the model as JSON, atomically.
-    pub fn save(&self, path: &Path) -> Result<()> {
-        crate::files::write_json(path, self)
-    }
-}
-
-/// The diameters (mm) [`fit_dz`] accepts: a citrus fruit is between 1 mm and 1 m across; anything
-/// else is a unit or typing error.
-pub const DZ_FIT_RANGE_MM: std::ops::RangeInclusive<f64> = 1.0..=1000.0;
-
-/// Fits the d_z regression by least squares to measured `(d_x, d_y, d_z)` triples in mm, and reports
-/// the RMSE and R² of the fit on the same samples. Errors on fewer than 5 samples, non-finite values,
-/// diameters outside [`DZ_FIT_RANGE_MM`], a degenerate design (e.g. every fruit the same size), a solve
-/// that does not converge (bounded iterations) or non-finite coefficients.
-pub fn fit_dz(samples: &[(f64, f64, f64)]) -> Result<DzModel> {
-    let n = samples.len();
-    if n < 5 {
-        return Err(Error::invalid(format!("fit d_z: {n} samples, at least 5 are needed for 5 coefficients")));
-    }
-    if let Some((i, s)) =
-        samples.iter().enumerate().find(|(_, s)| !(s.0.is_finite() && s.1.is_finite() && s.2.is_finite()))
-    {
-        return Err(Error::invalid(format!("fit d_z: sample {} {s:?} has a non-finite value", i + 1)));
-    }
-    if let Some((i, s)) =
-        samples.iter().enumerate().find(|(_, s)| [s.0, s.1, s.2].iter().any(|v| !DZ_FIT_RANGE_MM.contains(v)))
-    {
-        return Err(Error::invalid(format!(
-            "fit d_z: sample {} (dx, dy, dz) = {s:?} mm: every diameter must lie in {}..={} mm",
-            i + 1,
-            DZ_FIT_RANGE_MM.start(),
-            DZ_FIT_RANGE_MM.end()
-        )));
-    }
-    // Columns are scaled to unit maximum so that d_x² (~10^4) and 1 do not differ by orders of magnitude.
-    let row = |s: &(f64, f64, f64)| [1.0, s.0 * s.0, s.1 * s.1, s.0, s.1];
-    let mut scale = [0.0f64; 5];
-    for s in samples {
-        for (k, v) in row(s).iter().enumerate() {
-            scale[k] = scale[k].max(v.abs());
-        }
-    }
-    if let Some(k) = scale.iter().position(|&v| v == 0.0) {
-        return Err(Error::invalid(format!("fit d_z: column {k} of the design is all zero (degenerate data)")));
-    }
-    let a = nalgebra::DMatrix::from_fn(n, 5, |i, k| row(&samples[i])[k] / scale[k]);
-    let b = nalgebra::DVector::from_fn(n, |i, _| samples[i].2);
-    // A bounded SVD: nalgebra's plain `svd` iterates until convergence, which NaN never reaches.
-    let svd = a.try_svd(true, true, f64::EPSILON, 10_000).ok_or_else(|| {
-        Error::invalid(format!("fit d_z: the least-squares solve of the {n} samples did not converge"))
-    })?;
-    let smax = svd.singular_values.max();
-    let tol = smax * 1e-10;
-    if svd.rank(tol) < 5 {
-        return Err(Error::invalid(format!(
-            "fit d_z: the {n} samples do not determine 5 coefficients (degenerate: too few distinct sizes)"
-        )));
-    }
-    let x = svd.solve(&b, tol).map_err(|e| Error::invalid(format!("fit d_z: {e}")))?;
-    let beta: [f64; 5] = std::array::from_fn(|k| x[k] / scale[k]);
-    if beta.iter().any(|b| !b.is_finite()) {
-        return Err(Error::invalid(format!(
-            "fit d_z: the fit gave non-finite coefficients {beta:?}; no model written"
-        )));
-    }
-    let mut model = DzModel { beta, rmse_mm: None, r2: None, n: Some(n) };
-    let mean = samples.iter().map(|s| s.2).sum::<f64>() / n as f64;
-    let (mut ss_res, mut ss_tot) = (0.0, 0.0);
-    for s in samples {
-        let r = s.2 - model.dz_mm(s.0, s.1);
-        ss_res += r * r;
-        ss_tot += (s.2 - mean) * (s.2 - mean);
-    }
-    model.rmse_mm = Some((ss_res / n as f64).sqrt());
-    model.r2 = if ss_tot > 0.0 { Some(1.0 - ss_res / ss_tot) } else { None };
-    Ok(model)
+/// Which method produced a fruit's d_x, d_y, d_z ([`Location::size_source`]): with [`SizeMode::Fit`], the
+/// fit, or Algorithm 1 where the fit was refused (the reason in [`Location::fit_refused`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SizeSource {
+    /// The shape fit ([`crate::size_fit`]).
+    Fit,
+    /// Algorithm 1's extremes and the d_z regression.
+    Algorithm1,
 }
 
 /// Options of [`locate`].
@@ -317,7 +185,8 @@ pub struct Location {
     pub corners_px: Option<[[f64; 2]; 8]>,
     /// What is missing or approximate, and why.
     pub flags: Vec<LocateFlag>,
-    /// The mode asked for (a refused fit is flagged [`LocateFlag::SizeFitRefused`]).
+    /// The mode asked for; the method that produced the sizes is `size_source` (a refused fit is also
+    /// flagged [`LocateFlag::SizeFitRefused`]).
     #[serde(default = "paper_mode")]
     pub size_mode: SizeMode,
     /// Fit mode: RMS distance of the silhouette points to the fitted ellipse, px.
@@ -331,13 +200,21 @@ pub struct Location {
     pub occluded_share: Option<f64>,
     /// Fit mode: the fitted silhouette ellipse, frame px.
     #[serde(default)]
-    pub ellipse_px: Option<crate::size_fit::EllipsePx>,
+    pub ellipse_px: Option<EllipsePx>,
     /// Fit mode: why the fit was refused.
     #[serde(default)]
-    pub fit_refused: Option<crate::size_fit::FitRefusal>,
+    pub fit_refused: Option<FitRefusal>,
     /// Fit mode: where d_z came from (the ellipsoid fitted to the depth, a sphere, or the regression).
     #[serde(default)]
-    pub dz_source: Option<crate::size_fit::DzSource>,
+    pub dz_source: Option<DzSource>,
+    /// The method whose d_x, d_y, d_z these are (`size_mode` is the one asked for); None when no size was
+    /// measured (an empty hull, or no depth at the extremes).
+    #[serde(default)]
+    pub size_source: Option<SizeSource>,
+    /// An uncertainty figure of the sizes, mm: larger for the sizes more likely wrong, to rank them (see
+    /// [`crate::size_fit::quality`]; a rough scale, not a calibrated standard deviation). None with no size.
+    #[serde(default)]
+    pub size_uncertainty_mm: Option<f64>,
 }
 
 fn paper_mode() -> SizeMode {
@@ -451,11 +328,15 @@ pub fn locate(input: &LocateInput<'_>, camera: &CameraIntrinsics, options: &Loca
 /// ```
 pub fn locate_with(
     input: &LocateInput<'_>,
-    extras: Option<&crate::size_fit::FitExtras<'_>>,
+    extras: Option<&FitExtras<'_>>,
     camera: &CameraIntrinsics,
     options: &LocateOptions,
 ) -> Result<Location> {
     let mut loc = algorithm1(input, camera, options)?;
+    if loc.dx_mm.is_some() || loc.dy_mm.is_some() {
+        loc.size_source = Some(SizeSource::Algorithm1);
+        loc.size_uncertainty_mm = Some(quality::algorithm1_uncertainty_mm(None, &options.dz_model));
+    }
     if options.size_mode == SizeMode::Fit {
         apply_fit(&mut loc, input, extras, camera, options);
     }
@@ -467,13 +348,13 @@ pub fn locate_with(
 fn apply_fit(
     loc: &mut Location,
     input: &LocateInput<'_>,
-    extras: Option<&crate::size_fit::FitExtras<'_>>,
+    extras: Option<&FitExtras<'_>>,
     camera: &CameraIntrinsics,
     options: &LocateOptions,
 ) {
     loc.size_mode = SizeMode::Fit;
     if loc.flags.contains(&LocateFlag::EmptyHull) {
-        loc.fit_refused = Some(crate::size_fit::FitRefusal::TooFewSilhouettePoints);
+        loc.fit_refused = Some(FitRefusal::TooFewSilhouettePoints);
         loc.flags.push(LocateFlag::SizeFitRefused);
         return;
     }
@@ -487,6 +368,8 @@ fn apply_fit(
             loc.occluded_share = Some(f.occluded_share);
             loc.ellipse_px = Some(f.ellipse_px);
             loc.dz_source = Some(f.dz_source);
+            loc.size_source = Some(SizeSource::Fit);
+            loc.size_uncertainty_mm = Some(quality::fit_uncertainty_mm(&f, &options.dz_model));
             loc.centre_mm = Some(f.centre_mm);
             loc.centre_on_ray_mm = None;
             loc.corners_mm = None;
@@ -502,6 +385,9 @@ fn apply_fit(
             loc.fit_refused = Some(r.reason);
             loc.occluded_share = r.occluded_share;
             loc.flags.push(LocateFlag::SizeFitRefused);
+            if loc.size_source.is_some() {
+                loc.size_uncertainty_mm = Some(quality::algorithm1_uncertainty_mm(r.occluded_share, &options.dz_model));
+            }
         }
     }
 }
@@ -532,6 +418,8 @@ fn algorithm1(input: &LocateInput<'_>, camera: &CameraIntrinsics, options: &Loca
         ellipse_px: None,
         fit_refused: None,
         dz_source: None,
+        size_source: None,
+        size_uncertainty_mm: None,
     };
     let Some(ext) = extremes(input.hull) else {
         loc.flags.push(LocateFlag::EmptyHull);
@@ -666,9 +554,15 @@ fn drop_non_finite(loc: &mut Location) {
             bad = true;
         }
     };
-    for v in
-        [&mut loc.dx_mm, &mut loc.dy_mm, &mut loc.dz_mm, &mut loc.distance_mm, &mut loc.fit_rms_px, &mut loc.fit_rms_mm]
-    {
+    for v in [
+        &mut loc.dx_mm,
+        &mut loc.dy_mm,
+        &mut loc.dz_mm,
+        &mut loc.distance_mm,
+        &mut loc.fit_rms_px,
+        &mut loc.fit_rms_mm,
+        &mut loc.size_uncertainty_mm,
+    ] {
         keep(v);
     }
     fn all_finite<const N: usize>(p: &[f64; N]) -> bool {

@@ -2,16 +2,18 @@
 //! (pairs matched by stem, loaded on the decoding workers), the file sink (frame JSON, CSV and the
 //! overlays asked for) and the run's throughput options.
 
+use crate::cli::depth_check::{DepthFlags, DepthSource};
 use crate::cli::pipeline::{Pairs, RunArgs, RunSummary, finish_run, pairs};
 use citrus_loc::camera::CameraIntrinsics;
-use citrus_loc::detect::Detection;
+use citrus_loc::detect::boxes_file::BoxesSource;
+use citrus_loc::detect::{AnyDetector, Detection, FruitDetector};
 use citrus_loc::error::{Error, Result};
 use citrus_loc::files::write_json;
 use citrus_loc::image_io::{PngCompression, load_rgb};
 use citrus_loc::output::{FrameWriter, Overlays, frame_paths};
 use citrus_loc::pipeline::{FrameOutput, Pipeline};
 use citrus_loc::restore::depth_io::{DepthReadOptions, DepthUnits, read_depth};
-use citrus_loc::runner::{Frame, FrameJob, FrameReport, FrameSink, FrameStatus, RunnerOptions};
+use citrus_loc::runner::{Frame, FrameJob, FrameReport, FrameSink, FrameStatus, RunOutcome, RunnerOptions};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -64,6 +66,7 @@ struct PairJob<'a> {
     depth: PathBuf,
     camera: &'a Path,
     units: DepthUnits,
+    scale: f64,
 }
 
 impl FrameJob for PairJob<'_> {
@@ -73,7 +76,8 @@ impl FrameJob for PairJob<'_> {
 
     fn load(self) -> Result<Frame> {
         let rgb = load_rgb(&self.rgb)?;
-        let depth = read_depth(&self.depth, &DepthReadOptions { units: self.units, ..Default::default() })?;
+        let depth =
+            read_depth(&self.depth, &DepthReadOptions { units: self.units, scale: self.scale, ..Default::default() })?;
         if (depth.width, depth.height) != rgb.dimensions() {
             return Err(Error::file(
                 &self.depth,
@@ -92,9 +96,63 @@ impl FrameJob for PairJob<'_> {
     }
 }
 
+/// The CLI's detector, or the boxes of `--boxes`.
+struct CliDetector<'a> {
+    det: &'a mut AnyDetector,
+    /// `--boxes`: the boxes are read, not detected.
+    boxes: Option<&'a BoxesSource>,
+}
+
+impl FruitDetector for CliDetector<'_> {
+    fn detect_boxes(
+        &mut self,
+        rgb: citrus_loc::RgbRef,
+        depth_mm: Option<&[f32]>,
+        camera: Option<&CameraIntrinsics>,
+    ) -> Result<Vec<Detection>> {
+        self.det.detect(rgb, depth_mm, camera)
+    }
+
+    fn detect_frame(
+        &mut self,
+        stem: &str,
+        rgb: citrus_loc::RgbRef,
+        depth_mm: Option<&[f32]>,
+        camera: Option<&CameraIntrinsics>,
+    ) -> Result<Vec<Detection>> {
+        match self.boxes {
+            Some(b) => b.boxes_for(stem, rgb.width(), rgb.height()),
+            None => self.detect_boxes(rgb, depth_mm, camera),
+        }
+    }
+}
+
+/// `--boxes`: the source of each frame's boxes, checked against the other flags and the frame count.
+fn boxes_source(a: &RunArgs, frames: usize) -> Result<Option<BoxesSource>> {
+    let Some(path) = &a.boxes else {
+        return Ok(None);
+    };
+    if a.model.model.is_some() {
+        return Err(Error::invalid("--boxes replaces the detector: give --boxes or --model, not both"));
+    }
+    let src = BoxesSource::open(path)?;
+    if matches!(src, BoxesSource::File(_)) && frames > 1 {
+        return Err(Error::file(
+            path,
+            format!(
+                "--boxes: a file gives one frame's boxes, but the run has {frames} frames; give a folder of <stem>.json or <stem>.txt"
+            ),
+        ));
+    }
+    Ok(Some(src))
+}
+
 /// Frame files into a folder.
 struct FolderSink<'a> {
     dir: &'a Path,
+    depth: DepthFlags,
+    /// Per stem: where its depth came from (a PNG's unit is fixed).
+    sources: std::collections::HashMap<String, DepthSource>,
     writer: FrameWriter,
     /// Per stem: the input files; with `settings`, the provenance of each frame JSON.
     inputs: std::collections::HashMap<String, serde_json::Value>,
@@ -103,6 +161,9 @@ struct FolderSink<'a> {
 
 impl FrameSink for FolderSink<'_> {
     fn write(&mut self, stem: &str, frame: &Frame, detections: &[Detection], out: &FrameOutput) -> Result<()> {
+        let source = self.sources.get(stem).copied().unwrap_or(DepthSource::File);
+        let w = frame.rgb.width();
+        self.depth.check(stem, &frame.depth_mm, w, detections, frame.camera.fx_px, source)?;
         self.writer.provenance = Some(serde_json::json!({
             "inputs": self.inputs.get(stem).cloned().unwrap_or_default(),
             "settings": self.settings,
@@ -112,7 +173,8 @@ impl FrameSink for FolderSink<'_> {
     }
 }
 
-/// Runs `citrus-loc run`.
+/// Runs `citrus-loc run`: checks, the output folder and its lock, the chain and the detector, the
+/// frames through the runner, then the summary.
 pub fn run(a: &RunArgs, json: bool) -> Result<()> {
     let t = &a.throughput;
     let need = "--rgb, --depth and --camera (or --bag with --rgb-topic, --depth-topic and --info-topic)";
@@ -120,6 +182,10 @@ pub fn run(a: &RunArgs, json: bool) -> Result<()> {
         return Err(Error::invalid(format!("run needs {need}")));
     };
     let Pairs { pairs, unpaired } = pairs(rgb, depth)?;
+    let boxes = boxes_source(a, pairs.len())?;
+    check_fixed_units(a, &pairs)?;
+    check_stats_path(t.stats.as_deref())?;
+    check_camera(camera, &pairs[0].0, pairs.len())?;
     crate::cli::create_out_dir(&a.out)?;
     // Held to the end of the run: a second run on this folder refuses to start.
     let _lock = citrus_loc::files::DirLock::acquire(&a.out)?;
@@ -131,17 +197,55 @@ pub fn run(a: &RunArgs, json: bool) -> Result<()> {
     options.restore.threads = t.chain_threads;
     let pipe = Pipeline::new(options)?;
     let mut det = a.model.detector()?;
-    let detector = det.name();
+    let detector = a.boxes.as_ref().map_or_else(|| det.name(), |p| format!("boxes from {}", p.display()));
     let settings = run_settings(a, &detector)?;
+    let n = pairs.len();
+    let outcome = run_frames(a, camera, pairs, &pipe, &mut det, boxes.as_ref(), &settings);
+    let mut s = RunSummary {
+        frames: n,
+        processed: 0,
+        skipped: 0,
+        failed: Vec::new(),
+        fruit: 0,
+        size_fit_refused: 0,
+        backend: pipe.backend().to_string(),
+        detector,
+        mean_ms_after_detection: 0.0,
+        unpaired,
+        stopped: outcome.stopped.clone(),
+    };
+    count_reports(&outcome, &mut s);
+    report_stats(t, &outcome, n)?;
+    finish_run(a, &s, &s, json)
+}
+
+/// The frames of `pairs` through the runner, into `a.out`, with the progress on stderr.
+fn run_frames(
+    a: &RunArgs,
+    camera: &Path,
+    pairs: Vec<(PathBuf, PathBuf)>,
+    pipe: &Pipeline,
+    det: &mut AnyDetector,
+    boxes: Option<&BoxesSource>,
+    settings: &serde_json::Value,
+) -> RunOutcome {
+    let t = &a.throughput;
     let n = pairs.len();
     let stem_of = |p: &Path| p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
     let inputs = pairs
         .iter()
         .map(|(r, d)| (stem_of(r), serde_json::json!({ "rgb": r, "depth": d, "camera": camera })))
         .collect();
-    let jobs = pairs.into_iter().map(|(rgb, depth)| PairJob { rgb, depth, camera, units: a.depth_units });
+    let sources = pairs.iter().map(|(r, d)| (stem_of(r), depth_source(d))).collect();
+    let units = a.depth_units.unwrap_or_default();
+    // After SIGINT or SIGTERM no new frame is read; the frames in flight finish.
+    let jobs = pairs
+        .into_iter()
+        .take_while(|_| crate::cli::signals::received().is_none())
+        .map(|(rgb, depth)| PairJob { rgb, depth, camera, units, scale: a.depth_scale });
     let writer = FrameWriter::new(t.overlays, t.png_compression);
-    let mut sink = FolderSink { dir: &a.out, writer, inputs, settings: settings.clone() };
+    let depth = a.depth_flags();
+    let mut sink = FolderSink { dir: &a.out, depth, sources, writer, inputs, settings: settings.clone() };
     let opts = RunnerOptions {
         pipelined: t.pipeline == OnOff::On,
         decoders: t.decoders.max(1),
@@ -150,7 +254,7 @@ pub fn run(a: &RunArgs, json: bool) -> Result<()> {
     };
     // A frame is done when its JSON exists and was made with this run's settings; one made with
     // other settings (another detector or model, other chain options) is done again.
-    let done = |stem: &str| !a.force && recorded_settings(&frame_paths(&a.out, stem)[0]).as_ref() == Some(&settings);
+    let done = |stem: &str| !a.force && recorded_settings(&frame_paths(&a.out, stem)[0]).as_ref() == Some(settings);
     let bar = Progress::new(n);
     let mut progress = |r: &FrameReport| {
         let status = match &r.status {
@@ -160,33 +264,35 @@ pub fn run(a: &RunArgs, json: bool) -> Result<()> {
         };
         bar.frame(r.index, &r.stem, &status, matches!(r.status, FrameStatus::Failed(_)));
     };
-    let outcome = citrus_loc::runner::run(&pipe, jobs, &mut det, &mut sink, &opts, &done, &mut progress);
+    let mut cli_det = CliDetector { det, boxes };
+    let outcome = citrus_loc::runner::run(pipe, jobs, &mut cli_det, &mut sink, &opts, &done, &mut progress);
     bar.finish();
-    let mut s = RunSummary {
-        frames: n,
-        processed: 0,
-        skipped: 0,
-        failed: Vec::new(),
-        fruit: 0,
-        backend: pipe.backend().to_string(),
-        detector,
-        mean_ms_after_detection: 0.0,
-        unpaired,
-        stopped: outcome.stopped.clone(),
-    };
+    outcome
+}
+
+/// The runner's reports counted into the summary; a stop by a signal noted.
+fn count_reports(outcome: &RunOutcome, s: &mut RunSummary) {
+    if s.stopped.is_none() && crate::cli::signals::received().is_some() {
+        s.stopped = Some(crate::cli::signals::INTERRUPTED.into());
+    }
     let mut ms = 0.0;
     for r in &outcome.reports {
         match &r.status {
             FrameStatus::Skipped => s.skipped += 1,
-            FrameStatus::Done { fruit, chain_ms } => {
+            FrameStatus::Done { fruit, chain_ms, size_fit_refused } => {
                 s.processed += 1;
                 s.fruit += fruit;
+                s.size_fit_refused += size_fit_refused;
                 ms += chain_ms;
             }
             FrameStatus::Failed(e) => s.failed.push((r.stem.clone(), e.clone())),
         }
     }
     s.mean_ms_after_detection = if s.processed > 0 { ms / s.processed as f64 } else { 0.0 };
+}
+
+/// Writes `--stats` and prints the wall time and each stage's share.
+fn report_stats(t: &ThroughputArgs, outcome: &RunOutcome, n: usize) -> Result<()> {
     if let Some(p) = &t.stats {
         match write_json(p, &outcome.stats) {
             // After a stop on a full disk the stats may not fit: the stop is what to report.
@@ -198,7 +304,7 @@ pub fn run(a: &RunArgs, json: bool) -> Result<()> {
     let shares: Vec<String> =
         st.stages.iter().map(|g| format!("{} {:.0}%", g.name, 100.0 * g.busy_s / st.wall_s.max(1e-9))).collect();
     eprintln!("citrus-loc: {:.2} s wall, {:.2} frames/s; busy: {}", st.wall_s, n as f64 / st.wall_s, shares.join(", "));
-    finish_run(a, &s, &s, json)
+    Ok(())
 }
 
 /// The progress of a run: a live indicatif bar on a terminal; on a pipe or a log file, one line per
@@ -265,8 +371,61 @@ pub(crate) fn run_settings(a: &RunArgs, detector: &str) -> Result<serde_json::Va
         "model": a.model,
         "model_sha256": model_sha256,
         "chain": a.chain,
-        "depth_units": a.depth_units,
+        "depth_units": a.depth_units.unwrap_or_default(),
     }))
+    .map(|mut v| {
+        // Recorded only when given, so that older runs' frames still count as done.
+        if a.depth_scale != 1.0 {
+            v["depth_scale"] = serde_json::json!(a.depth_scale);
+        }
+        v
+    })
+}
+
+/// `--stats` must name a file that can be written: checked before any work.
+fn check_stats_path(stats: Option<&Path>) -> Result<()> {
+    let Some(p) = stats else { return Ok(()) };
+    if p.is_dir() {
+        return Err(Error::invalid(format!("--stats {}: is a folder, expected a JSON file to write", p.display())));
+    }
+    let dir = p.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    std::fs::create_dir_all(dir).map_err(|e| Error::invalid(format!("--stats {}: {e}", p.display())))?;
+    let probe = tempfile::Builder::new().prefix(".stats-probe").tempfile_in(dir);
+    probe.map(drop).map_err(|e| Error::invalid(format!("--stats {}: cannot write there ({e})", p.display())))
+}
+
+/// The camera file against the first frame's size: a camera for another resolution is one error
+/// before any work, not one per frame.
+fn check_camera(camera: &Path, first_rgb: &Path, frames: usize) -> Result<()> {
+    // An unreadable first frame fails on its own, as any frame does.
+    let Ok(rgb) = load_rgb(first_rgb) else { return Ok(()) };
+    CameraIntrinsics::load(camera, Some(rgb.dimensions())).map(drop).map_err(|e| {
+        Error::invalid(format!(
+            "--camera: {e} (checked against {}, the first of {frames} frames, before any work)",
+            first_rgb.display()
+        ))
+    })
+}
+
+/// Where a depth file's unit comes from: a 16-bit PNG holds mm, the others what `--depth-units` says.
+fn depth_source(depth: &Path) -> DepthSource {
+    let png = depth.extension().is_some_and(|e| e.eq_ignore_ascii_case("png"));
+    if png { DepthSource::FixedMm } else { DepthSource::File }
+}
+
+/// `--depth-units m` with a PNG depth file (mm by its format) is refused before any work.
+fn check_fixed_units(a: &RunArgs, pairs: &[(PathBuf, PathBuf)]) -> Result<()> {
+    if a.depth_units != Some(DepthUnits::M) {
+        return Ok(());
+    }
+    match pairs.iter().find(|(_, d)| depth_source(d) == DepthSource::FixedMm) {
+        Some((_, d)) => Err(Error::invalid(format!(
+            "--depth-units m: {} is a 16-bit PNG, which holds millimetres by its format; \
+             for a PNG in other units give --depth-scale F (mm = value x F)",
+            d.display()
+        ))),
+        None => Ok(()),
+    }
 }
 
 /// The settings a frame JSON records, if it exists and records them.

@@ -77,9 +77,22 @@ pub struct RunArgs {
     #[cfg(feature = "ros2")]
     #[command(flatten)]
     pub bag: crate::cli::bag::BagArgs,
-    /// Units of the depth files.
-    #[arg(long, value_enum, default_value_t = DepthUnits::Mm)]
-    pub depth_units: DepthUnits,
+    /// Units of the depth files (TIFF, NPY; default mm; a 16-bit PNG is mm by its format) and, when
+    /// given, of a bag's depth topic, overriding its encoding's convention (16UC1 mm, 32FC1 m).
+    #[arg(long, value_enum)]
+    pub depth_units: Option<DepthUnits>,
+    /// Factor on the raw depth values of files and bags: mm = value x F (times 1000 with
+    /// `--depth-units m`), e.g. 10 for a centimetre PNG.
+    #[arg(long, default_value_t = 1.0)]
+    pub depth_scale: f64,
+    /// Warn instead of failing a frame whose depth does not look like a scene (median outside
+    /// 0.2..20 m, or fruit outside about 30..150 mm at that depth).
+    #[arg(long)]
+    pub allow_odd_depth: bool,
+    /// Exit 0 although frames were left unpaired (an RGB file without one depth file, a colour
+    /// message without depth within `--sync-tol-ms`); they are still reported and skipped.
+    #[arg(long)]
+    pub allow_unpaired: bool,
     /// Output folder: per frame `<stem>.json`, `<stem>.csv` and overlays, and `summary.json`.
     #[arg(long)]
     pub out: PathBuf,
@@ -92,6 +105,11 @@ pub struct RunArgs {
     /// Detector options (without `--model`, the colour proposals are used).
     #[command(flatten)]
     pub model: ModelArgs,
+    /// Boxes from another detector instead of detecting: a boxes JSON (as `segment --boxes` takes), the
+    /// per-image JSON of `detect --out`, or YOLO labels (.txt); a folder holds `<stem>.json` or
+    /// `<stem>.txt` per frame (a frame without one has no fruit).
+    #[arg(long)]
+    pub boxes: Option<PathBuf>,
     /// Throughput options.
     #[command(flatten)]
     pub throughput: crate::cli::folder::ThroughputArgs,
@@ -115,6 +133,17 @@ pub struct DemoArgs {
     /// Detector options (without `--model`, the colour proposals are used).
     #[command(flatten)]
     pub model: ModelArgs,
+}
+
+impl RunArgs {
+    /// The depth flags of this run.
+    pub fn depth_flags(&self) -> crate::cli::depth_check::DepthFlags {
+        crate::cli::depth_check::DepthFlags {
+            units: self.depth_units,
+            scale: self.depth_scale,
+            allow_odd: self.allow_odd_depth,
+        }
+    }
 }
 
 const IMAGE_EXT: [&str; 5] = ["png", "jpg", "jpeg", "tif", "tiff"];
@@ -217,6 +246,9 @@ pub struct RunSummary {
     pub failed: Vec<(String, String)>,
     /// Fruit found in the processed frames.
     pub fruit: usize,
+    /// Fruit of the processed frames whose shape fit was refused: Algorithm 1's sizes kept
+    /// (`location.size_source`).
+    pub size_fit_refused: usize,
     /// Backend of the GPU stages.
     pub backend: String,
     /// Detector.
@@ -252,6 +284,7 @@ pub(crate) fn start_run(
         skipped: 0,
         failed: Vec::new(),
         fruit: 0,
+        size_fit_refused: 0,
         backend: pipe.backend().to_string(),
         detector: det.name(),
         mean_ms_after_detection: 0.0,
@@ -274,8 +307,15 @@ pub fn run(a: &RunArgs, json: bool) -> Result<()> {
     // Bounds first, before any file is read or any frame detected.
     a.model.check()?;
     crate::cli::checks::check_k(a.chain.k)?;
+    if !(a.depth_scale.is_finite() && a.depth_scale > 0.0) {
+        return Err(Error::invalid(format!("--depth-scale {}: expected a number > 0 (mm = value x F)", a.depth_scale)));
+    }
+    crate::cli::signals::install();
     #[cfg(feature = "ros2")]
     if a.bag.bag.is_some() {
+        if a.boxes.is_some() {
+            return Err(Error::invalid("--boxes pairs files with frames by stem: it takes --rgb/--depth, not --bag"));
+        }
         return crate::cli::bag::run(a, json);
     }
     crate::cli::folder::run(a, json)
@@ -288,6 +328,9 @@ pub(crate) fn finish_run<T: Serialize>(a: &RunArgs, s: &RunSummary, full: &T, js
     let bytes = serde_json::to_vec_pretty(full).map_err(|e| Error::invalid(e.to_string()))?;
     let written = write_atomic(&a.out.join("summary.json"), &bytes);
     if let Some(why) = &s.stopped {
+        if why == crate::cli::signals::INTERRUPTED {
+            return Err(interrupted_error(s, written.is_ok()));
+        }
         return Err(disk_full_error(&a.out, s, why, written.is_ok()));
     }
     written?;
@@ -310,7 +353,28 @@ pub(crate) fn finish_run<T: Serialize>(a: &RunArgs, s: &RunSummary, full: &T, js
         let list: Vec<String> = s.failed.iter().map(|(n, e)| format!("{n}: {e}")).collect();
         return Err(Error::invalid(format!("{} frame(s) failed:\n  {}", s.failed.len(), list.join("\n  "))));
     }
+    if !s.unpaired.is_empty() && !a.allow_unpaired {
+        return Err(Error::invalid(format!(
+            "{} input(s) left unpaired and skipped:\n  {}\n(--allow-unpaired accepts them)",
+            s.unpaired.len(),
+            s.unpaired.join("\n  ")
+        )));
+    }
     Ok(())
+}
+
+/// The error of a run stopped by SIGINT or SIGTERM: what is intact and that a rerun resumes.
+pub(crate) fn interrupted_error(s: &RunSummary, summary_written: bool) -> Error {
+    let sig = crate::cli::signals::received().map_or("a signal", crate::cli::signals::name);
+    let left = s.frames.saturating_sub(s.processed + s.skipped + s.failed.len());
+    let summary = if summary_written { "summary.json written" } else { "summary.json could not be written" };
+    Error::invalid(format!(
+        "interrupted by {sig}: the {} finished frames are intact ({} written now, {} done before), \
+         {left} frames were not processed ({summary}); rerun the same command to resume",
+        s.processed + s.skipped,
+        s.processed,
+        s.skipped
+    ))
 }
 
 /// The error of a run stopped by a full disk: it names the output folder, says what is intact and

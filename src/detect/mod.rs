@@ -3,6 +3,7 @@
 //! evaluation of the paper's Table 2.
 
 pub mod any;
+pub mod boxes_file;
 pub mod colour;
 pub mod decode;
 #[cfg(feature = "onnx")]
@@ -41,6 +42,19 @@ pub trait FruitDetector {
         depth_mm: Option<&[f32]>,
         camera: Option<&crate::camera::CameraIntrinsics>,
     ) -> crate::error::Result<Vec<Detection>>;
+
+    /// The boxes of the frame named `stem` (the runner's frames): detectors that look only at the image
+    /// ignore the name; boxes read from files ([`boxes_file`]) are found by it.
+    fn detect_frame(
+        &mut self,
+        stem: &str,
+        img: crate::RgbRef,
+        depth_mm: Option<&[f32]>,
+        camera: Option<&crate::camera::CameraIntrinsics>,
+    ) -> crate::error::Result<Vec<Detection>> {
+        let _ = stem;
+        self.detect_boxes(img, depth_mm, camera)
+    }
 }
 
 #[cfg(feature = "onnx")]
