@@ -86,6 +86,11 @@ class Location:
     @property
     def fit_refused(self) -> Optional[str]: ...
     @property
+    def size_source(self) -> Optional[str]:
+        """"fit" or "algorithm1"."""
+    @property
+    def size_uncertainty_mm(self) -> Optional[float]: ...
+    @property
     def dz_source(self) -> Optional[str]:
         """"ellipsoid", "sphere" or "regression"."""
     def to_dict(self) -> Dict[str, Any]: ...

@@ -149,6 +149,16 @@ impl PyLocation {
     fn dz_source(&self) -> Option<String> {
         self.inner.dz_source.as_ref().map(json_name)
     }
+    /// Which method sized the fruit: `"fit"` or `"algorithm1"` (None with no size).
+    #[getter]
+    fn size_source(&self) -> Option<String> {
+        self.inner.size_source.as_ref().map(json_name)
+    }
+    /// A rough size uncertainty, mm (ranks the likely-wrong sizes first).
+    #[getter]
+    fn size_uncertainty_mm(&self) -> Option<f64> {
+        self.inner.size_uncertainty_mm
+    }
     /// The frame JSON's `location` as a dict.
     fn to_dict<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         json_to_py(py, &to_json(&self.inner)?)
