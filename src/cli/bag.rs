@@ -160,12 +160,13 @@ impl BagRun<'_> {
         for f in frames {
             let stem = self.plan.pairs[f.pair].stem();
             let source = DepthSource::Bag(f.depth_mm_per_raw);
-            let checked = self.det.detect((&f.rgb).into(), Some(f.depth_mm.as_slice()), Some(&f.camera)).and_then(|d| {
-                flags.check(&stem, &f.depth_mm, f.rgb.width(), &d, f.camera.fx_px, source)?;
-                Ok(d)
-            });
+            let checked =
+                self.det.detect((&f.rgb).into(), Some(f.depth_mm.as_slice()), Some(&f.camera)).and_then(|d| {
+                    flags.check(&stem, &f.depth_mm, f.rgb.width(), &d, f.camera.fx_px, source)?;
+                    Ok((d, ()))
+                });
             match checked {
-                Ok(d) => {
+                Ok((d, _)) => {
                     dets.push(d);
                     kept.push(f);
                 }

@@ -96,9 +96,10 @@ impl FrameJob for PairJob<'_> {
     }
 }
 
-/// The run's detector, or `--boxes`: the boxes are read, not detected.
+/// The CLI's detector, or the boxes of `--boxes`.
 struct CliDetector<'a> {
     det: &'a mut AnyDetector,
+    /// `--boxes`: the boxes are read, not detected.
     boxes: Option<&'a BoxesSource>,
 }
 
