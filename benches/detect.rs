@@ -1,5 +1,7 @@
 //! Detection timings on YOLOX-Nano (416): whole frame (pre-processing, inference, decoding + NMS) at
-//! batch 1 and 4 for tract and ONNX Runtime, and pre-processing + decoding alone.
+//! batch 1 and 4 for tract and ONNX Runtime, and pre-processing + decoding alone. First, the colour
+//! proposals (no model) on 1080p frames: an easy scene, a hard orchard scene with and without its
+//! depth, and the shared 12 MP photo.
 //!
 //! ort's API is process-global, so without `CITRUS_BENCH_RUNTIME` this binary runs itself once per
 //! runtime. ONNX Runtime comes from `ORT_DYLIB_PATH` or python3's `onnxruntime` package.
@@ -77,7 +79,33 @@ fn bench(runtime: Runtime) {
     c.final_summary();
 }
 
+/// The colour proposals at 1080p (the budget: at most 30 ms a frame on the project machine).
+fn colour_bench() {
+    use citrus_loc::detect::ColourProposals;
+    use citrus_loc::synth::orchard::{Conditions, hard_scene};
+    use citrus_loc::synth::{SceneConfig, generate};
+    let mut c = Criterion::default().configure_from_args();
+    let det = ColourProposals::default();
+    let easy = generate(&SceneConfig { seed: 1, ..Default::default() }).expect("easy scene");
+    let hard = hard_scene(1001, Conditions::all()).expect("hard scene").scene;
+    let mut g = c.benchmark_group("colour_proposals");
+    g.bench_function("easy_1080p", |b| b.iter(|| det.detect(&easy.rgb).expect("detect")));
+    g.bench_function("hard_1080p_rgb", |b| b.iter(|| det.detect(&hard.rgb).expect("detect")));
+    g.bench_function("hard_1080p_depth", |b| {
+        b.iter(|| det.detect_with(&hard.rgb, Some(&hard.depth_mm), Some(&hard.camera)).expect("detect"))
+    });
+    let photo = data_root().join("orange/orchard_113749.jpg");
+    if photo.exists() {
+        let img = load_rgb(&photo).expect("photo");
+        g.bench_function("photo_4032x3024", |b| b.iter(|| det.detect(&img).expect("detect")));
+    }
+    g.finish();
+}
+
 fn main() {
+    if std::env::var_os("CITRUS_BENCH_RUNTIME").is_none() {
+        colour_bench();
+    }
     match std::env::var("CITRUS_BENCH_RUNTIME").as_deref() {
         Ok("tract") => bench(Runtime::Tract),
         Ok("onnxruntime") => bench(Runtime::OnnxRuntime),

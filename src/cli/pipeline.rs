@@ -10,7 +10,11 @@ use citrus_loc::output::write_frame;
 use citrus_loc::pipeline::{FrameInput, Pipeline, PipelineOptions};
 use citrus_loc::restore::RestoreOptions;
 use citrus_loc::restore::depth_io::DepthUnits;
+use citrus_loc::synth::orchard::{BoxCounts, Conditions, OrchardConfig, OrchardScene, generate_orchard};
 use citrus_loc::synth::{SceneConfig, generate};
+
+/// Fruit with less than this share of their silhouette visible need not be found in the hard scenes.
+const HARD_MIN_VISIBLE: f64 = 0.2;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -108,12 +112,30 @@ pub struct DemoArgs {
     /// Number of fruit.
     #[arg(long, default_value_t = 8)]
     pub fruit: usize,
+    /// The kind of scene: `easy` (separate, axis-aligned ellipsoids) or `hard` (clusters, tilts,
+    /// bumps, leaf shadows, highlights, ZED-like depth: `synth::orchard`).
+    #[arg(long, value_enum, default_value_t = SceneKind::Easy)]
+    pub scene: SceneKind,
+    /// With `--scene hard`: its conditions, `all`, `none` or a comma list of clusters, tilt, shape,
+    /// shadows, highlights, zed_depth, distractors.
+    #[arg(long, default_value = "all")]
+    pub conditions: String,
     /// Options of the chain.
     #[command(flatten)]
     pub chain: ChainArgs,
     /// Detector options (without `--model`, the colour proposals are used).
     #[command(flatten)]
     pub model: ModelArgs,
+}
+
+/// The demo's kinds of scene.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SceneKind {
+    /// The easy generator's scene (`synth::generate`).
+    Easy,
+    /// A hard orchard scene (`synth::orchard`).
+    Hard,
 }
 
 pub(crate) fn detector_name(d: &AnyDetector) -> String {
@@ -370,6 +392,12 @@ pub struct DemoReport {
     pub mae_mm: [Option<f64>; 4],
     /// How the sizes were measured.
     pub size_mode: SizeMode,
+    /// The kind of scene.
+    pub scene: SceneKind,
+    /// A hard scene's conditions.
+    pub conditions: Option<String>,
+    /// A hard scene's boxes matched one to one at IoU 0.5 (fruit under a fifth visible need not be found).
+    pub box_counts: Option<BoxCounts>,
     /// Time after detection, ms.
     pub ms_after_detection: f64,
     /// Output folder.
@@ -385,48 +413,25 @@ fn mean(v: impl Iterator<Item = Option<f64>>) -> Option<f64> {
 pub fn demo(a: &DemoArgs, json: bool) -> Result<()> {
     crate::cli::checks::check_model_args(&a.model)?;
     crate::cli::checks::check_k(a.chain.k)?;
-    let scene = generate(&SceneConfig { seed: a.seed, n_fruit: a.fruit, ..Default::default() })?;
+    let (scene, hard) = demo_scene(a)?;
     crate::cli::create_out_dir(&a.out)?;
     scene.write_to_dir(&a.out, "scene")?;
     let pipe = Pipeline::new(a.chain.options()?)?;
     let mut det = AnyDetector::new(&a.model)?;
-    let (dets, _) = det.detect(&scene.rgb, &a.model)?;
+    // The colour proposals use the frame's depth and camera (split by depth, size prior).
+    #[allow(irrefutable_let_patterns)]
+    let dets = if let AnyDetector::Colour(c) = &det {
+        let d = c.detect_with(&scene.rgb, Some(&scene.depth_mm), Some(&scene.camera))?;
+        d.into_iter().filter(|d| d.score >= a.model.conf).take(a.model.max_det).collect()
+    } else {
+        det.detect(&scene.rgb, &a.model)?.0
+    };
+    let box_counts = hard.as_ref().map(|h| h.score_boxes(&dets, 0.5, HARD_MIN_VISIBLE));
     let input =
         FrameInput { rgb: (&scene.rgb).into(), depth_mm: &scene.depth_mm, camera: &scene.camera, detections: &dets };
     let o = pipe.run_frame(&input)?;
     write_frame(&a.out, "scene", &input, &o)?;
-    // Greedy matching of detections to the truth by IoU.
-    let mut pairs: Vec<(f64, usize, usize)> = Vec::new();
-    for (ti, t) in scene.fruits.iter().enumerate() {
-        for (di, f) in o.record.fruits.iter().enumerate() {
-            let b = f.bbox;
-            let v = citrus_loc::rect::iou(t.box_px.edges(), b.edges());
-            if v >= 0.3 {
-                pairs.push((v, ti, di));
-            }
-        }
-    }
-    pairs.sort_by(|x, y| y.0.total_cmp(&x.0));
-    let (mut used_t, mut used_d) = (vec![false; scene.fruits.len()], vec![false; o.record.fruits.len()]);
-    let mut matched = Vec::new();
-    for (v, ti, di) in pairs {
-        if used_t[ti] || used_d[di] {
-            continue;
-        }
-        used_t[ti] = true;
-        used_d[di] = true;
-        let (t, l) = (&scene.fruits[ti], &o.record.fruits[di].location);
-        matched.push(DemoFruit {
-            truth: ti,
-            detection: di,
-            iou: v,
-            distance_err_mm: l.distance_mm.map(|d| (d - t.distance_mm).abs()),
-            dx_err_mm: l.dx_mm.map(|d| (d - t.diameters_mm[0]).abs()),
-            dy_err_mm: l.dy_mm.map(|d| (d - t.diameters_mm[1]).abs()),
-            dz_err_mm: l.dz_mm.map(|d| (d - t.diameters_mm[2]).abs()),
-        });
-    }
-    matched.sort_by_key(|m| m.truth);
+    let matched = demo_matches(&scene, &o.record.fruits);
     let report = DemoReport {
         backend: o.record.segment_backend.to_string(),
         detector: detector_name(&det),
@@ -440,6 +445,9 @@ pub fn demo(a: &DemoArgs, json: bool) -> Result<()> {
         ],
         matched,
         size_mode: a.chain.size_mode,
+        scene: a.scene,
+        conditions: hard.as_ref().map(|h| h.conditions.names()),
+        box_counts,
         ms_after_detection: o.record.times.total_ms,
         out: a.out.display().to_string(),
     };
@@ -448,9 +456,77 @@ pub fn demo(a: &DemoArgs, json: bool) -> Result<()> {
     if json {
         return print_json(&report);
     }
+    print_demo(a, &report, &o.record.restore_backend.to_string());
+    Ok(())
+}
+
+/// The demo's scene: the easy generator's, or a hard one (with its extra truth).
+fn demo_scene(a: &DemoArgs) -> Result<(citrus_loc::synth::Scene, Option<OrchardScene>)> {
+    let conditions = Conditions::parse(&a.conditions)?;
+    Ok(match a.scene {
+        SceneKind::Easy => (generate(&SceneConfig { seed: a.seed, n_fruit: a.fruit, ..Default::default() })?, None),
+        SceneKind::Hard => {
+            let h =
+                generate_orchard(&OrchardConfig { seed: a.seed, n_fruit: a.fruit, conditions, ..Default::default() })?;
+            (h.scene.clone(), Some(h))
+        }
+    })
+}
+
+/// Greedy matching of the located fruit to the truth by IoU (at least 0.3), with their errors.
+fn demo_matches(scene: &citrus_loc::synth::Scene, fruits: &[citrus_loc::pipeline::FruitRecord]) -> Vec<DemoFruit> {
+    let mut pairs: Vec<(f64, usize, usize)> = Vec::new();
+    for (ti, t) in scene.fruits.iter().enumerate() {
+        for (di, f) in fruits.iter().enumerate() {
+            let v = citrus_loc::rect::iou(t.box_px.edges(), f.bbox.edges());
+            if v >= 0.3 {
+                pairs.push((v, ti, di));
+            }
+        }
+    }
+    pairs.sort_by(|x, y| y.0.total_cmp(&x.0));
+    let (mut used_t, mut used_d) = (vec![false; scene.fruits.len()], vec![false; fruits.len()]);
+    let mut matched = Vec::new();
+    for (v, ti, di) in pairs {
+        if used_t[ti] || used_d[di] {
+            continue;
+        }
+        used_t[ti] = true;
+        used_d[di] = true;
+        let (t, l) = (&scene.fruits[ti], &fruits[di].location);
+        matched.push(DemoFruit {
+            truth: ti,
+            detection: di,
+            iou: v,
+            distance_err_mm: l.distance_mm.map(|d| (d - t.distance_mm).abs()),
+            dx_err_mm: l.dx_mm.map(|d| (d - t.diameters_mm[0]).abs()),
+            dy_err_mm: l.dy_mm.map(|d| (d - t.diameters_mm[1]).abs()),
+            dz_err_mm: l.dz_mm.map(|d| (d - t.diameters_mm[2]).abs()),
+        });
+    }
+    matched.sort_by_key(|m| m.truth);
+    matched
+}
+
+/// The demo's report as text.
+fn print_demo(a: &DemoArgs, report: &DemoReport, restore_backend: &str) {
     let f = |v: Option<f64>| v.map(|x| format!("{x:6.2}")).unwrap_or("     -".into());
-    println!("citrus-loc demo: synthetic 1920x1080 orchard frame (seed {}), {} fruit", a.seed, report.truth_fruit);
-    println!("backend: {} (restoration: {}); detector: {}", report.backend, o.record.restore_backend, report.detector);
+    let kind = report.conditions.as_ref().map_or("easy".to_string(), |c| format!("hard: {c}"));
+    println!(
+        "citrus-loc demo: synthetic 1920x1080 orchard frame ({kind}; seed {}), {} fruit",
+        a.seed, report.truth_fruit
+    );
+    if let Some(c) = &report.box_counts {
+        println!(
+            "boxes at IoU 0.5: P {:.2} R {:.2} ({} TP, {} FP, {} FN)",
+            c.precision(),
+            c.recall(),
+            c.tp,
+            c.fp,
+            c.fn_
+        );
+    }
+    println!("backend: {} (restoration: {restore_backend}); detector: {}", report.backend, report.detector);
     println!(
         "{} boxes, {} matched to the truth; size mode {}",
         report.detections,
@@ -480,5 +556,4 @@ pub fn demo(a: &DemoArgs, json: bool) -> Result<()> {
         f(report.mae_mm[3])
     );
     println!("{:.1} ms after detection; outputs in {}", report.ms_after_detection, report.out);
-    Ok(())
 }

@@ -1,11 +1,11 @@
-//! The model-free detector: the Cr-Cb map and Otsu over the whole frame, 8-connected components, size and shape filters, one box per component. A baseline, and a way to
-//! run the chain without a model.
+//! The model-free detector: a fruit-colour map and Otsu over the whole frame, components split into
+//! fruit ([`super::colour_split`]), size and shape filters, a score per box. A way to run the chain
+//! without a model.
 
-use super::Detection;
+use super::{Detection, colour_split};
 use crate::RgbRef;
 use crate::error::Result;
 use crate::segment::crcb::crcb_from_rgb;
-use crate::segment::otsu::{histogram, otsu_threshold, threshold};
 use image::{GrayImage, RgbImage};
 
 /// How the frame is shrunk before the colour map.
@@ -31,14 +31,19 @@ pub struct ColourOptions {
     pub max_side_px: u32,
     /// How it is shrunk.
     pub shrink: Shrink,
-    /// Smallest component, fraction of the frame area.
+    /// Smallest part, fraction of the frame area (the default, 6e-5, keeps fruit of about 15 px
+    /// across in a 1080p frame).
     pub min_area_frac: f32,
-    /// Largest component, fraction of the frame area.
+    /// Largest part, fraction of the frame area (1 = none: a fruit may fill the frame).
     pub max_area_frac: f32,
-    /// Largest ratio of the longer to the shorter box side.
+    /// Largest ratio of the longer to the shorter box side (of a part that is not a hidden fruit).
     pub max_aspect: f32,
-    /// Smallest share of the box covered by the component (a disc covers pi/4 = 0.785).
+    /// Smallest share of its box a part covers (a disc covers pi/4 = 0.785).
     pub min_fill: f32,
+    /// Boxes scoring less are dropped (0..1; the default 0.45 keeps the fruit-shaped parts; `--conf`).
+    pub min_score: f32,
+    /// At most this many boxes, the best scored (`--max-det`).
+    pub max_det: usize,
 }
 
 impl Default for ColourOptions {
@@ -46,19 +51,52 @@ impl Default for ColourOptions {
         ColourOptions {
             max_side_px: 1024,
             shrink: Shrink::Triangle,
-            min_area_frac: 2e-4,
-            max_area_frac: 0.25,
+            min_area_frac: 6e-5,
+            max_area_frac: 1.0,
             max_aspect: 2.5,
-            min_fill: 0.45,
+            min_fill: 0.4,
+            min_score: 0.45,
+            max_det: usize::MAX,
         }
     }
 }
 
-/// The colour-proposal detector.
+/// The colour-proposal detector: a fruit-colour map (Cr - Cb where the hue is red to orange-yellow),
+/// Otsu's threshold, and each component analysed: a finer threshold inside components that are not
+/// fruit-shaped, touching and overlapping fruit split (distance transform, h-maxima markers,
+/// watershed; depth edges), a hidden fruit's box from the circle of its outline, the size prior at
+/// its depth, shape and colour filters. docs/detection.md describes the method.
 #[derive(Debug, Clone, Default)]
 pub struct ColourProposals {
     /// Its filters.
     pub opts: ColourOptions,
+}
+
+/// Hue gate of the fruit-colour map: red brighter than green and green at most this share of the
+/// way from blue to red (hue of about 44 degrees: yellow-green leaves fall outside).
+const MAX_HUE_SHARE: i32 = 11; // of 15
+
+/// The fruit-colour map of `img`: Cr - Cb over the brightness where red leads and the hue is at most
+/// orange-yellow, [`colour_split::GLARE`] on saturated warm pixels (highlights and their rims), 0
+/// elsewhere.
+fn fruit_chroma(img: RgbRef) -> GrayImage {
+    let m = crcb_from_rgb(img);
+    let mut raw = m.into_raw();
+    for (o, p) in raw.iter_mut().zip(img.as_raw().chunks_exact(3)) {
+        let (r, g, b) = (p[0] as i32, p[1] as i32, p[2] as i32);
+        let lo = g.min(b);
+        if r >= 235 && g >= 180 && r >= b {
+            *o = colour_split::GLARE;
+        } else if r <= g || 15 * (g - lo) > MAX_HUE_SHARE * (r - lo) {
+            *o = 0;
+        } else {
+            // Cr - Cb grows with the light; divided by the brightness (up to 4x for dark peel), a
+            // fruit in shade keeps the chroma of a lit one.
+            let v = r.max(g).max(b).max(64) as u32;
+            *o = ((*o as u32 * 255 / v).min(255) as u8).max(colour_split::GLARE + 1) * (*o > 0) as u8;
+        }
+    }
+    GrayImage::from_raw(img.width(), img.height(), raw).expect("same size")
 }
 
 impl ColourProposals {
@@ -67,68 +105,124 @@ impl ColourProposals {
         ColourProposals { opts }
     }
 
-    /// Boxes of fruit-coloured blobs in pixels of `img`, by descending score (the fill ratio);
-    /// class 0, named `citrus`.
+    /// Boxes of fruit in pixels of `img`, by descending score (0..1); class 0, named `citrus`. The
+    /// same as [`ColourProposals::detect_with`] without depth.
     pub fn detect<'f>(&self, img: impl Into<RgbRef<'f>>) -> Result<Vec<Detection>> {
+        self.detect_with(img, None, None)
+    }
+
+    /// Boxes of fruit in pixels of `img`, by descending score; with `depth_mm` (row-major at the
+    /// frame's size, NaN or 0 = missing) fruit at different depths are parted at depth edges, and with
+    /// the camera too a part must suit a 40..120 mm fruit at its depth (f·D/Z px).
+    ///
+    /// ```
+    /// use citrus_loc::detect::ColourProposals;
+    /// use citrus_loc::synth::{SceneConfig, generate};
+    /// let s = generate(&SceneConfig { n_fruit: 3, ..Default::default() }).unwrap();
+    /// let d = ColourProposals::default().detect_with(&s.rgb, Some(&s.depth_mm), Some(&s.camera)).unwrap();
+    /// assert_eq!(d.len(), 3);
+    /// ```
+    pub fn detect_with<'f>(
+        &self,
+        img: impl Into<RgbRef<'f>>,
+        depth_mm: Option<&[f32]>,
+        camera: Option<&crate::camera::CameraIntrinsics>,
+    ) -> Result<Vec<Detection>> {
         let img = img.into();
+        let o = &self.opts;
+        let (w0, h0) = img.dimensions();
+        if let Some(d) = depth_mm
+            && d.len() != (w0 * h0) as usize
+        {
+            return Err(crate::error::Error::invalid(format!(
+                "colour proposals: depth has {} values, expected {w0}x{h0} = {}",
+                d.len(),
+                w0 * h0
+            )));
+        }
+        let mut small = RgbImage::new(0, 0);
+        let (work, sx, sy) = self.shrunk(img, &mut small);
+        let (w, h) = work.dimensions();
+        let m = fruit_chroma(work);
+        let depth = depth_mm.map(|d| resample_depth(d, w0, (w, h), (sx, sy)));
+        let frame = (w * h) as f32;
+        let f = colour_split::Frame {
+            m: &m,
+            depth: depth.as_deref(),
+            focal_px: camera.map(|c| (c.fx_px as f32 / sx + c.fy_px as f32 / sy) / 2.0),
+            min_area: ((o.min_area_frac * frame).ceil() as usize).max(4),
+            max_area: (o.max_area_frac * frame).ceil() as usize,
+            max_aspect: o.max_aspect,
+            min_fill: o.min_fill,
+        };
+        let mut out: Vec<Detection> = colour_split::propose(&f)
+            .into_iter()
+            .filter(|p| p.score >= o.min_score)
+            .map(|p| {
+                // Back to frame pixels; a part at the right or bottom edge ends at the frame.
+                let [x0, y0, x1, y1] = p.bounds;
+                let (x, y) = ((x0 * sx).max(0.0), (y0 * sy).max(0.0));
+                Detection {
+                    bbox: crate::rect::PixelBox {
+                        x,
+                        y,
+                        w: ((x1 + 1.0) * sx).min(w0 as f32) - x,
+                        h: ((y1 + 1.0) * sy).min(h0 as f32) - y,
+                    },
+                    score: p.score,
+                    class_id: 0,
+                    class_name: Some("citrus".into()),
+                }
+            })
+            .collect();
+        out.sort_by(|a, b| b.score.total_cmp(&a.score));
+        out.truncate(o.max_det);
+        Ok(out)
+    }
+
+    /// The frame shrunk as the options ask (into `small` if it is), with the scale back to the frame.
+    fn shrunk<'f, 's>(&self, img: RgbRef<'f>, small: &'s mut RgbImage) -> (RgbRef<'s>, f32, f32)
+    where
+        'f: 's,
+    {
         let o = &self.opts;
         let (w0, h0) = img.dimensions();
         let longer = w0.max(h0);
         let max_side = o.max_side_px.max(1);
-        let small;
-        let (work, sx, sy) = match o.shrink {
+        match o.shrink {
             _ if longer <= max_side => (img, 1.0, 1.0),
             Shrink::BoxInteger => {
                 let f = shrink_factor(longer, max_side);
-                small = shrink_box(img, f);
-                (RgbRef::from(&small), f as f32, f as f32)
+                *small = shrink_box(img, f);
+                (RgbRef::from(&*small), f as f32, f as f32)
             }
             Shrink::Triangle | Shrink::TriangleImage => {
                 let k = max_side as f32 / longer as f32;
                 let (w, h) = (((w0 as f32 * k).round() as u32).max(1), ((h0 as f32 * k).round() as u32).max(1));
-                small = if o.shrink == Shrink::Triangle {
+                *small = if o.shrink == Shrink::Triangle {
                     resize_triangle(img, w, h)
                 } else {
                     image::imageops::resize(&img.as_image(), w, h, image::imageops::FilterType::Triangle)
                 };
-                (RgbRef::from(&small), w0 as f32 / w as f32, h0 as f32 / h as f32)
+                (RgbRef::from(&*small), w0 as f32 / w as f32, h0 as f32 / h as f32)
             }
-        };
-        let (w, h) = work.dimensions();
-        let m = crcb_from_rgb(work);
-        let t = otsu_threshold(&histogram(&m, None));
-        let mask = threshold(&m, t);
-        let stats = component_boxes(&mask);
-        let frame = (w * h) as f32;
-        let mut out: Vec<Detection> = stats
-            .into_iter()
-            .filter_map(|[x1, y1, x2, y2, area]| {
-                let (bw, bh) = ((x2 - x1 + 1) as f32, (y2 - y1 + 1) as f32);
-                let a = area as f32;
-                let fill = a / (bw * bh);
-                let aspect = bw.max(bh) / bw.min(bh);
-                let ok = a >= o.min_area_frac * frame
-                    && a <= o.max_area_frac * frame
-                    && aspect <= o.max_aspect
-                    && fill >= o.min_fill;
-                // Back to frame pixels; a partial block at the right or bottom edge ends at the frame.
-                let (x, y) = (x1 as f32 * sx, y1 as f32 * sy);
-                ok.then(|| Detection {
-                    bbox: crate::rect::PixelBox {
-                        x,
-                        y,
-                        w: (bw * sx).min(w0 as f32 - x),
-                        h: (bh * sy).min(h0 as f32 - y),
-                    },
-                    score: fill.min(1.0),
-                    class_id: 0,
-                    class_name: Some("citrus".into()),
-                })
-            })
-            .collect();
-        out.sort_by(|a, b| b.score.total_cmp(&a.score));
-        Ok(out)
+        }
     }
+}
+
+/// The depth at the work frame's pixel centres (nearest frame pixel; 0 reads as missing).
+fn resample_depth(d: &[f32], w0: u32, (w, h): (u32, u32), (sx, sy): (f32, f32)) -> Vec<f32> {
+    let h0 = d.len() / w0.max(1) as usize;
+    let mut out = Vec::with_capacity((w * h) as usize);
+    for y in 0..h {
+        let fy = (((y as f32 + 0.5) * sy) as usize).min(h0.saturating_sub(1));
+        for x in 0..w {
+            let fx = (((x as f32 + 0.5) * sx) as usize).min(w0 as usize - 1);
+            let z = d[fy * w0 as usize + fx];
+            out.push(if z > 0.0 { z } else { f32::NAN });
+        }
+    }
+    out
 }
 
 /// The taps of a Triangle filter from `n` samples to `new_n` (`image`'s rule: the kernel widened by
@@ -246,44 +340,6 @@ pub fn shrink_box<'f>(img: impl Into<RgbRef<'f>>, f: u32) -> RgbImage {
     RgbImage::from_raw(w, h, out).expect("w * h * 3 bytes")
 }
 
-/// Bounding box `[x1, y1, x2, y2]` (inclusive) and pixel count of each 8-connected component of the
-/// non-zero pixels, in raster order of their first pixel.
-fn component_boxes(mask: &GrayImage) -> Vec<[u32; 5]> {
-    let (w, h) = (mask.width() as usize, mask.height() as usize);
-    let m = mask.as_raw();
-    let mut seen = vec![false; w * h];
-    let mut out = Vec::new();
-    let mut stack = Vec::new();
-    for start in 0..w * h {
-        if m[start] == 0 || seen[start] {
-            continue;
-        }
-        seen[start] = true;
-        stack.push(start);
-        let (sx, sy) = ((start % w) as u32, (start / w) as u32);
-        let mut s = [sx, sy, sx, sy, 0];
-        while let Some(i) = stack.pop() {
-            let (x, y) = (i % w, i / w);
-            s[0] = s[0].min(x as u32);
-            s[1] = s[1].min(y as u32);
-            s[2] = s[2].max(x as u32);
-            s[3] = s[3].max(y as u32);
-            s[4] += 1;
-            for ny in y.saturating_sub(1)..=(y + 1).min(h - 1) {
-                for nx in x.saturating_sub(1)..=(x + 1).min(w - 1) {
-                    let j = ny * w + nx;
-                    if m[j] != 0 && !seen[j] {
-                        seen[j] = true;
-                        stack.push(j);
-                    }
-                }
-            }
-        }
-        out.push(s);
-    }
-    out
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -312,7 +368,7 @@ mod tests {
         let b = &d[0];
         assert!((b.bbox.x - 40.0).abs() <= 1.0 && (b.bbox.y - 30.0).abs() <= 1.0, "{b:?}");
         assert!((b.bbox.w - 41.0).abs() <= 2.0 && (b.bbox.h - 41.0).abs() <= 2.0, "{b:?}");
-        assert!(b.score > 0.7 && b.score < 0.85);
+        assert!(b.score > 0.5 && b.score <= 1.0, "{b:?}");
     }
 
     #[test]
@@ -322,15 +378,6 @@ mod tests {
         let d = ColourProposals::new(opts).detect(&img).unwrap();
         assert_eq!(d.len(), 1);
         assert!((d[0].bbox.x - 160.0).abs() <= 8.0 && (d[0].bbox.w - 164.0).abs() <= 10.0, "{:?}", d[0]);
-    }
-
-    #[test]
-    fn components_are_eight_connected() {
-        let mut m = GrayImage::new(6, 4);
-        for &(x, y) in &[(0, 0), (1, 1), (2, 2), (5, 0), (4, 3), (5, 3)] {
-            m.put_pixel(x, y, image::Luma([255]));
-        }
-        assert_eq!(component_boxes(&m), vec![[0, 0, 2, 2, 3], [5, 0, 5, 0, 1], [4, 3, 5, 3, 2]]);
     }
 
     #[test]

@@ -3,6 +3,7 @@
 //! evaluation of the paper's Table 2.
 
 pub mod colour;
+mod colour_split;
 pub mod decode;
 #[cfg(feature = "onnx")]
 pub mod detector;

@@ -1,0 +1,634 @@
+//! The colour proposals' analysis of the fruit-colour mask: components, a finer threshold inside a
+//! component that is not fruit-shaped (fruit on a fruit-coloured ground), hole filling (highlights),
+//! splitting of touching and overlapping fruit (the distance transform's maxima with a neck between
+//! them, the h-maxima criterion, then a marker-controlled watershed; depth edges cut the distance
+//! transform), a circle fitted to each part's outer arc (a fruit hidden by another gets its whole box),
+//! the size prior at the part's depth, and a score in 0..1.
+//!
+//! Everything runs on the shrunk frame; boxes are inclusive work-pixel bounds.
+
+use crate::segment::convex_hull::{hull_chain, hull_row, row_extremes};
+use crate::segment::otsu::otsu_threshold;
+use image::GrayImage;
+use std::cmp::Reverse;
+use std::collections::BinaryHeap;
+
+/// What the analysis needs besides the chroma map: the shrunk frame's depth and focal length.
+pub(crate) struct Frame<'a> {
+    /// Chroma map (Cr - Cb, non-fruit hues zeroed), work size.
+    pub m: &'a GrayImage,
+    /// Depth, mm, work size, NaN = missing.
+    pub depth: Option<&'a [f32]>,
+    /// Focal length in work pixels (with depth: the size prior).
+    pub focal_px: Option<f32>,
+    /// Smallest part, px.
+    pub min_area: usize,
+    /// Largest part, px.
+    pub max_area: usize,
+    /// Largest box aspect.
+    pub max_aspect: f32,
+    /// Smallest share of its box a part covers.
+    pub min_fill: f32,
+}
+
+/// A proposed fruit in work pixels.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct Part {
+    /// Inclusive bounds x0, y0, x1, y1, work px (a fitted circle may reach past the frame: clip later).
+    pub bounds: [f32; 4],
+    /// Score, 0..1.
+    pub score: f32,
+}
+
+/// A component: its pixel indices into the frame and its bounds.
+struct Comp {
+    px: Vec<usize>,
+    x0: usize,
+    y0: usize,
+    x1: usize,
+    y1: usize,
+}
+
+/// 8-connected components of `on` pixels.
+fn components(w: usize, h: usize, on: &[bool]) -> Vec<Comp> {
+    let mut seen = vec![false; w * h];
+    let mut out = Vec::new();
+    let mut stack = Vec::new();
+    for start in 0..w * h {
+        if !on[start] || seen[start] {
+            continue;
+        }
+        seen[start] = true;
+        stack.push(start);
+        let mut c = Comp { px: Vec::new(), x0: usize::MAX, y0: usize::MAX, x1: 0, y1: 0 };
+        while let Some(i) = stack.pop() {
+            let (x, y) = (i % w, i / w);
+            c.px.push(i);
+            (c.x0, c.y0, c.x1, c.y1) = (c.x0.min(x), c.y0.min(y), c.x1.max(x), c.y1.max(y));
+            for ny in y.saturating_sub(1)..=(y + 1).min(h - 1) {
+                for nx in x.saturating_sub(1)..=(x + 1).min(w - 1) {
+                    let j = ny * w + nx;
+                    if on[j] && !seen[j] {
+                        seen[j] = true;
+                        stack.push(j);
+                    }
+                }
+            }
+        }
+        out.push(c);
+    }
+    out
+}
+
+/// The proposals of the frame: Otsu's threshold of the chroma map, then each component analysed.
+pub(crate) fn propose(f: &Frame) -> Vec<Part> {
+    let (w, h) = (f.m.width() as usize, f.m.height() as usize);
+    let m = f.m.as_raw();
+    let mut hist = [0u32; 256];
+    for &v in m {
+        hist[v as usize] += 1;
+    }
+    // Otsu over the whole frame; at least 8 so that a frame without fruit colour gives nothing.
+    let t = otsu_threshold(&hist).max(8);
+    let on = hysteresis(w, h, m, t);
+    let mut out = Vec::new();
+    for c in components(w, h, &on) {
+        analyse(f, &c, t, 0, &mut out);
+    }
+    out
+}
+
+/// The chroma map's value of near-white, warm pixels (a highlight on the peel), see [`GLARE_STEPS`].
+pub(crate) const GLARE: u8 = 1;
+/// How far (px) the mask grows into glare from fruit colour.
+const GLARE_STEPS: u8 = 12;
+
+/// Pixels above `t`, grown into their neighbours above `t / 2` (shadowed peel, the darker limb) and
+/// up to [`GLARE_STEPS`] into glare.
+fn hysteresis(w: usize, h: usize, m: &[u8], t: u8) -> Vec<bool> {
+    let low = (t / 2).max(GLARE + 1);
+    let mut on: Vec<bool> = m.iter().map(|&v| v > t).collect();
+    // Per pixel reached: glare steps taken (0 outside glare).
+    let mut steps = vec![0u8; w * h];
+    let mut stack: Vec<usize> = (0..w * h).filter(|&i| on[i]).collect();
+    while let Some(i) = stack.pop() {
+        let (x, y) = (i % w, i / w);
+        for ny in y.saturating_sub(1)..=(y + 1).min(h - 1) {
+            for nx in x.saturating_sub(1)..=(x + 1).min(w - 1) {
+                let j = ny * w + nx;
+                if on[j] {
+                    continue;
+                }
+                if m[j] > low {
+                    on[j] = true;
+                    stack.push(j);
+                } else if m[j] == GLARE && steps[i] < GLARE_STEPS {
+                    on[j] = true;
+                    steps[j] = steps[i] + 1;
+                    stack.push(j);
+                }
+            }
+        }
+    }
+    on
+}
+
+/// A component's local mask (its bounds, one pixel of margin), holes filled.
+struct Local {
+    x0: usize,
+    y0: usize,
+    w: usize,
+    h: usize,
+    mask: Vec<bool>,
+}
+
+fn local_mask(fw: usize, c: &Comp) -> Local {
+    let (x0, y0) = (c.x0.saturating_sub(1), c.y0.saturating_sub(1));
+    let (w, h) = (c.x1 + 2 - x0, c.y1 + 2 - y0);
+    let mut mask = vec![false; w * h];
+    for &i in &c.px {
+        mask[(i / fw - y0) * w + (i % fw - x0)] = true;
+    }
+    // Holes: background not reached from the margin (a highlight, a stem).
+    let mut outside = vec![false; w * h];
+    let mut stack: Vec<usize> =
+        (0..w * h).filter(|&i| i % w == 0 || i / w == 0 || i % w == w - 1 || i / w == h - 1).collect();
+    stack.retain(|&i| !mask[i]);
+    for &i in &stack {
+        outside[i] = true;
+    }
+    while let Some(i) = stack.pop() {
+        let (x, y) = (i % w, i / w);
+        for j in
+            [(x > 0).then(|| i - 1), (x + 1 < w).then(|| i + 1), (y > 0).then(|| i - w), (y + 1 < h).then(|| i + w)]
+                .into_iter()
+                .flatten()
+        {
+            if !mask[j] && !outside[j] {
+                outside[j] = true;
+                stack.push(j);
+            }
+        }
+    }
+    mask.iter_mut().zip(&outside).for_each(|(m, o)| *m = !o);
+    Local { x0, y0, w, h, mask }
+}
+
+/// Area of the convex hull of `mask` (w wide), px, by the row extremes.
+fn hull_area(mask: &[bool], w: usize, h: usize) -> usize {
+    let img =
+        GrayImage::from_fn(w as u32, h as u32, |x, y| image::Luma([mask[y as usize * w + x as usize] as u8 * 255]));
+    let v = hull_chain(&row_extremes(&img));
+    if v.is_empty() {
+        return 0;
+    }
+    (0..h as i32)
+        .map(|y| {
+            let (a, b) = hull_row(&v, y, w as u32);
+            (b - a + 1).max(0) as usize
+        })
+        .sum()
+}
+
+/// Analyses component `c` found at threshold `level`: a finer threshold if it is not fruit-shaped,
+/// else its parts (split where it holds several fruit) into `out`.
+fn analyse(f: &Frame, c: &Comp, level: u8, depth: u32, out: &mut Vec<Part>) {
+    if c.px.len() < f.min_area {
+        return;
+    }
+    let fw = f.m.width() as usize;
+    let loc = local_mask(fw, c);
+    let area = loc.mask.iter().filter(|&&v| v).count();
+    let solidity = area as f32 / hull_area(&loc.mask, loc.w, loc.h).max(1) as f32;
+    if solidity < 0.8 && depth < 2 && refine(f, c, level, depth, out) {
+        return;
+    }
+    let dt = distance_transform(&loc, f.depth, fw);
+    let markers = markers(&dt, loc.w, loc.h, expected_radius(f, c));
+    let labels = watershed(&dt, &loc, &markers);
+    for (k, mk) in markers.iter().enumerate() {
+        if let Some(p) = part(f, &loc, &labels, k as u32 + 1, level, mk) {
+            out.push(p);
+        }
+    }
+}
+
+/// Re-thresholds a component that is not fruit-shaped at Otsu's level of its own pixels (fruit on a
+/// ground of similar colour, or in a halo); false if that level is no higher.
+fn refine(f: &Frame, c: &Comp, level: u8, depth: u32, out: &mut Vec<Part>) -> bool {
+    let m = f.m.as_raw();
+    let mut hist = [0u32; 256];
+    for &i in &c.px {
+        hist[m[i] as usize] += 1;
+    }
+    let t = otsu_threshold(&hist);
+    if t <= level.saturating_add(3) {
+        return false;
+    }
+    // Components only within this one's bounds: cheaper than the whole frame.
+    let fw = f.m.width() as usize;
+    let (lw, lh) = (c.x1 + 1 - c.x0, c.y1 + 1 - c.y0);
+    let mut on = vec![false; lw * lh];
+    for &i in &c.px {
+        on[(i / fw - c.y0) * lw + i % fw - c.x0] = m[i] > t;
+    }
+    for mut s in components(lw, lh, &on) {
+        s.px.iter_mut().for_each(|i| *i = (*i / lw + c.y0) * fw + *i % lw + c.x0);
+        (s.x0, s.x1, s.y0, s.y1) = (s.x0 + c.x0, s.x1 + c.x0, s.y0 + c.y0, s.y1 + c.y0);
+        analyse(f, &s, t, depth + 1, out);
+    }
+    true
+}
+
+/// The radius a fruit of 40..120 mm has at the component's median depth, work px (with depth).
+fn expected_radius(f: &Frame, c: &Comp) -> Option<(f32, f32)> {
+    let (d, fpx) = (f.depth?, f.focal_px?);
+    let z = median_depth(d, c.px.iter().copied())?;
+    Some((fpx * 20.0 / z, fpx * 60.0 / z))
+}
+
+fn median_depth(d: &[f32], px: impl Iterator<Item = usize>) -> Option<f32> {
+    let mut z: Vec<f32> = px.map(|i| d[i]).filter(|z| z.is_finite() && *z > 0.0).collect();
+    if z.len() < 4 {
+        return None;
+    }
+    let mid = z.len() / 2;
+    Some(*z.select_nth_unstable_by(mid, f32::total_cmp).1)
+}
+
+/// Chamfer (3-4) distance to the nearest pixel outside the local mask, px; with depth, pixels on a
+/// depth edge (a jump to a neighbour of over 3% of the depth, at least 20 mm) count as outside, so
+/// that fruit at different depths part.
+fn distance_transform(loc: &Local, depth: Option<&[f32]>, fw: usize) -> Vec<f32> {
+    let (w, h) = (loc.w, loc.h);
+    let big = u32::MAX / 4;
+    let mut d: Vec<u32> = loc.mask.iter().map(|&m| if m { big } else { 0 }).collect();
+    if let Some(z) = depth {
+        let fh = z.len() / fw;
+        let at = |x: usize, y: usize| {
+            let (gx, gy) = (loc.x0 + x, loc.y0 + y);
+            if gx < fw && gy < fh { z[gy * fw + gx] } else { f32::NAN }
+        };
+        for y in 0..h {
+            for x in 0..w {
+                let a = at(x, y);
+                if !loc.mask[y * w + x] || !a.is_finite() {
+                    continue;
+                }
+                let edge = [(x + 1 < w, 1i64, 0i64), (y + 1 < h, 0, 1), (x > 0, -1, 0), (y > 0, 0, -1)]
+                    .iter()
+                    .filter(|(ok, ..)| *ok)
+                    .any(|&(_, dx, dy)| {
+                        let b = at((x as i64 + dx) as usize, (y as i64 + dy) as usize);
+                        b.is_finite() && (a - b).abs() > (0.03 * a.min(b)).max(20.0)
+                    });
+                if edge {
+                    d[y * w + x] = 0;
+                }
+            }
+        }
+    }
+    chamfer(&mut d, w, h);
+    d.iter().map(|&v| v as f32 / 3.0).collect()
+}
+
+/// Two-pass 3-4 chamfer distance in place (0 = outside).
+fn chamfer(d: &mut [u32], w: usize, h: usize) {
+    for y in 0..h {
+        for x in 0..w {
+            let i = y * w + x;
+            if d[i] == 0 {
+                continue;
+            }
+            let mut v = d[i];
+            if x > 0 {
+                v = v.min(d[i - 1] + 3);
+            }
+            if y > 0 {
+                v = v.min(d[i - w] + 3);
+                if x > 0 {
+                    v = v.min(d[i - w - 1] + 4);
+                }
+                if x + 1 < w {
+                    v = v.min(d[i - w + 1] + 4);
+                }
+            }
+            d[i] = v;
+        }
+    }
+    for y in (0..h).rev() {
+        for x in (0..w).rev() {
+            let i = y * w + x;
+            if d[i] == 0 {
+                continue;
+            }
+            let mut v = d[i];
+            if x + 1 < w {
+                v = v.min(d[i + 1] + 3);
+            }
+            if y + 1 < h {
+                v = v.min(d[i + w] + 3);
+                if x + 1 < w {
+                    v = v.min(d[i + w + 1] + 4);
+                }
+                if x > 0 {
+                    v = v.min(d[i + w - 1] + 4);
+                }
+            }
+            d[i] = v;
+        }
+    }
+}
+
+/// A marker: the centre (local px) and radius of a maximal inscribed disc.
+#[derive(Debug, Clone, Copy)]
+struct Marker {
+    x: f32,
+    y: f32,
+    r: f32,
+}
+
+/// The markers: maxima of the distance transform, largest first, each kept if every larger kept one
+/// lies at least 0.75 of its radius away with a neck between them (the transform dips below the
+/// smaller radius by h = max(1, 0.2 r) on the segment joining them: the h-maxima criterion on the
+/// straight path). A part far larger than a fruit at its depth (`expected` radii) is split without
+/// the neck.
+fn markers(dt: &[f32], w: usize, h: usize, expected: Option<(f32, f32)>) -> Vec<Marker> {
+    let mut peaks: Vec<Marker> = Vec::new();
+    for y in 0..h {
+        for x in 0..w {
+            let v = dt[y * w + x];
+            if v < 1.0 {
+                continue;
+            }
+            let is_max = (y.saturating_sub(1)..=(y + 1).min(h - 1))
+                .all(|ny| (x.saturating_sub(1)..=(x + 1).min(w - 1)).all(|nx| dt[ny * w + nx] <= v));
+            if is_max {
+                peaks.push(Marker { x: x as f32, y: y as f32, r: v });
+            }
+        }
+    }
+    peaks.sort_by(|a, b| b.r.total_cmp(&a.r));
+    let mut kept: Vec<Marker> = Vec::new();
+    for p in peaks {
+        let Some(top) = kept.first() else {
+            kept.push(p);
+            continue;
+        };
+        if p.r < (0.3 * top.r).max(1.5) {
+            break;
+        }
+        let too_big = expected.is_some_and(|(_, hi)| top.r > 1.4 * hi && p.r > 0.5 * hi);
+        let separate = kept.iter().all(|q| {
+            let dist = ((p.x - q.x).powi(2) + (p.y - q.y).powi(2)).sqrt();
+            dist >= 0.75 * q.r.max(p.r) && (too_big && dist >= q.r || neck(dt, w, &p, q) < p.r - (0.2 * p.r).max(1.0))
+        });
+        if separate {
+            kept.push(p);
+        }
+    }
+    kept
+}
+
+/// The least distance-transform value on the segment from `a` to `b`.
+fn neck(dt: &[f32], w: usize, a: &Marker, b: &Marker) -> f32 {
+    let n = ((a.x - b.x).abs().max((a.y - b.y).abs()).ceil() as usize).max(1);
+    (0..=n)
+        .map(|k| {
+            let t = k as f32 / n as f32;
+            let (x, y) = (a.x + t * (b.x - a.x), a.y + t * (b.y - a.y));
+            dt[y.round() as usize * w + x.round() as usize]
+        })
+        .fold(f32::MAX, f32::min)
+}
+
+/// Marker-controlled watershed of the negated distance transform over the local mask: labels 1..=n
+/// (0 = outside). Pixels are flooded from the markers in order of decreasing distance.
+fn watershed(dt: &[f32], loc: &Local, markers: &[Marker]) -> Vec<u32> {
+    let (w, h) = (loc.w, loc.h);
+    let mut lab = vec![0u32; w * h];
+    if markers.len() == 1 {
+        loc.mask.iter().zip(lab.iter_mut()).for_each(|(&m, l)| *l = m as u32);
+        return lab;
+    }
+    let key = |i: usize| (dt[i] * 16.0) as u32;
+    let mut heap = BinaryHeap::new();
+    for (k, mk) in markers.iter().enumerate() {
+        let i = mk.y as usize * w + mk.x as usize;
+        lab[i] = k as u32 + 1;
+        heap.push((key(i), Reverse(i)));
+    }
+    while let Some((_, Reverse(i))) = heap.pop() {
+        let (x, y) = (i % w, i / w);
+        for j in
+            [(x > 0).then(|| i - 1), (x + 1 < w).then(|| i + 1), (y > 0).then(|| i - w), (y + 1 < h).then(|| i + w)]
+                .into_iter()
+                .flatten()
+        {
+            if loc.mask[j] && lab[j] == 0 {
+                lab[j] = lab[i];
+                heap.push((key(j), Reverse(j)));
+            }
+        }
+    }
+    lab
+}
+
+/// A circle (centre, radius) fitted to points by least squares (Kåsa), with the RMS of the radial
+/// residuals; None if the points are collinear or too few.
+fn fit_circle(pts: &[(f32, f32)]) -> Option<(f32, f32, f32, f32)> {
+    if pts.len() < 8 {
+        return None;
+    }
+    let n = pts.len() as f64;
+    let (mx, my) = pts.iter().fold((0.0, 0.0), |a, p| (a.0 + p.0 as f64 / n, a.1 + p.1 as f64 / n));
+    let (mut suu, mut svv, mut suv, mut suuu, mut svvv, mut suvv, mut svuu) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+    for p in pts {
+        let (u, v) = (p.0 as f64 - mx, p.1 as f64 - my);
+        suu += u * u;
+        svv += v * v;
+        suv += u * v;
+        suuu += u * u * u;
+        svvv += v * v * v;
+        suvv += u * v * v;
+        svuu += v * u * u;
+    }
+    let det = suu * svv - suv * suv;
+    if det.abs() < 1e-9 {
+        return None;
+    }
+    let (b1, b2) = (0.5 * (suuu + suvv), 0.5 * (svvv + svuu));
+    let uc = (b1 * svv - b2 * suv) / det;
+    let vc = (b2 * suu - b1 * suv) / det;
+    let r = (uc * uc + vc * vc + (suu + svv) / n).sqrt();
+    let (cx, cy) = (uc + mx, vc + my);
+    let rms =
+        (pts.iter().map(|p| (((p.0 as f64 - cx).powi(2) + (p.1 as f64 - cy).powi(2)).sqrt() - r).powi(2)).sum::<f64>()
+            / n)
+            .sqrt();
+    Some((cx as f32, cy as f32, r as f32, rms as f32))
+}
+
+/// Share of 12 angular sectors about (cx, cy) that hold a point.
+fn coverage(pts: &[(f32, f32)], cx: f32, cy: f32) -> f32 {
+    let mut bins = [false; 12];
+    for p in pts {
+        let a = (p.1 - cy).atan2(p.0 - cx) + std::f32::consts::PI;
+        bins[((a / std::f32::consts::TAU * 12.0) as usize).min(11)] = true;
+    }
+    bins.iter().filter(|&&b| b).count() as f32 / 12.0
+}
+
+/// The part labelled `k`: its box (widened to the circle of its outer arc where the part is a
+/// hidden fruit's visible piece), the filters and its score.
+fn part(f: &Frame, loc: &Local, lab: &[u32], k: u32, level: u8, mk: &Marker) -> Option<Part> {
+    let (w, h) = (loc.w, loc.h);
+    let fw = f.m.width() as usize;
+    let (mut x0, mut y0, mut x1, mut y1, mut area) = (usize::MAX, usize::MAX, 0, 0, 0usize);
+    // Chroma statistics over the part, glare left out: (count, sum, sum of squares).
+    let mut ms = (0u64, 0u64, 0u64);
+    let mut arc = Vec::new();
+    for y in 0..h {
+        for x in 0..w {
+            let i = y * w + x;
+            if lab[i] != k {
+                continue;
+            }
+            (x0, y0, x1, y1, area) = (x0.min(x), y0.min(y), x1.max(x), y1.max(y), area + 1);
+            let v = f.m.as_raw()[(loc.y0 + y) * fw + loc.x0 + x] as u64;
+            if v > GLARE as u64 {
+                ms = (ms.0 + 1, ms.1 + v, ms.2 + v * v);
+            }
+            let outer = [
+                (x > 0).then(|| i - 1),
+                (x + 1 < w).then(|| i + 1),
+                (y > 0).then(|| i - w),
+                (y + 1 < h).then(|| i + w),
+            ]
+            .into_iter()
+            .any(|j| j.is_none_or(|j| !loc.mask[j]));
+            if outer {
+                arc.push((x as f32, y as f32));
+            }
+        }
+    }
+    if area < f.min_area || area > f.max_area {
+        return None;
+    }
+    let (bw, bh) = ((x1 - x0 + 1) as f32, (y1 - y0 + 1) as f32);
+    let fill = area as f32 / (bw * bh);
+    let aspect = bw.max(bh) / bw.min(bh);
+    let mut b = [x0 as f32, y0 as f32, x1 as f32, y1 as f32];
+    // A hidden fruit: the circle of its outer arc, if the arc is one, reaches past its visible box.
+    let circle = fit_circle(&arc).filter(|&(cx, cy, r, rms)| {
+        rms < 0.12 * r + 0.5 && r >= 0.8 * mk.r && r <= 3.0 * mk.r && coverage(&arc, cx, cy) >= 0.4
+    });
+    let mut hidden = false;
+    if let Some((cx, cy, r, _)) = circle
+        && bw.max(bh) < 0.85 * 2.0 * r
+    {
+        hidden = true;
+        let reach = 0.6 * r;
+        b = [
+            (cx - r).max(b[0] - reach).min(b[0]),
+            (cy - r).max(b[1] - reach).min(b[1]),
+            (cx + r).min(b[2] + reach).max(b[2]),
+            (cy + r).min(b[3] + reach).max(b[3]),
+        ];
+    }
+    if !hidden && (aspect > f.max_aspect || fill < f.min_fill) {
+        return None;
+    }
+    let size = size_factor(f, loc, lab, k, (b[2] - b[0] + 1.0).max(b[3] - b[1] + 1.0))?;
+    // Score: roundness (the part's share of its box against a disc's), colour contrast and
+    // smoothness, size.
+    let round = (fill / std::f32::consts::FRAC_PI_4).min(1.0);
+    let n = ms.0.max(1) as f32;
+    let mean_m = ms.1 as f32 / n;
+    let cv = (ms.2 as f32 / n - mean_m * mean_m).max(0.0).sqrt() / mean_m.max(1.0);
+    let contrast = ((mean_m - level as f32) / (level as f32).max(16.0)).clamp(0.0, 1.0).sqrt();
+    // Peel is smooth in chroma (shading divided out); soil, bark and mottled foliage are not.
+    let smooth = ((0.45 - cv) / 0.25).clamp(0.3, 1.0);
+    let small = ((2.0 * mk.r) / 10.0).clamp(0.2, 1.0).sqrt();
+    let shape = 0.45 * round + 0.35 * contrast + 0.2 * (mk.r / (0.5 * bw.min(bh))).min(1.0);
+    let score = shape * smooth * small * size;
+    let off = [loc.x0 as f32, loc.y0 as f32];
+    Some(Part { bounds: [b[0] + off[0], b[1] + off[1], b[2] + off[0], b[3] + off[1]], score: score.clamp(0.0, 1.0) })
+}
+
+/// With depth and camera: 1 if the part's size suits a 40..120 mm fruit at its depth, less near the
+/// limits, None (rejected) well outside them; 1 without depth.
+fn size_factor(f: &Frame, loc: &Local, lab: &[u32], k: u32, diameter_px: f32) -> Option<f32> {
+    let (Some(d), Some(fpx)) = (f.depth, f.focal_px) else {
+        return Some(1.0);
+    };
+    let fw = f.m.width() as usize;
+    let px = (0..loc.w * loc.h).filter(|&i| lab[i] == k).map(|i| (loc.y0 + i / loc.w) * fw + loc.x0 + i % loc.w);
+    let Some(z) = median_depth(d, px) else {
+        return Some(0.8);
+    };
+    let (lo, hi) = (fpx * 40.0 / z, fpx * 120.0 / z);
+    if diameter_px < 0.5 * lo || diameter_px > 1.6 * hi {
+        return None;
+    }
+    Some(if diameter_px < 0.8 * lo || diameter_px > 1.2 * hi { 0.6 } else { 1.0 })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn frame(m: &GrayImage) -> Frame<'_> {
+        Frame { m, depth: None, focal_px: None, min_area: 20, max_area: usize::MAX, max_aspect: 2.5, min_fill: 0.4 }
+    }
+
+    fn discs(w: u32, h: u32, d: &[(f32, f32, f32)]) -> GrayImage {
+        GrayImage::from_fn(w, h, |x, y| {
+            let inside = d.iter().any(|&(cx, cy, r)| (x as f32 - cx).powi(2) + (y as f32 - cy).powi(2) <= r * r);
+            image::Luma([if inside { 150 } else { 0 }])
+        })
+    }
+
+    #[test]
+    fn a_touching_pair_is_two_parts() {
+        let m = discs(200, 120, &[(60.0, 60.0, 30.0), (118.0, 60.0, 30.0)]);
+        let mut p = propose(&frame(&m));
+        assert_eq!(p.len(), 2, "{p:?}");
+        p.sort_by(|a, b| a.bounds[0].total_cmp(&b.bounds[0]));
+        for (q, cx) in p.iter().zip([60.0, 118.0]) {
+            assert!((q.bounds[0] - (cx - 30.0)).abs() <= 2.0 && (q.bounds[2] - (cx + 30.0)).abs() <= 2.0, "{q:?}");
+            assert!(q.score > 0.6, "{q:?}");
+        }
+    }
+
+    #[test]
+    fn an_overlapping_pair_gives_the_hidden_fruit_its_whole_box() {
+        // The right disc overlaps the left by 30% of its diameter.
+        let m = discs(200, 120, &[(60.0, 60.0, 30.0), (102.0, 60.0, 30.0)]);
+        let mut p = propose(&frame(&m));
+        assert_eq!(p.len(), 2, "{p:?}");
+        p.sort_by(|a, b| a.bounds[0].total_cmp(&b.bounds[0]));
+        assert!((p[0].bounds[0] - 30.0).abs() <= 2.0 && (p[1].bounds[2] - 132.0).abs() <= 2.0, "{p:?}");
+        // Each box is about a fruit wide, not half of the pair.
+        for q in &p {
+            assert!(q.bounds[2] - q.bounds[0] > 45.0, "{q:?}");
+        }
+    }
+
+    #[test]
+    fn an_ellipse_is_one_part() {
+        let m = GrayImage::from_fn(200, 120, |x, y| {
+            let (u, v) = ((x as f32 - 100.0) / 40.0, (y as f32 - 60.0) / 30.0);
+            image::Luma([if u * u + v * v <= 1.0 { 150 } else { 0 }])
+        });
+        assert_eq!(propose(&frame(&m)).len(), 1);
+    }
+
+    #[test]
+    fn the_circle_fit_is_exact_on_an_arc() {
+        let pts: Vec<(f32, f32)> =
+            (0..40).map(|k| (k as f32 * 0.1).sin_cos()).map(|(s, c)| (10.0 + 25.0 * c, 20.0 + 25.0 * s)).collect();
+        let (cx, cy, r, rms) = fit_circle(&pts).unwrap();
+        assert!((cx - 10.0).abs() < 1e-3 && (cy - 20.0).abs() < 1e-3 && (r - 25.0).abs() < 1e-3 && rms < 1e-3);
+    }
+}
