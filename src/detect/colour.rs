@@ -1,5 +1,5 @@
 //! The model-free detector: a fruit-colour map and Otsu over the whole frame, components split into
-//! fruit ([`super::colour_split`]), size and shape filters, a score per box. A way to run the chain
+//! fruit (`colour_split.rs`), size and shape filters, a score per box. A way to run the chain
 //! without a model.
 
 use super::{Detection, colour_split};
