@@ -5,6 +5,7 @@
 pub mod any;
 pub mod boxes_file;
 pub mod colour;
+mod colour_split;
 pub mod decode;
 #[cfg(feature = "onnx")]
 pub mod detector;
@@ -73,10 +74,10 @@ impl FruitDetector for ColourProposals {
     fn detect_boxes(
         &mut self,
         img: crate::RgbRef,
-        _depth_mm: Option<&[f32]>,
-        _camera: Option<&crate::camera::CameraIntrinsics>,
+        depth_mm: Option<&[f32]>,
+        camera: Option<&crate::camera::CameraIntrinsics>,
     ) -> crate::error::Result<Vec<Detection>> {
-        self.detect(img)
+        self.detect_with(img, depth_mm, camera)
     }
 }
 
