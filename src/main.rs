@@ -3,7 +3,7 @@
 mod cli;
 
 use clap::{Parser, Subcommand};
-use cli::{detect, pipeline, restore, run, segment};
+use cli::{batch, detect, pipeline, restore, run, run_common, segment};
 
 /// Finds ripe citrus in orchard RGB-D frames: detection, segmentation, depth restoration, 3D localization.
 #[derive(Parser)]
@@ -21,7 +21,7 @@ enum Cmd {
     /// Generate a synthetic orchard scene with ground truth, run the whole chain, report the errors.
     Demo(pipeline::DemoArgs),
     /// Run the whole chain on RGB-D frames (one pair or folders).
-    Run(Box<pipeline::RunArgs>),
+    Run(Box<run_common::RunArgs>),
     /// Detect fruit boxes with an ONNX model or the colour proposals.
     Detect(detect::DetectArgs),
     /// Extract the fruit region (I_O, I_C) inside given boxes.
@@ -80,7 +80,7 @@ fn main() {
     let json = cli.json;
     let r = match &cli.cmd {
         Cmd::Demo(a) => pipeline::demo(a, json),
-        Cmd::Run(a) => pipeline::run(a, json),
+        Cmd::Run(a) => batch::run(a, json),
         Cmd::Detect(a) => detect::detect(a, json),
         Cmd::Segment(a) => segment::segment(a, json),
         Cmd::Restore(a) => restore::restore(a, json),

@@ -4,8 +4,8 @@
 
 use crate::cli::depth_check::DepthSource;
 use crate::cli::detect::AnyDetector;
-use crate::cli::folder::{recorded_settings, run_settings};
-use crate::cli::pipeline::{RunArgs, RunSummary, detector_name, finish_run, progress, start_run};
+use crate::cli::detector_name;
+use crate::cli::run_common::{RunArgs, RunSummary, finish_run, progress, recorded_settings, run_settings, start_run};
 use crate::cli::signals::INTERRUPTED;
 use citrus_loc::error::{Error, Result};
 use citrus_loc::output::{FrameWriter, frame_paths};
@@ -13,48 +13,8 @@ use citrus_loc::pipeline::{FrameInput, FrameOutput, Pipeline};
 use citrus_loc::ros2::{BagFrame, BagPlan, BagStats, BagTopics, DetectionsWriter, FrameResult, scan};
 use serde::Serialize;
 use serde_json::{Value, json};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::Instant;
-
-/// The bag options of `citrus-loc run`.
-#[derive(Debug, Clone, clap::Args)]
-pub struct BagArgs {
-    /// ROS 2 bag: an MCAP file, or a rosbag2 folder holding one (replaces --rgb, --depth, --camera).
-    #[arg(long)]
-    pub bag: Option<PathBuf>,
-    /// Colour topic of the bag (sensor_msgs/msg/Image rgb8, bgr8, rgba8, bgra8, or CompressedImage).
-    #[arg(long, requires = "bag")]
-    pub rgb_topic: Option<String>,
-    /// Depth topic, registered to the colour image (sensor_msgs/msg/Image, 16UC1 mm or 32FC1 m).
-    #[arg(long, requires = "bag")]
-    pub depth_topic: Option<String>,
-    /// sensor_msgs/msg/CameraInfo topic of the colour image; each frame uses the latest one.
-    #[arg(long, requires = "bag")]
-    pub info_topic: Option<String>,
-    /// Colour and depth pair by header stamp, nearest within this many milliseconds.
-    #[arg(long, default_value_t = 20.0)]
-    pub sync_tol_ms: f64,
-}
-
-impl BagArgs {
-    fn topics(&self) -> Result<BagTopics> {
-        let missing: Vec<&str> = [
-            ("--rgb-topic", &self.rgb_topic),
-            ("--depth-topic", &self.depth_topic),
-            ("--info-topic", &self.info_topic),
-        ]
-        .iter()
-        .filter(|(_, v)| v.is_none())
-        .map(|(n, _)| *n)
-        .collect();
-        match (&self.rgb_topic, &self.depth_topic, &self.info_topic) {
-            (Some(rgb), Some(depth), Some(info)) => {
-                Ok(BagTopics { rgb: rgb.clone(), depth: depth.clone(), info: info.clone() })
-            }
-            _ => Err(Error::invalid(format!("--bag needs {}", missing.join(", ")))),
-        }
-    }
-}
 
 /// `summary.json` of a bag run: the run's summary and the bag's counts.
 #[derive(Debug, Serialize)]

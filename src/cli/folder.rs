@@ -4,62 +4,22 @@
 
 use crate::cli::depth_check::{DepthFlags, DepthSource};
 use crate::cli::detect::{AnyDetector, ModelArgs};
-use crate::cli::pipeline::{Pairs, RunArgs, RunSummary, detector_name, finish_run, pairs};
+use crate::cli::detector_name;
+use crate::cli::run_common::{
+    OnOff, Pairs, RunArgs, RunSummary, ThroughputArgs, finish_run, pairs, recorded_settings, run_settings,
+};
 use citrus_loc::camera::CameraIntrinsics;
 use citrus_loc::detect::Detection;
 use citrus_loc::detect::FruitDetector;
 use citrus_loc::error::{Error, Result};
 use citrus_loc::files::write_json;
-use citrus_loc::image_io::{PngCompression, load_rgb};
-use citrus_loc::output::{FrameWriter, Overlays, frame_paths};
+use citrus_loc::image_io::load_rgb;
+use citrus_loc::output::{FrameWriter, frame_paths};
 use citrus_loc::pipeline::{FrameOutput, Pipeline};
 use citrus_loc::restore::depth_io::{DepthReadOptions, DepthUnits, read_depth};
 use citrus_loc::runner::{Frame, FrameJob, FrameReport, FrameSink, FrameStatus, RunOutcome, RunnerOptions};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
-
-/// Throughput options of `run` (none changes the frame JSON or CSV).
-#[derive(Debug, Clone, clap::Args)]
-pub struct ThroughputArgs {
-    /// Overlays per frame: all, none, or a comma list of 2d, 3d, masks, depth.
-    #[arg(long, default_value = "all", value_parser = parse_overlays)]
-    pub overlays: Overlays,
-    /// PNG compression of the overlays.
-    #[arg(long, value_enum, default_value_t = PngCompression::Fast)]
-    pub png_compression: PngCompression,
-    /// Overlap decoding, detection, the chain and writing (on), or run them in turn on one thread (off).
-    #[arg(long, value_enum, default_value_t = OnOff::On)]
-    pub pipeline: OnOff,
-    /// Threads decoding the input files (pipeline on).
-    #[arg(long, default_value_t = 2)]
-    pub decoders: usize,
-    /// CPU threads of the chain's fruit pool (0 = all cores).
-    #[arg(long, default_value_t = 0)]
-    pub chain_threads: usize,
-    /// Most frames in flight between reading and writing (bounds the memory).
-    #[arg(long, default_value_t = 4)]
-    pub queue_depth: usize,
-    /// Most waiting frames the chain takes in one batch (GPU: one dispatch for all; each frame's
-    /// `times` are then the batch's).
-    #[arg(long, default_value_t = 1)]
-    pub batch: usize,
-    /// Write the run's stage times (wall time, busy time per stage) as JSON to this file.
-    #[arg(long)]
-    pub stats: Option<PathBuf>,
-}
-
-/// On or off.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum OnOff {
-    /// On.
-    On,
-    /// Off.
-    Off,
-}
-
-fn parse_overlays(s: &str) -> std::result::Result<Overlays, String> {
-    s.parse().map_err(|e: Error| e.to_string())
-}
 
 /// One (RGB, depth) pair of files, loaded on a decoding worker.
 struct PairJob<'a> {
@@ -312,31 +272,25 @@ impl Progress {
     }
 }
 
-/// The settings of a run that change its results, as its frame JSONs record them: the detector (with
-/// the model file's SHA-256), the chain options and the depth units.
-pub(crate) fn run_settings(a: &RunArgs, detector: &str) -> Result<serde_json::Value> {
-    let model_sha256 = match &a.model.model {
-        Some(m) => {
-            use sha2::Digest;
-            let bytes = std::fs::read(m).map_err(|e| Error::io(m, e))?;
-            Some(format!("{:x}", sha2::Sha256::digest(&bytes)))
-        }
-        None => None,
-    };
-    Ok(serde_json::json!({
-        "detector": detector,
-        "model": a.model,
-        "model_sha256": model_sha256,
-        "chain": a.chain,
-        "depth_units": a.depth_units.unwrap_or_default(),
-    }))
-    .map(|mut v| {
-        // Recorded only when given, so that older runs' frames still count as done.
-        if a.depth_scale != 1.0 {
-            v["depth_scale"] = serde_json::json!(a.depth_scale);
-        }
-        v
-    })
+/// Where a depth file's unit comes from: a 16-bit PNG holds mm, the others what `--depth-units` says.
+fn depth_source(depth: &Path) -> DepthSource {
+    let png = depth.extension().is_some_and(|e| e.eq_ignore_ascii_case("png"));
+    if png { DepthSource::FixedMm } else { DepthSource::File }
+}
+
+/// `--depth-units m` with a PNG depth file (mm by its format) is refused before any work.
+fn check_fixed_units(a: &RunArgs, pairs: &[(PathBuf, PathBuf)]) -> Result<()> {
+    if a.depth_units != Some(DepthUnits::M) {
+        return Ok(());
+    }
+    match pairs.iter().find(|(_, d)| depth_source(d) == DepthSource::FixedMm) {
+        Some((_, d)) => Err(Error::invalid(format!(
+            "--depth-units m: {} is a 16-bit PNG, which holds millimetres by its format; \
+             for a PNG in other units give --depth-scale F (mm = value x F)",
+            d.display()
+        ))),
+        None => Ok(()),
+    }
 }
 
 /// `--stats` must name a file that can be written: checked before any work.
@@ -362,32 +316,4 @@ fn check_camera(camera: &Path, first_rgb: &Path, frames: usize) -> Result<()> {
             first_rgb.display()
         ))
     })
-}
-
-/// Where a depth file's unit comes from: a 16-bit PNG holds mm, the others what `--depth-units` says.
-fn depth_source(depth: &Path) -> DepthSource {
-    let png = depth.extension().is_some_and(|e| e.eq_ignore_ascii_case("png"));
-    if png { DepthSource::FixedMm } else { DepthSource::File }
-}
-
-/// `--depth-units m` with a PNG depth file (mm by its format) is refused before any work.
-fn check_fixed_units(a: &RunArgs, pairs: &[(PathBuf, PathBuf)]) -> Result<()> {
-    if a.depth_units != Some(DepthUnits::M) {
-        return Ok(());
-    }
-    match pairs.iter().find(|(_, d)| depth_source(d) == DepthSource::FixedMm) {
-        Some((_, d)) => Err(Error::invalid(format!(
-            "--depth-units m: {} is a 16-bit PNG, which holds millimetres by its format; \
-             for a PNG in other units give --depth-scale F (mm = value x F)",
-            d.display()
-        ))),
-        None => Ok(()),
-    }
-}
-
-/// The settings a frame JSON records, if it exists and records them.
-pub(crate) fn recorded_settings(json: &Path) -> Option<serde_json::Value> {
-    let bytes = citrus_loc::files::read_capped(json, citrus_loc::files::MAX_TEXT_BYTES, "frame JSON").ok()?;
-    let mut v: serde_json::Value = serde_json::from_slice(&bytes).ok()?;
-    Some(v.get_mut("provenance")?.get_mut("settings")?.take())
 }

@@ -2,6 +2,7 @@
 
 #[cfg(feature = "ros2")]
 pub mod bag;
+pub mod batch;
 pub mod checks;
 pub mod depth_check;
 pub mod detect;
@@ -10,11 +11,21 @@ pub mod folder;
 pub mod pipeline;
 pub mod restore;
 pub mod run;
+pub mod run_common;
 pub mod segment;
 pub mod signals;
 pub mod walk;
 
 use citrus_loc::error::{Error, Result};
+
+/// How a run's summary names its detector.
+pub fn detector_name(d: &detect::AnyDetector) -> String {
+    match d {
+        #[cfg(feature = "onnx")]
+        detect::AnyDetector::Model(..) => format!("model ({})", d.runtime()),
+        detect::AnyDetector::Colour(_) => "colour proposals".into(),
+    }
+}
 
 /// Prints `value` as pretty JSON on stdout.
 pub fn print_json<T: serde::Serialize>(value: &T) -> Result<()> {

@@ -1,0 +1,20 @@
+//! `citrus-loc run`: the bounds checked, then a bag ([`super::bag`]) or files ([`super::folder`]).
+
+use crate::cli::run_common::RunArgs;
+use citrus_loc::error::{Error, Result};
+
+/// Runs `run`: a bag, or folders through the pipelined runner ([`crate::cli::folder::run`]).
+pub fn run(a: &RunArgs, json: bool) -> Result<()> {
+    // Bounds first, before any file is read or any frame detected.
+    crate::cli::checks::check_model_args(&a.model)?;
+    crate::cli::checks::check_k(a.chain.k)?;
+    if !(a.depth_scale.is_finite() && a.depth_scale > 0.0) {
+        return Err(Error::invalid(format!("--depth-scale {}: expected a number > 0 (mm = value x F)", a.depth_scale)));
+    }
+    crate::cli::signals::install();
+    #[cfg(feature = "ros2")]
+    if a.bag.bag.is_some() {
+        return crate::cli::bag::run(a, json);
+    }
+    crate::cli::folder::run(a, json)
+}
