@@ -14,6 +14,9 @@ pub fn run(a: &RunArgs, json: bool) -> Result<()> {
     crate::cli::signals::install();
     #[cfg(feature = "ros2")]
     if a.bag.bag.is_some() {
+        if a.boxes.is_some() {
+            return Err(Error::invalid("--boxes pairs files with frames by stem: it takes --rgb/--depth, not --bag"));
+        }
         return crate::cli::bag::run(a, json);
     }
     crate::cli::folder::run(a, json)

@@ -59,6 +59,11 @@ pub struct RunArgs {
     /// Detector options (without `--model`, the colour proposals are used).
     #[command(flatten)]
     pub model: ModelArgs,
+    /// Boxes from another detector instead of detecting: a boxes JSON (as `segment --boxes` takes), the
+    /// per-image JSON of `detect --out`, or YOLO labels (.txt); a folder holds `<stem>.json` or
+    /// `<stem>.txt` per frame (a frame without one has no fruit).
+    #[arg(long)]
+    pub boxes: Option<PathBuf>,
     /// Throughput options.
     #[command(flatten)]
     pub throughput: ThroughputArgs,
@@ -181,6 +186,9 @@ pub struct RunSummary {
     pub detector: String,
     /// Mean time per processed frame after detection, ms.
     pub mean_ms_after_detection: f64,
+    /// Fruit of the processed frames whose shape fit was refused: Algorithm 1's sizes kept
+    /// (`location.size_source`).
+    pub size_fit_refused: usize,
     /// Input files that paired with no other (or with several), with the reason; they were skipped.
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub unpaired: Vec<String>,
@@ -213,6 +221,7 @@ pub(crate) fn start_run(
         backend: pipe.backend().to_string(),
         detector: detector_name(&det),
         mean_ms_after_detection: 0.0,
+        size_fit_refused: 0,
         unpaired: Vec::new(),
         stopped: None,
     };
