@@ -187,10 +187,10 @@ def main():
                 # Past the headers, in the entropy-coded data: bytes that are no valid Huffman code.
                 mid = len(data) // 2
                 data = data[:mid] + b"\xff\x00" * 64 + b"\xff\xd0" + bytes(range(256)) * 4 + data[mid + 1700:]
-            h = header(stamp)
+            hdr = header(stamp)
             if i in neg:
-                h["stamp"]["sec"] = -5
-            put(a.rgb_topic, stamp, {"header": h, "format": a.colour, "data": data}, cut_half=i in cut)
+                hdr["stamp"]["sec"] = -5
+            put(a.rgb_topic, stamp, {"header": hdr, "format": a.colour, "data": data}, cut_half=i in cut)
             if i in dup:
                 put(a.rgb_topic, stamp, {"header": header(stamp), "format": a.colour, "data": buf.tobytes()})
         if i not in drop:

@@ -104,8 +104,9 @@ fn folder_pairing_is_exact_by_stem_and_reports_the_unpaired() {
     write_scene(&rgb_dir, &depth_dir, "frame1", 43, 2, false);
     write_scene(&rgb_dir, &depth_dir, "frame10", 43, 2, true);
     write_scene(&rgb_dir, &depth_dir, "summary", 43, 2, true);
+    // An unpaired frame makes the exit status non-zero (issue 22); the paired frames are written.
     let (ok, _, err) = run(&rgb_dir, &depth_dir, &cam_file, &out, &["--overlays", "none"]);
-    assert!(ok, "{err}");
+    assert!(!ok && err.contains("left unpaired") && err.contains("--allow-unpaired"), "{err}");
     assert!(out.join("frame10.json").exists() && !out.join("frame1.json").exists());
     let summary: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).expect("summary")).expect("json");
@@ -114,8 +115,8 @@ fn folder_pairing_is_exact_by_stem_and_reports_the_unpaired() {
         serde_json::from_str(&std::fs::read_to_string(out.join("summary~.json")).expect("frame summary"))
             .expect("json");
     assert_eq!(frame["schema"], citrus_loc::pipeline::SCHEMA);
-    // A rerun skips both finished frames, the one named summary too.
-    let (ok, _, err) = run(&rgb_dir, &depth_dir, &cam_file, &out, &["--overlays", "none"]);
+    // A rerun skips both finished frames, the one named summary too; --allow-unpaired accepts frame1.
+    let (ok, _, err) = run(&rgb_dir, &depth_dir, &cam_file, &out, &["--overlays", "none", "--allow-unpaired"]);
     assert!(ok && err.matches("skipped (output exists)").count() == 2, "{err}");
     let unpaired = summary["unpaired"].as_array().expect("unpaired list");
     assert_eq!(unpaired.len(), 1);
@@ -148,7 +149,7 @@ fn folder_pairing_is_exact_by_stem_and_reports_the_unpaired() {
     let dead = gone.id();
     gone.wait().expect("wait");
     std::fs::write(locked.join(".citrus-loc.lock"), dead.to_string()).expect("stale lock");
-    let (ok, _, err) = run(&rgb_dir, &depth_dir, &cam_file, &locked, &["--overlays", "none"]);
+    let (ok, _, err) = run(&rgb_dir, &depth_dir, &cam_file, &locked, &["--overlays", "none", "--allow-unpaired"]);
     assert!(ok, "{err}");
     assert!(!locked.join(".citrus-loc.lock").exists(), "the lock goes with the run");
     // --out on a regular file says so.

@@ -264,7 +264,7 @@ fn bags_give_the_png_runs_results_and_a_valid_detections_mcap() {
     let out = dir.join("bgr8_16uc1_zstd");
     let stamp = 1_700_000_000_000_000_000u64;
     std::fs::remove_file(out.join(format!("{}.json", stamp + 300_000_000))).expect("rm");
-    let o = run_bag(&dir.join("bgr8_16uc1_zstd.mcap"), &out, &[]);
+    let o = run_bag(&dir.join("bgr8_16uc1_zstd.mcap"), &out, &["--allow-unpaired"]);
     assert!(o.ok, "{}", o.stderr);
     assert!(o.stderr.contains(&format!("{stamp}: skipped")) && o.stderr.contains("3/3"), "{}", o.stderr);
     let s = read_json(&out.join("summary.json"));
