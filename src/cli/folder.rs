@@ -3,15 +3,12 @@
 //! overlays asked for) and the run's throughput options.
 
 use crate::cli::depth_check::{DepthFlags, DepthSource};
-use crate::cli::detect::{AnyDetector, ModelArgs};
-use crate::cli::detector_name;
 use crate::cli::run_common::{
     OnOff, Pairs, RunArgs, RunSummary, ThroughputArgs, finish_run, pairs, recorded_settings, run_settings,
 };
 use citrus_loc::camera::CameraIntrinsics;
-use citrus_loc::detect::Detection;
-use citrus_loc::detect::FruitDetector;
 use citrus_loc::detect::boxes_file::BoxesSource;
+use citrus_loc::detect::{AnyDetector, Detection, FruitDetector};
 use citrus_loc::error::{Error, Result};
 use citrus_loc::files::write_json;
 use citrus_loc::image_io::load_rgb;
@@ -58,23 +55,32 @@ impl FrameJob for PairJob<'_> {
     }
 }
 
-/// The CLI's detector with its options.
+/// The run's detector, or `--boxes`: the boxes are read, not detected.
 struct CliDetector<'a> {
     det: &'a mut AnyDetector,
-    args: &'a ModelArgs,
-    /// `--boxes`: the boxes are read, not detected.
     boxes: Option<&'a BoxesSource>,
 }
 
 impl FruitDetector for CliDetector<'_> {
-    fn detect_boxes(&mut self, rgb: citrus_loc::RgbRef) -> Result<Vec<Detection>> {
-        self.det.detect(rgb, self.args).map(|(d, _)| d)
+    fn detect_boxes(
+        &mut self,
+        rgb: citrus_loc::RgbRef,
+        depth_mm: Option<&[f32]>,
+        camera: Option<&CameraIntrinsics>,
+    ) -> Result<Vec<Detection>> {
+        self.det.detect(rgb, depth_mm, camera)
     }
 
-    fn detect_frame(&mut self, stem: &str, rgb: citrus_loc::RgbRef) -> Result<Vec<Detection>> {
+    fn detect_frame(
+        &mut self,
+        stem: &str,
+        rgb: citrus_loc::RgbRef,
+        depth_mm: Option<&[f32]>,
+        camera: Option<&CameraIntrinsics>,
+    ) -> Result<Vec<Detection>> {
         match self.boxes {
             Some(b) => b.boxes_for(stem, rgb.width(), rgb.height()),
-            None => self.detect_boxes(rgb),
+            None => self.detect_boxes(rgb, depth_mm, camera),
         }
     }
 }
@@ -120,6 +126,7 @@ impl FrameSink for FolderSink<'_> {
             "inputs": self.inputs.get(stem).cloned().unwrap_or_default(),
             "settings": self.settings,
         }));
+        crate::cli::detect::warn_no_fruit(Path::new(stem), (&frame.rgb).into(), out.record.fruits.len());
         self.writer.write(self.dir, stem, &frame.input(detections), out)
     }
 }
@@ -147,8 +154,8 @@ pub fn run(a: &RunArgs, json: bool) -> Result<()> {
     let mut options = a.chain.options()?;
     options.restore.threads = t.chain_threads;
     let pipe = Pipeline::new(options)?;
-    let mut det = AnyDetector::new(&a.model)?;
-    let detector = a.boxes.as_ref().map_or_else(|| detector_name(&det), |p| format!("boxes from {}", p.display()));
+    let mut det = a.model.detector()?;
+    let detector = a.boxes.as_ref().map_or_else(|| det.name(), |p| format!("boxes from {}", p.display()));
     let settings = run_settings(a, &detector)?;
     let n = pairs.len();
     let outcome = run_frames(a, camera, pairs, &pipe, &mut det, boxes.as_ref(), &settings);
@@ -215,7 +222,7 @@ fn run_frames(
         };
         bar.frame(r.index, &r.stem, &status, matches!(r.status, FrameStatus::Failed(_)));
     };
-    let mut cli_det = CliDetector { det, args: &a.model, boxes };
+    let mut cli_det = CliDetector { det, boxes };
     let outcome = citrus_loc::runner::run(pipe, jobs, &mut cli_det, &mut sink, &opts, &done, &mut progress);
     bar.finish();
     outcome

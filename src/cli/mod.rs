@@ -18,15 +18,6 @@ pub mod walk;
 
 use citrus_loc::error::{Error, Result};
 
-/// How a run's summary names its detector.
-pub fn detector_name(d: &detect::AnyDetector) -> String {
-    match d {
-        #[cfg(feature = "onnx")]
-        detect::AnyDetector::Model(..) => format!("model ({})", d.runtime()),
-        detect::AnyDetector::Colour(_) => "colour proposals".into(),
-    }
-}
-
 /// Prints `value` as pretty JSON on stdout.
 pub fn print_json<T: serde::Serialize>(value: &T) -> Result<()> {
     let s = serde_json::to_string_pretty(value).map_err(|e| Error::invalid(format!("JSON: {e}")))?;

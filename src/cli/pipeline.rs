@@ -1,7 +1,7 @@
 //! `citrus-loc demo`, and the chain options it shares with `run` ([`super::run_common`]).
 
-use crate::cli::detect::{AnyDetector, ModelArgs};
-use crate::cli::{detector_name, print_json};
+use crate::cli::detect::ModelArgs;
+use crate::cli::print_json;
 use citrus_loc::backend::Backend;
 use citrus_loc::error::{Error, Result};
 use citrus_loc::files::write_atomic;
@@ -127,14 +127,14 @@ fn mean(v: impl Iterator<Item = Option<f64>>) -> Option<f64> {
 
 /// Runs `demo`.
 pub fn demo(a: &DemoArgs, json: bool) -> Result<()> {
-    crate::cli::checks::check_model_args(&a.model)?;
+    a.model.check()?;
     crate::cli::checks::check_k(a.chain.k)?;
     let scene = generate(&SceneConfig { seed: a.seed, n_fruit: a.fruit, ..Default::default() })?;
     crate::cli::create_out_dir(&a.out)?;
     scene.write_to_dir(&a.out, "scene")?;
     let pipe = Pipeline::new(a.chain.options()?)?;
-    let mut det = AnyDetector::new(&a.model)?;
-    let (dets, _) = det.detect(&scene.rgb, &a.model)?;
+    let mut det = a.model.detector()?;
+    let dets = det.detect((&scene.rgb).into(), Some(scene.depth_mm.as_slice()), Some(&scene.camera))?;
     let input =
         FrameInput { rgb: (&scene.rgb).into(), depth_mm: &scene.depth_mm, camera: &scene.camera, detections: &dets };
     let o = pipe.run_frame(&input)?;
@@ -173,7 +173,7 @@ pub fn demo(a: &DemoArgs, json: bool) -> Result<()> {
     matched.sort_by_key(|m| m.truth);
     let report = DemoReport {
         backend: o.record.segment_backend.to_string(),
-        detector: detector_name(&det),
+        detector: det.name(),
         truth_fruit: scene.fruits.len(),
         detections: dets.len(),
         mae_mm: [

@@ -2,9 +2,10 @@
 //! pairing of files, the output folder's start (lock, write test), the summary and its end, and the
 //! settings a frame JSON records. Neither of them imports the other, nor [`super::pipeline`] them.
 
-use crate::cli::detect::{AnyDetector, ModelArgs};
+use crate::cli::detect::ModelArgs;
 use crate::cli::pipeline::ChainArgs;
-use crate::cli::{detector_name, print_json};
+use crate::cli::print_json;
+use citrus_loc::detect::AnyDetector;
 use citrus_loc::error::{Error, Result};
 use citrus_loc::files::write_atomic;
 use citrus_loc::image_io::PngCompression;
@@ -211,7 +212,7 @@ pub(crate) fn start_run(
     // A killed run's temporary files (the lock makes this run the only writer).
     citrus_loc::files::remove_stale_temporaries(&a.out);
     let pipe = Pipeline::new(a.chain.options()?)?;
-    let det = AnyDetector::new(&a.model)?;
+    let det = a.model.detector()?;
     let s = RunSummary {
         frames,
         processed: 0,
@@ -219,7 +220,7 @@ pub(crate) fn start_run(
         failed: Vec::new(),
         fruit: 0,
         backend: pipe.backend().to_string(),
-        detector: detector_name(&det),
+        detector: det.name(),
         mean_ms_after_detection: 0.0,
         size_fit_refused: 0,
         unpaired: Vec::new(),
