@@ -2,6 +2,7 @@
 
 #[cfg(feature = "ros2")]
 pub mod bag;
+pub mod batch;
 pub mod checks;
 pub mod depth_check;
 pub mod detect;
@@ -10,6 +11,7 @@ pub mod folder;
 pub mod pipeline;
 pub mod restore;
 pub mod run;
+pub mod run_common;
 pub mod segment;
 pub mod signals;
 pub mod walk;
