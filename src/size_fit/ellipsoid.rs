@@ -27,6 +27,20 @@ pub(super) struct Silhouette {
     pub(super) d12: f64,
 }
 
+impl Silhouette {
+    /// The half-extents along the principal axes of the X-Y block, mm: (the axis nearer X, the one nearer
+    /// Y). A fruit turned about the optical axis keeps its own widths, where the block's diagonal would
+    /// give the X and Y extents of the turned outline.
+    pub(super) fn principal_half_extents(&self) -> (f64, f64) {
+        let m = 0.5 * (self.d11 + self.d22);
+        let d = (0.25 * (self.d11 - self.d22).powi(2) + self.d12 * self.d12).sqrt();
+        let (major, minor) = ((m + d).sqrt(), (m - d).max(0.0).sqrt());
+        // Angle of the major axis from X.
+        let theta = 0.5 * (2.0 * self.d12).atan2(self.d11 - self.d22);
+        if theta.cos().abs() >= theta.sin().abs() { (major, minor) } else { (minor, major) }
+    }
+}
+
 /// The ellipsoid with centre depth `cz` and Z half-extent `rz` (mm) whose image is the conic with dual
 /// `cstar`: `λ C* = D - C Cᵀ` solved for λ (from the Z-Z entry), C_x, C_y (X-Z, Y-Z) and D's X-Y block.
 pub(super) fn ellipsoid_from_silhouette(cstar: &Matrix3<f64>, cz: f64, rz: f64) -> Option<Silhouette> {

@@ -70,7 +70,7 @@ pub enum FitRefusal {
     NoEllipse,
     /// The ellipse does not fit the region (too elongated, too large or small, centre far outside it).
     ImplausibleEllipse,
-    /// The silhouette points lie far from the best ellipse (RMS over [`MAX_RMS_PX`]): an occluding edge
+    /// The silhouette points lie far from the best ellipse (RMS over [`MAX_RMS_PX`], or [`MAX_RMS_SHARE`] of the mean semi-axis where larger): an occluding edge
     /// no depth revealed, or no fruit-like outline.
     PoorFit,
     /// No valid depth in the region: no size in mm.
@@ -141,6 +141,11 @@ pub const OCCLUSION_MARGIN_MM: f64 = 15.0;
 pub const MAX_AXIS_RATIO: f64 = 1.6;
 /// Largest RMS distance of the silhouette points to the accepted ellipse, px.
 pub const MAX_RMS_PX: f64 = 2.0;
+/// Where larger, the RMS limit is this share of the ellipse's mean semi-axis instead: a near fruit's lobes
+/// (a real peel is not an ellipsoid) leave more pixels between outline and ellipse than a far one's.
+pub const MAX_RMS_SHARE: f64 = 0.03;
+/// Where the RMS is over the limit, the share of silhouette points within it that still accepts the fit.
+pub const MIN_CLOSE_SHARE: f64 = 0.7;
 
 pub(super) fn valid(z: f32) -> bool {
     z.is_finite() && z > 0.0
@@ -175,7 +180,8 @@ fn sample_depth(mask: &[u8], depth: &[f32]) -> Vec<f64> {
 
 /// Fits the size of one fruit. `hull` is I_C, `restored` the restored depth of the crop (mm); `extras`
 /// (I_O, M, t and the raw depth) enable recovery and occlusion labelling, without them I_C and the restored
-/// depth stand in.
+/// depth stand in. Where I_O's outline fits no ellipse ([`FitRefusal::PoorFit`]: a shadow or a highlight
+/// bit into it), the outline of I_C, which fills such bites, is tried instead.
 pub fn fit_fruit(
     hull: &GrayImage,
     crop: CropRect,
@@ -184,8 +190,26 @@ pub fn fit_fruit(
     camera: &CameraIntrinsics,
     dz_model: &DzModel,
 ) -> std::result::Result<FruitFit, Refused> {
+    match fit_outline(hull, crop, restored, extras, camera, dz_model, false) {
+        Err(r) if r.reason == FitRefusal::PoorFit && extras.is_some() => {
+            fit_outline(hull, crop, restored, extras, camera, dz_model, true).map_err(|_| r)
+        }
+        fit => fit,
+    }
+}
+
+/// [`fit_fruit`] on the outline of I_O (with extras) or, with `on_hull`, of I_C.
+fn fit_outline(
+    hull: &GrayImage,
+    crop: CropRect,
+    restored: &[f32],
+    extras: Option<&FitExtras<'_>>,
+    camera: &CameraIntrinsics,
+    dz_model: &DzModel,
+    on_hull: bool,
+) -> std::result::Result<FruitFit, Refused> {
     let refuse = |reason, occ| Refused { reason, occluded_share: occ };
-    let region = recover_region(hull, crop, restored, extras).ok_or(refuse(FitRefusal::NoDepth, None))?;
+    let region = recover_region(hull, crop, restored, extras, on_hull).ok_or(refuse(FitRefusal::NoDepth, None))?;
     let (pts, occ_share) = frame_silhouette(&region, crop);
     let occ = Some(occ_share);
     if pts.len() < MIN_SILHOUETTE_POINTS {
@@ -193,7 +217,7 @@ pub fn fit_fruit(
     }
     let fit = fit_ellipse(&pts).ok_or(refuse(FitRefusal::NoEllipse, occ))?;
     let e = fit.ellipse;
-    if fit.rms_px > MAX_RMS_PX {
+    if !close_enough(&fit, &pts) {
         return Err(refuse(FitRefusal::PoorFit, occ));
     }
     if !plausible_ellipse(&e, &region.mask, crop) {
@@ -207,10 +231,11 @@ pub fn fit_fruit(
     let (cz, rz, depth_rms, dz_source) =
         fit_depth(&cstar, &depth, &e, camera, dz_model).ok_or(refuse(FitRefusal::Geometry, occ))?;
     let s = ellipsoid_from_silhouette(&cstar, cz, rz).ok_or(refuse(FitRefusal::Geometry, occ))?;
+    let (rx, ry) = s.principal_half_extents();
     let out = FruitFit {
         ellipse_px: e,
-        dx_mm: 2.0 * s.d11.sqrt(),
-        dy_mm: 2.0 * s.d22.sqrt(),
+        dx_mm: 2.0 * rx,
+        dy_mm: 2.0 * ry,
         dz_mm: 2.0 * rz,
         centre_mm: [s.cx, s.cy, cz],
         rms_px: fit.rms_px,
@@ -252,12 +277,13 @@ fn recover_region<'a>(
     crop: CropRect,
     restored: &'a [f32],
     extras: Option<&FitExtras<'a>>,
+    on_hull: bool,
 ) -> Option<Region<'a>> {
     let (w, h) = (crop.w as usize, crop.h as usize);
     let usable = |m: &GrayImage| m.dimensions() == (crop.w, crop.h);
     let extras = extras.filter(|e| usable(e.region) && usable(e.crcb) && e.raw_depth_mm.len() == w * h);
     let raw = extras.map_or(restored, |e| e.raw_depth_mm);
-    let base = extras.map_or(hull, |e| e.region);
+    let base = extras.filter(|_| !on_hull).map_or(hull, |e| e.region);
     let mut mask: Vec<u8> = base.as_raw().iter().map(|&v| (v != 0) as u8).collect();
     let mut zs = sample_depth(&mask, raw);
     if zs.is_empty() {
@@ -282,6 +308,20 @@ fn frame_silhouette(region: &Region<'_>, crop: CropRect) -> (Vec<[f64; 2]>, f64)
         p[1] += crop.y as f64;
     }
     (pts, occ_share)
+}
+
+/// The silhouette lies close to the ellipse: an RMS within the limit ([`MAX_RMS_PX`], or [`MAX_RMS_SHARE`]
+/// of the mean semi-axis where larger), or else at least [`MIN_CLOSE_SHARE`] of the points within the
+/// limit: a shadow's bite or a lobe moves part of the outline off the ellipse, the rest still holds it.
+fn close_enough(fit: &EllipseFit, pts: &[[f64; 2]]) -> bool {
+    let e = &fit.ellipse;
+    let limit = MAX_RMS_PX.max(MAX_RMS_SHARE * 0.5 * (e.semi_axes_px[0] + e.semi_axes_px[1]));
+    if fit.rms_px <= limit {
+        return true;
+    }
+    let k = e.conic();
+    let close = pts.iter().filter(|&&p| ellipse::sampson(&k, p).abs() <= limit).count();
+    close as f64 >= MIN_CLOSE_SHARE * pts.len() as f64
 }
 
 /// Plausibility against the region: the silhouette of a fruit, not a sliver or a wild extrapolation.
