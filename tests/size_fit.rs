@@ -269,3 +269,47 @@ fn real_citrus_silhouettes_take_an_ellipse() {
         assert!(e.semi_axes_px[0].max(e.semi_axes_px[1]) < 0.75 * b.bbox.w.max(b.bbox.h) as f64, "{e:?}");
     }
 }
+
+/// On hard orchard scenes, one condition at a time (clusters, tilt, shape, shadows, ZED-like depth), sized
+/// from the true visible boxes, the tenth of the fruit with the largest `size_uncertainty_mm` holds most of
+/// those whose d_x, d_y or d_z is off by over 5 mm. (With every condition at once, more than a tenth of the
+/// fruit are off by that much: no tenth can hold most of them; docs/benchmarks.md has the figures.)
+#[test]
+fn the_uncertainty_figure_ranks_the_bad_sizes_first() {
+    use citrus_loc::synth::orchard::{Conditions, hard_scene};
+    let pipe = Pipeline::new(PipelineOptions { backend: Backend::Cpu, ..Default::default() }).unwrap();
+    let mut fruit: Vec<(bool, f64)> = Vec::new();
+    let conditions = ["clusters", "tilt", "shape", "shadows", "zed_depth"];
+    for (seed, name) in (1..=3).flat_map(|seed| conditions.map(|c| (seed, c))) {
+        let s = hard_scene(seed, Conditions::only(name).unwrap()).unwrap();
+        let sc = &s.scene;
+        let idx: Vec<usize> = (0..sc.fruits.len())
+            .filter(|&i| sc.fruits[i].visible_fraction >= 0.25 && s.extra[i].visible_box_px.is_some())
+            .collect();
+        let dets: Vec<_> = idx
+            .iter()
+            .map(|&i| citrus_loc::detect::Detection {
+                bbox: s.extra[i].visible_box_px.unwrap(),
+                score: 1.0,
+                class_id: 0,
+                class_name: None,
+            })
+            .collect();
+        let input = FrameInput { rgb: (&sc.rgb).into(), depth_mm: &sc.depth_mm, camera: &sc.camera, detections: &dets };
+        for f in &pipe.run_frame(&input).unwrap().record.fruits {
+            let (t, l) = (&sc.fruits[idx[f.index]], &f.location);
+            if let (Some(dx), Some(dy), Some(dz), Some(u)) = (l.dx_mm, l.dy_mm, l.dz_mm, l.size_uncertainty_mm) {
+                let e = [dx - t.diameters_mm[0], dy - t.diameters_mm[1], dz - t.diameters_mm[2]];
+                assert!(u.is_finite() && u > 0.0, "{l:?}");
+                fruit.push((e.iter().any(|v| v.abs() > 5.0), u));
+            }
+        }
+    }
+    fruit.sort_by(|a, b| b.1.total_cmp(&a.1));
+    let tenth = fruit.len().div_ceil(10);
+    let held = fruit[..tenth].iter().filter(|f| f.0).count();
+    let bad = fruit.iter().filter(|f| f.0).count();
+    println!("{} fruit sized, {bad} off by over 5 mm, {held} of them in the worst-scored {tenth}", fruit.len());
+    assert!(fruit.len() >= 40 && bad > 0, "{} fruit, {bad} bad", fruit.len());
+    assert!(2 * held > bad, "the worst-scored tenth ({tenth} fruit) holds {held} of the {bad} errors over 5 mm");
+}
