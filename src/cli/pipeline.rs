@@ -1,8 +1,9 @@
 //! `citrus-loc run` (the whole chain on RGB-D frames, one pair or folders) and `citrus-loc demo`.
 
-use crate::cli::detect::{AnyDetector, ModelArgs};
+use crate::cli::detect::ModelArgs;
 use crate::cli::print_json;
 use citrus_loc::backend::Backend;
+use citrus_loc::detect::AnyDetector;
 use citrus_loc::error::{Error, Result};
 use citrus_loc::files::write_atomic;
 use citrus_loc::locate::{DiameterMode, DzModel, LocateOptions, SizeMode, WidthMode};
@@ -76,9 +77,22 @@ pub struct RunArgs {
     #[cfg(feature = "ros2")]
     #[command(flatten)]
     pub bag: crate::cli::bag::BagArgs,
-    /// Units of the depth files.
-    #[arg(long, value_enum, default_value_t = DepthUnits::Mm)]
-    pub depth_units: DepthUnits,
+    /// Units of the depth files (TIFF, NPY; default mm; a 16-bit PNG is mm by its format) and, when
+    /// given, of a bag's depth topic, overriding its encoding's convention (16UC1 mm, 32FC1 m).
+    #[arg(long, value_enum)]
+    pub depth_units: Option<DepthUnits>,
+    /// Factor on the raw depth values of files and bags: mm = value x F (times 1000 with
+    /// `--depth-units m`), e.g. 10 for a centimetre PNG.
+    #[arg(long, default_value_t = 1.0)]
+    pub depth_scale: f64,
+    /// Warn instead of failing a frame whose depth does not look like a scene (median outside
+    /// 0.2..20 m, or fruit outside about 30..150 mm at that depth).
+    #[arg(long)]
+    pub allow_odd_depth: bool,
+    /// Exit 0 although frames were left unpaired (an RGB file without one depth file, a colour
+    /// message without depth within `--sync-tol-ms`); they are still reported and skipped.
+    #[arg(long)]
+    pub allow_unpaired: bool,
     /// Output folder: per frame `<stem>.json`, `<stem>.csv` and overlays, and `summary.json`.
     #[arg(long)]
     pub out: PathBuf,
@@ -121,11 +135,14 @@ pub struct DemoArgs {
     pub model: ModelArgs,
 }
 
-pub(crate) fn detector_name(d: &AnyDetector) -> String {
-    match d {
-        #[cfg(feature = "onnx")]
-        AnyDetector::Model(..) => format!("model ({})", d.runtime()),
-        AnyDetector::Colour(_) => "colour proposals".into(),
+impl RunArgs {
+    /// The depth flags of this run.
+    pub fn depth_flags(&self) -> crate::cli::depth_check::DepthFlags {
+        crate::cli::depth_check::DepthFlags {
+            units: self.depth_units,
+            scale: self.depth_scale,
+            allow_odd: self.allow_odd_depth,
+        }
     }
 }
 
@@ -260,7 +277,7 @@ pub(crate) fn start_run(
     // A killed run's temporary files (the lock makes this run the only writer).
     citrus_loc::files::remove_stale_temporaries(&a.out);
     let pipe = Pipeline::new(a.chain.options()?)?;
-    let det = AnyDetector::new(&a.model)?;
+    let det = a.model.detector()?;
     let s = RunSummary {
         frames,
         processed: 0,
@@ -269,7 +286,7 @@ pub(crate) fn start_run(
         fruit: 0,
         size_fit_refused: 0,
         backend: pipe.backend().to_string(),
-        detector: detector_name(&det),
+        detector: det.name(),
         mean_ms_after_detection: 0.0,
         unpaired: Vec::new(),
         stopped: None,
@@ -288,8 +305,12 @@ pub(crate) fn progress(i: usize, n: usize, t0: Instant, name: &str, status: &str
 /// Runs `run`: a bag, or folders through the pipelined runner ([`crate::cli::folder::run`]).
 pub fn run(a: &RunArgs, json: bool) -> Result<()> {
     // Bounds first, before any file is read or any frame detected.
-    crate::cli::checks::check_model_args(&a.model)?;
+    a.model.check()?;
     crate::cli::checks::check_k(a.chain.k)?;
+    if !(a.depth_scale.is_finite() && a.depth_scale > 0.0) {
+        return Err(Error::invalid(format!("--depth-scale {}: expected a number > 0 (mm = value x F)", a.depth_scale)));
+    }
+    crate::cli::signals::install();
     #[cfg(feature = "ros2")]
     if a.bag.bag.is_some() {
         if a.boxes.is_some() {
@@ -307,6 +328,9 @@ pub(crate) fn finish_run<T: Serialize>(a: &RunArgs, s: &RunSummary, full: &T, js
     let bytes = serde_json::to_vec_pretty(full).map_err(|e| Error::invalid(e.to_string()))?;
     let written = write_atomic(&a.out.join("summary.json"), &bytes);
     if let Some(why) = &s.stopped {
+        if why == crate::cli::signals::INTERRUPTED {
+            return Err(interrupted_error(s, written.is_ok()));
+        }
         return Err(disk_full_error(&a.out, s, why, written.is_ok()));
     }
     written?;
@@ -329,7 +353,28 @@ pub(crate) fn finish_run<T: Serialize>(a: &RunArgs, s: &RunSummary, full: &T, js
         let list: Vec<String> = s.failed.iter().map(|(n, e)| format!("{n}: {e}")).collect();
         return Err(Error::invalid(format!("{} frame(s) failed:\n  {}", s.failed.len(), list.join("\n  "))));
     }
+    if !s.unpaired.is_empty() && !a.allow_unpaired {
+        return Err(Error::invalid(format!(
+            "{} input(s) left unpaired and skipped:\n  {}\n(--allow-unpaired accepts them)",
+            s.unpaired.len(),
+            s.unpaired.join("\n  ")
+        )));
+    }
     Ok(())
+}
+
+/// The error of a run stopped by SIGINT or SIGTERM: what is intact and that a rerun resumes.
+pub(crate) fn interrupted_error(s: &RunSummary, summary_written: bool) -> Error {
+    let sig = crate::cli::signals::received().map_or("a signal", crate::cli::signals::name);
+    let left = s.frames.saturating_sub(s.processed + s.skipped + s.failed.len());
+    let summary = if summary_written { "summary.json written" } else { "summary.json could not be written" };
+    Error::invalid(format!(
+        "interrupted by {sig}: the {} finished frames are intact ({} written now, {} done before), \
+         {left} frames were not processed ({summary}); rerun the same command to resume",
+        s.processed + s.skipped,
+        s.processed,
+        s.skipped
+    ))
 }
 
 /// The error of a run stopped by a full disk: it names the output folder, says what is intact and
@@ -395,14 +440,14 @@ fn mean(v: impl Iterator<Item = Option<f64>>) -> Option<f64> {
 
 /// Runs `demo`.
 pub fn demo(a: &DemoArgs, json: bool) -> Result<()> {
-    crate::cli::checks::check_model_args(&a.model)?;
+    a.model.check()?;
     crate::cli::checks::check_k(a.chain.k)?;
     let scene = generate(&SceneConfig { seed: a.seed, n_fruit: a.fruit, ..Default::default() })?;
     crate::cli::create_out_dir(&a.out)?;
     scene.write_to_dir(&a.out, "scene")?;
     let pipe = Pipeline::new(a.chain.options()?)?;
-    let mut det = AnyDetector::new(&a.model)?;
-    let (dets, _) = det.detect(&scene.rgb, &a.model)?;
+    let mut det = a.model.detector()?;
+    let dets = det.detect((&scene.rgb).into(), Some(scene.depth_mm.as_slice()), Some(&scene.camera))?;
     let input =
         FrameInput { rgb: (&scene.rgb).into(), depth_mm: &scene.depth_mm, camera: &scene.camera, detections: &dets };
     let o = pipe.run_frame(&input)?;
@@ -441,7 +486,7 @@ pub fn demo(a: &DemoArgs, json: bool) -> Result<()> {
     matched.sort_by_key(|m| m.truth);
     let report = DemoReport {
         backend: o.record.segment_backend.to_string(),
-        detector: detector_name(&det),
+        detector: det.name(),
         truth_fruit: scene.fruits.len(),
         detections: dets.len(),
         mae_mm: [

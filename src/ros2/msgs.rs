@@ -41,6 +41,12 @@ pub fn read_header(msg: &[u8]) -> CdrResult<Header> {
     Header::read(&mut CdrReader::new(msg)?)
 }
 
+/// The `stamp.sec` of a message's header as written (negative before 1970, where
+/// [`Header::stamp_ns`] clamps to 0).
+pub fn read_stamp_sec(msg: &[u8]) -> CdrResult<i32> {
+    CdrReader::new(msg)?.i32("header.stamp.sec")
+}
+
 /// `sensor_msgs/msg/Image`, borrowing its pixel data from the message.
 #[derive(Debug, Clone)]
 pub struct Image<'a> {
@@ -118,6 +124,28 @@ impl<'a> Image<'a> {
         RgbImage::from_raw(self.width, self.height, out).ok_or_else(|| "image size overflow".to_string())
     }
 
+    /// mm per raw value by the encoding's convention: 1 for `16UC1`/`mono16`, 1000 for `32FC1`
+    /// (None for another encoding).
+    pub fn depth_mm_per_raw(&self) -> Option<f64> {
+        match self.encoding.as_str() {
+            "16UC1" | "mono16" => Some(1.0),
+            "32FC1" => Some(1000.0),
+            _ => None,
+        }
+    }
+
+    /// [`Image::to_depth_mm`] with `mm_per_raw` mm per raw value instead of the encoding's
+    /// convention (`--depth-units` and `--depth-scale` on a bag).
+    pub fn to_depth_mm_with(&self, mm_per_raw: f64) -> Result<Vec<f32>, String> {
+        let mut d = self.to_depth_mm()?;
+        let conv = self.depth_mm_per_raw().unwrap_or(1.0);
+        if mm_per_raw != conv {
+            let k = mm_per_raw / conv;
+            d.iter_mut().for_each(|v| *v = (*v as f64 * k) as f32);
+        }
+        Ok(d)
+    }
+
     /// The depth as millimetres, row-major, `NaN` where missing: `16UC1` (or `mono16`) in mm, with 0
     /// and 65535 missing; `32FC1` in metres, with 0, NaN and ±inf missing.
     pub fn to_depth_mm(&self) -> Result<Vec<f32>, String> {
@@ -180,12 +208,20 @@ impl<'a> CompressedImage<'a> {
             image::guess_format(self.data)
                 .map_err(|_| format!("unknown compressed format '{}' (expected jpeg or png)", self.format))?
         };
-        let img = image::load_from_memory_with_format(self.data, kind)
-            .map_err(|e| format!("{} data does not decode: {e}", self.format))?;
+        // As strict as the files: libjpeg-turbo refuses a cut or corrupt JPEG, the PNG decoder a
+        // cut PNG; the error names the format (the caller adds the topic and message).
+        let name = std::path::Path::new("CompressedImage data");
+        if kind == image::ImageFormat::Jpeg {
+            if !crate::jpeg::is_jpeg(self.data) {
+                return Err(format!("format '{}' but the data is not a JPEG", self.format));
+            }
+            return crate::jpeg::decode_rgb(name, self.data).map_err(|e| e.to_string());
+        }
+        let img = crate::image_io::decode_other(name, self.data).map_err(|e| e.to_string())?;
         if img.width() == 0 || img.height() == 0 {
             return Err("compressed image has zero size".into());
         }
-        Ok(img.to_rgb8())
+        Ok(img.into_rgb8())
     }
 }
 
