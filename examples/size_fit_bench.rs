@@ -7,6 +7,13 @@
 //! FRACTION]` (defaults: 24 scenes from seed 101, a leaf in front of half the fruit, 40% of the depth
 //! missing; the tests use seeds 1..=5). With `--write DIR` it also writes the scenes (`DIR/scenes`) and both
 //! modes' results (`DIR/algorithm1`, `DIR/fit`) for `citrus-loc eval locate`.
+//!
+//! `-- --hard [scenes] [first seed]` (defaults: 8 scenes from seed 501, 10 fruit each) runs the hard orchard
+//! scenes ([`citrus_loc::synth::orchard`]) instead, one condition at a time and then all together: per
+//! condition and mode the mean |error| over the fruit sized from the true visible boxes (fruit at least a
+//! quarter visible), the refused fits, and how many of the fruit with an error over 5 mm the worst-scored
+//! tenth (by `size_uncertainty_mm`) holds; with every condition on, the built-in colour proposals too
+//! (their boxes matched one to one to the fruit at IoU 0.5).
 
 use citrus_loc::Backend;
 use citrus_loc::locate::{LocateInput, LocateOptions, SizeMode, locate_with};
@@ -38,6 +45,9 @@ fn p95(v: &[f64]) -> f64 {
 
 fn main() -> citrus_loc::Result<()> {
     let mut args: Vec<String> = std::env::args().skip(1).collect();
+    if args.first().map(String::as_str) == Some("--hard") {
+        return hard::run(&args[1..]);
+    }
     let write = args.iter().position(|a| a == "--write").map(|i| {
         let d = PathBuf::from(args.get(i + 1).cloned().unwrap_or_else(|| "size-fit-bench".into()));
         args.drain(i..(i + 2).min(args.len()));
@@ -180,4 +190,171 @@ fn main() -> citrus_loc::Result<()> {
         1e3 * (t_size[1] - t_size[0]) / n_fruit.max(1) as f64
     );
     Ok(())
+}
+
+/// The hard orchard scenes, per condition (`--hard`).
+mod hard {
+    use citrus_loc::Backend;
+    use citrus_loc::detect::{ColourOptions, ColourProposals, Detection, FruitDetector};
+    use citrus_loc::locate::{LocateOptions, Location, SizeMode};
+    use citrus_loc::pipeline::{FrameInput, Pipeline, PipelineOptions};
+    use citrus_loc::synth::orchard::{Conditions, OrchardScene, hard_scene};
+
+    /// Fruit less visible than this are not sized from true boxes (a detector cannot be asked for them).
+    const MIN_VISIBLE: f64 = 0.25;
+
+    /// Per fruit sized: |error| of d_x, d_y, d_z, d (mm) and the uncertainty figure; fruit asked for; refusals.
+    #[derive(Default)]
+    struct Stats {
+        fruit: Vec<([f64; 4], f64)>,
+        asked: usize,
+        refused: usize,
+    }
+
+    impl Stats {
+        fn mean(&self, k: usize) -> f64 {
+            self.fruit.iter().map(|f| f.0[k]).sum::<f64>() / self.fruit.len().max(1) as f64
+        }
+
+        /// Of the fruit with an error over 5 mm in d_x, d_y or d_z: (held by the worst-scored tenth, all).
+        pub(super) fn ranked(&self) -> (usize, usize) {
+            let bad = |e: &[f64; 4]| e[..3].iter().any(|&v| v > 5.0);
+            let mut by = self.fruit.clone();
+            by.sort_by(|a, b| b.1.total_cmp(&a.1));
+            let tenth = by.len().div_ceil(10);
+            (by[..tenth].iter().filter(|f| bad(&f.0)).count(), by.iter().filter(|f| bad(&f.0)).count())
+        }
+    }
+
+    /// The boxes given to the chain and the fruit each is for: the true visible boxes, or the colour
+    /// proposals matched greedily one to one by IoU (the larger of the full and the visible box's) ≥ 0.5.
+    fn boxes(
+        s: &OrchardScene,
+        colour: Option<&mut ColourProposals>,
+    ) -> citrus_loc::Result<(Vec<Detection>, Vec<usize>)> {
+        let fruits = &s.scene.fruits;
+        let Some(det) = colour else {
+            let keep = (0..fruits.len()).filter(|&i| fruits[i].visible_fraction >= MIN_VISIBLE);
+            let (mut d, mut t) = (Vec::new(), Vec::new());
+            for i in keep.filter(|&i| s.extra[i].visible_box_px.is_some()) {
+                let bbox = s.extra[i].visible_box_px.unwrap_or(fruits[i].box_px);
+                d.push(Detection { bbox, score: 1.0, class_id: 0, class_name: None });
+                t.push(i);
+            }
+            return Ok((d, t));
+        };
+        let dets = det.detect_boxes((&s.scene.rgb).into(), Some(&s.scene.depth_mm), Some(&s.scene.camera))?;
+        let mut pairs = Vec::new();
+        for (ti, (f, e)) in fruits.iter().zip(&s.extra).enumerate() {
+            for (di, d) in dets.iter().enumerate() {
+                let full = citrus_loc::rect::iou(f.box_px.edges(), d.bbox.edges());
+                let vis = e.visible_box_px.map_or(0.0, |v| citrus_loc::rect::iou(v.edges(), d.bbox.edges()));
+                if full.max(vis) >= 0.5 {
+                    pairs.push((full.max(vis), ti, di));
+                }
+            }
+        }
+        pairs.sort_by(|a, b| b.0.total_cmp(&a.0));
+        let (mut ut, mut ud) = (vec![false; fruits.len()], vec![false; dets.len()]);
+        let (mut d, mut t) = (Vec::new(), Vec::new());
+        for (_, ti, di) in pairs {
+            if !ut[ti] && !ud[di] {
+                (ut[ti], ud[di]) = (true, true);
+                d.push(dets[di].clone());
+                t.push(ti);
+            }
+        }
+        Ok((d, t))
+    }
+
+    fn stats(
+        pipe: &Pipeline,
+        scenes: &[OrchardScene],
+        mut colour: Option<&mut ColourProposals>,
+    ) -> citrus_loc::Result<Stats> {
+        let mut st = Stats::default();
+        for s in scenes {
+            let (dets, truth) = boxes(s, colour.as_deref_mut())?;
+            let sc = &s.scene;
+            let input =
+                FrameInput { rgb: (&sc.rgb).into(), depth_mm: &sc.depth_mm, camera: &sc.camera, detections: &dets };
+            let out = pipe.run_frame(&input)?;
+            st.asked += dets.len();
+            for f in &out.record.fruits {
+                let (t, l): (_, &Location) = (&sc.fruits[truth[f.index]], &f.location);
+                st.refused += l.fit_refused.is_some() as usize;
+                if let (Some(r), true) = (l.fit_refused, std::env::var_os("SIZE_FIT_VERBOSE").is_some()) {
+                    eprintln!(
+                        "refused {r:?}: occluded {:?}, visible {:.2}, tilt {:.0}",
+                        l.occluded_share, t.visible_fraction, s.extra[truth[f.index]].tilt_deg
+                    );
+                }
+                if let (true, Some(dx), Some(dy), Some(dz), Some(d), Some(u)) =
+                    (l.is_complete(), l.dx_mm, l.dy_mm, l.dz_mm, l.distance_mm, l.size_uncertainty_mm)
+                {
+                    let e = [dx - t.diameters_mm[0], dy - t.diameters_mm[1], dz - t.diameters_mm[2], d - t.distance_mm];
+                    st.fruit.push((e.map(f64::abs), u));
+                }
+            }
+        }
+        Ok(st)
+    }
+
+    fn row(cond: &str, boxes: &str, mode: &str, st: &Stats) {
+        let (held, bad) = st.ranked();
+        println!(
+            "| {cond} | {boxes} | {mode} | {:.2} | {:.2} | {:.2} | {:.2} | {}/{} | {} | {held}/{bad} |",
+            st.mean(0),
+            st.mean(1),
+            st.mean(2),
+            st.mean(3),
+            st.fruit.len(),
+            st.asked,
+            st.refused
+        );
+    }
+
+    pub(super) fn run(args: &[String]) -> citrus_loc::Result<()> {
+        let n: u64 = args.first().and_then(|a| a.parse().ok()).unwrap_or(8);
+        let seed0: u64 = args.get(1).and_then(|a| a.parse().ok()).unwrap_or(501);
+        let modes = [(SizeMode::Algorithm1, "algorithm1"), (SizeMode::Fit, "fit")];
+        let pipes: Vec<Pipeline> = modes
+            .iter()
+            .map(|&(size_mode, _)| {
+                let locate = LocateOptions { size_mode, ..Default::default() };
+                Pipeline::new(PipelineOptions { backend: Backend::Cpu, locate, ..Default::default() })
+            })
+            .collect::<citrus_loc::Result<_>>()?;
+        let mut conds = vec![("none".to_string(), Conditions::none())];
+        for name in Conditions::NAMES {
+            conds.push((name.to_string(), Conditions::only(name)?));
+        }
+        conds.push(("all".into(), Conditions::all()));
+        println!(
+            "{n} hard scenes per condition (seeds {seed0}..={}), true boxes: the visible box of each fruit at least {:.0}% visible",
+            seed0 + n - 1,
+            100.0 * MIN_VISIBLE
+        );
+        println!();
+        println!("| condition | boxes | mode | d_x | d_y | d_z | d | sized | fit refused | >5 mm in worst tenth |");
+        println!("|---|---|---|---|---|---|---|---|---|---|");
+        let mut colour = ColourProposals::new(ColourOptions::default());
+        for (name, c) in &conds {
+            let scenes: Vec<OrchardScene> =
+                (seed0..seed0 + n).map(|s| hard_scene(s, *c)).collect::<citrus_loc::Result<_>>()?;
+            for (pipe, (_, mode)) in pipes.iter().zip(&modes) {
+                row(name, "true", mode, &stats(pipe, &scenes, None)?);
+            }
+            if name == "all" {
+                for (pipe, (_, mode)) in pipes.iter().zip(&modes) {
+                    row(name, "colour proposals", mode, &stats(pipe, &scenes, Some(&mut colour))?);
+                }
+            }
+        }
+        println!();
+        println!(
+            "mean |error| in mm over the fruit sized; the last column: fruit with a d_x, d_y or d_z error over 5 mm among the tenth with the largest size_uncertainty_mm / all of them"
+        );
+        Ok(())
+    }
 }
