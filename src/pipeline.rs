@@ -238,12 +238,48 @@ pub struct FrameOutput {
 pub struct Pipeline {
     segmenter: Segmenter,
     options: PipelineOptions,
+    setup_ms: f64,
 }
 
 impl Pipeline {
-    /// Opens the backends (see [`Backend`]).
+    /// Opens the backends (see [`Backend`]) and, on the GPU, builds every shader pipeline the chain
+    /// runs with these options (the kriging's for `restore.k` and each variogram model it can
+    /// meet), from the pipeline cache on disk where the device keeps one (see
+    /// [`crate::gpu::pipeline_cache_dir`]). No frame pays for this setup: [`Pipeline::setup_ms`]
+    /// reports it.
     pub fn new(options: PipelineOptions) -> Result<Self> {
-        Ok(Pipeline { segmenter: Segmenter::new(options.backend)?, options })
+        let t0 = Instant::now();
+        let mut p = Pipeline { segmenter: Segmenter::new(options.backend)?, options, setup_ms: 0.0 };
+        p.warm_up()?;
+        p.setup_ms = t0.elapsed().as_secs_f64() * 1e3;
+        Ok(p)
+    }
+
+    /// Wall time of [`Pipeline::new`], ms: opening the backends (the GPU context, when this process
+    /// opens it first) and building the shader pipelines. Kept out of every frame's times.
+    pub fn setup_ms(&self) -> f64 {
+        self.setup_ms
+    }
+
+    /// Builds the GPU pipelines of the chain, saves the pipeline cache, and runs each pipeline once
+    /// on nothing (see [`crate::gpu::GpuContext::prime`]).
+    fn warm_up(&self) -> Result<()> {
+        #[cfg(feature = "gpu")]
+        if let Some(ctx) = self.segmenter.gpu_context() {
+            let mut kernels = crate::segment::gpu::kernels(ctx, &self.options.segment)?;
+            let ropts = self.restore_options();
+            if crate::restore::runs_on_gpu(&ropts) {
+                kernels.extend(crate::restore::chain_gpu::kernels(ctx, &ropts)?);
+            }
+            ctx.save_pipeline_cache();
+            ctx.prime(&kernels)?;
+        }
+        Ok(())
+    }
+
+    /// The restoration's options, on the chain's backend.
+    fn restore_options(&self) -> RestoreOptions {
+        RestoreOptions { backend: self.options.backend, ..self.options.restore.clone() }
     }
 
     /// The options.
@@ -287,7 +323,7 @@ impl Pipeline {
                 }
             }
         }
-        let ropts = RestoreOptions { backend: self.options.backend, ..self.options.restore.clone() };
+        let ropts = self.restore_options();
         let batch = Batch { frames, rgbs: &rgbs, items: &items, det_index: &det_index, ropts: &ropts, t0 };
         let (fruits, segment_backend, restore_backend, [t_seg, t_restore], gpu) =
             if self.segmenter.backend().is_cpu() && !crate::restore::runs_on_gpu(&ropts) {
@@ -576,3 +612,7 @@ fn summarise(b: &BoxSegmentation, r: &RestoredBox, depth: &[f32], opts: &Restore
         variogram: r.variogram.as_ref().map(VariogramSummary::from_fit),
     }
 }
+
+#[cfg(all(test, feature = "gpu"))]
+#[path = "pipeline_tests.rs"]
+mod tests;

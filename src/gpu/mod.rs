@@ -10,9 +10,14 @@
 //! [`GpuContext::from_device`] and [`GpuContext::install`]; every `Backend::Gpu` / `Backend::Auto`
 //! stage then runs on it.
 
+mod disk_cache;
+mod probe;
 #[cfg(test)]
 pub(crate) mod reflect;
 pub mod shaders;
+
+pub use disk_cache::{PIPELINE_CACHE_ENV, pipeline_cache_dir};
+pub use probe::hardware_may_exist;
 
 use crate::error::{Error, Result};
 use std::collections::HashMap;
@@ -60,6 +65,9 @@ pub struct GpuContext {
     lost: Arc<Mutex<Option<String>>>,
     uncaptured: Arc<Mutex<Vec<String>>>,
     pipelines: Mutex<HashMap<String, Arc<Kernel>>>,
+    modules: Mutex<HashMap<String, wgpu::ShaderModule>>,
+    /// `CITRUS_GPU_PASS_TIMES` is set: each pipeline's build time goes to stderr.
+    print_times: bool,
     buffers: Mutex<HashMap<String, wgpu::Buffer>>,
     busy: Mutex<()>,
     submissions: AtomicU64,
@@ -67,6 +75,8 @@ pub struct GpuContext {
     download_bytes: AtomicU64,
     /// Timestamp queries around every compute pass, where the device has them.
     timer: Option<Timer>,
+    /// The pipeline cache kept on disk, where the device has one.
+    disk: Option<disk_cache::DiskCache>,
 }
 
 /// Pass timestamps: a query pair per compute pass of the encoder being recorded, resolved and read
@@ -107,6 +117,20 @@ thread_local! {
     static THREAD_COUNTERS: std::cell::Cell<GpuCounters> = const {
         std::cell::Cell::new(GpuCounters { submissions: 0, upload_bytes: 0, download_bytes: 0, device_ns: None })
     };
+}
+
+thread_local! {
+    /// Pipelines this thread's calls built (not found in a context's cache).
+    static THREAD_PIPELINES: std::cell::Cell<u64> = const { std::cell::Cell::new(0) };
+}
+
+/// How many shader pipelines this library's calls on the calling thread have built so far, on any
+/// context (a pipeline found already built is not counted): a frame after [`Pipeline::new`]
+/// builds none.
+///
+/// [`Pipeline::new`]: crate::pipeline::Pipeline::new
+pub fn thread_pipelines_built() -> u64 {
+    THREAD_PIPELINES.with(|c| c.get())
 }
 
 fn on_this_thread(f: impl FnOnce(&mut GpuCounters)) {
@@ -218,7 +242,8 @@ impl GpuContext {
         let (device, queue) = adapter
             .request_device(&wgpu::DeviceDescriptor {
                 label: Some("citrus-loc"),
-                required_features: adapter.features() & wgpu::Features::TIMESTAMP_QUERY,
+                required_features: adapter.features()
+                    & (wgpu::Features::TIMESTAMP_QUERY | wgpu::Features::PIPELINE_CACHE),
                 required_limits: limits.clone(),
                 ..Default::default()
             })
@@ -300,10 +325,11 @@ impl GpuContext {
             period_ns: queue.get_timestamp_period() as f64,
             device_ns: AtomicU64::new(0),
             labels: Mutex::new(Vec::new()),
-            print: std::env::var_os("CITRUS_GPU_PASS_TIMES").is_some_and(|v| !v.is_empty() && v != "0"),
+            print: pass_times_env(),
         });
         GpuContext {
             timer,
+            disk: disk_cache::DiskCache::open(&device, &info),
             device,
             queue,
             info,
@@ -311,6 +337,8 @@ impl GpuContext {
             lost,
             uncaptured,
             pipelines: Mutex::new(HashMap::new()),
+            modules: Mutex::new(HashMap::new()),
+            print_times: pass_times_env(),
             buffers: Mutex::new(HashMap::new()),
             busy: Mutex::new(()),
             submissions: AtomicU64::new(0),
@@ -386,7 +414,15 @@ impl GpuContext {
     /// The process-wide context when a hardware adapter exists: what `Backend::Auto` runs on. A
     /// software adapter (lavapipe, WARP, SwiftShader) is slower than the CPU path on the same cores,
     /// so `Auto` leaves it to `Backend::Gpu`, which takes any adapter.
+    ///
+    /// Before opening one, it asks [`hardware_may_exist`] (the driver manifests and device nodes):
+    /// where no hardware adapter can exist it answers `None` without opening a Vulkan instance. A
+    /// context already open or [installed](GpuContext::install) is used as it is.
     pub fn shared_hardware() -> Option<&'static GpuContext> {
+        let opened = SHARED.lock().unwrap_or_else(|p| p.into_inner()).is_some();
+        if !opened && !hardware_may_exist() {
+            return None;
+        }
         GpuContext::shared().ok().filter(|c| c.info.device_type != wgpu::DeviceType::Cpu)
     }
 
@@ -447,56 +483,162 @@ impl GpuContext {
         layout: &[BindKind],
         constants: &[(&str, f64)],
     ) -> Result<Arc<Kernel>> {
-        let shader = name;
-        let key = format!("{shader}:{entry}:{layout:?}:{constants:?}");
+        let key = format!("{name}:{entry}:{layout:?}:{constants:?}");
         if let Some(p) = self.pipelines.lock().map_err(poisoned)?.get(&key) {
             return Ok(p.clone());
         }
-        let source = source()?;
-        let kernel = self.scoped(|| {
-            let module = self.device.create_shader_module(wgpu::ShaderModuleDescriptor {
-                label: Some(shader),
-                source: wgpu::ShaderSource::Wgsl(source.into()),
-            });
-            let entries: Vec<wgpu::BindGroupLayoutEntry> = layout
-                .iter()
-                .enumerate()
-                .map(|(i, k)| wgpu::BindGroupLayoutEntry {
-                    binding: i as u32,
-                    visibility: wgpu::ShaderStages::COMPUTE,
-                    ty: wgpu::BindingType::Buffer {
-                        ty: match k {
-                            BindKind::Uniform => wgpu::BufferBindingType::Uniform,
-                            BindKind::ReadOnly => wgpu::BufferBindingType::Storage { read_only: true },
-                            BindKind::Storage => wgpu::BufferBindingType::Storage { read_only: false },
-                        },
-                        has_dynamic_offset: false,
-                        min_binding_size: None,
-                    },
-                    count: None,
-                })
-                .collect();
-            let bgl = self
-                .device
-                .create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor { label: Some(&key), entries: &entries });
-            let pl = self.device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-                label: Some(&key),
-                bind_group_layouts: &[Some(&bgl)],
-                immediate_size: 0,
-            });
-            let pipeline = self.device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-                label: Some(&key),
-                layout: Some(&pl),
-                module: &module,
-                entry_point: Some(entry),
-                compilation_options: wgpu::PipelineCompilationOptions { constants, ..Default::default() },
-                cache: None,
-            });
-            Kernel { pipeline, layout: bgl, name: entry.to_string() }
-        })?;
-        let kernel = Arc::new(kernel);
+        let t0 = std::time::Instant::now();
+        let module = self.module(name, source)?;
+        let kernel = Arc::new(self.scoped(|| self.build_kernel(&key, &module, entry, layout, constants))?);
+        THREAD_PIPELINES.with(|c| c.set(c.get() + 1));
+        if self.print_times {
+            eprintln!("citrus-loc gpu pipeline {key} {:.3} ms", t0.elapsed().as_secs_f64() * 1e3);
+        }
         self.pipelines.lock().map_err(poisoned)?.insert(key, kernel.clone());
         Ok(kernel)
+    }
+
+    /// The shader module `name` (from `source`, parsed and validated once for all its entry points
+    /// and `override` constants).
+    fn module(&self, name: &str, source: impl FnOnce() -> Result<String>) -> Result<wgpu::ShaderModule> {
+        if let Some(m) = self.modules.lock().map_err(poisoned)?.get(name) {
+            return Ok(m.clone());
+        }
+        let source = source()?;
+        let module = self.scoped(|| {
+            self.device.create_shader_module(wgpu::ShaderModuleDescriptor {
+                label: Some(name),
+                source: wgpu::ShaderSource::Wgsl(source.into()),
+            })
+        })?;
+        self.modules.lock().map_err(poisoned)?.insert(name.to_string(), module.clone());
+        Ok(module)
+    }
+
+    /// The pipeline of `entry` of `module` with an explicit layout of `layout`, through the
+    /// pipeline cache (inside an error scope of the caller's).
+    fn build_kernel(
+        &self,
+        key: &str,
+        module: &wgpu::ShaderModule,
+        entry: &str,
+        layout: &[BindKind],
+        constants: &[(&str, f64)],
+    ) -> Kernel {
+        let entries: Vec<wgpu::BindGroupLayoutEntry> = layout
+            .iter()
+            .enumerate()
+            .map(|(i, k)| wgpu::BindGroupLayoutEntry {
+                binding: i as u32,
+                visibility: wgpu::ShaderStages::COMPUTE,
+                ty: wgpu::BindingType::Buffer {
+                    ty: match k {
+                        BindKind::Uniform => wgpu::BufferBindingType::Uniform,
+                        BindKind::ReadOnly => wgpu::BufferBindingType::Storage { read_only: true },
+                        BindKind::Storage => wgpu::BufferBindingType::Storage { read_only: false },
+                    },
+                    has_dynamic_offset: false,
+                    min_binding_size: None,
+                },
+                count: None,
+            })
+            .collect();
+        let bgl = self
+            .device
+            .create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor { label: Some(key), entries: &entries });
+        let pl = self.device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+            label: Some(key),
+            bind_group_layouts: &[Some(&bgl)],
+            immediate_size: 0,
+        });
+        let pipeline = self.device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+            label: Some(key),
+            layout: Some(&pl),
+            module,
+            entry_point: Some(entry),
+            compilation_options: wgpu::PipelineCompilationOptions { constants, ..Default::default() },
+            cache: self.disk.as_ref().map(|d| d.cache()),
+        });
+        if let Some(d) = &self.disk {
+            d.touch();
+        }
+        Kernel { pipeline, layout: bgl, name: entry.to_string(), kinds: layout.to_vec() }
+    }
+
+    /// Runs one workgroup of each of `kernels` on zeroed buffers, in one submission, and waits: a
+    /// driver that compiles a pipeline's machine code at its first dispatch (lavapipe does) does it
+    /// now rather than in a batch. Each kernel's uniform at `@binding(0)` holds its bytes (zeros
+    /// after them): lavapipe builds variants of a shader for values of that uniform, so the bytes
+    /// are the options the batches will use, on a batch with nothing to do (no tiles or pixels;
+    /// zeroed boxes), on which every kernel of the chain returns at once.
+    pub(crate) fn prime(&self, kernels: &[(Arc<Kernel>, Vec<u8>)]) -> Result<()> {
+        const BYTES: u64 = TABLE_BYTES;
+        let make = |label: &str, usage| {
+            self.device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some(label),
+                size: BYTES,
+                usage,
+                mapped_at_creation: false,
+            })
+        };
+        let most = kernels.iter().map(|(k, _)| k.kinds.len()).max().unwrap_or(0);
+        let (read, written, firsts) = self.scoped(|| {
+            let read = make("citrus-loc.prime.read", wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::STORAGE);
+            let written: Vec<wgpu::Buffer> =
+                (0..most).map(|_| make("citrus-loc.prime.written", wgpu::BufferUsages::STORAGE)).collect();
+            let uniform = wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST;
+            let firsts: Vec<Option<wgpu::Buffer>> = kernels
+                .iter()
+                .map(|(_, bytes)| {
+                    (!bytes.is_empty() && bytes.len() as u64 <= BYTES).then(|| {
+                        let b = make("citrus-loc.prime.uniform", uniform);
+                        self.write(&b, 0, bytes);
+                        b
+                    })
+                })
+                .collect();
+            (read, written, firsts)
+        })?;
+        let mut enc = self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: None });
+        self.scoped(|| {
+            for ((k, _), first) in kernels.iter().zip(&firsts) {
+                let res: Vec<wgpu::BindingResource> = k
+                    .kinds
+                    .iter()
+                    .enumerate()
+                    .map(|(i, kind)| match (kind, first) {
+                        (BindKind::Uniform, Some(f)) if i == 0 => f.as_entire_binding(),
+                        (BindKind::Storage, _) => written[i].as_entire_binding(),
+                        (BindKind::Uniform | BindKind::ReadOnly, _) => read.as_entire_binding(),
+                    })
+                    .collect();
+                let bind = self.bind(k, &res);
+                let mut pass =
+                    enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: None, timestamp_writes: None });
+                pass.set_pipeline(&k.pipeline);
+                pass.set_bind_group(0, &bind, &[]);
+                pass.dispatch_workgroups(1, 1, 1);
+            }
+        })?;
+        self.scoped(|| self.queue.submit(Some(enc.finish())))?;
+        self.submissions.fetch_add(1, Ordering::Relaxed);
+        on_this_thread(|c| c.submissions += 1);
+        self.device.poll(wgpu::PollType::wait_indefinitely()).map_err(|e| Error::Gpu(format!("poll: {e}")))?;
+        self.check_alive()
+    }
+
+    /// Writes the pipeline cache to disk when pipelines were built since it was last written
+    /// (see [`pipeline_cache_dir`]); a failure is logged, not returned.
+    pub fn save_pipeline_cache(&self) {
+        if let Some(d) = &self.disk {
+            d.save();
+        }
+    }
+
+    /// Whether this context keeps a pipeline cache on disk (the device has `PIPELINE_CACHE` and the
+    /// cache is not turned off).
+    pub fn has_pipeline_cache(&self) -> bool {
+        self.disk.is_some()
     }
 
     /// The 64 KiB uniform table `key` ([`TABLE_BYTES`]) holding `data` at its start: the `tiles`
@@ -755,6 +897,8 @@ pub(crate) struct Kernel {
     pub layout: wgpu::BindGroupLayout,
     /// Its entry point (named in the pass timings).
     pub name: String,
+    /// The kind of each binding.
+    pub kinds: Vec<BindKind>,
 }
 
 /// `bytes` of `buf` from `offset` as a binding (pooled buffers can be larger than the data, or than
@@ -821,6 +965,11 @@ pub(crate) fn chunks_by_pixels(
 /// Workgroup grid (x, y) covering `groups` groups with x at most `max`.
 pub(crate) fn split_groups(groups: u32, max: u32) -> (u32, u32) {
     if groups <= max { (groups, 1) } else { (max, groups.div_ceil(max)) }
+}
+
+/// `CITRUS_GPU_PASS_TIMES` is set (not empty or `0`): pass and pipeline times go to stderr.
+fn pass_times_env() -> bool {
+    std::env::var_os("CITRUS_GPU_PASS_TIMES").is_some_and(|v| !v.is_empty() && v != "0")
 }
 
 fn poisoned<T>(_: T) -> Error {

@@ -9,6 +9,11 @@ fn module(shader: &str) -> naga::Module {
     naga::front::wgsl::parse_str(src).unwrap_or_else(|e| panic!("{shader}: {}", e.emit_to_string(src)))
 }
 
+/// The entry points of `shader`.
+pub(crate) fn entry_points(shader: &str) -> Vec<String> {
+    module(shader).entry_points.iter().map(|e| e.name.clone()).collect()
+}
+
 /// Asserts that WGSL struct `name` of `shader` has `size` bytes (its array stride, as a Rust
 /// `size_of`) and each `(member, offset)` of `fields` at that byte offset; every WGSL member must
 /// be listed, so a member added on one side only fails.

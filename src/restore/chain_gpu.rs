@@ -11,7 +11,8 @@
 use super::knn_gpu::{self, KnnBuffers, KnnDispatch};
 use super::kriging::{self, ESTIMATED, NO_NEIGHBOURS};
 use super::prep_gpu::{self, LagBin, MAX_LAGS, PrepBuffers, PrepOutputs, PrepParams, PrepSummary};
-use super::{BoxDepth, Method, RestoreOptions, RestoredBox, finish_classified, prepare_with_median};
+use super::variogram::{ModelKind, Variogram};
+use super::{BoxDepth, Method, RestoreOptions, RestoredBox, VariogramChoice, finish_classified, prepare_with_median};
 use crate::error::{Error, Result};
 use crate::gpu::{BindKind, GpuContext, binding as sized};
 use crate::segment::gpu::{BoxInfo, Pass};
@@ -41,6 +42,52 @@ fn krige_source(k: usize) -> Result<String> {
     };
     let end = b + solve_gen::KRIGE_GEN_END.len();
     Ok(format!("{}{}{}", &src[..a], solve_gen::krige_solve_wgsl(k), &src[end..]))
+}
+
+/// The kriging kernel for `k` neighbours and variogram model `model` (its `gpu_id`).
+fn krige_kernel(ctx: &GpuContext, k: usize, model: u32) -> Result<std::sync::Arc<crate::gpu::Kernel>> {
+    let name = format!("krige_chain_k{k}");
+    ctx.kernel_from(&name, || krige_source(k), "krige_chain", LAYOUT, &[("MODEL", model as f64)])
+}
+
+/// The variogram models a box restored with `opts` can get: the choice's, and the linear fallback
+/// of a fit that finds too little to fit.
+fn models_of(opts: &RestoreOptions) -> Vec<ModelKind> {
+    let mut v = match &opts.variogram {
+        VariogramChoice::Fixed(v) => return vec![v.kind()],
+        VariogramChoice::Fit(k) => vec![*k],
+        VariogramChoice::Best(kinds) => kinds.clone(),
+    };
+    v.push(Variogram::fallback().kind());
+    v.sort_by_key(|m| m.gpu_id());
+    v.dedup();
+    v
+}
+
+/// Builds every pipeline the restoration chain runs with `opts` (the prep, the neighbour search,
+/// and the kriging for `opts.k` and each variogram model it can meet), each with the uniform its
+/// dispatches will have, on a batch with nothing to do (see [`GpuContext::prime`]). None for options the chain
+/// does not run (they fail where they are used).
+pub(crate) fn kernels(
+    ctx: &GpuContext,
+    opts: &RestoreOptions,
+) -> Result<Vec<(std::sync::Arc<crate::gpu::Kernel>, Vec<u8>)>> {
+    if check(opts).is_err() {
+        return Ok(Vec::new());
+    }
+    // One box of no pixels: lavapipe builds the prep for an empty batch as a variant of its own.
+    let prep = PrepParams::new(1, opts)?;
+    let knn = Pass { step: knn_gpu::radius_step(opts.radius_px), value: opts.k as u32, ..Default::default() };
+    let knn = Pass { n_steps: knn_gpu::offset_table().1, ..knn };
+    let krige = Pass { value: opts.k as u32, ..Default::default() };
+    let mut v = vec![
+        (prep_gpu::kernel(ctx)?, bytemuck::bytes_of(&prep).to_vec()),
+        (knn_gpu::kernel(ctx)?, bytemuck::bytes_of(&knn).to_vec()),
+    ];
+    for m in models_of(opts) {
+        v.push((krige_kernel(ctx, opts.k, m.gpu_id())?, bytemuck::bytes_of(&krige).to_vec()));
+    }
+    Ok(v)
 }
 
 /// A box's variogram as the kriging kernel reads it (`BoxVariogram` of the `krige_solve` prelude).
@@ -367,13 +414,7 @@ impl Pending {
         let pass_bytes = std::mem::size_of::<Pass>() as u64;
         let usage = wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST;
         for (di, d) in dispatches.iter().enumerate() {
-            let kernel = ctx.kernel_from(
-                &format!("krige_chain_k{k}"),
-                || krige_source(k),
-                "krige_chain",
-                LAYOUT,
-                &[("MODEL", d.model as f64)],
-            )?;
+            let kernel = krige_kernel(ctx, k, d.model)?;
             let w = &self.windows[d.window];
             let pass = Pass {
                 n_pixels: dev.n_pixels,

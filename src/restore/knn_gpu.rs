@@ -96,13 +96,18 @@ pub(crate) struct KnnDispatch<'a> {
 
 /// The CPU's scan table in its (d², dy, dx) order, one u32 an entry: (dx + 128) | (dy + 128) << 8 |
 /// d² << 16, padded to [`OFF_SLOTS`]; and its length.
-fn offset_table() -> (Vec<u32>, u32) {
+pub(crate) fn offset_table() -> (Vec<u32>, u32) {
     let t = scan_offsets();
     debug_assert!(t.len() <= OFF_SLOTS && t.iter().all(|&(dx, dy, d2)| dx.abs() < 128 && dy.abs() < 128 && d2 < 65536));
     let mut v: Vec<u32> =
         t.iter().map(|&(dx, dy, d2)| (dx + 128) as u32 | ((dy + 128) as u32) << 8 | d2 << 16).collect();
     v.resize(OFF_SLOTS, u32::MAX);
     (v, t.len() as u32)
+}
+
+/// The kNN kernel.
+pub(crate) fn kernel(ctx: &GpuContext) -> Result<std::sync::Arc<crate::gpu::Kernel>> {
+    ctx.kernel("knn", "knn", LAYOUT, &[])
 }
 
 /// Records the kNN dispatch into `enc`: after the caller submits it, `bufs.neighbours` and
@@ -125,7 +130,7 @@ pub(crate) fn record_knn(
             ctx.max_binding_bytes()
         )));
     }
-    let kernel = ctx.kernel("knn", "knn", LAYOUT, &[])?;
+    let kernel = kernel(ctx)?;
     let (table, n_off) = offset_table();
     let table_bytes = std::mem::size_of_val(&table[..]) as u64;
     let btable = ctx.buffer("knn.offsets", table_bytes, wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST)?;

@@ -186,6 +186,11 @@ impl PrepOutputs {
     }
 }
 
+/// The prep kernel.
+pub(crate) fn kernel(ctx: &GpuContext) -> Result<std::sync::Arc<crate::gpu::Kernel>> {
+    ctx.kernel("restore_prep", "prep", LAYOUT, &[])
+}
+
 /// Records the prep of `params.n_boxes` boxes into `enc` (one compute pass, one workgroup per box):
 /// writes `params` to the pooled uniform `prep.params` (so one prep per submission) and binds the
 /// whole of each buffer. The caller submits; nothing is read back here.
@@ -206,7 +211,7 @@ pub(crate) fn record(
             ctx.max_binding_bytes()
         )));
     }
-    let kernel = ctx.kernel("restore_prep", "prep", LAYOUT, &[])?;
+    let kernel = kernel(ctx)?;
     let size = std::mem::size_of::<PrepParams>() as u64;
     let ubuf = ctx.buffer("prep.params", size, wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST)?;
     ctx.write(&ubuf, 0, bytemuck::bytes_of(params));

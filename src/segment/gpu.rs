@@ -288,6 +288,42 @@ pub(crate) const LAYOUTS: &[(&str, &[BindKind])] = &[
     ("pack", &[U, U, U, R, W]),
 ];
 
+/// Every kernel of the segmentation chain as (shader, entry point): what [`warm_up`] builds (the
+/// layout test holds it to the shaders' entry points).
+pub(crate) const KERNELS: &[(&str, &str)] = &[
+    ("crcb", "crcb"),
+    ("histogram", "histogram"),
+    ("threshold", "threshold"),
+    ("morphology", "pack_bits"),
+    ("morphology", "apply_bits"),
+    ("morphology", "unpack_bits"),
+    ("components", "uf_rows"),
+    ("components", "uf_merge"),
+    ("components", "uf_compress"),
+    ("hole_fill", "mark_border"),
+    ("hole_fill", "fill"),
+    ("region", "count_area"),
+    ("region", "box_max"),
+    ("region", "box_best"),
+    ("region", "select_region"),
+    ("convex_hull", "row_extremes"),
+    ("convex_hull", "hull_chain"),
+    ("convex_hull", "hull_rows"),
+    ("convex_hull", "hull_mask"),
+    ("pack", "pack"),
+];
+
+/// Builds every pipeline of the segmentation chain, each with the uniform of an empty batch with
+/// `params` (see [`GpuContext::prime`]).
+pub(crate) fn kernels(ctx: &GpuContext, params: &SegmentParams) -> Result<Vec<(Arc<Kernel>, Vec<u8>)>> {
+    let pass =
+        Pass { n_steps: params.morphology.len().max(1) as u32, keep_all: params.keep_all as u32, ..Default::default() };
+    KERNELS
+        .iter()
+        .map(|(shader, entry)| Ok((kernel(ctx, shader, entry)?, bytemuck::bytes_of(&pass).to_vec())))
+        .collect()
+}
+
 fn kernel(ctx: &GpuContext, shader: &str, entry: &str) -> Result<Arc<Kernel>> {
     let layout = LAYOUTS
         .iter()
@@ -712,6 +748,19 @@ mod layout_tests {
             v
         };
         assert_eq!(covered, all, "every segmentation shader has a layout");
+    }
+
+    /// The warm-up builds every entry point of every segmentation shader.
+    #[test]
+    fn warm_up_covers_every_entry_point() {
+        for (shader, _) in LAYOUTS {
+            let mut want = crate::gpu::reflect::entry_points(shader);
+            want.sort();
+            let mut have: Vec<String> =
+                super::KERNELS.iter().filter(|(s, _)| s == shader).map(|(_, e)| e.to_string()).collect();
+            have.sort();
+            assert_eq!(have, want, "{shader}: the warm-up's kernels (left), the shader's entry points (right)");
+        }
     }
 
     /// The layout test fails on a mismatch (a shader with a field the Rust struct lacks).

@@ -181,6 +181,12 @@ impl Segmenter {
         }
     }
 
+    /// The GPU context this segmenter runs on, if any.
+    #[cfg(feature = "gpu")]
+    pub(crate) fn gpu_context(&self) -> Option<&'static GpuContext> {
+        self.gpu
+    }
+
     /// The backend this segmenter runs.
     pub fn backend(&self) -> BackendUsed {
         #[cfg(feature = "gpu")]
