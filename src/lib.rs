@@ -32,6 +32,7 @@ pub mod runner;
 pub mod segment;
 pub mod size_fit;
 pub mod synth;
+pub mod track;
 
 pub use backend::{Backend, BackendUsed};
 pub use error::{Error, Result};
