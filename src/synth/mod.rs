@@ -21,6 +21,8 @@ use image::{Rgb, RgbImage};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
+pub mod sequence;
+
 /// Stereo baseline used for the disparity noise model, mm (ZED 2).
 pub const BASELINE_MM: f64 = 120.0;
 
@@ -138,6 +140,7 @@ pub struct Scene {
     pub fruits: Vec<FruitTruth>,
 }
 
+#[derive(Debug, Clone)]
 struct Fruit {
     c: [f64; 3],
     r: [f64; 3],
@@ -165,6 +168,7 @@ impl Fruit {
     }
 }
 
+#[derive(Debug, Clone)]
 struct Leaf {
     uc: f64,
     vc: f64,
