@@ -7,9 +7,11 @@
 //!   boxes (a vote over offsets turned into mm at each track's depth: no odometry needed) and applied
 //!   to every track, lost ones included;
 //! - association in two stages, as ByteTrack's: confident boxes against every track, then the
-//!   low-score boxes against the tracks still unmatched that were seen in the previous frame; both
+//!   low-score boxes against the tracks still unmatched (ByteTrack: only those seen in the previous
+//!   frame; here lost ones too, as a fruit coming out from behind a leaf scores low at first); both
 //!   by optimal assignment (`pathfinding`'s Kuhn-Munkres) on the boxes' IoU, gated by IoU, by the
-//!   fruit's depth and by its 3D position;
+//!   fruit's depth and by its 3D position; then the confident boxes left against the tracks left by
+//!   the distance of their centres (a fruit coming out from behind a leaf changes its box's shape);
 //! - a track unseen for more than [`TrackOptions::max_age`] frames ends (a fruit hidden by a leaf for
 //!   fewer keeps its identity); one seen in [`TrackOptions::min_hits`] frames is counted and gets
 //!   its `track_id` (1, 2, ... in the order they are counted);
@@ -70,6 +72,9 @@ pub struct TrackOptions {
     pub min_iou: f64,
     /// Least IoU in the second stage (low-score boxes). Default 0.4.
     pub min_iou_low: f64,
+    /// Third stage: largest distance between the centres of a track left unmatched and a confident
+    /// box, as a share of the track's larger side (a fruit coming out from behind a leaf). Default 1.0.
+    pub reid_radius: f64,
     /// Largest depth difference of a track and a box, mm, plus `depth_gate_share` of the depth.
     /// Default 60 mm.
     pub depth_gate_mm: f64,
@@ -95,6 +100,7 @@ impl Default for TrackOptions {
             low_score: 0.1,
             min_iou: 0.2,
             min_iou_low: 0.4,
+            reid_radius: 1.0,
             depth_gate_mm: 60.0,
             depth_gate_share: 0.1,
             gate_3d_mm: 80.0,
@@ -131,6 +137,7 @@ impl TrackOptions {
             ("gate_3d_mm", self.gate_3d_mm),
             ("motion_search", self.motion_search),
             ("motion_tolerance_mm", self.motion_tolerance_mm),
+            ("reid_radius", self.reid_radius),
             ("border_px", self.border_px),
         ] {
             if !(v.is_finite() && v >= 0.0) {
@@ -343,9 +350,17 @@ impl Tracker {
         let all: Vec<usize> = (0..self.tracks.len()).collect();
         let mut matches = self.assign(camera, fruits, &all, &high, self.options.min_iou);
         let matched_t: Vec<bool> = mark(self.tracks.len(), matches.iter().map(|m| m.0));
-        // Second stage: low-score boxes, for the tracks seen last frame and left unmatched.
-        let recent: Vec<usize> = all.iter().copied().filter(|&t| !matched_t[t] && self.tracks[t].missed == 0).collect();
-        matches.extend(self.assign(camera, fruits, &recent, &low, self.options.min_iou_low));
+        // Second stage: low-score boxes, for the tracks left unmatched (lost ones too: a fruit
+        // coming out from behind a leaf scores low at first).
+        let rest: Vec<usize> = all.iter().copied().filter(|&t| !matched_t[t]).collect();
+        matches.extend(self.assign(camera, fruits, &rest, &low, self.options.min_iou_low));
+        // Third stage: a fruit coming out from behind a leaf has a box of another shape than the
+        // one predicted: the remaining confident boxes by centre distance to the remaining tracks.
+        let (mt, md) =
+            (mark(self.tracks.len(), matches.iter().map(|m| m.0)), mark(fruits.len(), matches.iter().map(|m| m.1)));
+        let rest_t: Vec<usize> = all.iter().copied().filter(|&t| !mt[t]).collect();
+        let rest_d: Vec<usize> = high.iter().copied().filter(|&d| !md[d]).collect();
+        matches.extend(self.assign_by_distance(camera, fruits, &rest_t, &rest_d));
         let mut out: Vec<TrackedFruit> =
             (0..fruits.len()).map(|index| TrackedFruit { index, track_id: None, track: None }).collect();
         let matched_t = mark(self.tracks.len(), matches.iter().map(|m| m.0));
@@ -454,6 +469,30 @@ impl Tracker {
                 let iou = crate::rect::iou(tb, fruits[di].bbox.edges());
                 if iou >= min_iou && iou > 0.0 && self.gates_pass(camera, &self.tracks[ti], &fruits[di]) {
                     edges.push((a, b, (iou * 1e6).round().max(1.0) as i64));
+                }
+            }
+        }
+        assign::assign(tracks.len(), dets.len(), &edges).into_iter().map(|(a, b)| (tracks[a], dets[b])).collect()
+    }
+
+    /// Pairs `tracks` with `dets` whose centres lie within `reid_radius` of the track's size, by
+    /// optimal assignment on closeness, within the depth and 3D gates.
+    fn assign_by_distance(
+        &self,
+        camera: &CameraIntrinsics,
+        fruits: &[Observation],
+        tracks: &[usize],
+        dets: &[usize],
+    ) -> Vec<(usize, usize)> {
+        let mut edges = Vec::new();
+        for (a, &ti) in tracks.iter().enumerate() {
+            let [cx, cy, w, h] = self.tracks[ti].filter.state();
+            let r = self.options.reid_radius * w.max(h);
+            for (b, &di) in dets.iter().enumerate() {
+                let c = centre_of(&fruits[di].bbox);
+                let d = ((c[0] - cx).powi(2) + (c[1] - cy).powi(2)).sqrt();
+                if d <= r && self.gates_pass(camera, &self.tracks[ti], &fruits[di]) {
+                    edges.push((a, b, ((1.0 - d / r) * 1e6).round().max(1.0) as i64));
                 }
             }
         }
