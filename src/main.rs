@@ -43,6 +43,8 @@ enum Eval {
     Detect(detect::EvalDetectArgs),
     /// Localization errors against measured values.
     Locate(run::EvalLocateArgs),
+    /// Tracking metrics (MOTA, IDF1, HOTA, ID switches, count error) against MOTChallenge truth.
+    Track(cli::track::EvalTrackArgs),
 }
 
 fn main() {
@@ -58,6 +60,7 @@ fn main() {
         Cmd::Eval(Eval::Restore(a)) => restore::eval_restore(a, json),
         Cmd::Eval(Eval::Detect(a)) => detect::eval_detect(a, json),
         Cmd::Eval(Eval::Locate(a)) => run::eval_locate(a, json),
+        Cmd::Eval(Eval::Track(a)) => cli::track::eval_track(a, json),
     };
     if let Err(e) = r {
         eprintln!("citrus-loc: {e}");

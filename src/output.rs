@@ -84,18 +84,20 @@ pub fn frame_paths(dir: &Path, stem: &str) -> [PathBuf; 6] {
     ]
 }
 
-/// The stem of a frame's output files: the frame's own, except that a frame named `summary` (whose
-/// JSON would be the run's `summary.json`) gets `summary~`, and a stem already ending in `~` gets one
-/// more, so that no two frames and no frame and the run's own files share a name.
+/// The stem of a frame's output files: the frame's own, except that a frame named `summary` or
+/// `tracks` (whose JSON would be the run's `summary.json` or `tracks.json`) gets `summary~` or
+/// `tracks~`, and a stem already ending in `~` gets one more, so that no two frames and no frame and
+/// the run's own files share a name.
 ///
 /// ```
 /// use citrus_loc::output::output_stem;
 /// assert_eq!(output_stem("f001"), "f001");
 /// assert_eq!(output_stem("summary"), "summary~");
 /// assert_eq!(output_stem("summary~"), "summary~~");
+/// assert_eq!(output_stem("tracks"), "tracks~");
 /// ```
 pub fn output_stem(stem: &str) -> std::borrow::Cow<'_, str> {
-    if stem == "summary" || stem.ends_with('~') { format!("{stem}~").into() } else { stem.into() }
+    if stem == "summary" || stem == "tracks" || stem.ends_with('~') { format!("{stem}~").into() } else { stem.into() }
 }
 
 /// Which overlays a frame gets: `all` (the default), `none`, or a comma list of `2d`, `3d`, `masks`,

@@ -309,6 +309,8 @@ pub fn run(a: &RunArgs, json: bool) -> Result<()> {
             Err(e) => return Err(e),
         },
     };
+    let stems: Vec<String> = plan.pairs.iter().map(|p| p.stem()).collect();
+    s.counted_fruit = crate::cli::track::after_bag(&a.track, &a.out, &stems, path.is_some())?;
     let summary = BagSummary { run: &s, bag: &plan.stats, detections_mcap: path };
     finish_run(a, &s, &summary, json)
 }

@@ -152,6 +152,7 @@ pub fn run(a: &RunArgs, json: bool) -> Result<()> {
         .iter()
         .map(|(r, d)| (stem_of(r), serde_json::json!({ "rgb": r, "depth": d, "camera": camera })))
         .collect();
+    let stems: Vec<String> = pairs.iter().map(|(r, _)| stem_of(r)).collect();
     let jobs = pairs.into_iter().map(|(rgb, depth)| PairJob { rgb, depth, camera, units: a.depth_units });
     let writer = FrameWriter::new(t.overlays, t.png_compression);
     let mut sink = FolderSink { dir: &a.out, writer, inputs, settings: settings.clone() };
@@ -187,6 +188,7 @@ pub fn run(a: &RunArgs, json: bool) -> Result<()> {
         mean_ms_after_detection: 0.0,
         unpaired,
         stopped: outcome.stopped.clone(),
+        counted_fruit: None,
     };
     let mut ms = 0.0;
     for r in &outcome.reports {
@@ -212,6 +214,7 @@ pub fn run(a: &RunArgs, json: bool) -> Result<()> {
     let shares: Vec<String> =
         st.stages.iter().map(|g| format!("{} {:.0}%", g.name, 100.0 * g.busy_s / st.wall_s.max(1e-9))).collect();
     eprintln!("citrus-loc: {:.2} s wall, {:.2} frames/s; busy: {}", st.wall_s, n as f64 / st.wall_s, shares.join(", "));
+    s.counted_fruit = crate::cli::track::after_run(&a.track, &a.out, &stems, s.stopped.is_none())?;
     finish_run(a, &s, &s, json)
 }
 

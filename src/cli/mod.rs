@@ -10,6 +10,8 @@ pub mod pipeline;
 pub mod restore;
 pub mod run;
 pub mod segment;
+pub mod track;
+pub mod track_demo;
 pub mod walk;
 
 use citrus_loc::error::{Error, Result};

@@ -94,6 +94,9 @@ pub struct RunArgs {
     /// Throughput options.
     #[command(flatten)]
     pub throughput: crate::cli::folder::ThroughputArgs,
+    /// Tracking options.
+    #[command(flatten)]
+    pub track: crate::cli::track::TrackArgs,
 }
 
 /// `citrus-loc demo` arguments.
@@ -114,6 +117,10 @@ pub struct DemoArgs {
     /// Detector options (without `--model`, the colour proposals are used).
     #[command(flatten)]
     pub model: ModelArgs,
+    /// A drive-by of this many frames (16 fruit, 28 mm a frame) instead of one scene, tracked and
+    /// scored against its true identities (docs/tracking.md).
+    #[arg(long)]
+    pub sequence: Option<usize>,
 }
 
 pub(crate) fn detector_name(d: &AnyDetector) -> String {
@@ -236,6 +243,9 @@ pub struct RunSummary {
     /// Set when the run stopped early because a write found the disk full: that write's error.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub stopped: Option<String>,
+    /// With `--track`: the fruit counted over the frames (`tracks.json` lists them).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub counted_fruit: Option<usize>,
 }
 
 /// Creates the output folder (checking that it is writable) and takes its lock, opens the chain and
@@ -264,6 +274,7 @@ pub(crate) fn start_run(
         mean_ms_after_detection: 0.0,
         unpaired: Vec::new(),
         stopped: None,
+        counted_fruit: None,
     };
     Ok((pipe, det, s, lock))
 }
@@ -281,6 +292,7 @@ pub fn run(a: &RunArgs, json: bool) -> Result<()> {
     // Bounds first, before any file is read or any frame detected.
     crate::cli::checks::check_model_args(&a.model)?;
     crate::cli::checks::check_k(a.chain.k)?;
+    a.track.options()?;
     #[cfg(feature = "ros2")]
     if a.bag.bag.is_some() {
         return crate::cli::bag::run(a, json);
@@ -385,6 +397,9 @@ fn mean(v: impl Iterator<Item = Option<f64>>) -> Option<f64> {
 pub fn demo(a: &DemoArgs, json: bool) -> Result<()> {
     crate::cli::checks::check_model_args(&a.model)?;
     crate::cli::checks::check_k(a.chain.k)?;
+    if let Some(n) = a.sequence {
+        return crate::cli::track_demo::demo_sequence(a, n, json);
+    }
     let scene = generate(&SceneConfig { seed: a.seed, n_fruit: a.fruit, ..Default::default() })?;
     crate::cli::create_out_dir(&a.out)?;
     scene.write_to_dir(&a.out, "scene")?;

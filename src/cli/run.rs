@@ -220,6 +220,8 @@ fn csv_files(path: &Path) -> Result<Vec<PathBuf>> {
     let mut files: Vec<PathBuf> = rd
         .filter_map(|e| e.ok().map(|e| e.path()))
         .filter(|p| p.is_file() && p.extension().is_some_and(|e| e.eq_ignore_ascii_case("csv")))
+        // A tracked run's `tracks.csv` is one row per counted fruit, not a frame's fruit.
+        .filter(|p| p.file_name().is_none_or(|n| n != "tracks.csv"))
         .collect();
     files.sort();
     if files.is_empty() {
