@@ -2,9 +2,11 @@
 //! run's per-frame outputs, provenance, resume rule, disk-full stop and `summary.json`, plus
 //! `OUT/detections.mcap`.
 
-use crate::cli::detect::AnyDetector;
+use crate::cli::depth_check::DepthSource;
 use crate::cli::folder::{recorded_settings, run_settings};
-use crate::cli::pipeline::{RunArgs, RunSummary, detector_name, finish_run, progress, start_run};
+use crate::cli::pipeline::{RunArgs, RunSummary, finish_run, progress, start_run};
+use crate::cli::signals::INTERRUPTED;
+use citrus_loc::detect::AnyDetector;
 use citrus_loc::error::{Error, Result};
 use citrus_loc::output::{FrameWriter, frame_paths};
 use citrus_loc::pipeline::{FrameInput, FrameOutput, Pipeline};
@@ -70,7 +72,10 @@ struct BagSummary<'a> {
 fn bag_settings(a: &RunArgs, detector: &str, topics: &BagTopics) -> Result<Value> {
     let mut v = run_settings(a, detector)?;
     if let Some(o) = v.as_object_mut() {
-        o.remove("depth_units");
+        // The units only when given (they override the encoding's), so older runs' frames stay done.
+        if a.depth_units.is_none() {
+            o.remove("depth_units");
+        }
         o.insert("bag".into(), json!({ "topics": topics, "sync_tol_ms": a.bag.sync_tol_ms }));
     }
     Ok(v)
@@ -130,6 +135,8 @@ impl BagRun<'_> {
     }
 
     fn on_frame(&mut self, pair: usize, frame: std::result::Result<BagFrame, String>) -> Result<()> {
+        // After SIGINT or SIGTERM the stream stops: this frame and the batch are dropped unwritten.
+        interrupted()?;
         match frame {
             Ok(f) => {
                 self.batch.push(f);
@@ -149,9 +156,17 @@ impl BagRun<'_> {
         let frames = std::mem::take(&mut self.batch);
         let mut kept = Vec::with_capacity(frames.len());
         let mut dets = Vec::with_capacity(frames.len());
+        let flags = self.a.depth_flags();
         for f in frames {
-            match self.det.detect(&f.rgb, &self.a.model) {
-                Ok((d, _)) => {
+            let stem = self.plan.pairs[f.pair].stem();
+            let source = DepthSource::Bag(f.depth_mm_per_raw);
+            let checked =
+                self.det.detect((&f.rgb).into(), Some(f.depth_mm.as_slice()), Some(&f.camera)).and_then(|d| {
+                    flags.check(&stem, &f.depth_mm, f.rgb.width(), &d, f.camera.fx_px, source)?;
+                    Ok(d)
+                });
+            match checked {
+                Ok(d) => {
                     dets.push(d);
                     kept.push(f);
                 }
@@ -195,6 +210,8 @@ impl BagRun<'_> {
                 Ok(o) => {
                     self.s.processed += 1;
                     self.s.fruit += o.record.fruits.len();
+                    self.s.size_fit_refused +=
+                        o.record.fruits.iter().filter(|f| f.location.fit_refused.is_some()).count();
                     self.report(&stem, &format!("{} fruit", o.record.fruits.len()));
                     self.writer.write(&FrameResult::from_record(&o.record, f.stamp_ns, &f.frame_id))?;
                 }
@@ -209,8 +226,34 @@ impl BagRun<'_> {
     }
 }
 
-/// Runs `run --bag`.
-pub fn run(a: &RunArgs, json: bool) -> Result<()> {
+/// The bag's messages left unpaired, in words (`summary.json`'s `unpaired`).
+fn unpaired(plan: &BagPlan, tol_ms: f64) -> Vec<String> {
+    let (st, t) = (&plan.stats, &plan.topics);
+    let mut v = Vec::new();
+    if !st.unpaired_colour_stamps.is_empty() {
+        let shown: Vec<String> = st.unpaired_colour_stamps.iter().take(8).map(|s| s.to_string()).collect();
+        let more = if st.unpaired_colour_stamps.len() > 8 { ", ..." } else { "" };
+        v.push(format!(
+            "{} colour message(s) on {} without a depth message within --sync-tol-ms {tol_ms} (stamps {}{more} ns)",
+            st.unpaired_colour_stamps.len(),
+            t.rgb,
+            shown.join(", ")
+        ));
+    }
+    // Depth without colour is nothing to run (as in folders): counted in `bag`, not unpaired.
+    v
+}
+
+/// An error when SIGINT or SIGTERM asked the run to stop.
+fn interrupted() -> Result<()> {
+    match crate::cli::signals::received() {
+        Some(_) => Err(Error::invalid(INTERRUPTED)),
+        None => Ok(()),
+    }
+}
+
+/// Checks the bag options and scans the bag: its plan, with the depth flags applied.
+fn plan(a: &RunArgs) -> Result<BagPlan> {
     let b = &a.bag;
     let Some(bag) = &b.bag else {
         return Err(Error::invalid("run --bag: no bag given"));
@@ -225,7 +268,9 @@ pub fn run(a: &RunArgs, json: bool) -> Result<()> {
     if a.throughput.batch == 0 {
         return Err(Error::invalid("--batch must be at least 1"));
     }
-    let plan = scan(bag, &topics, (b.sync_tol_ms * 1e6).round() as u64)?;
+    let mut plan = scan(bag, &topics, (b.sync_tol_ms * 1e6).round() as u64)?;
+    plan.depth_units = a.depth_units;
+    plan.depth_scale = a.depth_scale;
     let st = &plan.stats;
     if plan.pairs.is_empty() {
         let why = st.read_error.as_deref().map(|e| format!("; {e}")).unwrap_or_default();
@@ -245,11 +290,20 @@ pub fn run(a: &RunArgs, json: bool) -> Result<()> {
         st.unpaired_depth,
         st.bad_messages.len()
     );
-    let (pipe, det, s, _lock) = start_run(a, plan.pairs.len())?;
-    let settings = bag_settings(a, &detector_name(&det), &topics)?;
+    Ok(plan)
+}
+
+/// Runs `run --bag`: the plan, the output folder and its lock, the frames, then the summary.
+pub fn run(a: &RunArgs, json: bool) -> Result<()> {
+    let plan = plan(a)?;
+    let (pipe, det, mut s, _lock) = start_run(a, plan.pairs.len())?;
+    s.unpaired = unpaired(&plan, a.bag.sync_tol_ms);
+    for u in &s.unpaired {
+        eprintln!("citrus-loc: {u}: skipped");
+    }
+    let settings = bag_settings(a, &det.name(), &plan.topics)?;
     let identity = bag_identity(&plan.path)?;
-    let out_bag = a.out.join("detections.mcap");
-    let writer = DetectionsWriter::create(&out_bag)?;
+    let writer = DetectionsWriter::create(&a.out.join("detections.mcap"))?;
     let frames = FrameWriter::new(a.throughput.overlays, a.throughput.png_compression);
     let mut r = BagRun {
         a,
@@ -266,29 +320,12 @@ pub fn run(a: &RunArgs, json: bool) -> Result<()> {
         seen: 0,
         ms: 0.0,
     };
-    // Frames written before with this run's settings: skipped, their messages rebuilt from their
-    // JSON; frames made with other settings are done again (as in folder runs).
-    let done = |stem: &str| !a.force && recorded_settings(&frame_paths(&a.out, stem)[0]).as_ref() == Some(&r.settings);
-    let wanted: Vec<bool> = plan.pairs.iter().map(|p| !done(&p.stem())).collect();
-    let body = (|| -> Result<()> {
-        for (i, p) in plan.pairs.iter().enumerate().filter(|(i, _)| !wanted[*i]) {
-            r.s.skipped += 1;
-            let stem = p.stem();
-            match FrameResult::from_json_file(&frame_paths(&a.out, &stem)[0]) {
-                Ok(f) => {
-                    r.writer.write(&f)?;
-                    r.report(&stem, "skipped (output exists)");
-                }
-                Err(e) => r.fail(i, format!("skipped, but its JSON does not give detections: {e}")),
-            }
-        }
-        plan.read_frames(&wanted, |pair, f| r.on_frame(pair, f))?;
-        r.flush()
-    })();
+    let body = r.all_frames();
     // A full disk stops the run: what is written stays, the unfinished detections.mcap goes.
     let BagRun { writer, mut s, ms, .. } = r;
     match body {
         Err(e) if e.is_disk_full() => s.stopped = Some(e.to_string()),
+        _ if crate::cli::signals::received().is_some() => s.stopped = Some(INTERRUPTED.into()),
         other => other?,
     }
     for m in &plan.stats.bad_messages {
@@ -298,19 +335,51 @@ pub fn run(a: &RunArgs, json: bool) -> Result<()> {
         s.failed.push(("bag".into(), e.clone()));
     }
     s.mean_ms_after_detection = if s.processed > 0 { ms / s.processed as f64 } else { 0.0 };
-    let path = match s.stopped {
-        Some(_) => None,
-        None => match writer.finish() {
-            Ok(p) => Some(p.display().to_string()),
-            Err(e) if e.is_disk_full() => {
-                s.stopped = Some(e.to_string());
-                None
-            }
-            Err(e) => return Err(e),
-        },
-    };
+    let path = finish_detections(writer, &mut s)?;
     let stems: Vec<String> = plan.pairs.iter().map(|p| p.stem()).collect();
-    s.counted_fruit = crate::cli::track::after_bag(&a.track, &a.out, &stems, path.is_some())?;
+    s.counted_fruit = crate::cli::track::after_bag(&a.track, &a.out, &stems, path.is_some() && s.stopped.is_none())?;
     let summary = BagSummary { run: &s, bag: &plan.stats, detections_mcap: path };
     finish_run(a, &s, &summary, json)
+}
+
+/// Finishes `detections.mcap`: after a signal the messages so far make a whole file; after a full
+/// disk it goes (and a full disk now stops the run).
+fn finish_detections(writer: DetectionsWriter, s: &mut RunSummary) -> Result<Option<String>> {
+    match &s.stopped {
+        Some(why) if why != INTERRUPTED => Ok(None),
+        _ => match writer.finish() {
+            Ok(p) => Ok(Some(p.display().to_string())),
+            Err(e) if e.is_disk_full() => {
+                s.stopped = Some(e.to_string());
+                Ok(None)
+            }
+            Err(e) => Err(e),
+        },
+    }
+}
+
+impl BagRun<'_> {
+    /// Every frame: those written before with this run's settings are skipped, their messages
+    /// rebuilt from their JSON; frames made with other settings are done again (as in folder runs).
+    fn all_frames(&mut self) -> Result<()> {
+        let (a, plan) = (self.a, self.plan);
+        let done = |stem: &str, settings: &Value| {
+            !a.force && recorded_settings(&frame_paths(&a.out, stem)[0]).as_ref() == Some(settings)
+        };
+        let wanted: Vec<bool> = plan.pairs.iter().map(|p| !done(&p.stem(), &self.settings)).collect();
+        for (i, p) in plan.pairs.iter().enumerate().filter(|(i, _)| !wanted[*i]) {
+            interrupted()?;
+            self.s.skipped += 1;
+            let stem = p.stem();
+            match FrameResult::from_json_file(&frame_paths(&a.out, &stem)[0]) {
+                Ok(f) => {
+                    self.writer.write(&f)?;
+                    self.report(&stem, "skipped (output exists)");
+                }
+                Err(e) => self.fail(i, format!("skipped, but its JSON does not give detections: {e}")),
+            }
+        }
+        plan.read_frames(&wanted, |pair, f| self.on_frame(pair, f))?;
+        self.flush()
+    }
 }

@@ -1,8 +1,7 @@
 //! `citrus-loc demo --sequence N`: a synthetic drive-by ([`citrus_loc::synth::sequence`]) through the
 //! whole chain and the tracker, scored against its ground-truth identities.
 
-use crate::cli::detect::AnyDetector;
-use crate::cli::pipeline::{DemoArgs, detector_name};
+use crate::cli::pipeline::DemoArgs;
 use crate::cli::print_json;
 use crate::cli::track::{TrackRow, results_mot, track_run};
 use citrus_loc::error::{Error, Result};
@@ -41,7 +40,7 @@ pub fn demo_sequence(a: &DemoArgs, frames: usize, json: bool) -> Result<()> {
     let run_dir = a.out.join("run");
     crate::cli::create_out_dir(&run_dir)?;
     let pipe = Pipeline::new(a.chain.options()?)?;
-    let mut det = AnyDetector::new(&a.model)?;
+    let mut det = a.model.detector()?;
     let mut writer = FrameWriter::new(Overlays { boxes_2d: true, ..Overlays::NONE }, Default::default());
     let (mut mot, mut stems, mut ms) = (String::new(), Vec::new(), 0.0);
     for k in 0..frames {
@@ -49,8 +48,8 @@ pub fn demo_sequence(a: &DemoArgs, frames: usize, json: bool) -> Result<()> {
         let stem = format!("f{:03}", k + 1);
         f.scene.write_to_dir(&a.out, &stem)?;
         mot.push_str(&f.mot_lines(k + 1));
-        let (dets, _) = det.detect(&f.scene.rgb, &a.model)?;
         let s = &f.scene;
+        let dets = det.detect((&s.rgb).into(), Some(s.depth_mm.as_slice()), Some(&s.camera))?;
         let input = FrameInput { rgb: (&s.rgb).into(), depth_mm: &s.depth_mm, camera: &s.camera, detections: &dets };
         let o = pipe.run_frame(&input)?;
         ms += o.record.times.total_ms;
@@ -67,7 +66,7 @@ pub fn demo_sequence(a: &DemoArgs, frames: usize, json: bool) -> Result<()> {
     let (matched_tracks, size_mae_mm) = size_errors(&seq, &rows, &truth, &result);
     let report = SequenceReport {
         sequence: cfg,
-        detector: detector_name(&det),
+        detector: det.name(),
         metrics,
         matched_tracks,
         size_mae_mm,
