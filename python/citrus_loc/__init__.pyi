@@ -149,6 +149,22 @@ class Segment:
     hull_px: List[List[int]]
     backend: str
 
+class Tracker:
+    """Tracks fruit across frames and counts them (docs/tracking.md)."""
+
+    def __init__(
+        self,
+        max_age: int = 10,
+        min_hits: int = 3,
+        high_score: float = 0.5,
+        low_score: float = 0.1,
+        min_iou: float = 0.2,
+    ) -> None: ...
+    def update(self, result: Union[FrameResult, Dict[str, Any]]) -> List[Optional[int]]: ...
+    def counted(self) -> List[Dict[str, Any]]: ...
+    @property
+    def frames(self) -> int: ...
+
 def segment(
     rgb: npt.NDArray[np.uint8],
     boxes: _Boxes,

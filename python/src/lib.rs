@@ -7,6 +7,7 @@
 mod arrays;
 mod detector;
 mod errors;
+mod track;
 
 use arrays::{DepthArg, RgbArg, bool_mask_2d, f32_2d, gray_arg, u8_2d};
 use citrus_loc::backend::Backend;
@@ -738,6 +739,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyFruit>()?;
     m.add_class::<PyLocation>()?;
     m.add_class::<PySegment>()?;
+    m.add_class::<track::PyTracker>()?;
     m.add_function(wrap_pyfunction!(segment, m)?)?;
     m.add_function(wrap_pyfunction!(restore, m)?)?;
     m.add_function(wrap_pyfunction!(load_rgb, m)?)?;
