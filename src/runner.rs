@@ -195,10 +195,12 @@ fn decode<J: FrameJob>(item: Item<J>) -> Item<J> {
 
 fn detect<J, D: FruitDetector + ?Sized>(det: &mut D, item: Item<J>) -> Item<J> {
     let stage = match item.stage {
-        Stage::Loaded(f) => match det.detect_frame(&item.stem, (&f.rgb).into(), Some(f.depth_mm.as_slice()), Some(&f.camera)) {
-            Ok(d) => Stage::Detected(f, d),
-            Err(e) => Stage::Failed(e.to_string()),
-        },
+        Stage::Loaded(f) => {
+            match det.detect_frame(&item.stem, (&f.rgb).into(), Some(f.depth_mm.as_slice()), Some(&f.camera)) {
+                Ok(d) => Stage::Detected(f, d),
+                Err(e) => Stage::Failed(e.to_string()),
+            }
+        }
         s => s,
     };
     Item { stage, ..item }
