@@ -34,6 +34,7 @@ pub mod runner;
 pub mod segment;
 pub mod size_fit;
 pub mod synth;
+pub mod track;
 
 pub use backend::{Backend, BackendUsed};
 

@@ -79,7 +79,12 @@ impl PipelineArgs {
         };
         let restore = RestoreOptions { k: self.k, ..Default::default() };
         restore.check().map_err(|e| PyValueError::new_err(format!("k: {}", errors::message(&e))))?;
-        Ok(PipelineOptions { backend, segment: SegmentParams { margin: self.margin, ..Default::default() }, restore, locate })
+        Ok(PipelineOptions {
+            backend,
+            segment: SegmentParams { margin: self.margin, ..Default::default() },
+            restore,
+            locate,
+        })
     }
 
     /// The keyword arguments that rebuild this pipeline: `Pipeline(**kwargs)`.

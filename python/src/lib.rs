@@ -8,24 +8,25 @@ mod arrays;
 mod detector;
 mod errors;
 mod results;
+mod track;
 
 use arrays::{DepthArg, RgbArg, bool_mask_2d, f32_2d, gray_arg, u8_2d};
 use citrus_loc::backend::Backend;
 use citrus_loc::camera::CameraIntrinsics;
 use citrus_loc::detect::Detection;
+use citrus_loc::detect::{AnyDetector, AnyOptions, no_fruit_hint};
 use citrus_loc::locate::{DzModel, LocateOptions};
 use citrus_loc::pipeline::{FrameInput, FrameOutput, FrameRecord, Pipeline, PipelineOptions};
 use citrus_loc::restore::variogram::{ModelKind, Variogram};
 use citrus_loc::restore::{BoxDepth, Method, RestoreOptions, VariogramChoice, restore_batch};
 use citrus_loc::segment::{BoxItem, PixelBox, SegmentParams, Segmenter};
-use citrus_loc::detect::{AnyDetector, AnyOptions, no_fruit_hint};
 use detector::{PipelineArgs, parse_choice};
 use errors::{guarded, to_py};
-use results::{PyFrameResult, PyFruit, PyLocation, PySegment, frame_result};
 use numpy::PyArray2;
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::{PyTuple, PyType};
+use results::{PyFrameResult, PyFruit, PyLocation, PySegment, frame_result};
 use std::path::PathBuf;
 use std::sync::Mutex;
 
@@ -36,7 +37,6 @@ pub(crate) fn kind_name(k: citrus_loc::backend::BackendKind) -> String {
         citrus_loc::backend::BackendKind::Cpu => "cpu".into(),
     }
 }
-
 
 /// JSON text to a Python object (via the `json` module, so that the dict is exactly the file's).
 pub(crate) fn json_to_py<'py>(py: Python<'py>, text: &str) -> PyResult<Bound<'py, PyAny>> {
@@ -578,6 +578,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyFruit>()?;
     m.add_class::<PyLocation>()?;
     m.add_class::<PySegment>()?;
+    m.add_class::<track::PyTracker>()?;
     m.add_function(wrap_pyfunction!(segment, m)?)?;
     m.add_function(wrap_pyfunction!(restore, m)?)?;
     m.add_function(wrap_pyfunction!(load_rgb, m)?)?;

@@ -173,7 +173,10 @@ impl PyLocation {
         Ok(PyLocation { inner })
     }
     fn __repr__(&self) -> String {
-        format!("Location(distance_mm={:?}, dx_mm={:?}, dy_mm={:?})", self.inner.distance_mm, self.inner.dx_mm, self.inner.dy_mm)
+        format!(
+            "Location(distance_mm={:?}, dx_mm={:?}, dy_mm={:?})",
+            self.inner.distance_mm, self.inner.dx_mm, self.inner.dy_mm
+        )
     }
 }
 

@@ -295,6 +295,8 @@ pub fn run(a: &RunArgs, json: bool) -> Result<()> {
     }
     s.mean_ms_after_detection = if s.processed > 0 { ms / s.processed as f64 } else { 0.0 };
     let path = finish_detections(writer, &mut s)?;
+    let stems: Vec<String> = plan.pairs.iter().map(|p| p.stem()).collect();
+    s.counted_fruit = crate::cli::track::after_bag(&a.track, &a.out, &stems, path.is_some() && s.stopped.is_none())?;
     let summary = BagSummary { run: &s, bag: &plan.stats, detections_mcap: path };
     finish_run(a, &s, &summary, json)
 }

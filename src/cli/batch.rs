@@ -7,6 +7,7 @@ use citrus_loc::error::{Error, Result};
 pub fn run(a: &RunArgs, json: bool) -> Result<()> {
     // Bounds first, before any file is read or any frame detected.
     a.model.check()?;
+    a.track.options()?;
     crate::cli::checks::check_k(a.chain.k)?;
     if !(a.depth_scale.is_finite() && a.depth_scale > 0.0) {
         return Err(Error::invalid(format!("--depth-scale {}: expected a number > 0 (mm = value x F)", a.depth_scale)));

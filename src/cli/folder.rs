@@ -159,6 +159,8 @@ pub fn run(a: &RunArgs, json: bool) -> Result<()> {
     let detector = a.boxes.as_ref().map_or_else(|| det.name(), |p| format!("boxes from {}", p.display()));
     let settings = run_settings(a, &detector)?;
     let n = pairs.len();
+    let stems: Vec<String> =
+        pairs.iter().map(|(r, _)| r.file_stem().unwrap_or_default().to_string_lossy().into()).collect();
     let outcome = run_frames(a, camera, pairs, &pipe, &mut det, boxes.as_ref(), &settings);
     let mut s = RunSummary {
         frames: n,
@@ -172,9 +174,12 @@ pub fn run(a: &RunArgs, json: bool) -> Result<()> {
         mean_ms_after_detection: 0.0,
         unpaired,
         stopped: outcome.stopped.clone(),
+        counted_fruit: None,
+        setup_ms: pipe.setup_ms(),
     };
     count_reports(&outcome, &mut s);
     report_stats(t, &outcome, n)?;
+    s.counted_fruit = crate::cli::track::after_run(&a.track, &a.out, &stems, s.stopped.is_none())?;
     finish_run(a, &s, &s, json)
 }
 

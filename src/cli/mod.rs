@@ -14,6 +14,8 @@ pub mod run;
 pub mod run_common;
 pub mod segment;
 pub mod signals;
+pub mod track;
+pub mod track_demo;
 pub mod walk;
 
 use citrus_loc::error::{Error, Result};

@@ -88,6 +88,10 @@ pub struct DemoArgs {
     /// Detector options (without `--model`, the colour proposals are used).
     #[command(flatten)]
     pub model: ModelArgs,
+    /// A drive-by of this many frames (16 fruit, 28 mm a frame) instead of one scene, tracked and
+    /// scored against its true identities (docs/tracking.md).
+    #[arg(long)]
+    pub sequence: Option<usize>,
 }
 
 /// The demo's kinds of scene.
@@ -157,6 +161,9 @@ fn mean(v: impl Iterator<Item = Option<f64>>) -> Option<f64> {
 pub fn demo(a: &DemoArgs, json: bool) -> Result<()> {
     a.model.check()?;
     crate::cli::checks::check_k(a.chain.k)?;
+    if let Some(n) = a.sequence {
+        return crate::cli::track_demo::demo_sequence(a, n, json);
+    }
     let (scene, hard) = demo_scene(a)?;
     crate::cli::create_out_dir(&a.out)?;
     scene.write_to_dir(&a.out, "scene")?;

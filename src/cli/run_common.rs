@@ -68,6 +68,9 @@ pub struct RunArgs {
     /// Throughput options.
     #[command(flatten)]
     pub throughput: ThroughputArgs,
+    /// Tracking options.
+    #[command(flatten)]
+    pub track: crate::cli::track::TrackArgs,
 }
 
 impl RunArgs {
@@ -196,6 +199,11 @@ pub struct RunSummary {
     /// Set when the run stopped early because a write found the disk full: that write's error.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub stopped: Option<String>,
+    /// With `--track`: the fruit counted over the frames (`tracks.json` lists them).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub counted_fruit: Option<usize>,
+    /// The one-time setup of the chain (device, shader pipelines), ms: no frame's time includes it.
+    pub setup_ms: f64,
 }
 
 /// Creates the output folder (checking that it is writable) and takes its lock, opens the chain and
@@ -225,6 +233,8 @@ pub(crate) fn start_run(
         size_fit_refused: 0,
         unpaired: Vec::new(),
         stopped: None,
+        counted_fruit: None,
+        setup_ms: pipe.setup_ms(),
     };
     Ok((pipe, det, s, lock))
 }

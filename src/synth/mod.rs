@@ -27,6 +27,7 @@ pub const BASELINE_MM: f64 = 120.0;
 use crate::rng::{SplitMix64, mix64};
 
 pub mod orchard;
+pub mod sequence;
 
 /// A standard normal draw (Box–Muller on `u` itself, clamped away from 0): the form the scenes were
 /// generated with, kept so that every seed gives the same depth noise as before.
@@ -140,6 +141,7 @@ pub struct Scene {
     pub fruits: Vec<FruitTruth>,
 }
 
+#[derive(Debug, Clone)]
 struct Fruit {
     c: [f64; 3],
     r: [f64; 3],
@@ -167,6 +169,7 @@ impl Fruit {
     }
 }
 
+#[derive(Debug, Clone)]
 pub(crate) struct Leaf {
     pub(crate) uc: f64,
     pub(crate) vc: f64,
