@@ -61,6 +61,7 @@ doc_pages! {
     SegmentationDoc = "../docs/segmentation.md",
     TestingDoc = "../docs/testing.md",
     ThroughputDoc = "../docs/throughput.md",
+    TrackingDoc = "../docs/tracking.md",
 }
 #[cfg(all(doctest, feature = "gpu"))]
 #[doc = include_str!("../docs/gpu.md")]

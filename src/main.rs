@@ -81,7 +81,10 @@ fn main() {
     let cli = Cli::from_arg_matches(&matches).unwrap_or_else(|e| e.exit());
     let json = cli.json;
     let r = match &cli.cmd {
-        Cmd::Demo(a) => pipeline::demo(a, json),
+        Cmd::Demo(a) => match a.sequence {
+            Some(n) => cli::track_demo::demo_sequence(a, n, json),
+            None => pipeline::demo(a, json),
+        },
         Cmd::Run(a) => batch::run(a, json),
         Cmd::Detect(a) => detect::detect(a, json),
         Cmd::Segment(a) => segment::segment(a, json),

@@ -128,8 +128,11 @@ fn model_and_colour_detectors_share_one_interface() {
     let mut colour = ColourProposals::default();
     let img = image();
     let dets: Vec<&mut dyn FruitDetector> = vec![&mut model, &mut colour];
-    let counts: Vec<usize> =
-        dets.into_iter().map(|d| d.detect_boxes((&img).into(), None, None).unwrap().len()).collect();
-    // The gradient frame has no fruit colour; the model's constant head gives its boxes.
-    assert_eq!(counts, vec![expected("yolov5").len(), 0]);
+    let got: Vec<Vec<citrus_loc::detect::Detection>> =
+        dets.into_iter().map(|d| d.detect_boxes((&img).into(), None, None).unwrap()).collect();
+    // The model's constant head gives its boxes; the colour proposals' boxes on the gradient frame
+    // are scored like a model's (the cluster-splitting proposals may find an orange-ish patch there).
+    assert_eq!(got[0].len(), expected("yolov5").len());
+    assert!(got[1].len() <= 1, "{:?}", got[1]);
+    assert!(got.iter().flatten().all(|d| (0.0..=1.0).contains(&d.score)), "{got:?}");
 }

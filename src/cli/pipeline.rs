@@ -161,9 +161,6 @@ fn mean(v: impl Iterator<Item = Option<f64>>) -> Option<f64> {
 pub fn demo(a: &DemoArgs, json: bool) -> Result<()> {
     a.model.check()?;
     crate::cli::checks::check_k(a.chain.k)?;
-    if let Some(n) = a.sequence {
-        return crate::cli::track_demo::demo_sequence(a, n, json);
-    }
     let (scene, hard) = demo_scene(a)?;
     crate::cli::create_out_dir(&a.out)?;
     scene.write_to_dir(&a.out, "scene")?;
