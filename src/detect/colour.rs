@@ -343,6 +343,19 @@ pub fn shrink_box<'f>(img: impl Into<RgbRef<'f>>, f: u32) -> RgbImage {
     RgbImage::from_raw(w, h, out).expect("w * h * 3 bytes")
 }
 
+/// Whether the median of the valid depth (finite, > 0; about 4,000 pixels sampled) lies in what a
+/// stereo camera sees, 0.2 to 20 m: otherwise the depth is likely in another unit than mm.
+fn scene_like_depth(depth_mm: &[f32]) -> bool {
+    let step = (depth_mm.len() / 4096).max(1);
+    let mut v: Vec<f32> = depth_mm.iter().step_by(step).copied().filter(|z| z.is_finite() && *z > 0.0).collect();
+    if v.is_empty() {
+        return true;
+    }
+    let mid = v.len() / 2;
+    let (_, m, _) = v.select_nth_unstable_by(mid, f32::total_cmp);
+    (200.0..=20_000.0).contains(m)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -388,17 +401,4 @@ mod tests {
         let img = RgbImage::from_pixel(64, 48, image::Rgb([40, 120, 40]));
         assert!(ColourProposals::default().detect(&img).unwrap().is_empty());
     }
-}
-
-/// Whether the median of the valid depth (finite, > 0; about 4,000 pixels sampled) lies in what a
-/// stereo camera sees, 0.2 to 20 m: otherwise the depth is likely in another unit than mm.
-fn scene_like_depth(depth_mm: &[f32]) -> bool {
-    let step = (depth_mm.len() / 4096).max(1);
-    let mut v: Vec<f32> = depth_mm.iter().step_by(step).copied().filter(|z| z.is_finite() && *z > 0.0).collect();
-    if v.is_empty() {
-        return true;
-    }
-    let mid = v.len() / 2;
-    let (_, m, _) = v.select_nth_unstable_by(mid, f32::total_cmp);
-    (200.0..=20_000.0).contains(m)
 }
