@@ -79,6 +79,7 @@ fn outputs(dir: &Path) -> BTreeMap<String, Vec<u8>> {
         let bytes = if name == "summary.json" {
             let mut v: serde_json::Value = serde_json::from_slice(&bytes).expect("summary");
             v["mean_ms_after_detection"] = serde_json::Value::Null;
+            v["setup_ms"] = serde_json::Value::Null;
             serde_json::to_vec(&v).unwrap()
         } else if name.ends_with(".json") {
             without_times(&String::from_utf8(bytes).expect("utf-8")).into_bytes()

@@ -129,7 +129,6 @@ impl ColourProposals {
         camera: Option<&crate::camera::CameraIntrinsics>,
     ) -> Result<Vec<Detection>> {
         let img = img.into();
-        let o = &self.opts;
         let (w0, h0) = img.dimensions();
         if let Some(d) = depth_mm
             && d.len() != (w0 * h0) as usize
@@ -143,6 +142,24 @@ impl ColourProposals {
         // Depth in the wrong unit would make the size prior drop every fruit; without it the boxes
         // still come, and the run's unit check names the unit.
         let depth_mm = depth_mm.filter(|d| scene_like_depth(d));
+        let found = self.detect_scaled(img, depth_mm, camera)?;
+        if found.is_empty() && depth_mm.is_some() && camera.is_some() {
+            // Every fruit-coloured blob the wrong size at its depth: the depth is more likely in
+            // another unit than the frame free of fruit, so the boxes come without the size prior
+            // and the run's unit check names the unit.
+            return self.detect_scaled(img, None, None);
+        }
+        Ok(found)
+    }
+
+    fn detect_scaled(
+        &self,
+        img: RgbRef,
+        depth_mm: Option<&[f32]>,
+        camera: Option<&crate::camera::CameraIntrinsics>,
+    ) -> Result<Vec<Detection>> {
+        let o = &self.opts;
+        let (w0, h0) = img.dimensions();
         let mut small = RgbImage::new(0, 0);
         let (work, sx, sy) = self.shrunk(img, &mut small);
         let (w, h) = work.dimensions();
