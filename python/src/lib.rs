@@ -16,7 +16,7 @@ use citrus_loc::camera::CameraIntrinsics;
 use citrus_loc::detect::Detection;
 use citrus_loc::detect::{AnyDetector, AnyOptions, no_fruit_hint};
 use citrus_loc::locate::{DzModel, LocateOptions};
-use citrus_loc::pipeline::{FrameInput, FrameOutput, FrameRecord, Pipeline, PipelineOptions};
+use citrus_loc::pipeline::{FrameInput, FrameOutput, Pipeline, PipelineOptions};
 use citrus_loc::restore::variogram::{ModelKind, Variogram};
 use citrus_loc::restore::{BoxDepth, Method, RestoreOptions, VariogramChoice, restore_batch};
 use citrus_loc::segment::{BoxItem, PixelBox, SegmentParams, Segmenter};

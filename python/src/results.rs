@@ -240,7 +240,7 @@ pickled!(PySegment { index, bbox, crop, t, crcb, region, hull, region_area, hull
 /// The result of one frame.
 #[pyclass(name = "FrameResult", module = "citrus_loc", frozen)]
 pub struct PyFrameResult {
-    json: String,
+    pub(crate) json: String,
     fruits: Py<PyList>,
     backend: String,
     restore_backend: String,

@@ -33,14 +33,15 @@ impl PyTracker {
     /// writes it). Returns one `track_id` (int, or None while not counted) per fruit, in order.
     fn update(&self, py: Python<'_>, result: &Bound<'_, PyAny>) -> PyResult<Vec<Option<u64>>> {
         let mut t = lock(&self.inner);
-        if let Ok(r) = result.cast::<PyFrameResult>() {
-            return Ok(t.update(&r.get().record).iter().map(|f| f.track_id).collect());
-        }
-        let text: String = py
-            .import("json")?
-            .call_method1("dumps", (result,))?
-            .extract()
-            .map_err(|_| PyValueError::new_err("result: expected a FrameResult or a frame JSON dict"))?;
+        // A FrameResult carries its frame JSON: both forms go through the same reading.
+        let text: String = if let Ok(r) = result.cast::<PyFrameResult>() {
+            r.get().json.clone()
+        } else {
+            py.import("json")?
+                .call_method1("dumps", (result,))?
+                .extract()
+                .map_err(|_| PyValueError::new_err("result: expected a FrameResult or a frame JSON dict"))?
+        };
         let v: serde_json::Value =
             serde_json::from_str(&text).map_err(|e| PyValueError::new_err(format!("result: {e}")))?;
         let f = FrameObservations::from_json(&v)
