@@ -305,24 +305,7 @@ impl Pipeline {
             check_frame(f, fi)?;
         }
         let rgbs: Vec<RgbRef> = frames.iter().map(|f| f.rgb).collect();
-        // Detections that cover no pixel of the frame (zero or non-finite size, wholly outside) are
-        // left out rather than failing the frame; `FruitRecord::index` keeps the detector's numbering.
-        let mut items = Vec::new();
-        let mut det_index = Vec::new();
-        let mut skipped: Vec<Vec<SkippedDetection>> = vec![Vec::new(); frames.len()];
-        for (fi, f) in frames.iter().enumerate() {
-            for (di, d) in f.detections.iter().enumerate() {
-                let bbox = d.bbox;
-                let (fw, fh) = f.rgb.dimensions();
-                match crate::segment::crop_rect(&bbox, self.options.segment.margin, fw, fh, di) {
-                    Ok(_) => {
-                        items.push(BoxItem { frame: fi, bbox });
-                        det_index.push(di);
-                    }
-                    Err(e) => skipped[fi].push(SkippedDetection { index: di, reason: e.to_string() }),
-                }
-            }
-        }
+        let (items, det_index, skipped) = self.batch_items(frames);
         let ropts = self.restore_options();
         let batch = Batch { frames, rgbs: &rgbs, items: &items, det_index: &det_index, ropts: &ropts, t0 };
         let (fruits, segment_backend, restore_backend, [t_seg, t_restore], gpu) =
@@ -385,6 +368,29 @@ impl Pipeline {
             };
         }
         Ok(outs)
+    }
+
+    /// The batch's boxes with their detector indices, and per frame the detections left out with the
+    /// reason: those that cover no pixel of the frame (zero or non-finite size, wholly outside) do not
+    /// fail the frame; `FruitRecord::index` keeps the detector's numbering.
+    fn batch_items(&self, frames: &[FrameInput]) -> (Vec<BoxItem>, Vec<usize>, Vec<Vec<SkippedDetection>>) {
+        let mut items = Vec::new();
+        let mut det_index = Vec::new();
+        let mut skipped: Vec<Vec<SkippedDetection>> = vec![Vec::new(); frames.len()];
+        for (fi, f) in frames.iter().enumerate() {
+            for (di, d) in f.detections.iter().enumerate() {
+                let bbox = d.bbox;
+                let (fw, fh) = f.rgb.dimensions();
+                match crate::segment::crop_rect(&bbox, self.options.segment.margin, fw, fh, di) {
+                    Ok(_) => {
+                        items.push(BoxItem { frame: fi, bbox });
+                        det_index.push(di);
+                    }
+                    Err(e) => skipped[fi].push(SkippedDetection { index: di, reason: e.to_string() }),
+                }
+            }
+        }
+        (items, det_index, skipped)
     }
 
     /// The CPU path: each fruit goes through segmentation, restoration and Algorithm 1 on one
