@@ -30,6 +30,9 @@ enum Cmd {
     Restore(restore::RestoreArgs),
     /// Fit the d_z regression from measured diameters.
     FitDz(run::FitDzArgs),
+    /// Run the chain as a live ROS 2 node: camera topics in, Detection3DArray and markers out.
+    #[cfg(feature = "live")]
+    Node(Box<cli::node::NodeArgs>),
     /// Evaluation experiments.
     #[command(subcommand)]
     Eval(Eval),
@@ -46,7 +49,18 @@ enum Eval {
 }
 
 fn main() {
-    let cli = Cli::parse();
+    #[cfg(feature = "live")]
+    let args = match cli::node::expand_params(std::env::args_os().collect(), &<Cli as clap::CommandFactory>::command())
+    {
+        Ok(a) => a,
+        Err(e) => {
+            eprintln!("citrus-loc: --params-file: {e}");
+            std::process::exit(2);
+        }
+    };
+    #[cfg(not(feature = "live"))]
+    let args: Vec<std::ffi::OsString> = std::env::args_os().collect();
+    let cli = Cli::parse_from(args);
     let json = cli.json;
     let r = match &cli.cmd {
         Cmd::Demo(a) => pipeline::demo(a, json),
@@ -55,6 +69,8 @@ fn main() {
         Cmd::Segment(a) => segment::segment(a, json),
         Cmd::Restore(a) => restore::restore(a, json),
         Cmd::FitDz(a) => run::fit_dz(a, json),
+        #[cfg(feature = "live")]
+        Cmd::Node(a) => cli::node::node(a, json),
         Cmd::Eval(Eval::Restore(a)) => restore::eval_restore(a, json),
         Cmd::Eval(Eval::Detect(a)) => detect::eval_detect(a, json),
         Cmd::Eval(Eval::Locate(a)) => run::eval_locate(a, json),

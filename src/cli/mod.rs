@@ -6,6 +6,8 @@ pub mod checks;
 pub mod detect;
 pub mod eval_compare;
 pub mod folder;
+#[cfg(feature = "live")]
+pub mod node;
 pub mod pipeline;
 pub mod restore;
 pub mod run;

@@ -25,6 +25,8 @@
 
 pub mod bag;
 pub mod cdr;
+#[cfg(feature = "live")]
+pub mod live;
 pub mod msgs;
 pub mod write;
 
