@@ -442,3 +442,49 @@ fn node_overhead_on_1080p_frames() {
     assert!(e.to_lowercase().contains("jpeg"), "{e}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+fn node_cmd(args: &[&str], env: &[(&str, &str)]) -> (Option<i32>, String) {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_citrus-loc"));
+    c.arg("node").args(args).env_remove("ROS_DOMAIN_ID").env_remove("ROS_AUTOMATIC_DISCOVERY_RANGE");
+    for (k, v) in env {
+        c.env(k, v);
+    }
+    let o = c.output().expect("citrus-loc node");
+    (o.status.code(), String::from_utf8_lossy(&o.stderr).into_owned())
+}
+
+/// A parameters file gives the options (topics included), the command line wins, and bad files,
+/// keys and environment values are errors that name them; none of these starts DDS.
+#[test]
+fn params_file_and_environment() {
+    let dir = tmp("params");
+    let p = dir.join("citrus_loc.yaml");
+    std::fs::write(
+        &p,
+        format!(
+            "/**:\n  ros__parameters:\n    sync_tol_ms: 15.0\ncitrus_loc:\n  ros__parameters:\n    rgb_topic: {RGB}\n    \
+             depth_topic: {DEPTH}\n    info_topic: {INFO}\n    k: 16\n    debug_image: true\n"
+        ),
+    )
+    .unwrap();
+    let file = p.to_str().unwrap();
+    // The file's topics satisfy the required flags; the bad domain stops the node before DDS.
+    let (code, err) = node_cmd(&["--params-file", file], &[("ROS_DOMAIN_ID", "999")]);
+    assert_eq!(code, Some(1), "{err}");
+    assert!(err.contains("ROS_DOMAIN_ID=999"), "{err}");
+    // The command line wins over the file.
+    let (code, err) = node_cmd(&["--params-file", file, "--k", "0"], &[]);
+    assert_eq!(code, Some(1), "{err}");
+    assert!(err.contains("--k 0"), "{err}");
+    let (code, err) = node_cmd(&["--params-file", file], &[("ROS_AUTOMATIC_DISCOVERY_RANGE", "MARS")]);
+    assert!(code == Some(1) && err.contains("ROS_AUTOMATIC_DISCOVERY_RANGE=MARS"), "{err}");
+    std::fs::write(&p, "citrus_loc:\n  ros__parameters:\n    rgb_topik: /a\n").unwrap();
+    let (code, err) = node_cmd(&["--params-file", file], &[]);
+    assert!(code == Some(2) && err.contains("parameter rgb_topik is not an option"), "{err}");
+    std::fs::write(&p, "other_node:\n  ros__parameters:\n    k: 3\n").unwrap();
+    let (code, err) = node_cmd(&["--params-file", file], &[]);
+    assert!(code == Some(2) && err.contains("no citrus_loc: ros__parameters:"), "{err}");
+    let (code, err) = node_cmd(&["--rgb-topic", "a b", "--depth-topic", DEPTH, "--info-topic", INFO], &[]);
+    assert!(code == Some(1) && err.contains("--rgb-topic a b: not a ROS topic name"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -180,6 +180,7 @@ pub fn node(a: &NodeArgs, json: bool) -> Result<()> {
     crate::cli::checks::check_model_args(&a.model)?;
     crate::cli::checks::check_k(a.chain.k)?;
     let opts = a.options()?;
+    opts.check().map_err(Error::invalid)?;
     catch_signals();
     // Warm start: the device, shader pipelines and model session exist before the first message.
     let t0 = Instant::now();

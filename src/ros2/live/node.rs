@@ -74,6 +74,13 @@ pub struct LiveOptions {
     pub status_period: Duration,
 }
 
+impl LiveOptions {
+    /// Checks the topic names and the namespace (before anything is built).
+    pub fn check(&self) -> Result<(), String> {
+        Resolved::new(self).map(|_| ())
+    }
+}
+
 /// A decoded frame handed to the chain.
 #[derive(Debug, Clone)]
 pub struct LiveFrame {
@@ -96,7 +103,7 @@ pub struct ChainOutput {
     pub result: FrameResult,
     /// The detector's boxes.
     pub boxes_2d: Vec<Detection2D>,
-    /// The overlay, when [`Chain::wants_overlay`] asked for one.
+    /// The overlay, when [`Chain::run`] was asked for one.
     pub overlay: Option<RgbImage>,
 }
 
