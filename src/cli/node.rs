@@ -1,6 +1,6 @@
 //! `citrus-loc node`: the chain as a live ROS 2 node (see `citrus_loc::ros2::live`), with every chain
 //! and detector option of `run`, options from a ROS 2 parameters file, and a clean stop with exit 0
-//! on SIGINT or SIGTERM, as ROS nodes do.
+//! on SIGINT or SIGTERM, as ROS nodes do (batch commands exit 130 or 143).
 
 use crate::cli::detect::{AnyDetector, ModelArgs};
 use crate::cli::pipeline::{ChainArgs, detector_name};
@@ -11,7 +11,6 @@ use citrus_loc::ros2::live::{Chain, ChainOutput, ColourType, LiveFrame, LiveOpti
 use citrus_loc::ros2::write::FrameResult;
 use std::ffi::OsString;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 /// What the colour topic carries.
@@ -91,24 +90,6 @@ pub struct NodeArgs {
     pub model: ModelArgs,
 }
 
-static STOP: AtomicBool = AtomicBool::new(false);
-
-#[cfg(unix)]
-extern "C" fn on_signal(_: libc::c_int) {
-    STOP.store(true, Ordering::SeqCst);
-}
-
-/// SIGINT and SIGTERM set [`STOP`] (the handler only stores an atomic: async-signal-safe).
-fn catch_signals() {
-    #[cfg(unix)]
-    // SAFETY: the handler is an `extern "C"` function that only stores to an atomic.
-    unsafe {
-        let h = on_signal as extern "C" fn(libc::c_int) as libc::sighandler_t;
-        libc::signal(libc::SIGINT, h);
-        libc::signal(libc::SIGTERM, h);
-    }
-}
-
 /// The chain of `run`: the detector, then the pipeline.
 struct CliChain {
     pipe: Pipeline,
@@ -181,7 +162,8 @@ pub fn node(a: &NodeArgs, json: bool) -> Result<()> {
     crate::cli::checks::check_k(a.chain.k)?;
     let opts = a.options()?;
     opts.check().map_err(Error::invalid)?;
-    catch_signals();
+    // The first SIGINT or SIGTERM stops the node (a second one kills it at once).
+    crate::cli::signals::install();
     // Warm start: the device, shader pipelines and model session exist before the first message.
     let t0 = Instant::now();
     let pipe = Pipeline::new(a.chain.options()?)?;
@@ -197,7 +179,8 @@ pub fn node(a: &NodeArgs, json: bool) -> Result<()> {
         a.detections_topic
     );
     let mut chain = CliChain { pipe, det, model: a.model.clone() };
-    let stats = citrus_loc::ros2::live::run(&opts, &mut chain, &STOP).map_err(Error::invalid)?;
+    let stats = citrus_loc::ros2::live::run(&opts, &mut chain, &|| crate::cli::signals::received().is_some())
+        .map_err(Error::invalid)?;
     eprintln!("citrus-loc node: stopped; {}", stats.line());
     if json {
         crate::cli::print_json(&stats)?;

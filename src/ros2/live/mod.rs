@@ -8,7 +8,7 @@
 //! ```no_run
 //! use citrus_loc::ros2::live::{Chain, ChainOutput, LiveFrame, LiveOptions, LiveTopics, ColourType, RosEnv, run};
 //! use citrus_loc::ros2::write::FrameResult;
-//! use std::sync::atomic::AtomicBool;
+//! use std::sync::atomic::{AtomicBool, Ordering};
 //!
 //! struct Nothing;
 //! impl Chain for Nothing {
@@ -36,7 +36,7 @@
 //!     status_period: std::time::Duration::from_secs(5),
 //! };
 //! let stop = AtomicBool::new(false);
-//! let stats = run(&opts, &mut Nothing, &stop).unwrap();
+//! let stats = run(&opts, &mut Nothing, &|| stop.load(Ordering::SeqCst)).unwrap();
 //! println!("{}", stats.line());
 //! ```
 

@@ -18,7 +18,6 @@ use futures::StreamExt;
 use image::RgbImage;
 use ros2_client::dds::rustdds::{DomainParticipant, no_key::DeserializedCacheChange};
 use ros2_client::{Context, NodeName, NodeOptions};
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::time::{Duration, Instant, SystemTime};
 
@@ -230,11 +229,11 @@ impl Outputs {
     }
 }
 
-/// Runs the node until `stop` is set (by SIGINT or SIGTERM in the CLI): DDS participant, node
+/// Runs the node until `stop()` says so (after SIGINT or SIGTERM in the CLI): DDS participant, node
 /// `citrus_loc` with its spinner (RustDDS matches only while it runs), readers and writers, then the
 /// chain on the latest frame. Returns the final counts and times. Errors are set-up errors only;
 /// anything that arrives on the wire is logged and skipped.
-pub fn run(opts: &LiveOptions, chain: &mut dyn Chain, stop: &AtomicBool) -> Result<NodeStats, String> {
+pub fn run(opts: &LiveOptions, chain: &mut dyn Chain, stop: &dyn Fn() -> bool) -> Result<NodeStats, String> {
     let names = Resolved::new(opts)?.t;
     let dp = opts.env.participant()?;
     let ctx = Context::from_domain_participant(dp.clone()).map_err(|e| format!("ROS 2 context: {e}"))?;
@@ -372,7 +371,7 @@ fn work(
     chain: &mut dyn Chain,
     out: &Outputs,
     shared: &Shared,
-    stop: &AtomicBool,
+    stop: &dyn Fn() -> bool,
 ) -> NodeStats {
     let mut times = NodeTimes::default();
     let period = o.status_period.max(Duration::from_millis(100));
@@ -381,7 +380,7 @@ fn work(
         let pair = {
             let mut s = shared.lock();
             loop {
-                if stop.load(Ordering::SeqCst) {
+                if stop() {
                     let mut stats = s.stats.clone();
                     times.fill(&mut stats);
                     return stats;
@@ -404,21 +403,12 @@ fn work(
     }
 }
 
-/// The colour image of a message, with the bag reader's decoding and checks; JPEG through the
-/// project's strict decoder (a truncated or corrupt file is an error, not a grey frame).
+/// The colour image of a message, with the bag reader's decoding and checks (a truncated or corrupt
+/// JPEG is an error, not a grey frame).
 pub fn decode_colour(msg: &[u8], kind: ColourType) -> Result<RgbImage, String> {
     match kind {
         ColourType::Raw => Image::decode(msg).map_err(|e| e.to_string())?.to_rgb(),
-        ColourType::Compressed => {
-            let c = CompressedImage::decode(msg).map_err(|e| e.to_string())?;
-            let f = c.format.to_lowercase();
-            let jpeg = f.contains("jpeg") || f.contains("jpg") || (!f.contains("png") && crate::jpeg::is_jpeg(c.data));
-            if jpeg && !f.contains("compresseddepth") {
-                crate::jpeg::decode_rgb(std::path::Path::new("CompressedImage data"), c.data).map_err(|e| e.to_string())
-            } else {
-                c.to_rgb()
-            }
-        }
+        ColourType::Compressed => CompressedImage::decode(msg).map_err(|e| e.to_string())?.to_rgb(),
     }
 }
 
