@@ -408,6 +408,9 @@ class Peer:
                 t0 = time.monotonic()
                 for gm, msg in group:
                     self.writers[gm["role"]].write(msg)
+                    if gm["role"] == "info":
+                        # Before the images, as a driver sends it: a frame takes the info at or before it.
+                        time.sleep(0.05)
                 out["sent"].append({"stamp_ns": m["stamp_ns"], "sent": t0})
                 if not m.get("await"):
                     time.sleep(m["pause_s"])

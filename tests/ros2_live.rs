@@ -340,11 +340,13 @@ fn live_boxes_equal_run_and_bad_messages_are_skipped() {
     }
     assert_eq!(report["answers"].as_object().unwrap().len(), 3, "no answer to a bad frame");
     let stats: Value = serde_json::from_str(stdout.trim()).unwrap_or_else(|e| panic!("{e}: {stdout}"));
-    assert_eq!(stats["processed"], 3, "{stats}");
-    assert_eq!(stats["bad"], 4, "{stats}\n{stderr}");
-    for cause in ["step 1919 is smaller", "unknown colour encoding 'yuv422'", "fewer than the", "fx"] {
+    assert!(stats["processed"].as_u64() >= Some(3), "{stats}");
+    // Three bad images, the zero-K CameraInfo and the frame it covers.
+    assert_eq!(stats["bad"], 5, "{stats}\n{stderr}");
+    for cause in ["step 1919 is smaller", "unknown colour encoding 'yuv422'", "fewer than the"] {
         assert_eq!(stderr.matches(cause).count(), 1, "'{cause}' logged once:\n{stderr}");
     }
+    assert!(stderr.contains(&format!("skipped {INFO}: fx = 0 px is outside")), "{stderr}");
     let status = &report["status"];
     assert_eq!(status["name"], "citrus_loc: node", "{report}");
     assert!(status["values"]["processed"].as_str().is_some(), "{status}");

@@ -248,12 +248,21 @@ pub fn run(opts: &LiveOptions, chain: &mut dyn Chain, stop: &dyn Fn() -> bool) -
         state: Mutex::new(State { pair: None, stats: NodeStats::default(), log: RateLog::default(), stop: false }),
         cv: Condvar::new(),
     });
-    let readers = Readers::new(&dp, &names, opts)?;
+    // The readers are made on the receiving thread, which says whether that worked.
+    let (ready_tx, ready_rx) = std::sync::mpsc::sync_channel::<Result<(), String>>(1);
     let rx = {
-        let (shared, names) = (shared.clone(), names.clone());
-        let tol = opts.sync_tol_ns;
-        std::thread::spawn(move || readers.receive(&names, tol, &shared))
+        let (shared, names, o, dp) = (shared.clone(), names.clone(), opts.clone(), dp.clone());
+        std::thread::spawn(move || match Readers::new(&dp, &names, &o) {
+            Ok(r) => {
+                let _ = ready_tx.send(Ok(()));
+                r.receive(&names, o.sync_tol_ns, &shared);
+            }
+            Err(e) => {
+                let _ = ready_tx.send(Err(e));
+            }
+        })
     };
+    ready_rx.recv().map_err(|_| "the receiving thread stopped".to_string())??;
     let stats = work(opts, &names, chain, &out, &shared, stop);
     shared.lock().stop = true;
     let _ = rx.join();
