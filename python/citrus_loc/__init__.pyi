@@ -1,7 +1,7 @@
 """Type stubs of citrus_loc (the names come from the native module citrus_loc._native)."""
 
 from os import PathLike
-from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
+from typing import Any, Dict, List, Optional, Sequence, Tuple, Union, final
 
 import numpy as np
 import numpy.typing as npt
@@ -9,13 +9,30 @@ import numpy.typing as npt
 _Path = Union[str, PathLike]
 _Boxes = Union[npt.ArrayLike, Sequence[Sequence[float]]]
 
+__all__ = [
+    "SCHEMA",
+    "Camera",
+    "FrameResult",
+    "Fruit",
+    "Location",
+    "Pipeline",
+    "Segment",
+    "Tracker",
+    "__version__",
+    "load_rgb",
+    "read_depth",
+    "restore",
+    "segment",
+]
+
 SCHEMA: str
 __version__: str
 
+@final
 class Camera:
     """Pinhole intrinsics (px) of the depth-aligned colour image, for width x height frames."""
 
-    def __init__(self, fx: float, fy: float, cx: float, cy: float, width: int, height: int) -> None: ...
+    def __new__(cls, fx: float, fy: float, cx: float, cy: float, width: int, height: int) -> "Camera": ...
     @staticmethod
     def load(path: _Path, width: Optional[int] = None, height: Optional[int] = None) -> "Camera":
         """JSON, ROS CameraInfo YAML or ZED SN*.conf (which needs width and height)."""
@@ -33,6 +50,7 @@ class Camera:
     def height(self) -> int: ...
     def to_dict(self) -> Dict[str, Any]: ...
 
+@final
 class Location:
     """Algorithm 1 and the shape fit for one fruit, mm and px (the frame JSON's ``location``); None
     where the fruit had no usable depth, or where the fit did not run."""
@@ -58,7 +76,8 @@ class Location:
     @property
     def corners_px(self) -> Optional[List[List[float]]]: ...
     @property
-    def flags(self) -> List[str]: ...
+    def flags(self) -> List[str]:
+        """The frame JSON's names: "empty_hull", "missing_depth_a", ..., "size_fit_refused"."""
     @property
     def a(self) -> Optional[Dict[str, Any]]:
         """Leftmost pixel of I_C: u_px, v_px, depth_mm, point_mm."""
@@ -95,6 +114,7 @@ class Location:
         """"ellipsoid", "sphere" or "regression"."""
     def to_dict(self) -> Dict[str, Any]: ...
 
+@final
 class Fruit:
     """One fruit: the frame JSON's fields, plus its crop's masks and restored depth."""
 
@@ -114,6 +134,7 @@ class Fruit:
     depth_mm: npt.NDArray[np.float32]
     variance_mm2: Optional[npt.NDArray[np.float32]]
 
+@final
 class FrameResult:
     @property
     def fruits(self) -> List[Fruit]: ...
@@ -137,11 +158,12 @@ class FrameResult:
         """Exactly the frame JSON that `citrus-loc run` writes (schema citrus-loc.frame/1)."""
     def to_json(self) -> str: ...
 
+@final
 class Pipeline:
     """The whole chain; keeps its GPU pipelines and the ONNX session between calls."""
 
-    def __init__(
-        self,
+    def __new__(
+        cls,
         backend: str = "auto",
         model: Optional[_Path] = None,
         *,
@@ -165,7 +187,7 @@ class Pipeline:
         size_mode: Optional[str] = None,
         dz_model: Optional[_Path] = None,
         margin: float = 0.10,
-    ) -> None: ...
+    ) -> "Pipeline": ...
     @property
     def backend(self) -> str: ...
     @property
@@ -184,6 +206,7 @@ class Pipeline:
     def detect(self, rgb: npt.NDArray[np.uint8]) -> npt.NDArray[np.float32]:
         """N x 6 float32: x, y, w, h, score, class (px)."""
 
+@final
 class Segment:
     index: int
     bbox: Tuple[float, float, float, float]
@@ -197,17 +220,18 @@ class Segment:
     hull_px: List[List[int]]
     backend: str
 
+@final
 class Tracker:
     """Tracks fruit across frames and counts them (docs/tracking.md)."""
 
-    def __init__(
-        self,
+    def __new__(
+        cls,
         max_age: int = 10,
         min_hits: int = 3,
         high_score: float = 0.5,
         low_score: float = 0.1,
         min_iou: float = 0.2,
-    ) -> None: ...
+    ) -> "Tracker": ...
     def update(self, result: Union[FrameResult, Dict[str, Any]]) -> List[Optional[int]]: ...
     def counted(self) -> List[Dict[str, Any]]: ...
     @property
@@ -229,7 +253,7 @@ def restore(
     k: int = 16,
     *,
     radius_px: Optional[float] = None,
-    outlier_mm: Optional[float] = 60.0,
+    outlier_mm: Optional[float] = ...,  # 60.0 mm
     variogram: str = "spherical",
     variogram_params: Optional[Sequence[float]] = None,
     backend: str = "auto",

@@ -94,7 +94,7 @@ impl PyLocation {
     /// What is missing or approximate (the flags' names, as in the frame JSON).
     #[getter]
     fn flags(&self) -> Vec<String> {
-        self.inner.flags.iter().map(|fl| format!("{fl:?}")).collect()
+        self.inner.flags.iter().map(json_name).collect()
     }
     /// The extreme pixels A (left), B (top), C (right), D (bottom) of I_C: dicts of `u_px`, `v_px`,
     /// `depth_mm`, `point_mm`.

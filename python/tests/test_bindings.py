@@ -52,6 +52,27 @@ def test_run_matches_cli_frame_json(scenes, cli_run, pipe, camera):
         assert int(f0.hull.sum()) == f0.hull_area_px
 
 
+def test_location_has_every_field_of_the_frame_json(scenes, cli_run, pipe, camera):
+    """Every key of the CLI's `location` is a Location attribute with the same value, and the other
+    way round (the stubs are held to these attributes by stubtest in .ci/run)."""
+    keys = set()
+    for i in (1, 2):
+        rgb, depth = read_frame(scenes, i)
+        res = pipe.run(rgb, depth, camera)
+        want = load_json(cli_run / f"frame{i}.json")["fruits"]
+        assert want and len(want) == len(res.fruits)
+        for f, w in zip(res.fruits, want):
+            for k, v in w["location"].items():
+                assert hasattr(f.location, k), f"Location lacks the frame JSON's location.{k}"
+                assert json.loads(json.dumps(getattr(f.location, k))) == v, k
+            assert f.location.to_dict() == w["location"]
+            keys |= w["location"].keys()
+    # The shape fit ran on these scenes: its fields are there, with values.
+    assert {"size_mode", "size_source", "size_uncertainty_mm", "fit_rms_px", "ellipse_px", "dz_source"} <= keys
+    public = {n for n in dir(cl.Location) if not n.startswith("_")} - {"to_dict"}
+    assert public == keys
+
+
 def test_float32_depth_and_read_depth_give_the_same(scenes, pipe, camera):
     rgb, depth_u16 = read_frame(scenes, 4)
     depth_f32 = cl.read_depth(scenes / "depth" / "frame4.png")
