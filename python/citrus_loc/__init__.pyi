@@ -187,6 +187,7 @@ class Pipeline:
         size_mode: Optional[str] = None,
         dz_model: Optional[_Path] = None,
         margin: float = 0.10,
+        allow_odd_depth: bool = False,
     ) -> "Pipeline": ...
     @property
     def backend(self) -> str: ...

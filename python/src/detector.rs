@@ -57,6 +57,8 @@ pub struct PipelineArgs {
     pub size_mode: Option<String>,
     pub dz_model: Option<PathBuf>,
     pub margin: f32,
+    /// Warn instead of refusing depth whose units look wrong (`--allow-odd-depth`).
+    pub allow_odd_depth: bool,
 }
 
 impl PipelineArgs {
@@ -113,6 +115,7 @@ impl PipelineArgs {
         kw.set_item("size_mode", &self.size_mode)?;
         kw.set_item("dz_model", &self.dz_model)?;
         kw.set_item("margin", self.margin)?;
+        kw.set_item("allow_odd_depth", self.allow_odd_depth)?;
         Ok(kw)
     }
 }

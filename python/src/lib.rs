@@ -17,6 +17,7 @@ use citrus_loc::detect::Detection;
 use citrus_loc::detect::{AnyDetector, AnyOptions, no_fruit_hint};
 use citrus_loc::locate::{DzModel, LocateOptions};
 use citrus_loc::pipeline::{FrameInput, FrameOutput, Pipeline, PipelineOptions};
+use citrus_loc::restore::depth_io::{DepthScaleCheck, check_depth_scale};
 use citrus_loc::restore::variogram::{ModelKind, Variogram};
 use citrus_loc::restore::{BoxDepth, Method, RestoreOptions, VariogramChoice, restore_batch};
 use citrus_loc::segment::{BoxItem, PixelBox, SegmentParams, Segmenter};
@@ -186,6 +187,8 @@ struct PyPipeline {
 
 /// One frame's owned inputs, checked.
 struct Frame<'py> {
+    /// The argument's prefix in messages (`""` or `"frames[3]."`).
+    prefix: String,
     rgb: RgbArg<'py>,
     depth: DepthArg<'py>,
     camera: CameraIntrinsics,
@@ -207,7 +210,7 @@ fn frame_args<'py>(
     })?;
     cam.inner.check_size(w, h).map_err(|m| PyValueError::new_err(format!("{prefix}camera: {m}")))?;
     let boxes = boxes.map(|b| boxes_arg(b, &format!("{prefix}boxes"))).transpose()?;
-    Ok(Frame { rgb, depth, camera: cam.inner, boxes })
+    Ok(Frame { prefix: prefix.to_string(), rgb, depth, camera: cam.inner, boxes })
 }
 
 fn type_name(obj: &Bound<'_, PyAny>) -> String {
@@ -237,12 +240,13 @@ impl PyPipeline {
         Ok(PyPipeline { pipe, detector: Mutex::new(detector), description, args })
     }
 
-    /// Detects where no boxes were given, then runs the chain on every frame in one batch.
+    /// Detects where no boxes were given, checks the depth's units, then runs the chain on every
+    /// frame in one batch.
     fn run_frames(&self, py: Python<'_>, frames: &[Frame<'_>]) -> PyResult<Vec<FrameOutput>> {
         // Plain references only: the numpy borrows stay on this side of the released GIL.
         let parts: Vec<FrameRefs> =
             frames.iter().map(|f| (f.rgb.view(), f.depth.as_slice(), &f.camera, f.boxes.as_ref())).collect();
-        let (outs, hints) = guarded(py, || {
+        let dets = guarded(py, || {
             let mut dets = Vec::with_capacity(parts.len());
             for &(rgb, depth_mm, camera, boxes) in &parts {
                 dets.push(match boxes {
@@ -250,6 +254,10 @@ impl PyPipeline {
                     None => self.detector.lock().map_err(|_| poisoned())?.detect(rgb, Some(depth_mm), Some(camera))?,
                 });
             }
+            Ok(dets)
+        })?;
+        self.check_depth(py, frames, &parts, &dets)?;
+        let (outs, hints) = guarded(py, || {
             let inputs: Vec<FrameInput> = parts
                 .iter()
                 .zip(&dets)
@@ -270,6 +278,45 @@ impl PyPipeline {
         }
         Ok(outs)
     }
+
+    /// The CLI's depth-units check on each frame with its boxes: a `ValueError` naming the likely
+    /// cause, or with `allow_odd_depth` a `UserWarning` (as `--allow-odd-depth`).
+    fn check_depth(
+        &self,
+        py: Python<'_>,
+        frames: &[Frame<'_>],
+        parts: &[FrameRefs],
+        dets: &[Vec<Detection>],
+    ) -> PyResult<()> {
+        let checks: Vec<DepthScaleCheck> = py.detach(|| {
+            parts
+                .iter()
+                .zip(dets)
+                .map(|(&(rgb, depth_mm, camera, _), d)| {
+                    let boxes: Vec<PixelBox> = d.iter().map(|d| d.bbox).collect();
+                    check_depth_scale(depth_mm, rgb.width(), &boxes, camera.fx_px)
+                })
+                .collect()
+        });
+        for (f, c) in frames.iter().zip(&checks) {
+            let Some(factor) = c.factor else { continue };
+            let fix = match factor {
+                f if f.is_nan() => "pass depth in millimetres".to_string(),
+                f => format!("pass millimetres (depth * {f})"),
+            };
+            let msg = format!(
+                "{}depth: depth is implausible: {}; {fix} (or allow_odd_depth=True to go on)",
+                f.prefix,
+                c.describe()
+            );
+            if !self.args.allow_odd_depth {
+                return Err(PyValueError::new_err(msg));
+            }
+            let category = py.get_type::<pyo3::exceptions::PyUserWarning>();
+            PyErr::warn(py, category.as_any(), &std::ffi::CString::new(msg).unwrap_or_default(), 1)?;
+        }
+        Ok(())
+    }
 }
 
 /// A `UserWarning` that no fruit was found, with the likely cause.
@@ -289,7 +336,8 @@ impl PyPipeline {
     #[pyo3(signature = (
         backend="auto", model=None, *, format=None, names=None, class_name=None, runtime="tract", ort_lib=None,
         ep="cpu", imgsz=None, conf=0.25, iou=0.45, max_det=300, agnostic_nms=false, tile=1, tile_overlap=0.2,
-        threads=None, k=16, width_mode=None, diameter_mode=None, size_mode=None, dz_model=None, margin=0.10
+        threads=None, k=16, width_mode=None, diameter_mode=None, size_mode=None, dz_model=None, margin=0.10,
+        allow_odd_depth=false
     ))]
     #[allow(clippy::too_many_arguments)]
     fn new(
@@ -316,6 +364,7 @@ impl PyPipeline {
         size_mode: Option<&str>,
         dz_model: Option<PathBuf>,
         margin: f32,
+        allow_odd_depth: bool,
     ) -> PyResult<Self> {
         let detector = AnyOptions {
             model,
@@ -344,6 +393,7 @@ impl PyPipeline {
             size_mode: size_mode.map(str::to_string),
             dz_model,
             margin,
+            allow_odd_depth,
         };
         PyPipeline::build(py, args)
     }
