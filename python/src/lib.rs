@@ -294,7 +294,7 @@ impl PyPipeline {
                 .zip(dets)
                 .map(|(&(rgb, depth_mm, camera, _), d)| {
                     let boxes: Vec<PixelBox> = d.iter().map(|d| d.bbox).collect();
-                    check_depth_scale(depth_mm, rgb.width(), &boxes, camera.fx_px)
+                    depth_scale_check(depth_mm, rgb.width(), &boxes, camera.fx_px)
                 })
                 .collect()
         });
@@ -317,6 +317,26 @@ impl PyPipeline {
         }
         Ok(())
     }
+}
+
+/// Frames over this many pixels have their units checked on a regular subsample: the check copies
+/// the valid depth it reads (4 bytes a pixel), and a large frame is otherwise read in place.
+const DEPTH_CHECK_MAX_PX: usize = 2_000_000;
+
+/// [`check_depth_scale`] on the frame, or on every `s`-th pixel of each `s`-th row of a frame over
+/// [`DEPTH_CHECK_MAX_PX`], with the boxes and `fx_px` scaled alike (a box's size in mm is the same).
+fn depth_scale_check(depth_mm: &[f32], width: u32, boxes: &[PixelBox], fx_px: f64) -> DepthScaleCheck {
+    let w = (width as usize).max(1);
+    let s = ((depth_mm.len() as f64 / DEPTH_CHECK_MAX_PX as f64).sqrt().ceil() as usize).max(1);
+    if s == 1 {
+        return check_depth_scale(depth_mm, width, boxes, fx_px);
+    }
+    let (sw, sh) = (w.div_ceil(s), (depth_mm.len() / w).div_ceil(s));
+    let sub: Vec<f32> = (0..sh).flat_map(|y| (0..sw).map(move |x| depth_mm[y * s * w + x * s])).collect();
+    let k = s as f32;
+    let scaled: Vec<PixelBox> =
+        boxes.iter().map(|b| PixelBox { x: b.x / k, y: b.y / k, w: b.w / k, h: b.h / k }).collect();
+    check_depth_scale(&sub, sw as u32, &scaled, fx_px / s as f64)
 }
 
 /// A `UserWarning` that no fruit was found, with the likely cause.

@@ -54,6 +54,16 @@ def test_run_batch_names_the_frame(frame, pipe):
         pipe.run_batch([(rgb, depth, cam), (rgb, depth.astype(np.float32) / 1000, cam)])
 
 
+def test_a_large_frame_in_metres_is_refused_too(pipe):
+    """Over 2 Mpx the check reads a regular subsample (so that the frame is not copied)."""
+    h, w = 2000, 3000
+    cam = cl.Camera(fx=2000.0, fy=2000.0, cx=1499.5, cy=999.5, width=w, height=h)
+    depth = np.full((h, w), 0.8, np.float32)
+    with pytest.raises(ValueError, match=r"median depth 0\.800 mm.*metres"):
+        pipe.run(np.zeros((h, w, 3), np.uint8), depth, cam, boxes=np.zeros((0, 6), np.float32))
+    pipe.run(np.zeros((h, w, 3), np.uint8), depth * 1000, cam, boxes=[[1000, 800, 100, 100]])
+
+
 def test_allow_odd_depth_warns_and_goes_on(frame):
     rgb, depth, cam = frame
     pipe = cl.Pipeline(backend="cpu", allow_odd_depth=True)
