@@ -167,6 +167,26 @@ fn a_first_frame_that_decides_nothing_asks_for_the_format() {
 }
 
 #[test]
+fn a_given_format_the_first_frame_finds_implausible_is_refused() {
+    let Some((x, v5, imgs)) = real("a_given_format_the_first_frame_finds_implausible_is_refused") else { return };
+    for (model, wrong, right) in [(&x, Format::Yolov5, "yolox"), (&v5, Format::Yolox, "yolov5")] {
+        let mut d =
+            Detector::new(model, DetectorOptions { format: Some(wrong), conf: 0.1, ..Default::default() }).unwrap();
+        let e = d.detect(&imgs[0]).unwrap_err().to_string();
+        assert!(
+            e.contains(&format!("--format {}", wrong.name())) && e.contains(&format!("give --format {right}")),
+            "{e}"
+        );
+        assert!(e.contains(&model.display().to_string()), "{e}");
+    }
+    // The right one, given, is checked once and kept.
+    let mut d =
+        Detector::new(&x, DetectorOptions { format: Some(Format::Yolox), conf: 0.1, ..Default::default() }).unwrap();
+    assert!(!d.detect(&imgs[0]).unwrap().is_empty());
+    assert_eq!(d.info().format_trial.as_ref().map(|t| t[0].0), Some(Format::Yolox));
+}
+
+#[test]
 fn the_documented_detect_commands_decode_both_exports() {
     let t = "the_documented_detect_commands_decode_both_exports";
     let (Some(x), Some(v5), Some(img)) = (

@@ -99,8 +99,9 @@ pub struct ModelInfo {
     /// Whether the layout was detected from the shape (`false` = given).
     pub format_detected: bool,
     /// Where the shape fits two layouts (YOLOX and a YOLOv5-style export, both `[1, G, 5+nc]`):
-    /// how plausible each decoding was on the first frame, which decided. `None` until that frame,
-    /// and where the shape or the options decided.
+    /// how plausible each decoding was on the first frame with boxes, which decided (or, with a
+    /// given format, checked it: the given one first). `None` until that frame, and where the shape
+    /// decided.
     pub format_trial: Option<Vec<(Format, decode::Plausibility)>>,
     /// Number of classes of the model.
     pub num_classes: usize,
@@ -127,6 +128,15 @@ pub struct Detector {
     timings: Timings,
     /// The layouts still in question (the first frame decides).
     undecided: Option<[Format; 2]>,
+    /// A layout given by the options where the shape fits two: the given one first. The first frame
+    /// with boxes checks that it is not the implausible one of the two.
+    unchecked: Option<[Format; 2]>,
+}
+
+fn trial_text(trial: &[(Format, decode::Plausibility)]) -> String {
+    let seen: Vec<String> =
+        trial.iter().map(|(f, p)| format!("{}: {} of {} boxes plausible", f.name(), p.plausible, p.rows)).collect();
+    seen.join("; ")
 }
 
 fn dims(v: &ort::value::ValueType) -> Vec<i64> {
@@ -303,9 +313,13 @@ impl Detector {
         let io = read_io(&session, &opts, &merr)?;
         let (format, format_detected, num_classes) = output_layout(&io, &opts, &merr)?;
         let (d1, d2) = (io.output_shape[1], io.output_shape[2]);
-        let undecided = (opts.format.is_none() && d1 > 0)
-            .then(|| decode::ambiguous_formats(d1 as usize, d2 as usize, io.input_w, io.input_h))
-            .flatten();
+        let ambiguous =
+            (d1 > 0).then(|| decode::ambiguous_formats(d1 as usize, d2 as usize, io.input_w, io.input_h)).flatten();
+        let undecided = ambiguous.filter(|_| opts.format.is_none());
+        let unchecked = match (ambiguous, opts.format) {
+            (Some([a, b]), Some(given)) if given == a || given == b => Some(if given == a { [a, b] } else { [b, a] }),
+            _ => None,
+        };
         let ModelIo { input_name, input_shape, output_name, output_shape, batch, input_w, input_h } = io;
         let names = match &opts.names {
             Some(p) => {
@@ -341,12 +355,22 @@ impl Detector {
             runtime: opts.runtime,
             ep: opts.ep,
         };
-        Ok(Detector { session, info, names, classes, opts, input: Vec::new(), timings: Timings::default(), undecided })
+        Ok(Detector {
+            session,
+            info,
+            names,
+            classes,
+            opts,
+            input: Vec::new(),
+            timings: Timings::default(),
+            undecided,
+            unchecked,
+        })
     }
 
-    /// Where the output shape fits two layouts: runs `img` as each (with its input layout), and keeps
-    /// the one whose boxes are plausible; neither or both is an error asking for the format.
-    fn decide_format(&mut self, img: RgbRef, candidates: [Format; 2]) -> Result<()> {
+    /// Runs `img` as each of `candidates` (with its input layout) and judges its boxes; leaves the
+    /// detector on `candidates[0]`.
+    fn trial_formats(&mut self, img: RgbRef, candidates: [Format; 2]) -> Result<Vec<(Format, decode::Plausibility)>> {
         let mut trial = Vec::with_capacity(2);
         for f in candidates {
             self.set_format(f);
@@ -366,12 +390,17 @@ impl Detector {
             let p = decode::plausibility(f, &data[..d1 * d2], d1, d2, self.info.input_w, self.info.input_h);
             trial.push((f, p));
         }
+        self.set_format(candidates[0]);
+        Ok(trial)
+    }
+
+    /// Where the output shape fits two layouts: keeps the one whose boxes are plausible on `img`;
+    /// neither or both is an error asking for the format.
+    fn decide_format(&mut self, img: RgbRef, candidates: [Format; 2]) -> Result<()> {
+        let trial = self.trial_formats(img, candidates)?;
         let fits: Vec<Format> = trial.iter().filter(|(_, p)| p.holds()).map(|&(f, _)| f).collect();
-        let seen: Vec<String> =
-            trial.iter().map(|(f, p)| format!("{}: {} of {} boxes plausible", f.name(), p.plausible, p.rows)).collect();
         let [chosen] = fits[..] else {
             // Still undecided: the next frame tries again, from the first layout.
-            self.set_format(candidates[0]);
             return Err(Error::Model {
                 path: self.info.path.clone(),
                 message: format!(
@@ -379,7 +408,7 @@ impl Detector {
                     self.info.output_shape,
                     candidates.map(Format::name).join(" and "),
                     if fits.is_empty() { "neither" } else { "each" },
-                    seen.join("; "),
+                    trial_text(&trial),
                     candidates[0].name(),
                     candidates[1].name(),
                 ),
@@ -388,6 +417,33 @@ impl Detector {
         self.set_format(chosen);
         self.info.format_trial = Some(trial);
         self.undecided = None;
+        Ok(())
+    }
+
+    /// Where the options give one of two layouts the shape fits: on the first frame with boxes, the
+    /// given layout must not be the implausible one while the other is plausible.
+    fn check_given_format(&mut self, img: RgbRef, given: [Format; 2]) -> Result<()> {
+        let trial = self.trial_formats(img, given)?;
+        let (ours, other) = (trial[0].1, trial[1].1);
+        if ours.rows == 0 && other.rows == 0 {
+            return Ok(()); // nothing to judge by: the next frame checks
+        }
+        // A refused layout stays unchecked, so that no later frame runs on it.
+        if !ours.holds() && other.holds() {
+            return Err(Error::Model {
+                path: self.info.path.clone(),
+                message: format!(
+                    "--format {} gives implausible boxes on the first frame, and {} plausible ones ({}); the model looks like {}: give --format {}, or leave --format out",
+                    given[0].name(),
+                    given[1].name(),
+                    trial_text(&trial),
+                    given[1].name(),
+                    given[1].name(),
+                ),
+            });
+        }
+        self.unchecked = None;
+        self.info.format_trial = Some(trial);
         Ok(())
     }
 
@@ -427,6 +483,9 @@ impl Detector {
         }
         if let (Some(c), Some(&first)) = (self.undecided, imgs.first()) {
             self.decide_format(first, c)?;
+        }
+        if let (Some(c), Some(&first)) = (self.unchecked, imgs.first()) {
+            self.check_given_format(first, c)?;
         }
         let chunk = self.info.batch.unwrap_or(self.opts.max_batch).max(1);
         let mut all = Vec::with_capacity(imgs.len());
