@@ -56,6 +56,12 @@ fn negative_numbers(cmd: clap::Command) -> clap::Command {
     cmd.mut_args(|a| a.allow_negative_numbers(true)).mut_subcommands(negative_numbers)
 }
 
+/// `node` takes a flag twice when a `--params-file` gave it too: the later one, from the command
+/// line, wins.
+fn params_override(cmd: clap::Command) -> clap::Command {
+    cmd.mut_subcommands(|c| if c.get_name() == "node" { c.args_override_self(true) } else { c })
+}
+
 /// Without `XDG_RUNTIME_DIR` the Vulkan loader prints "error:" lines while it looks for its
 /// settings there; a private folder (mode 0700, this user's) is set before any instance is made.
 fn private_runtime_dir() {
@@ -90,7 +96,7 @@ fn main() {
     };
     #[cfg(not(feature = "live"))]
     let args: Vec<std::ffi::OsString> = std::env::args_os().collect();
-    let matches = negative_numbers(Cli::command()).get_matches_from(args);
+    let matches = params_override(negative_numbers(Cli::command())).get_matches_from(args);
     let cli = Cli::from_arg_matches(&matches).unwrap_or_else(|e| e.exit());
     let json = cli.json;
     let r = match &cli.cmd {
@@ -118,8 +124,13 @@ fn main() {
         }
     };
     // A run stopped by SIGINT or SIGTERM exits as the shell reports a signal: 128 + its number.
+    // The live node exits 0, as ROS nodes do.
+    #[cfg(feature = "live")]
+    let node = matches!(cli.cmd, Cmd::Node(_));
+    #[cfg(not(feature = "live"))]
+    let node = false;
     match cli::signals::received() {
-        Some(sig) => std::process::exit(128 + sig),
-        None => std::process::exit(code),
+        Some(sig) if !node => std::process::exit(128 + sig),
+        _ => std::process::exit(code),
     }
 }
