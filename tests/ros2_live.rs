@@ -141,11 +141,13 @@ fn colour_file(dir: &Path, name: &str, s: &Scene, encoding: &str, pad: usize) ->
     (write(&dir.join(name), &data), (w * bpp + pad) as u32)
 }
 
-/// Depth as 16UC1 mm or 32FC1 m, from the millimetres the PNG of the scene holds.
+/// Depth as 16UC1 mm or 32FC1 m, from the millimetres the PNG of the scene holds; "32FC1 mm" is
+/// 32FC1 holding millimetres (a driver that breaks the convention).
 fn depth_file(dir: &Path, name: &str, s: &Scene, encoding: &str) -> (String, u32) {
     let mm = s.depth_u16();
     let data: Vec<u8> = match encoding {
         "16UC1" => mm.iter().flat_map(|v| v.to_le_bytes()).collect(),
+        "32FC1 mm" => mm.iter().flat_map(|&v| (v as f32).to_le_bytes()).collect(),
         _ => mm.iter().flat_map(|&v| (v as f32 / 1000.0).to_le_bytes()).collect(),
     };
     let bpp = if encoding == "16UC1" { 2 } else { 4 };
@@ -353,6 +355,74 @@ fn live_boxes_equal_run_and_bad_messages_are_skipped() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// Depth in the wrong units (32FC1 holding mm) is a skipped frame whose message names
+/// `--depth-units mm`; with that flag the same frame is answered as `run` answers the PNG files.
+#[test]
+fn depth_in_the_wrong_units_is_named_and_the_flag_fixes_it() {
+    if !have_cyclone() {
+        return;
+    }
+    let dir = tmp("units");
+    let cam = CameraIntrinsics { fx_px: 530.0, fy_px: 530.0, cx_px: 320.0, cy_px: 240.0, width: 640, height: 480 };
+    let scenes = [scene(80, cam, 3), scene(81, cam, 3)];
+    let reference = run_reference(&dir, &scenes.iter().collect::<Vec<_>>());
+    let t0 = 1_700_000_200_000_000_000u64;
+    let (rgb0, st0) = colour_file(&dir, "c0", &scenes[0], "rgb8", 0);
+    let (rgb1, st1) = colour_file(&dir, "c1", &scenes[1], "rgb8", 0);
+    let (mm0, sm0) = depth_file(&dir, "d0", &scenes[0], "32FC1 mm");
+    let (mm1, sm1) = depth_file(&dir, "d1", &scenes[1], "32FC1 mm");
+    let (good0, sg0) = depth_file(&dir, "g0", &scenes[0], "32FC1");
+    let (good1, sg1) = depth_file(&dir, "g1", &scenes[1], "32FC1");
+    let pair = |i: u64, dep: &str, sd: u32, rgb: &str, st: u32, last: &str| {
+        let stamp = t0 + i * 100_000_000;
+        let mut c = image("rgb", stamp, rgb, "rgb8", &cam, st);
+        c[last] = if last == "await" { json!(true) } else { json!(0.5) };
+        vec![image("depth", stamp, dep, "32FC1", &cam, sd), c]
+    };
+    let plan_of = |d: u32, msgs: Vec<Value>| {
+        json!({"domain": d, "inputs": inputs("Image"), "outputs": outputs(), "messages": msgs,
+               "camera_reliable": true, "resend_s": 3.0, "tries": 5})
+    };
+
+    // Without the flag: the mm frame is skipped and named, the frame in metres after it answered.
+    let d = domain(2);
+    let node = Node::start(&dir, d, &["--input-qos", "reliable"]);
+    // The first frame is answered before the odd one goes out, so that discovery has settled.
+    let mut msgs = vec![info(t0, &cam, k_of(&cam))];
+    msgs.extend(pair(0, &good0, sg0, &rgb0, st0, "await"));
+    msgs.extend(pair(1, &mm1, sm1, &rgb1, st1, "pause_s"));
+    msgs.extend(pair(2, &good1, sg1, &rgb1, st1, "await"));
+    let report = peer(&dir, &plan_of(d, msgs));
+    let (code, stdout, stderr) = node.stop(libc::SIGINT);
+    assert_eq!(code, Some(0), "{stderr}");
+    assert_eq!(report["timeouts"], json!([]), "frames not answered; node:\n{stderr}");
+    let odd = (t0 + 100_000_000).to_string();
+    assert!(report["answers"].get(&odd).is_none(), "the mm frame was answered: {report}");
+    assert!(stderr.contains("depth looks like millimetres; pass `--depth-units mm`"), "{stderr}");
+    let stats: Value = serde_json::from_str(stdout.trim()).unwrap_or_else(|e| panic!("{e}: {stdout}"));
+    assert!(stats["failed"].as_u64() >= Some(1), "{stats}");
+
+    // With --depth-units mm both frames in mm are answered, equal to `run` on the PNG files.
+    let d = domain(3);
+    let node = Node::start(&dir, d, &["--input-qos", "reliable", "--depth-units", "mm"]);
+    let mut msgs = vec![info(t0, &cam, k_of(&cam))];
+    msgs.extend(pair(0, &mm0, sm0, &rgb0, st0, "await"));
+    msgs.extend(pair(1, &mm1, sm1, &rgb1, st1, "await"));
+    let report = peer(&dir, &plan_of(d, msgs));
+    let (code, _, stderr) = node.stop(libc::SIGINT);
+    assert_eq!(code, Some(0), "{stderr}");
+    assert_eq!(report["timeouts"], json!([]), "frames not answered; node:\n{stderr}");
+    for (i, want) in reference.iter().enumerate() {
+        let live = live_boxes(&report["answers"][(t0 + i as u64 * 100_000_000).to_string()]);
+        assert!(!want.is_empty(), "frame {i}: run found no fruit");
+        assert_eq!(live.len(), want.len(), "frame {i}: live {live:?} run {want:?}");
+        for ((_, l), (_, r)) in live.iter().zip(want) {
+            assert!(l.iter().zip(r).all(|(a, b)| (a - b).abs() <= 0.05), "frame {i}: live {l:?} run {r:?}");
+        }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 /// The per-frame times the node prints with `CITRUS_NODE_TRACE=1`, by colour encoding.
 fn traces(stderr: &str) -> Vec<Value> {
     stderr
@@ -371,7 +441,9 @@ fn node_overhead_on_1080p_frames() {
     let cam = citrus_loc::camera::ZED2_FHD;
     let s = scene(5, cam, 2);
     let d = domain(1);
-    let node = Node::start(&dir, d, &[]);
+    // Reliable, so that a fragment of an 8 MB depth message lost while discovery settles is sent
+    // again (best effort lost the first frame's depth on every resend once).
+    let node = Node::start(&dir, d, &["--input-qos", "reliable"]);
     let t0 = 1_700_000_100_000_000_000u64;
     let (rgb, st) = colour_file(&dir, "c", &s, "rgb8", 0);
     let (bgra, sb) = colour_file(&dir, "b", &s, "bgra8", 0);

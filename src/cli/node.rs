@@ -2,10 +2,13 @@
 //! and detector option of `run`, options from a ROS 2 parameters file, and a clean stop with exit 0
 //! on SIGINT or SIGTERM, as ROS nodes do (batch commands exit 130 or 143).
 
-use crate::cli::detect::{AnyDetector, ModelArgs};
-use crate::cli::pipeline::{ChainArgs, detector_name};
+use crate::cli::depth_check::{DepthFlags, DepthSource};
+use crate::cli::detect::ModelArgs;
+use crate::cli::pipeline::ChainArgs;
+use citrus_loc::detect::AnyDetector;
 use citrus_loc::error::{Error, Result};
 use citrus_loc::pipeline::{FrameInput, Pipeline};
+use citrus_loc::restore::depth_io::DepthUnits;
 use citrus_loc::ros2::live::msgs::Detection2D;
 use citrus_loc::ros2::live::{Chain, ChainOutput, ColourType, LiveFrame, LiveOptions, LiveTopics, RosEnv};
 use citrus_loc::ros2::write::FrameResult;
@@ -78,6 +81,16 @@ pub struct NodeArgs {
     /// Seconds between status lines (stderr) and status messages.
     #[arg(long, default_value_t = 5.0)]
     pub status_period_s: f64,
+    /// Units of the depth topic, overriding its encoding's convention (16UC1 mm, 32FC1 m).
+    #[arg(long, value_enum)]
+    pub depth_units: Option<DepthUnits>,
+    /// Factor on the raw depth values: mm = value x F (times 1000 with `--depth-units m`).
+    #[arg(long, default_value_t = 1.0)]
+    pub depth_scale: f64,
+    /// Warn (once) instead of skipping a frame whose depth does not look like a scene (median
+    /// outside 0.2..20 m, or fruit outside about 30..150 mm at that depth).
+    #[arg(long)]
+    pub allow_odd_depth: bool,
     /// ROS 2 parameters file (`citrus_loc: ros__parameters: {rgb_topic: ..., k: 16}`, keys are the
     /// flags with _ for -); flags given on the command line win.
     #[arg(long)]
@@ -94,12 +107,36 @@ pub struct NodeArgs {
 struct CliChain {
     pipe: Pipeline,
     det: AnyDetector,
-    model: ModelArgs,
+    depth: DepthFlags,
+    /// Whether odd depth was reported already (`--allow-odd-depth` warns once).
+    warned: bool,
+}
+
+impl CliChain {
+    /// The depth's units checked against the scene, as `run` checks a bag's: an error skips the
+    /// frame; with `--allow-odd-depth` the first odd frame is reported and the node goes on.
+    fn check_depth(
+        &mut self,
+        f: &LiveFrame,
+        dets: &[citrus_loc::detect::Detection],
+    ) -> std::result::Result<(), String> {
+        let strict = DepthFlags { allow_odd: false, ..self.depth };
+        let source = DepthSource::Bag(f.depth_convention_mm);
+        let Err(e) = strict.check("", &f.depth_mm, f.rgb.width(), dets, f.camera.fx_px, source) else { return Ok(()) };
+        if !self.depth.allow_odd {
+            return Err(e.to_string());
+        }
+        if !std::mem::replace(&mut self.warned, true) {
+            eprintln!("citrus-loc node: warning: {e}; further odd frames go on unreported");
+        }
+        Ok(())
+    }
 }
 
 impl Chain for CliChain {
     fn run(&mut self, f: &LiveFrame, overlay: bool) -> std::result::Result<ChainOutput, String> {
-        let (dets, _) = self.det.detect(&f.rgb, &self.model).map_err(|e| e.to_string())?;
+        let dets = self.det.detect((&f.rgb).into(), Some(&f.depth_mm), Some(&f.camera)).map_err(|e| e.to_string())?;
+        self.check_depth(f, &dets)?;
         let input = FrameInput { rgb: (&f.rgb).into(), depth_mm: &f.depth_mm, camera: &f.camera, detections: &dets };
         let o = self.pipe.run_frame(&input).map_err(|e| e.to_string())?;
         let boxes_2d = dets
@@ -129,6 +166,12 @@ impl NodeArgs {
         if !(self.status_period_s.is_finite() && self.status_period_s >= 0.1) {
             return Err(Error::invalid(format!("--status-period-s must be >= 0.1, got {}", self.status_period_s)));
         }
+        if !(self.depth_scale.is_finite() && self.depth_scale > 0.0) {
+            return Err(Error::invalid(format!(
+                "--depth-scale {}: expected a number > 0 (mm = value x F)",
+                self.depth_scale
+            )));
+        }
         let colour = match self.rgb_type {
             RgbType::Raw => ColourType::Raw,
             RgbType::Compressed => ColourType::Compressed,
@@ -152,33 +195,37 @@ impl NodeArgs {
             sync_tol_ns: (self.sync_tol_ms * 1e6).round() as u64,
             input_reliable: self.input_qos == InputQos::Reliable,
             status_period: Duration::from_secs_f64(self.status_period_s),
+            depth_unit_mm: self.depth_units.map(|u| u.mm_per_unit()),
+            depth_scale: self.depth_scale,
         })
     }
 }
 
 /// Runs `citrus-loc node` until SIGINT or SIGTERM; prints the final counts (JSON with `--json`).
 pub fn node(a: &NodeArgs, json: bool) -> Result<()> {
-    crate::cli::checks::check_model_args(&a.model)?;
+    a.model.check()?;
     crate::cli::checks::check_k(a.chain.k)?;
     let opts = a.options()?;
     opts.check().map_err(Error::invalid)?;
     // The first SIGINT or SIGTERM stops the node (a second one kills it at once).
     crate::cli::signals::install();
+    keep_freed_memory();
     // Warm start: the device, shader pipelines and model session exist before the first message.
     let t0 = Instant::now();
     let pipe = Pipeline::new(a.chain.options()?)?;
-    let det = AnyDetector::new(&a.model)?;
+    let det = a.model.detector()?;
     eprintln!(
         "citrus-loc node: chain ready in {:.0} ms ({} on {}); domain {}{}; {} -> {}",
         t0.elapsed().as_secs_f64() * 1e3,
-        detector_name(&det),
+        det.name(),
         pipe.backend(),
         opts.env.domain_id,
         if opts.env.localhost_only { ", localhost only" } else { "" },
         a.rgb_topic,
         a.detections_topic
     );
-    let mut chain = CliChain { pipe, det, model: a.model.clone() };
+    let depth = DepthFlags { units: a.depth_units, scale: a.depth_scale, allow_odd: a.allow_odd_depth };
+    let mut chain = CliChain { pipe, det, depth, warned: false };
     let stats = citrus_loc::ros2::live::run(&opts, &mut chain, &|| crate::cli::signals::received().is_some())
         .map_err(Error::invalid)?;
     eprintln!("citrus-loc node: stopped; {}", stats.line());
@@ -186,6 +233,19 @@ pub fn node(a: &NodeArgs, json: bool) -> Result<()> {
         crate::cli::print_json(&stats)?;
     }
     Ok(())
+}
+
+/// Keeps the memory of a frame's buffers in the process when they are freed. By default glibc
+/// gives large blocks back to the kernel at once, and each frame's 1080p buffers were then paged in
+/// again: about 10 ms a pair, of the node's 13 ms (measured with `node_overhead_on_1080p_frames`).
+fn keep_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt(3) only changes the allocator's thresholds (it takes its own locks).
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, 512 << 20);
+        libc::mallopt(libc::M_TOP_PAD, 64 << 20);
+    }
 }
 
 /// The ROS 2 parameters of `citrus_loc` in `path` as flags, checked against `cmd` (the `node`

@@ -71,6 +71,11 @@ pub struct LiveOptions {
     pub input_reliable: bool,
     /// How often the status line and message go out.
     pub status_period: Duration,
+    /// mm per raw depth value in place of the encoding's convention (16UC1: 1, 32FC1: 1000), as
+    /// `--depth-units` gives it; `None` keeps the convention.
+    pub depth_unit_mm: Option<f64>,
+    /// Factor on the raw depth values after the unit (`--depth-scale`; 1 for none).
+    pub depth_scale: f64,
 }
 
 impl LiveOptions {
@@ -91,6 +96,9 @@ pub struct LiveFrame {
     pub rgb: RgbImage,
     /// Depth, mm, row-major, `NaN` where missing.
     pub depth_mm: Vec<f32>,
+    /// mm per raw depth value by the depth encoding's convention (16UC1: 1, 32FC1: 1000), before
+    /// [`LiveOptions::depth_unit_mm`] and [`LiveOptions::depth_scale`].
+    pub depth_convention_mm: f64,
     /// The camera.
     pub camera: CameraIntrinsics,
 }
@@ -421,17 +429,20 @@ pub fn decode_colour(msg: &[u8], kind: ColourType) -> Result<RgbImage, String> {
     }
 }
 
-/// The depth of a message in mm (missing: NaN), checked against the colour image's size.
-pub fn decode_depth(msg: &[u8], size: (u32, u32)) -> Result<Vec<f32>, String> {
+/// The depth of a message in mm (missing: NaN), checked against the colour image's size, and the
+/// encoding's mm per raw value. The raw values become mm by `unit_mm` (mm per raw value; `None`:
+/// the encoding's convention, 16UC1 mm and 32FC1 m) times `scale`.
+pub fn decode_depth(msg: &[u8], size: (u32, u32), unit_mm: Option<f64>, scale: f64) -> Result<(Vec<f32>, f64), String> {
     let d = Image::decode(msg).map_err(|e| e.to_string())?;
-    let mm = d.to_depth_mm()?;
+    let conv = d.depth_mm_per_raw().unwrap_or(1.0);
+    let mm = d.to_depth_mm_with(unit_mm.unwrap_or(conv) * scale)?;
     if (d.width, d.height) != size {
         return Err(format!(
             "depth is {}x{} but the colour image is {}x{}: depth must be registered to the colour image",
             d.width, d.height, size.0, size.1
         ));
     }
-    Ok(mm)
+    Ok((mm, conv))
 }
 
 fn ms(t: Instant) -> f64 {
@@ -455,16 +466,24 @@ fn process(
     };
     let dc = ms(t0);
     let t1 = Instant::now();
-    let depth_mm = match decode_depth(&p.depth.msg, rgb.dimensions()) {
-        Ok(d) => d,
-        Err(e) => return shared.bad(&t.depth, &e),
-    };
+    let (depth_mm, depth_convention_mm) =
+        match decode_depth(&p.depth.msg, rgb.dimensions(), o.depth_unit_mm, o.depth_scale) {
+            Ok(d) => d,
+            Err(e) => return shared.bad(&t.depth, &e),
+        };
     let dd = ms(t1);
     let camera = match p.camera.clone().and_then(|c| c.check_size(rgb.width(), rgb.height()).map(|_| c)) {
         Ok(c) => c,
         Err(e) => return shared.bad(&t.info, &e),
     };
-    let frame = LiveFrame { stamp_ns: p.colour.stamp_ns, frame_id: p.colour.frame_id.clone(), rgb, depth_mm, camera };
+    let frame = LiveFrame {
+        stamp_ns: p.colour.stamp_ns,
+        frame_id: p.colour.frame_id.clone(),
+        rgb,
+        depth_mm,
+        depth_convention_mm,
+        camera,
+    };
     let tc = Instant::now();
     let result = chain.run(&frame, out.debug_image.is_some());
     let chain_ms = ms(tc);
