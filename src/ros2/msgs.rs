@@ -115,10 +115,25 @@ impl<'a> Image<'a> {
             e => return Err(format!("unknown colour encoding '{e}' (expected rgb8, bgr8, rgba8 or bgra8)")),
         };
         let rows = self.rows(bpp)?;
-        let mut out = Vec::with_capacity(self.width as usize * self.height as usize * 3);
-        for row in rows {
-            for px in row.chunks_exact(bpp) {
-                out.extend_from_slice(&[px[order[0]], px[order[1]], px[order[2]]]);
+        let w = self.width as usize;
+        let mut out = vec![0u8; w * rows.len() * 3];
+        // Whole rows at a time, into a buffer of the final size: a 1080p frame in about a
+        // millisecond (a push per pixel took several).
+        for (row, dst) in rows.iter().zip(out.chunks_exact_mut(w * 3)) {
+            if bpp == 3 && order == [0, 1, 2] {
+                dst.copy_from_slice(row);
+                continue;
+            }
+            if bpp == 4 {
+                // The order as constants, so that the copy becomes a fixed shuffle.
+                match order {
+                    [2, 1, 0] => four_to_three::<2, 1, 0>(row, dst),
+                    _ => four_to_three::<0, 1, 2>(row, dst),
+                }
+                continue;
+            }
+            for (px, o) in row.chunks_exact(bpp).zip(dst.chunks_exact_mut(3)) {
+                o.copy_from_slice(&[px[order[0]], px[order[1]], px[order[2]]]);
             }
         }
         RgbImage::from_raw(self.width, self.height, out).ok_or_else(|| "image size overflow".to_string())
@@ -150,29 +165,57 @@ impl<'a> Image<'a> {
     /// and 65535 missing; `32FC1` in metres, with 0, NaN and ±inf missing.
     pub fn to_depth_mm(&self) -> Result<Vec<f32>, String> {
         let big = self.is_bigendian;
-        let mut out = Vec::with_capacity(self.width as usize * self.height as usize);
+        let w = self.width as usize;
+        // Written in place into a buffer of the final size, a row at a time (vectorises; a push a
+        // pixel did not).
+        let mut out = Vec::new();
         match self.encoding.as_str() {
             "16UC1" | "mono16" => {
-                for row in self.rows(2)? {
-                    for b in row.chunks_exact(2) {
+                let rows = self.rows(2)?;
+                out.resize(w * rows.len(), 0.0);
+                for (row, dst) in rows.iter().zip(out.chunks_exact_mut(w)) {
+                    for (b, o) in row.chunks_exact(2).zip(dst.iter_mut()) {
                         let v = if big { u16::from_be_bytes([b[0], b[1]]) } else { u16::from_le_bytes([b[0], b[1]]) };
-                        out.push(if v == 0 || v == u16::MAX { f32::NAN } else { v as f32 });
+                        *o = if v == 0 || v == u16::MAX { f32::NAN } else { v as f32 };
                     }
                 }
             }
             "32FC1" => {
-                for row in self.rows(4)? {
-                    for b in row.chunks_exact(4) {
+                let rows = self.rows(4)?;
+                out.resize(w * rows.len(), 0.0);
+                for (row, dst) in rows.iter().zip(out.chunks_exact_mut(w)) {
+                    for (b, o) in row.chunks_exact(4).zip(dst.iter_mut()) {
                         let a = [b[0], b[1], b[2], b[3]];
                         let m = if big { f32::from_be_bytes(a) } else { f32::from_le_bytes(a) };
                         // Through f64, so that whole millimetres come back exact.
-                        out.push(if m.is_finite() && m != 0.0 { (m as f64 * 1000.0) as f32 } else { f32::NAN });
+                        *o = if m.is_finite() && m != 0.0 { (m as f64 * 1000.0) as f32 } else { f32::NAN };
                     }
                 }
             }
             e => return Err(format!("unknown depth encoding '{e}' (expected 16UC1 in mm or 32FC1 in m)")),
         }
         Ok(out)
+    }
+}
+
+/// One row of 4-byte pixels to RGB (bytes `R`, `G`, `B` of each), four pixels a step (16 bytes in,
+/// 12 out), which the compiler turns into wide loads and shuffles.
+fn four_to_three<const R: usize, const G: usize, const B: usize>(row: &[u8], dst: &mut [u8]) {
+    let order = [R, G, B];
+    let split = dst.len() / 12 * 12;
+    let (whole, tail) = dst.split_at_mut(split);
+    let src4 = row.chunks_exact(16);
+    let rest_in = src4.remainder();
+    for (p, o) in src4.zip(whole.chunks_exact_mut(12)) {
+        let p: &[u8; 16] = p.try_into().unwrap_or(&[0; 16]);
+        for k in 0..4 {
+            o[3 * k] = p[4 * k + order[0]];
+            o[3 * k + 1] = p[4 * k + order[1]];
+            o[3 * k + 2] = p[4 * k + order[2]];
+        }
+    }
+    for (px, o) in rest_in.chunks_exact(4).zip(tail.chunks_exact_mut(3)) {
+        o.copy_from_slice(&[px[order[0]], px[order[1]], px[order[2]]]);
     }
 }
 
@@ -505,6 +548,27 @@ mod tests {
         c.u32(step);
         c.bytes(data);
         c.finish()
+    }
+
+    #[test]
+    fn wide_rows_of_each_order_match_a_pixel_at_a_time() {
+        // 7 px a row: one step of four and a remainder of three, with 5 bytes of padding.
+        let (w, h) = (7usize, 3usize);
+        for (enc, bpp, order) in
+            [("rgb8", 3, [0, 1, 2]), ("bgr8", 3, [2, 1, 0]), ("rgba8", 4, [0, 1, 2]), ("bgra8", 4, [2, 1, 0])]
+        {
+            let step = w * bpp + 5;
+            let data: Vec<u8> = (0..step * h).map(|i| (i * 37 % 251) as u8).collect();
+            let msg = image_msg(enc, w as u32, h as u32, step as u32, &data, false);
+            let rgb = Image::decode(&msg).unwrap().to_rgb().unwrap();
+            for y in 0..h {
+                for x in 0..w {
+                    let p = &data[y * step + x * bpp..];
+                    let want = [p[order[0]], p[order[1]], p[order[2]]];
+                    assert_eq!(rgb.get_pixel(x as u32, y as u32).0, want, "{enc} ({x}, {y})");
+                }
+            }
+        }
     }
 
     #[test]
