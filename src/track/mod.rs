@@ -89,6 +89,11 @@ pub struct TrackOptions {
     /// Boxes closer than this to the frame's border are cut by it: their sizes are left out of a
     /// track's medians when it has other views, px. Default 3 px.
     pub border_px: f64,
+    /// A confident box left unmatched starts no track when at least this share of its area lies
+    /// inside the box of a fruit seen in the same frame at its depth (within the depth gate): it is
+    /// a piece of that fruit, split off by a leaf. Larger boxes are taken first (0..1; 1 spares all
+    /// but the boxes wholly inside another). Default 0.5.
+    pub fragment_share: f64,
 }
 
 impl Default for TrackOptions {
@@ -107,6 +112,7 @@ impl Default for TrackOptions {
             motion_search: 0.15,
             motion_tolerance_mm: 8.0,
             border_px: 3.0,
+            fragment_share: 0.5,
         }
     }
 }
@@ -125,9 +131,12 @@ impl TrackOptions {
                 self.low_score, self.high_score
             ));
         }
-        for (name, v) in
-            [("min_iou", self.min_iou), ("min_iou_low", self.min_iou_low), ("depth_gate_share", self.depth_gate_share)]
-        {
+        for (name, v) in [
+            ("min_iou", self.min_iou),
+            ("min_iou_low", self.min_iou_low),
+            ("depth_gate_share", self.depth_gate_share),
+            ("fragment_share", self.fragment_share),
+        ] {
             if !unit(v) {
                 return bad(format!("{name} {v} must lie in 0..1"));
             }
@@ -365,6 +374,10 @@ impl Tracker {
             (0..fruits.len()).map(|index| TrackedFruit { index, track_id: None, track: None }).collect();
         let matched_t = mark(self.tracks.len(), matches.iter().map(|m| m.0));
         let matched_d = mark(fruits.len(), matches.iter().map(|m| m.1));
+        // The predicted boxes of the tracks matched now, before their views move them: a piece of
+        // their fruit split off by a leaf lies inside them.
+        let predicted: Vec<([f64; 4], Option<f64>)> =
+            matches.iter().map(|&(ti, _)| (self.tracks[ti].bbox(), self.tracks[ti].depth_mm)).collect();
         for &(ti, di) in &matches {
             self.record_view(ti, frame, di, camera, &fruits[di]);
             out[di].track = Some(self.tracks[ti].serial);
@@ -376,15 +389,40 @@ impl Tracker {
             }
         }
         self.update_camera_velocity(camera);
-        for &di in &high {
-            if !matched_d[di] {
-                let serial = self.start_track(frame, di, camera, &fruits[di]);
-                out[di].track = Some(serial);
-                out[di].track_id = self.tracks.last().and_then(|t| t.id);
+        let mut seen: Vec<usize> = matches.iter().map(|m| m.1).collect();
+        let mut born: Vec<usize> = high.iter().copied().filter(|&d| !matched_d[d]).collect();
+        born.sort_by(|&a, &b| fruits[b].bbox.area().total_cmp(&fruits[a].bbox.area()).then(a.cmp(&b)));
+        for di in born {
+            let inside_seen =
+                seen.iter().any(|&dj| self.is_fragment(&fruits[di], fruits[dj].bbox.edges(), fruits[dj].depth_mm));
+            if inside_seen || predicted.iter().any(|&(b, z)| self.is_fragment(&fruits[di], b, z)) {
+                continue;
             }
+            seen.push(di);
+            let serial = self.start_track(frame, di, camera, &fruits[di]);
+            out[di].track = Some(serial);
+            out[di].track_id = self.tracks.last().and_then(|t| t.id);
         }
         self.retire(camera);
         out
+    }
+
+    /// Whether `o` is a piece of a fruit whose box has edges `of` and whose depth is `of_depth` (see
+    /// [`TrackOptions::fragment_share`]): most of its box inside, at a depth within the depth gate
+    /// (or either without depth).
+    fn is_fragment(&self, o: &Observation, of: [f64; 4], of_depth: Option<f64>) -> bool {
+        let ([ax0, ay0, ax1, ay1], [bx0, by0, bx1, by1]) = (o.bbox.edges(), of);
+        let inter = (ax1.min(bx1) - ax0.max(bx0)).max(0.0) * (ay1.min(by1) - ay0.max(by0)).max(0.0);
+        let area = o.bbox.area() as f64;
+        if !(area > 0.0 && inter > 0.0 && inter >= self.options.fragment_share * area) {
+            return false;
+        }
+        match (o.depth_mm, of_depth) {
+            (Some(a), Some(b)) if a.is_finite() && b.is_finite() => {
+                (a - b).abs() <= self.options.depth_gate_mm + self.options.depth_gate_share * b
+            }
+            _ => true,
+        }
     }
 
     /// Every counted fruit so far (ended and live tracks), in id order.
