@@ -266,11 +266,7 @@ impl Pipeline {
     fn warm_up(&self) -> Result<()> {
         #[cfg(feature = "gpu")]
         if let Some(ctx) = self.segmenter.gpu_context() {
-            let mut kernels = crate::segment::gpu::kernels(ctx, &self.options.segment)?;
-            let ropts = self.restore_options();
-            if crate::restore::runs_on_gpu(&ropts) {
-                kernels.extend(crate::restore::chain_gpu::kernels(ctx, &ropts)?);
-            }
+            let kernels = crate::gpu::chain::kernels(ctx, &self.options.segment, &self.restore_options())?;
             ctx.save_pipeline_cache();
             ctx.prime(&kernels)?;
         }
@@ -512,9 +508,10 @@ impl Pipeline {
         if crate::restore::runs_on_gpu(batch.ropts) {
             let depths: Vec<&[f32]> = batch.frames.iter().map(|f| f.depth_mm).collect();
             let widths: Vec<u32> = batch.frames.iter().map(|f| f.rgb.width()).collect();
-            let r = crate::segment::gpu::ChainedRestore { depths: &depths, widths: &widths, opts: batch.ropts };
+            let r = crate::gpu::chain::ChainedRestore { depths: &depths, widths: &widths, opts: batch.ropts };
+            let segment = &self.options.segment;
             if let Some((mut seg, (boxes, restored, crops, ms))) =
-                self.segmenter.run_chained(batch.rgbs, batch.items, &self.options.segment, &r)?
+                crate::gpu::chain::segment_restore(&self.segmenter, batch.rgbs, batch.items, segment, &r)?
             {
                 seg.boxes = boxes;
                 let total = batch.t0.elapsed().as_secs_f64() * 1e3;

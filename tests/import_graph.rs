@@ -265,17 +265,10 @@ fn the_finder_sees_a_planted_circle() {
     assert_eq!(circles(&edges), vec![vec!["a".to_string(), "b".to_string(), "c".to_string()]]);
 }
 
-/// The one circle left: segmentation's GPU code records the restoration's passes into its own encoder
-/// and the restoration's GPU code reads the segmentation's batch layout back. It goes when one
-/// orchestrator above both owns the batch (issue 20); the test fails on any other circle, and on this
-/// one changing, so the list can only shrink.
-const KNOWN: &[&[&str]] = &[&["restore::chain_gpu", "restore::knn_gpu", "restore::prep_gpu", "segment::gpu"]];
-
 #[test]
 fn no_import_circles() {
     let edges = graph();
-    let known: Vec<Vec<String>> = KNOWN.iter().map(|c| c.iter().map(|m| m.to_string()).collect()).collect();
-    let found: Vec<Vec<String>> = circles(&edges).into_iter().filter(|c| !known.contains(c)).collect();
+    let found = circles(&edges);
     let show: Vec<String> = found
         .iter()
         .map(|c| {
@@ -287,8 +280,4 @@ fn no_import_circles() {
         })
         .collect();
     assert!(found.is_empty(), "import circles:\n{}", show.join("\n"));
-    let all = circles(&edges);
-    for k in &known {
-        assert!(all.contains(k), "the known circle {k:?} has changed or gone: update KNOWN in tests/import_graph.rs");
-    }
 }

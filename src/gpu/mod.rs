@@ -10,6 +10,8 @@
 //! [`GpuContext::from_device`] and [`GpuContext::install`]; every `Backend::Gpu` / `Backend::Auto`
 //! stage then runs on it.
 
+pub(crate) mod batch;
+pub(crate) mod chain;
 mod disk_cache;
 mod probe;
 #[cfg(test)]

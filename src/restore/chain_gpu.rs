@@ -5,17 +5,19 @@
 //! each box's summary and bins and fits the variogram; a second submission kriges every target
 //! (`shaders/krige_chain.wgsl`) and reads back one estimate, variance and flags byte per target.
 //!
-//! The segmentation chains [`record`] after its own stages, so that a pipeline batch takes three
-//! submissions in all; [`restore_batch_gpu`] uploads host masks and runs the same chain.
+//! This module only records the restoration's dispatches (into a [`Recorder`]) and does the host's
+//! work between them: [`crate::gpu::chain`] records [`record`] after the segmentation's stages,
+//! so that a pipeline batch takes three submissions in all; [`restore_batch_gpu`] uploads host
+//! masks and runs the same stages alone.
 
-use super::knn_gpu::{self, KnnBuffers, KnnDispatch};
+use super::knn_gpu::{self, KnnBuffers, KnnDispatch, ListWindow, list_windows};
 use super::kriging::{self, ESTIMATED, NO_NEIGHBOURS};
 use super::prep_gpu::{self, LagBin, MAX_LAGS, PrepBuffers, PrepOutputs, PrepParams, PrepSummary};
 use super::variogram::{ModelKind, Variogram};
 use super::{BoxDepth, Method, RestoreOptions, RestoredBox, VariogramChoice, finish_classified, prepare_with_median};
 use crate::error::{Error, Result};
-use crate::gpu::{BindKind, GpuContext, binding as sized};
-use crate::segment::gpu::{BoxInfo, Pass};
+use crate::gpu::batch::{Bound, BoxInfo, Layout, Pass, Recorder, Tables};
+use crate::gpu::{BindKind, GpuContext};
 
 use BindKind::{ReadOnly as R, Storage as W, Uniform as U};
 use bytemuck::{Pod, Zeroable};
@@ -159,57 +161,11 @@ fn target_tiles(windows: &[ListWindow], infos: &[BoxInfo], vgs: &mut [BoxVariogr
 
 /// The most packed pixels one chunk of the chain may hold on `ctx` with neighbour lists of `k`:
 /// the points (16 bytes a pixel) must fit one binding and the lists (4k bytes a pixel) one buffer.
-/// The lists are bound a window at a time (see [`list_windows`]).
+/// The lists are bound a window at a time (see [`knn_gpu::list_windows`]).
 pub(crate) fn max_pixels(ctx: &GpuContext, k: usize) -> u64 {
     let binding = ctx.limits().max_storage_buffer_binding_size;
     let buffer = ctx.limits().max_buffer_size;
     (binding.min(buffer) / 16).min(buffer / (4 * k as u64).max(1)).min(u32::MAX as u64 / 2)
-}
-
-/// A run of consecutive boxes whose neighbour lists are bound together: its tiles, and the first
-/// list element of the binding (aligned for the device).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub(crate) struct ListWindow {
-    pub first_tile: u32,
-    pub end_tile: u32,
-    /// The first u32 of the binding in the lists buffer.
-    pub elem_base: u64,
-    /// u32s bound.
-    pub elems: u64,
-}
-
-/// Splits the batch's boxes into windows whose lists (`k` u32 a packed pixel) fit `max_bytes`, so that
-/// each kNN and kriging dispatch binds only its window: any batch stays in one submission.
-pub(crate) fn list_windows(
-    infos: &[BoxInfo],
-    n_tiles: u32,
-    k: usize,
-    max_bytes: u64,
-    align: u64,
-) -> Result<Vec<ListWindow>> {
-    let k = k as u64;
-    let align_elems = (align / 4).max(1);
-    let mut out: Vec<ListWindow> = Vec::new();
-    for (bi, b) in infos.iter().enumerate() {
-        let end_tile = infos.get(bi + 1).map_or(n_tiles, |n| n.tile_start);
-        let (first, end) = (b.offset as u64 * k, (b.offset as u64 + b.width as u64 * b.height as u64) * k);
-        if let Some(w) = out.last_mut()
-            && (end - w.elem_base) * 4 <= max_bytes
-        {
-            w.end_tile = end_tile;
-            w.elems = end - w.elem_base;
-            continue;
-        }
-        let elem_base = first / align_elems * align_elems;
-        if (end - elem_base) * 4 > max_bytes {
-            return Err(Error::Gpu(format!(
-                "box {bi}: its neighbour lists ({} bytes at k = {k}) exceed the device's {max_bytes}-byte storage binding limit",
-                (end - first) * 4
-            )));
-        }
-        out.push(ListWindow { first_tile: b.tile_start, end_tile, elem_base, elems: end - elem_base });
-    }
-    Ok(out)
 }
 
 /// A batch's boxes on the device, in the packed layout.
@@ -249,12 +205,12 @@ pub(crate) fn check(opts: &RestoreOptions) -> Result<()> {
     PrepParams::new(1, opts).map(|_| ())
 }
 
-/// Uploads the packed depth (mm) and records the prep and the neighbour search into `enc`. The
-/// caller holds [`GpuContext::exclusive`] from here to [`Pending::finish`], submits `enc` and reads
+/// Uploads the packed depth (mm) and records the prep and the neighbour search into `rec`. The
+/// caller holds [`GpuContext::exclusive`] from here to [`Pending::finish`], submits `rec` and reads
 /// [`Pending::reads`] with it.
 pub(crate) fn record(
     ctx: &GpuContext,
-    enc: &mut wgpu::CommandEncoder,
+    rec: &mut Recorder,
     dev: &DeviceBoxes,
     depth: &[f32],
     opts: &RestoreOptions,
@@ -279,7 +235,7 @@ pub(crate) fn record(
         summary: &prep.summary,
         bins: &prep.bins,
     };
-    prep_gpu::record(ctx, enc, &params, &bufs)?;
+    prep_gpu::record(ctx, rec, &params, &bufs)?;
     let k = opts.k;
     let neighbours = ctx.storage("chain.neighbours", (px * k as u64 * 4).max(4))?;
     let n_found = ctx.storage("chain.n_found", (px * 4).max(4))?;
@@ -294,7 +250,7 @@ pub(crate) fn record(
     };
     let windows = list_windows(dev.infos, dev.n_tiles, k, dev.max_list_bytes, ctx.storage_offset_alignment())?;
     let d = KnnDispatch { n_pixels: dev.n_pixels, n_boxes: nb, k, radius_px: opts.radius_px, windows: &windows };
-    knn_gpu::record_knn(ctx, enc, &kb, &d)?;
+    knn_gpu::record_knn(ctx, rec, &kb, &d)?;
     Ok(Pending { prep, neighbours, n_found, k, windows })
 }
 
@@ -306,23 +262,13 @@ impl Pending {
         [(&self.prep.summary, nb * 64), (&self.prep.bins, nb * (MAX_LAGS * 16) as u64)]
     }
 
-    /// From the read-back summaries and bins: fits each box's variogram, kriges every target on the
-    /// device (one submission), and builds each box's result from the host's copy of its masks and
-    /// depth (`host`, the same boxes in the same order). Also returns how many targets were
-    /// re-solved in f64.
-    pub fn finish(
-        self,
-        ctx: &GpuContext,
-        dev: &DeviceBoxes,
-        summary: &[u8],
-        bins: &[u8],
-        host: &[BoxDepth],
-        opts: &RestoreOptions,
-    ) -> Result<(Vec<RestoredBox>, usize)> {
+    /// From the read-back summaries and bins: each box's variogram, fitted on the host, and its
+    /// place in the kriging's compact output.
+    pub fn fit(&self, dev: &DeviceBoxes, summary: &[u8], bins: &[u8], opts: &RestoreOptions) -> Result<Fitted> {
         let nb = dev.infos.len();
         let summary: Vec<PrepSummary> = bytemuck::pod_collect_to_vec(summary);
         let bins: Vec<LagBin> = bytemuck::pod_collect_to_vec(bins);
-        if summary.len() < nb || bins.len() < nb * MAX_LAGS || host.len() != nb {
+        if summary.len() < nb || bins.len() < nb * MAX_LAGS {
             return Err(Error::Gpu("restoration read-back size mismatch".into()));
         }
         let fits: Vec<_> = (0..nb)
@@ -336,47 +282,84 @@ impl Pending {
                 .checked_add(s.n_targets)
                 .ok_or_else(|| Error::Gpu("more than 2^32 targets in one batch".into()))?;
         }
-        let (est, flags) = self.krige(ctx, dev, &vgs, total)?;
-        let mut out = Vec::with_capacity(nb);
+        Ok(Fitted { summary, fits, vgs, total, out: None })
+    }
+
+    /// Records the kriging of every target (one dispatch per window and variogram model) into `rec`;
+    /// nothing when the batch has no target. Read [`Fitted::reads`] with its submission.
+    pub fn record_krige(&self, ctx: &GpuContext, rec: &mut Recorder, dev: &DeviceBoxes, f: &mut Fitted) -> Result<()> {
+        if f.total == 0 {
+            return Ok(());
+        }
+        let (nb, px) = (f.vgs.len() as u64, dev.n_pixels as u64);
+        let mut vgs = f.vgs.clone();
+        let (ttiles, dispatches) = target_tiles(&self.windows, dev.infos, &mut vgs);
+        let b_vgs = ctx.storage_with("chain.variograms", &vgs)?;
+        let b_ttiles = ctx.uniform_table("chain.target_tiles", bytemuck::cast_slice(&ttiles))?;
+        let (out_bytes, flag_bytes) = (f.total as u64 * 8, (f.total as u64).div_ceil(4) * 4);
+        let b_out = ctx.storage("chain.out", out_bytes)?;
+        let b_flags = ctx.storage("chain.out_flags", flag_bytes)?;
+        rec.clear(&b_flags, flag_bytes);
+        for d in &dispatches {
+            let w = &self.windows[d.window];
+            let pass = Pass {
+                n_pixels: dev.n_pixels,
+                n_tiles: d.tiles.end,
+                value: self.k as u32,
+                n_boxes: nb as u32,
+                tile_base: d.tiles.start,
+                slot_base: w.elem_base as u32,
+                ..Default::default()
+            };
+            let bindings = vec![
+                Bound::first(dev.boxes, crate::gpu::TABLE_BYTES),
+                Bound::first(&b_ttiles, crate::gpu::TABLE_BYTES),
+                Bound::first(&self.prep.targets, px * 4),
+                Bound::first(&self.prep.points, px * 16),
+                Bound::Range(self.neighbours.clone(), w.elem_base * 4, w.elems * 4),
+                Bound::first(&self.n_found, px * 4),
+                Bound::first(&b_vgs, nb * std::mem::size_of::<BoxVariogram>() as u64),
+                Bound::first(&b_out, out_bytes),
+                Bound::first(&b_flags, flag_bytes),
+            ];
+            rec.dispatch(krige_kernel(ctx, self.k, d.model)?, &pass, bindings, d.tiles.end - d.tiles.start);
+        }
+        f.out = Some(KrigeOut { est: b_out, est_bytes: out_bytes, flags: b_flags, flag_bytes });
+        Ok(())
+    }
+
+    /// Builds each box's result from the kriging's read-back (`reads`, as [`Fitted::reads`] lists
+    /// them; empty for a batch without target) and the host's copy of its masks and depth (`host`,
+    /// the same boxes in the same order). Also returns how many targets were re-solved in f64.
+    pub fn finish(
+        self,
+        f: Fitted,
+        reads: &[Vec<u8>],
+        host: &[BoxDepth],
+        opts: &RestoreOptions,
+    ) -> Result<(Vec<RestoredBox>, usize)> {
+        if host.len() != f.vgs.len() || (f.total > 0 && reads.len() < 2) {
+            return Err(Error::Gpu("restoration read-back size mismatch".into()));
+        }
+        let (est, flags): (Vec<[f32; 2]>, Vec<u8>) = match reads {
+            [e, fl, ..] => (bytemuck::pod_collect_to_vec(e), fl[..(f.total as usize).min(fl.len())].to_vec()),
+            _ => (Vec::new(), Vec::new()),
+        };
+        if est.len() < f.total as usize || flags.len() < f.total as usize {
+            return Err(Error::Gpu("kriging read-back size mismatch".into()));
+        }
+        let mut out = Vec::with_capacity(host.len());
         let mut redone = 0usize;
-        for (b, ((hb, fit), s)) in host.iter().zip(fits).zip(&summary).enumerate() {
-            let base = vgs[b].out_base as usize;
-            let centre = s.centre as f64;
+        for (b, ((hb, fit), s)) in host.iter().zip(f.fits).zip(&f.summary).enumerate() {
+            let base = f.vgs[b].out_base as usize;
             let nt = s.n_targets as usize;
-            let mut e: Vec<(f64, f64, u8)> = (0..nt)
-                .map(|i| {
-                    let [v, var] = est[base + i];
-                    let f = flags[base + i];
-                    if f & NO_NEIGHBOURS != 0 {
-                        (f64::NAN, f64::NAN, NO_NEIGHBOURS)
-                    } else {
-                        (v as f64 + centre, var as f64, (f & 0x3f) | ESTIMATED)
-                    }
-                })
-                .collect();
+            let mut e = classify(s, &est[base..base + nt], &flags[base..base + nt]);
             // Targets too ill-conditioned for f32 are re-solved in f64, as the CPU path solves them
             // (only then does the host prepare the box as the CPU path does).
             let redo: Vec<usize> = (0..nt).filter(|&i| flags[base + i] & F64_CHECK != 0).collect();
             if !redo.is_empty() {
                 redone += redo.len();
-                let p = prepare_with_median(hb, opts, Some(s.median));
-                if p.targets.len() != nt {
-                    return Err(Error::Gpu(format!(
-                        "box {b}: the device found {nt} target pixels, the host {}",
-                        p.targets.len()
-                    )));
-                }
-                let c = p.centre();
-                let zc: Vec<f64> = p.data_z.iter().map(|z| z - c).collect();
-                let (w2, h2) = (p.width as usize, p.height as usize);
-                let g = kriging::GammaTable::new(&fit.variogram, (w2 * w2 + h2 * h2).min(4096));
-                let mut ws = kriging::Workspace::default();
-                let mut nbr = super::knn::Neighbours::default();
-                for i in redo {
-                    p.knn_target(p.targets[i], self.k, opts.radius_px, &mut nbr);
-                    let r = kriging::krige_one(&p.grid, &zc, &nbr, &g, &mut ws);
-                    e[i] = (r.value + c, r.variance, r.flags);
-                }
+                self.resolve_f64(b, hb, s, &fit.variogram, &redo, &mut e, opts)?;
             }
             let counts = (s.n_points as usize, nt);
             let r = finish_classified(hb, opts, s.median, Some(fit), counts, &e)
@@ -384,99 +367,99 @@ impl Pending {
             out.push(r);
         }
         if redone > 0 {
-            log::debug!("chain_gpu: {redone} of {total} targets re-solved in f64");
+            log::debug!("chain_gpu: {redone} of {} targets re-solved in f64", f.total);
         }
         Ok((out, redone))
     }
 
-    /// The kriging submission: per target its (centred estimate mm, variance mm²) and flags.
-    fn krige(
+    /// Re-solves targets `redo` of box `b` in f64 on the host, as the CPU path solves them.
+    #[allow(clippy::too_many_arguments)]
+    fn resolve_f64(
         &self,
-        ctx: &GpuContext,
-        dev: &DeviceBoxes,
-        vgs: &[BoxVariogram],
-        total: u32,
-    ) -> Result<(Vec<[f32; 2]>, Vec<u8>)> {
-        if total == 0 {
-            return Ok((Vec::new(), Vec::new()));
+        b: usize,
+        hb: &BoxDepth,
+        s: &PrepSummary,
+        v: &Variogram,
+        redo: &[usize],
+        e: &mut [(f64, f64, u8)],
+        opts: &RestoreOptions,
+    ) -> Result<()> {
+        let p = prepare_with_median(hb, opts, Some(s.median));
+        if p.targets.len() != e.len() {
+            return Err(Error::Gpu(format!(
+                "box {b}: the device found {} target pixels, the host {}",
+                e.len(),
+                p.targets.len()
+            )));
         }
-        let (nb, px) = (vgs.len() as u64, dev.n_pixels as u64);
-        let k = self.k;
-        let mut vgs = vgs.to_vec();
-        let (ttiles, dispatches) = target_tiles(&self.windows, dev.infos, &mut vgs);
-        let b_vgs = ctx.storage_with("chain.variograms", &vgs)?;
-        let b_ttiles = ctx.uniform_table("chain.target_tiles", bytemuck::cast_slice(&ttiles))?;
-        let (out_bytes, flag_bytes) = (total as u64 * 8, (total as u64).div_ceil(4) * 4);
-        let b_out = ctx.storage("chain.out", out_bytes)?;
-        let b_flags = ctx.storage("chain.out_flags", flag_bytes)?;
-        let mut enc = ctx.encoder();
-        enc.clear_buffer(&b_flags, 0, Some(flag_bytes));
-        let pass_bytes = std::mem::size_of::<Pass>() as u64;
-        let usage = wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST;
-        for (di, d) in dispatches.iter().enumerate() {
-            let kernel = krige_kernel(ctx, k, d.model)?;
-            let w = &self.windows[d.window];
-            let pass = Pass {
-                n_pixels: dev.n_pixels,
-                n_tiles: d.tiles.end,
-                value: k as u32,
-                n_boxes: nb as u32,
-                tile_base: d.tiles.start,
-                slot_base: w.elem_base as u32,
-                ..Default::default()
-            };
-            let ubuf = ctx.buffer(&format!("chain.pass.{di}"), pass_bytes, usage)?;
-            ctx.write(&ubuf, 0, bytemuck::bytes_of(&pass));
-            ctx.scoped(|| {
-                let bind = ctx.bind(
-                    &kernel,
-                    &[
-                        sized(&ubuf, 0, pass_bytes),
-                        sized(dev.boxes, 0, crate::gpu::TABLE_BYTES),
-                        sized(&b_ttiles, 0, crate::gpu::TABLE_BYTES),
-                        sized(&self.prep.targets, 0, px * 4),
-                        sized(&self.prep.points, 0, px * 16),
-                        sized(&self.neighbours, w.elem_base * 4, w.elems * 4),
-                        sized(&self.n_found, 0, px * 4),
-                        sized(&b_vgs, 0, nb * std::mem::size_of::<BoxVariogram>() as u64),
-                        sized(&b_out, 0, out_bytes),
-                        sized(&b_flags, 0, flag_bytes),
-                    ],
-                );
-                ctx.dispatch(&mut enc, &kernel, &bind, d.tiles.end - d.tiles.start);
-            })?;
+        let c = p.centre();
+        let zc: Vec<f64> = p.data_z.iter().map(|z| z - c).collect();
+        let (w2, h2) = (p.width as usize, p.height as usize);
+        let g = kriging::GammaTable::new(v, (w2 * w2 + h2 * h2).min(4096));
+        let mut ws = kriging::Workspace::default();
+        let mut nbr = super::knn::Neighbours::default();
+        for &i in redo {
+            p.knn_target(p.targets[i], self.k, opts.radius_px, &mut nbr);
+            let r = kriging::krige_one(&p.grid, &zc, &nbr, &g, &mut ws);
+            e[i] = (r.value + c, r.variance, r.flags);
         }
-        let read = ctx.submit_and_read(enc, &[(&b_out, out_bytes), (&b_flags, flag_bytes)])?;
-        let est: Vec<[f32; 2]> = bytemuck::pod_collect_to_vec(&read[0]);
-        let mut flags = read[1].clone();
-        flags.truncate(total as usize);
-        Ok((est, flags))
+        Ok(())
     }
 }
 
-/// The packed layout of host boxes: their `BoxInfo`s, the box of each tile, the masks (bit 8 =
+/// Each target's (estimate mm, variance mm², flags) from the device's centred estimates and flags.
+fn classify(s: &PrepSummary, est: &[[f32; 2]], flags: &[u8]) -> Vec<(f64, f64, u8)> {
+    let centre = s.centre as f64;
+    est.iter()
+        .zip(flags)
+        .map(|(&[v, var], &f)| {
+            if f & NO_NEIGHBOURS != 0 {
+                (f64::NAN, f64::NAN, NO_NEIGHBOURS)
+            } else {
+                (v as f64 + centre, var as f64, (f & 0x3f) | ESTIMATED)
+            }
+        })
+        .collect()
+}
+
+/// The kriging's output buffers: per target (centred estimate mm, variance mm²) and flags.
+struct KrigeOut {
+    est: wgpu::Buffer,
+    est_bytes: u64,
+    flags: wgpu::Buffer,
+    flag_bytes: u64,
+}
+
+/// Each box's variogram fitted on the host, between the first submission and the kriging's.
+pub(crate) struct Fitted {
+    summary: Vec<PrepSummary>,
+    fits: Vec<super::variogram::VariogramFit>,
+    vgs: Vec<BoxVariogram>,
+    /// Targets of the batch.
+    total: u32,
+    out: Option<KrigeOut>,
+}
+
+impl Fitted {
+    /// What the kriging's submission reads back: the estimates and the flags (none when the batch
+    /// has no target: then there is nothing to submit).
+    pub fn reads(&self) -> Vec<(&wgpu::Buffer, u64)> {
+        self.out.as_ref().map_or(Vec::new(), |o| vec![(&o.est, o.est_bytes), (&o.flags, o.flag_bytes)])
+    }
+}
+
+/// The packed layout of host boxes: their `BoxInfo`s and the box of each tile, the masks (bit 8 =
 /// I_O, bit 9 = I_C) and the depth.
 struct HostPacked {
-    infos: Vec<BoxInfo>,
-    tile_box: Vec<u32>,
+    layout: Layout,
     m: Vec<u32>,
     depth: Vec<f32>,
 }
 
 fn pack_host(boxes: &[BoxDepth]) -> Result<HostPacked> {
-    let mut p = HostPacked { infos: Vec::new(), tile_box: Vec::new(), m: Vec::new(), depth: Vec::new() };
-    for (bi, b) in boxes.iter().enumerate() {
-        let n = b.width as usize * b.height as usize;
-        let offset =
-            u32::try_from(p.m.len()).map_err(|_| Error::invalid("batch too large for 32-bit pixel indices"))?;
-        p.infos.push(BoxInfo {
-            offset,
-            width: b.width,
-            height: b.height,
-            tile_start: p.tile_box.len() as u32,
-            ..Default::default()
-        });
-        p.tile_box.extend(std::iter::repeat_n(bi as u32, n.div_ceil(256)));
+    let layout = Layout::new(boxes.iter().map(|b| (b.width, b.height)))?;
+    let mut p = HostPacked { m: Vec::with_capacity(layout.n_pixels as usize), depth: Vec::new(), layout };
+    for b in boxes {
         let (obs, reg) = (b.observed.as_raw(), b.region.as_raw());
         p.m.extend(obs.iter().zip(reg).map(|(&o, &r)| ((o != 0) as u32) << 8 | ((r != 0) as u32) << 9));
         p.depth.extend_from_slice(b.depth_mm);
@@ -528,23 +511,29 @@ fn restore_chunk(
     max_list_bytes: u64,
 ) -> Result<(Vec<RestoredBox>, usize)> {
     let hp = pack_host(boxes)?;
+    let l = &hp.layout;
     let _guard = ctx.exclusive();
-    let b_boxes = ctx.uniform_table("chain.boxes", bytemuck::cast_slice(&hp.infos))?;
-    let b_tiles = ctx.uniform_table("chain.tile_box", bytemuck::cast_slice(&hp.tile_box))?;
+    let b_boxes = Tables::boxes(ctx, "chain", &l.infos)?;
+    let b_tiles = ctx.uniform_table("chain.tile_box", bytemuck::cast_slice(&l.tile_box))?;
     let b_m = ctx.storage_with("chain.m", if hp.m.is_empty() { &[0u32][..] } else { &hp.m })?;
     let dev = DeviceBoxes {
         boxes: &b_boxes,
         tile_box: &b_tiles,
         m: &b_m,
-        infos: &hp.infos,
-        n_pixels: hp.m.len() as u32,
-        n_tiles: hp.tile_box.len() as u32,
+        infos: &l.infos,
+        n_pixels: l.n_pixels,
+        n_tiles: l.n_tiles(),
         max_list_bytes,
     };
-    let mut enc = ctx.encoder();
-    let pending = record(ctx, &mut enc, &dev, &hp.depth, opts)?;
-    let read = ctx.submit_and_read(enc, &pending.reads(boxes.len()))?;
-    pending.finish(ctx, &dev, &read[0], &read[1], boxes, opts)
+    let mut rec = Recorder::new("chain.uniform1");
+    let pending = record(ctx, &mut rec, &dev, &hp.depth, opts)?;
+    let read = rec.submit(ctx, &pending.reads(boxes.len()))?;
+    let mut fitted = pending.fit(&dev, &read[0], &read[1], opts)?;
+    let mut rec = Recorder::new("chain.uniform2");
+    pending.record_krige(ctx, &mut rec, &dev, &mut fitted)?;
+    let reads = fitted.reads();
+    let read = if reads.is_empty() { Vec::new() } else { rec.submit(ctx, &reads)? };
+    pending.finish(fitted, &read, boxes, opts)
 }
 
 #[cfg(test)]

@@ -178,7 +178,7 @@ fn gpu_splits_batches_over_the_binding_limit() {
     assert!(windowed.expect("windows").iter().map(key).eq(whole.iter().map(key)), "windowed results differ");
     assert_eq!(subs, 2, "windows share the submissions");
     let windows = super::list_windows(
-        &super::pack_host(&boxes).unwrap().infos,
+        &super::pack_host(&boxes).unwrap().layout.infos,
         0,
         32,
         list_bytes,

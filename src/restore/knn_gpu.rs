@@ -5,15 +5,16 @@
 //! of [`super::knn::PixelGrid`] with the CPU's own table, and an exact ring search of the pixel map
 //! where the scan is not conclusive (the CPU's bucket fallback).
 //!
-//! [`record_knn`] records the dispatch into an encoder (so that it can follow the prep kernel in
-//! one submission); [`knn_prepared_gpu`] builds the inputs from CPU-prepared boxes and reads the
+//! [`record_knn`] records the dispatch into a [`Recorder`] (so that it can follow the prep kernel
+//! in one submission); [`knn_prepared_gpu`] builds the inputs from CPU-prepared boxes and reads the
 //! lists back (tests, and a reference for the device chain).
 
 #[cfg(test)]
 use super::Prepared;
 use super::knn::scan_offsets;
 use crate::error::{Error, Result};
-use crate::gpu::{BindKind, GpuContext, binding as sized};
+use crate::gpu::batch::{Bound, BoxInfo, Pass, Recorder};
+use crate::gpu::{BindKind, GpuContext};
 
 use BindKind::{ReadOnly as R, Storage as W, Uniform as U};
 
@@ -34,9 +35,6 @@ pub(crate) const NO_RADIUS: u32 = 0x7f80_0000;
 // The largest d² of a crop of the GPU path (16383 px a side at most) stays below it.
 const _: () = assert!(2 * 16383 * 16383 < NO_RADIUS);
 
-#[cfg(test)]
-const PIXEL_TILE: u32 = 256;
-
 /// The kernel's `Pass.step` for a search radius (px, inclusive): floor(r²) as an integer. For an
 /// integer d², the CPU's `d2 <= r * r` (f64) holds exactly when `d2 <= floor(r * r)`, so the
 /// kernel compares integers only (an f32 r² could round up to the next integer: r = √3).
@@ -54,9 +52,6 @@ pub(crate) fn radius_step(radius_px: Option<f64>) -> u32 {
 
 #[cfg(test)]
 pub(crate) use super::prep_gpu::PrepSummary;
-#[cfg(test)]
-use crate::segment::gpu::BoxInfo;
-use crate::segment::gpu::Pass;
 
 /// The device buffers of one kNN dispatch (packed layout), each at least the
 /// size given, bound in this order after the uniform (bindings 1..=6, 8, 9).
@@ -84,14 +79,60 @@ pub(crate) struct KnnDispatch<'a> {
     /// Pixels of the batch (sum of w·h).
     pub n_pixels: u32,
     /// The runs of boxes whose lists are bound together, one dispatch each (see
-    /// [`super::chain_gpu::list_windows`]).
-    pub windows: &'a [super::chain_gpu::ListWindow],
+    /// [`list_windows`]).
+    pub windows: &'a [ListWindow],
     /// Boxes of the batch.
     pub n_boxes: u32,
     /// Neighbours per target, 1..=[`KNN_GPU_MAX_K`].
     pub k: usize,
     /// Search radius (px, inclusive), `None` for none.
     pub radius_px: Option<f64>,
+}
+
+/// A run of consecutive boxes whose neighbour lists are bound together: its tiles, and the first
+/// list element of the binding (aligned for the device).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) struct ListWindow {
+    pub first_tile: u32,
+    pub end_tile: u32,
+    /// The first u32 of the binding in the lists buffer.
+    pub elem_base: u64,
+    /// u32s bound.
+    pub elems: u64,
+}
+
+/// Splits the batch's boxes into windows whose lists (`k` u32 a packed pixel) fit `max_bytes`, so that
+/// each kNN and kriging dispatch binds only its window: any batch stays in one submission.
+pub(crate) fn list_windows(
+    infos: &[BoxInfo],
+    n_tiles: u32,
+    k: usize,
+    max_bytes: u64,
+    align: u64,
+) -> Result<Vec<ListWindow>> {
+    let k = k as u64;
+    let align_elems = (align / 4).max(1);
+    let mut out: Vec<ListWindow> = Vec::new();
+    for (bi, b) in infos.iter().enumerate() {
+        let end_tile = infos.get(bi + 1).map_or(n_tiles, |n| n.tile_start);
+        let (first, end) = (b.offset as u64 * k, (b.offset as u64 + b.width as u64 * b.height as u64) * k);
+        if let Some(w) = out.last_mut()
+            && (end - w.elem_base) * 4 <= max_bytes
+        {
+            w.end_tile = end_tile;
+            w.elems = end - w.elem_base;
+            continue;
+        }
+        let elem_base = first / align_elems * align_elems;
+        if (end - elem_base) * 4 > max_bytes {
+            return Err(Error::Gpu(format!(
+                "box {bi}: its neighbour lists ({} bytes at k = {k}) exceed the device's {max_bytes}-byte storage binding limit",
+                (end - first) * 4
+            )));
+        }
+        out.push(ListWindow { first_tile: b.tile_start, end_tile, elem_base, elems: end - elem_base });
+    }
+    Ok(out)
 }
 
 /// The CPU's scan table in its (d², dy, dx) order, one u32 an entry: (dx + 128) | (dy + 128) << 8 |
@@ -110,16 +151,11 @@ pub(crate) fn kernel(ctx: &GpuContext) -> Result<std::sync::Arc<crate::gpu::Kern
     ctx.kernel("knn", "knn", LAYOUT, &[])
 }
 
-/// Records the kNN dispatch into `enc`: after the caller submits it, `bufs.neighbours` and
-/// `bufs.n_found` hold every target's list: one dispatch per window of lists. Writes the uniforms
-/// (`knn.pass.N`) and the offset table (`knn.offsets`) through the queue, so one kNN per submission. The caller holds
+/// Records the kNN dispatch into `rec`: after the caller submits it, `bufs.neighbours` and
+/// `bufs.n_found` hold every target's list: one dispatch per window of lists. Writes the offset
+/// table (`knn.offsets`) through the queue, so one kNN per submission. The caller holds
 /// [`GpuContext::exclusive`] until the submission.
-pub(crate) fn record_knn(
-    ctx: &GpuContext,
-    enc: &mut wgpu::CommandEncoder,
-    bufs: &KnnBuffers,
-    d: &KnnDispatch,
-) -> Result<()> {
+pub(crate) fn record_knn(ctx: &GpuContext, rec: &mut Recorder, bufs: &KnnBuffers, d: &KnnDispatch) -> Result<()> {
     if d.k == 0 || d.k > KNN_GPU_MAX_K {
         return Err(Error::invalid(format!("the GPU kNN supports k in 1..={KNN_GPU_MAX_K}, got {}", d.k)));
     }
@@ -137,7 +173,7 @@ pub(crate) fn record_knn(
     ctx.write(&btable, 0, bytemuck::cast_slice(&table));
     let nbox = d.n_boxes.max(1) as u64;
     let px = px.max(1);
-    for (wi, w) in d.windows.iter().enumerate() {
+    for w in d.windows {
         let pass = Pass {
             n_pixels: d.n_pixels,
             n_tiles: w.end_tile,
@@ -149,27 +185,17 @@ pub(crate) fn record_knn(
             slot_base: w.elem_base as u32,
             ..Default::default()
         };
-        let pass_bytes = std::mem::size_of::<Pass>() as u64;
-        let usage = wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST;
-        let ubuf = ctx.buffer(&format!("knn.pass.{wi}"), pass_bytes, usage)?;
-        ctx.write(&ubuf, 0, bytemuck::bytes_of(&pass));
-        let bind = ctx.scoped(|| {
-            ctx.bind(
-                &kernel,
-                &[
-                    sized(&ubuf, 0, pass_bytes),
-                    sized(bufs.boxes, 0, crate::gpu::TABLE_BYTES),
-                    sized(bufs.tile_box, 0, crate::gpu::TABLE_BYTES),
-                    sized(bufs.summary, 0, nbox * 64),
-                    sized(bufs.map, 0, px * 4),
-                    sized(bufs.targets, 0, px * 4),
-                    sized(&btable, 0, table_bytes),
-                    sized(bufs.neighbours, w.elem_base * 4, w.elems * 4),
-                    sized(bufs.n_found, 0, px * 4),
-                ],
-            )
-        })?;
-        ctx.dispatch(enc, &kernel, &bind, w.end_tile - w.first_tile);
+        let bindings = vec![
+            Bound::first(bufs.boxes, crate::gpu::TABLE_BYTES),
+            Bound::first(bufs.tile_box, crate::gpu::TABLE_BYTES),
+            Bound::first(bufs.summary, nbox * 64),
+            Bound::first(bufs.map, px * 4),
+            Bound::first(bufs.targets, px * 4),
+            Bound::first(&btable, table_bytes),
+            Bound::Range(bufs.neighbours.clone(), w.elem_base * 4, w.elems * 4),
+            Bound::first(bufs.n_found, px * 4),
+        ];
+        rec.dispatch(kernel.clone(), &pass, bindings, w.end_tile - w.first_tile);
     }
     Ok(())
 }
@@ -186,7 +212,7 @@ pub(crate) struct PackedBatch {
 
 #[cfg(test)]
 impl PackedBatch {
-    /// Packs `boxes` one after another (offsets and tiles as src/segment/gpu.rs lays them out).
+    /// Packs `boxes` one after another (the packed layout of [`crate::gpu::batch::Layout`]).
     pub fn new(boxes: &[&Prepared]) -> Result<Self> {
         let mut b = PackedBatch {
             infos: Vec::with_capacity(boxes.len()),
@@ -195,27 +221,10 @@ impl PackedBatch {
             map: Vec::new(),
             targets: Vec::new(),
         };
-        let mut rows = 0u32;
-        for (bi, p) in boxes.iter().enumerate() {
-            let (w, h) = (p.width, p.height);
-            if w >= 16384 || h >= 16384 {
-                return Err(Error::invalid(format!("box {bi}: crop {w}x{h} exceeds the GPU path's 16383 px per side")));
-            }
-            let offset = b.map.len() as u32;
-            let n = (w * h) as usize;
-            b.infos.push(BoxInfo {
-                offset,
-                width: w,
-                height: h,
-                tile_start: b.tile_box.len() as u32,
-                row_start: rows,
-                row_tile_start: 0,
-                hx1: w,
-                hy1: h,
-                ..Default::default()
-            });
-            rows += h;
-            b.tile_box.extend(std::iter::repeat_n(bi as u32, (w * h).div_ceil(PIXEL_TILE) as usize));
+        let l = crate::gpu::batch::Layout::new(boxes.iter().map(|p| (p.width, p.height)))?;
+        (b.infos, b.tile_box) = (l.infos, l.tile_box);
+        for p in boxes {
+            let n = (p.width * p.height) as usize;
             b.summary.push(summary_of(p));
             let mut map = vec![u32::MAX; n];
             for (r, &px) in p.data_px.iter().enumerate() {
@@ -273,13 +282,8 @@ pub(crate) fn knn_prepared_gpu(
         return Ok(Vec::new());
     }
     let b = PackedBatch::new(boxes)?;
-    let windows = super::chain_gpu::list_windows(
-        &b.infos,
-        b.tile_box.len() as u32,
-        k,
-        ctx.max_binding_bytes(),
-        ctx.storage_offset_alignment(),
-    )?;
+    let windows =
+        list_windows(&b.infos, b.tile_box.len() as u32, k, ctx.max_binding_bytes(), ctx.storage_offset_alignment())?;
     let d =
         KnnDispatch { n_pixels: b.map.len() as u32, n_boxes: b.infos.len() as u32, k, radius_px, windows: &windows };
     let _guard = ctx.exclusive();
@@ -295,9 +299,9 @@ pub(crate) fn knn_prepared_gpu(
         neighbours: &neighbours,
         n_found: &n_found,
     };
-    let mut enc = ctx.encoder();
-    record_knn(ctx, &mut enc, &bufs, &d)?;
-    let read = ctx.submit_and_read(enc, &[(&neighbours, px * k as u64 * 4), (&n_found, px * 4)])?;
+    let mut rec = Recorder::new("knn.uniform");
+    record_knn(ctx, &mut rec, &bufs, &d)?;
+    let read = rec.submit(ctx, &[(&neighbours, px * k as u64 * 4), (&n_found, px * 4)])?;
     let (nb, nf): (&[u32], &[u32]) = (bytemuck::cast_slice(&read[0]), bytemuck::cast_slice(&read[1]));
     Ok(b.infos
         .iter()

@@ -17,6 +17,7 @@
 use super::variogram::{self, Empirical, EmpiricalOptions, LagRule};
 use super::{RestoreOptions, VariogramChoice};
 use crate::error::{Error, Result};
+use crate::gpu::batch::{Bound, Recorder};
 use crate::gpu::{BindKind, GpuContext};
 use bytemuck::{Pod, Zeroable};
 
@@ -35,9 +36,6 @@ pub(crate) const LAYOUT: &[BindKind] = &[
 
 /// Lag bins per box in the `bins` buffer: the kernel's largest `n_lags`.
 pub(crate) const MAX_LAGS: usize = 64;
-
-#[cfg(test)]
-use crate::segment::gpu::BoxInfo;
 
 /// The batch's options as the kernel reads them (`PrepParams` of the shader).
 #[repr(C)]
@@ -191,15 +189,10 @@ pub(crate) fn kernel(ctx: &GpuContext) -> Result<std::sync::Arc<crate::gpu::Kern
     ctx.kernel("restore_prep", "prep", LAYOUT, &[])
 }
 
-/// Records the prep of `params.n_boxes` boxes into `enc` (one compute pass, one workgroup per box):
-/// writes `params` to the pooled uniform `prep.params` (so one prep per submission) and binds the
-/// whole of each buffer. The caller submits; nothing is read back here.
-pub(crate) fn record(
-    ctx: &GpuContext,
-    enc: &mut wgpu::CommandEncoder,
-    params: &PrepParams,
-    bufs: &PrepBuffers,
-) -> Result<()> {
+/// Records the prep of `params.n_boxes` boxes into `rec` (one dispatch, one workgroup per box), with
+/// `params` as its uniform, binding the whole of each buffer. The caller submits; nothing is read
+/// back here.
+pub(crate) fn record(ctx: &GpuContext, rec: &mut Recorder, params: &PrepParams, bufs: &PrepBuffers) -> Result<()> {
     let (nb, npx) = (params.n_boxes as u64, bufs.n_pixels.max(1));
     if nb == 0 {
         return Ok(());
@@ -211,28 +204,18 @@ pub(crate) fn record(
             ctx.max_binding_bytes()
         )));
     }
-    let kernel = kernel(ctx)?;
-    let size = std::mem::size_of::<PrepParams>() as u64;
-    let ubuf = ctx.buffer("prep.params", size, wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST)?;
-    ctx.write(&ubuf, 0, bytemuck::bytes_of(params));
-    let sized = |buffer, bytes: u64| crate::gpu::binding(buffer, 0, bytes);
-    ctx.scoped(|| {
-        let bind = ctx.bind(
-            &kernel,
-            &[
-                sized(&ubuf, size),
-                sized(bufs.boxes, crate::gpu::TABLE_BYTES),
-                sized(bufs.m, npx * 4),
-                sized(bufs.depth, npx * 4),
-                sized(bufs.map, npx * 4),
-                sized(bufs.points, npx * 16),
-                sized(bufs.targets, npx * 4),
-                sized(bufs.summary, nb * 64),
-                sized(bufs.bins, nb * (MAX_LAGS * 16) as u64),
-            ],
-        );
-        ctx.dispatch(enc, &kernel, &bind, params.n_boxes);
-    })
+    let bindings = vec![
+        Bound::first(bufs.boxes, crate::gpu::TABLE_BYTES),
+        Bound::first(bufs.m, npx * 4),
+        Bound::first(bufs.depth, npx * 4),
+        Bound::first(bufs.map, npx * 4),
+        Bound::first(bufs.points, npx * 16),
+        Bound::first(bufs.targets, npx * 4),
+        Bound::first(bufs.summary, nb * 64),
+        Bound::first(bufs.bins, nb * (MAX_LAGS * 16) as u64),
+    ];
+    rec.dispatch(kernel(ctx)?, params, bindings, params.n_boxes);
+    Ok(())
 }
 
 /// The empirical semivariogram of a box from its summary and its [`MAX_LAGS`] read-back bins, as
@@ -289,10 +272,9 @@ pub(crate) struct PrepRead {
 #[cfg(test)]
 pub(crate) fn prepare_on_gpu(ctx: &GpuContext, boxes: &[super::BoxDepth], opts: &RestoreOptions) -> Result<PrepRead> {
     let params = PrepParams::new(boxes.len() as u32, opts)?;
-    let mut infos = Vec::with_capacity(boxes.len());
+    let infos = crate::gpu::batch::Layout::new(boxes.iter().map(|b| (b.width, b.height)))?.infos;
     let (mut m, mut depth) = (Vec::new(), Vec::new());
     for b in boxes {
-        infos.push(BoxInfo { offset: m.len() as u32, width: b.width, height: b.height, ..Default::default() });
         let (obs, reg) = (b.observed.as_raw(), b.region.as_raw());
         m.extend(obs.iter().zip(reg).map(|(&o, &r)| ((o != 0) as u32) << 8 | ((r != 0) as u32) << 9));
         depth.extend_from_slice(b.depth_mm);
@@ -317,11 +299,11 @@ pub(crate) fn prepare_on_gpu(ctx: &GpuContext, boxes: &[super::BoxDepth], opts: 
         summary: &out.summary,
         bins: &out.bins,
     };
-    let mut enc = ctx.encoder();
-    record(ctx, &mut enc, &params, &bufs)?;
+    let mut rec = Recorder::new("prep.uniform");
+    record(ctx, &mut rec, &params, &bufs)?;
     let nb = boxes.len() as u64;
-    let reads = ctx.submit_and_read(
-        enc,
+    let reads = rec.submit(
+        ctx,
         &[
             (&out.map, n_px * 4),
             (&out.points, n_px * 16),
@@ -346,7 +328,8 @@ mod tests;
 
 #[cfg(test)]
 mod layout_tests {
-    use super::{BoxInfo, LAYOUT, LagBin, PrepParams, PrepSummary};
+    use super::{LAYOUT, LagBin, PrepParams, PrepSummary};
+    use crate::gpu::batch::BoxInfo;
     use crate::gpu::reflect::{assert_layout, assert_struct, assert_written, offsets};
     use std::mem::{offset_of, size_of};
 

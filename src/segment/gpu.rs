@@ -1,65 +1,16 @@
-//! The GPU path of the segmentation chain: every stage is one dispatch (or a fixed few) over every
-//! box of the batch. Two submissions per batch: Cr-Cb map and histograms, then (after the Otsu
+//! The segmentation's dispatches on the device: every stage is one dispatch (or a fixed few) over
+//! every box of the batch, recorded into a [`Recorder`] over the packed layout of
+//! [`crate::gpu::batch`]. Two submissions per chunk: Cr-Cb map and histograms, then (after the Otsu
 //! selection on the host, see [`super::otsu`]) threshold, morphology, hole fill, main region and hull.
+//! [`segment_gpu`] runs them alone; [`crate::gpu::chain`] runs them with the restoration after them.
 
 use super::{BoxSegmentation, PlannedBox, SegmentParams, finish, otsu};
 use crate::error::{Error, Result};
+use crate::gpu::batch::{Bound, Layout, Pass, Recorder, Tables};
 use crate::gpu::{BindKind, GpuContext, Kernel};
 use crate::image_ref::RgbRef;
-use crate::restore::depth_io::crop_plane;
-use crate::restore::{BoxDepth, RestoreOptions, RestoredBox, chain_gpu};
 use image::GrayImage;
 use std::sync::Arc;
-
-const PIXEL_TILE: u32 = 256;
-const ROW_TILE: u32 = 64;
-const UNIFORM_STRIDE: u64 = 256;
-
-/// Per-box record shared with the shaders (`BoxInfo` of `shaders/common/tiles.wgsl`): the box's
-/// place in the packed layout and its tiles, and the per-stage fields of the segmentation.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Default, bytemuck::Pod, bytemuck::Zeroable)]
-pub(crate) struct BoxInfo {
-    pub offset: u32,
-    pub width: u32,
-    pub height: u32,
-    pub tile_start: u32,
-    pub row_start: u32,
-    pub row_tile_start: u32,
-    pub hull_offset: u32,
-    pub t: u32,
-    pub hx0: u32,
-    pub hy0: u32,
-    pub hx1: u32,
-    pub hy1: u32,
-    /// The box's first word in the compact read-back (`shaders/pack.wgsl`).
-    pub out_word: u32,
-    /// The box's first word of the morphology's bit rows (`shaders/morphology.wgsl`; ⌈w/32⌉ words
-    /// a row).
-    pub bits_offset: u32,
-    /// Its first tile of 256 bit-row words.
-    pub word_tile_start: u32,
-    pub pad: [u32; 1],
-}
-
-/// Per-dispatch uniform (`Pass` of `shaders/common/pass.wgsl`).
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Default, bytemuck::Pod, bytemuck::Zeroable)]
-pub(crate) struct Pass {
-    pub n_pixels: u32,
-    pub n_tiles: u32,
-    pub step: u32,
-    pub mode: u32,
-    pub n_steps: u32,
-    pub value: u32,
-    pub n_boxes: u32,
-    pub keep_all: u32,
-    /// First tile of a dispatch over part of the batch (`pixel()` adds it; `n_tiles` is the end).
-    pub tile_base: u32,
-    /// First packed pixel of that part (where per-target lists are bound from).
-    pub slot_base: u32,
-    pub pad: [u32; 2],
-}
 
 /// Which tiles a dispatch runs over: 256 pixels, 64 rows or 256 bit-row words of one box each.
 #[derive(Clone, Copy)]
@@ -69,207 +20,75 @@ enum Tiles {
     Words,
 }
 
-/// The layout of the batch in the packed buffers.
-struct Layout {
-    infos: Vec<BoxInfo>,
-    tile_box: Vec<u32>,
-    row_tile_box: Vec<u32>,
-    /// The box of each tile of 256 bit-row words (the morphology's).
-    word_tile_box: Vec<u32>,
-    n_pixels: u32,
-    n_rows: u32,
-    /// Words of the morphology's bit rows.
-    n_words: u32,
-    hull_slots: u32,
-    /// Words of the compact read-back (`shaders/pack.wgsl`).
-    out_words: u32,
-    elems: Vec<[i32; 2]>,
-    elem_index: Vec<[u32; 4]>,
-}
-
 /// Rows of structuring elements a batch may hold: `morphology.wgsl`'s uniform `elems` (8 bytes a row).
 const ELEM_ROWS: u64 = crate::gpu::TABLE_BYTES / 8;
 
-fn layout(plan: &[PlannedBox], params: &SegmentParams) -> Result<Layout> {
-    let mut l = Layout {
-        infos: Vec::with_capacity(plan.len()),
-        tile_box: Vec::new(),
-        row_tile_box: Vec::new(),
-        word_tile_box: Vec::new(),
-        n_pixels: 0,
-        n_rows: 0,
-        n_words: 0,
-        hull_slots: 0,
-        out_words: 0,
-        elems: Vec::new(),
-        elem_index: Vec::new(),
-    };
+/// The structuring elements of a batch: their distinct rows, and per box and step (first row,
+/// height, width, 0).
+type Elements = (Vec<[i32; 2]>, Vec<[u32; 4]>);
+
+fn elements(plan: &[PlannedBox], params: &SegmentParams) -> Result<Elements> {
+    let (mut elems, mut elem_index) = (Vec::new(), Vec::new());
     let n_steps = params.morphology.len().max(1);
     let mut seen: std::collections::HashMap<(u32, u32, Vec<[i32; 2]>), u32> = std::collections::HashMap::new();
-    for (bi, p) in plan.iter().enumerate() {
-        let (w, h) = (p.crop.w, p.crop.h);
-        if w >= 16384 || h >= 16384 {
-            return Err(Error::invalid(format!("box {bi}: crop {w}x{h} exceeds the GPU path's 16383 px per side")));
-        }
-        let tiles = (w * h).div_ceil(PIXEL_TILE);
-        let row_tiles = h.div_ceil(ROW_TILE);
-        // Otsu counts the crop (the box with its margin).
-        l.infos.push(BoxInfo {
-            offset: l.n_pixels,
-            width: w,
-            height: h,
-            tile_start: l.tile_box.len() as u32,
-            row_start: l.n_rows,
-            row_tile_start: l.row_tile_box.len() as u32,
-            hull_offset: l.hull_slots,
-            t: 0,
-            hx0: 0,
-            hy0: 0,
-            hx1: w,
-            hy1: h,
-            out_word: l.out_words,
-            bits_offset: l.n_words,
-            word_tile_start: l.word_tile_box.len() as u32,
-            pad: [0; 1],
-        });
-        let words = w.div_ceil(32) * h;
-        l.word_tile_box.extend(std::iter::repeat_n(bi as u32, words.div_ceil(PIXEL_TILE) as usize));
-        l.n_words += words;
-        l.out_words += packed_words(w * h);
-        l.tile_box.extend(std::iter::repeat_n(bi as u32, tiles as usize));
-        l.row_tile_box.extend(std::iter::repeat_n(bi as u32, row_tiles as usize));
-        l.n_pixels =
-            l.n_pixels.checked_add(w * h).ok_or_else(|| Error::invalid("batch too large for 32-bit pixel indices"))?;
-        l.n_rows += h;
-        l.hull_slots += 4 * h + 4;
+    for p in plan {
         for s in 0..n_steps {
-            match p.elements.get(s) {
-                Some(el) => {
-                    // Boxes share elements (the default size has ten values): each one's rows once.
-                    let rows: Vec<[i32; 2]> = el.rows.iter().map(|&(a, b)| [a, b]).collect();
-                    let first = match seen.get(&(el.height, el.width, rows.clone())) {
-                        Some(&f) => f,
-                        None => {
-                            let f = l.elems.len() as u32;
-                            l.elems.extend_from_slice(&rows);
-                            seen.insert((el.height, el.width, rows), f);
-                            f
-                        }
-                    };
-                    l.elem_index.push([first, el.height, el.width, 0]);
-                }
-                None => l.elem_index.push([0, 0, 0, 0]),
-            }
+            let Some(el) = p.elements.get(s) else {
+                elem_index.push([0, 0, 0, 0]);
+                continue;
+            };
+            // Boxes share elements (the default size has ten values): each one's rows once.
+            let rows: Vec<[i32; 2]> = el.rows.iter().map(|&(a, b)| [a, b]).collect();
+            let first = *seen.entry((el.height, el.width, rows.clone())).or_insert_with(|| {
+                let f = elems.len() as u32;
+                elems.extend_from_slice(&rows);
+                f
+            });
+            elem_index.push([first, el.height, el.width, 0]);
         }
     }
-    if l.elems.len() as u64 > ELEM_ROWS {
+    if elems.len() as u64 > ELEM_ROWS {
         return Err(Error::invalid(format!(
             "the batch's structuring elements have {} distinct rows; the GPU path holds {ELEM_ROWS}",
-            l.elems.len()
+            elems.len()
         )));
     }
-    Ok(l)
+    Ok((elems, elem_index))
 }
 
-/// Words of one box's compact read-back: M as bytes, then I_O and I_C as bits (`shaders/pack.wgsl`).
-fn packed_words(n: u32) -> u32 {
-    n.div_ceil(4) + 2 * n.div_ceil(32)
+/// The most packed pixels one chunk of the segmentation may hold, under `device_px` (the device's
+/// limit for the chain that runs): `params.gpu_max_pixels` where it is lower.
+pub(crate) fn chunk_pixels(params: &SegmentParams, device_px: u64) -> u64 {
+    params.gpu_max_pixels.map_or(device_px, |p| p.clamp(1, device_px))
 }
 
-/// The depth planes of a batch's frames (mm, row-major, frame width) and the restoration options,
-/// for the restoration chained after the segmentation.
-pub(crate) struct ChainedRestore<'a> {
-    pub depths: &'a [&'a [f32]],
-    pub widths: &'a [u32],
-    pub opts: &'a RestoreOptions,
-}
-
-/// The segmentation and the chained restoration of a batch: per box its segmentation, its restored
-/// depth and its depth crop (mm); and the wall time (ms) of the restoration's own submission and
-/// host work (its prep and neighbour search share the segmentation's submission).
-pub(crate) type Chained = (Vec<BoxSegmentation>, Vec<RestoredBox>, Vec<Vec<f32>>, f64);
-
-/// Runs the chain on the GPU, splitting the batch where it would exceed the device's buffer limits.
+/// Runs the segmentation on the GPU, splitting the batch where it would exceed the device's
+/// buffer limits: two submissions per chunk.
 pub fn segment_gpu(
     ctx: &GpuContext,
     frames: &[RgbRef],
     plan: &[PlannedBox],
     params: &SegmentParams,
 ) -> Result<Vec<BoxSegmentation>> {
-    Ok(run_chunks(ctx, frames, plan, params, None)?.0)
-}
-
-/// [`segment_gpu`] with the restoration of every box chained on the device: three submissions per
-/// chunk in all (see [`crate::restore::chain_gpu`]).
-pub(crate) fn segment_restore_gpu(
-    ctx: &GpuContext,
-    frames: &[RgbRef],
-    plan: &[PlannedBox],
-    params: &SegmentParams,
-    restore: &ChainedRestore,
-) -> Result<Chained> {
-    run_chunks(ctx, frames, plan, params, Some(restore))
-}
-
-fn run_chunks(
-    ctx: &GpuContext,
-    frames: &[RgbRef],
-    plan: &[PlannedBox],
-    params: &SegmentParams,
-    restore: Option<&ChainedRestore>,
-) -> Result<Chained> {
     let _guard = ctx.exclusive();
-    let device_px = match restore {
-        Some(r) => chain_gpu::max_pixels(ctx, r.opts.k),
-        None => (ctx.max_binding_bytes() / 4).min(u32::MAX as u64 / 2),
-    };
-    let max_px = params.gpu_max_pixels.map_or(device_px, |p| p.clamp(1, device_px));
-    let mut out: Chained = (Vec::with_capacity(plan.len()), Vec::new(), Vec::new(), 0.0);
+    let max_px = chunk_pixels(params, (ctx.max_binding_bytes() / 4).min(u32::MAX as u64 / 2));
     let size = |i: usize| (plan[i].crop.w as u64 * plan[i].crop.h as u64, plan[i].crop.h as u64);
+    let mut out = Vec::with_capacity(plan.len());
     for r in crate::gpu::chunks_by_pixels(plan.len(), size, max_px)? {
-        let (segs, restored, crops, ms) = segment_chunk(ctx, frames, &plan[r], params, restore)?;
-        out.0.extend(segs);
-        out.1.extend(restored);
-        out.2.extend(crops);
-        out.3 += ms;
+        if r.is_empty() {
+            continue;
+        }
+        let mut chunk = SegChunk::upload(ctx, frames, &plan[r], params)?;
+        let mut rec = Recorder::new("seg.uniform1");
+        chunk.record_colour(&mut rec)?;
+        let hist = rec.submit(ctx, &chunk.colour_reads())?;
+        chunk.set_thresholds(&hist[0])?;
+        let mut rec = Recorder::new("seg.uniform2");
+        chunk.record_masks(&mut rec)?;
+        let reads = rec.submit(ctx, &chunk.mask_reads())?;
+        out.extend(chunk.unpack(&reads)?);
     }
     Ok(out)
-}
-
-struct Dispatch {
-    kernel: Arc<Kernel>,
-    buffers: Vec<wgpu::Buffer>,
-    pass: Pass,
-    groups: u32,
-    /// Buffers zeroed (whole bytes given) before this dispatch.
-    clear_before: Vec<(wgpu::Buffer, u64)>,
-}
-
-fn encode(ctx: &GpuContext, key: &str, list: &[Dispatch]) -> Result<wgpu::CommandEncoder> {
-    let mut uniforms = vec![0u8; list.len().max(1) * UNIFORM_STRIDE as usize];
-    for (k, d) in list.iter().enumerate() {
-        let o = k * UNIFORM_STRIDE as usize;
-        uniforms[o..o + std::mem::size_of::<Pass>()].copy_from_slice(bytemuck::bytes_of(&d.pass));
-    }
-    let ubuf = ctx.buffer(key, uniforms.len() as u64, wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST)?;
-    ctx.write(&ubuf, 0, &uniforms);
-    let mut enc = ctx.encoder();
-    ctx.scoped(|| {
-        for (k, d) in list.iter().enumerate() {
-            for (b, n) in &d.clear_before {
-                enc.clear_buffer(b, 0, Some(*n));
-            }
-            let mut res = vec![wgpu::BindingResource::Buffer(wgpu::BufferBinding {
-                buffer: &ubuf,
-                offset: k as u64 * UNIFORM_STRIDE,
-                size: wgpu::BufferSize::new(std::mem::size_of::<Pass>() as u64),
-            })];
-            res.extend(d.buffers.iter().map(|b| b.as_entire_binding()));
-            let bind = ctx.bind(&d.kernel, &res);
-            ctx.dispatch(&mut enc, &d.kernel, &bind, d.groups);
-        }
-    })?;
-    Ok(enc)
 }
 
 use BindKind::{ReadOnly as R, Storage as W, Uniform as U};
@@ -288,7 +107,7 @@ pub(crate) const LAYOUTS: &[(&str, &[BindKind])] = &[
     ("pack", &[U, U, U, R, W]),
 ];
 
-/// Every kernel of the segmentation chain as (shader, entry point): what [`warm_up`] builds (the
+/// Every kernel of the segmentation chain as (shader, entry point): what [`kernels`] builds for the warm-up (the
 /// layout test holds it to the shaders' entry points).
 pub(crate) const KERNELS: &[(&str, &str)] = &[
     ("crcb", "crcb"),
@@ -333,59 +152,6 @@ fn kernel(ctx: &GpuContext, shader: &str, entry: &str) -> Result<Arc<Kernel>> {
     ctx.kernel(shader, entry, layout, &[])
 }
 
-/// One chunk of the batch (it fits the device's limits): pack and upload, submission 1 (Cr-Cb map
-/// and histograms), Otsu on the host, submission 2 (the mask chain, then the restoration's prep and
-/// neighbour search when chained), read back and unpack, then the restoration's submission 3.
-fn segment_chunk(
-    ctx: &GpuContext,
-    frames: &[RgbRef],
-    plan: &[PlannedBox],
-    params: &SegmentParams,
-    restore: Option<&ChainedRestore>,
-) -> Result<Chained> {
-    if plan.is_empty() {
-        return Ok(Default::default());
-    }
-    let mut l = layout(plan, params)?;
-    let input = Input::upload(ctx, &l, &pack_crops(frames, plan, l.n_pixels as usize), params)?;
-    let ts = thresholds(ctx, &input, &mut l)?;
-    let mut chain = Chain::new(ctx, &l, input)?;
-    chain.threshold()?;
-    chain.morphology(params)?;
-    if params.fill_holes {
-        chain.fill_holes()?;
-    }
-    if !params.keep_all {
-        chain.main_region()?;
-    }
-    chain.hull()?;
-    let Some(r) = restore else {
-        let reads = chain.run()?;
-        return Ok((unpack(plan, &l, &ts, &reads)?, Vec::new(), Vec::new(), 0.0));
-    };
-    let crops: Vec<Vec<f32>> = plan.iter().map(|p| crop_plane(r.depths[p.frame], r.widths[p.frame], &p.crop)).collect();
-    let depth: Vec<f32> = crops.concat();
-    let mut enc = encode(ctx, "seg.uniform2", &chain.list)?;
-    let dev = chain_gpu::DeviceBoxes {
-        boxes: &chain.boxes,
-        tile_box: &chain.input.tiles,
-        m: &chain.input.m,
-        infos: &l.infos,
-        n_pixels: l.n_pixels,
-        n_tiles: l.tile_box.len() as u32,
-        max_list_bytes: ctx.max_binding_bytes(),
-    };
-    let pending = chain_gpu::record(ctx, &mut enc, &dev, &depth, r.opts)?;
-    let mut reads = chain.reads();
-    reads.extend(pending.reads(plan.len()));
-    let read = ctx.submit_and_read(enc, &reads)?;
-    let segs = unpack(plan, &l, &ts, &read[..3])?;
-    let t = std::time::Instant::now();
-    let host: Vec<BoxDepth> = segs.iter().zip(&crops).map(|(b, d)| BoxDepth::from_segmentation(b, d)).collect();
-    let (restored, _) = pending.finish(ctx, &dev, &read[3], &read[4], &host, r.opts)?;
-    Ok((segs, restored, crops, t.elapsed().as_secs_f64() * 1e3))
-}
-
 /// The crops' pixels, box after box, row after row, as `r | g << 8 | b << 16`.
 fn pack_crops(frames: &[RgbRef], plan: &[PlannedBox], n_px: usize) -> Vec<u32> {
     let mut rgb = Vec::with_capacity(n_px);
@@ -402,84 +168,179 @@ fn pack_crops(frames: &[RgbRef], plan: &[PlannedBox], n_px: usize) -> Vec<u32> {
     rgb
 }
 
-/// What submission 1 needs on the device, and the uniform every dispatch starts from.
-struct Input {
+/// One chunk of the batch on the device (it fits the device's limits), between its stages: its
+/// layout and inputs uploaded, then submission 1 ([`SegChunk::record_colour`]), the thresholds
+/// ([`SegChunk::set_thresholds`]), submission 2 ([`SegChunk::record_masks`]) and the unpacking.
+pub(crate) struct SegChunk<'a> {
+    ctx: &'a GpuContext,
+    plan: &'a [PlannedBox],
+    params: &'a SegmentParams,
+    layout: Layout,
+    tables: Tables,
+    elements: Elements,
+    /// The uniform every dispatch starts from.
     base: Pass,
     px_bytes: u64,
     rgb: wgpu::Buffer,
-    tiles: wgpu::Buffer,
-    row_tiles: wgpu::Buffer,
-    word_tiles: wgpu::Buffer,
     /// M, then (after the hull) M | I_O << 8 | I_C << 9.
     m: wgpu::Buffer,
+    hist: wgpu::Buffer,
+    /// Each box's threshold, once set.
+    ts: Vec<u8>,
+    /// The compact read-back, the hull vertices and their counts.
+    out: wgpu::Buffer,
+    hull: wgpu::Buffer,
+    hull_count: wgpu::Buffer,
 }
 
-impl Input {
-    fn upload(ctx: &GpuContext, l: &Layout, rgb: &[u32], params: &SegmentParams) -> Result<Self> {
-        Ok(Input {
-            base: Pass {
-                n_pixels: l.n_pixels,
-                n_tiles: l.tile_box.len() as u32,
-                n_steps: params.morphology.len().max(1) as u32,
-                n_boxes: l.infos.len() as u32,
-                keep_all: params.keep_all as u32,
-                ..Default::default()
-            },
-            px_bytes: l.n_pixels as u64 * 4,
-            rgb: ctx.storage_with("seg.rgb", rgb)?,
-            tiles: ctx.uniform_table("seg.tile_box", bytemuck::cast_slice(&l.tile_box))?,
-            row_tiles: ctx.uniform_table("seg.row_tile_box", bytemuck::cast_slice(&l.row_tile_box))?,
-            word_tiles: ctx.uniform_table("seg.word_tile_box", bytemuck::cast_slice(&l.word_tile_box))?,
-            m: ctx.storage("seg.m", l.n_pixels as u64 * 4)?,
+impl<'a> SegChunk<'a> {
+    /// Lays out the boxes of `plan` (one chunk) and uploads their tables and pixels.
+    pub fn upload(
+        ctx: &'a GpuContext,
+        frames: &[RgbRef],
+        plan: &'a [PlannedBox],
+        params: &'a SegmentParams,
+    ) -> Result<Self> {
+        let layout = Layout::new(plan.iter().map(|p| (p.crop.w, p.crop.h)))?;
+        let elements = elements(plan, params)?;
+        let nb = layout.infos.len() as u64;
+        let base = Pass {
+            n_pixels: layout.n_pixels,
+            n_tiles: layout.n_tiles(),
+            n_steps: params.morphology.len().max(1) as u32,
+            n_boxes: nb as u32,
+            keep_all: params.keep_all as u32,
+            ..Default::default()
+        };
+        let px_bytes = layout.n_pixels as u64 * 4;
+        Ok(SegChunk {
+            ctx,
+            plan,
+            params,
+            tables: Tables::upload(ctx, "seg", &layout)?,
+            rgb: ctx.storage_with("seg.rgb", &pack_crops(frames, plan, layout.n_pixels as usize))?,
+            m: ctx.storage("seg.m", px_bytes)?,
+            hist: ctx.storage("seg.hist", nb * 256 * 4)?,
+            out: ctx.storage("seg.out", (layout.out_words as u64 * 4).max(4))?,
+            hull: ctx.storage("seg.hull", layout.hull_slots as u64 * 8)?,
+            hull_count: ctx.storage("seg.hull_count", nb * 4)?,
+            ts: Vec::new(),
+            layout,
+            elements,
+            base,
+            px_bytes,
         })
     }
-}
 
-/// Submission 1: the Cr-Cb map M and each box's histogram of it; then each box's Otsu threshold
-/// on the host, stored in `l.infos[..].t` (the mask chain reads it there).
-fn thresholds(ctx: &GpuContext, input: &Input, l: &mut Layout) -> Result<Vec<u8>> {
-    let nb = l.infos.len();
-    let hist_bytes = nb as u64 * 256 * 4;
-    let b_boxes = ctx.uniform_table("seg.boxes", bytemuck::cast_slice(&l.infos))?;
-    let b_hist = ctx.storage("seg.hist", hist_bytes)?;
-    let list = vec![
-        Dispatch {
-            kernel: kernel(ctx, "crcb", "crcb")?,
-            buffers: vec![input.rgb.clone(), input.m.clone()],
-            pass: input.base,
-            groups: l.n_pixels.div_ceil(256),
-            clear_before: vec![],
-        },
-        Dispatch {
-            kernel: kernel(ctx, "histogram", "histogram")?,
-            buffers: vec![b_boxes, input.tiles.clone(), input.m.clone(), b_hist.clone()],
-            pass: input.base,
-            groups: input.base.n_tiles,
-            clear_before: vec![(b_hist.clone(), hist_bytes)],
-        },
-    ];
-    let enc = encode(ctx, "seg.uniform1", &list)?;
-    let read = ctx.submit_and_read(enc, &[(&b_hist, hist_bytes)])?.remove(0);
-    let hists: &[u32] = bytemuck::cast_slice(&read);
-    let mut ts = Vec::with_capacity(nb);
-    for (bi, info) in l.infos.iter_mut().enumerate() {
-        let mut h = [0u32; 256];
-        h.copy_from_slice(&hists[bi * 256..bi * 256 + 256]);
-        let t = otsu::otsu_threshold(&h);
-        info.t = t as u32;
-        ts.push(t);
+    /// The chunk's layout.
+    pub fn layout(&self) -> &Layout {
+        &self.layout
     }
-    Ok(ts)
+
+    /// The chunk's tables on the device (the boxes with their thresholds once set).
+    pub fn tables(&self) -> &Tables {
+        &self.tables
+    }
+
+    /// Per packed pixel: M, and after [`record_masks`](Self::record_masks)'s dispatches bit 8 = I_O
+    /// and bit 9 = I_C.
+    pub fn m(&self) -> &wgpu::Buffer {
+        &self.m
+    }
+
+    /// Records submission 1: the Cr-Cb map M and each box's histogram of it.
+    pub fn record_colour(&self, rec: &mut Recorder) -> Result<()> {
+        let w = |b: &wgpu::Buffer| Bound::Whole(b.clone());
+        let n_px = self.layout.n_pixels;
+        rec.dispatch(kernel(self.ctx, "crcb", "crcb")?, &self.base, vec![w(&self.rgb), w(&self.m)], n_px.div_ceil(256));
+        rec.clear(&self.hist, self.colour_reads()[0].1);
+        let bufs = vec![w(&self.tables.boxes), w(&self.tables.tiles), w(&self.m), w(&self.hist)];
+        rec.dispatch(kernel(self.ctx, "histogram", "histogram")?, &self.base, bufs, self.base.n_tiles);
+        Ok(())
+    }
+
+    /// What submission 1 reads back: the histograms (256 u32 a box).
+    pub fn colour_reads(&self) -> [(&wgpu::Buffer, u64); 1] {
+        [(&self.hist, self.layout.infos.len() as u64 * 256 * 4)]
+    }
+
+    /// Each box's Otsu threshold from submission 1's histograms, into the boxes table the mask chain
+    /// reads (uploaded again).
+    pub fn set_thresholds(&mut self, hist: &[u8]) -> Result<()> {
+        let nb = self.layout.infos.len();
+        if hist.len() < nb * 256 * 4 {
+            return Err(Error::Gpu("histogram read-back size mismatch".into()));
+        }
+        let hists: Vec<u32> = bytemuck::pod_collect_to_vec(&hist[..nb * 256 * 4]);
+        self.ts.clear();
+        for (bi, info) in self.layout.infos.iter_mut().enumerate() {
+            let mut h = [0u32; 256];
+            h.copy_from_slice(&hists[bi * 256..bi * 256 + 256]);
+            let t = otsu::otsu_threshold(&h);
+            info.t = t as u32;
+            self.ts.push(t);
+        }
+        self.tables.boxes = Tables::boxes(self.ctx, "seg", &self.layout.infos)?;
+        Ok(())
+    }
+
+    /// Records submission 2: threshold, morphology, hole fill, main region and hull, and the
+    /// compact output.
+    pub fn record_masks(&mut self, rec: &mut Recorder) -> Result<()> {
+        let px = self.px_bytes;
+        let ctx = self.ctx;
+        let mut chain = Chain {
+            ctx,
+            l: &self.layout,
+            t: &self.tables,
+            base: self.base,
+            px_bytes: px,
+            m: self.m.clone(),
+            cur: ctx.storage("seg.mask_a", px)?,
+            other: ctx.storage("seg.mask_b", px)?,
+            runs: ctx.storage("seg.runs", px)?,
+            parent: ctx.storage("seg.parent", px)?,
+            hull: self.hull.clone(),
+            hull_count: self.hull_count.clone(),
+            out: self.out.clone(),
+            rec,
+        };
+        chain.threshold()?;
+        chain.morphology(self.params, &self.elements)?;
+        if self.params.fill_holes {
+            chain.fill_holes()?;
+        }
+        if !self.params.keep_all {
+            chain.main_region()?;
+        }
+        chain.hull()
+    }
+
+    /// What submission 2 reads back: the compact masks, the hull vertices and their counts.
+    pub fn mask_reads(&self) -> [(&wgpu::Buffer, u64); 3] {
+        let l = &self.layout;
+        [
+            (&self.out, l.out_words as u64 * 4),
+            (&self.hull, l.hull_slots as u64 * 8),
+            (&self.hull_count, l.infos.len() as u64 * 4),
+        ]
+    }
+
+    /// Each box's segmentation from submission 2's reads (in [`mask_reads`](Self::mask_reads)'s order).
+    pub fn unpack(&self, reads: &[Vec<u8>]) -> Result<Vec<BoxSegmentation>> {
+        unpack(self.plan, &self.layout, &self.ts, reads)
+    }
 }
 
-/// Submission 2 being recorded: threshold, morphology, hole fill, main region and hull, each a
-/// phase that appends its dispatches. The mask moves between `cur` and `other`: each phase reads
-/// `cur` and leaves its result there.
-struct Chain<'a> {
-    ctx: &'a GpuContext,
-    l: &'a Layout,
-    input: Input,
-    boxes: wgpu::Buffer,
+/// Submission 2 being recorded: each phase appends its dispatches. The mask moves between `cur`
+/// and `other`: each phase reads `cur` and leaves its result there.
+struct Chain<'c> {
+    ctx: &'c GpuContext,
+    l: &'c Layout,
+    t: &'c Tables,
+    base: Pass,
+    px_bytes: u64,
+    m: wgpu::Buffer,
     cur: wgpu::Buffer,
     other: wgpu::Buffer,
     /// The main region's area counters.
@@ -490,28 +351,10 @@ struct Chain<'a> {
     hull_count: wgpu::Buffer,
     /// The compact read-back.
     out: wgpu::Buffer,
-    list: Vec<Dispatch>,
+    rec: &'c mut Recorder,
 }
 
-impl<'a> Chain<'a> {
-    fn new(ctx: &'a GpuContext, l: &'a Layout, input: Input) -> Result<Self> {
-        let px = input.px_bytes;
-        Ok(Chain {
-            ctx,
-            l,
-            boxes: ctx.uniform_table("seg.boxes", bytemuck::cast_slice(&l.infos))?,
-            cur: ctx.storage("seg.mask_a", px)?,
-            other: ctx.storage("seg.mask_b", px)?,
-            runs: ctx.storage("seg.runs", px)?,
-            parent: ctx.storage("seg.parent", px)?,
-            hull: ctx.storage("seg.hull", l.hull_slots as u64 * 8)?,
-            hull_count: ctx.storage("seg.hull_count", l.infos.len() as u64 * 4)?,
-            out: ctx.storage("seg.out", (l.out_words as u64 * 4).max(4))?,
-            input,
-            list: Vec::new(),
-        })
-    }
-
+impl Chain<'_> {
     /// Appends a dispatch of `shader`'s `entry` over the pixel tiles (`rows`: the row tiles) with
     /// `buffers` after the boxes and the tile map.
     fn push(&mut self, shader: &str, entry: &str, rows: bool, pass: Pass, buffers: &[&wgpu::Buffer]) -> Result<()> {
@@ -530,19 +373,16 @@ impl<'a> Chain<'a> {
         clear: Option<(&wgpu::Buffer, u64)>,
     ) -> Result<()> {
         let (tiles, n_tiles) = match over {
-            Tiles::Pixels => (&self.input.tiles, self.l.tile_box.len() as u32),
-            Tiles::Rows => (&self.input.row_tiles, self.l.row_tile_box.len() as u32),
-            Tiles::Words => (&self.input.word_tiles, self.l.word_tile_box.len() as u32),
+            Tiles::Pixels => (&self.t.tiles, self.l.tile_box.len() as u32),
+            Tiles::Rows => (&self.t.row_tiles, self.l.row_tile_box.len() as u32),
+            Tiles::Words => (&self.t.word_tiles, self.l.word_tile_box.len() as u32),
         };
-        let mut all = vec![self.boxes.clone(), tiles.clone()];
-        all.extend(buffers.iter().map(|b| (*b).clone()));
-        self.list.push(Dispatch {
-            kernel: kernel(self.ctx, shader, entry)?,
-            buffers: all,
-            pass: Pass { n_tiles, ..pass },
-            groups: n_tiles,
-            clear_before: clear.map(|(b, n)| vec![(b.clone(), n)]).unwrap_or_default(),
-        });
+        let mut all = vec![Bound::Whole(self.t.boxes.clone()), Bound::Whole(tiles.clone())];
+        all.extend(buffers.iter().map(|b| Bound::Whole((*b).clone())));
+        if let Some((b, n)) = clear {
+            self.rec.clear(b, n);
+        }
+        self.rec.dispatch(kernel(self.ctx, shader, entry)?, &Pass { n_tiles, ..pass }, all, n_tiles);
         Ok(())
     }
 
@@ -552,19 +392,19 @@ impl<'a> Chain<'a> {
 
     /// M > t per box into `cur`.
     fn threshold(&mut self) -> Result<()> {
-        let (m, cur) = (self.input.m.clone(), self.cur.clone());
-        self.push("threshold", "threshold", false, self.input.base, &[&m, &cur])
+        let (m, cur) = (self.m.clone(), self.cur.clone());
+        self.push("threshold", "threshold", false, self.base, &[&m, &cur])
     }
 
     /// Every elementary erosion or dilation of every step, on bit rows: `cur` packed 32 pixels a
     /// word, each pass from one bit plane into the other, then unpacked into `cur`.
-    fn morphology(&mut self, params: &SegmentParams) -> Result<()> {
-        let elems = self.ctx.uniform_table("seg.elems", bytemuck::cast_slice(&self.l.elems))?;
-        let eidx = self.ctx.storage_with("seg.elem_index", &self.l.elem_index)?;
+    fn morphology(&mut self, params: &SegmentParams, (rows, index): &Elements) -> Result<()> {
+        let elems = self.ctx.uniform_table("seg.elems", bytemuck::cast_slice(rows))?;
+        let eidx = self.ctx.storage_with("seg.elem_index", index)?;
         let wb = (self.l.n_words.max(1) as u64) * 4;
         let (mut bits_in, mut bits_out) = (self.ctx.storage("seg.bits_a", wb)?, self.ctx.storage("seg.bits_b", wb)?);
         let (cur, other) = (self.cur.clone(), self.other.clone());
-        let base = self.input.base;
+        let base = self.base;
         self.push_over(
             "morphology",
             "pack_bits",
@@ -590,7 +430,7 @@ impl<'a> Chain<'a> {
 
     /// Labels the pixels of `cur` equal to `value` (`conn`-connected) into `parent`.
     fn union_find(&mut self, value: u32, conn: u32) -> Result<()> {
-        let pass = Pass { value, mode: conn, ..self.input.base };
+        let pass = Pass { value, mode: conn, ..self.base };
         let (cur, parent) = (self.cur.clone(), self.parent.clone());
         for (entry, rows) in [("uf_rows", true), ("uf_merge", false), ("uf_compress", false)] {
             self.push("components", entry, rows, pass, &[&cur, &parent])?;
@@ -601,11 +441,11 @@ impl<'a> Chain<'a> {
     /// Background components that do not touch the crop border become foreground.
     fn fill_holes(&mut self) -> Result<()> {
         self.union_find(0, 4)?;
-        let flag = self.ctx.storage("seg.flag", self.input.px_bytes)?;
+        let flag = self.ctx.storage("seg.flag", self.px_bytes)?;
         let (cur, other, parent) = (self.cur.clone(), self.other.clone(), self.parent.clone());
         let bufs = [&cur, &other, &parent, &flag];
-        let base = self.input.base;
-        self.push_over("hole_fill", "mark_border", Tiles::Pixels, base, &bufs, Some((&flag, self.input.px_bytes)))?;
+        let base = self.base;
+        self.push_over("hole_fill", "mark_border", Tiles::Pixels, base, &bufs, Some((&flag, self.px_bytes)))?;
         self.push("hole_fill", "fill", false, base, &bufs)?;
         self.swap();
         Ok(())
@@ -620,8 +460,8 @@ impl<'a> Chain<'a> {
         self.ctx.write(&best, 0, bytemuck::cast_slice(&best_init));
         let (cur, other, parent, runs) = (self.cur.clone(), self.other.clone(), self.parent.clone(), self.runs.clone());
         let bufs = [&cur, &other, &parent, &runs, &best];
-        let base = self.input.base;
-        self.push_over("region", "count_area", Tiles::Pixels, base, &bufs, Some((&runs, self.input.px_bytes)))?;
+        let base = self.base;
+        self.push_over("region", "count_area", Tiles::Pixels, base, &bufs, Some((&runs, self.px_bytes)))?;
         for entry in ["box_max", "box_best", "select_region"] {
             self.push("region", entry, false, base, &bufs)?;
         }
@@ -630,39 +470,20 @@ impl<'a> Chain<'a> {
     }
 
     /// The hull of `cur` (row extremes, monotone chain per box, rows inside the hull) and the
-    /// packed output M | I_O << 8 | I_C << 9 in `m`.
+    /// packed output M | I_O << 8 | I_C << 9 in `m`, then the compact read-back.
     fn hull(&mut self) -> Result<()> {
         let ext = self.ctx.storage("seg.extremes", self.l.n_rows as u64 * 8)?;
-        let (region, hull, count, m) =
-            (self.cur.clone(), self.hull.clone(), self.hull_count.clone(), self.input.m.clone());
+        let (region, hull, count, m) = (self.cur.clone(), self.hull.clone(), self.hull_count.clone(), self.m.clone());
         let bufs = [&region, &ext, &hull, &count, &m];
-        let base = self.input.base;
+        let base = self.base;
         self.push("convex_hull", "row_extremes", true, base, &bufs)?;
         self.push("convex_hull", "hull_chain", false, base, &bufs)?;
         // One thread per box, not per tile.
-        if let Some(d) = self.list.last_mut() {
-            d.groups = self.l.infos.len().div_ceil(64) as u32;
-        }
+        self.rec.set_last_groups(self.l.infos.len().div_ceil(64) as u32);
         self.push("convex_hull", "hull_rows", true, base, &bufs)?;
         self.push("convex_hull", "hull_mask", false, base, &bufs)?;
-        let (m, out) = (self.input.m.clone(), self.out.clone());
+        let out = self.out.clone();
         self.push("pack", "pack", false, base, &[&m, &out])
-    }
-
-    /// Submits the recorded chain and reads back the compact masks, the hull vertices and counts.
-    fn run(self) -> Result<Vec<Vec<u8>>> {
-        let enc = encode(self.ctx, "seg.uniform2", &self.list)?;
-        self.ctx.submit_and_read(enc, &self.reads())
-    }
-
-    /// What [`Chain::run`] reads back: the compact masks, the hull vertices and their counts.
-    fn reads(&self) -> Vec<(&wgpu::Buffer, u64)> {
-        let nb = self.l.infos.len() as u64;
-        vec![
-            (&self.out, self.l.out_words as u64 * 4),
-            (&self.hull, self.l.hull_slots as u64 * 8),
-            (&self.hull_count, nb * 4),
-        ]
     }
 }
 
@@ -708,7 +529,8 @@ fn unpack(plan: &[PlannedBox], l: &Layout, ts: &[u8], reads: &[Vec<u8>]) -> Resu
 
 #[cfg(test)]
 mod layout_tests {
-    use super::{BoxInfo, LAYOUTS, Pass};
+    use super::LAYOUTS;
+    use crate::gpu::batch::{BoxInfo, Pass};
     use crate::gpu::reflect::{assert_layout, assert_struct, assert_written, offsets};
     use std::mem::{offset_of, size_of};
 

@@ -225,25 +225,6 @@ impl Segmenter {
     }
 }
 
-impl Segmenter {
-    /// The batch's segmentation with the restoration of its boxes chained on the device, when this
-    /// segmenter runs on the GPU (else `None`): three submissions per batch.
-    #[cfg(feature = "gpu")]
-    pub(crate) fn run_chained(
-        &self,
-        frames: &[RgbRef],
-        boxes: &[BoxItem],
-        params: &SegmentParams,
-        restore: &gpu::ChainedRestore,
-    ) -> Result<Option<(SegmentOutput, gpu::Chained)>> {
-        let Some(g) = self.gpu else { return Ok(None) };
-        let g = g.current()?;
-        let plan = plan_batch(frames, boxes, params)?;
-        let chained = gpu::segment_restore_gpu(g, frames, &plan, params, restore)?;
-        Ok(Some((SegmentOutput { boxes: Vec::new(), backend: BackendUsed::gpu(g.adapter_name()) }, chained)))
-    }
-}
-
 /// One box with its crop and elements, validated.
 #[derive(Debug, Clone)]
 pub(crate) struct PlannedBox {
