@@ -1,5 +1,5 @@
-// Connected components by union-find over every box at once. Pixels whose mask value equals P.value
-// take part; P.mode = 8 links diagonals too. Roots are linked larger-under-smaller with atomicMin, so
+// Connected components by union-find over every box at once. Pixels whose mask value equals P.label
+// take part; P.connectivity = 8 links diagonals too. Roots are linked larger-under-smaller with atomicMin, so
 // a component's root is its first pixel in raster order (as on the CPU).
 // `uf_rows` links each horizontal run to its first pixel (one invocation a row, no atomics); then
 // `uf_merge` unites only what a run does not already give, by the decision tree of Wu et al.'s scan
@@ -8,6 +8,11 @@
 // CPU mirror: src/segment/components.rs (label_components).
 
 // #prelude pass tiles
+
+// The uniform: the mask value labelled (255 for the fruit, 0 for the background of the hole fill)
+// and the connectivity (4 or 8). Rust mirror: `UnionFindPass` in src/segment/gpu.rs.
+struct UnionFindPass { span: Span, label: u32, connectivity: u32, pad0: u32, pad1: u32 }
+@group(0) @binding(0) var<uniform> P: UnionFindPass;
 @group(0) @binding(3) var<storage, read> src: array<u32>;
 @group(0) @binding(4) var<storage, read_write> parent: array<atomic<u32>>;
 
@@ -58,7 +63,7 @@ fn uf_rows(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: 
     var start = NO_LABEL;
     for (var x = 0u; x < b.width; x = x + 1u) {
         let i = row0 + x;
-        if (src[i] == P.value) {
+        if (src[i] == P.label) {
             start = select(start, i, start == NO_LABEL);
         } else {
             start = NO_LABEL;
@@ -78,18 +83,18 @@ fn uf_merge(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg:
     let i = p.i;
     let x = p.local % b.width;
     let y = p.local / b.width;
-    if (y == 0u || src[i] != P.value) {
+    if (y == 0u || src[i] != P.label) {
         return;
     }
     // Neighbours above (a up-left, u up, c up-right) and d left; d is already in this run.
     let up = i - b.width;
-    let v = P.value;
+    let v = P.label;
     let has_u = src[up] == v;
     let has_a = x > 0u && src[up - 1u] == v;
     let has_d = x > 0u && src[i - 1u] == v;
     var first = NO_LABEL;
     var second = NO_LABEL;
-    if (P.mode == 8u) {
+    if (P.connectivity == 8u) {
         let has_c = x + 1u < b.width && src[up + 1u] == v;
         if (has_u) {
             first = up;

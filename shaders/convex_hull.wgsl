@@ -5,6 +5,7 @@
 // `hull_mask`: one thread per pixel, which also packs the outputs M | I_O << 8 | I_C << 9.
 
 // #prelude pass tiles
+@group(0) @binding(0) var<uniform> P: BatchPass;
 @group(0) @binding(3) var<storage, read> region: array<u32>;
 @group(0) @binding(4) var<storage, read_write> extremes: array<vec2<i32>>;  // per row: (left, right), -1 if empty
 @group(0) @binding(5) var<storage, read_write> hull: array<vec2<i32>>;      // per box: 4 * height + 4 slots
@@ -42,7 +43,7 @@ fn cross(o: vec2<i32>, a: vec2<i32>, b: vec2<i32>) -> i32 {
 @compute @workgroup_size(64)
 fn hull_chain(@builtin(global_invocation_id) gid: vec3<u32>) {
     let bi = gid.x;
-    if (bi >= P.n_boxes) {
+    if (bi >= P.span.n_boxes) {
         return;
     }
     let b = boxes[bi];

@@ -2,6 +2,7 @@
 // CPU mirror: src/segment/crcb.rs. One thread per pixel of every crop of the batch.
 
 // #prelude pass
+@group(0) @binding(0) var<uniform> P: BatchPass;
 
 @group(0) @binding(1) var<storage, read> rgb: array<u32>;   // r | g << 8 | b << 16
 @group(0) @binding(2) var<storage, read_write> m: array<u32>;
@@ -17,7 +18,7 @@ const HALF: i32 = 8192;
 @compute @workgroup_size(256)
 fn crcb(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let i = gid.x + gid.y * nwg.x * 256u;
-    if (i >= P.n_pixels) {
+    if (i >= P.span.n_pixels) {
         return;
     }
     let p = rgb[i];

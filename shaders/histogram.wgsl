@@ -3,6 +3,7 @@
 // a workgroup-local histogram is added to the box's global one.
 
 // #prelude pass tiles
+@group(0) @binding(0) var<uniform> P: BatchPass;
 @group(0) @binding(3) var<storage, read> m: array<u32>;
 @group(0) @binding(4) var<storage, read_write> hist: array<atomic<u32>>;
 

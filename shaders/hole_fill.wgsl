@@ -1,8 +1,9 @@
-// Hole filling: background components (4-connected, labelled by components.wgsl with P.value = 0)
+// Hole filling: background components (4-connected, labelled by components.wgsl with label 0)
 // that touch the crop border stay background; the others become foreground.
 // CPU mirror: src/segment/hole_fill.rs.
 
 // #prelude pass tiles
+@group(0) @binding(0) var<uniform> P: BatchPass;
 @group(0) @binding(3) var<storage, read> src: array<u32>;
 @group(0) @binding(4) var<storage, read_write> dst: array<u32>;
 @group(0) @binding(5) var<storage, read> labels: array<u32>;

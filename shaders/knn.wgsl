@@ -5,10 +5,11 @@
 // RUN·s .. RUN·s + RUN − 1 in turn: as on the CPU, a target just right of the previous one starts
 // its scan at the distance that the previous one's nearest neighbour leaves possible.
 //
-// One dispatch per window of boxes whose lists are bound together (tile_base..n_tiles; the binding
-// starts at list element P.slot_base). Uniform `P`: n_pixels, n_boxes as usual; `value` = k
-// (1..=32); `step` = floor(r²) px² as an integer (the CPU's `d2 <= r*r` in f64 on integer d² is `d2 <= floor(r*r)`), 0x7f800000
-// for no radius (above every d² of a crop under 16384 px a side); `n_steps` = the offset table's length.
+// One dispatch per window of boxes whose lists are bound together (its span's tiles; the binding
+// starts at list element P.slot_base). The uniform `KnnPass`: `k` (1..=32); `r2_floor` = floor(r²)
+// px² as an integer (the CPU's `d2 <= r*r` in f64 on integer d² is `d2 <= floor(r*r)`), 0x7f800000
+// for no radius (above every d² of a crop under 16384 px a side); `n_offsets` = the offset table's
+// length.
 //
 // First the offset scan: the CPU's table (dx, dy, d²) in (d², dy, dx) order up to 24 px (a uniform:
 // lavapipe gathers uniform arrays with vector loads, storage ones lane by lane), which on
@@ -17,6 +18,9 @@
 // ring, with sorted insertion by (d², rank) after the hits (they all lie within the table, so
 // nearer), until no pixel left could enter the list: the CPU's bucket fallback, on the pixel map.
 // Rust mirror: src/restore/knn_gpu.rs (its layout test checks the structs and bindings).
+
+struct KnnPass { span: Span, k: u32, r2_floor: u32, n_offsets: u32, slot_base: u32 }
+@group(0) @binding(0) var<uniform> P: KnnPass;
 
 struct PrepSummary {
     n_points: u32, n_targets: u32, n_observed: u32, n_region: u32,
@@ -28,7 +32,7 @@ struct PrepSummary {
 @group(0) @binding(3) var<storage, read> summary: array<PrepSummary>;
 @group(0) @binding(4) var<storage, read> map: array<u32>;          // per packed pixel: rank in I_V or NO_LABEL
 @group(0) @binding(5) var<storage, read> targets: array<u32>;      // offset + s: local pixel of target s
-// The offset table, P.n_steps entries: (dx + 128) | (dy + 128) << 8 | d² << 16, four a vec4.
+// The offset table, P.n_offsets entries: (dx + 128) | (dy + 128) << 8 | d² << 16, four a vec4.
 @group(0) @binding(6) var<uniform> offsets: array<vec4<u32>, 512>;
 @group(0) @binding(7) var<storage, read_write> neighbours: array<u32>; // (offset + s) * k + j − P.slot_base: rank
 @group(0) @binding(8) var<storage, read_write> n_found: array<u32>;    // offset + s
@@ -100,7 +104,7 @@ fn knn(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     let s = summary[px.bi];
     if (px.local * RUN >= s.n_targets) { return; }
     let b = boxes[px.bi];
-    let k = clamp(P.value, 1u, MAX_K);
+    let k = clamp(P.k, 1u, MAX_K);
     // A run of RUN consecutive targets per invocation, each scan starting where the previous
     // target's nearest neighbour says this one's can be (the CPU's hint, same lists).
     var prev = NO_LABEL;
@@ -117,7 +121,7 @@ fn knn(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3
         }
         let slot = b.offset + si;
         let ob = slot * k - P.slot_base;
-        let len = knn_one(b, s.n_points, k, P.step, t, min_d2, ob);
+        let len = knn_one(b, s.n_points, k, P.r2_floor, t, min_d2, ob);
         n_found[slot] = len;
         for (var j = len; j < k; j = j + 1u) {
             neighbours[ob + j] = NO_LABEL;
@@ -142,7 +146,7 @@ fn first_offset(d2: u32, n_off: u32) -> u32 {
 // order, at most k, into neighbours[ob..] (or, with `keep`, into best_d2/best_rank); returns how
 // many. Sets first_d2.
 fn scan(b: BoxInfo, k: u32, r2: u32, tx: i32, ty: i32, i0: u32, ob: u32, keep: bool) -> u32 {
-    let n_off = P.n_steps;
+    let n_off = P.n_offsets;
     var len = 0u;
     for (var i = i0; i < n_off && len < k; i = i + 1u) {
         let o = off_at(i);
@@ -174,7 +178,7 @@ fn knn_one(b: BoxInfo, n_points: u32, k: u32, r2: u32, t: u32, min_d2: u32, ob: 
     if (n_points == 0u) {
         return 0u;
     }
-    let n_off = P.n_steps;
+    let n_off = P.n_offsets;
     let i0 = first_offset(min_d2, n_off);
     var len = scan(b, k, r2, tx, ty, i0, ob, false);
     // Not conclusive: the table held fewer than k and the radius reaches past it. Then the scan

@@ -5,12 +5,17 @@
 // that no workgroup runs the solve for pixels that are not targets. Output per target, compact over
 // the batch at the box's `out_base` + s: (estimate centred on the box's mean mm, variance mm²), and
 // its flags byte (4 per word). One dispatch per window of boxes whose lists are bound together
-// and model (target tiles P.tile_base..P.n_tiles, ordered by window, then model; the binding starts
-// at list element P.slot_base).
-// P.value = k = SOLVE_K: the solve below is generated for that k (shaders/common/krige_gen.rs).
+// and model (target tiles P.span.tile_base..P.span.n_tiles, ordered by window, then model; the
+// binding starts at list element P.slot_base).
+// P.k = SOLVE_K: the solve below is generated for that k (shaders/common/krige_gen.rs).
 // Rust side: src/restore/chain_gpu.rs.
 
 // #prelude pass tiles krige_solve
+
+// The uniform: k neighbours a target, and the first list element bound. Rust mirror: `KrigePass`
+// in src/restore/chain_gpu.rs.
+struct KrigePass { span: Span, k: u32, slot_base: u32, pad0: u32, pad1: u32 }
+@group(0) @binding(0) var<uniform> P: KrigePass;
 @group(0) @binding(3) var<storage, read> targets: array<u32>;              // local pixel index per slot
 @group(0) @binding(4) var<storage, read> points: array<vec4<f32>>;         // per slot: x, y, z − centre
 @group(0) @binding(5) var<storage, read> neighbours: array<u32>;           // (slot * k + j − P.slot_base): local rank
@@ -44,8 +49,8 @@ fn finish_solve(v: BoxVariogram, est: f32, vr: f32, ok: bool, dmin: f32, dmax: f
 @compute @workgroup_size(256)
 fn krige_chain(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
                @builtin(local_invocation_index) li: u32) {
-    let tile = P.tile_base + wid.x + wid.y * nwg.x;
-    if (tile >= P.n_tiles) {
+    let tile = P.span.tile_base + wid.x + wid.y * nwg.x;
+    if (tile >= P.span.n_tiles) {
         return;
     }
     let bi = tile_box_at(tile);
@@ -62,7 +67,7 @@ fn krige_chain(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) n
     if (n > 0u) {
         let t = targets[slot];
         let q = vec2<i32>(i32(t % b.width), i32(t / b.width));
-        e = solve_k(v, q, b.offset, slot * P.value - P.slot_base, n);
+        e = solve_k(v, q, b.offset, slot * P.k - P.slot_base, n);
     }
     out[o] = vec2<f32>(e.value, e.variance);
     atomicOr(&out_flags[o / 4u], (e.flags & 255u) << (8u * (o % 4u)));

@@ -1,4 +1,4 @@
-// Erosion (P.mode = 0) and dilation (P.mode = 1) of every box's 0/255 mask with that box's element
+// Erosion (P.dilate = 0) and dilation (P.dilate = 1) of every box's 0/255 mask with that box's element
 // of step P.step, on bit rows: the mask packed 32 pixels a word (⌈w/32⌉ words a row, from
 // boxes[b].bits_offset), one invocation a word. CPU mirror: src/segment/morphology.rs (which works on
 // bit rows too). Pixels outside the crop never block.
@@ -6,6 +6,11 @@
 // `unpack_bits`: bits_in -> dst (one invocation a pixel).
 
 // #prelude pass tiles
+
+// The uniform: the step of the sequence (its element per box: elem_index[box * n_steps + step])
+// and whether the pass dilates. Rust mirror: `MorphPass` in src/segment/gpu.rs.
+struct MorphPass { span: Span, step: u32, dilate: u32, n_steps: u32, pad0: u32 }
+@group(0) @binding(0) var<uniform> P: MorphPass;
 @group(0) @binding(3) var<storage, read> src: array<u32>;
 @group(0) @binding(4) var<storage, read_write> dst: array<u32>;
 @group(0) @binding(5) var<storage, read> bits_in: array<u32>;
@@ -21,7 +26,7 @@ struct Word { valid: bool, bi: u32, y: u32, j: u32, wpr: u32 }
 
 fn word(wid: vec3<u32>, nwg: vec3<u32>, li: u32) -> Word {
     let tile = wid.x + wid.y * nwg.x;
-    if (tile >= P.n_tiles) {
+    if (tile >= P.span.n_tiles) {
         return Word(false, 0u, 0u, 0u, 1u);
     }
     let bi = tile_box_at(tile);
@@ -120,7 +125,7 @@ fn apply_bits(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nw
         return;
     }
     let b = boxes[q.bi];
-    let dilate = P.mode == 1u;
+    let dilate = P.dilate == 1u;
     let e = elem_index[q.bi * P.n_steps + P.step];
     let r = i32(e.y / 2u);
     let c = i32(e.z / 2u);

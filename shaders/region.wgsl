@@ -1,9 +1,13 @@
 // The main region I_O: the largest 8-connected foreground component of each box (labels from
-// components.wgsl with P.value = 255, P.mode = 8); ties go to the smallest root, i.e. the component
+// components.wgsl with label 255, connectivity 8); ties go to the smallest root, i.e. the component
 // met first in raster order. P.keep_all = 1 keeps every component.
 // CPU mirror: src/segment/components.rs (main_region).
 
 // #prelude pass tiles
+
+// The uniform: keep_all = 1 keeps every component. Rust mirror: `RegionPass` in src/segment/gpu.rs.
+struct RegionPass { span: Span, keep_all: u32, pad0: u32, pad1: u32, pad2: u32 }
+@group(0) @binding(0) var<uniform> P: RegionPass;
 @group(0) @binding(3) var<storage, read> src: array<u32>;
 @group(0) @binding(4) var<storage, read_write> dst: array<u32>;
 @group(0) @binding(5) var<storage, read> labels: array<u32>;

@@ -1,12 +1,12 @@
-// Prelude `pass`: the per-dispatch uniform of the segmentation shaders at @binding(0).
-// Rust mirror: `Pass` in src/segment/gpu.rs (checked against this by its layout test).
+// Prelude `pass`: what every kernel's uniform at @binding(0) starts with, and the uniform of the
+// kernels that need nothing more. Each kernel with fields of its own declares its uniform struct
+// (a `Span` first, then its named fields) and binds it as `P` itself.
+// Rust mirrors: `Span` and `BatchPass` in src/gpu/batch.rs (checked against this by the layout tests).
 
-// `tile_base`: the first tile of a dispatch over part of the batch (`pixel()` adds it; n_tiles is then
-// the end tile); `slot_base`: the first packed pixel of that part (the restoration's per-target
-// lists are bound from there).
-struct Pass {
-    n_pixels: u32, n_tiles: u32, step: u32, mode: u32, n_steps: u32, value: u32, n_boxes: u32, keep_all: u32,
-    tile_base: u32, slot_base: u32, pad0: u32, pad1: u32,
-}
+// The dispatch's part of the batch: its pixels and boxes, and its tiles tile_base..n_tiles
+// (`pixel()` adds tile_base; a dispatch over the whole batch has tile_base 0).
+struct Span { n_pixels: u32, n_tiles: u32, n_boxes: u32, tile_base: u32 }
 
-@group(0) @binding(0) var<uniform> P: Pass;
+// The uniform of a kernel that reads only its span (Cr-Cb, histogram, threshold, hole fill, hull,
+// pack).
+struct BatchPass { span: Span }

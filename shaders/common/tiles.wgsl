@@ -1,6 +1,6 @@
 // Prelude `tiles` (after `pass`): the boxes of a batch packed one after another, and the tile of
 // pixels (256 per workgroup) or rows (64 per workgroup) that an invocation works on.
-// Rust mirror: `BoxInfo` in src/segment/gpu.rs (checked against this by its layout test).
+// Rust mirror: `BoxInfo` in src/gpu/batch.rs (checked against this by its layout test).
 
 struct BoxInfo {
     offset: u32, width: u32, height: u32, tile_start: u32,
@@ -28,8 +28,8 @@ const NO_LABEL: u32 = 0xffffffffu;
 struct Px { valid: bool, bi: u32, local: u32, i: u32 }
 
 fn pixel(wid: vec3<u32>, nwg: vec3<u32>, li: u32) -> Px {
-    let tile = P.tile_base + wid.x + wid.y * nwg.x;
-    if (tile >= P.n_tiles) {
+    let tile = P.span.tile_base + wid.x + wid.y * nwg.x;
+    if (tile >= P.span.n_tiles) {
         return Px(false, 0u, 0u, 0u);
     }
     let bi = tile_box_at(tile);
@@ -44,7 +44,7 @@ struct Row { valid: bool, bi: u32, y: u32 }
 
 fn row(wid: vec3<u32>, nwg: vec3<u32>, li: u32) -> Row {
     let tile = wid.x + wid.y * nwg.x;
-    if (tile >= P.n_tiles) {
+    if (tile >= P.span.n_tiles) {
         return Row(false, 0u, 0u);
     }
     let bi = tile_box_at(tile);

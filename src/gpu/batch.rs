@@ -49,23 +49,39 @@ pub(crate) struct BoxInfo {
     pub pad: [u32; 1],
 }
 
-/// Per-dispatch uniform (`Pass` of `shaders/common/pass.wgsl`).
+/// What every kernel's uniform starts with (`Span` of `shaders/common/pass.wgsl`): the dispatch's
+/// part of the batch.
 #[repr(C)]
-#[derive(Clone, Copy, Debug, Default, bytemuck::Pod, bytemuck::Zeroable)]
-pub(crate) struct Pass {
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, bytemuck::Pod, bytemuck::Zeroable)]
+pub(crate) struct Span {
+    /// Packed pixels of the batch.
     pub n_pixels: u32,
+    /// The end of the dispatch's tiles (pixel, row or word tiles, as the kernel runs over).
     pub n_tiles: u32,
-    pub step: u32,
-    pub mode: u32,
-    pub n_steps: u32,
-    pub value: u32,
+    /// Boxes of the batch.
     pub n_boxes: u32,
-    pub keep_all: u32,
     /// First tile of a dispatch over part of the batch (`pixel()` adds it; `n_tiles` is the end).
     pub tile_base: u32,
-    /// First packed pixel of that part (where per-target lists are bound from).
-    pub slot_base: u32,
-    pub pad: [u32; 2],
+}
+
+/// The uniform of a kernel that reads only its span (`BatchPass` of `shaders/common/pass.wgsl`).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, bytemuck::Pod, bytemuck::Zeroable)]
+pub(crate) struct BatchPass {
+    pub span: Span,
+}
+
+/// A kernel's uniform struct: a [`Span`] first, then the kernel's own fields (whose size is a multiple
+/// of 16 bytes, as WGSL lays out a uniform struct). The prep's `PrepParams` is not one: it has no tiles.
+pub(crate) trait KernelPass: bytemuck::Pod {
+    /// The span, for whoever records the dispatch to set its tiles.
+    fn span_mut(&mut self) -> &mut Span;
+}
+
+impl KernelPass for BatchPass {
+    fn span_mut(&mut self) -> &mut Span {
+        &mut self.span
+    }
 }
 
 /// The packed layout of a batch: its boxes one after another, and the box of each tile.

@@ -60,6 +60,20 @@ pub(crate) fn assert_layout(shader: &str, layout: &[BindKind]) {
     assert_eq!(kinds, want, "{shader}: bindings {:?} (WGSL left, Rust layout right)", found);
 }
 
+/// Asserts that `@group(0) @binding(binding)` of `shader` is a variable of WGSL struct `name` (a
+/// kernel's own uniform struct, not another kernel's).
+pub(crate) fn assert_uniform(shader: &str, binding: u32, name: &str) {
+    let m = module(shader);
+    let g = m
+        .global_variables
+        .iter()
+        .map(|(_, g)| g)
+        .find(|g| g.binding.as_ref().is_some_and(|b| b.group == 0 && b.binding == binding))
+        .unwrap_or_else(|| panic!("{shader}: no binding {binding}"));
+    let ty = m.types[g.ty].name.as_deref().unwrap_or("");
+    assert_eq!(ty, name, "{shader}: binding {binding} binds {ty}, the Rust side {name}");
+}
+
 /// Every `read_write` storage binding of `shader` is written by some entry point, so that a binding
 /// only read is declared `read` (a store or an atomic through it counts as a write).
 pub(crate) fn assert_written(shader: &str) {

@@ -16,7 +16,7 @@ use super::prep_gpu::{self, LagBin, MAX_LAGS, PrepBuffers, PrepOutputs, PrepPara
 use super::variogram::{ModelKind, Variogram};
 use super::{BoxDepth, Method, RestoreOptions, RestoredBox, VariogramChoice, finish_classified, prepare_with_median};
 use crate::error::{Error, Result};
-use crate::gpu::batch::{Bound, BoxInfo, Layout, Pass, Recorder, Tables};
+use crate::gpu::batch::{Bound, BoxInfo, Layout, Recorder, Span, Tables};
 use crate::gpu::{BindKind, GpuContext};
 
 use BindKind::{ReadOnly as R, Storage as W, Uniform as U};
@@ -79,9 +79,13 @@ pub(crate) fn kernels(
     }
     // One box of no pixels: lavapipe builds the prep for an empty batch as a variant of its own.
     let prep = PrepParams::new(1, opts)?;
-    let knn = Pass { step: knn_gpu::radius_step(opts.radius_px), value: opts.k as u32, ..Default::default() };
-    let knn = Pass { n_steps: knn_gpu::offset_table().1, ..knn };
-    let krige = Pass { value: opts.k as u32, ..Default::default() };
+    let knn = knn_gpu::KnnPass {
+        k: opts.k as u32,
+        r2_floor: knn_gpu::radius_step(opts.radius_px),
+        n_offsets: knn_gpu::offset_table().1,
+        ..Default::default()
+    };
+    let krige = KrigePass { k: opts.k as u32, ..Default::default() };
     let mut v = vec![
         (prep_gpu::kernel(ctx)?, bytemuck::bytes_of(&prep).to_vec()),
         (knn_gpu::kernel(ctx)?, bytemuck::bytes_of(&knn).to_vec()),
@@ -119,7 +123,20 @@ impl BoxVariogram {
     }
 }
 
-/// The `@group(0)` layout of `shaders/krige_chain.wgsl`: the `Pass` uniform, boxes and the box of
+/// The uniform of `shaders/krige_chain.wgsl` (`KrigePass`): one window of lists and one model.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, Pod, Zeroable)]
+pub(crate) struct KrigePass {
+    /// The batch, and the dispatch's target tiles.
+    pub span: Span,
+    /// Neighbours a target (the solve is generated for it).
+    pub k: u32,
+    /// The window's first list element: where its binding of the lists starts.
+    pub slot_base: u32,
+    pub pad: [u32; 2],
+}
+
+/// The `@group(0)` layout of `shaders/krige_chain.wgsl`: the `KrigePass` uniform, boxes and the box of
 /// each target tile (uniform tables), targets, points, neighbours, n_found and the variograms (read only), the
 /// estimates and their flags.
 pub(crate) const LAYOUT: &[BindKind] = &[U, U, U, R, R, R, R, R, W, W];
@@ -302,15 +319,9 @@ impl Pending {
         rec.clear(&b_flags, flag_bytes);
         for d in &dispatches {
             let w = &self.windows[d.window];
-            let pass = Pass {
-                n_pixels: dev.n_pixels,
-                n_tiles: d.tiles.end,
-                value: self.k as u32,
-                n_boxes: nb as u32,
-                tile_base: d.tiles.start,
-                slot_base: w.elem_base as u32,
-                ..Default::default()
-            };
+            let span =
+                Span { n_pixels: dev.n_pixels, n_tiles: d.tiles.end, n_boxes: nb as u32, tile_base: d.tiles.start };
+            let pass = KrigePass { span, k: self.k as u32, slot_base: w.elem_base as u32, pad: [0; 2] };
             let bindings = vec![
                 Bound::first(dev.boxes, crate::gpu::TABLE_BYTES),
                 Bound::first(&b_ttiles, crate::gpu::TABLE_BYTES),
@@ -542,16 +553,23 @@ mod tests;
 
 #[cfg(test)]
 mod layout_tests {
-    use super::{BoxVariogram, LAYOUT, krige_source};
-    use crate::gpu::reflect::{assert_layout, assert_struct, assert_written};
+    use super::{BoxVariogram, KrigePass, LAYOUT, krige_source};
+    use crate::gpu::batch::Span;
+    use crate::gpu::reflect::{assert_layout, assert_struct, assert_uniform, assert_written, offsets};
     use std::mem::{offset_of, size_of};
 
-    /// The kernel's bindings match the layout table, and `BoxVariogram` the prelude's struct (the
-    /// others are the segmentation's, checked by its layout test).
+    /// The kernel's bindings match the layout table, and `BoxVariogram` and the uniform the shader's
+    /// structs (`BoxInfo` is the segmentation's, checked by its layout test).
     #[test]
     fn layout_and_structs_match_the_shader() {
         assert_layout("krige_chain", LAYOUT);
         assert_written("krige_chain");
+        let span = offsets!(Span; n_pixels, n_tiles, n_boxes, tile_base);
+        assert_struct("krige_chain", "Span", size_of::<Span>(), &span);
+        let pad = offset_of!(KrigePass, pad);
+        let pass = [&offsets!(KrigePass; span, k, slot_base)[..], &[("pad0", pad), ("pad1", pad + 4)][..]].concat();
+        assert_struct("krige_chain", "KrigePass", size_of::<KrigePass>(), &pass);
+        assert_uniform("krige_chain", 0, "KrigePass");
         assert_struct(
             "krige_chain",
             "BoxVariogram",

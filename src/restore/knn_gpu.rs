@@ -13,12 +13,12 @@
 use super::Prepared;
 use super::knn::scan_offsets;
 use crate::error::{Error, Result};
-use crate::gpu::batch::{Bound, BoxInfo, Pass, Recorder};
+use crate::gpu::batch::{Bound, BoxInfo, Recorder, Span};
 use crate::gpu::{BindKind, GpuContext};
 
 use BindKind::{ReadOnly as R, Storage as W, Uniform as U};
 
-/// The `@group(0)` layout of `shaders/knn.wgsl`: 0 the `Pass` uniform, 1 boxes (`BoxInfo`) and
+/// The `@group(0)` layout of `shaders/knn.wgsl`: 0 the `KnnPass` uniform, 1 boxes (`BoxInfo`) and
 /// 2 tile_box (uniform tables, see [`crate::gpu::uniform_table`]), 3 summary (`PrepSummary`), 4 map, 5 targets (read only), 6 the offset table (a
 /// uniform: lavapipe gathers uniform arrays with vector loads, storage ones lane by lane), then
 /// 7 neighbours and 8 n_found (written).
@@ -30,12 +30,12 @@ const OFF_SLOTS: usize = 2048;
 /// Largest k the kernel supports (its per-invocation lists).
 pub(crate) const KNN_GPU_MAX_K: usize = 32;
 
-/// `Pass.step` for no radius: above every d² (px²) of a crop under 16384 px a side.
+/// [`KnnPass::r2_floor`] for no radius: above every d² (px²) of a crop under 16384 px a side.
 pub(crate) const NO_RADIUS: u32 = 0x7f80_0000;
 // The largest d² of a crop of the GPU path (16383 px a side at most) stays below it.
 const _: () = assert!(2 * 16383 * 16383 < NO_RADIUS);
 
-/// The kernel's `Pass.step` for a search radius (px, inclusive): floor(r²) as an integer. For an
+/// The kernel's [`KnnPass::r2_floor`] for a search radius (px, inclusive): floor(r²) as an integer. For an
 /// integer d², the CPU's `d2 <= r * r` (f64) holds exactly when `d2 <= floor(r * r)`, so the
 /// kernel compares integers only (an f32 r² could round up to the next integer: r = √3).
 pub(crate) fn radius_step(radius_px: Option<f64>) -> u32 {
@@ -52,6 +52,22 @@ pub(crate) fn radius_step(radius_px: Option<f64>) -> u32 {
 
 #[cfg(test)]
 pub(crate) use super::prep_gpu::PrepSummary;
+
+/// The uniform of `shaders/knn.wgsl` (`KnnPass`): one window of lists.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, bytemuck::Pod, bytemuck::Zeroable)]
+pub(crate) struct KnnPass {
+    /// The batch, and the window's tiles.
+    pub span: Span,
+    /// Neighbours a target, 1..=[`KNN_GPU_MAX_K`].
+    pub k: u32,
+    /// floor(r²) px² of the search radius ([`radius_step`]), [`NO_RADIUS`] for none.
+    pub r2_floor: u32,
+    /// Entries of the offset table ([`offset_table`]).
+    pub n_offsets: u32,
+    /// The window's first list element: where its binding of the lists starts.
+    pub slot_base: u32,
+}
 
 /// The device buffers of one kNN dispatch (packed layout), each at least the
 /// size given, bound in this order after the uniform (bindings 1..=6, 8, 9).
@@ -174,16 +190,13 @@ pub(crate) fn record_knn(ctx: &GpuContext, rec: &mut Recorder, bufs: &KnnBuffers
     let nbox = d.n_boxes.max(1) as u64;
     let px = px.max(1);
     for w in d.windows {
-        let pass = Pass {
-            n_pixels: d.n_pixels,
-            n_tiles: w.end_tile,
-            step: radius_step(d.radius_px),
-            n_steps: n_off,
-            value: d.k as u32,
-            n_boxes: d.n_boxes,
-            tile_base: w.first_tile,
+        let span = Span { n_pixels: d.n_pixels, n_tiles: w.end_tile, n_boxes: d.n_boxes, tile_base: w.first_tile };
+        let pass = KnnPass {
+            span,
+            k: d.k as u32,
+            r2_floor: radius_step(d.radius_px),
+            n_offsets: n_off,
             slot_base: w.elem_base as u32,
-            ..Default::default()
         };
         let bindings = vec![
             Bound::first(bufs.boxes, crate::gpu::TABLE_BYTES),
@@ -324,8 +337,9 @@ mod tests;
 
 #[cfg(test)]
 mod layout_tests {
-    use super::{BoxInfo, LAYOUT, Pass, PrepSummary};
-    use crate::gpu::reflect::{assert_layout, assert_struct, assert_written, offsets};
+    use super::{BoxInfo, KnnPass, LAYOUT, PrepSummary};
+    use crate::gpu::batch::Span;
+    use crate::gpu::reflect::{assert_layout, assert_struct, assert_uniform, assert_written, offsets};
     use std::mem::{offset_of, size_of};
 
     /// The structs shared with `shaders/knn.wgsl` and its bind-group layout match the shader.
@@ -333,13 +347,10 @@ mod layout_tests {
     fn knn_structs_and_layout_match_the_shader() {
         assert_layout("knn", LAYOUT);
         assert_written("knn");
-        let pad = offset_of!(Pass, pad);
-        let pass = [
-            &offsets!(Pass; n_pixels, n_tiles, step, mode, n_steps, value, n_boxes, keep_all, tile_base, slot_base)[..],
-            &[("pad0", pad), ("pad1", pad + 4)][..],
-        ]
-        .concat();
-        assert_struct("knn", "Pass", size_of::<Pass>(), &pass);
+        assert_struct("knn", "Span", size_of::<Span>(), &offsets!(Span; n_pixels, n_tiles, n_boxes, tile_base));
+        let pass = offsets!(KnnPass; span, k, r2_floor, n_offsets, slot_base);
+        assert_struct("knn", "KnnPass", size_of::<KnnPass>(), &pass);
+        assert_uniform("knn", 0, "KnnPass");
         let pad = offset_of!(BoxInfo, pad);
         let pads = [("pad3", pad)];
         let head = offsets!(BoxInfo;

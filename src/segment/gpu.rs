@@ -6,7 +6,7 @@
 
 use super::{BoxSegmentation, PlannedBox, SegmentParams, finish, otsu};
 use crate::error::{Error, Result};
-use crate::gpu::batch::{Bound, Layout, Pass, Recorder, Tables};
+use crate::gpu::batch::{BatchPass, Bound, KernelPass, Layout, Recorder, Span, Tables};
 use crate::gpu::{BindKind, GpuContext, Kernel};
 use crate::image_ref::RgbRef;
 use image::GrayImage;
@@ -18,6 +18,56 @@ enum Tiles {
     Pixels,
     Rows,
     Words,
+}
+
+/// The uniform of `morphology.wgsl` (`MorphPass`): the step of the sequence and whether the pass
+/// dilates (1) or erodes (0); `n_steps` is the steps of the sequence (each box has an element per step).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, bytemuck::Pod, bytemuck::Zeroable)]
+pub(crate) struct MorphPass {
+    pub span: Span,
+    pub step: u32,
+    pub dilate: u32,
+    pub n_steps: u32,
+    pub pad0: u32,
+}
+
+/// The uniform of `components.wgsl` (`UnionFindPass`): the mask value labelled and the
+/// connectivity (4 or 8).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, bytemuck::Pod, bytemuck::Zeroable)]
+pub(crate) struct UnionFindPass {
+    pub span: Span,
+    pub label: u32,
+    pub connectivity: u32,
+    pub pad: [u32; 2],
+}
+
+/// The uniform of `region.wgsl` (`RegionPass`): whether every component is kept (1).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, bytemuck::Pod, bytemuck::Zeroable)]
+pub(crate) struct RegionPass {
+    pub span: Span,
+    pub keep_all: u32,
+    pub pad: [u32; 3],
+}
+
+impl KernelPass for MorphPass {
+    fn span_mut(&mut self) -> &mut Span {
+        &mut self.span
+    }
+}
+
+impl KernelPass for UnionFindPass {
+    fn span_mut(&mut self) -> &mut Span {
+        &mut self.span
+    }
+}
+
+impl KernelPass for RegionPass {
+    fn span_mut(&mut self) -> &mut Span {
+        &mut self.span
+    }
 }
 
 /// Rows of structuring elements a batch may hold: `morphology.wgsl`'s uniform `elems` (8 bytes a row).
@@ -135,12 +185,17 @@ pub(crate) const KERNELS: &[(&str, &str)] = &[
 /// Builds every pipeline of the segmentation chain, each with the uniform of an empty batch with
 /// `params` (see [`GpuContext::prime`]).
 pub(crate) fn kernels(ctx: &GpuContext, params: &SegmentParams) -> Result<Vec<(Arc<Kernel>, Vec<u8>)>> {
-    let pass =
-        Pass { n_steps: params.morphology.len().max(1) as u32, keep_all: params.keep_all as u32, ..Default::default() };
-    KERNELS
-        .iter()
-        .map(|(shader, entry)| Ok((kernel(ctx, shader, entry)?, bytemuck::bytes_of(&pass).to_vec())))
-        .collect()
+    let span = Span::default();
+    let n_steps = params.morphology.len().max(1) as u32;
+    let uniform = |shader: &str| match shader {
+        "morphology" => bytemuck::bytes_of(&MorphPass { span, n_steps, ..Default::default() }).to_vec(),
+        "components" => bytemuck::bytes_of(&UnionFindPass { span, ..Default::default() }).to_vec(),
+        "region" => {
+            bytemuck::bytes_of(&RegionPass { span, keep_all: params.keep_all as u32, ..Default::default() }).to_vec()
+        }
+        _ => bytemuck::bytes_of(&BatchPass { span }).to_vec(),
+    };
+    KERNELS.iter().map(|(shader, entry)| Ok((kernel(ctx, shader, entry)?, uniform(shader)))).collect()
 }
 
 fn kernel(ctx: &GpuContext, shader: &str, entry: &str) -> Result<Arc<Kernel>> {
@@ -178,8 +233,8 @@ pub(crate) struct SegChunk<'a> {
     layout: Layout,
     tables: Tables,
     elements: Elements,
-    /// The uniform every dispatch starts from.
-    base: Pass,
+    /// The span every dispatch starts from: the whole chunk, over its pixel tiles.
+    span: Span,
     px_bytes: u64,
     rgb: wgpu::Buffer,
     /// M, then (after the hull) M | I_O << 8 | I_C << 9.
@@ -204,14 +259,7 @@ impl<'a> SegChunk<'a> {
         let layout = Layout::new(plan.iter().map(|p| (p.crop.w, p.crop.h)))?;
         let elements = elements(plan, params)?;
         let nb = layout.infos.len() as u64;
-        let base = Pass {
-            n_pixels: layout.n_pixels,
-            n_tiles: layout.n_tiles(),
-            n_steps: params.morphology.len().max(1) as u32,
-            n_boxes: nb as u32,
-            keep_all: params.keep_all as u32,
-            ..Default::default()
-        };
+        let span = Span { n_pixels: layout.n_pixels, n_tiles: layout.n_tiles(), n_boxes: nb as u32, tile_base: 0 };
         let px_bytes = layout.n_pixels as u64 * 4;
         Ok(SegChunk {
             ctx,
@@ -227,7 +275,7 @@ impl<'a> SegChunk<'a> {
             ts: Vec::new(),
             layout,
             elements,
-            base,
+            span,
             px_bytes,
         })
     }
@@ -252,10 +300,12 @@ impl<'a> SegChunk<'a> {
     pub fn record_colour(&self, rec: &mut Recorder) -> Result<()> {
         let w = |b: &wgpu::Buffer| Bound::Whole(b.clone());
         let n_px = self.layout.n_pixels;
-        rec.dispatch(kernel(self.ctx, "crcb", "crcb")?, &self.base, vec![w(&self.rgb), w(&self.m)], n_px.div_ceil(256));
+        let pass = BatchPass { span: self.span };
+        let groups = n_px.div_ceil(crate::gpu::batch::PIXEL_TILE);
+        rec.dispatch(kernel(self.ctx, "crcb", "crcb")?, &pass, vec![w(&self.rgb), w(&self.m)], groups);
         rec.clear(&self.hist, self.colour_reads()[0].1);
         let bufs = vec![w(&self.tables.boxes), w(&self.tables.tiles), w(&self.m), w(&self.hist)];
-        rec.dispatch(kernel(self.ctx, "histogram", "histogram")?, &self.base, bufs, self.base.n_tiles);
+        rec.dispatch(kernel(self.ctx, "histogram", "histogram")?, &pass, bufs, self.span.n_tiles);
         Ok(())
     }
 
@@ -293,7 +343,9 @@ impl<'a> SegChunk<'a> {
             ctx,
             l: &self.layout,
             t: &self.tables,
-            base: self.base,
+            span: self.span,
+            n_steps: self.params.morphology.len().max(1) as u32,
+            keep_all: self.params.keep_all as u32,
             px_bytes: px,
             m: self.m.clone(),
             cur: ctx.storage("seg.mask_a", px)?,
@@ -338,7 +390,11 @@ struct Chain<'c> {
     ctx: &'c GpuContext,
     l: &'c Layout,
     t: &'c Tables,
-    base: Pass,
+    /// The chunk's span (its tiles set per dispatch).
+    span: Span,
+    /// Steps of the morphology sequence (at least 1), and `keep_all` of the parameters.
+    n_steps: u32,
+    keep_all: u32,
     px_bytes: u64,
     m: wgpu::Buffer,
     cur: wgpu::Buffer,
@@ -357,7 +413,14 @@ struct Chain<'c> {
 impl Chain<'_> {
     /// Appends a dispatch of `shader`'s `entry` over the pixel tiles (`rows`: the row tiles) with
     /// `buffers` after the boxes and the tile map.
-    fn push(&mut self, shader: &str, entry: &str, rows: bool, pass: Pass, buffers: &[&wgpu::Buffer]) -> Result<()> {
+    fn push(
+        &mut self,
+        shader: &str,
+        entry: &str,
+        rows: bool,
+        pass: impl KernelPass,
+        buffers: &[&wgpu::Buffer],
+    ) -> Result<()> {
         let tiles = if rows { Tiles::Rows } else { Tiles::Pixels };
         self.push_over(shader, entry, tiles, pass, buffers, None)
     }
@@ -368,7 +431,7 @@ impl Chain<'_> {
         shader: &str,
         entry: &str,
         over: Tiles,
-        pass: Pass,
+        mut pass: impl KernelPass,
         buffers: &[&wgpu::Buffer],
         clear: Option<(&wgpu::Buffer, u64)>,
     ) -> Result<()> {
@@ -382,8 +445,14 @@ impl Chain<'_> {
         if let Some((b, n)) = clear {
             self.rec.clear(b, n);
         }
-        self.rec.dispatch(kernel(self.ctx, shader, entry)?, &Pass { n_tiles, ..pass }, all, n_tiles);
+        pass.span_mut().n_tiles = n_tiles;
+        self.rec.dispatch(kernel(self.ctx, shader, entry)?, &pass, all, n_tiles);
         Ok(())
+    }
+
+    /// The uniform of a kernel that reads only the chunk's span.
+    fn batch(&self) -> BatchPass {
+        BatchPass { span: self.span }
     }
 
     fn swap(&mut self) {
@@ -393,7 +462,7 @@ impl Chain<'_> {
     /// M > t per box into `cur`.
     fn threshold(&mut self) -> Result<()> {
         let (m, cur) = (self.m.clone(), self.cur.clone());
-        self.push("threshold", "threshold", false, self.base, &[&m, &cur])
+        self.push("threshold", "threshold", false, self.batch(), &[&m, &cur])
     }
 
     /// Every elementary erosion or dilation of every step, on bit rows: `cur` packed 32 pixels a
@@ -404,7 +473,7 @@ impl Chain<'_> {
         let wb = (self.l.n_words.max(1) as u64) * 4;
         let (mut bits_in, mut bits_out) = (self.ctx.storage("seg.bits_a", wb)?, self.ctx.storage("seg.bits_b", wb)?);
         let (cur, other) = (self.cur.clone(), self.other.clone());
-        let base = self.base;
+        let base = MorphPass { span: self.span, n_steps: self.n_steps, ..Default::default() };
         self.push_over(
             "morphology",
             "pack_bits",
@@ -416,7 +485,7 @@ impl Chain<'_> {
         std::mem::swap(&mut bits_in, &mut bits_out);
         for (s, step) in params.morphology.iter().enumerate() {
             for dilate in super::morphology::morph_passes(step.op, step.iterations) {
-                let pass = Pass { step: s as u32, mode: dilate as u32, ..base };
+                let pass = MorphPass { step: s as u32, dilate: dilate as u32, ..base };
                 let bufs = [&cur, &other, &bits_in, &bits_out, &elems, &eidx];
                 self.push_over("morphology", "apply_bits", Tiles::Words, pass, &bufs, None)?;
                 std::mem::swap(&mut bits_in, &mut bits_out);
@@ -428,9 +497,9 @@ impl Chain<'_> {
         Ok(())
     }
 
-    /// Labels the pixels of `cur` equal to `value` (`conn`-connected) into `parent`.
-    fn union_find(&mut self, value: u32, conn: u32) -> Result<()> {
-        let pass = Pass { value, mode: conn, ..self.base };
+    /// Labels the pixels of `cur` equal to `label` (`connectivity`-connected) into `parent`.
+    fn union_find(&mut self, label: u32, connectivity: u32) -> Result<()> {
+        let pass = UnionFindPass { span: self.span, label, connectivity, ..Default::default() };
         let (cur, parent) = (self.cur.clone(), self.parent.clone());
         for (entry, rows) in [("uf_rows", true), ("uf_merge", false), ("uf_compress", false)] {
             self.push("components", entry, rows, pass, &[&cur, &parent])?;
@@ -444,7 +513,7 @@ impl Chain<'_> {
         let flag = self.ctx.storage("seg.flag", self.px_bytes)?;
         let (cur, other, parent) = (self.cur.clone(), self.other.clone(), self.parent.clone());
         let bufs = [&cur, &other, &parent, &flag];
-        let base = self.base;
+        let base = self.batch();
         self.push_over("hole_fill", "mark_border", Tiles::Pixels, base, &bufs, Some((&flag, self.px_bytes)))?;
         self.push("hole_fill", "fill", false, base, &bufs)?;
         self.swap();
@@ -460,7 +529,7 @@ impl Chain<'_> {
         self.ctx.write(&best, 0, bytemuck::cast_slice(&best_init));
         let (cur, other, parent, runs) = (self.cur.clone(), self.other.clone(), self.parent.clone(), self.runs.clone());
         let bufs = [&cur, &other, &parent, &runs, &best];
-        let base = self.base;
+        let base = RegionPass { span: self.span, keep_all: self.keep_all, ..Default::default() };
         self.push_over("region", "count_area", Tiles::Pixels, base, &bufs, Some((&runs, self.px_bytes)))?;
         for entry in ["box_max", "box_best", "select_region"] {
             self.push("region", entry, false, base, &bufs)?;
@@ -475,7 +544,7 @@ impl Chain<'_> {
         let ext = self.ctx.storage("seg.extremes", self.l.n_rows as u64 * 8)?;
         let (region, hull, count, m) = (self.cur.clone(), self.hull.clone(), self.hull_count.clone(), self.m.clone());
         let bufs = [&region, &ext, &hull, &count, &m];
-        let base = self.base;
+        let base = self.batch();
         self.push("convex_hull", "row_extremes", true, base, &bufs)?;
         self.push("convex_hull", "hull_chain", false, base, &bufs)?;
         // One thread per box, not per tile.
@@ -529,21 +598,43 @@ fn unpack(plan: &[PlannedBox], l: &Layout, ts: &[u8], reads: &[Vec<u8>]) -> Resu
 
 #[cfg(test)]
 mod layout_tests {
-    use super::LAYOUTS;
-    use crate::gpu::batch::{BoxInfo, Pass};
-    use crate::gpu::reflect::{assert_layout, assert_struct, assert_written, offsets};
+    use super::{LAYOUTS, MorphPass, RegionPass, UnionFindPass};
+    use crate::gpu::batch::{BatchPass, BoxInfo, Span};
+    use crate::gpu::reflect::{assert_layout, assert_struct, assert_uniform, assert_written, offsets};
     use std::mem::{offset_of, size_of};
 
-    /// `Pass` and `BoxInfo` as Rust lays them out match the prelude's structs in every shader that
-    /// includes it, and each shader's bindings match its layout table.
+    /// Each segmentation shader's uniform at `@binding(0)`: its WGSL struct, size and members as
+    /// Rust lays them out.
+    fn uniform_of(shader: &str) -> (&'static str, usize, Vec<(&'static str, usize)>) {
+        match shader {
+            "morphology" => {
+                let pad = ("pad0", offset_of!(MorphPass, pad0));
+                let f = offsets!(MorphPass; span, step, dilate, n_steps);
+                ("MorphPass", size_of::<MorphPass>(), [&f[..], &[pad][..]].concat())
+            }
+            "components" => {
+                let pad = offset_of!(UnionFindPass, pad);
+                let f = offsets!(UnionFindPass; span, label, connectivity);
+                (
+                    "UnionFindPass",
+                    size_of::<UnionFindPass>(),
+                    [&f[..], &[("pad0", pad), ("pad1", pad + 4)][..]].concat(),
+                )
+            }
+            "region" => {
+                let pad = offset_of!(RegionPass, pad);
+                let pads = [("pad0", pad), ("pad1", pad + 4), ("pad2", pad + 8)];
+                ("RegionPass", size_of::<RegionPass>(), [&offsets!(RegionPass; span, keep_all)[..], &pads[..]].concat())
+            }
+            _ => ("BatchPass", size_of::<BatchPass>(), offsets!(BatchPass; span).to_vec()),
+        }
+    }
+
+    /// `Span`, each kernel's uniform and `BoxInfo` as Rust lays them out match the shaders' structs,
+    /// each shader binds its own uniform, and each shader's bindings match its layout table.
     #[test]
     fn shared_structs_and_layouts_match_the_shaders() {
-        let pad = offset_of!(Pass, pad);
-        let pass = [
-            &offsets!(Pass; n_pixels, n_tiles, step, mode, n_steps, value, n_boxes, keep_all, tile_base, slot_base)[..],
-            &[("pad0", pad), ("pad1", pad + 4)][..],
-        ]
-        .concat();
+        let span = offsets!(Span; n_pixels, n_tiles, n_boxes, tile_base);
         let pad = offset_of!(BoxInfo, pad);
         let pads = [("pad3", pad)];
         let head = offsets!(BoxInfo;
@@ -554,7 +645,10 @@ mod layout_tests {
         for (shader, layout) in LAYOUTS {
             assert_layout(shader, layout);
             assert_written(shader);
-            assert_struct(shader, "Pass", size_of::<Pass>(), &pass);
+            assert_struct(shader, "Span", size_of::<Span>(), &span);
+            let (name, size, fields) = uniform_of(shader);
+            assert_struct(shader, name, size, &fields);
+            assert_uniform(shader, 0, name);
             if *shader != "crcb" {
                 assert_struct(shader, "BoxInfo", size_of::<BoxInfo>(), &info);
             }
@@ -587,8 +681,15 @@ mod layout_tests {
 
     /// The layout test fails on a mismatch (a shader with a field the Rust struct lacks).
     #[test]
-    #[should_panic(expected = "members and offsets of Pass")]
+    #[should_panic(expected = "members and offsets of MorphPass")]
     fn a_missing_field_fails_the_check() {
-        assert_struct("threshold", "Pass", size_of::<Pass>(), &[("n_pixels", 0)]);
+        assert_struct("morphology", "MorphPass", size_of::<MorphPass>(), &offsets!(MorphPass; span, step, dilate));
+    }
+
+    /// The binding check fails on a shader that binds another struct as its uniform.
+    #[test]
+    #[should_panic(expected = "binds BatchPass")]
+    fn another_uniform_fails_the_check() {
+        assert_uniform("threshold", 0, "MorphPass");
     }
 }
