@@ -34,6 +34,8 @@
 //!     sync_tol_ns: 20_000_000,
 //!     input_reliable: false,
 //!     status_period: std::time::Duration::from_secs(5),
+//!     depth_unit_mm: None, // the encoding's convention: 16UC1 mm, 32FC1 m
+//!     depth_scale: 1.0,
 //! };
 //! let stop = AtomicBool::new(false);
 //! let stats = run(&opts, &mut Nothing, &|| stop.load(Ordering::SeqCst)).unwrap();
