@@ -7,7 +7,7 @@
 // up-right with up-left), so that most pixels unite nothing; `uf_compress` points every pixel at its root.
 // CPU mirror: src/segment/components.rs (label_components).
 
-// #prelude pass tiles
+// #prelude pass box_info tiles
 
 // The uniform: the mask value labelled (255 for the fruit, 0 for the background of the hole fill)
 // and the connectivity (4 or 8). Rust mirror: `UnionFindPass` in src/segment/gpu.rs.

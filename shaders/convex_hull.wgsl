@@ -4,7 +4,7 @@
 // dropped); `hull_rows`: one thread per row, the exact interval of the row inside the hull;
 // `hull_mask`: one thread per pixel, which also packs the outputs M | I_O << 8 | I_C << 9.
 
-// #prelude pass tiles
+// #prelude pass box_info tiles
 @group(0) @binding(0) var<uniform> P: BatchPass;
 @group(0) @binding(3) var<storage, read> region: array<u32>;
 @group(0) @binding(4) var<storage, read_write> extremes: array<vec2<i32>>;  // per row: (left, right), -1 if empty

@@ -2,7 +2,7 @@
 // CPU mirror: src/segment/otsu.rs (histogram). One workgroup per tile of 256 pixels of one box;
 // a workgroup-local histogram is added to the box's global one.
 
-// #prelude pass tiles
+// #prelude pass box_info tiles
 @group(0) @binding(0) var<uniform> P: BatchPass;
 @group(0) @binding(3) var<storage, read> m: array<u32>;
 @group(0) @binding(4) var<storage, read_write> hist: array<atomic<u32>>;

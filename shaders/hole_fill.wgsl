@@ -2,7 +2,7 @@
 // that touch the crop border stay background; the others become foreground.
 // CPU mirror: src/segment/hole_fill.rs.
 
-// #prelude pass tiles
+// #prelude pass box_info tiles
 @group(0) @binding(0) var<uniform> P: BatchPass;
 @group(0) @binding(3) var<storage, read> src: array<u32>;
 @group(0) @binding(4) var<storage, read_write> dst: array<u32>;

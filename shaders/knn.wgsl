@@ -1,4 +1,4 @@
-// #prelude pass tiles
+// #prelude pass box_info tiles prep_summary
 // k nearest neighbours of every target of every box of a batch (packed layout), the same lists
 // in the same order as the CPU (`Prepared::knn_target` in src/restore/mod.rs): nearest first, ties
 // by local point rank, within the radius (inclusive). Slot s of box b handles its targets
@@ -21,13 +21,6 @@
 
 struct KnnPass { span: Span, k: u32, r2_floor: u32, n_offsets: u32, slot_base: u32 }
 @group(0) @binding(0) var<uniform> P: KnnPass;
-
-struct PrepSummary {
-    n_points: u32, n_targets: u32, n_observed: u32, n_region: u32,
-    n_valid: u32, n_outlier: u32, median: f32, centre: f32,
-    x0: u32, y0: u32, x1: u32, y1: u32,
-    pad0: u32, pad1: u32, pad2: u32, pad3: u32,
-}
 
 @group(0) @binding(3) var<storage, read> summary: array<PrepSummary>;
 @group(0) @binding(4) var<storage, read> map: array<u32>;          // per packed pixel: rank in I_V or NO_LABEL

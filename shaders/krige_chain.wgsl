@@ -10,7 +10,7 @@
 // P.k = SOLVE_K: the solve below is generated for that k (shaders/common/krige_gen.rs).
 // Rust side: src/restore/chain_gpu.rs.
 
-// #prelude pass tiles krige_solve
+// #prelude pass box_info tiles krige_solve
 
 // The uniform: k neighbours a target, and the first list element bound. Rust mirror: `KrigePass`
 // in src/restore/chain_gpu.rs.

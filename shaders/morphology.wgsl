@@ -5,7 +5,7 @@
 // `pack_bits`: mask -> bits_out; `apply_bits`: bits_in -> bits_out, one elementary pass;
 // `unpack_bits`: bits_in -> dst (one invocation a pixel).
 
-// #prelude pass tiles
+// #prelude pass box_info tiles
 
 // The uniform: the step of the sequence (its element per box: elem_index[box * n_steps + step])
 // and whether the pass dilates. Rust mirror: `MorphPass` in src/segment/gpu.rs.

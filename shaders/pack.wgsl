@@ -3,7 +3,7 @@
 // 32w + i, ceil(n / 32) words), then I_C as bits; n = width * height, pixels row-major. A quarter of
 // what the packed u32 masks would move. Host side: `unpack` in src/segment/gpu.rs.
 
-// #prelude pass tiles
+// #prelude pass box_info tiles
 @group(0) @binding(0) var<uniform> P: BatchPass;
 @group(0) @binding(3) var<storage, read> packed: array<u32>;   // M | I_O << 8 | I_C << 9
 @group(0) @binding(4) var<storage, read_write> out: array<u32>;

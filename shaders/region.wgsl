@@ -3,7 +3,7 @@
 // met first in raster order. P.keep_all = 1 keeps every component.
 // CPU mirror: src/segment/components.rs (main_region).
 
-// #prelude pass tiles
+// #prelude pass box_info tiles
 
 // The uniform: keep_all = 1 keeps every component. Rust mirror: `RegionPass` in src/segment/gpu.rs.
 struct RegionPass { span: Span, keep_all: u32, pad0: u32, pad1: u32, pad2: u32 }

@@ -1,18 +1,10 @@
+// #prelude box_info prep_summary
 // Restoration prep, one workgroup (256 invocations) per box of the packed layout: the median of the
 // valid depth of I_O (radix select on the f32 bit patterns), I_V (valid depth of I_O within
 // outlier_mm of the median) and I_in (I_C less I_V), their compaction in row-major order, and the
 // empirical semivariogram's bins (the pairs drawn by the CPU's counter-based hash, binned by the
 // CPU's exact integer rule on d²). Every reduction has a fixed order: the output is deterministic.
 // Rust mirror: src/restore/prep_gpu.rs (structs and bindings checked by its layout test).
-
-// The segmentation's per-box record (shaders/common/tiles.wgsl; only offset, width and height are
-// read here), so that the segmentation's own buffer binds as it is.
-struct BoxInfo {
-    offset: u32, width: u32, height: u32, tile_start: u32,
-    row_start: u32, row_tile_start: u32, hull_offset: u32, t: u32,
-    hx0: u32, hy0: u32, hx1: u32, hy1: u32,
-    out_word: u32, bits_offset: u32, word_tile_start: u32, pad3: u32,
-}
 
 // The batch's restoration options (`PrepParams::new`).
 struct PrepParams {
@@ -29,13 +21,6 @@ struct PrepParams {
     pad0: u32,
     pad1: u32,
     lag_t: array<vec4<u32>, 16>,  // lag_mode 1: t_b, the smallest d² of bin b (px²)
-}
-
-struct PrepSummary {
-    n_points: u32, n_targets: u32, n_observed: u32, n_region: u32,
-    n_valid: u32, n_outlier: u32, median: f32, centre: f32,
-    x0: u32, y0: u32, x1: u32, y1: u32,
-    pad0: u32, pad1: u32, pad2: u32, pad3: u32,
 }
 
 struct LagBin { count: u32, sum_h: f32, sum_g: f32, pad: u32 }

@@ -1,6 +1,6 @@
 // Binary mask of M > t per box (t from the Otsu selection). CPU mirror: src/segment/otsu.rs (threshold).
 
-// #prelude pass tiles
+// #prelude pass box_info tiles
 @group(0) @binding(0) var<uniform> P: BatchPass;
 @group(0) @binding(3) var<storage, read> m: array<u32>;
 @group(0) @binding(4) var<storage, read_write> dst: array<u32>;

@@ -1,15 +1,6 @@
-// Prelude `tiles` (after `pass`): the boxes of a batch packed one after another, and the tile of
-// pixels (256 per workgroup) or rows (64 per workgroup) that an invocation works on.
-// Rust mirror: `BoxInfo` in src/gpu/batch.rs (checked against this by its layout test).
-
-struct BoxInfo {
-    offset: u32, width: u32, height: u32, tile_start: u32,
-    row_start: u32, row_tile_start: u32, hull_offset: u32, t: u32,
-    hx0: u32, hy0: u32, hx1: u32, hy1: u32,
-    out_word: u32, bits_offset: u32, word_tile_start: u32, pad3: u32,
-    // out_word: the box's first word in `pack`'s output; bits_offset, word_tile_start: its first
-    // word and word tile of the morphology's bit rows
-}
+// Prelude `tiles` (after `pass` and `box_info`): the boxes of a batch packed one after another,
+// and the tile of pixels (256 per workgroup, PIXEL_TILE) or rows (64, ROW_TILE) that an invocation
+// works on.
 
 // Uniform tables, read at one index by a whole workgroup (a scalar load on a SIMD device such as
 // lavapipe, which reads storage buffers lane by lane). A chunk holds at most 1024 boxes and 16384
@@ -22,6 +13,9 @@ fn tile_box_at(tile: u32) -> u32 {
 }
 
 const NO_LABEL: u32 = 0xffffffffu;
+// Pixels of a pixel tile and rows of a row tile (src/gpu/batch.rs: PIXEL_TILE, ROW_TILE).
+const PIXEL_TILE: u32 = 256u;
+const ROW_TILE: u32 = 64u;
 
 // The pixel of this invocation in a 256-pixel tile: its box, its index in the box's crop and in
 // the batch; `valid` is false past the last tile or the box's last pixel.
@@ -34,7 +28,7 @@ fn pixel(wid: vec3<u32>, nwg: vec3<u32>, li: u32) -> Px {
     }
     let bi = tile_box_at(tile);
     let b = boxes[bi];
-    let local = (tile - b.tile_start) * 256u + li;
+    let local = (tile - b.tile_start) * PIXEL_TILE + li;
     return Px(local < b.width * b.height, bi, local, b.offset + local);
 }
 
@@ -48,6 +42,6 @@ fn row(wid: vec3<u32>, nwg: vec3<u32>, li: u32) -> Row {
         return Row(false, 0u, 0u);
     }
     let bi = tile_box_at(tile);
-    let y = (tile - boxes[bi].row_tile_start) * 64u + li;
+    let y = (tile - boxes[bi].row_tile_start) * ROW_TILE + li;
     return Row(y < boxes[bi].height, bi, y);
 }

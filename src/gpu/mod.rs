@@ -12,6 +12,8 @@
 
 pub(crate) mod batch;
 pub(crate) mod chain;
+#[cfg(test)]
+mod consts_tests;
 mod disk_cache;
 mod probe;
 #[cfg(test)]

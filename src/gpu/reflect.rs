@@ -102,3 +102,24 @@ macro_rules! offsets {
     ($t:ty; $($f:ident),* $(,)?) => { [$((stringify!($f), std::mem::offset_of!($t, $f))),*] };
 }
 pub(crate) use offsets;
+
+/// Every named `const` of `shader` (with its preludes) and its value as f64, for constants whose
+/// value is a plain number.
+pub(crate) fn constants(shader: &str) -> Vec<(String, f64)> {
+    use naga::{Expression, Literal};
+    let m = module(shader);
+    m.constants
+        .iter()
+        .filter_map(|(_, c)| {
+            let v = match m.global_expressions[c.init] {
+                Expression::Literal(Literal::U32(v)) => v as f64,
+                Expression::Literal(Literal::I32(v)) => v as f64,
+                Expression::Literal(Literal::F32(v)) => v as f64,
+                Expression::Literal(Literal::AbstractInt(v)) => v as f64,
+                Expression::Literal(Literal::AbstractFloat(v)) => v,
+                _ => return None,
+            };
+            Some((c.name.clone()?, v))
+        })
+        .collect()
+}

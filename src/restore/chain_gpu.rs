@@ -23,7 +23,7 @@ use BindKind::{ReadOnly as R, Storage as W, Uniform as U};
 use bytemuck::{Pod, Zeroable};
 
 /// Largest k the GPU path supports (the kernels' per-target lists).
-pub const GPU_MAX_K: usize = 32;
+pub const GPU_MAX_K: usize = super::knn_gpu::KNN_GPU_MAX_K;
 
 /// Flag set by the kriging kernel on a target the device leaves to the host, which re-solves it in
 /// f64 as the CPU path does: its reduced system has a pivot that is not positive or under 1e-4 of
