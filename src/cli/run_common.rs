@@ -338,7 +338,7 @@ pub struct ThroughputArgs {
     /// Most frames in flight between reading and writing (bounds the memory).
     #[arg(long, default_value_t = 4)]
     pub queue_depth: usize,
-    /// Most waiting frames the chain takes in one batch (GPU: one dispatch for all; each frame's
+    /// Most waiting frames the chain takes in one batch (GPU: one submission for all; each frame's
     /// `times` are then the batch's).
     #[arg(long, default_value_t = 1)]
     pub batch: usize,

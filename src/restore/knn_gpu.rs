@@ -1,5 +1,5 @@
 //! The GPU k-nearest-neighbour search: `shaders/knn.wgsl` finds the neighbours of every target of
-//! every box of a batch in one dispatch, the same lists in the same order as the CPU's
+//! every box of a batch in one submission (a dispatch per window of lists), the same lists in the same order as the CPU's
 //! [`Prepared::knn_target`] (nearest first, ties by point rank), from the restoration prep
 //! kernel's outputs in the packed layout (see [`super::chain_gpu`]): the offset scan
 //! of [`super::knn::PixelGrid`] with the CPU's own table, and an exact ring search of the pixel map
@@ -283,7 +283,7 @@ fn summary_of(p: &Prepared) -> PrepSummary {
 }
 
 #[cfg(test)]
-/// The neighbour lists of every target of `boxes` on the GPU, one dispatch: per box, per target
+/// The neighbour lists of every target of `boxes` on the GPU, one submission: per box, per target
 /// (in [`Prepared::targets`] order), the ranks of its neighbours in [`Prepared::data_px`].
 pub(crate) fn knn_prepared_gpu(
     ctx: &GpuContext,

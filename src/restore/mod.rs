@@ -5,7 +5,8 @@
 //! region's median; I_in = pixels of I_C (region) that are not in I_V. Every pixel of I_in gets an
 //! estimate from its k nearest pixels of I_V (coordinates in px, depth in mm); pixels of I_V keep
 //! their depth; pixels outside I_C and I_V are `NaN`. [`restore_batch`] runs every box of a batch on
-//! the backend chosen, the GPU solving all the systems of all boxes in one dispatch.
+//! the backend chosen; on the GPU, all the systems of all boxes in one submission (a dispatch per
+//! window of neighbour lists and variogram model).
 //!
 //! ```
 //! use citrus_loc::restore::{BoxDepth, RestoreOptions, restore_batch};
@@ -703,7 +704,8 @@ pub fn runs_on_gpu(opts: &RestoreOptions) -> bool {
 }
 
 /// Restores every box of a batch. Kriging runs on `opts.backend` (`Auto`: the GPU when an adapter
-/// exists, else the CPU); the GPU path solves every system of every box in one dispatch. Baselines
+/// exists, else the CPU); the GPU path solves every system of every box in one submission (a
+/// dispatch per window of neighbour lists and variogram model). Baselines
 /// run on the CPU. Returns the boxes in order and the backend that ran.
 pub fn restore_batch(boxes: &[BoxDepth], opts: &RestoreOptions) -> Result<(Vec<RestoredBox>, BackendUsed)> {
     opts.check()?;
