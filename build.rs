@@ -36,5 +36,55 @@ fn main() {
         let _ = writeln!(src, "    ({stem:?}, include_str!({:?})),", composed.display().to_string());
     }
     src.push_str("];\n");
+    src.push_str(&kernel_handles(&dir, &names));
     std::fs::write(out_dir.join("shaders.rs"), src).expect("write shaders.rs");
+}
+
+/// The compute entry points of a shader file (its own text, not its preludes): each `fn` after an
+/// `@compute` attribute.
+fn entry_points(text: &str) -> Vec<String> {
+    let mut out = Vec::new();
+    let mut armed = false;
+    for line in text.lines() {
+        let l = line.trim();
+        if l.starts_with("//") {
+            continue;
+        }
+        armed |= l.contains("@compute");
+        if armed && let Some(rest) = l.split("fn ").nth(1) {
+            out.push(rest.split('(').next().unwrap_or_default().trim().to_string());
+            armed = false;
+        }
+    }
+    out
+}
+
+/// `pub mod kernels`: a typed handle ([`KernelId`]) for every entry point of every shader, so that
+/// code names kernels by constants the compiler checks, not by strings.
+fn kernel_handles(dir: &std::path::Path, names: &[String]) -> String {
+    let mut src = String::from(
+        "/// A typed handle for every compute entry point: `kernels::<shader>::<ENTRY>`.\npub mod kernels {\n",
+    );
+    let mut all = Vec::new();
+    for n in names {
+        let stem = n.trim_end_matches(".wgsl");
+        let text = std::fs::read_to_string(dir.join(n)).unwrap_or_default();
+        let _ = writeln!(src, "    /// The entry points of `shaders/{n}`.\n    pub mod {stem} {{");
+        for e in entry_points(&text) {
+            let c = e.to_uppercase();
+            let _ = writeln!(
+                src,
+                "        /// Entry point `{e}` of `shaders/{n}`.\n        pub const {c}: crate::gpu::shaders::KernelId = \
+                 crate::gpu::shaders::KernelId {{ shader: {stem:?}, entry: {e:?} }};"
+            );
+            all.push(format!("{stem}::{c}"));
+        }
+        src.push_str("    }\n");
+    }
+    let _ = writeln!(
+        src,
+        "    /// Every kernel of every shader.\n    pub const ALL: &[crate::gpu::shaders::KernelId] = &[{}];\n}}",
+        all.join(", ")
+    );
+    src
 }

@@ -78,3 +78,19 @@ fn every_wgsl_struct_is_declared_once() {
     assert!(seen.contains_key("BoxInfo") && seen.contains_key("PrepSummary"), "{seen:?}");
     assert_eq!(structs("struct A { x: u32 }\n  struct B_2{\n// struct C\n"), ["A", "B_2"]);
 }
+
+/// The generated handles are exactly the shaders' compute entry points, as naga reads them.
+#[test]
+fn kernel_handles_are_the_entry_points() {
+    use super::shaders::kernels;
+    let mut have: Vec<(String, String)> =
+        kernels::ALL.iter().map(|k| (k.shader.to_string(), k.entry.to_string())).collect();
+    have.sort();
+    let mut want = Vec::new();
+    for (shader, _) in super::shaders::SHADERS {
+        want.extend(super::reflect::entry_points(shader).into_iter().map(|e| (shader.to_string(), e)));
+    }
+    want.sort();
+    assert_eq!(have, want, "kernels::ALL (left), the shaders' entry points (right)");
+    assert_eq!(kernels::morphology::APPLY_BITS.entry, "apply_bits");
+}

@@ -463,18 +463,16 @@ impl GpuContext {
         Ok(())
     }
 
-    /// The kernel `entry` of shader `shader` (a file name in `shaders/` without `.wgsl`), built once
-    /// and cached. `layout[i]` is the kind of `@binding(i)` of `@group(0)`; `constants` set the
-    /// shader's `override` constants.
+    /// The kernel `id` (a handle of [`shaders::kernels`]), built once and cached. `layout[i]` is the
+    /// kind of `@binding(i)` of `@group(0)`; `constants` set the shader's `override` constants.
     pub(crate) fn kernel(
         &self,
-        shader: &str,
-        entry: &str,
+        id: shaders::KernelId,
         layout: &[BindKind],
         constants: &[(&str, f64)],
     ) -> Result<Arc<Kernel>> {
-        let source = shaders::source(shader).ok_or_else(|| Error::Gpu(format!("unknown shader {shader}")))?;
-        self.kernel_from(shader, || Ok(source.to_string()), entry, layout, constants)
+        let source = shaders::source(id.shader).ok_or_else(|| Error::Gpu(format!("unknown shader {}", id.shader)))?;
+        self.kernel_from(id.shader, || Ok(source.to_string()), id.entry, layout, constants)
     }
 
     /// As [`kernel`](Self::kernel), from the source that `source` makes (called only when the

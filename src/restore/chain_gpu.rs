@@ -17,6 +17,7 @@ use super::variogram::{ModelKind, Variogram};
 use super::{BoxDepth, Method, RestoreOptions, RestoredBox, VariogramChoice, finish_classified, prepare_with_median};
 use crate::error::{Error, Result};
 use crate::gpu::batch::{Bound, BoxInfo, Layout, Recorder, Span, Tables};
+use crate::gpu::shaders::kernels;
 use crate::gpu::{BindKind, GpuContext};
 
 use BindKind::{ReadOnly as R, Storage as W, Uniform as U};
@@ -49,7 +50,13 @@ fn krige_source(k: usize) -> Result<String> {
 /// The kriging kernel for `k` neighbours and variogram model `model` (its `gpu_id`).
 fn krige_kernel(ctx: &GpuContext, k: usize, model: u32) -> Result<std::sync::Arc<crate::gpu::Kernel>> {
     let name = format!("krige_chain_k{k}");
-    ctx.kernel_from(&name, || krige_source(k), "krige_chain", LAYOUT, &[("MODEL", model as f64)])
+    ctx.kernel_from(
+        &name,
+        || krige_source(k),
+        kernels::krige_chain::KRIGE_CHAIN.entry,
+        LAYOUT,
+        &[("MODEL", model as f64)],
+    )
 }
 
 /// The variogram models a box restored with `opts` can get: the choice's, and the linear fallback

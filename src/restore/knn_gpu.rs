@@ -164,7 +164,7 @@ pub(crate) fn offset_table() -> (Vec<u32>, u32) {
 
 /// The kNN kernel.
 pub(crate) fn kernel(ctx: &GpuContext) -> Result<std::sync::Arc<crate::gpu::Kernel>> {
-    ctx.kernel("knn", "knn", LAYOUT, &[])
+    ctx.kernel(crate::gpu::shaders::kernels::knn::KNN, LAYOUT, &[])
 }
 
 /// Records the kNN dispatch into `rec`: after the caller submits it, `bufs.neighbours` and

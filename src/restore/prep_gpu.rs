@@ -186,7 +186,7 @@ impl PrepOutputs {
 
 /// The prep kernel.
 pub(crate) fn kernel(ctx: &GpuContext) -> Result<std::sync::Arc<crate::gpu::Kernel>> {
-    ctx.kernel("restore_prep", "prep", LAYOUT, &[])
+    ctx.kernel(crate::gpu::shaders::kernels::restore_prep::PREP, LAYOUT, &[])
 }
 
 /// Records the prep of `params.n_boxes` boxes into `rec` (one dispatch, one workgroup per box), with

@@ -7,6 +7,7 @@
 use super::{BoxSegmentation, PlannedBox, SegmentParams, finish, otsu};
 use crate::error::{Error, Result};
 use crate::gpu::batch::{BatchPass, Bound, KernelPass, Layout, Recorder, Span, Tables};
+use crate::gpu::shaders::{KernelId, kernels as K};
 use crate::gpu::{BindKind, GpuContext, Kernel};
 use crate::image_ref::RgbRef;
 use image::GrayImage;
@@ -157,29 +158,29 @@ pub(crate) const LAYOUTS: &[(&str, &[BindKind])] = &[
     ("pack", &[U, U, U, R, W]),
 ];
 
-/// Every kernel of the segmentation chain as (shader, entry point): what [`kernels`] builds for the warm-up (the
+/// Every kernel of the segmentation chain: what [`kernels`] builds for the warm-up (the
 /// layout test holds it to the shaders' entry points).
-pub(crate) const KERNELS: &[(&str, &str)] = &[
-    ("crcb", "crcb"),
-    ("histogram", "histogram"),
-    ("threshold", "threshold"),
-    ("morphology", "pack_bits"),
-    ("morphology", "apply_bits"),
-    ("morphology", "unpack_bits"),
-    ("components", "uf_rows"),
-    ("components", "uf_merge"),
-    ("components", "uf_compress"),
-    ("hole_fill", "mark_border"),
-    ("hole_fill", "fill"),
-    ("region", "count_area"),
-    ("region", "box_max"),
-    ("region", "box_best"),
-    ("region", "select_region"),
-    ("convex_hull", "row_extremes"),
-    ("convex_hull", "hull_chain"),
-    ("convex_hull", "hull_rows"),
-    ("convex_hull", "hull_mask"),
-    ("pack", "pack"),
+pub(crate) const KERNELS: &[KernelId] = &[
+    K::crcb::CRCB,
+    K::histogram::HISTOGRAM,
+    K::threshold::THRESHOLD,
+    K::morphology::PACK_BITS,
+    K::morphology::APPLY_BITS,
+    K::morphology::UNPACK_BITS,
+    K::components::UF_ROWS,
+    K::components::UF_MERGE,
+    K::components::UF_COMPRESS,
+    K::hole_fill::MARK_BORDER,
+    K::hole_fill::FILL,
+    K::region::COUNT_AREA,
+    K::region::BOX_MAX,
+    K::region::BOX_BEST,
+    K::region::SELECT_REGION,
+    K::convex_hull::ROW_EXTREMES,
+    K::convex_hull::HULL_CHAIN,
+    K::convex_hull::HULL_ROWS,
+    K::convex_hull::HULL_MASK,
+    K::pack::PACK,
 ];
 
 /// Builds every pipeline of the segmentation chain, each with the uniform of an empty batch with
@@ -187,7 +188,7 @@ pub(crate) const KERNELS: &[(&str, &str)] = &[
 pub(crate) fn kernels(ctx: &GpuContext, params: &SegmentParams) -> Result<Vec<(Arc<Kernel>, Vec<u8>)>> {
     let span = Span::default();
     let n_steps = params.morphology.len().max(1) as u32;
-    let uniform = |shader: &str| match shader {
+    let uniform = |id: &KernelId| match id.shader {
         "morphology" => bytemuck::bytes_of(&MorphPass { span, n_steps, ..Default::default() }).to_vec(),
         "components" => bytemuck::bytes_of(&UnionFindPass { span, ..Default::default() }).to_vec(),
         "region" => {
@@ -195,16 +196,16 @@ pub(crate) fn kernels(ctx: &GpuContext, params: &SegmentParams) -> Result<Vec<(A
         }
         _ => bytemuck::bytes_of(&BatchPass { span }).to_vec(),
     };
-    KERNELS.iter().map(|(shader, entry)| Ok((kernel(ctx, shader, entry)?, uniform(shader)))).collect()
+    KERNELS.iter().map(|id| Ok((kernel(ctx, *id)?, uniform(id)))).collect()
 }
 
-fn kernel(ctx: &GpuContext, shader: &str, entry: &str) -> Result<Arc<Kernel>> {
+fn kernel(ctx: &GpuContext, id: KernelId) -> Result<Arc<Kernel>> {
     let layout = LAYOUTS
         .iter()
-        .find(|(s, _)| *s == shader)
+        .find(|(s, _)| *s == id.shader)
         .map(|(_, l)| *l)
-        .ok_or_else(|| Error::Gpu(format!("no bind-group layout for shader {shader}")))?;
-    ctx.kernel(shader, entry, layout, &[])
+        .ok_or_else(|| Error::Gpu(format!("no bind-group layout for shader {}", id.shader)))?;
+    ctx.kernel(id, layout, &[])
 }
 
 /// The crops' pixels, box after box, row after row, as `r | g << 8 | b << 16`.
@@ -302,10 +303,10 @@ impl<'a> SegChunk<'a> {
         let n_px = self.layout.n_pixels;
         let pass = BatchPass { span: self.span };
         let groups = n_px.div_ceil(crate::gpu::batch::PIXEL_TILE);
-        rec.dispatch(kernel(self.ctx, "crcb", "crcb")?, &pass, vec![w(&self.rgb), w(&self.m)], groups);
+        rec.dispatch(kernel(self.ctx, K::crcb::CRCB)?, &pass, vec![w(&self.rgb), w(&self.m)], groups);
         rec.clear(&self.hist, self.colour_reads()[0].1);
         let bufs = vec![w(&self.tables.boxes), w(&self.tables.tiles), w(&self.m), w(&self.hist)];
-        rec.dispatch(kernel(self.ctx, "histogram", "histogram")?, &pass, bufs, self.span.n_tiles);
+        rec.dispatch(kernel(self.ctx, K::histogram::HISTOGRAM)?, &pass, bufs, self.span.n_tiles);
         Ok(())
     }
 
@@ -411,25 +412,17 @@ struct Chain<'c> {
 }
 
 impl Chain<'_> {
-    /// Appends a dispatch of `shader`'s `entry` over the pixel tiles (`rows`: the row tiles) with
+    /// Appends a dispatch of kernel `id` over the pixel tiles (`rows`: the row tiles) with
     /// `buffers` after the boxes and the tile map.
-    fn push(
-        &mut self,
-        shader: &str,
-        entry: &str,
-        rows: bool,
-        pass: impl KernelPass,
-        buffers: &[&wgpu::Buffer],
-    ) -> Result<()> {
+    fn push(&mut self, id: KernelId, rows: bool, pass: impl KernelPass, buffers: &[&wgpu::Buffer]) -> Result<()> {
         let tiles = if rows { Tiles::Rows } else { Tiles::Pixels };
-        self.push_over(shader, entry, tiles, pass, buffers, None)
+        self.push_over(id, tiles, pass, buffers, None)
     }
 
     /// [`push`](Self::push) over `over`'s tiles, with `clear` (a buffer and its bytes) zeroed first.
     fn push_over(
         &mut self,
-        shader: &str,
-        entry: &str,
+        id: KernelId,
         over: Tiles,
         mut pass: impl KernelPass,
         buffers: &[&wgpu::Buffer],
@@ -446,7 +439,7 @@ impl Chain<'_> {
             self.rec.clear(b, n);
         }
         pass.span_mut().n_tiles = n_tiles;
-        self.rec.dispatch(kernel(self.ctx, shader, entry)?, &pass, all, n_tiles);
+        self.rec.dispatch(kernel(self.ctx, id)?, &pass, all, n_tiles);
         Ok(())
     }
 
@@ -462,7 +455,7 @@ impl Chain<'_> {
     /// M > t per box into `cur`.
     fn threshold(&mut self) -> Result<()> {
         let (m, cur) = (self.m.clone(), self.cur.clone());
-        self.push("threshold", "threshold", false, self.batch(), &[&m, &cur])
+        self.push(K::threshold::THRESHOLD, false, self.batch(), &[&m, &cur])
     }
 
     /// Every elementary erosion or dilation of every step, on bit rows: `cur` packed 32 pixels a
@@ -475,8 +468,7 @@ impl Chain<'_> {
         let (cur, other) = (self.cur.clone(), self.other.clone());
         let base = MorphPass { span: self.span, n_steps: self.n_steps, ..Default::default() };
         self.push_over(
-            "morphology",
-            "pack_bits",
+            K::morphology::PACK_BITS,
             Tiles::Words,
             base,
             &[&cur, &other, &bits_in, &bits_out, &elems, &eidx],
@@ -487,12 +479,12 @@ impl Chain<'_> {
             for dilate in super::morphology::morph_passes(step.op, step.iterations) {
                 let pass = MorphPass { step: s as u32, dilate: dilate as u32, ..base };
                 let bufs = [&cur, &other, &bits_in, &bits_out, &elems, &eidx];
-                self.push_over("morphology", "apply_bits", Tiles::Words, pass, &bufs, None)?;
+                self.push_over(K::morphology::APPLY_BITS, Tiles::Words, pass, &bufs, None)?;
                 std::mem::swap(&mut bits_in, &mut bits_out);
             }
         }
         let bufs = [&cur, &other, &bits_in, &bits_out, &elems, &eidx];
-        self.push("morphology", "unpack_bits", false, base, &bufs)?;
+        self.push(K::morphology::UNPACK_BITS, false, base, &bufs)?;
         self.swap();
         Ok(())
     }
@@ -501,8 +493,10 @@ impl Chain<'_> {
     fn union_find(&mut self, label: u32, connectivity: u32) -> Result<()> {
         let pass = UnionFindPass { span: self.span, label, connectivity, ..Default::default() };
         let (cur, parent) = (self.cur.clone(), self.parent.clone());
-        for (entry, rows) in [("uf_rows", true), ("uf_merge", false), ("uf_compress", false)] {
-            self.push("components", entry, rows, pass, &[&cur, &parent])?;
+        for (id, rows) in
+            [(K::components::UF_ROWS, true), (K::components::UF_MERGE, false), (K::components::UF_COMPRESS, false)]
+        {
+            self.push(id, rows, pass, &[&cur, &parent])?;
         }
         Ok(())
     }
@@ -514,8 +508,8 @@ impl Chain<'_> {
         let (cur, other, parent) = (self.cur.clone(), self.other.clone(), self.parent.clone());
         let bufs = [&cur, &other, &parent, &flag];
         let base = self.batch();
-        self.push_over("hole_fill", "mark_border", Tiles::Pixels, base, &bufs, Some((&flag, self.px_bytes)))?;
-        self.push("hole_fill", "fill", false, base, &bufs)?;
+        self.push_over(K::hole_fill::MARK_BORDER, Tiles::Pixels, base, &bufs, Some((&flag, self.px_bytes)))?;
+        self.push(K::hole_fill::FILL, false, base, &bufs)?;
         self.swap();
         Ok(())
     }
@@ -530,9 +524,9 @@ impl Chain<'_> {
         let (cur, other, parent, runs) = (self.cur.clone(), self.other.clone(), self.parent.clone(), self.runs.clone());
         let bufs = [&cur, &other, &parent, &runs, &best];
         let base = RegionPass { span: self.span, keep_all: self.keep_all, ..Default::default() };
-        self.push_over("region", "count_area", Tiles::Pixels, base, &bufs, Some((&runs, self.px_bytes)))?;
-        for entry in ["box_max", "box_best", "select_region"] {
-            self.push("region", entry, false, base, &bufs)?;
+        self.push_over(K::region::COUNT_AREA, Tiles::Pixels, base, &bufs, Some((&runs, self.px_bytes)))?;
+        for id in [K::region::BOX_MAX, K::region::BOX_BEST, K::region::SELECT_REGION] {
+            self.push(id, false, base, &bufs)?;
         }
         self.swap();
         Ok(())
@@ -545,14 +539,14 @@ impl Chain<'_> {
         let (region, hull, count, m) = (self.cur.clone(), self.hull.clone(), self.hull_count.clone(), self.m.clone());
         let bufs = [&region, &ext, &hull, &count, &m];
         let base = self.batch();
-        self.push("convex_hull", "row_extremes", true, base, &bufs)?;
-        self.push("convex_hull", "hull_chain", false, base, &bufs)?;
+        self.push(K::convex_hull::ROW_EXTREMES, true, base, &bufs)?;
+        self.push(K::convex_hull::HULL_CHAIN, false, base, &bufs)?;
         // One thread per box, not per tile.
         self.rec.set_last_groups(self.l.infos.len().div_ceil(64) as u32);
-        self.push("convex_hull", "hull_rows", true, base, &bufs)?;
-        self.push("convex_hull", "hull_mask", false, base, &bufs)?;
+        self.push(K::convex_hull::HULL_ROWS, true, base, &bufs)?;
+        self.push(K::convex_hull::HULL_MASK, false, base, &bufs)?;
         let out = self.out.clone();
-        self.push("pack", "pack", false, base, &[&m, &out])
+        self.push(K::pack::PACK, false, base, &[&m, &out])
     }
 }
 
@@ -673,7 +667,7 @@ mod layout_tests {
             let mut want = crate::gpu::reflect::entry_points(shader);
             want.sort();
             let mut have: Vec<String> =
-                super::KERNELS.iter().filter(|(s, _)| s == shader).map(|(_, e)| e.to_string()).collect();
+                super::KERNELS.iter().filter(|k| k.shader == *shader).map(|k| k.entry.to_string()).collect();
             have.sort();
             assert_eq!(have, want, "{shader}: the warm-up's kernels (left), the shader's entry points (right)");
         }
