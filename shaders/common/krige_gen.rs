@@ -6,7 +6,7 @@
 // array with run-time indices become per-lane scatters and gathers on a SIMD device (lavapipe runs
 // 8 invocations per AVX2 vector) and local memory on a real GPU.
 //
-// The solve is the reduced form of the CPU path's `reduced_lanes` (src/restore/kriging.rs): point 0
+// The solve is the reduced form of the CPU path's `reduced_lanes` (src/restore/kriging/lanes.rs): point 0
 // (the nearest) is eliminated by λ_0 = 1 − Σλ_i, which leaves the (k−1)-square positive-definite
 // system M λ' = r, factored by LDLᵀ without pivoting. A target with n < k neighbours pads rows n−1..
 // with the identity (λ_i = 0). γ/s comes from the including shader's `gam(pixel offset)`.
