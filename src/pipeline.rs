@@ -32,7 +32,8 @@ pub struct PipelineOptions {
     pub backend: Backend,
     /// Segmentation parameters.
     pub segment: SegmentParams,
-    /// Restoration options (its `backend` is overridden by [`PipelineOptions::backend`]).
+    /// Restoration options. The chain's backend is [`PipelineOptions::backend`] alone: a
+    /// `restore.backend` other than `Auto` (the default) that differs from it is an error.
     pub restore: RestoreOptions,
     /// Algorithm 1 options (width mode, d_z regression).
     pub locate: LocateOptions,
@@ -248,6 +249,13 @@ impl Pipeline {
     /// [`crate::gpu::pipeline_cache_dir`]). No frame pays for this setup: [`Pipeline::setup_ms`]
     /// reports it.
     pub fn new(options: PipelineOptions) -> Result<Self> {
+        let (chain, restore) = (options.backend, options.restore.backend);
+        if restore != Backend::Auto && restore != chain {
+            return Err(Error::invalid(format!(
+                "PipelineOptions: restore.backend {restore:?} differs from backend {chain:?}; the chain's backend is \
+                 PipelineOptions.backend alone (leave restore.backend at Auto)"
+            )));
+        }
         let t0 = Instant::now();
         let mut p = Pipeline { segmenter: Segmenter::new(options.backend)?, options, setup_ms: 0.0 };
         p.warm_up()?;

@@ -50,3 +50,17 @@ fn frames_build_no_pipeline_after_new() {
         assert_eq!(crate::gpu::thread_pipelines_built(), before, "pipelines built inside frames ({:?})", p.options());
     }
 }
+
+/// One place decides the chain's backend: a restoration backend that disagrees is refused by name,
+/// and one that agrees (or is left at Auto) is taken.
+#[test]
+fn a_restore_backend_that_disagrees_is_refused() {
+    let mut o = PipelineOptions { backend: Backend::Cpu, ..Default::default() };
+    o.restore.backend = Backend::Gpu;
+    let e = Pipeline::new(o.clone()).err().expect("refused").to_string();
+    assert!(e.contains("restore.backend Gpu differs from backend Cpu"), "{e}");
+    o.restore.backend = Backend::Cpu;
+    assert!(Pipeline::new(o.clone()).is_ok());
+    o.restore.backend = Backend::Auto;
+    assert!(Pipeline::new(o).is_ok());
+}
