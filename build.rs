@@ -70,6 +70,13 @@ fn kernel_handles(dir: &std::path::Path, names: &[String]) -> String {
         let stem = n.trim_end_matches(".wgsl");
         let text = std::fs::read_to_string(dir.join(n)).unwrap_or_default();
         let _ = writeln!(src, "    /// The entry points of `shaders/{n}`.\n    pub mod {stem} {{");
+        let (composed, _) = compose(dir, &text).unwrap_or_else(|e| panic!("{n}: {e}"));
+        let _ = writeln!(
+            src,
+            "        /// The `@group(0)` layout of `shaders/{n}`, read from its declarations.\n        \
+             pub(crate) const LAYOUT: &[crate::gpu::BindKind] = &[{}];",
+            bind_layout(&composed).unwrap_or_else(|e| panic!("{n}: {e}")).join(", ")
+        );
         for e in entry_points(&text) {
             let c = e.to_uppercase();
             let _ = writeln!(
@@ -87,4 +94,40 @@ fn kernel_handles(dir: &std::path::Path, names: &[String]) -> String {
         all.join(", ")
     );
     src
+}
+
+/// The kinds of `@group(0) @binding(0..n)` of a composed shader, from its `var` declarations
+/// (`var<uniform>`: Uniform, `var<storage, read>` or `var<storage>`: ReadOnly, `var<storage,
+/// read_write>`: Storage), which must number 0..n without a gap.
+fn bind_layout(src: &str) -> Result<Vec<&'static str>, String> {
+    let mut found: Vec<(u32, &'static str)> = Vec::new();
+    for line in src.lines() {
+        let code = line.split("//").next().unwrap_or_default();
+        let Some(at) = code.find("@binding(") else { continue };
+        if !code.contains("@group(0)") {
+            return Err(format!("a binding outside group 0: {line}"));
+        }
+        let rest = &code[at + "@binding(".len()..];
+        let n: u32 =
+            rest.split(')').next().unwrap_or_default().trim().parse().map_err(|_| format!("binding number: {line}"))?;
+        let decl: String =
+            code.split("var").nth(1).unwrap_or_default().chars().filter(|c| !c.is_whitespace()).collect();
+        let kind = if decl.starts_with("<uniform>") {
+            "crate::gpu::BindKind::Uniform"
+        } else if decl.starts_with("<storage,read_write>") {
+            "crate::gpu::BindKind::Storage"
+        } else if decl.starts_with("<storage,read>") || decl.starts_with("<storage>") {
+            "crate::gpu::BindKind::ReadOnly"
+        } else {
+            return Err(format!("a binding of a kind the layouts do not know: {line}"));
+        };
+        found.push((n, kind));
+    }
+    found.sort();
+    for (i, (n, _)) in found.iter().enumerate() {
+        if *n as usize != i {
+            return Err(format!("bindings must be 0..{} without gaps or repeats, found {n} at {i}", found.len()));
+        }
+    }
+    Ok(found.into_iter().map(|(_, k)| k).collect())
 }

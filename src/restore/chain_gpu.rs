@@ -20,7 +20,6 @@ use crate::gpu::batch::{Bound, BoxInfo, Layout, Recorder, Span, Tables};
 use crate::gpu::shaders::kernels;
 use crate::gpu::{BindKind, GpuContext};
 
-use BindKind::{ReadOnly as R, Storage as W, Uniform as U};
 use bytemuck::{Pod, Zeroable};
 
 /// Largest k the GPU path supports (the kernels' per-target lists).
@@ -146,7 +145,7 @@ pub(crate) struct KrigePass {
 /// The `@group(0)` layout of `shaders/krige_chain.wgsl`: the `KrigePass` uniform, boxes and the box of
 /// each target tile (uniform tables), targets, points, neighbours, n_found and the variograms (read only), the
 /// estimates and their flags.
-pub(crate) const LAYOUT: &[BindKind] = &[U, U, U, R, R, R, R, R, W, W];
+pub(crate) const LAYOUT: &[BindKind] = kernels::krige_chain::LAYOUT;
 
 /// One kriging dispatch: the target tiles `tiles` of one window of lists, whose boxes all have
 /// variogram model `model`.

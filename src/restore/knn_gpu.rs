@@ -16,13 +16,11 @@ use crate::error::{Error, Result};
 use crate::gpu::batch::{Bound, BoxInfo, Recorder, Span};
 use crate::gpu::{BindKind, GpuContext};
 
-use BindKind::{ReadOnly as R, Storage as W, Uniform as U};
-
 /// The `@group(0)` layout of `shaders/knn.wgsl`: 0 the `KnnPass` uniform, 1 boxes (`BoxInfo`) and
 /// 2 tile_box (uniform tables, see [`crate::gpu::uniform_table`]), 3 summary (`PrepSummary`), 4 map, 5 targets (read only), 6 the offset table (a
 /// uniform: lavapipe gathers uniform arrays with vector loads, storage ones lane by lane), then
 /// 7 neighbours and 8 n_found (written).
-pub(crate) const LAYOUT: &[BindKind] = &[U, U, U, R, R, R, U, W, W];
+pub(crate) const LAYOUT: &[BindKind] = crate::gpu::shaders::kernels::knn::LAYOUT;
 
 /// Entries of the kernel's uniform offset table (`OFF_SLOTS` in `shaders/knn.wgsl`).
 const OFF_SLOTS: usize = 2048;

@@ -21,18 +21,9 @@ use crate::gpu::batch::{Bound, Recorder};
 use crate::gpu::{BindKind, GpuContext};
 use bytemuck::{Pod, Zeroable};
 
-/// The `@group(0)` layout of `shaders/restore_prep.wgsl` (see the module docs for the order).
-pub(crate) const LAYOUT: &[BindKind] = &[
-    BindKind::Uniform,
-    BindKind::Uniform,
-    BindKind::ReadOnly,
-    BindKind::ReadOnly,
-    BindKind::Storage,
-    BindKind::Storage,
-    BindKind::Storage,
-    BindKind::Storage,
-    BindKind::Storage,
-];
+/// The `@group(0)` layout of `shaders/restore_prep.wgsl` (see the module docs for the order),
+/// generated from the shader's declarations by build.rs.
+pub(crate) const LAYOUT: &[BindKind] = crate::gpu::shaders::kernels::restore_prep::LAYOUT;
 
 /// Lag bins per box in the `bins` buffer: the kernel's largest `n_lags`.
 pub(crate) const MAX_LAGS: usize = 64;

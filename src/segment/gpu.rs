@@ -142,20 +142,18 @@ pub fn segment_gpu(
     Ok(out)
 }
 
-use BindKind::{ReadOnly as R, Storage as W, Uniform as U};
-
-/// The `@group(0)` layout of each segmentation shader, as the shader declares its bindings (every
-/// entry point of a shader shares it); checked against the shaders by the layout test.
+/// The `@group(0)` layout of each segmentation shader (every entry point of a shader shares it),
+/// generated from the shader's declarations by build.rs; checked against naga by the layout test.
 pub(crate) const LAYOUTS: &[(&str, &[BindKind])] = &[
-    ("crcb", &[U, R, W]),
-    ("histogram", &[U, U, U, R, W]),
-    ("threshold", &[U, U, U, R, W]),
-    ("morphology", &[U, U, U, R, W, R, W, U, R]),
-    ("components", &[U, U, U, R, W]),
-    ("hole_fill", &[U, U, U, R, W, R, W]),
-    ("region", &[U, U, U, R, W, R, W, W]),
-    ("convex_hull", &[U, U, U, R, W, W, W, W]),
-    ("pack", &[U, U, U, R, W]),
+    ("crcb", K::crcb::LAYOUT),
+    ("histogram", K::histogram::LAYOUT),
+    ("threshold", K::threshold::LAYOUT),
+    ("morphology", K::morphology::LAYOUT),
+    ("components", K::components::LAYOUT),
+    ("hole_fill", K::hole_fill::LAYOUT),
+    ("region", K::region::LAYOUT),
+    ("convex_hull", K::convex_hull::LAYOUT),
+    ("pack", K::pack::LAYOUT),
 ];
 
 /// Every kernel of the segmentation chain: what [`kernels`] builds for the warm-up (the
