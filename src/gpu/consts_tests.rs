@@ -94,3 +94,16 @@ fn kernel_handles_are_the_entry_points() {
     assert_eq!(have, want, "kernels::ALL (left), the shaders' entry points (right)");
     assert_eq!(kernels::morphology::APPLY_BITS.entry, "apply_bits");
 }
+
+/// The fixed-size tables the Rust side fills hold as many entries as the shaders declare.
+#[test]
+fn table_sizes_equal_their_rust_mirrors() {
+    use super::reflect::array_slots;
+    for shader in ["components", "knn", "krige_chain", "morphology", "pack", "restore_prep"] {
+        assert_eq!(array_slots(shader, "boxes") as u64, super::BOX_SLOTS, "{shader}: boxes");
+    }
+    for shader in ["components", "knn", "krige_chain", "morphology", "pack"] {
+        assert_eq!(array_slots(shader, "tile_box") as u64, super::TILE_SLOTS, "{shader}: tile_box");
+    }
+    assert_eq!(array_slots("knn", "offsets") as usize, crate::restore::knn_gpu::OFF_SLOTS, "knn: offsets");
+}

@@ -123,3 +123,22 @@ pub(crate) fn constants(shader: &str) -> Vec<(String, f64)> {
         })
         .collect()
 }
+
+/// The number of scalar `u32` slots of global `var_name` of `shader`, a fixed-size array (of
+/// structs: its length; of `vec4<u32>`: four a vector).
+pub(crate) fn array_slots(shader: &str, var_name: &str) -> u32 {
+    use naga::{ArraySize, TypeInner};
+    let m = module(shader);
+    let (_, var) = m
+        .global_variables
+        .iter()
+        .find(|(_, v)| v.name.as_deref() == Some(var_name))
+        .unwrap_or_else(|| panic!("{shader}: no global {var_name}"));
+    let TypeInner::Array { base, size: ArraySize::Constant(n), .. } = m.types[var.ty].inner else {
+        panic!("{shader}: {var_name} is not a fixed-size array")
+    };
+    match m.types[base].inner {
+        TypeInner::Vector { size, .. } => n.get() * size as u32,
+        _ => n.get(),
+    }
+}

@@ -23,7 +23,7 @@ use crate::gpu::{BindKind, GpuContext};
 pub(crate) const LAYOUT: &[BindKind] = crate::gpu::shaders::kernels::knn::LAYOUT;
 
 /// Entries of the kernel's uniform offset table (`OFF_SLOTS` in `shaders/knn.wgsl`).
-const OFF_SLOTS: usize = 2048;
+pub(crate) const OFF_SLOTS: usize = 2048;
 
 /// Largest k the kernel supports (its per-invocation lists).
 pub(crate) const KNN_GPU_MAX_K: usize = 32;
