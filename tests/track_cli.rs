@@ -1,7 +1,8 @@
 //! `run --track` on a folder of a synthetic drive-by: `track_id` in every frame JSON, `tracks.csv`
 //! and `tracks.json`, `counted_fruit` in the summary; `eval track` against the sequence's MOT truth;
 //! `eval locate` still reads the tracked folder; a rerun (resume) gives the same ids; bad tracking
-//! flags are refused by name.
+//! flags are refused by name. `run --bag --track` on the same frames packed into a bag gives the same
+//! ids, and its `detections.mcap` carries them as the Detection3D ids.
 
 mod common;
 
@@ -138,5 +139,82 @@ fn bad_tracking_flags_are_refused_by_name() {
     let (ok, _, err) =
         citrus(&["eval", "track", "--results"], &[&dir.join("bad.txt"), Path::new("--truth"), &dir.join("bad.txt")]);
     assert!(!ok && err.contains("bad.txt") && err.contains("line 2"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The Detection3D ids of each message of `OUT/detections.mcap`, by stamp (ns), read with
+/// `mcap_ros2.reader` (the Python packages that write the test bags).
+fn bag_ids(out: &Path) -> serde_json::Value {
+    let script = "import json, sys\nfrom mcap_ros2.reader import read_ros2_messages\nids = {}\n\
+        for m in read_ros2_messages(sys.argv[1], topics=['/citrus_loc/detections']):\n\
+        \x20   h = m.ros_msg.header\n\
+        \x20   ids[str(h.stamp.sec * 10**9 + h.stamp.nanosec)] = [d.id for d in m.ros_msg.detections]\n\
+        print(json.dumps(ids))\n";
+    let o = Command::new("python3").arg("-c").arg(script).arg(out.join("detections.mcap")).output().expect("python3");
+    assert!(o.status.success(), "reading detections.mcap: {}", String::from_utf8_lossy(&o.stderr));
+    serde_json::from_slice(&o.stdout).expect("ids JSON")
+}
+
+/// `run --bag --track`: the bag's frames tracked by stamp give the ids of the same frames run as a
+/// folder, and each Detection3D id in `detections.mcap` is its fruit's track id (uncounted fruit
+/// left out).
+#[test]
+fn a_tracked_bag_gives_the_folder_ids_and_track_ids_in_its_detections() {
+    let dir = tmp("bag");
+    write_sequence(&dir);
+    let bag = dir.join("drive.mcap");
+    let o = Command::new("python3")
+        .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/scripts/make_test_bag.py"))
+        .arg("--frames")
+        .arg(&dir)
+        .arg("--out")
+        .arg(&bag)
+        .output()
+        .expect("python3");
+    if !o.status.success() && std::env::var_os("CITRUS_REQUIRE_DATA").is_none() {
+        eprintln!("SKIP: make_test_bag.py failed (pip install mcap mcap-ros2-support)");
+        return;
+    }
+    assert!(o.status.success(), "make_test_bag.py: {}", String::from_utf8_lossy(&o.stderr));
+    let (folder, tracked) = (dir.join("folder"), dir.join("tracked"));
+    let flags = ["--track", "--track-min-hits", "2", "--overlays", "none"];
+    let o = common::run_command(&dir.join("rgb"), &dir.join("depth"), &dir.join("camera.json"), &folder, &flags)
+        .output()
+        .expect("folder run");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let topics = ["--rgb-topic", "/zed2/zed_node/rgb/image_rect_color", "--depth-topic"];
+    let topics2 = ["/zed2/zed_node/depth/depth_registered", "--info-topic", "/zed2/zed_node/rgb/camera_info"];
+    let (ok, _, err) = citrus(
+        &[&["run", "--backend", "cpu"][..], &topics, &topics2, &flags, &["--bag"]].concat(),
+        &[&bag, Path::new("--out"), &tracked],
+    );
+    assert!(ok, "{err}");
+    let (a, b) = (json(&folder.join("tracks.json")), json(&tracked.join("tracks.json")));
+    assert_eq!(a["counted_fruit"], b["counted_fruit"], "{a}\n{b}");
+    assert!(b["counted_fruit"].as_u64().unwrap_or(0) >= 3, "{b}");
+    let ids = bag_ids(&tracked);
+    let stems = b["frames"].as_array().expect("frames");
+    assert_eq!(stems.len(), 10);
+    let mut n = 0;
+    for (k, stem) in stems.iter().enumerate() {
+        let stem = stem.as_str().or_else(|| stem["stem"].as_str()).expect("stem");
+        let bag_frame = json(&tracked.join(format!("{stem}.json")));
+        let folder_frame = json(&folder.join(format!("f{:02}.json", k + 1)));
+        let of = |f: &serde_json::Value| -> Vec<Option<u64>> {
+            f["fruits"].as_array().expect("fruits").iter().map(|x| x["track_id"].as_u64()).collect()
+        };
+        assert_eq!(of(&bag_frame), of(&folder_frame), "frame {} (bag {stem})", k + 1);
+        let want: Vec<String> = bag_frame["fruits"]
+            .as_array()
+            .expect("fruits")
+            .iter()
+            .filter(|f| f["location"]["centre_mm"].is_array())
+            .filter_map(|f| f["track_id"].as_u64().map(|i| i.to_string()))
+            .collect();
+        let got: Vec<String> = serde_json::from_value(ids[bag_frame["stamp_ns"].to_string()].clone()).expect("ids");
+        assert_eq!(got, want, "{stem}: Detection3D ids against the fruits' track ids");
+        n += got.len();
+    }
+    assert!(n > 0);
     let _ = std::fs::remove_dir_all(&dir);
 }
