@@ -9,9 +9,7 @@ pub fn run(a: &RunArgs, json: bool) -> Result<()> {
     a.model.check()?;
     a.track.options()?;
     crate::cli::checks::check_k(a.chain.k)?;
-    if !(a.depth_scale.is_finite() && a.depth_scale > 0.0) {
-        return Err(Error::invalid(format!("--depth-scale {}: expected a number > 0 (mm = value x F)", a.depth_scale)));
-    }
+    a.depth_flags().check_scale()?;
     crate::cli::signals::install();
     #[cfg(feature = "ros2")]
     if a.bag.bag.is_some() {

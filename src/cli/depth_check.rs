@@ -47,6 +47,17 @@ fn fmt_num(v: f64) -> String {
 }
 
 impl DepthFlags {
+    /// Checks `--depth-scale` (a finite number > 0), before any work.
+    pub fn check_scale(&self) -> Result<()> {
+        if !(self.scale.is_finite() && self.scale > 0.0) {
+            return Err(Error::invalid(format!(
+                "--depth-scale {}: expected a number > 0 (mm = value x F)",
+                self.scale
+            )));
+        }
+        Ok(())
+    }
+
     /// mm per raw value as applied to a frame from `source`.
     pub fn applied(&self, source: DepthSource) -> f64 {
         let unit = match (source, self.units) {

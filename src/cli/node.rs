@@ -159,6 +159,10 @@ impl Chain for CliChain {
 }
 
 impl NodeArgs {
+    fn depth_flags(&self) -> DepthFlags {
+        DepthFlags { units: self.depth_units, scale: self.depth_scale, allow_odd: self.allow_odd_depth }
+    }
+
     fn options(&self) -> Result<LiveOptions> {
         if !(self.sync_tol_ms.is_finite() && self.sync_tol_ms >= 0.0) {
             return Err(Error::invalid(format!("--sync-tol-ms must be a number >= 0, got {}", self.sync_tol_ms)));
@@ -166,12 +170,7 @@ impl NodeArgs {
         if !(self.status_period_s.is_finite() && self.status_period_s >= 0.1) {
             return Err(Error::invalid(format!("--status-period-s must be >= 0.1, got {}", self.status_period_s)));
         }
-        if !(self.depth_scale.is_finite() && self.depth_scale > 0.0) {
-            return Err(Error::invalid(format!(
-                "--depth-scale {}: expected a number > 0 (mm = value x F)",
-                self.depth_scale
-            )));
-        }
+        self.depth_flags().check_scale()?;
         let colour = match self.rgb_type {
             RgbType::Raw => ColourType::Raw,
             RgbType::Compressed => ColourType::Compressed,
@@ -224,8 +223,7 @@ pub fn node(a: &NodeArgs, json: bool) -> Result<()> {
         a.rgb_topic,
         a.detections_topic
     );
-    let depth = DepthFlags { units: a.depth_units, scale: a.depth_scale, allow_odd: a.allow_odd_depth };
-    let mut chain = CliChain { pipe, det, depth, warned: false };
+    let mut chain = CliChain { pipe, det, depth: a.depth_flags(), warned: false };
     let stats = citrus_loc::ros2::live::run(&opts, &mut chain, &|| crate::cli::signals::received().is_some())
         .map_err(Error::invalid)?;
     eprintln!("citrus-loc node: stopped; {}", stats.line());

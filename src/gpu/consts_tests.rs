@@ -4,47 +4,53 @@
 
 use super::reflect::constants;
 
-/// (shader, WGSL constant, the Rust value it mirrors).
-fn mirrored() -> Vec<(&'static str, &'static str, f64)> {
+/// Each WGSL constant that mirrors a Rust one, and the Rust value.
+fn mirrored() -> Vec<(&'static str, f64)> {
     use crate::restore::{chain_gpu, kriging, prep_gpu};
     use crate::segment::{components, crcb};
-    let mut v = vec![
-        ("knn", "MAX_K", chain_gpu::GPU_MAX_K as f64),
-        ("restore_prep", "MAX_LAGS", prep_gpu::MAX_LAGS as f64),
-        ("krige_chain", "ESTIMATED", kriging::ESTIMATED as f64),
-        ("krige_chain", "NO_NEIGHBOURS", kriging::NO_NEIGHBOURS as f64),
-        ("krige_chain", "F64_CHECK", chain_gpu::F64_CHECK as f64),
-        ("crcb", "R2Y", crcb::R2Y as f64),
-        ("crcb", "G2Y", crcb::G2Y as f64),
-        ("crcb", "B2Y", crcb::B2Y as f64),
-        ("crcb", "CR_W", crcb::CR_W as f64),
-        ("crcb", "CB_W", crcb::CB_W as f64),
-        ("crcb", "SHIFT", crcb::SHIFT as f64),
-        ("crcb", "HALF", (1 << (crcb::SHIFT - 1)) as f64),
-    ];
-    // The `tiles` prelude, in every shader that takes it.
-    for s in ["components", "convex_hull", "histogram", "hole_fill", "knn", "krige_chain", "morphology", "pack"] {
-        v.push((s, "PIXEL_TILE", super::batch::PIXEL_TILE as f64));
-        v.push((s, "ROW_TILE", super::batch::ROW_TILE as f64));
-        v.push((s, "NO_LABEL", components::NO_LABEL as f64));
-    }
-    v
+    vec![
+        ("MAX_K", chain_gpu::GPU_MAX_K as f64),
+        ("MAX_LAGS", prep_gpu::MAX_LAGS as f64),
+        ("ESTIMATED", kriging::ESTIMATED as f64),
+        ("NO_NEIGHBOURS", kriging::NO_NEIGHBOURS as f64),
+        ("F64_CHECK", chain_gpu::F64_CHECK as f64),
+        ("R2Y", crcb::R2Y as f64),
+        ("G2Y", crcb::G2Y as f64),
+        ("B2Y", crcb::B2Y as f64),
+        ("CR_W", crcb::CR_W as f64),
+        ("CB_W", crcb::CB_W as f64),
+        ("SHIFT", crcb::SHIFT as f64),
+        ("HALF", (1 << (crcb::SHIFT - 1)) as f64),
+        ("PIXEL_TILE", super::batch::PIXEL_TILE as f64),
+        ("ROW_TILE", super::batch::ROW_TILE as f64),
+        ("NO_LABEL", components::NO_LABEL as f64),
+    ]
 }
 
+/// Every shader that declares one of the mirrored constants (with its preludes) has its Rust
+/// value; each is declared by some shader.
 #[test]
 fn wgsl_constants_equal_their_rust_mirrors() {
-    for (shader, name, rust) in mirrored() {
-        let wgsl = constants(shader);
-        let found: Vec<f64> = wgsl.iter().filter(|(n, _)| n == name).map(|c| c.1).collect();
-        assert_eq!(found, vec![rust], "{shader}: const {name} (WGSL left, Rust right)");
+    let table = mirrored();
+    let mut seen = std::collections::BTreeSet::new();
+    for (shader, _) in super::shaders::SHADERS {
+        for (name, wgsl) in constants(shader) {
+            if let Some(&(_, rust)) = table.iter().find(|(n, _)| *n == name) {
+                assert_eq!(wgsl, rust, "{shader}: const {name} (WGSL left, Rust right)");
+                seen.insert(name);
+            }
+        }
+    }
+    for (name, _) in &table {
+        assert!(seen.contains(*name), "no shader declares {name}");
     }
 }
 
 #[test]
 fn a_changed_constant_is_caught() {
-    // The check above reads the values: one off by one is not found equal.
-    let (shader, name, rust) = mirrored()[0];
-    let wgsl = constants(shader);
+    // The check above compares values: one off by one is not found equal.
+    let (name, rust) = mirrored()[0];
+    let wgsl = constants("knn");
     assert!(wgsl.iter().any(|(n, v)| n == name && *v == rust));
     assert!(!wgsl.iter().any(|(n, v)| n == name && *v == rust + 1.0));
 }
@@ -95,15 +101,25 @@ fn kernel_handles_are_the_entry_points() {
     assert_eq!(kernels::morphology::APPLY_BITS.entry, "apply_bits");
 }
 
-/// The fixed-size tables the Rust side fills hold as many entries as the shaders declare.
+/// The fixed-size tables the Rust side fills hold as many entries as every shader that binds them
+/// declares.
 #[test]
 fn table_sizes_equal_their_rust_mirrors() {
-    use super::reflect::array_slots;
-    for shader in ["components", "knn", "krige_chain", "morphology", "pack", "restore_prep"] {
-        assert_eq!(array_slots(shader, "boxes") as u64, super::BOX_SLOTS, "{shader}: boxes");
+    use super::reflect::{array_slots, globals};
+    let tables = [
+        ("boxes", super::BOX_SLOTS as u32),
+        ("tile_box", super::TILE_SLOTS as u32),
+        ("offsets", crate::restore::knn_gpu::OFF_SLOTS as u32),
+    ];
+    let mut seen = std::collections::BTreeSet::new();
+    for (shader, _) in super::shaders::SHADERS {
+        let vars = globals(shader);
+        for (name, rust) in tables {
+            if vars.iter().any(|v| v == name) {
+                assert_eq!(array_slots(shader, name), rust, "{shader}: {name}");
+                seen.insert(name);
+            }
+        }
     }
-    for shader in ["components", "knn", "krige_chain", "morphology", "pack"] {
-        assert_eq!(array_slots(shader, "tile_box") as u64, super::TILE_SLOTS, "{shader}: tile_box");
-    }
-    assert_eq!(array_slots("knn", "offsets") as usize, crate::restore::knn_gpu::OFF_SLOTS, "knn: offsets");
+    assert_eq!(seen.len(), tables.len(), "tables bound by no shader: {seen:?}");
 }

@@ -124,6 +124,11 @@ pub(crate) fn constants(shader: &str) -> Vec<(String, f64)> {
         .collect()
 }
 
+/// The names of the global variables of `shader`.
+pub(crate) fn globals(shader: &str) -> Vec<String> {
+    module(shader).global_variables.iter().filter_map(|(_, v)| v.name.clone()).collect()
+}
+
 /// The number of scalar `u32` slots of global `var_name` of `shader`, a fixed-size array (of
 /// structs: its length; of `vec4<u32>`: four a vector).
 pub(crate) fn array_slots(shader: &str, var_name: &str) -> u32 {
