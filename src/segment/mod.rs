@@ -10,6 +10,7 @@ pub(crate) mod gpu;
 pub mod hole_fill;
 pub mod morphology;
 pub mod otsu;
+pub(crate) mod split;
 
 use crate::backend::{Backend, BackendUsed};
 use crate::error::{Error, Result};
