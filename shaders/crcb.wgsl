@@ -1,4 +1,5 @@
-// Cr-Cb chromatic map M = clamp(Cr - Cb, 0, 255), OpenCV's 8-bit RGB2YCrCb fixed point.
+// Cr-Cb chromatic map M = clamp(Cr - Cb, 0, 255), OpenCV's 8-bit RGB2YCrCb fixed point (`crcb`), and
+// its shade-normalised form min(255, M * 255 / max(R, G, B, SHADE_FLOOR)) (`crcb_shaded`).
 // CPU mirror: src/segment/crcb.rs. One thread per pixel of every crop of the batch.
 
 // #prelude pass
@@ -14,14 +15,9 @@ const CR_W: i32 = 11682;
 const CB_W: i32 = 9241;
 const SHIFT: u32 = 14u;
 const HALF: i32 = 8192;
+const SHADE_FLOOR: i32 = 32;
 
-@compute @workgroup_size(256)
-fn crcb(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
-    let i = gid.x + gid.y * nwg.x * 256u;
-    if (i >= P.span.n_pixels) {
-        return;
-    }
-    let p = rgb[i];
+fn crcb_of(p: u32) -> i32 {
     let r = i32(p & 255u);
     let g = i32((p >> 8u) & 255u);
     let b = i32((p >> 16u) & 255u);
@@ -29,5 +25,25 @@ fn crcb(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
     let delta = 128 << SHIFT;
     let cr = clamp(((r - y) * CR_W + delta + HALF) >> SHIFT, 0, 255);
     let cb = clamp(((b - y) * CB_W + delta + HALF) >> SHIFT, 0, 255);
-    m[i] = u32(clamp(cr - cb, 0, 255));
+    return clamp(cr - cb, 0, 255);
+}
+
+@compute @workgroup_size(256)
+fn crcb(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let i = gid.x + gid.y * nwg.x * 256u;
+    if (i >= P.span.n_pixels) {
+        return;
+    }
+    m[i] = u32(crcb_of(rgb[i]));
+}
+
+@compute @workgroup_size(256)
+fn crcb_shaded(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let i = gid.x + gid.y * nwg.x * 256u;
+    if (i >= P.span.n_pixels) {
+        return;
+    }
+    let p = rgb[i];
+    let v = max(max(i32(p & 255u), i32((p >> 8u) & 255u)), max(i32((p >> 16u) & 255u), SHADE_FLOOR));
+    m[i] = u32(min(crcb_of(p) * 255 / v, 255));
 }

@@ -412,11 +412,13 @@ impl Pipeline {
                 let p = &plan[i];
                 let f = &frames[p.frame];
                 let t = Instant::now();
-                let b = crate::segment::segment_box_cpu(f.rgb, p, &self.options.segment);
-                let t_seg = t.elapsed().as_secs_f64();
+                let mut b = crate::segment::segment_box_cpu(f.rgb, p, &self.options.segment);
                 let crop = crop_plane(f.depth_mm, f.rgb.width(), &b.crop);
+                let t_seg = t.elapsed().as_secs_f64();
                 let r = crate::restore::restore_box_cpu_as(&BoxDepth::from_segmentation(&b, &crop), i, &inner)?;
                 let t_restore = t.elapsed().as_secs_f64() - t_seg;
+                // After the restoration, as on the GPU path (see segment::isolate).
+                b.isolate_with(&self.options.segment, None);
                 let (loc, summary) = self.locate_fruit(f, &f.detections[det_index[i]], &b, &r, &crop, ropts)?;
                 let t_all = t.elapsed().as_secs_f64();
                 Ok(((b, r, loc, summary), [t_seg, t_restore, t_all - t_seg - t_restore]))
@@ -469,7 +471,9 @@ impl Pipeline {
             Ok(match self.run_chained(batch)? {
                 Some(c) => c,
                 None => {
-                    let seg = self.segmenter.run(rgbs, items, &self.options.segment)?;
+                    // Isolation comes after the restoration, as on the chained path.
+                    let params = SegmentParams { isolate: false, ..self.options.segment.clone() };
+                    let seg = self.segmenter.run(rgbs, items, &params)?;
                     let t_seg = t0.elapsed().as_secs_f64() * 1e3;
                     let crops: Vec<Vec<f32>> = seg
                         .boxes
@@ -484,7 +488,8 @@ impl Pipeline {
                 }
             })
         });
-        let (seg, restored, crops, restore_backend, t_seg, t_restore) = chain?;
+        let (mut seg, restored, crops, restore_backend, t_seg, t_restore) = chain?;
+        crate::segment::isolate_all(&mut seg.boxes, &self.options.segment, ropts.threads, |_| None);
         let located = crate::par::map_by_cost(
             seg.boxes.len(),
             ropts.threads,
@@ -541,7 +546,13 @@ impl Pipeline {
         crop: &[f32],
         ropts: &RestoreOptions,
     ) -> Result<(Location, RestoreSummary)> {
-        let extras = crate::size_fit::FitExtras { region: &b.region, crcb: &b.crcb, otsu_t: b.t, raw_depth_mm: crop };
+        let extras = crate::size_fit::FitExtras {
+            region: &b.region,
+            crcb: &b.crcb,
+            otsu_t: b.t,
+            raw_depth_mm: crop,
+            others: b.others.as_ref(),
+        };
         let loc = locate_with(
             &LocateInput { hull: &b.hull_mask, crop: b.crop, depth_mm: &r.depth_mm, box_px: det.bbox },
             Some(&extras),

@@ -6,7 +6,7 @@ mod common;
 
 use citrus_loc::Backend;
 use citrus_loc::segment::morphology::{ElementShape, MorphOp};
-use citrus_loc::segment::{BoxItem, MorphStep, PixelBox, SegmentParams, Segmenter};
+use citrus_loc::segment::{BoxItem, ChromaMap, MorphStep, PixelBox, SegmentParams, Segmenter};
 use image::RgbImage;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -46,6 +46,7 @@ fn stage_params() -> Vec<(&'static str, SegmentParams)> {
     let step = |op, shape, size, iterations| MorphStep { op, shape, size: Some(size), iterations };
     vec![
         ("threshold", none.clone()),
+        ("threshold of the plain Cr-Cb map", SegmentParams { chroma: ChromaMap::CrCb, ..none.clone() }),
         (
             "erode rect 3",
             SegmentParams { morphology: vec![step(MorphOp::Erode, ElementShape::Rect, 3, 1)], ..none.clone() },
@@ -73,7 +74,8 @@ fn stage_params() -> Vec<(&'static str, SegmentParams)> {
         ),
         ("hole fill", SegmentParams { fill_holes: true, ..none.clone() }),
         ("main region", SegmentParams { keep_all: false, ..none.clone() }),
-        ("full chain (defaults)", full),
+        ("full chain (defaults)", full.clone()),
+        ("full chain, plain Cr-Cb map", SegmentParams { chroma: ChromaMap::CrCb, ..full }),
     ]
 }
 

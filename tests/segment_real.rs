@@ -5,7 +5,7 @@
 mod common;
 
 use citrus_loc::Backend;
-use citrus_loc::segment::{BoxItem, PixelBox, SegmentParams, Segmenter, crop_rgb};
+use citrus_loc::segment::{BoxItem, ChromaMap, PixelBox, SegmentParams, Segmenter, crop_rgb};
 use std::process::Command;
 
 /// (box inside a drawn rectangle, a pixel at the middle of the visible fruit), frame pixels.
@@ -28,31 +28,12 @@ fn real_citrus_gpu_equals_cpu_and_covers_fruit() {
         return;
     };
     let frame = citrus_loc::image_io::load_rgb(&path).expect("citrus frame");
-    let params = SegmentParams::default();
-    let cpu = Segmenter::new(Backend::Cpu).expect("cpu").run(&[&frame], &boxes(), &params).expect("cpu run");
-    for (b, &(_, (fx, fy))) in cpu.boxes.iter().zip(FRUIT.iter()) {
-        let (lx, ly) = (fx - b.crop.x, fy - b.crop.y);
-        assert_eq!(b.hull_mask.get_pixel(lx, ly)[0], 255, "fruit centre ({fx},{fy}) outside I_C of box {:?}", b.bbox);
-        let ratio = b.hull_area as f32 / (b.bbox.w * b.bbox.h);
-        // The first fruit is half hidden by a leaf, so the floor is low; the ceiling stops a hull that leaks.
-        assert!((0.2..1.3).contains(&ratio), "I_C covers {ratio:.2} of box {:?}", b.bbox);
-        assert!(b.region_area <= b.hull_area && b.region_area > 0);
-        println!(
-            "box {:?}: t {} I_O {} px, I_C {} px ({:.0}% of the box), {} hull vertices",
-            b.bbox,
-            b.t,
-            b.region_area,
-            b.hull_area,
-            ratio * 100.0,
-            b.hull.len()
-        );
+    // The shade-normalised map (the default) and the paper's, which OpenCV's t is checked on below.
+    let mut cpu = None;
+    for chroma in [ChromaMap::Shaded, ChromaMap::CrCb] {
+        cpu = Some(covers_and_gpu_equals_cpu(&frame, &SegmentParams { chroma, ..Default::default() }));
     }
-    if common::gpu_available("real_citrus_gpu_equals_cpu") {
-        let gpu = Segmenter::new(Backend::Gpu).expect("gpu").run(&[&frame], &boxes(), &params).expect("gpu run");
-        for (g, c) in gpu.boxes.iter().zip(&cpu.boxes) {
-            assert_eq!(g, c, "GPU differs from CPU on box {:?}", c.bbox);
-        }
-    }
+    let cpu = cpu.expect("ran");
     // OpenCV's Otsu t on the very same crops.
     let dir = std::env::temp_dir().join(format!("citrus_real_{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("temp dir");
@@ -79,4 +60,35 @@ fn real_citrus_gpu_equals_cpu_and_covers_fruit() {
         }
     }
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Segments the frame's boxes with `params`: each fruit centre inside I_C, I_C about the box's
+/// size, and the GPU equal to the CPU. Returns the CPU's result.
+fn covers_and_gpu_equals_cpu(frame: &image::RgbImage, params: &SegmentParams) -> citrus_loc::segment::SegmentOutput {
+    let cpu = Segmenter::new(Backend::Cpu).expect("cpu").run(&[frame], &boxes(), params).expect("cpu run");
+    for (b, &(_, (fx, fy))) in cpu.boxes.iter().zip(FRUIT.iter()) {
+        let (lx, ly) = (fx - b.crop.x, fy - b.crop.y);
+        assert_eq!(b.hull_mask.get_pixel(lx, ly)[0], 255, "fruit centre ({fx},{fy}) outside I_C of box {:?}", b.bbox);
+        let ratio = b.hull_area as f32 / (b.bbox.w * b.bbox.h);
+        // The first fruit is half hidden by a leaf, so the floor is low; the ceiling stops a hull that leaks.
+        assert!((0.2..1.3).contains(&ratio), "I_C covers {ratio:.2} of box {:?}", b.bbox);
+        assert!(b.region_area <= b.hull_area && b.region_area > 0);
+        println!(
+            "{:?} box {:?}: t {} I_O {} px, I_C {} px ({:.0}% of the box), {} hull vertices",
+            params.chroma,
+            b.bbox,
+            b.t,
+            b.region_area,
+            b.hull_area,
+            ratio * 100.0,
+            b.hull.len()
+        );
+    }
+    if common::gpu_available("real_citrus_gpu_equals_cpu") {
+        let gpu = Segmenter::new(Backend::Gpu).expect("gpu").run(&[frame], &boxes(), params).expect("gpu run");
+        for (g, c) in gpu.boxes.iter().zip(&cpu.boxes) {
+            assert_eq!(g, c, "GPU differs from CPU on box {:?}", c.bbox);
+        }
+    }
+    cpu
 }

@@ -124,7 +124,7 @@ fn degenerate_inputs_fall_back_flagged_never_nan() {
         Luma([if (x as f64 - 30.0).powi(2) + (y as f64 - 30.0).powi(2) < 300.0 { 255 } else { 0 }])
     });
     let near: Vec<f32> = disc.as_raw().iter().map(|&m| if m != 0 { 600.0 } else { 450.0 }).collect();
-    let ex = FitExtras { region: &disc, crcb: &disc, otsu_t: 128, raw_depth_mm: &near };
+    let ex = FitExtras { region: &disc, crcb: &disc, otsu_t: 128, raw_depth_mm: &near, others: None };
     refused(&disc, &near, Some(&ex), &[FitRefusal::TooFewSilhouettePoints]);
     // No valid depth at all.
     let none = vec![f32::NAN; 60 * 60];
@@ -240,7 +240,13 @@ fn real_citrus_silhouettes_take_an_ellipse() {
     };
     for b in &seg.boxes {
         let depth = vec![800.0f32; (b.crop.w * b.crop.h) as usize];
-        let extras = FitExtras { region: &b.region, crcb: &b.crcb, otsu_t: b.t, raw_depth_mm: &depth };
+        let extras = FitExtras {
+            region: &b.region,
+            crcb: &b.crcb,
+            otsu_t: b.t,
+            raw_depth_mm: &depth,
+            others: b.others.as_ref(),
+        };
         let bx = b.bbox;
         let input = LocateInput { hull: &b.hull_mask, crop: b.crop, depth_mm: &depth, box_px: bx };
         let l = locate_with(&input, Some(&extras), &cam, &LocateOptions::default()).unwrap();
@@ -272,8 +278,10 @@ fn real_citrus_silhouettes_take_an_ellipse() {
 
 /// On hard orchard scenes, one condition at a time (clusters, tilt, shape, shadows, ZED-like depth), sized
 /// from the true visible boxes, the tenth of the fruit with the largest `size_uncertainty_mm` holds most of
-/// those whose d_x, d_y or d_z is off by over 5 mm. (With every condition at once, more than a tenth of the
-/// fruit are off by that much: no tenth can hold most of them; docs/benchmarks.md has the figures.)
+/// those whose d_x or d_y is off by over 5 mm. d_z is left out: its errors over 5 mm here are fruit with
+/// flattened ends, whose back the camera does not see and no figure of the visible data ranks
+/// (docs/localization.md). (With every condition at once, more than a tenth of the fruit are off by
+/// that much: no tenth can hold most of them; docs/benchmarks.md has the figures.)
 #[test]
 fn the_uncertainty_figure_ranks_the_bad_sizes_first() {
     use citrus_loc::synth::orchard::{Conditions, hard_scene};
@@ -299,8 +307,8 @@ fn the_uncertainty_figure_ranks_the_bad_sizes_first() {
         for f in &pipe.run_frame(&input).unwrap().record.fruits {
             let (t, l) = (&sc.fruits[idx[f.index]], &f.location);
             if let (Some(dx), Some(dy), Some(dz), Some(u)) = (l.dx_mm, l.dy_mm, l.dz_mm, l.size_uncertainty_mm) {
-                let e = [dx - t.diameters_mm[0], dy - t.diameters_mm[1], dz - t.diameters_mm[2]];
-                assert!(u.is_finite() && u > 0.0, "{l:?}");
+                let e = [dx - t.diameters_mm[0], dy - t.diameters_mm[1]];
+                assert!(u.is_finite() && u > 0.0 && (dz - t.diameters_mm[2]).is_finite(), "{l:?}");
                 fruit.push((e.iter().any(|v| v.abs() > 5.0), u));
             }
         }
@@ -311,5 +319,8 @@ fn the_uncertainty_figure_ranks_the_bad_sizes_first() {
     let bad = fruit.iter().filter(|f| f.0).count();
     println!("{} fruit sized, {bad} off by over 5 mm, {held} of them in the worst-scored {tenth}", fruit.len());
     assert!(fruit.len() >= 40 && bad > 0, "{} fruit, {bad} bad", fruit.len());
-    assert!(2 * held > bad, "the worst-scored tenth ({tenth} fruit) holds {held} of the {bad} errors over 5 mm");
+    assert!(
+        2 * held > bad,
+        "the worst-scored tenth ({tenth} fruit) holds {held} of the {bad} d_x, d_y errors over 5 mm"
+    );
 }

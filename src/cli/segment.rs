@@ -5,7 +5,7 @@ use citrus_loc::backend::Backend;
 use citrus_loc::error::{Error, Result};
 use citrus_loc::files::write_json;
 use citrus_loc::image_io::{load_rgb, save_gray_png};
-use citrus_loc::segment::{BoxItem, CropRect, PixelBox, SegmentParams, Segmenter};
+use citrus_loc::segment::{BoxItem, ChromaMap, CropRect, PixelBox, SegmentParams, Segmenter};
 use image::RgbImage;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
@@ -34,6 +34,22 @@ pub struct SegmentArgs {
     /// Do not fill holes.
     #[arg(long)]
     pub no_fill_holes: bool,
+    /// The map thresholded: `shaded` (Cr - Cb over the brightness, the default) or `crcb` (the paper's,
+    /// equal to OpenCV).
+    #[arg(long, value_enum, default_value_t = ChromaArg::Shaded)]
+    pub chroma: ChromaArg,
+    /// Keep the whole main region where it holds parts of several fruit (default: the box's own).
+    #[arg(long)]
+    pub no_isolate: bool,
+}
+
+/// `--chroma`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum ChromaArg {
+    /// Cr - Cb divided by the brightness (peel in shade keeps its value).
+    Shaded,
+    /// The paper's Cr - Cb, equal to OpenCV.
+    Crcb,
 }
 
 /// One box of `segment.json`.
@@ -163,8 +179,17 @@ pub fn segment(a: &SegmentArgs, json: bool) -> Result<()> {
             (f, b, "built-in".to_string())
         }
     };
-    let params =
-        SegmentParams { margin: a.margin, keep_all: a.keep_all, fill_holes: !a.no_fill_holes, ..Default::default() };
+    let params = SegmentParams {
+        margin: a.margin,
+        keep_all: a.keep_all,
+        fill_holes: !a.no_fill_holes,
+        chroma: match a.chroma {
+            ChromaArg::Shaded => ChromaMap::Shaded,
+            ChromaArg::Crcb => ChromaMap::CrCb,
+        },
+        isolate: !a.no_isolate,
+        ..Default::default()
+    };
     let seg = Segmenter::new(a.backend)?;
     let items: Vec<BoxItem> = boxes.iter().map(|&bbox| BoxItem { frame: 0, bbox }).collect();
     let t0 = std::time::Instant::now();

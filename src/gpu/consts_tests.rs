@@ -21,6 +21,7 @@ fn mirrored() -> Vec<(&'static str, f64)> {
         ("CB_W", crcb::CB_W as f64),
         ("SHIFT", crcb::SHIFT as f64),
         ("HALF", (1 << (crcb::SHIFT - 1)) as f64),
+        ("SHADE_FLOOR", crcb::SHADE_FLOOR as f64),
         ("PIXEL_TILE", super::batch::PIXEL_TILE as f64),
         ("ROW_TILE", super::batch::ROW_TILE as f64),
         ("NO_LABEL", components::NO_LABEL as f64),

@@ -1,7 +1,8 @@
 //! Cr-Cb chromatic map, the CPU mirror of `shaders/crcb.wgsl`.
 //!
 //! RGB to YCrCb exactly as OpenCV's `COLOR_RGB2YCrCb` for 8-bit input (BT.601, 14-bit fixed point,
-//! offset 128, rounding by adding `1 << 13` before the shift), then `M = clamp(Cr - Cb, 0, 255)`.
+//! offset 128, rounding by adding `1 << 13` before the shift), then `M = clamp(Cr - Cb, 0, 255)`; and
+//! its shade-normalised form (the segmentation's default), `min(255, M * 255 / max(R, G, B, 32))`.
 
 use image::GrayImage;
 
@@ -17,6 +18,8 @@ pub const CR_W: i32 = 11682;
 pub const CB_W: i32 = 9241;
 /// Fixed-point shift.
 pub const SHIFT: i32 = 14;
+/// Least brightness the shade-normalised map divides by (dark pixels are not lifted past this).
+pub const SHADE_FLOOR: i32 = 32;
 
 #[inline]
 fn descale(x: i32) -> i32 {
@@ -39,6 +42,37 @@ pub fn ycrcb_from_rgb(r: u8, g: u8, b: u8) -> (u8, u8, u8) {
 pub fn crcb_pixel(r: u8, g: u8, b: u8) -> u8 {
     let (_, cr, cb) = ycrcb_from_rgb(r, g, b);
     (cr as i32 - cb as i32).clamp(0, 255) as u8
+}
+
+/// The shade-normalised map of one pixel: `min(255, M * 255 / max(R, G, B, SHADE_FLOOR))`. Cr - Cb
+/// scales with the light; divided by the brightness, peel in a leaf's or a neighbour's shadow keeps
+/// the value of lit peel, so that Otsu's threshold parts fruit from leaves, not light from shade.
+///
+/// ```
+/// use citrus_loc::segment::crcb::{crcb_pixel, shaded_pixel};
+/// // The same orange at full light and at 40%: M drops with the light, the shaded map does not.
+/// assert_eq!(crcb_pixel(240, 130, 20), 137);
+/// assert!(crcb_pixel(96, 52, 8) < 80);
+/// assert!(shaded_pixel(96, 52, 8).abs_diff(shaded_pixel(240, 130, 20)) <= 8);
+/// ```
+#[inline]
+pub fn shaded_pixel(r: u8, g: u8, b: u8) -> u8 {
+    let v = (r.max(g).max(b) as i32).max(SHADE_FLOOR);
+    (crcb_pixel(r, g, b) as i32 * 255 / v).min(255) as u8
+}
+
+/// The map of a whole RGB image, plain (`shaded` false, [`crcb_pixel`]) or shade-normalised
+/// ([`shaded_pixel`]).
+pub fn chroma_from_rgb<'f>(rgb: impl Into<crate::RgbRef<'f>>, shaded: bool) -> GrayImage {
+    let rgb = rgb.into();
+    if !shaded {
+        return crcb_from_rgb(rgb);
+    }
+    let mut out = GrayImage::new(rgb.width(), rgb.height());
+    for (o, p) in out.iter_mut().zip(rgb.as_raw().chunks_exact(3)) {
+        *o = shaded_pixel(p[0], p[1], p[2]);
+    }
+    out
 }
 
 /// The Cr-Cb map of a whole RGB image.

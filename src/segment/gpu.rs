@@ -160,6 +160,7 @@ pub(crate) const LAYOUTS: &[(&str, &[BindKind])] = &[
 /// layout test holds it to the shaders' entry points).
 pub(crate) const KERNELS: &[KernelId] = &[
     K::crcb::CRCB,
+    K::crcb::CRCB_SHADED,
     K::histogram::HISTOGRAM,
     K::threshold::THRESHOLD,
     K::morphology::PACK_BITS,
@@ -194,7 +195,9 @@ pub(crate) fn kernels(ctx: &GpuContext, params: &SegmentParams) -> Result<Vec<(A
         }
         _ => bytemuck::bytes_of(&BatchPass { span }).to_vec(),
     };
-    KERNELS.iter().map(|id| Ok((kernel(ctx, *id)?, uniform(id)))).collect()
+    // Only the map the parameters ask for.
+    let unused = if params.chroma == super::ChromaMap::Shaded { K::crcb::CRCB } else { K::crcb::CRCB_SHADED };
+    KERNELS.iter().filter(|id| **id != unused).map(|id| Ok((kernel(ctx, *id)?, uniform(id)))).collect()
 }
 
 fn kernel(ctx: &GpuContext, id: KernelId) -> Result<Arc<Kernel>> {
@@ -301,7 +304,8 @@ impl<'a> SegChunk<'a> {
         let n_px = self.layout.n_pixels;
         let pass = BatchPass { span: self.span };
         let groups = n_px.div_ceil(crate::gpu::batch::PIXEL_TILE);
-        rec.dispatch(kernel(self.ctx, K::crcb::CRCB)?, &pass, vec![w(&self.rgb), w(&self.m)], groups);
+        let map = if self.params.chroma == super::ChromaMap::Shaded { K::crcb::CRCB_SHADED } else { K::crcb::CRCB };
+        rec.dispatch(kernel(self.ctx, map)?, &pass, vec![w(&self.rgb), w(&self.m)], groups);
         rec.clear(&self.hist, self.colour_reads()[0].1);
         let bufs = vec![w(&self.tables.boxes), w(&self.tables.tiles), w(&self.m), w(&self.hist)];
         rec.dispatch(kernel(self.ctx, K::histogram::HISTOGRAM)?, &pass, bufs, self.span.n_tiles);

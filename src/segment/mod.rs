@@ -8,6 +8,7 @@ pub mod crcb;
 #[cfg(feature = "gpu")]
 pub(crate) mod gpu;
 pub mod hole_fill;
+pub mod isolate;
 pub mod morphology;
 pub mod otsu;
 pub(crate) mod split;
@@ -36,17 +37,37 @@ pub struct MorphStep {
     pub iterations: u32,
 }
 
+/// The map that Otsu's threshold splits.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ChromaMap {
+    /// The paper's `M = clamp(Cr - Cb, 0, 255)`, bit-identical to OpenCV ([`crcb::crcb_pixel`]).
+    CrCb,
+    /// M divided by the brightness ([`crcb::shaded_pixel`], the default): peel in shade keeps the
+    /// value of lit peel, so that a leaf's shadow or a neighbour's neither cuts the region nor moves
+    /// the threshold.
+    #[default]
+    Shaded,
+}
+
 /// Parameters of the segmentation chain.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SegmentParams {
     /// Margin added on each side of the box, as a fraction of its width/height (default 0.10).
     pub margin: f32,
+    /// The map thresholded (default [`ChromaMap::Shaded`]; `--chroma crcb` is the paper's).
+    #[serde(default)]
+    pub chroma: ChromaMap,
     /// Morphology applied to `M > t`, in order (default: open then close, ellipse, size scaled).
     pub morphology: Vec<MorphStep>,
     /// Fill holes (default true).
     pub fill_holes: bool,
     /// Keep every component instead of the largest (default false).
     pub keep_all: bool,
+    /// Where I_O holds parts of several fruit, keep the box's own (default true; see [`isolate`]).
+    /// Off with `keep_all`.
+    #[serde(default = "yes")]
+    pub isolate: bool,
     /// GPU only: the most crop pixels one submission may hold (default: what the device's buffer
     /// limits allow). Larger batches are split into several submissions.
     pub gpu_max_pixels: Option<u64>,
@@ -57,12 +78,18 @@ impl Default for SegmentParams {
         let step = |op| MorphStep { op, shape: ElementShape::Ellipse, size: None, iterations: 1 };
         SegmentParams {
             margin: 0.10,
+            chroma: ChromaMap::Shaded,
             morphology: vec![step(MorphOp::Open), step(MorphOp::Close)],
             fill_holes: true,
             keep_all: false,
+            isolate: true,
             gpu_max_pixels: None,
         }
     }
+}
+
+fn yes() -> bool {
+    true
 }
 
 /// The default element size for a box of `w` x `h` px: `min(w, h) / 20` rounded to the nearest odd
@@ -106,6 +133,29 @@ pub struct BoxSegmentation {
     pub region_area: u32,
     /// Pixels in I_C.
     pub hull_area: u32,
+    /// Pixels of I_O that [`isolate`] gave to other fruit (0/255), when it split the region.
+    pub others: Option<GrayImage>,
+}
+
+impl BoxSegmentation {
+    /// Takes the isolated fruit as I_O and I_C, keeping the rest as `others`.
+    pub fn apply(&mut self, iso: isolate::Isolated) {
+        let count = |g: &GrayImage| g.as_raw().iter().filter(|&&v| v != 0).count() as u32;
+        self.region_area = count(&iso.region);
+        self.hull_area = count(&iso.hull_mask);
+        self.region = iso.region;
+        self.hull_mask = iso.hull_mask;
+        self.hull = iso.hull;
+        self.others = Some(iso.others);
+    }
+
+    /// [`isolate::isolate`] applied in place when `params` ask for it; true if the region was split.
+    pub fn isolate_with(&mut self, params: &SegmentParams, depth_mm: Option<&[f32]>) -> bool {
+        if !params.isolate || params.keep_all {
+            return false;
+        }
+        isolate::isolate(self, depth_mm).map(|iso| self.apply(iso)).is_some()
+    }
 }
 
 /// The result of a batch.
@@ -212,17 +262,44 @@ impl Segmenter {
         if let Some(g) = self.gpu {
             // A context whose device was lost gives way to the shared one, opened again.
             let g = g.current()?;
-            let boxes = gpu::segment_gpu(g, frames, &plan, params)?;
+            let mut boxes = gpu::segment_gpu(g, frames, &plan, params)?;
+            isolate_all(&mut boxes, params, 0, |_| None);
             return Ok(SegmentOutput { boxes, backend: BackendUsed::gpu(g.adapter_name()) });
         }
         // Boxes are independent: all cores, largest first.
-        let out = crate::par::map_by_cost(
+        let mut out = crate::par::map_by_cost(
             plan.len(),
             0,
             |i| plan[i].crop.w as usize * plan[i].crop.h as usize,
             |i| segment_box_cpu(frames[plan[i].frame], &plan[i], params),
         );
+        isolate_all(&mut out, params, 0, |_| None);
         Ok(SegmentOutput { boxes: out, backend: self.backend() })
+    }
+}
+
+/// [`isolate::isolate`] on every box when `params` ask for it, on up to `threads` cores (0 = all),
+/// with `depth(i)` the crop depth of box i (mm) where known.
+pub(crate) fn isolate_all<'d>(
+    boxes: &mut [BoxSegmentation],
+    params: &SegmentParams,
+    threads: usize,
+    depth: impl Fn(usize) -> Option<&'d [f32]> + Sync + Send,
+) {
+    if !params.isolate || params.keep_all {
+        return;
+    }
+    let view = &*boxes;
+    let cut = crate::par::map_by_cost(
+        view.len(),
+        threads,
+        |i| view[i].region_area as usize,
+        |i| isolate::isolate(&view[i], depth(i)),
+    );
+    for (b, c) in boxes.iter_mut().zip(cut) {
+        if let Some(iso) = c {
+            b.apply(iso);
+        }
     }
 }
 
@@ -266,7 +343,7 @@ pub(crate) fn plan_batch(frames: &[RgbRef], boxes: &[BoxItem], params: &SegmentP
 /// The whole chain on one box, on the CPU.
 pub(crate) fn segment_box_cpu(frame: RgbRef, p: &PlannedBox, params: &SegmentParams) -> BoxSegmentation {
     let rgb = crop_rgb(frame, &p.crop);
-    let m = crcb::crcb_from_rgb(&rgb);
+    let m = crcb::chroma_from_rgb(&rgb, params.chroma == ChromaMap::Shaded);
     let t = otsu::otsu_threshold(&otsu::histogram(&m, None));
     let mask = otsu::threshold(&m, t);
     let passes: Vec<(&Element, bool)> = params
@@ -306,6 +383,7 @@ pub(crate) fn finish(
         region,
         hull_mask,
         hull,
+        others: None,
     }
 }
 

@@ -4,8 +4,16 @@ use super::{OCCLUSION_MARGIN_MM, valid};
 
 /// Grows `mask` (0/1) by hysteresis on M: 8-neighbours of the region with `M > t_low` join it, layer by
 /// layer, at most `max(2, min(w, h) / 12)` layers, and not where the raw depth is valid and more than
-/// a fruit's size from `z_ref` (a depth discontinuity). Returns the pixels added.
-pub(super) fn grow_hysteresis(mask: &mut [u8], w: usize, h: usize, m: &[u8], t: u8, raw: &[f32], z_ref: f64) -> usize {
+/// a fruit's size from `z_ref` (a depth discontinuity), nor into `others` (other fruit). Returns the
+/// pixels added.
+pub(super) fn grow_hysteresis(
+    mask: &mut [u8],
+    (w, h): (usize, usize),
+    m: &[u8],
+    t: u8,
+    (raw, z_ref): (&[f32], f64),
+    others: Option<&[u8]>,
+) -> usize {
     // Background level: mean and 99th percentile of M at or below t on the crop's outer frame (2 px
     // wide: the box margin, background, where the shaded limb is not). The low threshold lies half way
     // between the mean and t, and above the background's upper tail: when t already sits at that tail
@@ -57,7 +65,7 @@ pub(super) fn grow_hysteresis(mask: &mut [u8], w: usize, h: usize, m: &[u8], t: 
                     continue;
                 }
                 let j = ny as usize * w + nx as usize;
-                if mask[j] != 0 || (m[j] as f64) <= t_low {
+                if mask[j] != 0 || (m[j] as f64) <= t_low || others.is_some_and(|o| o[j] != 0) {
                     continue;
                 }
                 let z = raw[j];
@@ -95,14 +103,13 @@ pub(super) fn boundary(mask: &[u8], w: usize, h: usize) -> Vec<usize> {
 }
 
 /// Contour points of `mask` (0/1) in crop coordinates, the silhouette ones only, and the share of the
-/// contour judged occluded.
+/// contour judged occluded (beside the crop's edge, nearer depth, or `others`: another fruit).
 pub(super) fn silhouette_points(
     mask: &[u8],
     edge: &[usize],
-    w: usize,
-    h: usize,
-    raw: &[f32],
-    z_ref: f64,
+    (w, h): (usize, usize),
+    (raw, z_ref): (&[f32], f64),
+    others: Option<&[u8]>,
 ) -> (Vec<[f64; 2]>, f64) {
     let inside =
         |x: i64, y: i64| x >= 0 && y >= 0 && x < w as i64 && y < h as i64 && mask[y as usize * w + x as usize] != 0;
@@ -120,6 +127,7 @@ pub(super) fn silhouette_points(
                     continue;
                 }
                 let mut occluded = nx < 0 || ny < 0 || nx >= w as i64 || ny >= h as i64;
+                occluded = occluded || others.is_some_and(|o| o[ny as usize * w + nx as usize] != 0);
                 if !occluded {
                     for k in 1..=look {
                         let (qx, qy) = (x + k * dx, y + k * dy);

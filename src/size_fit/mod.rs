@@ -58,6 +58,9 @@ pub struct FitExtras<'a> {
     pub otsu_t: u8,
     /// The depth before restoration, mm (NaN, ±inf, 0 and negatives are missing).
     pub raw_depth_mm: &'a [f32],
+    /// Pixels of other fruit cut from I_O (non-zero; `BoxSegmentation::others`): the region does not
+    /// grow into them, and its outline along them is occluded.
+    pub others: Option<&'a GrayImage>,
 }
 
 /// Why the fit was refused (Algorithm 1's values are kept).
@@ -269,6 +272,8 @@ struct Region<'a> {
     z_ref: f64,
     /// Pixels the hysteresis added.
     recovered_px: usize,
+    /// Pixels of other fruit (crop-sized, non-zero = another fruit's).
+    others: Option<&'a [u8]>,
 }
 
 /// Step 1: I_O (or I_C without extras) grown by hysteresis. None when the region has no valid depth.
@@ -291,18 +296,20 @@ fn recover_region<'a>(
         zs = sample_depth(&mask, restored);
     }
     let z_ref = median(&mut zs)?;
+    let others = extras.and_then(|e| e.others).filter(|o| usable(o)).map(|o| o.as_raw().as_slice());
     let recovered_px = match extras {
-        Some(e) => grow_hysteresis(&mut mask, w, h, e.crcb.as_raw(), e.otsu_t, raw, z_ref),
+        Some(e) => grow_hysteresis(&mut mask, (w, h), e.crcb.as_raw(), e.otsu_t, (raw, z_ref), others),
         None => 0,
     };
-    Some(Region { mask, raw, z_ref, recovered_px })
+    Some(Region { mask, raw, z_ref, recovered_px, others })
 }
 
 /// Step 2: the silhouette points in frame pixels and the occluded share of the contour.
 fn frame_silhouette(region: &Region<'_>, crop: CropRect) -> (Vec<[f64; 2]>, f64) {
     let (w, h) = (crop.w as usize, crop.h as usize);
     let edge = boundary(&region.mask, w, h);
-    let (mut pts, occ_share) = silhouette_points(&region.mask, &edge, w, h, region.raw, region.z_ref);
+    let (mut pts, occ_share) =
+        silhouette_points(&region.mask, &edge, (w, h), (region.raw, region.z_ref), region.others);
     for p in &mut pts {
         p[0] += crop.x as f64;
         p[1] += crop.y as f64;

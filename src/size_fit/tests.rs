@@ -166,7 +166,7 @@ fn occluded_half_disc_is_recovered_from_its_silhouette_half() {
         }
     }
     let m = GrayImage::from_fn(crop.w, crop.h, |x, y| Luma([if half.get_pixel(x, y)[0] != 0 { 200 } else { 0 }]));
-    let extras = FitExtras { region: &half, crcb: &m, otsu_t: 100, raw_depth_mm: &raw };
+    let extras = FitExtras { region: &half, crcb: &m, otsu_t: 100, raw_depth_mm: &raw, others: None };
     let f = fit_fruit(&half, crop, &depth, Some(&extras), &cam, &DzModel::default()).unwrap();
     assert!(f.occluded_share > 0.25 && f.occluded_share < 0.6, "{}", f.occluded_share);
     // Half an arc leaves the eccentricity less determined: within 0.8 mm (Algorithm 1 would give half).
@@ -202,7 +202,7 @@ fn shaded_limb_is_recovered_up_to_the_depth_discontinuity() {
         }
     }
     assert!(ring > 20);
-    let extras = FitExtras { region: &region, crcb: &m, otsu_t: 100, raw_depth_mm: &depth };
+    let extras = FitExtras { region: &region, crcb: &m, otsu_t: 100, raw_depth_mm: &depth, others: None };
     let f = fit_fruit(&region, crop, &depth, Some(&extras), &cam, &DzModel::default()).unwrap();
     let lost = full.as_raw().iter().zip(region.as_raw()).filter(|&(&a, &b)| a != b).count();
     // Every shaded pixel back, none of the arc behind.
@@ -232,7 +232,7 @@ fn degenerate_regions_are_refused() {
         Luma([if (x as f64 - 20.0).powi(2) + (y as f64 - 20.0).powi(2) < 150.0 { 255 } else { 0 }])
     });
     let near: Vec<f32> = (0..1600).map(|i| if disc.as_raw()[i] != 0 { 600.0 } else { 400.0 }).collect();
-    let ex = FitExtras { region: &disc, crcb: &disc, otsu_t: 128, raw_depth_mm: &near };
+    let ex = FitExtras { region: &disc, crcb: &disc, otsu_t: 128, raw_depth_mm: &near, others: None };
     let e = fit_fruit(&disc, crop, &near, Some(&ex), &cam, &dz).unwrap_err();
     assert_eq!(e.reason, FitRefusal::TooFewSilhouettePoints);
     assert_eq!(e.occluded_share, Some(1.0));

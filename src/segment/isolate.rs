@@ -1,0 +1,223 @@
+//! Isolation of the box's own fruit: when the main region I_O holds parts of several touching or
+//! overlapping fruit, it is split at the necks of its outline (the distance transform's maxima with
+//! the h-maxima criterion, then a marker-controlled watershed, as the colour proposals split a
+//! cluster, in the crate-private `split` module), and the box keeps the part whose largest
+//! inscribed disc matches it best. Parts that reach well out of the box (a neighbour entering it) go to `others`; parts
+//! inside the box (a fruit halved by a shadow) stay. Thin pieces a neighbour pushes into the box,
+//! too thin to hold a marker of their own, are found by an opening and go to `others` as well.
+//!
+//! It runs on the host in both paths, after the restoration, on I_O as either path left it (bit
+//! identical): a watershed floods in priority order, which has no parallel form that gives the same
+//! labels, and it touches only boxes whose region holds several maxima.
+
+use super::BoxSegmentation;
+use super::convex_hull::{hull_chain, hull_mask, row_extremes};
+use super::split::{Local, Marker, chamfer, components, distance_transform, markers, watershed};
+use image::GrayImage;
+
+/// Share of a part's pixels outside the detector box from which it is another fruit entering the box.
+const OUTSIDE_SHARE: f32 = 0.15;
+
+/// The box's fruit cut out of a region that held several (crop-sized masks, 0/255).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Isolated {
+    /// The new I_O: the box's fruit.
+    pub region: GrayImage,
+    /// The pixels of the old I_O given to other fruit.
+    pub others: GrayImage,
+    /// The convex hull I_C of the new I_O.
+    pub hull_mask: GrayImage,
+    /// Its vertices, crop px.
+    pub hull: Vec<(i32, i32)>,
+}
+
+/// The box's own fruit when `b`'s I_O holds parts of other fruit too, else `None` (I_O stays as
+/// it is). `depth_mm` (crop-sized, NaN or 0 = missing) parts fruit at depth edges as well.
+///
+/// ```
+/// use citrus_loc::Backend;
+/// use citrus_loc::segment::{BoxItem, PixelBox, SegmentParams, Segmenter, isolate::isolate};
+/// // Two touching orange discs of radius 20 px; the box is the left one's.
+/// let frame = image::RgbImage::from_fn(120, 60, |x, y| {
+///     let d = |cx: i32| (x as i32 - cx).pow(2) + (y as i32 - 30).pow(2) <= 400;
+///     if d(35) || d(74) { image::Rgb([240, 130, 20]) } else { image::Rgb([40, 120, 40]) }
+/// });
+/// let boxes = [BoxItem { frame: 0, bbox: PixelBox { x: 14.0, y: 9.0, w: 42.0, h: 42.0 } }];
+/// let params = SegmentParams { isolate: false, ..Default::default() };
+/// let seg = Segmenter::new(Backend::Cpu)?.run(&[&frame], &boxes, &params)?;
+/// let iso = isolate(&seg.boxes[0], None).expect("the region held a piece of the right disc");
+/// let area = iso.region.as_raw().iter().filter(|&&v| v != 0).count();
+/// assert!((1100..1400).contains(&area), "{area}");
+/// # Ok::<(), citrus_loc::Error>(())
+/// ```
+pub fn isolate(b: &BoxSegmentation, depth_mm: Option<&[f32]>) -> Option<Isolated> {
+    let (cw, ch) = (b.crop.w as usize, b.crop.h as usize);
+    if b.region_area < 16 || b.region.dimensions() != (b.crop.w, b.crop.h) {
+        return None;
+    }
+    // One pixel of background round the crop: the crop's edge is the end of what is seen.
+    let (w, h) = (cw + 2, ch + 2);
+    let mut mask = vec![false; w * h];
+    for (i, &v) in b.region.as_raw().iter().enumerate() {
+        mask[(i / cw + 1) * w + i % cw + 1] = v != 0;
+    }
+    let loc = Local { x0: 0, y0: 0, w, h, mask };
+    let depth = depth_mm.filter(|d| d.len() == cw * ch).map(|d| {
+        let mut z = vec![f32::NAN; w * h];
+        for (i, &v) in d.iter().enumerate() {
+            z[(i / cw + 1) * w + i % cw + 1] = if v > 0.0 { v } else { f32::NAN };
+        }
+        z
+    });
+    let dt = distance_transform(&loc, depth.as_deref(), w);
+    let mk = markers(&dt, w, h, None);
+    // The detector box in padded crop px.
+    let bx = [
+        b.bbox.x - b.crop.x as f32 + 1.0,
+        b.bbox.y - b.crop.y as f32 + 1.0,
+        b.bbox.x + b.bbox.w - b.crop.x as f32 + 1.0,
+        b.bbox.y + b.bbox.h - b.crop.y as f32 + 1.0,
+    ];
+    let own = best_marker(&mk, bx)?;
+    let lab = watershed(&dt, &loc, &mk);
+    let keep = kept_parts(&lab, w, h, mk.len(), own, bx);
+    let mut mine: Vec<bool> = lab.iter().map(|&l| l > 0 && keep[l as usize - 1]).collect();
+    let cut = appendages(&mine, w, h, 0.5 * mk[own].r, bx);
+    if keep.iter().all(|&k| k) && cut.is_empty() {
+        return None;
+    }
+    cut.iter().for_each(|&i| mine[i] = false);
+    let (mut region, mut others) = (GrayImage::new(b.crop.w, b.crop.h), GrayImage::new(b.crop.w, b.crop.h));
+    for (i, (r, o)) in region.as_mut().iter_mut().zip(others.as_mut().iter_mut()).enumerate() {
+        let j = (i / cw + 1) * w + i % cw + 1;
+        if loc.mask[j] {
+            *(if mine[j] { r } else { o }) = 255;
+        }
+    }
+    let hull = hull_chain(&row_extremes(&region));
+    let hull_mask = hull_mask(&hull, b.crop.w, b.crop.h);
+    Some(Isolated { region, others, hull_mask, hull })
+}
+
+/// The marker whose inscribed disc's square best overlaps the box (IoU), ties to the larger disc.
+fn best_marker(mk: &[Marker], bx: [f32; 4]) -> Option<usize> {
+    let iou = |m: &Marker| {
+        let s = [m.x + 0.5 - m.r, m.y + 0.5 - m.r, m.x + 0.5 + m.r, m.y + 0.5 + m.r];
+        let iw = (s[2].min(bx[2]) - s[0].max(bx[0])).max(0.0);
+        let ih = (s[3].min(bx[3]) - s[1].max(bx[1])).max(0.0);
+        let inter = iw * ih;
+        inter / ((s[2] - s[0]) * (s[3] - s[1]) + (bx[2] - bx[0]) * (bx[3] - bx[1]) - inter).max(1e-6)
+    };
+    (0..mk.len()).max_by(|&a, &b| iou(&mk[a]).total_cmp(&iou(&mk[b])).then(mk[a].r.total_cmp(&mk[b].r)).then(b.cmp(&a)))
+}
+
+/// Pixels of thin pieces that a neighbour pushes into the box: what an opening by a disc of radius
+/// `rho` (half the fruit's inscribed radius) removes from `mine`, in pieces of at least 2% of it that
+/// touch the crop's edge or lie mostly out of the box. A fruit's own outline curves more gently than
+/// that disc, so the opening leaves it as it is.
+fn appendages(mine: &[bool], w: usize, h: usize, rho: f32, bx: [f32; 4]) -> Vec<usize> {
+    let big = u32::MAX / 4;
+    let mut d: Vec<u32> = mine.iter().map(|&m| if m { big } else { 0 }).collect();
+    chamfer(&mut d, w, h);
+    // Distance to the core (pixels at least rho inside), chamfer units (3 per px).
+    let mut to_core: Vec<u32> = d.iter().map(|&v| if v as f32 >= 3.0 * rho { 0 } else { big }).collect();
+    if to_core.iter().all(|&v| v != 0) {
+        return Vec::new();
+    }
+    chamfer(&mut to_core, w, h);
+    let rest: Vec<bool> = (0..w * h).map(|i| mine[i] && to_core[i] as f32 > 3.0 * (rho + 1.0)).collect();
+    let area = mine.iter().filter(|&&m| m).count();
+    let mut out = Vec::new();
+    for c in components(w, h, &rest) {
+        if c.px.len() * 50 < area {
+            continue;
+        }
+        let edge = c.x0 <= 1 || c.y0 <= 1 || c.x1 + 2 >= w || c.y1 + 2 >= h;
+        let outside = c.px.iter().filter(|&&i| !inside(i % w, i / w, bx)).count();
+        if edge || outside as f32 > 0.5 * c.px.len() as f32 {
+            out.extend_from_slice(&c.px);
+        }
+    }
+    out
+}
+
+/// Whether the centre of pixel (x, y) lies in the box.
+fn inside(x: usize, y: usize, bx: [f32; 4]) -> bool {
+    let (cx, cy) = (x as f32 + 0.5, y as f32 + 0.5);
+    cx >= bx[0] && cy >= bx[1] && cx <= bx[2] && cy <= bx[3]
+}
+
+/// Which watershed parts stay with the box: its own, and every other one that lies inside the box
+/// (less than [`OUTSIDE_SHARE`] of its pixels outside it, and off the crop's edge).
+fn kept_parts(lab: &[u32], w: usize, h: usize, n: usize, own: usize, bx: [f32; 4]) -> Vec<bool> {
+    let (mut total, mut outside, mut edge) = (vec![0u32; n], vec![0u32; n], vec![false; n]);
+    for y in 0..h {
+        for x in 0..w {
+            let l = lab[y * w + x] as usize;
+            if l == 0 {
+                continue;
+            }
+            total[l - 1] += 1;
+            if !inside(x, y, bx) {
+                outside[l - 1] += 1;
+            }
+            edge[l - 1] |= x == 1 || y == 1 || x + 2 == w || y + 2 == h;
+        }
+    }
+    (0..n).map(|k| k == own || (!edge[k] && (outside[k] as f32) < OUTSIDE_SHARE * total[k] as f32)).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::backend::Backend;
+    use crate::segment::{BoxItem, PixelBox, SegmentParams, Segmenter};
+
+    /// Orange discs `(cx, cy, r)` on leaves, the box around the first one (from the unisolated chain).
+    fn segmented(w: u32, h: u32, discs: &[(i32, i32, i32)], bbox: PixelBox) -> BoxSegmentation {
+        let frame = image::RgbImage::from_fn(w, h, |x, y| {
+            let on = discs.iter().any(|&(cx, cy, r)| (x as i32 - cx).pow(2) + (y as i32 - cy).pow(2) <= r * r);
+            if on { image::Rgb([240, 130, 20]) } else { image::Rgb([40, 120, 40]) }
+        });
+        let params = SegmentParams { isolate: false, ..Default::default() };
+        let seg = Segmenter::new(Backend::Cpu).unwrap().run(&[&frame], &[BoxItem { frame: 0, bbox }], &params).unwrap();
+        seg.boxes.into_iter().next().unwrap()
+    }
+
+    fn area(g: &GrayImage) -> usize {
+        g.as_raw().iter().filter(|&&v| v != 0).count()
+    }
+
+    #[test]
+    fn a_touching_neighbour_goes_to_others() {
+        let bbox = PixelBox { x: 20.0, y: 10.0, w: 61.0, h: 61.0 };
+        let b = segmented(200, 90, &[(50, 40, 30), (108, 40, 30)], bbox);
+        let iso = isolate(&b, None).expect("split");
+        let disc = std::f64::consts::PI * 30.5f64.powi(2);
+        let got = area(&iso.region) as f64;
+        assert!((got - disc).abs() < 0.06 * disc, "{got} px against a disc of {disc:.0}");
+        assert!(area(&iso.others) > 0 && area(&iso.others) + area(&iso.region) == area(&b.region));
+        // Nothing of the right disc is left in I_C.
+        assert!((0..iso.hull_mask.height()).all(|y| iso.hull_mask.get_pixel(b.crop.w - 1, y)[0] == 0));
+    }
+
+    #[test]
+    fn a_lone_fruit_is_left_alone() {
+        let bbox = PixelBox { x: 20.0, y: 10.0, w: 61.0, h: 61.0 };
+        assert!(isolate(&segmented(120, 90, &[(50, 40, 30)], bbox), None).is_none());
+        // An ellipse is one fruit too.
+        let bbox = PixelBox { x: 10.0, y: 10.0, w: 80.0, h: 50.0 };
+        let mut b = segmented(120, 90, &[(35, 35, 24), (65, 35, 24), (50, 35, 25)], bbox);
+        assert!(isolate(&b, None).is_none_or(|i| area(&i.others) * 10 < area(&b.region)));
+        // With keep_all nothing is cut.
+        assert!(!b.isolate_with(&SegmentParams { keep_all: true, ..Default::default() }, None));
+    }
+
+    #[test]
+    fn a_fruit_halved_inside_its_box_stays_whole() {
+        // Two lobes that both lie inside the box: one fruit with a notch, not a neighbour.
+        let bbox = PixelBox { x: 8.0, y: 8.0, w: 110.0, h: 64.0 };
+        let b = segmented(130, 80, &[(40, 40, 30), (86, 40, 30)], bbox);
+        assert!(isolate(&b, None).is_none());
+    }
+}
