@@ -4,7 +4,8 @@
 //!
 //! `cargo run --release --example colour_orchard_bench -- [scenes] [first seed] [--rgb-only]`
 //! (defaults: 10 scenes from seed 1001, the held-out seeds; the detector was tuned on seeds 1..=20).
-//! `--rgb-only` runs without depth and camera.
+//! `--rgb-only` runs without depth and camera; `COLOUR_BENCH_SETS="clusters,shadows;all"` runs only
+//! those rows.
 
 use citrus_loc::detect::ColourProposals;
 use citrus_loc::synth::orchard::{BoxCounts, Conditions, OrchardScene, hard_scene};
@@ -47,6 +48,11 @@ fn main() -> citrus_loc::Result<()> {
     let mut sets: Vec<(String, Conditions)> = vec![("none".into(), Conditions::none())];
     sets.extend(Conditions::NAMES.iter().map(|&c| (c.to_string(), Conditions::only(c).expect("a known name"))));
     sets.push(("all".into(), Conditions::all()));
+    // `COLOUR_BENCH_SETS="clusters,shadows;all"`: only these rows (each a `Conditions::parse` list).
+    if let Ok(list) = std::env::var("COLOUR_BENCH_SETS") {
+        sets =
+            list.split(';').map(|l| Ok((l.to_string(), Conditions::parse(l)?))).collect::<citrus_loc::Result<_>>()?;
+    }
     println!("condition     scenes  fruit  TP  FP  FN  ignored  precision  recall  CPU ms/frame");
     for (name, cond) in sets {
         let mut c = BoxCounts::default();

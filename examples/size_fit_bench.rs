@@ -13,7 +13,9 @@
 //! condition and mode the mean |error| over the fruit sized from the true visible boxes (fruit at least a
 //! quarter visible), the refused fits, and how many of the fruit with an error over 5 mm the worst-scored
 //! tenth (by `size_uncertainty_mm`) holds; with every condition on, the built-in colour proposals too
-//! (their boxes matched one to one to the fruit at IoU 0.5).
+//! (their boxes matched one to one to the fruit at IoU 0.5). `SIZE_FIT_SETS="clusters,shadows;all"` runs
+//! only those rows (with the colour proposals where a row is `all`); `SIZE_FIT_VERBOSE=1` prints each
+//! fruit's errors on stderr.
 
 use citrus_loc::Backend;
 use citrus_loc::locate::{LocateInput, LocateOptions, SizeMode, locate_with};
@@ -131,7 +133,13 @@ fn main() -> citrus_loc::Result<()> {
                 }
                 // Time of the size step alone on the same inputs (Algorithm 1, or Algorithm 1 + the fit).
                 let crop = crop_plane(&s.depth_mm, s.camera.width, &b.crop);
-                let extras = FitExtras { region: &b.region, crcb: &b.crcb, otsu_t: b.t, raw_depth_mm: &crop };
+                let extras = FitExtras {
+                    region: &b.region,
+                    crcb: &b.crcb,
+                    otsu_t: b.t,
+                    raw_depth_mm: &crop,
+                    others: b.others.as_ref(),
+                };
                 let box_px = f.bbox;
                 let li = LocateInput { hull: &b.hull_mask, crop: b.crop, depth_mm: &r.depth_mm, box_px };
                 let opts = LocateOptions { size_mode: modes[mi], ..Default::default() };
@@ -293,6 +301,22 @@ mod hard {
                     (l.is_complete(), l.dx_mm, l.dy_mm, l.dz_mm, l.distance_mm, l.size_uncertainty_mm)
                 {
                     let e = [dx - t.diameters_mm[0], dy - t.diameters_mm[1], dz - t.diameters_mm[2], d - t.distance_mm];
+                    if std::env::var_os("SIZE_FIT_VERBOSE").is_some() {
+                        let x = &s.extra[truth[f.index]];
+                        eprintln!(
+                            "fruit {:?} {}: err {:+.1} {:+.1} {:+.1} vis {:.2} tilt {:.0} cluster {:?} refused {:?} occ {:?} u {u:.1}",
+                            s.conditions == Conditions::all(),
+                            truth[f.index],
+                            e[0],
+                            e[1],
+                            e[2],
+                            t.visible_fraction,
+                            x.tilt_deg,
+                            x.cluster,
+                            l.fit_refused,
+                            l.occluded_share.map(|o| (o * 100.0).round())
+                        );
+                    }
                     st.fruit.push((e.map(f64::abs), u));
                 }
             }
@@ -330,6 +354,13 @@ mod hard {
             conds.push((name.to_string(), Conditions::only(name)?));
         }
         conds.push(("all".into(), Conditions::all()));
+        // `SIZE_FIT_SETS="clusters,shadows;all"`: only these rows (each a `Conditions::parse` list).
+        if let Ok(list) = std::env::var("SIZE_FIT_SETS") {
+            conds = list
+                .split(';')
+                .map(|l| Ok((l.to_string(), Conditions::parse(l)?)))
+                .collect::<citrus_loc::Result<_>>()?;
+        }
         println!(
             "{n} hard scenes per condition (seeds {seed0}..={}), true boxes: the visible box of each fruit at least {:.0}% visible",
             seed0 + n - 1,
