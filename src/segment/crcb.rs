@@ -106,4 +106,19 @@ mod tests {
         assert_eq!(crcb_pixel(255, 128, 0), 159);
         assert_eq!(crcb_pixel(0, 255, 0), 0);
     }
+
+    #[test]
+    fn shaded_pixels() {
+        // min(255, M * 255 / max(R, G, B, 32)), worked by hand from the M above.
+        assert_eq!((crcb_pixel(240, 130, 20), shaded_pixel(240, 130, 20)), (137, 145));
+        assert_eq!((crcb_pixel(96, 52, 8), shaded_pixel(96, 52, 8)), (55, 146));
+        // Below the floor the divisor is 32: M = 12 gives 12 * 255 / 32.
+        assert_eq!((crcb_pixel(20, 10, 2), shaded_pixel(20, 10, 2)), (12, 95));
+        assert_eq!(shaded_pixel(255, 0, 0), 170);
+        assert_eq!(shaded_pixel(0, 255, 0), 0);
+        let img =
+            image::RgbImage::from_fn(3, 1, |x, _| image::Rgb([[240, 130, 20], [96, 52, 8], [0, 0, 0]][x as usize]));
+        assert_eq!(chroma_from_rgb(&img, true).into_raw(), vec![145, 146, 0]);
+        assert_eq!(chroma_from_rgb(&img, false).into_raw(), vec![137, 55, 0]);
+    }
 }

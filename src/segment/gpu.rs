@@ -195,9 +195,21 @@ pub(crate) fn kernels(ctx: &GpuContext, params: &SegmentParams) -> Result<Vec<(A
         }
         _ => bytemuck::bytes_of(&BatchPass { span }).to_vec(),
     };
-    // Only the map the parameters ask for.
-    let unused = if params.chroma == super::ChromaMap::Shaded { K::crcb::CRCB } else { K::crcb::CRCB_SHADED };
-    KERNELS.iter().filter(|id| **id != unused).map(|id| Ok((kernel(ctx, *id)?, uniform(id)))).collect()
+    // Of the two maps, only the one the parameters ask for.
+    let map = map_kernel(params);
+    KERNELS
+        .iter()
+        .filter(|id| id.shader != "crcb" || **id == map)
+        .map(|id| Ok((kernel(ctx, *id)?, uniform(id))))
+        .collect()
+}
+
+/// The map's entry point for `params.chroma`.
+fn map_kernel(params: &SegmentParams) -> KernelId {
+    match params.chroma {
+        super::ChromaMap::Shaded => K::crcb::CRCB_SHADED,
+        super::ChromaMap::CrCb => K::crcb::CRCB,
+    }
 }
 
 fn kernel(ctx: &GpuContext, id: KernelId) -> Result<Arc<Kernel>> {
@@ -304,8 +316,7 @@ impl<'a> SegChunk<'a> {
         let n_px = self.layout.n_pixels;
         let pass = BatchPass { span: self.span };
         let groups = n_px.div_ceil(crate::gpu::batch::PIXEL_TILE);
-        let map = if self.params.chroma == super::ChromaMap::Shaded { K::crcb::CRCB_SHADED } else { K::crcb::CRCB };
-        rec.dispatch(kernel(self.ctx, map)?, &pass, vec![w(&self.rgb), w(&self.m)], groups);
+        rec.dispatch(kernel(self.ctx, map_kernel(self.params))?, &pass, vec![w(&self.rgb), w(&self.m)], groups);
         rec.clear(&self.hist, self.colour_reads()[0].1);
         let bufs = vec![w(&self.tables.boxes), w(&self.tables.tiles), w(&self.m), w(&self.hist)];
         rec.dispatch(kernel(self.ctx, K::histogram::HISTOGRAM)?, &pass, bufs, self.span.n_tiles);

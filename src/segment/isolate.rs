@@ -32,7 +32,8 @@ pub struct Isolated {
 }
 
 /// The box's own fruit when `b`'s I_O holds parts of other fruit too, else `None` (I_O stays as
-/// it is). `depth_mm` (crop-sized, NaN or 0 = missing) parts fruit at depth edges as well.
+/// it is). The outline alone splits it: cutting at depth jumps as well made the hard scenes' sizes
+/// worse (docs/segmentation.md).
 ///
 /// ```
 /// use citrus_loc::Backend;
@@ -45,12 +46,12 @@ pub struct Isolated {
 /// let boxes = [BoxItem { frame: 0, bbox: PixelBox { x: 14.0, y: 9.0, w: 42.0, h: 42.0 } }];
 /// let params = SegmentParams { isolate: false, ..Default::default() };
 /// let seg = Segmenter::new(Backend::Cpu)?.run(&[&frame], &boxes, &params)?;
-/// let iso = isolate(&seg.boxes[0], None).expect("the region held a piece of the right disc");
+/// let iso = isolate(&seg.boxes[0]).expect("the region held a piece of the right disc");
 /// let area = iso.region.as_raw().iter().filter(|&&v| v != 0).count();
 /// assert!((1100..1400).contains(&area), "{area}");
 /// # Ok::<(), citrus_loc::Error>(())
 /// ```
-pub fn isolate(b: &BoxSegmentation, depth_mm: Option<&[f32]>) -> Option<Isolated> {
+pub fn isolate(b: &BoxSegmentation) -> Option<Isolated> {
     let (cw, ch) = (b.crop.w as usize, b.crop.h as usize);
     if b.region_area < 16 || b.region.dimensions() != (b.crop.w, b.crop.h) {
         return None;
@@ -62,14 +63,7 @@ pub fn isolate(b: &BoxSegmentation, depth_mm: Option<&[f32]>) -> Option<Isolated
         mask[(i / cw + 1) * w + i % cw + 1] = v != 0;
     }
     let loc = Local { x0: 0, y0: 0, w, h, mask };
-    let depth = depth_mm.filter(|d| d.len() == cw * ch).map(|d| {
-        let mut z = vec![f32::NAN; w * h];
-        for (i, &v) in d.iter().enumerate() {
-            z[(i / cw + 1) * w + i % cw + 1] = if v > 0.0 { v } else { f32::NAN };
-        }
-        z
-    });
-    let dt = distance_transform(&loc, depth.as_deref(), w);
+    let dt = distance_transform(&loc, None, w);
     let mk = markers(&dt, w, h, None);
     // The detector box in padded crop px.
     let bx = [
@@ -185,14 +179,14 @@ mod tests {
     }
 
     fn area(g: &GrayImage) -> usize {
-        g.as_raw().iter().filter(|&&v| v != 0).count()
+        crate::segment::area(g) as usize
     }
 
     #[test]
     fn a_touching_neighbour_goes_to_others() {
         let bbox = PixelBox { x: 20.0, y: 10.0, w: 61.0, h: 61.0 };
         let b = segmented(200, 90, &[(50, 40, 30), (108, 40, 30)], bbox);
-        let iso = isolate(&b, None).expect("split");
+        let iso = isolate(&b).expect("split");
         let disc = std::f64::consts::PI * 30.5f64.powi(2);
         let got = area(&iso.region) as f64;
         assert!((got - disc).abs() < 0.06 * disc, "{got} px against a disc of {disc:.0}");
@@ -204,13 +198,13 @@ mod tests {
     #[test]
     fn a_lone_fruit_is_left_alone() {
         let bbox = PixelBox { x: 20.0, y: 10.0, w: 61.0, h: 61.0 };
-        assert!(isolate(&segmented(120, 90, &[(50, 40, 30)], bbox), None).is_none());
+        assert!(isolate(&segmented(120, 90, &[(50, 40, 30)], bbox)).is_none());
         // An ellipse is one fruit too.
         let bbox = PixelBox { x: 10.0, y: 10.0, w: 80.0, h: 50.0 };
         let mut b = segmented(120, 90, &[(35, 35, 24), (65, 35, 24), (50, 35, 25)], bbox);
-        assert!(isolate(&b, None).is_none_or(|i| area(&i.others) * 10 < area(&b.region)));
+        assert!(isolate(&b).is_none_or(|i| area(&i.others) * 10 < area(&b.region)));
         // With keep_all nothing is cut.
-        assert!(!b.isolate_with(&SegmentParams { keep_all: true, ..Default::default() }, None));
+        assert!(!b.isolate_with(&SegmentParams { keep_all: true, ..Default::default() }));
     }
 
     #[test]
@@ -218,6 +212,6 @@ mod tests {
         // Two lobes that both lie inside the box: one fruit with a notch, not a neighbour.
         let bbox = PixelBox { x: 8.0, y: 8.0, w: 110.0, h: 64.0 };
         let b = segmented(130, 80, &[(40, 40, 30), (86, 40, 30)], bbox);
-        assert!(isolate(&b, None).is_none());
+        assert!(isolate(&b).is_none());
     }
 }

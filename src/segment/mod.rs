@@ -92,6 +92,18 @@ fn yes() -> bool {
     true
 }
 
+impl SegmentParams {
+    /// Whether I_O is isolated ([`isolate`]): asked for, and not every component kept.
+    pub fn isolates(&self) -> bool {
+        self.isolate && !self.keep_all
+    }
+}
+
+/// Pixels set in a 0/255 mask.
+pub(crate) fn area(g: &GrayImage) -> u32 {
+    g.as_raw().iter().filter(|&&v| v != 0).count() as u32
+}
+
 /// The default element size for a box of `w` x `h` px: `min(w, h) / 20` rounded to the nearest odd
 /// number, clamped to 3..=21 (a 160 px fruit gets 9 px: it removes speckle and leaf stalks thinner
 /// than about 5% of the fruit without eating into its outline).
@@ -140,9 +152,8 @@ pub struct BoxSegmentation {
 impl BoxSegmentation {
     /// Takes the isolated fruit as I_O and I_C, keeping the rest as `others`.
     pub fn apply(&mut self, iso: isolate::Isolated) {
-        let count = |g: &GrayImage| g.as_raw().iter().filter(|&&v| v != 0).count() as u32;
-        self.region_area = count(&iso.region);
-        self.hull_area = count(&iso.hull_mask);
+        self.region_area = area(&iso.region);
+        self.hull_area = area(&iso.hull_mask);
         self.region = iso.region;
         self.hull_mask = iso.hull_mask;
         self.hull = iso.hull;
@@ -150,11 +161,8 @@ impl BoxSegmentation {
     }
 
     /// [`isolate::isolate`] applied in place when `params` ask for it; true if the region was split.
-    pub fn isolate_with(&mut self, params: &SegmentParams, depth_mm: Option<&[f32]>) -> bool {
-        if !params.isolate || params.keep_all {
-            return false;
-        }
-        isolate::isolate(self, depth_mm).map(|iso| self.apply(iso)).is_some()
+    pub fn isolate_with(&mut self, params: &SegmentParams) -> bool {
+        params.isolates() && isolate::isolate(self).map(|iso| self.apply(iso)).is_some()
     }
 }
 
@@ -263,7 +271,7 @@ impl Segmenter {
             // A context whose device was lost gives way to the shared one, opened again.
             let g = g.current()?;
             let mut boxes = gpu::segment_gpu(g, frames, &plan, params)?;
-            isolate_all(&mut boxes, params, 0, |_| None);
+            isolate_all(&mut boxes, params, 0);
             return Ok(SegmentOutput { boxes, backend: BackendUsed::gpu(g.adapter_name()) });
         }
         // Boxes are independent: all cores, largest first.
@@ -273,29 +281,19 @@ impl Segmenter {
             |i| plan[i].crop.w as usize * plan[i].crop.h as usize,
             |i| segment_box_cpu(frames[plan[i].frame], &plan[i], params),
         );
-        isolate_all(&mut out, params, 0, |_| None);
+        isolate_all(&mut out, params, 0);
         Ok(SegmentOutput { boxes: out, backend: self.backend() })
     }
 }
 
-/// [`isolate::isolate`] on every box when `params` ask for it, on up to `threads` cores (0 = all),
-/// with `depth(i)` the crop depth of box i (mm) where known.
-pub(crate) fn isolate_all<'d>(
-    boxes: &mut [BoxSegmentation],
-    params: &SegmentParams,
-    threads: usize,
-    depth: impl Fn(usize) -> Option<&'d [f32]> + Sync + Send,
-) {
-    if !params.isolate || params.keep_all {
+/// [`isolate::isolate`] on every box when `params` ask for it, on up to `threads` cores (0 = all).
+pub(crate) fn isolate_all(boxes: &mut [BoxSegmentation], params: &SegmentParams, threads: usize) {
+    if !params.isolates() {
         return;
     }
     let view = &*boxes;
-    let cut = crate::par::map_by_cost(
-        view.len(),
-        threads,
-        |i| view[i].region_area as usize,
-        |i| isolate::isolate(&view[i], depth(i)),
-    );
+    let cut =
+        crate::par::map_by_cost(view.len(), threads, |i| view[i].region_area as usize, |i| isolate::isolate(&view[i]));
     for (b, c) in boxes.iter_mut().zip(cut) {
         if let Some(iso) = c {
             b.apply(iso);
@@ -371,14 +369,13 @@ pub(crate) fn finish(
     hull_mask: GrayImage,
     hull: Vec<(i32, i32)>,
 ) -> BoxSegmentation {
-    let count = |g: &GrayImage| g.as_raw().iter().filter(|&&v| v != 0).count() as u32;
     BoxSegmentation {
         frame: p.frame,
         bbox: p.bbox,
         crop: p.crop,
         t,
-        region_area: count(&region),
-        hull_area: count(&hull_mask),
+        region_area: area(&region),
+        hull_area: area(&hull_mask),
         crcb: m,
         region,
         hull_mask,
