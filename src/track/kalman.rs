@@ -89,6 +89,15 @@ impl BoxFilter {
         self.cov = (M8::identity() - gain * h) * self.cov;
     }
 
+    /// Sets the centre's velocity to `vel` (px a frame) and stops the size from changing: a lost
+    /// track moves with the scene.
+    pub(crate) fn coast(&mut self, vel: [f64; 2]) {
+        self.mean[4] = vel[0];
+        self.mean[5] = vel[1];
+        self.mean[6] = 0.0;
+        self.mean[7] = 0.0;
+    }
+
     /// The predicted or corrected box, `[cx, cy, w, h]`, px.
     pub(crate) fn state(&self) -> [f64; 4] {
         [self.mean[0], self.mean[1], self.mean[2], self.mean[3]]

@@ -5,13 +5,16 @@
 //! - a constant-velocity Kalman filter on each track's box predicts it one frame ahead;
 //! - the frame-to-frame motion of the whole scene is estimated from the predicted tracks and the new
 //!   boxes (a vote over offsets turned into mm at each track's depth: no odometry needed) and applied
-//!   to every track, lost ones included;
+//!   to every track, lost ones included; a lost track coasts with the scene's motion (its own
+//!   velocity came from the views a leaf was cutting);
 //! - association in two stages, as ByteTrack's: confident boxes against every track, then the
 //!   low-score boxes against the tracks still unmatched (ByteTrack: only those seen in the previous
 //!   frame; here lost ones too, as a fruit coming out from behind a leaf scores low at first); both
 //!   by optimal assignment (`pathfinding`'s Kuhn-Munkres) on the boxes' IoU, gated by IoU, by the
 //!   fruit's depth and by its 3D position; then the confident boxes left against the tracks left by
 //!   the distance of their centres (a fruit coming out from behind a leaf changes its box's shape);
+//! - a confident box left over starts a track unless it is a piece of a fruit seen in the frame
+//!   (mostly inside its box, or spanning with it no more than that fruit: a leaf cut it in two);
 //! - a track unseen for more than [`TrackOptions::max_age`] frames ends (a fruit hidden by a leaf for
 //!   fewer keeps its identity); one seen in [`TrackOptions::min_hits`] frames is counted and gets
 //!   its `track_id` (1, 2, ... in the order they are counted);
@@ -46,6 +49,8 @@ mod json;
 mod kalman;
 pub mod metrics;
 mod motion;
+#[cfg(test)]
+mod tests;
 
 use crate::camera::CameraIntrinsics;
 use crate::error::{Error, Result};
@@ -73,7 +78,9 @@ pub struct TrackOptions {
     /// Least IoU in the second stage (low-score boxes). Default 0.4.
     pub min_iou_low: f64,
     /// Third stage: largest distance between the centres of a track left unmatched and a confident
-    /// box, as a share of the track's larger side (a fruit coming out from behind a leaf). Default 1.0.
+    /// box, as a share of the fruit's extent (the larger side of its largest view so far). A fruit
+    /// coming out from behind a leaf shows first on the side opposite to the one it was last seen
+    /// on, about one extent away. Default 1.25.
     pub reid_radius: f64,
     /// Largest depth difference of a track and a box, mm, plus `depth_gate_share` of the depth.
     /// Default 60 mm.
@@ -94,6 +101,11 @@ pub struct TrackOptions {
     /// a piece of that fruit, split off by a leaf. Larger boxes are taken first (0..1; 1 spares all
     /// but the boxes wholly inside another). Default 0.5.
     pub fragment_share: f64,
+    /// A confident box left unmatched starts no track when, together with the box matched to a
+    /// track at its depth, it spans at most this multiple of that fruit's whole extent (the larger
+    /// side of its largest view so far): a leaf across the fruit cut it in two, and
+    /// the track takes the larger piece. Default 1.3.
+    pub piece_extent: f64,
 }
 
 impl Default for TrackOptions {
@@ -105,7 +117,7 @@ impl Default for TrackOptions {
             low_score: 0.1,
             min_iou: 0.2,
             min_iou_low: 0.4,
-            reid_radius: 1.0,
+            reid_radius: 1.25,
             depth_gate_mm: 60.0,
             depth_gate_share: 0.1,
             gate_3d_mm: 80.0,
@@ -113,6 +125,7 @@ impl Default for TrackOptions {
             motion_tolerance_mm: 8.0,
             border_px: 3.0,
             fragment_share: 0.5,
+            piece_extent: 1.3,
         }
     }
 }
@@ -148,6 +161,7 @@ impl TrackOptions {
             ("motion_tolerance_mm", self.motion_tolerance_mm),
             ("reid_radius", self.reid_radius),
             ("border_px", self.border_px),
+            ("piece_extent", self.piece_extent),
         ] {
             if !(v.is_finite() && v >= 0.0) {
                 return bad(format!("{name} {v} must be a finite number >= 0"));
@@ -266,6 +280,9 @@ struct Track {
     missed: u32,
     /// Depth, mm (running mean of its views).
     depth_mm: Option<f64>,
+    /// The larger side of its largest view, px: the fruit's extent when a leaf hides part of it (a
+    /// leaf or the border only shrink a box).
+    full_px: f64,
     views: Vec<ViewRecord>,
 }
 
@@ -350,7 +367,14 @@ impl Tracker {
         let usable: Vec<usize> = (0..fruits.len())
             .filter(|&i| fruits[i].bbox.is_valid() && fruits[i].score >= self.options.low_score)
             .collect();
+        let v = self.camera_velocity_mm;
+        let scale = self.default_px_per_mm(camera);
         for t in &mut self.tracks {
+            if t.missed > 0 {
+                // Unseen, it moves with the scene: its own velocity came from views a leaf cut.
+                let s = px_per_mm(camera, t.depth_mm).unwrap_or(scale);
+                t.filter.coast([v[0] * s, v[1] * s]);
+            }
             t.filter.predict();
         }
         self.compensate_motion(camera, fruits, &usable);
@@ -373,11 +397,7 @@ impl Tracker {
         let mut out: Vec<TrackedFruit> =
             (0..fruits.len()).map(|index| TrackedFruit { index, track_id: None, track: None }).collect();
         let matched_t = mark(self.tracks.len(), matches.iter().map(|m| m.0));
-        let matched_d = mark(fruits.len(), matches.iter().map(|m| m.1));
-        // The predicted boxes of the tracks matched now, before their views move them: a piece of
-        // their fruit split off by a leaf lies inside them.
-        let predicted: Vec<([f64; 4], Option<f64>)> =
-            matches.iter().map(|&(ti, _)| (self.tracks[ti].bbox(), self.tracks[ti].depth_mm)).collect();
+        let born = self.births(fruits, &high, &mut matches);
         for &(ti, di) in &matches {
             self.record_view(ti, frame, di, camera, &fruits[di]);
             out[di].track = Some(self.tracks[ti].serial);
@@ -389,22 +409,66 @@ impl Tracker {
             }
         }
         self.update_camera_velocity(camera);
-        let mut seen: Vec<usize> = matches.iter().map(|m| m.1).collect();
-        let mut born: Vec<usize> = high.iter().copied().filter(|&d| !matched_d[d]).collect();
-        born.sort_by(|&a, &b| fruits[b].bbox.area().total_cmp(&fruits[a].bbox.area()).then(a.cmp(&b)));
         for di in born {
-            let inside_seen =
-                seen.iter().any(|&dj| self.is_fragment(&fruits[di], fruits[dj].bbox.edges(), fruits[dj].depth_mm));
-            if inside_seen || predicted.iter().any(|&(b, z)| self.is_fragment(&fruits[di], b, z)) {
-                continue;
-            }
-            seen.push(di);
             let serial = self.start_track(frame, di, camera, &fruits[di]);
             out[di].track = Some(serial);
             out[di].track_id = self.tracks.last().and_then(|t| t.id);
         }
         self.retire(camera);
         out
+    }
+
+    /// The confident boxes left unmatched that start tracks, largest first. A box is a piece of a
+    /// fruit already seen in the frame, and starts none, when most of it lies inside that fruit's
+    /// box or its track's predicted box ([`TrackOptions::fragment_share`]), or when together with
+    /// a matched track's box it spans no more than that fruit's whole extent
+    /// ([`TrackOptions::piece_extent`]): a leaf across the fruit cut it in two. The track then takes
+    /// the larger of the two pieces.
+    fn births(&self, fruits: &[Observation], high: &[usize], matches: &mut [(usize, usize)]) -> Vec<usize> {
+        let matched_d = mark(fruits.len(), matches.iter().map(|m| m.1));
+        // The predicted boxes of the tracks matched now, before their views move them.
+        let predicted: Vec<([f64; 4], Option<f64>)> =
+            matches.iter().map(|&(ti, _)| (self.tracks[ti].bbox(), self.tracks[ti].depth_mm)).collect();
+        let mut seen: Vec<usize> = matches.iter().map(|m| m.1).collect();
+        let mut cands: Vec<usize> = high.iter().copied().filter(|&d| !matched_d[d]).collect();
+        cands.sort_by(|&a, &b| fruits[b].bbox.area().total_cmp(&fruits[a].bbox.area()).then(a.cmp(&b)));
+        let mut born = Vec::new();
+        for di in cands {
+            if let Some(k) =
+                matches.iter().position(|&(ti, dj)| self.is_piece(&self.tracks[ti], &fruits[di], &fruits[dj]))
+            {
+                if fruits[di].bbox.area() > fruits[matches[k].1].bbox.area() {
+                    matches[k].1 = di;
+                }
+                continue;
+            }
+            let inside_seen =
+                seen.iter().any(|&dj| self.is_fragment(&fruits[di], fruits[dj].bbox.edges(), fruits[dj].depth_mm));
+            if inside_seen || predicted.iter().any(|&(b, z)| self.is_fragment(&fruits[di], b, z)) {
+                continue;
+            }
+            seen.push(di);
+            born.push(di);
+        }
+        born
+    }
+
+    /// Whether `o` and `m`, the box matched to `t`, are two pieces of `t`'s fruit: at its depth, and
+    /// together no larger than [`TrackOptions::piece_extent`] times its whole extent.
+    fn is_piece(&self, t: &Track, o: &Observation, m: &Observation) -> bool {
+        let ([ax0, ay0, ax1, ay1], [bx0, by0, bx1, by1]) = (o.bbox.edges(), m.bbox.edges());
+        let span = (ax1.max(bx1) - ax0.min(bx0)).max(ay1.max(by1) - ay0.min(by0));
+        span <= self.options.piece_extent * t.full_px && self.depth_agrees(o.depth_mm, t.depth_mm.or(m.depth_mm))
+    }
+
+    /// Whether two depths lie within the depth gate of each other (true when either is unknown).
+    fn depth_agrees(&self, a: Option<f64>, b: Option<f64>) -> bool {
+        match (a, b) {
+            (Some(a), Some(b)) if a.is_finite() && b.is_finite() => {
+                (a - b).abs() <= self.options.depth_gate_mm + self.options.depth_gate_share * b
+            }
+            _ => true,
+        }
     }
 
     /// Whether `o` is a piece of a fruit whose box has edges `of` and whose depth is `of_depth` (see
@@ -414,15 +478,10 @@ impl Tracker {
         let ([ax0, ay0, ax1, ay1], [bx0, by0, bx1, by1]) = (o.bbox.edges(), of);
         let inter = (ax1.min(bx1) - ax0.max(bx0)).max(0.0) * (ay1.min(by1) - ay0.max(by0)).max(0.0);
         let area = o.bbox.area() as f64;
-        if !(area > 0.0 && inter > 0.0 && inter >= self.options.fragment_share * area) {
-            return false;
-        }
-        match (o.depth_mm, of_depth) {
-            (Some(a), Some(b)) if a.is_finite() && b.is_finite() => {
-                (a - b).abs() <= self.options.depth_gate_mm + self.options.depth_gate_share * b
-            }
-            _ => true,
-        }
+        area > 0.0
+            && inter > 0.0
+            && inter >= self.options.fragment_share * area
+            && self.depth_agrees(o.depth_mm, of_depth)
     }
 
     /// Every counted fruit so far (ended and live tracks), in id order.
@@ -524,8 +583,9 @@ impl Tracker {
     ) -> Vec<(usize, usize)> {
         let mut edges = Vec::new();
         for (a, &ti) in tracks.iter().enumerate() {
-            let [cx, cy, w, h] = self.tracks[ti].filter.state();
-            let r = self.options.reid_radius * w.max(h);
+            let t = &self.tracks[ti];
+            let [cx, cy, w, h] = t.filter.state();
+            let r = self.options.reid_radius * w.max(h).max(t.full_px);
             for (b, &di) in dets.iter().enumerate() {
                 let c = centre_of(&fruits[di].bbox);
                 let d = ((c[0] - cx).powi(2) + (c[1] - cy).powi(2)).sqrt();
@@ -575,6 +635,7 @@ impl Tracker {
         if let Some(z) = o.depth_mm.filter(|z| z.is_finite() && *z > 0.0) {
             t.depth_mm = Some(t.depth_mm.map_or(z, |d| 0.5 * (d + z)));
         }
+        t.full_px = t.full_px.max(o.bbox.w.max(o.bbox.h) as f64);
         t.views.push(rec);
         if t.id.is_none() && t.hits >= min_hits {
             t.id = Some(self.next_id);
@@ -589,7 +650,16 @@ impl Tracker {
         let filter = BoxFilter::new(centre_of(&o.bbox), [v[0] * scale, v[1] * scale]);
         let serial = self.next_serial;
         self.next_serial += 1;
-        self.tracks.push(Track { serial, id: None, filter, hits: 0, missed: 0, depth_mm: None, views: Vec::new() });
+        self.tracks.push(Track {
+            serial,
+            id: None,
+            filter,
+            hits: 0,
+            missed: 0,
+            depth_mm: None,
+            full_px: 0.0,
+            views: Vec::new(),
+        });
         let ti = self.tracks.len() - 1;
         self.record_view(ti, frame, fruit, camera, o);
         serial
