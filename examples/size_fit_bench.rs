@@ -304,12 +304,13 @@ mod hard {
                     if std::env::var_os("SIZE_FIT_VERBOSE").is_some() {
                         let x = &s.extra[truth[f.index]];
                         eprintln!(
-                            "fruit {:?} {}: err {:+.1} {:+.1} {:+.1} vis {:.2} tilt {:.0} cluster {:?} refused {:?} occ {:?} u {u:.1}",
+                            "fruit {:?} {}: err {:+.1} {:+.1} {:+.1} d {:+.1} vis {:.2} tilt {:.0} cluster {:?} refused {:?} occ {:?} u {u:.1}",
                             s.conditions == Conditions::all(),
                             truth[f.index],
                             e[0],
                             e[1],
                             e[2],
+                            e[3],
                             t.visible_fraction,
                             x.tilt_deg,
                             x.cluster,

@@ -33,6 +33,7 @@ pub mod ros2;
 pub mod runner;
 pub mod segment;
 pub mod size_fit;
+mod stats;
 pub mod synth;
 pub mod track;
 

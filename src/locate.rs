@@ -98,6 +98,22 @@ pub struct LocateOptions {
     /// Algorithm 1's extremes, or the shape fit.
     #[serde(default)]
     pub size_mode: SizeMode,
+    /// How Q0's depth (and so d and the centre) is read.
+    #[serde(default)]
+    pub q0_depth: Q0Depth,
+}
+
+/// How the depth of Q0, the visible surface point at the box centre, is read.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
+#[serde(rename_all = "snake_case")]
+pub enum Q0Depth {
+    /// A surface fitted to the fruit's depths within [`Q0_WINDOW_PX`] of Q0 and read at Q0: stereo
+    /// noise of one pixel (σ growing as Z²) and a flying pixel or a leaf in front stop counting.
+    #[default]
+    Surface,
+    /// The depth of Q0's pixel alone, as the paper.
+    Pixel,
 }
 
 /// The inputs of [`locate`] for one fruit.
@@ -426,7 +442,7 @@ fn algorithm1(input: &LocateInput<'_>, camera: &CameraIntrinsics, options: &Loca
         return Ok(loc);
     };
     diameters(&mut loc, input, ext, camera, options);
-    centre_and_box(&mut loc, input, ext, camera);
+    centre_and_box(&mut loc, input, ext, camera, options.q0_depth);
     Ok(loc)
 }
 
@@ -460,6 +476,48 @@ fn check_input(input: &LocateInput<'_>, camera: &CameraIntrinsics) -> Result<()>
 /// The depth of crop pixel (x, y), if valid.
 fn depth_at(input: &LocateInput<'_>, x: u32, y: u32) -> Option<f64> {
     valid_depth(input.depth_mm[(y * input.crop.w + x) as usize])
+}
+
+/// Half-width of the window [`Q0Depth::Surface`] reads Q0's depth from, px (a 17 x 17 window).
+pub const Q0_WINDOW_PX: u32 = 8;
+
+/// Q0's depth as `mode` asks: its pixel's, or ([`Q0Depth::Surface`]) a surface
+/// `z = a + b u + c v + e (u² + v²)` fitted by least squares to the valid depths of I_C's pixels
+/// within [`Q0_WINDOW_PX`] of it, read at Q0 (`a`). Depths more than 2.5 median absolute deviations
+/// from the window's median (a leaf in front, a flying pixel) are left out; with fewer than 12
+/// depths, or a singular fit, the median is taken.
+fn q0_depth(input: &LocateInput<'_>, x: u32, y: u32, mode: Q0Depth) -> Option<f64> {
+    if mode == Q0Depth::Pixel {
+        return depth_at(input, x, y);
+    }
+    let (r, w, h) = (Q0_WINDOW_PX, input.crop.w, input.crop.h);
+    let mut pts: Vec<(f64, f64, f64)> = Vec::with_capacity(((2 * r + 1) * (2 * r + 1)) as usize);
+    for v in y.saturating_sub(r)..=(y + r).min(h - 1) {
+        for u in x.saturating_sub(r)..=(x + r).min(w - 1) {
+            if input.hull.get_pixel(u, v)[0] != 0
+                && let Some(d) = depth_at(input, u, v)
+            {
+                pts.push((u as f64 - x as f64, v as f64 - y as f64, d));
+            }
+        }
+    }
+    let mut z: Vec<f64> = pts.iter().map(|p| p.2).collect();
+    let med = crate::stats::median(&mut z)?;
+    if pts.len() < 12 {
+        return Some(med);
+    }
+    let mut dev: Vec<f64> = pts.iter().map(|p| (p.2 - med).abs()).collect();
+    // At least 0.5 mm, so that a flat noiseless window keeps its pixels.
+    let mad = crate::stats::median(&mut dev).unwrap_or(0.0).max(0.5);
+    let mut ata = nalgebra::Matrix4::<f64>::zeros();
+    let mut atb = nalgebra::Vector4::<f64>::zeros();
+    for &(u, v, d) in pts.iter().filter(|p| (p.2 - med).abs() <= 2.5 * mad) {
+        let row = nalgebra::Vector4::new(1.0, u, v, u * u + v * v);
+        ata += row * row.transpose();
+        atb += row * d;
+    }
+    let a = ata.try_inverse().map(|inv| (inv * atb)[0]);
+    Some(a.filter(|a| a.is_finite() && *a > 0.0).unwrap_or(med))
 }
 
 /// Steps 1–3 of Algorithm 1: the extreme points A, B, C, D with their depth, d_x, d_y and d_z.
@@ -507,7 +565,13 @@ fn diameters(
 
 /// Step 4: Q0 at the box centre (or the nearest pixel of I_C), its distance d, the centre and the
 /// 3D box with its projection.
-fn centre_and_box(loc: &mut Location, input: &LocateInput<'_>, ext: [(u32, u32); 4], camera: &CameraIntrinsics) {
+fn centre_and_box(
+    loc: &mut Location,
+    input: &LocateInput<'_>,
+    ext: [(u32, u32); 4],
+    camera: &CameraIntrinsics,
+    mode: Q0Depth,
+) {
     let (crop, b) = (input.crop, input.box_px);
     let (w, h) = (crop.w, crop.h);
     // Q0: the box-centre pixel if it is in I_C, else the nearest pixel of I_C (first in row order on ties).
@@ -522,7 +586,7 @@ fn centre_and_box(loc: &mut Location, input: &LocateInput<'_>, ext: [(u32, u32);
     };
     let (qu, qv) = (crop.x + qx, crop.y + qy);
     loc.q0_px = Some([qu, qv]);
-    let Some(zq) = depth_at(input, qx, qy) else {
+    let Some(zq) = q0_depth(input, qx, qy, mode) else {
         loc.flags.push(LocateFlag::MissingDepthQ0);
         return;
     };
@@ -617,7 +681,62 @@ mod tests {
 
     /// Algorithm 1's options: these tests check the paper's numbers.
     fn paper() -> LocateOptions {
-        LocateOptions { size_mode: SizeMode::Algorithm1, ..Default::default() }
+        LocateOptions { size_mode: SizeMode::Algorithm1, q0_depth: Q0Depth::Pixel, ..Default::default() }
+    }
+
+    /// A 61 x 61 crop at (70, 20) whose I_C is a disc of radius 25 px about its centre (30, 30),
+    /// with a bowl-shaped depth `470 + 0.02 ρ²` mm (ρ in px from the centre), plus `noise`
+    /// (σ, mm) and a flying pixel 15 mm behind at the centre.
+    fn bowl(noise: f64, flying: bool, seed: u64) -> (GrayImage, Vec<f32>) {
+        let hull = GrayImage::from_fn(61, 61, |x, y| {
+            let r2 = (x as f64 - 30.0).powi(2) + (y as f64 - 30.0).powi(2);
+            image::Luma([if r2 <= 625.0 { 255 } else { 0 }])
+        });
+        let mut rng = crate::rng::SplitMix64::new(seed);
+        let mut depth: Vec<f32> = (0..61 * 61)
+            .map(|i| {
+                let (u, v) = ((i % 61) as f64 - 30.0, (i / 61) as f64 - 30.0);
+                (470.0 + 0.02 * (u * u + v * v) + noise * rng.normal()) as f32
+            })
+            .collect();
+        if flying {
+            depth[30 * 61 + 30] += 15.0;
+        }
+        (hull, depth)
+    }
+
+    fn q0_z(hull: &GrayImage, depth: &[f32], mode: Q0Depth) -> f64 {
+        let crop = CropRect { x: 70, y: 20, w: 61, h: 61 };
+        let input = LocateInput { hull, crop, depth_mm: depth, box_px: PixelBox::from_edges(75.0, 25.0, 126.0, 76.0) };
+        let cam = CameraIntrinsics { fx_px: 700.0, fy_px: 700.0, cx_px: 100.0, cy_px: 50.0, width: 200, height: 120 };
+        let loc = locate(&input, &cam, &LocateOptions { q0_depth: mode, ..paper() }).unwrap();
+        assert_eq!(loc.q0_px, Some([100, 50]));
+        loc.q0_mm.unwrap()[2]
+    }
+
+    #[test]
+    fn q0_surface_depth_is_exact_on_a_bowl_and_ignores_a_flying_pixel() {
+        // Exact but for the depths' f32 rounding; the window's median would read the bowl's
+        // curvature (0.02 ρ² is 0.64 mm at 4 px from Q0, 2.6 mm in the window's corner).
+        let (hull, depth) = bowl(0.0, false, 1);
+        assert!((q0_z(&hull, &depth, Q0Depth::Surface) - 470.0).abs() < 1e-3);
+        assert_eq!(q0_z(&hull, &depth, Q0Depth::Pixel), 470.0);
+        let (hull, depth) = bowl(0.0, true, 1);
+        assert!((q0_z(&hull, &depth, Q0Depth::Surface) - 470.0).abs() < 1e-3);
+        assert_eq!(q0_z(&hull, &depth, Q0Depth::Pixel), 485.0);
+    }
+
+    #[test]
+    fn q0_surface_depth_averages_stereo_noise() {
+        // σ 2 mm per pixel: one pixel errs by 1.6 mm on average, the fit over the window by a
+        // fraction of that.
+        let (mut pixel, mut surface) = (0.0, 0.0);
+        for seed in 0..40 {
+            let (hull, depth) = bowl(2.0, false, seed);
+            pixel += (q0_z(&hull, &depth, Q0Depth::Pixel) - 470.0).abs() / 40.0;
+            surface += (q0_z(&hull, &depth, Q0Depth::Surface) - 470.0).abs() / 40.0;
+        }
+        assert!(pixel > 1.2 && surface < 0.4, "mean |error|: pixel {pixel} mm, surface {surface} mm");
     }
 
     fn cam() -> CameraIntrinsics {

@@ -78,6 +78,7 @@ impl PipelineArgs {
             diameter_mode: parse_opt("diameter_mode", self.diameter_mode.as_deref())?.unwrap_or_default(),
             size_mode: parse_opt("size_mode", self.size_mode.as_deref())?.unwrap_or_default(),
             dz_model: DzModel::default(),
+            ..Default::default()
         };
         let restore = RestoreOptions { k: self.k, ..Default::default() };
         restore.check().map_err(|e| PyValueError::new_err(format!("k: {}", errors::message(&e))))?;

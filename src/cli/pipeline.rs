@@ -5,7 +5,7 @@ use crate::cli::print_json;
 use citrus_loc::backend::Backend;
 use citrus_loc::error::{Error, Result};
 use citrus_loc::files::write_atomic;
-use citrus_loc::locate::{DiameterMode, DzModel, LocateOptions, SizeMode, WidthMode};
+use citrus_loc::locate::{DiameterMode, DzModel, LocateOptions, Q0Depth, SizeMode, WidthMode};
 use citrus_loc::output::write_frame;
 use citrus_loc::pipeline::{FrameInput, Pipeline, PipelineOptions};
 use citrus_loc::restore::RestoreOptions;
@@ -36,6 +36,10 @@ pub struct ChainArgs {
     /// depth; docs/localization.md) or `algorithm1` (the paper's extreme pixels and d_z regression).
     #[arg(long, value_enum, default_value_t = SizeMode::default())]
     pub size_mode: SizeMode,
+    /// How Q0's depth (d and the centre) is read: `surface` (default: a surface fitted to the fruit's
+    /// depths within 8 px of Q0) or `pixel` (Q0's pixel alone, as the paper).
+    #[arg(long, value_enum, default_value_t = Q0Depth::default())]
+    pub q0_depth: Q0Depth,
     /// Kriging neighbours per restored pixel.
     #[arg(long, default_value_t = 16)]
     pub k: usize,
@@ -56,6 +60,7 @@ impl ChainArgs {
                 diameter_mode: self.diameter_mode,
                 dz_model,
                 size_mode: self.size_mode,
+                q0_depth: self.q0_depth,
             },
             ..Default::default()
         })

@@ -56,6 +56,7 @@ use crate::camera::CameraIntrinsics;
 use crate::error::{Error, Result};
 use crate::pipeline::FrameRecord;
 use crate::rect::PixelBox;
+use crate::stats::median;
 pub use json::FrameObservations;
 use kalman::BoxFilter;
 use motion::{MotionProbe, estimate_shift};
@@ -311,15 +312,6 @@ pub struct Tracker {
 fn centre_of(b: &PixelBox) -> [f64; 4] {
     let [x0, y0, x1, y1] = b.edges();
     [(x0 + x1) / 2.0, (y0 + y1) / 2.0, x1 - x0, y1 - y0]
-}
-
-fn median(v: &mut [f64]) -> Option<f64> {
-    if v.is_empty() {
-        return None;
-    }
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    Some(if n % 2 == 1 { v[n / 2] } else { 0.5 * (v[n / 2 - 1] + v[n / 2]) })
 }
 
 fn spread(mut v: Vec<f64>) -> Option<Spread> {
