@@ -481,14 +481,16 @@ fn depth_at(input: &LocateInput<'_>, x: u32, y: u32) -> Option<f64> {
 /// Half-width of the window [`Q0Depth::Surface`] reads Q0's depth from, px (a 17 x 17 window).
 pub const Q0_WINDOW_PX: u32 = 8;
 
-/// Q0's depth as `mode` asks: its pixel's, or ([`Q0Depth::Surface`]) a surface
+/// Q0's depth as `mode` asks (None where Q0's pixel has none): its pixel's, or ([`Q0Depth::Surface`]) a surface
 /// `z = a + b u + c v + e (u² + v²)` fitted by least squares to the valid depths of I_C's pixels
 /// within [`Q0_WINDOW_PX`] of it, read at Q0 (`a`). Depths more than 2.5 median absolute deviations
 /// from the window's median (a leaf in front, a flying pixel) are left out; with fewer than 12
 /// depths, or a singular fit, the median is taken.
 fn q0_depth(input: &LocateInput<'_>, x: u32, y: u32, mode: Q0Depth) -> Option<f64> {
+    // A hole at Q0 stays a hole: the window smooths a depth, it does not invent one.
+    let own = depth_at(input, x, y)?;
     if mode == Q0Depth::Pixel {
-        return depth_at(input, x, y);
+        return Some(own);
     }
     let (r, w, h) = (Q0_WINDOW_PX, input.crop.w, input.crop.h);
     let mut pts: Vec<(f64, f64, f64)> = Vec::with_capacity(((2 * r + 1) * (2 * r + 1)) as usize);
