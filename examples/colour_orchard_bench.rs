@@ -29,9 +29,16 @@ fn run(det: &ColourProposals, s: &OrchardScene, rgb_only: bool) -> citrus_loc::R
 }
 
 /// Writes the frame, its detections and its truth (`DIR/NAME.png`, `DIR/NAME.json`) to look at.
-fn dump(det: &ColourProposals, s: &OrchardScene, dir: &std::path::Path, name: &str) -> citrus_loc::Result<()> {
+fn dump(
+    det: &ColourProposals,
+    s: &OrchardScene,
+    rgb_only: bool,
+    dir: &std::path::Path,
+    name: &str,
+) -> citrus_loc::Result<()> {
     let sc = &s.scene;
-    let d = det.detect_with(&sc.rgb, Some(&sc.depth_mm), Some(&sc.camera))?;
+    let d =
+        if rgb_only { det.detect(&sc.rgb)? } else { det.detect_with(&sc.rgb, Some(&sc.depth_mm), Some(&sc.camera))? };
     citrus_loc::image_io::save_rgb_png(&dir.join(format!("{name}.png")), &sc.rgb)?;
     let j = serde_json::json!({ "detections": d, "truth": sc.fruits, "extra": s.extra });
     citrus_loc::files::write_json(&dir.join(format!("{name}.json")), &j)
@@ -63,7 +70,7 @@ fn main() -> citrus_loc::Result<()> {
             c = c + run(&det, &s, rgb_only)?;
             ms += cpu_ms(wall0) - t0;
             if let Some(dir) = std::env::var_os("COLOUR_BENCH_DUMP") {
-                dump(&det, &s, std::path::Path::new(&dir), &format!("{name}_{seed}"))?;
+                dump(&det, &s, rgb_only, std::path::Path::new(&dir), &format!("{name}_{seed}"))?;
             }
         }
         let fruit = c.tp + c.fn_ + c.ignored;

@@ -90,9 +90,9 @@ fn fruit_chroma(img: RgbRef) -> GrayImage {
         } else if r <= g || 15 * (g - lo) > MAX_HUE_SHARE * (r - lo) {
             *o = 0;
         } else {
-            // Cr - Cb grows with the light; divided by the brightness (up to 4x for dark peel), a
-            // fruit in shade keeps the chroma of a lit one.
-            let v = r.max(g).max(b).max(64) as u32;
+            // Cr - Cb grows with the light; divided by the brightness (up to 8x for dark peel, the
+            // segmentation's floor), a fruit in shade keeps the chroma of a lit one.
+            let v = r.max(g).max(b).max(crate::segment::crcb::SHADE_FLOOR) as u32;
             *o = ((*o as u32 * 255 / v).min(255) as u8).max(colour_split::GLARE + 1) * (*o > 0) as u8;
         }
     }
@@ -174,6 +174,7 @@ impl ColourProposals {
             max_area: (o.max_area_frac * frame).ceil() as usize,
             max_aspect: o.max_aspect,
             min_fill: o.min_fill,
+            min_score: o.min_score,
         };
         let mut out: Vec<Detection> = colour_split::propose(&f)
             .into_iter()

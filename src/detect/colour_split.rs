@@ -28,6 +28,8 @@ pub(crate) struct Frame<'a> {
     pub max_aspect: f32,
     /// Smallest share of its box a part covers.
     pub min_fill: f32,
+    /// Parts scoring less are dropped (by the caller; here it weighs two readings of a component).
+    pub min_score: f32,
 }
 
 /// A proposed fruit in work pixels.
@@ -56,6 +58,10 @@ pub(crate) fn propose(f: &Frame) -> Vec<Part> {
     }
     out
 }
+
+/// Least mean score of a component's parts, split at its own level, for that reading to win over
+/// a finer threshold ([`analyse`]).
+const WHOLE_SCORE: f32 = 0.6;
 
 /// The chroma map's value of near-white, warm pixels (a highlight on the peel), see [`GLARE_STEPS`].
 pub(crate) const GLARE: u8 = 1;
@@ -151,17 +157,41 @@ fn analyse(f: &Frame, c: &Comp, level: u8, depth: u32, out: &mut Vec<Part>) {
     let loc = local_mask(fw, c);
     let area = loc.mask.iter().filter(|&&v| v).count();
     let solidity = area as f32 / hull_area(&loc.mask, loc.w, loc.h).max(1) as f32;
-    if solidity < 0.8 && depth < 2 && refine(f, c, level, depth, out) {
-        return;
-    }
+    let mut here = Vec::new();
     let dt = distance_transform(&loc, f.depth, fw);
     let markers = markers(&dt, loc.w, loc.h, expected_radius(f, c));
     let labels = watershed(&dt, &loc, &markers);
     for (k, mk) in markers.iter().enumerate() {
         if let Some(p) = part(f, &loc, &labels, k as u32 + 1, level, mk) {
-            out.push(p);
+            here.push(p);
         }
     }
+    // A component that is not fruit-shaped is a cluster (split it here) or fruit in a halo of
+    // fruit-coloured ground (threshold it finer). The finer reading wins unless this one's parts
+    // look like whole fruit and explain more of it.
+    if solidity < 0.8 && depth < 2 {
+        let mut finer = Vec::new();
+        if refine(f, c, level, depth, &mut finer)
+            && (worth(&finer, f.min_score) > worth(&here, f.min_score) || mean_score(&here, f.min_score) < WHOLE_SCORE)
+        {
+            out.extend(finer);
+            return;
+        }
+    }
+    out.extend(here);
+}
+
+/// The mean score of the parts that pass `min_score` (0 without any).
+fn mean_score(parts: &[Part], min_score: f32) -> f32 {
+    let pass: Vec<f32> = parts.iter().map(|p| p.score).filter(|&s| s >= min_score).collect();
+    pass.iter().sum::<f32>() / pass.len().max(1) as f32
+}
+
+/// How well `parts` explain a component as fruit: their scores weighted by their boxes' areas,
+/// over the parts that pass `min_score` (many small pieces do not outweigh a few whole fruit).
+fn worth(parts: &[Part], min_score: f32) -> f32 {
+    let area = |p: &Part| (p.bounds[2] - p.bounds[0] + 1.0) * (p.bounds[3] - p.bounds[1] + 1.0);
+    parts.iter().filter(|p| p.score >= min_score).map(|p| p.score * area(p)).sum()
 }
 
 /// Re-thresholds a component that is not fruit-shaped at Otsu's level of its own pixels (fruit on a
@@ -293,7 +323,8 @@ fn part(f: &Frame, loc: &Local, lab: &[u32], k: u32, level: u8, mk: &Marker) -> 
     let aspect = bw.max(bh) / bw.min(bh);
     let mut b = [x0 as f32, y0 as f32, x1 as f32, y1 as f32];
     // A hidden fruit: the circle of its outer arc, if the arc is one, reaches past its visible box.
-    let circle = fit_circle(&arc).filter(|&(cx, cy, r, rms)| {
+    let arc_fit = fit_circle(&arc);
+    let circle = arc_fit.filter(|&(cx, cy, r, rms)| {
         rms < 0.12 * r + 0.5 && r >= 0.8 * mk.r && r <= 3.0 * mk.r && coverage(&arc, cx, cy) >= 0.4
     });
     let mut hidden = false;
@@ -324,7 +355,11 @@ fn part(f: &Frame, loc: &Local, lab: &[u32], k: u32, level: u8, mk: &Marker) -> 
     let smooth = ((0.45 - cv) / 0.25).clamp(0.3, 1.0);
     let small = ((2.0 * mk.r) / 10.0).clamp(0.2, 1.0).sqrt();
     let shape = 0.45 * round + 0.35 * contrast + 0.2 * (mk.r / (0.5 * bw.min(bh))).min(1.0);
-    let score = shape * smooth * small * size;
+    // A fruit's outline is round where it shows; soil, bark and leaf clumps that pass the colour
+    // test are ragged (RMS of the circle fit over 5% of its radius costs 2x as much).
+    let outline =
+        arc_fit.map_or(1.0, |(_, _, r, rms)| (1.0 - 2.0 * (rms / r.max(1.0) - 0.05).max(0.0)).clamp(0.3, 1.0));
+    let score = shape * smooth * small * size * outline;
     let off = [loc.x0 as f32, loc.y0 as f32];
     Some(Part { bounds: [b[0] + off[0], b[1] + off[1], b[2] + off[0], b[3] + off[1]], score: score.clamp(0.0, 1.0) })
 }
@@ -352,7 +387,16 @@ mod tests {
     use super::*;
 
     fn frame(m: &GrayImage) -> Frame<'_> {
-        Frame { m, depth: None, focal_px: None, min_area: 20, max_area: usize::MAX, max_aspect: 2.5, min_fill: 0.4 }
+        Frame {
+            m,
+            depth: None,
+            focal_px: None,
+            min_area: 20,
+            max_area: usize::MAX,
+            max_aspect: 2.5,
+            min_fill: 0.4,
+            min_score: 0.45,
+        }
     }
 
     fn discs(w: u32, h: u32, d: &[(f32, f32, f32)]) -> GrayImage {
@@ -386,6 +430,46 @@ mod tests {
         for q in &p {
             assert!(q.bounds[2] - q.bounds[0] > 45.0, "{q:?}");
         }
+    }
+
+    #[test]
+    fn a_cluster_with_shaded_members_is_split_not_shredded() {
+        // Four touching discs in a zigzag (solidity 0.77), the lower half of each in a leaf's
+        // shadow (a lower chroma): a finer threshold would keep only the lit halves.
+        let c = [(40.0, 40.0), (98.0, 40.0), (98.0, 98.0), (156.0, 98.0)];
+        let m = GrayImage::from_fn(220, 160, |x, y| {
+            let (x, y) = (x as f32, y as f32);
+            let v = c
+                .iter()
+                .find(|&&(cx, cy)| (x - cx).powi(2) + (y - cy).powi(2) <= 900.0)
+                .map_or(0, |&(_, cy)| if y > cy + 4.0 { 90 } else { 170 });
+            image::Luma([v])
+        });
+        let mut p = propose(&frame(&m));
+        p.retain(|q| q.score >= 0.45);
+        assert_eq!(p.len(), 4, "{p:?}");
+        for &(cx, cy) in &c {
+            let hit = p.iter().any(|q| {
+                (q.bounds[0] - (cx - 30.0)).abs() <= 4.0
+                    && (q.bounds[2] - (cx + 30.0)).abs() <= 4.0
+                    && (q.bounds[3] - (cy + 30.0)).abs() <= 4.0
+            });
+            assert!(hit, "no whole box for the disc at ({cx}, {cy}): {p:?}");
+        }
+    }
+
+    #[test]
+    fn a_ragged_blob_scores_below_a_disc() {
+        // The same area: a disc, and a disc with a saw-toothed rim (soil, a leaf clump).
+        let disc = discs(120, 120, &[(60.0, 60.0, 30.0)]);
+        let ragged = GrayImage::from_fn(120, 120, |x, y| {
+            let (u, v) = (x as f32 - 60.0, y as f32 - 60.0);
+            let r = 30.0 + 6.0 * ((v.atan2(u) * 9.0).sin()).signum();
+            image::Luma([if u * u + v * v <= r * r { 150 } else { 0 }])
+        });
+        let (a, b) = (propose(&frame(&disc)), propose(&frame(&ragged)));
+        assert_eq!((a.len(), b.len()), (1, 1), "{a:?} {b:?}");
+        assert!(b[0].score < 0.8 * a[0].score, "disc {:?}, ragged {:?}", a[0], b[0]);
     }
 
     #[test]
