@@ -48,7 +48,7 @@ macro_rules! choices {
 
 use crate::backend::Backend;
 use crate::detect::{ChannelOrder, ExecutionProvider, Format, LetterboxAlign, PixelScale, Runtime};
-use crate::locate::{DiameterMode, SizeMode, WidthMode};
+use crate::locate::{DiameterMode, Q0Depth, SizeMode, WidthMode};
 use crate::restore::Method;
 use crate::restore::depth_io::DepthUnits;
 
@@ -73,6 +73,7 @@ choices! {
     WidthMode { WidthMode::OuterEdges => "outer-edges", WidthMode::PixelCentres => "pixel-centres" }
     DiameterMode { DiameterMode::AxisDifference => "axis-difference", DiameterMode::Chord => "chord" }
     SizeMode { SizeMode::Algorithm1 => "algorithm1", SizeMode::Fit => "fit" }
+    Q0Depth { Q0Depth::Surface => "surface", Q0Depth::Pixel => "pixel" }
     DepthUnits { DepthUnits::Mm => "mm", DepthUnits::M => "m" }
 }
 
@@ -107,6 +108,7 @@ mod tests {
         agree::<WidthMode>();
         agree::<DiameterMode>();
         agree::<SizeMode>();
+        agree::<Q0Depth>();
         agree::<DepthUnits>();
     }
 

@@ -185,6 +185,7 @@ class Pipeline:
         width_mode: Optional[str] = None,
         diameter_mode: Optional[str] = None,
         size_mode: Optional[str] = None,
+        q0_depth: Optional[str] = None,
         dz_model: Optional[_Path] = None,
         margin: float = 0.10,
         allow_odd_depth: bool = False,

@@ -90,10 +90,7 @@ impl<'py> RgbArg<'py> {
     pub fn view(&self) -> RgbRef<'_> {
         match self {
             // The length was checked in `new`, and numpy arrays keep their shape while borrowed.
-            RgbArg::Borrowed(a, w, h) => match RgbRef::new(*w, *h, c_slice(a).unwrap_or(&[])) {
-                Ok(v) => v,
-                Err(_) => RgbRef::default(),
-            },
+            RgbArg::Borrowed(a, w, h) => RgbRef::new(*w, *h, c_slice(a).unwrap_or(&[])).unwrap_or_default(),
             RgbArg::Owned(img) => RgbRef::from(img),
         }
     }

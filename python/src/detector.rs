@@ -55,6 +55,7 @@ pub struct PipelineArgs {
     pub width_mode: Option<String>,
     pub diameter_mode: Option<String>,
     pub size_mode: Option<String>,
+    pub q0_depth: Option<String>,
     pub dz_model: Option<PathBuf>,
     pub margin: f32,
     /// Warn instead of refusing depth whose units look wrong (`--allow-odd-depth`).
@@ -77,8 +78,8 @@ impl PipelineArgs {
             width_mode: parse_opt("width_mode", self.width_mode.as_deref())?.unwrap_or_default(),
             diameter_mode: parse_opt("diameter_mode", self.diameter_mode.as_deref())?.unwrap_or_default(),
             size_mode: parse_opt("size_mode", self.size_mode.as_deref())?.unwrap_or_default(),
+            q0_depth: parse_opt("q0_depth", self.q0_depth.as_deref())?.unwrap_or_default(),
             dz_model: DzModel::default(),
-            ..Default::default()
         };
         let restore = RestoreOptions { k: self.k, ..Default::default() };
         restore.check().map_err(|e| PyValueError::new_err(format!("k: {}", errors::message(&e))))?;
@@ -114,6 +115,7 @@ impl PipelineArgs {
         kw.set_item("width_mode", &self.width_mode)?;
         kw.set_item("diameter_mode", &self.diameter_mode)?;
         kw.set_item("size_mode", &self.size_mode)?;
+        kw.set_item("q0_depth", &self.q0_depth)?;
         kw.set_item("dz_model", &self.dz_model)?;
         kw.set_item("margin", self.margin)?;
         kw.set_item("allow_odd_depth", self.allow_odd_depth)?;

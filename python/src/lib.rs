@@ -122,7 +122,7 @@ impl PyCamera {
     }
 
     /// Pickles as its constructor's arguments.
-    fn __reduce__<'py>(slf: &Bound<'py, Self>) -> (Bound<'py, PyType>, (f64, f64, f64, f64, u32, u32)) {
+    fn __reduce__<'py>(slf: &Bound<'py, Self>) -> (Bound<'py, PyType>, CameraArgs) {
         let c = &slf.get().inner;
         (slf.get_type(), (c.fx_px, c.fy_px, c.cx_px, c.cy_px, c.width, c.height))
     }
@@ -350,14 +350,17 @@ fn poisoned() -> citrus_loc::Error {
     citrus_loc::Error::Gpu("the detector failed in another thread".into())
 }
 
+/// `Camera(fx, fy, cx, cy, width, height)`'s arguments, for pickling.
+type CameraArgs = (f64, f64, f64, f64, u32, u32);
+
 #[pymethods]
 impl PyPipeline {
     #[new]
     #[pyo3(signature = (
         backend="auto", model=None, *, format=None, names=None, class_name=None, runtime="tract", ort_lib=None,
         ep="cpu", imgsz=None, conf=0.25, iou=0.45, max_det=300, agnostic_nms=false, tile=1, tile_overlap=0.2,
-        threads=None, k=16, width_mode=None, diameter_mode=None, size_mode=None, dz_model=None, margin=0.10,
-        allow_odd_depth=false
+        threads=None, k=16, width_mode=None, diameter_mode=None, size_mode=None, q0_depth=None, dz_model=None,
+        margin=0.10, allow_odd_depth=false
     ))]
     #[allow(clippy::too_many_arguments)]
     fn new(
@@ -382,6 +385,7 @@ impl PyPipeline {
         width_mode: Option<&str>,
         diameter_mode: Option<&str>,
         size_mode: Option<&str>,
+        q0_depth: Option<&str>,
         dz_model: Option<PathBuf>,
         margin: f32,
         allow_odd_depth: bool,
@@ -411,6 +415,7 @@ impl PyPipeline {
             width_mode: width_mode.map(str::to_string),
             diameter_mode: diameter_mode.map(str::to_string),
             size_mode: size_mode.map(str::to_string),
+            q0_depth: q0_depth.map(str::to_string),
             dz_model,
             margin,
             allow_odd_depth,

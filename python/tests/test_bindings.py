@@ -242,3 +242,16 @@ def test_gpu_run_matches_cli(scenes, tmp_path, camera):
     want = load_json(out / "frame3.json")
     assert want["segment_backend"]["backend"] == "gpu" and res.backend == "gpu"
     assert without_times(res.to_dict()) == without_times(want)
+
+
+def test_q0_depth_changes_the_distance_only(scenes, pipe, camera):
+    """`q0_depth="pixel"` (the paper's rule) reads Q0's depth from its pixel alone: the distances move,
+    the diameters do not; a wrong name is refused naming the parameter."""
+    paper = cl.Pipeline(backend="cpu", q0_depth="pixel")
+    rgb, depth = read_frame(scenes, 1)
+    a, b = pipe.run(rgb, depth, camera).fruits, paper.run(rgb, depth, camera).fruits
+    assert a and len(a) == len(b)
+    assert [f.location.dx_mm for f in a] == [f.location.dx_mm for f in b]
+    assert any(f.location.distance_mm != g.location.distance_mm for f, g in zip(a, b))
+    with pytest.raises(ValueError, match='q0_depth: "centre" is not one of surface, pixel'):
+        cl.Pipeline(backend="cpu", q0_depth="centre")
