@@ -5,7 +5,7 @@
 use super::{Detection, colour_split};
 use crate::RgbRef;
 use crate::error::Result;
-use crate::segment::crcb::crcb_from_rgb;
+use crate::segment::crcb::shaded_pixel;
 use image::{GrayImage, RgbImage};
 
 /// How the frame is shrunk before the colour map.
@@ -76,24 +76,22 @@ pub struct ColourProposals {
 /// way from blue to red (hue of about 44 degrees: yellow-green leaves fall outside).
 const MAX_HUE_SHARE: i32 = 11; // of 15
 
-/// The fruit-colour map of `img`: Cr - Cb over the brightness where red leads and the hue is at most
-/// orange-yellow, [`colour_split::GLARE`] on saturated warm pixels (highlights and their rims), 0
-/// elsewhere.
+/// The fruit-colour map of `img`: the segmentation's shade-normalised Cr - Cb ([`shaded_pixel`])
+/// where red leads and the hue is at most orange-yellow, [`colour_split::GLARE`] on saturated warm
+/// pixels (highlights and their rims), 0 elsewhere.
 fn fruit_chroma(img: RgbRef) -> GrayImage {
-    let m = crcb_from_rgb(img);
-    let mut raw = m.into_raw();
+    let mut raw = vec![0u8; (img.width() * img.height()) as usize];
     for (o, p) in raw.iter_mut().zip(img.as_raw().chunks_exact(3)) {
         let (r, g, b) = (p[0] as i32, p[1] as i32, p[2] as i32);
         let lo = g.min(b);
         if r >= 235 && g >= 180 && r >= b {
             *o = colour_split::GLARE;
-        } else if r <= g || 15 * (g - lo) > MAX_HUE_SHARE * (r - lo) {
-            *o = 0;
-        } else {
-            // Cr - Cb grows with the light; divided by the brightness (up to 8x for dark peel, the
-            // segmentation's floor), a fruit in shade keeps the chroma of a lit one.
-            let v = r.max(g).max(b).max(crate::segment::crcb::SHADE_FLOOR) as u32;
-            *o = ((*o as u32 * 255 / v).min(255) as u8).max(colour_split::GLARE + 1) * (*o > 0) as u8;
+        } else if r > g && 15 * (g - lo) <= MAX_HUE_SHARE * (r - lo) {
+            // The segmentation's shade-normalised map: a fruit in shade keeps the chroma of a lit one.
+            *o = match shaded_pixel(p[0], p[1], p[2]) {
+                0 => 0,
+                v => v.max(colour_split::GLARE + 1),
+            };
         }
     }
     GrayImage::from_raw(img.width(), img.height(), raw).expect("same size")

@@ -360,7 +360,8 @@ impl Tracker {
             .filter(|&i| fruits[i].bbox.is_valid() && fruits[i].score >= self.options.low_score)
             .collect();
         let v = self.camera_velocity_mm;
-        let scale = self.default_px_per_mm(camera);
+        // Only needed for lost tracks without a depth; computed once, when there are lost tracks.
+        let scale = if self.tracks.iter().any(|t| t.missed > 0) { self.default_px_per_mm(camera) } else { 1.0 };
         for t in &mut self.tracks {
             if t.missed > 0 {
                 // Unseen, it moves with the scene: its own velocity came from views a leaf cut.
