@@ -40,6 +40,10 @@ fn dump(
     let d =
         if rgb_only { det.detect(&sc.rgb)? } else { det.detect_with(&sc.rgb, Some(&sc.depth_mm), Some(&sc.camera))? };
     citrus_loc::image_io::save_rgb_png(&dir.join(format!("{name}.png")), &sc.rgb)?;
+    if std::env::var_os("COLOUR_BENCH_DEPTH").is_some() {
+        let raw: Vec<u8> = sc.depth_mm.iter().flat_map(|z| z.to_le_bytes()).collect();
+        std::fs::write(dir.join(format!("{name}.f32")), raw).map_err(|e| citrus_loc::Error::io(dir, e))?;
+    }
     let j = serde_json::json!({ "detections": d, "truth": sc.fruits, "extra": s.extra });
     citrus_loc::files::write_json(&dir.join(format!("{name}.json")), &j)
 }

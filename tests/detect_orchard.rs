@@ -25,15 +25,16 @@ fn counts(cond: Conditions, seeds: std::ops::Range<u64>, depth: bool) -> BoxCoun
 fn hard_scenes_keep_their_recall_and_precision() {
     let c = counts(Conditions::all(), 2001..2005, true);
     println!("all conditions, depth: {c:?} P {:.3} R {:.3}", c.precision(), c.recall());
-    // Measured 2026-12-19 on these seeds: see docs/benchmarks.md; the floors sit a few fruit below.
-    assert!(c.recall() >= 0.6 && c.precision() >= 0.6, "{c:?}");
+    // Measured 2026-12-22 on these seeds (39 of 40 found, 2 false): the floors sit a few fruit below.
+    assert!(c.recall() >= 0.85 && c.precision() >= 0.85, "{c:?}");
 }
 
 #[test]
 fn clusters_alone_are_split() {
     let c = counts(Conditions::parse("clusters").unwrap(), 2001..2004, false);
     println!("clusters, no depth: {c:?} P {:.3} R {:.3}", c.precision(), c.recall());
-    assert!(c.recall() >= 0.55 && c.precision() >= 0.8, "{c:?}");
+    // Measured 2026-12-22: 24 of 29 found, 2 false.
+    assert!(c.recall() >= 0.7 && c.precision() >= 0.8, "{c:?}");
 }
 
 #[test]

@@ -7,6 +7,7 @@
 //!
 //! Everything runs on the shrunk frame; boxes are inclusive work-pixel bounds.
 
+use super::colour_arcs::{self, ArcRules};
 use crate::segment::convex_hull::{hull_chain, hull_row, row_extremes};
 use crate::segment::otsu::otsu_threshold;
 use crate::segment::split::{Comp, Local, Marker, components, distance_transform, markers, watershed};
@@ -166,6 +167,13 @@ fn analyse(f: &Frame, c: &Comp, level: u8, depth: u32, out: &mut Vec<Part>) {
             here.push(p);
         }
     }
+    // The outline may see more fruit than the distance transform (heavy overlap leaves no neck).
+    if let Some(top) = markers.first() {
+        let arcs = arc_parts(f, c, &loc, top.r, level);
+        if mean_score(&arcs, f.min_score) >= ARC_SCORE {
+            here = pool(here, arcs);
+        }
+    }
     // A component that is not fruit-shaped is a cluster (split it here) or fruit in a halo of
     // fruit-coloured ground (threshold it finer). The finer reading wins unless this one's parts
     // look like whole fruit and explain more of it.
@@ -179,6 +187,98 @@ fn analyse(f: &Frame, c: &Comp, level: u8, depth: u32, out: &mut Vec<Part>) {
         }
     }
     out.extend(here);
+}
+
+/// Least mean score of the parts of a component parted by its outline's arcs, for that reading to
+/// win over the distance transform's.
+const ARC_SCORE: f32 = 0.5;
+
+/// The arcs' reading of component `c`: its pixels parted among the circles of its outline's arcs
+/// (each to the one it lies deepest in, by distance over radius); empty under two circles. `r_top`:
+/// the largest inscribed radius, px.
+fn arc_parts(f: &Frame, c: &Comp, loc: &Local, r_top: f32, level: u8) -> Vec<Part> {
+    let contour = colour_arcs::outer_contour(loc);
+    let cusps = colour_arcs::cusps(&contour, (0.1 * r_top).max(2.0));
+    if cusps.is_empty() {
+        return Vec::new();
+    }
+    let (fw, fh) = (f.m.width() as i32, f.m.height() as i32);
+    // The frame's edge cuts a fruit's outline straight: no arc of it.
+    let skip = contour
+        .iter()
+        .map(|&(x, y)| {
+            let (gx, gy) = (x + loc.x0 as i32, y + loc.y0 as i32);
+            gx <= 0 || gy <= 0 || gx >= fw - 1 || gy >= fh - 1
+        })
+        .collect();
+    // A fruit's radius: at its depth, or from the inscribed circle (which a notch narrows) to half
+    // the component.
+    let radius = match expected_radius(f, c) {
+        Some((lo, hi)) => (0.8 * lo, 1.3 * hi),
+        None => (0.6 * r_top, 0.5 * (loc.w.max(loc.h) as f32)),
+    };
+    let circles = colour_arcs::arc_circles(
+        loc,
+        &contour,
+        &cusps,
+        ((0.4 * r_top) as usize).max(3),
+        &ArcRules {
+            radius,
+            skip,
+            min_len: ((0.8 * r_top) as usize).max(8),
+            frame: [
+                -(loc.x0 as i64),
+                -(loc.y0 as i64),
+                (fw as i64) - 1 - loc.x0 as i64,
+                (fh as i64) - 1 - loc.y0 as i64,
+            ],
+        },
+    );
+    if circles.len() < 2 {
+        return Vec::new();
+    }
+    let lab: Vec<u32> = (0..loc.w * loc.h)
+        .map(|i| {
+            let (x, y) = ((i % loc.w) as f32, (i / loc.w) as f32);
+            let depth_in =
+                |k: &(usize, &colour_arcs::ArcCircle)| ((x - k.1.cx).powi(2) + (y - k.1.cy).powi(2)).sqrt() / k.1.r;
+            let best = circles.iter().enumerate().min_by(|a, b| depth_in(a).total_cmp(&depth_in(b)));
+            if loc.mask[i] { best.map_or(0, |(k, _)| k as u32 + 1) } else { 0 }
+        })
+        .collect();
+    // Each part's score from its pixels, its box the circle's: a fruit's whole extent, the part
+    // hidden behind another included.
+    let off = (loc.x0 as f32, loc.y0 as f32);
+    circles
+        .iter()
+        .enumerate()
+        .filter_map(|(k, a)| {
+            let p = part(f, loc, &lab, k as u32 + 1, level, &Marker { x: a.cx, y: a.cy, r: a.r })?;
+            let (cx, cy) = (a.cx + off.0, a.cy + off.1);
+            Some(Part { bounds: [cx - a.r, cy - a.r, cx + a.r, cy + a.r], ..p })
+        })
+        .collect()
+}
+
+/// Two readings of one component pooled: best scored first, a part kept unless it is another's
+/// box again (IoU 0.5) or mostly inside one (a piece of it).
+fn pool(a: Vec<Part>, b: Vec<Part>) -> Vec<Part> {
+    let mut all: Vec<Part> = a.into_iter().chain(b).collect();
+    all.sort_by(|p, q| q.score.total_cmp(&p.score));
+    let ex = |p: &Part| [p.bounds[0], p.bounds[1], p.bounds[2] + 1.0, p.bounds[3] + 1.0];
+    let mut out: Vec<Part> = Vec::new();
+    for p in all {
+        let (bp, area) = (ex(&p), (p.bounds[2] - p.bounds[0] + 1.0) * (p.bounds[3] - p.bounds[1] + 1.0));
+        let clash = out.iter().any(|q| {
+            let bq = ex(q);
+            let inter = (bp[2].min(bq[2]) - bp[0].max(bq[0])).max(0.0) * (bp[3].min(bq[3]) - bp[1].max(bq[1])).max(0.0);
+            crate::rect::iou(bp, bq) >= 0.5 || inter >= 0.8 * area
+        });
+        if !clash {
+            out.push(p);
+        }
+    }
+    out
 }
 
 /// The mean score of the parts that pass `min_score` (0 without any).
@@ -239,7 +339,7 @@ fn median_depth(d: &[f32], px: impl Iterator<Item = usize>) -> Option<f32> {
 
 /// A circle (centre, radius) fitted to points by least squares (Kåsa), with the RMS of the radial
 /// residuals; None if the points are collinear or too few.
-fn fit_circle(pts: &[(f32, f32)]) -> Option<(f32, f32, f32, f32)> {
+pub(crate) fn fit_circle(pts: &[(f32, f32)]) -> Option<(f32, f32, f32, f32)> {
     if pts.len() < 8 {
         return None;
     }
@@ -273,7 +373,7 @@ fn fit_circle(pts: &[(f32, f32)]) -> Option<(f32, f32, f32, f32)> {
 }
 
 /// Share of 12 angular sectors about (cx, cy) that hold a point.
-fn coverage(pts: &[(f32, f32)], cx: f32, cy: f32) -> f32 {
+pub(crate) fn coverage(pts: &[(f32, f32)], cx: f32, cy: f32) -> f32 {
     let mut bins = [false; 12];
     for p in pts {
         let a = (p.1 - cy).atan2(p.0 - cx) + std::f32::consts::PI;
@@ -470,6 +570,41 @@ mod tests {
         let (a, b) = (propose(&frame(&disc)), propose(&frame(&ragged)));
         assert_eq!((a.len(), b.len()), (1, 1), "{a:?} {b:?}");
         assert!(b[0].score < 0.8 * a[0].score, "disc {:?}, ragged {:?}", a[0], b[0]);
+    }
+
+    #[test]
+    fn heavily_overlapping_discs_are_two_fruit() {
+        // Centres one radius apart: no neck in the distance transform, a cusp above and below.
+        let m = discs(200, 120, &[(70.0, 60.0, 30.0), (100.0, 60.0, 30.0)]);
+        let mut p = propose(&frame(&m));
+        p.retain(|q| q.score >= 0.45);
+        assert_eq!(p.len(), 2, "{p:?}");
+        p.sort_by(|a, b| a.bounds[0].total_cmp(&b.bounds[0]));
+        assert!((p[0].bounds[0] - 40.0).abs() <= 3.0 && (p[1].bounds[2] - 130.0).abs() <= 3.0, "{p:?}");
+        for q in &p {
+            assert!(q.bounds[2] - q.bounds[0] > 50.0 && q.bounds[3] - q.bounds[1] > 50.0, "{q:?}");
+        }
+    }
+
+    #[test]
+    fn a_depth_step_parts_fruit_and_flying_pixels_do_not() {
+        // An ellipse (no cusp) whose halves lie 15 mm apart at 800 mm: two fruit by depth alone.
+        let m = GrayImage::from_fn(200, 120, |x, y| {
+            let (u, v) = ((x as f32 - 100.0) / 56.0, (y as f32 - 60.0) / 30.0);
+            image::Luma([if u * u + v * v <= 1.0 { 150 } else { 0 }])
+        });
+        let step: Vec<f32> = (0..200 * 120).map(|i| if i % 200 < 100 { 800.0 } else { 815.0 }).collect();
+        let mut f = frame(&m);
+        f.depth = Some(&step);
+        assert_eq!(propose(&frame(&m)).len(), 1);
+        assert_eq!(propose(&f).len(), 2, "{:?}", propose(&f));
+        // One depth with flying pixels (lone depths between fruit and background) stays one.
+        let mut flying = vec![800.0f32; 200 * 120];
+        for k in 0..40 {
+            flying[(30 + k % 60) * 200 + 60 + (k * 37) % 80] = 1400.0;
+        }
+        f.depth = Some(&flying);
+        assert_eq!(propose(&f).len(), 1, "{:?}", propose(&f));
     }
 
     #[test]

@@ -5,6 +5,7 @@
 pub mod any;
 pub mod boxes_file;
 pub mod colour;
+mod colour_arcs;
 mod colour_split;
 pub mod decode;
 #[cfg(feature = "onnx")]

@@ -67,33 +67,46 @@ pub(crate) fn components(w: usize, h: usize, on: &[bool]) -> Vec<Comp> {
 }
 
 /// Chamfer (3-4) distance to the nearest pixel outside the local mask, px; with depth, pixels on a
-/// depth edge (a jump to a neighbour of over 3% of the depth, at least 20 mm) count as outside, so
-/// that fruit at different depths part.
+/// depth edge (a jump to a neighbour of over 1.5% of the depth, at least 10 mm) count as outside, so
+/// that fruit at different depths part. Only firm depths count: two of their 4-neighbours within
+/// that of them (a flying pixel or a speck of noise cuts nothing).
 pub(crate) fn distance_transform(loc: &Local, depth: Option<&[f32]>, fw: usize) -> Vec<f32> {
     let (w, h) = (loc.w, loc.h);
     let big = u32::MAX / 4;
     let mut d: Vec<u32> = loc.mask.iter().map(|&m| if m { big } else { 0 }).collect();
     if let Some(z) = depth {
         let fh = z.len() / fw;
-        let at = |x: usize, y: usize| {
-            let (gx, gy) = (loc.x0 + x, loc.y0 + y);
-            if gx < fw && gy < fh { z[gy * fw + gx] } else { f32::NAN }
+        let at = |x: i64, y: i64| {
+            let (gx, gy) = (loc.x0 as i64 + x, loc.y0 as i64 + y);
+            if x >= 0 && y >= 0 && (gx as usize) < fw && (gy as usize) < fh {
+                z[gy as usize * fw + gx as usize]
+            } else {
+                f32::NAN
+            }
         };
-        for y in 0..h {
-            for x in 0..w {
-                let a = at(x, y);
-                if !loc.mask[y * w + x] || !a.is_finite() {
+        let jump = |a: f32, b: f32| (a - b).abs() > (0.015 * a.min(b)).max(10.0);
+        const N4: [(i64, i64); 4] = [(1, 0), (0, 1), (-1, 0), (0, -1)];
+        // A depth that two of its neighbours agree with: a flying pixel or a speck of noise is none.
+        let firm = |x: i64, y: i64| {
+            let a = at(x, y);
+            a.is_finite()
+                && N4.iter().filter(|(dx, dy)| at(x + dx, y + dy).is_finite() && !jump(a, at(x + dx, y + dy))).count()
+                    >= 2
+        };
+        let firm: Vec<bool> = (0..w * h).map(|i| loc.mask[i] && firm((i % w) as i64, (i / w) as i64)).collect();
+        for y in 0..h as i64 {
+            for x in 0..w as i64 {
+                let i = y as usize * w + x as usize;
+                if !firm[i] {
                     continue;
                 }
-                let edge = [(x + 1 < w, 1i64, 0i64), (y + 1 < h, 0, 1), (x > 0, -1, 0), (y > 0, 0, -1)]
-                    .iter()
-                    .filter(|(ok, ..)| *ok)
-                    .any(|&(_, dx, dy)| {
-                        let b = at((x as i64 + dx) as usize, (y as i64 + dy) as usize);
-                        b.is_finite() && (a - b).abs() > (0.03 * a.min(b)).max(20.0)
-                    });
+                let edge = N4.iter().any(|&(dx, dy)| {
+                    let (nx, ny) = (x + dx, y + dy);
+                    let inside = nx >= 0 && ny >= 0 && (nx as usize) < w && (ny as usize) < h;
+                    inside && firm[ny as usize * w + nx as usize] && jump(at(x, y), at(nx, ny))
+                });
                 if edge {
-                    d[y * w + x] = 0;
+                    d[i] = 0;
                 }
             }
         }

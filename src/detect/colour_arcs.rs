@@ -1,0 +1,382 @@
+//! The outline's evidence of several fruit in one mask: the ordered outer contour, its concave cusps
+//! (convexity defects, as OpenCV's `convexityDefects`), its convex arcs and a circle fitted to each.
+//! Arcs of one circle (a fruit with a notch or a lobe) merge back into one; arcs of distinct circles
+//! that meet at a cusp are distinct fruit, the one hidden behind another included. Two heavily
+//! overlapping discs have a solidity near 1 and no neck in their distance transform: the cusps are
+//! what tells them from one fruit.
+
+use crate::segment::split::Local;
+
+/// Moore neighbours, clockwise in image coordinates (y down), from east.
+const DIRS: [(i32, i32); 8] = [(1, 0), (1, 1), (0, 1), (-1, 1), (-1, 0), (-1, -1), (0, -1), (1, -1)];
+
+/// The outer contour of `loc`'s first component in raster order, clockwise, by Moore-neighbour
+/// tracing: local pixel coordinates, a pixel repeated where the outline passes it twice.
+pub(crate) fn outer_contour(loc: &Local) -> Vec<(i32, i32)> {
+    let (w, h) = (loc.w as i32, loc.h as i32);
+    let on = |x: i32, y: i32| x >= 0 && y >= 0 && x < w && y < h && loc.mask[(y * w + x) as usize];
+    let Some(first) = loc.mask.iter().position(|&m| m) else {
+        return Vec::new();
+    };
+    let start = ((first % loc.w) as i32, (first / loc.w) as i32);
+    // The backtrack direction: the background neighbour the scan resumes from (west of the start).
+    let (mut p, mut back) = (start, 4usize);
+    let mut out = vec![start];
+    for _ in 0..4 * loc.w * loc.h {
+        let next = (1..=8).map(|k| (back + k) % 8).find(|&d| on(p.0 + DIRS[d].0, p.1 + DIRS[d].1));
+        let Some(d) = next else {
+            return out; // a single pixel
+        };
+        let q = (p.0 + DIRS[d].0, p.1 + DIRS[d].1);
+        // The neighbour scanned before q, seen from q.
+        let prev = (p.0 + DIRS[(d + 7) % 8].0, p.1 + DIRS[(d + 7) % 8].1);
+        back = DIRS.iter().position(|&(dx, dy)| (q.0 + dx, q.1 + dy) == prev).unwrap_or((d + 4) % 8);
+        if q == start && out.len() > 1 && out[1] == next_of(&on, q, back) {
+            break;
+        }
+        out.push(q);
+        p = q;
+    }
+    if out.len() > 1 && out.last() == Some(&start) {
+        out.pop();
+    }
+    out
+}
+
+/// The pixel the trace would step to from `p` with backtrack direction `back`.
+fn next_of(on: &impl Fn(i32, i32) -> bool, p: (i32, i32), back: usize) -> (i32, i32) {
+    (1..=8)
+        .map(|k| (back + k) % 8)
+        .find(|&d| on(p.0 + DIRS[d].0, p.1 + DIRS[d].1))
+        .map_or(p, |d| (p.0 + DIRS[d].0, p.1 + DIRS[d].1))
+}
+
+/// Indices into `c` of its convex hull's vertices, ascending (Andrew's monotone chain).
+fn hull_indices(c: &[(i32, i32)]) -> Vec<usize> {
+    let mut idx: Vec<usize> = (0..c.len()).collect();
+    idx.sort_by_key(|&i| (c[i], i));
+    idx.dedup_by_key(|i| c[*i]);
+    if idx.len() < 3 {
+        return idx;
+    }
+    let cross = |o: (i32, i32), a: (i32, i32), b: (i32, i32)| {
+        (a.0 - o.0) as i64 * (b.1 - o.1) as i64 - (a.1 - o.1) as i64 * (b.0 - o.0) as i64
+    };
+    let mut hull: Vec<usize> = Vec::new();
+    for pass in [idx.clone(), idx.iter().rev().copied().collect()] {
+        let base = hull.len();
+        for &i in &pass {
+            while hull.len() >= base + 2 && cross(c[hull[hull.len() - 2]], c[hull[hull.len() - 1]], c[i]) <= 0 {
+                hull.pop();
+            }
+            hull.push(i);
+        }
+        hull.pop();
+    }
+    hull.sort_unstable();
+    hull.dedup();
+    hull
+}
+
+/// The contour's concave cusps: between each two hull vertices, the point farthest from their
+/// chord, where it lies at least `min_depth` px inside. Indices into `c`, ascending.
+pub(crate) fn cusps(c: &[(i32, i32)], min_depth: f32) -> Vec<usize> {
+    let hull = hull_indices(c);
+    let mut out = Vec::new();
+    if hull.len() < 2 {
+        return out;
+    }
+    for k in 0..hull.len() {
+        let (a, b) = (hull[k], hull[(k + 1) % hull.len()]);
+        let (pa, pb) = (c[a], c[b]);
+        let (ex, ey) = ((pb.0 - pa.0) as f32, (pb.1 - pa.1) as f32);
+        let len = (ex * ex + ey * ey).sqrt().max(1e-6);
+        let span = if b > a { b - a } else { b + c.len() - a };
+        let best = (1..span)
+            .map(|s| (a + s) % c.len())
+            .map(|i| (i, ((c[i].0 - pa.0) as f32 * ey - (c[i].1 - pa.1) as f32 * ex).abs() / len))
+            .max_by(|x, y| x.1.total_cmp(&y.1));
+        if let Some((i, depth)) = best
+            && depth >= min_depth
+        {
+            out.push(i);
+        }
+    }
+    out.sort_unstable();
+    out
+}
+
+/// A circle seen on the outline, local px.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct ArcCircle {
+    /// Centre, local px.
+    pub cx: f32,
+    /// Centre row, local px.
+    pub cy: f32,
+    /// Radius, px.
+    pub r: f32,
+}
+
+/// What makes an arc a fruit's besides its shape (round, convex, at least 60° long).
+pub(crate) struct ArcRules {
+    /// Smallest and largest radius, px.
+    pub radius: (f32, f32),
+    /// Contour points not to fit (on the frame's edge): true = skip.
+    pub skip: Vec<bool>,
+    /// Fewest points of an arc.
+    pub min_len: usize,
+    /// The frame in local px, inclusive: x0, y0, x1, y1 (a disc's pixels past it are not counted).
+    pub frame: [i64; 4],
+}
+
+/// The contour's convex runs: maximal runs of points where the outline turns clockwise (convex)
+/// over `k` points each way. Cusps and notches turn the other way and end a run. Indices into `c`.
+fn convex_runs(c: &[(i32, i32)], k: usize, r_max: f32) -> Vec<Vec<usize>> {
+    let n = c.len();
+    if n < 3 * k || k == 0 {
+        return vec![(0..n).collect()];
+    }
+    // Half the turn of the largest circle allowed: a straight edge (a leaf's, the frame's) is no arc.
+    let tol = 0.5 * (k * k * k) as f32 / r_max.max(1.0);
+    // The contour smoothed over k/2 points each way: a digital circle is straight in places.
+    let m = (k / 2).max(1);
+    let sm: Vec<(f32, f32)> = (0..n)
+        .map(|i| {
+            let (sx, sy) = (0..=2 * m).map(|j| c[(i + n + j - m) % n]).fold((0, 0), |a, p| (a.0 + p.0, a.1 + p.1));
+            (sx as f32 / (2 * m + 1) as f32, sy as f32 / (2 * m + 1) as f32)
+        })
+        .collect();
+    let convex: Vec<bool> = (0..n)
+        .map(|i| {
+            let (p, a, b) = (sm[i], sm[(i + n - k) % n], sm[(i + k) % n]);
+            let (d1, d2) = ((p.0 - a.0, p.1 - a.1), (b.0 - p.0, b.1 - p.1));
+            d1.0 * d2.1 - d1.1 * d2.0 > tol
+        })
+        .collect();
+    let Some(start) = convex.iter().position(|&v| !v) else {
+        return vec![(0..n).collect()];
+    };
+    let mut runs = Vec::new();
+    let mut run = Vec::new();
+    for s in 1..=n {
+        let i = (start + s) % n;
+        if convex[i] {
+            run.push(i);
+        } else if !run.is_empty() {
+            runs.push(std::mem::take(&mut run));
+        }
+    }
+    runs
+}
+
+/// A convex run long enough to fit: its first and last contour index, its points.
+type Run = (usize, usize, Vec<(f32, f32)>);
+
+/// The runs of one circle, their points and the circle (cx, cy, r, rms).
+type Group = (Vec<usize>, Vec<(f32, f32)>, (f32, f32, f32, f32));
+
+/// The distinct circles of the outline's convex arcs (turning window `k` points). The arcs are
+/// grouped longest first: an arc that one circle fits together with a longer one's joins it (a
+/// notch, a lobe or a highlight broke the fruit's outline). A group is another fruit where the mask
+/// fills its circle, where the circle holds pixels of its own (a single fruit's broken arcs give
+/// circles over the same pixels) and where one of its arcs meets another group's at a cusp.
+pub(crate) fn arc_circles(
+    loc: &Local,
+    c: &[(i32, i32)],
+    cusps: &[usize],
+    k: usize,
+    rules: &ArcRules,
+) -> Vec<ArcCircle> {
+    let n = c.len();
+    let runs: Vec<Run> = convex_runs(c, k, rules.radius.1)
+        .into_iter()
+        .map(|run| {
+            let pts = run.iter().filter(|&&i| !rules.skip[i]).map(|&i| (c[i].0 as f32, c[i].1 as f32)).collect();
+            (run[0], run[run.len() - 1], pts)
+        })
+        .filter(|r: &Run| r.2.len() >= rules.min_len)
+        .collect();
+    let m = runs.len();
+    // Two fruit's outlines meet in a cusp, a short turn between their arcs; a leaf's edge across a
+    // fruit is a long one, an ellipse's flatter side has no cusp. sharp[i]: run i meets run i + 1.
+    let sharp: Vec<bool> = (0..m)
+        .map(|i| {
+            let (end, next) = (runs[i].1, runs[(i + 1) % m].0);
+            let gap = (next + n - end) % n;
+            m > 1 && gap <= 2 * k + 3 && cusps.iter().any(|&q| (q + n - end) % n < gap)
+        })
+        .collect();
+    let groups = group_runs(loc, &runs, rules);
+    let group_of = |run: usize| groups.iter().position(|g| g.0.contains(&run));
+    let mut out: Vec<ArcCircle> = Vec::new();
+    for (gi, g) in groups.iter().enumerate() {
+        let meets_another = g.0.iter().any(|&i| {
+            let (next, prev) = ((i + 1) % m, (i + m - 1) % m);
+            (sharp[i] && group_of(next).is_some_and(|j| j != gi))
+                || (sharp[prev] && group_of(prev).is_some_and(|j| j != gi))
+        });
+        let a = ArcCircle { cx: g.2.0, cy: g.2.1, r: g.2.2 };
+        let (total, inside, own) = support(loc, &a, &out, rules.frame);
+        let filled = total > 0 && inside as f32 >= 0.65 * total as f32 && own as f32 >= 0.3 * total as f32;
+        if filled && (out.is_empty() || meets_another) {
+            out.push(a);
+        }
+    }
+    out
+}
+
+/// The runs grouped by circle, longest first (see [`arc_circles`]); a run that joins no group
+/// starts one if it is a fruit's arc.
+fn group_runs(loc: &Local, runs: &[Run], rules: &ArcRules) -> Vec<Group> {
+    let mut order: Vec<usize> = (0..runs.len()).collect();
+    order.sort_by_key(|&i| std::cmp::Reverse(runs[i].2.len()));
+    let mut groups: Vec<Group> = Vec::new();
+    for i in order {
+        let pts = &runs[i].2;
+        let joined = groups.iter_mut().any(|g| {
+            let mut all = g.1.clone();
+            all.extend_from_slice(pts);
+            match super::colour_split::fit_circle(&all) {
+                Some(fit) if round(fit) && near(fit, g.2) => {
+                    g.0.push(i);
+                    (g.1, g.2) = (all, fit);
+                    true
+                }
+                _ => false,
+            }
+        });
+        if !joined && let Some(fit) = fruit_arc(loc, pts, rules) {
+            groups.push((vec![i], pts.clone(), fit));
+        }
+    }
+    groups
+}
+
+/// Pixels of disc `a` in the frame, those in the mask, and those in the mask outside every disc of
+/// `taken` grown by 15% (an arc's circle is that far off).
+fn support(loc: &Local, a: &ArcCircle, taken: &[ArcCircle], frame: [i64; 4]) -> (usize, usize, usize) {
+    let (mut total, mut inside, mut own) = (0, 0, 0);
+    let (x0, x1) = (((a.cx - a.r).floor() as i64).max(frame[0]), ((a.cx + a.r).ceil() as i64).min(frame[2]));
+    let (y0, y1) = (((a.cy - a.r).floor() as i64).max(frame[1]), ((a.cy + a.r).ceil() as i64).min(frame[3]));
+    let within = |c: &ArcCircle, x: f32, y: f32| (x - c.cx).powi(2) + (y - c.cy).powi(2) <= c.r * c.r;
+    for y in y0..=y1 {
+        for x in x0..=x1 {
+            let (xf, yf) = (x as f32, y as f32);
+            if !within(a, xf, yf) {
+                continue;
+            }
+            total += 1;
+            let on = x >= 0
+                && y >= 0
+                && (x as usize) < loc.w
+                && (y as usize) < loc.h
+                && loc.mask[y as usize * loc.w + x as usize];
+            if on {
+                inside += 1;
+                own += taken.iter().all(|t| !within(&ArcCircle { r: 1.15 * t.r + 1.0, ..*t }, xf, yf)) as usize;
+            }
+        }
+    }
+    (total, inside, own)
+}
+
+/// Whether a joint fit stays the circle of the longer arc: its centre within a fifth of the
+/// radius, its radius within 15% (two fruit's arcs fit one circle loosely, a larger one).
+fn near(joint: (f32, f32, f32, f32), g: (f32, f32, f32, f32)) -> bool {
+    ((joint.0 - g.0).powi(2) + (joint.1 - g.1).powi(2)).sqrt() <= 0.2 * g.2 && (joint.2 - g.2).abs() <= 0.15 * g.2
+}
+
+/// A circle fit whose RMS residual suits a fruit's outline (8% of the radius, plus the pixels').
+fn round((_, _, r, rms): (f32, f32, f32, f32)) -> bool {
+    rms <= 0.08 * r + 0.7
+}
+
+/// The circle of an arc if the arc is a fruit's: round, convex (centre inside the mask), at least
+/// 60° long and of a fruit's radius.
+fn fruit_arc(loc: &Local, pts: &[(f32, f32)], rules: &ArcRules) -> Option<(f32, f32, f32, f32)> {
+    let fit = super::colour_split::fit_circle(pts)?;
+    let (cx, cy, r, _) = fit;
+    let (xi, yi) = (cx.round() as i64, cy.round() as i64);
+    let inside = xi >= 0
+        && yi >= 0
+        && (xi as usize) < loc.w
+        && (yi as usize) < loc.h
+        && loc.mask[yi as usize * loc.w + xi as usize];
+    let long = super::colour_split::coverage(pts, cx, cy) >= 2.0 / 12.0 + 1e-3;
+    (inside && long && round(fit) && r >= rules.radius.0 && r <= rules.radius.1).then_some(fit)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn local(w: usize, h: usize, f: impl Fn(f32, f32) -> bool) -> Local {
+        let mask = (0..w * h).map(|i| f((i % w) as f32, (i / w) as f32)).collect();
+        Local { x0: 0, y0: 0, w, h, mask }
+    }
+
+    fn disc(cx: f32, cy: f32, r: f32) -> impl Fn(f32, f32) -> bool {
+        move |x, y| (x - cx).powi(2) + (y - cy).powi(2) <= r * r
+    }
+
+    #[test]
+    fn the_contour_of_a_square_is_its_rim() {
+        let loc = local(9, 8, |x, y| (2.0..=5.0).contains(&x) && (1.0..=4.0).contains(&y));
+        let c = outer_contour(&loc);
+        assert_eq!(c.len(), 12, "{c:?}");
+        assert_eq!(c[0], (2, 1));
+        assert_eq!(c[1], (3, 1), "clockwise from the top-left");
+        assert!(c.iter().all(|&(x, y)| x == 2 || x == 5 || y == 1 || y == 4));
+    }
+
+    #[test]
+    fn a_disc_has_no_cusp_and_two_overlapping_discs_have_two() {
+        let one = local(80, 80, disc(40.0, 40.0, 25.0));
+        assert!(cusps(&outer_contour(&one), 2.5).is_empty());
+        // Centres one radius apart: solidity about 0.97.
+        let (a, b) = (disc(40.0, 40.0, 25.0), disc(65.0, 40.0, 25.0));
+        let two = local(110, 80, |x, y| a(x, y) || b(x, y));
+        let c = outer_contour(&two);
+        let k = cusps(&c, 2.5);
+        assert_eq!(k.len(), 2, "{:?}", k.iter().map(|&i| c[i]).collect::<Vec<_>>());
+        for &i in &k {
+            assert!((c[i].0 - 52).abs() <= 1, "{:?}", c[i]);
+        }
+    }
+
+    #[test]
+    fn the_arcs_of_two_overlapping_discs_are_their_circles() {
+        let (a, b) = (disc(40.0, 40.0, 25.0), disc(68.0, 44.0, 22.0));
+        let loc = local(110, 80, |x, y| a(x, y) || b(x, y));
+        let c = outer_contour(&loc);
+        let rules = ArcRules {
+            radius: (10.0, 40.0),
+            skip: vec![false; c.len()],
+            min_len: 12,
+            frame: [-1000, -1000, 1000, 1000],
+        };
+        assert_eq!(cusps(&c, 2.5).len(), 2);
+        let mut got = arc_circles(&loc, &c, &cusps(&c, 2.5), 8, &rules);
+        got.sort_by(|p, q| p.cx.total_cmp(&q.cx));
+        assert_eq!(got.len(), 2, "{got:?}");
+        for (g, (cx, cy, r)) in got.iter().zip([(40.0, 40.0, 25.0), (68.0, 44.0, 22.0)]) {
+            assert!((g.cx - cx).abs() < 1.5 && (g.cy - cy).abs() < 1.5 && (g.r - r).abs() < 1.5, "{g:?}");
+        }
+    }
+
+    #[test]
+    fn a_notched_disc_is_one_circle() {
+        // A leaf's edge (a disc of the background) cuts into the fruit: a cusp, one fruit arc.
+        let (f, leaf) = (disc(40.0, 40.0, 25.0), disc(70.0, 40.0, 12.0));
+        let loc = local(80, 80, |x, y| f(x, y) && !leaf(x, y));
+        let c = outer_contour(&loc);
+        assert_eq!(cusps(&c, 2.5).len(), 1);
+        let rules = ArcRules {
+            radius: (10.0, 40.0),
+            skip: vec![false; c.len()],
+            min_len: 12,
+            frame: [-1000, -1000, 1000, 1000],
+        };
+        assert_eq!(arc_circles(&loc, &c, &cusps(&c, 2.5), 8, &rules).len(), 1);
+    }
+}
