@@ -418,7 +418,7 @@ impl Pipeline {
                 let r = crate::restore::restore_box_cpu_as(&BoxDepth::from_segmentation(&b, &crop), i, &inner)?;
                 let t_restore = t.elapsed().as_secs_f64() - t_seg;
                 // After the restoration, as on the GPU path (see segment::isolate).
-                b.isolate_with(&self.options.segment);
+                b.isolate_in_depth(&self.options.segment, Some(&crop));
                 let (loc, summary) = self.locate_fruit(f, &f.detections[det_index[i]], &b, &r, &crop, ropts)?;
                 let t_all = t.elapsed().as_secs_f64();
                 Ok(((b, r, loc, summary), [t_seg, t_restore, t_all - t_seg - t_restore]))
@@ -489,7 +489,7 @@ impl Pipeline {
             })
         });
         let (mut seg, restored, crops, restore_backend, t_seg, t_restore) = chain?;
-        crate::segment::isolate_all(&mut seg.boxes, &self.options.segment, ropts.threads);
+        crate::segment::isolate_all(&mut seg.boxes, &self.options.segment, ropts.threads, Some(&crops));
         let located = crate::par::map_by_cost(
             seg.boxes.len(),
             ropts.threads,

@@ -7,7 +7,7 @@
 //!
 //! Everything runs on the shrunk frame; boxes are inclusive work-pixel bounds.
 
-use super::colour_arcs::{self, ArcRules};
+use crate::segment::arcs::{self, coverage, fit_circle};
 use crate::segment::convex_hull::{hull_chain, hull_row, row_extremes};
 use crate::segment::otsu::otsu_threshold;
 use crate::segment::split::{Comp, Local, Marker, components, distance_transform, markers, watershed};
@@ -194,58 +194,18 @@ fn analyse(f: &Frame, c: &Comp, level: u8, depth: u32, out: &mut Vec<Part>) {
 const ARC_SCORE: f32 = 0.5;
 
 /// The arcs' reading of component `c`: its pixels parted among the circles of its outline's arcs
-/// (each to the one it lies deepest in, by distance over radius); empty under two circles. `r_top`:
-/// the largest inscribed radius, px.
+/// ([`arcs::fruit_circles`]); empty under two circles. `r_top`: the largest inscribed radius, px.
 fn arc_parts(f: &Frame, c: &Comp, loc: &Local, r_top: f32, level: u8) -> Vec<Part> {
-    let contour = colour_arcs::outer_contour(loc);
-    let cusps = colour_arcs::cusps(&contour, (0.1 * r_top).max(2.0));
-    if cusps.is_empty() {
-        return Vec::new();
-    }
-    let (fw, fh) = (f.m.width() as i32, f.m.height() as i32);
-    // The frame's edge cuts a fruit's outline straight: no arc of it.
-    let skip = contour
-        .iter()
-        .map(|&(x, y)| {
-            let (gx, gy) = (x + loc.x0 as i32, y + loc.y0 as i32);
-            gx <= 0 || gy <= 0 || gx >= fw - 1 || gy >= fh - 1
-        })
-        .collect();
     // A fruit's radius: at its depth, or from the inscribed circle (which a notch narrows) to half
     // the component.
     let radius = match expected_radius(f, c) {
         Some((lo, hi)) => (0.8 * lo, 1.3 * hi),
         None => (0.6 * r_top, 0.5 * (loc.w.max(loc.h) as f32)),
     };
-    let circles = colour_arcs::arc_circles(
-        loc,
-        &contour,
-        &cusps,
-        ((0.4 * r_top) as usize).max(3),
-        &ArcRules {
-            radius,
-            skip,
-            min_len: ((0.8 * r_top) as usize).max(8),
-            frame: [
-                -(loc.x0 as i64),
-                -(loc.y0 as i64),
-                (fw as i64) - 1 - loc.x0 as i64,
-                (fh as i64) - 1 - loc.y0 as i64,
-            ],
-        },
-    );
-    if circles.len() < 2 {
-        return Vec::new();
-    }
-    let lab: Vec<u32> = (0..loc.w * loc.h)
-        .map(|i| {
-            let (x, y) = ((i % loc.w) as f32, (i / loc.w) as f32);
-            let depth_in =
-                |k: &(usize, &colour_arcs::ArcCircle)| ((x - k.1.cx).powi(2) + (y - k.1.cy).powi(2)).sqrt() / k.1.r;
-            let best = circles.iter().enumerate().min_by(|a, b| depth_in(a).total_cmp(&depth_in(b)));
-            if loc.mask[i] { best.map_or(0, |(k, _)| k as u32 + 1) } else { 0 }
-        })
-        .collect();
+    let (fw, fh) = (f.m.width() as i64, f.m.height() as i64);
+    let frame = [-(loc.x0 as i64), -(loc.y0 as i64), fw - 1 - loc.x0 as i64, fh - 1 - loc.y0 as i64];
+    let circles = arcs::fruit_circles(loc, r_top, radius, frame);
+    let lab = arcs::partition(loc, &circles);
     // Each part's score from its pixels, its box the circle's: a fruit's whole extent, the part
     // hidden behind another included.
     let off = (loc.x0 as f32, loc.y0 as f32);
@@ -335,51 +295,6 @@ fn median_depth(d: &[f32], px: impl Iterator<Item = usize>) -> Option<f32> {
     }
     let mid = z.len() / 2;
     Some(*z.select_nth_unstable_by(mid, f32::total_cmp).1)
-}
-
-/// A circle (centre, radius) fitted to points by least squares (Kåsa), with the RMS of the radial
-/// residuals; None if the points are collinear or too few.
-pub(crate) fn fit_circle(pts: &[(f32, f32)]) -> Option<(f32, f32, f32, f32)> {
-    if pts.len() < 8 {
-        return None;
-    }
-    let n = pts.len() as f64;
-    let (mx, my) = pts.iter().fold((0.0, 0.0), |a, p| (a.0 + p.0 as f64 / n, a.1 + p.1 as f64 / n));
-    let (mut suu, mut svv, mut suv, mut suuu, mut svvv, mut suvv, mut svuu) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
-    for p in pts {
-        let (u, v) = (p.0 as f64 - mx, p.1 as f64 - my);
-        suu += u * u;
-        svv += v * v;
-        suv += u * v;
-        suuu += u * u * u;
-        svvv += v * v * v;
-        suvv += u * v * v;
-        svuu += v * u * u;
-    }
-    let det = suu * svv - suv * suv;
-    if det.abs() < 1e-9 {
-        return None;
-    }
-    let (b1, b2) = (0.5 * (suuu + suvv), 0.5 * (svvv + svuu));
-    let uc = (b1 * svv - b2 * suv) / det;
-    let vc = (b2 * suu - b1 * suv) / det;
-    let r = (uc * uc + vc * vc + (suu + svv) / n).sqrt();
-    let (cx, cy) = (uc + mx, vc + my);
-    let rms =
-        (pts.iter().map(|p| (((p.0 as f64 - cx).powi(2) + (p.1 as f64 - cy).powi(2)).sqrt() - r).powi(2)).sum::<f64>()
-            / n)
-            .sqrt();
-    Some((cx as f32, cy as f32, r as f32, rms as f32))
-}
-
-/// Share of 12 angular sectors about (cx, cy) that hold a point.
-pub(crate) fn coverage(pts: &[(f32, f32)], cx: f32, cy: f32) -> f32 {
-    let mut bins = [false; 12];
-    for p in pts {
-        let a = (p.1 - cy).atan2(p.0 - cx) + std::f32::consts::PI;
-        bins[((a / std::f32::consts::TAU * 12.0) as usize).min(11)] = true;
-    }
-    bins.iter().filter(|&&b| b).count() as f32 / 12.0
 }
 
 /// The part labelled `k`: its box (widened to the circle of its outer arc where the part is a
@@ -614,13 +529,5 @@ mod tests {
             image::Luma([if u * u + v * v <= 1.0 { 150 } else { 0 }])
         });
         assert_eq!(propose(&frame(&m)).len(), 1);
-    }
-
-    #[test]
-    fn the_circle_fit_is_exact_on_an_arc() {
-        let pts: Vec<(f32, f32)> =
-            (0..40).map(|k| (k as f32 * 0.1).sin_cos()).map(|(s, c)| (10.0 + 25.0 * c, 20.0 + 25.0 * s)).collect();
-        let (cx, cy, r, rms) = fit_circle(&pts).unwrap();
-        assert!((cx - 10.0).abs() < 1e-3 && (cy - 20.0).abs() < 1e-3 && (r - 25.0).abs() < 1e-3 && rms < 1e-3);
     }
 }

@@ -5,7 +5,6 @@
 pub mod any;
 pub mod boxes_file;
 pub mod colour;
-mod colour_arcs;
 mod colour_split;
 pub mod decode;
 #[cfg(feature = "onnx")]

@@ -11,6 +11,7 @@
 //! labels, and it touches only boxes whose region holds several maxima.
 
 use super::BoxSegmentation;
+use super::arcs;
 use super::convex_hull::{hull_chain, hull_mask, row_extremes};
 use super::split::{Local, Marker, chamfer, components, distance_transform, markers, watershed};
 use image::GrayImage;
@@ -52,6 +53,14 @@ pub struct Isolated {
 /// # Ok::<(), citrus_loc::Error>(())
 /// ```
 pub fn isolate(b: &BoxSegmentation) -> Option<Isolated> {
+    isolate_in_depth(b, None)
+}
+
+/// [`isolate`] with the crop's depth (`depth_mm`: the crop's plane, row-major, mm; 0 or NaN =
+/// missing): the distance transform is cut at depth edges as well (between firm depths, see the
+/// crate's `split` module), so that a fruit parts from the one behind it where their outlines
+/// meet without a neck.
+pub fn isolate_in_depth(b: &BoxSegmentation, depth_mm: Option<&[f32]>) -> Option<Isolated> {
     let (cw, ch) = (b.crop.w as usize, b.crop.h as usize);
     if b.region_area < 16 || b.region.dimensions() != (b.crop.w, b.crop.h) {
         return None;
@@ -63,7 +72,17 @@ pub fn isolate(b: &BoxSegmentation) -> Option<Isolated> {
         mask[(i / cw + 1) * w + i % cw + 1] = v != 0;
     }
     let loc = Local { x0: 0, y0: 0, w, h, mask };
-    let dt = distance_transform(&loc, None, w);
+    // The depth padded as the mask, missing as NaN.
+    let padded: Option<Vec<f32>> = depth_mm.filter(|d| d.len() == cw * ch).map(|d| {
+        (0..w * h)
+            .map(|j| {
+                let (x, y) = (j % w, j / w);
+                let z = if x == 0 || y == 0 || x > cw || y > ch { f32::NAN } else { d[(y - 1) * cw + x - 1] };
+                if z > 0.0 { z } else { f32::NAN }
+            })
+            .collect()
+    });
+    let dt = distance_transform(&loc, padded.as_deref(), w);
     let mk = markers(&dt, w, h, None);
     // The detector box in padded crop px.
     let bx = [
@@ -72,11 +91,19 @@ pub fn isolate(b: &BoxSegmentation) -> Option<Isolated> {
         b.bbox.x + b.bbox.w - b.crop.x as f32 + 1.0,
         b.bbox.y + b.bbox.h - b.crop.y as f32 + 1.0,
     ];
-    let own = best_marker(&mk, bx)?;
-    let lab = watershed(&dt, &loc, &mk);
-    let keep = kept_parts(&lab, w, h, mk.len(), own, bx);
+    // One maximum: no neck to cut, but heavily overlapping fruit may still show in the outline's arcs.
+    let arcs = if mk.len() == 1 { by_arcs(&loc, mk[0].r, bx) } else { None };
+    // The labels, their number, the box's own and its inscribed radius.
+    let (lab, n, own, r_own) = match arcs {
+        Some((lab, n, own)) => (lab, n, own, mk[0].r),
+        None => {
+            let own = best_marker(&mk, bx)?;
+            (watershed(&dt, &loc, &mk), mk.len(), own, mk[own].r)
+        }
+    };
+    let keep = kept_parts(&lab, w, h, n, own, bx);
     let mut mine: Vec<bool> = lab.iter().map(|&l| l > 0 && keep[l as usize - 1]).collect();
-    let cut = appendages(&mine, w, h, 0.5 * mk[own].r, bx);
+    let cut = appendages(&mine, w, h, 0.5 * r_own, bx);
     if keep.iter().all(|&k| k) && cut.is_empty() {
         return None;
     }
@@ -91,6 +118,17 @@ pub fn isolate(b: &BoxSegmentation) -> Option<Isolated> {
     let hull = hull_chain(&row_extremes(&region));
     let hull_mask = hull_mask(&hull, b.crop.w, b.crop.h);
     Some(Isolated { region, others, hull_mask, hull })
+}
+
+/// The mask parted among the circles of its outline's arcs (two or more; `r_top`: the largest
+/// inscribed radius, px): the labels, their number and the index of the circle whose square best
+/// overlaps the box (IoU), or None.
+fn by_arcs(loc: &Local, r_top: f32, bx: [f32; 4]) -> Option<(Vec<u32>, usize, usize)> {
+    let (w, h) = (loc.w as i64, loc.h as i64);
+    let circles = arcs::fruit_circles(loc, r_top, (0.6 * r_top, 0.5 * w.max(h) as f32), [1, 1, w - 2, h - 2]);
+    let as_marker = |a: &arcs::ArcCircle| Marker { x: a.cx, y: a.cy, r: a.r };
+    let own = best_marker(&circles.iter().map(as_marker).collect::<Vec<_>>(), bx)?;
+    Some((arcs::partition(loc, &circles), circles.len(), own))
 }
 
 /// The marker whose inscribed disc's square best overlaps the box (IoU), ties to the larger disc.
@@ -205,6 +243,26 @@ mod tests {
         assert!(isolate(&b).is_none_or(|i| area(&i.others) * 10 < area(&b.region)));
         // With keep_all nothing is cut.
         assert!(!b.isolate_with(&SegmentParams { keep_all: true, ..Default::default() }));
+    }
+
+    #[test]
+    fn a_fruit_behind_parts_by_depth() {
+        // Three discs in a row make one smooth outline (no neck, no cusp): one fruit by the outline
+        // alone. With the right half 25 mm behind at 700 mm, the box's left fruit parts from it.
+        let bbox = PixelBox { x: 10.0, y: 10.0, w: 50.0, h: 50.0 };
+        let b = segmented(120, 90, &[(35, 35, 24), (65, 35, 24), (50, 35, 25)], bbox);
+        assert!(isolate(&b).is_none_or(|i| area(&i.others) * 10 < area(&b.region)));
+        let (cw, ch) = (b.crop.w as usize, b.crop.h as usize);
+        let depth: Vec<f32> =
+            (0..cw * ch).map(|i| if b.crop.x as usize + i % cw < 50 { 700.0 } else { 725.0 }).collect();
+        let iso = isolate_in_depth(&b, Some(&depth)).expect("split at the depth step");
+        assert!(area(&iso.others) * 4 > area(&b.region), "{} of {}", area(&iso.others), area(&b.region));
+        // A flying pixel here and there cuts nothing.
+        let mut flying = vec![700.0f32; cw * ch];
+        for k in (0..cw * ch).step_by(97) {
+            flying[k] = 1500.0;
+        }
+        assert!(isolate_in_depth(&b, Some(&flying)).is_none_or(|i| area(&i.others) * 10 < area(&b.region)));
     }
 
     #[test]

@@ -2,6 +2,7 @@
 //! region (I_O) and convex hull (I_C). Each stage has a WGSL shader and a CPU mirror of the same name;
 //! [`Segmenter`] runs a whole batch (any number of boxes over any number of frames) on either path.
 
+pub(crate) mod arcs;
 pub mod components;
 pub mod convex_hull;
 pub mod crcb;
@@ -162,7 +163,13 @@ impl BoxSegmentation {
 
     /// [`isolate::isolate`] applied in place when `params` ask for it; true if the region was split.
     pub fn isolate_with(&mut self, params: &SegmentParams) -> bool {
-        params.isolates() && isolate::isolate(self).map(|iso| self.apply(iso)).is_some()
+        self.isolate_in_depth(params, None)
+    }
+
+    /// [`isolate::isolate_in_depth`] applied in place when `params` ask for it (`depth_mm`: the
+    /// crop's depth plane, mm); true if the region was split.
+    pub fn isolate_in_depth(&mut self, params: &SegmentParams, depth_mm: Option<&[f32]>) -> bool {
+        params.isolates() && isolate::isolate_in_depth(self, depth_mm).map(|iso| self.apply(iso)).is_some()
     }
 }
 
@@ -271,7 +278,7 @@ impl Segmenter {
             // A context whose device was lost gives way to the shared one, opened again.
             let g = g.current()?;
             let mut boxes = gpu::segment_gpu(g, frames, &plan, params)?;
-            isolate_all(&mut boxes, params, 0);
+            isolate_all(&mut boxes, params, 0, None);
             return Ok(SegmentOutput { boxes, backend: BackendUsed::gpu(g.adapter_name()) });
         }
         // Boxes are independent: all cores, largest first.
@@ -281,19 +288,29 @@ impl Segmenter {
             |i| plan[i].crop.w as usize * plan[i].crop.h as usize,
             |i| segment_box_cpu(frames[plan[i].frame], &plan[i], params),
         );
-        isolate_all(&mut out, params, 0);
+        isolate_all(&mut out, params, 0, None);
         Ok(SegmentOutput { boxes: out, backend: self.backend() })
     }
 }
 
 /// [`isolate::isolate`] on every box when `params` ask for it, on up to `threads` cores (0 = all).
-pub(crate) fn isolate_all(boxes: &mut [BoxSegmentation], params: &SegmentParams, threads: usize) {
+/// `depths`: each box's crop depth plane (mm), or none.
+pub(crate) fn isolate_all(
+    boxes: &mut [BoxSegmentation],
+    params: &SegmentParams,
+    threads: usize,
+    depths: Option<&[Vec<f32>]>,
+) {
     if !params.isolates() {
         return;
     }
     let view = &*boxes;
-    let cut =
-        crate::par::map_by_cost(view.len(), threads, |i| view[i].region_area as usize, |i| isolate::isolate(&view[i]));
+    let cut = crate::par::map_by_cost(
+        view.len(),
+        threads,
+        |i| view[i].region_area as usize,
+        |i| isolate::isolate_in_depth(&view[i], depths.and_then(|d| d.get(i)).map(|d| d.as_slice())),
+    );
     for (b, c) in boxes.iter_mut().zip(cut) {
         if let Some(iso) = c {
             b.apply(iso);

@@ -118,7 +118,7 @@ pub(crate) struct ArcCircle {
 }
 
 /// What makes an arc a fruit's besides its shape (round, convex, at least 60° long).
-pub(crate) struct ArcRules {
+struct ArcRules {
     /// Smallest and largest radius, px.
     pub radius: (f32, f32),
     /// Contour points not to fit (on the frame's edge): true = skip.
@@ -169,6 +169,42 @@ fn convex_runs(c: &[(i32, i32)], k: usize, r_max: f32) -> Vec<Vec<usize>> {
     runs
 }
 
+/// The circles of the fruit that the outline of `loc`'s mask shows, two or more, else none: cusps
+/// at least a tenth of `r_top` (the largest inscribed radius, px) deep, arcs turning over 0.4 of it
+/// and 0.8 of it long at least, of a radius within `radius` (px). `frame`: the part of the plane
+/// that was seen, local px, inclusive (x0, y0, x1, y1); its edge cuts a fruit's outline straight,
+/// so that no arc is fitted there.
+pub(crate) fn fruit_circles(loc: &Local, r_top: f32, radius: (f32, f32), frame: [i64; 4]) -> Vec<ArcCircle> {
+    let contour = outer_contour(loc);
+    let cusps = cusps(&contour, (0.1 * r_top).max(2.0));
+    if cusps.is_empty() {
+        return Vec::new();
+    }
+    let skip = contour
+        .iter()
+        .map(|&(x, y)| {
+            let (x, y) = (x as i64, y as i64);
+            x <= frame[0] || y <= frame[1] || x >= frame[2] || y >= frame[3]
+        })
+        .collect();
+    let rules = ArcRules { radius, skip, min_len: ((0.8 * r_top) as usize).max(8), frame };
+    let circles = arc_circles(loc, &contour, &cusps, ((0.4 * r_top) as usize).max(3), &rules);
+    if circles.len() < 2 { Vec::new() } else { circles }
+}
+
+/// Labels 1..=n of the mask's pixels, each to the circle it lies deepest in (distance over
+/// radius), 0 outside the mask.
+pub(crate) fn partition(loc: &Local, circles: &[ArcCircle]) -> Vec<u32> {
+    (0..loc.w * loc.h)
+        .map(|i| {
+            let (x, y) = ((i % loc.w) as f32, (i / loc.w) as f32);
+            let depth_in = |a: &ArcCircle| ((x - a.cx).powi(2) + (y - a.cy).powi(2)).sqrt() / a.r;
+            let best = (0..circles.len()).min_by(|&a, &b| depth_in(&circles[a]).total_cmp(&depth_in(&circles[b])));
+            if loc.mask[i] { best.map_or(0, |k| k as u32 + 1) } else { 0 }
+        })
+        .collect()
+}
+
 /// A convex run long enough to fit: its first and last contour index, its points.
 type Run = (usize, usize, Vec<(f32, f32)>);
 
@@ -180,13 +216,7 @@ type Group = (Vec<usize>, Vec<(f32, f32)>, (f32, f32, f32, f32));
 /// notch, a lobe or a highlight broke the fruit's outline). A group is another fruit where the mask
 /// fills its circle, where the circle holds pixels of its own (a single fruit's broken arcs give
 /// circles over the same pixels) and where one of its arcs meets another group's at a cusp.
-pub(crate) fn arc_circles(
-    loc: &Local,
-    c: &[(i32, i32)],
-    cusps: &[usize],
-    k: usize,
-    rules: &ArcRules,
-) -> Vec<ArcCircle> {
+fn arc_circles(loc: &Local, c: &[(i32, i32)], cusps: &[usize], k: usize, rules: &ArcRules) -> Vec<ArcCircle> {
     let n = c.len();
     let runs: Vec<Run> = convex_runs(c, k, rules.radius.1)
         .into_iter()
@@ -236,7 +266,7 @@ fn group_runs(loc: &Local, runs: &[Run], rules: &ArcRules) -> Vec<Group> {
         let joined = groups.iter_mut().any(|g| {
             let mut all = g.1.clone();
             all.extend_from_slice(pts);
-            match super::colour_split::fit_circle(&all) {
+            match fit_circle(&all) {
                 Some(fit) if round(fit) && near(fit, g.2) => {
                     g.0.push(i);
                     (g.1, g.2) = (all, fit);
@@ -294,7 +324,7 @@ fn round((_, _, r, rms): (f32, f32, f32, f32)) -> bool {
 /// The circle of an arc if the arc is a fruit's: round, convex (centre inside the mask), at least
 /// 60° long and of a fruit's radius.
 fn fruit_arc(loc: &Local, pts: &[(f32, f32)], rules: &ArcRules) -> Option<(f32, f32, f32, f32)> {
-    let fit = super::colour_split::fit_circle(pts)?;
+    let fit = fit_circle(pts)?;
     let (cx, cy, r, _) = fit;
     let (xi, yi) = (cx.round() as i64, cy.round() as i64);
     let inside = xi >= 0
@@ -302,8 +332,53 @@ fn fruit_arc(loc: &Local, pts: &[(f32, f32)], rules: &ArcRules) -> Option<(f32, 
         && (xi as usize) < loc.w
         && (yi as usize) < loc.h
         && loc.mask[yi as usize * loc.w + xi as usize];
-    let long = super::colour_split::coverage(pts, cx, cy) >= 2.0 / 12.0 + 1e-3;
+    let long = coverage(pts, cx, cy) >= 2.0 / 12.0 + 1e-3;
     (inside && long && round(fit) && r >= rules.radius.0 && r <= rules.radius.1).then_some(fit)
+}
+
+/// A circle (centre, radius) fitted to points by least squares (Kåsa), with the RMS of the radial
+/// residuals; None if the points are collinear or too few.
+pub(crate) fn fit_circle(pts: &[(f32, f32)]) -> Option<(f32, f32, f32, f32)> {
+    if pts.len() < 8 {
+        return None;
+    }
+    let n = pts.len() as f64;
+    let (mx, my) = pts.iter().fold((0.0, 0.0), |a, p| (a.0 + p.0 as f64 / n, a.1 + p.1 as f64 / n));
+    let (mut suu, mut svv, mut suv, mut suuu, mut svvv, mut suvv, mut svuu) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+    for p in pts {
+        let (u, v) = (p.0 as f64 - mx, p.1 as f64 - my);
+        suu += u * u;
+        svv += v * v;
+        suv += u * v;
+        suuu += u * u * u;
+        svvv += v * v * v;
+        suvv += u * v * v;
+        svuu += v * u * u;
+    }
+    let det = suu * svv - suv * suv;
+    if det.abs() < 1e-9 {
+        return None;
+    }
+    let (b1, b2) = (0.5 * (suuu + suvv), 0.5 * (svvv + svuu));
+    let uc = (b1 * svv - b2 * suv) / det;
+    let vc = (b2 * suu - b1 * suv) / det;
+    let r = (uc * uc + vc * vc + (suu + svv) / n).sqrt();
+    let (cx, cy) = (uc + mx, vc + my);
+    let rms =
+        (pts.iter().map(|p| (((p.0 as f64 - cx).powi(2) + (p.1 as f64 - cy).powi(2)).sqrt() - r).powi(2)).sum::<f64>()
+            / n)
+            .sqrt();
+    Some((cx as f32, cy as f32, r as f32, rms as f32))
+}
+
+/// Share of 12 angular sectors about (cx, cy) that hold a point.
+pub(crate) fn coverage(pts: &[(f32, f32)], cx: f32, cy: f32) -> f32 {
+    let mut bins = [false; 12];
+    for p in pts {
+        let a = (p.1 - cy).atan2(p.0 - cx) + std::f32::consts::PI;
+        bins[((a / std::f32::consts::TAU * 12.0) as usize).min(11)] = true;
+    }
+    bins.iter().filter(|&&b| b).count() as f32 / 12.0
 }
 
 #[cfg(test)]
@@ -378,5 +453,13 @@ mod tests {
             frame: [-1000, -1000, 1000, 1000],
         };
         assert_eq!(arc_circles(&loc, &c, &cusps(&c, 2.5), 8, &rules).len(), 1);
+    }
+
+    #[test]
+    fn the_circle_fit_is_exact_on_an_arc() {
+        let pts: Vec<(f32, f32)> =
+            (0..40).map(|k| (k as f32 * 0.1).sin_cos()).map(|(s, c)| (10.0 + 25.0 * c, 20.0 + 25.0 * s)).collect();
+        let (cx, cy, r, rms) = fit_circle(&pts).unwrap();
+        assert!((cx - 10.0).abs() < 1e-3 && (cy - 20.0).abs() < 1e-3 && (r - 25.0).abs() < 1e-3 && rms < 1e-3);
     }
 }
