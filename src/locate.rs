@@ -148,6 +148,9 @@ pub enum LocateFlag {
     Q0OutsideHull,
     /// The depth at Q0 is missing: no Q0, d, centre or 3D box.
     MissingDepthQ0,
+    /// With the shape fit: Q0's depth lay well off the fitted fruit (something in front of the box
+    /// centre); Q0 and d are the fitted ellipsoid's surface on Q0's ray.
+    Q0OffFruit,
     /// [`SizeMode::Fit`] was asked for but the fit was refused (see `fit_refused`): Algorithm 1's values.
     SizeFitRefused,
     /// A value came out infinite or NaN (an extreme camera or depth); it is left out (`None`).
@@ -360,6 +363,34 @@ pub fn locate_with(
     Ok(loc)
 }
 
+/// Where Q0's depth lies well off the fitted fruit (by more than a quarter of d_z, at least 10 mm:
+/// a leaf or another fruit in front of the box centre), Q0 becomes the surface point of the fitted
+/// ellipsoid (its extents about its centre) on Q0's ray, flagged [`LocateFlag::Q0OffFruit`]. A ray
+/// that misses the ellipsoid keeps the measured Q0.
+fn q0_on_fit(loc: &mut Location, f: &crate::size_fit::FruitFit) {
+    let (Some(q0), Some(d)) = (loc.q0_mm, loc.distance_mm) else {
+        return;
+    };
+    let ray = q0.map(|c| c / d);
+    let half = [0.5 * f.dx_mm, 0.5 * f.dy_mm, 0.5 * f.dz_mm];
+    // |t ray - c|² in the ellipsoid's scaled frame = 1: a t² - 2 b t + c0 = 0.
+    let (mut a, mut b, mut c0) = (0.0, 0.0, -1.0);
+    for i in 0..3 {
+        let s = half[i] * half[i];
+        (a, b, c0) = (a + ray[i] * ray[i] / s, b + ray[i] * f.centre_mm[i] / s, c0 + f.centre_mm[i].powi(2) / s);
+    }
+    let disc = b * b - a * c0;
+    if !(disc >= 0.0 && a > 0.0) {
+        return;
+    }
+    let t = (b - disc.sqrt()) / a;
+    if t > 0.0 && t - d > (0.25 * f.dz_mm).max(10.0) {
+        loc.q0_mm = Some(ray.map(|v| v * t));
+        loc.distance_mm = Some(t);
+        loc.flags.push(LocateFlag::Q0OffFruit);
+    }
+}
+
 /// Replaces Algorithm 1's sizes by the shape fit's, or flags the refusal.
 fn apply_fit(
     loc: &mut Location,
@@ -387,6 +418,7 @@ fn apply_fit(
             loc.size_source = Some(SizeSource::Fit);
             loc.size_uncertainty_mm = Some(quality::fit_uncertainty_mm(&f, &options.dz_model));
             loc.centre_mm = Some(f.centre_mm);
+            q0_on_fit(loc, &f);
             loc.centre_on_ray_mm = None;
             loc.corners_mm = None;
             loc.corners_px = None;
@@ -763,6 +795,42 @@ mod tests {
         assert!(loc.flags.contains(&LocateFlag::NonFinite));
         let finite = |v: Option<f64>| v.is_none_or(f64::is_finite);
         assert!(finite(loc.dx_mm) && finite(loc.dy_mm) && finite(loc.dz_mm));
+    }
+
+    #[test]
+    fn a_q0_in_front_of_the_fitted_fruit_moves_onto_it() {
+        // A sphere of 60 mm centred 530 mm down the optical axis: its surface there is at 500 mm.
+        let fit = crate::size_fit::FruitFit {
+            ellipse_px: EllipsePx { centre_px: [100.0, 50.0], semi_axes_px: [56.6, 45.3], angle_rad: 0.0 },
+            dx_mm: 60.0,
+            dy_mm: 60.0,
+            dz_mm: 60.0,
+            centre_mm: [0.0, 0.0, 530.0],
+            rms_px: 0.5,
+            rms_mm: 0.3,
+            occluded_share: 0.4,
+            silhouette_points: 100,
+            recovered_px: 0,
+            depth_rms_mm: 1.0,
+            dz_source: DzSource::Ellipsoid,
+        };
+        let crop = CropRect { x: 90, y: 40, w: 20, h: 16 };
+        let m = GrayImage::from_pixel(20, 16, image::Luma([255]));
+        let depth = vec![500.0f32; 20 * 16];
+        let input =
+            LocateInput { hull: &m, crop, depth_mm: &depth, box_px: PixelBox::from_edges(91.0, 41.0, 109.0, 59.0) };
+        let mut loc = locate(&input, &cam(), &paper()).unwrap();
+        // A leaf 100 mm in front of the box centre: Q0 moves onto the sphere.
+        (loc.q0_mm, loc.distance_mm) = (Some([0.0, 0.0, 400.0]), Some(400.0));
+        q0_on_fit(&mut loc, &fit);
+        assert!((loc.distance_mm.unwrap() - 500.0).abs() < 1e-9, "{:?}", loc.distance_mm);
+        assert!(loc.flags.contains(&LocateFlag::Q0OffFruit));
+        // Within a quarter of d_z of the surface it is the fruit's own depth: it stays.
+        let mut near = locate(&input, &cam(), &paper()).unwrap();
+        (near.q0_mm, near.distance_mm) = (Some([0.0, 0.0, 490.0]), Some(490.0));
+        q0_on_fit(&mut near, &fit);
+        assert_eq!(near.distance_mm, Some(490.0));
+        assert!(!near.flags.contains(&LocateFlag::Q0OffFruit));
     }
 
     /// A crop with I_C = the axis-aligned rectangle [x0, x1] x [y0, y1] (inclusive) and constant depth.

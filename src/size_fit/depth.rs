@@ -11,11 +11,12 @@ use nalgebra::{Matrix2, Matrix3, Vector2};
 /// Depth points used by the ellipsoid fit, at most.
 const MAX_DEPTH_POINTS: usize = 200;
 
-/// Restored depth points of I_C well inside the ellipse (scaled by 0.85: the limb's depth is least
+/// Restored depth points of I_C, other fruit's pixels (`others`) left out, well inside the ellipse (scaled by 0.85: the limb's depth is least
 /// reliable), evenly thinned to at most [`MAX_DEPTH_POINTS`]: `(x, y, z)` with `(x, y)` normalized camera
 /// coordinates and z in mm.
 pub(super) fn depth_points(
     hull: &GrayImage,
+    others: Option<&[u8]>,
     crop: CropRect,
     depth: &[f32],
     e: &EllipsePx,
@@ -28,6 +29,7 @@ pub(super) fn depth_points(
     let inside = |x: usize, y: usize| {
         let (u, v) = ((crop.x as usize + x) as f64, (crop.y as usize + y) as f64);
         hm[y * w + x] != 0
+            && others.is_none_or(|o| o[y * w + x] == 0)
             && valid(depth[y * w + x])
             && k[0] * u * u + k[1] * u * v + k[2] * v * v + k[3] * u + k[4] * v + k[5] < 0.0
     };

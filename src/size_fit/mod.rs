@@ -227,7 +227,7 @@ fn fit_outline(
         return Err(refuse(FitRefusal::ImplausibleEllipse, occ));
     }
     let cstar = dual_conic_normalized(&e, camera).ok_or(refuse(FitRefusal::Geometry, occ))?;
-    let depth = depth_points(hull, crop, restored, &e, camera);
+    let depth = depth_points(hull, region.others, crop, restored, &e, camera);
     if depth.is_empty() {
         return Err(refuse(FitRefusal::NoDepth, occ));
     }
