@@ -76,38 +76,45 @@ pub(crate) fn distance_transform(loc: &Local, depth: Option<&[f32]>, fw: usize) 
     let mut d: Vec<u32> = loc.mask.iter().map(|&m| if m { big } else { 0 }).collect();
     if let Some(z) = depth {
         let fh = z.len() / fw;
-        let at = |x: i64, y: i64| {
-            let (gx, gy) = (loc.x0 as i64 + x, loc.y0 as i64 + y);
-            if x >= 0 && y >= 0 && (gx as usize) < fw && (gy as usize) < fh {
-                z[gy as usize * fw + gx as usize]
-            } else {
-                f32::NAN
+        // The window's depths with a border of NaN, so that neighbours need no bounds checks.
+        let pw = w + 2;
+        let mut zl = vec![f32::NAN; pw * (h + 2)];
+        for y in 0..h {
+            let gy = loc.y0 + y;
+            for x in 0..w {
+                let gx = loc.x0 + x;
+                if gx < fw && gy < fh {
+                    zl[(y + 1) * pw + x + 1] = z[gy * fw + gx];
+                }
+            }
+        }
+        let jump = |a: f32, b: f32| (a - b).abs() > (0.015 * a.min(b)).max(10.0);
+        let n4 = [1, pw, pw.wrapping_neg(), 1usize.wrapping_neg()];
+        let at = |j: usize, o: usize| zl[j.wrapping_add(o)];
+        // A depth that two of its neighbours agree with: a flying pixel or a speck of noise is none.
+        let firm: Vec<bool> = (0..w * h)
+            .map(|i| {
+                let j = (i / w + 1) * pw + i % w + 1;
+                let a = zl[j];
+                loc.mask[i]
+                    && a.is_finite()
+                    && n4.iter().filter(|&&o| at(j, o).is_finite() && !jump(a, at(j, o))).count() >= 2
+            })
+            .collect();
+        // The same neighbours in the window's own indexing (the border is never firm).
+        let firm_at = |i: usize, k: usize| {
+            let (x, y) = (i % w, i / w);
+            match k {
+                0 => x + 1 < w && firm[i + 1],
+                1 => y + 1 < h && firm[i + w],
+                2 => y > 0 && firm[i - w],
+                _ => x > 0 && firm[i - 1],
             }
         };
-        let jump = |a: f32, b: f32| (a - b).abs() > (0.015 * a.min(b)).max(10.0);
-        const N4: [(i64, i64); 4] = [(1, 0), (0, 1), (-1, 0), (0, -1)];
-        // A depth that two of its neighbours agree with: a flying pixel or a speck of noise is none.
-        let firm = |x: i64, y: i64| {
-            let a = at(x, y);
-            a.is_finite()
-                && N4.iter().filter(|(dx, dy)| at(x + dx, y + dy).is_finite() && !jump(a, at(x + dx, y + dy))).count()
-                    >= 2
-        };
-        let firm: Vec<bool> = (0..w * h).map(|i| loc.mask[i] && firm((i % w) as i64, (i / w) as i64)).collect();
-        for y in 0..h as i64 {
-            for x in 0..w as i64 {
-                let i = y as usize * w + x as usize;
-                if !firm[i] {
-                    continue;
-                }
-                let edge = N4.iter().any(|&(dx, dy)| {
-                    let (nx, ny) = (x + dx, y + dy);
-                    let inside = nx >= 0 && ny >= 0 && (nx as usize) < w && (ny as usize) < h;
-                    inside && firm[ny as usize * w + nx as usize] && jump(at(x, y), at(nx, ny))
-                });
-                if edge {
-                    d[i] = 0;
-                }
+        for i in 0..w * h {
+            let j = (i / w + 1) * pw + i % w + 1;
+            if firm[i] && (0..4).any(|k| firm_at(i, k) && jump(zl[j], at(j, n4[k]))) {
+                d[i] = 0;
             }
         }
     }
