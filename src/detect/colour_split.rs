@@ -42,7 +42,8 @@ pub(crate) struct Part {
     pub score: f32,
 }
 
-/// The proposals of the frame: Otsu's threshold of the chroma map, then each component analysed.
+/// The proposals of the frame that pass `min_score`: Otsu's threshold of the chroma map, each
+/// component analysed, and the parts of all components pooled ([`pool`]).
 pub(crate) fn propose(f: &Frame) -> Vec<Part> {
     let (w, h) = (f.m.width() as usize, f.m.height() as usize);
     let m = f.m.as_raw();
@@ -57,7 +58,9 @@ pub(crate) fn propose(f: &Frame) -> Vec<Part> {
     for c in components(w, h, &on) {
         analyse(f, &c, t, 0, &mut out);
     }
-    out
+    // Across components too: a piece of a fruit that a leaf cut off is no fruit of its own.
+    out.retain(|p| p.score >= f.min_score);
+    pool(out, Vec::new())
 }
 
 /// Least mean score of a component's parts, split at its own level, for that reading to win over
@@ -520,6 +523,17 @@ mod tests {
         }
         f.depth = Some(&flying);
         assert_eq!(propose(&f).len(), 1, "{:?}", propose(&f));
+    }
+
+    #[test]
+    fn pooling_drops_repeats_and_pieces_not_neighbours() {
+        let part = |b: [f32; 4], score: f32| Part { bounds: b, score };
+        let whole = part([0.0, 0.0, 59.0, 59.0], 0.9);
+        let piece = part([10.0, 10.0, 29.0, 39.0], 0.6);
+        let again = part([2.0, 1.0, 60.0, 58.0], 0.7);
+        let neighbour = part([40.0, 0.0, 99.0, 59.0], 0.8);
+        let kept = pool(vec![piece, whole], vec![again, neighbour]);
+        assert_eq!(kept, vec![whole, neighbour]);
     }
 
     #[test]
