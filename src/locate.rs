@@ -148,7 +148,7 @@ pub enum LocateFlag {
     Q0OutsideHull,
     /// The depth at Q0 is missing: no Q0, d, centre or 3D box.
     MissingDepthQ0,
-    /// With the shape fit: Q0's depth lay well off the fitted fruit (something in front of the box
+    /// With the shape fit: Q0's depth lay well in front of the fitted fruit (something over the box
     /// centre); Q0 and d are the fitted ellipsoid's surface on Q0's ray.
     Q0OffFruit,
     /// [`SizeMode::Fit`] was asked for but the fit was refused (see `fit_refused`): Algorithm 1's values.
@@ -363,7 +363,7 @@ pub fn locate_with(
     Ok(loc)
 }
 
-/// Where Q0's depth lies well off the fitted fruit (by more than a quarter of d_z, at least 10 mm:
+/// Where Q0's depth lies well in front of the fitted fruit (by more than a quarter of d_z, at least 10 mm:
 /// a leaf or another fruit in front of the box centre), Q0 becomes the surface point of the fitted
 /// ellipsoid (its extents about its centre) on Q0's ray, flagged [`LocateFlag::Q0OffFruit`]. A ray
 /// that misses the ellipsoid keeps the measured Q0.

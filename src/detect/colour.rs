@@ -174,9 +174,9 @@ impl ColourProposals {
             min_fill: o.min_fill,
             min_score: o.min_score,
         };
+        // `propose` keeps only the parts that pass `min_score`.
         let mut out: Vec<Detection> = colour_split::propose(&f)
             .into_iter()
-            .filter(|p| p.score >= o.min_score)
             .map(|p| {
                 // Back to frame pixels; a part at the right or bottom edge ends at the frame.
                 let [x0, y0, x1, y1] = p.bounds;

@@ -42,6 +42,13 @@ pub(crate) struct Part {
     pub score: f32,
 }
 
+impl Part {
+    /// Area of the box, work px².
+    fn area(&self) -> f32 {
+        (self.bounds[2] - self.bounds[0] + 1.0) * (self.bounds[3] - self.bounds[1] + 1.0)
+    }
+}
+
 /// The proposals of the frame that pass `min_score`: Otsu's threshold of the chroma map, each
 /// component analysed, and the parts of all components pooled ([`pool`]).
 pub(crate) fn propose(f: &Frame) -> Vec<Part> {
@@ -231,7 +238,7 @@ fn pool(a: Vec<Part>, b: Vec<Part>) -> Vec<Part> {
     let ex = |p: &Part| [p.bounds[0], p.bounds[1], p.bounds[2] + 1.0, p.bounds[3] + 1.0];
     let mut out: Vec<Part> = Vec::new();
     for p in all {
-        let (bp, area) = (ex(&p), (p.bounds[2] - p.bounds[0] + 1.0) * (p.bounds[3] - p.bounds[1] + 1.0));
+        let (bp, area) = (ex(&p), p.area());
         let clash = out.iter().any(|q| {
             let bq = ex(q);
             let inter = (bp[2].min(bq[2]) - bp[0].max(bq[0])).max(0.0) * (bp[3].min(bq[3]) - bp[1].max(bq[1])).max(0.0);
@@ -253,8 +260,7 @@ fn mean_score(parts: &[Part], min_score: f32) -> f32 {
 /// How well `parts` explain a component as fruit: their scores weighted by their boxes' areas,
 /// over the parts that pass `min_score` (many small pieces do not outweigh a few whole fruit).
 fn worth(parts: &[Part], min_score: f32) -> f32 {
-    let area = |p: &Part| (p.bounds[2] - p.bounds[0] + 1.0) * (p.bounds[3] - p.bounds[1] + 1.0);
-    parts.iter().filter(|p| p.score >= min_score).map(|p| p.score * area(p)).sum()
+    parts.iter().filter(|p| p.score >= min_score).map(|p| p.score * p.area()).sum()
 }
 
 /// Re-thresholds a component that is not fruit-shaped at Otsu's level of its own pixels (fruit on a

@@ -5,6 +5,7 @@
 //! overlapping discs have a solidity near 1 and no neck in their distance transform: the cusps are
 //! what tells them from one fruit.
 
+use crate::segment::convex_hull::hull_chain;
 use crate::segment::split::Local;
 
 /// Moore neighbours, clockwise in image coordinates (y down), from east.
@@ -13,8 +14,7 @@ const DIRS: [(i32, i32); 8] = [(1, 0), (1, 1), (0, 1), (-1, 1), (-1, 0), (-1, -1
 /// The outer contour of `loc`'s first component in raster order, clockwise, by Moore-neighbour
 /// tracing: local pixel coordinates, a pixel repeated where the outline passes it twice.
 pub(crate) fn outer_contour(loc: &Local) -> Vec<(i32, i32)> {
-    let (w, h) = (loc.w as i32, loc.h as i32);
-    let on = |x: i32, y: i32| x >= 0 && y >= 0 && x < w && y < h && loc.mask[(y * w + x) as usize];
+    let on = |x: i32, y: i32| loc.on(x as i64, y as i64);
     let Some(first) = loc.mask.iter().position(|&m| m) else {
         return Vec::new();
     };
@@ -51,31 +51,23 @@ fn next_of(on: &impl Fn(i32, i32) -> bool, p: (i32, i32), back: usize) -> (i32, 
         .map_or(p, |d| (p.0 + DIRS[d].0, p.1 + DIRS[d].1))
 }
 
-/// Indices into `c` of its convex hull's vertices, ascending (Andrew's monotone chain).
+/// Indices into `c` of its convex hull's vertices (each vertex's first), ascending: the
+/// segmentation's monotone chain ([`hull_chain`]) over the contour's row extremes.
 fn hull_indices(c: &[(i32, i32)]) -> Vec<usize> {
-    let mut idx: Vec<usize> = (0..c.len()).collect();
-    idx.sort_by_key(|&i| (c[i], i));
-    idx.dedup_by_key(|i| c[*i]);
-    if idx.len() < 3 {
-        return idx;
+    let rows = c.iter().map(|p| p.1 + 1).max().unwrap_or(0).max(0) as usize;
+    let mut ext: Vec<Option<(i32, i32)>> = vec![None; rows];
+    for &(x, y) in c {
+        let e = &mut ext[y as usize];
+        *e = Some(e.map_or((x, x), |(l, r)| (l.min(x), r.max(x))));
     }
-    let cross = |o: (i32, i32), a: (i32, i32), b: (i32, i32)| {
-        (a.0 - o.0) as i64 * (b.1 - o.1) as i64 - (a.1 - o.1) as i64 * (b.0 - o.0) as i64
-    };
-    let mut hull: Vec<usize> = Vec::new();
-    for pass in [idx.clone(), idx.iter().rev().copied().collect()] {
-        let base = hull.len();
-        for &i in &pass {
-            while hull.len() >= base + 2 && cross(c[hull[hull.len() - 2]], c[hull[hull.len() - 1]], c[i]) <= 0 {
-                hull.pop();
-            }
-            hull.push(i);
-        }
-        hull.pop();
+    let mut first = std::collections::HashMap::with_capacity(c.len());
+    for (i, &p) in c.iter().enumerate() {
+        first.entry(p).or_insert(i);
     }
-    hull.sort_unstable();
-    hull.dedup();
-    hull
+    let mut idx: Vec<usize> = hull_chain(&ext).iter().filter_map(|v| first.get(v).copied()).collect();
+    idx.sort_unstable();
+    idx.dedup();
+    idx
 }
 
 /// The contour's concave cusps: between each two hull vertices, the point farthest from their
@@ -289,6 +281,7 @@ fn support(loc: &Local, a: &ArcCircle, taken: &[ArcCircle], frame: [i64; 4]) -> 
     let (x0, x1) = (((a.cx - a.r).floor() as i64).max(frame[0]), ((a.cx + a.r).ceil() as i64).min(frame[2]));
     let (y0, y1) = (((a.cy - a.r).floor() as i64).max(frame[1]), ((a.cy + a.r).ceil() as i64).min(frame[3]));
     let within = |c: &ArcCircle, x: f32, y: f32| (x - c.cx).powi(2) + (y - c.cy).powi(2) <= c.r * c.r;
+    let grown: Vec<ArcCircle> = taken.iter().map(|t| ArcCircle { r: 1.15 * t.r + 1.0, ..*t }).collect();
     for y in y0..=y1 {
         for x in x0..=x1 {
             let (xf, yf) = (x as f32, y as f32);
@@ -296,14 +289,9 @@ fn support(loc: &Local, a: &ArcCircle, taken: &[ArcCircle], frame: [i64; 4]) -> 
                 continue;
             }
             total += 1;
-            let on = x >= 0
-                && y >= 0
-                && (x as usize) < loc.w
-                && (y as usize) < loc.h
-                && loc.mask[y as usize * loc.w + x as usize];
-            if on {
+            if loc.on(x, y) {
                 inside += 1;
-                own += taken.iter().all(|t| !within(&ArcCircle { r: 1.15 * t.r + 1.0, ..*t }, xf, yf)) as usize;
+                own += grown.iter().all(|t| !within(t, xf, yf)) as usize;
             }
         }
     }
@@ -326,12 +314,7 @@ fn round((_, _, r, rms): (f32, f32, f32, f32)) -> bool {
 fn fruit_arc(loc: &Local, pts: &[(f32, f32)], rules: &ArcRules) -> Option<(f32, f32, f32, f32)> {
     let fit = fit_circle(pts)?;
     let (cx, cy, r, _) = fit;
-    let (xi, yi) = (cx.round() as i64, cy.round() as i64);
-    let inside = xi >= 0
-        && yi >= 0
-        && (xi as usize) < loc.w
-        && (yi as usize) < loc.h
-        && loc.mask[yi as usize * loc.w + xi as usize];
+    let inside = loc.on(cx.round() as i64, cy.round() as i64);
     let long = coverage(pts, cx, cy) >= 2.0 / 12.0 + 1e-3;
     (inside && long && round(fit) && r >= rules.radius.0 && r <= rules.radius.1).then_some(fit)
 }

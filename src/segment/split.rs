@@ -21,6 +21,17 @@ pub(crate) struct Local {
     pub mask: Vec<bool>,
 }
 
+impl Local {
+    /// Whether local pixel (x, y) is in the mask (false outside the window).
+    pub fn on(&self, x: i64, y: i64) -> bool {
+        x >= 0
+            && y >= 0
+            && (x as usize) < self.w
+            && (y as usize) < self.h
+            && self.mask[y as usize * self.w + x as usize]
+    }
+}
+
 /// A component: its pixel indices into the frame and its bounds.
 pub(crate) struct Comp {
     /// Row-major pixel indices.

@@ -11,9 +11,9 @@ use nalgebra::{Matrix2, Matrix3, Vector2};
 /// Depth points used by the ellipsoid fit, at most.
 const MAX_DEPTH_POINTS: usize = 200;
 
-/// Restored depth points of I_C, other fruit's pixels (`others`) left out, well inside the ellipse (scaled by 0.85: the limb's depth is least
-/// reliable), evenly thinned to at most [`MAX_DEPTH_POINTS`]: `(x, y, z)` with `(x, y)` normalized camera
-/// coordinates and z in mm.
+/// Restored depth points of I_C, other fruit's pixels (`others`) left out, well inside the ellipse
+/// (scaled by 0.85: the limb's depth is least reliable), evenly thinned to at most
+/// [`MAX_DEPTH_POINTS`]: `(x, y, z)` with `(x, y)` normalized camera coordinates and z in mm.
 pub(super) fn depth_points(
     hull: &GrayImage,
     others: Option<&[u8]>,
