@@ -281,7 +281,7 @@ mod hard {
         mut colour: Option<&mut ColourProposals>,
     ) -> citrus_loc::Result<Stats> {
         let mut st = Stats::default();
-        for s in scenes {
+        for (si, s) in scenes.iter().enumerate() {
             let (dets, truth) = boxes(s, colour.as_deref_mut())?;
             let sc = &s.scene;
             let input =
@@ -304,7 +304,7 @@ mod hard {
                     if std::env::var_os("SIZE_FIT_VERBOSE").is_some() {
                         let x = &s.extra[truth[f.index]];
                         eprintln!(
-                            "fruit {:?} {}: err {:+.1} {:+.1} {:+.1} d {:+.1} vis {:.2} tilt {:.0} cluster {:?} refused {:?} occ {:?} u {u:.1}",
+                            "fruit {:?} scene {si} {}: err {:+.1} {:+.1} {:+.1} d {:+.1} vis {:.2} tilt {:.0} cluster {:?} refused {:?} occ {:?} u {u:.1}",
                             s.conditions == Conditions::all(),
                             truth[f.index],
                             e[0],
