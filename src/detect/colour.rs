@@ -173,6 +173,7 @@ impl ColourProposals {
             max_aspect: o.max_aspect,
             min_fill: o.min_fill,
             min_score: o.min_score,
+            base: 0,
         };
         // `propose` keeps only the parts that pass `min_score`.
         let mut out: Vec<Detection> = colour_split::propose(&f)

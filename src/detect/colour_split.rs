@@ -31,6 +31,8 @@ pub(crate) struct Frame<'a> {
     pub min_fill: f32,
     /// Parts scoring less are dropped (by the caller; here it weighs two readings of a component).
     pub min_score: f32,
+    /// The frame's threshold of the map (set by [`propose`]; the caller passes 0).
+    pub base: u8,
 }
 
 /// A proposed fruit in work pixels.
@@ -60,6 +62,7 @@ pub(crate) fn propose(f: &Frame) -> Vec<Part> {
     }
     // Otsu over the whole frame; at least 8 so that a frame without fruit colour gives nothing.
     let t = otsu_threshold(&hist).max(8);
+    let f = &Frame { base: t, ..*f };
     let on = hysteresis(w, h, m, t);
     let mut out = Vec::new();
     for c in components(w, h, &on) {
@@ -176,6 +179,13 @@ fn analyse(f: &Frame, c: &Comp, level: u8, depth: u32, out: &mut Vec<Part>) {
         if let Some(p) = part(f, &loc, &labels, k as u32 + 1, level, mk) {
             here.push(p);
         }
+    }
+    // A leaf's wedge gives a fruit two maxima; its outline's arcs still show one circle.
+    if markers.len() > 1
+        && let Some(whole) = one_circle(f, &loc, level, &markers[0])
+        && let Some(p) = part(f, &loc, &whole, 1, level, &markers[0])
+    {
+        here = pool(here, vec![p]);
     }
     // The outline may see more fruit than the distance transform (heavy overlap leaves no neck).
     if let Some(top) = markers.first() {
@@ -346,15 +356,9 @@ fn part(f: &Frame, loc: &Local, lab: &[u32], k: u32, level: u8, mk: &Marker) -> 
     let fill = area as f32 / (bw * bh);
     let aspect = bw.max(bh) / bw.min(bh);
     let mut b = [x0 as f32, y0 as f32, x1 as f32, y1 as f32];
-    // A hidden fruit: the circle of its outer arc, if the arc is one, reaches past its visible box.
-    let arc_fit = fit_circle(&arc);
-    let circle = arc_fit.filter(|&(cx, cy, r, rms)| {
-        rms < 0.12 * r + 0.5 && r >= 0.8 * mk.r && r <= 3.0 * mk.r && coverage(&arc, cx, cy) >= 0.4
-    });
+    let (circle, outline_fit) = outline_circles(f, loc, lab, (k, level, mk), &arc, [x0, y0, x1, y1], area);
     let mut hidden = false;
-    if let Some((cx, cy, r, _)) = circle
-        && bw.max(bh) < 0.85 * 2.0 * r
-    {
+    if let Some((cx, cy, r, _)) = circle {
         hidden = true;
         let reach = 0.6 * r;
         b = [
@@ -382,11 +386,102 @@ fn part(f: &Frame, loc: &Local, lab: &[u32], k: u32, level: u8, mk: &Marker) -> 
     // A fruit's outline is round where it shows; soil, bark and leaf clumps that pass the colour
     // test are ragged (RMS of the circle fit over 5% of its radius costs 2x as much).
     let outline =
-        arc_fit.map_or(1.0, |(_, _, r, rms)| (1.0 - 2.0 * (rms / r.max(1.0) - 0.05).max(0.0)).clamp(0.3, 1.0));
+        outline_fit.map_or(1.0, |(_, _, r, rms)| (1.0 - 2.0 * (rms / r.max(1.0) - 0.05).max(0.0)).clamp(0.3, 1.0));
     let score = shape * smooth * small * size * outline;
     let off = [loc.x0 as f32, loc.y0 as f32];
     Some(Part { bounds: [b[0] + off[0], b[1] + off[1], b[2] + off[0], b[3] + off[1]], score: score.clamp(0.0, 1.0) })
 }
+
+/// A circle (cx, cy, r, rms in local px) fitted to a part's outline.
+type Circle = (f32, f32, f32, f32);
+
+/// For part `k` (its outer boundary `arc`, its bounds and area): the circle of a hidden fruit whose
+/// visible piece it is, if any, and the fit that scores its outline.
+fn outline_circles(
+    f: &Frame,
+    loc: &Local,
+    lab: &[u32],
+    (k, level, mk): (u32, u8, &Marker),
+    arc: &[(f32, f32)],
+    [x0, y0, x1, y1]: [usize; 4],
+    area: usize,
+) -> (Option<Circle>, Option<Circle>) {
+    let (bw, bh) = ((x1 - x0 + 1) as f32, (y1 - y0 + 1) as f32);
+    // A hidden fruit: the circle of its outer arc, if the arc is one, reaches past its visible box.
+    let arc_fit = fit_circle(arc);
+    let circle = arc_fit.filter(|&(cx, cy, r, rms)| {
+        rms < 0.12 * r + 0.5 && r >= 0.8 * mk.r && r <= 3.0 * mk.r && coverage(arc, cx, cy) >= 0.4
+    });
+    let circle = circle.filter(|&(_, _, r, _)| bw.max(bh) < 0.85 * 2.0 * r);
+    // Else the circle of its outline's fruit arcs: a leaf's straight edge across the fruit spoils
+    // the fit of the whole outline, not that of the arcs. At the frame's level only: a finer
+    // threshold cuts fruit into pieces that are no fruit's.
+    let piece = (circle.is_none() && area >= PIECE_MIN_AREA && level <= f.base)
+        .then(|| piece_circle(f, loc, lab, k, mk))
+        .flatten();
+    let circle = circle.or(piece.filter(|&(cx, cy, r, _)| {
+        // The circle passes the piece's box by a fifth of its radius somewhere: the hidden side.
+        let past = [x0 as f32 - (cx - r), y0 as f32 - (cy - r), cx + r - x1 as f32, cy + r - y1 as f32];
+        past.iter().any(|&p| p >= 0.2 * r)
+    }));
+    // A fruit that a leaf notched is round where it shows: its arcs' circle holds all of it.
+    let notched = piece.filter(|c| within(loc, lab, k, *c) >= 0.95);
+    (circle, circle.or(notched).or(arc_fit))
+}
+
+/// Fewest pixels of a part for its outline's arcs to be read ([`piece_circle`]).
+const PIECE_MIN_AREA: usize = 60;
+
+/// The circle of the fruit arcs on part `k`'s own outline ([`arcs::piece_circle`]), of a radius
+/// 0.8 to [`PIECE_MAX_R`] times its inscribed one (`mk.r`), or None. What hides the rest of a
+/// fruit is no fruit of the same component: a circle over more than [`PIECE_OTHER`] of the
+/// component's other parts is two touching fruit's arcs joined into one.
+fn piece_circle(f: &Frame, loc: &Local, lab: &[u32], k: u32, mk: &Marker) -> Option<Circle> {
+    let own = Local { x0: loc.x0, y0: loc.y0, w: loc.w, h: loc.h, mask: lab.iter().map(|&l| l == k).collect() };
+    let (fw, fh) = (f.m.width() as i64, f.m.height() as i64);
+    let frame = [-(loc.x0 as i64), -(loc.y0 as i64), fw - 1 - loc.x0 as i64, fh - 1 - loc.y0 as i64];
+    let (cx, cy, r, rms) = arcs::piece_circle(&own, mk.r, (0.8 * mk.r, PIECE_MAX_R * mk.r), frame)?;
+    let (x0, x1) = ((cx - r).floor().max(0.0) as usize, ((cx + r).ceil().max(0.0) as usize).min(loc.w - 1));
+    let (y0, y1) = ((cy - r).floor().max(0.0) as usize, ((cy + r).ceil().max(0.0) as usize).min(loc.h - 1));
+    let (mut total, mut other) = (0usize, 0usize);
+    for y in y0..=y1 {
+        for x in x0..=x1 {
+            if (x as f32 - cx).powi(2) + (y as f32 - cy).powi(2) <= r * r {
+                let l = lab[y * loc.w + x];
+                total += 1;
+                other += (l != 0 && l != k) as usize;
+            }
+        }
+    }
+    (other as f32 <= PIECE_OTHER * total as f32).then_some((cx, cy, r, rms))
+}
+
+/// The share of part `k`'s pixels within 1.15 times circle `c` (local px).
+fn within(loc: &Local, lab: &[u32], k: u32, (cx, cy, r, _): Circle) -> f32 {
+    let r2 = (1.15 * r).powi(2);
+    let (mut n, mut inside) = (0usize, 0usize);
+    for (i, _) in lab.iter().enumerate().filter(|&(_, &l)| l == k) {
+        n += 1;
+        inside += (((i % loc.w) as f32 - cx).powi(2) + ((i / loc.w) as f32 - cy).powi(2) <= r2) as usize;
+    }
+    inside as f32 / n.max(1) as f32
+}
+
+/// A component that the distance transform parts in several but whose outline's arcs show one
+/// circle holding all of it: a fruit with a wedge of leaf across it (labels of one part), or None.
+fn one_circle(f: &Frame, loc: &Local, level: u8, top: &Marker) -> Option<Vec<u32>> {
+    let whole: Vec<u32> = loc.mask.iter().map(|&m| m as u32).collect();
+    if level > f.base || loc.mask.iter().filter(|&&m| m).count() < PIECE_MIN_AREA {
+        return None;
+    }
+    let c = piece_circle(f, loc, &whole, 1, top)?;
+    (within(loc, &whole, 1, c) >= 0.95).then_some(whole)
+}
+
+/// Largest radius of a piece's circle over its inscribed radius.
+const PIECE_MAX_R: f32 = 4.0;
+/// Largest share of a piece's circle that the component's other parts may fill.
+const PIECE_OTHER: f32 = 0.15;
 
 /// With depth and camera: 1 if the part's size suits a 40..120 mm fruit at its depth, less near the
 /// limits, None (rejected) well outside them; 1 without depth.
@@ -420,6 +515,7 @@ mod tests {
             max_aspect: 2.5,
             min_fill: 0.4,
             min_score: 0.45,
+            base: 0,
         }
     }
 
@@ -428,6 +524,30 @@ mod tests {
             let inside = d.iter().any(|&(cx, cy, r)| (x as f32 - cx).powi(2) + (y as f32 - cy).powi(2) <= r * r);
             image::Luma([if inside { 150 } else { 0 }])
         })
+    }
+
+    #[test]
+    fn a_leaf_across_a_fruit_gives_one_whole_box() {
+        // A disc of radius 30 with a leaf (no fruit colour) across it: a band below the centre, and
+        // a wedge that leaves a pac-man.
+        let band = GrayImage::from_fn(140, 120, |x, y| {
+            let (x, y) = (x as f32, y as f32);
+            let on =
+                (x - 70.0).powi(2) + (y - 60.0).powi(2) <= 900.0 && !(62.0..74.0).contains(&(y + 0.3 * (x - 70.0)));
+            image::Luma([if on { 150 } else { 0 }])
+        });
+        let wedge = GrayImage::from_fn(140, 120, |x, y| {
+            let (dx, dy) = (x as f32 - 70.0, y as f32 - 60.0);
+            let on = dx * dx + dy * dy <= 900.0 && !(dx > 0.0 && dy.abs() < 0.45 * dx);
+            image::Luma([if on { 150 } else { 0 }])
+        });
+        for (name, m) in [("band", band), ("wedge", wedge)] {
+            let p = propose(&frame(&m));
+            assert_eq!(p.len(), 1, "{name}: {p:?}");
+            let b = p[0].bounds;
+            let iou = crate::rect::iou([b[0], b[1], b[2] + 1.0, b[3] + 1.0], [40.0, 30.0, 101.0, 91.0]);
+            assert!(iou > 0.7, "{name}: {p:?} (IoU {iou:.2} with the disc's box)");
+        }
     }
 
     #[test]

@@ -119,6 +119,9 @@ struct ArcRules {
     pub min_len: usize,
     /// The frame in local px, inclusive: x0, y0, x1, y1 (a disc's pixels past it are not counted).
     pub frame: [i64; 4],
+    /// Whether a fruit arc's centre must lie in the mask (false for a crescent, whose centre lies on
+    /// what hides the rest of the fruit).
+    pub centre_in_mask: bool,
 }
 
 /// The contour's convex runs: maximal runs of points where the outline turns clockwise (convex)
@@ -172,6 +175,49 @@ pub(crate) fn fruit_circles(loc: &Local, r_top: f32, radius: (f32, f32), frame: 
     if cusps.is_empty() {
         return Vec::new();
     }
+    let rules = rules_for(&contour, r_top, radius, frame, true);
+    let circles = arc_circles(loc, &contour, &cusps, ((0.4 * r_top) as usize).max(3), &rules);
+    if circles.len() < 2 { Vec::new() } else { circles }
+}
+
+/// The circle (cx, cy, r, rms) of the longest group of fruit arcs on the outline of a piece of one
+/// fruit that a leaf or a neighbour cut (`r_top`: its largest inscribed radius, px), or None: the
+/// arcs of [`fruit_circles`], with no cusp needed and the centre allowed off the piece. The cut is
+/// straight or concave, so no arc is fitted to it.
+pub(crate) fn piece_circle(
+    loc: &Local,
+    r_top: f32,
+    radius: (f32, f32),
+    frame: [i64; 4],
+) -> Option<(f32, f32, f32, f32)> {
+    let contour = outer_contour(loc);
+    let rules = rules_for(&contour, r_top, radius, frame, false);
+    let k = ((0.4 * r_top) as usize).max(3);
+    // A run's ends turn into the cut's corners (smoothed over k points): they would bend the circle.
+    let runs: Vec<Run> = fit_runs(&contour, k, &rules)
+        .into_iter()
+        .filter(|r| r.2.len() >= rules.min_len + 2 * k)
+        .map(|(a, b, pts)| (a, b, pts[k..pts.len() - k].to_vec()))
+        .collect();
+    let (cx, cy, r, rms) = group_runs(loc, &runs, &rules).into_iter().max_by_key(|g| g.1.len())?.2;
+    // Refitted to every outline point near that circle: the arc alone gives a short lever.
+    let near: Vec<(f32, f32)> = contour
+        .iter()
+        .zip(&rules.skip)
+        .filter(|&(&(x, y), &skip)| !skip && ((x as f32 - cx).hypot(y as f32 - cy) - r).abs() <= 0.1 * r + 1.0)
+        .map(|(&(x, y), _)| (x as f32, y as f32))
+        .collect();
+    Some(fit_circle(&near).filter(|&f| round(f) && f.2 >= radius.0 && f.2 <= radius.1).unwrap_or((cx, cy, r, rms)))
+}
+
+/// The arcs' rules for `contour`: points on the frame's edge skipped, runs 0.8 `r_top` long at least.
+fn rules_for(
+    contour: &[(i32, i32)],
+    r_top: f32,
+    radius: (f32, f32),
+    frame: [i64; 4],
+    centre_in_mask: bool,
+) -> ArcRules {
     let skip = contour
         .iter()
         .map(|&(x, y)| {
@@ -179,9 +225,19 @@ pub(crate) fn fruit_circles(loc: &Local, r_top: f32, radius: (f32, f32), frame: 
             x <= frame[0] || y <= frame[1] || x >= frame[2] || y >= frame[3]
         })
         .collect();
-    let rules = ArcRules { radius, skip, min_len: ((0.8 * r_top) as usize).max(8), frame };
-    let circles = arc_circles(loc, &contour, &cusps, ((0.4 * r_top) as usize).max(3), &rules);
-    if circles.len() < 2 { Vec::new() } else { circles }
+    ArcRules { radius, skip, min_len: ((0.8 * r_top) as usize).max(8), frame, centre_in_mask }
+}
+
+/// The convex runs of `c` (turning window `k` points) long enough to fit, frame-edge points left out.
+fn fit_runs(c: &[(i32, i32)], k: usize, rules: &ArcRules) -> Vec<Run> {
+    convex_runs(c, k, rules.radius.1)
+        .into_iter()
+        .map(|run| {
+            let pts = run.iter().filter(|&&i| !rules.skip[i]).map(|&i| (c[i].0 as f32, c[i].1 as f32)).collect();
+            (run[0], run[run.len() - 1], pts)
+        })
+        .filter(|r: &Run| r.2.len() >= rules.min_len)
+        .collect()
 }
 
 /// Labels 1..=n of the mask's pixels, each to the circle it lies deepest in (distance over
@@ -210,14 +266,7 @@ type Group = (Vec<usize>, Vec<(f32, f32)>, (f32, f32, f32, f32));
 /// circles over the same pixels) and where one of its arcs meets another group's at a cusp.
 fn arc_circles(loc: &Local, c: &[(i32, i32)], cusps: &[usize], k: usize, rules: &ArcRules) -> Vec<ArcCircle> {
     let n = c.len();
-    let runs: Vec<Run> = convex_runs(c, k, rules.radius.1)
-        .into_iter()
-        .map(|run| {
-            let pts = run.iter().filter(|&&i| !rules.skip[i]).map(|&i| (c[i].0 as f32, c[i].1 as f32)).collect();
-            (run[0], run[run.len() - 1], pts)
-        })
-        .filter(|r: &Run| r.2.len() >= rules.min_len)
-        .collect();
+    let runs = fit_runs(c, k, rules);
     let m = runs.len();
     // Two fruit's outlines meet in a cusp, a short turn between their arcs; a leaf's edge across a
     // fruit is a long one, an ellipse's flatter side has no cusp. sharp[i]: run i meets run i + 1.
@@ -314,7 +363,7 @@ fn round((_, _, r, rms): (f32, f32, f32, f32)) -> bool {
 fn fruit_arc(loc: &Local, pts: &[(f32, f32)], rules: &ArcRules) -> Option<(f32, f32, f32, f32)> {
     let fit = fit_circle(pts)?;
     let (cx, cy, r, _) = fit;
-    let inside = loc.on(cx.round() as i64, cy.round() as i64);
+    let inside = !rules.centre_in_mask || loc.on(cx.round() as i64, cy.round() as i64);
     let long = coverage(pts, cx, cy) >= 2.0 / 12.0 + 1e-3;
     (inside && long && round(fit) && r >= rules.radius.0 && r <= rules.radius.1).then_some(fit)
 }
@@ -411,6 +460,7 @@ mod tests {
             radius: (10.0, 40.0),
             skip: vec![false; c.len()],
             min_len: 12,
+            centre_in_mask: true,
             frame: [-1000, -1000, 1000, 1000],
         };
         assert_eq!(cusps(&c, 2.5).len(), 2);
@@ -420,6 +470,19 @@ mod tests {
         for (g, (cx, cy, r)) in got.iter().zip([(40.0, 40.0, 25.0), (68.0, 44.0, 22.0)]) {
             assert!((g.cx - cx).abs() < 1.5 && (g.cy - cy).abs() < 1.5 && (g.r - r).abs() < 1.5, "{g:?}");
         }
+    }
+
+    #[test]
+    fn a_piece_of_a_fruit_shows_its_circle() {
+        // The upper part of a disc of radius 25 that a leaf's edge cuts across below the centre:
+        // the circle of its arc is the disc's, its centre off the piece.
+        let f = disc(40.0, 40.0, 25.0);
+        let loc = local(80, 80, |x, y| f(x, y) && y < 36.0 - 0.2 * (x - 40.0));
+        let (cx, cy, r, _) = piece_circle(&loc, 10.0, (8.0, 40.0), [-1000, -1000, 1000, 1000]).expect("a circle");
+        assert!((cx - 40.0).abs() < 1.5 && (cy - 40.0).abs() < 1.5 && (r - 25.0).abs() < 1.5, "{cx} {cy} {r}");
+        // A straight-sided piece (a leaf's edge on three sides) shows none.
+        let square = local(80, 80, |x, y| (20.0..60.0).contains(&x) && (20.0..45.0).contains(&y));
+        assert!(piece_circle(&square, 10.0, (8.0, 40.0), [-1000, -1000, 1000, 1000]).is_none());
     }
 
     #[test]
@@ -433,6 +496,7 @@ mod tests {
             radius: (10.0, 40.0),
             skip: vec![false; c.len()],
             min_len: 12,
+            centre_in_mask: true,
             frame: [-1000, -1000, 1000, 1000],
         };
         assert_eq!(arc_circles(&loc, &c, &cusps(&c, 2.5), 8, &rules).len(), 1);
