@@ -55,9 +55,13 @@ fn tmp(name: &str) -> PathBuf {
     d
 }
 
+/// The camera of the small test frames.
+const VGA: CameraIntrinsics =
+    CameraIntrinsics { fx_px: 530.0, fy_px: 530.0, cx_px: 320.0, cy_px: 240.0, width: 640, height: 480 };
+
 /// A domain id of this test alone (tests of one run differ by `k`, runs by the process id).
 fn domain(k: u32) -> u32 {
-    10 + (std::process::id() % 70) * 3 + k
+    10 + (std::process::id() % 40) * 5 + k
 }
 
 /// The node process; killed when dropped (a failing test must not leave it running).
@@ -259,7 +263,7 @@ fn live_boxes_equal_run_and_bad_messages_are_skipped() {
         return;
     }
     let dir = tmp("equal");
-    let cam = CameraIntrinsics { fx_px: 530.0, fy_px: 530.0, cx_px: 320.0, cy_px: 240.0, width: 640, height: 480 };
+    let cam = VGA;
     let scenes: Vec<Scene> = (0..3).map(|i| scene(70 + i, cam, 3)).collect();
     let reference = run_reference(&dir, &scenes.iter().collect::<Vec<_>>());
     let d = domain(0);
@@ -363,7 +367,7 @@ fn depth_in_the_wrong_units_is_named_and_the_flag_fixes_it() {
         return;
     }
     let dir = tmp("units");
-    let cam = CameraIntrinsics { fx_px: 530.0, fy_px: 530.0, cx_px: 320.0, cy_px: 240.0, width: 640, height: 480 };
+    let cam = VGA;
     let scenes = [scene(80, cam, 3), scene(81, cam, 3)];
     let reference = run_reference(&dir, &scenes.iter().collect::<Vec<_>>());
     let t0 = 1_700_000_200_000_000_000u64;
@@ -418,6 +422,50 @@ fn depth_in_the_wrong_units_is_named_and_the_flag_fixes_it() {
         assert_eq!(live.len(), want.len(), "frame {i}: live {live:?} run {want:?}");
         for ((_, l), (_, r)) in live.iter().zip(want) {
             assert!(l.iter().zip(r).all(|(a, b)| (a - b).abs() <= 0.05), "frame {i}: live {l:?} run {r:?}");
+        }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// `--track`: the same frame four times; a fruit is published from its third view on (the default
+/// `--track-min-hits` 3), its Detection3D `id` its track id, the same in every later frame.
+#[test]
+fn tracked_node_publishes_track_ids_of_counted_fruit() {
+    if !have_cyclone() {
+        return;
+    }
+    let dir = tmp("track");
+    let cam = VGA;
+    let s = scene(90, cam, 3);
+    let reference = run_reference(&dir, &[&s]);
+    assert!(!reference[0].is_empty(), "run found no fruit");
+    let t0 = 1_700_000_300_000_000_000u64;
+    let (rgb, st) = colour_file(&dir, "c0", &s, "rgb8", 0);
+    let (dep, sd) = depth_file(&dir, "d0", &s, "16UC1");
+    let mut msgs = vec![info(t0, &cam, k_of(&cam))];
+    for i in 0..4u64 {
+        let stamp = t0 + i * 100_000_000;
+        let mut c = image("rgb", stamp, &rgb, "rgb8", &cam, st);
+        c["await"] = json!(true);
+        msgs.extend([image("depth", stamp, &dep, "16UC1", &cam, sd), c]);
+    }
+    let plan = json!({"domain": domain(4), "inputs": inputs("Image"), "outputs": outputs(), "messages": msgs,
+                      "camera_reliable": true, "resend_s": 3.0, "tries": 5});
+    let node = Node::start(&dir, domain(4), &["--input-qos", "reliable", "--track"]);
+    let report = peer(&dir, &plan);
+    let (code, _, stderr) = node.stop(libc::SIGINT);
+    assert_eq!(code, Some(0), "{stderr}");
+    assert_eq!(report["timeouts"], json!([]), "frames not answered; node:\n{stderr}");
+    let live = |i: u64| live_boxes(&report["answers"][(t0 + i * 100_000_000).to_string()]);
+    assert!(live(0).is_empty() && live(1).is_empty(), "uncounted fruit published: {:?} {:?}", live(0), live(1));
+    let want: Vec<[f64; 6]> = reference[0].iter().map(|r| r.1).collect();
+    for i in 2..4 {
+        let mut got = live(i);
+        got.sort_by_key(|g| g.0);
+        let ids: Vec<u64> = got.iter().map(|g| g.0).collect();
+        assert_eq!(ids, (1..=want.len() as u64).collect::<Vec<_>>(), "frame {i}: ids {ids:?}");
+        for (_, l) in &got {
+            assert!(want.iter().any(|r| l.iter().zip(r).all(|(a, b)| (a - b).abs() <= 0.05)), "frame {i}: {l:?}");
         }
     }
     let _ = std::fs::remove_dir_all(&dir);

@@ -5,6 +5,7 @@
 use crate::cli::depth_check::{DepthFlags, DepthSource};
 use crate::cli::detect::ModelArgs;
 use crate::cli::pipeline::ChainArgs;
+use crate::cli::track::TrackArgs;
 use citrus_loc::detect::AnyDetector;
 use citrus_loc::error::{Error, Result};
 use citrus_loc::pipeline::{FrameInput, Pipeline};
@@ -12,6 +13,7 @@ use citrus_loc::restore::depth_io::DepthUnits;
 use citrus_loc::ros2::live::msgs::Detection2D;
 use citrus_loc::ros2::live::{Chain, ChainOutput, ColourType, LiveFrame, LiveOptions, LiveTopics, RosEnv};
 use citrus_loc::ros2::write::FrameResult;
+use citrus_loc::track::Tracker;
 use std::ffi::OsString;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -101,6 +103,10 @@ pub struct NodeArgs {
     /// Detector options (without `--model`, the colour proposals are used).
     #[command(flatten)]
     pub model: ModelArgs,
+    /// Tracking: with `--track`, each Detection3D's `id` (and each marker's) is the fruit's track
+    /// id, and fruit whose track is not counted yet are left out.
+    #[command(flatten)]
+    pub track: TrackArgs,
 }
 
 /// The chain of `run`: the detector, then the pipeline.
@@ -110,6 +116,8 @@ struct CliChain {
     depth: DepthFlags,
     /// Whether odd depth was reported already (`--allow-odd-depth` warns once).
     warned: bool,
+    /// The tracker, with `--track`: frames in the order they are processed.
+    tracker: Option<Tracker>,
 }
 
 impl CliChain {
@@ -150,11 +158,17 @@ impl Chain for CliChain {
                 size_px: [d.bbox.w as f64, d.bbox.h as f64],
             })
             .collect();
-        Ok(ChainOutput {
-            result: FrameResult::from_record(&o.record, f.stamp_ns, &f.frame_id),
-            boxes_2d,
-            overlay: overlay.then(|| citrus_loc::output::overlay_3d(&f.rgb, &o)),
-        })
+        let mut result = FrameResult::from_record(&o.record, f.stamp_ns, &f.frame_id);
+        if let Some(t) = &mut self.tracker {
+            // Detection index -> track id; the fruit of tracks not counted yet are left out.
+            let ids: std::collections::HashMap<usize, u64> = t
+                .update(&o.record)
+                .iter()
+                .filter_map(|x| Some((o.record.fruits.get(x.index)?.index, x.track_id?)))
+                .collect();
+            result.fruits.retain_mut(|x| ids.get(&x.index).map(|&id| x.index = id as usize).is_some());
+        }
+        Ok(ChainOutput { result, boxes_2d, overlay: overlay.then(|| citrus_loc::output::overlay_3d(&f.rgb, &o)) })
     }
 }
 
@@ -206,6 +220,7 @@ pub fn node(a: &NodeArgs, json: bool) -> Result<()> {
     crate::cli::checks::check_k(a.chain.k)?;
     let opts = a.options()?;
     opts.check().map_err(Error::invalid)?;
+    let tracker = a.track.track.then(|| a.track.options().and_then(Tracker::new)).transpose()?;
     // The first SIGINT or SIGTERM stops the node (a second one kills it at once).
     crate::cli::signals::install();
     keep_freed_memory();
@@ -223,7 +238,7 @@ pub fn node(a: &NodeArgs, json: bool) -> Result<()> {
         a.rgb_topic,
         a.detections_topic
     );
-    let mut chain = CliChain { pipe, det, depth: a.depth_flags(), warned: false };
+    let mut chain = CliChain { pipe, det, depth: a.depth_flags(), warned: false, tracker };
     let stats = citrus_loc::ros2::live::run(&opts, &mut chain, &|| crate::cli::signals::received().is_some())
         .map_err(Error::invalid)?;
     eprintln!("citrus-loc node: stopped; {}", stats.line());
