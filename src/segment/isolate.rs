@@ -1,8 +1,8 @@
 //! Isolation of the box's own fruit: when the main region I_O holds parts of several touching or
 //! overlapping fruit, it is split at the necks of its outline (the distance transform's maxima with
 //! the h-maxima criterion, then a marker-controlled watershed, as the colour proposals split a
-//! cluster, in the crate-private `split` module), and the box keeps the part whose largest
-//! inscribed disc matches it best. Parts that reach well out of the box (a neighbour entering it) go to `others`; parts
+//! cluster, in the crate-private `split` module), and the box keeps the part whose extent matches
+//! it best. Parts that reach well out of the box (a neighbour entering it) go to `others`; parts
 //! inside the box (a fruit halved by a shadow) stay. Thin pieces a neighbour pushes into the box,
 //! too thin to hold a marker of their own, are found by an opening and go to `others` as well.
 //!
@@ -97,8 +97,9 @@ pub fn isolate_in_depth(b: &BoxSegmentation, depth_mm: Option<&[f32]>) -> Option
     let (lab, n, own, r_own) = match arcs {
         Some((lab, n, own)) => (lab, n, own, mk[0].r),
         None => {
-            let own = best_marker(&mk, bx)?;
-            (watershed(&dt, &loc, &mk), mk.len(), own, mk[own].r)
+            let lab = watershed(&dt, &loc, &mk);
+            let own = best_part(&lab, w, mk.len(), bx)?;
+            (lab, mk.len(), own, mk[own].r)
         }
     };
     let keep = kept_parts(&lab, w, h, n, own, bx);
@@ -133,14 +134,31 @@ fn by_arcs(loc: &Local, r_top: f32, bx: [f32; 4]) -> Option<(Vec<u32>, usize, us
 
 /// The marker whose inscribed disc's square best overlaps the box (IoU), ties to the larger disc.
 fn best_marker(mk: &[Marker], bx: [f32; 4]) -> Option<usize> {
-    let iou = |m: &Marker| {
-        let s = [m.x + 0.5 - m.r, m.y + 0.5 - m.r, m.x + 0.5 + m.r, m.y + 0.5 + m.r];
-        let iw = (s[2].min(bx[2]) - s[0].max(bx[0])).max(0.0);
-        let ih = (s[3].min(bx[3]) - s[1].max(bx[1])).max(0.0);
-        let inter = iw * ih;
-        inter / ((s[2] - s[0]) * (s[3] - s[1]) + (bx[2] - bx[0]) * (bx[3] - bx[1]) - inter).max(1e-6)
-    };
+    let iou = |m: &Marker| box_iou([m.x + 0.5 - m.r, m.y + 0.5 - m.r, m.x + 0.5 + m.r, m.y + 0.5 + m.r], bx);
     (0..mk.len()).max_by(|&a, &b| iou(&mk[a]).total_cmp(&iou(&mk[b])).then(mk[a].r.total_cmp(&mk[b].r)).then(b.cmp(&a)))
+}
+
+/// The watershed part whose bounding box best overlaps the box (IoU), ties to the lower label. A
+/// fruit mostly hidden behind a neighbour has a small inscribed disc, but its visible crescent spans
+/// its box, while the neighbour's part runs out of it.
+fn best_part(lab: &[u32], w: usize, n: usize, bx: [f32; 4]) -> Option<usize> {
+    let mut ext = vec![[f32::MAX, f32::MAX, f32::MIN, f32::MIN]; n];
+    for (i, &l) in lab.iter().enumerate() {
+        if l > 0 {
+            let (x, y, e) = ((i % w) as f32, (i / w) as f32, &mut ext[l as usize - 1]);
+            *e = [e[0].min(x), e[1].min(y), e[2].max(x + 1.0), e[3].max(y + 1.0)];
+        }
+    }
+    let score: Vec<f32> = ext.iter().map(|&e| if e[2] > e[0] { box_iou(e, bx) } else { -1.0 }).collect();
+    (0..n).filter(|&k| score[k] >= 0.0).max_by(|&a, &b| score[a].total_cmp(&score[b]).then(b.cmp(&a)))
+}
+
+/// IoU of two boxes given by their edges (x0, y0, x1, y1).
+fn box_iou(s: [f32; 4], bx: [f32; 4]) -> f32 {
+    let iw = (s[2].min(bx[2]) - s[0].max(bx[0])).max(0.0);
+    let ih = (s[3].min(bx[3]) - s[1].max(bx[1])).max(0.0);
+    let inter = iw * ih;
+    inter / ((s[2] - s[0]) * (s[3] - s[1]) + (bx[2] - bx[0]) * (bx[3] - bx[1]) - inter).max(1e-6)
 }
 
 /// Pixels of thin pieces that a neighbour pushes into the box: what an opening by a disc of radius
@@ -231,6 +249,30 @@ mod tests {
         assert!(area(&iso.others) > 0 && area(&iso.others) + area(&iso.region) == area(&b.region));
         // Nothing of the right disc is left in I_C.
         assert!((0..iso.hull_mask.height()).all(|y| iso.hull_mask.get_pixel(b.crop.w - 1, y)[0] == 0));
+    }
+
+    #[test]
+    fn the_part_that_spans_the_box_is_its_fruit() {
+        // Part 1: the front fruit, large, reaching far out of the box; part 2: the crescent of
+        // the fruit behind it, spanning the box (x 60..100, y 10..50) though thin.
+        let (w, h) = (110, 60);
+        let lab: Vec<u32> = (0..w * h)
+            .map(|i| {
+                let (x, y) = ((i % w) as f32, (i / w) as f32);
+                let front = (x - 40.0).powi(2) + (y - 30.0).powi(2) <= 900.0;
+                let behind = (x - 80.0).powi(2) + (y - 30.0).powi(2) <= 400.0;
+                if front {
+                    1
+                } else if behind {
+                    2
+                } else {
+                    0
+                }
+            })
+            .collect();
+        assert_eq!(best_part(&lab, w, 2, [60.0, 10.0, 100.0, 50.0]), Some(1));
+        // A box on the front fruit keeps it.
+        assert_eq!(best_part(&lab, w, 2, [10.0, 0.0, 70.0, 60.0]), Some(0));
     }
 
     #[test]
