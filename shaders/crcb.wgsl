@@ -1,5 +1,6 @@
 // Cr-Cb chromatic map M = clamp(Cr - Cb, 0, 255), OpenCV's 8-bit RGB2YCrCb fixed point (`crcb`), and
-// its shade-normalised form min(255, M * 255 / max(R, G, B, SHADE_FLOOR)) (`crcb_shaded`).
+// its shade-normalised form min(255, M * 255 / max(R, G, B, SHADE_FLOOR)) where red leads green,
+// else 0 (`crcb_shaded`).
 // CPU mirror: src/segment/crcb.rs. One thread per pixel of every crop of the batch.
 
 // #prelude pass
@@ -44,6 +45,14 @@ fn crcb_shaded(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workg
         return;
     }
     let p = rgb[i];
-    let v = max(max(i32(p & 255u), i32((p >> 8u) & 255u)), max(i32((p >> 16u) & 255u), SHADE_FLOOR));
+    let r = i32(p & 255u);
+    let g = i32((p >> 8u) & 255u);
+    let b = i32((p >> 16u) & 255u);
+    // Red must lead green: a yellow-green leaf is no fruit.
+    if (r <= g) {
+        m[i] = 0u;
+        return;
+    }
+    let v = max(max(r, g), max(b, SHADE_FLOOR));
     m[i] = u32(min(crcb_of(p) * 255 / v, 255));
 }

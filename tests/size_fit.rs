@@ -270,7 +270,8 @@ fn real_citrus_silhouettes_take_an_ellipse() {
         }
         let share = inside as f64 / n as f64;
         println!("real box {:?}: ellipse {e:?}, rms {rms:.2} px, I_O inside {:.1}%", b.bbox, 100.0 * share);
-        assert!(rms < 1.6, "box {:?}: rms {rms}", b.bbox);
+        // 1.51 px before the shaded map left out pixels where green leads red, 1.63 px since.
+        assert!(rms < 1.7, "box {:?}: rms {rms}", b.bbox);
         assert!(share > 0.97, "box {:?}: {share}", b.bbox);
         assert!(e.semi_axes_px[0].max(e.semi_axes_px[1]) < 0.75 * b.bbox.w.max(b.bbox.h) as f64, "{e:?}");
     }

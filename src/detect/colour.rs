@@ -5,7 +5,7 @@
 use super::{Detection, colour_split};
 use crate::RgbRef;
 use crate::error::Result;
-use crate::segment::crcb::shaded_pixel;
+use crate::segment::crcb::{fruit_hue, shaded_pixel};
 use image::{GrayImage, RgbImage};
 
 /// How the frame is shrunk before the colour map.
@@ -72,10 +72,6 @@ pub struct ColourProposals {
     pub opts: ColourOptions,
 }
 
-/// Hue gate of the fruit-colour map: red brighter than green and green at most this share of the
-/// way from blue to red (hue of about 44 degrees: yellow-green leaves fall outside).
-const MAX_HUE_SHARE: i32 = 11; // of 15
-
 /// The fruit-colour map of `img`: the segmentation's shade-normalised Cr - Cb ([`shaded_pixel`])
 /// where red leads and the hue is at most orange-yellow, [`colour_split::GLARE`] on saturated warm
 /// pixels (highlights and their rims), 0 elsewhere.
@@ -83,10 +79,9 @@ fn fruit_chroma(img: RgbRef) -> GrayImage {
     let mut raw = vec![0u8; (img.width() * img.height()) as usize];
     for (o, p) in raw.iter_mut().zip(img.as_raw().chunks_exact(3)) {
         let (r, g, b) = (p[0] as i32, p[1] as i32, p[2] as i32);
-        let lo = g.min(b);
         if r >= 235 && g >= 180 && r >= b {
             *o = colour_split::GLARE;
-        } else if r > g && 15 * (g - lo) <= MAX_HUE_SHARE * (r - lo) {
+        } else if fruit_hue(p[0], p[1], p[2]) {
             // The segmentation's shade-normalised map: a fruit in shade keeps the chroma of a lit one.
             *o = match shaded_pixel(p[0], p[1], p[2]) {
                 0 => 0,

@@ -44,9 +44,32 @@ pub fn crcb_pixel(r: u8, g: u8, b: u8) -> u8 {
     (cr as i32 - cb as i32).clamp(0, 255) as u8
 }
 
-/// The shade-normalised map of one pixel: `min(255, M * 255 / max(R, G, B, SHADE_FLOOR))`. Cr - Cb
-/// scales with the light; divided by the brightness, peel in a leaf's or a neighbour's shadow keeps
-/// the value of lit peel, so that Otsu's threshold parts fruit from leaves, not light from shade.
+/// Green's share of the way from the lower of green and blue to red, in fifteenths, that the colour
+/// proposals take as a ripe citrus's hue at most (about 44 degrees: orange-yellow).
+pub const MAX_HUE_SHARE: i32 = 11;
+
+/// Whether a pixel's hue is the colour proposals' fruit colour: red leads green, and green lies at
+/// most [`MAX_HUE_SHARE`] fifteenths of the way from the lower of green and blue to red. Yellow-green
+/// leaves, foliage and sky fail.
+///
+/// ```
+/// use citrus_loc::segment::crcb::fruit_hue;
+/// assert!(fruit_hue(240, 130, 20)); // orange
+/// assert!(!fruit_hue(150, 160, 40)); // a yellow-green leaf
+/// assert!(!fruit_hue(205, 185, 40)); // a yellow leaf: red leads, but the hue is about 50 degrees
+/// ```
+#[inline]
+pub fn fruit_hue(r: u8, g: u8, b: u8) -> bool {
+    let (r, g, b) = (r as i32, g as i32, b as i32);
+    let lo = g.min(b);
+    r > g && 15 * (g - lo) <= MAX_HUE_SHARE * (r - lo)
+}
+
+/// The shade-normalised map of one pixel: `min(255, M * 255 / max(R, G, B, SHADE_FLOOR))` where red
+/// leads green, else 0. Cr - Cb scales with the light; divided by the brightness, peel in a leaf's or
+/// a neighbour's shadow keeps the value of lit peel, so that Otsu's threshold parts fruit from leaves,
+/// not light from shade. A yellow-green leaf over a fruit has a Cr - Cb near the fruit's, but green
+/// leads in it; the gate is looser than [`fruit_hue`], so that no yellow-orange peel is cut.
 ///
 /// ```
 /// use citrus_loc::segment::crcb::{crcb_pixel, shaded_pixel};
@@ -54,9 +77,14 @@ pub fn crcb_pixel(r: u8, g: u8, b: u8) -> u8 {
 /// assert_eq!(crcb_pixel(240, 130, 20), 137);
 /// assert!(crcb_pixel(96, 52, 8) < 80);
 /// assert!(shaded_pixel(96, 52, 8).abs_diff(shaded_pixel(240, 130, 20)) <= 8);
+/// // A yellow-green leaf: a Cr - Cb of 63, no fruit.
+/// assert_eq!((crcb_pixel(150, 160, 40), shaded_pixel(150, 160, 40)), (63, 0));
 /// ```
 #[inline]
 pub fn shaded_pixel(r: u8, g: u8, b: u8) -> u8 {
+    if r <= g {
+        return 0;
+    }
     let v = (r.max(g).max(b) as i32).max(SHADE_FLOOR);
     (crcb_pixel(r, g, b) as i32 * 255 / v).min(255) as u8
 }
