@@ -2,7 +2,8 @@
 //! component that is not fruit-shaped (fruit on a fruit-coloured ground), hole filling (highlights),
 //! splitting of touching and overlapping fruit (the distance transform's maxima with a neck between
 //! them, the h-maxima criterion, then a marker-controlled watershed; depth edges cut the distance
-//! transform), a circle fitted to each part's outer arc (a fruit hidden by another gets its whole box),
+//! transform), a circle fitted to each part's outer arc (a fruit hidden by another, or cut by a leaf,
+//! gets its whole box),
 //! the size prior at the part's depth, and a score in 0..1.
 //!
 //! Everything runs on the shrunk frame; boxes are inclusive work-pixel bounds.

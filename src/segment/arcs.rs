@@ -3,7 +3,8 @@
 //! Arcs of one circle (a fruit with a notch or a lobe) merge back into one; arcs of distinct circles
 //! that meet at a cusp are distinct fruit, the one hidden behind another included. Two heavily
 //! overlapping discs have a solidity near 1 and no neck in their distance transform: the cusps are
-//! what tells them from one fruit.
+//! what tells them from one fruit. A piece of one fruit that a leaf cut shows its fruit's circle in
+//! its own arcs ([`piece_circle`]), the leaf's straight edge left out.
 
 use crate::segment::convex_hull::hull_chain;
 use crate::segment::split::Local;
