@@ -323,8 +323,9 @@ pub fn locate(input: &LocateInput<'_>, camera: &CameraIntrinsics, options: &Loca
     locate_with(input, None, camera, options)
 }
 
-/// [`locate`] with the extra inputs of the shape fit ([`crate::size_fit::FitExtras`]); they are unused by
-/// [`SizeMode::Algorithm1`].
+/// [`locate`] with the extra inputs of the shape fit ([`crate::size_fit::FitExtras`]). Their
+/// `others` (pixels isolation gave to other fruit) leave I_C in either size mode, so that Q0 and its
+/// depth stay on the box's own fruit; the rest is unused by [`SizeMode::Algorithm1`].
 ///
 /// ```
 /// use citrus_loc::camera::CameraIntrinsics;
@@ -351,6 +352,15 @@ pub fn locate_with(
     camera: &CameraIntrinsics,
     options: &LocateOptions,
 ) -> Result<Location> {
+    // Pixels of other fruit inside I_C (`others`) are not this fruit's: Q0, its depth window and the
+    // fit stay off them.
+    let own_hull = extras.and_then(|e| e.others).map(|o| {
+        let mut h = input.hull.clone();
+        h.as_mut().iter_mut().zip(o.as_raw()).filter(|(_, o)| **o != 0).for_each(|(v, _)| *v = 0);
+        h
+    });
+    let own = own_hull.as_ref().map(|hull| LocateInput { hull, ..*input });
+    let input = own.as_ref().unwrap_or(input);
     let mut loc = algorithm1(input, camera, options)?;
     if loc.dx_mm.is_some() || loc.dy_mm.is_some() {
         loc.size_source = Some(SizeSource::Algorithm1);

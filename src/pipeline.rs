@@ -553,15 +553,8 @@ impl Pipeline {
             raw_depth_mm: crop,
             others: b.others.as_ref(),
         };
-        // Pixels of other fruit inside I_C are not this fruit's: Q0 and its depth window stay off them.
-        let own_hull = b.others.as_ref().map(|o| {
-            let mut h = b.hull_mask.clone();
-            h.as_mut().iter_mut().zip(o.as_raw()).filter(|(_, o)| **o != 0).for_each(|(v, _)| *v = 0);
-            h
-        });
-        let hull = own_hull.as_ref().unwrap_or(&b.hull_mask);
         let loc = locate_with(
-            &LocateInput { hull, crop: b.crop, depth_mm: &r.depth_mm, box_px: det.bbox },
+            &LocateInput { hull: &b.hull_mask, crop: b.crop, depth_mm: &r.depth_mm, box_px: det.bbox },
             Some(&extras),
             f.camera,
             &self.options.locate,

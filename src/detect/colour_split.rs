@@ -223,9 +223,7 @@ fn arc_parts(f: &Frame, c: &Comp, loc: &Local, r_top: f32, level: u8) -> Vec<Par
         Some((lo, hi)) => (0.8 * lo, 1.3 * hi),
         None => (0.6 * r_top, 0.5 * (loc.w.max(loc.h) as f32)),
     };
-    let (fw, fh) = (f.m.width() as i64, f.m.height() as i64);
-    let frame = [-(loc.x0 as i64), -(loc.y0 as i64), fw - 1 - loc.x0 as i64, fh - 1 - loc.y0 as i64];
-    let circles = arcs::fruit_circles(loc, r_top, radius, frame);
+    let circles = arcs::fruit_circles(loc, r_top, radius, frame_in(f, loc));
     let lab = arcs::partition(loc, &circles);
     // Each part's score from its pixels, its box the circle's: a fruit's whole extent, the part
     // hidden behind another included.
@@ -439,9 +437,7 @@ const PIECE_MIN_AREA: usize = 60;
 /// component's other parts is two touching fruit's arcs joined into one.
 fn piece_circle(f: &Frame, loc: &Local, lab: &[u32], k: u32, mk: &Marker) -> Option<Circle> {
     let own = Local { x0: loc.x0, y0: loc.y0, w: loc.w, h: loc.h, mask: lab.iter().map(|&l| l == k).collect() };
-    let (fw, fh) = (f.m.width() as i64, f.m.height() as i64);
-    let frame = [-(loc.x0 as i64), -(loc.y0 as i64), fw - 1 - loc.x0 as i64, fh - 1 - loc.y0 as i64];
-    let (cx, cy, r, rms) = arcs::piece_circle(&own, mk.r, (0.8 * mk.r, PIECE_MAX_R * mk.r), frame)?;
+    let (cx, cy, r, rms) = arcs::piece_circle(&own, mk.r, (0.8 * mk.r, PIECE_MAX_R * mk.r), frame_in(f, loc))?;
     let (x0, x1) = ((cx - r).floor().max(0.0) as usize, ((cx + r).ceil().max(0.0) as usize).min(loc.w - 1));
     let (y0, y1) = ((cy - r).floor().max(0.0) as usize, ((cy + r).ceil().max(0.0) as usize).min(loc.h - 1));
     let (mut total, mut other) = (0usize, 0usize);
@@ -455,6 +451,12 @@ fn piece_circle(f: &Frame, loc: &Local, lab: &[u32], k: u32, mk: &Marker) -> Opt
         }
     }
     (other as f32 <= PIECE_OTHER * total as f32).then_some((cx, cy, r, rms))
+}
+
+/// The frame in `loc`'s pixels, inclusive (x0, y0, x1, y1): where the outline meets the frame's edge.
+fn frame_in(f: &Frame, loc: &Local) -> [i64; 4] {
+    let (fw, fh) = (f.m.width() as i64, f.m.height() as i64);
+    [-(loc.x0 as i64), -(loc.y0 as i64), fw - 1 - loc.x0 as i64, fh - 1 - loc.y0 as i64]
 }
 
 /// The share of part `k`'s pixels within 1.15 times circle `c` (local px).
@@ -471,10 +473,10 @@ fn within(loc: &Local, lab: &[u32], k: u32, (cx, cy, r, _): Circle) -> f32 {
 /// A component that the distance transform parts in several but whose outline's arcs show one
 /// circle holding all of it: a fruit with a wedge of leaf across it (labels of one part), or None.
 fn one_circle(f: &Frame, loc: &Local, level: u8, top: &Marker) -> Option<Vec<u32>> {
-    let whole: Vec<u32> = loc.mask.iter().map(|&m| m as u32).collect();
     if level > f.base || loc.mask.iter().filter(|&&m| m).count() < PIECE_MIN_AREA {
         return None;
     }
+    let whole: Vec<u32> = loc.mask.iter().map(|&m| m as u32).collect();
     let c = piece_circle(f, loc, &whole, 1, top)?;
     (within(loc, &whole, 1, c) >= 0.95).then_some(whole)
 }

@@ -452,18 +452,23 @@ mod tests {
         }
     }
 
+    /// Fruit radii of 10 to 40 px, arcs of 12 points, no frame edge in sight.
+    fn test_rules(n: usize) -> ArcRules {
+        ArcRules {
+            radius: (10.0, 40.0),
+            skip: vec![false; n],
+            min_len: 12,
+            centre_in_mask: true,
+            frame: [-1000, -1000, 1000, 1000],
+        }
+    }
+
     #[test]
     fn the_arcs_of_two_overlapping_discs_are_their_circles() {
         let (a, b) = (disc(40.0, 40.0, 25.0), disc(68.0, 44.0, 22.0));
         let loc = local(110, 80, |x, y| a(x, y) || b(x, y));
         let c = outer_contour(&loc);
-        let rules = ArcRules {
-            radius: (10.0, 40.0),
-            skip: vec![false; c.len()],
-            min_len: 12,
-            centre_in_mask: true,
-            frame: [-1000, -1000, 1000, 1000],
-        };
+        let rules = test_rules(c.len());
         assert_eq!(cusps(&c, 2.5).len(), 2);
         let mut got = arc_circles(&loc, &c, &cusps(&c, 2.5), 8, &rules);
         got.sort_by(|p, q| p.cx.total_cmp(&q.cx));
@@ -493,13 +498,7 @@ mod tests {
         let loc = local(80, 80, |x, y| f(x, y) && !leaf(x, y));
         let c = outer_contour(&loc);
         assert_eq!(cusps(&c, 2.5).len(), 1);
-        let rules = ArcRules {
-            radius: (10.0, 40.0),
-            skip: vec![false; c.len()],
-            min_len: 12,
-            centre_in_mask: true,
-            frame: [-1000, -1000, 1000, 1000],
-        };
+        let rules = test_rules(c.len());
         assert_eq!(arc_circles(&loc, &c, &cusps(&c, 2.5), 8, &rules).len(), 1);
     }
 
