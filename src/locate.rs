@@ -823,6 +823,7 @@ mod tests {
             recovered_px: 0,
             depth_rms_mm: 1.0,
             dz_source: DzSource::Ellipsoid,
+            prior_shift_px: 0.0,
         };
         let crop = CropRect { x: 90, y: 40, w: 20, h: 16 };
         let m = GrayImage::from_pixel(20, 16, image::Luma([255]));

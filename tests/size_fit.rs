@@ -270,8 +270,9 @@ fn real_citrus_silhouettes_take_an_ellipse() {
         }
         let share = inside as f64 / n as f64;
         println!("real box {:?}: ellipse {e:?}, rms {rms:.2} px, I_O inside {:.1}%", b.bbox, 100.0 * share);
-        // 1.51 px before the shaded map left out pixels where green leads red, 1.63 px since.
-        assert!(rms < 1.7, "box {:?}: rms {rms}", b.bbox);
+        // 1.63 px (Sampson) from the direct fit; its aspect of 1.26 goes through the shape prior, whose
+        // RMS is the radial distance to its ellipse: 1.72 px, for axes that moved by 0.1 px.
+        assert!(rms < 1.8, "box {:?}: rms {rms}", b.bbox);
         assert!(share > 0.97, "box {:?}: {share}", b.bbox);
         assert!(e.semi_axes_px[0].max(e.semi_axes_px[1]) < 0.75 * b.bbox.w.max(b.bbox.h) as f64, "{e:?}");
     }

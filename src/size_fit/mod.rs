@@ -15,6 +15,10 @@
 //! 3. **Ellipse.** A conic is fitted to the silhouette points only: Fitzgibbon's direct least-squares
 //!    ellipse fit (in Halír and Flusser's stable form), seeded by RANSAC with a fixed-seed generator and
 //!    refined by iteratively reweighted least squares (Tukey weights on the Sampson distance).
+//!    3b. **Shape prior.** An ellipse longer than a citrus (aspect over 1.1 once the off-axis stretch
+//!    of a sphere's image is taken out) is refined by maximum a posteriori (`prior`): the points'
+//!    geometric distances plus a Gaussian prior (σ 0.05) on the log aspect ratio. A whole outline
+//!    outweighs the prior; a short arc is held near round instead of stretching to 1.3-1.6.
 //! 4. **Camera model.** The image of an ellipsoid with centre C and shape matrix D is the conic whose
 //!    dual, in normalized camera coordinates, is `D - C Cᵀ` (up to scale). Given the centre's depth Cz
 //!    and the depth half-extent r_z, this gives C_x, C_y and the X and Y half-extents exactly, anywhere in
@@ -38,6 +42,7 @@ mod contour;
 mod depth;
 mod ellipse;
 mod ellipsoid;
+mod prior;
 pub mod quality;
 #[cfg(test)]
 mod tests;
@@ -109,6 +114,9 @@ pub struct FruitFit {
     pub depth_rms_mm: f64,
     /// Where d_z came from.
     pub dz_source: DzSource,
+    /// How far the shape prior moved the outline from the unconstrained ellipse's, px (at most, around
+    /// it; 0 where it did not run): the data and the prior disagree by that much.
+    pub prior_shift_px: f64,
 }
 
 /// Where the fit's d_z came from.
@@ -219,10 +227,11 @@ fn fit_outline(
         return Err(refuse(FitRefusal::TooFewSilhouettePoints, occ));
     }
     let fit = fit_ellipse(&pts).ok_or(refuse(FitRefusal::NoEllipse, occ))?;
-    let e = fit.ellipse;
     if !close_enough(&fit, &pts) {
         return Err(refuse(FitRefusal::PoorFit, occ));
     }
+    let (e, rms_px) = prior::refine_with_prior(&pts, &fit.ellipse, camera).unwrap_or((fit.ellipse, fit.rms_px));
+    let prior_shift_px = prior::outline_shift_px(&fit.ellipse, &e);
     if !plausible_ellipse(&e, &region.mask, crop) {
         return Err(refuse(FitRefusal::ImplausibleEllipse, occ));
     }
@@ -241,13 +250,14 @@ fn fit_outline(
         dy_mm: 2.0 * ry,
         dz_mm: 2.0 * rz,
         centre_mm: [s.cx, s.cy, cz],
-        rms_px: fit.rms_px,
-        rms_mm: fit.rms_px * cz / camera.fx_px.min(camera.fy_px),
+        rms_px,
+        rms_mm: rms_px * cz / camera.fx_px.min(camera.fy_px),
         occluded_share: occ_share,
         silhouette_points: fit.inliers,
         recovered_px: region.recovered_px,
         depth_rms_mm: depth_rms,
         dz_source,
+        prior_shift_px,
     };
     if !out.is_finite() {
         return Err(refuse(FitRefusal::Geometry, occ));

@@ -5,7 +5,8 @@
 //! - the outline: the silhouette's RMS distance to the ellipse at the fruit's depth (a non-elliptic or
 //!   bumpy outline, an occluding edge taken for silhouette), doubled for a diameter, and grown with the
 //!   occluded share of the contour (a short arc leaves the axes less determined), plus the radius times
-//!   the square of that share (the hidden part of the ellipse is extrapolated);
+//!   the square of that share (the hidden part of the ellipse is extrapolated), plus twice how far the
+//!   shape prior moved the outline (the silhouette alone did not settle it);
 //! - d_z: the depth fit's RMS residual where the ellipsoid was fitted to the depth, a tenth of the
 //!   radius where a sphere stood in, the regression's RMSE where the regression gave it;
 //! - Algorithm 1's sizes (asked for, or kept where the fit was refused): the regression's RMSE, grown with
@@ -28,7 +29,9 @@ pub fn fit_uncertainty_mm(f: &FruitFit, dz_model: &DzModel) -> f64 {
     // diameter, more uncertain as the arc shortens.
     let outline = 2.0 * f.rms_mm.hypot(mm_per_px / 3.0) * (1.0 + 3.0 * f.occluded_share)
         // An ellipse drawn from a short arc: the hidden part is a guess that grows fast with its share.
-        + r_mm * f.occluded_share.powi(2);
+        + r_mm * f.occluded_share.powi(2)
+        // Where the shape prior had to move the ellipse, the outline alone did not settle it.
+        + 2.0 * f.prior_shift_px * mm_per_px;
     let dz = match f.dz_source {
         DzSource::Ellipsoid => 2.0 * f.depth_rms_mm.max(0.25),
         DzSource::Sphere => 0.1 * r_mm,
