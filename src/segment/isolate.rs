@@ -95,14 +95,15 @@ pub fn isolate_in_depth(b: &BoxSegmentation, depth_mm: Option<&[f32]>) -> Option
     let arcs = if mk.len() == 1 { by_arcs(&loc, mk[0].r, bx) } else { None };
     // The labels, their number, the box's own and its inscribed radius.
     let (lab, n, own, r_own) = match arcs {
-        Some((lab, n, own)) => (lab, n, own, mk[0].r),
+        Some((lab, n, own)) => (lab, n, vec![own], mk[0].r),
         None => {
             let lab = watershed(&dt, &loc, &mk);
-            let own = best_part(&lab, w, mk.len(), bx)?;
-            (lab, mk.len(), own, mk[own].r)
+            let own = best_layer(&lab, (w, h), mk.len(), bx, padded.as_deref())?;
+            let r = own.iter().map(|&k| mk[k].r).fold(0.0, f32::max);
+            (lab, mk.len(), own, r)
         }
     };
-    let keep = kept_parts(&lab, w, h, n, own, bx);
+    let keep = kept_parts(&lab, w, h, n, &own, bx);
     let mut mine: Vec<bool> = lab.iter().map(|&l| l > 0 && keep[l as usize - 1]).collect();
     let cut = appendages(&mine, w, h, 0.5 * r_own, bx);
     if keep.iter().all(|&k| k) && cut.is_empty() {
@@ -153,6 +154,73 @@ fn best_part(lab: &[u32], w: usize, n: usize, bx: [f32; 4]) -> Option<usize> {
     (0..n).filter(|&k| score[k] >= 0.0).max_by(|&a, &b| score[a].total_cmp(&score[b]).then(b.cmp(&a)))
 }
 
+/// The box's own parts: the one part, or the touching parts at one depth (one fruit the watershed
+/// cut in two), whose joint bounding box best overlaps the box (IoU). A fruit mostly hidden behind
+/// a neighbour that the watershed also cut shows as the neighbour's pieces in front of its own: its
+/// pieces together span its box.
+fn best_layer(
+    lab: &[u32],
+    (w, h): (usize, usize),
+    n: usize,
+    bx: [f32; 4],
+    depth: Option<&[f32]>,
+) -> Option<Vec<usize>> {
+    let single = best_part(lab, w, n, bx)?;
+    let Some(z) = depth else { return Some(vec![single]) };
+    // Each part's median depth and bounding box, and which parts touch.
+    let mut zs: Vec<Vec<f64>> = vec![Vec::new(); n];
+    let mut ext = vec![[f32::MAX, f32::MAX, f32::MIN, f32::MIN]; n];
+    let mut touch = vec![vec![false; n]; n];
+    for (i, &l) in lab.iter().enumerate() {
+        if l == 0 {
+            continue;
+        }
+        let k = l as usize - 1;
+        let (x, y) = (i % w, i / w);
+        let e = &mut ext[k];
+        *e = [e[0].min(x as f32), e[1].min(y as f32), e[2].max(x as f32 + 1.0), e[3].max(y as f32 + 1.0)];
+        if z[i].is_finite() {
+            zs[k].push(z[i] as f64);
+        }
+        for j in [(x + 1 < w).then(|| i + 1), (y + 1 < h).then(|| i + w)].into_iter().flatten() {
+            if lab[j] > 0 && lab[j] != l {
+                touch[k][lab[j] as usize - 1] = true;
+                touch[lab[j] as usize - 1][k] = true;
+            }
+        }
+    }
+    let med: Vec<Option<f64>> = zs.iter_mut().map(|v| crate::stats::median(v)).collect();
+    let same = |a: usize, b: usize| match (med[a], med[b]) {
+        (Some(p), Some(q)) => (p - q).abs() <= (0.015 * p.min(q)).max(10.0),
+        _ => false,
+    };
+    // Layers: parts joined by touching at one depth.
+    let mut layer: Vec<usize> = (0..n).collect();
+    for a in 0..n {
+        for b in 0..n {
+            if touch[a][b] && same(a, b) {
+                let (la, lb) = (layer[a], layer[b]);
+                layer.iter_mut().filter(|l| **l == lb).for_each(|l| *l = la);
+            }
+        }
+    }
+    let mut best = (box_iou(ext[single], bx), vec![single]);
+    for l in 0..n {
+        let members: Vec<usize> = (0..n).filter(|&k| layer[k] == l && ext[k][2] > ext[k][0]).collect();
+        if members.len() < 2 {
+            continue;
+        }
+        let u = members.iter().fold([f32::MAX, f32::MAX, f32::MIN, f32::MIN], |e, &k| {
+            [e[0].min(ext[k][0]), e[1].min(ext[k][1]), e[2].max(ext[k][2]), e[3].max(ext[k][3])]
+        });
+        let iou = box_iou(u, bx);
+        if iou > best.0 {
+            best = (iou, members);
+        }
+    }
+    Some(best.1)
+}
+
 /// IoU of two boxes given by their edges (x0, y0, x1, y1).
 fn box_iou(s: [f32; 4], bx: [f32; 4]) -> f32 {
     let iw = (s[2].min(bx[2]) - s[0].max(bx[0])).max(0.0);
@@ -199,7 +267,7 @@ fn inside(x: usize, y: usize, bx: [f32; 4]) -> bool {
 
 /// Which watershed parts stay with the box: its own, and every other one that lies inside the box
 /// (less than [`OUTSIDE_SHARE`] of its pixels outside it, and off the crop's edge).
-fn kept_parts(lab: &[u32], w: usize, h: usize, n: usize, own: usize, bx: [f32; 4]) -> Vec<bool> {
+fn kept_parts(lab: &[u32], w: usize, h: usize, n: usize, own: &[usize], bx: [f32; 4]) -> Vec<bool> {
     let (mut total, mut outside, mut edge) = (vec![0u32; n], vec![0u32; n], vec![false; n]);
     for y in 0..h {
         for x in 0..w {
@@ -214,7 +282,7 @@ fn kept_parts(lab: &[u32], w: usize, h: usize, n: usize, own: usize, bx: [f32; 4
             edge[l - 1] |= x == 1 || y == 1 || x + 2 == w || y + 2 == h;
         }
     }
-    (0..n).map(|k| k == own || (!edge[k] && (outside[k] as f32) < OUTSIDE_SHARE * total[k] as f32)).collect()
+    (0..n).map(|k| own.contains(&k) || (!edge[k] && (outside[k] as f32) < OUTSIDE_SHARE * total[k] as f32)).collect()
 }
 
 #[cfg(test)]
@@ -273,6 +341,23 @@ mod tests {
         assert_eq!(best_part(&lab, w, 2, [60.0, 10.0, 100.0, 50.0]), Some(1));
         // A box on the front fruit keeps it.
         assert_eq!(best_part(&lab, w, 2, [10.0, 0.0, 70.0, 60.0]), Some(0));
+    }
+
+    #[test]
+    fn the_pieces_at_one_depth_that_span_the_box_are_its_fruit() {
+        // The front fruit (x < 60, 500 mm) cut by the watershed at y = 30 into parts 1 and 2; the
+        // fruit behind (x >= 60, 560 mm) cut at y = 20 into parts 3 and 4. The box is the one behind's.
+        let (w, h) = (110, 60);
+        let lab: Vec<u32> = (0..w * h)
+            .map(|i| [[1, 2], [3, 4]][(i % w >= 60) as usize][((i / w) >= [30, 20][(i % w >= 60) as usize]) as usize])
+            .collect();
+        let z: Vec<f32> = (0..w * h).map(|i| if i % w >= 60 { 560.0 } else { 500.0 }).collect();
+        let bx = [60.0, 0.0, 110.0, 60.0];
+        assert_eq!(best_layer(&lab, (w, h), 4, bx, Some(&z)), Some(vec![2, 3]));
+        // Without depth, one part; at one depth all round, the four pieces are one layer.
+        assert_eq!(best_layer(&lab, (w, h), 4, bx, None).map(|v| v.len()), Some(1));
+        let flat = vec![500.0f32; w * h];
+        assert_eq!(best_layer(&lab, (w, h), 4, [0.0, 0.0, 110.0, 60.0], Some(&flat)), Some(vec![0, 1, 2, 3]));
     }
 
     #[test]
