@@ -13,7 +13,7 @@
 use super::BoxSegmentation;
 use super::arcs;
 use super::convex_hull::{hull_chain, hull_mask, row_extremes};
-use super::split::{Local, Marker, chamfer, components, distance_transform, markers, watershed};
+use super::split::{Local, Marker, chamfer, components, depth_jump, distance_transform, markers, watershed};
 use image::GrayImage;
 
 /// Share of a part's pixels outside the detector box from which it is another fruit entering the box.
@@ -98,7 +98,7 @@ pub fn isolate_in_depth(b: &BoxSegmentation, depth_mm: Option<&[f32]>) -> Option
         Some((lab, n, own)) => (lab, n, vec![own], mk[0].r),
         None => {
             let lab = watershed(&dt, &loc, &mk);
-            let own = best_layer(&lab, (w, h), mk.len(), bx, padded.as_deref())?;
+            let own = best_layer(&lab, (w, h), &part_extents(&lab, w, mk.len()), bx, padded.as_deref())?;
             let r = own.iter().map(|&k| mk[k].r).fold(0.0, f32::max);
             (lab, mk.len(), own, r)
         }
@@ -139,10 +139,9 @@ fn best_marker(mk: &[Marker], bx: [f32; 4]) -> Option<usize> {
     (0..mk.len()).max_by(|&a, &b| iou(&mk[a]).total_cmp(&iou(&mk[b])).then(mk[a].r.total_cmp(&mk[b].r)).then(b.cmp(&a)))
 }
 
-/// The watershed part whose bounding box best overlaps the box (IoU), ties to the lower label. A
-/// fruit mostly hidden behind a neighbour has a small inscribed disc, but its visible crescent spans
-/// its box, while the neighbour's part runs out of it.
-fn best_part(lab: &[u32], w: usize, n: usize, bx: [f32; 4]) -> Option<usize> {
+/// The bounding box (x0, y0, x1, y1) of each of the `n` labels of `lab` (`w` wide); empty (x1 < x0) for
+/// a label with no pixel.
+fn part_extents(lab: &[u32], w: usize, n: usize) -> Vec<[f32; 4]> {
     let mut ext = vec![[f32::MAX, f32::MAX, f32::MIN, f32::MIN]; n];
     for (i, &l) in lab.iter().enumerate() {
         if l > 0 {
@@ -150,8 +149,15 @@ fn best_part(lab: &[u32], w: usize, n: usize, bx: [f32; 4]) -> Option<usize> {
             *e = [e[0].min(x), e[1].min(y), e[2].max(x + 1.0), e[3].max(y + 1.0)];
         }
     }
+    ext
+}
+
+/// The watershed part whose bounding box (`ext`, [`part_extents`]) best overlaps the box (IoU), ties
+/// to the lower label. A fruit mostly hidden behind a neighbour has a small inscribed disc, but its
+/// visible crescent spans its box, while the neighbour's part runs out of it.
+fn best_part(ext: &[[f32; 4]], bx: [f32; 4]) -> Option<usize> {
     let score: Vec<f32> = ext.iter().map(|&e| if e[2] > e[0] { box_iou(e, bx) } else { -1.0 }).collect();
-    (0..n).filter(|&k| score[k] >= 0.0).max_by(|&a, &b| score[a].total_cmp(&score[b]).then(b.cmp(&a)))
+    (0..ext.len()).filter(|&k| score[k] >= 0.0).max_by(|&a, &b| score[a].total_cmp(&score[b]).then(b.cmp(&a)))
 }
 
 /// The box's own parts: the one part, or the touching parts at one depth (one fruit the watershed
@@ -161,15 +167,15 @@ fn best_part(lab: &[u32], w: usize, n: usize, bx: [f32; 4]) -> Option<usize> {
 fn best_layer(
     lab: &[u32],
     (w, h): (usize, usize),
-    n: usize,
+    ext: &[[f32; 4]],
     bx: [f32; 4],
     depth: Option<&[f32]>,
 ) -> Option<Vec<usize>> {
-    let single = best_part(lab, w, n, bx)?;
+    let n = ext.len();
+    let single = best_part(ext, bx)?;
     let Some(z) = depth else { return Some(vec![single]) };
-    // Each part's median depth and bounding box, and which parts touch.
+    // Each part's median depth, and which parts touch.
     let mut zs: Vec<Vec<f64>> = vec![Vec::new(); n];
-    let mut ext = vec![[f32::MAX, f32::MAX, f32::MIN, f32::MIN]; n];
     let mut touch = vec![vec![false; n]; n];
     for (i, &l) in lab.iter().enumerate() {
         if l == 0 {
@@ -177,8 +183,6 @@ fn best_layer(
         }
         let k = l as usize - 1;
         let (x, y) = (i % w, i / w);
-        let e = &mut ext[k];
-        *e = [e[0].min(x as f32), e[1].min(y as f32), e[2].max(x as f32 + 1.0), e[3].max(y as f32 + 1.0)];
         if z[i].is_finite() {
             zs[k].push(z[i] as f64);
         }
@@ -191,7 +195,7 @@ fn best_layer(
     }
     let med: Vec<Option<f64>> = zs.iter_mut().map(|v| crate::stats::median(v)).collect();
     let same = |a: usize, b: usize| match (med[a], med[b]) {
-        (Some(p), Some(q)) => (p - q).abs() <= (0.015 * p.min(q)).max(10.0),
+        (Some(p), Some(q)) => !depth_jump(p as f32, q as f32),
         _ => false,
     };
     // Layers: parts joined by touching at one depth.
@@ -338,9 +342,10 @@ mod tests {
                 }
             })
             .collect();
-        assert_eq!(best_part(&lab, w, 2, [60.0, 10.0, 100.0, 50.0]), Some(1));
+        let ext = part_extents(&lab, w, 2);
+        assert_eq!(best_part(&ext, [60.0, 10.0, 100.0, 50.0]), Some(1));
         // A box on the front fruit keeps it.
-        assert_eq!(best_part(&lab, w, 2, [10.0, 0.0, 70.0, 60.0]), Some(0));
+        assert_eq!(best_part(&ext, [10.0, 0.0, 70.0, 60.0]), Some(0));
     }
 
     #[test]
@@ -352,12 +357,12 @@ mod tests {
             .map(|i| [[1, 2], [3, 4]][(i % w >= 60) as usize][((i / w) >= [30, 20][(i % w >= 60) as usize]) as usize])
             .collect();
         let z: Vec<f32> = (0..w * h).map(|i| if i % w >= 60 { 560.0 } else { 500.0 }).collect();
-        let bx = [60.0, 0.0, 110.0, 60.0];
-        assert_eq!(best_layer(&lab, (w, h), 4, bx, Some(&z)), Some(vec![2, 3]));
+        let (bx, ext) = ([60.0, 0.0, 110.0, 60.0], part_extents(&lab, w, 4));
+        assert_eq!(best_layer(&lab, (w, h), &ext, bx, Some(&z)), Some(vec![2, 3]));
         // Without depth, one part; at one depth all round, the four pieces are one layer.
-        assert_eq!(best_layer(&lab, (w, h), 4, bx, None).map(|v| v.len()), Some(1));
+        assert_eq!(best_layer(&lab, (w, h), &ext, bx, None).map(|v| v.len()), Some(1));
         let flat = vec![500.0f32; w * h];
-        assert_eq!(best_layer(&lab, (w, h), 4, [0.0, 0.0, 110.0, 60.0], Some(&flat)), Some(vec![0, 1, 2, 3]));
+        assert_eq!(best_layer(&lab, (w, h), &ext, [0.0, 0.0, 110.0, 60.0], Some(&flat)), Some(vec![0, 1, 2, 3]));
     }
 
     #[test]

@@ -77,6 +77,12 @@ pub(crate) fn components(w: usize, h: usize, on: &[bool]) -> Vec<Comp> {
     out
 }
 
+/// Whether two depths (mm) lie on two sides of a depth edge: apart by over 1.5% of the nearer, at least
+/// 10 mm.
+pub(crate) fn depth_jump(a: f32, b: f32) -> bool {
+    (a - b).abs() > (0.015 * a.min(b)).max(10.0)
+}
+
 /// Chamfer (3-4) distance to the nearest pixel outside the local mask, px; with depth, pixels on a
 /// depth edge (a jump to a neighbour of over 1.5% of the depth, at least 10 mm) count as outside, so
 /// that fruit at different depths part. Only firm depths count: two of their 4-neighbours within
@@ -99,7 +105,7 @@ pub(crate) fn distance_transform(loc: &Local, depth: Option<&[f32]>, fw: usize) 
                 }
             }
         }
-        let jump = |a: f32, b: f32| (a - b).abs() > (0.015 * a.min(b)).max(10.0);
+        let jump = depth_jump;
         let n4 = [1, pw, pw.wrapping_neg(), 1usize.wrapping_neg()];
         let at = |j: usize, o: usize| zl[j.wrapping_add(o)];
         // A depth that two of its neighbours agree with: a flying pixel or a speck of noise is none.

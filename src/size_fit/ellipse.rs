@@ -275,24 +275,29 @@ fn ransac_seed(pts: &[[f64; 2]], all: &[usize], norm: &Normalized) -> Option<Ell
     ell
 }
 
-/// IRLS with Tukey's biweight on the Sampson distance, scale from the MAD (at least 0.5 px): the refined
-/// ellipse and the last weights.
+/// Tukey's biweight of each residual of `r` (px) into `wt`, its scale 4.685 robust standard deviations
+/// (from the MAD), at least 1.5 px.
+pub(super) fn tukey_weights(r: &[f64], wt: &mut [f64]) {
+    let mut a: Vec<f64> = r.iter().map(|v| v.abs()).collect();
+    let c = (4.685 * 1.4826 * median(&mut a).unwrap_or(0.0)).max(1.5);
+    for (wi, ri) in wt.iter_mut().zip(r) {
+        let u = ri / c;
+        *wi = if u.abs() < 1.0 { (1.0 - u * u).powi(2) } else { 0.0 };
+    }
+}
+
+/// IRLS with Tukey's biweight ([`tukey_weights`]) on the Sampson distance: the refined ellipse and the
+/// last weights.
 fn refine_irls(pts: &[[f64; 2]], all: &[usize], norm: &Normalized, mut e: EllipsePx) -> (EllipsePx, Vec<f64>) {
     let n = pts.len();
     let mut wt = vec![0.0; n];
-    let (mut r, mut a) = (vec![0.0; n], vec![0.0; n]);
+    let mut r = vec![0.0; n];
     for _ in 0..6 {
         let k = e.conic();
-        for ((ri, ai), p) in r.iter_mut().zip(a.iter_mut()).zip(pts) {
+        for (ri, p) in r.iter_mut().zip(pts) {
             *ri = sampson(&k, *p);
-            *ai = ri.abs();
         }
-        let mad = median(&mut a).unwrap_or(0.0);
-        let c = (4.685 * 1.4826 * mad).max(1.5);
-        for (wi, ri) in wt.iter_mut().zip(&r) {
-            let u = ri / c;
-            *wi = if u.abs() < 1.0 { (1.0 - u * u).powi(2) } else { 0.0 };
-        }
+        tukey_weights(&r, &mut wt);
         let Some(next) = norm.fit(pts, all, Some(&wt)) else {
             break;
         };

@@ -230,8 +230,10 @@ fn fit_outline(
     if !close_enough(&fit, &pts) {
         return Err(refuse(FitRefusal::PoorFit, occ));
     }
-    let (e, rms_px) = prior::refine_with_prior(&pts, &fit.ellipse, camera).unwrap_or((fit.ellipse, fit.rms_px));
-    let prior_shift_px = prior::outline_shift_px(&fit.ellipse, &e);
+    let (e, rms_px, prior_shift_px) = match prior::refine_with_prior(&pts, &fit.ellipse, camera) {
+        Some((e, rms)) => (e, rms, prior::outline_shift_px(&fit.ellipse, &e)),
+        None => (fit.ellipse, fit.rms_px, 0.0),
+    };
     if !plausible_ellipse(&e, &region.mask, crop) {
         return Err(refuse(FitRefusal::ImplausibleEllipse, occ));
     }

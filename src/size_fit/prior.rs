@@ -6,13 +6,12 @@
 //! posteriori: the silhouette points' geometric distances (Tukey-weighted) plus a Gaussian prior on the
 //! log aspect ratio. A whole outline outweighs the prior; a short arc is held near the sphere's shape.
 
-use super::ellipse::{EllipsePx, conic_to_ellipse};
-use super::median;
+use super::ellipse::{EllipsePx, conic_to_ellipse, tukey_weights};
 use crate::camera::CameraIntrinsics;
 use nalgebra::{Matrix2, SVector, Vector2};
 
 /// Standard deviation of the log aspect ratio of a citrus silhouette once the sphere's stretch is out
-/// (d_y / d_x of citrus lies within about 0.8..1.25, tilts included).
+/// (d_y / d_x of oranges lies within about 0.9..1.1).
 pub const ASPECT_PRIOR_SIGMA: f64 = 0.05;
 /// An ellipse whose log aspect ratio, once the sphere's stretch is out, lies within this of 0 (an aspect
 /// within 1.1) is already a citrus's shape and is kept as fitted: the prior runs only beyond it.
@@ -26,11 +25,11 @@ pub const POINT_SIGMA_PX: f64 = 1.0;
 fn unstretch(c: [f64; 2], camera: &CameraIntrinsics) -> Matrix2<f64> {
     let (x, y) = ((c[0] - camera.cx_px) / camera.fx_px, (c[1] - camera.cy_px) / camera.fy_px);
     let t2 = x * x + y * y;
-    let k = Matrix2::new(camera.fx_px, 0.0, 0.0, camera.fy_px);
-    let ki = Matrix2::new(1.0 / camera.fx_px, 0.0, 0.0, 1.0 / camera.fy_px);
     if t2 < 1e-12 {
         return Matrix2::identity();
     }
+    let k = Matrix2::new(camera.fx_px, 0.0, 0.0, camera.fy_px);
+    let ki = Matrix2::new(1.0 / camera.fx_px, 0.0, 0.0, 1.0 / camera.fy_px);
     let d = Vector2::new(x, y) / t2.sqrt();
     let cos = 1.0 / (1.0 + t2).sqrt();
     let s = Matrix2::identity() + (cos - 1.0) * d * d.transpose();
@@ -59,16 +58,23 @@ impl Ellipse {
         Self { q: *q, sin, cos, ia: (-2.0 * q[2]).exp(), ib: (-2.0 * q[3]).exp() }
     }
 
-    /// Radial distance of `p` to the ellipse along the ray from its centre, px, and its gradient in `q`.
-    fn distance(&self, p: [f64; 2]) -> (f64, Params) {
+    /// `p` about the centre `(dx, dy)`, in the ellipse's axes `(x, y)`, its ellipse radius ρ and its
+    /// length L; None at the centre (or a degenerate ellipse).
+    fn local(&self, p: [f64; 2]) -> Option<[f64; 6]> {
         let Self { q, sin: s, cos: c, ia, ib } = *self;
         let (dx, dy) = (p[0] - q[0], p[1] - q[1]);
         let (x, y) = (c * dx + s * dy, -s * dx + c * dy);
         let rho = (x * x * ia + y * y * ib).sqrt();
         let len = x.hypot(y);
-        if rho < 1e-9 || len < 1e-9 {
+        (rho >= 1e-9 && len >= 1e-9).then_some([dx, dy, x, y, rho, len])
+    }
+
+    /// Radial distance of `p` to the ellipse along the ray from its centre, px, and its gradient in `q`.
+    fn distance(&self, p: [f64; 2]) -> (f64, Params) {
+        let Self { q, sin: s, cos: c, ia, ib } = *self;
+        let Some([dx, dy, x, y, rho, len]) = self.local(p) else {
             return (-(q[2].min(q[3])).exp(), Params::new(0.0, 0.0, -q[2].exp(), 0.0, 0.0));
-        }
+        };
         // d = L (1 - 1/ρ): through L = |p - c| and through ρ.
         let (dl, dr) = (1.0 - 1.0 / rho, len / (rho * rho));
         let g = Params::new(
@@ -83,20 +89,11 @@ impl Ellipse {
 
     /// The distance alone (the same as [`Self::distance`]'s first part, without the gradient).
     fn residual(&self, p: [f64; 2]) -> f64 {
-        let Self { q, sin: s, cos: c, ia, ib } = *self;
-        let (dx, dy) = (p[0] - q[0], p[1] - q[1]);
-        let (x, y) = (c * dx + s * dy, -s * dx + c * dy);
-        let rho = (x * x * ia + y * y * ib).sqrt();
-        let len = x.hypot(y);
-        if rho < 1e-9 || len < 1e-9 { -(q[2].min(q[3])).exp() } else { len * (1.0 - 1.0 / rho) }
+        match self.local(p) {
+            Some([.., rho, len]) => len * (1.0 - 1.0 / rho),
+            None => -(self.q[2].min(self.q[3])).exp(),
+        }
     }
-}
-
-/// Tukey weights of the residuals, scale from their MAD (at least 1.5 px).
-fn tukey(r: &[f64]) -> Vec<f64> {
-    let mut a: Vec<f64> = r.iter().map(|v| v.abs()).collect();
-    let c = (4.685 * 1.4826 * median(&mut a).unwrap_or(0.0)).max(1.5);
-    r.iter().map(|v| if v.abs() < c { (1.0 - (v / c).powi(2)).powi(2) } else { 0.0 }).collect()
 }
 
 /// Weighted Levenberg-Marquardt steps on the points' distances and the prior, from `q`.
@@ -143,8 +140,8 @@ fn solve(pts: &[[f64; 2]], wt: &[f64], mut q: Params, prior_w: f64) -> Params {
 }
 
 /// The ellipse `e` (px) refined under the shape prior, and the RMS distance (radial, in the unstretched
-/// frame) of the points it kept (weight over 0), px; None where the ellipse is already of a citrus's shape ([`PLAUSIBLE_LOG_ASPECT`]) or the
-/// refinement fails.
+/// frame) of the points it kept (weight over 0), px; None where the ellipse is already of a citrus's
+/// shape ([`PLAUSIBLE_LOG_ASPECT`]) or the refinement fails.
 pub(super) fn refine_with_prior(
     pts: &[[f64; 2]],
     e: &EllipsePx,
@@ -165,11 +162,11 @@ pub(super) fn refine_with_prior(
     }
     // Each point kept stands for `every`.
     let prior_w = (POINT_SIGMA_PX / ASPECT_PRIOR_SIGMA).powi(2) / every as f64;
-    let mut wt = Vec::new();
+    let mut wt = vec![0.0; qs.len()];
     for _ in 0..2 {
         let e = Ellipse::new(&q);
         let r: Vec<f64> = qs.iter().map(|&p| e.residual(p)).collect();
-        wt = tukey(&r);
+        tukey_weights(&r, &mut wt);
         q = solve(&qs, &wt, q, prior_w);
     }
     let out = EllipsePx { centre_px: [q[0], q[1]], semi_axes_px: [q[2].exp(), q[3].exp()], angle_rad: q[4] };
