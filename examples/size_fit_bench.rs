@@ -304,7 +304,7 @@ mod hard {
                     if std::env::var_os("SIZE_FIT_VERBOSE").is_some() {
                         let x = &s.extra[truth[f.index]];
                         eprintln!(
-                            "fruit {:?} scene {si} {}: err {:+.1} {:+.1} {:+.1} d {:+.1} vis {:.2} tilt {:.0} cluster {:?} refused {:?} occ {:?} u {u:.1} ell {} truth r {:.1} {:.1} flags {:?}",
+                            "fruit {:?} scene {si} {}: err {:+.1} {:+.1} {:+.1} d {:+.1} vis {:.2} tilt {:.0} cluster {:?} refused {:?} occ {:?} u {u:.1} ell {} truth r {:.1} {:.1} dzs {:?} tz {:.0} reg {:+.1} flags {:?}",
                             s.conditions == Conditions::all(),
                             truth[f.index],
                             e[0],
@@ -324,6 +324,9 @@ mod hard {
                             )),
                             sc.camera.fx_px * t.diameters_mm[0] / 2.0 / t.centre_mm[2],
                             sc.camera.fy_px * t.diameters_mm[1] / 2.0 / t.centre_mm[2],
+                            l.dz_source,
+                            t.centre_mm[2],
+                            citrus_loc::dz_model::DzModel::default().dz_mm(dx, dy) - t.diameters_mm[2],
                             l.flags,
                         );
                     }

@@ -28,7 +28,21 @@ impl Default for DzModel {
     }
 }
 
+/// The regression's RMSE assumed when a model carries none (or a non-finite one), mm: the paper's.
+pub const DEFAULT_RMSE_MM: f64 = 4.51;
+
 impl DzModel {
+    /// The fit's RMSE in mm, or [`DEFAULT_RMSE_MM`] when the model carries no finite, positive one.
+    ///
+    /// ```
+    /// use citrus_loc::dz_model::{DEFAULT_RMSE_MM, DzModel};
+    /// let m = DzModel { rmse_mm: None, ..DzModel::default() };
+    /// assert_eq!(m.rmse_or_default_mm(), DEFAULT_RMSE_MM);
+    /// ```
+    pub fn rmse_or_default_mm(&self) -> f64 {
+        self.rmse_mm.filter(|r| r.is_finite() && *r > 0.0).unwrap_or(DEFAULT_RMSE_MM)
+    }
+
     /// d_z in mm from d_x and d_y in mm.
     pub fn dz_mm(&self, dx_mm: f64, dy_mm: f64) -> f64 {
         let b = &self.beta;

@@ -88,7 +88,9 @@ pub(super) fn fit_depth(
     let (mut cz2, mut rz2) = (cz, rz);
     if pts.len() >= 40 {
         if let Some(rms) = gn.solve(None, &mut cz2, &mut rz2).filter(|&rms| model.plausible(cz2, rz2, rms)) {
-            return Some((cz2, rz2, rms, DzSource::Ellipsoid));
+            // Where the variance or the regression cannot be had, the fit's r_z stands alone.
+            let rz = gn.rz_variance(cz2, rz2).and_then(|v| model.combine(cz2, rz2, rms, v)).unwrap_or(rz2);
+            return Some((cz2, rz, rms, DzSource::Ellipsoid));
         }
     } else if let Some(rms) =
         gn.solve(Some(&|cz| model.sphere_rz(cz)), &mut cz2, &mut rz2).filter(|&rms| model.plausible(cz2, rz2, rms))
@@ -131,6 +133,19 @@ impl Ties<'_> {
         (rz > 0.0 && rz < cz).then_some(rz)
     }
 
+    /// The depth fit's r_z combined with the regression's at `cz` by inverse variance. The regression's
+    /// variance is its RMSE's (halved for a radius); the fit's is its standard error (`se2`, mm²) plus
+    /// [`CAP_MISFIT`] times its RMS residual, squared: r_z is read from the curvature of the front cap
+    /// alone, so a fruit that is not an ellipsoid, or correlated stereo noise, moves it by more than the
+    /// points' scatter says. An exact ellipsoid with clean depth keeps its fitted r_z.
+    fn combine(&self, cz: f64, rz: f64, rms: f64, se2: f64) -> Option<f64> {
+        let reg = self.reg_rz(cz)?;
+        let v_reg = (0.5 * self.dz_model.rmse_or_default_mm()).powi(2);
+        let v_fit = se2 + (CAP_MISFIT * rms).powi(2);
+        let w = v_reg / (v_reg + v_fit);
+        Some(w * rz + (1.0 - w) * reg)
+    }
+
     /// A depth fit checked against the silhouette (r_z within 0.5..1.5 of the mean X-Y radius) and the
     /// regression.
     fn plausible(&self, cz: f64, rz: f64, rms: f64) -> bool {
@@ -153,6 +168,12 @@ struct GaussNewton<'a> {
     r2: Vec<f64>,
     abs: Vec<f64>,
 }
+
+/// How much the depth fit's r_z errs per mm of its RMS depth residual, beyond the points' scatter (the
+/// front cap's curvature carries the fruit's departure from an ellipsoid). Measured on the hard scenes
+/// (`size_fit_bench --hard`): with shape bumps and ZED-like depth, the r_z error is about twice the
+/// residual.
+const CAP_MISFIT: f64 = 2.0;
 
 /// The finite-difference step of the Jacobian, mm.
 const GN_STEP_MM: f64 = 0.05;
@@ -205,6 +226,22 @@ impl<'a> GaussNewton<'a> {
         Some((cost / wsum.max(1e-12)).sqrt())
     }
 
+    /// The variance of r_z at (cz, rz), mm²: the weighted normal matrix's inverse times the residual
+    /// variance (the points taken as independent).
+    fn rz_variance(&mut self, cz: f64, rz: f64) -> Option<f64> {
+        let (cstar, pts, h) = (self.cstar, self.pts, GN_STEP_MM);
+        let cost = depth_cost(cstar, pts, &self.wt, cz, rz, &mut self.res)?;
+        depth_cost(cstar, pts, &self.wt, cz + h, rz, &mut self.r1)?;
+        depth_cost(cstar, pts, &self.wt, cz, rz + h, &mut self.r2)?;
+        let mut jtj = Matrix2::<f64>::zeros();
+        for i in 0..pts.len() {
+            let j = Vector2::new((self.res[i] - self.r1[i]) / h, (self.res[i] - self.r2[i]) / h);
+            jtj += self.wt[i] * j * j.transpose();
+        }
+        let dof = (self.wt.iter().sum::<f64>() - 2.0).max(1.0);
+        Some(cost / dof * jtj.try_inverse()?[(1, 1)])
+    }
+
     /// Huber weights from the current residuals, scale from their MAD (at least 0.3 mm).
     fn huber_weights(&mut self) -> Option<()> {
         self.abs.iter_mut().zip(&self.res).for_each(|(a, r)| *a = r.abs());
@@ -241,5 +278,32 @@ impl<'a> GaussNewton<'a> {
             Vector2::new(if jj > 0.0 { jr / jj } else { 0.0 }, 0.0)
         };
         Some(step.map(|v| v.clamp(-20.0, 20.0)))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::size_fit::ellipsoid::dual_conic_normalized;
+
+    #[test]
+    fn the_depth_fit_gives_way_to_the_regression_as_its_residual_grows() {
+        let cam =
+            CameraIntrinsics { fx_px: 1060.0, fy_px: 1060.0, cx_px: 960.0, cy_px: 540.0, width: 1920, height: 1080 };
+        let e = EllipsePx { centre_px: [1010.0, 500.0], semi_axes_px: [62.0, 60.0], angle_rad: 0.2 };
+        let cstar = dual_conic_normalized(&e, &cam).unwrap();
+        let dz_model = DzModel::default();
+        let ties = Ties { cstar: &cstar, e: &e, cam: &cam, dz_model: &dz_model };
+        let (cz, rz) = (600.0, 30.0);
+        let reg = ties.reg_rz(cz).unwrap();
+        assert!((reg - rz).abs() > 3.0, "regression {reg} mm");
+        // A clean cap keeps its own r_z; a rough one takes the regression's.
+        assert_eq!(ties.combine(cz, rz, 0.0, 0.0).unwrap(), rz);
+        assert!((ties.combine(cz, rz, 20.0, 0.0).unwrap() - reg).abs() < 0.05 * (reg - rz).abs());
+        // Equal variances meet half way: the fit's 2 x 1.1275 mm against the regression's 4.51 / 2.
+        let half = ties.combine(cz, rz, 1.1275, 0.0).unwrap();
+        assert!((half - 0.5 * (rz + reg)).abs() < 1e-9, "{half} {rz} {reg}");
+        // The standard error adds to the misfit.
+        assert_eq!(ties.combine(cz, rz, 1.1275, 1.0).unwrap() > half, reg > rz);
     }
 }

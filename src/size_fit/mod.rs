@@ -26,7 +26,9 @@
 //! 5. **Depth.** (Cz, r_z) are fitted by Gauss-Newton to the restored depth of I_C (rays through the
 //!    pixels against the ellipsoid the silhouette implies). A poor fit (or too few points: then only Cz is
 //!    fitted, a sphere-like cap with r_z from the regression) falls back to the d_z regression of the
-//!    fitted d_x, d_y.
+//!    fitted d_x, d_y. An accepted ellipsoid's r_z is combined with the regression's by inverse variance:
+//!    the cap's curvature is all the depth shows of r_z, and a lobed fruit or correlated stereo noise
+//!    moves it by about twice the depth residual; an exact ellipsoid with clean depth keeps its own.
 //!
 //! Anything the fit cannot do (a few pixels, collinear points, the whole contour occluded, no valid
 //! depth, an implausible ellipse) is a [`FitRefusal`]; [`crate::locate`] then keeps Algorithm 1's values
@@ -123,7 +125,8 @@ pub struct FruitFit {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum DzSource {
-    /// The ellipsoid fitted to the depth (centre depth and Z half-extent both free).
+    /// The ellipsoid fitted to the depth (centre depth and Z half-extent both free), its Z half-extent
+    /// combined with the regression's by inverse variance (the fit's grows with its depth residual).
     Ellipsoid,
     /// Too few depth points for the ellipsoid: a sphere-like fit, the Z half-extent tied to the mean of the
     /// X and Y half-extents, only the centre depth free.

@@ -16,8 +16,6 @@
 use super::{DzSource, FruitFit};
 use crate::dz_model::DzModel;
 
-/// The regression's RMSE assumed when the model carries none, mm (the paper's).
-const DEFAULT_RMSE_MM: f64 = 4.51;
 /// Algorithm 1's figure is at least this, mm: its d_x, d_y shrink with any occlusion or shaded limb.
 pub const ALGORITHM1_FLOOR_MM: f64 = 6.0;
 
@@ -35,13 +33,13 @@ pub fn fit_uncertainty_mm(f: &FruitFit, dz_model: &DzModel) -> f64 {
     let dz = match f.dz_source {
         DzSource::Ellipsoid => 2.0 * f.depth_rms_mm.max(0.25),
         DzSource::Sphere => 0.1 * r_mm,
-        DzSource::Regression => dz_model.rmse_mm.unwrap_or(DEFAULT_RMSE_MM),
+        DzSource::Regression => dz_model.rmse_or_default_mm(),
     };
     outline.hypot(dz)
 }
 
 /// The figure of Algorithm 1's sizes, mm, with the occluded share of the contour where it was measured.
 pub fn algorithm1_uncertainty_mm(occluded_share: Option<f64>, dz_model: &DzModel) -> f64 {
-    let rmse = dz_model.rmse_mm.filter(|r| r.is_finite()).unwrap_or(DEFAULT_RMSE_MM);
+    let rmse = dz_model.rmse_or_default_mm();
     rmse.max(ALGORITHM1_FLOOR_MM) * (1.0 + occluded_share.unwrap_or(0.0))
 }
