@@ -53,6 +53,68 @@ pub(super) fn depth_points(
     out
 }
 
+/// The nearest depth the box's fruit can have, mm, from the depth by its visible limb; None with too
+/// few depths there. Each silhouette point (frame px, on the outline that no nearer surface hides, so
+/// the fruit's own) is moved to [`LIMB_RING`] of the way from the ellipse's centre, a pixel just inside
+/// the limb; the lower quartile of the restored depths there (flying pixels at the edge read too far)
+/// stands for the ring's depth z_r. On a sphere of radius r the ring lies `sqrt(1 - 0.85²)` = 0.53 r in
+/// front of the centre and the front pole r, so no point of the fruit is nearer than z_r - 0.47 r;
+/// [`FRONT_MARGIN`] of the radius (at least [`FRONT_MARGIN_MIN_MM`]) more for tilted, lobed fruit and
+/// stereo noise. A nearer depth in the region is a leaf or a fruit in front that the region took in.
+/// (The other way, depths behind the ring, is no test: a tilted fruit's ring is not at one depth.)
+pub(super) fn front_limit(
+    sil: &[[f64; 2]],
+    e: &EllipsePx,
+    crop: CropRect,
+    depth: &[f32],
+    cam: &CameraIntrinsics,
+) -> Option<f64> {
+    let [cu, cv] = e.centre_px;
+    let w = crop.w as usize;
+    let mut zs: Vec<f64> = sil
+        .iter()
+        .filter_map(|p| {
+            let (u, v) = (cu + LIMB_RING * (p[0] - cu), cv + LIMB_RING * (p[1] - cv));
+            let (x, y) = (u.round() - crop.x as f64, v.round() - crop.y as f64);
+            if x < 0.0 || y < 0.0 || x >= crop.w as f64 || y >= crop.h as f64 {
+                return None;
+            }
+            let z = depth[y as usize * w + x as usize];
+            valid(z).then_some(z as f64)
+        })
+        .collect();
+    if zs.len() < MIN_LIMB_DEPTHS {
+        return None;
+    }
+    zs.sort_unstable_by(f64::total_cmp);
+    let z_ring = zs[zs.len() / 4];
+    let r = 0.5 * (e.semi_axes_px[0] + e.semi_axes_px[1]) * z_ring / cam.fx_px.min(cam.fy_px);
+    let margin = (FRONT_MARGIN * r).max(FRONT_MARGIN_MIN_MM);
+    Some(z_ring - (1.0 - (1.0 - LIMB_RING * LIMB_RING).sqrt()) * r - margin)
+}
+
+/// Where [`front_limit`] reads the limb's depth: this share of the way from the centre to the outline.
+const LIMB_RING: f64 = 0.85;
+/// [`front_limit`]'s margin, a share of the fruit's radius.
+const FRONT_MARGIN: f64 = 0.25;
+/// [`front_limit`]'s least margin, mm.
+const FRONT_MARGIN_MIN_MM: f64 = 10.0;
+/// Fewest depths by the limb for [`front_limit`].
+const MIN_LIMB_DEPTHS: usize = 8;
+
+/// The depth points `pts` (z in mm) not nearer than `limit`, if at least half of them and 10 are; else
+/// all of them (the limit is then more likely misread than most of the region foreign).
+pub(super) fn behind(pts: Vec<[f64; 3]>, limit: Option<f64>) -> Vec<[f64; 3]> {
+    let Some(near) = limit else {
+        return pts;
+    };
+    let kept: Vec<[f64; 3]> = pts.iter().filter(|p| p[2] >= near).copied().collect();
+    if kept.len() < 10 || 2 * kept.len() < pts.len() {
+        return pts;
+    }
+    kept
+}
+
 /// Weighted residuals of the depth points against the ellipsoid (cz, rz): sum of w r² and count, or None
 /// when the silhouette gives no ellipsoid.
 fn depth_cost(cstar: &Matrix3<f64>, pts: &[[f64; 3]], wt: &[f64], cz: f64, rz: f64, res: &mut [f64]) -> Option<f64> {

@@ -24,7 +24,8 @@
 //!    and the depth half-extent r_z, this gives C_x, C_y and the X and Y half-extents exactly, anywhere in
 //!    the field of view: no pixel length is divided by fx at the centre.
 //! 5. **Depth.** (Cz, r_z) are fitted by Gauss-Newton to the restored depth of I_C (rays through the
-//!    pixels against the ellipsoid the silhouette implies). A poor fit (or too few points: then only Cz is
+//!    pixels against the ellipsoid the silhouette implies), less the depths nearer than the fruit can be
+//!    (in front of its front pole as the depth just inside its visible limb places it). A poor fit (or too few points: then only Cz is
 //!    fitted, a sphere-like cap with r_z from the regression) falls back to the d_z regression of the
 //!    fitted d_x, d_y. An accepted ellipsoid's r_z is combined with the regression's by inverse variance:
 //!    the cap's curvature is all the depth shows of r_z, and a lobed fruit or correlated stereo noise
@@ -50,7 +51,7 @@ pub mod quality;
 mod tests;
 
 use contour::{boundary, grow_hysteresis, silhouette_points};
-use depth::{depth_points, fit_depth};
+use depth::{behind, depth_points, fit_depth, front_limit};
 pub use ellipse::{EllipseFit, EllipsePx, fit_ellipse};
 use ellipsoid::{dual_conic_normalized, ellipsoid_from_silhouette};
 
@@ -241,7 +242,8 @@ fn fit_outline(
         return Err(refuse(FitRefusal::ImplausibleEllipse, occ));
     }
     let cstar = dual_conic_normalized(&e, camera).ok_or(refuse(FitRefusal::Geometry, occ))?;
-    let depth = depth_points(hull, region.others, crop, restored, &e, camera);
+    let limit = front_limit(&pts, &e, crop, restored, camera);
+    let depth = behind(depth_points(hull, region.others, crop, restored, &e, camera), limit);
     if depth.is_empty() {
         return Err(refuse(FitRefusal::NoDepth, occ));
     }

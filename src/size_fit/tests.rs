@@ -240,3 +240,25 @@ fn degenerate_regions_are_refused() {
     let none = vec![f32::NAN; 1600];
     assert_eq!(fit_fruit(&disc, crop, &none, None, &cam, &dz).unwrap_err().reason, FitRefusal::NoDepth);
 }
+
+#[test]
+fn depths_in_front_of_the_fruit_are_left_out_of_its_depth_fit() {
+    let cam = cam();
+    let (c, r) = ([40.0, -20.0, 700.0], [35.0, 35.0, 34.0]);
+    let (crop, m, mut depth) = render(&cam, c, r);
+    // A leaf 50 mm in front of the fruit, over a disc of half its radius left of its centre, that the
+    // region took in (hole filling does): its depths are in I_C.
+    let p = cam.project(c);
+    let rho = r[0] * cam.fx_px / c[2];
+    let (lu, lv) = (p[0] - crop.x as f64 - 0.3 * rho, p[1] - crop.y as f64);
+    for y in 0..crop.h {
+        for x in 0..crop.w {
+            if (x as f64 - lu).hypot(y as f64 - lv) <= 0.5 * rho {
+                depth[(y * crop.w + x) as usize] = (c[2] - r[2] - 50.0) as f32;
+            }
+        }
+    }
+    let f = fit_fruit(&m, crop, &depth, None, &cam, &DzModel::default()).unwrap();
+    assert!(close(f.centre_mm[2], c[2], 1.0) && close(f.dz_mm, 2.0 * r[2], 1.0), "{f:?}");
+    assert!(f.dz_source == DzSource::Ellipsoid && f.depth_rms_mm < 0.5, "{f:?}");
+}
