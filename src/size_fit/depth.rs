@@ -151,7 +151,7 @@ pub(super) fn fit_depth(
     if pts.len() >= 40 {
         if let Some(rms) = gn.solve(None, &mut cz2, &mut rz2).filter(|&rms| model.plausible(cz2, rz2, rms)) {
             // Where the variance or the regression cannot be had, the fit's r_z stands alone.
-            let rz = gn.rz_variance(cz2, rz2).and_then(|v| model.combine(cz2, rz2, rms, v)).unwrap_or(rz2);
+            let rz = gn.rz_variance(rms).and_then(|v| model.combine(cz2, rz2, rms, v)).unwrap_or(rz2);
             return Some((cz2, rz, rms, DzSource::Ellipsoid));
         }
     } else if let Some(rms) =
@@ -229,6 +229,8 @@ struct GaussNewton<'a> {
     r1: Vec<f64>,
     r2: Vec<f64>,
     abs: Vec<f64>,
+    /// The weighted normal matrix of the last step over both unknowns.
+    jtj: Matrix2<f64>,
 }
 
 /// How much the depth fit's r_z errs per mm of its RMS depth residual, beyond the points' scatter (the
@@ -251,6 +253,7 @@ impl<'a> GaussNewton<'a> {
             r1: vec![0.0; n],
             r2: vec![0.0; n],
             abs: vec![0.0; n],
+            jtj: Matrix2::zeros(),
         }
     }
 
@@ -288,20 +291,13 @@ impl<'a> GaussNewton<'a> {
         Some((cost / wsum.max(1e-12)).sqrt())
     }
 
-    /// The variance of r_z at (cz, rz), mm²: the weighted normal matrix's inverse times the residual
-    /// variance (the points taken as independent).
-    fn rz_variance(&mut self, cz: f64, rz: f64) -> Option<f64> {
-        let (cstar, pts, h) = (self.cstar, self.pts, GN_STEP_MM);
-        let cost = depth_cost(cstar, pts, &self.wt, cz, rz, &mut self.res)?;
-        depth_cost(cstar, pts, &self.wt, cz + h, rz, &mut self.r1)?;
-        depth_cost(cstar, pts, &self.wt, cz, rz + h, &mut self.r2)?;
-        let mut jtj = Matrix2::<f64>::zeros();
-        for i in 0..pts.len() {
-            let j = Vector2::new((self.res[i] - self.r1[i]) / h, (self.res[i] - self.r2[i]) / h);
-            jtj += self.wt[i] * j * j.transpose();
-        }
-        let dof = (self.wt.iter().sum::<f64>() - 2.0).max(1.0);
-        Some(cost / dof * jtj.try_inverse()?[(1, 1)])
+    /// The variance of r_z, mm², after [`GaussNewton::solve`] over both returned `rms`: the inverse of
+    /// the last step's weighted normal matrix times the residual variance (the points taken as
+    /// independent).
+    fn rz_variance(&self, rms: f64) -> Option<f64> {
+        let wsum: f64 = self.wt.iter().sum();
+        let dof = (wsum - 2.0).max(1.0);
+        Some(rms * rms * wsum / dof * self.jtj.try_inverse()?[(1, 1)])
     }
 
     /// Huber weights from the current residuals, scale from their MAD (at least 0.3 mm).
@@ -329,6 +325,7 @@ impl<'a> GaussNewton<'a> {
                 jtj += wt[i] * j * j.transpose();
                 jtr += wt[i] * j * res[i];
             }
+            self.jtj = jtj;
             jtj.try_inverse()? * jtr
         } else {
             let (mut jj, mut jr) = (0.0, 0.0);
