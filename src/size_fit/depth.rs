@@ -102,14 +102,15 @@ const FRONT_MARGIN_MIN_MM: f64 = 10.0;
 /// Fewest depths by the limb for [`front_limit`].
 const MIN_LIMB_DEPTHS: usize = 8;
 
-/// The depth points `pts` (z in mm) not nearer than `limit`, if at least half of them and 10 are; else
-/// all of them (the limit is then more likely misread than most of the region foreign).
+/// The depth points `pts` (z in mm) not nearer than `limit`, if at least a quarter of them and 10 are;
+/// else all of them (the limit is then more likely misread than the region so foreign). A fruit 45%
+/// visible behind another can hold a region that is mostly the other's.
 pub(super) fn behind(pts: Vec<[f64; 3]>, limit: Option<f64>) -> Vec<[f64; 3]> {
     let Some(near) = limit else {
         return pts;
     };
     let kept: Vec<[f64; 3]> = pts.iter().filter(|p| p[2] >= near).copied().collect();
-    if kept.len() < 10 || 2 * kept.len() < pts.len() {
+    if kept.len() < 10 || 4 * kept.len() < pts.len() {
         return pts;
     }
     kept
