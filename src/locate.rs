@@ -373,10 +373,17 @@ pub fn locate_with(
     Ok(loc)
 }
 
-/// Where Q0's depth lies well in front of the fitted fruit (by more than a quarter of d_z, at least 10 mm:
-/// a leaf or another fruit in front of the box centre), Q0 becomes the surface point of the fitted
-/// ellipsoid (its extents about its centre) on Q0's ray, flagged [`LocateFlag::Q0OffFruit`]. A ray
-/// that misses the ellipsoid keeps the measured Q0.
+/// Share of d_z by which Q0's depth must lie in front of the fitted ellipsoid for [`q0_on_fit`].
+const Q0_OFF_SHARE: f64 = 0.15;
+/// [`q0_on_fit`]'s least distance in front of the ellipsoid, mm.
+const Q0_OFF_MIN_MM: f64 = 6.0;
+
+/// Where Q0's depth lies well in front of the fitted fruit (by more than [`Q0_OFF_SHARE`] of d_z, at
+/// least [`Q0_OFF_MIN_MM`]: a leaf or another fruit in front of the box centre; a touching neighbour's
+/// surface near the contact is only a centimetre or so nearer), Q0 becomes the surface point of the
+/// fitted ellipsoid (its extents about its centre) on Q0's ray, flagged [`LocateFlag::Q0OffFruit`]. A
+/// ray that misses the ellipsoid keeps the measured Q0. The bound stays above the ellipsoid's misfit
+/// to a lobed fruit's front (a few mm) and the noise of Q0's surface fit.
 fn q0_on_fit(loc: &mut Location, f: &crate::size_fit::FruitFit) {
     let (Some(q0), Some(d)) = (loc.q0_mm, loc.distance_mm) else {
         return;
@@ -394,7 +401,7 @@ fn q0_on_fit(loc: &mut Location, f: &crate::size_fit::FruitFit) {
         return;
     }
     let t = (b - disc.sqrt()) / a;
-    if t > 0.0 && t - d > (0.25 * f.dz_mm).max(10.0) {
+    if t > 0.0 && t - d > (Q0_OFF_SHARE * f.dz_mm).max(Q0_OFF_MIN_MM) {
         loc.q0_mm = Some(ray.map(|v| v * t));
         loc.distance_mm = Some(t);
         loc.flags.push(LocateFlag::Q0OffFruit);
@@ -836,11 +843,16 @@ mod tests {
         q0_on_fit(&mut loc, &fit);
         assert!((loc.distance_mm.unwrap() - 500.0).abs() < 1e-9, "{:?}", loc.distance_mm);
         assert!(loc.flags.contains(&LocateFlag::Q0OffFruit));
-        // Within a quarter of d_z of the surface it is the fruit's own depth: it stays.
+        // A touching neighbour's surface 12 mm in front moves too (0.15 of d_z is 9 mm).
+        let mut touching = locate(&input, &cam(), &paper()).unwrap();
+        (touching.q0_mm, touching.distance_mm) = (Some([0.0, 0.0, 488.0]), Some(488.0));
+        q0_on_fit(&mut touching, &fit);
+        assert!((touching.distance_mm.unwrap() - 500.0).abs() < 1e-9, "{:?}", touching.distance_mm);
+        // Within 0.15 of d_z of the surface it is the fruit's own depth: it stays.
         let mut near = locate(&input, &cam(), &paper()).unwrap();
-        (near.q0_mm, near.distance_mm) = (Some([0.0, 0.0, 490.0]), Some(490.0));
+        (near.q0_mm, near.distance_mm) = (Some([0.0, 0.0, 493.0]), Some(493.0));
         q0_on_fit(&mut near, &fit);
-        assert_eq!(near.distance_mm, Some(490.0));
+        assert_eq!(near.distance_mm, Some(493.0));
         assert!(!near.flags.contains(&LocateFlag::Q0OffFruit));
     }
 
