@@ -105,15 +105,14 @@ const MIN_LIMB_DEPTHS: usize = 8;
 /// The depth points `pts` (z in mm) not nearer than `limit`, if at least a quarter of them and 10 are;
 /// else all of them (the limit is then more likely misread than the region so foreign). A fruit 45%
 /// visible behind another can hold a region that is mostly the other's.
-pub(super) fn behind(pts: Vec<[f64; 3]>, limit: Option<f64>) -> Vec<[f64; 3]> {
-    let Some(near) = limit else {
-        return pts;
-    };
-    let kept: Vec<[f64; 3]> = pts.iter().filter(|p| p[2] >= near).copied().collect();
-    if kept.len() < 10 || 4 * kept.len() < pts.len() {
-        return pts;
+pub(super) fn behind(mut pts: Vec<[f64; 3]>, limit: Option<f64>) -> Vec<[f64; 3]> {
+    if let Some(near) = limit {
+        let kept = pts.iter().filter(|p| p[2] >= near).count();
+        if kept >= 10 && 4 * kept >= pts.len() {
+            pts.retain(|p| p[2] >= near);
+        }
     }
-    kept
+    pts
 }
 
 /// Weighted residuals of the depth points against the ellipsoid (cz, rz): sum of w r² and count, or None
@@ -348,8 +347,7 @@ mod tests {
 
     #[test]
     fn the_depth_fit_gives_way_to_the_regression_as_its_residual_grows() {
-        let cam =
-            CameraIntrinsics { fx_px: 1060.0, fy_px: 1060.0, cx_px: 960.0, cy_px: 540.0, width: 1920, height: 1080 };
+        let cam = crate::size_fit::tests::cam();
         let e = EllipsePx { centre_px: [1010.0, 500.0], semi_axes_px: [62.0, 60.0], angle_rad: 0.2 };
         let cstar = dual_conic_normalized(&e, &cam).unwrap();
         let dz_model = DzModel::default();

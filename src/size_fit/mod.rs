@@ -25,9 +25,9 @@
 //!    the field of view: no pixel length is divided by fx at the centre.
 //! 5. **Depth.** (Cz, r_z) are fitted by Gauss-Newton to the restored depth of I_C (rays through the
 //!    pixels against the ellipsoid the silhouette implies), less the depths nearer than the fruit can be
-//!    (in front of its front pole as the depth just inside its visible limb places it). A poor fit (or too few points: then only Cz is
-//!    fitted, a sphere-like cap with r_z from the regression) falls back to the d_z regression of the
-//!    fitted d_x, d_y. An accepted ellipsoid's r_z is combined with the regression's by inverse variance:
+//!    (in front of its front pole as the depth just inside its visible limb places it). A poor fit (or
+//!    too few points: then only Cz is fitted, a sphere-like cap with r_z from the regression) falls back
+//!    to the d_z regression of the fitted d_x, d_y. An accepted ellipsoid's r_z is combined with the regression's by inverse variance:
 //!    the cap's curvature is all the depth shows of r_z, and a lobed fruit or correlated stereo noise
 //!    moves it by about twice the depth residual; an exact ellipsoid with clean depth keeps its own.
 //!

@@ -4,7 +4,7 @@ use ellipse::{conic_to_ellipse, sampson};
 use image::Luma;
 use nalgebra::{Matrix3, Vector3};
 
-fn cam() -> CameraIntrinsics {
+pub(super) fn cam() -> CameraIntrinsics {
     CameraIntrinsics { fx_px: 1060.0, fy_px: 1060.0, cx_px: 960.0, cy_px: 540.0, width: 1920, height: 1080 }
 }
 
