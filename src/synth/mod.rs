@@ -224,6 +224,24 @@ pub(crate) fn draw_leaf(l: &Leaf, zbuf: &mut [f64], rgb: &mut RgbImage, label: &
     }
 }
 
+/// The frame pixels (clipped [`clip_box`]) that can hold the image of a body within `radius_mm` of
+/// `centre_mm`: the bounds of the eight projected corners of the cube around that ball, which hold its
+/// image (perspective keeps convex hulls). A disc of f·r/Z around the projected centre does not: off the
+/// axis the image stretches outwards, by 1/cos² of the angle (1.6 at 38°).
+pub(crate) fn ball_box(cam: &CameraIntrinsics, centre_mm: [f64; 3], radius_mm: f64) -> (u32, u32, u32, u32) {
+    let (mut lo, mut hi) = ([f64::MAX; 2], [f64::MIN; 2]);
+    for k in 0..8 {
+        let s = |b: usize| if k >> b & 1 == 1 { radius_mm } else { -radius_mm };
+        let c = centre_mm;
+        let uv = cam.project([c[0] + s(0), c[1] + s(1), (c[2] + s(2)).max(1.0)]);
+        for a in 0..2 {
+            lo[a] = lo[a].min(uv[a]);
+            hi[a] = hi[a].max(uv[a]);
+        }
+    }
+    clip_box(lo[0] - 1.0, lo[1] - 1.0, hi[0] + 1.0, hi[1] + 1.0, cam.width, cam.height)
+}
+
 pub(crate) fn clip_box(x0: f64, y0: f64, x1: f64, y1: f64, w: u32, h: u32) -> (u32, u32, u32, u32) {
     let cl = |v: f64, m: u32| v.floor().clamp(0.0, m as f64) as u32;
     (cl(x0, w), cl(y0, h), cl(x1 + 1.0, w), cl(y1 + 1.0, h))
@@ -276,7 +294,7 @@ pub fn generate(cfg: &SceneConfig) -> Result<Scene> {
     let z_far = fruits.iter().map(|f| f.c[2] + f.r[2]).fold(600.0, f64::max);
     let leaves = place_leaves(cfg, &mut rng, &fruits, &discs, z_far);
     let n = (w * h) as usize;
-    let Render { zbuf, rgb, label, silhouettes } = render(cfg, &mut rng, &fruits, &discs, &leaves, z_far);
+    let Render { zbuf, rgb, label, silhouettes } = render(cfg, &mut rng, &fruits, &leaves, z_far);
     let mut truths = ground_truth(&cam, &fruits, &silhouettes, &label);
     let depth_true_mm: Vec<f32> = zbuf.iter().map(|&z| z as f32).collect();
     let missing = depth_holes(cfg, &mut rng, &zbuf, &label, &mut truths);
@@ -406,14 +424,7 @@ struct Render {
 }
 
 /// Phase 3: the background canopy, then every leaf and fruit through a z-buffer.
-fn render(
-    cfg: &SceneConfig,
-    rng: &mut SplitMix64,
-    fruits: &[Fruit],
-    discs: &[Disc],
-    leaves: &[Leaf],
-    z_far: f64,
-) -> Render {
+fn render(cfg: &SceneConfig, rng: &mut SplitMix64, fruits: &[Fruit], leaves: &[Leaf], z_far: f64) -> Render {
     let cam = cfg.camera;
     let (w, h) = (cam.width, cam.height);
     let n = (w * h) as usize;
@@ -437,9 +448,7 @@ fn render(
     let light = normalize([-0.35, -0.55, -0.75]);
     let mut silhouettes = vec![(u32::MAX, u32::MAX, 0u32, 0u32, 0usize); fruits.len()];
     for (fi, f) in fruits.iter().enumerate() {
-        let (uc, vc, rad) = discs[fi];
-        let r = rad * 1.25 + 4.0;
-        let (x0, y0, x1, y1) = clip_box(uc - r, vc - r, uc + r, vc + r, w, h);
+        let (x0, y0, x1, y1) = ball_box(&cam, f.c, f.r.iter().fold(0.0, |a, &b| a.max(b)));
         for y in y0..y1 {
             for x in x0..x1 {
                 let (u, v) = (x as f64, y as f64);
@@ -673,6 +682,28 @@ mod tests {
         let camera =
             CameraIntrinsics { fx_px: 530.0, fy_px: 530.0, cx_px: 320.0, cy_px: 240.0, width: 640, height: 480 };
         SceneConfig { n_fruit: 3, diameter_px: (60.0, 90.0), n_leaves: 10, camera, ..Default::default() }
+    }
+
+    #[test]
+    fn the_render_box_holds_an_off_axis_ball() {
+        let cam = ZED2_FHD;
+        // 38° off the axis, near the left edge of the frame: the image stretches outwards by 1.6.
+        let (c, r) = ([-880.0, -25.0, 1100.0], 41.0);
+        let (x0, y0, x1, y1) = ball_box(&cam, c, r);
+        let pu = cam.project(c)[0];
+        let disc = cam.fx_px * r / (c[2] - r) + 2.0;
+        let mut beyond_disc = 0;
+        for i in 0..=48 {
+            for j in 0..96 {
+                let (th, ph) = (std::f64::consts::PI * i as f64 / 48.0, std::f64::consts::TAU * j as f64 / 96.0);
+                let p = [c[0] + r * th.sin() * ph.cos(), c[1] + r * th.sin() * ph.sin(), c[2] + r * th.cos()];
+                let [u, v] = cam.project(p);
+                assert!(u >= x0 as f64 && u < x1 as f64 && v >= y0 as f64 && v < y1 as f64, "{u} {v}");
+                beyond_disc += ((u - pu).abs() > disc) as usize;
+            }
+        }
+        // The disc around the projected centre that the render box replaced cuts this image.
+        assert!(beyond_disc > 0);
     }
 
     #[test]

@@ -21,7 +21,7 @@
 //! included); d_x is the axis that is horizontal before the tilt, d_y the vertical (stem) axis.
 
 use super::{
-    BASELINE_MM, FruitTruth, Leaf, Scene, clip_box, disparity_normal, dot, draw_leaf, hash2, normalize, punch_disc,
+    BASELINE_MM, FruitTruth, Leaf, Scene, ball_box, disparity_normal, dot, draw_leaf, hash2, normalize, punch_disc,
     value_noise,
 };
 use crate::camera::{CameraIntrinsics, ZED2_FHD};
@@ -691,11 +691,10 @@ fn render_orchard(
 }
 
 fn draw_body(cam: &CameraIntrinsics, glossy: bool, fi: usize, b: &Body, r: &mut OrchardRender) {
-    let (w, h) = (cam.width, cam.height);
+    let w = cam.width;
     let light = normalize([-0.35, -0.55, -0.75]);
-    let [uc, vc] = cam.project(b.c);
-    let rad = b.disc_px(cam);
-    let (x0, y0, x1, y1) = clip_box(uc - rad, vc - rad, uc + rad, vc + rad, w, h);
+    let rmax = b.r.iter().fold(0.0f64, |a, &c| a.max(c)) * b.shape.max_radius();
+    let (x0, y0, x1, y1) = ball_box(cam, b.c, rmax);
     for y in y0..y1 {
         for x in x0..x1 {
             let (u, v) = (x as f64, y as f64);

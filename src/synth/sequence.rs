@@ -186,7 +186,6 @@ impl Sequence {
         let cam_x = k as f64 * self.cfg.step_mm;
         let fruits: Vec<Fruit> =
             self.fruits.iter().map(|f| Fruit { c: [f.c[0] - cam_x, f.c[1], f.c[2]], ..f.clone() }).collect();
-        let discs: Vec<Disc> = self.fruits.iter().map(|f| disc(&cam, f, cam_x)).collect();
         let leaves: Vec<Leaf> = self
             .leaves
             .iter()
@@ -197,7 +196,7 @@ impl Sequence {
             .collect();
         // The same canopy in every frame (the seed of its noise comes first), other holes and noise.
         let mut rng = SplitMix64::new(self.cfg.seed);
-        let Render { zbuf, rgb, label, silhouettes } = render(&cfg, &mut rng, &fruits, &discs, &leaves, self.z_far);
+        let Render { zbuf, rgb, label, silhouettes } = render(&cfg, &mut rng, &fruits, &leaves, self.z_far);
         let mut rng = SplitMix64::new(self.cfg.seed ^ crate::rng::mix64(k as u64 + 1));
         let mut truths = ground_truth(&cam, &fruits, &silhouettes, &label);
         let missing = depth_holes(&cfg, &mut rng, &zbuf, &label, &mut truths);
