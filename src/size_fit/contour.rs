@@ -127,8 +127,10 @@ pub(super) fn silhouette_points(
                     continue;
                 }
                 let mut occluded = nx < 0 || ny < 0 || nx >= w as i64 || ny >= h as i64;
-                occluded = occluded || others.is_some_and(|o| o[ny as usize * w + nx as usize] != 0);
-                if !occluded {
+                let other = !occluded && others.is_some_and(|o| o[ny as usize * w + nx as usize] != 0);
+                if other {
+                    occluded = !in_front_of_other(&inside, (x, y), (dx, dy), (w, h), raw);
+                } else if !occluded {
                     for k in 1..=look {
                         let (qx, qy) = (x + k * dx, y + k * dy);
                         if qx < 0 || qy < 0 || qx >= w as i64 || qy >= h as i64 || inside(qx, qy) {
@@ -157,6 +159,39 @@ pub(super) fn silhouette_points(
         drop_near_occluded(&mut pts, &occ_px, &occ_rows, w, h);
     }
     (pts, share)
+}
+
+/// Whether the fruit is in front of the other fruit beyond its contour pixel `(x, y)` in direction `d`:
+/// the median valid raw depth of the 8 px outwards (until the region) lies more than
+/// [`OCCLUSION_MARGIN_MM`] behind that of the 8 px inwards. The medians see past the flying pixels of a
+/// depth edge; without depth on both sides, or with the two near, the other fruit is taken to occlude.
+fn in_front_of_other(
+    inside: &impl Fn(i64, i64) -> bool,
+    (x, y): (i64, i64),
+    (dx, dy): (i64, i64),
+    (w, h): (usize, usize),
+    raw: &[f32],
+) -> bool {
+    let side = |sign: i64, want_inside: bool| {
+        let mut zs: Vec<f64> = Vec::with_capacity(8);
+        // Outwards from the first pixel beyond the contour, inwards from the contour pixel itself.
+        let first = (sign > 0) as i64;
+        for k in first..first + 8 {
+            let (qx, qy) = (x + sign * k * dx, y + sign * k * dy);
+            if qx < 0 || qy < 0 || qx >= w as i64 || qy >= h as i64 || inside(qx, qy) != want_inside {
+                break;
+            }
+            let z = raw[qy as usize * w + qx as usize];
+            if valid(z) {
+                zs.push(z as f64);
+            }
+        }
+        crate::stats::median(&mut zs)
+    };
+    match (side(1, false), side(-1, true)) {
+        (Some(out), Some(inn)) => out > inn + OCCLUSION_MARGIN_MM,
+        _ => false,
+    }
 }
 
 /// Leaves out silhouette points within `min(w, h) / 20` px (Chebyshev, at least 2) of an occluded contour

@@ -9,7 +9,9 @@
 //!    depth far from the fruit's).
 //! 2. **Contour.** Every pixel edge between the grown region and the outside is a contour point (at the
 //!    edge's midpoint). It is *occluded* when the first valid raw depth outwards is nearer than the fruit
-//!    (a leaf or another fruit in front), or when the outside is the crop border; points within a few
+//!    (a leaf or another fruit in front), or when the outside is the crop border. Along another fruit cut
+//!    from the region, the depths a few pixels either side decide: only a fruit well behind leaves the
+//!    outline a silhouette (the one in front of a touching pair owns the line). Points within a few
 //!    pixels of an occluded one are left out too, where morphology rounded the corners. The rest is the
 //!    true silhouette.
 //! 3. **Ellipse.** A conic is fitted to the silhouette points only: Fitzgibbon's direct least-squares
@@ -67,7 +69,8 @@ pub struct FitExtras<'a> {
     /// The depth before restoration, mm (NaN, ±inf, 0 and negatives are missing).
     pub raw_depth_mm: &'a [f32],
     /// Pixels of other fruit cut from I_O (non-zero; `BoxSegmentation::others`): the region does not
-    /// grow into them, and its outline along them is occluded.
+    /// grow into them, and its outline along them is occluded unless their raw depth lies well behind
+    /// the region's there.
     pub others: Option<&'a GrayImage>,
 }
 

@@ -175,6 +175,40 @@ fn occluded_half_disc_is_recovered_from_its_silhouette_half() {
 }
 
 #[test]
+fn the_outline_along_another_fruit_is_occluded_only_where_that_fruit_is_nearer() {
+    let cam = cam();
+    let (c, r) = ([40.0, -30.0, 600.0], [34.0, 34.0, 32.0]);
+    let (crop, full, depth) = render(&cam, c, r);
+    let cut = (cam.project(c)[0] - crop.x as f64 + 0.5 * r[0] * cam.fx_px / c[2]) as u32;
+    let m = GrayImage::from_fn(crop.w, crop.h, |x, y| Luma([if full.get_pixel(x, y)[0] != 0 { 200 } else { 0 }]));
+    let fit = |behind: bool| {
+        // Another fruit fills the crop right of `cut`: 80 mm behind (around the fruit), or in front of
+        // its right part, 30 mm nearer than its front.
+        let (mut region, mut others, mut raw) = (full.clone(), GrayImage::new(crop.w, crop.h), depth.clone());
+        for y in 0..crop.h {
+            for x in cut..crop.w {
+                let i = (y * crop.w + x) as usize;
+                if behind && full.get_pixel(x, y)[0] == 0 {
+                    others.put_pixel(x, y, Luma([255]));
+                    raw[i] = (c[2] + 80.0) as f32;
+                } else if !behind {
+                    (region.put_pixel(x, y, Luma([0])), others.put_pixel(x, y, Luma([255])));
+                    raw[i] = (c[2] - r[2] - 30.0) as f32;
+                }
+            }
+        }
+        let extras = FitExtras { region: &region, crcb: &m, otsu_t: 100, raw_depth_mm: &raw, others: Some(&others) };
+        fit_fruit(&region, crop, &raw, Some(&extras), &cam, &DzModel::default()).unwrap()
+    };
+    // The fruit in front: its whole outline is silhouette, as with no neighbour at all.
+    let f = fit(true);
+    assert!(f.occluded_share == 0.0 && close(f.dx_mm, 2.0 * r[0], 0.15) && close(f.dy_mm, 2.0 * r[1], 0.15), "{f:?}");
+    // The neighbour in front: the cut is occluded, and the rest of the outline still gives the size.
+    let f = fit(false);
+    assert!(f.occluded_share > 0.1 && close(f.dx_mm, 2.0 * r[0], 0.8), "{f:?}");
+}
+
+#[test]
 fn shaded_limb_is_recovered_up_to_the_depth_discontinuity() {
     let cam = cam();
     let (c, r) = ([-60.0, 20.0, 480.0], [35.0, 35.0, 33.0]);
