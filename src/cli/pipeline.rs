@@ -84,7 +84,7 @@ pub struct DemoArgs {
     #[arg(long, value_enum, default_value_t = SceneKind::Easy)]
     pub scene: SceneKind,
     /// With `--scene hard`: its conditions, `all`, `none` or a comma list of clusters, tilt, shape,
-    /// shadows, highlights, zed_depth, distractors.
+    /// shadows, highlights, zed_depth, distractors, camera (blur and JPEG; not in `all`: `all,camera`).
     #[arg(long, default_value = "all")]
     pub conditions: String,
     /// Options of the chain.

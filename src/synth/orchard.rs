@@ -13,6 +13,8 @@
 //!   peel and on the highlight. Without it, the easy generator's depth (Z² noise at σ_d = 0.05 px and
 //!   speckle holes).
 //! - `distractors`: yellow-green leaves, branches and bright sky, which a colour detector must reject.
+//! - `camera`: what a real camera does to the picture: optical blur (Gaussian, σ = 0.8 px) and JPEG
+//!   compression at quality 85 with 4:2:0 chroma. Off in [`Conditions::all`], which holds the seven above.
 //!
 //! The truth of each fruit is a [`FruitTruth`] as the easy generator gives (centre, the diameters along
 //! the fruit's own axes, the full silhouette's box, Algorithm 1's surface point and distance), and an
@@ -50,14 +52,17 @@ pub struct Conditions {
     pub zed_depth: bool,
     /// Yellow-green leaves, branches and sky.
     pub distractors: bool,
+    /// Optical blur and JPEG compression (off in [`Conditions::all`]).
+    pub camera: bool,
 }
 
 impl Conditions {
     /// The names [`Conditions::parse`] takes, in the order of the fields.
-    pub const NAMES: [&'static str; 7] =
-        ["clusters", "tilt", "shape", "shadows", "highlights", "zed_depth", "distractors"];
+    pub const NAMES: [&'static str; 8] =
+        ["clusters", "tilt", "shape", "shadows", "highlights", "zed_depth", "distractors", "camera"];
 
-    /// Every condition on (the hard scene).
+    /// The seven conditions of the hard scene on; `camera` (blur and compression) off, so that the
+    /// figures of the scene stay those of a lossless frame (`all,camera` adds it).
     pub const fn all() -> Self {
         Conditions {
             clusters: true,
@@ -67,6 +72,7 @@ impl Conditions {
             highlights: true,
             zed_depth: true,
             distractors: true,
+            camera: false,
         }
     }
 
@@ -80,10 +86,11 @@ impl Conditions {
             highlights: false,
             zed_depth: false,
             distractors: false,
+            camera: false,
         }
     }
 
-    fn flags_mut(&mut self) -> [&mut bool; 7] {
+    fn flags_mut(&mut self) -> [&mut bool; 8] {
         [
             &mut self.clusters,
             &mut self.tilt,
@@ -92,17 +99,20 @@ impl Conditions {
             &mut self.highlights,
             &mut self.zed_depth,
             &mut self.distractors,
+            &mut self.camera,
         ]
     }
 
-    /// `all`, `none`, or a comma-separated list of [`Conditions::NAMES`] (`zed-depth` also reads as
-    /// `zed_depth`); an unknown name is an error that lists the known ones.
+    /// `all`, `none`, or a comma-separated list of [`Conditions::NAMES`] and `all` (`zed-depth` also
+    /// reads as `zed_depth`); an unknown name is an error that lists the known ones.
     ///
     /// ```
     /// use citrus_loc::synth::orchard::Conditions;
     /// let c = Conditions::parse("clusters,tilt").unwrap();
     /// assert!(c.clusters && c.tilt && !c.shadows);
     /// assert_eq!(Conditions::parse("all").unwrap(), Conditions::all());
+    /// let c = Conditions::parse("all,camera").unwrap();
+    /// assert!(c.camera && c.clusters && !Conditions::all().camera);
     /// assert!(Conditions::parse("fog").is_err());
     /// ```
     pub fn parse(s: &str) -> Result<Self> {
@@ -113,6 +123,12 @@ impl Conditions {
         }
         let mut c = Self::none();
         for name in s.split(',').map(|n| n.trim().replace('-', "_")) {
+            if name == "all" {
+                for (f, a) in c.flags_mut().into_iter().zip(Self::all().flags_mut()) {
+                    *f |= *a;
+                }
+                continue;
+            }
             let Some(i) = Self::NAMES.iter().position(|&k| k == name) else {
                 return Err(Error::invalid(format!(
                     "--conditions: unknown condition {name:?}; expected all, none or a list of {}",
@@ -415,6 +431,9 @@ pub fn generate_orchard(cfg: &OrchardConfig) -> Result<OrchardScene> {
     let mut r = render_orchard(cfg, &mut rng, &bodies, &leaves, z_far);
     if cond.shadows {
         cast_shadows(&cam, &mut rng, &bodies, &mut r.rgb);
+    }
+    if cond.camera {
+        r.rgb = camera_image(&r.rgb)?;
     }
     let depth_mm = if cond.zed_depth {
         zed_depth(&cam, &mut rng, &r.zbuf, &r.label, &r.glare)
@@ -824,6 +843,46 @@ fn zed_depth(cam: &CameraIntrinsics, rng: &mut SplitMix64, zbuf: &[f64], label: 
             (z[i] + d * z[i] * z[i] * k) as f32
         })
         .collect()
+}
+
+/// The frame as a camera gives it: blurred by its optics (Gaussian, σ = 0.8 px), its chroma halved in
+/// both directions (4:2:0, as most cameras and drivers store it: each 2x2 block keeps its pixels' luma
+/// and their mean Cb, Cr) and stored as a JPEG of quality 85.
+fn camera_image(rgb: &RgbImage) -> Result<RgbImage> {
+    let mut blurred = image::imageops::blur(rgb, 0.8);
+    let (w, h) = blurred.dimensions();
+    let ycc = |p: [u8; 3]| {
+        let [r, g, b] = p.map(f32::from);
+        let y = 0.299 * r + 0.587 * g + 0.114 * b;
+        (y, 0.564 * (b - y), 0.713 * (r - y))
+    };
+    for by in (0..h).step_by(2) {
+        for bx in (0..w).step_by(2) {
+            let block: Vec<(u32, u32)> = [(0, 0), (1, 0), (0, 1), (1, 1)]
+                .iter()
+                .map(|&(dx, dy)| (bx + dx, by + dy))
+                .filter(|&(x, y)| x < w && y < h)
+                .collect();
+            let n = block.len() as f32;
+            let (cb, cr) = block.iter().fold((0.0, 0.0), |a, &(x, y)| {
+                let (_, cb, cr) = ycc(blurred.get_pixel(x, y).0);
+                (a.0 + cb / n, a.1 + cr / n)
+            });
+            for &(x, y) in &block {
+                let (yy, _, _) = ycc(blurred.get_pixel(x, y).0);
+                let (r, b) = (yy + cr / 0.713, yy + cb / 0.564);
+                let g = (yy - 0.299 * r - 0.114 * b) / 0.587;
+                blurred.put_pixel(x, y, Rgb([r, g, b].map(|v| v.round().clamp(0.0, 255.0) as u8)));
+            }
+        }
+    }
+    let mut buf = Vec::new();
+    image::codecs::jpeg::JpegEncoder::new_with_quality(&mut buf, 85)
+        .encode_image(&blurred)
+        .map_err(|e| Error::invalid(format!("camera condition: JPEG encoding failed: {e}")))?;
+    Ok(image::load_from_memory_with_format(&buf, image::ImageFormat::Jpeg)
+        .map_err(|e| Error::invalid(format!("camera condition: JPEG decoding failed: {e}")))?
+        .to_rgb8())
 }
 
 /// Phase 4: the truth of each fruit.
