@@ -133,12 +133,14 @@ fn main() -> citrus_loc::Result<()> {
                 }
                 // Time of the size step alone on the same inputs (Algorithm 1, or Algorithm 1 + the fit).
                 let crop = crop_plane(&s.depth_mm, s.camera.width, &b.crop);
+                let raw_crcb = citrus_loc::segment::crcb::crcb_of_crop(&s.rgb, b.crop);
                 let extras = FitExtras {
                     region: &b.region,
                     crcb: &b.crcb,
                     otsu_t: b.t,
                     raw_depth_mm: &crop,
                     others: b.others.as_ref(),
+                    raw_crcb: Some(&raw_crcb),
                 };
                 let box_px = f.bbox;
                 let li = LocateInput { hull: &b.hull_mask, crop: b.crop, depth_mm: &r.depth_mm, box_px };
@@ -389,7 +391,8 @@ mod hard {
             for (pipe, (_, mode)) in pipes.iter().zip(&modes) {
                 row(name, "true", mode, &stats(pipe, &scenes, None)?);
             }
-            if name == "all" {
+            // Every condition of `all` on (`all`, `all,camera`): the colour proposals as well.
+            if (Conditions { camera: false, ..*c }) == Conditions::all() {
                 for (pipe, (_, mode)) in pipes.iter().zip(&modes) {
                     row(name, "colour proposals", mode, &stats(pipe, &scenes, Some(&mut colour))?);
                 }

@@ -546,12 +546,14 @@ impl Pipeline {
         crop: &[f32],
         ropts: &RestoreOptions,
     ) -> Result<(Location, RestoreSummary)> {
+        let raw_crcb = crate::segment::crcb::crcb_of_crop(f.rgb, b.crop);
         let extras = crate::size_fit::FitExtras {
             region: &b.region,
             crcb: &b.crcb,
             otsu_t: b.t,
             raw_depth_mm: crop,
             others: b.others.as_ref(),
+            raw_crcb: Some(&raw_crcb),
         };
         let loc = locate_with(
             &LocateInput { hull: &b.hull_mask, crop: b.crop, depth_mm: &r.depth_mm, box_px: det.bbox },

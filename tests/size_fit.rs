@@ -124,7 +124,7 @@ fn degenerate_inputs_fall_back_flagged_never_nan() {
         Luma([if (x as f64 - 30.0).powi(2) + (y as f64 - 30.0).powi(2) < 300.0 { 255 } else { 0 }])
     });
     let near: Vec<f32> = disc.as_raw().iter().map(|&m| if m != 0 { 600.0 } else { 450.0 }).collect();
-    let ex = FitExtras { region: &disc, crcb: &disc, otsu_t: 128, raw_depth_mm: &near, others: None };
+    let ex = FitExtras { region: &disc, crcb: &disc, otsu_t: 128, raw_depth_mm: &near, others: None, raw_crcb: None };
     refused(&disc, &near, Some(&ex), &[FitRefusal::TooFewSilhouettePoints]);
     // No valid depth at all.
     let none = vec![f32::NAN; 60 * 60];
@@ -246,6 +246,7 @@ fn real_citrus_silhouettes_take_an_ellipse() {
             otsu_t: b.t,
             raw_depth_mm: &depth,
             others: b.others.as_ref(),
+            raw_crcb: None,
         };
         let bx = b.bbox;
         let input = LocateInput { hull: &b.hull_mask, crop: b.crop, depth_mm: &depth, box_px: bx };

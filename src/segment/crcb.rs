@@ -44,6 +44,29 @@ pub fn crcb_pixel(r: u8, g: u8, b: u8) -> u8 {
     (cr as i32 - cb as i32).clamp(0, 255) as u8
 }
 
+/// M (`crcb_pixel`, without the shade normalisation) of the pixels of `crop` in `rgb`, crop-sized.
+/// Linear in the colour, so a blurred edge's middle is where it crosses half way between its sides.
+///
+/// ```
+/// use citrus_loc::rect::CropRect;
+/// use citrus_loc::segment::crcb::{crcb_of_crop, crcb_pixel};
+/// let frame = image::RgbImage::from_fn(8, 6, |x, _| if x < 4 { image::Rgb([240, 130, 20]) } else { image::Rgb([40, 120, 40]) });
+/// let m = crcb_of_crop(&frame, CropRect { x: 2, y: 1, w: 4, h: 3 });
+/// assert_eq!(m.dimensions(), (4, 3));
+/// assert_eq!(m.get_pixel(1, 0)[0], crcb_pixel(240, 130, 20));
+/// assert_eq!(m.get_pixel(2, 2)[0], crcb_pixel(40, 120, 40));
+/// ```
+pub fn crcb_of_crop<'f>(rgb: impl Into<crate::RgbRef<'f>>, crop: crate::rect::CropRect) -> GrayImage {
+    let rgb = rgb.into();
+    let (w, h) = rgb.dimensions();
+    GrayImage::from_fn(crop.w, crop.h, |x, y| {
+        let (fx, fy) = (crop.x + x, crop.y + y);
+        // A crop lies in its frame; 0 (no fruit colour) past the edge all the same.
+        let [r, g, b] = if fx < w && fy < h { rgb.pixel(fx, fy) } else { [0, 0, 0] };
+        image::Luma([crcb_pixel(r, g, b)])
+    })
+}
+
 /// Green's share of the way from the lower of green and blue to red, in fifteenths, that the colour
 /// proposals take as a ripe citrus's hue at most (about 44 degrees: orange-yellow).
 pub const MAX_HUE_SHARE: i32 = 11;

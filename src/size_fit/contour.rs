@@ -194,6 +194,67 @@ fn in_front_of_other(
     }
 }
 
+/// Moves each silhouette point (a pixel edge's midpoint, crop px) along the edge's normal to the
+/// middle of the edge in the map `m`, between the fruit's level (3-4 px inside) and the background's
+/// (4-5 px outside), by at most [`EDGE_SHIFT_MAX_PX`]: a blurred or compressed edge spreads over a few
+/// pixels, and the threshold that drew the region sits off its middle. A sharp edge stays where it is;
+/// a contrast under [`EDGE_MIN_CONTRAST`] moves nothing.
+pub(super) fn refine_to_edges(pts: &mut [[f64; 2]], mask: &[u8], m: &[u8], (w, h): (usize, usize)) {
+    let at = |x: i64, y: i64| m[y.clamp(0, h as i64 - 1) as usize * w + x.clamp(0, w as i64 - 1) as usize] as f64;
+    let inside =
+        |x: i64, y: i64| x >= 0 && y >= 0 && x < w as i64 && y < h as i64 && mask[y as usize * w + x as usize] != 0;
+    for p in pts.iter_mut() {
+        // The pixel inside and the step outwards: the coordinate with the half is across the edge.
+        let horizontal = (p[0] - p[0].floor() - 0.5).abs() < 1e-9;
+        let (a, b) = if horizontal {
+            ((p[0] - 0.5) as i64, (p[0] + 0.5) as i64)
+        } else {
+            ((p[1] - 0.5) as i64, (p[1] + 0.5) as i64)
+        };
+        let (o, fixed) = if horizontal { (p[1].floor() as i64, 0) } else { (p[0].floor() as i64, 1) };
+        let px = |t: i64| if fixed == 0 { (t, o) } else { (o, t) };
+        let (i0, step) = if inside(px(a).0, px(a).1) { (a, b - a) } else { (b, a - b) };
+        // v[j] is the map at k = j - 4 steps from the inside pixel (k = 0) outwards.
+        let v: Vec<f64> = (-4..=5)
+            .map(|k| {
+                let (x, y) = px(i0 + k * step);
+                at(x, y)
+            })
+            .collect();
+        let (lvl_in, lvl_out) = (0.5 * (v[0] + v[1]), 0.5 * (v[8] + v[9]));
+        if lvl_in - lvl_out < EDGE_MIN_CONTRAST {
+            continue;
+        }
+        // The edge where a step between the two levels holds the same amount of the map over k =
+        // -3..=3: any blur keeps that amount, so the middle of a blurred edge is found without its
+        // profile; a sharp edge between k = 0 and 1 comes out at 0.5.
+        let level = 0.5 * (lvl_in + lvl_out);
+        // The crossing of the middle level nearest the pixel edge (k = 0.5), between samples k, k + 1.
+        let mut best: Option<f64> = None;
+        for j in 1..8 {
+            let (u, n) = (v[j], v[j + 1]);
+            if u >= level && n < level {
+                let pos = (j as f64 - 4.0) + (u - level) / (u - n);
+                if best.is_none_or(|b| (pos - 0.5).abs() < (b - 0.5).abs()) {
+                    best = Some(pos);
+                }
+            }
+        }
+        let Some(pos) = best else { continue };
+        let s = (pos - 0.5).clamp(-EDGE_SHIFT_MAX_PX, EDGE_SHIFT_MAX_PX) * step as f64;
+        if horizontal {
+            p[0] += s;
+        } else {
+            p[1] += s;
+        }
+    }
+}
+
+/// Largest move of a silhouette point onto its edge's middle, px.
+const EDGE_SHIFT_MAX_PX: f64 = 1.5;
+/// Smallest step of the map across an edge for [`refine_to_edges`] to move its point (of 255).
+const EDGE_MIN_CONTRAST: f64 = 16.0;
+
 /// Leaves out silhouette points within `min(w, h) / 20` px (Chebyshev, at least 2) of an occluded contour
 /// pixel (`occ_px`, with the rows that hold one in `occ_rows`): morphology rounded the corners there.
 fn drop_near_occluded(pts: &mut Vec<[f64; 2]>, occ_px: &[u8], occ_rows: &[bool], w: usize, h: usize) {

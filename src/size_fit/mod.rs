@@ -13,7 +13,10 @@
 //!    from the region, the depths a few pixels either side decide: only a fruit well behind leaves the
 //!    outline a silhouette (the one in front of a touching pair owns the line). Points within a few
 //!    pixels of an occluded one are left out too, where morphology rounded the corners. The rest is the
-//!    true silhouette.
+//!    true silhouette. Each of its points then moves along the edge's normal, by at most 1.5 px, to
+//!    where the Cr-Cb map without the shade normalisation (linear in the colour) crosses half way
+//!    between the fruit's level and the background's: a camera's blur and chroma subsampling spread
+//!    the edge over a few pixels, and the region's threshold lies off its middle.
 //! 3. **Ellipse.** A conic is fitted to the silhouette points only: Fitzgibbon's direct least-squares
 //!    ellipse fit (in Halír and Flusser's stable form), seeded by RANSAC with a fixed-seed generator and
 //!    refined by iteratively reweighted least squares (Tukey weights on the Sampson distance).
@@ -52,7 +55,7 @@ pub mod quality;
 #[cfg(test)]
 mod tests;
 
-use contour::{boundary, grow_hysteresis, silhouette_points};
+use contour::{boundary, grow_hysteresis, refine_to_edges, silhouette_points};
 use depth::{behind, depth_points, fit_depth, front_limit};
 pub use ellipse::{EllipseFit, EllipsePx, fit_ellipse};
 use ellipsoid::{dual_conic_normalized, ellipsoid_from_silhouette};
@@ -72,6 +75,10 @@ pub struct FitExtras<'a> {
     /// grow into them, and its outline along them is occluded unless their raw depth lies well behind
     /// the region's there.
     pub others: Option<&'a GrayImage>,
+    /// The Cr-Cb map without the shade normalisation (`crcb_pixel`), crop-sized: linear in the
+    /// colour, so a blurred edge's middle is where it crosses half way, and the silhouette points
+    /// move there. None: they stay on the region's pixel edges.
+    pub raw_crcb: Option<&'a GrayImage>,
 }
 
 /// Why the fit was refused (Algorithm 1's values are kept).
@@ -294,6 +301,8 @@ struct Region<'a> {
     recovered_px: usize,
     /// Pixels of other fruit (crop-sized, non-zero = another fruit's).
     others: Option<&'a [u8]>,
+    /// The Cr-Cb map M (with extras), where the silhouette points find their edges' middles.
+    m: Option<&'a [u8]>,
 }
 
 /// Step 1: I_O (or I_C without extras) grown by hysteresis. None when the region has no valid depth.
@@ -321,7 +330,8 @@ fn recover_region<'a>(
         Some(e) => grow_hysteresis(&mut mask, (w, h), e.crcb.as_raw(), e.otsu_t, (raw, z_ref), others),
         None => 0,
     };
-    Some(Region { mask, raw, z_ref, recovered_px, others })
+    let m = extras.and_then(|e| e.raw_crcb).filter(|m| usable(m)).map(|m| m.as_raw().as_slice());
+    Some(Region { mask, raw, z_ref, recovered_px, others, m })
 }
 
 /// Step 2: the silhouette points in frame pixels and the occluded share of the contour.
@@ -330,6 +340,9 @@ fn frame_silhouette(region: &Region<'_>, crop: CropRect) -> (Vec<[f64; 2]>, f64)
     let edge = boundary(&region.mask, w, h);
     let (mut pts, occ_share) =
         silhouette_points(&region.mask, &edge, (w, h), (region.raw, region.z_ref), region.others);
+    if let Some(m) = region.m {
+        refine_to_edges(&mut pts, &region.mask, m, (w, h));
+    }
     for p in &mut pts {
         p[0] += crop.x as f64;
         p[1] += crop.y as f64;

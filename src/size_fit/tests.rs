@@ -166,7 +166,7 @@ fn occluded_half_disc_is_recovered_from_its_silhouette_half() {
         }
     }
     let m = GrayImage::from_fn(crop.w, crop.h, |x, y| Luma([if half.get_pixel(x, y)[0] != 0 { 200 } else { 0 }]));
-    let extras = FitExtras { region: &half, crcb: &m, otsu_t: 100, raw_depth_mm: &raw, others: None };
+    let extras = FitExtras { region: &half, crcb: &m, otsu_t: 100, raw_depth_mm: &raw, others: None, raw_crcb: None };
     let f = fit_fruit(&half, crop, &depth, Some(&extras), &cam, &DzModel::default()).unwrap();
     assert!(f.occluded_share > 0.25 && f.occluded_share < 0.6, "{}", f.occluded_share);
     // Half an arc leaves the eccentricity less determined: within 0.8 mm (Algorithm 1 would give half).
@@ -192,12 +192,20 @@ fn the_outline_along_another_fruit_is_occluded_only_where_that_fruit_is_nearer()
                     others.put_pixel(x, y, Luma([255]));
                     raw[i] = (c[2] + 80.0) as f32;
                 } else if !behind {
-                    (region.put_pixel(x, y, Luma([0])), others.put_pixel(x, y, Luma([255])));
+                    region.put_pixel(x, y, Luma([0]));
+                    others.put_pixel(x, y, Luma([255]));
                     raw[i] = (c[2] - r[2] - 30.0) as f32;
                 }
             }
         }
-        let extras = FitExtras { region: &region, crcb: &m, otsu_t: 100, raw_depth_mm: &raw, others: Some(&others) };
+        let extras = FitExtras {
+            region: &region,
+            crcb: &m,
+            otsu_t: 100,
+            raw_depth_mm: &raw,
+            others: Some(&others),
+            raw_crcb: None,
+        };
         fit_fruit(&region, crop, &raw, Some(&extras), &cam, &DzModel::default()).unwrap()
     };
     // The fruit in front: its whole outline is silhouette, as with no neighbour at all.
@@ -206,6 +214,25 @@ fn the_outline_along_another_fruit_is_occluded_only_where_that_fruit_is_nearer()
     // The neighbour in front: the cut is occluded, and the rest of the outline still gives the size.
     let f = fit(false);
     assert!(f.occluded_share > 0.1 && close(f.dx_mm, 2.0 * r[0], 0.8), "{f:?}");
+}
+
+#[test]
+fn a_blurred_outline_is_sized_from_the_middle_of_its_edge() {
+    let cam = cam();
+    let (c, r) = ([40.0, -30.0, 600.0], [34.0, 34.0, 32.0]);
+    let (crop, full, depth) = render(&cam, c, r);
+    // The optics blur the edge over a few pixels; a low threshold takes the region out into the blur.
+    let sharp = GrayImage::from_fn(crop.w, crop.h, |x, y| Luma([if full.get_pixel(x, y)[0] != 0 { 200 } else { 0 }]));
+    let m = image::imageops::blur(&sharp, 1.0);
+    let region = GrayImage::from_fn(crop.w, crop.h, |x, y| Luma([if m.get_pixel(x, y)[0] > 40 { 255 } else { 0 }]));
+    let fit = |raw_crcb: Option<&GrayImage>| {
+        let extras = FitExtras { region: &region, crcb: &m, otsu_t: 40, raw_depth_mm: &depth, others: None, raw_crcb };
+        fit_fruit(&region, crop, &depth, Some(&extras), &cam, &DzModel::default()).unwrap()
+    };
+    let (at_edge, at_threshold) = (fit(Some(&m)), fit(None));
+    assert!(close(at_edge.dx_mm, 2.0 * r[0], 0.2) && close(at_edge.dy_mm, 2.0 * r[1], 0.2), "{at_edge:?}");
+    // The region's own outline lies about 0.8 px out: over half a millimetre on each diameter.
+    assert!(at_threshold.dx_mm > 2.0 * r[0] + 0.5 && at_threshold.dy_mm > 2.0 * r[1] + 0.5, "{at_threshold:?}");
 }
 
 #[test]
@@ -236,7 +263,8 @@ fn shaded_limb_is_recovered_up_to_the_depth_discontinuity() {
         }
     }
     assert!(ring > 20);
-    let extras = FitExtras { region: &region, crcb: &m, otsu_t: 100, raw_depth_mm: &depth, others: None };
+    let extras =
+        FitExtras { region: &region, crcb: &m, otsu_t: 100, raw_depth_mm: &depth, others: None, raw_crcb: None };
     let f = fit_fruit(&region, crop, &depth, Some(&extras), &cam, &DzModel::default()).unwrap();
     let lost = full.as_raw().iter().zip(region.as_raw()).filter(|&(&a, &b)| a != b).count();
     // Every shaded pixel back, none of the arc behind.
@@ -266,7 +294,7 @@ fn degenerate_regions_are_refused() {
         Luma([if (x as f64 - 20.0).powi(2) + (y as f64 - 20.0).powi(2) < 150.0 { 255 } else { 0 }])
     });
     let near: Vec<f32> = (0..1600).map(|i| if disc.as_raw()[i] != 0 { 600.0 } else { 400.0 }).collect();
-    let ex = FitExtras { region: &disc, crcb: &disc, otsu_t: 128, raw_depth_mm: &near, others: None };
+    let ex = FitExtras { region: &disc, crcb: &disc, otsu_t: 128, raw_depth_mm: &near, others: None, raw_crcb: None };
     let e = fit_fruit(&disc, crop, &near, Some(&ex), &cam, &dz).unwrap_err();
     assert_eq!(e.reason, FitRefusal::TooFewSilhouettePoints);
     assert_eq!(e.occluded_share, Some(1.0));
