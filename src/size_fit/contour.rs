@@ -225,11 +225,9 @@ pub(super) fn refine_to_edges(pts: &mut [[f64; 2]], mask: &[u8], m: &[u8], (w, h
         if lvl_in - lvl_out < EDGE_MIN_CONTRAST {
             continue;
         }
-        // The edge where a step between the two levels holds the same amount of the map over k =
-        // -3..=3: any blur keeps that amount, so the middle of a blurred edge is found without its
-        // profile; a sharp edge between k = 0 and 1 comes out at 0.5.
         let level = 0.5 * (lvl_in + lvl_out);
-        // The crossing of the middle level nearest the pixel edge (k = 0.5), between samples k, k + 1.
+        // The crossing of the middle level nearest the pixel edge (k = 0.5), linear between samples;
+        // a sharp edge crosses between k = 0 and 1 and keeps its point where it is.
         let mut best: Option<f64> = None;
         for j in 1..8 {
             let (u, n) = (v[j], v[j + 1]);

@@ -301,7 +301,8 @@ struct Region<'a> {
     recovered_px: usize,
     /// Pixels of other fruit (crop-sized, non-zero = another fruit's).
     others: Option<&'a [u8]>,
-    /// The Cr-Cb map M (with extras), where the silhouette points find their edges' middles.
+    /// The unnormalised Cr-Cb map ([`FitExtras::raw_crcb`]), where the silhouette points find their
+    /// edges' middles.
     m: Option<&'a [u8]>,
 }
 
