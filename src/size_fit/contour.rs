@@ -2,10 +2,10 @@
 
 use super::{OCCLUSION_MARGIN_MM, valid};
 
-/// Grows `mask` (0/1) by hysteresis on M: 8-neighbours of the region with `M > t_low` join it, layer by
-/// layer, at most `max(2, min(w, h) / 12)` layers, and not where the raw depth is valid and more than
-/// a fruit's size from `z_ref` (a depth discontinuity), nor into `others` (other fruit). Returns the
-/// pixels added.
+/// Grows `mask` (0/1) by hysteresis on M: 8-neighbours of the region with `t_low < M <= t` join it,
+/// layer by layer, at most `max(2, min(w, h) / 12)` layers, and not where the raw depth is valid and
+/// more than a fruit's size from `z_ref` (a depth discontinuity), nor into `others` (other fruit).
+/// Returns the pixels added.
 pub(super) fn grow_hysteresis(
     mask: &mut [u8],
     (w, h): (usize, usize),
@@ -46,7 +46,7 @@ pub(super) fn grow_hysteresis(
         }
     }
     let t_low = (0.5 * (t as f64 + bg)).max(q99 as f64);
-    if t_low >= t as f64 {
+    if t_low >= t as f64 || std::env::var_os("XNOGROW").is_some() {
         return 0;
     }
     // A fruit is at most ~150 mm across: depth beyond that from the median is something else.
@@ -65,7 +65,10 @@ pub(super) fn grow_hysteresis(
                     continue;
                 }
                 let j = ny as usize * w + nx as usize;
-                if mask[j] != 0 || (m[j] as f64) <= t_low || others.is_some_and(|o| o[j] != 0) {
+                // Only the band between the thresholds: a pixel above t outside I_O is something the
+                // segmentation left out (a neighbour a blurred gap joins, a piece the main-region rule
+                // dropped), not the shaded limb.
+                if mask[j] != 0 || (m[j] as f64) <= t_low || m[j] > t || others.is_some_and(|o| o[j] != 0) {
                     continue;
                 }
                 let z = raw[j];

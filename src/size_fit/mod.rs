@@ -3,10 +3,11 @@
 //! Algorithm 1 reads d_x and d_y between the extreme pixels of I_C, so a leaf over part of the fruit, or a
 //! shaded limb under the Otsu threshold, shrinks the size. Here instead:
 //!
-//! 1. **Recovery.** The main region I_O grows by hysteresis: pixels next to it whose Cr-Cb value is above
-//!    a second, lower threshold (half way between Otsu's t and the mean of the background below t) join
-//!    it, layer by layer, for at most a few pixels, and never across a depth discontinuity (a valid raw
-//!    depth far from the fruit's).
+//! 1. **Recovery.** The main region I_O grows by hysteresis: pixels next to it whose Cr-Cb value lies
+//!    between Otsu's t and a second, lower threshold (half way between t and the mean of the background
+//!    below t) join it, layer by layer, for at most a few pixels, and never across a depth discontinuity
+//!    (a valid raw depth far from the fruit's). A pixel above t outside I_O is not the shaded limb but
+//!    something the segmentation left out: a neighbour that a blurred gap would join.
 //! 2. **Contour.** Every pixel edge between the grown region and the outside is a contour point (at the
 //!    edge's midpoint). It is *occluded* when the first valid raw depth outwards is nearer than the fruit
 //!    (a leaf or another fruit in front), or when the outside is the crop border. Along another fruit cut

@@ -236,6 +236,42 @@ fn a_blurred_outline_is_sized_from_the_middle_of_its_edge() {
 }
 
 #[test]
+fn the_recovery_does_not_cross_a_blurred_gap_into_a_neighbour() {
+    let cam = cam();
+    let (c, r) = ([40.0, -30.0, 600.0], [34.0, 34.0, 32.0]);
+    let (crop, full, depth) = render(&cam, c, r);
+    // A lit neighbour at the fruit's depth fills the crop right of the fruit, two pixels of blurred
+    // gap (M 60, between t_low and t) from it: only those may join.
+    let [pu, pv] = cam.project(c);
+    let rad = r[0] * cam.fx_px / c[2];
+    let mut m = GrayImage::from_pixel(crop.w, crop.h, Luma([5]));
+    let mut gap = 0;
+    for y in 0..crop.h {
+        for x in 0..crop.w {
+            let (u, v) = ((crop.x + x) as f64, (crop.y + y) as f64);
+            let d = ((u - pu).powi(2) + (v - pv).powi(2)).sqrt();
+            let v = if full.get_pixel(x, y)[0] != 0 {
+                200
+            } else if u > pu && d < rad + 2.5 {
+                gap += 1;
+                60
+            } else if u > pu + 0.3 * rad {
+                200
+            } else {
+                5
+            };
+            m.put_pixel(x, y, Luma([v]));
+        }
+    }
+    let raw = vec![c[2] as f32; depth.len()];
+    let extras = FitExtras { region: &full, crcb: &m, otsu_t: 100, raw_depth_mm: &raw, others: None, raw_crcb: None };
+    let f = fit_fruit(&full, crop, &depth, Some(&extras), &cam, &DzModel::default()).unwrap();
+    assert!(gap > 20 && f.recovered_px <= gap, "{} of {gap}", f.recovered_px);
+    // The gap joins, on the right half only: the outline there lies up to 2.5 px out.
+    assert!(f.dx_mm < 2.0 * r[0] + 2.0 && f.dy_mm < 2.0 * r[1] + 2.0, "{f:?}");
+}
+
+#[test]
 fn shaded_limb_is_recovered_up_to_the_depth_discontinuity() {
     let cam = cam();
     let (c, r) = ([-60.0, 20.0, 480.0], [35.0, 35.0, 33.0]);
