@@ -65,9 +65,7 @@ pub(super) fn grow_hysteresis(
                     continue;
                 }
                 let j = ny as usize * w + nx as usize;
-                // Only the band between the thresholds: a pixel above t outside I_O is something the
-                // segmentation left out (a neighbour a blurred gap joins, a piece the main-region rule
-                // dropped), not the shaded limb.
+                // Only the band below t: above it, outside I_O, is what the segmentation left out.
                 if mask[j] != 0 || (m[j] as f64) <= t_low || m[j] > t || others.is_some_and(|o| o[j] != 0) {
                     continue;
                 }
