@@ -50,7 +50,9 @@ pub fn crcb_pixel(r: u8, g: u8, b: u8) -> u8 {
 /// ```
 /// use citrus_loc::rect::CropRect;
 /// use citrus_loc::segment::crcb::{crcb_of_crop, crcb_pixel};
-/// let frame = image::RgbImage::from_fn(8, 6, |x, _| if x < 4 { image::Rgb([240, 130, 20]) } else { image::Rgb([40, 120, 40]) });
+/// let frame = image::RgbImage::from_fn(8, 6, |x, _| {
+///     if x < 4 { image::Rgb([240, 130, 20]) } else { image::Rgb([40, 120, 40]) }
+/// });
 /// let m = crcb_of_crop(&frame, CropRect { x: 2, y: 1, w: 4, h: 3 });
 /// assert_eq!(m.dimensions(), (4, 3));
 /// assert_eq!(m.get_pixel(1, 0)[0], crcb_pixel(240, 130, 20));

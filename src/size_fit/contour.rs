@@ -174,7 +174,7 @@ fn in_front_of_other(
     raw: &[f32],
 ) -> bool {
     let side = |sign: i64, want_inside: bool| {
-        let mut zs: Vec<f64> = Vec::with_capacity(8);
+        let (mut zs, mut n) = ([0.0f64; 8], 0);
         // Outwards from the first pixel beyond the contour, inwards from the contour pixel itself.
         let first = (sign > 0) as i64;
         for k in first..first + 8 {
@@ -184,10 +184,11 @@ fn in_front_of_other(
             }
             let z = raw[qy as usize * w + qx as usize];
             if valid(z) {
-                zs.push(z as f64);
+                zs[n] = z as f64;
+                n += 1;
             }
         }
-        crate::stats::median(&mut zs)
+        crate::stats::median(&mut zs[..n])
     };
     match (side(1, false), side(-1, true)) {
         (Some(out), Some(inn)) => out > inn + OCCLUSION_MARGIN_MM,
@@ -216,12 +217,10 @@ pub(super) fn refine_to_edges(pts: &mut [[f64; 2]], mask: &[u8], m: &[u8], (w, h
         let px = |t: i64| if fixed == 0 { (t, o) } else { (o, t) };
         let (i0, step) = if inside(px(a).0, px(a).1) { (a, b - a) } else { (b, a - b) };
         // v[j] is the map at k = j - 4 steps from the inside pixel (k = 0) outwards.
-        let v: Vec<f64> = (-4..=5)
-            .map(|k| {
-                let (x, y) = px(i0 + k * step);
-                at(x, y)
-            })
-            .collect();
+        let v: [f64; 10] = std::array::from_fn(|j| {
+            let (x, y) = px(i0 + (j as i64 - 4) * step);
+            at(x, y)
+        });
         let (lvl_in, lvl_out) = (0.5 * (v[0] + v[1]), 0.5 * (v[8] + v[9]));
         if lvl_in - lvl_out < EDGE_MIN_CONTRAST {
             continue;

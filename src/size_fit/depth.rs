@@ -291,9 +291,9 @@ impl<'a> GaussNewton<'a> {
         Some((cost / wsum.max(1e-12)).sqrt())
     }
 
-    /// The variance of r_z, mm², after [`GaussNewton::solve`] over both returned `rms`: the inverse of
-    /// the last step's weighted normal matrix times the residual variance (the points taken as
-    /// independent).
+    /// The variance of r_z, mm², once [`GaussNewton::solve`] over both unknowns has returned `rms`: the
+    /// inverse of its last step's weighted normal matrix times the residual variance (the points taken
+    /// as independent).
     fn rz_variance(&self, rms: f64) -> Option<f64> {
         let wsum: f64 = self.wt.iter().sum();
         let dof = (wsum - 2.0).max(1.0);

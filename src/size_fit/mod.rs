@@ -33,9 +33,10 @@
 //!    pixels against the ellipsoid the silhouette implies), less the depths nearer than the fruit can be
 //!    (in front of its front pole as the depth just inside its visible limb places it). A poor fit (or
 //!    too few points: then only Cz is fitted, a sphere-like cap with r_z from the regression) falls back
-//!    to the d_z regression of the fitted d_x, d_y. An accepted ellipsoid's r_z is combined with the regression's by inverse variance:
-//!    the cap's curvature is all the depth shows of r_z, and a lobed fruit or correlated stereo noise
-//!    moves it by about twice the depth residual; an exact ellipsoid with clean depth keeps its own.
+//!    to the d_z regression of the fitted d_x, d_y. An accepted ellipsoid's r_z is combined with the
+//!    regression's by inverse variance: the cap's curvature is all the depth shows of r_z, and a lobed
+//!    fruit or correlated stereo noise moves it by about twice the depth residual; an exact ellipsoid
+//!    with clean depth keeps its own.
 //!
 //! Anything the fit cannot do (a few pixels, collinear points, the whole contour occluded, no valid
 //! depth, an implausible ellipse) is a [`FitRefusal`]; [`crate::locate`] then keeps Algorithm 1's values

@@ -858,18 +858,15 @@ fn camera_image(rgb: &RgbImage) -> Result<RgbImage> {
     };
     for by in (0..h).step_by(2) {
         for bx in (0..w).step_by(2) {
-            let block: Vec<(u32, u32)> = [(0, 0), (1, 0), (0, 1), (1, 1)]
+            let block: Vec<(u32, u32, (f32, f32, f32))> = [(0, 0), (1, 0), (0, 1), (1, 1)]
                 .iter()
                 .map(|&(dx, dy)| (bx + dx, by + dy))
                 .filter(|&(x, y)| x < w && y < h)
+                .map(|(x, y)| (x, y, ycc(blurred.get_pixel(x, y).0)))
                 .collect();
             let n = block.len() as f32;
-            let (cb, cr) = block.iter().fold((0.0, 0.0), |a, &(x, y)| {
-                let (_, cb, cr) = ycc(blurred.get_pixel(x, y).0);
-                (a.0 + cb / n, a.1 + cr / n)
-            });
-            for &(x, y) in &block {
-                let (yy, _, _) = ycc(blurred.get_pixel(x, y).0);
+            let (cb, cr) = block.iter().fold((0.0, 0.0), |a, &(_, _, (_, cb, cr))| (a.0 + cb / n, a.1 + cr / n));
+            for &(x, y, (yy, _, _)) in &block {
                 let (r, b) = (yy + cr / 0.713, yy + cb / 0.564);
                 let g = (yy - 0.299 * r - 0.114 * b) / 0.587;
                 blurred.put_pixel(x, y, Rgb([r, g, b].map(|v| v.round().clamp(0.0, 255.0) as u8)));
